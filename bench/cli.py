@@ -1,0 +1,27 @@
+"""``laif bench <suite> [--json]``: measured numbers of one benchmark suite as one JSON object."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+
+# suite -> module exposing add_arguments(parser) and run(args) -> dict
+SUITES: dict[str, str] = {
+    "messages": "laif.bench.messages",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("suite", choices=sorted(SUITES), help="benchmark suite")
+    parser.add_argument("--json", action="store_true", help="print only the JSON object")
+    parser.add_argument("--quick", action="store_true", help="short run (smoke test; numbers less stable)")
+
+
+def main(args: argparse.Namespace) -> int:
+    results = importlib.import_module(SUITES[args.suite]).run(quick=args.quick)
+    if args.json:
+        print(json.dumps(results))
+    else:
+        print(json.dumps(results, indent=2))
+    return 0

@@ -1,0 +1,352 @@
+"""Typed messages exchanged over Zenoh, validated on every decode.
+
+Conventions, stated once and repeated in the field names:
+
+- Units are SI: metres, seconds, radians; covariances in m^2.
+- ``stamp_ns`` is the *capture* time of the data (nanoseconds since the UNIX
+  epoch, the producing host's clock), never the send time.
+- ``frame_id`` names the frame of the geometric fields. ``"base"`` is the
+  world frame (the robot base, {0} in the paper). Camera frames are OpenCV
+  optical frames: x right, y down, z forward.
+- Quaternions are Hamilton ``(w, x, y, z)`` and named ``*_quat_wxyz``; a pose
+  ``(position, quat)`` maps child coordinates to parent ones
+  (``p_parent = R(quat) p_child + position``).
+- Matrices are nested row-major lists.
+
+Every message has a ``schema_version``; a payload with another version is
+rejected rather than half-understood. :meth:`Message.decode` raises
+:class:`~laif.common.errors.InvalidMessage` naming the field and value for
+anything that is not a valid message: bytes that are not JSON, wrong fields,
+NaN or infinite numbers, wrong shapes, covariances that are not symmetric
+positive definite, quaternions that are not unit length.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, ClassVar, Literal, Self
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+)
+
+from laif.common.errors import InvalidMessage
+
+QUATERNION_NORM_TOLERANCE = 1e-3
+SYMMETRY_TOLERANCE = 1e-9
+
+
+def _unit_quaternion(q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    norm = math.sqrt(sum(c * c for c in q))
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        raise ValueError(f"quaternion norm {norm:.6g} is not 1 within {QUATERNION_NORM_TOLERANCE}")
+    return q
+
+
+def is_symmetric_positive_definite_3x3(rows: tuple[tuple[float, float, float], ...]) -> bool:
+    """Symmetry and Cholesky test in plain Python: a 3x3 validates faster than through numpy."""
+    (a, b, c), (d, e, f), (g, h, i) = rows
+    tolerance = SYMMETRY_TOLERANCE * max(abs(a), abs(e), abs(i))
+    if abs(b - d) > tolerance or abs(c - g) > tolerance or abs(f - h) > tolerance:
+        return False
+    if a <= 0.0:
+        return False
+    l21, l31 = b / a, c / a
+    pivot2 = e - b * l21
+    if pivot2 <= 0.0:
+        return False
+    pivot3 = i - c * l31 - (f - b * l31) ** 2 / pivot2
+    return pivot3 > 0.0
+
+
+def _spd(rows: tuple[tuple[float, float, float], ...]) -> tuple[tuple[float, float, float], ...]:
+    if not is_symmetric_positive_definite_3x3(rows):
+        raise ValueError("covariance is not symmetric positive definite")
+    return rows
+
+
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+Joints6 = tuple[float, float, float, float, float, float]
+QuatWxyz = Annotated[tuple[float, float, float, float], AfterValidator(_unit_quaternion)]
+Covariance3 = Annotated[tuple[Vec3, Vec3, Vec3], AfterValidator(_spd)]
+Name = Annotated[str, Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.\-]+$")]
+
+
+class Message(BaseModel):
+    """Base of every message: version, capture stamp, frame, strict decoding."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    schema_version: int = Field(default=1, description="Schema version of this message type.")
+    stamp_ns: int = Field(ge=0, description="Capture time of the data, ns since the UNIX epoch.")
+    frame_id: str = Field(default="", max_length=128, description="Frame of the geometric fields.")
+
+    @field_validator("schema_version")
+    @classmethod
+    def _known_version(cls, version: int) -> int:
+        if version != cls.SCHEMA_VERSION:
+            raise ValueError(f"unsupported schema version {version}; this build reads {cls.SCHEMA_VERSION}")
+        return version
+
+    def encode(self) -> bytes:
+        """JSON bytes of the message (the wire and MCAP format)."""
+        return self.__pydantic_serializer__.to_json(self)
+
+    @classmethod
+    def decode(cls, payload: bytes | bytearray | memoryview | str) -> Self:
+        """Validate ``payload`` into a message or raise :class:`InvalidMessage`."""
+        try:
+            return cls.model_validate_json(payload)
+        except ValidationError as exc:
+            raise invalid_message(cls.__name__, exc) from None
+
+    @classmethod
+    def from_fields(cls, **fields: Any) -> Self:
+        """Construct with validation, raising :class:`InvalidMessage` instead of pydantic's error."""
+        try:
+            return cls(**fields)
+        except ValidationError as exc:
+            raise invalid_message(cls.__name__, exc) from None
+
+
+def invalid_message(model: str, exc: ValidationError) -> InvalidMessage:
+    """The first problem of a pydantic ``ValidationError`` as an :class:`InvalidMessage`."""
+    first = exc.errors(include_url=False)[0]
+    field = ".".join(str(part) for part in first["loc"])
+    return InvalidMessage(model, field, first.get("input"), first["msg"])
+
+
+class CameraIntrinsics(BaseModel):
+    """Pinhole intrinsics (pixels) and Brown-Conrady distortion of the image the pixels refer to."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    fx_px: float = Field(gt=0)
+    fy_px: float = Field(gt=0)
+    cx_px: float
+    cy_px: float
+    width_px: int = Field(gt=0)
+    height_px: int = Field(gt=0)
+    distortion_k1_k2_p1_p2_k3: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+class OccluderBox(BaseModel):
+    """An object detected in the image that may hide the fingertip."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    x_min_px: float
+    y_min_px: float
+    x_max_px: float
+    y_max_px: float
+    class_name: str = Field(max_length=64)
+    score: float = Field(ge=0.0, le=1.0)
+    depth_m: float | None = Field(default=None, gt=0, description="Depth at the box centre; None if missing.")
+
+    @field_validator("x_max_px")
+    @classmethod
+    def _ordered_x(cls, x_max: float, info: Any) -> float:
+        if "x_min_px" in info.data and x_max < info.data["x_min_px"]:
+            raise ValueError("x_max_px < x_min_px")
+        return x_max
+
+    @field_validator("y_max_px")
+    @classmethod
+    def _ordered_y(cls, y_max: float, info: Any) -> float:
+        if "y_min_px" in info.data and y_max < info.data["y_min_px"]:
+            raise ValueError("y_max_px < y_min_px")
+        return y_max
+
+
+class FingertipObservation(Message):
+    """One camera frame's view of the index fingertip (MediaPipe landmark 8), camera frame.
+
+    ``point_camera_m`` is the back-projected fingertip when the depth is
+    valid; with a missing depth it is ``None`` and only the viewing ray
+    ``ray_camera`` (unit vector) carries information.
+    """
+
+    camera: Name = "camera"
+    seq: int = Field(ge=0)
+    hand_detected: bool
+    hand_score: float = Field(default=0.0, ge=0.0, le=1.0)
+    handedness: Literal["left", "right"] | None = None
+    pixel_uv_px: Vec2 | None = Field(default=None, description="Undistorted fingertip pixel (u right, v down).")
+    depth_m: float | None = Field(default=None, gt=0, description="Depth along the optical axis; None if missing.")
+    ray_camera: Vec3 | None = Field(default=None, description="Unit viewing ray through the pixel, camera frame.")
+    point_camera_m: Vec3 | None = None
+    occluded: bool = False
+    occluder_boxes: list[OccluderBox] = Field(default_factory=list, max_length=100)
+    occluder_age_s: float | None = Field(default=None, ge=0, description="Age of the boxes at capture time.")
+    intrinsics: CameraIntrinsics
+
+    @field_validator("ray_camera")
+    @classmethod
+    def _unit_ray(cls, ray: Vec3 | None) -> Vec3 | None:
+        if ray is not None and abs(math.sqrt(sum(c * c for c in ray)) - 1.0) > QUATERNION_NORM_TOLERANCE:
+            raise ValueError("ray_camera is not a unit vector")
+        return ray
+
+
+class GroundTruthPoint(Message):
+    """The simulated fingertip's true position (evaluation only), world frame."""
+
+    position_m: Vec3
+    repetition: int = Field(ge=0)
+    t_s: float = Field(ge=0, description="Time since the start of the human's motion.")
+
+
+class RobotState(Message):
+    """Joint state and eye-in-hand camera pose, sampled by the robot loop (frame ``base``)."""
+
+    joint_positions_rad: Joints6
+    joint_velocities_rad_s: Joints6
+    camera_position_m: Vec3
+    camera_quat_wxyz: QuatWxyz
+    mode: Literal["idle", "running", "moving", "stopped", "fault"]
+    protective_stop: bool = False
+
+
+class CameraTwistCommand(Message):
+    """Commanded camera twist in the world frame: linear velocity of the camera origin, angular velocity.
+
+    ``stamp_ns`` is when the command was computed; ``source_stamp_ns`` is the
+    capture stamp of the observation it was computed from (for latency).
+    """
+
+    linear_m_s: Vec3
+    angular_rad_s: Vec3
+    source_stamp_ns: int = Field(default=0, ge=0)
+    sender: Name = "viewpoint"
+
+
+class FusionEstimate(Message):
+    """The fused fingertip estimate at one tick of a repetition (frame ``base``)."""
+
+    skill: Name
+    repetition: int = Field(ge=1)
+    tick: int = Field(ge=0)
+    t_s: float = Field(ge=0)
+    position_m: Vec3 = Field(description="Fused estimate p* (eq. 2).")
+    covariance_m2: Covariance3 = Field(description="Fused covariance P (eq. 3).")
+    prediction_m: Vec3 = Field(description="Model prediction x1.")
+    model_covariance_m2: Covariance3 = Field(description="Model covariance Q.")
+    measurements: int = Field(ge=0, description="Number of observations fused at this tick.")
+
+
+class RepetitionStats(BaseModel):
+    """Summary of one repetition's fused covariance."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    ticks: int = Field(ge=0)
+    measured_ticks: int = Field(ge=0)
+    duration_s: float = Field(ge=0)
+    mean_det_P: float = Field(ge=0)
+    max_det_P: float = Field(ge=0)
+
+
+class RepetitionEvent(Message):
+    """A change in a repetition's lifecycle."""
+
+    skill: Name
+    repetition: int = Field(ge=1)
+    event: Literal["started", "stopped", "aborted", "trained"]
+    reason: str = Field(default="", max_length=512)
+    stats: RepetitionStats | None = None
+
+
+class RepetitionCommand(Message):
+    """Operator request to the fusion service."""
+
+    action: Literal["start", "stop", "abort"]
+    skill: Name = "default"
+
+
+class RobotCommand(Message):
+    """Operator request to the robot bridge. ``move_to`` needs ``joint_positions_rad``."""
+
+    action: Literal["move_to", "stop", "resume"]
+    joint_positions_rad: Joints6 | None = None
+    speed_scale: float = Field(default=1.0, gt=0.0, le=1.0)
+
+    @field_validator("joint_positions_rad")
+    @classmethod
+    def _within_hardware_range(cls, q: Joints6 | None) -> Joints6 | None:
+        if q is not None and any(abs(angle) > 2.0 * math.pi for angle in q):
+            raise ValueError("joint position outside the UR5e range [-2 pi, 2 pi]")
+        return q
+
+
+class CommandReply(Message):
+    """Reply to any command: whether it was accepted and why not."""
+
+    ok: bool
+    message: str = Field(default="", max_length=2048)
+
+
+class ModelSummary(BaseModel):
+    """One stored repetition in a skill's listing."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    skill: Name
+    repetition: int = Field(ge=1)
+    stats: RepetitionStats
+
+
+class ModelIndex(Message):
+    """Listing of the model store (every skill and its stored repetitions)."""
+
+    entries: list[ModelSummary] = Field(default_factory=list)
+
+
+class ModelRecord(Message):
+    """One repetition's learned model: DMP record and the fused covariance P(t) (frame ``base``).
+
+    Only these are kept per repetition, not the raw observations (the paper's
+    memory argument). ``covariances_m2[k]`` is P at ``t = k * covariance_dt_s``.
+    """
+
+    skill: Name
+    repetition: int = Field(ge=1)
+    dmp: dict[str, Any] = Field(description="Versioned DMP record (see laif.common.dmp).")
+    covariance_dt_s: float = Field(gt=0)
+    covariances_m2: list[Covariance3] = Field(min_length=1, max_length=1_000_000)
+    stats: RepetitionStats
+
+
+class ServiceStatus(Message):
+    """What a service's status queryable answers."""
+
+    service: Name
+    version: str
+    state: Literal["starting", "running", "stopping", "fault"]
+    uptime_s: float = Field(ge=0)
+    counters: dict[str, int] = Field(default_factory=dict)
+    settings: dict[str, Any] = Field(default_factory=dict)
+    details: dict[str, Any] = Field(default_factory=dict)
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    FingertipObservation,
+    GroundTruthPoint,
+    RobotState,
+    CameraTwistCommand,
+    FusionEstimate,
+    RepetitionEvent,
+    RepetitionCommand,
+    RobotCommand,
+    CommandReply,
+    ModelIndex,
+    ModelRecord,
+    ServiceStatus,
+)

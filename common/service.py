@@ -1,0 +1,178 @@
+"""The skeleton every LAIF service runs in.
+
+A service is one process: settings from a TOML file plus environment
+overrides, logging, a Zenoh session, a liveliness token, a status queryable
+(counters, settings, service details), and a clean shutdown on SIGINT and
+SIGTERM that undeclares everything. A service class only declares what it
+needs in :meth:`Service.start` and does its work in :meth:`Service.run`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import threading
+import time
+import tomllib
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from pathlib import Path
+from types import FrameType
+from typing import Any, ClassVar, Generic, TypeVar
+
+from pydantic import Field, ValidationError
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+
+import laif
+from laif.common import keys
+from laif.common.bus import Bus, ZenohSettings, open_session
+from laif.common.errors import SettingsError
+from laif.common.messages import ServiceStatus
+
+S = TypeVar("S", bound="ServiceSettings")
+
+
+class ServiceSettings(BaseSettings):
+    """Settings shared by every service.
+
+    Values come from (highest priority first) environment variables
+    ``LAIF_<SERVICE>__<FIELD>`` (nested fields joined by ``__``, e.g.
+    ``LAIF_FUSION__ZENOH__MODE=peer``), then the TOML file, then the defaults.
+    """
+
+    model_config = SettingsConfigDict(extra="forbid", env_nested_delimiter="__", validate_default=True)
+
+    cell: str = Field(default="default", pattern=r"^[A-Za-z0-9_.\-]+$", description="Work-cell key chunk.")
+    log_level: str = Field(default="INFO", pattern=r"^(DEBUG|INFO|WARNING|ERROR)$")
+    zenoh: ZenohSettings = Field(default_factory=ZenohSettings)
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        # The TOML file arrives as init values; the environment overrides it.
+        return (env_settings, init_settings)
+
+
+def env_prefix(service_name: str) -> str:
+    return "LAIF_" + service_name.upper().replace("-", "_") + "__"
+
+
+def load_settings(model: type[S], service_name: str, path: Path | None = None) -> S:
+    """Settings of ``service_name`` from an optional TOML file and the environment.
+
+    Raises :class:`SettingsError` naming the setting, its value and where it came from.
+    """
+    values: dict[str, Any] = {}
+    if path is not None:
+        try:
+            values = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise SettingsError(f"settings file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise SettingsError(f"settings file {path} is not valid TOML: {exc}") from None
+    prefix = env_prefix(service_name)
+    bound = type(model.__name__, (model,), {"model_config": SettingsConfigDict(env_prefix=prefix)})
+    try:
+        return bound(**values)
+    except ValidationError as exc:
+        first = exc.errors(include_url=False)[0]
+        setting = ".".join(str(part) for part in first["loc"])
+        env_name = prefix + setting.upper().replace(".", "__")
+        source = f"{path} or ${env_name}" if path else f"${env_name}"
+        raise SettingsError(
+            f"setting {service_name}.{setting} = {first.get('input')!r} ({source}): {first['msg']}"
+        ) from None
+
+
+def configure_logging(level: str) -> None:
+    logging.basicConfig(
+        level=getattr(logging, level),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+
+
+class Service(ABC, Generic[S]):
+    """A LAIF service. Subclasses set ``name`` and ``settings_model`` and implement :meth:`start`."""
+
+    name: ClassVar[str]
+    settings_model: ClassVar[type[ServiceSettings]]
+
+    def __init__(self, settings: S, bus: Bus) -> None:
+        self.settings = settings
+        self.bus = bus
+        self.logger = logging.getLogger(f"laif.{self.name}")
+        self.started_at = time.monotonic()
+        self.state = "starting"
+
+    @abstractmethod
+    def start(self) -> None:
+        """Declare publishers, subscribers and queryables on ``self.bus``."""
+
+    def run(self, stop: threading.Event) -> None:
+        """The service's main loop; the default just serves callbacks until asked to stop."""
+        stop.wait()
+
+    def shutdown(self) -> None:
+        """Last actions before the declarations go (e.g. command the robot to rest)."""
+
+    def status_details(self) -> dict[str, Any]:
+        """Service-specific figures for the status queryable."""
+        return {}
+
+    def status(self) -> ServiceStatus:
+        return ServiceStatus(
+            stamp_ns=time.time_ns(),
+            service=self.name,
+            version=laif.__version__,
+            state=self.state,
+            uptime_s=time.monotonic() - self.started_at,
+            counters=self.bus.counters.snapshot(),
+            settings=self.settings.model_dump(mode="json"),
+            details=self.status_details(),
+        )
+
+
+def install_stop_signals(stop: threading.Event) -> Callable[[], None]:
+    """Set ``stop`` on SIGINT/SIGTERM; returns a function restoring the previous handlers."""
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        logging.getLogger("laif").info("received %s, stopping", signal.Signals(signum).name)
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    return lambda: [signal.signal(sig, handler) for sig, handler in previous.items()]  # type: ignore[func-returns-value]
+
+
+def run_service(service_cls: type[Service[S]], settings: S, stop: threading.Event | None = None) -> int:
+    """Run a service until ``stop`` is set (or SIGINT/SIGTERM when run in the main thread).
+
+    Returns the process exit code: 0 after a clean stop.
+    """
+    stop = stop or threading.Event()
+    restore = install_stop_signals(stop) if threading.current_thread() is threading.main_thread() else None
+    logger = logging.getLogger(f"laif.{service_cls.name}")
+    try:
+        with open_session(settings.zenoh) as session, Bus(session, settings.cell, logger) as bus:
+            service = service_cls(settings, bus)
+            try:
+                service.start()
+                bus.queryable(keys.STATUS.key(settings.cell, service=service.name), None, lambda _r, _p: service.status())
+                bus.liveliness_token(keys.ALIVE.key(settings.cell, service=service.name))
+                service.state = "running"
+                logger.info("running (pid %d, cell %s)", os.getpid(), settings.cell)
+                service.run(stop)
+            finally:
+                service.state = "stopping"
+                service.shutdown()
+        logger.info("stopped")
+        return 0
+    finally:
+        if restore is not None:
+            restore()

@@ -1,0 +1,5 @@
+import sys
+
+from laif.cli import main
+
+sys.exit(main())

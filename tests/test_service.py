@@ -1,0 +1,135 @@
+"""The service skeleton: settings, separate processes through the router, clean shutdown on signals."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from laif.common import keys
+from laif.common.bus import Bus, ZenohSettings
+from laif.common.errors import SettingsError
+from laif.common.messages import GroundTruthPoint, ServiceStatus
+from laif.common.service import load_settings, run_service
+
+sys.path.insert(0, str(Path(__file__).parent / "support"))
+from echo_service import EchoService, EchoSettings  # noqa: E402
+
+ECHO = Path(__file__).parent / "support" / "echo_service.py"
+
+
+def write_settings(tmp_path: Path, endpoint: str, cell: str = "proc") -> Path:
+    path = tmp_path / "echo.toml"
+    path.write_text(f'cell = "{cell}"\n[zenoh]\nmode = "client"\nconnect = ["{endpoint}"]\n')
+    return path
+
+
+def test_settings_from_toml_with_environment_override(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = write_settings(tmp_path, "tcp/127.0.0.1:9")
+    monkeypatch.setenv("LAIF_ECHO__SUFFIX", "elsewhere")
+    monkeypatch.setenv("LAIF_ECHO__ZENOH__MODE", "peer")
+    settings = load_settings(EchoSettings, "echo", path)
+    assert settings.cell == "proc"
+    assert settings.suffix == "elsewhere"
+    assert settings.zenoh.mode == "peer"
+    assert settings.zenoh.connect == ["tcp/127.0.0.1:9"]
+
+
+def test_bad_setting_names_the_setting_value_and_source(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text('[zenoh]\nmode = "satellite"\n')
+    with pytest.raises(SettingsError) as info:
+        load_settings(EchoSettings, "echo", path)
+    text = str(info.value)
+    assert "echo.zenoh.mode" in text and "'satellite'" in text and "LAIF_ECHO__ZENOH__MODE" in text
+    path.write_text('colour = "blue"\n')
+    with pytest.raises(SettingsError, match="echo.colour"):
+        load_settings(EchoSettings, "echo", path)
+    with pytest.raises(SettingsError, match="does not exist"):
+        load_settings(EchoSettings, "echo", tmp_path / "missing.toml")
+    path.write_text("cell = \n")
+    with pytest.raises(SettingsError, match="not valid TOML"):
+        load_settings(EchoSettings, "echo", path)
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_two_processes_exchange_typed_messages_and_the_service_stops_on_sigterm(
+    tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
+) -> None:
+    process = subprocess.Popen([sys.executable, str(ECHO), str(write_settings(tmp_path, zenoh_endpoint))],
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        bus = open_bus("proc")
+        echoed: list[GroundTruthPoint] = []
+        bus.subscribe("laif/proc/test/out", GroundTruthPoint, echoed.append)
+        publisher = bus.publisher("laif/proc/test/in")
+        point = GroundTruthPoint(stamp_ns=7, frame_id="base", position_m=(0.1, 0.2, 0.3), repetition=1, t_s=0.5)
+        assert wait_for(lambda: (publisher.put(point), bool(echoed))[1]), "no echo from the subprocess"
+        assert echoed[0] == point
+
+        bus.session.put("laif/proc/test/in", b"\xde\xad")
+        [status] = bus.query(keys.STATUS.key("proc", service="echo"), ServiceStatus)
+        assert status.service == "echo" and status.state == "running"
+        assert wait_for(lambda: bus.query(keys.STATUS.key("proc", service="echo"), ServiceStatus)[0]
+                        .counters.get("invalid", 0) == 1)
+        assert status.settings["cell"] == "proc"
+
+        process.send_signal(signal.SIGTERM)
+        started = time.monotonic()
+        code = process.wait(timeout=5.0)
+        elapsed = time.monotonic() - started
+        assert code == 0
+        assert elapsed < 2.0, f"took {elapsed:.2f} s to stop"
+        alive = bus.session.liveliness().get(keys.ALIVE.pattern("proc"), timeout=1.0)
+        assert [r for r in alive if r.ok] == []
+    finally:
+        if process.poll() is None:
+            process.kill()
+        process.wait()
+
+
+def test_sigint_stops_the_service_too(tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]) -> None:
+    process = subprocess.Popen([sys.executable, str(ECHO), str(write_settings(tmp_path, zenoh_endpoint))])
+    try:
+        bus = open_bus("proc")
+        key = keys.ALIVE.key("proc", service="echo")
+        assert wait_for(lambda: any(r.ok for r in bus.session.liveliness().get(key, timeout=0.5)))
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=2.0) == 0
+    finally:
+        if process.poll() is None:
+            process.kill()
+        process.wait()
+
+
+def test_in_thread_service_undeclares_everything_when_stopped(
+    client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    settings = EchoSettings(cell="thread", zenoh=client_settings)
+    stop = threading.Event()
+    codes: list[int] = []
+    runner = threading.Thread(target=lambda: codes.append(run_service(EchoService, settings, stop)))
+    runner.start()
+    observer = open_bus("thread")
+    key = keys.ALIVE.key("thread", service="echo")
+    assert wait_for(lambda: any(r.ok for r in observer.session.liveliness().get(key, timeout=0.5)))
+    stop.set()
+    runner.join(timeout=2.0)
+    assert codes == [0]
+    assert not any(r.ok for r in observer.session.liveliness().get(key, timeout=0.5))
+    assert not os.environ.get("LAIF_ECHO__SUFFIX")
