@@ -17,6 +17,7 @@ from laif.common.errors import LaifError
 COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("laif.tools.router", "run a Zenoh router (the hub the services connect to)"),
     "schemas": ("laif.tools.schemas", "list every key expression with its message and JSON schema"),
+    "simulate": ("laif.tools.simulate", "run the whole method offline on a simulated scene (no Zenoh)"),
     "bench": ("laif.bench.cli", "run a benchmark suite and print its numbers"),
 }
 

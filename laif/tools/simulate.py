@@ -1,0 +1,62 @@
+"""``laif simulate``: the whole method in one process, without Zenoh, on a simulated scene.
+
+``paper2d`` is the reference planar study; ``paper3d`` the paper's experiment
+(fingertip on a table, eye-in-hand camera), with and without the occluder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from typing import Any
+
+from laif.simulation.metrics import format_table
+from laif.simulation.paper2d import Paper2DSettings, simulate_paper2d
+from laif.simulation.paper3d import EXPERIMENTS, Paper3DSettings, simulate_paper3d
+
+COLUMNS = ["rep", "mean_det_P", "max_det_P", "rms_error_m", "nees_mean", "sensor_rotation_rad"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", nargs="?", default="paper3d", choices=["paper2d", "paper3d"])
+    parser.add_argument("--reps", type=int, default=None, help="repetitions (default: 10 for paper2d, 3 for paper3d)")
+    parser.add_argument("--passive", action="store_true", help="fixed sensor instead of the active one")
+    parser.add_argument("--paper", action="store_true",
+                        help="the paper's options: eq. (11) gradient of det P with its gain, Q = previous P")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--noise", choices=["on", "off"], default="on", help="paper2d: the measurement noise burst")
+    parser.add_argument("--experiment", choices=[*EXPERIMENTS, "both"], default="both", help="paper3d experiment")
+    parser.add_argument("--json", action="store_true", help="print a JSON list of per-repetition objects")
+
+
+def simulate(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Per-repetition rows of the chosen scenario."""
+    active = not args.passive
+    if args.scenario == "paper2d":
+        overrides = {"noise": args.noise == "on"}
+        settings2d = Paper2DSettings.paper(**overrides) if args.paper else Paper2DSettings(**overrides)
+        return [r.report.as_dict() for r in simulate_paper2d(args.reps or 10, settings2d, active, args.seed)]
+    settings3d = Paper3DSettings.paper() if args.paper else Paper3DSettings()
+    experiments = EXPERIMENTS if args.experiment == "both" else (args.experiment,)
+    rows: list[dict[str, Any]] = []
+    for experiment in experiments:
+        for rep in simulate_paper3d(args.reps or 3, experiment, settings3d, active, args.seed):
+            rows.append({"experiment": experiment, **rep.report.as_dict(),
+                         "rms_error_occluded_m": rep.rms_error_occluded_m})
+    return rows
+
+
+def main(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.WARNING)
+    rows = simulate(args)
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    mode = ("passive" if args.passive else "active") + (", paper options" if args.paper else "")
+    print(f"laif simulate {args.scenario} ({mode}, seed {args.seed})")
+    columns = (["experiment"] if args.scenario == "paper3d" else []) + COLUMNS
+    if args.scenario == "paper3d":
+        columns.append("rms_error_occluded_m")
+    print(format_table(rows, columns))
+    return 0

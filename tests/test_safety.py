@@ -1,0 +1,403 @@
+"""Safety functions: each limit on its own, then the chained pipeline in closed loop."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from laif.services.robot_bridge.kinematics import UR5eKinematics
+from laif.services.robot_bridge.safety import (
+    ACCELERATION_TOLERANCE,
+    SafetyLimits,
+    clamp_joint_speed,
+    damped_least_squares,
+    joint_position_limit,
+    limit_command,
+    limit_joint_acceleration,
+    ramp_to_rest,
+    singularity_damping,
+    workspace_limit_joint_velocity,
+    workspace_limit_twist,
+)
+
+# The shared CI cores are slow and noisy; correctness, not speed, is tested here.
+settings.register_profile("safety", deadline=None, max_examples=100)
+settings.load_profile("safety")
+
+DT = 0.002
+REP1 = np.array([0.0205, -1.4097, -2.2172, -1.0383, 2.2139, -1.2630])
+BOX_LOWER = np.array([-0.85, -0.85, 0.0])
+BOX_UPPER = np.array([0.85, 0.85, 1.0])
+
+speeds = st.floats(-10.0, 10.0, allow_nan=False)
+joint_vectors = st.lists(speeds, min_size=6, max_size=6).map(np.array)
+positive = st.floats(0.05, 5.0)
+limit_values = st.one_of(positive, st.lists(positive, min_size=6, max_size=6).map(np.array))
+
+
+@pytest.fixture(scope="module")
+def kin() -> UR5eKinematics:
+    return UR5eKinematics()
+
+
+def jacobian_with_singular_values(singular_values: np.ndarray, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    u, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    v, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    return u @ np.diag(singular_values) @ v.T
+
+
+def assert_parallel(a: np.ndarray, b: np.ndarray) -> None:
+    """a = c b with c >= 0 (scale-free, so subnormal inputs are fine)."""
+    scale = float(np.max(np.abs(b)))
+    if scale == 0.0:
+        np.testing.assert_array_equal(a, 0.0)
+        return
+    a, b = a / scale, b / scale
+    c = float(a @ b) / float(b @ b)
+    assert c >= 0.0
+    np.testing.assert_allclose(a, c * b, atol=1e-12)
+
+
+# --- damped least squares and damping schedule -------------------------------------------
+
+
+def test_dls_without_damping_is_the_exact_inverse(kin: UR5eKinematics) -> None:
+    rng = np.random.default_rng(1)
+    checked = 0
+    for q in rng.uniform(-np.pi, np.pi, size=(100, 6)):
+        jac = kin.camera_jacobian(q)
+        if singularity_damping(jac, 0.1, 0.1) > 0.0:
+            continue
+        twist = rng.normal(size=6)
+        expected = np.linalg.solve(jac, twist)
+        np.testing.assert_allclose(damped_least_squares(jac, twist, 0.0), expected, rtol=1e-9, atol=1e-9)
+        checked += 1
+    assert checked > 20
+
+
+def test_dls_with_damping_matches_the_svd_filter() -> None:
+    s = np.array([2.0, 1.0, 0.5, 0.1, 0.01, 0.0])
+    jac = jacobian_with_singular_values(s)
+    u, _, vt = np.linalg.svd(jac)
+    twist = np.arange(1.0, 7.0)
+    lam2 = 0.05**2
+    # The SVD of jac returns s in the same descending order, so U/V pair with s.
+    expected = vt.T @ (s / (s**2 + lam2) * (u.T @ twist))
+    np.testing.assert_allclose(damped_least_squares(jac, twist, lam2), expected, atol=1e-10)
+
+
+def test_damping_schedule() -> None:
+    threshold, lam = 0.1, 0.2
+    assert singularity_damping(jacobian_with_singular_values(np.array([2, 1, 1, 1, 0.5, 0.12])), threshold, lam) == 0.0
+    assert singularity_damping(jacobian_with_singular_values(np.array([2, 1, 1, 1, 0.5, 0.3])), threshold, lam) == 0.0
+    at_zero = singularity_damping(jacobian_with_singular_values(np.array([2, 1, 1, 1, 0.5, 0.0])), threshold, lam)
+    assert at_zero == pytest.approx(lam**2, abs=1e-12)
+    half = singularity_damping(jacobian_with_singular_values(np.array([2, 1, 1, 1, 0.5, 0.05])), threshold, lam)
+    assert half == pytest.approx(0.75 * lam**2, rel=1e-9)
+
+
+@given(st.floats(0.0, 0.2), st.floats(0.0, 0.2))
+def test_damping_is_continuous_and_decreasing_in_the_smallest_singular_value(s1: float, s2: float) -> None:
+    threshold, lam = 0.1, 0.1
+    lo, hi = sorted((s1, s2))
+    d_lo = singularity_damping(jacobian_with_singular_values(np.array([2, 1, 1, 1, 0.5, lo])), threshold, lam)
+    d_hi = singularity_damping(jacobian_with_singular_values(np.array([2, 1, 1, 1, 0.5, hi])), threshold, lam)
+    assert d_lo >= d_hi - 1e-15
+    # Lipschitz with constant 2 lam^2 / threshold: no jump at the threshold.
+    assert abs(d_lo - d_hi) <= 2 * lam**2 / threshold * (hi - lo) + 1e-12
+
+
+@pytest.mark.parametrize("joint, name", [(4, "wrist (q5 = 0)"), (2, "elbow straight (q3 = 0)")])
+def test_joint_speeds_stay_bounded_at_singularities(kin: UR5eKinematics, joint: int, name: str) -> None:
+    threshold = lam = 0.1
+    twist = np.array([0.05, -0.03, 0.02, 0.2, -0.1, 0.3])
+    for offset in (1e-2, 1e-4, 1e-6, 0.0):
+        q = REP1.copy()
+        q[joint] = offset
+        jac = kin.camera_jacobian(q)
+        damping_sq = singularity_damping(jac, threshold, lam)
+        assert damping_sq > 0.0, name
+        qdot = damped_least_squares(jac, twist, damping_sq)
+        # With lambda_max == threshold every direction has gain <= 1 / threshold.
+        assert np.linalg.norm(qdot) <= np.linalg.norm(twist) / threshold * (1 + 1e-9), name
+    exact = np.linalg.lstsq(kin.camera_jacobian(np.where(np.arange(6) == joint, 1e-6, REP1)), twist, rcond=None)[0]
+    assert np.linalg.norm(exact) > 100 * np.linalg.norm(twist) / threshold, "the test configuration must be singular"
+
+
+# --- joint speed ---------------------------------------------------------------------------
+
+
+@given(joint_vectors, limit_values)
+def test_clamp_never_exceeds_the_limit_and_keeps_direction(qdot: np.ndarray, limit) -> None:
+    out, active = clamp_joint_speed(qdot, limit)
+    assert np.all(np.abs(out) <= limit)
+    assert_parallel(out, qdot)
+    assert active == bool(np.any(np.abs(qdot) > limit))
+    if not active:
+        np.testing.assert_array_equal(out, qdot)
+    else:
+        # The leading joint ends exactly on its limit: no needless slowdown.
+        assert np.max(np.abs(out) / limit) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_clamp_turns_a_non_finite_command_into_a_stop() -> None:
+    out, active = clamp_joint_speed(np.array([0.1, np.nan, 0, 0, 0, 0]), 1.0)
+    assert active
+    np.testing.assert_array_equal(out, np.zeros(6))
+
+
+# --- joint acceleration and the watchdog ramp -----------------------------------------------
+
+
+@given(joint_vectors, joint_vectors, limit_values, st.sampled_from([0.002, 0.008, 0.1]))
+def test_acceleration_limit_bounds_the_change_and_keeps_its_direction(
+    cmd: np.ndarray, prev: np.ndarray, a_max, dt: float
+) -> None:
+    out, active = limit_joint_acceleration(cmd, prev, a_max, dt)
+    step = np.asarray(a_max) * dt
+    assert np.all(np.abs(out - prev) <= step * (1 + ACCELERATION_TOLERANCE) + 1e-15)
+    assert_parallel(out - prev, cmd - prev)
+    if not active:
+        np.testing.assert_array_equal(out, cmd)
+    else:
+        assert np.max(np.abs(out - prev) / step) == pytest.approx(1.0, rel=ACCELERATION_TOLERANCE)
+
+
+def ramp_steps(qdot: np.ndarray, a_max, dt: float) -> list[np.ndarray]:
+    history = [qdot]
+    while history[-1].any():
+        history.append(ramp_to_rest(history[-1], a_max, dt))
+        assert len(history) < 10_000
+    return history
+
+
+# Bounded so that a ramp is at most a few hundred cycles.
+ramp_speeds = st.lists(st.floats(-np.pi, np.pi), min_size=6, max_size=6).map(np.array)
+ramp_accelerations = st.one_of(st.floats(1.0, 5.0), st.lists(st.floats(1.0, 5.0), min_size=6, max_size=6).map(np.array))
+
+
+@given(ramp_speeds, ramp_accelerations, st.sampled_from([0.008, 0.02]))
+def test_ramp_to_rest_is_monotone_keeps_direction_and_ends_in_the_predicted_step(qdot: np.ndarray, a_max, dt) -> None:
+    ratio = float(np.max(np.abs(qdot) / (np.asarray(a_max) * dt)))
+    # Exact multiples are covered below; float rounding makes near-multiples ambiguous.
+    assume(abs(ratio - round(ratio)) > 1e-6)
+    history = ramp_steps(qdot, a_max, dt)
+    assert len(history) - 1 == math.ceil(ratio)
+    for before, after in zip(history, history[1:]):
+        assert np.all(np.abs(after) <= np.abs(before))
+        assert_parallel(after, qdot)
+    np.testing.assert_array_equal(history[-1], np.zeros(6))
+
+
+@pytest.mark.parametrize(
+    "speed, a_max, dt, steps", [(0.3, 50.0, 0.002, 3), (1.0, 2.0, 0.002, 250), (np.pi, 1.0, 0.01, 315)]
+)
+def test_ramp_to_rest_with_exact_multiple_takes_exactly_that_many_steps(speed, a_max, dt, steps) -> None:
+    qdot = np.array([speed, -0.5 * speed, 0.1 * speed, 0.0, -speed, 0.2 * speed])
+    assert len(ramp_steps(qdot, a_max, dt)) - 1 == steps
+
+
+# --- joint position limits -------------------------------------------------------------------
+
+LOWER = np.full(6, -2 * np.pi)
+UPPER = np.full(6, 2 * np.pi)
+MARGIN = 0.05
+
+
+@given(
+    st.lists(st.floats(-2 * np.pi + MARGIN, 2 * np.pi - MARGIN), min_size=6, max_size=6).map(np.array),
+    joint_vectors,
+    st.one_of(st.none(), positive),
+)
+def test_joint_position_limit_keeps_the_next_position_inside(q: np.ndarray, qdot: np.ndarray, a_max) -> None:
+    out, active = joint_position_limit(q, qdot, LOWER, UPPER, MARGIN, DT, a_max)
+    nxt = q + out * DT
+    assert np.all(nxt <= UPPER - MARGIN + 1e-12) and np.all(nxt >= LOWER + MARGIN - 1e-12)
+    # Components are only shortened, never reversed or lengthened.
+    assert np.all(out * qdot >= 0.0) and np.all(np.abs(out) <= np.abs(qdot))
+    assert active == bool(np.any(out != qdot))
+    if a_max is not None:
+        distance = np.maximum(np.where(qdot > 0, UPPER - MARGIN - q, q - LOWER - MARGIN), 0.0)
+        assert np.all(np.abs(out) <= np.sqrt(2 * a_max * distance) + 1e-12)
+
+
+def test_joint_position_limit_at_and_beyond_the_limit_allows_only_motion_back() -> None:
+    q = np.array([2 * np.pi - MARGIN, 2 * np.pi, 0.0, -2 * np.pi + MARGIN, -2 * np.pi - 0.1, 0.0])
+    towards = np.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0])
+    out, active = joint_position_limit(q, towards, LOWER, UPPER, MARGIN, DT)
+    assert active
+    np.testing.assert_array_equal(out, [0.0, 0.0, 1.0, 0.0, 0.0, -1.0])
+    out, active = joint_position_limit(q, -towards, LOWER, UPPER, MARGIN, DT, 2.0)
+    assert not active
+    np.testing.assert_array_equal(out, -towards)
+
+
+def test_accelerating_joint_brakes_before_its_limit() -> None:
+    """Acceleration limit, then the braking-aware position limit, as in limit_command."""
+    q, qdot = np.zeros(6), np.zeros(6)
+    upper = np.full(6, 0.5 + MARGIN)
+    for _ in range(2000):
+        qdot = limit_joint_acceleration(np.full(6, np.pi), qdot, 2.0, DT).value
+        qdot = joint_position_limit(q, qdot, -upper, upper, MARGIN, DT, 2.0).value
+        q = q + qdot * DT
+        assert np.all(q <= 0.5 + 1e-12)
+    np.testing.assert_allclose(q, 0.5, atol=1e-6)
+    np.testing.assert_allclose(qdot, 0.0, atol=1e-3)
+
+
+# --- workspace ------------------------------------------------------------------------------------
+
+
+def test_workspace_twist_below_min_height_stops_only_downward_motion() -> None:
+    position = np.array([0.3, 0.1, 0.19])
+    twist = np.array([0.1, -0.2, -0.05, 0.3, 0.2, 0.1])
+    out, active = workspace_limit_twist(position, twist, 0.20, BOX_LOWER, BOX_UPPER)
+    assert active
+    np.testing.assert_array_equal(out, [0.1, -0.2, 0.0, 0.3, 0.2, 0.1])
+    up = twist * np.array([1, 1, -1, 1, 1, 1])
+    out, active = workspace_limit_twist(position, up, 0.20, BOX_LOWER, BOX_UPPER)
+    assert not active
+    np.testing.assert_array_equal(out, up)
+
+
+def test_workspace_twist_outside_the_box_allows_only_motion_back() -> None:
+    position = np.array([0.9, -0.9, 1.1])
+    out, active = workspace_limit_twist(position, np.array([1.0, -1.0, 1.0, 0, 0, 0]), 0.2, BOX_LOWER, BOX_UPPER)
+    assert active
+    np.testing.assert_array_equal(out, np.zeros(6))
+    back = np.array([-1.0, 1.0, -1.0, 0.5, 0, 0])
+    out, active = workspace_limit_twist(position, back, 0.2, BOX_LOWER, BOX_UPPER)
+    assert not active
+    np.testing.assert_array_equal(out, back)
+
+
+positions = st.lists(st.floats(-1.2, 1.2), min_size=3, max_size=3).map(np.array)
+twists = st.lists(st.floats(-2.0, 2.0), min_size=6, max_size=6).map(np.array)
+
+
+@given(positions, twists, st.one_of(st.none(), st.just(DT)))
+def test_workspace_twist_never_moves_further_out(position: np.ndarray, twist: np.ndarray, dt) -> None:
+    min_height = 0.2
+    lower = np.array([BOX_LOWER[0], BOX_LOWER[1], min_height])
+    out, active = workspace_limit_twist(position, twist, min_height, BOX_LOWER, BOX_UPPER, dt=dt)
+    v = out[:3]
+    np.testing.assert_array_equal(out[3:], twist[3:])
+    assert np.all(v * twist[:3] >= 0.0) and np.all(np.abs(v) <= np.abs(twist[:3]))
+    assert not np.any((position >= BOX_UPPER) & (v > 0)) and not np.any((position <= lower) & (v < 0))
+    inside = np.all((position >= lower) & (position <= BOX_UPPER))
+    if dt is not None and inside:
+        nxt = position + v * dt
+        assert np.all(nxt >= lower - 1e-12) and np.all(nxt <= BOX_UPPER + 1e-12)
+    if dt is None and np.all((position > lower) & (position < BOX_UPPER)):
+        assert not active
+
+
+@given(positions, joint_vectors)
+def test_workspace_prediction_scales_uniformly_into_the_region(position: np.ndarray, qdot: np.ndarray) -> None:
+    jv = jacobian_with_singular_values(np.array([2.0, 1.0, 1.0, 0.5, 0.3, 0.1]))[:3]
+    lower = np.array([BOX_LOWER[0], BOX_LOWER[1], 0.2])
+    out, active = workspace_limit_joint_velocity(position, jv, qdot, DT, 0.2, BOX_LOWER, BOX_UPPER)
+    assert_parallel(out, qdot)
+    assert np.all(np.abs(out) <= np.abs(qdot))
+    v = jv @ out
+    assert not np.any((position >= BOX_UPPER) & (v > 1e-15)) and not np.any((position <= lower) & (v < -1e-15))
+    if np.all((position >= lower) & (position <= BOX_UPPER)):
+        nxt = position + v * DT
+        assert np.all(nxt >= lower - 1e-12) and np.all(nxt <= BOX_UPPER + 1e-12)
+    if not active:
+        np.testing.assert_array_equal(out, qdot)
+
+
+# --- limits object ----------------------------------------------------------------------------
+
+
+def test_default_limits() -> None:
+    limits = SafetyLimits()
+    assert limits.joint_speed == 1.0 and limits.min_camera_height == 0.20
+    assert limits.joint_upper == (2 * np.pi,) * 6
+    hash(limits)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        limits.joint_speed = 2.0  # type: ignore[misc]
+
+
+def test_sequences_are_stored_as_tuples() -> None:
+    limits = SafetyLimits(workspace_lower=[-0.5, -0.5, 0.1], joint_lower=np.full(6, -np.pi))
+    assert limits.workspace_lower == (-0.5, -0.5, 0.1)
+    assert isinstance(limits.joint_lower, tuple)
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("joint_speed", 3.2),
+        ("joint_speed", 0.0),
+        ("joint_speed", float("nan")),
+        ("joint_acceleration", -1.0),
+        ("joint_position_margin", -0.01),
+        ("joint_lower", (-7.0,) * 6),
+        ("joint_upper", (1.0,) * 5),
+        ("joint_upper", (-6.2,) * 6),
+        ("workspace_lower", (0.0, 0.0)),
+        ("workspace_upper", (0.85, -0.9, 1.0)),
+        ("min_camera_height", 1.5),
+        ("min_camera_height", -0.1),
+        ("singular_value_threshold", 0.0),
+        ("damping_max", -0.1),
+        ("command_timeout", 0.0),
+        ("command_timeout", float("inf")),
+    ],
+)
+def test_invalid_limits_name_the_field(field: str, value) -> None:
+    with pytest.raises(ValueError, match=f"SafetyLimits.{field} "):
+        SafetyLimits(**{field: value})
+
+
+# --- the chained pipeline in closed loop ----------------------------------------------------------
+
+
+def run_closed_loop(kin: UR5eKinematics, q: np.ndarray, twist: np.ndarray, steps: int, limits: SafetyLimits):
+    qdot = np.zeros(6)
+    for _ in range(steps):
+        state = kin.update(q)
+        command = limit_command(limits, q, state.position, state.jacobian, twist, qdot, DT)
+        change = np.abs(command.qdot - qdot)
+        if not {"joint_position", "workspace_prediction"} & set(command.active):
+            assert np.all(change <= limits.joint_acceleration * DT * (1 + ACCELERATION_TOLERANCE))
+        assert np.all(np.abs(command.qdot) <= limits.joint_speed)
+        qdot = command.qdot
+        q = q + qdot * DT
+        yield kin.update(q), command
+
+
+def test_pipeline_follows_a_safe_twist_exactly(kin: UR5eKinematics) -> None:
+    twist = np.array([0.02, -0.01, 0.01, 0.05, 0.02, -0.05])
+    state, command = list(run_closed_loop(kin, REP1.copy(), twist, 200, SafetyLimits()))[-1]
+    assert command.active == () and command.damping_sq == 0.0
+    np.testing.assert_allclose(state.jacobian @ command.qdot, twist, atol=1e-4)
+
+
+def test_pipeline_keeps_the_camera_above_min_height(kin: UR5eKinematics) -> None:
+    limits = SafetyLimits()
+    twist = np.array([0.05, 0.02, -0.2, 0.3, -0.2, 0.1])  # dives towards the table while turning
+    seen = set()
+    for state, command in run_closed_loop(kin, REP1.copy(), twist, 500, limits):
+        seen.update(command.active)
+        assert state.position[2] >= limits.min_camera_height - 1e-6
+    assert "workspace" in seen
+    assert state.position[2] == pytest.approx(limits.min_camera_height, abs=1e-3)
+
+
+def test_pipeline_through_the_wrist_singularity_stays_bounded(kin: UR5eKinematics) -> None:
+    q = REP1.copy()
+    q[4] = 0.02  # near q5 = 0
+    twist = np.array([0.0, 0.0, 0.0, 0.4, 0.0, 0.0])
+    seen = set()
+    for state, command in run_closed_loop(kin, q, twist, 300, SafetyLimits()):
+        seen.update(command.active)
+    assert "singularity" in seen
