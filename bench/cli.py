@@ -6,9 +6,10 @@ import argparse
 import importlib
 import json
 
-# suite -> module exposing add_arguments(parser) and run(args) -> dict
+# suite -> module exposing run(quick: bool) -> dict of measured numbers
 SUITES: dict[str, str] = {
     "messages": "laif.bench.messages",
+    "core": "laif.bench.core",
 }
 
 

@@ -216,8 +216,8 @@ def kernels(config: DMPConfig) -> tuple[FloatArray, FloatArray]:
     return centres, 1.0 / np.append(spacing, spacing[-1]) ** 2
 
 
-def basis(x: ArrayLike, config: DMPConfig) -> FloatArray:
-    """Normalised kernel activations ``psi_i(x) / sum_j psi_j(x)``.
+def basis(x: ArrayLike, config: DMPConfig, row_scale: ArrayLike | None = None) -> FloatArray:
+    """Normalised kernel activations ``psi_i(x) / sum_j psi_j(x)``, optionally row-scaled.
 
     ``x`` is clipped to the span of the centres (this only matters for the
     exponential phase after ``T``, where the gate is 0 anyway), so the sum never
@@ -228,11 +228,13 @@ def basis(x: ArrayLike, config: DMPConfig) -> FloatArray:
     x : (N,) array
         Phase values.
     config : DMPConfig
+    row_scale : (N,) array, optional
+        Multiplies each row (with the gate this is the design matrix).
 
     Returns
     -------
     (N, M) array
-        Non-negative rows summing to 1.
+        Non-negative rows summing to 1 (to ``row_scale`` if given).
     """
     centres, widths = kernels(config)
     xc = np.clip(np.asarray(x, dtype=float), centres.min(), centres.max())
@@ -241,7 +243,10 @@ def basis(x: ArrayLike, config: DMPConfig) -> FloatArray:
     act *= -widths
     np.maximum(act, _LOGIT_FLOOR, out=act)
     np.exp(act, out=act)
-    act /= act.sum(axis=1, keepdims=True)
+    norm = 1.0 / act.sum(axis=1)
+    if row_scale is not None:
+        norm *= np.asarray(row_scale, dtype=float)
+    act *= norm[:, None]
     return act
 
 
@@ -314,8 +319,7 @@ def fit_weights(t: ArrayLike, Y: ArrayLike, config: DMPConfig) -> FloatArray:
     tr = t - t[0]
     T = float(tr[-1])
     c = config
-    design = basis(phase(tr, T, c), c)
-    design *= gate(tr, T, c)[:, None]
+    design = basis(phase(tr, T, c), c, gate(tr, T, c))
     if c.objective == "forcing":
         Yd, Ydd = derivatives(tr, Y, c)
         target = T**2 * Ydd - c.alpha * (c.beta * (Y[-1] - Y) - T * Yd)
@@ -350,10 +354,11 @@ def rollout_linear_system(
     such an input the discretisation is exact. With ``e = y - g`` the state
     ``x = [e, z]`` obeys ``x[k] = Phi x[k-1] + G0 u[k-1] + G1 u[k]``, where ``Phi``,
     ``G0``, ``G1`` come from one 4x4 matrix exponential (any damping, including
-    the repeated eigenvalue at ``beta = alpha / 4``). Writing the recursion as
-    ``x[k] = Phi x[k-1] + v[k]`` with ``v[0] = x[0]`` and ``x[-1] = 0`` turns it into a
-    2nd-order IIR filter with zero initial conditions, applied by one
-    :func:`scipy.signal.lfilter` call to all axes.
+    the repeated eigenvalue at ``beta = alpha / 4``). Since
+    ``(I - Phi q^-1)^-1 = (I - adj(Phi) q^-1) / det(I - Phi q^-1)`` for 2x2 matrices,
+    each state is a 2nd-order IIR filter of ``u``; the initial state enters
+    through the filter's initial conditions. One :func:`scipy.signal.lfilter`
+    call per state serves all axes.
 
     Parameters
     ----------
@@ -380,21 +385,13 @@ def rollout_linear_system(
     expo = scipy.linalg.expm(aug * dt)
     Phi, gamma_u, gamma_slope = expo[:2, :2], expo[:2, 2], expo[:2, 3] / dt
     g0, g1 = gamma_u - gamma_slope, gamma_slope
-    v = np.empty((2,) + u.shape)
-    v[:, 0] = [np.asarray(y0, dtype=float) - goal, tau * np.asarray(v0, dtype=float)]
-    v[:, 1:] = g0[:, None, None] * u[:-1] + g1[:, None, None] * u[1:]
-    shifted = np.zeros_like(v)
-    shifted[:, 1:] = v[:, :-1]
-    # Numerator adj(I - Phi q^-1) v, denominator det(I - Phi q^-1).
-    numerator = np.concatenate(
-        [
-            v[0] - Phi[1, 1] * shifted[0] + Phi[0, 1] * shifted[1],
-            v[1] - Phi[0, 0] * shifted[1] + Phi[1, 0] * shifted[0],
-        ],
-        axis=1,
-    )
+    adj = np.array([[Phi[1, 1], -Phi[0, 1]], [-Phi[1, 0], Phi[0, 0]]])
+    numerators = np.stack([g1, g0 - adj @ g1, -adj @ g0])  # (3 taps, 2 states)
     denominator = [1.0, -np.trace(Phi), np.linalg.det(Phi)]
-    e, z = np.split(lfilter([1.0], denominator, numerator, axis=0), 2, axis=1)
+    # x[0] = x0 instead of the filter's G1 u[0]; the difference d is a free response.
+    d = np.stack([np.asarray(y0, dtype=float) - goal, tau * np.asarray(v0, dtype=float)]) - np.outer(g1, u[0])
+    zi = np.stack([d, -adj @ d], axis=1)  # (2 states, 2 delays, D)
+    e, z = (lfilter(numerators[:, r], denominator, u, axis=0, zi=zi[r])[0] for r in range(2))
     return e + goal, z / tau
 
 

@@ -1,0 +1,139 @@
+"""The offline simulation: the planar reference study and the 3-D experiment, with the claims they must show."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from laif.simulation.paper2d import Paper2DRepetition, Paper2DSettings, ground_truth, noise_burst, simulate_paper2d
+from laif.simulation.paper3d import Paper3DRepetition, Paper3DSettings, simulate_paper3d
+
+REPS = 10
+
+
+@pytest.fixture(scope="module")
+def default_active() -> list[Paper2DRepetition]:
+    return simulate_paper2d(REPS, Paper2DSettings(), active=True, seed=3)
+
+
+@pytest.fixture(scope="module")
+def default_passive() -> list[Paper2DRepetition]:
+    return simulate_paper2d(REPS, Paper2DSettings(), active=False, seed=3)
+
+
+def test_ground_truth_is_the_reference_curve() -> None:
+    t = np.array([0.0, 9.0, 10.0])
+    pd = ground_truth(t)
+    # s(0) = 0.5, s(9) = s(10) = -0.3.
+    np.testing.assert_allclose(pd[0], [0.5 + 0.5 + 0.2, -1.3 * 0.5 - 0.2])
+    np.testing.assert_allclose(pd[1], [0.5 * np.cos(1.8 * np.pi) - 0.3 + 0.2, 1.3 * 0.3 - 0.2])
+    np.testing.assert_allclose(pd[2], [0.5 * np.cos(2.0 * np.pi) - 0.3 + 0.2, 1.3 * 0.3 - 0.2])
+
+
+def test_noise_burst_draws_every_40th_step_and_holds() -> None:
+    settings = Paper2DSettings()
+    noise = noise_burst(settings, 10001, np.random.default_rng(0))
+    t = np.arange(10001) * settings.dt_s
+    assert not noise[(t <= 3.0) | (t >= 3.5)].any()
+    nonzero = np.flatnonzero(np.any(noise != 0.0, axis=1))
+    # The first draw is at 1-based step 3030 (t = 3.029 s); each is held for 40 steps.
+    assert nonzero[0] + 1 == 3030
+    changes = np.flatnonzero(np.any(np.diff(noise, axis=0) != 0.0, axis=1)) + 1
+    assert set(np.diff(changes[:-1])) == {40}
+    assert not noise_burst(Paper2DSettings(noise=False), 10001, np.random.default_rng(0)).any()
+
+
+def test_error_does_not_grow_with_repetitions(default_active: list[Paper2DRepetition]) -> None:
+    rms = [r.report.rms_error_m for r in default_active]
+    assert rms[REPS - 1] <= rms[1]
+    assert max(rms[1:]) < 0.5 * rms[0]
+
+
+def test_estimate_is_never_overconfident(default_active: list[Paper2DRepetition]) -> None:
+    for rep in default_active:
+        assert rep.report.nees_mean <= 2 * 2, rep.report
+
+
+def test_active_sensor_beats_the_fixed_one(
+    default_active: list[Paper2DRepetition], default_passive: list[Paper2DRepetition]
+) -> None:
+    for active, passive in zip(default_active[1:], default_passive[1:]):
+        assert active.report.mean_det_P <= passive.report.mean_det_P / 10, (active.report, passive.report)
+    assert all(r.report.sensor_rotation_rad == 0.0 for r in default_passive)
+
+
+def test_theorem_1_holds_at_every_tick(default_active: list[Paper2DRepetition]) -> None:
+    for rep in default_active:
+        det_p, det_q = np.linalg.det(rep.P), np.linalg.det(rep.Q)
+        assert np.all(det_p < det_q)
+
+
+def test_first_repetition_turns_nothing_and_the_second_turns(default_active: list[Paper2DRepetition]) -> None:
+    # Q = sigma0^2 I is isotropic: no orientation is better, so the sensor stays.
+    assert default_active[0].report.sensor_rotation_rad < 1e-9
+    assert default_active[1].report.sensor_rotation_rad > 0.5
+
+
+def test_simulation_is_deterministic_for_a_seed() -> None:
+    first = simulate_paper2d(2, Paper2DSettings(), seed=11)
+    again = simulate_paper2d(2, Paper2DSettings(), seed=11)
+    other = simulate_paper2d(2, Paper2DSettings(), seed=12)
+    assert [r.report for r in first] == [r.report for r in again]
+    np.testing.assert_array_equal(first[1].estimate_m, again[1].estimate_m)
+    assert first[1].report != other[1].report
+
+
+def test_without_noise_the_error_is_the_model_share_of_the_prediction_error() -> None:
+    # Exact measurements: p* - p = P Q^-1 (x1 - p), the closed form of eq. (2).
+    [rep] = simulate_paper2d(1, Paper2DSettings(noise=False), seed=0)
+    expected = np.einsum("nij,njk,nk->ni", rep.P, np.linalg.inv(rep.Q), rep.prediction_m - rep.truth_m)
+    np.testing.assert_allclose(rep.estimate_m - rep.truth_m, expected, atol=1e-12)
+    assert rep.report.rms_error_m < 0.01 * np.sqrt(np.mean(np.sum((rep.prediction_m - rep.truth_m) ** 2, axis=1)))
+
+
+def test_paper_options_run_the_reference_configuration() -> None:
+    settings = Paper2DSettings.paper()
+    assert (settings.gradient_form, settings.objective, settings.gain, settings.model_rule) == (
+        "paper", "det", 400.0, "paper")
+    reps = simulate_paper2d(3, settings, seed=3)
+    # Q = previous P: the model covariance is exactly the previous fused covariance.
+    np.testing.assert_array_equal(reps[2].Q, reps[1].P)
+    assert reps[1].report.mean_det_P < reps[0].report.mean_det_P
+
+
+@pytest.fixture(scope="module")
+def occlusion_runs() -> tuple[list[Paper3DRepetition], list[Paper3DRepetition]]:
+    settings = Paper3DSettings()
+    return (simulate_paper3d(3, "occlusion", settings, active=True, seed=1),
+            simulate_paper3d(3, "occlusion", settings, active=False, seed=1))
+
+
+def test_paper3d_active_beats_passive_and_repairs_the_occluded_segment(
+    occlusion_runs: tuple[list[Paper3DRepetition], list[Paper3DRepetition]],
+) -> None:
+    active, passive = occlusion_runs
+    assert active[0].hidden.any(), "the occluder must hide part of the first repetition"
+    for rep in (1, 2):
+        assert active[rep].report.mean_det_P * 3 <= passive[rep].report.mean_det_P
+    assert active[1].rms_error_occluded_m <= 0.5 * active[0].rms_error_occluded_m
+    assert active[2].report.sensor_rotation_rad < active[1].report.sensor_rotation_rad
+
+
+def test_paper3d_camera_stays_above_the_minimum_height(
+    occlusion_runs: tuple[list[Paper3DRepetition], list[Paper3DRepetition]],
+) -> None:
+    for rep in occlusion_runs[0]:
+        assert rep.camera_position_m[:, 2].min() >= Paper3DSettings().min_camera_height_m - 1e-6
+
+
+def test_cli_prints_per_repetition_json() -> None:
+    out = subprocess.run([sys.executable, "-m", "laif", "simulate", "paper2d", "--reps", "2", "--json"],
+                         check=True, capture_output=True, text=True).stdout
+    rows = json.loads(out)
+    assert [r["rep"] for r in rows] == [1, 2]
+    for key in ("mean_det_P", "max_det_P", "rms_error_m", "nees_mean", "sensor_rotation_rad"):
+        assert all(np.isfinite(r[key]) for r in rows)
