@@ -8,6 +8,7 @@ from laif.common.messages import (
     CameraIntrinsics,
     CameraTwistCommand,
     CommandReply,
+    CompressedImage,
     FingertipObservation,
     FusionEstimate,
     GroundTruthPoint,
@@ -69,5 +70,6 @@ def sample_messages(covariance_ticks: int = 4000) -> dict[str, Message]:
         ModelRecord(stamp_ns=now, frame_id="base", skill="table_curve", repetition=1,
                     dmp={"schema": "laif.dmp", "version": 1}, covariance_dt_s=0.002,
                     covariances_m2=[COVARIANCE] * covariance_ticks, stats=STATS),
+        CompressedImage.from_bytes(now, b"\xff\xd8\xff\xe0 preview \xff\xd9", frame_id="cam0_optical", camera="cam0"),
     ]
     return {type(m).__name__: m for m in samples}

@@ -63,7 +63,9 @@ _UNIFORM_RTOL = 1e-6
 
 @dataclass(frozen=True)
 class DMPConfig:
-    """Options of a DMP (SPEC names in brackets).
+    """Options of a DMP (the SPEC's symbols in the descriptions), validated on construction.
+
+    Raises ``ValueError`` naming the field and the value when one is out of range.
 
     Attributes
     ----------
@@ -327,7 +329,7 @@ def fit_weights(t: ArrayLike, Y: ArrayLike, config: DMPConfig) -> FloatArray:
         dt = _uniform_step(tr, "DMPConfig.objective='position'")
         zeros = np.zeros(design.shape[1])
         design = rollout_linear_system(design, dt, zeros, zeros, zeros, c.alpha, c.beta, T)[0]
-        free = rollout_linear_system(np.zeros_like(Y), dt, Y[0], Y[-1], Y[0] * 0.0, c.alpha, c.beta, T)[0]
+        free = rollout_linear_system(np.zeros_like(Y), dt, Y[0], Y[-1], np.zeros(Y.shape[1]), c.alpha, c.beta, T)[0]
         target = Y - free
     # Upper triangle of design^T design (design.T is Fortran-ordered: no copy).
     gram = scipy.linalg.blas.dsyrk(1.0, design.T)
@@ -451,14 +453,17 @@ class DMP:
     @classmethod
     def fit(cls, t: ArrayLike, Y: ArrayLike, config: DMPConfig | None = None) -> DMP:
         """Train on a demonstration: ``t`` (N,) strictly increasing, ``Y`` (N, D). See :func:`fit_weights`."""
-        config = config or DMPConfig()
+        config = DMPConfig() if config is None else config
         t, Y = _check_samples(t, Y)
         return cls(config, Y[0], Y[-1], float(t[-1] - t[0]), fit_weights(t, Y, config))
 
     @classmethod
     def linear(cls, y0: ArrayLike, goal: ArrayLike, duration: float, config: DMPConfig | None = None) -> DMP:
-        """The model-free prediction (repetition 1): zero weights, only the spring-damper from ``y0`` (D,) to ``goal`` (D,)."""
-        config = config or DMPConfig()
+        """The model-free prediction of repetition 1: zero weights, only the spring-damper.
+
+        ``y0`` and ``goal`` are (D,); the rollout goes from rest at ``y0`` to ``goal``.
+        """
+        config = DMPConfig() if config is None else config
         y0 = np.asarray(y0, dtype=float)
         return cls(config, y0, goal, duration, np.zeros((y0.size, config.n_kernels)))
 
@@ -523,7 +528,10 @@ class DMP:
 
         forced = grid[: np.searchsorted(grid, T)]  # the gate is 0 from T on
         u = np.zeros((grid.size, self.dim))
-        u[: forced.size] = basis(phase(forced, T, c), c) @ (self.weights.T * forcing_scale(y0, goal, c))
+        # einsum, not BLAS: a threaded gemm here leaves spinning worker threads
+        # that slow the rest of the rollout ~3x on a busy 2-core machine.
+        scaled = self.weights * forcing_scale(y0, goal, c)[:, None]
+        u[: forced.size] = np.einsum("nm,dm->nd", basis(phase(forced, T, c), c), scaled)
         u[: forced.size] *= gate(forced, T, c)[:, None]
         Y, Yd = rollout_linear_system(u, step, y0, goal, v0, c.alpha, c.beta, T)
         if direct:
@@ -568,7 +576,7 @@ class DMP:
         if record["schema"] != RECORD_SCHEMA:
             raise ValueError(f"schema must be {RECORD_SCHEMA!r}, got {record['schema']!r}")
         version = record["version"]
-        if isinstance(version, bool) or version != RECORD_VERSION:
+        if type(version) is not int or version != RECORD_VERSION:
             raise ValueError(f"version must be {RECORD_VERSION}, got {version!r}")
         fields = {f.name for f in dataclasses.fields(DMPConfig)}
         config = record["config"]

@@ -16,6 +16,7 @@ from laif.common.errors import SettingsError
 from laif.common.messages import (
     CameraTwistCommand,
     CommandReply,
+    CompressedImage,
     FingertipObservation,
     FusionEstimate,
     GroundTruthPoint,
@@ -76,6 +77,8 @@ FINGERTIP = Topic("fingertip", PREFIX + "/perception/{camera}/fingertip", Finger
                   doc="Fingertip observations of one camera, camera frame.")
 GROUND_TRUTH = Topic("ground_truth", PREFIX + "/perception/{camera}/ground_truth", GroundTruthPoint,
                      doc="Simulated fingertip ground truth, world frame (evaluation only).")
+PREVIEW = Topic("preview", PREFIX + "/perception/{camera}/preview", CompressedImage,
+                doc="Annotated JPEG preview of one camera (low rate, Foxglove CompressedImage shape).")
 ROBOT_STATE = Topic("robot_state", PREFIX + "/robot/state", RobotState,
                     doc="Joint state and camera pose from the robot loop.")
 TWIST = Topic("twist", PREFIX + "/robot/cmd/twist", CameraTwistCommand,
@@ -100,6 +103,7 @@ ALIVE = Topic("alive", PREFIX + "/alive/{service}", None, kind="liveliness",
 TOPICS: tuple[Topic, ...] = (
     FINGERTIP,
     GROUND_TRUTH,
+    PREVIEW,
     ROBOT_STATE,
     TWIST,
     ROBOT_COMMAND,

@@ -23,6 +23,7 @@ positive definite, quaternions that are not unit length.
 
 from __future__ import annotations
 
+import base64
 import math
 from typing import Annotated, Any, ClassVar, Literal, Self
 
@@ -336,6 +337,47 @@ class ServiceStatus(Message):
     details: dict[str, Any] = Field(default_factory=dict)
 
 
+class FoxgloveTime(BaseModel):
+    """A time as Foxglove writes it: whole seconds and nanoseconds since the UNIX epoch."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    sec: int = Field(ge=0)
+    nsec: int = Field(ge=0, lt=1_000_000_000)
+
+
+class CompressedImage(Message):
+    """A compressed image (e.g. the perception preview), shaped like Foxglove's ``foxglove.CompressedImage``.
+
+    ``timestamp`` repeats ``stamp_ns`` (the capture time) in Foxglove's
+    ``{sec, nsec}`` form so Foxglove's image panel reads the message as is;
+    ``data`` is the base64 of the compressed bytes and ``format`` their codec.
+    """
+
+    camera: Name = "camera"
+    timestamp: FoxgloveTime
+    format: Literal["jpeg", "png"] = "jpeg"
+    data: str = Field(max_length=16_000_000, pattern=r"^[A-Za-z0-9+/]*={0,2}$",
+                      description="Base64 of the compressed image bytes.")
+
+    @field_validator("timestamp")
+    @classmethod
+    def _timestamp_is_the_stamp(cls, timestamp: FoxgloveTime, info: Any) -> FoxgloveTime:
+        stamp = info.data.get("stamp_ns")
+        if stamp is not None and timestamp.sec * 1_000_000_000 + timestamp.nsec != stamp:
+            raise ValueError(f"timestamp {timestamp.sec}.{timestamp.nsec:09d} differs from stamp_ns {stamp}")
+        return timestamp
+
+    @classmethod
+    def from_bytes(cls, stamp_ns: int, data: bytes, image_format: Literal["jpeg", "png"] = "jpeg",
+                   frame_id: str = "", camera: str = "camera") -> CompressedImage:
+        """The message of compressed ``data`` captured at ``stamp_ns``."""
+        sec, nsec = divmod(stamp_ns, 1_000_000_000)
+        return cls.from_fields(stamp_ns=stamp_ns, frame_id=frame_id, camera=camera,
+                               timestamp=FoxgloveTime(sec=sec, nsec=nsec), format=image_format,
+                               data=base64.b64encode(data).decode("ascii"))
+
+
 ALL_MESSAGES: tuple[type[Message], ...] = (
     FingertipObservation,
     GroundTruthPoint,
@@ -349,4 +391,5 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     ModelIndex,
     ModelRecord,
     ServiceStatus,
+    CompressedImage,
 )

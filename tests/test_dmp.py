@@ -166,25 +166,28 @@ def _reference_rollout(model: DMP, t: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 @pytest.mark.parametrize(
-    ("config", "duration"),
+    ("config", "duration", "pos_tol", "vel_tol"),
     [
-        (DMPConfig(), 8.0),
-        (DMPConfig(n_kernels=30, beta=5.0), 2.0),  # critically damped: beta = alpha / 4
-        (DMPConfig(n_kernels=30, phase="exponential"), 2.0),
+        # First-order hold on a step of at most T / (40 (M - 1)); the error is O(step^2).
+        # Measured: 0.9 um / 7 um/s (default), 3-11 um / 70-110 um/s (T = 2 s, M = 30),
+        # for weights ~50 and ranges of about 0.3 m.
+        (DMPConfig(), 8.0, 2e-6, 2e-5),
+        (DMPConfig(n_kernels=30, beta=5.0), 2.0, 2e-5, 3e-4),  # critically damped: beta = alpha / 4
+        (DMPConfig(n_kernels=30, phase="exponential"), 2.0, 2e-5, 3e-4),
     ],
     ids=["default", "critical", "exponential"],
 )
-def test_rollout_matches_numerical_integration(config: DMPConfig, duration: float) -> None:
+def test_rollout_matches_numerical_integration(
+    config: DMPConfig, duration: float, pos_tol: float, vel_tol: float
+) -> None:
     rng = np.random.default_rng(1)
     weights = rng.normal(0.0, 50.0, (2, config.n_kernels))
     model = DMP(config, np.array([0.1, -0.2]), np.array([0.3, 0.0]), duration, weights)
     t = np.linspace(0.0, 1.5 * duration, 61)  # also past T
     ref_y, ref_v = _reference_rollout(model, t)
     y, v = model.rollout_with_velocity(t)
-    # First-order hold on a step of at most T / (40 (M - 1)): measured 0.9 um (default) and 3-11 um
-    # (T = 2 s, M = 30, weights ~50) on ranges of about 0.3 m; the error is O(step^2).
-    assert np.abs(y - ref_y).max() <= 2e-5
-    assert np.abs(v - ref_v).max() <= 3e-4
+    assert np.abs(y - ref_y).max() <= pos_tol
+    assert np.abs(v - ref_v).max() <= vel_tol
 
 
 def test_rollout_error_is_second_order_in_the_step() -> None:
@@ -286,7 +289,8 @@ def test_phase_gate_and_basis_shapes_and_values() -> None:
         phase(t, T, DMPConfig(phase="exponential", alpha_x=2.0)), np.exp(-2.0 * t / T)
     )
     np.testing.assert_allclose(gate(t, T, config), [1.0, 1.0, 1.0, 0.0, 0.0])
-    assert gate(np.array([7.8]), T, config)[0] == pytest.approx(0.5)
+    # 1 - smoothstep5(u), u = (t/T - 0.95) / 0.05: 0.5 at u = 1/2, 1 - 0.103515625 at u = 1/4.
+    np.testing.assert_allclose(gate(np.array([7.7, 7.8]), T, config), [0.896484375, 0.5], rtol=1e-12)
     b = basis(np.linspace(0.0, 1.0, 7), config)
     assert b.shape == (7, 10)
     np.testing.assert_allclose(b.sum(axis=1), 1.0)
@@ -318,6 +322,7 @@ def _record() -> dict:
     [
         ("version", lambda r: r.update(version=2)),
         ("version", lambda r: r.update(version=True)),
+        ("version", lambda r: r.update(version=1.0)),
         ("schema", lambda r: r.update(schema="pickle")),
         ("weights", lambda r: r.update(weights=r["weights"][:2])),
         ("weights", lambda r: r["weights"][0].pop()),

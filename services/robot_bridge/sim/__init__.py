@@ -1,0 +1,1 @@
+"""Simulated UR5e backend: kinematic, paced by the host clock."""
