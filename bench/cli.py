@@ -9,6 +9,8 @@ import json
 # suite -> module exposing run(quick: bool) -> dict of measured numbers
 SUITES: dict[str, str] = {
     "messages": "laif.bench.messages",
+    "perception": "laif.bench.perception",
+    "robot": "laif.bench.robot",
     "core": "laif.bench.core",
 }
 

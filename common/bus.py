@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Literal, TypeVar
+from typing import Literal, NamedTuple, TypeVar
 
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
@@ -75,6 +75,13 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
             f"cannot open a Zenoh session (mode={settings.mode}, connect={settings.connect}, "
             f"listen={settings.listen}): {exc}"
         ) from exc
+
+
+class Selector(NamedTuple):
+    """What a query asked for: the concrete key and the selector parameters (``a=1;b=2``)."""
+
+    key: str
+    parameters: str
 
 
 class Counters:
@@ -178,9 +185,11 @@ class Bus:
         self,
         key: str,
         request_model: type[M] | None,
-        handler: Callable[[M | None, str], Message],
+        handler: Callable[[M | None, Selector], Message],
     ) -> None:
-        """Answer queries on ``key``: ``handler(request, selector_parameters)`` returns the reply message.
+        """Answer queries on ``key``: ``handler(request, selector)`` returns the reply message.
+
+        ``key`` may contain wildcards; ``selector.key`` is the queried key.
 
         An invalid request or a handler error is answered with an error reply
         naming the problem, so the caller learns why instead of timing out.
@@ -194,7 +203,7 @@ class Bus:
                     if query.payload is None:
                         raise InvalidMessage(request_model.__name__, "", None, "request has no payload")
                     request = request_model.decode(query.payload.to_bytes())
-                reply = handler(request, str(query.parameters))
+                reply = handler(request, Selector(str(query.key_expr), str(query.parameters)))
             except InvalidMessage as exc:
                 self.counters.add("invalid")
                 self._warn.warning(f"invalid:{key}", f"rejected a query on {query.key_expr}: {exc}")

@@ -322,6 +322,10 @@ class ModelRecord(Message):
     dmp: dict[str, Any] = Field(description="Versioned DMP record (see laif.common.dmp).")
     covariance_dt_s: float = Field(gt=0)
     covariances_m2: list[Covariance3] = Field(min_length=1, max_length=1_000_000)
+    fit_residual_m: list[Vec3] = Field(
+        default_factory=list, max_length=1_000_000,
+        description="DMP fit residual per tick (rollout minus training data); rebuilds Q = P + Q_fit.",
+    )
     stats: RepetitionStats
 
 

@@ -9,6 +9,7 @@ needs in :meth:`Service.start` and does its work in :meth:`Service.run`.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import signal
@@ -176,3 +177,16 @@ def run_service(service_cls: type[Service[S]], settings: S, stop: threading.Even
     finally:
         if restore is not None:
             restore()
+
+
+def add_service_arguments(parser: argparse.ArgumentParser) -> None:
+    """The command-line arguments every service takes."""
+    parser.add_argument("--config", type=Path, default=None,
+                        help="TOML settings file (environment variables LAIF_<SERVICE>__<FIELD> override it)")
+
+
+def service_main(service_cls: type[Service[Any]], args: argparse.Namespace) -> int:
+    """Entry point of a service's ``laif <service>`` subcommand."""
+    settings = load_settings(service_cls.settings_model, service_cls.name, args.config)
+    configure_logging(settings.log_level)
+    return run_service(service_cls, settings)

@@ -17,8 +17,12 @@ from laif.common.errors import LaifError
 COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("laif.tools.router", "run a Zenoh router (the hub the services connect to)"),
     "schemas": ("laif.tools.schemas", "list every key expression with its message and JSON schema"),
+    "fusion": ("laif.services.fusion.main", "the fusion service: repetitions, fusion, DMP training, model store"),
+    "viewpoint": ("laif.services.viewpoint.main", "the viewpoint service: camera twist that descends det P"),
     "simulate": ("laif.tools.simulate", "run the whole method offline on a simulated scene (no Zenoh)"),
     "bench": ("laif.bench.cli", "run a benchmark suite and print its numbers"),
+    "perception": ("laif.services.perception.main", "the perception service: camera frames -> fingertip observations"),
+    "robot-bridge": ("laif.services.robot_bridge.main", "run the robot bridge (2 ms UR5e velocity loop)"),
 }
 
 

@@ -13,7 +13,7 @@ import zenoh
 
 from laif.bench.samples import sample_messages
 from laif.common import keys
-from laif.common.bus import Bus, QueryFailed, ZenohSettings, make_config
+from laif.common.bus import Bus, QueryFailed, Selector, ZenohSettings, make_config
 from laif.common.messages import CommandReply, Message, RepetitionCommand, RobotState
 
 STATE = sample_messages()["RobotState"]
@@ -108,7 +108,7 @@ def test_queryable_answers_typed_requests_and_rejects_invalid_ones(open_bus: Cal
     server, client = open_bus(), open_bus()
     key = keys.REPETITION_COMMAND.key("test")
 
-    def handle(request: RepetitionCommand | None, _parameters: str) -> CommandReply:
+    def handle(request: RepetitionCommand | None, _selector: Selector) -> CommandReply:
         assert request is not None
         return CommandReply(stamp_ns=request.stamp_ns, ok=True, message=f"{request.action} {request.skill}")
 

@@ -331,7 +331,7 @@ def _rate_bounds(
     return lo, hi
 
 
-def _camera_region(min_height: float, box_lower: ArrayLike, box_upper: ArrayLike) -> tuple[FloatArray, FloatArray]:
+def camera_region(min_height: float, box_lower: ArrayLike, box_upper: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Box of allowed camera positions, its floor raised to ``min_height``."""
     lower = np.array(box_lower, dtype=float)
     lower[2] = max(lower[2], min_height)
@@ -414,7 +414,7 @@ def workspace_limit_twist(
         ``value`` (6,) and whether any component was cut.
     """
     twist = np.asarray(twist, dtype=float)
-    lower, upper = _camera_region(min_height, box_lower, box_upper)
+    lower, upper = camera_region(min_height, box_lower, box_upper)
     lo, hi = _rate_bounds(np.asarray(position, dtype=float), lower, upper, dt)
     velocity = np.minimum(np.maximum(twist[:3], lo), hi)
     active = bool((velocity != twist[:3]).any())
@@ -459,7 +459,7 @@ def workspace_limit_joint_velocity(
     """
     qdot = np.asarray(qdot, dtype=float)
     velocity = np.asarray(linear_jacobian, dtype=float) @ qdot
-    lower, upper = _camera_region(min_height, box_lower, box_upper)
+    lower, upper = camera_region(min_height, box_lower, box_upper)
     lo, hi = _rate_bounds(np.asarray(position, dtype=float), lower, upper, dt)
     # velocity > hi >= 0 or velocity < lo <= 0 implies velocity != 0.
     over = velocity > hi
@@ -468,6 +468,40 @@ def workspace_limit_joint_velocity(
         return Limited(qdot, False)
     scale = min(np.min(hi[over] / velocity[over], initial=1.0), np.min(lo[under] / velocity[under], initial=1.0))
     return Limited(qdot * scale, True)
+
+
+def limit_joint_velocity(
+    limits: SafetyLimits, q: ArrayLike, qdot: ArrayLike, qdot_prev: ArrayLike, dt: float
+) -> tuple[FloatArray, tuple[str, ...]]:
+    """Steps 3-5 of :func:`limit_command` for a joint velocity command (also a joint move's).
+
+    Parameters
+    ----------
+    limits : SafetyLimits
+    q : (6,) array
+        Measured joint angles, rad.
+    qdot : (6,) array
+        Requested joint velocity, rad/s.
+    qdot_prev : (6,) array
+        Joint velocity sent in the previous cycle, rad/s.
+    dt : float
+        Cycle time, s.
+
+    Returns
+    -------
+    qdot : (6,) array
+        Within the joint speed, acceleration and position limits.
+    active : tuple of str
+        Names of the limits that acted (``"joint_speed"``, ``"joint_acceleration"``, ``"joint_position"``).
+    """
+    speed = clamp_joint_speed(qdot, limits.joint_speed)
+    acceleration = limit_joint_acceleration(speed.value, qdot_prev, limits.joint_acceleration, dt)
+    position = joint_position_limit(
+        q, acceleration.value, limits.joint_lower, limits.joint_upper, limits.joint_position_margin, dt,
+        limits.joint_acceleration,
+    )
+    results = (("joint_speed", speed), ("joint_acceleration", acceleration), ("joint_position", position))
+    return position.value, tuple(name for name, result in results if result.active)
 
 
 def limit_command(
@@ -514,14 +548,8 @@ def limit_command(
     if damping_sq > 0.0:
         active.append("singularity")
     qdot = damped_least_squares(jacobian, twist, damping_sq)
-    qdot = record("joint_speed", clamp_joint_speed(qdot, limits.joint_speed))
-    qdot = record("joint_acceleration", limit_joint_acceleration(qdot, qdot_prev, limits.joint_acceleration, dt))
-    qdot = record(
-        "joint_position",
-        joint_position_limit(
-            q, qdot, limits.joint_lower, limits.joint_upper, limits.joint_position_margin, dt, limits.joint_acceleration
-        ),
-    )
+    qdot, joint_active = limit_joint_velocity(limits, q, qdot, qdot_prev, dt)
+    active.extend(joint_active)
     qdot = record(
         "workspace_prediction",
         workspace_limit_joint_velocity(position, np.asarray(jacobian)[:3], qdot, dt, *region),

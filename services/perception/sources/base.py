@@ -52,6 +52,7 @@ class Frame:
     intrinsics: CameraIntrinsics
     index: int = 0
     simulated: SimulatedDetection | None = None
+    source_name: str = ""
 
 
 @dataclass
@@ -115,6 +116,10 @@ class FrameSource(ABC):
         self.disconnect()
 
 
+class SourceEnded(Exception):
+    """Raised by a grab function when a recording reaches its end (a normal end, not an error)."""
+
+
 class LatestFrameGrabber:
     """Reads a live camera in its own thread and keeps only the newest frame.
 
@@ -147,6 +152,8 @@ class LatestFrameGrabber:
                         self.dropped += 1
                     self._latest = frame
                     self._condition.notify_all()
+        except SourceEnded:
+            pass
         except BaseException as exc:  # handed to the consumer, which raises it
             with self._condition:
                 self._error = exc

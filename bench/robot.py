@@ -1,0 +1,101 @@
+"""``laif bench robot``: timing of the 2 ms robot loop (sim backend) under a twist stream through Zenoh.
+
+The bridge runs in this process with the simulated UR5e, connected as a
+client to an in-process router; a second session streams a slowly varying
+camera twist (so the arm keeps moving without reaching a limit) and reads
+the loop statistics from the bridge's status queryable at the end.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+from laif.common import keys
+from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session, router
+from laif.common.messages import CameraTwistCommand, RobotState, ServiceStatus
+from laif.common.service import run_service
+from laif.services.robot_bridge.config import REFERENCE_STARTS, SERVICE_NAME, LoopSettings, RobotBridgeSettings
+from laif.services.robot_bridge.service import RobotBridgeService
+
+CELL = "bench"
+TWIST_RATE_HZ = 100.0
+#: Amplitudes of the twist stream, m/s and rad/s, and the period of its oscillation, s.
+LINEAR_AMPLITUDE = 0.04
+ANGULAR_AMPLITUDE = 0.1
+OSCILLATION_PERIOD_S = 4.0
+
+
+def bench_twist(t: float) -> CameraTwistCommand:
+    """A zero-mean twist: the camera circles a few centimetres around its start pose."""
+    phase = 2.0 * math.pi * t / OSCILLATION_PERIOD_S
+    return CameraTwistCommand(
+        stamp_ns=time.time_ns(),
+        frame_id="base",
+        linear_m_s=(LINEAR_AMPLITUDE * math.cos(phase), LINEAR_AMPLITUDE * math.sin(phase),
+                    0.5 * LINEAR_AMPLITUDE * math.sin(2.0 * phase)),
+        angular_rad_s=(0.0, 0.0, ANGULAR_AMPLITUDE * math.cos(phase)),
+        sender="bench",
+    )
+
+
+def stream_twists(bus: Bus, duration_s: float) -> int:
+    """Publish :func:`bench_twist` at :data:`TWIST_RATE_HZ` for ``duration_s``; returns the count sent."""
+    publisher = bus.publisher(keys.TWIST.key(CELL))
+    period = 1.0 / TWIST_RATE_HZ
+    start = time.perf_counter()
+    deadline = start
+    sent = 0
+    while (now := time.perf_counter()) - start < duration_s:
+        publisher.put(bench_twist(now - start))
+        sent += 1
+        deadline += period
+        time.sleep(max(0.0, deadline - time.perf_counter()))
+    return sent
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    duration_s = 3.0 if quick else 30.0
+    endpoint = free_loopback_endpoint()
+    client = ZenohSettings(mode="client", connect=[endpoint])
+    settings = RobotBridgeSettings(
+        cell=CELL,
+        log_level="WARNING",
+        zenoh=client,
+        start_joint_positions_rad=REFERENCE_STARTS[1],
+        loop=LoopSettings(statistics_window_s=duration_s + 10.0),
+    )
+    stop = threading.Event()
+    with router([endpoint]), open_session(client) as session, Bus(session, CELL) as bus:
+        first_state = threading.Event()
+        bus.subscribe(keys.ROBOT_STATE.key(CELL), RobotState, lambda _state: first_state.set())
+        bridge = threading.Thread(target=run_service, args=(RobotBridgeService, settings, stop), name="robot-bridge")
+        bridge.start()
+        try:
+            if not first_state.wait(10.0):
+                raise RuntimeError("the robot bridge published no state within 10 s")
+            sent = stream_twists(bus, duration_s)
+            [status] = bus.query(keys.STATUS.key(CELL, service=SERVICE_NAME), ServiceStatus)
+        finally:
+            stop.set()
+            bridge.join(5.0)
+    loop = status.details
+    return {
+        "cycles": loop["cycles"],
+        "overruns": loop["overruns"],
+        "overrun_fraction": loop["overruns"] / max(loop["cycles"], 1),
+        "cycle_compute_us_p50": loop["cycle_compute_us_p50"],
+        "cycle_compute_us_p99": loop["cycle_compute_us_p99"],
+        "cycle_compute_us_max": loop["cycle_compute_us_max"],
+        "period_error_us_p50": loop["period_error_us_p50"],
+        "period_error_us_p99": loop["period_error_us_p99"],
+        "period_error_us_max": loop["period_error_us_max"],
+        "watchdog_trips": loop["watchdog_trips"],
+        "active_limits": loop["active_limits"],
+        "states_published": status.counters.get("published", 0),
+        "twists_sent": sent,
+        "twists_received": status.counters.get("received", 0),
+        "duration_s": duration_s,
+    }

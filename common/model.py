@@ -1,0 +1,60 @@
+"""The model of a repetition: the DMP prediction x1(t) and the model covariance Q(t) on the tick grid.
+
+Built from the stored previous repetition (its DMP record, P(t) and fit
+residual); fusion fuses against it and the viewpoint service steers with the
+same Q(t).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from laif.common.dmp import DMP
+from laif.common.fusion import first_repetition_covariance, model_covariance
+from laif.common.geometry import FloatArray
+from laif.common.messages import ModelRecord
+from laif.common.settings import ModelSettings
+
+
+@dataclass(frozen=True)
+class Prior:
+    """Prediction ``x1`` (N, 3) and covariance ``Q`` (N, 3, 3) of one repetition.
+
+    ``x1`` is None for the first repetition (no model yet); ``duration_s`` is
+    the previous repetition's duration (None for the first). Ticks past the
+    end use the last value.
+    """
+
+    x1: FloatArray | None
+    Q: FloatArray
+    duration_s: float | None
+
+    def covariance(self, ticks: np.ndarray) -> FloatArray:
+        """Q at tick indices (n,) -> (n, 3, 3)."""
+        return self.Q[np.minimum(ticks, self.Q.shape[0] - 1)]
+
+    def prediction(self, tick: int) -> FloatArray | None:
+        return None if self.x1 is None else self.x1[min(tick, self.x1.shape[0] - 1)]
+
+
+def first_prior(settings: ModelSettings) -> Prior:
+    """The first repetition: no prediction, ``Q = sigma0^2 I``."""
+    return Prior(None, first_repetition_covariance(1, 3, settings.sigma0_m), None)
+
+
+def prior_from_record(record: ModelRecord, settings: ModelSettings) -> Prior:
+    """The next repetition's model: the DMP rolled out on the tick grid, ``Q`` from ``P`` (+ ``Q_fit``)."""
+    if not math.isclose(record.covariance_dt_s, settings.tick_s):
+        raise ValueError(f"model {record.skill}/{record.repetition} was fused at {record.covariance_dt_s} s ticks, "
+                         f"this service ticks at {settings.tick_s} s (setting model.tick_s)")
+    P = np.asarray(record.covariances_m2, dtype=float)
+    residual = np.asarray(record.fit_residual_m, dtype=float) if record.fit_residual_m else None
+    if settings.rule == "consistent" and residual is None:
+        raise ValueError(f"model {record.skill}/{record.repetition} has no fit residual for the consistent rule")
+    n = P.shape[0]
+    x1 = DMP.from_record(record.dmp).rollout(np.arange(n) * settings.tick_s)
+    Q = model_covariance(P, settings.rule, residual, settings.residual_window_ticks)
+    return Prior(x1, Q, (n - 1) * settings.tick_s)

@@ -1,0 +1,278 @@
+"""The fusion service: repetition lifecycle, fusion per tick, DMP training and the model store over Zenoh.
+
+Zenoh callbacks only queue inputs; one worker thread runs the tick grid a
+little behind real time (``lag_s``, so observations that arrive after their
+capture are still on time), trains the DMP when a repetition ends and saves
+the model. Commands and model queries are answered from Zenoh's threads under
+the service lock.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from laif.common import keys
+from laif.common.bus import Selector
+from laif.common.errors import InvalidMessage
+from laif.common.geometry import FloatArray, quat_wxyz_to_matrix
+from laif.common.messages import (
+    CommandReply,
+    FingertipObservation,
+    FusionEstimate,
+    Message,
+    ModelRecord,
+    RepetitionCommand,
+    RepetitionEvent,
+    RobotState,
+)
+from laif.common.model import Prior, first_prior, prior_from_record
+from laif.common.pose_history import PoseHistory
+from laif.common.service import Service, ServiceSettings
+from laif.common.settings import CameraModelSettings, DmpSettings, ModelSettings
+from laif.services.fusion.repetition import FusionSettingsCore, RepetitionFusion, train
+from laif.services.fusion.store import ModelStore
+
+
+class CameraMount(BaseModel):
+    """A camera whose observations are fused: on the robot (pose from the robot state) or fixed in the world."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(pattern=r"^[A-Za-z0-9_.\-]+$")
+    mount: Literal["robot", "fixed"] = "robot"
+    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+
+class FusionSettings(ServiceSettings):
+    """Settings of ``laif fusion`` (TOML file plus ``LAIF_FUSION__...`` environment overrides)."""
+
+    skill: str = Field(default="default", pattern=r"^[A-Za-z0-9_.\-]+$")
+    store_dir: Path = Path("models")
+    model: ModelSettings = Field(default_factory=ModelSettings)
+    lag_s: float = Field(default=0.03, ge=0, description="How far behind real time the tick grid runs.")
+    max_observation_age_s: float = Field(default=0.1, gt=0)
+    camera_model: CameraModelSettings = Field(default_factory=CameraModelSettings)
+    cameras: list[CameraMount] = Field(default_factory=lambda: [CameraMount(name="camera")], min_length=1)
+    dmp: DmpSettings = Field(default_factory=DmpSettings)
+    publish_every_ticks: int = Field(default=10, ge=1)
+    max_duration_s: float = Field(default=30.0, gt=0, description="End of a repetition without a model duration.")
+    end_at_model_duration: bool = True
+    hand_lost_timeout_s: float = Field(default=1.0, ge=0, description="0 disables the hand-lost end.")
+    auto_start: bool = Field(default=False, description="Start when the hand is seen after a move to the start pose.")
+    scene_centre_m: tuple[float, float, float] = (0.27, 0.15, 0.0)
+
+
+class _Running:
+    """The repetition in progress."""
+
+    def __init__(self, repetition: int, fusion: RepetitionFusion) -> None:
+        self.repetition = repetition
+        self.fusion = fusion
+        self.stop_ns: int | None = None
+        self.stop_reason = ""
+        self.abort = False
+        self.last_hand_ns: int | None = None
+        self.published_tick = -1
+
+
+class FusionService(Service[FusionSettings]):
+    name: ClassVar[str] = "fusion"
+    settings_model = FusionSettings
+
+    def start(self) -> None:
+        s, cell = self.settings, self.settings.cell
+        self.store = ModelStore(s.store_dir)
+        for problem in self.store.problems:
+            self.logger.error("model store: %s", problem)
+        self.core = FusionSettingsCore(s.model.tick_s, s.max_observation_age_s, s.camera_model.covariance_settings())
+        self.cameras = {c.name: c for c in s.cameras}
+        self.poses = PoseHistory()
+        self.lock = threading.Lock()
+        self.running: _Running | None = None
+        self.armed = False
+        self.robot_mode = ""
+        self.lag_ms: list[float] = []
+        self.estimate_pub = self.bus.publisher(keys.ESTIMATE.key(cell), drop_when_congested=True)
+        self.event_pub = self.bus.publisher(keys.REPETITION_EVENT.key(cell))
+        self.bus.subscribe(keys.ROBOT_STATE.key(cell), RobotState, self._on_state)
+        self.bus.subscribe(keys.FINGERTIP.pattern(cell), FingertipObservation, self._on_observation)
+        self.bus.queryable(keys.REPETITION_COMMAND.key(cell), RepetitionCommand, self._on_command)
+        self.bus.queryable(keys.MODEL_INDEX.key(cell), None, lambda _r, _s: self.store.index())
+        self.bus.queryable(keys.MODEL.pattern(cell), None, self._on_model_query)
+
+    # Zenoh threads -------------------------------------------------------------------------
+
+    def _on_state(self, state: RobotState) -> None:
+        self.poses.add(state.stamp_ns, np.array(state.camera_position_m), np.array(state.camera_quat_wxyz))
+        if self.settings.auto_start and self.robot_mode == "moving" and state.mode != "moving":
+            self.armed = True
+            self.logger.info("start pose reached: the repetition starts when the hand is seen")
+        self.robot_mode = state.mode
+
+    def _on_observation(self, observation: FingertipObservation) -> None:
+        if observation.camera not in self.cameras:
+            self.bus.counters.add("unknown_camera")
+            return
+        with self.lock:
+            if self.running is None and self.armed and observation.hand_detected:
+                self.armed = False
+                self._start_locked(observation.stamp_ns, "hand seen after reaching the start pose")
+            if self.running is not None:
+                self.running.fusion.add(observation)
+                if observation.hand_detected:
+                    self.running.last_hand_ns = max(self.running.last_hand_ns or 0, observation.stamp_ns)
+
+    def _on_command(self, command: RepetitionCommand | None, _selector: Selector) -> CommandReply:
+        assert command is not None
+        with self.lock:
+            if command.skill != self.settings.skill:
+                return self._reply(False, f"this fusion service learns skill {self.settings.skill!r}, "
+                                          f"not {command.skill!r}")
+            if command.action == "start":
+                if self.running is not None:
+                    return self._reply(False, f"repetition {self.running.repetition} is already running")
+                repetition = self._start_locked(time.time_ns(), "operator")
+                return self._reply(True, f"started repetition {repetition}")
+            if self.running is None:
+                return self._reply(False, "no repetition is running")
+            self.running.stop_ns = self.running.stop_ns or time.time_ns()
+            self.running.abort = command.action == "abort"
+            self.running.stop_reason = "operator " + command.action
+            return self._reply(True, f"{command.action} repetition {self.running.repetition}")
+
+    def _on_model_query(self, _request: Message | None, selector: Selector) -> ModelRecord:
+        *_, skill, repetition = selector.key.split("/")
+        if not repetition.isdigit():
+            raise InvalidMessage("ModelQuery", "repetition", repetition, "must be a repetition number")
+        return self.store.load(skill, int(repetition))
+
+    # lifecycle ----------------------------------------------------------------------------
+
+    def _start_locked(self, start_ns: int, reason: str) -> int:
+        latest = self.store.latest(self.settings.skill)
+        prior: Prior = first_prior(self.settings.model) if latest is None else prior_from_record(
+            latest, self.settings.model)
+        repetition = self.store.next_repetition(self.settings.skill)
+        fusion = RepetitionFusion(start_ns, prior, self.core, self._pose_at, np.array(self.settings.scene_centre_m))
+        self.running = _Running(repetition, fusion)
+        self._event(start_ns, repetition, "started", reason)
+        self.logger.info("repetition %d of %s started (%s)", repetition, self.settings.skill, reason)
+        return repetition
+
+    def _pose_at(self, camera: str, stamp_ns: int) -> tuple[FloatArray, FloatArray] | None:
+        mount = self.cameras[camera]
+        if mount.mount == "fixed":
+            return np.array(mount.position_m), quat_wxyz_to_matrix(np.array(mount.quat_wxyz))
+        return self.poses.at(stamp_ns)
+
+    def _end_condition(self, running: _Running, now_ns: int) -> str | None:
+        elapsed = (now_ns - running.fusion.start_ns) / 1e9
+        duration = running.fusion.prior.duration_s
+        if duration is not None and self.settings.end_at_model_duration and elapsed >= duration:
+            return "model duration reached"
+        if elapsed >= self.settings.max_duration_s:
+            return "maximum duration reached"
+        timeout = self.settings.hand_lost_timeout_s
+        if timeout > 0 and running.last_hand_ns is not None and (now_ns - running.last_hand_ns) / 1e9 > timeout:
+            return "hand lost"
+        return None
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.wait(0.005):
+            self.step(time.time_ns())
+
+    def step(self, now_ns: int) -> None:
+        """Advance the running repetition to ``now - lag``; end and train it when its end has come."""
+        with self.lock:
+            running = self.running
+            if running is None:
+                return
+            if running.stop_ns is None:
+                reason = self._end_condition(running, now_ns)
+                if reason is not None:
+                    running.stop_ns, running.stop_reason = now_ns, reason
+            horizon = now_ns - int(self.settings.lag_s * 1e9)
+            if running.stop_ns is not None:
+                horizon = min(horizon, running.stop_ns)
+            fusion = running.fusion
+            first, end = fusion.advance(horizon)
+            if end > first:
+                self.lag_ms.append((now_ns - fusion.tick_stamp_ns(end - 1)) / 1e6)
+                self._publish_estimates(running, first, end)
+            if running.stop_ns is not None and horizon >= running.stop_ns:
+                self.running = None
+                self._finish(running, now_ns)
+
+    def _publish_estimates(self, running: _Running, first: int, end: int) -> None:
+        every = self.settings.publish_every_ticks
+        newest_due = (end - 1) // every * every
+        if newest_due < first or newest_due <= running.published_tick:
+            return
+        running.published_tick = newest_due
+        estimate, P, x1, Q, measurements = running.fusion.latest()  # type: ignore[misc]
+        self.estimate_pub.put(FusionEstimate(
+            stamp_ns=running.fusion.tick_stamp_ns(end - 1), frame_id="base", skill=self.settings.skill,
+            repetition=running.repetition, tick=end - 1, t_s=(end - 1) * self.settings.model.tick_s,
+            position_m=tuple(estimate), covariance_m2=_rows(P), prediction_m=tuple(x1),
+            model_covariance_m2=_rows(Q), measurements=measurements,
+        ))
+
+    def _finish(self, running: _Running, now_ns: int) -> None:
+        if running.abort or running.fusion.ticks < 2:
+            reason = running.stop_reason if running.abort else f"{running.stop_reason}: too short to learn"
+            self._event(now_ns, running.repetition, "aborted", reason)
+            self.logger.warning("repetition %d aborted (%s)", running.repetition, reason)
+            return
+        self._event(now_ns, running.repetition, "stopped", running.stop_reason)
+        t, estimate, P, measured = running.fusion.result()
+        record = train(self.settings.skill, running.repetition, now_ns, t, estimate, P, measured,
+                       self.settings.dmp.config())
+        self.store.save(record)
+        self._event(time.time_ns(), running.repetition, "trained", running.stop_reason, record)
+        self.logger.info("repetition %d trained: mean det P %.3g, max det P %.3g over %d ticks (%d measured)",
+                         running.repetition, record.stats.mean_det_P, record.stats.max_det_P,
+                         record.stats.ticks, record.stats.measured_ticks)
+
+    def _event(self, stamp_ns: int, repetition: int, event: str, reason: str,
+               record: ModelRecord | None = None) -> None:
+        self.event_pub.put(RepetitionEvent(stamp_ns=stamp_ns, skill=self.settings.skill, repetition=repetition,
+                                           event=event, reason=reason,  # type: ignore[arg-type]
+                                           stats=None if record is None else record.stats))
+
+    def _reply(self, ok: bool, message: str) -> CommandReply:
+        (self.logger.info if ok else self.logger.warning)("command: %s", message)
+        return CommandReply(stamp_ns=time.time_ns(), ok=ok, message=message)
+
+    def shutdown(self) -> None:
+        with self.lock:
+            if self.running is not None:
+                self._event(time.time_ns(), self.running.repetition, "aborted", "service shutdown")
+                self.running = None
+
+    def status_details(self) -> dict[str, Any]:
+        with self.lock:
+            running = self.running
+            lag = np.array(self.lag_ms[-5000:]) if self.lag_ms else np.zeros(1)
+            return {
+                "skill": self.settings.skill,
+                "running_repetition": None if running is None else running.repetition,
+                "ticks": None if running is None else running.fusion.ticks,
+                "late_observations": None if running is None else running.fusion.late_observations,
+                "stored": {skill: self.store.repetitions(skill) for skill in self.store.skills()},
+                "store_problems": [str(p) for p in self.store.problems],
+                "tick_lag_ms_p50": float(np.percentile(lag, 50)),
+                "tick_lag_ms_p99": float(np.percentile(lag, 99)),
+            }
+
+
+def _rows(matrix: FloatArray) -> tuple[tuple[float, float, float], ...]:
+    # Rounding in the batched solve leaves ~1e-19 asymmetry; the message demands symmetry.
+    symmetric = 0.5 * (matrix + matrix.T)
+    return tuple(tuple(row) for row in symmetric.tolist())  # type: ignore[return-value]

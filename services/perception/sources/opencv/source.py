@@ -1,0 +1,88 @@
+"""Frames from a webcam through OpenCV, grabbed in a thread (newest frame only), without depth."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+from laif.common.errors import LaifError, SettingsError
+from laif.services.perception.camera import ZED2_HD720, fit_intrinsics
+from laif.services.perception.sources.base import (
+    Frame,
+    FrameSource,
+    LatestFrameGrabber,
+    SourceContext,
+    StrictlyIncreasingStamps,
+)
+from laif.services.perception.sources.opencv.config import OpenCVSourceConfig
+
+
+class CameraReadError(LaifError):
+    """A camera that stopped delivering frames."""
+
+
+class OpenCVSource(FrameSource):
+    """See :class:`OpenCVSourceConfig`."""
+
+    def __init__(self, config: OpenCVSourceConfig) -> None:
+        super().__init__()
+        self.config = config
+        self._capture: Any = None
+        self._grabber: LatestFrameGrabber | None = None
+
+    def connect(self, context: SourceContext) -> None:
+        import cv2
+
+        self.context = context
+        c = self.config
+        capture = cv2.VideoCapture(c.device)
+        if not capture.isOpened():
+            raise SettingsError(f"setting perception.source.device = {c.device!r}: OpenCV cannot open the camera")
+        if c.fourcc is not None:
+            capture.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*c.fourcc))
+        for prop, value in ((cv2.CAP_PROP_FRAME_WIDTH, c.width), (cv2.CAP_PROP_FRAME_HEIGHT, c.height),
+                            (cv2.CAP_PROP_FPS, c.fps)):
+            if value is not None:
+                capture.set(prop, value)
+        capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)
+        self._capture = capture
+        stamps = StrictlyIncreasingStamps()
+        state: dict[str, Any] = {"intrinsics": None, "last_ok": time.monotonic(), "index": 0}
+
+        def grab() -> Frame | None:
+            ok, bgr = capture.read()
+            stamp = stamps()  # the frame has just arrived: the best capture time OpenCV offers
+            if not ok:
+                if time.monotonic() - state["last_ok"] > c.read_timeout_s:
+                    raise CameraReadError(f"camera {c.device!r} delivered no frame for {c.read_timeout_s} s")
+                time.sleep(0.01)
+                return None
+            state["last_ok"] = time.monotonic()
+            height, width = bgr.shape[:2]
+            intrinsics = state["intrinsics"]
+            if intrinsics is None or (intrinsics.width_px, intrinsics.height_px) != (width, height):
+                intrinsics = state["intrinsics"] = fit_intrinsics(context.intrinsics or ZED2_HD720, width, height,
+                                                                  context.scale_intrinsics)
+            state["index"] += 1
+            return Frame(stamp, bgr, None, intrinsics, state["index"] - 1, source_name=f"opencv:{c.device}")
+
+        self._grabber = LatestFrameGrabber(grab, "perception-opencv-grabber")
+
+    def disconnect(self) -> None:
+        if self._grabber is not None:
+            self._grabber.close()
+            self._grabber = None
+        if self._capture is not None:
+            self._capture.release()
+            self._capture = None
+
+    def frames(self, stop: threading.Event) -> Iterator[Frame]:
+        assert self._grabber is not None, "connect() first"
+        for frame in self._grabber.frames(stop):
+            self.frames_read += 1
+            yield frame
+
+    def details(self) -> dict[str, Any]:
+        return {**super().details(), "dropped": self._grabber.dropped if self._grabber else 0}

@@ -1,0 +1,87 @@
+"""Settings of the simulated camera: the human's path and timing, the camera noise, the occluder."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from laif.simulation.scene import PIVOT_M
+
+if TYPE_CHECKING:
+    from laif.services.perception.sources.base import FrameSource
+
+Vec3 = tuple[float, float, float]
+
+
+class SimPath(BaseModel):
+    """The fingertip's stroke on the table (:class:`laif.simulation.scene.TablePath`)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    centre_m: Vec3 = PIVOT_M
+    length_m: float = Field(default=0.30, gt=0)
+    wiggle_m: float = 0.06
+    height_m: float = 0.01
+    duration_s: float = Field(default=8.0, gt=0)
+
+
+class SimNoise(BaseModel):
+    """What the simulated camera does wrong (:class:`laif.simulation.scene.CameraNoise`)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    pixel_sigma_px: float = Field(default=3.0, ge=0)
+    depth_sigma_m: float = Field(default=0.015, ge=0)
+    nan_probability: float = Field(default=0.05, ge=0, le=1)
+
+
+class SimOccluder(BaseModel):
+    """A fruit-sized sphere. Without ``centre_m`` it is placed ``offset_m`` from the middle of the path
+    towards the camera's start pose (as in the offline experiment), so it hides part of the stroke."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    centre_m: Vec3 | None = None
+    radius_m: float = Field(default=0.035, gt=0)
+    offset_m: float = Field(default=0.12, gt=0)
+
+
+class SimCameraPose(BaseModel):
+    """A fixed camera pose looking at ``look_at_m`` (used while no robot state has arrived)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    position_m: Vec3
+    look_at_m: Vec3 = PIVOT_M
+
+
+class SimSourceConfig(BaseModel):
+    """The simulated camera: a fingertip drawing a path on a table, seen from the camera pose of the latest
+    robot state (or ``static_camera`` until one arrives), at ``rate_hz``.
+
+    Repetitions start on the fusion's ``started`` repetition events
+    (``trigger = "repetition_event"``; the human rests at the start of the path
+    in between) or one after another (``trigger = "loop"``, ``rest_s`` between).
+    Repetition ``r`` (from 1) uses ``start_delays_s[(r - 1) % len]`` and
+    ``speeds[(r - 1) % len]``. The ground truth goes to its own key.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    type: Literal["sim"] = "sim"
+    rate_hz: float = Field(default=15.0, gt=0, le=1000)
+    seed: int = 0
+    path: SimPath = Field(default_factory=SimPath)
+    noise: SimNoise = Field(default_factory=SimNoise)
+    occluder: SimOccluder | None = None
+    trigger: Literal["repetition_event", "loop"] = "repetition_event"
+    start_delays_s: list[Annotated[float, Field(ge=0)]] = Field(default_factory=lambda: [0.0], min_length=1)
+    speeds: list[Annotated[float, Field(gt=0)]] = Field(default_factory=lambda: [1.0], min_length=1)
+    rest_s: float = Field(default=2.0, ge=0)
+    static_camera: SimCameraPose | None = None
+
+    def create(self) -> FrameSource:
+        from laif.services.perception.sources.sim.source import SimSource
+
+        return SimSource(self)

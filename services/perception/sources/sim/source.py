@@ -1,0 +1,175 @@
+"""The simulated camera: :func:`laif.simulation.scene.view_fingertip` at a frame rate, with Zenoh around it.
+
+The camera pose comes from the newest robot state (``ROBOT_STATE``), the
+human's repetitions from the fusion's repetition events (or a loop), and the
+ground truth of every frame goes to ``GROUND_TRUTH`` with the frame's capture
+stamp. The frames carry the simulated fingertip pixel, depth and detector
+boxes (:class:`~..base.SimulatedDetection`); the image models are skipped and
+the rest of the pipeline (depth check, back-projection, occlusion rule,
+message) is the one real cameras go through.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+
+from laif.common import keys
+from laif.common.geometry import look_at_rotation, quat_wxyz_to_matrix
+from laif.common.messages import GroundTruthPoint, RepetitionEvent, RobotState
+from laif.services.perception.camera import ZED2_HD720, pinhole
+from laif.services.perception.sources.base import (
+    Frame,
+    FrameSource,
+    SimulatedDetection,
+    SourceContext,
+    StrictlyIncreasingStamps,
+)
+from laif.services.perception.sources.sim.config import SimSourceConfig
+from laif.simulation.scene import CameraNoise, Sphere, TablePath, view_fingertip
+
+
+class HumanTiming:
+    """When the simulated human's repetitions start, and where the fingertip is at a given time."""
+
+    def __init__(self, config: SimSourceConfig, path: TablePath, started_ns: int) -> None:
+        self.config = config
+        self.path = path
+        self._lock = threading.Lock()
+        self.repetition = 0
+        self._rep_start_ns: int | None = None
+        if config.trigger == "loop":
+            self._start(started_ns)
+
+    def _start(self, stamp_ns: int, repetition: int | None = None) -> None:
+        self.repetition = self.repetition + 1 if repetition is None else repetition
+        self._rep_start_ns = stamp_ns
+
+    def delay_speed(self, repetition: int) -> tuple[float, float]:
+        c = self.config
+        return c.start_delays_s[(repetition - 1) % len(c.start_delays_s)], c.speeds[(repetition - 1) % len(c.speeds)]
+
+    def on_event(self, event: RepetitionEvent) -> None:
+        with self._lock:
+            if event.event == "started":
+                self._start(time.time_ns(), event.repetition)  # the fusion's numbering
+            elif event.event in ("stopped", "aborted"):
+                self._rep_start_ns = None  # back to rest at the start of the path
+
+    def at(self, stamp_ns: int) -> tuple[int, float, np.ndarray]:
+        """(repetition, time since the motion started in s, fingertip position) at ``stamp_ns``."""
+        with self._lock:
+            if self._rep_start_ns is None:
+                return self.repetition, 0.0, self.path.position(np.array([0.0]))[0]
+            while True:
+                t = (stamp_ns - self._rep_start_ns) * 1e-9
+                delay, speed = self.delay_speed(self.repetition)
+                length_s = delay + self.path.duration_s / speed + self.config.rest_s
+                if self.config.trigger != "loop" or t <= length_s:
+                    break
+                self._start(self._rep_start_ns + int(length_s * 1e9))
+            repetition = self.repetition
+        position = self.path.position(np.array([t]), start_delay_s=delay, speed=speed)[0]
+        return repetition, max(0.0, t - delay), position
+
+
+class SimSource(FrameSource):
+    """Frames of the simulated camera at ``rate_hz`` (see the module doc)."""
+
+    simulated = True
+
+    def __init__(self, config: SimSourceConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.path = TablePath(**config.path.model_dump())
+        self.noise = CameraNoise(**config.noise.model_dump())
+        self.rng = np.random.default_rng(config.seed)
+        self._pose_lock = threading.Lock()
+        self._pose: tuple[np.ndarray, np.ndarray] | None = None
+        if config.static_camera is not None:
+            position = np.asarray(config.static_camera.position_m, dtype=float)
+            self._pose = (position, look_at_rotation(position, config.static_camera.look_at_m))
+        self.occluder = self._place_occluder()
+        self.timing: HumanTiming | None = None
+        self._ground_truth: Any = None
+        self.robot_states = 0
+        self.hidden_frames = 0
+
+    def _place_occluder(self) -> Sphere | None:
+        settings = self.config.occluder
+        if settings is None:
+            return None
+        if settings.centre_m is not None:
+            return Sphere(settings.centre_m, settings.radius_m)
+        if self._pose is not None:
+            camera = self._pose[0]
+        else:
+            from laif.simulation.paper3d import DEFAULT_STARTS
+
+            camera = DEFAULT_STARTS[0].pose(np.asarray(self.config.path.centre_m, dtype=float))[0]
+        middle = self.path.position(np.array([self.path.duration_s / 2]))[0]
+        towards = (camera - middle) / np.linalg.norm(camera - middle)
+        centre = middle + settings.offset_m * towards
+        return Sphere((float(centre[0]), float(centre[1]), float(centre[2])), settings.radius_m)
+
+    def connect(self, context: SourceContext) -> None:
+        self.context = context
+        # The simulated image is an ideal pinhole: no distortion.
+        self.intrinsics = (context.intrinsics or ZED2_HD720).model_copy(
+            update={"distortion_k1_k2_p1_p2_k3": (0.0, 0.0, 0.0, 0.0, 0.0)})
+        self.timing = HumanTiming(self.config, self.path, time.time_ns())
+        if context.bus is not None:
+            context.bus.subscribe(keys.ROBOT_STATE.key(context.cell), RobotState, self._on_robot_state)
+            context.bus.subscribe(keys.REPETITION_EVENT.key(context.cell), RepetitionEvent, self.timing.on_event)
+            self._ground_truth = context.bus.publisher(keys.GROUND_TRUTH.key(context.cell, camera=context.camera))
+
+    def disconnect(self) -> None:
+        """Nothing to release: the subscriptions belong to the service's bus."""
+
+    def _on_robot_state(self, state: RobotState) -> None:
+        pose = (np.asarray(state.camera_position_m, dtype=float), quat_wxyz_to_matrix(state.camera_quat_wxyz))
+        with self._pose_lock:
+            self._pose = pose
+            self.robot_states += 1
+
+    def frames(self, stop: threading.Event) -> Iterator[Frame]:
+        assert self.timing is not None, "connect() first"
+        period_s = 1.0 / self.config.rate_hz
+        stamps = StrictlyIncreasingStamps()
+        model = pinhole(self.intrinsics)
+        waiting_logged = False
+        next_time = time.monotonic()
+        while not stop.is_set():
+            delay = next_time - time.monotonic()
+            if delay > 0 and stop.wait(delay):
+                return
+            next_time = max(next_time + period_s, time.monotonic() - period_s)
+            with self._pose_lock:
+                pose = self._pose
+            if pose is None:
+                if not waiting_logged:
+                    self.context.logger.info("sim camera: waiting for a robot state (no static_camera set)")
+                    waiting_logged = True
+                continue
+            stamp = stamps()
+            repetition, t_s, truth = self.timing.at(stamp)
+            view = view_fingertip(truth, pose[0], pose[1], model, self.noise, self.rng, self.occluder)
+            self.hidden_frames += int(view.hidden)
+            if self._ground_truth is not None:
+                self._ground_truth.put(GroundTruthPoint(
+                    stamp_ns=stamp, frame_id="base", position_m=(float(truth[0]), float(truth[1]), float(truth[2])),
+                    repetition=repetition, t_s=t_s))
+            pixel = None if view.pixel is None else (float(view.pixel[0]), float(view.pixel[1]))
+            self.frames_read += 1
+            yield Frame(stamp, None, None, self.intrinsics, self.frames_read - 1,
+                        SimulatedDetection(pixel, float(view.depth_m), view.boxes, view.hidden), "sim")
+
+    def details(self) -> dict[str, Any]:
+        timing = self.timing
+        return {**super().details(), "robot_states": self.robot_states, "hidden_frames": self.hidden_frames,
+                "repetition": timing.repetition if timing is not None else 0,
+                "occluder_centre_m": None if self.occluder is None else list(self.occluder.centre_m)}

@@ -1,0 +1,116 @@
+"""Settings of the robot bridge (``laif robot-bridge --config FILE.toml``) and the backend registry.
+
+Sections: ``[backend]`` (chosen by ``type``: ``"sim"`` or ``"ur_rtde"``),
+``[loop]``, ``[limits]`` (the fields of
+:class:`~laif.services.robot_bridge.safety.SafetyLimits`), ``[hand_eye]``.
+Environment variables override the file, e.g.
+``LAIF_ROBOT_BRIDGE__LIMITS__JOINT_SPEED=0.5`` or
+``LAIF_ROBOT_BRIDGE__BACKEND__TYPE=sim``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Annotated, Any, Self
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from laif.common.messages import Joints6, QuatWxyz, Vec3
+from laif.common.service import ServiceSettings
+from laif.services.robot_bridge.backend import RobotBackend
+from laif.services.robot_bridge.kinematics import DEFAULT_HAND_EYE_TRANSLATION
+from laif.services.robot_bridge.safety import SafetyLimits
+from laif.services.robot_bridge.sim.config import SimBackendConfig
+from laif.services.robot_bridge.ur_rtde.config import URRTDEBackendConfig
+
+SERVICE_NAME = "robot-bridge"
+
+#: Reference start configurations of the three repetitions (SPEC section 6), rad.
+REFERENCE_STARTS: tuple[Joints6, ...] = (
+    (0.0205, -1.4097, -2.2172, -1.0383, 2.2139, -1.2630),
+    (0.3533, -1.2308, -1.8594, -1.5464, 1.9796, -1.5163),
+    (1.7741, -0.9472, -1.8968, -2.1336, 1.0459, 0.5071),
+)
+
+BackendConfig = Annotated[SimBackendConfig | URRTDEBackendConfig, Field(discriminator="type")]
+
+
+class LoopSettings(BaseModel):
+    """Timing of the control loop."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    period_s: float = Field(default=0.002, gt=0.0, le=0.1, description="Control period (500 Hz).")
+    state_rate_hz: float = Field(default=500.0, gt=0.0, description="Robot-state publication rate.")
+    command_timeout_s: float = Field(
+        default=0.1, gt=0.0, description="Age at which a twist is stale and the watchdog ramps to rest."
+    )
+    statistics_window_s: float = Field(
+        default=60.0, gt=0.0, description="Span of the timing percentiles in the status."
+    )
+    realtime_priority: int | None = Field(
+        default=None, ge=1, le=99, description="SCHED_FIFO priority of the loop thread (needs privileges)."
+    )
+    cpu_affinity: list[int] | None = Field(default=None, description="CPUs the loop thread may run on.")
+
+    @model_validator(mode="after")
+    def _rate_within_loop_rate(self) -> Self:
+        if self.state_rate_hz * self.period_s > 1.0 + 1e-9:
+            raise ValueError(f"state_rate_hz {self.state_rate_hz} exceeds the loop rate {1.0 / self.period_s:g} Hz")
+        return self
+
+    @property
+    def state_decimation(self) -> int:
+        """Publish the state every this many cycles."""
+        return max(1, round(1.0 / (self.state_rate_hz * self.period_s)))
+
+
+class HandEyeSettings(BaseModel):
+    """Flange-from-camera transform (the eye-in-hand calibration)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    translation_m: Vec3 = DEFAULT_HAND_EYE_TRANSLATION
+    quat_wxyz: QuatWxyz = (1.0, 0.0, 0.0, 0.0)
+
+
+class RobotBridgeSettings(ServiceSettings):
+    """Everything the robot bridge reads from its TOML file and environment."""
+
+    backend: BackendConfig = Field(default_factory=SimBackendConfig)
+    loop: LoopSettings = Field(default_factory=LoopSettings)
+    limits: SafetyLimits = Field(default_factory=SafetyLimits)
+    hand_eye: HandEyeSettings = Field(default_factory=HandEyeSettings)
+    start_joint_positions_rad: Joints6 = Field(
+        default=REFERENCE_STARTS[0],
+        description="Where the simulator starts, and the target of a move_to without joint positions.",
+    )
+
+    @field_validator("limits", mode="before")
+    @classmethod
+    def _timeout_lives_in_loop(cls, value: Any) -> Any:
+        if isinstance(value, dict) and "command_timeout" in value:
+            raise ValueError("set the watchdog timeout as loop.command_timeout_s, not limits.command_timeout")
+        return value
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        # One watchdog timeout: the loop's, copied into the limits the safety layer sees.
+        self.limits = dataclasses.replace(self.limits, command_timeout=self.loop.command_timeout_s)
+        lower = [bound + self.limits.joint_position_margin for bound in self.limits.joint_lower]
+        upper = [bound - self.limits.joint_position_margin for bound in self.limits.joint_upper]
+        if not all(lo <= q <= hi for lo, q, hi in zip(lower, self.start_joint_positions_rad, upper)):
+            raise ValueError("start_joint_positions_rad must lie within the joint limits minus their margin")
+        return self
+
+
+def make_backend(settings: RobotBridgeSettings) -> RobotBackend:
+    """The backend chosen by ``settings.backend.type``; its implementation is imported only when chosen."""
+    config = settings.backend
+    if isinstance(config, SimBackendConfig):
+        from laif.services.robot_bridge.sim.backend import SimBackend
+
+        return SimBackend(config, settings.start_joint_positions_rad, settings.loop.period_s)
+    from laif.services.robot_bridge.ur_rtde.backend import URRTDEBackend
+
+    return URRTDEBackend(config, settings.loop.period_s)

@@ -1,0 +1,156 @@
+"""The robot bridge service: the robot loop behind Zenoh.
+
+Threads: the loop runs in the service's run thread (the main thread under
+``laif robot-bridge``); Zenoh delivers twists and commands on its own
+threads, which only post to the loop's mailbox and command queue; a state
+publisher thread encodes and publishes the loop's latest snapshot. Nothing
+the loop does waits for the network.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any, ClassVar
+
+import zenoh
+
+from laif.common import keys
+from laif.common.bus import Bus, RateLimitedLog, TypedPublisher
+from laif.common.errors import InvalidMessage
+from laif.common.geometry import matrix_to_quat_wxyz
+from laif.common.messages import CameraTwistCommand, RobotCommand, RobotState
+from laif.common.service import Service
+from laif.services.robot_bridge.backend import RobotBackend
+from laif.services.robot_bridge.config import SERVICE_NAME, RobotBridgeSettings, make_backend
+from laif.services.robot_bridge.kinematics import UR5eKinematics
+from laif.services.robot_bridge.loop import RobotLoop, RobotSnapshot
+from laif.services.robot_bridge.mailbox import Mailbox
+
+#: ``frame_id`` values accepted for a twist: the base (world) frame, or unset (which means base).
+TWIST_FRAMES = ("", "base")
+#: How long the publisher thread sleeps between checks for a new snapshot or the end, s.
+PUBLISHER_POLL_S = 0.1
+
+
+def state_message(snapshot: RobotSnapshot) -> RobotState:
+    """The :class:`RobotState` of a loop snapshot (frame ``base``)."""
+    return RobotState.from_fields(
+        stamp_ns=snapshot.stamp_ns,
+        frame_id="base",
+        joint_positions_rad=tuple(snapshot.q.tolist()),
+        joint_velocities_rad_s=tuple(snapshot.qdot.tolist()),
+        camera_position_m=tuple(snapshot.camera_position.tolist()),
+        camera_quat_wxyz=tuple(matrix_to_quat_wxyz(snapshot.camera_rotation).tolist()),
+        mode=snapshot.mode,
+        protective_stop=snapshot.safety_stop is not None,
+    )
+
+
+class StatePublisher:
+    """Publishes the latest loop snapshot from a thread of its own (latest wins; none is queued).
+
+    Parameters
+    ----------
+    publisher : TypedPublisher
+        The robot-state publisher (declared to drop rather than block when congested).
+    logger : logging.Logger
+    """
+
+    def __init__(self, publisher: TypedPublisher, logger: logging.Logger) -> None:
+        self.snapshots: Mailbox[RobotSnapshot] = Mailbox()
+        self._publisher = publisher
+        self._warn = RateLimitedLog(logger)
+        self._closing = threading.Event()
+        self._thread = threading.Thread(target=self._publish_until_closed, name="robot-state", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Publish the last snapshot still pending, then end the thread."""
+        self._closing.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+
+    def _publish_until_closed(self) -> None:
+        published = 0
+        while True:
+            letter = self.snapshots.wait_newer(published, PUBLISHER_POLL_S)
+            if letter is None:
+                if self._closing.is_set():
+                    return
+                continue
+            published = letter.seq
+            try:
+                self._publisher.put(state_message(letter.value))
+            except (InvalidMessage, zenoh.ZError) as exc:
+                self._warn.warning("state", f"robot state not published: {exc}")
+
+
+class RobotBridgeService(Service[RobotBridgeSettings]):
+    """Twists and commands in, joint velocities to the robot, robot state out."""
+
+    name: ClassVar[str] = SERVICE_NAME
+    settings_model = RobotBridgeSettings
+
+    def __init__(self, settings: RobotBridgeSettings, bus: Bus) -> None:
+        super().__init__(settings, bus)
+        self._warn = RateLimitedLog(self.logger)
+        self._loop: RobotLoop | None = None
+        self._state_publisher: StatePublisher | None = None
+        self._connected = False
+
+    def create_backend(self) -> RobotBackend:
+        """The configured robot backend (a subclass may return another, e.g. a fake robot in tests)."""
+        return make_backend(self.settings)
+
+    def start(self) -> None:
+        settings = self.settings
+        self._state_publisher = StatePublisher(
+            self.bus.publisher(keys.ROBOT_STATE.key(settings.cell), drop_when_congested=True), self.logger
+        )
+        self._loop = RobotLoop(
+            self.create_backend(),
+            UR5eKinematics((settings.hand_eye.translation_m, settings.hand_eye.quat_wxyz)),
+            settings.limits,
+            settings.loop,
+            settings.start_joint_positions_rad,
+            self._state_publisher.snapshots.post,
+            self.logger,
+        )
+        self.bus.subscribe(keys.TWIST.key(settings.cell), CameraTwistCommand, self._on_twist)
+        loop = self._loop
+        self.bus.queryable(keys.ROBOT_COMMAND.key(settings.cell), RobotCommand,
+                           lambda command, _parameters: loop.execute(command))
+        loop.backend.connect()
+        self._connected = True
+        self._state_publisher.start()
+        self.logger.info("robot backend %s connected", loop.backend.name)
+
+    def run(self, stop: threading.Event) -> None:
+        assert self._loop is not None, "run() before start()"
+        self._loop.run(stop)
+
+    def shutdown(self) -> None:
+        if self._connected and self._loop is not None:
+            # The loop commands rest on its own exits; this also covers a start that failed before run().
+            self._loop.command_rest()
+        if self._state_publisher is not None:
+            self._state_publisher.close()
+        if self._connected and self._loop is not None:
+            self._loop.backend.disconnect()
+            self._connected = False
+
+    def status_details(self) -> dict[str, Any]:
+        return {} if self._loop is None else self._loop.status()
+
+    def _on_twist(self, command: CameraTwistCommand) -> None:
+        """Zenoh's thread: check the frame and hand the twist to the loop."""
+        if command.frame_id not in TWIST_FRAMES:
+            self.bus.counters.add("invalid")
+            self._warn.warning("twist-frame",
+                               f"dropped a twist in frame {command.frame_id!r}: twists are in the base frame")
+            return
+        assert self._loop is not None
+        self._loop.post_twist(command.linear_m_s + command.angular_rad_s)

@@ -1,0 +1,148 @@
+"""A real UR5e over RTDE: ``speedJ`` inside ``initPeriod()``/``waitPeriod()``, ``moveJ`` for joint moves.
+
+``rtde_control`` and ``rtde_receive`` (package ``ur-rtde``) are imported only
+when this backend connects, so the bridge runs with the simulator on a
+machine without them. The interfaces are created by a factory given to the
+backend, which is how the tests substitute a fake robot.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from laif.services.robot_bridge.backend import ConnectionLost, JointReading, RobotBackend
+from laif.services.robot_bridge.ur_rtde.config import URRTDEBackendConfig
+
+#: UR safety modes (``getSafetyMode``) in which the arm may move; every other one holds it.
+MOVABLE_SAFETY_MODES = {1: "NORMAL", 2: "REDUCED"}
+SAFETY_MODE_NAMES = {
+    3: "PROTECTIVE_STOP",
+    4: "RECOVERY",
+    5: "SAFEGUARD_STOP",
+    6: "SYSTEM_EMERGENCY_STOP",
+    7: "ROBOT_EMERGENCY_STOP",
+    8: "VIOLATION",
+    9: "FAULT",
+    10: "VALIDATE_JOINT_ID",
+    11: "UNDEFINED_SAFETY_MODE",
+    12: "AUTOMATIC_MODE_SAFEGUARD_STOP",
+    13: "SYSTEM_THREE_POSITION_ENABLING_STOP",
+}
+
+
+class ControlInterface(Protocol):
+    """The part of ``rtde_control.RTDEControlInterface`` the backend uses."""
+
+    def initPeriod(self) -> Any: ...
+    def waitPeriod(self, t_cycle_start: Any) -> None: ...
+    def speedJ(self, qd: list[float], acceleration: float, time: float) -> bool: ...
+    def speedStop(self, a: float) -> bool: ...
+    def moveJ(self, q: list[float], speed: float, acceleration: float, asynchronous: bool) -> bool: ...
+    def stopJ(self, a: float, asynchronous: bool) -> None: ...
+    def getAsyncOperationProgress(self) -> int: ...
+    def setWatchdog(self, min_frequency: float) -> bool: ...
+    def kickWatchdog(self) -> bool: ...
+    def isConnected(self) -> bool: ...
+    def isProgramRunning(self) -> bool: ...
+    def reconnect(self) -> bool: ...
+    def reuploadScript(self) -> bool: ...
+    def stopScript(self) -> None: ...
+    def disconnect(self) -> None:
+        control, receive = self._control, self._receive
+        self._control = self._receive = None
+        closing = [] if control is None else [control.stopScript, control.disconnect]
+        closing += [] if receive is None else [receive.disconnect]
+        for close in closing:
+            try:
+                close()
+            except RuntimeError as exc:  # the connection may already be gone
+                self._logger.warning("while disconnecting: %s", exc)
+
+    def begin_cycle(self) -> None:
+        self._cycle_start = self._call(self._interfaces()[0].initPeriod)
+
+    def end_cycle(self) -> None:
+        control = self._interfaces()[0]
+        if self._config.watchdog_min_frequency_hz is not None:
+            self._call(control.kickWatchdog)
+        self._call(control.waitPeriod, self._cycle_start)
+
+    def read(self) -> JointReading:
+        control, receive = self._interfaces()
+        if not (self._call(receive.isConnected) and self._call(control.isConnected)):
+            raise ConnectionLost(f"RTDE connection to {self._config.host} lost")
+        q = self._call(receive.getActualQ)
+        qdot = self._call(receive.getActualQd)
+        mode = self._call(receive.getSafetyMode)
+        stamp_ns = time.time_ns()
+        safety_stop = None if mode in MOVABLE_SAFETY_MODES else SAFETY_MODE_NAMES.get(mode, f"safety mode {mode}")
+        return JointReading(np.asarray(q, dtype=float), np.asarray(qdot, dtype=float), stamp_ns, safety_stop)
+
+    def send_joint_velocity(self, qdot: ArrayLike, acceleration: float) -> None:
+        command = np.asarray(qdot, dtype=float).tolist()
+        if not self._call(self._interfaces()[0].speedJ, command, float(acceleration), self._period_s):
+            raise ConnectionLost("speedJ was refused (is the RTDE control script still running?)")
+
+    def stop_motion(self, deceleration: float) -> None:
+        control = self._interfaces()[0]
+        if self._moving:
+            # An asynchronous moveJ is stopped with stopJ; speedStop addresses speedJ.
+            self._moving = False
+            self._call(control.stopJ, float(deceleration), False)
+        else:
+            self._call(control.speedStop, float(deceleration))
+
+    def reconnect(self) -> bool:
+        self._moving = False
+        for attempt in range(1, self._config.reconnect_attempts + 1):
+            time.sleep(self._config.reconnect_delay_s)
+            try:
+                if self._control is None or self._receive is None:
+                    self._control, self._receive = self._open_interfaces(self._config.host, 1.0 / self._period_s)
+                elif not (self._receive.reconnect() and self._control.reconnect()):
+                    raise RuntimeError("reconnect() returned False")
+                self._arm_watchdog()
+            except RuntimeError as exc:
+                self._logger.warning("reconnect attempt %d/%d failed: %s", attempt, self._config.reconnect_attempts, exc)
+                continue
+            self._logger.info("reconnected to %s", self._config.host)
+            return True
+        return False
+
+    def recover(self) -> None:
+        control = self._interfaces()[0]
+        # After a protective stop the controller has stopped the RTDE control script.
+        if not self._call(control.isProgramRunning) and not self._call(control.reuploadScript):
+            raise ConnectionLost("could not restart the RTDE control script after the safety stop")
+
+    def start_move(self, q: ArrayLike, speed: float, acceleration: float) -> bool:
+        target = np.asarray(q, dtype=float).tolist()
+        self._moving = bool(self._call(self._interfaces()[0].moveJ, target, float(speed), float(acceleration), True))
+        return self._moving
+
+    def move_finished(self) -> bool:
+        if self._moving and self._call(self._interfaces()[0].getAsyncOperationProgress) < 0:
+            self._moving = False
+        return not self._moving
+
+    def _arm_watchdog(self) -> None:
+        if self._config.watchdog_min_frequency_hz is not None:
+            self._call(self._interfaces()[0].setWatchdog, self._config.watchdog_min_frequency_hz)
+
+    def _interfaces(self) -> tuple[ControlInterface, ReceiveInterface]:
+        if self._control is None or self._receive is None:
+            raise ConnectionLost(f"not connected to {self._config.host}")
+        return self._control, self._receive
+
+    def _call(self, method: Callable[..., Any], *args: Any) -> Any:
+        """Call an RTDE method, turning its RuntimeError (ur_rtde's C++ exceptions) into ConnectionLost."""
+        try:
+            return method(*args)
+        except RuntimeError as exc:
+            raise ConnectionLost(f"RTDE call {method.__name__} failed: {exc}") from exc

@@ -1,0 +1,188 @@
+"""The viewpoint service: the active-perception control law of SPEC section 2 over Zenoh.
+
+At every robot state it computes, from the camera pose, the newest observation
+and the running repetition's Q(t), the camera twist that descends det P (or
+log det P) and publishes it. Outside a repetition, or when its inputs are
+stale, it publishes a zero twist; in passive mode it publishes nothing.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import replace
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from laif.common import keys
+from laif.common.bus import QueryFailed
+from laif.common.covariance import CameraIntrinsics, CovarianceSettings
+from laif.common.geometry import FloatArray, quat_wxyz_to_matrix
+from laif.common.messages import (
+    CameraTwistCommand,
+    FingertipObservation,
+    ModelRecord,
+    RepetitionEvent,
+    RobotState,
+)
+from laif.common.model import Prior, first_prior, prior_from_record
+from laif.common.pose_history import PoseHistory
+from laif.common.service import Service, ServiceSettings
+from laif.common.settings import CameraModelSettings, ModelSettings
+from laif.common.viewpoint import ViewpointSettings, viewpoint_step
+
+
+class ControlSettings(BaseModel):
+    """The control law: gain, objective, gradient form, saturation, pivot."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    gain: float = Field(default=0.5, ge=0, description="0.5 for logdet; the paper's ka = 5e4 is 1e5 with det.")
+    objective: Literal["det", "logdet"] = "logdet"
+    gradient: Literal["exact", "paper", "full"] = "exact"
+    max_angular_rad_s: float = Field(default=0.5, gt=0)
+    max_linear_m_s: float = Field(default=0.25, gt=0)
+    pivot_m: tuple[float, float, float] = (0.27, 0.15, 0.0)
+
+    def viewpoint_settings(self) -> ViewpointSettings:
+        return ViewpointSettings(gain=self.gain, objective=self.objective, gradient=self.gradient,
+                                 max_angular_rad_s=self.max_angular_rad_s, max_linear_m_s=self.max_linear_m_s)
+
+
+class ViewpointServiceSettings(ServiceSettings):
+    """Settings of ``laif viewpoint`` (TOML file plus ``LAIF_VIEWPOINT__...`` environment overrides)."""
+
+    skill: str = Field(default="default", pattern=r"^[A-Za-z0-9_.\-]+$")
+    camera: str = Field(default="camera", pattern=r"^[A-Za-z0-9_.\-]+$", description="The eye-in-hand camera.")
+    passive: bool = Field(default=False, description="Publish nothing (a fixed camera, for comparisons).")
+    control: ControlSettings = Field(default_factory=ControlSettings)
+    camera_model: CameraModelSettings = Field(default_factory=CameraModelSettings)
+    model: ModelSettings = Field(default_factory=ModelSettings)
+    max_observation_age_s: float = Field(default=0.3, gt=0)
+    max_state_age_s: float = Field(default=0.05, gt=0)
+
+
+class _Target:
+    """The newest observed fingertip, in the world frame."""
+
+    def __init__(self, stamp_ns: int, point: FloatArray, occluded: bool, intrinsics: CameraIntrinsics) -> None:
+        self.stamp_ns = stamp_ns
+        self.point = point
+        self.occluded = occluded
+        self.intrinsics = intrinsics
+
+
+class ViewpointService(Service[ViewpointServiceSettings]):
+    name: ClassVar[str] = "viewpoint"
+    settings_model = ViewpointServiceSettings
+
+    def start(self) -> None:
+        s, cell = self.settings, self.settings.cell
+        self.control = s.control.viewpoint_settings()
+        self.pivot = np.array(s.control.pivot_m)
+        self.camera_model = s.camera_model.covariance_settings()
+        self.poses = PoseHistory()
+        self.lock = threading.Lock()
+        self.prior: Prior | None = None
+        self.start_ns = 0
+        self.target: _Target | None = None
+        self.events: queue.Queue[RepetitionEvent] = queue.Queue()
+        self.step_us: list[float] = []
+        self.twist_pub = None if s.passive else self.bus.publisher(keys.TWIST.key(cell), drop_when_congested=True)
+        self.bus.subscribe(keys.REPETITION_EVENT.key(cell), RepetitionEvent, self.events.put)
+        self.bus.subscribe(keys.FINGERTIP.key(cell, camera=s.camera), FingertipObservation, self._on_observation)
+        self.bus.subscribe(keys.ROBOT_STATE.key(cell), RobotState, self._on_state)
+
+    def run(self, stop: threading.Event) -> None:
+        # Model fetches are queries: they run here, never in a Zenoh callback.
+        while not stop.is_set():
+            try:
+                event = self.events.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            self._on_event(event)
+
+    def _on_event(self, event: RepetitionEvent) -> None:
+        if event.skill != self.settings.skill:
+            return
+        if event.event != "started":
+            with self.lock:
+                self.prior = None
+            return
+        prior = first_prior(self.settings.model)
+        if event.repetition > 1:
+            key = keys.MODEL.key(self.settings.cell, skill=event.skill, repetition=event.repetition - 1)
+            try:
+                [record] = self.bus.query(key, ModelRecord, timeout_s=5.0)
+                prior = prior_from_record(record, self.settings.model)
+            except (QueryFailed, ValueError) as exc:
+                # Without Q(t) there is nothing to steer by: keep the camera still for this repetition.
+                self.logger.error("repetition %d: cannot use the previous model (%s); camera stays still",
+                                  event.repetition, exc)
+                return
+        with self.lock:
+            self.prior, self.start_ns = prior, event.stamp_ns
+        self.logger.info("repetition %d started: steering with %s", event.repetition,
+                         "Q = sigma0^2 I" if event.repetition == 1 else f"the model of repetition {event.repetition - 1}")
+
+    def _on_observation(self, observation: FingertipObservation) -> None:
+        if observation.point_camera_m is None:
+            return
+        pose = self.poses.at(observation.stamp_ns)
+        if pose is None:
+            self.bus.counters.add("observation_without_pose")
+            return
+        position, rotation = pose
+        i = observation.intrinsics
+        with self.lock:
+            self.target = _Target(observation.stamp_ns, position + rotation @ np.array(observation.point_camera_m),
+                                  observation.occluded,
+                                  CameraIntrinsics(i.fx_px, i.fy_px, i.cx_px, i.cy_px, i.width_px, i.height_px))
+
+    def _on_state(self, state: RobotState) -> None:
+        self.poses.add(state.stamp_ns, np.array(state.camera_position_m), np.array(state.camera_quat_wxyz))
+        if self.twist_pub is None:
+            return
+        started = time.perf_counter()
+        linear, angular, source = self._twist(state, time.time_ns())
+        self.twist_pub.put(CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base", linear_m_s=linear,
+                                              angular_rad_s=angular, source_stamp_ns=source))
+        self.step_us.append((time.perf_counter() - started) * 1e6)
+        del self.step_us[:-5000]
+
+    def _twist(self, state: RobotState, now_ns: int) -> tuple[tuple[float, float, float], tuple[float, float, float], int]:
+        """(linear, angular, source observation stamp); zero when not running or the inputs are stale."""
+        zero = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0)
+        with self.lock:
+            prior, start_ns, target = self.prior, self.start_ns, self.target
+        if prior is None or target is None:
+            return zero
+        if (now_ns - state.stamp_ns) / 1e9 > self.settings.max_state_age_s:
+            self.bus.counters.add("stale_state")
+            return zero
+        if (now_ns - target.stamp_ns) / 1e9 > self.settings.max_observation_age_s:
+            self.bus.counters.add("stale_observation")
+            return zero
+        tick = max(0, int((state.stamp_ns - start_ns) / 1e9 / self.settings.model.tick_s))
+        Q = prior.covariance(np.array([tick]))[0]
+        rotation = quat_wxyz_to_matrix(np.array(state.camera_quat_wxyz))
+        position = np.array(state.camera_position_m)
+        camera: CovarianceSettings = replace(self.camera_model, intrinsics=target.intrinsics)
+        try:
+            step = viewpoint_step(Q, rotation, position, self.pivot, camera, target.point, target.occluded,
+                                  self.control)
+        except ValueError as exc:  # e.g. the point is behind the camera
+            self.bus.counters.add("step_errors")
+            self.logger.debug("no twist: %s", exc)
+            return zero
+        return tuple(step.v.tolist()), tuple(np.asarray(step.omega).tolist()), target.stamp_ns  # type: ignore[return-value]
+
+    def status_details(self) -> dict[str, Any]:
+        steps = np.array(self.step_us) if self.step_us else np.zeros(1)
+        with self.lock:
+            running = self.prior is not None
+        return {"passive": self.settings.passive, "steering": running,
+                "step_us_p50": float(np.percentile(steps, 50)), "step_us_p99": float(np.percentile(steps, 99))}

@@ -1,0 +1,183 @@
+"""The viewpoint service: the control law on live inputs, zero twist when idle or stale, passive mode."""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+
+from laif.common import keys
+from laif.common.bus import Bus, Selector, ZenohSettings
+from laif.common.covariance import CovarianceSettings, project
+from laif.common.geometry import look_at_rotation, matrix_to_quat_wxyz
+from laif.common.messages import (
+    CameraIntrinsics,
+    CameraTwistCommand,
+    FingertipObservation,
+    Message,
+    ModelRecord,
+    RepetitionEvent,
+    RobotState,
+)
+from laif.common.model import prior_from_record
+from laif.common.service import run_service
+from laif.common.settings import DmpSettings, ModelSettings
+from laif.common.viewpoint import viewpoint_step
+from laif.services.fusion.repetition import train
+from laif.services.viewpoint.service import ViewpointService, ViewpointServiceSettings
+from laif.simulation.scene import PIVOT_M, TablePath
+
+CELL = "vptest"
+INTRINSICS = CameraIntrinsics(fx_px=533.895, fy_px=534.07, cx_px=632.69, cy_px=379.6325, width_px=1280, height_px=720)
+PIVOT = np.array(PIVOT_M)
+POSITION = PIVOT + np.array([-0.3, -0.25, 0.4])
+ROTATION = look_at_rotation(POSITION, PIVOT)
+POINT = PIVOT + np.array([0.03, 0.01, 0.01])
+
+
+def stored_model() -> ModelRecord:
+    """A real trained record whose P(t) is elongated, so the gradient is far from zero."""
+    t = np.arange(1001) * 0.002
+    estimate = TablePath(duration_s=2.0).position(t)
+    P = np.broadcast_to(np.diag([4e-2, 1e-4, 1e-4]), (t.size, 3, 3)).copy()
+    return train("curve", 1, 1, t, estimate, P, np.ones(t.size, dtype=bool), DmpSettings().config())
+
+
+@pytest.fixture()
+def viewpoint(client_settings: ZenohSettings, request: pytest.FixtureRequest) -> Iterator[ViewpointServiceSettings]:
+    settings = ViewpointServiceSettings(cell=CELL, skill="curve", zenoh=client_settings,
+                                        passive=getattr(request, "param", False))
+    stop = threading.Event()
+    codes: list[int] = []
+    thread = threading.Thread(target=lambda: codes.append(run_service(ViewpointService, settings, stop)))
+    thread.start()
+    yield settings
+    stop.set()
+    thread.join(timeout=5.0)
+    assert codes == [0]
+
+
+def state(stamp_ns: int) -> RobotState:
+    return RobotState(stamp_ns=stamp_ns, frame_id="base", joint_positions_rad=(0.0,) * 6,
+                      joint_velocities_rad_s=(0.0,) * 6, camera_position_m=tuple(POSITION),
+                      camera_quat_wxyz=tuple(matrix_to_quat_wxyz(ROTATION)), mode="running")
+
+
+def observation(stamp_ns: int) -> FingertipObservation:
+    point_c = ROTATION.T @ (POINT - POSITION)
+    u, v = project(point_c, CovarianceSettings().intrinsics)
+    return FingertipObservation(stamp_ns=stamp_ns, frame_id="camera", camera="camera", seq=1, hand_detected=True,
+                                pixel_uv_px=(float(u), float(v)), depth_m=float(point_c[2]),
+                                point_camera_m=tuple(point_c), intrinsics=INTRINSICS)
+
+
+class Rig:
+    """Publishers into the viewpoint service and the twists it sends back."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.bus = bus
+        self.twists: queue.Queue[CameraTwistCommand] = queue.Queue()
+        bus.subscribe(keys.TWIST.key(CELL), CameraTwistCommand, self.twists.put)
+        self.states = bus.publisher(keys.ROBOT_STATE.key(CELL))
+        self.observations = bus.publisher(keys.FINGERTIP.key(CELL, camera="camera"))
+        self.events = bus.publisher(keys.REPETITION_EVENT.key(CELL))
+
+    def twist_after_state(self, stamp_ns: int | None = None) -> CameraTwistCommand | None:
+        while not self.twists.empty():
+            self.twists.get()
+        self.states.put(state(stamp_ns or time.time_ns()))
+        try:
+            return self.twists.get(timeout=1.0)
+        except queue.Empty:
+            return None
+
+
+def connected(rig: Rig) -> bool:
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        if rig.twist_after_state() is not None:
+            return True
+    return False
+
+
+def serve_model(bus: Bus, record: ModelRecord) -> None:
+    def answer(_request: Message | None, _selector: Selector) -> ModelRecord:
+        return record
+
+    bus.queryable(keys.MODEL.key(CELL, skill="curve", repetition=1), None, answer)
+
+
+def test_twist_follows_the_control_law_and_is_zero_outside_a_repetition(
+    viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    record = stored_model()
+    serve_model(open_bus(CELL), record)
+    rig = Rig(open_bus(CELL))
+    assert connected(rig), "the viewpoint service never answered a robot state"
+    idle = rig.twist_after_state()
+    assert idle.linear_m_s == (0.0, 0.0, 0.0) and idle.angular_rad_s == (0.0, 0.0, 0.0)
+
+    start_ns = time.time_ns()
+    rig.events.put(RepetitionEvent(stamp_ns=start_ns, skill="curve", repetition=2, event="started"))
+    seen_ns = time.time_ns()
+    rig.observations.put(observation(seen_ns))
+    deadline = time.monotonic() + 5.0
+    twist = None
+    while time.monotonic() < deadline:
+        twist = rig.twist_after_state()
+        if twist is not None and twist.source_stamp_ns == seen_ns:
+            break
+    assert twist is not None and twist.source_stamp_ns == seen_ns
+
+    # The same tick computed here with the core functions.
+    tick = int((twist.stamp_ns - start_ns) / 1e9 / 0.002)
+    prior = prior_from_record(record, ModelSettings())
+    settings = ViewpointServiceSettings()
+    expected = viewpoint_step(prior.covariance(np.array([tick]))[0], ROTATION, POSITION, PIVOT,
+                              settings.camera_model.covariance_settings(), POINT, False,
+                              settings.control.viewpoint_settings())
+    # The state stamp (not the twist stamp) sets the tick; Q varies only slowly, so a nearby tick agrees.
+    np.testing.assert_allclose(twist.angular_rad_s, expected.omega, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(twist.linear_m_s, expected.v, rtol=1e-6, atol=1e-7)
+    assert np.linalg.norm(twist.angular_rad_s) > 1e-3
+    np.testing.assert_allclose(np.cross(twist.angular_rad_s, POSITION - PIVOT), twist.linear_m_s, atol=1e-12)
+
+    # A stale robot state gives a zero twist.
+    stale = rig.twist_after_state(time.time_ns() - int(0.5e9))
+    assert stale.angular_rad_s == (0.0, 0.0, 0.0)
+
+    rig.events.put(RepetitionEvent(stamp_ns=time.time_ns(), skill="curve", repetition=2, event="stopped"))
+    assert wait_until_zero(rig)
+
+
+def wait_until_zero(rig: Rig) -> bool:
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        twist = rig.twist_after_state()
+        if twist is not None and twist.angular_rad_s == (0.0, 0.0, 0.0):
+            return True
+    return False
+
+
+def test_stale_observation_gives_zero_twist(viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus]) -> None:
+    rig = Rig(open_bus(CELL))
+    assert connected(rig)
+    rig.events.put(RepetitionEvent(stamp_ns=time.time_ns(), skill="curve", repetition=1, event="started"))
+    old = time.time_ns() - int(1e9)
+    rig.observations.put(observation(old))
+    time.sleep(0.2)
+    twist = rig.twist_after_state()
+    assert twist.source_stamp_ns == 0 and twist.angular_rad_s == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("viewpoint", [True], indirect=True)
+def test_passive_mode_publishes_nothing(viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus]) -> None:
+    rig = Rig(open_bus(CELL))
+    for _ in range(20):
+        rig.states.put(state(time.time_ns()))
+        time.sleep(0.02)
+    assert rig.twists.empty()
