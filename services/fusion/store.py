@@ -382,7 +382,7 @@ class ModelStore:
             if not reps:
                 return None
             newest = reps[-1]
-            skipped = [rep for path in self.problems if (rep := self._number_of(path, skill)) and rep > newest]
+            skipped = [rep for p in self.problems if (rep := self._number_of(p.path, skill)) and rep > newest]
             try:
                 record = self.load(skill, newest)
             except MissingModel:

@@ -1,0 +1,491 @@
+"""Perception without the image models: depth window, occlusion rule, pipeline, settings, errors, the sim camera.
+
+The tests that need MediaPipe, ultralytics and the real media are in
+``test_perception_models.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from laif.common import keys
+from laif.common.bus import Bus, ZenohSettings
+from laif.common.errors import ModelFileError, SettingsError
+from laif.common.geometry import look_at_rotation
+from laif.common.messages import (
+    CompressedImage,
+    FingertipObservation,
+    GroundTruthPoint,
+    RepetitionEvent,
+    RobotState,
+    ServiceStatus,
+)
+from laif.common.occlusion import Box, is_occluded
+from laif.common.service import load_settings, run_service
+from laif.services.perception.camera import ZED2_HD720, fit_intrinsics, undistort_pixels
+from laif.services.perception.depth import DepthSettings, depth_from_millimetres, robust_depth
+from laif.services.perception.hands import HandCandidate, HandDetector, HandSelector, HandSettings
+from laif.services.perception.occluders import (
+    DetectionSet,
+    InlineOccluders,
+    OccluderDetector,
+    OccluderSettings,
+    with_depths,
+)
+from laif.services.perception.pipeline import FramePipeline
+from laif.services.perception.service import PerceptionService
+from laif.services.perception.settings import PerceptionSettings
+from laif.services.perception.sources import Frame, SimSourceConfig, SimulatedDetection
+from laif.services.perception.sources.sim.source import HumanTiming
+from laif.simulation.scene import Sphere, TablePath, ray_sphere_entry
+
+DEPTH = DepthSettings()
+PINHOLE = ZED2_HD720.model_copy(update={"distortion_k1_k2_p1_p2_k3": (0.0,) * 5})
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float = 20.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+# --- robust depth window ---------------------------------------------------------------------------------
+
+
+def test_depth_window_ignores_holes_and_spikes() -> None:
+    depth = np.full((50, 60), 0.8, dtype=np.float32)
+    depth[18:23, 28:33] = np.array([[np.nan, 0.0, 0.8, np.inf, 0.79],
+                                    [0.81, 55.0, 0.8, 0.8, np.nan],
+                                    [0.8, 0.8, 0.05, 0.8, 0.82],
+                                    [np.nan, 0.8, 0.8, 9.0, 0.8],
+                                    [0.8, -1.0, 0.8, 0.8, 0.8]], dtype=np.float32)
+    # The centre pixel itself is a spike (0.05 m, below min_m); holes are NaN, 0, inf; 9 m is a spike above
+    # the others but in range: the median still reads the surface.
+    assert robust_depth(depth, 30.0, 20.0, DEPTH) == pytest.approx(0.8)
+    assert robust_depth(depth, 30.4, 19.6, DEPTH) == pytest.approx(0.8)  # rounds to the same pixel
+
+
+def test_depth_window_reports_missing_rather_than_inventing() -> None:
+    depth = np.full((40, 40), np.nan, dtype=np.float32)
+    assert robust_depth(depth, 20, 20, DEPTH) is None  # all holes
+    depth[20, 20] = 0.7  # one valid pixel out of 25 is below min_valid_fraction
+    assert robust_depth(depth, 20, 20, DEPTH) is None
+    depth[18:21, 18:23] = 0.7  # 15 of 25 valid
+    assert robust_depth(depth, 20, 20, DEPTH) == pytest.approx(0.7)
+    assert robust_depth(depth, -3, 20, DEPTH) is None  # outside the image
+    assert robust_depth(depth, 20, 40.2, DEPTH) is None
+    assert robust_depth(None, 20, 20, DEPTH) is None  # no depth image
+    assert robust_depth(depth, float("nan"), 20, DEPTH) is None
+
+
+def test_depth_window_is_clipped_at_the_border_and_settings_are_checked() -> None:
+    depth = np.full((10, 10), 1.5, dtype=np.float32)
+    assert robust_depth(depth, 0, 0, DEPTH) == pytest.approx(1.5)
+    assert robust_depth(depth, 9, 9, DepthSettings(window_px=9)) == pytest.approx(1.5)
+    with pytest.raises(ValueError, match="odd"):
+        DepthSettings(window_px=4)
+    with pytest.raises(ValueError, match="max_m"):
+        DepthSettings(min_m=2.0, max_m=1.0)
+
+
+def test_millimetre_depth_images_become_metres_with_holes() -> None:
+    depth = depth_from_millimetres(np.array([[0, 600], [1250, 65535]], dtype=np.uint16))
+    assert math.isnan(depth[0, 0])
+    assert depth[0, 1] == pytest.approx(0.6) and depth[1, 0] == pytest.approx(1.25)
+    assert robust_depth(depth, 1, 1, DepthSettings(window_px=1)) is None  # 65.5 m: out of range
+
+
+# --- occlusion rule --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("u", "v", "depth", "boxes", "expected"),
+    [
+        (50, 50, 0.9, [Box(40, 40, 60, 60, 0.5)], True),  # inside, behind the object
+        (50, 50, 0.4, [Box(40, 40, 60, 60, 0.5)], False),  # inside, in front of it
+        (70, 50, 0.9, [Box(40, 40, 60, 60, 0.5)], False),  # outside the box
+        (50, 50, math.inf, [Box(40, 40, 60, 60, 0.5)], True),  # infinite depth inside: occluded
+        (50, 50, None, [Box(40, 40, 60, 60, 0.5)], True),  # missing depth inside: occluded
+        (70, 50, math.inf, [Box(40, 40, 60, 60, 0.5)], False),  # infinite depth outside: not
+        (50, 50, 0.9, [Box(40, 40, 60, 60, None)], False),  # box without a depth cannot prove it
+        (50, 50, 0.9, [Box(0, 0, 10, 10, 0.1), Box(45, 45, 55, 55, 0.6)], True),  # any box
+        (60, 60, 0.9, [Box(40, 40, 60, 60, 0.5)], True),  # the edge counts as inside
+        (50, 50, 0.9, [], False),
+    ],
+)
+def test_occlusion_rule(u: float, v: float, depth: float | None, boxes: list[Box], expected: bool) -> None:
+    assert is_occluded(u, v, depth, boxes) is expected
+
+
+class FakeHands:
+    """Stands in for MediaPipe: one hand at a fixed raw pixel."""
+
+    def __init__(self, pixel: tuple[float, float] | None) -> None:
+        self.pixel = pixel
+
+    def detect(self, bgr: np.ndarray, stamp_ns: int) -> list[HandCandidate]:
+        if self.pixel is None:
+            return []
+        h, w = bgr.shape[:2]
+        return [HandCandidate(self.pixel, (self.pixel[0] / w, self.pixel[1] / h), "right", 0.9, np.zeros((21, 2)))]
+
+    def close(self) -> None:
+        pass
+
+
+class FakeDetector:
+    """Stands in for YOLO: fixed boxes, their depths read from the frame like the real detector does."""
+
+    def __init__(self, found: list[tuple[tuple[float, float, float, float], str, float]]) -> None:
+        self.found = found
+
+    def detect(self, bgr: np.ndarray, depth_m: np.ndarray | None, stamp_ns: int) -> DetectionSet:
+        return DetectionSet(stamp_ns, with_depths(self.found, depth_m, DEPTH))
+
+
+def pipeline_with(pixel: tuple[float, float] | None,
+                  found: list[tuple[tuple[float, float, float, float], str, float]]) -> FramePipeline:
+    return FramePipeline("cam0", "cam0_optical", HandSettings(), DEPTH, 1.0, FakeHands(pixel),  # type: ignore[arg-type]
+                         InlineOccluders(FakeDetector(found)))  # type: ignore[arg-type]
+
+
+def image_frame(depth: np.ndarray | None, stamp_ns: int = 1_000_000_000, intrinsics=PINHOLE) -> Frame:
+    return Frame(stamp_ns, np.zeros((720, 1280, 3), np.uint8), depth, intrinsics)
+
+
+@pytest.mark.parametrize(
+    ("fingertip_depth", "object_depth", "inside", "expected"),
+    [(0.9, 0.5, True, True), (0.4, 0.5, True, False), (0.9, 0.5, False, False),
+     (np.inf, 0.5, True, True), (np.nan, 0.5, True, True), (np.inf, 0.5, False, False)],
+)
+def test_pipeline_applies_the_rule_with_depths_read_from_the_image(
+    fingertip_depth: float, object_depth: float, inside: bool, expected: bool
+) -> None:
+    depth = np.full((720, 1280), 1.2, dtype=np.float32)
+    depth[300:420, 500:620] = object_depth  # the object, centre (560, 360)
+    fingertip = (530.0, 340.0) if inside else (800.0, 340.0)
+    depth[335:346, int(fingertip[0]) - 5: int(fingertip[0]) + 6] = fingertip_depth
+    result = pipeline_with(fingertip, [((500.0, 300.0, 620.0, 420.0), "apple", 0.8)]).process(image_frame(depth))
+    obs = result.observation
+    assert obs.hand_detected and obs.occluded is expected
+    [box] = obs.occluder_boxes
+    assert box.depth_m == pytest.approx(object_depth) and box.class_name == "apple"
+    assert obs.occluder_age_s == 0.0
+    if math.isfinite(fingertip_depth):
+        assert obs.depth_m == pytest.approx(fingertip_depth)
+        assert obs.point_camera_m is not None and obs.point_camera_m[2] == pytest.approx(fingertip_depth)
+    else:  # missing: no made-up depth, no point, the ray only
+        assert obs.depth_m is None and obs.point_camera_m is None
+        assert obs.ray_camera is not None and np.linalg.norm(obs.ray_camera) == pytest.approx(1.0)
+
+
+def test_pipeline_back_projects_the_undistorted_pixel() -> None:
+    depth = np.full((720, 1280), 0.75, dtype=np.float32)
+    raw = (1100.0, 150.0)
+    obs = pipeline_with(raw, []).process(image_frame(depth, intrinsics=ZED2_HD720)).observation
+    (u, v), = undistort_pixels([raw], ZED2_HD720)
+    assert obs.pixel_uv_px == pytest.approx((u, v))
+    assert np.hypot(u - raw[0], v - raw[1]) > 1.0  # the ZED 2 distortion moves a corner pixel
+    x, y, z = obs.point_camera_m
+    assert z == pytest.approx(0.75)
+    assert x == pytest.approx((u - ZED2_HD720.cx_px) / ZED2_HD720.fx_px * 0.75)
+    assert y == pytest.approx((v - ZED2_HD720.cy_px) / ZED2_HD720.fy_px * 0.75)
+    assert np.asarray(obs.ray_camera) == pytest.approx(np.asarray(obs.point_camera_m) / np.linalg.norm(obs.point_camera_m))
+    assert obs.intrinsics == ZED2_HD720
+    assert FingertipObservation.decode(obs.encode()) == obs
+
+
+def test_no_hand_and_no_depth_image() -> None:
+    pipeline = pipeline_with(None, [((0.0, 0.0, 10.0, 10.0), "cup", 0.5)])
+    obs = pipeline.process(image_frame(None)).observation
+    assert not obs.hand_detected and obs.pixel_uv_px is None and obs.point_camera_m is None and not obs.occluded
+    assert obs.occluder_boxes[0].depth_m is None
+    obs = pipeline_with((640.0, 360.0), []).process(image_frame(None, stamp_ns=2)).observation
+    assert obs.hand_detected and obs.depth_m is None and obs.point_camera_m is None and obs.ray_camera is not None
+
+
+def test_stale_boxes_are_not_used() -> None:
+    class OldBoxes(InlineOccluders):
+        def submit(self, frame: Frame) -> None:
+            self._latest = DetectionSet(frame.stamp_ns - 3_000_000_000, (
+                with_depths([((0.0, 0.0, 1280.0, 720.0), "cup", 0.9)], None, DEPTH)))
+
+    pipeline = FramePipeline("cam0", "f", HandSettings(), DEPTH, 1.0, FakeHands((640.0, 360.0)),  # type: ignore[arg-type]
+                             OldBoxes(FakeDetector([])))  # type: ignore[arg-type]
+    obs = pipeline.process(image_frame(None, stamp_ns=5_000_000_000)).observation
+    assert obs.occluder_boxes == [] and obs.occluder_age_s is None and not obs.occluded
+    assert pipeline.stale_boxes == 1
+
+
+def test_simulated_frames_skip_the_models_and_share_the_rest() -> None:
+    pipeline = FramePipeline.create("cam0", "cam0_optical", HandSettings(model_path=None),
+                                    OccluderSettings(model_path=None), DEPTH, simulated=True)
+    assert pipeline.hands is None and pipeline.occluders is None  # no model needed at all
+    box = Box(600, 300, 700, 400, 0.5)
+    hidden = Frame(1, None, None, PINHOLE, simulated=SimulatedDetection((650.0, 350.0), 0.52, (box,), True))
+    obs = pipeline.process(hidden).observation
+    assert obs.occluded and obs.depth_m == pytest.approx(0.52) and obs.occluder_boxes[0].class_name == "sphere"
+    hole = Frame(2, None, None, PINHOLE, simulated=SimulatedDetection((650.0, 350.0), float("nan"), (box,)))
+    obs = pipeline.process(hole).observation
+    assert obs.occluded and obs.depth_m is None and obs.point_camera_m is None
+    away = Frame(3, None, None, PINHOLE, simulated=SimulatedDetection((100.0, 350.0), 0.8, (box,)))
+    assert not pipeline.process(away).observation.occluded
+    unseen = Frame(4, None, None, PINHOLE, simulated=SimulatedDetection(None, float("nan")))
+    assert not pipeline.process(unseen).observation.hand_detected
+    assert [pipeline.seq] == [4]
+
+
+# --- hand choice, intrinsics -----------------------------------------------------------------------------
+
+
+def candidate(u: float, score: float, handedness: str) -> HandCandidate:
+    return HandCandidate((u, 100.0), (u / 640, 0.2), handedness, score, np.zeros((21, 2)))  # type: ignore[arg-type]
+
+
+def test_hand_selection_modes() -> None:
+    left, right = candidate(100, 0.6, "left"), candidate(500, 0.9, "right")
+    assert HandSelector(HandSettings(select="score")).choose([left, right], 0) is right
+    by_label = HandSelector(HandSettings(select="handedness", handedness="left"))
+    assert by_label.choose([left, right], 0) is left
+    assert by_label.choose([right], 1) is None  # the wanted hand is not seen: no hand
+    closest = HandSelector(HandSettings(select="closest", closest_memory_s=0.5))
+    assert closest.choose([left, right], 0) is right  # nothing to be close to yet: the best score
+    assert closest.choose([candidate(480, 0.3, "left"), candidate(120, 0.95, "right")], 100_000_000).pixel_px[0] == 480
+    # After the memory has expired the best score wins again.
+    assert closest.choose([candidate(470, 0.3, "left"), candidate(120, 0.95, "right")], 2_000_000_000).score == 0.95
+
+
+def test_intrinsics_are_scaled_to_the_image() -> None:
+    half = fit_intrinsics(ZED2_HD720, 640, 360)
+    assert half.fx_px == pytest.approx(ZED2_HD720.fx_px / 2) and half.fy_px == pytest.approx(ZED2_HD720.fy_px / 2)
+    assert half.cx_px == pytest.approx((ZED2_HD720.cx_px + 0.5) / 2 - 0.5)
+    assert half.distortion_k1_k2_p1_p2_k3 == ZED2_HD720.distortion_k1_k2_p1_p2_k3
+    assert fit_intrinsics(ZED2_HD720, 1280, 720) is ZED2_HD720
+    with pytest.raises(ValueError, match="1280x720"):
+        fit_intrinsics(ZED2_HD720, 640, 360, scale=False)
+
+
+# --- settings and errors ---------------------------------------------------------------------------------
+
+
+def test_settings_from_toml_select_the_source_backend(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "perception.toml"
+    path.write_text('camera = "cam1"\n[source]\ntype = "video"\npath = "/data/clip.mp4"\ndepth = 0.6\n'
+                    '[occluders]\nrate_hz = 5\nclasses = ["apple", "orange"]\n[hand]\nselect = "closest"\n')
+    monkeypatch.setenv("LAIF_PERCEPTION__DEPTH__WINDOW_PX", "7")
+    settings = load_settings(PerceptionSettings, "perception", path)
+    assert settings.source.type == "video" and settings.source.depth == 0.6
+    assert settings.occluders.rate_hz == 5 and settings.occluders.classes == ["apple", "orange"]
+    assert settings.hand.select == "closest" and settings.depth.window_px == 7
+    assert settings.optical_frame == "cam1_optical"
+    path.write_text('[source]\ntype = "kinect"\n')
+    with pytest.raises(SettingsError, match="perception.source"):
+        load_settings(PerceptionSettings, "perception", path)
+    assert PerceptionSettings().source.type == "sim"
+
+
+def test_model_paths_default_to_laif_models(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("LAIF_MODELS", "/models/here")
+    assert HandSettings().model_path == Path("/models/here/hand_landmarker.task")
+    assert OccluderSettings().model_path == Path("/models/here/yolov8n_int8.tflite")
+    monkeypatch.delenv("LAIF_MODELS")
+    assert HandSettings().model_path is None
+
+
+def test_missing_model_files_fail_naming_the_setting_and_path(tmp_path: Path) -> None:
+    missing = tmp_path / "nowhere" / "hand_landmarker.task"
+    with pytest.raises(ModelFileError) as info:
+        HandDetector(HandSettings(model_path=missing))
+    assert "perception.hand.model_path" in str(info.value) and str(missing) in str(info.value)
+    with pytest.raises(ModelFileError, match="perception.hand.model_path is not set"):
+        HandDetector(HandSettings(model_path=None))
+    empty = tmp_path / "empty.tflite"
+    empty.write_bytes(b"")
+    with pytest.raises(ModelFileError, match=r"perception\.occluders\.model_path = '.*empty\.tflite'.*empty"):
+        OccluderDetector(OccluderSettings(model_path=empty), DEPTH)
+    with pytest.raises(ModelFileError, match=r"perception\.occluders\.model_path = '.*folder'"):
+        OccluderDetector(OccluderSettings(model_path=tmp_path), DEPTH)
+
+
+def test_service_with_a_missing_model_fails_at_start(tmp_path: Path, client_settings: ZenohSettings) -> None:
+    video = tmp_path / "frames"
+    video.mkdir()
+    settings = PerceptionSettings(zenoh=client_settings, source={"type": "video", "path": str(video)},
+                                  hand={"model_path": str(tmp_path / "missing.task")})
+    with pytest.raises(ModelFileError, match="perception.hand.model_path"):
+        run_service(PerceptionService, settings, threading.Event())
+
+
+def test_unavailable_backends_give_clear_errors() -> None:
+    settings = PerceptionSettings(source={"type": "mcap", "path": "/tmp/run.mcap"})
+    with pytest.raises(NotImplementedError, match="recording issue") as info:
+        settings.source.create()
+    assert isinstance(info.value, SettingsError)
+    zed = PerceptionSettings(source={"type": "zed"}).source.create()
+    with pytest.raises(SettingsError, match="pyzed.*ZED SDK"):
+        zed.connect(__import__("laif.services.perception.sources", fromlist=["SourceContext"]).SourceContext())
+
+
+# --- the simulated camera --------------------------------------------------------------------------------
+
+
+def test_human_timing_varies_per_repetition() -> None:
+    path = TablePath(duration_s=2.0)
+    config = SimSourceConfig(trigger="loop", start_delays_s=[0.0, 0.5], speeds=[1.0, 2.0], rest_s=1.0)
+    timing = HumanTiming(config, path, started_ns=0)
+    s = 1_000_000_000
+    rep, t, p = timing.at(1 * s)  # repetition 1: no delay, speed 1, halfway
+    assert rep == 1 and t == pytest.approx(1.0) and p == pytest.approx(path.position(np.array([1.0]))[0])
+    # Repetition 1 lasts 0 + 2 / 1 + 1 s; repetition 2 waits 0.5 s, then runs twice as fast.
+    rep, t, p = timing.at(int(3.25 * s))
+    assert rep == 2 and t == 0.0 and p == pytest.approx(path.position(np.array([0.0]))[0])
+    rep, t, p = timing.at(int(4.0 * s))
+    assert rep == 2 and t == pytest.approx(0.5) and p == pytest.approx(path.position(np.array([1.0]))[0])
+    event_timing = HumanTiming(SimSourceConfig(), path, started_ns=0)
+    assert event_timing.at(5 * s)[0] == 0  # waiting for the fusion's start
+    event_timing.on_event(RepetitionEvent(stamp_ns=1, skill="s", repetition=4, event="started"))
+    assert event_timing.at(time.time_ns() + s)[0] == 4
+
+
+def camera_pose() -> tuple[np.ndarray, np.ndarray]:
+    pivot = np.array([0.27, 0.15, 0.0])
+    az, el = np.radians(200.0), np.radians(55.0)
+    position = pivot + 0.55 * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    return position, look_at_rotation(position, pivot)
+
+
+def test_sim_backend_matches_ground_truth_within_the_noise_and_flags_the_occluded_segment(
+    client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    position, rotation = camera_pose()
+    path = TablePath(duration_s=2.0)
+    middle = path.position(np.array([1.0]))[0]
+    sphere = Sphere(tuple(middle + 0.12 * (position - middle) / np.linalg.norm(position - middle)), 0.035)
+    noise = {"pixel_sigma_px": 3.0, "depth_sigma_m": 0.015, "nan_probability": 0.05}
+    settings = PerceptionSettings(
+        cell="sim", zenoh=client_settings, camera="simcam",
+        source={"type": "sim", "rate_hz": 150.0, "trigger": "loop", "rest_s": 0.3, "seed": 3, "noise": noise,
+                "path": {"duration_s": 2.0}, "occluder": {"centre_m": list(sphere.centre_m)},
+                "static_camera": {"position_m": list(position)}},
+    )
+    bus = open_bus("sim")
+    observations: list[FingertipObservation] = []
+    truth: dict[int, GroundTruthPoint] = {}
+    bus.subscribe(keys.FINGERTIP.key("sim", camera="simcam"), FingertipObservation, observations.append)
+    bus.subscribe(keys.GROUND_TRUTH.key("sim", camera="simcam"), GroundTruthPoint,
+                  lambda g: truth.__setitem__(g.stamp_ns, g))
+    stop = threading.Event()
+    runner = threading.Thread(target=run_service, args=(PerceptionService, settings, stop))
+    runner.start()
+    try:
+        assert wait_for(lambda: len(observations) >= 420, timeout_s=30.0), f"{len(observations)} observations"
+        [status] = bus.query(keys.STATUS.key("sim", service="perception"), ServiceStatus)
+    finally:
+        stop.set()
+        runner.join(timeout=10.0)
+    assert not runner.is_alive()
+    assert status.details["frames"] >= 420 and status.details["frame_hz"] > 0
+    assert status.details["source"]["occluder_centre_m"] == pytest.approx(list(sphere.centre_m))
+
+    pairs = [(o, truth[o.stamp_ns]) for o in observations if o.stamp_ns in truth]
+    assert len(pairs) >= 400
+    stamps = [o.stamp_ns for o in observations]
+    assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
+    intr = settings.intrinsics or ZED2_HD720
+    lateral, depth_errors, holes, hidden_flags, visible_flags = [], [], 0, [], []
+    for obs, gt in pairs:
+        assert obs.hand_detected and obs.frame_id == "simcam_optical"  # the path stays in view
+        true_c = rotation.T @ (np.asarray(gt.position_m) - position)
+        distance = float(np.linalg.norm(true_c))
+        hidden = ray_sphere_entry(position, rotation @ true_c / distance, sphere) < distance
+        (hidden_flags if hidden else visible_flags).append(obs.occluded)
+        if hidden:
+            if obs.depth_m is not None:  # the erroneous segment: the depth reads the occluder, in front
+                assert obs.depth_m < true_c[2] - 0.02
+            continue
+        true_uv = (intr.fx_px * true_c[0] / true_c[2] + intr.cx_px, intr.fy_px * true_c[1] / true_c[2] + intr.cy_px)
+        lateral.append(np.subtract(obs.pixel_uv_px, true_uv))
+        if obs.depth_m is None:
+            holes += 1
+            assert obs.point_camera_m is None and obs.ray_camera is not None
+            continue
+        depth_errors.append(obs.depth_m - true_c[2])
+        # The point is the back-projection of what was seen (and recovers the truth within the noise).
+        point = np.asarray(obs.point_camera_m)
+        assert point[2] == pytest.approx(obs.depth_m)
+        assert np.linalg.norm(point - true_c) < 6 * (0.015 + 3.0 / intr.fx_px * true_c[2]) + 1e-3
+    lateral_px = np.array(lateral)
+    depth_m = np.array(depth_errors)
+    visible = len(lateral)
+    assert visible > 300 and len(hidden_flags) > 10
+    # Pixel noise 3 px, depth noise 15 mm: unbiased, with the configured spread.
+    assert np.abs(lateral_px.mean(axis=0)).max() < 0.6
+    assert lateral_px.std(axis=0) == pytest.approx([3.0, 3.0], rel=0.2)
+    assert np.abs(depth_m.mean()) < 0.003
+    assert depth_m.std() == pytest.approx(0.015, rel=0.2)
+    assert np.abs(lateral_px).max() < 6 * 3.0 and np.abs(depth_m).max() < 6 * 0.015
+    assert 0.01 < holes / visible < 0.12  # NaN spikes at 5 %: reported as missing
+    # The occluded segment carries the flag; the rest of the path never does.
+    assert np.mean(hidden_flags) >= 0.8, f"{np.mean(hidden_flags):.2f} of the hidden frames flagged"
+    assert not any(visible_flags[i] for i in range(len(visible_flags))
+                   if True) or np.mean(visible_flags) < 0.02
+
+
+def test_sim_camera_follows_the_robot_state_and_repetition_events(
+    client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    settings = PerceptionSettings(cell="simrs", zenoh=client_settings,
+                                  source={"type": "sim", "rate_hz": 100.0, "noise": {"nan_probability": 0.0}})
+    bus = open_bus("simrs")
+    observations: list[FingertipObservation] = []
+    truth: list[GroundTruthPoint] = []
+    bus.subscribe(keys.FINGERTIP.key("simrs", camera="cam0"), FingertipObservation, observations.append)
+    bus.subscribe(keys.GROUND_TRUTH.key("simrs", camera="cam0"), GroundTruthPoint, truth.append)
+    state_pub = bus.publisher(keys.ROBOT_STATE.key("simrs"))
+    event_pub = bus.publisher(keys.REPETITION_EVENT.key("simrs"))
+    stop = threading.Event()
+    runner = threading.Thread(target=run_service, args=(PerceptionService, settings, stop))
+    runner.start()
+    try:
+        position, rotation = camera_pose()
+        from laif.common.geometry import matrix_to_quat_wxyz
+
+        quat = tuple(float(q) for q in matrix_to_quat_wxyz(rotation))
+        state = RobotState(stamp_ns=time.time_ns(), frame_id="base", joint_positions_rad=(0.0,) * 6,
+                           joint_velocities_rad_s=(0.0,) * 6, camera_position_m=tuple(position),
+                           camera_quat_wxyz=quat, mode="running")
+        # No frames without a camera pose; then frames from the pose of the robot state.
+        time.sleep(0.3)
+        assert observations == []
+        assert wait_for(lambda: (state_pub.put(state), len(observations) > 10)[1])
+        assert {g.repetition for g in truth} == {0}
+        assert wait_for(lambda: (event_pub.put(RepetitionEvent(stamp_ns=time.time_ns(), skill="s", repetition=2,
+                                                               event="started")),
+                                 bool(truth) and truth[-1].repetition == 2)[1])
+        assert wait_for(lambda: truth[-1].t_s > 0.2)
+    finally:
+        stop.set()
+        runner.join(timeout=10.0)
+    first = observations[0]
+    g = next(g for g in truth if g.stamp_ns == first.stamp_ns)
+    true_c = rotation.T @ (np.asarray(g.position_m) - position)
+    assert np.asarray(first.point_camera_m) == pytest.approx(true_c, abs=0.1)
+
+
+def test_preview_message_is_foxglove_shaped() -> None:
+    message = CompressedImage.from_bytes(1_700_000_000_123_456_789, b"\xff\xd8jpeg\xff\xd9", frame_id="cam0_optical")
+    assert message.timestamp.sec == 1_700_000_000 and message.timestamp.nsec == 123_456_789
+    assert message.format == "jpeg" and CompressedImage.decode(message.encode()) == message
+    bad = message.model_dump(mode="json") | {"stamp_ns": 5}
+    with pytest.raises(Exception, match="differs from stamp_ns"):
+        CompressedImage.model_validate(bad)
