@@ -3,24 +3,27 @@
 The bridge runs in this process with the simulated UR5e, connected as a
 client to an in-process router; a second session streams a slowly varying
 camera twist (so the arm keeps moving without reaching a limit) and reads
-the loop statistics from the bridge's status queryable at the end.
+the loop statistics from the bridge's status queryable at the end. The
+loop thread asks for SCHED_FIFO on the last CPU, as on the robot PC.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from typing import Any
 
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session, router
-from laif.common.messages import CameraTwistCommand, RobotState, ServiceStatus
+from laif.common.messages import CameraTwistCommand, ServiceStatus
 from laif.common.service import run_service
 from laif.services.robot_bridge.config import REFERENCE_STARTS, SERVICE_NAME, LoopSettings, RobotBridgeSettings
 from laif.services.robot_bridge.service import RobotBridgeService
 
 CELL = "bench"
+REALTIME_PRIORITY = 80
 TWIST_RATE_HZ = 100.0
 #: Amplitudes of the twist stream, m/s and rad/s, and the period of its oscillation, s.
 LINEAR_AMPLITUDE = 0.04
@@ -58,6 +61,9 @@ def stream_twists(bus: Bus, duration_s: float) -> int:
 
 def run(quick: bool = False) -> dict[str, Any]:
     duration_s = 3.0 if quick else 30.0
+    # As deployed on the robot PC: the loop thread pinned to the last CPU with SCHED_FIFO; without the
+    # privileges for it the bridge warns and runs with normal scheduling (the output says which).
+    last_cpu = max(os.sched_getaffinity(0))
     endpoint = free_loopback_endpoint()
     client = ZenohSettings(mode="client", connect=[endpoint])
     settings = RobotBridgeSettings(
@@ -65,12 +71,15 @@ def run(quick: bool = False) -> dict[str, Any]:
         log_level="WARNING",
         zenoh=client,
         start_joint_positions_rad=REFERENCE_STARTS[1],
-        loop=LoopSettings(statistics_window_s=duration_s + 10.0),
+        loop=LoopSettings(statistics_window_s=duration_s + 10.0, realtime_priority=REALTIME_PRIORITY,
+                          cpu_affinity=[last_cpu]),
     )
     stop = threading.Event()
     with router([endpoint]), open_session(client) as session, Bus(session, CELL) as bus:
         first_state = threading.Event()
-        bus.subscribe(keys.ROBOT_STATE.key(CELL), RobotState, lambda _state: first_state.set())
+        # A subscriber keeps the state stream flowing through the router; it does not decode, since
+        # in deployment the consumers are other processes and must not load this one.
+        states = session.declare_subscriber(keys.ROBOT_STATE.key(CELL), lambda _sample: first_state.set())
         bridge = threading.Thread(target=run_service, args=(RobotBridgeService, settings, stop), name="robot-bridge")
         bridge.start()
         try:
@@ -81,6 +90,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         finally:
             stop.set()
             bridge.join(5.0)
+            states.undeclare()
     loop = status.details
     return {
         "cycles": loop["cycles"],
@@ -93,6 +103,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         "period_error_us_p99": loop["period_error_us_p99"],
         "period_error_us_max": loop["period_error_us_max"],
         "watchdog_trips": loop["watchdog_trips"],
+        "realtime_priority": loop["realtime_priority"],
+        "cpu_affinity": loop["cpu_affinity"],
         "active_limits": loop["active_limits"],
         "states_published": status.counters.get("published", 0),
         "twists_sent": sent,

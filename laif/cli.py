@@ -19,8 +19,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "schemas": ("laif.tools.schemas", "list every key expression with its message and JSON schema"),
     "fusion": ("laif.services.fusion.main", "the fusion service: repetitions, fusion, DMP training, model store"),
     "viewpoint": ("laif.services.viewpoint.main", "the viewpoint service: camera twist that descends det P"),
+    "demo": ("laif.tools.demo", "the paper's two experiments through the real services over Zenoh (simulated)"),
     "simulate": ("laif.tools.simulate", "run the whole method offline on a simulated scene (no Zenoh)"),
     "bench": ("laif.bench.cli", "run a benchmark suite and print its numbers"),
+    "launch": ("laif.tools.launch", "start a host's services from a host map, restart crashed ones, stop all cleanly"),
     "perception": ("laif.services.perception.main", "the perception service: camera frames -> fingertip observations"),
     "robot-bridge": ("laif.services.robot_bridge.main", "run the robot bridge (2 ms UR5e velocity loop)"),
 }
@@ -29,24 +31,26 @@ COMMANDS: dict[str, tuple[str, str]] = {
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="laif", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, (module, summary) in COMMANDS.items():
-        command = sub.add_parser(name, help=summary, description=summary)
-        command.set_defaults(module=module)
-        # Arguments are declared by the module itself, imported lazily below.
-        command.add_argument("args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    for name, (_module, summary) in COMMANDS.items():
+        sub.add_parser(name, help=summary, description=summary, add_help=False)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    module = importlib.import_module(args.module)
-    command_parser = argparse.ArgumentParser(prog=f"laif {args.command}", description=COMMANDS[args.command][1])
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in COMMANDS:
+        build_parser().parse_args(argv)  # prints help or the usage error, and exits
+        return 2
+    name, rest = argv[0], argv[1:]
+    module = importlib.import_module(COMMANDS[name][0])
+    # Each command declares its own arguments, in the module that is imported only when chosen.
+    command_parser = argparse.ArgumentParser(prog=f"laif {name}", description=COMMANDS[name][1])
     module.add_arguments(command_parser)
-    command_args = command_parser.parse_args(args.args)
+    command_args = command_parser.parse_args(rest)
     try:
         return int(module.main(command_args) or 0)
     except LaifError as exc:
-        print(f"laif {args.command}: error: {exc}", file=sys.stderr)
+        print(f"laif {name}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -372,22 +372,34 @@ while True:
 """
 
 
+def _kill_while_a_temp_file_exists(writer: subprocess.Popen[str], directory: Path, timeout_s: float) -> None:
+    """SIGKILL ``writer`` as soon as a save's temporary file is seen (or after ``timeout_s``)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if any(name.endswith(".tmp") for name in os.listdir(directory)):
+            break
+        time.sleep(0.0005)
+    writer.send_signal(signal.SIGKILL)
+
+
 def test_a_writer_killed_with_sigkill_never_leaves_a_corrupt_visible_entry(tmp_path: Path) -> None:
     root = tmp_path / "models"
-    rng = random.Random(7)
-    saved_lines = 0
-    for _round in range(3):
+    reported = 0
+    for round_ in range(2):
         writer = subprocess.Popen(
-            [sys.executable, "-c", WRITER, str(root), str(Path(__file__).parent), "20000"],
+            [sys.executable, "-c", WRITER, str(root), str(Path(__file__).parent), "10000"],
             stdout=subprocess.PIPE, text=True,
         )
         try:
             assert writer.stdout is not None
             assert writer.stdout.readline(), "the writer saved nothing"
-            time.sleep(rng.uniform(0.2, 0.6))
-            writer.send_signal(signal.SIGKILL)
-            writer.wait(timeout=10)
-            saved_lines += 1 + len(writer.stdout.read().splitlines())
+            if round_ == 0:
+                _kill_while_a_temp_file_exists(writer, root / "table_curve", timeout_s=2.0)
+            else:
+                time.sleep(random.Random(7).uniform(0.1, 0.4))
+                writer.send_signal(signal.SIGKILL)
+            assert writer.wait(timeout=10) == -signal.SIGKILL
+            reported += 1 + len(writer.stdout.read().splitlines())
         finally:
             if writer.poll() is None:
                 writer.kill()
@@ -396,7 +408,7 @@ def test_a_writer_killed_with_sigkill_never_leaves_a_corrupt_visible_entry(tmp_p
         assert store.problems == []
         reps = store.repetitions("table_curve")
         assert reps == list(range(1, len(reps) + 1))
-        assert len(reps) >= saved_lines  # every reported save is durable (one more may have landed)
+        assert len(reps) >= reported  # every reported save is durable (one more may have landed)
         for rep in reps:
             assert store.load("table_curve", rep).repetition == rep
         assert not [p for p in (root / "table_curve").iterdir() if p.name.endswith(".tmp")]

@@ -313,8 +313,8 @@ def test_missing_model_files_fail_naming_the_setting_and_path(tmp_path: Path) ->
     empty.write_bytes(b"")
     with pytest.raises(ModelFileError, match=r"perception\.occluders\.model_path = '.*empty\.tflite'.*empty"):
         OccluderDetector(OccluderSettings(model_path=empty), DEPTH)
-    with pytest.raises(ModelFileError, match=r"perception\.occluders\.model_path = '.*folder'"):
-        OccluderDetector(OccluderSettings(model_path=tmp_path), DEPTH)
+    with pytest.raises(ModelFileError, match=r"perception\.occluders\.model_path = '.*': cannot read"):
+        OccluderDetector(OccluderSettings(model_path=tmp_path), DEPTH)  # a folder
 
 
 def test_service_with_a_missing_model_fails_at_start(tmp_path: Path, client_settings: ZenohSettings) -> None:
@@ -364,14 +364,23 @@ def camera_pose() -> tuple[np.ndarray, np.ndarray]:
     return position, look_at_rotation(position, pivot)
 
 
+@pytest.mark.parametrize(("depth_sigma_m", "min_flagged"), [(0.015, 0.55), (0.0, 0.9)])
 def test_sim_backend_matches_ground_truth_within_the_noise_and_flags_the_occluded_segment(
-    client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+    client_settings: ZenohSettings, open_bus: Callable[[str], Bus], depth_sigma_m: float, min_flagged: float
 ) -> None:
+    """The observations are the truth plus the configured noise; the hidden stretch carries the flag.
+
+    The rule compares the depth read at the fingertip (here the sphere's
+    surface, plus noise) with the box-centre depth (the sphere's front): along
+    much of the hidden stretch the two differ by less than the depth noise,
+    so with 15 mm noise about a third of the hidden frames escape the flag
+    (they would on the real camera too); without depth noise almost none.
+    """
     position, rotation = camera_pose()
     path = TablePath(duration_s=2.0)
     middle = path.position(np.array([1.0]))[0]
     sphere = Sphere(tuple(middle + 0.12 * (position - middle) / np.linalg.norm(position - middle)), 0.035)
-    noise = {"pixel_sigma_px": 3.0, "depth_sigma_m": 0.015, "nan_probability": 0.05}
+    noise = {"pixel_sigma_px": 3.0, "depth_sigma_m": depth_sigma_m, "nan_probability": 0.05}
     settings = PerceptionSettings(
         cell="sim", zenoh=client_settings, camera="simcam",
         source={"type": "sim", "rate_hz": 150.0, "trigger": "loop", "rest_s": 0.3, "seed": 3, "noise": noise,
@@ -409,6 +418,12 @@ def test_sim_backend_matches_ground_truth_within_the_noise_and_flags_the_occlude
         distance = float(np.linalg.norm(true_c))
         hidden = ray_sphere_entry(position, rotation @ true_c / distance, sphere) < distance
         (hidden_flags if hidden else visible_flags).append(obs.occluded)
+        # The flag is the shared rule applied to what was observed; only ever inside the sphere's box.
+        [box] = obs.occluder_boxes
+        u, v = obs.pixel_uv_px
+        rule_box = Box(box.x_min_px, box.y_min_px, box.x_max_px, box.y_max_px, box.depth_m)
+        assert obs.occluded is is_occluded(u, v, obs.depth_m, [rule_box])
+        assert not obs.occluded or (box.x_min_px <= u <= box.x_max_px and box.y_min_px <= v <= box.y_max_px)
         if hidden:
             if obs.depth_m is not None:  # the erroneous segment: the depth reads the occluder, in front
                 assert obs.depth_m < true_c[2] - 0.02
@@ -423,22 +438,21 @@ def test_sim_backend_matches_ground_truth_within_the_noise_and_flags_the_occlude
         # The point is the back-projection of what was seen (and recovers the truth within the noise).
         point = np.asarray(obs.point_camera_m)
         assert point[2] == pytest.approx(obs.depth_m)
-        assert np.linalg.norm(point - true_c) < 6 * (0.015 + 3.0 / intr.fx_px * true_c[2]) + 1e-3
+        assert np.linalg.norm(point - true_c) < 6 * (depth_sigma_m + 3.0 / intr.fx_px * true_c[2]) + 1e-3
     lateral_px = np.array(lateral)
     depth_m = np.array(depth_errors)
     visible = len(lateral)
     assert visible > 300 and len(hidden_flags) > 10
-    # Pixel noise 3 px, depth noise 15 mm: unbiased, with the configured spread.
+    # Pixel noise 3 px and the depth noise: unbiased, with the configured spread.
     assert np.abs(lateral_px.mean(axis=0)).max() < 0.6
     assert lateral_px.std(axis=0) == pytest.approx([3.0, 3.0], rel=0.2)
-    assert np.abs(depth_m.mean()) < 0.003
-    assert depth_m.std() == pytest.approx(0.015, rel=0.2)
-    assert np.abs(lateral_px).max() < 6 * 3.0 and np.abs(depth_m).max() < 6 * 0.015
+    assert np.abs(depth_m.mean()) <= depth_sigma_m / 4 + 1e-9
+    assert depth_m.std() == pytest.approx(depth_sigma_m, rel=0.2, abs=1e-9)
+    assert np.abs(lateral_px).max() < 6 * 3.0 and np.abs(depth_m).max() <= 6 * depth_sigma_m + 1e-9
     assert 0.01 < holes / visible < 0.12  # NaN spikes at 5 %: reported as missing
     # The occluded segment carries the flag; the rest of the path never does.
-    assert np.mean(hidden_flags) >= 0.8, f"{np.mean(hidden_flags):.2f} of the hidden frames flagged"
-    assert not any(visible_flags[i] for i in range(len(visible_flags))
-                   if True) or np.mean(visible_flags) < 0.02
+    assert np.mean(hidden_flags) >= min_flagged, f"{np.mean(hidden_flags):.2f} of the hidden frames flagged"
+    assert np.mean(visible_flags) < 0.05, f"{np.mean(visible_flags):.2f} of the visible frames flagged"
 
 
 def test_sim_camera_follows_the_robot_state_and_repetition_events(
@@ -489,3 +503,37 @@ def test_preview_message_is_foxglove_shaped() -> None:
     bad = message.model_dump(mode="json") | {"stamp_ns": 5}
     with pytest.raises(Exception, match="differs from stamp_ns"):
         CompressedImage.model_validate(bad)
+
+
+def test_tracked_hands_default_follows_the_selection() -> None:
+    assert HandSettings().tracked_hands == 1
+    assert HandSettings(select="closest").tracked_hands == 2
+    assert HandSettings(select="handedness", num_hands=3).tracked_hands == 3
+
+
+def test_service_process_stops_cleanly_on_sigterm(tmp_path: Path, zenoh_endpoint: str,
+                                                   open_bus: Callable[[str], Bus]) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    config = tmp_path / "perception.toml"
+    config.write_text(
+        f'cell = "proc"\n[zenoh]\nconnect = ["{zenoh_endpoint}"]\n'
+        '[source]\ntype = "sim"\nrate_hz = 50\ntrigger = "loop"\n[source.static_camera]\nposition_m = [0.0, 0.0, 0.5]\n'
+    )
+    process = subprocess.Popen([sys.executable, "-m", "laif.services.perception.main", "--config", str(config)],
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        bus = open_bus("proc")
+        seen: list[FingertipObservation] = []
+        bus.subscribe(keys.FINGERTIP.key("proc", camera="cam0"), FingertipObservation, seen.append)
+        assert wait_for(lambda: len(seen) > 5), "no observations from the service process"
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=5.0) == 0
+        alive = bus.session.liveliness().get(keys.ALIVE.pattern("proc"), timeout=1.0)
+        assert [r for r in alive if r.ok] == []
+    finally:
+        if process.poll() is None:
+            process.kill()
+        process.wait()

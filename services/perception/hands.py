@@ -23,10 +23,12 @@ Handedness = Literal["left", "right"]
 class HandSettings(BaseModel):
     """The hand landmarker and how one hand is chosen when several are seen.
 
-    ``select``: ``"score"`` the most confident hand; ``"closest"`` the hand
-    whose fingertip is nearest the last reported one (the most confident when
-    there is none within ``closest_memory_s``); ``"handedness"`` only a hand
-    labelled ``handedness`` (none: no hand). MediaPipe labels handedness as
+    ``select``: ``"score"`` the most confident hand (by default only one hand
+    is tracked, the fastest; set ``num_hands`` to 2 to pick among two);
+    ``"closest"`` the hand whose fingertip is nearest the last reported one
+    (the most confident when there is none within ``closest_memory_s``);
+    ``"handedness"`` only a hand labelled ``handedness`` (none: no hand);
+    these two track two hands by default. MediaPipe labels handedness as
     if the image were mirrored (a selfie camera); ``swap_handedness`` swaps
     the labels for a camera that does not mirror, so they name the person's hand.
     """
@@ -37,7 +39,9 @@ class HandSettings(BaseModel):
                                     description="MediaPipe hand_landmarker.task (default $LAIF_MODELS/...).")
     running_mode: Literal["video", "image"] = Field(
         default="video", description="video tracks across frames (faster); image treats every frame alone.")
-    num_hands: int = Field(default=2, ge=1, le=8)
+    num_hands: int | None = Field(default=None, ge=1, le=8, description=(
+        "Hands the landmarker tracks; None: 1 for select = 'score', else 2. While fewer are in view the palm "
+        "detector runs on every frame, so 2 costs about twice the time of 1."))
     min_detection_confidence: float = Field(default=0.5, ge=0.0, le=1.0)
     min_presence_confidence: float = Field(default=0.5, ge=0.0, le=1.0)
     min_tracking_confidence: float = Field(default=0.5, ge=0.0, le=1.0)
@@ -45,6 +49,11 @@ class HandSettings(BaseModel):
     handedness: Handedness = "right"
     swap_handedness: bool = False
     closest_memory_s: float = Field(default=1.0, gt=0.0)
+
+    @property
+    def tracked_hands(self) -> int:
+        """``num_hands``, or its default: choosing among hands needs at least two tracked."""
+        return self.num_hands or (1 if self.select == "score" else 2)
 
 
 @dataclass(frozen=True)
@@ -95,7 +104,7 @@ class HandDetector:
         options = vision.HandLandmarkerOptions(
             base_options=BaseOptions(model_asset_buffer=model),
             running_mode=vision.RunningMode.VIDEO if self.running_mode == "video" else vision.RunningMode.IMAGE,
-            num_hands=settings.num_hands,
+            num_hands=settings.tracked_hands,
             min_hand_detection_confidence=settings.min_detection_confidence,
             min_hand_presence_confidence=settings.min_presence_confidence,
             min_tracking_confidence=settings.min_tracking_confidence,

@@ -75,8 +75,12 @@ class FramePipeline:
         """Load the models the frames need (raises :class:`~laif.common.errors.ModelFileError` at once)."""
         if simulated:
             return cls(camera, frame_id, hand, depth, occluders.max_age_s)
-        detector = OccluderDetector(occluders, depth) if occluders.enabled else None
         hands = HandDetector(hand, running_mode)
+        try:
+            detector = OccluderDetector(occluders, depth) if occluders.enabled else None
+        except BaseException:
+            hands.close()
+            raise
         stage: OccluderStage | None = None
         if detector is not None:
             stage = BackgroundOccluders(detector, occluders.rate_hz) if background_occluders else InlineOccluders(detector)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Annotated, Any, Self
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from laif.common.messages import Joints6, QuatWxyz, Vec3
 from laif.common.service import ServiceSettings
@@ -41,9 +41,19 @@ class LoopSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     period_s: float = Field(default=0.002, gt=0.0, le=0.1, description="Control period (500 Hz).")
-    state_rate_hz: float = Field(default=500.0, gt=0.0, description="Robot-state publication rate.")
+    state_rate_hz: float = Field(
+        default=500.0, gt=0.0, description="Robot-state publication rate (every n-th cycle, n rounded)."
+    )
     command_timeout_s: float = Field(
         default=0.1, gt=0.0, description="Age at which a twist is stale and the watchdog ramps to rest."
+    )
+    speedj_acceleration: float = Field(
+        default=10.0, gt=0.0, le=40.0,
+        description=(
+            "speedJ acceleration, rad/s^2 (leading axis). The loop itself limits the command to "
+            "limits.joint_acceleration; this larger value lets the robot track that command, so the final "
+            "joint-position and workspace cuts act within a cycle instead of being smoothed into an overshoot."
+        ),
     )
     statistics_window_s: float = Field(
         default=60.0, gt=0.0, description="Span of the timing percentiles in the status."
@@ -54,7 +64,7 @@ class LoopSettings(BaseModel):
     cpu_affinity: list[int] | None = Field(default=None, description="CPUs the loop thread may run on.")
 
     @model_validator(mode="after")
-    def _rate_within_loop_rate(self) -> Self:
+    def _state_rate_within_loop_rate(self) -> Self:
         if self.state_rate_hz * self.period_s > 1.0 + 1e-9:
             raise ValueError(f"state_rate_hz {self.state_rate_hz} exceeds the loop rate {1.0 / self.period_s:g} Hz")
         return self
@@ -93,15 +103,26 @@ class RobotBridgeSettings(ServiceSettings):
             raise ValueError("set the watchdog timeout as loop.command_timeout_s, not limits.command_timeout")
         return value
 
-    @model_validator(mode="after")
-    def _consistent(self) -> Self:
+    @field_validator("limits")
+    @classmethod
+    def _limits_agree_with_the_loop(cls, limits: SafetyLimits, info: ValidationInfo) -> SafetyLimits:
+        loop: LoopSettings | None = info.data.get("loop")
+        if loop is None:  # the loop section failed and is reported itself
+            return limits
+        if loop.speedj_acceleration < limits.joint_acceleration:
+            raise ValueError(f"joint_acceleration {limits.joint_acceleration} exceeds loop.speedj_acceleration "
+                             f"{loop.speedj_acceleration}: the robot would lag behind the loop's command")
         # One watchdog timeout: the loop's, copied into the limits the safety layer sees.
-        self.limits = dataclasses.replace(self.limits, command_timeout=self.loop.command_timeout_s)
-        lower = [bound + self.limits.joint_position_margin for bound in self.limits.joint_lower]
-        upper = [bound - self.limits.joint_position_margin for bound in self.limits.joint_upper]
-        if not all(lo <= q <= hi for lo, q, hi in zip(lower, self.start_joint_positions_rad, upper)):
-            raise ValueError("start_joint_positions_rad must lie within the joint limits minus their margin")
-        return self
+        return dataclasses.replace(limits, command_timeout=loop.command_timeout_s)
+
+    @field_validator("start_joint_positions_rad")
+    @classmethod
+    def _start_within_limits(cls, start: Joints6, info: ValidationInfo) -> Joints6:
+        limits: SafetyLimits = info.data.get("limits", SafetyLimits())
+        margin = limits.joint_position_margin
+        if not all(lo + margin <= q <= hi - margin for lo, q, hi in zip(limits.joint_lower, start, limits.joint_upper)):
+            raise ValueError("must lie within the joint limits minus limits.joint_position_margin")
+        return start
 
 
 def make_backend(settings: RobotBridgeSettings) -> RobotBackend:

@@ -170,11 +170,16 @@ class _Move:
     started_s: float = 0.0
 
 
-def configure_loop_thread(settings: LoopSettings, logger: logging.Logger) -> None:
+def configure_loop_thread(settings: LoopSettings, logger: logging.Logger) -> dict[str, Any]:
     """Pin the calling thread and give it SCHED_FIFO if configured; warn and carry on if not permitted.
 
     On Linux both calls with pid 0 apply to the calling thread only, so
     Zenoh's and the publisher's threads keep their normal scheduling.
+
+    Returns
+    -------
+    dict
+        What the thread got: ``cpu_affinity`` (list of CPUs) and ``realtime_priority`` (``None``: normal).
     """
     if settings.cpu_affinity:
         try:
@@ -187,6 +192,11 @@ def configure_loop_thread(settings: LoopSettings, logger: logging.Logger) -> Non
         except OSError as exc:
             logger.warning("could not give the loop SCHED_FIFO priority %d: %s; running with normal priority",
                            settings.realtime_priority, exc)
+    realtime = os.sched_getscheduler(0) == os.SCHED_FIFO
+    return {
+        "cpu_affinity": sorted(os.sched_getaffinity(0)),
+        "realtime_priority": os.sched_getparam(0).sched_priority if realtime else None,
+    }
 
 
 class RobotLoop:
@@ -236,6 +246,7 @@ class RobotLoop:
         self._qdot_sent: FloatArray = np.zeros(6)
         self._last_cycle_start: float | None = None
         self._cycles_to_publish = 0
+        self._scheduling: dict[str, Any] = {}
 
     # --- other threads -------------------------------------------------------------------------
 
@@ -256,7 +267,8 @@ class RobotLoop:
 
     def status(self) -> dict[str, Any]:
         """Mode, backend and :class:`LoopStatistics` figures for the status queryable."""
-        return {"mode": self.mode, "backend": self.backend.name, "period_s": self._dt, **self.statistics.summary()}
+        return {"mode": self.mode, "backend": self.backend.name, "period_s": self._dt, **self._scheduling,
+                **self.statistics.summary()}
 
     # --- the loop thread -----------------------------------------------------------------------
 
@@ -268,7 +280,7 @@ class RobotLoop:
         RobotFault
             When the robot connection is lost for good (after commanding rest).
         """
-        configure_loop_thread(self._settings, self._logger)
+        self._scheduling = configure_loop_thread(self._settings, self._logger)
         self._running.set()
         try:
             while not stop.is_set():
@@ -308,7 +320,7 @@ class RobotLoop:
         qdot = self._control(reading, frame, now)
         self.statistics.record_compute(time.perf_counter() - compute_start)
         if qdot is not None:
-            self.backend.send_joint_velocity(qdot, self._limits.joint_acceleration)
+            self.backend.send_joint_velocity(qdot, self._settings.speedj_acceleration)
             self._qdot_sent = qdot
         self._cycles_to_publish -= 1
         if self._cycles_to_publish <= 0:

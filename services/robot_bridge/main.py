@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from laif.common.service import configure_logging, load_settings, run_service
@@ -19,3 +20,9 @@ def main(args: argparse.Namespace) -> int:
     settings = load_settings(RobotBridgeSettings, SERVICE_NAME, args.config)
     configure_logging(settings.log_level)
     return run_service(RobotBridgeService, settings)
+
+
+if __name__ == "__main__":
+    entry = argparse.ArgumentParser(prog="python -m laif.services.robot_bridge.main", description=__doc__)
+    add_arguments(entry)
+    sys.exit(main(entry.parse_args()))

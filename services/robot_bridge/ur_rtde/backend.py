@@ -16,7 +16,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from laif.services.robot_bridge.backend import ConnectionLost, JointReading, RobotBackend
+from laif.common.errors import SettingsError
+from laif.services.robot_bridge.backend import ConnectionLost, JointReading, RobotBackend, RobotFault
 from laif.services.robot_bridge.ur_rtde.config import URRTDEBackendConfig
 
 #: UR safety modes (``getSafetyMode``) in which the arm may move; every other one holds it.
@@ -53,6 +54,83 @@ class ControlInterface(Protocol):
     def reconnect(self) -> bool: ...
     def reuploadScript(self) -> bool: ...
     def stopScript(self) -> None: ...
+    def disconnect(self) -> None: ...
+
+
+class ReceiveInterface(Protocol):
+    """The part of ``rtde_receive.RTDEReceiveInterface`` the backend uses."""
+
+    def getActualQ(self) -> list[float]: ...
+    def getActualQd(self) -> list[float]: ...
+    def getSafetyMode(self) -> int: ...
+    def isConnected(self) -> bool: ...
+    def reconnect(self) -> bool: ...
+    def disconnect(self) -> None: ...
+
+
+#: ``(host, frequency_hz) -> (control, receive)``: opens both RTDE interfaces.
+InterfaceFactory = Callable[[str, float], tuple[ControlInterface, ReceiveInterface]]
+
+
+def open_rtde_interfaces(host: str, frequency_hz: float) -> tuple[ControlInterface, ReceiveInterface]:
+    """The real ur_rtde interfaces; raises :class:`SettingsError` naming the extra when ur-rtde is missing."""
+    try:
+        import rtde_control
+        import rtde_receive
+    except ImportError as exc:
+        raise SettingsError(
+            f'backend.type = "ur_rtde" needs the ur-rtde package ({exc}): install the robot extra, '
+            "pip install 'laif[robot]'"
+        ) from exc
+    # Receive first, so the robot state is flowing before the control script starts.
+    receive = rtde_receive.RTDEReceiveInterface(host, frequency_hz)
+    control = rtde_control.RTDEControlInterface(host, frequency_hz)
+    return control, receive
+
+
+class URRTDEBackend(RobotBackend):
+    """UR5e over RTDE.
+
+    Every RTDE failure (an exception from the interfaces, ``isConnected()``
+    false, ``speedJ`` refused outside a safety stop) is raised as
+    :class:`ConnectionLost`, so the loop commands rest and tries
+    :meth:`reconnect`.
+
+    Parameters
+    ----------
+    config : URRTDEBackendConfig
+    period_s : float
+        Loop period, s; the RTDE frequency is its inverse.
+    open_interfaces : callable, optional
+        Factory of the two interfaces; :func:`open_rtde_interfaces` by default.
+    """
+
+    name = "ur_rtde"
+    executes_moves = True
+
+    def __init__(
+        self,
+        config: URRTDEBackendConfig,
+        period_s: float,
+        open_interfaces: InterfaceFactory = open_rtde_interfaces,
+    ) -> None:
+        self._config = config
+        self._period_s = period_s
+        self._open_interfaces = open_interfaces
+        self._control: ControlInterface | None = None
+        self._receive: ReceiveInterface | None = None
+        self._cycle_start: Any = None
+        self._moving = False
+        self._logger = logging.getLogger("laif.robot-bridge.ur_rtde")
+
+    def connect(self) -> None:
+        try:
+            self._control, self._receive = self._open_interfaces(self._config.host, 1.0 / self._period_s)
+        except RuntimeError as exc:
+            raise RobotFault(f"cannot connect to the UR controller at {self._config.host}: {exc}") from exc
+        self._arm_watchdog()
+        self._logger.info("connected to the UR controller at %s", self._config.host)
+
     def disconnect(self) -> None:
         control, receive = self._control, self._receive
         self._control = self._receive = None
@@ -85,9 +163,14 @@ class ControlInterface(Protocol):
         return JointReading(np.asarray(q, dtype=float), np.asarray(qdot, dtype=float), stamp_ns, safety_stop)
 
     def send_joint_velocity(self, qdot: ArrayLike, acceleration: float) -> None:
+        control, receive = self._interfaces()
         command = np.asarray(qdot, dtype=float).tolist()
-        if not self._call(self._interfaces()[0].speedJ, command, float(acceleration), self._period_s):
-            raise ConnectionLost("speedJ was refused (is the RTDE control script still running?)")
+        if self._call(control.speedJ, command, float(acceleration), self._period_s):
+            return
+        # A safety stop since this cycle's read refuses speedJ too; the next read() reports it.
+        if self._call(receive.getSafetyMode) not in MOVABLE_SAFETY_MODES:
+            return
+        raise ConnectionLost("speedJ was refused (is the RTDE control script still running?)")
 
     def stop_motion(self, deceleration: float) -> None:
         control = self._interfaces()[0]
@@ -100,19 +183,17 @@ class ControlInterface(Protocol):
 
     def reconnect(self) -> bool:
         self._moving = False
-        for attempt in range(1, self._config.reconnect_attempts + 1):
+        attempts = self._config.reconnect_attempts
+        for attempt in range(1, attempts + 1):
             time.sleep(self._config.reconnect_delay_s)
             try:
-                if self._control is None or self._receive is None:
-                    self._control, self._receive = self._open_interfaces(self._config.host, 1.0 / self._period_s)
-                elif not (self._receive.reconnect() and self._control.reconnect()):
-                    raise RuntimeError("reconnect() returned False")
-                self._arm_watchdog()
-            except RuntimeError as exc:
-                self._logger.warning("reconnect attempt %d/%d failed: %s", attempt, self._config.reconnect_attempts, exc)
-                continue
-            self._logger.info("reconnected to %s", self._config.host)
-            return True
+                if self._reconnect_once():
+                    self._logger.info("reconnected to %s", self._config.host)
+                    return True
+                problem = "the interfaces' reconnect() returned False"
+            except (RuntimeError, ConnectionLost) as exc:
+                problem = str(exc)
+            self._logger.warning("reconnect attempt %d/%d failed: %s", attempt, attempts, problem)
         return False
 
     def recover(self) -> None:
@@ -130,6 +211,13 @@ class ControlInterface(Protocol):
         if self._moving and self._call(self._interfaces()[0].getAsyncOperationProgress) < 0:
             self._moving = False
         return not self._moving
+
+    def _reconnect_once(self) -> bool:
+        control, receive = self._interfaces()
+        if not (receive.reconnect() and control.reconnect()):
+            return False
+        self._arm_watchdog()
+        return True
 
     def _arm_watchdog(self) -> None:
         if self._config.watchdog_min_frequency_hz is not None:

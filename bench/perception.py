@@ -1,0 +1,142 @@
+"""``laif bench perception``: the real perception service on a 1280x720 video, both stages running.
+
+The shared hand video (640x360) is scaled to 1280x720 with OpenCV into a
+temporary folder; the service reads it as fast as it processes it (no frame
+dropped, looping for the full run), with a constant depth, MediaPipe on every
+frame and YOLO on its own thread at ``occluder_rate_hz``. A subscriber on
+another Zenoh session (through an in-process router) counts the observations
+and measures capture-to-receipt latency; the detector rate comes from the
+service's status. Needs the ``perception`` extra and ``$LAIF_MODELS`` /
+``$LAIF_MEDIA`` (default ``../shared/...``).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from laif.common import keys
+from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session, router
+from laif.common.errors import SettingsError
+from laif.common.messages import FingertipObservation, ServiceStatus
+from laif.common.service import run_service
+
+REPO = Path(__file__).resolve().parents[1]
+WIDTH, HEIGHT = 1280, 720
+
+
+def shared_folder(env: str, default: str) -> Path:
+    return Path(os.environ.get(env, str(REPO.parent / "shared" / default)))
+
+
+def scaled_video(source: Path, target: Path, width: int = WIDTH, height: int = HEIGHT) -> tuple[Path, int]:
+    """``source`` scaled to ``width`` x ``height`` (mp4v) at ``target``; returns (path, frames)."""
+    import cv2
+
+    capture = cv2.VideoCapture(str(source))
+    if not capture.isOpened():
+        raise SettingsError(f"cannot open the benchmark video {source}")
+    fps = capture.get(cv2.CAP_PROP_FPS) or 30.0
+    writer = cv2.VideoWriter(str(target), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+    frames = 0
+    while True:
+        ok, frame = capture.read()
+        if not ok:
+            break
+        writer.write(cv2.resize(frame, (width, height), interpolation=cv2.INTER_LINEAR))
+        frames += 1
+    capture.release()
+    writer.release()
+    return target, frames
+
+
+def measure(video: Path, duration_s: float, warmup_s: float, occluder_rate_hz: float,
+            hand: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The service on ``video`` (looped) for ``warmup_s`` then ``duration_s``; ``hand`` overrides hand settings."""
+    from laif.services.perception.service import PerceptionService
+    from laif.services.perception.settings import PerceptionSettings
+
+    endpoint = free_loopback_endpoint()
+    client = ZenohSettings(mode="client", connect=[endpoint])
+    settings = PerceptionSettings(
+        cell="bench", zenoh=client, camera="bench", log_level="WARNING",
+        source={"type": "video", "path": str(video), "depth": 0.6, "loop": True},
+        occluders={"rate_hz": occluder_rate_hz}, hand=hand or {},
+    )
+    received: list[tuple[int, int, bool]] = []  # (receipt ns, capture ns, hand detected)
+    lock = threading.Lock()
+
+    def on_observation(obs: FingertipObservation) -> None:
+        now = time.time_ns()
+        with lock:
+            received.append((now, obs.stamp_ns, obs.hand_detected))
+
+    stop = threading.Event()
+    with router([endpoint]), open_session(client) as session, Bus(session, "bench") as bus:
+        bus.subscribe(keys.FINGERTIP.key("bench", camera="bench"), FingertipObservation, on_observation)
+        runner = threading.Thread(target=run_service, args=(PerceptionService, settings, stop), daemon=True)
+        started = time.monotonic()
+        runner.start()
+        status_key = keys.STATUS.key("bench", service="perception")
+
+        def status() -> dict[str, Any]:
+            return bus.query(status_key, ServiceStatus, timeout_s=5.0)[0].details
+
+        try:
+            deadline = time.monotonic() + 120.0
+            while not received and time.monotonic() < deadline:
+                if not runner.is_alive():
+                    raise RuntimeError("the perception service stopped during start-up (see its log)")
+                time.sleep(0.05)
+            start_up_s = time.monotonic() - started
+            time.sleep(warmup_s)
+            first = status()
+            window_start = time.time_ns()
+            time.sleep(duration_s)
+            window_end = time.time_ns()
+            last = status()
+        finally:
+            stop.set()
+            runner.join(timeout=20.0)
+    with lock:
+        window = [r for r in received if window_start <= r[0] <= window_end]
+    latencies_ms = np.array([(now - stamp) * 1e-6 for now, stamp, _ in window])
+    elapsed_s = (window_end - window_start) * 1e-9
+    runs = last["occluder_runs"] - first["occluder_runs"]
+    return {
+        "fingertip_hz": len(window) / elapsed_s,
+        "occluder_hz": runs / elapsed_s,
+        "frame_to_publish_ms_p50": float(np.percentile(latencies_ms, 50)),
+        "frame_to_publish_ms_p99": float(np.percentile(latencies_ms, 99)),
+        "detection_rate": float(np.mean([d for _, _, d in window])),
+        "observations": len(window),
+        "window_s": elapsed_s,
+        "start_up_s": start_up_s,
+        "service_capture_to_put_ms_p50": last["frame_to_publish_ms_p50"],
+    }
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    media = shared_folder("LAIF_MEDIA", "media")
+    os.environ.setdefault("LAIF_MODELS", str(shared_folder("LAIF_MODELS", "models")))
+    occluder_rate_hz = 10.0
+    with tempfile.TemporaryDirectory(prefix="laif-bench-perception-") as folder:
+        video, frames = scaled_video(media / "hand_landmarker_test_video.mp4", Path(folder) / "hands_1280x720.mp4")
+        results = measure(video, duration_s=5.0 if quick else 20.0, warmup_s=1.0 if quick else 3.0,
+                          occluder_rate_hz=occluder_rate_hz)
+    return {
+        **results,
+        "targets": {"fingertip_hz": 30.0, "occluder_hz": 10.0},
+        "setup": {
+            "resolution": f"{WIDTH}x{HEIGHT}", "video_frames": frames, "constant_depth_m": 0.6,
+            "occluder_rate_hz": occluder_rate_hz, "cpus": os.cpu_count(), "machine": platform.machine(),
+            "load_average_1min": os.getloadavg()[0], "quick": quick,
+        },
+    }

@@ -1,0 +1,237 @@
+"""The distributed simulated demo: the paper's two experiments through the real services and Zenoh.
+
+For each experiment the demo launches ``deploy/sim.toml`` (router, robot
+bridge with the simulated UR5e, perception with the simulated camera and
+human, fusion, viewpoint) on a free loopback port, then runs the repetitions
+as an operator would: move the robot to the repetition's start
+configuration, start the repetition (the simulated human starts on the
+``started`` event), let the human draw the path, stop, wait for the trained
+model. Everything the pipeline publishes is kept for the table and figures.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from laif.common import keys
+from laif.common.bus import Bus, QueryFailed, ZenohSettings, free_loopback_endpoint, open_session
+from laif.common.errors import LaifError
+from laif.common.messages import (
+    CommandReply,
+    FingertipObservation,
+    FusionEstimate,
+    GroundTruthPoint,
+    Message,
+    ModelRecord,
+    RepetitionCommand,
+    RepetitionEvent,
+    RobotCommand,
+    RobotState,
+)
+from laif.demo.analysis import RepetitionLog, occluded_window, repetition_row, theorem1_fraction
+from laif.tools.launch import Launcher
+
+LOGGER = logging.getLogger("laif.demo")
+DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
+CELL = "sim"
+SKILL = "table_curve"
+EXPERIMENTS = ("no_occlusion", "occlusion")
+# The reference start configurations of repetitions 1-3 (SPEC section 6), rad.
+START_CONFIGURATIONS = (
+    (0.0205, -1.4097, -2.2172, -1.0383, 2.2139, -1.2630),
+    (0.3533, -1.2308, -1.8594, -1.5464, 1.9796, -1.5163),
+    (1.7741, -0.9472, -1.8968, -2.1336, 1.0459, 0.5071),
+)
+
+
+class DemoError(LaifError):
+    """The demo could not complete a step (names the step)."""
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    out: Path
+    reps: int = 3
+    passive: bool = False
+    experiments: tuple[str, ...] = EXPERIMENTS
+    host_map: Path = DEPLOY / "sim.toml"
+    path_duration_s: float = 8.0
+    seed: int = 0
+
+
+class Recorder:
+    """Keeps every message of the run that the table and the figures need."""
+
+    def __init__(self, bus: Bus, camera: str) -> None:
+        self.lock = threading.Lock()
+        self.messages: dict[type[Message], list[Any]] = {m: [] for m in
+                                                         (FusionEstimate, GroundTruthPoint, FingertipObservation,
+                                                          RobotState, RepetitionEvent)}
+        self.event_arrived = threading.Condition(self.lock)
+        for topic, model in ((keys.ESTIMATE.key(CELL), FusionEstimate),
+                             (keys.GROUND_TRUTH.key(CELL, camera=camera), GroundTruthPoint),
+                             (keys.FINGERTIP.key(CELL, camera=camera), FingertipObservation),
+                             (keys.ROBOT_STATE.key(CELL), RobotState),
+                             (keys.REPETITION_EVENT.key(CELL), RepetitionEvent)):
+            bus.subscribe(topic, model, self._keep)
+
+    def _keep(self, message: Message) -> None:
+        with self.lock:
+            self.messages[type(message)].append(message)
+            if isinstance(message, RepetitionEvent):
+                self.event_arrived.notify_all()
+
+    def wait_event(self, repetition: int, event: str, timeout_s: float) -> RepetitionEvent:
+        deadline = time.monotonic() + timeout_s
+        with self.lock:
+            while True:
+                for e in self.messages[RepetitionEvent]:
+                    if e.repetition == repetition and e.event in (event, "aborted"):
+                        if e.event == "aborted" and event != "aborted":
+                            raise DemoError(f"repetition {repetition} was aborted: {e.reason}")
+                        return e
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise DemoError(f"no '{event}' event for repetition {repetition} within {timeout_s:.0f} s")
+                self.event_arrived.wait(remaining)
+
+    def latest_state(self) -> RobotState | None:
+        with self.lock:
+            return self.messages[RobotState][-1] if self.messages[RobotState] else None
+
+    def log(self, repetition: int, start_ns: int, stop_ns: int) -> RepetitionLog:
+        with self.lock:
+            return RepetitionLog(
+                repetition, start_ns, stop_ns,
+                estimates=[e for e in self.messages[FusionEstimate] if e.repetition == repetition],
+                truth=[g for g in self.messages[GroundTruthPoint] if g.repetition == repetition],
+                observations=[o for o in self.messages[FingertipObservation] if start_ns <= o.stamp_ns <= stop_ns],
+                states=[s for s in self.messages[RobotState] if start_ns - 1e8 <= s.stamp_ns <= stop_ns + 1e8],
+            )
+
+
+def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint: str) -> Path:
+    """A copy of the sim host map for one experiment: its own port, store folder and switches."""
+    base = tomllib.loads(options.host_map.read_text())
+    connect = json.dumps([endpoint])
+    overrides = {
+        "robot_bridge": {},
+        "perception": {"LAIF_PERCEPTION__SOURCE__SEED": str(options.seed)},
+        "fusion": {"LAIF_FUSION__STORE_DIR": str(folder / "models"), "LAIF_FUSION__SKILL": SKILL},
+        "viewpoint": {"LAIF_VIEWPOINT__PASSIVE": json.dumps(options.passive), "LAIF_VIEWPOINT__SKILL": SKILL},
+    }
+    if experiment == "occlusion":
+        overrides["perception"]["LAIF_PERCEPTION__SOURCE__OCCLUDER"] = "{}"
+    lines = [f'cell = "{CELL}"', "", "[router]", f"listen = {json.dumps([endpoint])}", "", "[defaults]"]
+    lines += [f"{key} = {json.dumps(value)}" for key, value in base.get("defaults", {}).items()]
+    lines += ["", "[env]"] + [f"{key} = {json.dumps(value)}" for key, value in base.get("env", {}).items()]
+    for service in base["service"]:
+        name = service["name"]
+        prefix = "LAIF_" + name.upper().replace("-", "_") + "__"
+        env = {**service.get("env", {}), prefix + "ZENOH__CONNECT": connect, **overrides.get(name, {})}
+        lines += ["", "[[service]]", f"name = {json.dumps(name)}", f"command = {json.dumps(service['command'])}",
+                  f"config = {json.dumps(str((options.host_map.parent / service['config']).resolve()))}",
+                  "env = { " + ", ".join(f"{k} = {json.dumps(v)}" for k, v in env.items()) + " }"]
+        lines += [f"{key} = {json.dumps(service[key])}" for key in ("restart", "alive") if key in service]
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "launch.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def query_ok(bus: Bus, key: str, request: Message, what: str) -> CommandReply:
+    try:
+        [reply] = bus.query(key, CommandReply, request, timeout_s=10.0)
+    except QueryFailed as exc:
+        raise DemoError(f"{what}: {exc}") from None
+    if not reply.ok:
+        raise DemoError(f"{what}: refused: {reply.message}")
+    return reply
+
+
+def move_to_start(bus: Bus, recorder: Recorder, joints: tuple[float, ...], timeout_s: float = 60.0) -> None:
+    """Move the robot to a joint configuration and wait until it is there and at rest."""
+    query_ok(bus, keys.ROBOT_COMMAND.key(CELL),
+             RobotCommand(stamp_ns=time.time_ns(), action="move_to", joint_positions_rad=joints), "move to start")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        state = recorder.latest_state()
+        if (state is not None and state.mode != "moving"
+                and np.max(np.abs(np.subtract(state.joint_positions_rad, joints))) < 1e-3
+                and np.max(np.abs(state.joint_velocities_rad_s)) < 1e-3):
+            return
+        time.sleep(0.05)
+    raise DemoError(f"the robot did not reach the start configuration within {timeout_s:.0f} s")
+
+
+def run_experiment(experiment: str, options: DemoOptions, progress: Callable[[str], None]) -> list[RepetitionLog]:
+    """Launch the pipeline for one experiment and run its repetitions."""
+    folder = options.out / experiment
+    endpoint = free_loopback_endpoint()
+    map_path = write_host_map(folder, experiment, options, endpoint)
+    with open(folder / "services.log", "w") as service_log, Launcher(map_path, output=service_log) as launcher:
+        progress(f"{experiment}: starting the services ({', '.join(launcher.processes)})")
+        launcher.wait_until_alive(timeout_s=60.0)
+        with open_session(ZenohSettings(mode="client", connect=[endpoint])) as session, Bus(session, CELL) as bus:
+            camera = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get("camera", "cam0")
+            recorder = Recorder(bus, camera)
+            logs: list[RepetitionLog] = []
+            for rep in range(1, options.reps + 1):
+                joints = START_CONFIGURATIONS[(rep - 1) % len(START_CONFIGURATIONS)]
+                progress(f"{experiment}: repetition {rep}: moving to the start configuration")
+                move_to_start(bus, recorder, joints)
+                query_ok(bus, keys.REPETITION_COMMAND.key(CELL),
+                         RepetitionCommand(stamp_ns=time.time_ns(), action="start", skill=SKILL), "start")
+                started = recorder.wait_event(rep, "started", 10.0)
+                progress(f"{experiment}: repetition {rep}: the human draws the path ({options.path_duration_s:.0f} s)")
+                time.sleep(max(0.0, started.stamp_ns / 1e9 + options.path_duration_s - time.time()))
+                query_ok(bus, keys.REPETITION_COMMAND.key(CELL),
+                         RepetitionCommand(stamp_ns=time.time_ns(), action="stop", skill=SKILL), "stop")
+                stopped = recorder.wait_event(rep, "stopped", 10.0)
+                trained = recorder.wait_event(rep, "trained", 60.0)
+                try:
+                    [record] = bus.query(keys.MODEL.key(CELL, skill=SKILL, repetition=rep), ModelRecord,
+                                         timeout_s=10.0)
+                except QueryFailed as exc:
+                    raise DemoError(f"fetching the model of repetition {rep}: {exc}") from None
+                log = recorder.log(rep, started.stamp_ns, stopped.stamp_ns)
+                log.record = record
+                logs.append(log)
+                progress(f"{experiment}: repetition {rep}: trained, mean det P {trained.stats.mean_det_P:.3g}"
+                         if trained.stats else f"{experiment}: repetition {rep}: trained")
+    return logs
+
+
+@dataclass
+class DemoResult:
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    theorem1: dict[str, list[float]] = field(default_factory=dict)
+    figures: list[Path] = field(default_factory=list)
+
+
+def run_demo(options: DemoOptions, progress: Callable[[str], None]) -> DemoResult:
+    """Both experiments (or the chosen ones); writes the run folder and returns the table."""
+    from laif.demo.figures import save_figures
+
+    result = DemoResult()
+    for experiment in options.experiments:
+        logs = run_experiment(experiment, options, progress)
+        window = occluded_window(logs[0]) if experiment == "occlusion" else None
+        result.rows += [repetition_row(experiment, log, window) for log in logs]
+        result.theorem1[experiment] = [theorem1_fraction(a.record, b.record)  # type: ignore[arg-type]
+                                       for a, b in zip(logs, logs[1:])]
+        result.figures += save_figures(options.out / experiment, experiment, logs)
+    (options.out / "summary.json").write_text(json.dumps(
+        {"rows": result.rows, "theorem1_fraction_of_ticks": result.theorem1,
+         "passive": options.passive, "seed": options.seed}, indent=2))
+    return result

@@ -1,0 +1,53 @@
+"""``laif demo``: the paper's two experiments through the real services over Zenoh, in simulation.
+
+Writes a run folder (model stores, ``summary.json``, figures, service logs)
+and prints the table per experiment and repetition.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from laif.demo.run import EXPERIMENTS, DemoOptions, run_demo
+from laif.simulation.metrics import format_table
+
+COLUMNS = ["experiment", "rep", "mean_det_P", "max_det_P", "rms_error_m", "rms_error_occluded_m", "nees_mean",
+           "camera_rotation_rad"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--reps", type=int, default=3, help="repetitions per experiment (default 3)")
+    parser.add_argument("--passive", action="store_true", help="fixed camera (the viewpoint service publishes nothing)")
+    parser.add_argument("--experiment", choices=[*EXPERIMENTS, "both"], default="both")
+    parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/demo-<time>)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated camera")
+    parser.add_argument("--json", action="store_true", help="print the table as a JSON list of rows")
+
+
+def main(args: argparse.Namespace) -> int:
+    out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
+    options = DemoOptions(out=out.resolve(), reps=args.reps, passive=args.passive, seed=args.seed,
+                          experiments=EXPERIMENTS if args.experiment == "both" else (args.experiment,))
+    started = time.monotonic()
+
+    def progress(message: str) -> None:
+        print(f"[{time.monotonic() - started:6.1f} s] {message}", file=sys.stderr, flush=True)
+
+    result = run_demo(options, progress)
+    if args.json:
+        print(json.dumps(result.rows))
+        return 0
+    for experiment in options.experiments:
+        rows = [r for r in result.rows if r["experiment"] == experiment]
+        print(f"\n{experiment} ({'passive' if args.passive else 'active'} camera)")
+        print(format_table(rows, COLUMNS[1:]))
+        fractions = result.theorem1.get(experiment, [])
+        if fractions:
+            print("ticks where det P fell from the previous repetition: "
+                  + ", ".join(f"{f:.1%}" for f in fractions))
+    print(f"\nrun folder: {options.out}")
+    return 0

@@ -1,0 +1,204 @@
+"""Perception with the real models on the real media: MediaPipe fingertips, YOLO occluders, the service on a video.
+
+Needs the ``perception`` extra (mediapipe, ultralytics, ai-edge-litert,
+OpenCV) and the shared model and media folders (``$LAIF_MODELS``,
+``$LAIF_MEDIA``); skipped without them.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import shutil
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import shared_path
+
+from laif.common import keys
+from laif.common.bus import Bus, ZenohSettings
+from laif.common.errors import ModelFileError, SettingsError
+from laif.common.messages import CompressedImage, FingertipObservation, ServiceStatus
+from laif.common.service import run_service
+
+cv2 = pytest.importorskip("cv2")
+mp = pytest.importorskip("mediapipe")
+pytest.importorskip("ultralytics")
+pytest.importorskip("ai_edge_litert")
+
+MODELS = shared_path("LAIF_MODELS", "models")
+MEDIA = shared_path("LAIF_MEDIA", "media")
+HAND_MODEL = MODELS / "hand_landmarker.task"
+YOLO_MODEL = MODELS / "yolov8n_int8.tflite"
+if not (HAND_MODEL.is_file() and YOLO_MODEL.is_file() and MEDIA.is_dir()):
+    pytest.skip(f"models or media missing under {MODELS} / {MEDIA}", allow_module_level=True)
+
+from laif.services.perception.camera import fit_intrinsics, undistort_pixels, ZED2_HD720  # noqa: E402
+from laif.services.perception.depth import DepthSettings  # noqa: E402
+from laif.services.perception.hands import HandSettings  # noqa: E402
+from laif.services.perception.occluders import OccluderDetector, OccluderSettings  # noqa: E402
+from laif.services.perception.pipeline import FramePipeline  # noqa: E402
+from laif.services.perception.service import PerceptionService  # noqa: E402
+from laif.services.perception.settings import PerceptionSettings  # noqa: E402
+from laif.services.perception.sources import Frame  # noqa: E402
+
+HAND_IMAGES = ("hand_landmarker_test_image.jpg", "hand_thumb_up.jpg")
+VIDEO = MEDIA / "hand_landmarker_test_video.mp4"
+
+
+@pytest.fixture(autouse=True)
+def models_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("LAIF_MODELS", str(MODELS))
+
+
+def mediapipe_image_mode_fingertip(path: Path) -> tuple[float, float]:
+    """Landmark 8 of the most confident hand from MediaPipe's own IMAGE-mode call, in pixels."""
+    from mediapipe.tasks.python import BaseOptions, vision
+
+    options = vision.HandLandmarkerOptions(base_options=BaseOptions(model_asset_path=str(HAND_MODEL)),
+                                           running_mode=vision.RunningMode.IMAGE, num_hands=2)
+    with vision.HandLandmarker.create_from_options(options) as landmarker:
+        image = mp.Image.create_from_file(str(path))
+        result = landmarker.detect(image)
+    assert result.hand_landmarks, f"MediaPipe finds no hand in {path.name}"
+    best = max(range(len(result.hand_landmarks)), key=lambda i: result.handedness[i][0].score)
+    tip = result.hand_landmarks[best][8]
+    return tip.x * image.width, tip.y * image.height
+
+
+def test_detect_command_finds_fingertips_and_occluders(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from laif.cli import main as laif_main
+
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for name in (*HAND_IMAGES, "dog.jpg"):
+        shutil.copy(MEDIA / name, folder / name)
+    annotated = tmp_path / "annotated"
+    assert laif_main(["perception", "detect", str(folder), "--json", "--depth", "0.6",
+                      "--annotate", str(annotated)]) == 0
+    records = {Path(r["source"]).name: r for r in map(json.loads, capsys.readouterr().out.splitlines())}
+    assert set(records) == {*HAND_IMAGES, "dog.jpg"}
+    for name in HAND_IMAGES:
+        record = records[name]
+        expected = mediapipe_image_mode_fingertip(MEDIA / name)
+        assert record["hand_detected"] and record["hands_seen"] >= 1
+        assert np.hypot(*np.subtract(record["pixel_raw_px"], expected)) < 2.0, (name, record["pixel_raw_px"], expected)
+        height, width = cv2.imread(str(MEDIA / name)).shape[:2]
+        assert record["normalised_xy"] == pytest.approx([expected[0] / width, expected[1] / height], abs=4e-3)
+        assert record["handedness"] in ("left", "right") and 0.5 < record["score"] <= 1.0
+        # The ZED 2 defaults scaled to the photo; the constant depth back-projects through the undistorted pixel.
+        intrinsics = fit_intrinsics(ZED2_HD720, width, height)
+        (u, v), = undistort_pixels([record["pixel_raw_px"]], intrinsics)
+        assert record["pixel_uv_px"] == pytest.approx([u, v])
+        assert record["depth_m"] == pytest.approx(0.6)
+        assert record["point_camera_m"] == pytest.approx(
+            [(u - intrinsics.cx_px) / intrinsics.fx_px * 0.6, (v - intrinsics.cy_px) / intrinsics.fy_px * 0.6, 0.6])
+        assert (annotated / f"{Path(name).stem}.jpg").is_file()
+    dog = records["dog.jpg"]
+    classes = {box["class"] for box in dog["boxes"]}
+    assert {"dog", "bicycle"} <= classes and classes & {"car", "truck"}, classes
+    assert "person" not in classes
+    assert all(box["depth_m"] == pytest.approx(0.6) for box in dog["boxes"])
+    assert cv2.imread(str(annotated / "dog.jpg")).shape == cv2.imread(str(MEDIA / "dog.jpg")).shape
+
+
+@pytest.mark.parametrize("name", HAND_IMAGES)
+def test_service_mode_fingertip_matches_mediapipe_image_mode(name: str) -> None:
+    """The service's VIDEO-mode landmarker on a single frame gives MediaPipe's IMAGE-mode pixel within 2 px."""
+    pipeline = FramePipeline.create("cam0", "cam0_optical", HandSettings(model_path=HAND_MODEL),
+                                    OccluderSettings(enabled=False), DepthSettings())
+    try:
+        bgr = cv2.imread(str(MEDIA / name))
+        intrinsics = fit_intrinsics(ZED2_HD720, bgr.shape[1], bgr.shape[0])
+        result = pipeline.process(Frame(time.time_ns(), bgr, None, intrinsics))
+    finally:
+        pipeline.close()
+    expected = mediapipe_image_mode_fingertip(MEDIA / name)
+    assert result.observation.hand_detected and result.raw_pixel_px is not None
+    assert np.hypot(*np.subtract(result.raw_pixel_px, expected)) < 2.0
+    # No depth image: the depth is missing, never made up; the ray is still given.
+    assert result.observation.depth_m is None and result.observation.point_camera_m is None
+    assert result.observation.ray_camera is not None
+
+
+def test_yolo_class_list_is_checked_against_the_model() -> None:
+    with pytest.raises(SettingsError, match=r"perception\.occluders\.classes.*'unicorn'"):
+        OccluderDetector(OccluderSettings(model_path=YOLO_MODEL, classes=["apple", "unicorn"]), DepthSettings())
+
+
+def test_files_that_are_not_models_fail_naming_the_setting(tmp_path: Path) -> None:
+    from laif.services.perception.hands import HandDetector
+
+    fake_task = tmp_path / "hand_landmarker.task"
+    fake_task.write_bytes(b"not a model" * 100)
+    with pytest.raises(ModelFileError, match=r"perception\.hand\.model_path = '.*hand_landmarker\.task'"):
+        HandDetector(HandSettings(model_path=fake_task))
+    fake_tflite = tmp_path / "yolo.tflite"
+    fake_tflite.write_bytes(b"not a model" * 100)
+    with pytest.raises(ModelFileError, match=r"perception\.occluders\.model_path = '.*yolo\.tflite'"):
+        OccluderDetector(OccluderSettings(model_path=fake_tflite), DepthSettings())
+
+
+def test_service_publishes_an_observation_for_the_frames_with_a_hand(
+    client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    capture = cv2.VideoCapture(str(VIDEO))
+    frame_count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+    capture.release()
+    assert frame_count == 202  # a hand in every frame (shared/README.md)
+    settings = PerceptionSettings(
+        cell="video", zenoh=client_settings, camera="cam0",
+        source={"type": "video", "path": str(VIDEO), "depth": 0.6},
+        occluders={"rate_hz": 10.0}, preview={"enabled": True, "rate_hz": 5.0},
+    )
+    bus = open_bus("video")
+    observations: list[FingertipObservation] = []
+    previews: list[CompressedImage] = []
+    bus.subscribe(keys.FINGERTIP.key("video", camera="cam0"), FingertipObservation, observations.append)
+    bus.subscribe(keys.PREVIEW.key("video", camera="cam0"), CompressedImage, previews.append)
+    stop = threading.Event()
+    codes: list[int] = []
+    runner = threading.Thread(target=lambda: codes.append(run_service(PerceptionService, settings, stop)))
+    runner.start()
+
+    def status() -> ServiceStatus:
+        return bus.query(keys.STATUS.key("video", service="perception"), ServiceStatus, timeout_s=5.0)[0]
+
+    try:
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline and runner.is_alive():
+            try:
+                if status().details.get("source_finished"):
+                    break
+            except Exception:  # not up yet
+                pass
+            time.sleep(0.2)
+        details = status().details
+        time.sleep(0.3)  # the last observations in flight
+    finally:
+        stop.set()
+        runner.join(timeout=20.0)
+    assert codes == [0]
+    assert details["source_finished"] and details["frames"] == frame_count
+    assert len(observations) == frame_count
+    detected = [o for o in observations if o.hand_detected]
+    assert len(detected) >= 0.95 * frame_count, f"{len(detected)} of {frame_count} frames with a hand"
+    stamps = [o.stamp_ns for o in observations]
+    assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False)), "capture stamps not increasing"
+    assert [o.seq for o in observations] == list(range(frame_count))
+    for obs in detected:
+        assert obs.depth_m == pytest.approx(0.6) and obs.point_camera_m[2] == pytest.approx(0.6)
+        assert obs.intrinsics.width_px == 640 and obs.intrinsics.height_px == 360
+        assert 0.0 < obs.hand_score <= 1.0
+    # The detector runs on its own schedule: boxes (possibly none) with their age at capture.
+    aged = [o.occluder_age_s for o in observations if o.occluder_age_s is not None]
+    assert details["occluder_runs"] > 0 and len(aged) > 0.5 * frame_count and min(aged) >= 0.0
+    assert details["detection_rate"] >= 0.95
+    assert previews, "no preview image"
+    image = cv2.imdecode(np.frombuffer(base64.b64decode(previews[0].data), np.uint8), cv2.IMREAD_COLOR)
+    assert image.shape == (360, 640, 3) and previews[0].format == "jpeg"
+    assert previews[0].stamp_ns in set(stamps)

@@ -1,0 +1,287 @@
+"""The robot bridge with the simulated UR5e, end to end through an in-process Zenoh router.
+
+Each test runs the service in a thread (one test runs it as a subprocess),
+drives it like the viewpoint service and the operator would (twists on the
+twist key, commands through the command queryable) and judges it only by
+what it publishes: robot states and its status.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from laif.common import keys
+from laif.common.bus import Bus, ZenohSettings
+from laif.common.geometry import quat_wxyz_to_matrix, so3_log
+from laif.common.messages import CameraTwistCommand, CommandReply, RobotCommand, RobotState, ServiceStatus
+from laif.common.service import run_service
+from laif.services.robot_bridge.config import REFERENCE_STARTS, SERVICE_NAME, RobotBridgeSettings
+from laif.services.robot_bridge.safety import SafetyLimits
+from laif.services.robot_bridge.service import RobotBridgeService
+
+CELL = "robot"
+LIMITS = SafetyLimits()
+TIMEOUT_S = 0.1
+ZERO = (0.0, 0.0, 0.0)
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.01)
+    return condition()
+
+
+class BridgeClient:
+    """The operator's and the viewpoint service's side of a running bridge."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.bus = bus
+        self.states: list[RobotState] = []
+        bus.subscribe(keys.ROBOT_STATE.key(CELL), RobotState, self.states.append)
+        self._twists = bus.publisher(keys.TWIST.key(CELL))
+
+    def twist(self, linear: tuple[float, float, float], angular: tuple[float, float, float] = ZERO) -> int:
+        """Publish one twist; returns its stamp (ns)."""
+        stamp_ns = time.time_ns()
+        self._twists.put(CameraTwistCommand(stamp_ns=stamp_ns, frame_id="base", linear_m_s=linear,
+                                            angular_rad_s=angular, sender="test"))
+        return stamp_ns
+
+    def stream(self, linear: tuple[float, float, float], angular: tuple[float, float, float] = ZERO,
+               duration_s: float = 1.0, rate_hz: float = 100.0) -> int:
+        """Publish the same twist at ``rate_hz`` for ``duration_s``; returns the last stamp (ns)."""
+        end = time.monotonic() + duration_s
+        stamp_ns = self.twist(linear, angular)
+        while time.monotonic() < end:
+            time.sleep(1.0 / rate_hz)
+            stamp_ns = self.twist(linear, angular)
+        return stamp_ns
+
+    def command(self, action: str, **fields: object) -> CommandReply:
+        [reply] = self.bus.query(keys.ROBOT_COMMAND.key(CELL), CommandReply,
+                                 RobotCommand(stamp_ns=time.time_ns(), action=action, **fields))
+        return reply
+
+    def status(self) -> ServiceStatus:
+        [status] = self.bus.query(keys.STATUS.key(CELL, service=SERVICE_NAME), ServiceStatus)
+        return status
+
+    def states_since(self, stamp_ns: int) -> list[RobotState]:
+        return [state for state in list(self.states) if state.stamp_ns >= stamp_ns]
+
+    def settle(self, seconds: float = 0.05) -> None:
+        """Let states sampled up to now arrive."""
+        time.sleep(seconds)
+
+
+@pytest.fixture()
+def start_bridge(client_settings: ZenohSettings, open_bus: Callable[[str], Bus]) -> Iterator[Callable[..., BridgeClient]]:
+    """Factory: run a sim-backed bridge in a thread with the given settings; stopped at teardown."""
+    running: list[tuple[threading.Event, threading.Thread, list[int]]] = []
+
+    def start(**overrides: object) -> BridgeClient:
+        settings = RobotBridgeSettings(cell=CELL, zenoh=client_settings, **overrides)
+        stop = threading.Event()
+        codes: list[int] = []
+        thread = threading.Thread(target=lambda: codes.append(run_service(RobotBridgeService, settings, stop)))
+        thread.start()
+        running.append((stop, thread, codes))
+        client = BridgeClient(open_bus(CELL))
+        assert wait_for(lambda: bool(client.states), 10.0), "the bridge published no state"
+        return client
+
+    yield start
+    for stop, thread, codes in running:
+        stop.set()
+        thread.join(5.0)
+        assert not thread.is_alive(), "the bridge did not stop"
+        assert codes == [0]
+
+
+def joint_speeds(state: RobotState) -> float:
+    return max(map(abs, state.joint_velocities_rad_s))
+
+
+def camera_twist_between(a: RobotState, b: RobotState) -> tuple[np.ndarray, np.ndarray]:
+    """Mean linear and angular (world) velocity of the camera from state ``a`` to state ``b``."""
+    dt = (b.stamp_ns - a.stamp_ns) * 1e-9
+    linear = (np.array(b.camera_position_m) - np.array(a.camera_position_m)) / dt
+    rotation_a, rotation_b = quat_wxyz_to_matrix(a.camera_quat_wxyz), quat_wxyz_to_matrix(b.camera_quat_wxyz)
+    return linear, so3_log(rotation_b @ rotation_a.T) / dt
+
+
+def test_a_twist_stream_moves_the_camera_with_the_commanded_twist(start_bridge: Callable[..., BridgeClient]) -> None:
+    bridge = start_bridge(start_joint_positions_rad=REFERENCE_STARTS[1])
+    linear, angular = (0.03, -0.02, 0.02), (0.05, -0.05, 0.1)
+    started_ns = time.time_ns()
+    bridge.stream(linear, angular, duration_s=1.0)
+    bridge.settle()
+    # Skip the first 0.3 s: the acceleration limit ramps the joints up.
+    window = [s for s in bridge.states_since(started_ns + 300_000_000) if s.mode == "running"]
+    assert len(window) > 100
+    measured_linear, measured_angular = camera_twist_between(window[0], window[-1])
+    np.testing.assert_allclose(measured_linear, linear, atol=0.002)
+    np.testing.assert_allclose(measured_angular, angular, atol=0.005)
+    active = bridge.status().details["active_limits"]
+    assert {name: count for name, count in active.items() if count and name != "joint_acceleration"} == {}
+
+
+def test_stopping_the_stream_brings_every_joint_to_rest_within_the_timeout(
+    start_bridge: Callable[..., BridgeClient],
+) -> None:
+    bridge = start_bridge(start_joint_positions_rad=REFERENCE_STARTS[1])
+    last_twist_ns = bridge.stream((0.02, 0.01, 0.01), (0.0, 0.0, 0.05), duration_s=0.5)
+    assert joint_speeds(bridge.states[-1]) > 0.0
+    time.sleep(TIMEOUT_S + 0.3)
+    after = bridge.states_since(last_twist_ns)
+    at_rest = [s for s in after if joint_speeds(s) == 0.0]
+    assert at_rest, "the joints did not come to rest"
+    first_rest = at_rest[0]
+    assert first_rest.stamp_ns - last_twist_ns <= (TIMEOUT_S + 0.1) * 1e9
+    assert all(joint_speeds(s) == 0.0 for s in after if s.stamp_ns >= first_rest.stamp_ns)
+    assert bridge.states[-1].mode == "idle"
+    assert bridge.status().details["watchdog_trips"] == 1
+
+
+def test_invalid_or_nan_twists_never_reach_the_robot(start_bridge: Callable[..., BridgeClient]) -> None:
+    bridge = start_bridge()
+    valid = CameraTwistCommand(stamp_ns=1, linear_m_s=(0.05, 0.0, 0.0), angular_rad_s=(0.0, 0.0, 0.25)).encode()
+    bad_payloads = [
+        valid.replace(b"0.05", b"NaN"),
+        valid.replace(b"0.25", b"Infinity"),
+        valid.replace(b"[0.05,0.0,0.0]", b"[0.05,0.0]"),
+        valid.replace(b"0.05", b'"fast"'),
+        valid.replace(b'"frame_id":""', b'"frame_id":"camera"'),
+        b"\xde\xad\xbe\xef",
+        b"",
+    ]
+    assert all(payload != valid for payload in bad_payloads)
+    start_q = bridge.states[-1].joint_positions_rad
+    for payload in bad_payloads * 3:
+        bridge.bus.session.put(keys.TWIST.key(CELL), payload)
+        time.sleep(0.01)
+    expected = 3 * len(bad_payloads)
+    assert wait_for(lambda: bridge.status().counters.get("invalid", 0) == expected), bridge.status().counters
+    bridge.settle()
+    assert all(joint_speeds(s) == 0.0 for s in bridge.states)
+    assert bridge.states[-1].joint_positions_rad == start_q
+    assert bridge.states[-1].mode == "idle"
+
+
+def test_a_twist_towards_the_floor_stops_at_the_minimum_camera_height(
+    start_bridge: Callable[..., BridgeClient],
+) -> None:
+    bridge = start_bridge()  # rep-1 start: the camera is 0.224 m above the base plane
+    assert bridge.states[-1].camera_position_m[2] > LIMITS.min_camera_height + 0.02
+    started_ns = time.time_ns()
+    bridge.stream((0.02, 0.0, -0.06), duration_s=1.2)
+    bridge.settle()
+    states = bridge.states_since(started_ns)
+    heights = [s.camera_position_m[2] for s in states]
+    # The final workspace cut reaches the arm through speedJ's acceleration: a sub-millimetre dip.
+    assert min(heights) >= LIMITS.min_camera_height - 0.001
+    assert heights[-1] < LIMITS.min_camera_height + 0.002, "the camera never reached the floor"
+    tail = [s for s in states if s.stamp_ns >= states[-1].stamp_ns - 300_000_000]
+    linear, _ = camera_twist_between(tail[0], tail[-1])
+    assert abs(linear[2]) < 0.001, "the downward motion did not stop"
+    assert bridge.status().details["active_limits"]["workspace"] > 0
+
+
+def test_the_stop_command_wins_over_a_twist_stream_until_resume(start_bridge: Callable[..., BridgeClient]) -> None:
+    bridge = start_bridge(start_joint_positions_rad=REFERENCE_STARTS[1])
+    streaming = threading.Event()
+    streaming.set()
+
+    def keep_streaming() -> None:
+        while streaming.is_set():
+            bridge.twist((0.02, 0.0, 0.02))
+            time.sleep(0.01)
+
+    streamer = threading.Thread(target=keep_streaming)
+    streamer.start()
+    try:
+        assert wait_for(lambda: joint_speeds(bridge.states[-1]) > 0.0)
+        reply = bridge.command("stop")
+        assert reply.ok, reply.message
+        stopped_ns = time.time_ns()
+        time.sleep(0.4)
+        after_stop = bridge.states_since(stopped_ns)
+        assert all(s.mode == "stopped" for s in after_stop)
+        assert joint_speeds(after_stop[-1]) == 0.0
+        refused = bridge.command("move_to", joint_positions_rad=REFERENCE_STARTS[0])
+        assert not refused.ok and "resume" in refused.message
+        assert bridge.command("resume").ok
+        assert wait_for(lambda: bridge.states[-1].mode == "running" and joint_speeds(bridge.states[-1]) > 0.0)
+    finally:
+        streaming.clear()
+        streamer.join()
+
+
+def test_move_to_reaches_the_target_and_refuses_targets_outside_the_limits(
+    start_bridge: Callable[..., BridgeClient],
+) -> None:
+    bridge = start_bridge()
+    target = REFERENCE_STARTS[1]
+    reply = bridge.command("move_to", joint_positions_rad=target)
+    assert reply.ok, reply.message
+    assert wait_for(lambda: bridge.states[-1].mode == "moving", 1.0)
+    assert wait_for(lambda: bridge.states[-1].mode != "moving", 5.0)
+    final = bridge.states[-1]
+    assert final.mode == "idle"
+    np.testing.assert_allclose(final.joint_positions_rad, target, atol=1e-3)
+    assert max(joint_speeds(s) for s in bridge.states) <= LIMITS.joint_speed + 1e-9
+
+    beyond = list(target)
+    beyond[2] = LIMITS.joint_upper[2] - LIMITS.joint_position_margin / 2
+    refused = bridge.command("move_to", joint_positions_rad=tuple(beyond))
+    assert not refused.ok and "joint limits" in refused.message
+    # Rep 1 with the shoulder lowered by 0.3 rad: the camera would be 0.11 m above the base plane.
+    low = (0.0205, -1.7097, -2.2172, -1.0383, 2.2139, -1.2630)
+    refused = bridge.command("move_to", joint_positions_rad=low)
+    assert not refused.ok and "workspace" in refused.message, refused.message
+    bridge.settle()
+    np.testing.assert_allclose(bridge.states[-1].joint_positions_rad, target, atol=1e-3)
+
+
+def test_the_service_process_rests_the_robot_and_exits_on_sigterm(
+    tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
+) -> None:
+    config = tmp_path / "robot_bridge.toml"
+    config.write_text(
+        f'cell = "{CELL}"\nstart_joint_positions_rad = {list(REFERENCE_STARTS[1])}\n'
+        f'[zenoh]\nmode = "client"\nconnect = ["{zenoh_endpoint}"]\n[backend]\ntype = "sim"\n'
+    )
+    log = (tmp_path / "robot_bridge.log").open("w")
+    # The module's own entry point: `laif robot-bridge --config` is the same main() behind laif.cli.
+    process = subprocess.Popen([sys.executable, "-m", "laif.services.robot_bridge.main", "--config", str(config)],
+                               stderr=log)
+    try:
+        bridge = BridgeClient(open_bus(CELL))
+        assert wait_for(lambda: bool(bridge.states), 15.0), "the bridge process published no state"
+        bridge.stream((0.03, 0.0, 0.03), duration_s=0.3)
+        assert bridge.states[-1].mode == "running" and joint_speeds(bridge.states[-1]) > 0.0
+        process.send_signal(signal.SIGTERM)
+        signalled = time.monotonic()
+        code = process.wait(timeout=5.0)
+        assert code == 0, (tmp_path / "robot_bridge.log").read_text()
+        assert time.monotonic() - signalled < 2.0
+        final = bridge.states[-1]
+        assert final.mode == "stopped"
+        assert joint_speeds(final) == 0.0
+    finally:
+        if process.poll() is None:
+            process.kill()
+        process.wait()
+        log.close()

@@ -1,0 +1,456 @@
+"""The ur_rtde backend in the robot loop, against a fake UR controller behind the two RTDE interfaces.
+
+The fake records every call and integrates ``speedJ`` like an ideal arm;
+tests drop its connection, raise its safety stop or break a reading, and
+check what the loop sent: ``speedJ`` within the limits, ``speedStop`` on
+every failure path, ``moveJ``/``stopJ`` for joint moves. Run as a script,
+this module is the bridge service with the fake robot (for the SIGTERM test).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import logging
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from laif.common import keys
+from laif.common.bus import Bus
+from laif.common.errors import SettingsError
+from laif.common.messages import CameraTwistCommand, RobotCommand, RobotState
+from laif.services.robot_bridge.backend import RobotBackend, RobotFault
+from laif.services.robot_bridge.config import REFERENCE_STARTS, LoopSettings
+from laif.services.robot_bridge.kinematics import UR5eKinematics
+from laif.services.robot_bridge.loop import RobotLoop, RobotSnapshot
+from laif.services.robot_bridge.safety import ACCELERATION_TOLERANCE, SafetyLimits
+from laif.services.robot_bridge.service import RobotBridgeService
+from laif.services.robot_bridge.ur_rtde.backend import URRTDEBackend
+from laif.services.robot_bridge.ur_rtde.config import URRTDEBackendConfig
+
+PERIOD_S = 0.002
+LIMITS = SafetyLimits()
+LOOP = LoopSettings()
+START = np.array(REFERENCE_STARTS[1])
+TWIST = np.array([0.03, -0.02, 0.02, 0.0, 0.0, 0.1])
+#: RTDE calls that command motion (the rest read state or manage the connection).
+MOTION_CALLS = {"speedJ", "speedStop", "moveJ", "stopJ"}
+#: getAsyncOperationProgress polls before the fake's moveJ has arrived.
+MOVE_POLLS = 25
+
+
+class FakeUR:
+    """A UR controller as seen through RTDE: an ideal arm, a call log, and switches for failures."""
+
+    def __init__(self, q: np.ndarray) -> None:
+        self.q = np.array(q, dtype=float)
+        self.qd = np.zeros(6)
+        self.calls: list[tuple[str, tuple[Any, ...]]] = []
+        self.connected = True
+        self.reconnectable = True
+        self.safety_mode = 1
+        self.program_running = True
+        self.broken_reading: list[float] | None = None
+        self._move_target: np.ndarray | None = None
+        self._move_polls = 0
+
+    def open(self, host: str, frequency_hz: float) -> tuple[FakeControl, FakeReceive]:
+        self.record("open", host, frequency_hz)
+        return FakeControl(self), FakeReceive(self)
+
+    def record(self, name: str, *args: Any) -> None:
+        self.calls.append((name, args))
+
+    def require_connection(self) -> None:
+        if not self.connected:
+            raise RuntimeError("RTDE connection lost")
+
+    def motion_calls(self) -> list[tuple[str, tuple[Any, ...]]]:
+        return [call for call in list(self.calls) if call[0] in MOTION_CALLS]
+
+    def count(self, name: str) -> int:
+        return sum(1 for call in list(self.calls) if call[0] == name)
+
+
+class FakeControl:
+    def __init__(self, robot: FakeUR) -> None:
+        self.robot = robot
+
+    def initPeriod(self) -> float:
+        self.robot.record("initPeriod")
+        return time.perf_counter()
+
+    def waitPeriod(self, t_cycle_start: float) -> None:
+        self.robot.record("waitPeriod")
+        time.sleep(max(0.0, t_cycle_start + PERIOD_S - time.perf_counter()))
+
+    def speedJ(self, qd: list[float], acceleration: float, time: float) -> bool:
+        robot = self.robot
+        robot.record("speedJ", list(qd), acceleration, time)
+        robot.require_connection()
+        if robot.safety_mode != 1:
+            return False
+        robot.qd = np.array(qd)
+        robot.q = robot.q + robot.qd * time
+        return True
+
+    def speedStop(self, a: float) -> bool:
+        self.robot.record("speedStop", a)
+        self.robot.require_connection()
+        self.robot.qd = np.zeros(6)
+        return True
+
+    def moveJ(self, q: list[float], speed: float, acceleration: float, asynchronous: bool) -> bool:
+        self.robot.record("moveJ", list(q), speed, acceleration, asynchronous)
+        self.robot.require_connection()
+        self.robot._move_target = np.array(q)
+        self.robot._move_polls = 0
+        return True
+
+    def stopJ(self, a: float, asynchronous: bool) -> None:
+        self.robot.record("stopJ", a, asynchronous)
+        self.robot.require_connection()
+        self.robot._move_target = None
+
+    def getAsyncOperationProgress(self) -> int:
+        robot = self.robot
+        robot.require_connection()
+        if robot._move_target is None:
+            return -1
+        # The arm arrives one poll before the controller reports the move done.
+        robot._move_polls += 1
+        if robot._move_polls == MOVE_POLLS - 1:
+            robot.q = robot._move_target
+        if robot._move_polls >= MOVE_POLLS:
+            robot._move_target = None
+            return -1
+        return robot._move_polls
+
+    def setWatchdog(self, min_frequency: float) -> bool:
+        self.robot.record("setWatchdog", min_frequency)
+        return True
+
+    def kickWatchdog(self) -> bool:
+        self.robot.record("kickWatchdog")
+        return True
+
+    def isConnected(self) -> bool:
+        return self.robot.connected
+
+    def isProgramRunning(self) -> bool:
+        return self.robot.program_running
+
+    def reconnect(self) -> bool:
+        self.robot.record("reconnect")
+        self.robot.connected = self.robot.reconnectable
+        return self.robot.connected
+
+    def reuploadScript(self) -> bool:
+        self.robot.record("reuploadScript")
+        self.robot.program_running = True
+        return True
+
+    def stopScript(self) -> None:
+        self.robot.record("stopScript")
+
+    def disconnect(self) -> None:
+        self.robot.record("disconnect")
+
+
+class FakeReceive:
+    def __init__(self, robot: FakeUR) -> None:
+        self.robot = robot
+
+    def getActualQ(self) -> list[float]:
+        self.robot.require_connection()
+        return self.robot.broken_reading or self.robot.q.tolist()
+
+    def getActualQd(self) -> list[float]:
+        self.robot.require_connection()
+        return self.robot.qd.tolist()
+
+    def getSafetyMode(self) -> int:
+        return self.robot.safety_mode
+
+    def isConnected(self) -> bool:
+        return self.robot.connected
+
+    def reconnect(self) -> bool:
+        self.robot.record("receive.reconnect")
+        self.robot.connected = self.robot.reconnectable
+        return self.robot.connected
+
+    def disconnect(self) -> None:
+        self.robot.record("receive.disconnect")
+
+
+def fake_backend(robot: FakeUR) -> URRTDEBackend:
+    config = URRTDEBackendConfig(type="ur_rtde", host="ur-fake", reconnect_attempts=2, reconnect_delay_s=0.0)
+    return URRTDEBackend(config, PERIOD_S, open_interfaces=robot.open)
+
+
+class RunningLoop:
+    """A robot loop on the fake robot, run in a thread."""
+
+    def __init__(self, robot: FakeUR) -> None:
+        self.robot = robot
+        self.snapshots: list[RobotSnapshot] = []
+        self.backend = fake_backend(robot)
+        self.backend.connect()
+        self.loop = RobotLoop(self.backend, UR5eKinematics(), LIMITS, LOOP, START, self.snapshots.append,
+                              logging.getLogger("test.robot-loop"))
+        self.stop = threading.Event()
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run)
+        self.thread.start()
+        assert wait_for(lambda: bool(self.snapshots))
+
+    def _run(self) -> None:
+        try:
+            self.loop.run(self.stop)
+        except BaseException as exc:  # handed to the test
+            self.error = exc
+
+    def stream(self, twist: np.ndarray, duration_s: float) -> None:
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            self.loop.post_twist(twist)
+            time.sleep(0.01)
+
+    def command(self, action: str, **fields: Any) -> tuple[bool, str]:
+        reply = self.loop.execute(RobotCommand(stamp_ns=time.time_ns(), action=action, **fields))
+        return reply.ok, reply.message
+
+    def finish(self) -> None:
+        self.stop.set()
+        self.thread.join(3.0)
+        assert not self.thread.is_alive()
+        self.backend.disconnect()
+
+
+@contextmanager
+def running_loop(robot: FakeUR) -> Iterator[RunningLoop]:
+    running = RunningLoop(robot)
+    try:
+        yield running
+    finally:
+        if running.thread.is_alive():
+            running.finish()
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float = 3.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.005)
+    return condition()
+
+
+def speed_commands(calls: list[tuple[str, tuple[Any, ...]]]) -> list[np.ndarray]:
+    return [np.array(args[0]) for name, args in calls if name == "speedJ"]
+
+
+def moving(robot: FakeUR) -> bool:
+    speeds = speed_commands(robot.calls[-20:])
+    return bool(speeds) and float(np.abs(speeds[-1]).max()) > 0.0
+
+
+def test_speedj_follows_the_twist_within_the_limits_and_shutdown_ends_with_speed_stop() -> None:
+    robot = FakeUR(START)
+    with running_loop(robot) as running:
+        running.stream(TWIST, 0.4)
+        running.finish()
+    assert robot.calls[0] == ("open", ("ur-fake", 1.0 / PERIOD_S))
+    assert ("setWatchdog", (10.0,)) in robot.calls
+    speeds = [(args[0], args[1], args[2]) for name, args in robot.calls if name == "speedJ"]
+    assert len(speeds) > 100
+    previous = np.zeros(6)
+    for qd, acceleration, dt in speeds:
+        assert len(qd) == 6 and acceleration == LOOP.speedj_acceleration and dt == PERIOD_S
+        assert np.abs(qd).max() <= LIMITS.joint_speed
+        # Away from every limit the loop itself bounds the acceleration.
+        assert np.abs(np.subtract(qd, previous)).max() <= LIMITS.joint_acceleration * PERIOD_S * (
+            1 + ACCELERATION_TOLERANCE)
+        previous = np.array(qd)
+    assert max(np.abs(qd).max() for qd, _, _ in speeds) > 0.01
+    # Every cycle is paced by the robot and kicks its watchdog.
+    assert robot.count("initPeriod") == robot.count("waitPeriod") == robot.count("kickWatchdog")
+    # The shutdown ramps the speed command to zero, then speedStop, then the script and connections close.
+    motion = robot.motion_calls()
+    assert motion[-1] == ("speedStop", (LIMITS.joint_acceleration,))
+    assert np.all(speed_commands(motion)[-1] == 0.0)
+    assert [name for name, _ in robot.calls[-3:]] == ["stopScript", "disconnect", "receive.disconnect"]
+
+
+def test_an_exception_in_the_loop_ends_with_speed_stop() -> None:
+    robot = FakeUR(START)
+    with running_loop(robot) as running:
+        running.stream(TWIST, 0.2)
+        assert moving(robot)
+        robot.broken_reading = [float("nan")] * 6  # kinematics refuses a non-finite reading
+        running.thread.join(2.0)
+        assert isinstance(running.error, ValueError)
+        assert robot.motion_calls()[-1] == ("speedStop", (LIMITS.joint_acceleration,))
+        assert running.loop.execute(RobotCommand(stamp_ns=1, action="resume")).ok is False
+
+
+def test_a_lost_connection_issues_speed_stop_reconnects_and_stays_stopped_until_resume() -> None:
+    robot = FakeUR(START)
+    with running_loop(robot) as running:
+        running.stream(TWIST, 0.2)
+        robot.connected = False
+        assert wait_for(lambda: robot.count("reconnect") > 0)
+        assert wait_for(lambda: running.loop.mode == "stopped")
+        lost_at = robot.calls.index(("reconnect", ()))
+        assert ("speedStop", (LIMITS.joint_acceleration,)) in robot.calls[:lost_at]
+        assert running.loop.status()["connection_losses"] == 1
+        # Twists are ignored until the operator resumes.
+        running.stream(TWIST, 0.1)
+        assert not moving(robot)
+        assert running.command("resume")[0]
+        running.stream(TWIST, 0.2)
+        assert moving(robot)
+
+
+def test_a_connection_that_cannot_be_restored_ends_the_loop_with_a_fault_after_speed_stop() -> None:
+    robot = FakeUR(START)
+    with running_loop(robot) as running:
+        running.stream(TWIST, 0.2)
+        robot.reconnectable = False
+        robot.connected = False
+        running.thread.join(2.0)
+        assert isinstance(running.error, RobotFault)
+        assert robot.count("speedStop") >= 1
+        assert robot.count("receive.reconnect") == 2
+        assert robot.motion_calls()[-1][0] == "speedStop"
+
+
+def test_a_protective_stop_issues_speed_stop_and_holds_until_cleared_and_resumed() -> None:
+    robot = FakeUR(START)
+    with running_loop(robot) as running:
+        running.stream(TWIST, 0.2)
+        assert moving(robot)
+        triggered = len(robot.calls)
+        robot.safety_mode = 3  # PROTECTIVE_STOP
+        robot.program_running = False
+        assert wait_for(lambda: running.loop.mode == "fault")
+        running.stream(TWIST, 0.2)
+        after = [name for name, _ in robot.calls[triggered:]]
+        assert "speedStop" in after
+        assert "speedJ" not in after[after.index("speedStop"):]
+        assert running.snapshots[-1].safety_stop == "PROTECTIVE_STOP"
+        ok, message = running.command("resume")
+        assert not ok and "safety stop" in message
+        robot.safety_mode = 1
+        assert wait_for(lambda: running.loop.mode == "stopped")
+        assert robot.count("reuploadScript") == 1
+        assert running.command("resume")[0]
+        running.stream(TWIST, 0.2)
+        assert moving(robot)
+        assert running.loop.status()["safety_stops"] == 1
+
+
+def test_move_to_runs_movej_on_the_robot_and_stop_cancels_it_with_stopj() -> None:
+    robot = FakeUR(START)
+    target = REFERENCE_STARTS[0]
+    with running_loop(robot) as running:
+        ok, message = running.command("move_to", joint_positions_rad=target, speed_scale=0.5)
+        assert ok, message
+        assert robot.motion_calls()[-1] == (
+            "moveJ", (list(target), 0.5 * LIMITS.joint_speed, 0.5 * LIMITS.joint_acceleration, True))
+        assert running.loop.mode == "moving"
+        assert wait_for(lambda: running.loop.mode == "idle")
+        assert wait_for(lambda: np.allclose(running.snapshots[-1].q, target))
+        beyond = list(START)
+        beyond[0] = LIMITS.joint_upper[0] - LIMITS.joint_position_margin / 2
+        ok, message = running.command("move_to", joint_positions_rad=tuple(beyond))
+        assert not ok and "joint limits" in message
+        ok, _ = running.command("move_to", joint_positions_rad=tuple(START))
+        assert ok and running.loop.mode == "moving"
+        assert running.command("stop")[0]
+        assert running.loop.mode == "stopped"
+        motion = robot.motion_calls()
+        last_move = max(i for i, (name, _) in enumerate(motion) if name == "moveJ")
+        assert motion[last_move + 1] == ("stopJ", (LIMITS.joint_acceleration, False))
+        assert all(np.all(qd == 0.0) for qd in speed_commands(motion[last_move:]))
+
+
+@pytest.mark.skipif(importlib.util.find_spec("rtde_control") is not None, reason="ur-rtde is installed")
+def test_the_backend_names_the_robot_extra_when_ur_rtde_is_missing() -> None:
+    backend = URRTDEBackend(URRTDEBackendConfig(type="ur_rtde", host="192.0.2.1"), PERIOD_S)
+    with pytest.raises(SettingsError, match=r"ur-rtde.*laif\[robot\]"):
+        backend.connect()
+
+
+# --- the service process with the fake robot ------------------------------------------------------
+
+
+class FakeRobotBridge(RobotBridgeService):
+    """The bridge service on a fake UR; writes the robot's call log to ``calls_path`` when it exits."""
+
+    calls_path: Path
+
+    def create_backend(self) -> RobotBackend:
+        self.robot = FakeUR(START)
+        return fake_backend(self.robot)
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self.calls_path.write_text(json.dumps(self.robot.calls))
+
+
+def test_sigterm_stops_the_service_with_speed_stop_and_exit_code_0(
+    tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
+) -> None:
+    config = tmp_path / "bridge.toml"
+    config.write_text(f'cell = "fake"\n[zenoh]\nmode = "client"\nconnect = ["{zenoh_endpoint}"]\n'
+                      '[backend]\ntype = "ur_rtde"\nhost = "ur-fake"\n')
+    calls_path = tmp_path / "calls.json"
+    process = subprocess.Popen([sys.executable, __file__, str(config), str(calls_path)])
+    try:
+        bus = open_bus("fake")
+        states: list[RobotState] = []
+        bus.subscribe(keys.ROBOT_STATE.key("fake"), RobotState, states.append)
+        assert wait_for(lambda: bool(states), 15.0), "the service published no state"
+        publisher = bus.publisher(keys.TWIST.key("fake"))
+        for _ in range(30):
+            publisher.put(CameraTwistCommand(stamp_ns=time.time_ns(), linear_m_s=(0.03, 0.0, 0.02),
+                                             angular_rad_s=(0.0, 0.0, 0.0)))
+            time.sleep(0.01)
+        process.send_signal(signal.SIGTERM)
+        signalled = time.monotonic()
+        assert process.wait(timeout=5.0) == 0
+        assert time.monotonic() - signalled < 2.0
+    finally:
+        if process.poll() is None:
+            process.kill()
+        process.wait()
+    calls = json.loads(calls_path.read_text())
+    names = [name for name, _ in calls]
+    speeds = [np.array(args[0]) for name, args in calls if name == "speedJ"]
+    assert max(np.abs(qd).max() for qd in speeds) > 0.0, "the fake robot never moved"
+    assert np.all(speeds[-1] == 0.0)
+    last_motion = [name for name in names if name in MOTION_CALLS][-1]
+    assert last_motion == "speedStop"
+    assert names[-3:] == ["stopScript", "disconnect", "receive.disconnect"]
+
+
+if __name__ == "__main__":
+    from laif.common.service import configure_logging, load_settings, run_service
+    from laif.services.robot_bridge.config import SERVICE_NAME, RobotBridgeSettings
+
+    bridge_settings = load_settings(RobotBridgeSettings, SERVICE_NAME, Path(sys.argv[1]))
+    FakeRobotBridge.calls_path = Path(sys.argv[2])
+    configure_logging(bridge_settings.log_level)
+    sys.exit(run_service(FakeRobotBridge, bridge_settings))
