@@ -42,7 +42,7 @@ from laif.services.perception.occluders import (
 from laif.services.perception.pipeline import FramePipeline
 from laif.services.perception.service import PerceptionService
 from laif.services.perception.settings import PerceptionSettings
-from laif.services.perception.sources import Frame, SimSourceConfig, SimulatedDetection
+from laif.services.perception.sources import Frame, SimSourceConfig, SimulatedDetection, SourceContext
 from laif.services.perception.sources.sim.source import HumanTiming
 from laif.simulation.scene import Sphere, TablePath, ray_sphere_entry
 
@@ -190,6 +190,7 @@ def test_pipeline_applies_the_rule_with_depths_read_from_the_image(
 
 
 def test_pipeline_back_projects_the_undistorted_pixel() -> None:
+    pytest.importorskip("cv2")  # undistortion
     depth = np.full((720, 1280), 0.75, dtype=np.float32)
     raw = (1100.0, 150.0)
     obs = pipeline_with(raw, []).process(image_frame(depth, intrinsics=ZED2_HD720)).observation
@@ -294,6 +295,12 @@ def test_settings_from_toml_select_the_source_backend(tmp_path: Path, monkeypatc
     assert PerceptionSettings().source.type == "sim"
 
 
+def test_the_example_settings_load() -> None:
+    settings = load_settings(PerceptionSettings, "perception", Path(__file__).parents[1] / "deploy" / "perception.toml")
+    assert settings.source.type == "zed" and settings.occluders.exclude_classes == ["person"]
+    assert not settings.preview.enabled
+
+
 def test_model_paths_default_to_laif_models(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("LAIF_MODELS", "/models/here")
     assert HandSettings().model_path == Path("/models/here/hand_landmarker.task")
@@ -333,7 +340,7 @@ def test_unavailable_backends_give_clear_errors() -> None:
     assert isinstance(info.value, SettingsError)
     zed = PerceptionSettings(source={"type": "zed"}).source.create()
     with pytest.raises(SettingsError, match="pyzed.*ZED SDK"):
-        zed.connect(__import__("laif.services.perception.sources", fromlist=["SourceContext"]).SourceContext())
+        zed.connect(SourceContext())
 
 
 # --- the simulated camera --------------------------------------------------------------------------------
@@ -537,3 +544,31 @@ def test_service_process_stops_cleanly_on_sigterm(tmp_path: Path, zenoh_endpoint
         if process.poll() is None:
             process.kill()
         process.wait()
+
+
+def test_image_folder_with_aligned_millimetre_depth(tmp_path: Path) -> None:
+    cv2 = pytest.importorskip("cv2")
+    from laif.services.perception.sources import VideoSourceConfig
+
+    colour, depth = tmp_path / "colour", tmp_path / "depth"
+    colour.mkdir()
+    depth.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(colour / f"{i:03d}.png"), np.full((36, 64, 3), 40 * i, np.uint8))
+        mm = np.full((36, 64), 500 + 100 * i, np.uint16)
+        mm[0, 0] = 0  # a hole
+        cv2.imwrite(str(depth / f"{i:03d}.png"), mm)
+    source = VideoSourceConfig(path=colour, depth=depth).create()
+    source.connect(SourceContext())
+    frames = list(source.frames(threading.Event()))
+    source.disconnect()
+    assert [f.index for f in frames] == [0, 1, 2]
+    assert [Path(f.source_name).name for f in frames] == ["000.png", "001.png", "002.png"]
+    assert all(b.stamp_ns > a.stamp_ns for a, b in zip(frames, frames[1:], strict=False))
+    assert frames[2].depth_m[5, 5] == pytest.approx(0.7) and math.isnan(frames[2].depth_m[0, 0])
+    assert frames[0].intrinsics == fit_intrinsics(ZED2_HD720, 64, 36)
+    (depth / "002.png").unlink()
+    with pytest.raises(SettingsError, match="2 depth images for 3 colour images"):
+        VideoSourceConfig(path=colour, depth=depth).create().connect(SourceContext())
+    with pytest.raises(SettingsError, match="no such file"):
+        VideoSourceConfig(path=tmp_path / "missing.mp4").create().connect(SourceContext())

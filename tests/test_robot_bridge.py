@@ -24,7 +24,7 @@ from laif.common.bus import Bus, ZenohSettings
 from laif.common.geometry import quat_wxyz_to_matrix, so3_log
 from laif.common.messages import CameraTwistCommand, CommandReply, RobotCommand, RobotState, ServiceStatus
 from laif.common.service import run_service
-from laif.services.robot_bridge.config import REFERENCE_STARTS, SERVICE_NAME, RobotBridgeSettings
+from laif.services.robot_bridge.config import REFERENCE_STARTS, SERVICE_NAME, LoopSettings, RobotBridgeSettings
 from laif.services.robot_bridge.safety import SafetyLimits
 from laif.services.robot_bridge.service import RobotBridgeService
 
@@ -123,7 +123,8 @@ def camera_twist_between(a: RobotState, b: RobotState) -> tuple[np.ndarray, np.n
 
 
 def test_a_twist_stream_moves_the_camera_with_the_commanded_twist(start_bridge: Callable[..., BridgeClient]) -> None:
-    bridge = start_bridge(start_joint_positions_rad=REFERENCE_STARTS[1])
+    # A generous watchdog: a stall of this test's twist stream on a busy machine must not end the motion.
+    bridge = start_bridge(start_joint_positions_rad=REFERENCE_STARTS[1], loop=LoopSettings(command_timeout_s=0.5))
     linear, angular = (0.03, -0.02, 0.02), (0.05, -0.05, 0.1)
     started_ns = time.time_ns()
     bridge.stream(linear, angular, duration_s=1.0)
@@ -264,9 +265,7 @@ def test_the_service_process_rests_the_robot_and_exits_on_sigterm(
         f'[zenoh]\nmode = "client"\nconnect = ["{zenoh_endpoint}"]\n[backend]\ntype = "sim"\n'
     )
     log = (tmp_path / "robot_bridge.log").open("w")
-    # The module's own entry point: `laif robot-bridge --config` is the same main() behind laif.cli.
-    process = subprocess.Popen([sys.executable, "-m", "laif.services.robot_bridge.main", "--config", str(config)],
-                               stderr=log)
+    process = subprocess.Popen([sys.executable, "-m", "laif", "robot-bridge", "--config", str(config)], stderr=log)
     try:
         bridge = BridgeClient(open_bus(CELL))
         assert wait_for(lambda: bool(bridge.states), 15.0), "the bridge process published no state"

@@ -81,11 +81,11 @@ def test_sim_joint_noise_is_on_the_reading_only_and_reproducible() -> None:
 
 def test_clock_pacer_never_returns_before_the_deadline() -> None:
     pacer = ClockPacer(DT, spin_s=0.0002)
-    pacer.wait()
     start = time.perf_counter()
     for _ in range(20):
         pacer.wait()
-    assert time.perf_counter() - start >= 20 * DT - 1e-6
+    # The grid starts inside the first wait, so after n waits at least n periods have passed.
+    assert time.perf_counter() - start >= 20 * DT
 
 
 @pytest.mark.parametrize(("speed", "acceleration"), [(1.0, 2.0), (0.2, 2.0), (1.0, 0.3)])

@@ -39,6 +39,8 @@ from laif.common.messages import (
     RobotState,
 )
 from laif.demo.analysis import RepetitionLog, occluded_window, repetition_row, theorem1_fraction
+from laif.services.robot_bridge.kinematics import UR5eKinematics
+from laif.simulation.scene import TablePath
 from laif.tools.launch import Launcher
 
 LOGGER = logging.getLogger("laif.demo")
@@ -131,7 +133,8 @@ def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint
         "viewpoint": {"LAIF_VIEWPOINT__PASSIVE": json.dumps(options.passive), "LAIF_VIEWPOINT__SKILL": SKILL},
     }
     if experiment == "occlusion":
-        overrides["perception"]["LAIF_PERCEPTION__SOURCE__OCCLUDER"] = "{}"
+        overrides["perception"]["LAIF_PERCEPTION__SOURCE__OCCLUDER"] = json.dumps(
+            {"centre_m": occluder_centre(START_CONFIGURATIONS[0]).tolist()})
     lines = [f'cell = "{CELL}"', "", "[router]", f"listen = {json.dumps([endpoint])}", "", "[defaults]"]
     lines += [f"{key} = {json.dumps(value)}" for key, value in base.get("defaults", {}).items()]
     lines += ["", "[env]"] + [f"{key} = {json.dumps(value)}" for key, value in base.get("env", {}).items()]
@@ -147,6 +150,18 @@ def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint
     path = folder / "launch.toml"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def occluder_centre(joints: tuple[float, ...], offset_m: float = 0.12) -> np.ndarray:
+    """A fruit between the camera of the first start configuration and the middle of the path.
+
+    Seen from there it hides the middle of the stroke (the paper's Fig. 3e);
+    other viewpoints see past it.
+    """
+    camera, _ = UR5eKinematics().camera_pose(np.array(joints))
+    path = TablePath()
+    middle = path.position(np.array([path.duration_s / 2]))[0]
+    return middle + offset_m * (camera - middle) / np.linalg.norm(camera - middle)
 
 
 def query_ok(bus: Bus, key: str, request: Message, what: str) -> CommandReply:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -96,6 +97,7 @@ class FusionService(Service[FusionSettings]):
         self.poses = PoseHistory()
         self.lock = threading.Lock()
         self.running: _Running | None = None
+        self.recent: deque[FingertipObservation] = deque(maxlen=64)
         self.armed = False
         self.robot_mode = ""
         self.lag_ms: list[float] = []
@@ -124,10 +126,13 @@ class FusionService(Service[FusionSettings]):
             if self.running is None and self.armed and observation.hand_detected:
                 self.armed = False
                 self._start_locked(observation.stamp_ns, "hand seen after reaching the start pose")
-            if self.running is not None:
-                self.running.fusion.add(observation)
-                if observation.hand_detected:
-                    self.running.last_hand_ns = max(self.running.last_hand_ns or 0, observation.stamp_ns)
+            if self.running is None:
+                # The first ticks of the next repetition may use what was seen just before it started.
+                self.recent.append(observation)
+                return
+            self.running.fusion.add(observation)
+            if observation.hand_detected:
+                self.running.last_hand_ns = max(self.running.last_hand_ns or 0, observation.stamp_ns)
 
     def _on_command(self, command: RepetitionCommand | None, _selector: Selector) -> CommandReply:
         assert command is not None
@@ -161,6 +166,9 @@ class FusionService(Service[FusionSettings]):
             latest, self.settings.model)
         repetition = self.store.next_repetition(self.settings.skill)
         fusion = RepetitionFusion(start_ns, prior, self.core, self._pose_at, np.array(self.settings.scene_centre_m))
+        for observation in self.recent:
+            fusion.add(observation)
+        self.recent.clear()
         self.running = _Running(repetition, fusion)
         self._event(start_ns, repetition, "started", reason)
         self.logger.info("repetition %d of %s started (%s)", repetition, self.settings.skill, reason)

@@ -82,10 +82,10 @@ def format_record(record: dict[str, Any]) -> str:
         text = f"{head}: no hand"
     else:
         depth = f"{record['depth_m']:.3f} m" if record["depth_m"] is not None else "missing"
+        point = f"{vec(record['point_camera_m'], 3)} m" if record["point_camera_m"] is not None else "none"
         text = (f"{head}: fingertip {vec(record['pixel_raw_px'], 1)} px (undistorted {vec(record['pixel_uv_px'], 1)}, "
                 f"normalised {vec(record['normalised_xy'], 4)}) {record['handedness'] or '?'} "
-                f"score {record['score']:.3f}, depth {depth}, point {vec(record['point_camera_m'], 3)} m, "
-                f"occluded {record['occluded']}")
+                f"score {record['score']:.3f}, depth {depth}, point {point}, occluded {record['occluded']}")
     boxes = ", ".join(f"{b['class']} {b['score']:.2f} {vec(b['xyxy_px'], 0)}"
                       + (f" at {b['depth_m']:.2f} m" if b["depth_m"] is not None else "") for b in record["boxes"])
     return text + (f"; boxes: {boxes}" if boxes else "; no boxes")
