@@ -30,7 +30,7 @@ from laif.common.messages import (
 from laif.common.occlusion import Box, is_occluded
 from laif.common.service import load_settings, run_service
 from laif.services.perception.camera import ZED2_HD720, fit_intrinsics, undistort_pixels
-from laif.services.perception.depth import DepthSettings, depth_from_millimetres, robust_depth
+from laif.services.perception.depth import DepthSettings, depth_in_metres, robust_depth
 from laif.services.perception.hands import HandCandidate, HandDetector, HandSelector, HandSettings
 from laif.services.perception.occluders import (
     DetectionSet,
@@ -99,7 +99,7 @@ def test_depth_window_is_clipped_at_the_border_and_settings_are_checked() -> Non
 
 
 def test_millimetre_depth_images_become_metres_with_holes() -> None:
-    depth = depth_from_millimetres(np.array([[0, 600], [1250, 65535]], dtype=np.uint16))
+    depth = depth_in_metres(np.array([[0, 600], [1250, 65535]], dtype=np.uint16))
     assert math.isnan(depth[0, 0])
     assert depth[0, 1] == pytest.approx(0.6) and depth[1, 0] == pytest.approx(1.25)
     assert robust_depth(depth, 1, 1, DepthSettings(window_px=1)) is None  # 65.5 m: out of range
@@ -341,6 +341,42 @@ def test_unavailable_backends_give_clear_errors() -> None:
     zed = PerceptionSettings(source={"type": "zed"}).source.create()
     with pytest.raises(SettingsError, match="pyzed.*ZED SDK"):
         zed.connect(SourceContext())
+    try:
+        import pyrealsense2  # noqa: F401
+    except ImportError:
+        realsense = PerceptionSettings(source={"type": "realsense"}).source.create()
+        with pytest.raises(SettingsError, match="needs the pyrealsense2 package"):
+            realsense.connect(SourceContext())
+
+
+def test_live_grabber_keeps_only_the_newest_frame_and_reports_the_end() -> None:
+    from laif.services.perception.sources.base import LatestFrameGrabber, SourceEnded
+
+    produced = iter(range(200))
+
+    def grab() -> Frame:
+        index = next(produced, None)
+        if index is None:
+            raise SourceEnded
+        time.sleep(0.001)
+        return Frame(index + 1, None, None, PINHOLE, index)
+
+    grabber = LatestFrameGrabber(grab, "test-grabber")
+    seen = []
+    for frame in grabber.frames(threading.Event()):
+        seen.append(frame.index)
+        time.sleep(0.02)  # a slow consumer
+    grabber.close()
+    assert seen == sorted(seen) and len(set(seen)) == len(seen)
+    assert seen[-1] == 199 and len(seen) < 100 and grabber.dropped > 100
+
+    def broken() -> Frame:
+        raise OSError("camera unplugged")
+
+    grabber = LatestFrameGrabber(broken, "test-grabber")
+    with pytest.raises(OSError, match="unplugged"):
+        list(grabber.frames(threading.Event()))
+    grabber.close()
 
 
 # --- the simulated camera --------------------------------------------------------------------------------

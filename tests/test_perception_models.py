@@ -37,7 +37,7 @@ YOLO_MODEL = MODELS / "yolov8n_int8.tflite"
 if not (HAND_MODEL.is_file() and YOLO_MODEL.is_file() and MEDIA.is_dir()):
     pytest.skip(f"models or media missing under {MODELS} / {MEDIA}", allow_module_level=True)
 
-from laif.services.perception.camera import fit_intrinsics, undistort_pixels, ZED2_HD720  # noqa: E402
+from laif.services.perception.camera import ZED2_HD720, fit_intrinsics, undistort_pixels  # noqa: E402
 from laif.services.perception.depth import DepthSettings  # noqa: E402
 from laif.services.perception.hands import HandSettings  # noqa: E402
 from laif.services.perception.occluders import OccluderDetector, OccluderSettings  # noqa: E402
@@ -202,3 +202,23 @@ def test_service_publishes_an_observation_for_the_frames_with_a_hand(
     image = cv2.imdecode(np.frombuffer(base64.b64decode(previews[0].data), np.uint8), cv2.IMREAD_COLOR)
     assert image.shape == (360, 640, 3) and previews[0].format == "jpeg"
     assert previews[0].stamp_ns in set(stamps)
+
+
+def test_opencv_source_reads_a_capture_device_without_depth() -> None:
+    """The webcam backend, fed the real video through ``cv2.VideoCapture`` (which takes a file as its device)."""
+    from laif.services.perception.sources import OpenCVSourceConfig, SourceContext
+
+    source = OpenCVSourceConfig(device=str(VIDEO)).create()
+    source.connect(SourceContext())
+    stop = threading.Event()
+    frames: list[Frame] = []
+    try:
+        for frame in source.frames(stop):
+            frames.append(frame)
+            if len(frames) == 5:
+                stop.set()
+    finally:
+        source.disconnect()
+    assert len(frames) == 5 and all(f.depth_m is None and f.bgr.shape == (360, 640, 3) for f in frames)
+    assert all(b.stamp_ns > a.stamp_ns for a, b in zip(frames, frames[1:], strict=False))
+    assert frames[0].intrinsics == fit_intrinsics(ZED2_HD720, 640, 360)

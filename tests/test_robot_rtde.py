@@ -61,6 +61,7 @@ class FakeUR:
         self.safety_mode = 1
         self.program_running = True
         self.broken_reading: list[float] | None = None
+        self.frozen_timestamp: float | None = None
         self._move_target: np.ndarray | None = None
         self._move_polls = 0
 
@@ -170,6 +171,9 @@ class FakeControl:
 class FakeReceive:
     def __init__(self, robot: FakeUR) -> None:
         self.robot = robot
+
+    def getTimestamp(self) -> float:
+        return self.robot.frozen_timestamp or time.monotonic()
 
     def getActualQ(self) -> list[float]:
         self.robot.require_connection()
@@ -321,6 +325,18 @@ def test_a_lost_connection_issues_speed_stop_reconnects_and_stays_stopped_until_
         assert running.command("resume")[0]
         running.stream(TWIST, 0.2)
         assert moving(robot)
+
+
+def test_a_robot_state_that_stops_updating_counts_as_a_lost_connection() -> None:
+    robot = FakeUR(START)
+    with running_loop(robot) as running:
+        running.stream(TWIST, 0.2)
+        robot.frozen_timestamp = 42.0
+        assert wait_for(lambda: robot.count("receive.reconnect") > 0)
+        lost_at = robot.calls.index(("receive.reconnect", ()))
+        assert ("speedStop", (LIMITS.joint_acceleration,)) in robot.calls[:lost_at]
+        robot.frozen_timestamp = None
+        assert wait_for(lambda: running.loop.mode == "stopped")
 
 
 def test_a_connection_that_cannot_be_restored_ends_the_loop_with_a_fault_after_speed_stop() -> None:

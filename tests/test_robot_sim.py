@@ -1,4 +1,4 @@
-"""The pieces under the robot loop: the simulated UR5e, clock pacing, joint moves, the mailbox."""
+"""The pieces around the robot loop: the simulated UR5e, clock pacing, joint moves, the mailbox, the state."""
 
 from __future__ import annotations
 
@@ -8,8 +8,11 @@ import time
 import numpy as np
 import pytest
 
+from laif.common.geometry import matrix_to_quat_wxyz, so3_exp
 from laif.services.robot_bridge.backend import ClockPacer
+from laif.services.robot_bridge.loop import RobotSnapshot
 from laif.services.robot_bridge.mailbox import Mailbox
+from laif.services.robot_bridge.service import state_message
 from laif.services.robot_bridge.sim.backend import SimBackend
 from laif.services.robot_bridge.sim.config import SimBackendConfig
 from laif.services.robot_bridge.trajectory import plan_joint_move
@@ -123,3 +126,12 @@ def test_mailbox_keeps_only_the_latest_letter_and_wakes_a_waiting_reader() -> No
     assert newer is not None and newer.value == 3
     mailbox.clear()
     assert mailbox.latest() is None
+
+
+def test_state_message_quaternion_matches_the_geometry_convention() -> None:
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        rotation = so3_exp(rng.uniform(-3.0, 3.0, 3))
+        snapshot = RobotSnapshot(1, START, np.zeros(6), np.zeros(3), rotation, "idle", None)
+        np.testing.assert_allclose(state_message(snapshot).camera_quat_wxyz, matrix_to_quat_wxyz(rotation),
+                                   atol=1e-12)

@@ -10,6 +10,9 @@ from laif.common.geometry import FloatArray
 from laif.demo.analysis import RepetitionLog
 
 
+DRAWN_TRACE_M2 = 0.05
+
+
 def _pyplot():  # type: ignore[no-untyped-def]
     import matplotlib
 
@@ -43,11 +46,11 @@ def save_figures(folder: Path, experiment: str, logs: list[RepetitionLog]) -> li
         axis.plot(truth[:, 0], truth[:, 1], "--", color="goldenrod", label="ground truth")
         axis.plot(estimate[:, 0], estimate[:, 1], "k-", lw=1.2, label="fused estimate")
         for index in np.linspace(0, stamps.size - 1, 9).astype(int)[1:-1]:
-            if np.trace(Q[index]) < 1.0:  # the first repetition's Q = 1e4 I would hide everything
-                outline = ellipse_xy(estimate[index], Q[index])
-                axis.plot(outline[:, 0], outline[:, 1], "r-", lw=0.8)
-            outline = ellipse_xy(estimate[index], P[index])
-            axis.plot(outline[:, 0], outline[:, 1], "b-", lw=0.8)
+            # Q = 1e4 I of the first repetition, or P without depth, would dwarf the path: not drawn.
+            for covariance, style in ((Q[index], "r-"), (P[index], "b-")):
+                if np.trace(covariance) < DRAWN_TRACE_M2:
+                    outline = ellipse_xy(estimate[index], covariance)
+                    axis.plot(outline[:, 0], outline[:, 1], style, lw=0.8)
         axis.set_title(f"{experiment}: repetition {log.repetition}")
         axis.set_xlabel("x (m)")
         axis.set_ylabel("y (m)")

@@ -116,7 +116,9 @@ class Recorder:
             return RepetitionLog(
                 repetition, start_ns, stop_ns,
                 estimates=[e for e in self.messages[FusionEstimate] if e.repetition == repetition],
-                truth=[g for g in self.messages[GroundTruthPoint] if g.repetition == repetition],
+                # After the stop the simulated human goes back to the start of the path: not part of the repetition.
+                truth=[g for g in self.messages[GroundTruthPoint]
+                       if g.repetition == repetition and g.stamp_ns <= stop_ns],
                 observations=[o for o in self.messages[FingertipObservation] if start_ns <= o.stamp_ns <= stop_ns],
                 states=[s for s in self.messages[RobotState] if start_ns - 1e8 <= s.stamp_ns <= stop_ns + 1e8],
             )
@@ -128,7 +130,8 @@ def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint
     connect = json.dumps([endpoint])
     overrides = {
         "robot_bridge": {},
-        "perception": {"LAIF_PERCEPTION__SOURCE__SEED": str(options.seed)},
+        "perception": {"LAIF_PERCEPTION__SOURCE__SEED": str(options.seed),
+                       "LAIF_PERCEPTION__SOURCE__PATH__DURATION_S": str(options.path_duration_s)},
         "fusion": {"LAIF_FUSION__STORE_DIR": str(folder / "models"), "LAIF_FUSION__SKILL": SKILL},
         "viewpoint": {"LAIF_VIEWPOINT__PASSIVE": json.dumps(options.passive), "LAIF_VIEWPOINT__SKILL": SKILL},
     }
@@ -202,7 +205,8 @@ def run_experiment(experiment: str, options: DemoOptions, progress: Callable[[st
             recorder = Recorder(bus, camera)
             logs: list[RepetitionLog] = []
             for rep in range(1, options.reps + 1):
-                joints = START_CONFIGURATIONS[(rep - 1) % len(START_CONFIGURATIONS)]
+                # A fixed camera stays where repetition 1 starts; the active one starts each repetition anew.
+                joints = START_CONFIGURATIONS[0 if options.passive else (rep - 1) % len(START_CONFIGURATIONS)]
                 progress(f"{experiment}: repetition {rep}: moving to the start configuration")
                 move_to_start(bus, recorder, joints)
                 query_ok(bus, keys.REPETITION_COMMAND.key(CELL),

@@ -63,8 +63,9 @@ def robust_depth(depth_image: NDArray[np.floating] | None, u: float, v: float, s
     return float(np.median(valid))
 
 
-def depth_from_millimetres(depth_mm: NDArray[np.integer]) -> NDArray[np.float32]:
-    """A 16-bit depth image in millimetres (0 = no depth) as float32 metres with NaN holes."""
-    depth = depth_mm.astype(np.float32) * np.float32(1e-3)
-    depth[depth_mm == 0] = np.nan
+def depth_in_metres(raw: NDArray[np.integer], scale_m: float = 0.001) -> NDArray[np.float32]:
+    """An integer depth image (``scale_m`` metres per unit, default millimetres; 0 = no depth) as float32
+    metres with NaN holes."""
+    depth = raw.astype(np.float32) * np.float32(scale_m)
+    depth[raw == 0] = np.nan
     return depth

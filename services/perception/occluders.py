@@ -15,7 +15,6 @@ import os
 import threading
 import time
 from abc import ABC, abstractmethod
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ from laif.common.occlusion import Box
 from laif.services.perception.depth import DepthSettings, robust_depth
 from laif.services.perception.models import default_model_path, read_model_file
 from laif.services.perception.sources.base import Frame
+from laif.services.perception.stats import RateMeter
 
 MODEL_SETTING = "perception.occluders.model_path"
 logger = logging.getLogger("laif.perception.occluders")
@@ -150,25 +150,14 @@ class OccluderStage(ABC):
     def __init__(self, detector: OccluderDetector) -> None:
         self.detector = detector
         self.runs = 0
-        self._run_times: deque[float] = deque(maxlen=200)
-        self.busy_s = 0.0
+        self.rate = RateMeter()
 
     def _detect(self, frame: Frame) -> DetectionSet:
         assert frame.bgr is not None
-        started = time.perf_counter()
         detections = self.detector.detect(frame.bgr, frame.depth_m, frame.stamp_ns)
-        self.busy_s += time.perf_counter() - started
         self.runs += 1
-        self._run_times.append(time.monotonic())
+        self.rate.tick()
         return detections
-
-    def rate_hz(self, window_s: float = 5.0) -> float:
-        """Detections per second over the last ``window_s``."""
-        now = time.monotonic()
-        recent = [t for t in list(self._run_times) if now - t <= window_s]
-        if len(recent) < 2:
-            return 0.0
-        return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-9)
 
     @abstractmethod
     def submit(self, frame: Frame) -> None:

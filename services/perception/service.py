@@ -16,24 +16,7 @@ from laif.services.perception.pipeline import FramePipeline
 from laif.services.perception.preview import Previewer
 from laif.services.perception.settings import PerceptionSettings
 from laif.services.perception.sources import FrameSource, SourceContext
-
-
-class RateMeter:
-    """Events per second over a sliding window."""
-
-    def __init__(self, window_s: float = 5.0) -> None:
-        self.window_s = window_s
-        self._times: deque[float] = deque(maxlen=2000)
-
-    def tick(self) -> None:
-        self._times.append(time.monotonic())
-
-    def rate(self) -> float:
-        now = time.monotonic()
-        recent = [t for t in list(self._times) if now - t <= self.window_s]
-        if len(recent) < 2:
-            return 0.0
-        return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-9)
+from laif.services.perception.stats import RateMeter
 
 
 class PerceptionService(Service[PerceptionSettings]):
@@ -47,7 +30,7 @@ class PerceptionService(Service[PerceptionSettings]):
 
     def start(self) -> None:
         s = self.settings
-        self.frames = RateMeter()
+        self.frame_rate = RateMeter()
         self.detections = 0
         self.published = 0
         self.latencies_ms: deque[float] = deque(maxlen=1000)
@@ -61,9 +44,9 @@ class PerceptionService(Service[PerceptionSettings]):
         if s.preview.enabled:
             preview = self.bus.publisher(keys.PREVIEW.key(s.cell, camera=s.camera), drop_when_congested=True)
             self.previewer = Previewer(s.preview, preview, s.camera, s.optical_frame)
+        self.source = source  # disconnected at shutdown even if connect() fails halfway
         source.connect(SourceContext(camera=s.camera, cell=s.cell, bus=self.bus, intrinsics=s.intrinsics,
                                      scale_intrinsics=s.scale_intrinsics, logger=self.logger))
-        self.source = source
 
     def run(self, stop: threading.Event) -> None:
         assert self.source is not None and self.pipeline is not None
@@ -74,7 +57,7 @@ class PerceptionService(Service[PerceptionSettings]):
                 self.latencies_ms.append((time.time_ns() - frame.stamp_ns) * 1e-6)
                 self.published += 1
                 self.detections += int(result.observation.hand_detected)
-                self.frames.tick()
+                self.frame_rate.tick()
                 if self.previewer is not None:
                     self.previewer.offer(frame, result)
         if not stop.is_set():
@@ -95,11 +78,11 @@ class PerceptionService(Service[PerceptionSettings]):
         occluders = self.pipeline.occluders
         return {
             "frames": self.published,
-            "frame_hz": self.frames.rate(),
+            "frame_hz": self.frame_rate.rate(),
             "detections": self.detections,
             "detection_rate": self.detections / self.published if self.published else 0.0,
             "occluder_runs": occluders.runs if occluders is not None else 0,
-            "occluder_hz": occluders.rate_hz() if occluders is not None else 0.0,
+            "occluder_hz": occluders.rate.rate() if occluders is not None else 0.0,
             "stale_occluder_frames": self.pipeline.stale_boxes,
             "frame_to_publish_ms_p50": float(np.percentile(latencies, 50)) if latencies.size else None,
             "frame_to_publish_ms_p99": float(np.percentile(latencies, 99)) if latencies.size else None,

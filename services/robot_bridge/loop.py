@@ -63,7 +63,7 @@ OVERRUN_FACTOR = 1.5
 #: Gain of the position feedback around a joint move's reference, 1/s (time constant 0.1 s).
 MOVE_POSITION_GAIN = 10.0
 #: A joint move is done when every joint is this close to the target, rad.
-MOVE_TOLERANCE_RAD = 1e-3
+MOVE_TOLERANCE_RAD = 5e-4
 #: After its planned duration a joint move gets this long to settle before it is ended anyway, s.
 MOVE_SETTLE_TIMEOUT_S = 1.0
 #: Names of the limits of :func:`limit_command`, in pipeline order.

@@ -13,12 +13,12 @@ import logging
 import threading
 from typing import Any, ClassVar
 
+import pinocchio as pin
 import zenoh
 
 from laif.common import keys
 from laif.common.bus import Bus, RateLimitedLog, TypedPublisher
 from laif.common.errors import InvalidMessage
-from laif.common.geometry import matrix_to_quat_wxyz
 from laif.common.messages import CameraTwistCommand, RobotCommand, RobotState
 from laif.common.service import Service
 from laif.services.robot_bridge.backend import RobotBackend
@@ -35,13 +35,17 @@ PUBLISHER_POLL_S = 0.1
 
 def state_message(snapshot: RobotSnapshot) -> RobotState:
     """The :class:`RobotState` of a loop snapshot (frame ``base``)."""
+    # Eigen's conversion costs ~2 us against ~25 us for geometry.matrix_to_quat_wxyz: this thread shares
+    # the GIL with the loop at 500 Hz. Same convention: unit quaternion with w >= 0.
+    x, y, z, w = pin.Quaternion(snapshot.camera_rotation).coeffs().tolist()
+    sign = 1.0 if w >= 0.0 else -1.0
     return RobotState.from_fields(
         stamp_ns=snapshot.stamp_ns,
         frame_id="base",
         joint_positions_rad=tuple(snapshot.q.tolist()),
         joint_velocities_rad_s=tuple(snapshot.qdot.tolist()),
         camera_position_m=tuple(snapshot.camera_position.tolist()),
-        camera_quat_wxyz=tuple(matrix_to_quat_wxyz(snapshot.camera_rotation).tolist()),
+        camera_quat_wxyz=(sign * w, sign * x, sign * y, sign * z),
         mode=snapshot.mode,
         protective_stop=snapshot.safety_stop is not None,
     )

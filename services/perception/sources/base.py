@@ -178,3 +178,37 @@ class LatestFrameGrabber:
     def close(self) -> None:
         self._halt.set()
         self._thread.join(timeout=self._timeout_s + 1.0)
+
+
+class LiveSource(FrameSource):
+    """A live camera read by a :class:`LatestFrameGrabber`.
+
+    Subclasses open the device in :meth:`connect`, then call
+    :meth:`start_grabber` with their grab function, and close the device in
+    :meth:`release`.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._grabber: LatestFrameGrabber | None = None
+
+    def start_grabber(self, grab: Any, name: str, timeout_s: float = 1.0) -> None:
+        self._grabber = LatestFrameGrabber(grab, name, timeout_s)
+
+    def release(self) -> None:
+        """Close the device (after the grabber thread has stopped)."""
+
+    def disconnect(self) -> None:
+        if self._grabber is not None:
+            self._grabber.close()
+            self._grabber = None
+        self.release()
+
+    def frames(self, stop: threading.Event) -> Iterator[Frame]:
+        assert self._grabber is not None, "connect() first"
+        for frame in self._grabber.frames(stop):
+            self.frames_read += 1
+            yield frame
+
+    def details(self) -> dict[str, Any]:
+        return {**super().details(), "dropped": self._grabber.dropped if self._grabber is not None else 0}

@@ -60,6 +60,7 @@ class ControlInterface(Protocol):
 class ReceiveInterface(Protocol):
     """The part of ``rtde_receive.RTDEReceiveInterface`` the backend uses."""
 
+    def getTimestamp(self) -> float: ...
     def getActualQ(self) -> list[float]: ...
     def getActualQd(self) -> list[float]: ...
     def getSafetyMode(self) -> int: ...
@@ -92,9 +93,9 @@ class URRTDEBackend(RobotBackend):
     """UR5e over RTDE.
 
     Every RTDE failure (an exception from the interfaces, ``isConnected()``
-    false, ``speedJ`` refused outside a safety stop) is raised as
-    :class:`ConnectionLost`, so the loop commands rest and tries
-    :meth:`reconnect`.
+    false, a robot state that stopped updating, ``speedJ`` refused outside a
+    safety stop) is raised as :class:`ConnectionLost`, so the loop commands
+    rest and tries :meth:`reconnect`.
 
     Parameters
     ----------
@@ -121,6 +122,9 @@ class URRTDEBackend(RobotBackend):
         self._receive: ReceiveInterface | None = None
         self._cycle_start: Any = None
         self._moving = False
+        # The controller's timestamp of the last state and when (host monotonic time) it last advanced.
+        self._robot_stamp: float | None = None
+        self._robot_stamp_advanced = 0.0
         self._logger = logging.getLogger("laif.robot-bridge.ur_rtde")
 
     def connect(self) -> None:
@@ -155,6 +159,7 @@ class URRTDEBackend(RobotBackend):
         control, receive = self._interfaces()
         if not (self._call(receive.isConnected) and self._call(control.isConnected)):
             raise ConnectionLost(f"RTDE connection to {self._config.host} lost")
+        self._check_fresh(self._call(receive.getTimestamp))
         q = self._call(receive.getActualQ)
         qdot = self._call(receive.getActualQd)
         mode = self._call(receive.getSafetyMode)
@@ -211,6 +216,16 @@ class URRTDEBackend(RobotBackend):
         if self._moving and self._call(self._interfaces()[0].getAsyncOperationProgress) < 0:
             self._moving = False
         return not self._moving
+
+    def _check_fresh(self, robot_stamp: float) -> None:
+        """Raise ConnectionLost if the controller's state timestamp has stood still too long."""
+        now = time.monotonic()
+        if robot_stamp != self._robot_stamp:
+            self._robot_stamp, self._robot_stamp_advanced = robot_stamp, now
+        elif now - self._robot_stamp_advanced > self._config.max_stale_reading_s:
+            self._robot_stamp = None  # measure afresh after a reconnect
+            raise ConnectionLost(f"the robot state from {self._config.host} has not updated for "
+                                 f"{self._config.max_stale_reading_s} s")
 
     def _reconnect_once(self) -> bool:
         control, receive = self._interfaces()

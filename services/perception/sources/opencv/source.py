@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import threading
 import time
-from collections.abc import Iterator
 from typing import Any
 
 from laif.common.errors import LaifError, SettingsError
 from laif.services.perception.camera import ZED2_HD720, fit_intrinsics
 from laif.services.perception.sources.base import (
     Frame,
-    FrameSource,
-    LatestFrameGrabber,
+    LiveSource,
     SourceContext,
     StrictlyIncreasingStamps,
 )
@@ -23,14 +20,13 @@ class CameraReadError(LaifError):
     """A camera that stopped delivering frames."""
 
 
-class OpenCVSource(FrameSource):
+class OpenCVSource(LiveSource):
     """See :class:`OpenCVSourceConfig`."""
 
     def __init__(self, config: OpenCVSourceConfig) -> None:
         super().__init__()
         self.config = config
         self._capture: Any = None
-        self._grabber: LatestFrameGrabber | None = None
 
     def connect(self, context: SourceContext) -> None:
         import cv2
@@ -68,21 +64,9 @@ class OpenCVSource(FrameSource):
             state["index"] += 1
             return Frame(stamp, bgr, None, intrinsics, state["index"] - 1, source_name=f"opencv:{c.device}")
 
-        self._grabber = LatestFrameGrabber(grab, "perception-opencv-grabber")
+        self.start_grabber(grab, "perception-opencv-grabber")
 
-    def disconnect(self) -> None:
-        if self._grabber is not None:
-            self._grabber.close()
-            self._grabber = None
+    def release(self) -> None:
         if self._capture is not None:
             self._capture.release()
             self._capture = None
-
-    def frames(self, stop: threading.Event) -> Iterator[Frame]:
-        assert self._grabber is not None, "connect() first"
-        for frame in self._grabber.frames(stop):
-            self.frames_read += 1
-            yield frame
-
-    def details(self) -> dict[str, Any]:
-        return {**super().details(), "dropped": self._grabber.dropped if self._grabber else 0}

@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
-import threading
 import time
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 
 from laif.common.errors import SettingsError
 from laif.common.messages import CameraIntrinsics
+from laif.services.perception.depth import depth_in_metres
 from laif.services.perception.sources.base import (
     Frame,
-    FrameSource,
-    LatestFrameGrabber,
+    LiveSource,
     SourceContext,
     StrictlyIncreasingStamps,
 )
@@ -32,14 +30,13 @@ def import_pyrealsense2() -> Any:
     return rs
 
 
-class RealSenseSource(FrameSource):
+class RealSenseSource(LiveSource):
     """See :class:`RealSenseSourceConfig`."""
 
     def __init__(self, config: RealSenseSourceConfig) -> None:
         super().__init__()
         self.config = config
         self._pipeline: Any = None
-        self._grabber: LatestFrameGrabber | None = None
 
     def connect(self, context: SourceContext) -> None:
         rs = import_pyrealsense2()
@@ -85,24 +82,13 @@ class RealSenseSource(FrameSource):
                 return None
             stamp = int(frames.get_timestamp() * 1e6) if frames.get_frame_timestamp_domain() in host_domains else arrival
             bgr = np.asanyarray(colour_frame.get_data()).copy()
-            raw = np.asanyarray(depth_frame.get_data())
-            depth = raw.astype(np.float32) * np.float32(depth_scale)
-            depth[raw == 0] = np.nan
+            depth = depth_in_metres(np.asanyarray(depth_frame.get_data()), depth_scale)
             counter[0] += 1
             return Frame(stamps(stamp), bgr, depth, intrinsics, counter[0] - 1, source_name="realsense")
 
-        self._grabber = LatestFrameGrabber(grab, "perception-realsense-grabber", c.timeout_s)
+        self.start_grabber(grab, "perception-realsense-grabber", c.timeout_s)
 
-    def disconnect(self) -> None:
-        if self._grabber is not None:
-            self._grabber.close()
-            self._grabber = None
+    def release(self) -> None:
         if self._pipeline is not None:
             self._pipeline.stop()
             self._pipeline = None
-
-    def frames(self, stop: threading.Event) -> Iterator[Frame]:
-        assert self._grabber is not None, "connect() first"
-        for frame in self._grabber.frames(stop):
-            self.frames_read += 1
-            yield frame

@@ -37,8 +37,9 @@ class SimNoise(BaseModel):
 
 
 class SimOccluder(BaseModel):
-    """A fruit-sized sphere. Without ``centre_m`` it is placed ``offset_m`` from the middle of the path
-    towards the camera's start pose (as in the offline experiment), so it hides part of the stroke."""
+    """A fruit-sized sphere. Without ``centre_m`` it is placed as in the offline experiment
+    (:func:`laif.simulation.paper3d.place_occluder`): ``offset_m`` from the middle of the path towards the
+    first repetition's start pose of the camera, so it hides part of the stroke from there."""
 
     model_config = ConfigDict(extra="forbid")
 

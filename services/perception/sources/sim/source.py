@@ -105,16 +105,10 @@ class SimSource(FrameSource):
             return None
         if settings.centre_m is not None:
             return Sphere(settings.centre_m, settings.radius_m)
-        if self._pose is not None:
-            camera = self._pose[0]
-        else:
-            from laif.simulation.paper3d import DEFAULT_STARTS
+        from laif.simulation.paper3d import Paper3DSettings, place_occluder
 
-            camera = DEFAULT_STARTS[0].pose(np.asarray(self.config.path.centre_m, dtype=float))[0]
-        middle = self.path.position(np.array([self.path.duration_s / 2]))[0]
-        towards = (camera - middle) / np.linalg.norm(camera - middle)
-        centre = middle + settings.offset_m * towards
-        return Sphere((float(centre[0]), float(centre[1]), float(centre[2])), settings.radius_m)
+        return place_occluder(Paper3DSettings(path=self.path, occluder_radius_m=settings.radius_m,
+                                              occluder_offset_m=settings.offset_m))
 
     def connect(self, context: SourceContext) -> None:
         self.context = context
@@ -172,4 +166,4 @@ class SimSource(FrameSource):
         timing = self.timing
         return {**super().details(), "robot_states": self.robot_states, "hidden_frames": self.hidden_frames,
                 "repetition": timing.repetition if timing is not None else 0,
-                "occluder_centre_m": None if self.occluder is None else list(self.occluder.centre_m)}
+                "occluder_centre_m": None if self.occluder is None else [float(c) for c in self.occluder.centre_m]}

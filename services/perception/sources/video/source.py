@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from laif.common.errors import SettingsError
 from laif.services.perception.camera import ZED2_HD720, fit_intrinsics
+from laif.services.perception.depth import depth_in_metres
 from laif.services.perception.sources.base import Frame, FrameSource, SourceContext, StrictlyIncreasingStamps
 from laif.services.perception.sources.video.config import VideoSourceConfig
 
@@ -100,9 +101,7 @@ class VideoSource(FrameSource):
         if raw.shape != shape:
             raise SettingsError(f"setting perception.source.depth: '{self._depth_files[index]}' is "
                                 f"{raw.shape[1]}x{raw.shape[0]}, the colour frame {shape[1]}x{shape[0]}")
-        depth = raw.astype(np.float32) * np.float32(self.config.depth_scale_m)
-        depth[raw == 0] = np.nan
-        return depth
+        return depth_in_metres(raw, self.config.depth_scale_m)
 
     def _decode(self, index: int) -> tuple[str, NDArray[np.uint8], NDArray[np.float32] | None] | None:
         """Frame ``index`` (name, colour, depth), or None at the end."""

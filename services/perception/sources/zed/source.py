@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import threading
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -12,8 +10,7 @@ from laif.common.errors import SettingsError
 from laif.common.messages import CameraIntrinsics
 from laif.services.perception.sources.base import (
     Frame,
-    FrameSource,
-    LatestFrameGrabber,
+    LiveSource,
     SourceContext,
     SourceEnded,
     StrictlyIncreasingStamps,
@@ -33,14 +30,13 @@ def import_pyzed() -> Any:
     return sl
 
 
-class ZedSource(FrameSource):
+class ZedSource(LiveSource):
     """See :class:`ZedSourceConfig`."""
 
     def __init__(self, config: ZedSourceConfig) -> None:
         super().__init__()
         self.config = config
         self._camera: Any = None
-        self._grabber: LatestFrameGrabber | None = None
 
     def connect(self, context: SourceContext) -> None:
         sl = import_pyzed()
@@ -90,18 +86,9 @@ class ZedSource(FrameSource):
             counter[0] += 1
             return Frame(stamps(stamp), bgr, depth, intrinsics, counter[0] - 1, source_name="zed")
 
-        self._grabber = LatestFrameGrabber(grab, "perception-zed-grabber")
+        self.start_grabber(grab, "perception-zed-grabber")
 
-    def disconnect(self) -> None:
-        if self._grabber is not None:
-            self._grabber.close()
-            self._grabber = None
+    def release(self) -> None:
         if self._camera is not None:
             self._camera.close()
             self._camera = None
-
-    def frames(self, stop: threading.Event) -> Iterator[Frame]:
-        assert self._grabber is not None, "connect() first"
-        for frame in self._grabber.frames(stop):
-            self.frames_read += 1
-            yield frame

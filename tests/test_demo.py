@@ -1,0 +1,67 @@
+"""End to end: the simulated pipeline (router, robot bridge, perception, fusion, viewpoint) in separate processes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from laif.demo.run import DemoOptions, DemoResult, run_demo
+from laif.services.fusion.store import ModelStore
+
+
+def quiet(_message: str) -> None:
+    pass
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[DemoOptions, DemoResult]:
+    options = DemoOptions(out=tmp_path_factory.mktemp("demo"), reps=2, experiments=("occlusion",),
+                          path_duration_s=3.0)
+    return options, run_demo(options, quiet)
+
+
+def test_short_live_run_learns_and_shrinks_the_uncertainty(short_run: tuple[DemoOptions, DemoResult]) -> None:
+    options, result = short_run
+    first, second = result.rows
+    assert (first["rep"], second["rep"]) == (1, 2)
+    # Theorem 1 in the live system: det P of repetition 2 is below repetition 1's at (nearly) every tick.
+    assert result.theorem1["occlusion"][0] >= 0.95
+    assert second["mean_det_P"] < first["mean_det_P"] / 10
+    # Repetition 1 cannot choose a view (Q = sigma0^2 I is isotropic); repetition 2 turns the camera.
+    assert first["camera_rotation_rad"] < 0.05 < second["camera_rotation_rad"]
+    assert second["rms_error_m"] < 0.05
+
+
+def test_short_live_run_writes_the_run_folder(short_run: tuple[DemoOptions, DemoResult]) -> None:
+    options, result = short_run
+    store = ModelStore(options.out / "occlusion" / "models")
+    assert store.repetitions("table_curve") == [1, 2] and not store.problems
+    record = store.load("table_curve", 2)
+    assert abs(record.stats.duration_s - 3.0) < 0.2
+    summary = json.loads((options.out / "summary.json").read_text())
+    assert [row["rep"] for row in summary["rows"]] == [1, 2]
+    for name in ("paths_occlusion.png", "det_P_occlusion.png", "camera_occlusion.png"):
+        path = options.out / "occlusion" / name
+        assert path in result.figures and path.stat().st_size > 10_000
+    assert "laif.fusion" in (options.out / "occlusion" / "services.log").read_text()
+
+
+@pytest.mark.slow
+def test_full_demo_shows_the_papers_claims(tmp_path: Path) -> None:
+    active = run_demo(DemoOptions(out=tmp_path / "active"), quiet).rows
+    passive = run_demo(DemoOptions(out=tmp_path / "passive", passive=True), quiet).rows
+
+    def row(rows: list[dict[str, object]], experiment: str, rep: int) -> dict[str, object]:
+        return next(r for r in rows if r["experiment"] == experiment and r["rep"] == rep)
+
+    for experiment in ("no_occlusion", "occlusion"):
+        for rep in (2, 3):
+            assert row(active, experiment, rep)["mean_det_P"] * 3 <= row(passive, experiment, rep)["mean_det_P"]
+    occluded = [row(active, "occlusion", rep)["rms_error_occluded_m"] for rep in (1, 2)]
+    assert occluded[1] <= 0.5 * occluded[0]
+    rotation = [row(active, "occlusion", rep)["camera_rotation_rad"] for rep in (2, 3)]
+    assert rotation[1] < rotation[0]
+    assert np.all([r["nees_mean"] <= 3 * 3 for r in active])
