@@ -12,6 +12,7 @@ SUITES: dict[str, str] = {
     "perception": "laif.bench.perception",
     "robot": "laif.bench.robot",
     "core": "laif.bench.core",
+    "pipeline": "laif.bench.pipeline",
 }
 
 

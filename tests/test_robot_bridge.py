@@ -87,7 +87,9 @@ class BridgeClient:
 
 
 @pytest.fixture()
-def start_bridge(client_settings: ZenohSettings, open_bus: Callable[[str], Bus]) -> Iterator[Callable[..., BridgeClient]]:
+def start_bridge(
+    client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> Iterator[Callable[..., BridgeClient]]:
     """Factory: run a sim-backed bridge in a thread with the given settings; stopped at teardown."""
     running: list[tuple[threading.Event, threading.Thread, list[int]]] = []
 

@@ -11,12 +11,13 @@ model. Everything the pipeline publishes is kept for the table and figures.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import threading
 import time
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -192,8 +193,10 @@ def move_to_start(bus: Bus, recorder: Recorder, joints: tuple[float, ...], timeo
     raise DemoError(f"the robot did not reach the start configuration within {timeout_s:.0f} s")
 
 
-def run_experiment(experiment: str, options: DemoOptions, progress: Callable[[str], None]) -> list[RepetitionLog]:
-    """Launch the pipeline for one experiment and run its repetitions."""
+@contextlib.contextmanager
+def pipeline(experiment: str, options: DemoOptions,
+             progress: Callable[[str], None]) -> Iterator[tuple[Launcher, Bus, Recorder]]:
+    """The launched services of one experiment, a client bus on their router and a recorder."""
     folder = options.out / experiment
     endpoint = free_loopback_endpoint()
     map_path = write_host_map(folder, experiment, options, endpoint)
@@ -202,33 +205,41 @@ def run_experiment(experiment: str, options: DemoOptions, progress: Callable[[st
         launcher.wait_until_alive(timeout_s=60.0)
         with open_session(ZenohSettings(mode="client", connect=[endpoint])) as session, Bus(session, CELL) as bus:
             camera = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get("camera", "cam0")
-            recorder = Recorder(bus, camera)
-            logs: list[RepetitionLog] = []
-            for rep in range(1, options.reps + 1):
-                # A fixed camera stays where repetition 1 starts; the active one starts each repetition anew.
-                joints = START_CONFIGURATIONS[0 if options.passive else (rep - 1) % len(START_CONFIGURATIONS)]
-                progress(f"{experiment}: repetition {rep}: moving to the start configuration")
-                move_to_start(bus, recorder, joints)
-                query_ok(bus, keys.REPETITION_COMMAND.key(CELL),
-                         RepetitionCommand(stamp_ns=time.time_ns(), action="start", skill=SKILL), "start")
-                started = recorder.wait_event(rep, "started", 10.0)
-                progress(f"{experiment}: repetition {rep}: the human draws the path ({options.path_duration_s:.0f} s)")
-                time.sleep(max(0.0, started.stamp_ns / 1e9 + options.path_duration_s - time.time()))
-                query_ok(bus, keys.REPETITION_COMMAND.key(CELL),
-                         RepetitionCommand(stamp_ns=time.time_ns(), action="stop", skill=SKILL), "stop")
-                stopped = recorder.wait_event(rep, "stopped", 10.0)
-                trained = recorder.wait_event(rep, "trained", 60.0)
-                try:
-                    [record] = bus.query(keys.MODEL.key(CELL, skill=SKILL, repetition=rep), ModelRecord,
-                                         timeout_s=10.0)
-                except QueryFailed as exc:
-                    raise DemoError(f"fetching the model of repetition {rep}: {exc}") from None
-                log = recorder.log(rep, started.stamp_ns, stopped.stamp_ns)
-                log.record = record
-                logs.append(log)
-                progress(f"{experiment}: repetition {rep}: trained, mean det P {trained.stats.mean_det_P:.3g}"
-                         if trained.stats else f"{experiment}: repetition {rep}: trained")
-    return logs
+            yield launcher, bus, Recorder(bus, camera)
+
+
+def run_repetition(experiment: str, rep: int, bus: Bus, recorder: Recorder, options: DemoOptions,
+                   progress: Callable[[str], None]) -> RepetitionLog:
+    """Move to the start configuration, start, let the human draw the path, stop, fetch the trained model."""
+    # A fixed camera stays where repetition 1 starts; the active one starts each repetition anew.
+    joints = START_CONFIGURATIONS[0 if options.passive else (rep - 1) % len(START_CONFIGURATIONS)]
+    progress(f"{experiment}: repetition {rep}: moving to the start configuration")
+    move_to_start(bus, recorder, joints)
+    query_ok(bus, keys.REPETITION_COMMAND.key(CELL),
+             RepetitionCommand(stamp_ns=time.time_ns(), action="start", skill=SKILL), "start")
+    started = recorder.wait_event(rep, "started", 10.0)
+    progress(f"{experiment}: repetition {rep}: the human draws the path ({options.path_duration_s:.0f} s)")
+    time.sleep(max(0.0, started.stamp_ns / 1e9 + options.path_duration_s - time.time()))
+    query_ok(bus, keys.REPETITION_COMMAND.key(CELL),
+             RepetitionCommand(stamp_ns=time.time_ns(), action="stop", skill=SKILL), "stop")
+    stopped = recorder.wait_event(rep, "stopped", 10.0)
+    trained = recorder.wait_event(rep, "trained", 60.0)
+    try:
+        [record] = bus.query(keys.MODEL.key(CELL, skill=SKILL, repetition=rep), ModelRecord, timeout_s=10.0)
+    except QueryFailed as exc:
+        raise DemoError(f"fetching the model of repetition {rep}: {exc}") from None
+    log = recorder.log(rep, started.stamp_ns, stopped.stamp_ns)
+    log.record = record
+    progress(f"{experiment}: repetition {rep}: trained, mean det P {trained.stats.mean_det_P:.3g}"
+             if trained.stats else f"{experiment}: repetition {rep}: trained")
+    return log
+
+
+def run_experiment(experiment: str, options: DemoOptions, progress: Callable[[str], None]) -> list[RepetitionLog]:
+    """Launch the pipeline for one experiment and run its repetitions."""
+    with pipeline(experiment, options, progress) as (_launcher, bus, recorder):
+        return [run_repetition(experiment, rep, bus, recorder, options, progress)
+                for rep in range(1, options.reps + 1)]
 
 
 @dataclass

@@ -84,6 +84,10 @@ class RepetitionFusion:
     def tick_stamp_ns(self, k: int) -> int:
         return self.start_ns + k * self._tick_ns
 
+    def tick_stamps_ns(self, first: int, end: int) -> np.ndarray:
+        """Stamps (end - first,) of ticks ``first`` to ``end - 1``, int64 ns."""
+        return self.start_ns + np.arange(first, end, dtype=np.int64) * self._tick_ns
+
     def add(self, observation: FingertipObservation) -> None:
         """Queue an observation (hand seen, pixel known); observations for fused ticks count as late."""
         if not observation.hand_detected or observation.pixel_uv_px is None:

@@ -58,6 +58,7 @@ class FusionSettings(ServiceSettings):
     store_dir: Path = Path("models")
     model: ModelSettings = Field(default_factory=ModelSettings)
     lag_s: float = Field(default=0.03, ge=0, description="How far behind real time the tick grid runs.")
+    max_lag_s: float = Field(default=0.05, gt=0, description="A tick fused later than this missed real time.")
     max_observation_age_s: float = Field(default=0.1, gt=0)
     camera_model: CameraModelSettings = Field(default_factory=CameraModelSettings)
     cameras: list[CameraMount] = Field(default_factory=lambda: [CameraMount(name="camera")], min_length=1)
@@ -101,6 +102,7 @@ class FusionService(Service[FusionSettings]):
         self.armed = False
         self.robot_mode = ""
         self.lag_ms: list[float] = []
+        self.late_ticks = 0
         self.estimate_pub = self.bus.publisher(keys.ESTIMATE.key(cell), drop_when_congested=True)
         self.event_pub = self.bus.publisher(keys.REPETITION_EVENT.key(cell))
         self.bus.subscribe(keys.ROBOT_STATE.key(cell), RobotState, self._on_state)
@@ -213,6 +215,9 @@ class FusionService(Service[FusionSettings]):
             first, end = fusion.advance(horizon)
             if end > first:
                 self.lag_ms.append((now_ns - fusion.tick_stamp_ns(end - 1)) / 1e6)
+                # Ticks fused later than the allowed lag missed real time (counted as dropped).
+                behind_ns = now_ns - fusion.tick_stamps_ns(first, end)
+                self.late_ticks += int(np.count_nonzero(behind_ns > self.settings.max_lag_s * 1e9))
                 self._publish_estimates(running, first, end)
             if running.stop_ns is not None and horizon >= running.stop_ns:
                 self.running = None
@@ -277,6 +282,7 @@ class FusionService(Service[FusionSettings]):
                 "store_problems": [str(p) for p in self.store.problems],
                 "tick_lag_ms_p50": float(np.percentile(lag, 50)),
                 "tick_lag_ms_p99": float(np.percentile(lag, 99)),
+                "ticks_later_than_max_lag": self.late_ticks,
             }
 
 

@@ -11,6 +11,7 @@ on an image, an image folder or a video file and prints one line per frame.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import threading
@@ -98,6 +99,15 @@ def annotation_path(out: Path, frame: Frame, single_image: bool, video: bool) ->
     return out / (f"frame_{frame.index:05d}.jpg" if video else f"{Path(frame.source_name).stem}.jpg")
 
 
+def write_annotation(target: Path, frame: Frame, result: FrameResult) -> None:
+    import cv2
+
+    from laif.services.perception.preview import annotate
+
+    if not cv2.imwrite(str(target), annotate(frame, result)):
+        raise LaifError(f"--annotate: cannot write {target}")
+
+
 def detect(args: argparse.Namespace) -> int:
     settings = load_settings(PerceptionSettings, "perception", args.detect_config or args.config)
     configure_logging("WARNING")
@@ -113,22 +123,15 @@ def detect(args: argparse.Namespace) -> int:
     try:
         source.connect(SourceContext(camera=settings.camera, intrinsics=settings.intrinsics,
                                      scale_intrinsics=settings.scale_intrinsics))
-        stop = threading.Event()
-        for count, frame in enumerate(source.frames(stop)):
-            if args.max_frames is not None and count >= args.max_frames:
-                stop.set()
-                break
-            result = pipeline.process(frame)
-            record = frame_record(frame, result)
-            print(json.dumps(record) if args.json else format_record(record), flush=True)
-            if args.annotate is not None:
-                import cv2
-
-                from laif.services.perception.preview import annotate
-
-                target = annotation_path(args.annotate, frame, single_image, video)
-                if not cv2.imwrite(str(target), annotate(frame, result)):
-                    raise LaifError(f"--annotate: cannot write {target}")
+        with contextlib.closing(source.frames(threading.Event())) as frames:
+            for count, frame in enumerate(frames, start=1):
+                result = pipeline.process(frame)
+                record = frame_record(frame, result)
+                print(json.dumps(record) if args.json else format_record(record), flush=True)
+                if args.annotate is not None:
+                    write_annotation(annotation_path(args.annotate, frame, single_image, video), frame, result)
+                if args.max_frames is not None and count >= args.max_frames:
+                    break
     finally:
         source.disconnect()
         pipeline.close()

@@ -236,7 +236,7 @@ class RobotLoop:
         self._start_q = np.array(start_joint_positions, dtype=float)
         self._publish_state = publish_state
         self._logger = logger
-        self._limit_log = RateLimitedLog(logger)
+        self._warn = RateLimitedLog(logger)
         self.twists: Mailbox[TimedTwist] = Mailbox()
         self._commands: queue.SimpleQueue[_PendingCommand] = queue.SimpleQueue()
         self._running = threading.Event()
@@ -348,7 +348,7 @@ class RobotLoop:
         if letter is None or now - letter.value.received_s > self._settings.command_timeout_s:
             if self.mode == "running":
                 self.statistics.watchdog_trips += 1
-                self._limit_log.warning(
+                self._warn.warning(
                     "watchdog", f"no twist for {self._settings.command_timeout_s} s: ramping the joints to rest"
                 )
             self.mode = "idle"
@@ -507,7 +507,7 @@ class RobotLoop:
     def _note_limits(self, active: tuple[str, ...]) -> None:
         for name in active:
             self.statistics.active_limits[name] += 1
-            self._limit_log.warning(
+            self._warn.warning(
                 f"limit:{name}", f"safety limit {name} active ({self.statistics.active_limits[name]} cycles so far)"
             )
 
