@@ -213,7 +213,8 @@ def command(bus: Bus, action: str, skill: str = "curve") -> CommandReply:
 @pytest.fixture()
 def fusion_service(tmp_path: Path, client_settings: ZenohSettings):  # type: ignore[no-untyped-def]
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models",
-                              zenoh=client_settings, max_duration_s=5.0, hand_lost_timeout_s=0.0)
+                              zenoh=client_settings, max_duration_s=5.0, hand_lost_timeout_s=0.0,
+                              end_at_model_duration=False)
     service = ServiceThread(settings)
     yield settings
     service.close()

@@ -565,7 +565,7 @@ def test_service_process_stops_cleanly_on_sigterm(tmp_path: Path, zenoh_endpoint
         f'cell = "proc"\n[zenoh]\nconnect = ["{zenoh_endpoint}"]\n'
         '[source]\ntype = "sim"\nrate_hz = 50\ntrigger = "loop"\n[source.static_camera]\nposition_m = [0.0, 0.0, 0.5]\n'
     )
-    process = subprocess.Popen([sys.executable, "-m", "laif.services.perception.main", "--config", str(config)],
+    process = subprocess.Popen([sys.executable, "-m", "laif", "perception", "--config", str(config)],
                                stderr=subprocess.PIPE, text=True)
     try:
         bus = open_bus("proc")
