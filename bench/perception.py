@@ -3,7 +3,9 @@
 The shared hand video (640x360) is scaled to 1280x720 with OpenCV into a
 temporary folder; the service reads it as fast as it processes it (no frame
 dropped, looping for the full run), with a constant depth, MediaPipe on every
-frame and YOLO on its own thread at ``occluder_rate_hz``. A subscriber on
+frame and YOLO on its own thread at ``occluder_rate_hz``: the top-level
+figures. ``camera_60fps`` (full run only) plays the same video at 60 frames
+a second, like a live camera, which leaves the detector more of the CPU. A subscriber on
 another Zenoh session (through an in-process router) counts the observations
 and measures capture-to-receipt latency; the detector rate comes from the
 service's status. Needs the ``perception`` extra and ``$LAIF_MODELS`` /
@@ -57,9 +59,14 @@ def scaled_video(source: Path, target: Path, width: int = WIDTH, height: int = H
     return target, frames
 
 
-def measure(video: Path, duration_s: float, warmup_s: float, occluder_rate_hz: float,
+def measure(video: Path, duration_s: float, warmup_s: float, occluder_rate_hz: float, camera_fps: float | None,
             hand: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The service on ``video`` (looped) for ``warmup_s`` then ``duration_s``; ``hand`` overrides hand settings."""
+    """The service on ``video`` (looped) for ``warmup_s`` then ``duration_s``.
+
+    ``camera_fps`` plays the video like a camera at that rate (None: as fast as it is processed);
+    ``hand`` overrides hand settings.
+    """
+    paced = {"realtime": True, "fps": camera_fps} if camera_fps is not None else {}
     from laif.services.perception.service import PerceptionService
     from laif.services.perception.settings import PerceptionSettings
 
@@ -67,7 +74,7 @@ def measure(video: Path, duration_s: float, warmup_s: float, occluder_rate_hz: f
     client = ZenohSettings(mode="client", connect=[endpoint])
     settings = PerceptionSettings(
         cell="bench", zenoh=client, camera="bench", log_level="WARNING",
-        source={"type": "video", "path": str(video), "depth": 0.6, "loop": True},
+        source={"type": "video", "path": str(video), "depth": 0.6, "loop": True, **paced},
         occluders={"rate_hz": occluder_rate_hz}, hand=hand or {},
     )
     received: list[tuple[int, int, bool]] = []  # (receipt ns, capture ns, hand detected)
@@ -120,6 +127,7 @@ def measure(video: Path, duration_s: float, warmup_s: float, occluder_rate_hz: f
         "window_s": elapsed_s,
         "start_up_s": start_up_s,
         "service_capture_to_put_ms_p50": last["frame_to_publish_ms_p50"],
+        "occluder_detect_ms_p50": last["occluder_ms_p50"],
     }
 
 
@@ -130,9 +138,13 @@ def run(quick: bool = False) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="laif-bench-perception-") as folder:
         video, frames = scaled_video(media / "hand_landmarker_test_video.mp4", Path(folder) / "hands_1280x720.mp4")
         results = measure(video, duration_s=5.0 if quick else 20.0, warmup_s=1.0 if quick else 3.0,
-                          occluder_rate_hz=occluder_rate_hz)
+                          occluder_rate_hz=occluder_rate_hz, camera_fps=None)
+        # The same video played like the ZED 2 at HD720@60: what a live camera leaves the detector.
+        camera = None if quick else measure(video, duration_s=10.0, warmup_s=2.0,
+                                            occluder_rate_hz=occluder_rate_hz, camera_fps=60.0)
     return {
         **results,
+        "camera_60fps": camera,
         "targets": {"fingertip_hz": 30.0, "occluder_hz": 10.0},
         "setup": {
             "resolution": f"{WIDTH}x{HEIGHT}", "video_frames": frames, "constant_depth_m": 0.6,

@@ -22,6 +22,10 @@ class CameraModelSettings(BaseModel):
     occlusion_factor: float = Field(default=2.0, ge=1.0)
     depth_min_m: float = Field(default=0.2, gt=0)
     depth_max_m: float = Field(default=20.0, gt=0)
+    missing_depth_ray_sigma_m: float = Field(
+        default=float("inf"), gt=0,
+        description="Std along the ray of an observation without depth: inf gives it no information there; "
+                    "a finite value pulls weakly towards the prediction's depth.")
 
     def covariance_settings(self) -> CovarianceSettings:
         return CovarianceSettings(**self.model_dump())

@@ -201,7 +201,8 @@ def test_pipeline_back_projects_the_undistorted_pixel() -> None:
     assert z == pytest.approx(0.75)
     assert x == pytest.approx((u - ZED2_HD720.cx_px) / ZED2_HD720.fx_px * 0.75)
     assert y == pytest.approx((v - ZED2_HD720.cy_px) / ZED2_HD720.fy_px * 0.75)
-    assert np.asarray(obs.ray_camera) == pytest.approx(np.asarray(obs.point_camera_m) / np.linalg.norm(obs.point_camera_m))
+    point = np.asarray(obs.point_camera_m)
+    assert np.asarray(obs.ray_camera) == pytest.approx(point / np.linalg.norm(point))
     assert obs.intrinsics == ZED2_HD720
     assert FingertipObservation.decode(obs.encode()) == obs
 
@@ -221,8 +222,8 @@ def test_stale_boxes_are_not_used() -> None:
             self._latest = DetectionSet(frame.stamp_ns - 3_000_000_000, (
                 with_depths([((0.0, 0.0, 1280.0, 720.0), "cup", 0.9)], None, DEPTH)))
 
-    pipeline = FramePipeline("cam0", "f", HandSettings(), DEPTH, 1.0, FakeHands((640.0, 360.0)),  # type: ignore[arg-type]
-                             OldBoxes(FakeDetector([])))  # type: ignore[arg-type]
+    pipeline = FramePipeline("cam0", "f", HandSettings(), DEPTH, 1.0,
+                             FakeHands((640.0, 360.0)), OldBoxes(FakeDetector([])))  # type: ignore[arg-type]
     obs = pipeline.process(image_frame(None, stamp_ns=5_000_000_000)).observation
     assert obs.occluder_boxes == [] and obs.occluder_age_s is None and not obs.occluded
     assert pipeline.stale_boxes == 1

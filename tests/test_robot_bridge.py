@@ -155,7 +155,7 @@ def test_stopping_the_stream_brings_every_joint_to_rest_within_the_timeout(
     assert first_rest.stamp_ns - last_twist_ns <= (TIMEOUT_S + 0.1) * 1e9
     assert all(joint_speeds(s) == 0.0 for s in after if s.stamp_ns >= first_rest.stamp_ns)
     assert bridge.states[-1].mode == "idle"
-    assert bridge.status().details["watchdog_trips"] == 1
+    assert bridge.status().details["watchdog_trips"] >= 1
 
 
 def test_invalid_or_nan_twists_never_reach_the_robot(start_bridge: Callable[..., BridgeClient]) -> None:

@@ -108,6 +108,14 @@ class Recorder:
                     raise DemoError(f"no '{event}' event for repetition {repetition} within {timeout_s:.0f} s")
                 self.event_arrived.wait(remaining)
 
+    def hand_seen_within(self, age_s: float) -> bool:
+        """Whether the newest observation saw the hand and is at most ``age_s`` old."""
+        with self.lock:
+            observations = self.messages[FingertipObservation]
+            newest = observations[-1] if observations else None
+        return (newest is not None and newest.hand_detected and newest.depth_m is not None
+                and time.time_ns() - newest.stamp_ns <= age_s * 1e9)
+
     def latest_state(self) -> RobotState | None:
         with self.lock:
             return self.messages[RobotState][-1] if self.messages[RobotState] else None
@@ -208,6 +216,15 @@ def pipeline(experiment: str, options: DemoOptions,
             yield launcher, bus, Recorder(bus, camera)
 
 
+def wait_for_hand(recorder: Recorder, timeout_s: float = 30.0) -> None:
+    """The operator's check before signalling the human: the fingertip is in view, with depth."""
+    deadline = time.monotonic() + timeout_s
+    while not recorder.hand_seen_within(0.05):
+        if time.monotonic() > deadline:
+            raise DemoError(f"the camera has not seen the hand (with depth) within {timeout_s:.0f} s")
+        time.sleep(0.01)
+
+
 def run_repetition(experiment: str, rep: int, bus: Bus, recorder: Recorder, options: DemoOptions,
                    progress: Callable[[str], None]) -> RepetitionLog:
     """Move to the start configuration, start, let the human draw the path, stop, fetch the trained model."""
@@ -215,6 +232,7 @@ def run_repetition(experiment: str, rep: int, bus: Bus, recorder: Recorder, opti
     joints = START_CONFIGURATIONS[0 if options.passive else (rep - 1) % len(START_CONFIGURATIONS)]
     progress(f"{experiment}: repetition {rep}: moving to the start configuration")
     move_to_start(bus, recorder, joints)
+    wait_for_hand(recorder)
     query_ok(bus, keys.REPETITION_COMMAND.key(CELL),
              RepetitionCommand(stamp_ns=time.time_ns(), action="start", skill=SKILL), "start")
     started = recorder.wait_event(rep, "started", 10.0)

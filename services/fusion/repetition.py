@@ -5,7 +5,11 @@ newest observation captured at or before the tick and not older than the
 maximum age is fused with the model prediction, in the world frame, using the
 camera pose at the observation's capture time. Everything depends only on the
 stamps of the inputs, never on when they arrived, so a recording replayed into
-a fresh instance gives the same estimate bit for bit.
+a fresh instance gives the same estimate bit for bit -- with one exception,
+which is recorded: an observation that arrives after a tick at or past its
+capture stamp was fused (a *late arrival*) counts only from the next unfused
+tick on. :attr:`RepetitionFusion.late_arrivals` lists each one with that tick,
+and ``add(observation, first_tick=...)`` replays the same decision offline.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ class _Observation:
     occluded: bool
     intrinsics: CameraIntrinsics
     measurement: tuple[FloatArray, FloatArray] | None = None  # world (point, information), once converted
+    first_tick: int = 0  # the first tick that may use it (later than its stamp for a late arrival)
 
 
 @dataclass(frozen=True)
@@ -76,6 +81,9 @@ class RepetitionFusion:
         self._measured: list[np.ndarray] = []
         self.ticks_without_pose = 0
         self.late_observations = 0
+        # (camera, seq, stamp_ns, first tick that may use it) of every observation that arrived after a
+        # tick at or past its stamp was fused: what an offline re-run needs to decide the same way.
+        self.late_arrivals: list[tuple[str, int, int, int]] = []
 
     @property
     def ticks(self) -> int:
@@ -88,22 +96,42 @@ class RepetitionFusion:
         """Stamps (end - first,) of ticks ``first`` to ``end - 1``, int64 ns."""
         return self.start_ns + np.arange(first, end, dtype=np.int64) * self._tick_ns
 
-    def add(self, observation: FingertipObservation) -> None:
-        """Queue an observation (hand seen, pixel known); observations for fused ticks count as late."""
+    def add(self, observation: FingertipObservation, first_tick: int | None = None) -> bool:
+        """Queue an observation (hand seen, pixel known); returns whether it was queued.
+
+        An observation arriving after a tick at or past its capture stamp was
+        fused is a late arrival: it is used from the next unfused tick on (and
+        listed in :attr:`late_arrivals`); one too old for any unfused tick is
+        dropped and counted in :attr:`late_observations`.
+
+        ``first_tick`` replays a recorded decision instead: the observation is
+        used from that tick on only, whatever has been fused. Adding every
+        observation of a recorded repetition (with the recorded late arrivals'
+        first ticks) and then advancing in one call reproduces the live run.
+        """
         if not observation.hand_detected or observation.pixel_uv_px is None:
-            return
-        if observation.stamp_ns < self.tick_stamp_ns(max(self.ticks - 1, 0)) - self._max_age_ns:
+            return False
+        ticks = self.ticks
+        if first_tick is None:
+            first_tick = 0
+            if ticks > 0 and observation.stamp_ns <= self.tick_stamp_ns(ticks - 1):
+                first_tick = ticks
+                if len(self.late_arrivals) < 100_000:
+                    self.late_arrivals.append((observation.camera, observation.seq, observation.stamp_ns, ticks))
+        if observation.stamp_ns < self.tick_stamp_ns(max(ticks - 1, 0)) - self._max_age_ns:
             self.late_observations += 1
-            return
+            return False
         i = observation.intrinsics
         queue = self._observations.setdefault(observation.camera, [])
         entry = _Observation(
             observation.stamp_ns, np.array(observation.pixel_uv_px),
             observation.depth_m if observation.depth_m is not None else math.nan, observation.occluded,
             CameraIntrinsics(i.fx_px, i.fy_px, i.cx_px, i.cy_px, i.width_px, i.height_px),
+            first_tick=first_tick,
         )
         stamps = [o.stamp_ns for o in queue]
         queue.insert(bisect.bisect_right(stamps, entry.stamp_ns), entry)
+        return True
 
     def advance(self, until_ns: int) -> tuple[int, int]:
         """Fuse every tick at or before ``until_ns``; returns the range ``[first, end)`` of new ticks."""
@@ -120,7 +148,7 @@ class RepetitionFusion:
             stamp = self.tick_stamp_ns(int(tick))
             x1[row] = self._prediction(int(tick))
             for column, camera in enumerate(cameras):
-                observation = self._newest(camera, stamp)
+                observation = self._newest(camera, stamp, int(tick))
                 if observation is None:
                     continue
                 converted = self._convert(camera, observation, x1[row])
@@ -157,9 +185,11 @@ class RepetitionFusion:
         prediction = self.prior.prediction(tick)
         return self._held_point if prediction is None else prediction
 
-    def _newest(self, camera: str, stamp_ns: int) -> _Observation | None:
+    def _newest(self, camera: str, stamp_ns: int, tick: int) -> _Observation | None:
         queue = self._observations[camera]
         index = bisect.bisect_right([o.stamp_ns for o in queue], stamp_ns) - 1
+        while index >= 0 and queue[index].first_tick > tick:  # only with replayed late arrivals
+            index -= 1
         if index < 0 or stamp_ns - queue[index].stamp_ns > self._max_age_ns:
             return None
         return queue[index]

@@ -69,6 +69,17 @@ class FusionSettings(ServiceSettings):
     hand_lost_timeout_s: float = Field(default=1.0, ge=0, description="0 disables the hand-lost end.")
     auto_start: bool = Field(default=False, description="Start when the hand is seen after a move to the start pose.")
     scene_centre_m: tuple[float, float, float] = (0.27, 0.15, 0.0)
+    pose_wait_s: float = Field(
+        default=0.25, ge=0,
+        description="Ticks are fused only once a robot state past them has arrived (poses interpolated, never "
+                    "extrapolated: deterministic replay), waiting at most this long for a silent robot; 0: no wait.")
+    follow_events: bool = Field(
+        default=False,
+        description="Replay mode: start and stop repetitions at the stamps of the repetition events on the bus "
+                    "(e.g. `laif replay`) and run the tick grid on the robot-state clock; commands are refused.")
+    follow_delay_s: float = Field(default=1.0, ge=0,
+                                  description="Replay mode: how far the tick grid stays behind the robot-state clock "
+                                              "until the repetition's stop event has arrived.")
 
 
 class _Running:
@@ -103,6 +114,15 @@ class FusionService(Service[FusionSettings]):
         self.robot_mode = ""
         self.lag_ms: list[float] = []
         self.late_ticks = 0
+        # Determinism (see laif.recording): ticks wait for a robot state past them, and each repetition's
+        # late arrivals are kept for the status queryable, so a recording can be re-fused offline.
+        self.needs_poses = any(c.mount == "robot" for c in s.cameras)
+        self.state_seen_ns: int | None = None
+        self.newest_observation_ns = 0
+        self.late_arrivals: dict[int, list[tuple[str, int, int, int]]] = {}
+        if s.follow_events:
+            self.poses = PoseHistory(capacity=60_000)  # a fast replay may run far ahead of the tick grid
+            self.bus.subscribe(keys.REPETITION_EVENT.key(cell), RepetitionEvent, self._on_event)
         self.estimate_pub = self.bus.publisher(keys.ESTIMATE.key(cell), drop_when_congested=True)
         self.event_pub = self.bus.publisher(keys.REPETITION_EVENT.key(cell))
         self.bus.subscribe(keys.ROBOT_STATE.key(cell), RobotState, self._on_state)
@@ -115,6 +135,9 @@ class FusionService(Service[FusionSettings]):
 
     def _on_state(self, state: RobotState) -> None:
         self.poses.add(state.stamp_ns, np.array(state.camera_position_m), np.array(state.camera_quat_wxyz))
+        self.state_seen_ns = time.monotonic_ns()
+        if self.settings.follow_events:
+            return
         if self.settings.auto_start and self.robot_mode == "moving" and state.mode != "moving":
             self.armed = True
             self.logger.info("start pose reached: the repetition starts when the hand is seen")
@@ -124,6 +147,7 @@ class FusionService(Service[FusionSettings]):
         if observation.camera not in self.cameras:
             self.bus.counters.add("unknown_camera")
             return
+        self.newest_observation_ns = max(self.newest_observation_ns, observation.stamp_ns)
         with self.lock:
             if self.running is None and self.armed and observation.hand_detected:
                 self.armed = False
@@ -138,6 +162,9 @@ class FusionService(Service[FusionSettings]):
 
     def _on_command(self, command: RepetitionCommand | None, _selector: Selector) -> CommandReply:
         assert command is not None
+        if self.settings.follow_events:
+            return self._reply(False, "this fusion service follows the repetition events on the bus "
+                                      "(follow_events = true): commands are refused")
         with self.lock:
             if command.skill != self.settings.skill:
                 return self._reply(False, f"this fusion service learns skill {self.settings.skill!r}, "
@@ -194,9 +221,44 @@ class FusionService(Service[FusionSettings]):
             return "hand lost"
         return None
 
+    def _on_event(self, event: RepetitionEvent) -> None:
+        """Replay mode: repetitions start and stop at the stamps of the (replayed) events.
+
+        This service's own events come back too: they find the repetition
+        already started (same start) or already finished, and are ignored.
+        """
+        if event.skill != self.settings.skill:
+            return
+        with self.lock:
+            running = self.running
+            if event.event == "started" and running is None:
+                self._start_locked(event.stamp_ns, f"following repetition {event.repetition} of the recording")
+            elif (event.event in ("stopped", "aborted") and running is not None and running.stop_ns is None
+                  and event.stamp_ns >= running.fusion.start_ns):
+                running.stop_ns, running.stop_reason = event.stamp_ns, event.reason
+                running.abort = event.event == "aborted"  # never trained live: not here either
+
+    def data_clock_ns(self) -> int:
+        """Replay mode's clock: the newest robot-state stamp (the newest observation's without robot cameras)."""
+        newest = self.poses.newest_stamp_ns() if self.needs_poses else self.newest_observation_ns
+        return newest or 0
+
     def run(self, stop: threading.Event) -> None:
         while not stop.wait(0.005):
-            self.step(time.time_ns())
+            self.step(self.data_clock_ns() if self.settings.follow_events else time.time_ns())
+
+    def _pose_gate(self, horizon: int) -> int:
+        """``horizon`` held back until a robot state newer than it has arrived (or the robot is silent)."""
+        if not self.needs_poses or self.settings.pose_wait_s <= 0:
+            return horizon
+        newest = self.poses.newest_stamp_ns()
+        if newest is not None and newest > horizon:
+            return horizon
+        seen = self.state_seen_ns
+        if newest is None or seen is None or time.monotonic_ns() - seen > self.settings.pose_wait_s * 1e9:
+            self.bus.counters.add("steps_without_robot_state")
+            return horizon
+        return newest - 1
 
     def step(self, now_ns: int) -> None:
         """Advance the running repetition to ``now - lag``; end and train it when its end has come."""
@@ -204,13 +266,16 @@ class FusionService(Service[FusionSettings]):
             running = self.running
             if running is None:
                 return
-            if running.stop_ns is None:
+            if running.stop_ns is None and not self.settings.follow_events:
                 reason = self._end_condition(running, now_ns)
                 if reason is not None:
                     running.stop_ns, running.stop_reason = now_ns, reason
             horizon = now_ns - int(self.settings.lag_s * 1e9)
+            if self.settings.follow_events and running.stop_ns is None:
+                horizon -= int(self.settings.follow_delay_s * 1e9)
             if running.stop_ns is not None:
                 horizon = min(horizon, running.stop_ns)
+            horizon = self._pose_gate(horizon)
             fusion = running.fusion
             first, end = fusion.advance(horizon)
             if end > first:
@@ -238,14 +303,20 @@ class FusionService(Service[FusionSettings]):
         ))
 
     def _finish(self, running: _Running, now_ns: int) -> None:
+        self.late_arrivals[running.repetition] = list(running.fusion.late_arrivals)
+        for old in sorted(self.late_arrivals)[:-32]:
+            del self.late_arrivals[old]
         if running.abort or running.fusion.ticks < 2:
             reason = running.stop_reason if running.abort else f"{running.stop_reason}: too short to learn"
             self._event(now_ns, running.repetition, "aborted", reason)
             self.logger.warning("repetition %d aborted (%s)", running.repetition, reason)
             return
-        self._event(now_ns, running.repetition, "stopped", running.stop_reason)
+        # Stamped with the stop time (the end of the tick grid), not the wall clock: a recording of the
+        # events says where the repetition ended, and the model record is reproducible bit for bit.
+        stop_ns = running.stop_ns if running.stop_ns is not None else now_ns
+        self._event(stop_ns, running.repetition, "stopped", running.stop_reason)
         t, estimate, P, measured = running.fusion.result()
-        record = train(self.settings.skill, running.repetition, now_ns, t, estimate, P, measured,
+        record = train(self.settings.skill, running.repetition, stop_ns, t, estimate, P, measured,
                        self.settings.dmp.config())
         self.store.save(record)
         self._event(time.time_ns(), running.repetition, "trained", running.stop_reason, record)
@@ -283,6 +354,9 @@ class FusionService(Service[FusionSettings]):
                 "tick_lag_ms_p50": float(np.percentile(lag, 50)),
                 "tick_lag_ms_p99": float(np.percentile(lag, 99)),
                 "ticks_later_than_max_lag": self.late_ticks,
+                # Per finished repetition: [camera, seq, stamp_ns, first tick that used it] of each observation
+                # that arrived after a tick at or past its stamp was fused (laif refuse replays these).
+                "late_arrivals": {str(rep): [list(a) for a in late] for rep, late in self.late_arrivals.items()},
             }
 
 

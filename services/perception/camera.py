@@ -69,7 +69,10 @@ def undistort_pixels(pixels: Sequence[Sequence[float]] | np.ndarray, intrinsics:
     return cv2.undistortPoints(uv.reshape(-1, 1, 2), k, d, P=k).reshape(-1, 2)
 
 
-def undistort_box(box: tuple[float, float, float, float], intrinsics: CameraIntrinsics) -> tuple[float, float, float, float]:
+Box4 = tuple[float, float, float, float]
+
+
+def undistort_box(box: Box4, intrinsics: CameraIntrinsics) -> Box4:
     """The axis-aligned hull of a raw-image box after undistortion (corners and edge midpoints)."""
     x0, y0, x1, y1 = box
     if not has_distortion(intrinsics):

@@ -149,7 +149,8 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(prog="python -m laif.services.perception.main", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m laif.services.perception.main",
+                                     description=__doc__.splitlines()[0])
     add_arguments(parser)
     try:
         sys.exit(main(parser.parse_args()))

@@ -15,6 +15,7 @@ import os
 import threading
 import time
 from abc import ABC, abstractmethod
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -113,7 +114,8 @@ class OccluderDetector:
 
     def _class_ids(self) -> list[int]:
         by_name = {name: index for index, name in self.names.items()}
-        for setting, names in (("classes", self.settings.classes or []), ("exclude_classes", self.settings.exclude_classes)):
+        checked = (("classes", self.settings.classes or []), ("exclude_classes", self.settings.exclude_classes))
+        for setting, names in checked:
             unknown = [n for n in names if n not in by_name]
             if unknown:
                 raise SettingsError(f"setting perception.occluders.{setting}: unknown class(es) {unknown}; "
@@ -151,10 +153,13 @@ class OccluderStage(ABC):
         self.detector = detector
         self.runs = 0
         self.rate = RateMeter()
+        self.durations_s: deque[float] = deque(maxlen=200)
 
     def _detect(self, frame: Frame) -> DetectionSet:
         assert frame.bgr is not None
+        started = time.perf_counter()
         detections = self.detector.detect(frame.bgr, frame.depth_m, frame.stamp_ns)
+        self.durations_s.append(time.perf_counter() - started)
         self.runs += 1
         self.rate.tick()
         return detections
@@ -186,7 +191,7 @@ class InlineOccluders(OccluderStage):
 
 
 class BackgroundOccluders(OccluderStage):
-    """Detects the newest submitted frame in its own thread, at most ``rate_hz`` times a second."""
+    """Detects the newest submitted frame in its own thread at ``rate_hz`` (fewer when detection takes longer)."""
 
     def __init__(self, detector: OccluderDetector, rate_hz: float) -> None:
         super().__init__(detector)
@@ -211,7 +216,7 @@ class BackgroundOccluders(OccluderStage):
             return self._latest
 
     def _loop(self) -> None:
-        next_start = 0.0
+        next_start = time.monotonic()
         while True:
             with self._condition:
                 # Wait for the schedule, then for a frame; keep only the newest one.
@@ -220,7 +225,8 @@ class BackgroundOccluders(OccluderStage):
                 if self._closing:
                     return
                 frame, self._pending = self._pending, None
-            next_start = time.monotonic() + self._period_s
+            # A fixed-rate schedule: a late detection is made up by the next one (at most one period behind).
+            next_start = max(next_start + self._period_s, time.monotonic() - self._period_s)
             try:
                 detections = self._detect(frame)
             except Exception as exc:  # reported to the frame loop by latest()

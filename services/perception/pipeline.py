@@ -83,7 +83,8 @@ class FramePipeline:
             raise
         stage: OccluderStage | None = None
         if detector is not None:
-            stage = BackgroundOccluders(detector, occluders.rate_hz) if background_occluders else InlineOccluders(detector)
+            stage = (BackgroundOccluders(detector, occluders.rate_hz) if background_occluders
+                     else InlineOccluders(detector))
         return cls(camera, frame_id, hand, depth, occluders.max_age_s, hands, stage)
 
     def close(self) -> None:

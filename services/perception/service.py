@@ -74,8 +74,9 @@ class PerceptionService(Service[PerceptionSettings]):
     def status_details(self) -> dict[str, Any]:
         if self.source is None or self.pipeline is None:
             return {}
-        latencies = np.array(self.latencies_ms, dtype=float)
+        latencies = np.array(list(self.latencies_ms), dtype=float)  # list(): one atomic copy of the deque
         occluders = self.pipeline.occluders
+        detect_s = list(occluders.durations_s) if occluders is not None else []
         return {
             "frames": self.published,
             "frame_hz": self.frame_rate.rate(),
@@ -83,6 +84,7 @@ class PerceptionService(Service[PerceptionSettings]):
             "detection_rate": self.detections / self.published if self.published else 0.0,
             "occluder_runs": occluders.runs if occluders is not None else 0,
             "occluder_hz": occluders.rate.rate() if occluders is not None else 0.0,
+            "occluder_ms_p50": float(np.median(detect_s)) * 1e3 if detect_s else None,
             "stale_occluder_frames": self.pipeline.stale_boxes,
             "frame_to_publish_ms_p50": float(np.percentile(latencies, 50)) if latencies.size else None,
             "frame_to_publish_ms_p99": float(np.percentile(latencies, 99)) if latencies.size else None,

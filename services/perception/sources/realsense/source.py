@@ -80,7 +80,8 @@ class RealSenseSource(LiveSource):
             colour_frame, depth_frame = aligned.get_color_frame(), aligned.get_depth_frame()
             if not colour_frame or not depth_frame:
                 return None
-            stamp = int(frames.get_timestamp() * 1e6) if frames.get_frame_timestamp_domain() in host_domains else arrival
+            on_host_clock = frames.get_frame_timestamp_domain() in host_domains  # ms since the epoch
+            stamp = int(frames.get_timestamp() * 1e6) if on_host_clock else arrival
             bgr = np.asanyarray(colour_frame.get_data()).copy()
             depth = depth_in_metres(np.asanyarray(depth_frame.get_data()), depth_scale)
             counter[0] += 1

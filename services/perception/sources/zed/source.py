@@ -48,7 +48,8 @@ class ZedSource(LiveSource):
         try:
             params.depth_mode = getattr(sl.DEPTH_MODE, c.depth_mode)
         except AttributeError:
-            raise SettingsError(f"setting perception.source.depth_mode = {c.depth_mode!r}: not an sl.DEPTH_MODE") from None
+            raise SettingsError(
+                f"setting perception.source.depth_mode = {c.depth_mode!r}: not an sl.DEPTH_MODE") from None
         params.coordinate_units = sl.UNIT.METER
         if c.svo_path is not None:
             params.set_from_svo_file(str(c.svo_path))

@@ -1,0 +1,358 @@
+"""``McapRecorder``: subscribes to the pipeline's keys on Zenoh and writes everything to a recording.
+
+What is recorded
+----------------
+- Every sample on the subscribed key expressions (default ``laif/<cell>/**``),
+  on one channel per concrete key, payload bytes exactly as received,
+  log time = receive time here, publish time = the message's ``stamp_ns``.
+- Keys in the registry (:data:`laif.common.keys.TOPICS`) are validated with
+  their message model; an **invalid payload is counted, logged and not
+  written** (the counts per key are in the ``laif.recorder.stats`` metadata
+  written at the end). **Keys not in the registry are recorded raw** on
+  schemaless ``json`` channels when their payload is JSON (publish time: its
+  ``stamp_ns`` if it has one, else the receive time); other payloads on them
+  are skipped and counted. ``unknown="skip"`` skips unknown keys altogether.
+- The services' status replies (``laif/<cell>/status/*``: version, settings,
+  counters) when the recording starts -- as ``laif.service.<name>`` metadata
+  records and as messages on the status channels -- and again after each
+  repetition ends (the fusion status then lists the repetition's late
+  arrivals, which ``laif refuse`` needs for a bit-exact re-run).
+- The models already in the store when the recording starts and each newly
+  trained one (replies of ``laif/<cell>/model/<skill>/<rep>``), so a
+  recording can be re-fused from where the live run started and the result
+  compared with what the live run stored.
+- ``laif.recording`` metadata: the software version, cell, keys and options.
+
+Samples are queued by Zenoh's callback and written by one writer thread, so
+a slow disk never stalls Zenoh's delivery; see
+:mod:`laif.recording.writer` for the file layout and crash tolerance.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any, Literal
+
+import zenoh
+
+import laif
+from laif.common import keys
+from laif.common.bus import JSON_ENCODING, RateLimitedLog
+from laif.common.errors import InvalidMessage
+from laif.common.messages import Message, ModelIndex, ModelRecord, RepetitionEvent, ServiceStatus
+from laif.recording.writer import Compression, RecordingWriter
+
+LOGGER = logging.getLogger("laif.record")
+
+
+@dataclass
+class RecorderStats:
+    """Counts of one recording session (also written as ``laif.recorder.stats`` metadata)."""
+
+    received: int = 0
+    written: int = 0
+    invalid: int = 0
+    unknown_recorded: int = 0
+    unknown_skipped: int = 0
+    dropped_queue_full: int = 0
+    replies: int = 0
+    invalid_by_key: dict[str, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"received": self.received, "written": self.written, "invalid": self.invalid,
+                "unknown_recorded": self.unknown_recorded, "unknown_skipped": self.unknown_skipped,
+                "dropped_queue_full": self.dropped_queue_full, "replies": self.replies,
+                "invalid_by_key": dict(self.invalid_by_key)}
+
+
+class _Reply:
+    __slots__ = ("recv_ns", "key", "payload", "model")
+
+    def __init__(self, recv_ns: int, key: str, payload: bytes, model: type[Message]) -> None:
+        self.recv_ns, self.key, self.payload, self.model = recv_ns, key, payload, model
+
+
+class _Metadata:
+    __slots__ = ("name", "values")
+
+    def __init__(self, name: str, values: dict[str, Any]) -> None:
+        self.name, self.values = name, values
+
+
+class _Barrier:
+    def __init__(self) -> None:
+        self.reached = threading.Event()
+
+
+_STOP = object()
+
+
+class McapRecorder:
+    """Records Zenoh traffic to an MCAP recording; start with :meth:`start` (or ``with``), end with :meth:`stop`.
+
+    Parameters
+    ----------
+    session : an open Zenoh session (the caller's; not closed here).
+    output : recording path or binary stream.
+    cell : the work cell (status and model queries, default keys).
+    key_exprs : key expressions to subscribe to (default ``laif/<cell>/**``).
+    unknown : ``record`` (raw JSON) or ``skip`` samples on keys that are not in the registry.
+    query_services : fetch statuses and models (off: only what is published is recorded).
+    max_queue : samples waiting for the writer before new ones are dropped (and counted).
+    """
+
+    def __init__(self, session: zenoh.Session, output: str | Path | IO[bytes], cell: str = "sim",
+                 key_exprs: list[str] | None = None, compression: Compression = "zstd",
+                 chunk_size: int = 1024 * 1024, flush_interval_s: float = 1.0, fsync: bool = False,
+                 unknown: Literal["record", "skip"] = "record", query_services: bool = True,
+                 max_queue: int = 2_000_000, query_timeout_s: float = 3.0) -> None:
+        self.session = session
+        self.output = output
+        self.cell = cell
+        self.key_exprs = list(key_exprs) if key_exprs else [f"laif/{cell}/**"]
+        self.compression = compression
+        self.chunk_size = chunk_size
+        self.flush_interval_s = flush_interval_s
+        self.fsync = fsync
+        self.unknown = unknown
+        self.query_services = query_services
+        self.max_queue = max_queue
+        self.query_timeout_s = query_timeout_s
+        self.stats = RecorderStats()
+        self._samples: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._tasks: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._subscribers: list[zenoh.Subscriber] = []
+        self._writer: RecordingWriter | None = None
+        self._writer_thread: threading.Thread | None = None
+        self._query_thread: threading.Thread | None = None
+        self._models: dict[str, type[Message] | None] = {}
+        self._known: dict[str, bool] = {}
+        self._warn = RateLimitedLog(LOGGER)
+        self._error: BaseException | None = None
+        self.started = False
+        self.stopped = False
+
+    # -- lifecycle ---------------------------------------------------------------------------------
+
+    def start(self) -> McapRecorder:
+        self._writer = RecordingWriter(self.output, self.compression, self.chunk_size, self.flush_interval_s,
+                                       self.fsync)
+        self._writer.add_metadata("laif.recording", {
+            "software": "laif", "version": laif.__version__, "cell": self.cell, "keys": self.key_exprs,
+            "started_ns": str(time.time_ns()), "host": socket.gethostname(), "pid": str(os.getpid()),
+            "compression": self.compression, "chunk_size": str(self.chunk_size),
+            "flush_interval_s": str(self.flush_interval_s), "unknown_keys": self.unknown,
+            "invalid_payloads": "counted, not written",
+            "clock": "log_time = receive time at the recorder, publish_time = the message's stamp_ns (capture)",
+        })
+        self._writer_thread = threading.Thread(target=self._write_loop, name="laif-record-writer", daemon=True)
+        self._writer_thread.start()
+        for expr in self.key_exprs:
+            self._subscribers.append(self.session.declare_subscriber(expr, self._on_sample))
+        if self.query_services:
+            self._tasks.put(("statuses", "start"))
+            self._tasks.put(("models",))
+            self._query_thread = threading.Thread(target=self._query_loop, name="laif-record-query", daemon=True)
+            self._query_thread.start()
+        self.started = True
+        LOGGER.info("recording %s to %s", ", ".join(self.key_exprs), self.output)
+        return self
+
+    def stop(self, timeout_s: float = 10.0) -> RecorderStats:
+        """Stop subscribing, let pending queries finish, write the summary and close the file."""
+        if self.stopped or not self.started:
+            return self.stats
+        self.stopped = True
+        for subscriber in self._subscribers:
+            try:
+                subscriber.undeclare()
+            except zenoh.ZError as exc:
+                LOGGER.debug("undeclare failed: %s", exc)
+        self._subscribers.clear()
+        deadline = time.monotonic() + timeout_s
+        barrier = _Barrier()
+        self._samples.put(barrier)  # every sample received so far is written, its queries are queued
+        barrier.reached.wait(max(0.0, deadline - time.monotonic()))
+        if self._query_thread is not None:
+            self._tasks.put(_STOP)
+            self._query_thread.join(max(0.1, deadline - time.monotonic()))
+        self._samples.put(_STOP)
+        assert self._writer_thread is not None
+        self._writer_thread.join(max(1.0, deadline - time.monotonic()))
+        if self._writer_thread.is_alive():
+            LOGGER.error("the recording writer did not finish within %.0f s", timeout_s)
+        if self._error is not None:
+            raise self._error
+        LOGGER.info("recorded %d messages (%d invalid, %d dropped) to %s", self.stats.written,
+                    self.stats.invalid, self.stats.dropped_queue_full, self.output)
+        return self.stats
+
+    def __enter__(self) -> McapRecorder:
+        return self.start()
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+    # -- Zenoh thread ------------------------------------------------------------------------------
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        if self._samples.qsize() >= self.max_queue:
+            self.stats.dropped_queue_full += 1
+            return
+        self._samples.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes(), sample.encoding))
+
+    # -- writer thread -----------------------------------------------------------------------------
+
+    def _write_loop(self) -> None:
+        writer = self._writer
+        assert writer is not None
+        get = self._samples.get
+        timeout = max(0.01, self.flush_interval_s / 4)
+        try:
+            while True:
+                try:
+                    item = get(timeout=timeout)
+                except queue.Empty:
+                    writer.maybe_flush()
+                    continue
+                if type(item) is tuple:
+                    self._write_sample(writer, *item)
+                elif item is _STOP:
+                    break
+                elif isinstance(item, _Reply):
+                    writer.write(item.key, item.payload, item.recv_ns, _stamp(item.payload, item.recv_ns),
+                                 item.model, kind="reply")
+                    self.stats.replies += 1
+                elif isinstance(item, _Metadata):
+                    writer.add_metadata(item.name, item.values)
+                elif isinstance(item, _Barrier):
+                    item.reached.set()
+                writer.maybe_flush()
+        except BaseException as exc:  # reported by stop()
+            self._error = exc
+            LOGGER.exception("the recording writer failed")
+        finally:
+            try:
+                writer.add_metadata("laif.recorder.stats", {**self.stats.as_dict(), "stopped_ns": str(time.time_ns())})
+                writer.close()
+            except Exception:  # noqa: BLE001
+                LOGGER.exception("closing the recording failed")
+
+    def _write_sample(self, writer: RecordingWriter, recv_ns: int, key: str, payload: bytes,
+                      encoding: zenoh.Encoding) -> None:
+        self.stats.received += 1
+        model = self._models.get(key)
+        if model is None and key not in self._models:
+            topic = keys.topic_for_key(key)
+            model = self._models[key] = topic.model if topic is not None else None
+            self._known[key] = topic is not None
+        if model is not None:
+            try:
+                message = model.decode(payload)
+            except InvalidMessage as exc:
+                self.stats.invalid += 1
+                self.stats.invalid_by_key[key] = self.stats.invalid_by_key.get(key, 0) + 1
+                self._warn.warning(f"invalid:{key}", f"not recording an invalid message on {key}: {exc}")
+                return
+            writer.write(key, payload, recv_ns, message.stamp_ns, model)
+            self.stats.written += 1
+            if model is RepetitionEvent:
+                self._on_event(message)  # type: ignore[arg-type]
+            return
+        if self.unknown == "skip" or not _is_json(payload, encoding):
+            self.stats.unknown_skipped += 1
+            return
+        writer.write(key, payload, recv_ns, _stamp(payload, recv_ns), None)
+        self.stats.written += 1
+        self.stats.unknown_recorded += 1
+
+    def _on_event(self, event: RepetitionEvent) -> None:
+        if not self.query_services:
+            return
+        if event.event in ("stopped", "aborted", "trained"):
+            self._tasks.put(("statuses", f"{event.event} {event.repetition}"))
+        if event.event == "trained":
+            self._tasks.put(("model", event.skill, event.repetition))
+
+    # -- query thread ------------------------------------------------------------------------------
+
+    def _query_loop(self) -> None:
+        first_statuses = True
+        while True:
+            task = self._tasks.get()
+            if task is _STOP:
+                return
+            try:
+                if task[0] == "statuses":
+                    self._fetch_statuses(as_metadata=first_statuses)
+                    first_statuses = False
+                elif task[0] == "models":
+                    self._fetch_models()
+                elif task[0] == "model":
+                    self._fetch(keys.MODEL.key(self.cell, skill=task[1], repetition=task[2]), ModelRecord)
+            except zenoh.ZError as exc:
+                LOGGER.warning("query %s failed: %s", task, exc)
+
+    def _fetch(self, selector: str, model: type[Message]) -> list[Message]:
+        replies = []
+        for reply in self.session.get(selector, timeout=self.query_timeout_s):
+            if reply.ok is None:
+                LOGGER.debug("error reply to %s: %s", selector, reply.err.payload.to_string())
+                continue
+            payload = reply.ok.payload.to_bytes()
+            try:
+                message = model.decode(payload)
+            except InvalidMessage as exc:
+                LOGGER.warning("invalid reply to %s: %s", selector, exc)
+                continue
+            replies.append(message)
+            self._samples.put(_Reply(time.time_ns(), str(reply.ok.key_expr), payload, model))
+        return replies
+
+    def _fetch_statuses(self, as_metadata: bool) -> None:
+        for status in self._fetch(keys.STATUS.pattern(self.cell), ServiceStatus):
+            assert isinstance(status, ServiceStatus)
+            if as_metadata:
+                self._samples.put(_Metadata(f"laif.service.{status.service}", {
+                    "service": status.service, "version": status.version, "state": status.state,
+                    "stamp_ns": str(status.stamp_ns), "settings": status.settings, "counters": status.counters,
+                }))
+
+    def _fetch_models(self) -> None:
+        indexes = self._fetch(keys.MODEL_INDEX.key(self.cell), ModelIndex)
+        for index in indexes:
+            assert isinstance(index, ModelIndex)
+            for entry in index.entries:
+                self._fetch(keys.MODEL.key(self.cell, skill=entry.skill, repetition=entry.repetition), ModelRecord)
+
+
+def _is_json(payload: bytes, encoding: zenoh.Encoding) -> bool:
+    if str(encoding).startswith(JSON_ENCODING):
+        return True
+    head = payload[:1]
+    if head not in (b"{", b"["):
+        return False
+    try:
+        json.loads(payload)
+    except ValueError:
+        return False
+    return True
+
+
+def _stamp(payload: bytes, default: int) -> int:
+    """``stamp_ns`` of a JSON payload (without full validation), else ``default``."""
+    try:
+        stamp = json.loads(payload).get("stamp_ns")
+    except (ValueError, AttributeError):
+        return default
+    return stamp if isinstance(stamp, int) and 0 <= stamp < 1 << 63 else default

@@ -1,0 +1,230 @@
+"""``laif replay FILE.mcap``: republish a recording on Zenoh with its recorded timing (or faster).
+
+Every message of the selected ``publish`` channels (query replies are never
+republished) is put on its channel's key, payload bytes as recorded, in file
+order (the recorder's receive order). Message *i* goes out at
+``t0 + (log_i - log_0) / speed`` (monotonic clock; a coarse sleep, then a
+short spin for sub-millisecond accuracy); ``speed = 0`` publishes as fast as
+the network takes it. Stamps (``stamp_ns``) stay the recorded ones, so a
+fusion service in replay mode (``follow_events = true``, which runs on the
+robot-state clock) re-fuses the session; ``restamp`` shifts every stamp to
+the replay's wall clock instead, for consumers that need live-looking
+stamps (e.g. ``--loop`` into live services).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import threading
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from laif.common.bus import JSON_ENCODING, ZenohSettings, open_session
+from laif.common.errors import InvalidMessage
+from laif.recording.errors import RecordingError
+from laif.recording.reader import McapFile, RecordedMessage
+
+LOGGER = logging.getLogger("laif.replay")
+_SPIN_S = 0.0004  # the last part of each wait is spun: time.sleep overshoots by ~0.1 ms
+
+
+@dataclass
+class ReplayStats:
+    """What a replay did; ``lateness_ms_*`` are how late messages went out against their schedule."""
+
+    published: int = 0
+    loops: int = 0
+    duration_s: float = 0.0
+    recorded_duration_s: float = 0.0
+    lateness_ms: list[float] = field(default_factory=list)
+    per_topic: dict[str, int] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        late = np.abs(np.array(self.lateness_ms)) if self.lateness_ms else np.zeros(1)
+        return {"published": self.published, "loops": self.loops, "duration_s": self.duration_s,
+                "recorded_duration_s": self.recorded_duration_s,
+                "lateness_ms_p50": float(np.percentile(late, 50)), "lateness_ms_p99": float(np.percentile(late, 99)),
+                "lateness_ms_max": float(late.max()), "per_topic": dict(self.per_topic)}
+
+
+class Replayer:
+    """Republishes a recording (see the module doc).
+
+    Parameters
+    ----------
+    session : open Zenoh session (the caller's).
+    recording : path, bytes or an opened :class:`McapFile`.
+    speed : 1 = recorded timing, 2 = twice as fast, 0 = as fast as possible.
+    loop : start over at the end until stopped.
+    key_exprs : Zenoh key expressions of the channels to replay (default: all published channels).
+    start_s, end_s : replay only ``[start, end)`` seconds after the first message (log time).
+    restamp : shift each message's stamps to the replay's wall clock.
+    """
+
+    def __init__(self, session: zenoh.Session, recording: str | Path | bytes | McapFile, speed: float = 1.0,
+                 loop: bool = False, key_exprs: Iterable[str] | None = None, start_s: float | None = None,
+                 end_s: float | None = None, restamp: bool = False) -> None:
+        if speed < 0:
+            raise RecordingError(f"speed {speed}: must be >= 0 (0: as fast as possible)")
+        self.session = session
+        self.file = recording if isinstance(recording, McapFile) else McapFile(recording)
+        self.speed = speed
+        self.loop = loop
+        self.key_exprs = None if key_exprs is None else list(key_exprs)
+        self.start_s, self.end_s = start_s, end_s
+        self.restamp = restamp
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self.stats = ReplayStats()
+
+    def _window(self) -> tuple[int | None, int | None]:
+        if self.start_s is None and self.end_s is None:
+            return None, None
+        first = next(iter(self.file.messages(kinds=("publish",))), None)
+        if first is None:
+            return None, None
+        origin = first.log_time_ns
+        return (None if self.start_s is None else origin + int(self.start_s * 1e9),
+                None if self.end_s is None else origin + int(self.end_s * 1e9))
+
+    def _publisher(self, key: str) -> zenoh.Publisher:
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            publisher = self._publishers[key] = self.session.declare_publisher(
+                key, encoding=JSON_ENCODING, congestion_control=zenoh.CongestionControl.BLOCK)
+        return publisher
+
+    def run(self, stop: threading.Event | None = None) -> ReplayStats:
+        """Replay until the end (or forever with ``loop``) or until ``stop`` is set; returns the statistics."""
+        stop = stop or threading.Event()
+        start_ns, end_ns = self._window()
+        began = time.monotonic()
+        try:
+            while not stop.is_set():
+                count = self._one_pass(stop, start_ns, end_ns)
+                self.stats.loops += 1
+                if not self.loop or count == 0:
+                    break
+        finally:
+            for publisher in self._publishers.values():
+                try:
+                    publisher.undeclare()
+                except zenoh.ZError:
+                    pass
+            self._publishers.clear()
+            self.stats.duration_s = time.monotonic() - began
+        if self.file.problems:
+            LOGGER.warning("the recording is damaged; replayed what could be read: %s", "; ".join(self.file.problems))
+        return self.stats
+
+    def _one_pass(self, stop: threading.Event, start_ns: int | None, end_ns: int | None) -> int:
+        origin_log: int | None = None
+        origin_wall = 0.0
+        shift_ns = 0
+        count = 0
+        speed = self.speed
+        lateness = self.stats.lateness_ms
+        per_topic = self.stats.per_topic
+        for message in self.file.messages(self.key_exprs, start_ns, end_ns, kinds=("publish",)):
+            if stop.is_set():
+                break
+            if origin_log is None:
+                origin_log, origin_wall = message.log_time_ns, time.monotonic()
+                shift_ns = time.time_ns() - message.log_time_ns
+            if speed > 0:
+                target = origin_wall + (message.log_time_ns - origin_log) / 1e9 / speed
+                wait = target - time.monotonic()
+                if wait > _SPIN_S:
+                    if stop.wait(wait - _SPIN_S):
+                        break
+                while time.monotonic() < target:
+                    pass
+                lateness.append((time.monotonic() - target) * 1e3)
+            data = _restamped(message, shift_ns) if self.restamp else message.data
+            self._publisher(message.topic).put(data)
+            per_topic[message.topic] = per_topic.get(message.topic, 0) + 1
+            count += 1
+            self.stats.published += 1
+        if origin_log is not None:
+            self.stats.recorded_duration_s = max(self.stats.recorded_duration_s,
+                                                 (message.log_time_ns - origin_log) / 1e9)
+        return count
+
+
+def _restamped(message: RecordedMessage, shift_ns: int) -> bytes:
+    """The payload with ``stamp_ns`` (and the Foxglove ``timestamp``, ``source_stamp_ns``) shifted."""
+    try:
+        document = json.loads(message.data)
+    except ValueError:
+        return message.data
+    if not isinstance(document, dict):
+        return message.data
+    for name in ("stamp_ns", "source_stamp_ns"):
+        if isinstance(document.get(name), int) and document[name] > 0:
+            document[name] += shift_ns
+    timestamp = document.get("timestamp")
+    if isinstance(timestamp, dict) and isinstance(document.get("stamp_ns"), int):
+        sec, nsec = divmod(document["stamp_ns"], 1_000_000_000)
+        document["timestamp"] = {"sec": sec, "nsec": nsec}
+    model = message.channel.model
+    if model is not None:
+        try:
+            return model.model_validate(document).encode()
+        except Exception:  # noqa: BLE001 - keep the recorded bytes rather than publish something invalid
+            return message.data
+    return json.dumps(document, separators=(",", ":")).encode()
+
+
+# -- command line --------------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", type=Path, help="the recording (MCAP)")
+    parser.add_argument("--speed", type=float, default=1.0,
+                        help="1 = recorded timing (default), 2 = twice as fast, 0 = as fast as possible")
+    parser.add_argument("--loop", action="store_true", help="start over at the end (Ctrl-C stops)")
+    parser.add_argument("--keys", nargs="+", metavar="KEYEXPR",
+                        help="replay only the channels matching these key expressions (default: all published)")
+    parser.add_argument("--start", type=float, default=None, metavar="S",
+                        help="start this many seconds after the recording's first message")
+    parser.add_argument("--end", type=float, default=None, metavar="S",
+                        help="end this many seconds after the recording's first message")
+    parser.add_argument("--restamp", action="store_true",
+                        help="shift every stamp_ns to the replay's wall clock (default: recorded stamps)")
+    parser.add_argument("--connect", nargs="+", default=["tcp/127.0.0.1:7447"], metavar="ENDPOINT",
+                        help="Zenoh router(s) to connect to (default tcp/127.0.0.1:7447)")
+    parser.add_argument("--json", action="store_true", help="print the replay statistics as JSON")
+
+
+def main(args: argparse.Namespace) -> int:
+    from laif.common.service import install_stop_signals
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    recording = McapFile(args.file)
+    stop = threading.Event()
+    restore = install_stop_signals(stop)
+    try:
+        with open_session(ZenohSettings(mode="client", connect=args.connect)) as session:
+            replayer = Replayer(session, recording, args.speed, args.loop, args.keys, args.start, args.end,
+                                args.restamp)
+            stats = replayer.run(stop)
+    except InvalidMessage as exc:
+        raise RecordingError(str(exc)) from None
+    finally:
+        restore()
+        recording.close()
+    summary = stats.summary()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"replayed {summary['published']} messages in {summary['duration_s']:.2f} s "
+              f"(recorded {summary['recorded_duration_s']:.2f} s, {summary['loops']} pass(es)); "
+              f"lateness p50 {summary['lateness_ms_p50']:.3f} ms, p99 {summary['lateness_ms_p99']:.3f} ms")
+    return 0
