@@ -12,6 +12,7 @@ SUITES: dict[str, str] = {
     "perception": "laif.bench.perception",
     "robot": "laif.bench.robot",
     "core": "laif.bench.core",
+    "recording": "laif.bench.recording",
     "pipeline": "laif.bench.pipeline",
 }
 

@@ -6,7 +6,8 @@ human, fusion, viewpoint) on a free loopback port, then runs the repetitions
 as an operator would: move the robot to the repetition's start
 configuration, start the repetition (the simulated human starts on the
 ``started`` event), let the human draw the path, stop, wait for the trained
-model. Everything the pipeline publishes is kept for the table and figures.
+model. Everything the pipeline publishes is kept for the table and figures,
+and recorded to ``<out>/<experiment>/session.mcap`` (:mod:`laif.recording`).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from laif.common.messages import (
     RobotState,
 )
 from laif.demo.analysis import RepetitionLog, occluded_window, repetition_row, theorem1_fraction
+from laif.recording.recorder import McapRecorder
 from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.simulation.scene import TablePath
 from laif.tools.launch import Launcher
@@ -70,6 +72,7 @@ class DemoOptions:
     host_map: Path = DEPLOY / "sim.toml"
     path_duration_s: float = 8.0
     seed: int = 0
+    record: bool = True  # the session's Zenoh traffic to <out>/<experiment>/session.mcap (laif.recording)
 
 
 class Recorder:
@@ -206,6 +209,8 @@ def pipeline(experiment: str, options: DemoOptions,
              progress: Callable[[str], None]) -> Iterator[tuple[Launcher, Bus, Recorder]]:
     """The launched services of one experiment, a client bus on their router and a recorder."""
     folder = options.out / experiment
+    if folder.exists() and any(folder.iterdir()):
+        raise DemoError(f"run folder {folder} is not empty: a demo starts from an empty model store (choose --out)")
     endpoint = free_loopback_endpoint()
     map_path = write_host_map(folder, experiment, options, endpoint)
     with open(folder / "services.log", "w") as service_log, Launcher(map_path, output=service_log) as launcher:
@@ -213,7 +218,11 @@ def pipeline(experiment: str, options: DemoOptions,
         launcher.wait_until_alive(timeout_s=60.0)
         with open_session(ZenohSettings(mode="client", connect=[endpoint])) as session, Bus(session, CELL) as bus:
             camera = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get("camera", "cam0")
-            yield launcher, bus, Recorder(bus, camera)
+            # Everything on the cell's keys, the services' settings and the trained models, for
+            # `laif record info`, `laif replay` and `laif refuse` (which re-fuses it bit for bit).
+            recording = McapRecorder(session, folder / "session.mcap", cell=CELL) if options.record else None
+            with recording if recording is not None else contextlib.nullcontext():
+                yield launcher, bus, Recorder(bus, camera)
 
 
 def wait_for_hand(recorder: Recorder, timeout_s: float = 30.0) -> None:

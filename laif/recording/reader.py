@@ -157,15 +157,51 @@ class McapFile:
             start = bytes(self._data[:8])
             raise NotMcapError(f"{self.name} is not an MCAP file (it starts with {start!r}, not the MCAP magic)"
                                if start else f"{self.name} is empty, not an MCAP file")
-        self.problems: list[str] = []
+        self._problems: list[str] = []
         self.header: Header | None = None
-        self.channels: dict[int, ChannelInfo] = {}
-        self.metadata: list[tuple[str, dict[str, str]]] = []
-        self.attachments: list[Attachment] = []
+        self._channels: dict[int, ChannelInfo] = {}
+        self._metadata: list[tuple[str, dict[str, str]]] = []
+        self._attachments: list[Attachment] = []
         self.statistics: Statistics | None = None
-        self.complete = False  # footer and summary read, no problems
+        self._complete = False
+        self._scanned = False
         self._summary_channels: dict[int, ChannelInfo] = {}
         self._read_summary()
+
+    # What a complete read found (the file is read once on first access).
+
+    @property
+    def problems(self) -> list[str]:
+        """Every damage found, as sentences naming byte offsets (empty for an intact file)."""
+        if not self._scanned:
+            self.scan()
+        return self._problems
+
+    @property
+    def complete(self) -> bool:
+        """Closed cleanly (footer) and nothing damaged."""
+        if not self._scanned:
+            self.scan()
+        return self._complete
+
+    @property
+    def channels(self) -> dict[int, ChannelInfo]:
+        if not self._scanned:
+            self.scan()
+        return self._channels
+
+    @property
+    def metadata(self) -> list[tuple[str, dict[str, str]]]:
+        """``(name, values)`` of every metadata record but the ``laif.channel`` ones, in file order."""
+        if not self._scanned:
+            self.scan()
+        return self._metadata
+
+    @property
+    def attachments(self) -> list[Attachment]:
+        if not self._scanned:
+            self.scan()
+        return self._attachments
 
     def close(self) -> None:
         if self._mmap is not None:
@@ -220,7 +256,7 @@ class McapFile:
                               f"validate: {exc}")
 
     def scan(self) -> McapFile:
-        """Read the whole file once (fills channels, metadata, attachments, problems); returns self."""
+        """Read the whole file (fills channels, metadata, attachments, problems); returns self."""
         for _ in self._records():
             pass
         return self
@@ -233,9 +269,9 @@ class McapFile:
 
     def _problem(self, text: str) -> None:
         if self.strict:
-            raise DamagedRecordingError(self.name, [*self.problems, text])
-        if text not in self.problems:
-            self.problems.append(text)
+            raise DamagedRecordingError(self.name, [*self._problems, text])
+        if text not in self._problems:
+            self._problems.append(text)
 
     def _read_summary(self) -> None:
         """Channels of the summary section, if the file has a valid footer (lets orphaned messages be named)."""
@@ -268,10 +304,8 @@ class McapFile:
     def _records(self) -> Iterator[Any]:
         """Every record in file order, chunks broken up into their messages, with recovery (see the module doc)."""
         data, size = self._data, len(self._data)
-        self.problems = []
-        self.metadata, self.attachments = [], []
-        self.channels = {}
-        self.complete = False
+        self._problems, self._metadata, self._attachments, self._channels = [], [], [], {}
+        self._complete = self._scanned = False
         schemas: dict[int, Schema] = {}
         from_metadata: dict[int, ChannelInfo] = {}
         orphans: dict[int, int] = {}
@@ -319,7 +353,10 @@ class McapFile:
                         self.header = record
                     elif isinstance(record, Footer):
                         footer_seen = True
-                        if data[end: end + len(MAGIC)] != MAGIC:
+                        if size - end < len(MAGIC):
+                            self._problem(f"truncated at byte {size}: the MCAP magic after the footer is cut "
+                                          "(every record was read)")
+                        elif data[end: end + len(MAGIC)] != MAGIC:
                             self._problem(f"the footer at byte {pos} is not followed by the MCAP magic")
                         pos = end + len(MAGIC)
                         break
@@ -327,6 +364,8 @@ class McapFile:
                         yield from self._handle(record, schemas, from_metadata, orphans, in_summary)
                 elif opcode == Opcode.DATA_END:
                     in_summary = True
+            except DamagedRecordingError:
+                raise
             except Exception as exc:  # noqa: BLE001 - any parse failure is damage, reported with its offset
                 resync = self._resync(end if end <= size else pos + 1)
                 self._problem(f"the {Opcode(opcode).name.lower()} record at byte {pos} does not parse "
@@ -342,32 +381,33 @@ class McapFile:
                           "everything up to the last complete chunk was read")
         elif pos < size:
             self._problem(f"{size - pos} bytes after the footer were ignored")
-        self.complete = footer_seen and not self.problems
+        self._complete = footer_seen and not self._problems
+        self._scanned = True
 
     def _handle(self, record: Any, schemas: dict[int, Schema], from_metadata: dict[int, ChannelInfo],
                 orphans: dict[int, int], in_summary: bool) -> Iterator[Any]:
         if isinstance(record, Message):
-            channel = (self.channels.get(record.channel_id) or from_metadata.get(record.channel_id)
+            channel = (self._channels.get(record.channel_id) or from_metadata.get(record.channel_id)
                        or self._summary_channels.get(record.channel_id))
             if channel is None:
                 orphans[record.channel_id] = orphans.get(record.channel_id, 0) + 1
                 return
-            self.channels.setdefault(channel.id, channel)
+            self._channels.setdefault(channel.id, channel)
             yield RecordedMessage(channel, record.log_time, record.publish_time, record.sequence, record.data)
         elif isinstance(record, Schema):
             schemas[record.id] = record
         elif isinstance(record, Channel):
-            if record.id not in self.channels:
-                self.channels[record.id] = _channel_info(record, schemas.get(record.schema_id))
+            if record.id not in self._channels:
+                self._channels[record.id] = _channel_info(record, schemas.get(record.schema_id))
         elif isinstance(record, Metadata):
             if record.name == CHANNEL_METADATA:
                 info = _channel_from_metadata(record.metadata)
                 if info is not None:
                     from_metadata.setdefault(info.id, info)
             elif not in_summary:
-                self.metadata.append((record.name, dict(record.metadata)))
+                self._metadata.append((record.name, dict(record.metadata)))
         elif isinstance(record, Attachment):
-            self.attachments.append(record)
+            self._attachments.append(record)
         elif isinstance(record, Statistics):
             self.statistics = record
         yield from ()
@@ -420,10 +460,10 @@ class McapFile:
                 "first_log_time_ns": entry["first_ns"], "last_log_time_ns": entry["last_ns"],
                 "duration_s": span, "rate_hz": (entry["count"] - 1) / span if span > 0 else None,
             })
-        if self.statistics is not None and self.complete and self.statistics.message_count != total:
-            self.problems.append(f"the summary counts {self.statistics.message_count} messages, "
-                                 f"{total} were read")
-            self.complete = False
+        if self.statistics is not None and self._complete and self.statistics.message_count != total:
+            self._problems.append(f"the summary counts {self.statistics.message_count} messages, "
+                                  f"{total} were read")
+            self._complete = False
         recording = self.metadata_dict("laif.recording") or {}
         services = sorted(name.removeprefix("laif.service.") for name, _ in self.metadata
                           if name.startswith("laif.service."))

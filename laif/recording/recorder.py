@@ -48,6 +48,7 @@ from laif.common import keys
 from laif.common.bus import JSON_ENCODING, RateLimitedLog
 from laif.common.errors import InvalidMessage
 from laif.common.messages import Message, ModelIndex, ModelRecord, RepetitionEvent, ServiceStatus
+from laif.recording.errors import RecordingError
 from laif.recording.writer import Compression, RecordingWriter
 
 LOGGER = logging.getLogger("laif.record")
@@ -64,12 +65,13 @@ class RecorderStats:
     unknown_skipped: int = 0
     dropped_queue_full: int = 0
     replies: int = 0
+    errors: int = 0
     invalid_by_key: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {"received": self.received, "written": self.written, "invalid": self.invalid,
                 "unknown_recorded": self.unknown_recorded, "unknown_skipped": self.unknown_skipped,
-                "dropped_queue_full": self.dropped_queue_full, "replies": self.replies,
+                "dropped_queue_full": self.dropped_queue_full, "replies": self.replies, "errors": self.errors,
                 "invalid_by_key": dict(self.invalid_by_key)}
 
 
@@ -158,8 +160,9 @@ class McapRecorder:
         for expr in self.key_exprs:
             self._subscribers.append(self.session.declare_subscriber(expr, self._on_sample))
         if self.query_services:
-            self._tasks.put(("statuses", "start"))
-            self._tasks.put(("models",))
+            if "*" not in self.cell:  # a wildcard cell: statuses and models only after each cell's repetitions
+                self._tasks.put(("statuses", self.cell))
+                self._tasks.put(("models", self.cell))
             self._query_thread = threading.Thread(target=self._query_loop, name="laif-record-query", daemon=True)
             self._query_thread.start()
         self.started = True
@@ -226,7 +229,13 @@ class McapRecorder:
                     writer.maybe_flush()
                     continue
                 if type(item) is tuple:
-                    self._write_sample(writer, *item)
+                    try:
+                        self._write_sample(writer, *item)
+                    except (OSError, ValueError, RecordingError):
+                        raise
+                    except Exception:  # noqa: BLE001 - one odd sample must not end the recording
+                        self.stats.errors += 1
+                        LOGGER.exception("cannot record a sample on %s", item[1])
                 elif item is _STOP:
                     break
                 elif isinstance(item, _Reply):
@@ -267,7 +276,7 @@ class McapRecorder:
             writer.write(key, payload, recv_ns, message.stamp_ns, model)
             self.stats.written += 1
             if model is RepetitionEvent:
-                self._on_event(message)  # type: ignore[arg-type]
+                self._on_event(message, key.split("/")[1])  # type: ignore[arg-type]
             return
         if self.unknown == "skip" or not _is_json(payload, encoding):
             self.stats.unknown_skipped += 1
@@ -276,13 +285,14 @@ class McapRecorder:
         self.stats.written += 1
         self.stats.unknown_recorded += 1
 
-    def _on_event(self, event: RepetitionEvent) -> None:
+    def _on_event(self, event: RepetitionEvent, cell: str) -> None:
+        """After a repetition: the statuses (fusion's late arrivals) and the trained model."""
         if not self.query_services:
             return
         if event.event in ("stopped", "aborted", "trained"):
-            self._tasks.put(("statuses", f"{event.event} {event.repetition}"))
+            self._tasks.put(("statuses", cell))
         if event.event == "trained":
-            self._tasks.put(("model", event.skill, event.repetition))
+            self._tasks.put(("model", cell, event.skill, event.repetition))
 
     # -- query thread ------------------------------------------------------------------------------
 
@@ -294,18 +304,22 @@ class McapRecorder:
                 return
             try:
                 if task[0] == "statuses":
-                    self._fetch_statuses(as_metadata=first_statuses)
+                    self._fetch_statuses(task[1], as_metadata=first_statuses)
                     first_statuses = False
                 elif task[0] == "models":
-                    self._fetch_models()
+                    self._fetch_models(task[1])
                 elif task[0] == "model":
-                    self._fetch(keys.MODEL.key(self.cell, skill=task[1], repetition=task[2]), ModelRecord)
-            except zenoh.ZError as exc:
+                    self._fetch(keys.MODEL.key(task[1], skill=task[2], repetition=task[3]), ModelRecord)
+            except Exception as exc:  # noqa: BLE001 - a failed query must not stop the recording
                 LOGGER.warning("query %s failed: %s", task, exc)
 
     def _fetch(self, selector: str, model: type[Message]) -> list[Message]:
+        """Every valid reply to ``selector`` (from all matching queryables), each queued for writing."""
         replies = []
-        for reply in self.session.get(selector, timeout=self.query_timeout_s):
+        # No consolidation: the services all answer a status query on the queried wildcard key, and
+        # Zenoh's default consolidation would keep one of those replies only.
+        for reply in self.session.get(selector, target=zenoh.QueryTarget.ALL,
+                                      consolidation=zenoh.ConsolidationMode.NONE, timeout=self.query_timeout_s):
             if reply.ok is None:
                 LOGGER.debug("error reply to %s: %s", selector, reply.err.payload.to_string())
                 continue
@@ -316,11 +330,14 @@ class McapRecorder:
                 LOGGER.warning("invalid reply to %s: %s", selector, exc)
                 continue
             replies.append(message)
-            self._samples.put(_Reply(time.time_ns(), str(reply.ok.key_expr), payload, model))
+            key = str(reply.ok.key_expr)
+            if isinstance(message, ServiceStatus):  # the services answer on the queried (wildcard) key
+                key = selector.rpartition("/")[0] + "/" + message.service
+            self._samples.put(_Reply(time.time_ns(), key, payload, model))
         return replies
 
-    def _fetch_statuses(self, as_metadata: bool) -> None:
-        for status in self._fetch(keys.STATUS.pattern(self.cell), ServiceStatus):
+    def _fetch_statuses(self, cell: str, as_metadata: bool) -> None:
+        for status in self._fetch(keys.STATUS.pattern(cell), ServiceStatus):
             assert isinstance(status, ServiceStatus)
             if as_metadata:
                 self._samples.put(_Metadata(f"laif.service.{status.service}", {
@@ -328,12 +345,11 @@ class McapRecorder:
                     "stamp_ns": str(status.stamp_ns), "settings": status.settings, "counters": status.counters,
                 }))
 
-    def _fetch_models(self) -> None:
-        indexes = self._fetch(keys.MODEL_INDEX.key(self.cell), ModelIndex)
-        for index in indexes:
+    def _fetch_models(self, cell: str) -> None:
+        for index in self._fetch(keys.MODEL_INDEX.key(cell), ModelIndex):
             assert isinstance(index, ModelIndex)
             for entry in index.entries:
-                self._fetch(keys.MODEL.key(self.cell, skill=entry.skill, repetition=entry.repetition), ModelRecord)
+                self._fetch(keys.MODEL.key(cell, skill=entry.skill, repetition=entry.repetition), ModelRecord)
 
 
 def _is_json(payload: bytes, encoding: zenoh.Encoding) -> bool:

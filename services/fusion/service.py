@@ -9,6 +9,8 @@ the service lock.
 
 from __future__ import annotations
 
+import json
+import os
 import threading
 import time
 from collections import deque
@@ -19,7 +21,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from laif.common import keys
-from laif.common.bus import Selector
+from laif.common.bus import QueryFailed, Selector
 from laif.common.errors import InvalidMessage
 from laif.common.geometry import FloatArray, quat_wxyz_to_matrix
 from laif.common.messages import (
@@ -31,6 +33,7 @@ from laif.common.messages import (
     RepetitionCommand,
     RepetitionEvent,
     RobotState,
+    ServiceStatus,
 )
 from laif.common.model import Prior, first_prior, prior_from_record
 from laif.common.pose_history import PoseHistory
@@ -59,7 +62,7 @@ class FusionSettings(ServiceSettings):
     model: ModelSettings = Field(default_factory=ModelSettings)
     lag_s: float = Field(default=0.03, ge=0, description="How far behind real time the tick grid runs.")
     max_lag_s: float = Field(default=0.05, gt=0, description="A tick fused later than this missed real time.")
-    max_observation_age_s: float = Field(default=0.1, gt=0)
+    max_observation_age_s: float = Field(default=0.2, gt=0, description="Oldest observation fused at a tick.")
     camera_model: CameraModelSettings = Field(default_factory=CameraModelSettings)
     cameras: list[CameraMount] = Field(default_factory=lambda: [CameraMount(name="camera")], min_length=1)
     dmp: DmpSettings = Field(default_factory=DmpSettings)
@@ -80,6 +83,14 @@ class FusionSettings(ServiceSettings):
     follow_delay_s: float = Field(default=1.0, ge=0,
                                   description="Replay mode: how far the tick grid stays behind the robot-state clock "
                                               "until the repetition's stop event has arrived.")
+    clock_probe: list[str] = Field(
+        default_factory=list,
+        description="Services on other hosts (e.g. ['perception']) whose clock offset to this host is measured "
+                    "from their status replies (NTP-like: remote stamp minus the middle of the round trip, best "
+                    "of the recent probes) and reported in the status: observations are stamped at capture on "
+                    "their host and fused with the robot pose at that stamp, so an offset is a pose error.")
+    clock_probe_interval_s: float = Field(default=2.0, gt=0)
+    max_clock_offset_ms: float = Field(default=2.0, gt=0, description="A larger measured offset is logged as an error.")
 
 
 class _Running:
@@ -104,6 +115,12 @@ class FusionService(Service[FusionSettings]):
         self.store = ModelStore(s.store_dir)
         for problem in self.store.problems:
             self.logger.error("model store: %s", problem)
+        self.running_marker = Path(s.store_dir) / f".running-{s.skill}.json"
+        self.interrupted: list[int] = []
+        self.clock_offsets: dict[str, dict[str, float]] = {}
+        self._clock_samples: dict[str, deque[tuple[float, float, float]]] = {}
+        self._probe_stop = threading.Event()
+        self._prober: threading.Thread | None = None
         self.core = FusionSettingsCore(s.model.tick_s, s.max_observation_age_s, s.camera_model.covariance_settings())
         self.cameras = {c.name: c for c in s.cameras}
         self.poses = PoseHistory()
@@ -130,6 +147,86 @@ class FusionService(Service[FusionSettings]):
         self.bus.queryable(keys.REPETITION_COMMAND.key(cell), RepetitionCommand, self._on_command)
         self.bus.queryable(keys.MODEL_INDEX.key(cell), None, lambda _r, _s: self.store.index())
         self.bus.queryable(keys.MODEL.pattern(cell), None, self._on_model_query)
+        self._recover_interrupted()
+        if s.clock_probe:
+            self._prober = threading.Thread(target=self._probe_clocks, name="fusion-clock-probe", daemon=True)
+            self._prober.start()
+
+    # crash safety -----------------------------------------------------------------------------
+
+    def _recover_interrupted(self) -> None:
+        """A marker left by a process that died in a repetition: report that repetition aborted."""
+        try:
+            marker = json.loads(self.running_marker.read_text())
+        except FileNotFoundError:
+            return
+        except (OSError, ValueError) as exc:
+            self.logger.error("unreadable running-repetition marker %s (%s): removing it", self.running_marker, exc)
+            self._clear_marker()
+            return
+        repetition = marker.get("repetition") if isinstance(marker, dict) else None
+        if isinstance(repetition, int) and repetition in self.store.repetitions(self.settings.skill):
+            self.logger.info("repetition %d of %s was stored before the previous process ended",
+                             repetition, self.settings.skill)
+        elif isinstance(repetition, int) and repetition >= 1:
+            reason = (f"interrupted: the fusion service (pid {marker.get('pid')}) ended during the repetition; "
+                      "nothing of it was stored")
+            self.interrupted.append(repetition)
+            self._event(time.time_ns(), repetition, "aborted", reason)
+            self.logger.warning("repetition %d of %s was %s", repetition, self.settings.skill, reason)
+        self._clear_marker()
+
+    def _write_marker(self, repetition: int, start_ns: int) -> None:
+        """Note the running repetition on disk (atomically), so a restart after a crash can report it."""
+        temp = self.running_marker.with_name(self.running_marker.name + f".{os.getpid()}.tmp")
+        try:
+            temp.write_text(json.dumps({"skill": self.settings.skill, "repetition": repetition,
+                                        "start_ns": start_ns, "pid": os.getpid()}))
+            os.replace(temp, self.running_marker)
+        except OSError as exc:
+            self.logger.error("cannot write the running-repetition marker %s: %s", self.running_marker, exc)
+
+    def _clear_marker(self) -> None:
+        try:
+            self.running_marker.unlink()
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            self.logger.error("cannot remove the running-repetition marker %s: %s", self.running_marker, exc)
+
+    # clock offsets ----------------------------------------------------------------------------
+
+    def _probe_clocks(self) -> None:
+        while not self._probe_stop.wait(self.settings.clock_probe_interval_s):
+            for service in self.settings.clock_probe:
+                self.probe_clock(service)
+
+    def probe_clock(self, service: str) -> None:
+        """One NTP-like exchange with ``service``'s status queryable; keeps the best of the last 8."""
+        key = keys.STATUS.key(self.settings.cell, service=service)
+        sent = time.time_ns()
+        try:
+            [status] = self.bus.query(key, ServiceStatus, timeout_s=1.0)
+        except (QueryFailed, ValueError):
+            self.bus.counters.add("clock_probe_failures")
+            return
+        received = time.time_ns()
+        rtt_ms = (received - sent) / 1e6
+        offset_ms = (status.stamp_ns - (sent + received) / 2) / 1e6
+        samples = self._clock_samples.setdefault(service, deque(maxlen=8))
+        samples.append((rtt_ms, offset_ms, time.monotonic()))
+        best_rtt, best_offset, _ = min(samples)
+        self.clock_offsets[service] = {"offset_ms": best_offset, "uncertainty_ms": best_rtt / 2,
+                                       "rtt_ms": best_rtt, "probes": len(samples)}
+        if abs(best_offset) - best_rtt / 2 > self.settings.max_clock_offset_ms:
+            self._warn_clock(service, best_offset, best_rtt / 2)
+
+    def _warn_clock(self, service: str, offset_ms: float, uncertainty_ms: float) -> None:
+        self.bus.counters.add("clock_offset_exceeded")
+        self.logger.error("the clock of %s's host is %+.1f ms (+-%.1f) off this host's (more than %.1f ms): "
+                          "observations are fused with the wrong robot pose; synchronise the clocks "
+                          "(chrony/PTP, deploy/README.md)", service, offset_ms, uncertainty_ms,
+                          self.settings.max_clock_offset_ms)
 
     # Zenoh threads -------------------------------------------------------------------------
 
@@ -199,6 +296,7 @@ class FusionService(Service[FusionSettings]):
             fusion.add(observation)
         self.recent.clear()
         self.running = _Running(repetition, fusion)
+        self._write_marker(repetition, start_ns)
         self._event(start_ns, repetition, "started", reason)
         self.logger.info("repetition %d of %s started (%s)", repetition, self.settings.skill, reason)
         return repetition
@@ -308,6 +406,7 @@ class FusionService(Service[FusionSettings]):
             del self.late_arrivals[old]
         if running.abort or running.fusion.ticks < 2:
             reason = running.stop_reason if running.abort else f"{running.stop_reason}: too short to learn"
+            self._clear_marker()
             self._event(now_ns, running.repetition, "aborted", reason)
             self.logger.warning("repetition %d aborted (%s)", running.repetition, reason)
             return
@@ -319,6 +418,7 @@ class FusionService(Service[FusionSettings]):
         record = train(self.settings.skill, running.repetition, stop_ns, t, estimate, P, measured,
                        self.settings.dmp.config())
         self.store.save(record)
+        self._clear_marker()
         self._event(time.time_ns(), running.repetition, "trained", running.stop_reason, record)
         self.logger.info("repetition %d trained: mean det P %.3g, max det P %.3g over %d ticks (%d measured)",
                          running.repetition, record.stats.mean_det_P, record.stats.max_det_P,
@@ -335,10 +435,15 @@ class FusionService(Service[FusionSettings]):
         return CommandReply(stamp_ns=time.time_ns(), ok=ok, message=message)
 
     def shutdown(self) -> None:
+        if hasattr(self, "_probe_stop"):
+            self._probe_stop.set()
+            if self._prober is not None:
+                self._prober.join(timeout=2.0)
         with self.lock:
             if self.running is not None:
                 self._event(time.time_ns(), self.running.repetition, "aborted", "service shutdown")
                 self.running = None
+                self._clear_marker()
 
     def status_details(self) -> dict[str, Any]:
         with self.lock:
@@ -357,6 +462,13 @@ class FusionService(Service[FusionSettings]):
                 # Per finished repetition: [camera, seq, stamp_ns, first tick that used it] of each observation
                 # that arrived after a tick at or past its stamp was fused (laif refuse replays these).
                 "late_arrivals": {str(rep): [list(a) for a in late] for rep, late in self.late_arrivals.items()},
+                # Repetitions a previous process was running when it died (reported aborted at this start).
+                "interrupted_repetitions": list(self.interrupted),
+                # Capture age of the newest observation (a lost camera link shows here) and, per probed service,
+                # the clock offset of its host to this one (positive: its clock is ahead).
+                "newest_observation_age_s": ((time.time_ns() - self.newest_observation_ns) / 1e9
+                                             if self.newest_observation_ns else None),
+                "clock_offsets": dict(self.clock_offsets),
             }
 
 

@@ -63,6 +63,11 @@ class ViewpointServiceSettings(ServiceSettings):
     model: ModelSettings = Field(default_factory=ModelSettings)
     max_observation_age_s: float = Field(default=0.3, gt=0)
     max_state_age_s: float = Field(default=0.05, gt=0)
+    max_observation_gap_s: float | None = Field(
+        default=None, gt=0,
+        description="Zero twist when no observation of the camera has *arrived* for this long (this host's "
+                    "monotonic clock: immune to latency and clock offset). It bounds the motion after a lost "
+                    "link to the camera's host; set it above the observation period plus jitter. None: off.")
 
 
 class _Target:
@@ -91,6 +96,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         self.target: _Target | None = None
         self.events: queue.Queue[RepetitionEvent] = queue.Queue()
         self.step_us: list[float] = []
+        self.last_arrival_s: float | None = None  # time.monotonic() of the newest observation's arrival
         self.twist_pub = None if s.passive else self.bus.publisher(keys.TWIST.key(cell), drop_when_congested=True)
         self.bus.subscribe(keys.REPETITION_EVENT.key(cell), RepetitionEvent, self.events.put)
         self.bus.subscribe(keys.FINGERTIP.key(cell, camera=s.camera), FingertipObservation, self._on_observation)
@@ -129,6 +135,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
                          "Q = sigma0^2 I" if event.repetition == 1 else f"the model of repetition {event.repetition - 1}")
 
     def _on_observation(self, observation: FingertipObservation) -> None:
+        self.last_arrival_s = time.monotonic()
         if observation.point_camera_m is None:
             return
         pose = self.poses.at(observation.stamp_ns)
@@ -166,6 +173,10 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         if (now_ns - target.stamp_ns) / 1e9 > self.settings.max_observation_age_s:
             self.bus.counters.add("stale_observation")
             return zero
+        gap = self.settings.max_observation_gap_s
+        if gap is not None and (self.last_arrival_s is None or time.monotonic() - self.last_arrival_s > gap):
+            self.bus.counters.add("observation_gap")
+            return zero
         tick = max(0, int((state.stamp_ns - start_ns) / 1e9 / self.settings.model.tick_s))
         Q = prior.covariance(np.array([tick]))[0]
         rotation = quat_wxyz_to_matrix(np.array(state.camera_quat_wxyz))
@@ -184,5 +195,11 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         steps = np.array(self.step_us) if self.step_us else np.zeros(1)
         with self.lock:
             running = self.prior is not None
+            target = self.target
+        arrival = self.last_arrival_s
         return {"passive": self.settings.passive, "steering": running,
-                "step_us_p50": float(np.percentile(steps, 50)), "step_us_p99": float(np.percentile(steps, 99))}
+                "step_us_p50": float(np.percentile(steps, 50)), "step_us_p99": float(np.percentile(steps, 99)),
+                # Capture age of the observation steered by (includes latency and any clock offset between the
+                # hosts) and time since any observation arrived (a lost link to the camera's host shows here).
+                "observation_age_s": None if target is None else (time.time_ns() - target.stamp_ns) / 1e9,
+                "observation_gap_s": None if arrival is None else time.monotonic() - arrival}

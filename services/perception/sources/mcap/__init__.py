@@ -1,4 +1,4 @@
-"""Frames recorded earlier in MCAP: ``type = "mcap"`` (not built yet)."""
+"""Frames recorded earlier in MCAP (``CompressedImage`` channels), replayed through the pipeline: ``type = "mcap"``."""
 
 from laif.services.perception.sources.mcap.config import McapSourceConfig
 

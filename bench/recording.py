@@ -1,0 +1,357 @@
+"""``laif bench recording``: recorder throughput without drops, replay timing, offline re-fusion speed.
+
+- ``record_msgs_per_s`` / ``record_mb_per_s``: the highest tried publish rate
+  of robot-state messages (about 280 bytes each, one publisher session) that
+  the recorder (another session, through an in-process router on loopback)
+  wrote completely, nothing dropped or missing; ``record_burst_msgs_per_s``:
+  how fast it took an unpaced burst without losing any.
+- ``replay_timing_error_ms_p99``: a recording of 500 Hz robot states and
+  15 Hz observations replayed at speed 1 into a subscriber: the receive time
+  of each message (relative to the first) minus its recorded log time
+  (relative to the first); ``replay_lateness_ms_p99``: the publisher's own
+  lateness against its schedule.
+- ``refuse_s_per_repetition``: ``laif refuse`` on a synthetic session
+  (:func:`synthetic_session`: the fusion service's own code driven in
+  simulated time, 8 s repetitions, 500 Hz states, 15 Hz observations, some
+  arriving late), per repetition, with ``refuse_identical`` saying whether
+  every re-fused model is the live one bit for bit.
+"""
+
+from __future__ import annotations
+
+import heapq
+import io
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from laif.common import keys
+from laif.common.bus import Counters, ZenohSettings, free_loopback_endpoint, open_session, router
+from laif.common.covariance import CovarianceSettings, project
+from laif.common.geometry import look_at_rotation, matrix_to_quat_wxyz
+from laif.common.messages import CameraIntrinsics, FingertipObservation, Message, ModelRecord, RobotState
+from laif.recording.reader import McapFile
+from laif.recording.recorder import McapRecorder
+from laif.recording.replay import Replayer
+from laif.recording.writer import RecordingWriter
+from laif.simulation.scene import PIVOT_M, TablePath
+
+INTRINSICS = CameraIntrinsics(fx_px=533.895, fy_px=534.07, cx_px=632.69, cy_px=379.6325, width_px=1280,
+                              height_px=720)
+
+
+def robot_state(stamp_ns: int, t: float = 0.0) -> RobotState:
+    """A robot state of the camera circling the pivot, ``t`` seconds into the motion."""
+    pivot = np.array(PIVOT_M)
+    angle = 3.4 + 0.2 * t
+    position = pivot + np.array([0.35 * np.cos(angle), 0.35 * np.sin(angle), 0.4])
+    rotation = look_at_rotation(position, pivot)
+    return RobotState(stamp_ns=stamp_ns, frame_id="base", joint_positions_rad=(0.1, -1.2, 1.3, -0.4, 0.5, 0.6),
+                      joint_velocities_rad_s=(0.01, -0.02, 0.03, -0.04, 0.05, 0.06),
+                      camera_position_m=tuple(position), camera_quat_wxyz=tuple(matrix_to_quat_wxyz(rotation)),
+                      mode="running")
+
+
+def observation(stamp_ns: int, t: float, state: RobotState, seq: int, rng: np.random.Generator,
+                camera: str = "cam0", path_t: float | None = None) -> FingertipObservation:
+    """A noisy observation of the table path's fingertip from the camera pose of ``state``."""
+    position = np.array(state.camera_position_m)
+    from laif.common.geometry import quat_wxyz_to_matrix
+
+    rotation = quat_wxyz_to_matrix(np.array(state.camera_quat_wxyz))
+    point = TablePath().position(np.array([t if path_t is None else path_t]))[0]
+    point_c = rotation.T @ (point - position)
+    u, v = project(point_c, CovarianceSettings().intrinsics)
+    u, v = float(u + rng.normal(0, 2.0)), float(v + rng.normal(0, 2.0))
+    depth = float(point_c[2] + rng.normal(0, 0.01))
+    return FingertipObservation(stamp_ns=stamp_ns, frame_id=f"{camera}_optical", camera=camera, seq=seq,
+                                hand_detected=True, hand_score=0.9, pixel_uv_px=(u, v), depth_m=depth,
+                                intrinsics=INTRINSICS)
+
+
+# -- a live session in simulated time ------------------------------------------------------------
+
+
+class _CapturePublisher:
+    def __init__(self, key: str, sink: list[tuple[str, Message]]) -> None:
+        self.key, self.sink = key, sink
+
+    def put(self, message: Message) -> None:
+        self.sink.append((self.key, message))
+
+
+class _OfflineBus:
+    """What the fusion service needs of a bus, without Zenoh: publishers capture, subscriptions are driven."""
+
+    def __init__(self, cell: str) -> None:
+        self.cell = cell
+        self.counters = Counters()
+        self.published: list[tuple[str, Message]] = []
+
+    def publisher(self, key: str, drop_when_congested: bool = False) -> _CapturePublisher:
+        return _CapturePublisher(key, self.published)
+
+    def subscribe(self, *_args: Any) -> None:
+        pass
+
+    def queryable(self, *_args: Any) -> None:
+        pass
+
+
+@dataclass
+class SyntheticSession:
+    """A recorded session whose live models are known: ``store_dir`` holds what the live service stored."""
+
+    store_dir: Path
+    repetitions: int
+    late_arrivals: int
+    messages: int
+    records: list[ModelRecord] = field(default_factory=list)
+
+
+def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, reps: int = 2,
+                      duration_s: float = 2.0, cell: str = "synth", seed: int = 0, late_every: int = 4,
+                      late_latency_s: float = 0.06, record_late_arrivals: bool = True) -> SyntheticSession:
+    """Run the real fusion service's code in simulated time and write what a recorder would have recorded.
+
+    Robot states at 500 Hz arrive 1 ms after capture, observations at 15 Hz
+    8 ms after capture -- every ``late_every``-th one ``late_latency_s``
+    after (longer than the 30 ms lag: a late arrival). The operator starts
+    each repetition, stops it ``duration_s`` later, and the service's worker
+    steps every 5 ms. Every delivered message is written with its arrival
+    time as log time, plus the service's events, its status after each
+    repetition (with the late arrivals unless ``record_late_arrivals`` is
+    false) and each trained model, as ``laif record`` does.
+    """
+    from laif.services.fusion.service import CameraMount, FusionService, FusionSettings
+
+    settings = FusionSettings(cell=cell, skill="curve", store_dir=Path(store_dir), lag_s=0.03,
+                              cameras=[CameraMount(name="cam0")], hand_lost_timeout_s=0.0,
+                              end_at_model_duration=False, max_duration_s=60.0)
+    bus = _OfflineBus(cell)
+    service = FusionService(settings, bus)  # type: ignore[arg-type]
+    service.start()
+    service.state = "running"
+    rng = np.random.default_rng(seed)
+    base = 1_700_000_000_000_000_000
+    gap_s = 0.6
+    total_s = reps * (duration_s + gap_s) + 0.5
+    agenda: list[tuple[int, int, str, Any]] = []  # (arrival ns, order, kind, payload)
+    order = 0
+
+    def push(at: int, kind: str, payload: Any) -> None:
+        nonlocal order
+        heapq.heappush(agenda, (at, order, kind, payload))
+        order += 1
+
+    states: dict[int, RobotState] = {}
+    for k in range(int(total_s / 0.002)):
+        stamp = base + k * 2_000_000
+        states[k] = state = robot_state(stamp, k * 0.002)
+        push(stamp + 1_000_000, "state", state)
+    seq = 0
+    for k in range(int(total_s * 15)):
+        t = k / 15
+        stamp = base + int(t * 1e9) + 300_000
+        state = states[int((stamp - base) // 2_000_000)]
+        latency = late_latency_s if late_every and seq % late_every == late_every - 1 else 0.008
+        push(stamp + int(latency * 1e9), "obs", observation(stamp, t, state, seq, rng, path_t=t % duration_s))
+        seq += 1
+    for rep in range(reps):
+        start = base + int((0.25 + rep * (duration_s + gap_s)) * 1e9)
+        push(start, "start", None)
+        push(start + int(duration_s * 1e9), "stop", None)
+    for k in range(int(total_s / 0.005)):
+        push(base + k * 5_000_000 + 2_500_000, "step", None)
+
+    with RecordingWriter(output) as writer:
+        writer.add_metadata("laif.recording", {"software": "laif", "cell": cell, "keys": [f"laif/{cell}/**"],
+                                               "kind": "synthetic session"})
+        status = service.status()
+        writer.add_metadata(f"laif.service.{status.service}", {
+            "service": status.service, "version": status.version, "state": status.state,
+            "stamp_ns": str(status.stamp_ns), "settings": status.settings, "counters": status.counters})
+        messages = 0
+        state_key = keys.ROBOT_STATE.key(cell)
+        obs_key = keys.FINGERTIP.key(cell, camera="cam0")
+        trained: list[ModelRecord] = []
+        while agenda:
+            now, _, kind, payload = heapq.heappop(agenda)
+            if kind == "state":
+                service._on_state(payload)
+                writer.write_message(state_key, payload, now)
+            elif kind == "obs":
+                service._on_observation(payload)
+                writer.write_message(obs_key, payload, now)
+            elif kind == "start":
+                with service.lock:
+                    service._start_locked(now, "operator")
+            elif kind == "stop":
+                with service.lock:
+                    assert service.running is not None
+                    service.running.stop_ns, service.running.stop_reason = now, "operator stop"
+            else:
+                service.step(now)
+            messages += kind in ("state", "obs")
+            for key, message in bus.published:
+                if key.endswith("/fusion/estimate"):
+                    continue
+                writer.write_message(key, message, now)
+                messages += 1
+                if getattr(message, "event", None) == "trained":
+                    status = service.status()
+                    if not record_late_arrivals:
+                        status = status.model_copy(update={"details": {
+                            k: v for k, v in status.details.items() if k != "late_arrivals"}})
+                    writer.write_message(keys.STATUS.key(cell, service="fusion"), status, now, kind="reply")
+                    record = service.store.load("curve", message.repetition)  # type: ignore[attr-defined]
+                    trained.append(record)
+                    writer.write_message(keys.MODEL.key(cell, skill="curve", repetition=record.repetition), record,
+                                         now, kind="reply")
+            bus.published.clear()
+    late = sum(len(v) for v in service.late_arrivals.values())
+    return SyntheticSession(Path(store_dir), reps, late, messages, trained)
+
+
+# -- the benchmarks --------------------------------------------------------------------------------
+
+
+def _publish_paced(session: Any, key: str, rate_hz: float, seconds: float) -> tuple[int, float]:
+    """Publish robot states at ``rate_hz`` for ``seconds`` (batches every 2 ms); returns (count, seconds)."""
+    publisher = session.declare_publisher(key, encoding="application/json")
+    template = robot_state(time.time_ns())
+    payload_head = template.encode()
+    count = 0
+    began = time.monotonic()
+    deadline = began + seconds
+    while True:
+        now = time.monotonic()
+        if now >= deadline:
+            break
+        due = int((now - began) * rate_hz) + 1
+        while count < due:
+            publisher.put(payload_head.replace(str(template.stamp_ns).encode(), str(time.time_ns()).encode(), 1))
+            count += 1
+        time.sleep(0.002)
+    elapsed = time.monotonic() - began
+    publisher.undeclare()
+    return count, elapsed
+
+
+def record_throughput(rates: list[float], seconds: float) -> dict[str, Any]:
+    """For each rate: published vs recorded robot states through a router on loopback."""
+    endpoint = free_loopback_endpoint()
+    results: dict[str, Any] = {"rates": []}
+    with router([endpoint]):
+        settings = ZenohSettings(mode="client", connect=[endpoint])
+        with open_session(settings) as publisher_session, open_session(settings) as recorder_session:
+            for rate in [*rates, 0.0]:
+                buffer = io.BytesIO()
+                recorder = McapRecorder(recorder_session, buffer, cell="bench", query_services=False).start()
+                time.sleep(0.3)
+                key = keys.ROBOT_STATE.key("bench")
+                if rate > 0:
+                    published, elapsed = _publish_paced(publisher_session, key, rate, seconds)
+                else:  # unpaced burst
+                    publisher = publisher_session.declare_publisher(key, encoding="application/json")
+                    payload = robot_state(time.time_ns()).encode()
+                    began = time.monotonic()
+                    published = int(max(rates) * seconds)
+                    for _ in range(published):
+                        publisher.put(payload)
+                    elapsed = time.monotonic() - began
+                    publisher.undeclare()
+                time.sleep(0.5)
+                stats = recorder.stop()
+                recorded = sum(1 for _ in McapFile(buffer.getvalue()).messages())
+                entry = {"rate_hz": rate, "published": published, "recorded": recorded,
+                         "dropped": stats.dropped_queue_full, "seconds": elapsed,
+                         "mb": sum(len(m.data) for m in McapFile(buffer.getvalue()).messages()) / 1e6,
+                         "file_mb": len(buffer.getvalue()) / 1e6}
+                results["rates"].append(entry)
+    complete = [e for e in results["rates"] if e["rate_hz"] > 0 and e["recorded"] == e["published"]]
+    best = max(complete, key=lambda e: e["published"] / e["seconds"], default=None)
+    burst = results["rates"][-1]
+    results["record_msgs_per_s"] = best["published"] / best["seconds"] if best else 0.0
+    results["record_mb_per_s"] = best["mb"] / best["seconds"] if best else 0.0
+    results["record_burst_msgs_per_s"] = (burst["published"] / burst["seconds"]
+                                          if burst["recorded"] == burst["published"] else 0.0)
+    results["record_file_bytes_per_msg"] = best["file_mb"] * 1e6 / best["recorded"] if best else 0.0
+    return results
+
+
+def pipeline_recording(seconds: float, cell: str = "bench") -> bytes:
+    """A recording of ``seconds`` of 500 Hz robot states and 15 Hz observations (log time 1 ms after capture)."""
+    buffer = io.BytesIO()
+    rng = np.random.default_rng(0)
+    base = time.time_ns()
+    with RecordingWriter(buffer) as writer:
+        seq = 0
+        for k in range(int(seconds / 0.002)):
+            stamp = base + k * 2_000_000
+            state = robot_state(stamp, k * 0.002)
+            writer.write_message(keys.ROBOT_STATE.key(cell), state, stamp + 1_000_000)
+            if k % 33 == 0:
+                writer.write_message(keys.FINGERTIP.key(cell, camera="cam0"),
+                                     observation(stamp, k * 0.002, state, seq, rng), stamp + 8_000_000)
+                seq += 1
+    return buffer.getvalue()
+
+
+def replay_timing(seconds: float) -> dict[str, float]:
+    """Replay ``pipeline_recording`` at speed 1 into a subscriber; error of the receive times (ms)."""
+    data = pipeline_recording(seconds)
+    recorded = [m.log_time_ns for m in McapFile(data).messages()]
+    endpoint = free_loopback_endpoint()
+    received: list[int] = []
+    with router([endpoint]):
+        settings = ZenohSettings(mode="client", connect=[endpoint])
+        with open_session(settings) as replay_session, open_session(settings) as subscriber_session:
+            subscriber = subscriber_session.declare_subscriber("laif/bench/**",
+                                                               lambda _s: received.append(time.monotonic_ns()))
+            time.sleep(0.3)
+            stats = Replayer(replay_session, data, speed=1.0).run()
+            deadline = time.monotonic() + 2.0
+            while len(received) < len(recorded) and time.monotonic() < deadline:
+                time.sleep(0.01)
+            subscriber.undeclare()
+    n = min(len(received), len(recorded))
+    error_ms = (np.array(received[:n]) - received[0] - (np.array(recorded[:n]) - recorded[0])) / 1e6
+    summary = stats.summary()
+    return {"replay_timing_error_ms_p50": float(np.percentile(np.abs(error_ms), 50)),
+            "replay_timing_error_ms_p99": float(np.percentile(np.abs(error_ms), 99)),
+            "replay_timing_error_ms_max": float(np.abs(error_ms).max()),
+            "replay_lateness_ms_p99": summary["lateness_ms_p99"],
+            "replay_messages": float(len(recorded)), "replay_received": float(len(received))}
+
+
+def refuse_speed(reps: int, duration_s: float) -> dict[str, Any]:
+    from laif.recording.refuse import refuse
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "session.mcap"
+        session = synthetic_session(path, Path(folder) / "live", reps=reps, duration_s=duration_s)
+        began = time.perf_counter()
+        result = refuse(path, Path(folder) / "refused")
+        elapsed = time.perf_counter() - began
+    trained = [r for r in result.repetitions if r.outcome == "trained"]
+    return {"refuse_s_per_repetition": elapsed / max(1, len(trained)),
+            "refuse_repetition_s": duration_s,
+            "refuse_identical": bool(trained) and all(r.identical_to_live for r in trained),
+            "refuse_late_arrivals": session.late_arrivals}
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    seconds = 1.0 if quick else 3.0
+    throughput = record_throughput([2000.0, 5000.0, 10000.0] if quick else [2000.0, 5000.0, 10000.0, 20000.0],
+                                   seconds)
+    results: dict[str, Any] = {k: v for k, v in throughput.items() if k != "rates"}
+    results["record_rates"] = throughput["rates"]
+    results.update(replay_timing(2.0 if quick else 5.0))
+    results.update(refuse_speed(2 if quick else 3, 2.0 if quick else 8.0))
+    return results
