@@ -6,10 +6,10 @@
   wrote completely, nothing dropped or missing; ``record_burst_msgs_per_s``:
   how fast it took an unpaced burst without losing any.
 - ``replay_timing_error_ms_p99``: a recording of 500 Hz robot states and
-  15 Hz observations replayed at speed 1 into a subscriber: the receive time
-  of each message (relative to the first) minus its recorded log time
-  (relative to the first); ``replay_lateness_ms_p99``: the publisher's own
-  lateness against its schedule.
+  15 Hz observations replayed at speed 1 into a subscriber: each message's
+  receive time minus its recorded log time, less the median of that
+  difference (the constant network latency); ``replay_lateness_ms_p99``:
+  the publisher's own lateness against its schedule.
 - ``refuse_s_per_repetition``: ``laif refuse`` on a synthetic session
   (:func:`synthetic_session`: the fusion service's own code driven in
   simulated time, 8 s repetitions, 500 Hz states, 15 Hz observations, some
@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+import zenoh
 
 from laif.common import keys
 from laif.common.bus import Counters, ZenohSettings, free_loopback_endpoint, open_session, router
@@ -41,6 +42,7 @@ from laif.recording.replay import Replayer
 from laif.recording.writer import RecordingWriter
 from laif.simulation.scene import PIVOT_M, TablePath
 
+_BLOCK = zenoh.CongestionControl.BLOCK  # like Bus.publisher: nothing is dropped on the way, so losses are ours
 INTRINSICS = CameraIntrinsics(fx_px=533.895, fy_px=534.07, cx_px=632.69, cy_px=379.6325, width_px=1280,
                               height_px=720)
 
@@ -223,7 +225,7 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
 
 def _publish_paced(session: Any, key: str, rate_hz: float, seconds: float) -> tuple[int, float]:
     """Publish robot states at ``rate_hz`` for ``seconds`` (batches every 2 ms); returns (count, seconds)."""
-    publisher = session.declare_publisher(key, encoding="application/json")
+    publisher = session.declare_publisher(key, encoding="application/json", congestion_control=_BLOCK)
     template = robot_state(time.time_ns())
     payload_head = template.encode()
     count = 0
@@ -258,7 +260,8 @@ def record_throughput(rates: list[float], seconds: float) -> dict[str, Any]:
                 if rate > 0:
                     published, elapsed = _publish_paced(publisher_session, key, rate, seconds)
                 else:  # unpaced burst
-                    publisher = publisher_session.declare_publisher(key, encoding="application/json")
+                    publisher = publisher_session.declare_publisher(key, encoding="application/json",
+                                                                    congestion_control=_BLOCK)
                     payload = robot_state(time.time_ns()).encode()
                     began = time.monotonic()
                     published = int(max(rates) * seconds)
@@ -321,7 +324,9 @@ def replay_timing(seconds: float) -> dict[str, float]:
                 time.sleep(0.01)
             subscriber.undeclare()
     n = min(len(received), len(recorded))
-    error_ms = (np.array(received[:n]) - received[0] - (np.array(recorded[:n]) - recorded[0])) / 1e6
+    # Receive time minus recorded log time, less the constant part (the network latency: the median).
+    offset = np.array(received[:n]) - np.array(recorded[:n])
+    error_ms = (offset - np.median(offset)) / 1e6
     summary = stats.summary()
     return {"replay_timing_error_ms_p50": float(np.percentile(np.abs(error_ms), 50)),
             "replay_timing_error_ms_p99": float(np.percentile(np.abs(error_ms), 99)),

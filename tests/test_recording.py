@@ -253,6 +253,8 @@ def test_recorder_keeps_up_with_the_pipeline_rates_and_records_settings(
     thread.join()
     publisher.session.put(keys.ROBOT_STATE.key(CELL), b'{"schema_version": 1}')  # invalid: counted, not written
     publisher.session.put(f"laif/{CELL}/experimental/thing", b'{"stamp_ns": 7, "x": 1}')  # unknown key: raw
+    frame = CompressedImage.from_bytes(time.time_ns(), b"\xff\xd8 not really a jpeg")
+    publisher.session.put(f"laif/{CELL}/perception/cam0/image", frame.encode())  # raw frames: Foxglove images
     time.sleep(0.5)
     stats = recorder.stop()
     file = McapFile(path)
@@ -264,6 +266,8 @@ def test_recorder_keeps_up_with_the_pipeline_rates_and_records_settings(
     assert stats.invalid == 1 and stats.invalid_by_key == {keys.ROBOT_STATE.key(CELL): 1}
     unknown = [m for m in file.messages([f"laif/{CELL}/experimental/**"])]
     assert len(unknown) == 1 and unknown[0].channel.schema_name == "" and unknown[0].publish_time_ns == 7
+    [image] = list(file.messages([f"laif/{CELL}/perception/cam0/image"]))
+    assert image.channel.schema_name == "foxglove.CompressedImage" and image.publish_time_ns == frame.stamp_ns
     service = file.metadata_dict("laif.service.fusion")
     assert service is not None and json.loads(service["settings"]) == {"skill": "s", "lag_s": 0.03}
     recording = file.metadata_dict("laif.recording")

@@ -11,7 +11,11 @@ What is recorded
   written at the end). **Keys not in the registry are recorded raw** on
   schemaless ``json`` channels when their payload is JSON (publish time: its
   ``stamp_ns`` if it has one, else the receive time); other payloads on them
-  are skipped and counted. ``unknown="skip"`` skips unknown keys altogether.
+  are skipped and counted. An unknown key whose first payload is a valid
+  :class:`~laif.common.messages.CompressedImage` (e.g. raw camera frames on
+  ``.../perception/<camera>/image``, see :mod:`laif.recording.frames`) gets
+  that model and the ``foxglove.CompressedImage`` schema, like the preview.
+  ``unknown="skip"`` skips unknown keys altogether.
 - The services' status replies (``laif/<cell>/status/*``: version, settings,
   counters) when the recording starts -- as ``laif.service.<name>`` metadata
   records and as messages on the status channels -- and again after each
@@ -47,7 +51,7 @@ import laif
 from laif.common import keys
 from laif.common.bus import JSON_ENCODING, RateLimitedLog
 from laif.common.errors import InvalidMessage
-from laif.common.messages import Message, ModelIndex, ModelRecord, RepetitionEvent, ServiceStatus
+from laif.common.messages import CompressedImage, Message, ModelIndex, ModelRecord, RepetitionEvent, ServiceStatus
 from laif.recording.errors import RecordingError
 from laif.recording.writer import Compression, RecordingWriter
 
@@ -136,7 +140,6 @@ class McapRecorder:
         self._writer_thread: threading.Thread | None = None
         self._query_thread: threading.Thread | None = None
         self._models: dict[str, type[Message] | None] = {}
-        self._known: dict[str, bool] = {}
         self._warn = RateLimitedLog(LOGGER)
         self._error: BaseException | None = None
         self.started = False
@@ -263,8 +266,10 @@ class McapRecorder:
         model = self._models.get(key)
         if model is None and key not in self._models:
             topic = keys.topic_for_key(key)
-            model = self._models[key] = topic.model if topic is not None else None
-            self._known[key] = topic is not None
+            model = topic.model if topic is not None else None
+            if model is None and self.unknown == "record" and _is_compressed_image(payload):
+                model = CompressedImage  # e.g. raw frames on .../perception/<camera>/image: Foxglove shows them
+            self._models[key] = model
         if model is not None:
             try:
                 message = model.decode(payload)
@@ -350,6 +355,14 @@ class McapRecorder:
             assert isinstance(index, ModelIndex)
             for entry in index.entries:
                 self._fetch(keys.MODEL.key(cell, skill=entry.skill, repetition=entry.repetition), ModelRecord)
+
+
+def _is_compressed_image(payload: bytes) -> bool:
+    try:
+        CompressedImage.decode(payload)
+    except InvalidMessage:
+        return False
+    return True
 
 
 def _is_json(payload: bytes, encoding: zenoh.Encoding) -> bool:

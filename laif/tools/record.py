@@ -50,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-queries", action="store_true",
                         help="do not query the services' statuses and stored models")
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this long")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing recording")
     sub = parser.add_subparsers(dest="action", metavar="ACTION")
     info = sub.add_parser("info", help="channels, counts, durations and damage of a recording")
     info.add_argument("file", type=Path)
@@ -79,6 +80,8 @@ def main(args: argparse.Namespace) -> int:
         return frames_main(args)
     if args.output is None:
         raise RecordingError("say where to write: laif record -o FILE.mcap (or: laif record info FILE)")
+    if args.output.exists() and not args.force:
+        raise RecordingError(f"{args.output} exists: choose another name or pass --force to overwrite it")
     return record_main(args)
 
 

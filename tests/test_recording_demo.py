@@ -1,0 +1,92 @@
+"""The demo records its session; the recording re-fuses (offline and replayed live) into the identical models."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import jsonschema
+import pytest
+
+from laif.cli import main as laif_main
+from laif.common import keys
+from laif.common.bus import ZenohSettings, free_loopback_endpoint, open_session, router
+from laif.common.service import run_service
+from laif.demo.run import CELL, SKILL, DemoOptions, run_demo
+from laif.recording import McapFile
+from laif.recording.refuse import recorded_fusion_settings
+from laif.recording.replay import Replayer
+from laif.services.fusion.service import FusionService, FusionSettings
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("recorded_demo")
+    run_demo(DemoOptions(out=out, reps=2, experiments=("no_occlusion",), path_duration_s=2.0), lambda _m: None)
+    return out / "no_occlusion"
+
+
+def live_models(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted((folder / SKILL).glob("rep_*.json"))}
+
+
+def test_the_demo_run_folder_holds_a_complete_recording_of_the_session(demo: Path) -> None:
+    file = McapFile(demo / "session.mcap")
+    info = file.info()
+    assert info["complete"] and not info["problems"]
+    counts = {c["topic"]: c["messages"] for c in info["channels"]}
+    for key in (keys.ROBOT_STATE.key(CELL), keys.FINGERTIP.key(CELL, camera="cam0"), keys.ESTIMATE.key(CELL),
+                keys.REPETITION_EVENT.key(CELL), keys.MODEL.key(CELL, skill=SKILL, repetition=2)):
+        assert counts.get(key), key
+    rate = next(c["rate_hz"] for c in info["channels"] if c["topic"] == keys.ROBOT_STATE.key(CELL))
+    assert 400 < rate < 550
+    events = [m.decode().event for m in file.messages([keys.REPETITION_EVENT.key(CELL)])]  # type: ignore[attr-defined]
+    assert events == ["started", "stopped", "trained"] * 2
+    assert set(info["services"]) == {"fusion", "perception", "robot-bridge", "viewpoint"}
+    fusion = file.metadata_dict("laif.service.fusion")
+    assert fusion is not None and json.loads(fusion["settings"])["skill"] == SKILL
+    validators: dict[int, jsonschema.protocols.Validator] = {}
+    for message in file.messages():
+        channel = message.channel
+        if channel.id not in validators:
+            schema = json.loads(channel.schema_data)
+            validators[channel.id] = jsonschema.validators.validator_for(schema)(schema)
+        validators[channel.id].validate(json.loads(message.data))
+    assert len(validators) == len(info["channels"])
+
+
+def test_refuse_reproduces_the_live_models_bit_for_bit(demo: Path, tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    assert laif_main(["refuse", str(demo / "session.mcap"), "-o", str(tmp_path / "refused"), "--check"]) == 0
+    assert capsys.readouterr().out.count("identical to the live model") == 2
+    assert live_models(tmp_path / "refused") == live_models(demo / "models") and len(live_models(demo / "models")) == 2
+
+
+def test_the_recording_replayed_into_a_fresh_fusion_service_gives_the_identical_models(
+    demo: Path, tmp_path: Path
+) -> None:
+    file = McapFile(demo / "session.mcap")
+    values, _source = recorded_fusion_settings(file, CELL)
+    assert values is not None
+    endpoint = free_loopback_endpoint()
+    with router([endpoint]):
+        client = ZenohSettings(mode="client", connect=[endpoint])
+        settings = FusionSettings(**{**values, "store_dir": tmp_path / "replayed", "zenoh": client,
+                                     "follow_events": True})
+        stop = threading.Event()
+        service = threading.Thread(target=run_service, args=(FusionService, settings, stop))
+        service.start()
+        try:
+            time.sleep(1.0)
+            with open_session(client) as session:
+                Replayer(session, file, speed=0.0, key_exprs=[
+                    keys.ROBOT_STATE.key(CELL), keys.FINGERTIP.pattern(CELL), keys.REPETITION_EVENT.key(CELL)]).run()
+            deadline = time.monotonic() + 15.0
+            while len(live_models(tmp_path / "replayed")) < 2 and time.monotonic() < deadline:
+                time.sleep(0.05)
+        finally:
+            stop.set()
+            service.join(timeout=10.0)
+    assert live_models(tmp_path / "replayed") == live_models(demo / "models")

@@ -1,0 +1,158 @@
+"""Recorded camera frames replayed through the perception pipeline (the ``mcap`` source) with the real models.
+
+Needs the ``perception`` extra (mediapipe, ultralytics, ai-edge-litert,
+OpenCV) and the shared models and media (``$LAIF_MODELS``, ``$LAIF_MEDIA``);
+skipped without them.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import shared_path
+
+from laif.common import keys
+from laif.common.bus import Bus, ZenohSettings
+from laif.common.errors import SettingsError
+from laif.common.messages import CompressedImage, FingertipObservation
+from laif.common.service import run_service
+from laif.recording import McapFile, RecordingWriter
+from laif.recording.frames import frame_topic, write_frames
+
+cv2 = pytest.importorskip("cv2")
+pytest.importorskip("mediapipe")
+pytest.importorskip("ultralytics")
+pytest.importorskip("ai_edge_litert")
+
+MODELS = shared_path("LAIF_MODELS", "models")
+VIDEO = shared_path("LAIF_MEDIA", "media") / "hand_landmarker_test_video.mp4"
+if not ((MODELS / "hand_landmarker.task").is_file() and (MODELS / "yolov8n_int8.tflite").is_file()
+        and VIDEO.is_file()):
+    pytest.skip(f"models or media missing under {MODELS} / {VIDEO.parent}", allow_module_level=True)
+
+from laif.services.perception.depth import DepthSettings  # noqa: E402
+from laif.services.perception.hands import HandSettings  # noqa: E402
+from laif.services.perception.occluders import OccluderSettings  # noqa: E402
+from laif.services.perception.pipeline import FramePipeline  # noqa: E402
+from laif.services.perception.service import PerceptionService  # noqa: E402
+from laif.services.perception.settings import PerceptionSettings  # noqa: E402
+from laif.services.perception.sources import SourceContext, VideoSourceConfig  # noqa: E402
+
+FRAMES = 20
+START_NS = 1_700_000_000_000_000_000
+
+
+@pytest.fixture(autouse=True)
+def models_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("LAIF_MODELS", str(MODELS))
+
+
+@pytest.fixture(scope="module")
+def frames_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("frames") / "frames.mcap"
+    assert write_frames(VIDEO, path, cell="replay", camera="cam0", image_format="png", max_frames=FRAMES,
+                        depth=0.6, start_ns=START_NS) == FRAMES
+    return path
+
+
+def video_frames(count: int) -> list[np.ndarray]:
+    source = VideoSourceConfig(path=VIDEO, prefetch=0).create()
+    source.connect(SourceContext())
+    stop = threading.Event()
+    frames = []
+    try:
+        for frame in source.frames(stop):
+            frames.append(frame.bgr)
+            if len(frames) == count:
+                break
+    finally:
+        source.disconnect()
+    return frames
+
+
+def test_frames_are_written_as_foxglove_images_and_read_back_losslessly(frames_mcap: Path) -> None:
+    file = McapFile(frames_mcap)
+    info = file.info()
+    assert info["complete"]
+    topics = {c["topic"]: c for c in info["channels"]}
+    image, depth = topics[frame_topic("replay", "cam0")], topics[frame_topic("replay", "cam0", "depth")]
+    assert image["messages"] == depth["messages"] == FRAMES and image["schema"] == "foxglove.CompressedImage"
+    source = PerceptionSettings(source={"type": "mcap", "path": str(frames_mcap)}).source.create()
+    source.connect(SourceContext(camera="cam0"))
+    stop = threading.Event()
+    try:
+        frames = list(source.frames(stop))
+    finally:
+        source.disconnect()
+    originals = video_frames(FRAMES)
+    assert len(frames) == FRAMES
+    for frame, original in zip(frames, originals):
+        np.testing.assert_array_equal(frame.bgr, original)  # PNG: the very pixels of the video
+        assert frame.depth_m is not None and np.allclose(frame.depth_m, 0.6)
+    # recorded capture stamps: frame i at START + i / fps
+    assert frames[0].stamp_ns == START_NS and all(b.stamp_ns > a.stamp_ns for a, b in zip(frames, frames[1:]))
+    assert frames[0].intrinsics.width_px == 640 and frames[0].intrinsics.height_px == 360
+
+
+def test_a_recording_without_frames_names_the_problem(tmp_path: Path) -> None:
+    path = tmp_path / "no_frames.mcap"
+    with RecordingWriter(path) as writer:
+        writer.write_message(keys.PREVIEW.key("x", camera="cam0"), CompressedImage.from_bytes(
+            START_NS, cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))[1].tobytes()), START_NS)
+    preview = PerceptionSettings(source={"type": "mcap", "path": str(path)}).source.create()
+    preview.connect(SourceContext(camera="cam0"))  # only the annotated preview: replayed, with a warning
+    assert preview.topic.endswith("/preview")  # type: ignore[attr-defined]
+    preview.disconnect()
+    missing = PerceptionSettings(source={"type": "mcap", "path": str(path), "topic": "laif/x/perception/cam0/image"})
+    with pytest.raises(SettingsError, match="perception.source.topic"):
+        missing.source.create().connect(SourceContext(camera="cam0"))
+    with pytest.raises(SettingsError, match="perception.source.path"):
+        PerceptionSettings(source={"type": "mcap", "path": str(tmp_path / "none.mcap")}).source.create().connect(
+            SourceContext())
+
+
+def test_the_service_replays_recorded_frames_through_mediapipe_and_yolo(
+    frames_mcap: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    settings = PerceptionSettings(cell="replay", zenoh=client_settings, camera="cam0",
+                                  source={"type": "mcap", "path": str(frames_mcap)}, occluders={"rate_hz": 30.0})
+    bus = open_bus("replay")
+    observations: list[FingertipObservation] = []
+    bus.subscribe(keys.FINGERTIP.key("replay", camera="cam0"), FingertipObservation, observations.append)
+    stop = threading.Event()
+    codes: list[int] = []
+    runner = threading.Thread(target=lambda: codes.append(run_service(PerceptionService, settings, stop)))
+    runner.start()
+    try:
+        deadline = time.monotonic() + 90.0
+        while len(observations) < FRAMES and time.monotonic() < deadline and runner.is_alive():
+            time.sleep(0.1)
+    finally:
+        stop.set()
+        runner.join(timeout=20.0)
+    assert codes == [0] and len(observations) == FRAMES
+    recorded = [m.publish_time_ns for m in McapFile(frames_mcap).messages([frame_topic("replay", "cam0")])]
+    assert [o.stamp_ns for o in observations] == recorded  # the recorded capture stamps go through
+    detected = [o for o in observations if o.hand_detected]
+    assert len(detected) >= 0.9 * FRAMES
+    assert all(o.depth_m == pytest.approx(0.6) for o in detected)
+    assert any(o.occluder_age_s is not None for o in observations)  # YOLO ran on the replayed frames
+    # The same fingertips as the pipeline finds on the video's own frames.
+    pipeline = FramePipeline.create("cam0", "cam0_optical", HandSettings(model_path=MODELS / "hand_landmarker.task"),
+                                    OccluderSettings(enabled=False), DepthSettings())
+    try:
+        from laif.services.perception.sources import Frame
+
+        direct = [pipeline.process(Frame(START_NS + i * 33_000_000, bgr, None, observations[0].intrinsics, i))
+                  for i, bgr in enumerate(video_frames(FRAMES))]
+    finally:
+        pipeline.close()
+    for replayed, reference in zip(observations, direct):
+        assert replayed.hand_detected == reference.observation.hand_detected
+        if replayed.hand_detected:
+            assert np.hypot(*np.subtract(replayed.pixel_uv_px, reference.observation.pixel_uv_px)) < 1.0
