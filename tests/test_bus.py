@@ -15,6 +15,7 @@ from laif.bench.samples import sample_messages
 from laif.common import keys
 from laif.common.bus import Bus, QueryFailed, Selector, ZenohSettings, make_config
 from laif.common.messages import CommandReply, Message, RepetitionCommand, RobotState
+from support.waiting import wait_for
 
 STATE = sample_messages()["RobotState"]
 assert isinstance(STATE, RobotState)
@@ -32,14 +33,6 @@ HOSTILE_PAYLOADS: list[bytes] = [
     b'{"a": "' + b"x" * 1_000_000 + b'"}',
 ]
 
-
-def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return condition()
 
 
 PROBE_STAMP = 1

@@ -34,6 +34,7 @@ from laif.common.settings import DmpSettings, ModelSettings
 from laif.services.fusion.repetition import FusionSettingsCore, RepetitionFusion, train
 from laif.services.fusion.service import FusionService, FusionSettings
 from laif.simulation.scene import PIVOT_M, TablePath
+from support.waiting import wait_for
 
 INTRINSICS = CameraIntrinsics(fx_px=533.895, fy_px=534.07, cx_px=632.69, cy_px=379.6325, width_px=1280, height_px=720)
 START_NS = 1_700_000_000_000_000_000
@@ -194,14 +195,6 @@ class ServiceThread:
         self.thread.join(timeout=5.0)
         assert self.codes == [0]
 
-
-def wait_for(condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def command(bus: Bus, action: str, skill: str = "curve") -> CommandReply:

@@ -17,18 +17,11 @@ from laif.common import keys
 from laif.common.bus import ZenohSettings, free_loopback_endpoint, open_session
 from laif.common.errors import SettingsError
 from laif.tools.launch import LaunchError, Launcher, load_host_map
+from support.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 ECHO = REPO / "tests" / "support" / "echo_service.py"
 
-
-def wait_for(condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def write_map(tmp_path: Path, endpoint: str, extra: str = "", defaults: str = "") -> Path:

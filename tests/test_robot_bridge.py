@@ -27,20 +27,13 @@ from laif.common.service import run_service
 from laif.services.robot_bridge.config import REFERENCE_STARTS, SERVICE_NAME, LoopSettings, RobotBridgeSettings
 from laif.services.robot_bridge.safety import SafetyLimits
 from laif.services.robot_bridge.service import RobotBridgeService
+from support.waiting import wait_for
 
 CELL = "robot"
 LIMITS = SafetyLimits()
 TIMEOUT_S = 0.1
 ZERO = (0.0, 0.0, 0.0)
 
-
-def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return condition()
 
 
 class BridgeClient:

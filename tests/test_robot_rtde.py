@@ -37,6 +37,7 @@ from laif.services.robot_bridge.safety import ACCELERATION_TOLERANCE, SafetyLimi
 from laif.services.robot_bridge.service import RobotBridgeService
 from laif.services.robot_bridge.ur_rtde.backend import URRTDEBackend
 from laif.services.robot_bridge.ur_rtde.config import URRTDEBackendConfig
+from support.waiting import wait_for
 
 PERIOD_S = 0.002
 LIMITS = SafetyLimits()
@@ -251,14 +252,6 @@ def running_loop(robot: FakeUR) -> Iterator[RunningLoop]:
         if running.thread.is_alive():
             running.finish()
 
-
-def wait_for(condition: Callable[[], bool], timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.005)
-    return condition()
 
 
 def speed_commands(calls: list[tuple[str, tuple[Any, ...]]]) -> list[np.ndarray]:

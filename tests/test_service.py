@@ -18,6 +18,7 @@ from laif.common.bus import Bus, ZenohSettings
 from laif.common.errors import SettingsError
 from laif.common.messages import GroundTruthPoint, ServiceStatus
 from laif.common.service import load_settings, run_service
+from support.waiting import wait_for
 
 sys.path.insert(0, str(Path(__file__).parent / "support"))
 from echo_service import EchoService, EchoSettings  # noqa: E402
@@ -58,14 +59,6 @@ def test_bad_setting_names_the_setting_value_and_source(tmp_path: Path, monkeypa
     with pytest.raises(SettingsError, match="not valid TOML"):
         load_settings(EchoSettings, "echo", path)
 
-
-def wait_for(condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def test_two_processes_exchange_typed_messages_and_the_service_stops_on_sigterm(
