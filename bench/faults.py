@@ -37,7 +37,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
+import logging
 import os
 import random
 import re
@@ -56,7 +56,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+import zenoh
 
 from laif.common import keys
 from laif.common.bus import Bus, QueryFailed, ZenohSettings, open_session
@@ -64,6 +64,8 @@ from laif.common.errors import LaifError
 from laif.common.messages import (
     CameraTwistCommand,
     CommandReply,
+    FingertipObservation,
+    FusionEstimate,
     RepetitionCommand,
     RepetitionEvent,
     RobotCommand,
@@ -398,7 +400,9 @@ class Lab:
                     raise FaultBenchError(f"the operator cannot reach the router at {endpoint}; "
                                           f"logs in {self.dir}") from None
                 time.sleep(0.5)
-        return self._stack.enter_context(Bus(session, self.cell))
+        quiet = logging.getLogger("laif.bench.faults.operator")
+        quiet.setLevel(logging.ERROR)  # the hostile messages it sees are expected
+        return self._stack.enter_context(Bus(session, self.cell, quiet))
 
     def stop(self) -> None:
         for launcher in self.launchers.values():
@@ -429,9 +433,9 @@ class Lab:
     def alive(self) -> set[str]:
         assert self.bus is not None
         try:
-            replies = self.bus.session.liveliness().get(keys.ALIVE.key(self.cell, service="*"), timeout=1.0)
+            replies = self.bus.session.liveliness().get(keys.ALIVE.pattern(self.cell), timeout=1.0)
             return {str(reply.ok.key_expr).rsplit("/", 1)[1] for reply in replies if reply.ok is not None}
-        except Exception:  # the router may be gone
+        except zenoh.ZError:  # the router may be gone
             return set()
 
     def wait_alive(self, names: set[str], timeout_s: float) -> float:
@@ -591,19 +595,25 @@ def _crashes(before: dict[str, int], after: dict[str, int], expected: tuple[str,
     return sum(1 for name, pid in before.items() if name not in expected and after.get(name) != pid)
 
 
-def scenario_link_cut(lab: Lab, hold_s: float = 4.0) -> dict[str, Any]:
-    """Cut the lab link while the robot follows twists; restore it; nothing is restarted."""
+def scenario_link_cut(lab: Lab, max_hold_s: float = 8.0) -> dict[str, Any]:
+    """Cut the lab link while the robot follows twists; restore it; nothing is restarted.
+
+    ``stop_command_latency_s``: from the cut to the viewpoint's zero twists (its
+    ``max_observation_gap_s`` after the last observation arrived);
+    ``stop_latency_s``: from the cut to the robot at rest (that plus the
+    deceleration at ``limits.joint_acceleration`` from the speed it had).
+    """
     if not lab.hosts.netns:
         return {"skipped": "needs network namespaces (ip netns)"}
     robot = tomllib.loads((lab.dir / "robot_bridge.toml").read_text())
     viewpoint = tomllib.loads((lab.dir / "viewpoint.toml").read_text())
     watchdog_s = robot.get("loop", {}).get("command_timeout_s", 0.1)
+    acceleration = robot.get("limits", {}).get("joint_acceleration", 2.0)
     pids = lab.service_pids()
     repetition = lab.start_repetition(STARTS[1])
     lab.wait_for(lambda: lab.speed_now() > MOVING_RAD_S, 15.0, "the robot following the viewpoint's twists")
     time.sleep(0.3)
     speed_before = lab.speed_now()
-    fusion_before = lab.status("fusion").counters.get("received", 0)
     cut_ns = time.time_ns()
     lab.hosts.cut()
     time.sleep(1.0)
@@ -611,32 +621,44 @@ def scenario_link_cut(lab: Lab, hold_s: float = 4.0) -> dict[str, Any]:
     moving = [s for s in states if s[2] >= AT_REST_RAD_S]
     stop_ns = moving[-1][1] if moving else cut_ns
     at_rest_after = bool(states) and all(s[2] < AT_REST_RAD_S for s in states if s[1] > stop_ns)
+    twists = [t for t in list(lab.twists) if t.sender == "viewpoint" and t.stamp_ns >= cut_ns]
+    nonzero = [t.stamp_ns for t in twists if any(t.linear_m_s) or any(t.angular_rad_s)]
+    zero_from = min((t.stamp_ns for t in twists if not nonzero or t.stamp_ns > nonzero[-1]), default=None)
     viewpoint_status = lab.status("viewpoint")
-    time.sleep(max(0.0, hold_s - 1.0))
-    reported = {
-        "viewpoint_observation_gap_s": viewpoint_status.details.get("observation_gap_s"),
-        "viewpoint_zero_twists_for_gap": viewpoint_status.counters.get("observation_gap", 0),
-        "fusion_observation_age_s": lab.status("fusion").details.get("newest_observation_age_s"),
-        "perception_alive_after_lease": "perception" in lab.alive(),
-    }
-    fusion_during = lab.status("fusion").counters.get("received", 0)
+    fusion_status = lab.status("fusion")
+    lost_s = None
+    while (time.time_ns() - cut_ns) / 1e9 < max_hold_s:
+        if "perception" not in lab.alive():
+            lost_s = (time.time_ns() - cut_ns) / 1e9
+            break
+        time.sleep(0.2)
     restored_ns = time.time_ns()
     lab.hosts.restore()
     back_s = lab.wait_alive({"perception"}, 20.0)
-    lab.wait_for(lambda: lab.status("fusion").counters.get("received", 0) > fusion_during + 5, 20.0,
-                 "observations reaching fusion again")
+
+    def observations_flow() -> bool:
+        age = lab.status("fusion", timeout_s=1.0).details.get("newest_observation_age_s")
+        return age is not None and age < 0.3
+
+    lab.wait_for(observations_flow, 20.0, "observations reaching fusion again")
     resumed_s = (time.time_ns() - restored_ns) / 1e9
+    lab.wait_for(lambda: lab.speed_now() > MOVING_RAD_S, 15.0, "the robot following twists again")
+    moving_again_s = (time.time_ns() - restored_ns) / 1e9
     trained = lab.finish_repetition(repetition)
     after = lab.service_pids()
     return _result(
         repetition=repetition, speed_before_cut_rad_s=speed_before,
+        stop_command_latency_s=None if zero_from is None else (zero_from - cut_ns) / 1e9,
         stop_latency_s=(stop_ns - cut_ns) / 1e9, at_rest_after_stop=at_rest_after,
-        limit_s=watchdog_s + 0.1, watchdog_timeout_s=watchdog_s,
+        limit_s=watchdog_s + 0.1, watchdog_timeout_s=watchdog_s, joint_acceleration_rad_s2=acceleration,
+        deceleration_bound_s=speed_before / acceleration,
         max_observation_gap_s=viewpoint.get("max_observation_gap_s"),
-        observations_before_cut=fusion_before, observations_during_cut=fusion_during - fusion_before,
-        link_down_s=(restored_ns - cut_ns) / 1e9, perception_back_s=back_s, data_flowing_again_s=resumed_s,
-        repetition_outcome=trained.event, services_restarted=_crashes(pids, after),
-        crashes=_crashes(pids, after), **reported,
+        viewpoint_observation_gap_s=viewpoint_status.details.get("observation_gap_s"),
+        viewpoint_zero_twists_for_gap=viewpoint_status.counters.get("observation_gap", 0),
+        fusion_observation_age_s=fusion_status.details.get("newest_observation_age_s"),
+        perception_liveliness_lost_s=lost_s, link_down_s=(restored_ns - cut_ns) / 1e9,
+        perception_back_s=back_s, observations_again_s=resumed_s, robot_following_again_s=moving_again_s,
+        repetition_outcome=trained.event, services_restarted=_crashes(pids, after), crashes=_crashes(pids, after),
     )
 
 
@@ -666,12 +688,12 @@ def scenario_fusion_kill(lab: Lab) -> dict[str, Any]:
     trained = lab.finish_repetition(again)
     after = lab.service_pids()
     return _result(
-        repetition=repetition, ticks_before_kill=ticks, robot_moving_after_restore_s=moving_s,
+        repetition=repetition, ticks_before_kill=ticks, robot_moving_after_s=moving_s,
         aborted_reason=aborted.reason, reported_after_s=back_s,
         interrupted_repetitions=status.details.get("interrupted_repetitions"),
         stored_before=stored_before, repetitions_intact=len(intact), repetitions_stored_before=len(stored_before),
         store_problems=[str(p) for p in store.problems], temp_files_left=leftovers, marker_left=marker,
-        next_repetition=again, next_outcome=trained.event,
+        next_repetition=again, next_outcome=trained.event, next_reason=trained.reason,
         crashes=_crashes(pids, after, expected=("fusion",)),
     )
 
@@ -723,8 +745,6 @@ def _received(lab: Lab, service: str) -> int:
 
 def _client_config(secrets: Path, identity: str | None, endpoint: str, password: bool = True,
                    certificate: bool = True) -> Any:
-    import zenoh
-
     if identity is None:
         config = zenoh.Config()
         config.insert_json5("mode", '"client"')
@@ -740,15 +760,13 @@ def _client_config(secrets: Path, identity: str | None, endpoint: str, password:
             config.insert_json5("transport/link/tls/connect_certificate", "null")
             config.insert_json5("transport/link/tls/connect_private_key", "null")
     config.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    config.insert_json5("connect/timeout_ms", "3000")
+    config.insert_json5("connect/timeout_ms", "1500")
     return config
 
 
 def attack(secrets: Path, identity: str | None, endpoint: str, cell: str, rate_hz: float, duration_s: float,
            password: bool = True, certificate: bool = True, sender: str = "fuzz-attacker") -> dict[str, Any]:
     """Publish valid, fast camera twists as ``identity``; returns whether it connected and how many it sent."""
-    import zenoh
-
     try:
         session = zenoh.open(_client_config(secrets, identity, endpoint, password, certificate))
     except zenoh.ZError as exc:
@@ -770,6 +788,15 @@ def attack(secrets: Path, identity: str | None, endpoint: str, cell: str, rate_h
     return {"connected": True, "sent": sent, "command_replies": sum(r.ok is not None for r in replies)}
 
 
+def attacks(secrets: Path, clients: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """:func:`attack` for each client in turn (one process: the interpreter starts once)."""
+    results = []
+    for client in clients:
+        started_ns = time.time_ns()
+        results.append({**attack(secrets, **client), "started_ns": started_ns, "ended_ns": time.time_ns()})
+    return results
+
+
 def run_on(lab: Lab, host: str, command: str, args: dict[str, Any], timeout_s: float = 120.0) -> dict[str, Any]:
     """Run ``python -m laif.bench.faults <command>`` on ``host`` and return its JSON answer."""
     argv = [*lab.hosts.prefix(host), sys.executable, "-m", "laif.bench.faults", command, json.dumps(args)]
@@ -785,35 +812,36 @@ def scenario_access_control(lab: Lab, duration_s: float = 1.5) -> dict[str, Any]
     h = lab.hosts
     link = f"tls/{h.robot_lab_ip}:{h.tls_port}"
     local = f"tcp/127.0.0.1:{h.router_port}"
-    attackers = {
+    specs = {
         "no_credentials": {"identity": None, "endpoint": link},
         "certificate_without_password": {"identity": "perception", "endpoint": link, "password": False},
         "password_without_certificate": {"identity": "perception", "endpoint": link, "certificate": False},
         "perception_identity": {"identity": "perception", "endpoint": link},
         "viewpoint_identity_over_the_link": {"identity": "viewpoint", "endpoint": link},
     }
+    lab.move_to(STARTS[0])  # away from the workspace limits, which would cut a twist anyway
+    clients = [{**spec, "cell": lab.cell, "rate_hz": 300.0, "duration_s": duration_s,
+                "sender": "fuzz-" + name.replace("_", "-")} for name, spec in specs.items()]
+    answers = run_on(lab, "gpu-box", "attacks", {"secrets": str(lab.secrets), "clients": clients})
+    # Positive control: the viewpoint identity on the robot PC's loopback may send twists, and moves the robot.
+    [control] = run_on(lab, "robot-pc", "attacks", {"secrets": str(lab.secrets), "clients": [
+        {"identity": "viewpoint", "endpoint": local, "cell": lab.cell, "rate_hz": 1000.0, "duration_s": duration_s,
+         "sender": "fuzz-control"}]})
+    time.sleep(0.3)
+    twists = list(lab.twists)
+    states = list(lab.states)
     results: dict[str, Any] = {}
     sent = rejected = reached = 0
-    for name, spec in attackers.items():
-        sender = f"fuzz-{name.replace('_', '-')}"
-        since = time.time_ns()
-        answer = run_on(lab, "gpu-box", "attack", {"secrets": str(lab.secrets), "cell": lab.cell, "rate_hz": 300.0,
-                                                   "duration_s": duration_s, "sender": sender, **spec})
-        time.sleep(0.3)
-        delivered = sum(1 for t in list(lab.twists) if t.sender == sender)
-        moved = max((s[2] for s in lab.states_since(since)), default=0.0)
+    for (name, _spec), client, answer in zip(specs.items(), clients, answers):
+        delivered = sum(1 for t in twists if t.sender == client["sender"])
+        moved = max((s[2] for s in states if answer["started_ns"] <= s[1] <= answer["ended_ns"] + 200_000_000),
+                    default=0.0)
         results[name] = {**answer, "delivered": delivered, "robot_max_speed_rad_s": moved}
         sent += answer["sent"]
         rejected += answer["sent"] - delivered if answer["connected"] else 1
         reached += delivered + answer.get("command_replies", 0) + int(moved >= MOVING_RAD_S)
-    # Positive control: the viewpoint identity on the robot PC's loopback may send twists, and moves the robot.
-    since = time.time_ns()
-    control = run_on(lab, "robot-pc", "attack", {"secrets": str(lab.secrets), "identity": "viewpoint",
-                                                 "endpoint": local, "cell": lab.cell, "rate_hz": 1000.0,
-                                                 "duration_s": duration_s, "sender": "fuzz-control"})
-    time.sleep(0.3)
-    control["delivered"] = sum(1 for t in list(lab.twists) if t.sender == "fuzz-control")
-    control["robot_max_speed_rad_s"] = max((s[2] for s in lab.states_since(since)), default=0.0)
+    control["delivered"] = sum(1 for t in twists if t.sender == "fuzz-control")
+    control["robot_max_speed_rad_s"] = max((s[2] for s in states if s[1] >= control["started_ns"]), default=0.0)
     lab.wait_for(lambda: lab.speed_now() < AT_REST_RAD_S, 10.0, "the robot at rest after the control")
     return _result(clients=results, positive_control=control, messages_sent=sent, rejected=rejected,
                    reached_robot=reached, crashes=_crashes(pids, lab.service_pids()))
@@ -845,7 +873,7 @@ def _valid_examples(cell: str) -> dict[str, dict[str, Any]]:
                      "prediction_m": [0.0, 0.0, 0.0], "model_covariance_m2": eye, "measurements": 1},
         "robot_command": {"schema_version": 1, "stamp_ns": now, "action": "move_to",
                           "joint_positions_rad": list(STARTS[0]), "speed_scale": 1.0},
-        "repetition_command": {"schema_version": 1, "stamp_ns": now, "action": "stop", "skill": "fuzz"},
+        "repetition_command": {"schema_version": 1, "stamp_ns": now, "action": "stop", "skill": "fuzz-skill"},
     }
 
 
@@ -860,8 +888,33 @@ NUMERIC_FIELDS = {
 }
 
 
+MODELS = {"twist": CameraTwistCommand, "state": RobotState, "fingertip": FingertipObservation,
+          "event": RepetitionEvent, "estimate": FusionEstimate, "robot_command": RobotCommand,
+          "repetition_command": RepetitionCommand}
+
+
+def hostile(kind: str, example: dict[str, Any], rng: random.Random, huge: bool, lab_skill: str) -> bytes:
+    """One hostile payload for a key carrying ``kind``: never a message the pipeline would act on.
+
+    Payloads that happen to decode as a valid message are drawn again, except
+    commands that are valid messages but must be refused: joint targets inside
+    the joint-limit margin, repetition commands for another skill.
+    """
+    while True:
+        payload = _hostile(kind, example, rng, huge)
+        try:
+            message = MODELS[kind].decode(payload)
+        except LaifError:
+            return payload
+        if kind == "robot_command" and message.action == "move_to" and message.joint_positions_rad is not None \
+                and max(abs(q) for q in message.joint_positions_rad) > 6.23:
+            return payload
+        if kind == "repetition_command" and message.skill != lab_skill and message.action != "start":
+            return payload
+
+
 def _hostile(kind: str, example: dict[str, Any], rng: random.Random, huge: bool) -> bytes:
-    """One malformed payload for a key carrying ``kind`` (never a valid message of it)."""
+    """One malformed payload for a key carrying ``kind`` (may by chance be valid: see :func:`hostile`)."""
     choice = rng.randrange(12 if huge else 11)
     doc = json.loads(json.dumps(example))
     numeric = NUMERIC_FIELDS[kind]
@@ -941,8 +994,8 @@ def _semantic(kind: str, doc: dict[str, Any], rng: random.Random) -> bytes:
             doc["joint_positions_rad"] = [rng.uniform(6.5, 100.0) * rng.choice([-1, 1]) for _ in range(6)]
         elif choice == 1:
             doc["speed_scale"] = rng.choice([0.0, -1.0, 1.5, 100.0])
-        elif choice == 2:
-            doc["joint_positions_rad"] = [6.2, 6.2, 3.14, 6.2, 6.2, 6.2]   # in [-2pi, 2pi], outside the limits
+        elif choice == 2:  # within [-2 pi, 2 pi] (a valid message) but inside the joint-limit margin: refused
+            doc["joint_positions_rad"] = [rng.choice([-1, 1]) * rng.uniform(6.24, 6.28)] + list(STARTS[0][1:])
         else:
             doc["action"] = rng.choice(["teleport", "MOVE_TO", "reboot"])
     else:
@@ -964,7 +1017,8 @@ FUZZ_TARGETS = (
 )
 
 
-def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: int) -> dict[str, Any]:
+def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: int,
+         lab_skill: str = "demonstration") -> dict[str, Any]:
     """Send ``messages`` malformed messages to every key, each as the identity allowed to use it.
 
     Puts go as the key's publisher (so they reach the services' decoders rather
@@ -973,8 +1027,6 @@ def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: in
     states and commands as perception) are added on top, for the access control.
     Returns what was sent and the replies the queries got.
     """
-    import zenoh
-
     rng = random.Random(seed)
     examples = _valid_examples(cell)
     sessions: dict[str, Any] = {}
@@ -992,7 +1044,7 @@ def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: in
                 publishers[target] = sessions[identity].declare_publisher(key_of[target])
         time.sleep(0.5)
         sent = dict.fromkeys([t[0] for t in FUZZ_TARGETS], 0)
-        replies = {"error": 0, "refused": 0, "accepted": 0, "none": 0}
+        replies = {"error": 0, "refused": 0, "accepted": 0, "data": 0, "none": 0}
         accepted_robot_commands = 0
         queries = max(1, messages // 6)
         puts = messages - queries
@@ -1003,29 +1055,34 @@ def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: in
         for i in range(puts):
             target, kind, _identity, _how = put_targets[i % len(put_targets)]
             huge = huge_budget > 0 and rng.random() < 0.005
-            payload = _hostile(kind, examples[kind], rng, huge)
+            payload = hostile(kind, examples[kind], rng, huge, lab_skill)
             huge_budget -= int(len(payload) > 100_000)
             publishers[target].put(payload)
             sent[target] += 1
             if i % 200 == 199:
                 time.sleep(0.05)  # ~4000 messages/s: hostile, not a denial of service
         operator = sessions["operator"]
+        timing: dict[str, float] = {}
         for i in range(queries):
-            target, kind, _identity, _how = query_targets[i % len(query_targets)]
+            target = rng.choices(["robot_command", "repetition_command", "model", "status"], [8, 6, 5, 1])[0]
+            kind = "robot_command" if target == "robot_command" else "repetition_command"
             if target == "model":
                 key = rng.choice([keys.MODEL_INDEX.key(cell), f"laif/{cell}/model/x/abc", f"laif/{cell}/model/../1",
-                                  f"laif/{cell}/model/fuzz/99999999999999999999", f"laif/{cell}/model/a/-1"])
-                payload = _hostile(kind, examples[kind], rng, False) if rng.random() < 0.5 else None
+                                  f"laif/{cell}/model/fuzz/99999999999999999999", f"laif/{cell}/model/a/-1",
+                                  f"laif/{cell}/model/.hidden/1", f"laif/{cell}/model/{lab_skill}/0"])
+                payload = hostile(kind, examples[kind], rng, False, lab_skill) if rng.random() < 0.5 else None
             elif target == "status":
                 key = keys.STATUS.key(cell, service=rng.choice(["fusion", "viewpoint", "robot-bridge", "perception"]))
-                payload = _hostile(kind, examples[kind], rng, False)
+                payload = hostile(kind, examples[kind], rng, False, lab_skill)
             else:
                 key = key_of[target]
-                payload = _hostile(kind, examples[kind], rng, False)
+                payload = hostile(kind, examples[kind], rng, False, lab_skill)
+            asked = time.monotonic()
             try:
                 got = list(operator.get(key, payload=payload, timeout=2.0))
             except zenoh.ZError:
                 got = []
+            timing[target] = timing.get(target, 0.0) + time.monotonic() - asked
             sent[target] += 1
             if not got:
                 replies["none"] += 1
@@ -1037,7 +1094,7 @@ def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: in
                 try:
                     answer = CommandReply.decode(text)
                 except LaifError:
-                    replies["accepted"] += target in ("model", "status")  # data answers (index, status)
+                    replies["data"] += 1  # the model index, a status: read-only answers
                     continue
                 if answer.ok:
                     replies["accepted"] += 1
@@ -1063,7 +1120,7 @@ def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: in
             spoof_replies += sum(r.ok is not None for r in perception.get(keys.ROBOT_COMMAND.key(cell),
                                                                          payload=command.encode(), timeout=0.3))
             hostile_sent += 1
-        return {"sent": sent, "total": sum(sent.values()), "replies": replies,
+        return {"sent": sent, "total": sum(sent.values()), "replies": replies, "query_seconds": timing,
                 "accepted_robot_commands": accepted_robot_commands, "hostile_sent": hostile_sent,
                 "hostile_command_replies": spoof_replies, "seconds": time.monotonic() - started}
     finally:
@@ -1080,7 +1137,8 @@ def scenario_fuzz(lab: Lab, messages: int = 10_000, seed: int = 0) -> dict[str, 
     answer = run_on(lab, "robot-pc", "fuzz", {"secrets": str(lab.secrets), "cell": lab.cell,
                                               "local": f"tcp/127.0.0.1:{h.router_port}",
                                               "tls": f"tls/{h.robot_lab_ip if h.netns else '127.0.0.1'}:{h.tls_port}",
-                                              "messages": messages, "seed": seed}, timeout_s=600.0)
+                                              "messages": messages, "seed": seed, "lab_skill": lab.skill},
+                    timeout_s=600.0)
     time.sleep(0.5)
     after_pids = lab.service_pids()
     alive = lab.alive()
@@ -1102,6 +1160,7 @@ def scenario_fuzz(lab: Lab, messages: int = 10_000, seed: int = 0) -> dict[str, 
     crashes = _crashes(pids, after_pids) + len(set(ALIVE_NAMES.values()) - alive)
     return _result(
         messages_sent=answer["total"] + answer["hostile_sent"], sent_per_key=answer["sent"], replies=replies,
+        query_seconds=answer.get("query_seconds"),
         per_service=per_service, handler_errors=sum(s["handler_errors"] for s in per_service.values()),
         hostile_sent=answer["hostile_sent"], hostile_delivered=spoofed,
         robot_max_speed_rad_s=moved, seconds=answer["seconds"],
@@ -1155,13 +1214,13 @@ def run(quick: bool = False) -> dict[str, Any]:
 
 def _main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="python -m laif.bench.faults", description="helpers run on a lab host")
-    parser.add_argument("command", choices=["attack", "fuzz"])
+    parser.add_argument("command", choices=["attacks", "fuzz"])
     parser.add_argument("args", help="JSON object of the command's arguments")
     options = parser.parse_args(argv)
     args = json.loads(options.args)
     secrets = Path(args.pop("secrets"))
-    if options.command == "attack":
-        answer = attack(secrets, **args)
+    if options.command == "attacks":
+        answer: Any = attacks(secrets, **args)
     else:
         answer = fuzz(secrets, **args)
     print(json.dumps(answer))
@@ -1169,7 +1228,5 @@ def _main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    import zenoh as _zenoh
-
-    _zenoh.init_log_from_env_or("error")
+    zenoh.init_log_from_env_or("error")
     sys.exit(_main(sys.argv[1:]))

@@ -4,7 +4,8 @@
   of robot-state messages (about 280 bytes each, one publisher session) that
   the recorder (another session, through an in-process router on loopback)
   wrote completely, nothing dropped or missing; ``record_burst_msgs_per_s``:
-  how fast it took an unpaced burst without losing any.
+  an unpaced burst (publisher blocking on congestion) divided by the time
+  until the recorder had written all of it.
 - ``replay_timing_error_ms_p99``: a recording of 500 Hz robot states and
   15 Hz observations replayed at speed 1 into a subscriber: each message's
   receive time minus its recorded log time, less the median of that
@@ -22,7 +23,6 @@ from __future__ import annotations
 import heapq
 import io
 import tempfile
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -267,8 +267,11 @@ def record_throughput(rates: list[float], seconds: float) -> dict[str, Any]:
                     published = int(max(rates) * seconds)
                     for _ in range(published):
                         publisher.put(payload)
-                    elapsed = time.monotonic() - began
                     publisher.undeclare()
+                    deadline = began + 30.0
+                    while recorder.stats.written < published and time.monotonic() < deadline:
+                        time.sleep(0.001)
+                    elapsed = time.monotonic() - began  # until the recorder had written every message
                 time.sleep(0.5)
                 stats = recorder.stop()
                 recorded = sum(1 for _ in McapFile(buffer.getvalue()).messages())
@@ -293,16 +296,19 @@ def pipeline_recording(seconds: float, cell: str = "bench") -> bytes:
     buffer = io.BytesIO()
     rng = np.random.default_rng(0)
     base = time.time_ns()
+    messages: list[tuple[int, str, Message]] = []
+    seq = 0
+    for k in range(int(seconds / 0.002)):
+        stamp = base + k * 2_000_000
+        state = robot_state(stamp, k * 0.002)
+        messages.append((stamp + 1_000_000, keys.ROBOT_STATE.key(cell), state))
+        if k % 33 == 0:
+            messages.append((stamp + 8_000_000, keys.FINGERTIP.key(cell, camera="cam0"),
+                             observation(stamp, k * 0.002, state, seq, rng)))
+            seq += 1
     with RecordingWriter(buffer) as writer:
-        seq = 0
-        for k in range(int(seconds / 0.002)):
-            stamp = base + k * 2_000_000
-            state = robot_state(stamp, k * 0.002)
-            writer.write_message(keys.ROBOT_STATE.key(cell), state, stamp + 1_000_000)
-            if k % 33 == 0:
-                writer.write_message(keys.FINGERTIP.key(cell, camera="cam0"),
-                                     observation(stamp, k * 0.002, state, seq, rng), stamp + 8_000_000)
-                seq += 1
+        for log_ns, key, message in sorted(messages, key=lambda m: m[0]):  # receive order, as recorded
+            writer.write_message(key, message, log_ns)
     return buffer.getvalue()
 
 

@@ -45,18 +45,11 @@ from laif.services.perception.settings import PerceptionSettings
 from laif.services.perception.sources import Frame, SimSourceConfig, SimulatedDetection, SourceContext
 from laif.services.perception.sources.sim.source import HumanTiming
 from laif.simulation.scene import Sphere, TablePath, ray_sphere_entry
+from support.waiting import wait_for
 
 DEPTH = DepthSettings()
 PINHOLE = ZED2_HD720.model_copy(update={"distortion_k1_k2_p1_p2_k3": (0.0,) * 5})
 
-
-def wait_for(condition: Callable[[], bool], timeout_s: float = 20.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 # --- robust depth window ---------------------------------------------------------------------------------

@@ -21,7 +21,7 @@ from laif.bench.recording import pipeline_recording, robot_state, synthetic_sess
 from laif.bench.samples import sample_messages
 from laif.cli import main as laif_main
 from laif.common import keys
-from laif.common.bus import Bus, ZenohSettings, open_session
+from laif.common.bus import Bus
 from laif.common.messages import CompressedImage, Message, RobotState, ServiceStatus
 from laif.recording import DamagedRecordingError, McapFile, NotMcapError, RecordingError, RecordingWriter
 from laif.recording.recorder import McapRecorder
@@ -353,16 +353,22 @@ def test_replay_republishes_with_the_recorded_timing_and_filters(open_bus: Calla
     assert shifted and abs(shifted[0].stamp_ns - time.time_ns()) < 2e9  # stamps now, not in the recording's past
 
 
-def test_query_replies_are_never_republished(open_bus: Callable[[str], Bus]) -> None:
+def test_query_replies_and_robot_commands_are_not_republished(open_bus: Callable[[str], Bus]) -> None:
     buffer = io.BytesIO()
     write_samples(buffer, copies=1)
     subscriber = open_bus(CELL)
     received: list[str] = []
     subscriber.session.declare_subscriber(f"laif/{CELL}/**", lambda s: received.append(str(s.key_expr)))
     time.sleep(0.2)
-    Replayer(open_bus(CELL).session, buffer.getvalue(), speed=0.0).run()
+    replay_session = open_bus(CELL).session
+    stats = Replayer(replay_session, buffer.getvalue(), speed=0.0).run()
     time.sleep(0.3)
     assert received and all(keys.topic_for_key(k) is not None for k in received)
+    assert keys.TWIST.key(CELL) not in received and stats.skipped_commands == 1  # they would move a live robot
+    received.clear()
+    Replayer(replay_session, buffer.getvalue(), speed=0.0, commands=True).run()
+    time.sleep(0.3)
+    assert keys.TWIST.key(CELL) in received
 
 
 # -- refuse ---------------------------------------------------------------------------------------

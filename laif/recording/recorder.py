@@ -196,10 +196,15 @@ class McapRecorder:
         if self._writer_thread.is_alive():
             LOGGER.error("the recording writer did not finish within %.0f s", timeout_s)
         if self._error is not None:
-            raise self._error
+            raise RecordingError(f"writing {self.output} failed: {self._error}") from self._error
         LOGGER.info("recorded %d messages (%d invalid, %d dropped) to %s", self.stats.written,
                     self.stats.invalid, self.stats.dropped_queue_full, self.output)
         return self.stats
+
+    @property
+    def failed(self) -> bool:
+        """The writer thread stopped on an error (disk full...); :meth:`stop` raises it."""
+        return self._error is not None
 
     def __enter__(self) -> McapRecorder:
         return self.start()

@@ -1,25 +1,28 @@
 """``laif replay FILE.mcap``: republish a recording on Zenoh with its recorded timing (or faster).
 
 Every message of the selected ``publish`` channels (query replies are never
-republished) is put on its channel's key, payload bytes as recorded, in file
-order (the recorder's receive order). Message *i* goes out at
-``t0 + (log_i - log_0) / speed`` (monotonic clock; a coarse sleep, then a
-short spin for sub-millisecond accuracy); ``speed = 0`` publishes as fast as
-the network takes it. Stamps (``stamp_ns``) stay the recorded ones, so a
-fusion service in replay mode (``follow_events = true``, which runs on the
-robot-state clock) re-fuses the session; ``restamp`` shifts every stamp to
-the replay's wall clock instead, for consumers that need live-looking
-stamps (e.g. ``--loop`` into live services).
+republished) is put on its channel's key, payload bytes as recorded, in log
+time order (for a LAIF recording: the recorder's receive order, the file's
+order). Message *i* goes out at ``t0 + (log_i - log_0) / speed``
+(monotonic clock; ``time.sleep`` until 0.4 ms before, then a short spin, for
+sub-millisecond accuracy); ``speed = 0`` publishes as fast as the network
+takes it. Stamps (``stamp_ns``) stay the recorded ones, so a fusion service
+in replay mode (``follow_events = true``, which runs on the robot-state
+clock) re-fuses the session; ``restamp`` shifts every stamp to the replay's
+wall clock instead, for consumers that need live-looking stamps (e.g.
+``--loop`` into live services). The recorded camera twist commands are left
+out unless ``commands`` is set: a running robot bridge would execute them.
 """
 
 from __future__ import annotations
 
 import argparse
+import heapq
 import json
 import logging
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,12 +30,14 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from laif.common import keys
 from laif.common.bus import JSON_ENCODING, ZenohSettings, open_session
 from laif.common.errors import InvalidMessage
 from laif.recording.errors import RecordingError
 from laif.recording.reader import McapFile, RecordedMessage
 
 LOGGER = logging.getLogger("laif.replay")
+COMMAND_TOPICS = (keys.TWIST,)  # published commands: a live robot bridge would execute them
 _SPIN_S = 0.0004  # the last part of each wait is spun: time.sleep overshoots by ~0.1 ms
 
 
@@ -46,13 +51,15 @@ class ReplayStats:
     recorded_duration_s: float = 0.0
     lateness_ms: list[float] = field(default_factory=list)
     per_topic: dict[str, int] = field(default_factory=dict)
+    skipped_commands: int = 0
 
     def summary(self) -> dict[str, Any]:
         late = np.abs(np.array(self.lateness_ms)) if self.lateness_ms else np.zeros(1)
         return {"published": self.published, "loops": self.loops, "duration_s": self.duration_s,
                 "recorded_duration_s": self.recorded_duration_s,
                 "lateness_ms_p50": float(np.percentile(late, 50)), "lateness_ms_p99": float(np.percentile(late, 99)),
-                "lateness_ms_max": float(late.max()), "per_topic": dict(self.per_topic)}
+                "lateness_ms_max": float(late.max()), "per_topic": dict(self.per_topic),
+                "skipped_commands": self.skipped_commands}
 
 
 class Replayer:
@@ -67,11 +74,12 @@ class Replayer:
     key_exprs : Zenoh key expressions of the channels to replay (default: all published channels).
     start_s, end_s : replay only ``[start, end)`` seconds after the first message (log time).
     restamp : shift each message's stamps to the replay's wall clock.
+    commands : also replay command streams (camera twists, which move a live robot); off by default.
     """
 
     def __init__(self, session: zenoh.Session, recording: str | Path | bytes | McapFile, speed: float = 1.0,
                  loop: bool = False, key_exprs: Iterable[str] | None = None, start_s: float | None = None,
-                 end_s: float | None = None, restamp: bool = False) -> None:
+                 end_s: float | None = None, restamp: bool = False, commands: bool = False) -> None:
         if speed < 0:
             raise RecordingError(f"speed {speed}: must be >= 0 (0: as fast as possible)")
         self.session = session
@@ -81,6 +89,7 @@ class Replayer:
         self.key_exprs = None if key_exprs is None else list(key_exprs)
         self.start_s, self.end_s = start_s, end_s
         self.restamp = restamp
+        self.commands = commands
         self._publishers: dict[str, zenoh.Publisher] = {}
         self.stats = ReplayStats()
 
@@ -132,20 +141,24 @@ class Replayer:
         speed = self.speed
         lateness = self.stats.lateness_ms
         per_topic = self.stats.per_topic
-        for message in self.file.messages(self.key_exprs, start_ns, end_ns, kinds=("publish",)):
+        for message in _in_log_time_order(self.file.messages(self.key_exprs, start_ns, end_ns, kinds=("publish",))):
             if stop.is_set():
                 break
+            if not self.commands and _is_command(message.topic):
+                self.stats.skipped_commands += 1
+                continue
             if origin_log is None:
                 origin_log, origin_wall = message.log_time_ns, time.monotonic()
                 shift_ns = time.time_ns() - message.log_time_ns
             if speed > 0:
                 target = origin_wall + (message.log_time_ns - origin_log) / 1e9 / speed
-                wait = target - time.monotonic()
-                if wait > _SPIN_S:
-                    if stop.wait(wait - _SPIN_S):
-                        break
+                # time.sleep, not Event.wait: a timed wait on a lock wakes up to milliseconds late.
+                while (wait := target - time.monotonic()) > _SPIN_S and not stop.is_set():
+                    time.sleep(min(wait - _SPIN_S, 0.05))
+                if stop.is_set():
+                    break
                 while time.monotonic() < target:
-                    pass
+                    time.sleep(0)  # spin, but let other threads (and their GIL needs) run
                 lateness.append((time.monotonic() - target) * 1e3)
             data = _restamped(message, shift_ns) if self.restamp else message.data
             self._publisher(message.topic).put(data)
@@ -156,6 +169,30 @@ class Replayer:
             self.stats.recorded_duration_s = max(self.stats.recorded_duration_s,
                                                  (message.log_time_ns - origin_log) / 1e9)
         return count
+
+
+def _is_command(topic: str) -> bool:
+    """Whether ``topic`` carries commands to the robot (not replayed unless asked: they would move it)."""
+    return keys.topic_for_key(topic) in COMMAND_TOPICS
+
+
+def _in_log_time_order(messages: Iterable[RecordedMessage], window_ns: int = 2_000_000_000
+                       ) -> Iterator[RecordedMessage]:
+    """``messages`` sorted by log time, file order among equal times, through a ``window_ns`` reorder buffer.
+
+    A LAIF recording is written in receive order, so this is its file order;
+    files from other writers may hold messages out of log-time order by up to
+    the window.
+    """
+    heap: list[tuple[int, int, RecordedMessage]] = []
+    newest = None
+    for index, message in enumerate(messages):
+        heapq.heappush(heap, (message.log_time_ns, index, message))
+        newest = message.log_time_ns if newest is None else max(newest, message.log_time_ns)
+        while heap and heap[0][0] < newest - window_ns:
+            yield heapq.heappop(heap)[2]
+    while heap:
+        yield heapq.heappop(heap)[2]
 
 
 def _restamped(message: RecordedMessage, shift_ns: int) -> bytes:
@@ -198,6 +235,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="end this many seconds after the recording's first message")
     parser.add_argument("--restamp", action="store_true",
                         help="shift every stamp_ns to the replay's wall clock (default: recorded stamps)")
+    parser.add_argument("--commands", action="store_true",
+                        help="also replay the recorded camera twist commands (a running robot bridge follows them)")
     parser.add_argument("--connect", nargs="+", default=["tcp/127.0.0.1:7447"], metavar="ENDPOINT",
                         help="Zenoh router(s) to connect to (default tcp/127.0.0.1:7447)")
     parser.add_argument("--json", action="store_true", help="print the replay statistics as JSON")
@@ -213,7 +252,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         with open_session(ZenohSettings(mode="client", connect=args.connect)) as session:
             replayer = Replayer(session, recording, args.speed, args.loop, args.keys, args.start, args.end,
-                                args.restamp)
+                                args.restamp, args.commands)
             stats = replayer.run(stop)
     except InvalidMessage as exc:
         raise RecordingError(str(exc)) from None

@@ -22,6 +22,7 @@ import argparse
 import json
 import logging
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -96,8 +97,12 @@ def record_main(args: argparse.Namespace) -> int:
             recorder = McapRecorder(session, args.output, args.cell, args.keys, args.compression, args.chunk_size,
                                     args.flush_interval, args.fsync, args.unknown, not args.no_queries)
             recorder.start()
+            deadline = None if args.duration is None else time.monotonic() + args.duration
             try:
-                stop.wait(args.duration)
+                while not recorder.failed and not stop.wait(0.5 if deadline is None else
+                                                            max(0.0, min(0.5, deadline - time.monotonic()))):
+                    if deadline is not None and time.monotonic() >= deadline:
+                        break
             finally:
                 stats = recorder.stop()
     finally:

@@ -40,7 +40,7 @@ from laif.common.pose_history import PoseHistory
 from laif.common.service import Service, ServiceSettings
 from laif.common.settings import CameraModelSettings, DmpSettings, ModelSettings
 from laif.services.fusion.repetition import FusionSettingsCore, RepetitionFusion, train
-from laif.services.fusion.store import ModelStore
+from laif.services.fusion.store import MissingModel, ModelStore, StoreError
 
 
 class CameraMount(BaseModel):
@@ -197,7 +197,11 @@ class FusionService(Service[FusionSettings]):
     # clock offsets ----------------------------------------------------------------------------
 
     def _probe_clocks(self) -> None:
-        while not self._probe_stop.wait(self.settings.clock_probe_interval_s):
+        probes = 0
+        # Quickly at first (a figure within seconds of the start), then every clock_probe_interval_s.
+        while not self._probe_stop.wait(min(0.5, self.settings.clock_probe_interval_s) if probes < 8
+                                        else self.settings.clock_probe_interval_s):
+            probes += 1
             for service in self.settings.clock_probe:
                 self.probe_clock(service)
 
@@ -282,7 +286,13 @@ class FusionService(Service[FusionSettings]):
         *_, skill, repetition = selector.key.split("/")
         if not repetition.isdigit():
             raise InvalidMessage("ModelQuery", "repetition", repetition, "must be a repetition number")
-        return self.store.load(skill, int(repetition))
+        try:
+            return self.store.load(skill, int(repetition))
+        except StoreError as exc:
+            if isinstance(exc, MissingModel) or exc.path is None:
+                # Not there, or not a valid skill name: the caller's mistake, answered as such (not a handler error).
+                raise InvalidMessage("ModelQuery", "key", selector.key, exc.reason) from None
+            raise
 
     # lifecycle ----------------------------------------------------------------------------
 
