@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -46,6 +47,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         build_parser().parse_args(argv)  # prints help or the usage error, and exits
         return 2
     name, rest = argv[0], argv[1:]
+    # LAIF's matrices are tiny: threaded BLAS only adds spinning threads that fight the 2 ms loops
+    # (set before numpy is first imported; an explicit setting wins).
+    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(variable, "1")
     module = importlib.import_module(COMMANDS[name][0])
     # Each command declares its own arguments, in the module that is imported only when chosen.
     command_parser = argparse.ArgumentParser(prog=f"laif {name}", description=COMMANDS[name][1])

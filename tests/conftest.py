@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import os
+
+# As the laif command does: single-threaded BLAS for LAIF's tiny matrices (before numpy is imported).
+for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack
 from pathlib import Path
