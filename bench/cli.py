@@ -14,6 +14,7 @@ SUITES: dict[str, str] = {
     "core": "laif.bench.core",
     "recording": "laif.bench.recording",
     "pipeline": "laif.bench.pipeline",
+    "faults": "laif.bench.faults",
 }
 
 

@@ -52,7 +52,7 @@ import time
 import tomllib
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -74,7 +74,6 @@ from laif.common.messages import (
 )
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
-SERVICES = ("router", "robot_bridge", "fusion", "viewpoint", "perception")
 #: Liveliness names of the map's services (the robot bridge's token is "robot-bridge").
 ALIVE_NAMES = {"router": "router", "robot_bridge": "robot-bridge", "fusion": "fusion", "viewpoint": "viewpoint",
                "perception": "perception"}
@@ -178,6 +177,16 @@ def _free_port() -> int:
         return int(probe.getsockname()[1])
 
 
+def _free_subnet(pid: int) -> int:
+    """A 10.231.<n>.0/29 that no interface of this namespace uses (another run's management link may)."""
+    used = set(re.findall(r"inet 10\.231\.(\d+)\.", _ip("-o", "-4", "addr", "show", check=False).stdout))
+    for offset in range(200):
+        candidate = 16 + (pid + offset) % 200
+        if str(candidate) not in used:
+            return candidate
+    raise FaultBenchError("no free 10.231.x.0/29 test subnet")
+
+
 @contextlib.contextmanager
 def lab_hosts(netns: bool) -> Iterator[Hosts]:
     """Two hosts: namespaces joined by a veth pair plus a management veth to this namespace, or loopback.
@@ -192,7 +201,7 @@ def lab_hosts(netns: bool) -> Iterator[Hosts]:
     robot, gpu = f"laif-{pid}-rpc", f"laif-{pid}-gpu"
     tag = f"{pid % 100000:05d}"
     lab_r, lab_g, mgmt_r, mgmt_h = f"lr{tag}", f"lg{tag}", f"mr{tag}", f"mh{tag}"
-    subnet = 16 + pid % 200  # 10.231.<subnet>.0/28: our own test addresses
+    subnet = _free_subnet(pid)  # 10.231.<subnet>.0/29: our own test addresses
     robot_ip, gpu_ip = f"10.231.{subnet}.1", f"10.231.{subnet}.2"
     mgmt_robot_ip, mgmt_host_ip = f"10.231.{subnet}.5", f"10.231.{subnet}.6"
     try:
@@ -305,6 +314,7 @@ class Lab:
         self.events: list[RepetitionEvent] = []
         self.twists: deque[CameraTwistCommand] = deque(maxlen=100_000)
         self._lock = threading.Lock()
+        self._started_at = 0
         self.skill = tomllib.loads((DEPLOY / "lab" / "fusion.toml").read_text()).get("skill", "default")
 
     # -- configuration -----------------------------------------------------------------------------
@@ -505,11 +515,12 @@ class Lab:
             time.sleep(0.02)
         return time.monotonic() - started
 
-    def event(self, repetition: int, names: tuple[str, ...], timeout_s: float) -> RepetitionEvent:
+    def event(self, repetition: int, names: tuple[str, ...], timeout_s: float, after: int = 0) -> RepetitionEvent:
+        """The first ``names`` event of ``repetition`` among the events from number ``after`` on."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self._lock:
-                for e in self.events:
+                for e in self.events[after:]:
                     if e.repetition == repetition and e.event in names:
                         return e
             time.sleep(0.02)
@@ -541,12 +552,14 @@ class Lab:
 
     def start_repetition(self, start: tuple[float, ...]) -> int:
         self.move_to(start)
+        with self._lock:
+            self._started_at = len(self.events)
         reply = self.repetition("start")
         return int(reply.message.rsplit(" ", 1)[1])
 
     def finish_repetition(self, repetition: int) -> RepetitionEvent:
         self.repetition("stop")
-        return self.event(repetition, ("trained", "aborted"), 60.0)
+        return self.event(repetition, ("trained", "aborted"), 60.0, after=self._started_at)
 
 
 def _children(pid: int) -> list[int]:
@@ -573,7 +586,7 @@ def scenario_pipeline(lab: Lab) -> dict[str, Any]:
     pids = lab.service_pids()
     before = lab.status("fusion").counters.get("received", 0)
     repetition = lab.start_repetition(STARTS[0])
-    lab.event(repetition, ("started",), 10.0)
+    lab.event(repetition, ("started",), 10.0, after=lab._started_at)
     time.sleep(lab.options.path_duration_s + 0.5)
     trained = lab.finish_repetition(repetition)
     fusion = lab.status("fusion")
@@ -595,7 +608,7 @@ def _crashes(before: dict[str, int], after: dict[str, int], expected: tuple[str,
     return sum(1 for name, pid in before.items() if name not in expected and after.get(name) != pid)
 
 
-def scenario_link_cut(lab: Lab, max_hold_s: float = 8.0) -> dict[str, Any]:
+def scenario_link_cut(lab: Lab, max_hold_s: float = 3.5) -> dict[str, Any]:
     """Cut the lab link while the robot follows twists; restore it; nothing is restarted.
 
     ``stop_command_latency_s``: from the cut to the viewpoint's zero twists (its
@@ -616,24 +629,26 @@ def scenario_link_cut(lab: Lab, max_hold_s: float = 8.0) -> dict[str, Any]:
     speed_before = lab.speed_now()
     cut_ns = time.time_ns()
     lab.hosts.cut()
-    time.sleep(1.0)
-    states = lab.states_since(cut_ns)
-    moving = [s for s in states if s[2] >= AT_REST_RAD_S]
-    stop_ns = moving[-1][1] if moving else cut_ns
-    at_rest_after = bool(states) and all(s[2] < AT_REST_RAD_S for s in states if s[1] > stop_ns)
-    twists = [t for t in list(lab.twists) if t.sender == "viewpoint" and t.stamp_ns >= cut_ns]
-    nonzero = [t.stamp_ns for t in twists if any(t.linear_m_s) or any(t.angular_rad_s)]
-    zero_from = min((t.stamp_ns for t in twists if not nonzero or t.stamp_ns > nonzero[-1]), default=None)
-    viewpoint_status = lab.status("viewpoint")
-    fusion_status = lab.status("fusion")
-    lost_s = None
-    while (time.time_ns() - cut_ns) / 1e9 < max_hold_s:
-        if "perception" not in lab.alive():
-            lost_s = (time.time_ns() - cut_ns) / 1e9
-            break
-        time.sleep(0.2)
-    restored_ns = time.time_ns()
-    lab.hosts.restore()
+    try:
+        time.sleep(1.0)
+        states = lab.states_since(cut_ns)
+        moving = [s for s in states if s[2] >= AT_REST_RAD_S]
+        stop_ns = moving[-1][1] if moving else cut_ns
+        at_rest_after = bool(states) and all(s[2] < AT_REST_RAD_S for s in states if s[1] > stop_ns)
+        twists = [t for t in list(lab.twists) if t.sender == "viewpoint" and t.stamp_ns >= cut_ns]
+        nonzero = [t.stamp_ns for t in twists if any(t.linear_m_s) or any(t.angular_rad_s)]
+        zero_from = min((t.stamp_ns for t in twists if not nonzero or t.stamp_ns > nonzero[-1]), default=None)
+        viewpoint_status = lab.status("viewpoint")
+        fusion_status = lab.status("fusion")
+        lost_s = None
+        while (time.time_ns() - cut_ns) / 1e9 < max_hold_s:
+            if "perception" not in lab.alive():
+                lost_s = (time.time_ns() - cut_ns) / 1e9
+                break
+            time.sleep(0.2)
+    finally:
+        restored_ns = time.time_ns()
+        lab.hosts.restore()
     back_s = lab.wait_alive({"perception"}, 20.0)
 
     def observations_flow() -> bool:
@@ -674,7 +689,7 @@ def scenario_fusion_kill(lab: Lab) -> dict[str, Any]:
     ticks = lab.status("fusion").details.get("ticks")
     os.kill(pids["fusion"], signal.SIGKILL)
     killed = time.monotonic()
-    aborted = lab.event(repetition, ("aborted",), 30.0)
+    aborted = lab.event(repetition, ("aborted",), 30.0, after=lab._started_at)
     back_s = time.monotonic() - killed
     lab.wait_alive({"fusion"}, 20.0)
     status = lab.status("fusion")
@@ -824,6 +839,7 @@ def scenario_access_control(lab: Lab, duration_s: float = 1.5) -> dict[str, Any]
                 "sender": "fuzz-" + name.replace("_", "-")} for name, spec in specs.items()]
     answers = run_on(lab, "gpu-box", "attacks", {"secrets": str(lab.secrets), "clients": clients})
     # Positive control: the viewpoint identity on the robot PC's loopback may send twists, and moves the robot.
+    control_status = lab.status("robot_bridge").details
     [control] = run_on(lab, "robot-pc", "attacks", {"secrets": str(lab.secrets), "clients": [
         {"identity": "viewpoint", "endpoint": local, "cell": lab.cell, "rate_hz": 1000.0, "duration_s": duration_s,
          "sender": "fuzz-control"}]})
@@ -841,6 +857,8 @@ def scenario_access_control(lab: Lab, duration_s: float = 1.5) -> dict[str, Any]
         rejected += answer["sent"] - delivered if answer["connected"] else 1
         reached += delivered + answer.get("command_replies", 0) + int(moved >= MOVING_RAD_S)
     control["delivered"] = sum(1 for t in twists if t.sender == "fuzz-control")
+    control["robot_mode_before"] = control_status.get("mode")
+    control["active_limits_before"] = control_status.get("active_limits")
     control["robot_max_speed_rad_s"] = max((s[2] for s in states if s[1] >= control["started_ns"]), default=0.0)
     lab.wait_for(lambda: lab.speed_now() < AT_REST_RAD_S, 10.0, "the robot at rest after the control")
     return _result(clients=results, positive_control=control, messages_sent=sent, rejected=rejected,
@@ -924,8 +942,8 @@ def _hostile(kind: str, example: dict[str, Any], rng: random.Random, huge: bool)
         return rng.choice([b"", b"null", b"[]", b"{}", b'"x"', b"1e999", b"{\"schema_version\":1}", b"\xff\xfe",
                            b"[" * 5000 + b"]" * 5000, b'{"a":' * 3000 + b"1" + b"}" * 3000])
     if choice == 2:  # another message's document (wrong schema)
-        other = rng.choice([k for k in _valid_examples("x") if k != kind])
-        return json.dumps(_valid_examples("x")[other]).encode()
+        others = _valid_examples("x")
+        return json.dumps(others[rng.choice([k for k in others if k != kind])]).encode()
     if choice == 3 and numeric:  # NaN / inf in a numeric field
         name = rng.choice(numeric)
         values = list(doc[name])
@@ -958,10 +976,11 @@ def _hostile(kind: str, example: dict[str, Any], rng: random.Random, huge: bool)
         return json.dumps(doc).encode()
     if choice == 10:  # non-finite numbers everywhere, as numbers of another size
         return json.dumps(doc).replace("0.0", "1e400").replace("1.0", "-1e400").encode()
-    # huge arrays
-    name = rng.choice(numeric or ["stamp_ns"])
-    doc[name] = [rng.random() for _ in range(rng.choice([1000, 50_000]))]
-    return json.dumps(doc).encode()
+    if choice == 11:  # huge arrays
+        name = rng.choice(numeric or ["stamp_ns"])
+        doc[name] = [rng.random() for _ in range(rng.choice([1000, 50_000]))]
+        return json.dumps(doc).encode()
+    return json.dumps(doc).encode()[: rng.randrange(1, 200)]  # truncated JSON
 
 
 def _semantic(kind: str, doc: dict[str, Any], rng: random.Random) -> bytes:
@@ -1195,9 +1214,22 @@ def run_scenarios(lab: Lab, only: tuple[str, ...] | None = None, fuzz_messages: 
         except Exception as exc:  # a failed scenario is a result too
             result = {"error": f"{type(exc).__name__}: {exc}", "crashes": None, "rejected": None,
                       "reached_robot": None}
+            _recover(lab)
         result["scenario_s"] = round(time.monotonic() - started, 2)
         report[name] = result
     return report
+
+
+def _recover(lab: Lab) -> None:
+    """After a failed scenario: the link up, no repetition running, so that the next one starts clean."""
+    with contextlib.suppress(Exception):
+        if lab.hosts.netns:
+            lab.hosts.restore()
+        lab.wait_alive(set(ALIVE_NAMES.values()), 20.0)
+    with contextlib.suppress(Exception):
+        lab.command(keys.REPETITION_COMMAND.key(lab.cell),
+                    RepetitionCommand(stamp_ns=time.time_ns(), action="abort", skill=lab.skill), "abort")
+        time.sleep(0.5)
 
 
 def run(quick: bool = False) -> dict[str, Any]:

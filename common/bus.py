@@ -231,11 +231,14 @@ class Bus:
         """Every valid reply to a query; raises :class:`QueryFailed` on error replies or no reply."""
         replies: list[R] = []
         errors: list[str] = []
+        # No consolidation: on a wildcard selector every service may answer on the same key.
         for reply in self.session.get(
             selector,
             payload=None if request is None else request.encode(),
             encoding=None if request is None else JSON_ENCODING,
             timeout=timeout_s,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
         ):
             if reply.ok is None:
                 errors.append(reply.err.payload.to_string())

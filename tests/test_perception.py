@@ -328,10 +328,9 @@ def test_service_with_a_missing_model_fails_at_start(tmp_path: Path, client_sett
 
 
 def test_unavailable_backends_give_clear_errors() -> None:
-    settings = PerceptionSettings(source={"type": "mcap", "path": "/tmp/run.mcap"})
-    with pytest.raises(NotImplementedError, match="recording issue") as info:
-        settings.source.create()
-    assert isinstance(info.value, SettingsError)
+    mcap = PerceptionSettings(source={"type": "mcap", "path": "/tmp/no-such-run.mcap"}).source.create()
+    with pytest.raises(SettingsError, match="perception.source.path"):
+        mcap.connect(SourceContext())
     zed = PerceptionSettings(source={"type": "zed"}).source.create()
     with pytest.raises(SettingsError, match="pyzed.*ZED SDK"):
         zed.connect(SourceContext())

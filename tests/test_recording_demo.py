@@ -76,7 +76,7 @@ def test_the_recording_replayed_into_a_fresh_fusion_service_gives_the_identical_
         settings = FusionSettings(**{**values, "store_dir": tmp_path / "replayed", "zenoh": client,
                                      "follow_events": True})
         stop = threading.Event()
-        service = threading.Thread(target=run_service, args=(FusionService, settings, stop))
+        service = threading.Thread(target=run_service, args=(FusionService, settings, stop), daemon=True)
         service.start()
         try:
             time.sleep(1.0)

@@ -41,14 +41,14 @@ IDENTITIES = ("robot-bridge", "fusion", "viewpoint", "perception", "operator", "
 TEMPLATES = Path(__file__).resolve().parents[2] / "deploy" / "lab" / "zenoh"
 SECRETS_PLACEHOLDER = "${LAIF_SECRETS}"
 DEFAULT_DAYS = 825
+CA_NAME = "LAIF lab test CA"
 
 
 def _require_cryptography():  # type: ignore[no-untyped-def]
     try:
-        from cryptography import x509  # noqa: F401
+        from cryptography import x509
     except ImportError:
         raise SettingsError("laif certs needs the 'cryptography' package: pip install 'laif[lab]'") from None
-    from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
@@ -75,16 +75,20 @@ def _new_key(out: Path, name: str, force: bool):  # type: ignore[no-untyped-def]
     return key, True
 
 
-def _certificate(subject_cn: str, key, issuer_cn: str, issuer_key, days: int, *, ca: bool,  # type: ignore[no-untyped-def]
+def _name(cn: str):  # type: ignore[no-untyped-def]
+    x509, _hashes, _serialization, _ec, _eku, NameOID = _require_cryptography()
+    return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn),
+                      x509.NameAttribute(NameOID.ORGANIZATION_NAME, "LAIF lab (test)")])
+
+
+def _certificate(subject_cn: str, key, issuer_name, issuer_key, days: int, *, ca: bool,  # type: ignore[no-untyped-def]
                  server: bool = False, dns: Iterable[str] = (), ips: Iterable[str] = ()):
     x509, hashes, serialization, ec, ExtendedKeyUsageOID, NameOID = _require_cryptography()
     now = datetime.datetime.now(datetime.timezone.utc)
     builder = (
         x509.CertificateBuilder()
-        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject_cn),
-                                 x509.NameAttribute(NameOID.ORGANIZATION_NAME, "LAIF lab (test)")]))
-        .issuer_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, issuer_cn),
-                                x509.NameAttribute(NameOID.ORGANIZATION_NAME, "LAIF lab (test)")]))
+        .subject_name(_name(subject_cn))
+        .issuer_name(issuer_name)
         .public_key(key.public_key())
         .serial_number(x509.random_serial_number())
         .not_valid_before(now - datetime.timedelta(minutes=5))
@@ -161,23 +165,22 @@ def generate(out: Path, router_names: Iterable[str] = ("localhost",), router_add
     os.chmod(out, 0o700)
     (out / "zenoh").mkdir(exist_ok=True)
     written: dict[str, Path] = {}
-    _x509, _hashes, serialization, *_ = _require_cryptography()
+    _require_cryptography()
     from cryptography import x509 as x509_module
 
     ca_key, new_ca = _new_key(out, "ca", force)
     ca_path = out / "ca.pem"
     if new_ca or not ca_path.exists():
-        ca_path.write_bytes(_pem(_certificate("LAIF lab test CA", ca_key, "LAIF lab test CA", ca_key, days, ca=True)))
+        ca_path.write_bytes(_pem(_certificate(CA_NAME, ca_key, _name(CA_NAME), ca_key, days, ca=True)))
         new_ca = True
-    ca_cn = x509_module.load_pem_x509_certificate(ca_path.read_bytes()).subject.rfc4514_string()
-    issuer_cn = "LAIF lab test CA" if "LAIF lab test CA" in ca_cn else ca_cn
+    issuer_name = x509_module.load_pem_x509_certificate(ca_path.read_bytes()).subject
     written["ca"] = ca_path
 
     def issue(name: str, cn: str, server: bool, dns: Iterable[str] = (), ips: Iterable[str] = ()) -> Path:
         key, new_key = _new_key(out, name, force)
         path = out / f"{name}.pem"
         if new_key or new_ca or force or not path.exists() or server:
-            path.write_bytes(_pem(_certificate(cn, key, issuer_cn, ca_key, days, ca=False, server=server,
+            path.write_bytes(_pem(_certificate(cn, key, issuer_name, ca_key, days, ca=False, server=server,
                                                dns=dns, ips=ips)))
         return path
 

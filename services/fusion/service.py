@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import threading
 import time
 from collections import deque
@@ -18,10 +19,11 @@ from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 import numpy as np
+import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
 from laif.common import keys
-from laif.common.bus import QueryFailed, Selector
+from laif.common.bus import Selector
 from laif.common.errors import InvalidMessage
 from laif.common.geometry import FloatArray, quat_wxyz_to_matrix
 from laif.common.messages import (
@@ -137,13 +139,23 @@ class FusionService(Service[FusionSettings]):
         self.state_seen_ns: int | None = None
         self.newest_observation_ns = 0
         self.late_arrivals: dict[int, list[tuple[str, int, int, int]]] = {}
+        self.follow_subscriber: Any = None
         if s.follow_events:
             self.poses = PoseHistory(capacity=60_000)  # a fast replay may run far ahead of the tick grid
-            self.bus.subscribe(keys.REPETITION_EVENT.key(cell), RepetitionEvent, self._on_event)
+            # One subscriber for states, observations and events, queued and handled in arrival order by the
+            # worker between its steps: the robot-state clock never runs ahead of observations (or events) that
+            # came before it, and Zenoh's delivery thread never waits for the service lock. Remote samples
+            # only: this service's own events must not start or stop anything.
+            self.follow_queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+            self.follow_subscriber = self.bus.session.declare_subscriber(
+                f"laif/{cell}/**", lambda sample: self.follow_queue.put((str(sample.key_expr),
+                                                                         sample.payload.to_bytes())),
+                allowed_origin=zenoh.Locality.REMOTE)
         self.estimate_pub = self.bus.publisher(keys.ESTIMATE.key(cell), drop_when_congested=True)
         self.event_pub = self.bus.publisher(keys.REPETITION_EVENT.key(cell))
-        self.bus.subscribe(keys.ROBOT_STATE.key(cell), RobotState, self._on_state)
-        self.bus.subscribe(keys.FINGERTIP.pattern(cell), FingertipObservation, self._on_observation)
+        if not s.follow_events:
+            self.bus.subscribe(keys.ROBOT_STATE.key(cell), RobotState, self._on_state)
+            self.bus.subscribe(keys.FINGERTIP.pattern(cell), FingertipObservation, self._on_observation)
         self.bus.queryable(keys.REPETITION_COMMAND.key(cell), RepetitionCommand, self._on_command)
         self.bus.queryable(keys.MODEL_INDEX.key(cell), None, lambda _r, _s: self.store.index())
         self.bus.queryable(keys.MODEL.pattern(cell), None, self._on_model_query)
@@ -210,11 +222,14 @@ class FusionService(Service[FusionSettings]):
         key = keys.STATUS.key(self.settings.cell, service=service)
         sent = time.time_ns()
         try:
-            [status] = self.bus.query(key, ServiceStatus, timeout_s=1.0)
-        except (QueryFailed, ValueError):
+            # Dropped rather than queued behind a congested link (a cut cable to the other host): the probe
+            # must never hold up this service's other traffic.
+            replies = list(self.bus.session.get(key, timeout=1.0, congestion_control=zenoh.CongestionControl.DROP))
+            received = time.time_ns()
+            [status] = [ServiceStatus.decode(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+        except (zenoh.ZError, InvalidMessage, ValueError):
             self.bus.counters.add("clock_probe_failures")
             return
-        received = time.time_ns()
         rtt_ms = (received - sent) / 1e6
         offset_ms = (status.stamp_ns - (sent + received) / 2) / 1e6
         samples = self._clock_samples.setdefault(service, deque(maxlen=8))
@@ -332,8 +347,9 @@ class FusionService(Service[FusionSettings]):
     def _on_event(self, event: RepetitionEvent) -> None:
         """Replay mode: repetitions start and stop at the stamps of the (replayed) events.
 
-        This service's own events come back too: they find the repetition
-        already started (same start) or already finished, and are ignored.
+        Only other sessions' events arrive here (the follow subscriber takes
+        remote samples only); a "started" while running or a "stopped" when
+        nothing runs is ignored.
         """
         if event.skill != self.settings.skill:
             return
@@ -346,6 +362,34 @@ class FusionService(Service[FusionSettings]):
                 running.stop_ns, running.stop_reason = event.stamp_ns, event.reason
                 running.abort = event.event == "aborted"  # never trained live: not here either
 
+    def _handle_followed(self, limit: int) -> None:
+        """Replay mode: robot states, fingertip observations and repetition events, in arrival order."""
+        handlers: dict[Any, Any] = {keys.ROBOT_STATE: self._on_state, keys.FINGERTIP: self._on_observation,
+                                    keys.REPETITION_EVENT: self._on_event}
+        for _ in range(limit):
+            try:
+                key, payload = self.follow_queue.get_nowait()
+            except queue.Empty:
+                return
+            topic = keys.topic_for_key(key)
+            handler = handlers.get(topic)
+            if handler is None or topic is None or topic.model is None:
+                continue
+            self.bus.counters.add("received")
+            try:
+                message = topic.model.decode(payload)
+            except InvalidMessage as exc:
+                self.bus.counters.add("invalid")
+                self.logger.debug("dropped a message on %s: %s", key, exc)
+                continue
+            if topic is keys.REPETITION_EVENT:
+                self.step(self.data_clock_ns())  # a repetition that is due to end ends before the next starts
+            try:
+                handler(message)
+            except Exception:  # like Bus.subscribe: a handler bug drops the message, not the service
+                self.bus.counters.add("handler_errors")
+                self.logger.exception("handler for %s failed", key)
+
     def data_clock_ns(self) -> int:
         """Replay mode's clock: the newest robot-state stamp (the newest observation's without robot cameras)."""
         newest = self.poses.newest_stamp_ns() if self.needs_poses else self.newest_observation_ns
@@ -353,6 +397,8 @@ class FusionService(Service[FusionSettings]):
 
     def run(self, stop: threading.Event) -> None:
         while not stop.wait(0.005):
+            if self.settings.follow_events:
+                self._handle_followed(2000)  # then a step: the grid advances between messages, in order
             self.step(self.data_clock_ns() if self.settings.follow_events else time.time_ns())
 
     def _pose_gate(self, horizon: int) -> int:
@@ -445,6 +491,9 @@ class FusionService(Service[FusionSettings]):
         return CommandReply(stamp_ns=time.time_ns(), ok=ok, message=message)
 
     def shutdown(self) -> None:
+        if getattr(self, "follow_subscriber", None) is not None:
+            self.follow_subscriber.undeclare()
+            self.follow_subscriber = None
         if hasattr(self, "_probe_stop"):
             self._probe_stop.set()
             if self._prober is not None:

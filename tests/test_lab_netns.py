@@ -1,0 +1,113 @@
+"""The lab deployment across a real network boundary: two hosts made of Linux network namespaces.
+
+The robot PC's namespace runs the router, robot bridge, fusion and viewpoint
+(its ``laif launch --host robot-pc``), the GPU box's runs perception (``--host
+gpu-box``); they talk only over a veth pair, with the lab's TLS, passwords and
+access control. This process is the operator, on a second veth pair to the
+robot PC. The scenarios run once, in order, on one lab (``laif bench faults``
+runs the same ones); each test checks one of them. The namespaces and veths
+are removed at the end, also after a failure.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from laif.bench import faults
+
+pytest.importorskip("cryptography")
+REASON = faults.netns_unavailable_reason()
+pytestmark = pytest.mark.skipif(REASON is not None, reason=f"needs Linux network namespaces: {REASON}")
+
+
+@pytest.fixture(scope="module")
+def report() -> Iterator[dict[str, Any]]:
+    with tempfile.TemporaryDirectory(prefix="laif-lab-netns-") as folder, faults.lab_hosts(netns=True) as hosts:
+        with faults.Lab(hosts, Path(folder), faults.LabOptions(path_duration_s=3.0)) as lab:
+            result = faults.run_scenarios(lab)
+            result["_logs"] = lab.log_tail(40)
+        yield result
+    assert faults.netns_unavailable_reason() is None
+    assert not any(name in faults._ip("netns", "list").stdout for name in (hosts.robot_ns, hosts.gpu_ns))
+
+
+def scenario(report: dict[str, Any], name: str) -> dict[str, Any]:
+    result = report[name]
+    assert "error" not in result, f"{name}: {result['error']}\n{report['_logs']}"
+    assert (result["crashes"], result["reached_robot"]) == (0, 0), result
+    return result
+
+
+def test_the_pipeline_runs_across_the_link(report: dict[str, Any]) -> None:
+    result = scenario(report, "pipeline")
+    assert result["outcome"] == "trained"
+    assert result["measured_ticks"] > 0.8 * result["ticks"] > 0  # observations from the GPU box were fused
+    # Same kernel clock in both namespaces: the measured offset is within its uncertainty (+ 1 ms).
+    assert abs(result["clock_offset_ms"]) <= result["clock_offset_uncertainty_ms"] + 1.0
+
+
+def test_cutting_the_link_stops_the_robot_within_the_watchdog_timeout_and_restoring_it_resumes(
+        report: dict[str, Any]) -> None:
+    result = scenario(report, "link_cut")
+    assert result["speed_before_cut_rad_s"] > faults.MOVING_RAD_S  # it was following the viewpoint's twists
+    # The viewpoint stops commanding within its observation gap, the robot is at rest within watchdog + 0.1 s.
+    assert result["stop_command_latency_s"] <= result["max_observation_gap_s"] + 0.02
+    assert result["stop_latency_s"] <= result["limit_s"] and result["at_rest_after_stop"]
+    # The stack reports the loss: nothing has arrived from the camera for ~1 s, in the viewpoint and fusion.
+    assert result["viewpoint_observation_gap_s"] > 0.9 and result["fusion_observation_age_s"] > 0.9
+    assert result["viewpoint_zero_twists_for_gap"] > 0
+    # Restored: observations are fused again and the robot follows twists, no service restarted.
+    assert result["observations_again_s"] < 15.0 and result["robot_following_again_s"] < 15.0
+    assert result["services_restarted"] == 0 and result["repetition_outcome"] == "trained"
+
+
+def test_fusion_killed_in_a_repetition_leaves_the_store_intact_and_the_repetition_aborted(
+        report: dict[str, Any]) -> None:
+    result = scenario(report, "fusion_kill")
+    assert result["repetitions_stored_before"] >= 2
+    assert result["repetitions_intact"] == result["repetitions_stored_before"]
+    assert result["store_problems"] == [] and result["temp_files_left"] == [] and not result["marker_left"]
+    assert "interrupted" in result["aborted_reason"]
+    assert result["interrupted_repetitions"] == [result["repetition"]]
+    # The store keeps serving: the next repetition reuses the number and is trained.
+    assert result["next_repetition"] == result["repetition"] and result["next_outcome"] == "trained"
+
+
+def test_a_restarted_router_reconnects_every_service_within_5_s(report: dict[str, Any]) -> None:
+    result = scenario(report, "router_restart")
+    assert result["reconnect_s"] <= 5.0
+
+
+def test_twists_without_credentials_or_as_perception_do_not_move_the_robot(report: dict[str, Any]) -> None:
+    result = scenario(report, "access_control")
+    clients = result["clients"]
+    for name in ("no_credentials", "certificate_without_password", "password_without_certificate"):
+        assert not clients[name]["connected"], name
+    for name in ("perception_identity", "viewpoint_identity_over_the_link"):
+        assert clients[name]["connected"] and clients[name]["sent"] > 100, name
+        assert clients[name]["delivered"] == 0 and clients[name]["command_replies"] == 0, name
+    assert all(c["robot_max_speed_rad_s"] < faults.MOVING_RAD_S for c in clients.values())
+    # The same client code with the viewpoint's identity on the robot PC does move it: the check can see motion.
+    control = result["positive_control"]
+    assert control["delivered"] == control["sent"] > 100
+    assert control["robot_max_speed_rad_s"] > faults.MOVING_RAD_S
+    assert result["rejected"] == result["messages_sent"] + 3
+
+
+def test_a_fuzz_of_10000_hostile_messages_crashes_nothing_and_never_reaches_the_robot(
+        report: dict[str, Any]) -> None:
+    result = scenario(report, "fuzz")
+    assert result["messages_sent"] >= 10_000
+    assert result["handler_errors"] == 0
+    assert result["robot_max_speed_rad_s"] < faults.AT_REST_RAD_S
+    assert result["replies"]["accepted"] == 0 and result["hostile_delivered"] == 0
+    # Every payload that reached a service was refused by it (counted per receiving service), and every reply
+    # to a hostile query was an error or a refusal (or read-only data: the model index, a status).
+    assert result["rejected"] >= result["messages_sent"] - result["replies"]["data"]
+    for service, counts in result["per_service"].items():
+        assert counts["invalid"] > 0, service
