@@ -1068,7 +1068,6 @@ def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: in
         queries = max(1, messages // 6)
         puts = messages - queries
         put_targets = [t for t in FUZZ_TARGETS if t[3] == "put"]
-        query_targets = [t for t in FUZZ_TARGETS if t[3] == "query"]
         huge_budget = 40
         started = time.monotonic()
         for i in range(puts):

@@ -63,7 +63,7 @@ def run(quick: bool = False) -> dict[str, Any]:
             for rep in range(1, options.reps + 1):
                 before = {name: cpu_seconds(pid) for name, pid in pids.items()}
                 started = time.monotonic()
-                log = run_repetition("no_occlusion", rep, bus, recorder, options, lambda _m: None)
+                run_repetition("no_occlusion", rep, bus, recorder, options, lambda _m: None)
                 wall += time.monotonic() - started
                 for name, pid in pids.items():
                     cpu[name] += cpu_seconds(pid) - before[name]

@@ -376,7 +376,7 @@ def test_viewpoint_zeroes_its_twist_when_observations_stop_arriving(open_bus) ->
 
     from laif.common.covariance import CovarianceSettings, project
     from laif.common.geometry import look_at_rotation, matrix_to_quat_wxyz
-    from laif.common.messages import CameraIntrinsics, FingertipObservation, ModelRecord
+    from laif.common.messages import CameraIntrinsics, FingertipObservation
     from laif.common.settings import DmpSettings
     from laif.services.fusion.repetition import train
     from laif.services.viewpoint.service import ViewpointService, ViewpointServiceSettings

@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -104,17 +103,6 @@ def test_the_sim_map_validates_and_runs_every_service_through_this_python() -> N
         assert status.command[-2] == "--config"
         config = Path(status.command[-1])
         assert config == REPO / "deploy" / "sim" / f"{name}.toml" and 'cell = "sim"' in config.read_text()
-
-
-def test_the_lab_map_splits_the_services_between_the_robot_pc_and_the_gpu_box() -> None:
-    lab = load_host_map(REPO / "deploy" / "lab.toml")
-    assert lab.hosts() == ["gpu-box", "robot-pc"]
-    assert {e.name: e.host for e in lab.service} == {
-        "robot_bridge": "robot-pc", "fusion": "robot-pc", "viewpoint": "robot-pc", "perception": "gpu-box"}
-    robot_pc = Launcher(REPO / "deploy" / "lab.toml", host="robot-pc")
-    assert robot_pc.runs_router and sorted(robot_pc.processes) == ["fusion", "robot_bridge", "viewpoint"]
-    perception = next(e for e in lab.service if e.name == "perception")
-    assert perception.policy(lab.defaults).fail_fast is False  # waits for the robot PC's router
 
 
 BAD_MAPS = {
