@@ -36,6 +36,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from laif.common import messages
 from laif.common.geometry import FloatArray
 
 NDArrayBool = NDArray[np.bool_]
@@ -66,6 +67,12 @@ class CameraIntrinsics:
             value = getattr(self, name)
             if value <= 0:
                 raise ValueError(f"CameraIntrinsics.{name} must be > 0, got {value!r}")
+
+
+def pinhole(intrinsics: messages.CameraIntrinsics) -> CameraIntrinsics:
+    """The distortion-free pinhole of an observation's intrinsics (a message's, in pixels)."""
+    return CameraIntrinsics(fx=intrinsics.fx_px, fy=intrinsics.fy_px, cx=intrinsics.cx_px, cy=intrinsics.cy_px,
+                            width=intrinsics.width_px, height=intrinsics.height_px)
 
 
 @dataclass(frozen=True)

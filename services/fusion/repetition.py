@@ -21,7 +21,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from laif.common.covariance import CameraIntrinsics, CovarianceSettings, measurement_information
+from laif.common.covariance import CameraIntrinsics, CovarianceSettings, measurement_information, pinhole
 from laif.common.dmp import DMP, DMPConfig
 from laif.common.fusion import fuse_batch
 from laif.common.geometry import FloatArray
@@ -121,12 +121,11 @@ class RepetitionFusion:
         if observation.stamp_ns < self.tick_stamp_ns(max(ticks - 1, 0)) - self._max_age_ns:
             self.late_observations += 1
             return False
-        i = observation.intrinsics
         queue = self._observations.setdefault(observation.camera, [])
         entry = _Observation(
             observation.stamp_ns, np.array(observation.pixel_uv_px),
             observation.depth_m if observation.depth_m is not None else math.nan, observation.occluded,
-            CameraIntrinsics(i.fx_px, i.fy_px, i.cx_px, i.cy_px, i.width_px, i.height_px),
+            pinhole(observation.intrinsics),
             first_tick=first_tick,
         )
         stamps = [o.stamp_ns for o in queue]

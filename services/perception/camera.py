@@ -47,12 +47,6 @@ def fit_intrinsics(intrinsics: CameraIntrinsics, width: int, height: int, scale:
     })
 
 
-def pinhole(intrinsics: CameraIntrinsics) -> covariance.CameraIntrinsics:
-    """The distortion-free pinhole of :mod:`laif.common.covariance`."""
-    return covariance.CameraIntrinsics(fx=intrinsics.fx_px, fy=intrinsics.fy_px, cx=intrinsics.cx_px,
-                                       cy=intrinsics.cy_px, width=intrinsics.width_px, height=intrinsics.height_px)
-
-
 def has_distortion(intrinsics: CameraIntrinsics) -> bool:
     return any(c != 0.0 for c in intrinsics.distortion_k1_k2_p1_p2_k3)
 
@@ -87,7 +81,7 @@ def undistort_box(box: Box4, intrinsics: CameraIntrinsics) -> Box4:
 def back_project(pixel_uv: tuple[float, float], depth_m: float | None,
                  intrinsics: CameraIntrinsics) -> tuple[tuple[float, float, float], tuple[float, float, float] | None]:
     """Unit viewing ray and (with a depth) camera-frame point of an undistorted pixel."""
-    model = pinhole(intrinsics)
+    model = covariance.pinhole(intrinsics)
     uv = np.asarray(pixel_uv, dtype=float)
     ray = covariance.viewing_ray(uv, model)
     point = None if depth_m is None else covariance.back_project(uv, depth_m, model)

@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from laif.common import keys
 from laif.common.bus import QueryFailed
-from laif.common.covariance import CameraIntrinsics, CovarianceSettings
+from laif.common.covariance import CameraIntrinsics, CovarianceSettings, pinhole
 from laif.common.geometry import FloatArray, quat_wxyz_to_matrix
 from laif.common.messages import (
     CameraTwistCommand,
@@ -143,11 +143,10 @@ class ViewpointService(Service[ViewpointServiceSettings]):
             self.bus.counters.add("observation_without_pose")
             return
         position, rotation = pose
-        i = observation.intrinsics
         with self.lock:
             self.target = _Target(observation.stamp_ns, position + rotation @ np.array(observation.point_camera_m),
                                   observation.occluded,
-                                  CameraIntrinsics(i.fx_px, i.fy_px, i.cx_px, i.cy_px, i.width_px, i.height_px))
+                                  pinhole(observation.intrinsics))
 
     def _on_state(self, state: RobotState) -> None:
         self.poses.add(state.stamp_ns, np.array(state.camera_position_m), np.array(state.camera_quat_wxyz))

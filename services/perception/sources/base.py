@@ -14,8 +14,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from laif.common.bus import Bus
+from laif.common.errors import SettingsError
 from laif.common.messages import CameraIntrinsics
 from laif.common.occlusion import Box
+from laif.services.perception.camera import ZED2_HD720, fit_intrinsics
 
 
 @dataclass(frozen=True)
@@ -65,6 +67,19 @@ class SourceContext:
     intrinsics: CameraIntrinsics | None = None
     scale_intrinsics: bool = True
     logger: logging.Logger = field(default_factory=lambda: logging.getLogger("laif.perception.source"))
+
+    def intrinsics_for(self, width: int, height: int, current: CameraIntrinsics | None = None) -> CameraIntrinsics:
+        """The configured (else ZED 2 HD720) intrinsics fitted to a ``width`` x ``height`` image.
+
+        ``current`` is returned as it is when it already has that size, so a
+        stream of same-sized frames fits once.
+        """
+        if current is not None and (current.width_px, current.height_px) == (width, height):
+            return current
+        try:
+            return fit_intrinsics(self.intrinsics or ZED2_HD720, width, height, self.scale_intrinsics)
+        except ValueError as exc:
+            raise SettingsError(f"setting perception.intrinsics: {exc}") from None
 
 
 class StrictlyIncreasingStamps:

@@ -13,7 +13,6 @@ from numpy.typing import NDArray
 
 from laif.common.errors import InvalidMessage, LaifError, SettingsError
 from laif.common.messages import CameraIntrinsics, CompressedImage
-from laif.services.perception.camera import ZED2_HD720, fit_intrinsics
 from laif.services.perception.depth import depth_in_metres
 from laif.services.perception.sources.base import Frame, FrameSource, SourceContext, StrictlyIncreasingStamps
 from laif.services.perception.sources.mcap.config import McapSourceConfig
@@ -142,12 +141,7 @@ class McapSource(FrameSource):
                 elif self.config.depth is not None:
                     depth_m = np.full(bgr.shape[:2], self.config.depth, dtype=np.float32)
                 height, width = bgr.shape[:2]
-                if intrinsics is None or (intrinsics.width_px, intrinsics.height_px) != (width, height):
-                    try:
-                        intrinsics = fit_intrinsics(self.context.intrinsics or ZED2_HD720, width, height,
-                                                    self.context.scale_intrinsics)
-                    except ValueError as exc:
-                        raise SettingsError(f"setting perception.intrinsics: {exc}") from None
+                intrinsics = self.context.intrinsics_for(width, height, intrinsics)
                 stamp = stamps() if self.config.restamp else stamps(colour.stamp_ns + offset_ns)
                 self.frames_read += 1
                 yield Frame(stamp, bgr, depth_m, intrinsics, index, source_name=f"{self.config.path}:{self.topic}")

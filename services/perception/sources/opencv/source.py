@@ -6,7 +6,6 @@ import time
 from typing import Any
 
 from laif.common.errors import LaifError, SettingsError
-from laif.services.perception.camera import ZED2_HD720, fit_intrinsics
 from laif.services.perception.sources.base import (
     Frame,
     LiveSource,
@@ -57,10 +56,7 @@ class OpenCVSource(LiveSource):
                 return None
             state["last_ok"] = time.monotonic()
             height, width = bgr.shape[:2]
-            intrinsics = state["intrinsics"]
-            if intrinsics is None or (intrinsics.width_px, intrinsics.height_px) != (width, height):
-                intrinsics = state["intrinsics"] = fit_intrinsics(context.intrinsics or ZED2_HD720, width, height,
-                                                                  context.scale_intrinsics)
+            intrinsics = state["intrinsics"] = context.intrinsics_for(width, height, state["intrinsics"])
             state["index"] += 1
             return Frame(stamp, bgr, None, intrinsics, state["index"] - 1, source_name=f"opencv:{c.device}")
 

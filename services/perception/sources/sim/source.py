@@ -21,7 +21,8 @@ import numpy as np
 from laif.common import keys
 from laif.common.geometry import look_at_rotation, quat_wxyz_to_matrix
 from laif.common.messages import GroundTruthPoint, RepetitionEvent, RobotState
-from laif.services.perception.camera import ZED2_HD720, pinhole
+from laif.common.covariance import pinhole
+from laif.services.perception.camera import ZED2_HD720
 from laif.services.perception.sources.base import (
     Frame,
     FrameSource,

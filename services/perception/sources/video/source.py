@@ -13,7 +13,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from laif.common.errors import SettingsError
-from laif.services.perception.camera import ZED2_HD720, fit_intrinsics
 from laif.services.perception.depth import depth_in_metres
 from laif.services.perception.sources.base import Frame, FrameSource, SourceContext, StrictlyIncreasingStamps
 from laif.services.perception.sources.video.config import VideoSourceConfig
@@ -184,12 +183,7 @@ class VideoSource(FrameSource):
                 if delay > 0 and stop.wait(delay):
                     return
             height, width = bgr.shape[:2]
-            if intrinsics is None or (intrinsics.width_px, intrinsics.height_px) != (width, height):
-                try:
-                    intrinsics = fit_intrinsics(self.context.intrinsics or ZED2_HD720, width, height,
-                                                self.context.scale_intrinsics)
-                except ValueError as exc:
-                    raise SettingsError(f"setting perception.intrinsics: {exc}") from None
+            intrinsics = self.context.intrinsics_for(width, height, intrinsics)
             self.frames_read += 1
             yield Frame(stamps(), bgr, depth, intrinsics, index, source_name=name)
 
