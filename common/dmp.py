@@ -179,6 +179,12 @@ def phase(t: ArrayLike, duration: float, config: DMPConfig) -> FloatArray:
     return np.exp(-config.alpha_x * np.maximum(s, 0.0))
 
 
+def smoothstep5(u: ArrayLike) -> FloatArray:
+    """The quintic smoothstep ``10 u^3 - 15 u^4 + 6 u^5`` of ``u`` clipped to [0, 1] (zero 1st and 2nd derivatives at both ends)."""
+    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+    return u**3 * (10.0 + u * (6.0 * u - 15.0))
+
+
 def gate(t: ArrayLike, duration: float, config: DMPConfig) -> FloatArray:
     """Forcing gate ``s(t)``: 1, then a 5th-order smoothstep down to 0 over ``[(1 - w) T, T]``.
 
@@ -196,8 +202,7 @@ def gate(t: ArrayLike, duration: float, config: DMPConfig) -> FloatArray:
     (N,) array in [0, 1]; exactly 0 for ``t >= T``.
     """
     w = config.gate_width
-    u = np.clip((np.asarray(t, dtype=float) / duration - (1.0 - w)) / w, 0.0, 1.0)
-    return 1.0 - u**3 * (10.0 + u * (6.0 * u - 15.0))
+    return 1.0 - smoothstep5((np.asarray(t, dtype=float) / duration - (1.0 - w)) / w)
 
 
 def kernels(config: DMPConfig) -> tuple[FloatArray, FloatArray]:

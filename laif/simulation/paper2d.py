@@ -17,7 +17,7 @@ from typing import Literal
 import numpy as np
 
 from laif.common.covariance import information_from_covariance
-from laif.common.dmp import DMP, DMPConfig
+from laif.common.dmp import DMP, DMPConfig, smoothstep5
 from laif.common.fusion import first_repetition_covariance, fuse_batch, model_covariance
 from laif.common.geometry import rotation_2d
 from laif.common.viewpoint import GradientForm, Objective, ViewpointSettings, viewpoint_step
@@ -67,8 +67,7 @@ class Paper2DSettings:
 
 def smooth_transition(t: FloatArray, start: float, end: float, duration: float) -> FloatArray:
     """Fifth-order polynomial from ``start`` to ``end`` over ``[0, duration]``, held afterwards."""
-    u = np.clip(np.asarray(t, dtype=float) / duration, 0.0, 1.0)
-    return start + (end - start) * (10 * u**3 - 15 * u**4 + 6 * u**5)
+    return start + (end - start) * smoothstep5(np.asarray(t, dtype=float) / duration)
 
 
 def ground_truth(t: FloatArray) -> FloatArray:

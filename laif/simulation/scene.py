@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from laif.common.covariance import CameraIntrinsics, project
+from laif.common.dmp import smoothstep5
 from laif.common.geometry import FloatArray
 from laif.common.occlusion import Box, is_occluded
 
@@ -35,8 +36,7 @@ class TablePath:
 
     def position(self, t: FloatArray, start_delay_s: float = 0.0, speed: float = 1.0) -> FloatArray:
         """Fingertip position at times ``t`` (N,) since the repetition start -> (N, 3) metres."""
-        u = np.clip((np.asarray(t, dtype=float) - start_delay_s) * speed / self.duration_s, 0.0, 1.0)
-        s = 10 * u**3 - 15 * u**4 + 6 * u**5
+        s = smoothstep5((np.asarray(t, dtype=float) - start_delay_s) * speed / self.duration_s)
         cx, cy, cz = self.centre_m
         return np.stack(
             [
