@@ -14,6 +14,7 @@ from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.services.robot_bridge.safety import (
     ACCELERATION_TOLERANCE,
     SafetyLimits,
+    capped_smallest_singular_value,
     clamp_joint_speed,
     damped_least_squares,
     joint_position_limit,
@@ -72,7 +73,7 @@ def test_dls_without_damping_is_the_exact_inverse(kin: UR5eKinematics) -> None:
     checked = 0
     for q in rng.uniform(-np.pi, np.pi, size=(100, 6)):
         jac = kin.camera_jacobian(q)
-        if singularity_damping(jac, 0.1, 0.1) > 0.0:
+        if np.linalg.svd(jac, compute_uv=False)[-1] < 0.1:
             continue
         twist = rng.normal(size=6)
         expected = np.linalg.solve(jac, twist)
@@ -81,36 +82,51 @@ def test_dls_without_damping_is_the_exact_inverse(kin: UR5eKinematics) -> None:
     assert checked > 20
 
 
-def test_dls_with_damping_matches_the_svd_filter() -> None:
-    s = np.array([2.0, 1.0, 0.5, 0.1, 0.01, 0.0])
-    jac = jacobian_with_singular_values(s)
-    u, _, vt = np.linalg.svd(jac)
+@pytest.mark.parametrize("singular_values", [[2.0, 1.0, 0.5, 0.1, 0.01, 0.0], [1.0, 1.0, 0.3, 0.2, 1e-9, 1e-12]])
+def test_dls_with_damping_is_the_regularised_normal_equation(singular_values: list[float]) -> None:
+    jac = jacobian_with_singular_values(np.array(singular_values))
     twist = np.arange(1.0, 7.0)
     lam2 = 0.05**2
-    # The SVD of jac returns s in the same descending order, so U/V pair with s.
-    expected = vt.T @ (s / (s**2 + lam2) * (u.T @ twist))
+    expected = jac.T @ np.linalg.solve(jac @ jac.T + lam2 * np.eye(6), twist)
     np.testing.assert_allclose(damped_least_squares(jac, twist, lam2), expected, atol=1e-10)
+
+
+def test_dls_of_a_non_finite_jacobian_ends_in_a_stop() -> None:
+    jac = np.eye(6)
+    jac[2, 4] = np.nan
+    qdot = damped_least_squares(jac, np.ones(6), 0.01)
+    assert not np.any(np.isfinite(qdot))
+    np.testing.assert_array_equal(clamp_joint_speed(qdot, 1.0).value, 0.0)
+
+
+@given(st.lists(st.floats(0.0, 3.0), min_size=6, max_size=6), st.floats(0.01, 1.0), st.integers(0, 2**32 - 1))
+def test_capped_smallest_singular_value_is_min_of_svd_and_cap(singular_values: list[float], cap: float,
+                                                              seed: int) -> None:
+    jac = jacobian_with_singular_values(np.array(singular_values), seed)
+    s = np.linalg.svd(jac, compute_uv=False)
+    capped = capped_smallest_singular_value(jac, cap)
+    assert 0.0 <= capped <= cap
+    # Through the eigenvalues of J J^T: s^2 is exact to a few ulps of s_max^2 (so s itself to ~1e-8 at s = 0).
+    assert abs(capped**2 - min(s[-1], cap) ** 2) <= 1e-13 * max(1.0, s[0] ** 2)
 
 
 def test_damping_schedule() -> None:
     threshold, lam = 0.1, 0.2
-    assert singularity_damping(jacobian_with_singular_values(np.array([2, 1, 1, 1, 0.5, 0.12])), threshold, lam) == 0.0
-    assert singularity_damping(jacobian_with_singular_values(np.array([2, 1, 1, 1, 0.5, 0.3])), threshold, lam) == 0.0
-    at_zero = singularity_damping(jacobian_with_singular_values(np.array([2, 1, 1, 1, 0.5, 0.0])), threshold, lam)
-    assert at_zero == pytest.approx(lam**2, abs=1e-12)
-    half = singularity_damping(jacobian_with_singular_values(np.array([2, 1, 1, 1, 0.5, 0.05])), threshold, lam)
-    assert half == pytest.approx(0.75 * lam**2, rel=1e-9)
+    assert singularity_damping(0.12, threshold, lam) == 0.0
+    assert singularity_damping(threshold, threshold, lam) == 0.0
+    assert singularity_damping(0.0, threshold, lam) == pytest.approx(lam**2, abs=1e-15)
+    assert singularity_damping(0.05, threshold, lam) == pytest.approx(0.75 * lam**2, rel=1e-12)
 
 
 @given(st.floats(0.0, 0.2), st.floats(0.0, 0.2))
 def test_damping_is_continuous_and_decreasing_in_the_smallest_singular_value(s1: float, s2: float) -> None:
     threshold, lam = 0.1, 0.1
     lo, hi = sorted((s1, s2))
-    d_lo = singularity_damping(jacobian_with_singular_values(np.array([2, 1, 1, 1, 0.5, lo])), threshold, lam)
-    d_hi = singularity_damping(jacobian_with_singular_values(np.array([2, 1, 1, 1, 0.5, hi])), threshold, lam)
-    assert d_lo >= d_hi - 1e-15
+    d_lo = singularity_damping(lo, threshold, lam)
+    d_hi = singularity_damping(hi, threshold, lam)
+    assert d_lo >= d_hi
     # Lipschitz with constant 2 lam^2 / threshold: no jump at the threshold.
-    assert abs(d_lo - d_hi) <= 2 * lam**2 / threshold * (hi - lo) + 1e-12
+    assert abs(d_lo - d_hi) <= 2 * lam**2 / threshold * (hi - lo) + 1e-15
 
 
 @pytest.mark.parametrize("joint, name", [(4, "wrist (q5 = 0)"), (2, "elbow straight (q3 = 0)")])
@@ -121,7 +137,7 @@ def test_joint_speeds_stay_bounded_at_singularities(kin: UR5eKinematics, joint: 
         q = REP1.copy()
         q[joint] = offset
         jac = kin.camera_jacobian(q)
-        damping_sq = singularity_damping(jac, threshold, lam)
+        damping_sq = singularity_damping(capped_smallest_singular_value(jac, threshold), threshold, lam)
         assert damping_sq > 0.0, name
         qdot = damped_least_squares(jac, twist, damping_sq)
         # With lambda_max == threshold every direction has gain <= 1 / threshold.

@@ -133,6 +133,7 @@ def run_repetition(
     hidden = np.zeros(n, dtype=bool)
     camera_positions = np.empty((n, 3))
     rotation_total = 0.0
+    box_lower, box_upper = np.array(settings.workspace_lower_m), np.array(settings.workspace_upper_m)
     latest: tuple[int, FloatArray, bool] | None = None  # (tick, world point, occluded)
     for k in range(n):
         camera_positions[k] = position
@@ -162,8 +163,7 @@ def run_repetition(
         step = viewpoint_step(Q[k], rotation, position, pivot, settings.camera_model, target,
                               bool(latest[2]) if latest is not None else False, settings.control)
         twist = workspace_limit_twist(position, np.concatenate([step.v, step.omega]), settings.min_camera_height_m,
-                                      settings.workspace_lower_m, settings.workspace_upper_m,
-                                      settings.dt_s).value
+                                      box_lower, box_upper, settings.dt_s).value
         position = position + twist[:3] * settings.dt_s
         rotation = so3_exp(twist[3:] * settings.dt_s) @ rotation
         rotation_total += float(np.linalg.norm(twist[3:])) * settings.dt_s

@@ -48,6 +48,7 @@ from laif.services.robot_bridge.config import LoopSettings
 from laif.services.robot_bridge.kinematics import FrameState, UR5eKinematics
 from laif.services.robot_bridge.mailbox import Mailbox
 from laif.services.robot_bridge.safety import (
+    LIMIT_NAMES,
     SafetyLimits,
     camera_region,
     limit_command,
@@ -66,9 +67,6 @@ MOVE_POSITION_GAIN = 10.0
 MOVE_TOLERANCE_RAD = 5e-4
 #: After its planned duration a joint move gets this long to settle before it is ended anyway, s.
 MOVE_SETTLE_TIMEOUT_S = 1.0
-#: Names of the limits of :func:`limit_command`, in pipeline order.
-LIMIT_NAMES = ("workspace", "singularity", "joint_speed", "joint_acceleration", "joint_position",
-               "workspace_prediction")
 
 
 class TimedTwist(NamedTuple):
@@ -497,8 +495,8 @@ class RobotLoop:
                                for i in outside)
             return f"move_to target outside the joint limits (margin {limits.joint_position_margin} rad): {joints}"
         position, _ = self._kinematics.camera_pose(target)
-        region_lower, region_upper = camera_region(limits.min_camera_height, limits.workspace_lower,
-                                                   limits.workspace_upper)
+        region_lower, region_upper = camera_region(limits.min_camera_height, limits.arrays.workspace_lower,
+                                                   limits.arrays.workspace_upper)
         if np.any(position < region_lower) or np.any(position > region_upper):
             return (f"move_to target puts the camera at {np.round(position, 3).tolist()} m, outside the workspace "
                     f"{region_lower.tolist()} .. {region_upper.tolist()} m")

@@ -8,8 +8,9 @@ Every function is pure and cheap enough for the 500 Hz loop. Limits return a
    take the camera below the minimum height or out of the box, before IK,
    so the rest of the twist is still followed (the camera slides along the
    boundary);
-2. :func:`singularity_damping` + :func:`damped_least_squares` map the twist to
-   joint velocities, with damping only near singularities;
+2. :func:`singularity_damping` (of :func:`capped_smallest_singular_value`) +
+   :func:`damped_least_squares` map the twist to joint velocities, with
+   damping only near singularities;
 3. :func:`clamp_joint_speed` scales uniformly, keeping the Cartesian direction;
 4. :func:`limit_joint_acceleration` bounds the change per cycle;
 5. :func:`joint_position_limit` and 6. :func:`workspace_limit_joint_velocity`
@@ -22,15 +23,30 @@ The acceleration limit scales the change of all joints together, the
 "leading axis" semantics of URScript ``speedj``/``stopj``, so a start or a
 stop keeps the direction of motion; :func:`ramp_to_rest` is that limit
 towards zero.
+
+The functions are compiled with numba (``nopython``, IEEE float semantics as
+numpy, cached on disk). Interpreted, the chain cost about 50 us per cycle
+back to back and 100-200 us in the running loop, mostly numpy's per-call
+overhead on 6-vectors; compiled it is about 6 us back to back.
+:func:`limit_command` and :func:`limit_joint_velocity` take the
+:class:`SafetyLimits` object and run their chain in one compiled call. The
+functions the robot loop calls are compiled at import for float64 arrays
+(C-contiguous) and floats, so no cycle ever waits for the compiler; the
+first import on a machine compiles for about 15 s, later ones load the
+cache. The other functions compile on their first call with a new argument
+type; they too take float64 arrays, not lists or tuples.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import NamedTuple
+from functools import cached_property
+from typing import Any, NamedTuple
 
 import numpy as np
+from numba import njit, typeof
+from numba.types import float64
 from numpy.typing import ArrayLike
 
 from laif.common.geometry import FloatArray
@@ -40,6 +56,26 @@ from laif.services.robot_bridge.kinematics import JOINT_LOWER, JOINT_SPEED_MAX, 
 #: steps ends a few ulps above ``a_max * dt``; without the slack it would
 #: spend one extra cycle on a 1e-17 rad/s residue instead of reaching zero.
 ACCELERATION_TOLERANCE = 1e-9
+
+#: Names of the limits of :func:`limit_joint_velocity`, in pipeline order.
+JOINT_LIMIT_NAMES = ("joint_speed", "joint_acceleration", "joint_position")
+#: Names of the limits of :func:`limit_command`, in pipeline order.
+LIMIT_NAMES = ("workspace", "singularity", *JOINT_LIMIT_NAMES, "workspace_prediction")
+
+# Division by zero gives inf/nan as in numpy (numba's default raises), so a
+# degenerate input ends in clamp_joint_speed's stop instead of an exception.
+_compiled = njit(cache=True, error_model="numpy")
+_VECTOR = float64[::1]
+_MATRIX = float64[:, ::1]
+
+
+def _compiled_for(*signatures: tuple) -> Any:
+    """Compile at import for exactly these argument types (the functions the robot loop calls).
+
+    A call from the loop then never waits for the compiler, and an argument
+    of another type raises ``TypeError`` instead of compiling mid-cycle.
+    """
+    return njit(list(signatures), cache=True, error_model="numpy")
 
 
 class Limited(NamedTuple):
@@ -60,8 +96,7 @@ class Command(NamedTuple):
         lambda^2 used by the damped least squares (0 away from singularities).
     active : tuple of str
         Names of the limits that changed the command, in pipeline order, from
-        ``"workspace"``, ``"singularity"``, ``"joint_speed"``,
-        ``"joint_acceleration"``, ``"joint_position"``, ``"workspace_prediction"``.
+        :data:`LIMIT_NAMES`.
     """
 
     qdot: FloatArray
@@ -173,18 +208,129 @@ class SafetyLimits:
         _require(self.damping_max >= 0.0, "damping_max", "must be >= 0")
         _require(self.command_timeout > 0.0, "command_timeout", "must be > 0")
 
+    @cached_property
+    def arrays(self) -> LimitArrays:
+        """The limits in the form the compiled chain takes (computed once per instance)."""
+        # Floats and float64 arrays throughout: another type would compile another version of the chain.
+        return LimitArrays(
+            float(self.joint_speed),
+            float(self.joint_acceleration),
+            as_vector(self.joint_lower),
+            as_vector(self.joint_upper),
+            float(self.joint_position_margin),
+            float(self.min_camera_height),
+            as_vector(self.workspace_lower),
+            as_vector(self.workspace_upper),
+            float(self.singular_value_threshold),
+            float(self.damping_max),
+        )
 
-def singularity_damping(jacobian: ArrayLike, sigma_threshold: float, lambda_max: float) -> float:
-    """Damping factor lambda^2 for :func:`damped_least_squares`.
 
-    ``lambda^2 = (1 - (s_min / sigma_threshold)^2) lambda_max^2`` when the
-    smallest singular value ``s_min`` is below the threshold, else 0
-    (Nakamura & Hanafusa 1986, Chiaverini 1997): continuous in ``s_min``, and
-    the IK is exact away from singularities.
+class LimitArrays(NamedTuple):
+    """:class:`SafetyLimits` as floats and float64 arrays, the argument of the compiled chain."""
+
+    joint_speed: float
+    joint_acceleration: float
+    joint_lower: FloatArray
+    joint_upper: FloatArray
+    joint_position_margin: float
+    min_camera_height: float
+    workspace_lower: FloatArray
+    workspace_upper: FloatArray
+    singular_value_threshold: float
+    damping_max: float
+
+
+def as_vector(values: ArrayLike) -> FloatArray:
+    """``values`` as a C-contiguous float64 array (no copy if it is one): the argument type of the chain."""
+    return np.ascontiguousarray(values, dtype=np.float64)
+
+
+_LIMITS = typeof(SafetyLimits().arrays)
+
+
+@_compiled
+def _cholesky(matrix: FloatArray) -> tuple[FloatArray, bool]:
+    """Lower Cholesky factor of a symmetric (n, n) matrix, and whether it is positive definite.
+
+    A non-positive pivot ends the factorisation with ``False`` (the factor is
+    then incomplete): that answers "is it positive definite?" exactly, which
+    is what :func:`capped_smallest_singular_value` asks.
+    """
+    n = matrix.shape[0]
+    lower = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            total = matrix[i, j]
+            for k in range(j):
+                total -= lower[i, k] * lower[j, k]
+            if i == j:
+                if not total > 0.0:  # also catches NaN
+                    return lower, False
+                lower[i, i] = math.sqrt(total)
+            else:
+                lower[i, j] = total / lower[j, j]
+    return lower, True
+
+
+@_compiled
+def _cholesky_solve(lower: FloatArray, rhs: FloatArray) -> FloatArray:
+    """``x`` with ``L L^T x = rhs`` for the lower factor ``L`` (n, n) of :func:`_cholesky`."""
+    n = rhs.size
+    y = np.empty(n)
+    for i in range(n):
+        total = rhs[i]
+        for k in range(i):
+            total -= lower[i, k] * y[k]
+        y[i] = total / lower[i, i]
+    x = np.empty(n)
+    for i in range(n - 1, -1, -1):
+        total = y[i]
+        for k in range(i + 1, n):
+            total -= lower[k, i] * x[k]
+        x[i] = total / lower[i, i]
+    return x
+
+
+@_compiled
+def capped_smallest_singular_value(jacobian: FloatArray, cap: float) -> float:
+    """``min(s_min(J), cap)``: the smallest singular value where it is below ``cap``, else ``cap``.
+
+    That is all :func:`singularity_damping` needs (0 from the threshold up),
+    and away from singularities it is one Cholesky test instead of a
+    decomposition: ``J J^T - cap^2 I`` is positive definite exactly when
+    ``s_min > cap``. Below, ``s_min^2`` is the smallest eigenvalue of ``J J^T``.
 
     Parameters
     ----------
-    jacobian : (6, n) array
+    jacobian : (6, n) float64 array, n >= 6
+    cap : float
+        > 0.
+
+    Returns
+    -------
+    float
+        In [0, cap].
+    """
+    gram = jacobian @ jacobian.T
+    if _cholesky(gram - cap * cap * np.eye(gram.shape[0]))[1]:
+        return cap
+    return min(cap, math.sqrt(max(np.linalg.eigvalsh(gram)[0], 0.0)))
+
+
+@_compiled
+def singularity_damping(smallest_singular_value: float, sigma_threshold: float, lambda_max: float) -> float:
+    """Damping factor lambda^2 for :func:`damped_least_squares`.
+
+    ``lambda^2 = (1 - (s_min / sigma_threshold)^2) lambda_max^2`` when the
+    smallest singular value ``s_min`` of the Jacobian is below the threshold,
+    else 0 (Nakamura & Hanafusa 1986, Chiaverini 1997): continuous in
+    ``s_min``, and the IK is exact away from singularities.
+
+    Parameters
+    ----------
+    smallest_singular_value : float
+        ``s_min`` >= 0, or :func:`capped_smallest_singular_value` with the threshold as cap.
     sigma_threshold : float
         > 0, same units as the singular values.
     lambda_max : float
@@ -195,19 +341,19 @@ def singularity_damping(jacobian: ArrayLike, sigma_threshold: float, lambda_max:
     float
         lambda^2 in [0, lambda_max^2].
     """
-    s_min = float(np.linalg.svd(jacobian, compute_uv=False)[-1])
-    if s_min >= sigma_threshold:
+    if smallest_singular_value >= sigma_threshold:
         return 0.0
-    return (1.0 - (s_min / sigma_threshold) ** 2) * lambda_max**2
+    return (1.0 - (smallest_singular_value / sigma_threshold) ** 2) * lambda_max**2
 
 
-def damped_least_squares(jacobian: ArrayLike, twist: ArrayLike, damping_sq: float) -> FloatArray:
+@_compiled
+def damped_least_squares(jacobian: FloatArray, twist: FloatArray, damping_sq: float) -> FloatArray:
     """Joint velocities ``J^T (J J^T + lambda^2 I)^-1 twist``.
 
     Parameters
     ----------
-    jacobian : (6, n) array
-    twist : (6,) array
+    jacobian : (6, n) float64 array
+    twist : (6,) float64 array
         ``[v; omega]`` in the Jacobian's convention.
     damping_sq : float
         lambda^2 (not lambda), e.g. from :func:`singularity_damping`. With 0 the
@@ -217,16 +363,18 @@ def damped_least_squares(jacobian: ArrayLike, twist: ArrayLike, damping_sq: floa
     -------
     (n,) array
         Joint velocities. Each singular direction ``s`` of the Jacobian gets
-        the gain ``s / (s^2 + lambda^2)`` <= ``1 / (2 lambda)``.
+        the gain ``s / (s^2 + lambda^2)`` <= ``1 / (2 lambda)``. NaN if
+        ``J J^T + lambda^2 I`` is not positive definite (a non-finite Jacobian),
+        which :func:`clamp_joint_speed` turns into a stop.
     """
-    j = np.asarray(jacobian, dtype=float)
-    gram = j @ j.T
-    # Strided diagonal write: np.diag_indices_from costs ~10x more per cycle.
-    gram.flat[:: gram.shape[0] + 1] += damping_sq
-    return j.T @ np.linalg.solve(gram, np.asarray(twist, dtype=float))
+    lower, positive_definite = _cholesky(jacobian @ jacobian.T + damping_sq * np.eye(jacobian.shape[0]))
+    if not positive_definite:
+        return np.full(jacobian.shape[1], np.nan)
+    return jacobian.T @ _cholesky_solve(lower, twist)
 
 
-def clamp_joint_speed(qdot: ArrayLike, limit: float | ArrayLike) -> Limited:
+@_compiled
+def clamp_joint_speed(qdot: FloatArray, limit: float | FloatArray) -> Limited:
     """Scale all joint velocities by one factor so that ``|qdot_i| <= limit_i``.
 
     One factor keeps the direction of ``qdot``, hence the direction of the
@@ -234,8 +382,8 @@ def clamp_joint_speed(qdot: ArrayLike, limit: float | ArrayLike) -> Limited:
 
     Parameters
     ----------
-    qdot : (n,) array
-    limit : float or (n,) array
+    qdot : (n,) float64 array
+    limit : float or (n,) float64 array
         > 0, rad/s.
 
     Returns
@@ -243,18 +391,18 @@ def clamp_joint_speed(qdot: ArrayLike, limit: float | ArrayLike) -> Limited:
     Limited
         ``value`` (n,) and whether it was scaled (or zeroed).
     """
-    qdot = np.asarray(qdot, dtype=float)
     if not np.all(np.isfinite(qdot)):
         return Limited(np.zeros_like(qdot), True)
-    ratio = float((np.abs(qdot) / limit).max())
+    ratio = (np.abs(qdot) / limit).max()
     if ratio <= 1.0:
-        return Limited(qdot, False)
+        return Limited(qdot.copy(), False)
     # The division can land one ulp above the limit on the leading joint.
-    return Limited(np.minimum(np.maximum(qdot / ratio, -np.asarray(limit)), limit), True)
+    return Limited(np.minimum(np.maximum(qdot / ratio, -limit), limit), True)
 
 
+@_compiled_for((_VECTOR, _VECTOR, float64, float64), (_VECTOR, _VECTOR, _VECTOR, float64))
 def limit_joint_acceleration(
-    qdot_cmd: ArrayLike, qdot_prev: ArrayLike, a_max: float | ArrayLike, dt: float
+    qdot_cmd: FloatArray, qdot_prev: FloatArray, a_max: float | FloatArray, dt: float
 ) -> Limited:
     """Bound the velocity change per cycle to ``a_max * dt`` on the leading joint.
 
@@ -263,9 +411,9 @@ def limit_joint_acceleration(
 
     Parameters
     ----------
-    qdot_cmd, qdot_prev : (n,) array
+    qdot_cmd, qdot_prev : (n,) float64 array
         Requested and previous joint velocities, rad/s.
-    a_max : float or (n,) array
+    a_max : float or (n,) float64 array
         > 0, rad/s^2.
     dt : float
         Cycle time, s, > 0.
@@ -276,23 +424,22 @@ def limit_joint_acceleration(
         ``value`` (n,) with ``|value - qdot_prev| <= a_max * dt`` (within
         :data:`ACCELERATION_TOLERANCE`), and whether the limit acted.
     """
-    qdot_cmd = np.asarray(qdot_cmd, dtype=float)
-    qdot_prev = np.asarray(qdot_prev, dtype=float)
     change = qdot_cmd - qdot_prev
-    ratio = float((np.abs(change) / (np.asarray(a_max) * dt)).max())
+    ratio = (np.abs(change) / (a_max * dt)).max()
     if ratio <= 1.0 + ACCELERATION_TOLERANCE:
-        return Limited(qdot_cmd, False)
+        return Limited(qdot_cmd.copy(), False)
     return Limited(qdot_prev + change / ratio, True)
 
 
-def ramp_to_rest(qdot_prev: ArrayLike, a_max: float | ArrayLike, dt: float) -> FloatArray:
+@_compiled_for((_VECTOR, float64, float64), (_VECTOR, _VECTOR, float64))
+def ramp_to_rest(qdot_prev: FloatArray, a_max: float | FloatArray, dt: float) -> FloatArray:
     """One watchdog cycle towards rest: the acceleration limit with a zero command.
 
     Parameters
     ----------
-    qdot_prev : (n,) array
+    qdot_prev : (n,) float64 array
         Previous joint velocities, rad/s.
-    a_max : float or (n,) array
+    a_max : float or (n,) float64 array
         Deceleration of the leading joint, rad/s^2, > 0.
     dt : float
         Cycle time, s, > 0.
@@ -303,12 +450,12 @@ def ramp_to_rest(qdot_prev: ArrayLike, a_max: float | ArrayLike, dt: float) -> F
         Velocities shrunk by one factor; exactly 0 after
         ``ceil(max|qdot_i / a_max_i| / dt)`` cycles.
     """
-    qdot_prev = np.asarray(qdot_prev, dtype=float)
     return limit_joint_acceleration(np.zeros_like(qdot_prev), qdot_prev, a_max, dt).value
 
 
+@_compiled
 def _rate_bounds(
-    x: FloatArray, lower: FloatArray, upper: FloatArray, dt: float | None, brake: float | ArrayLike | None = None
+    x: FloatArray, lower: FloatArray, upper: FloatArray, dt: float | None, brake: float | FloatArray | None = None
 ) -> tuple[FloatArray, FloatArray]:
     """Allowed rate interval ``[lo, hi]`` (lo <= 0 <= hi) of ``x`` inside ``[lower, upper]``.
 
@@ -331,21 +478,23 @@ def _rate_bounds(
     return lo, hi
 
 
-def camera_region(min_height: float, box_lower: ArrayLike, box_upper: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """Box of allowed camera positions, its floor raised to ``min_height``."""
-    lower = np.array(box_lower, dtype=float)
+@_compiled_for((float64, _VECTOR, _VECTOR))
+def camera_region(min_height: float, box_lower: FloatArray, box_upper: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Box of allowed camera positions, its floor raised to ``min_height``: lower (3,) and upper (3,), m."""
+    lower = box_lower.copy()
     lower[2] = max(lower[2], min_height)
-    return lower, np.asarray(box_upper, dtype=float)
+    return lower, box_upper.copy()
 
 
+@_compiled
 def joint_position_limit(
-    q: ArrayLike,
-    qdot: ArrayLike,
-    lower: ArrayLike,
-    upper: ArrayLike,
+    q: FloatArray,
+    qdot: FloatArray,
+    lower: FloatArray,
+    upper: FloatArray,
     margin: float,
     dt: float,
-    a_max: float | ArrayLike | None = None,
+    a_max: float | FloatArray | None = None,
 ) -> Limited:
     """Cut the joint velocity components that would cross ``[lower + margin, upper - margin]``.
 
@@ -354,15 +503,15 @@ def joint_position_limit(
 
     Parameters
     ----------
-    q, qdot : (n,) array
+    q, qdot : (n,) float64 array
         Joint angles, rad, and velocities, rad/s.
-    lower, upper : (n,) array
+    lower, upper : (n,) float64 array
         Joint limits, rad.
     margin : float
         Distance kept from the limits, rad, >= 0.
     dt : float
         Cycle time, s, > 0.
-    a_max : float or (n,) array, optional
+    a_max : float or (n,) float64 array, optional
         Deceleration available, rad/s^2. If given, the speed towards a bound
         is also capped at ``sqrt(2 a_max distance)`` so that the arm slows
         down in time instead of braking in one cycle at the bound.
@@ -372,19 +521,18 @@ def joint_position_limit(
     Limited
         ``value`` (n,) and whether any component was cut.
     """
-    qdot = np.asarray(qdot, dtype=float)
-    q = np.asarray(q, dtype=float)
-    lo, hi = _rate_bounds(q, np.asarray(lower) + margin, np.asarray(upper) - margin, dt, a_max)
+    lo, hi = _rate_bounds(q, lower + margin, upper - margin, dt, a_max)
     limited = np.minimum(np.maximum(qdot, lo), hi)
-    return Limited(limited, bool((limited != qdot).any()))
+    return Limited(limited, (limited != qdot).any())
 
 
+@_compiled
 def workspace_limit_twist(
-    position: ArrayLike,
-    twist: ArrayLike,
+    position: FloatArray,
+    twist: FloatArray,
     min_height: float,
-    box_lower: ArrayLike,
-    box_upper: ArrayLike,
+    box_lower: FloatArray,
+    box_upper: FloatArray,
     dt: float | None = None,
 ) -> Limited:
     """Remove the linear twist components that would take the camera out of the region.
@@ -396,13 +544,13 @@ def workspace_limit_twist(
 
     Parameters
     ----------
-    position : (3,) array
+    position : (3,) float64 array
         Camera origin in the base frame, m.
-    twist : (6,) array
+    twist : (6,) float64 array
         ``[v; omega]``, world frame, v the velocity of the camera origin.
     min_height : float
         Lowest allowed camera z, m.
-    box_lower, box_upper : (3,) array
+    box_lower, box_upper : (3,) float64 array
         Axis-aligned box, m.
     dt : float, optional
         Cycle time, s. If given, components towards a face are also shortened
@@ -413,22 +561,22 @@ def workspace_limit_twist(
     Limited
         ``value`` (6,) and whether any component was cut.
     """
-    twist = np.asarray(twist, dtype=float)
     lower, upper = camera_region(min_height, box_lower, box_upper)
-    lo, hi = _rate_bounds(np.asarray(position, dtype=float), lower, upper, dt)
-    velocity = np.minimum(np.maximum(twist[:3], lo), hi)
-    active = bool((velocity != twist[:3]).any())
-    return Limited(np.concatenate([velocity, twist[3:]]) if active else twist, active)
+    lo, hi = _rate_bounds(position, lower, upper, dt)
+    limited = twist.copy()
+    limited[:3] = np.minimum(np.maximum(twist[:3], lo), hi)
+    return Limited(limited, (limited[:3] != twist[:3]).any())
 
 
+@_compiled
 def workspace_limit_joint_velocity(
-    position: ArrayLike,
-    linear_jacobian: ArrayLike,
-    qdot: ArrayLike,
+    position: FloatArray,
+    linear_jacobian: FloatArray,
+    qdot: FloatArray,
     dt: float,
     min_height: float,
-    box_lower: ArrayLike,
-    box_upper: ArrayLike,
+    box_lower: FloatArray,
+    box_upper: FloatArray,
 ) -> Limited:
     """Scale the joint velocity so that the predicted next camera position stays in the region.
 
@@ -440,16 +588,16 @@ def workspace_limit_joint_velocity(
 
     Parameters
     ----------
-    position : (3,) array
+    position : (3,) float64 array
         Camera origin, base frame, m.
-    linear_jacobian : (3, n) array
+    linear_jacobian : (3, n) float64 array
         Linear rows of the camera Jacobian (world-aligned).
-    qdot : (n,) array
+    qdot : (n,) float64 array
         Joint velocity to be sent, rad/s.
     dt : float
         Cycle time, s, > 0.
     min_height : float
-    box_lower, box_upper : (3,) array
+    box_lower, box_upper : (3,) float64 array
         The region, as in :func:`workspace_limit_twist`.
 
     Returns
@@ -457,17 +605,57 @@ def workspace_limit_joint_velocity(
     Limited
         ``value`` (n,) (``qdot`` times a factor in [0, 1]) and whether it was scaled.
     """
-    qdot = np.asarray(qdot, dtype=float)
-    velocity = np.asarray(linear_jacobian, dtype=float) @ qdot
+    velocity = np.ascontiguousarray(linear_jacobian) @ qdot
     lower, upper = camera_region(min_height, box_lower, box_upper)
-    lo, hi = _rate_bounds(np.asarray(position, dtype=float), lower, upper, dt)
-    # velocity > hi >= 0 or velocity < lo <= 0 implies velocity != 0.
-    over = velocity > hi
-    under = velocity < lo
-    if not (over.any() or under.any()):
-        return Limited(qdot, False)
-    scale = min(np.min(hi[over] / velocity[over], initial=1.0), np.min(lo[under] / velocity[under], initial=1.0))
+    lo, hi = _rate_bounds(position, lower, upper, dt)
+    scale = 1.0
+    for v, v_lo, v_hi in zip(velocity, lo, hi):
+        # v > v_hi >= 0 or v < v_lo <= 0 implies v != 0.
+        if v > v_hi:
+            scale = min(scale, v_hi / v)
+        elif v < v_lo:
+            scale = min(scale, v_lo / v)
+    if scale == 1.0:
+        return Limited(qdot.copy(), False)
     return Limited(qdot * scale, True)
+
+
+@_compiled_for((_LIMITS, _VECTOR, _VECTOR, _VECTOR, float64))
+def _limit_joint_velocity(
+    limits: LimitArrays, q: FloatArray, qdot: FloatArray, qdot_prev: FloatArray, dt: float
+) -> tuple[FloatArray, tuple[bool, bool, bool]]:
+    speed = clamp_joint_speed(qdot, limits.joint_speed)
+    acceleration = limit_joint_acceleration(speed.value, qdot_prev, limits.joint_acceleration, dt)
+    position = joint_position_limit(q, acceleration.value, limits.joint_lower, limits.joint_upper,
+                                    limits.joint_position_margin, dt, limits.joint_acceleration)
+    return position.value, (speed.active, acceleration.active, position.active)
+
+
+@_compiled_for((_LIMITS, _VECTOR, _VECTOR, _MATRIX, _VECTOR, _VECTOR, float64))
+def _limit_command(
+    limits: LimitArrays,
+    q: FloatArray,
+    position: FloatArray,
+    jacobian: FloatArray,
+    twist: FloatArray,
+    qdot_prev: FloatArray,
+    dt: float,
+) -> tuple[FloatArray, float, tuple[bool, bool, bool, bool, bool, bool]]:
+    workspace = workspace_limit_twist(position, twist, limits.min_camera_height, limits.workspace_lower,
+                                      limits.workspace_upper, dt)
+    threshold = limits.singular_value_threshold
+    damping_sq = singularity_damping(capped_smallest_singular_value(jacobian, threshold), threshold,
+                                     limits.damping_max)
+    qdot = damped_least_squares(jacobian, workspace.value, damping_sq)
+    qdot, (speed, acceleration, joint_position) = _limit_joint_velocity(limits, q, qdot, qdot_prev, dt)
+    prediction = workspace_limit_joint_velocity(position, jacobian[:3], qdot, dt, limits.min_camera_height,
+                                                limits.workspace_lower, limits.workspace_upper)
+    return (prediction.value, damping_sq,
+            (workspace.active, damping_sq > 0.0, speed, acceleration, joint_position, prediction.active))
+
+
+def _active(names: tuple[str, ...], flags: tuple[bool, ...]) -> tuple[str, ...]:
+    return tuple(name for name, flag in zip(names, flags) if flag)
 
 
 def limit_joint_velocity(
@@ -492,16 +680,10 @@ def limit_joint_velocity(
     qdot : (6,) array
         Within the joint speed, acceleration and position limits.
     active : tuple of str
-        Names of the limits that acted (``"joint_speed"``, ``"joint_acceleration"``, ``"joint_position"``).
+        Names of the limits that acted, from :data:`JOINT_LIMIT_NAMES`.
     """
-    speed = clamp_joint_speed(qdot, limits.joint_speed)
-    acceleration = limit_joint_acceleration(speed.value, qdot_prev, limits.joint_acceleration, dt)
-    position = joint_position_limit(
-        q, acceleration.value, limits.joint_lower, limits.joint_upper, limits.joint_position_margin, dt,
-        limits.joint_acceleration,
-    )
-    results = (("joint_speed", speed), ("joint_acceleration", acceleration), ("joint_position", position))
-    return position.value, tuple(name for name, result in results if result.active)
+    qdot, flags = _limit_joint_velocity(limits.arrays, as_vector(q), as_vector(qdot), as_vector(qdot_prev), float(dt))
+    return qdot, _active(JOINT_LIMIT_NAMES, flags)
 
 
 def limit_command(
@@ -535,23 +717,6 @@ def limit_command(
     -------
     Command
     """
-    active: list[str] = []
-
-    def record(name: str, result: Limited) -> FloatArray:
-        if result.active:
-            active.append(name)
-        return result.value
-
-    region = (limits.min_camera_height, limits.workspace_lower, limits.workspace_upper)
-    twist = record("workspace", workspace_limit_twist(position, twist, *region, dt=dt))
-    damping_sq = singularity_damping(jacobian, limits.singular_value_threshold, limits.damping_max)
-    if damping_sq > 0.0:
-        active.append("singularity")
-    qdot = damped_least_squares(jacobian, twist, damping_sq)
-    qdot, joint_active = limit_joint_velocity(limits, q, qdot, qdot_prev, dt)
-    active.extend(joint_active)
-    qdot = record(
-        "workspace_prediction",
-        workspace_limit_joint_velocity(position, np.asarray(jacobian)[:3], qdot, dt, *region),
-    )
-    return Command(qdot, damping_sq, tuple(active))
+    qdot, damping_sq, flags = _limit_command(limits.arrays, as_vector(q), as_vector(position), as_vector(jacobian),
+                                             as_vector(twist), as_vector(qdot_prev), float(dt))
+    return Command(qdot, damping_sq, _active(LIMIT_NAMES, flags))

@@ -9,7 +9,9 @@ the loop does waits for the network.
 
 from __future__ import annotations
 
+import gc
 import logging
+import sys
 import threading
 from typing import Any, ClassVar
 
@@ -31,6 +33,9 @@ from laif.services.robot_bridge.mailbox import Mailbox
 TWIST_FRAMES = ("", "base")
 #: How long the publisher thread sleeps between checks for a new snapshot or the end, s.
 PUBLISHER_POLL_S = 0.1
+#: Longest a thread holding the GIL keeps it while the loop waits for it, s (Python's default, 5 ms,
+#: is longer than the loop period).
+GIL_SWITCH_INTERVAL_S = 0.0005
 
 
 def state_message(snapshot: RobotSnapshot) -> RobotState:
@@ -134,6 +139,11 @@ class RobotBridgeService(Service[RobotBridgeSettings]):
 
     def run(self, stop: threading.Event) -> None:
         assert self._loop is not None, "run() before start()"
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+        # A full collection of everything made at start-up takes ~20 ms with the GIL held (ten loop
+        # periods); frozen, later collections only scan what was allocated since.
+        gc.collect()
+        gc.freeze()
         self._loop.run(stop)
 
     def shutdown(self) -> None:
