@@ -27,7 +27,7 @@ towards zero.
 The functions are compiled with numba (``nopython``, IEEE float semantics as
 numpy, cached on disk). Interpreted, the chain cost about 50 us per cycle
 back to back and 100-200 us in the running loop, mostly numpy's per-call
-overhead on 6-vectors; compiled it is about 6 us back to back.
+overhead on 6-vectors; compiled, one call of the chain costs about 10 us.
 :func:`limit_command` and :func:`limit_joint_velocity` take the
 :class:`SafetyLimits` object and run their chain in one compiled call. The
 functions the robot loop calls are compiled at import for float64 arrays
