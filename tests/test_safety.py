@@ -10,9 +10,11 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from laif.common.geometry import so3_log
 from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.services.robot_bridge.safety import (
     ACCELERATION_TOLERANCE,
+    WORKSPACE_TOLERANCE_M,
     SafetyLimits,
     capped_smallest_singular_value,
     clamp_joint_speed,
@@ -314,18 +316,42 @@ def test_workspace_twist_never_moves_further_out(position: np.ndarray, twist: np
         assert not active
 
 
+@given(positions, twists, st.floats(0.1, 2.0))
+def test_workspace_twist_brakes_towards_a_face_and_returns_from_just_beyond_it(
+    position: np.ndarray, twist: np.ndarray, brake: float
+) -> None:
+    lower = np.array([BOX_LOWER[0], BOX_LOWER[1], 0.2])
+    out, _ = workspace_limit_twist(position, twist, 0.2, BOX_LOWER, BOX_UPPER, DT, brake)
+    v = out[:3]
+    np.testing.assert_array_equal(out[3:], twist[3:])
+    room_up, room_down = BOX_UPPER - position, position - lower
+    inside = (room_up >= 0) & (room_down >= 0)
+    # Inside: never faster towards a face than the speed that still stops on it.
+    assert np.all(~inside | (v <= np.sqrt(2 * brake * np.maximum(room_up, 0)) + 1e-12))
+    assert np.all(~inside | (v >= -np.sqrt(2 * brake * np.maximum(room_down, 0)) - 1e-12))
+    # Within the band beyond a face: back at least at the return speed; further out: never further out.
+    below, above = -room_down, -room_up
+    band_below = (below > 0) & (below <= WORKSPACE_TOLERANCE_M)
+    band_above = (above > 0) & (above <= WORKSPACE_TOLERANCE_M)
+    assert np.all(~band_below | (v >= np.sqrt(2 * brake * np.maximum(below, 0)) - 1e-12))
+    assert np.all(~band_above | (v <= -np.sqrt(2 * brake * np.maximum(above, 0)) + 1e-12))
+    assert np.all(~(below > 0) | (v >= 0)) and np.all(~(above > 0) | (v <= 0))
+
+
 @given(positions, joint_vectors)
 def test_workspace_prediction_scales_uniformly_into_the_region(position: np.ndarray, qdot: np.ndarray) -> None:
     jv = jacobian_with_singular_values(np.array([2.0, 1.0, 1.0, 0.5, 0.3, 0.1]))[:3]
-    lower = np.array([BOX_LOWER[0], BOX_LOWER[1], 0.2])
+    # The final check keeps the camera in the region grown by the tolerance band.
+    lower = np.array([BOX_LOWER[0], BOX_LOWER[1], 0.2]) - WORKSPACE_TOLERANCE_M
+    upper = BOX_UPPER + WORKSPACE_TOLERANCE_M
     out, active = workspace_limit_joint_velocity(position, jv, qdot, DT, 0.2, BOX_LOWER, BOX_UPPER)
     assert_parallel(out, qdot)
     assert np.all(np.abs(out) <= np.abs(qdot))
     v = jv @ out
-    assert not np.any((position >= BOX_UPPER) & (v > 1e-15)) and not np.any((position <= lower) & (v < -1e-15))
-    if np.all((position >= lower) & (position <= BOX_UPPER)):
+    assert not np.any((position >= upper) & (v > 1e-15)) and not np.any((position <= lower) & (v < -1e-15))
+    if np.all((position >= lower) & (position <= upper)):
         nxt = position + v * DT
-        assert np.all(nxt >= lower - 1e-12) and np.all(nxt <= BOX_UPPER + 1e-12)
+        assert np.all(nxt >= lower - 1e-12) and np.all(nxt <= upper + 1e-12)
     if not active:
         np.testing.assert_array_equal(out, qdot)
 
@@ -404,9 +430,37 @@ def test_pipeline_keeps_the_camera_above_min_height(kin: UR5eKinematics) -> None
     seen = set()
     for state, command in run_closed_loop(kin, REP1.copy(), twist, 500, limits):
         seen.update(command.active)
-        assert state.position[2] >= limits.min_camera_height - 1e-6
+        # On the floor while turning, the camera may dip into the tolerance band, from where it is brought back.
+        assert state.position[2] >= limits.min_camera_height - WORKSPACE_TOLERANCE_M
     assert "workspace" in seen
     assert state.position[2] == pytest.approx(limits.min_camera_height, abs=1e-3)
+
+
+def test_pipeline_with_a_lagging_robot_stops_on_the_floor_and_keeps_moving_along_it(kin: UR5eKinematics) -> None:
+    """The arm follows each command at speedJ's 10 rad/s^2 (as the sim backend): it overshot the floor by 4 mm,
+    and a camera on the floor froze on any numerically downward component; braking and the tolerance band fix both."""
+    limits = SafetyLimits()
+    q, sent, actual = REP1.copy(), np.zeros(6), np.zeros(6)
+    phases = [("dive", np.array([0.05, 0.02, -0.4, 0, 0, 0]), 750), ("turn", np.array([0, 0, 0, 0.1, -0.2, 0.3]), 500),
+              ("slide", np.array([0.05, -0.03, 0, 0, 0, 0]), 500)]
+    for name, twist, steps in phases:
+        start = kin.update(q)
+        for _ in range(steps):
+            state = kin.update(q)
+            sent = limit_command(limits, q, state.position, state.jacobian, twist, sent, DT).qdot
+            assert state.position[2] >= limits.min_camera_height - 1e-4, name
+            if name != "dive":
+                assert sent.any(), f"{name}: the arm froze on the floor"
+            new = limit_joint_acceleration(sent, actual, 10.0, DT).value
+            q, actual = q + 0.5 * (actual + new) * DT, new
+        end = kin.update(q)
+        if name == "dive":
+            assert end.position[2] == pytest.approx(limits.min_camera_height, abs=1e-4)
+        elif name == "turn":
+            turned = np.linalg.norm(so3_log(end.rotation @ start.rotation.T))
+            assert turned > 0.5 * np.linalg.norm(twist[3:]) * steps * DT
+        else:
+            np.testing.assert_allclose((end.position - start.position)[:2], twist[:2] * steps * DT, rtol=0.1)
 
 
 def test_pipeline_through_the_wrist_singularity_stays_bounded(kin: UR5eKinematics) -> None:

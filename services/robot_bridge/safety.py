@@ -7,7 +7,8 @@ Every function is pure and cheap enough for the 500 Hz loop. Limits return a
 1. :func:`workspace_limit_twist` removes the Cartesian components that would
    take the camera below the minimum height or out of the box, before IK,
    so the rest of the twist is still followed (the camera slides along the
-   boundary);
+   boundary); it brakes the approach to a face at a Cartesian deceleration
+   and brings back a camera that ended just beyond one;
 2. :func:`singularity_damping` (of :func:`capped_smallest_singular_value`) +
    :func:`damped_least_squares` map the twist to joint velocities, with
    damping only near singularities;
@@ -56,6 +57,15 @@ from laif.services.robot_bridge.kinematics import JOINT_LOWER, JOINT_SPEED_MAX, 
 #: steps ends a few ulps above ``a_max * dt``; without the slack it would
 #: spend one extra cycle on a 1e-17 rad/s residue instead of reaching zero.
 ACCELERATION_TOLERANCE = 1e-9
+
+#: How far beyond a workspace face the camera may be before every outward
+#: motion is refused, m. The arm follows the command with a lag and the
+#: command is recomputed at each new position, so the camera ends a little
+#: beyond a face it stops on, or drifts there while sliding along it; from
+#: within this band it is brought back (:func:`workspace_limit_twist`) and
+#: the motion along the face goes on (:func:`workspace_limit_joint_velocity`)
+#: instead of freezing the arm on a numerically outward component.
+WORKSPACE_TOLERANCE_M = 1e-3
 
 #: Names of the limits of :func:`limit_joint_velocity`, in pipeline order.
 JOINT_LIMIT_NAMES = ("joint_speed", "joint_acceleration", "joint_position")
@@ -130,6 +140,13 @@ class SafetyLimits:
     workspace_lower, workspace_upper : tuple of 3 float
         Axis-aligned box for the camera origin in the base frame, m. The
         default encloses the UR5e reach (0.85 m) above the base plane.
+    workspace_deceleration : float
+        Deceleration of the camera towards a workspace face, m/s^2, > 0: the
+        speed towards a face is capped at ``sqrt(2 a distance)`` so that the
+        arm, which follows the command with a lag, stops on the face instead
+        of overshooting it. It must stay below what ``joint_acceleration``
+        gives at the camera: with 2 rad/s^2, 0.5 m/s^2 stops a 0.4 m/s dive
+        within 0.01 mm of the floor, 1.0 m/s^2 overshoots by 2 mm.
     singular_value_threshold : float
         Smallest singular value of the camera Jacobian below which damping
         starts, > 0. At the start configurations of SPEC section 6 the
@@ -157,6 +174,7 @@ class SafetyLimits:
     min_camera_height: float = 0.20
     workspace_lower: tuple[float, ...] = (-0.85, -0.85, 0.0)
     workspace_upper: tuple[float, ...] = (0.85, 0.85, 1.0)
+    workspace_deceleration: float = 0.5
     singular_value_threshold: float = 0.1
     damping_max: float = 0.1
     command_timeout: float = 0.1
@@ -204,6 +222,7 @@ class SafetyLimits:
             "min_camera_height",
             f"must be within the workspace z range, got {self.min_camera_height}",
         )
+        _require(self.workspace_deceleration > 0.0, "workspace_deceleration", "must be > 0")
         _require(self.singular_value_threshold > 0.0, "singular_value_threshold", "must be > 0")
         _require(self.damping_max >= 0.0, "damping_max", "must be >= 0")
         _require(self.command_timeout > 0.0, "command_timeout", "must be > 0")
@@ -221,6 +240,7 @@ class SafetyLimits:
             float(self.min_camera_height),
             as_vector(self.workspace_lower),
             as_vector(self.workspace_upper),
+            float(self.workspace_deceleration),
             float(self.singular_value_threshold),
             float(self.damping_max),
         )
@@ -237,6 +257,7 @@ class LimitArrays(NamedTuple):
     min_camera_height: float
     workspace_lower: FloatArray
     workspace_upper: FloatArray
+    workspace_deceleration: float
     singular_value_threshold: float
     damping_max: float
 
@@ -534,6 +555,7 @@ def workspace_limit_twist(
     box_lower: FloatArray,
     box_upper: FloatArray,
     dt: float | None = None,
+    brake: float | None = None,
 ) -> Limited:
     """Remove the linear twist components that would take the camera out of the region.
 
@@ -555,14 +577,27 @@ def workspace_limit_twist(
     dt : float, optional
         Cycle time, s. If given, components towards a face are also shortened
         so that ``position + v dt`` stays inside.
+    brake : float, optional
+        Deceleration available, m/s^2. If given, the speed towards a face is
+        capped at ``sqrt(2 brake distance)``, and a camera at most
+        :data:`WORKSPACE_TOLERANCE_M` beyond a face is brought back at
+        ``sqrt(2 brake distance)`` (the speed from which it stops on the face).
 
     Returns
     -------
     Limited
-        ``value`` (6,) and whether any component was cut.
+        ``value`` (6,) and whether any component was cut (or a return added).
     """
     lower, upper = camera_region(min_height, box_lower, box_upper)
-    lo, hi = _rate_bounds(position, lower, upper, dt)
+    lo, hi = _rate_bounds(position, lower, upper, dt, brake)
+    if brake is not None:
+        for axis in range(3):
+            below = lower[axis] - position[axis]
+            above = position[axis] - upper[axis]
+            if 0.0 < below <= WORKSPACE_TOLERANCE_M:
+                lo[axis] = math.sqrt(2.0 * brake * below)
+            elif 0.0 < above <= WORKSPACE_TOLERANCE_M:
+                hi[axis] = -math.sqrt(2.0 * brake * above)
     limited = twist.copy()
     limited[:3] = np.minimum(np.maximum(twist[:3], lo), hi)
     return Limited(limited, (limited[:3] != twist[:3]).any())
@@ -583,8 +618,11 @@ def workspace_limit_joint_velocity(
     The final check on what is actually sent: the joint-space limits change
     the direction of the command, so the camera velocity ``J_v qdot`` may
     point out of the region even after :func:`workspace_limit_twist`. The
-    prediction is ``position + J_v qdot dt``; as in :func:`workspace_limit_twist`
-    motion back into the region is allowed.
+    prediction is ``position + J_v qdot dt``, and the region here is the one
+    of :func:`workspace_limit_twist` grown by :data:`WORKSPACE_TOLERANCE_M`
+    on every side, so a camera that sits on a face (or just beyond it) keeps
+    moving along it; as in :func:`workspace_limit_twist` motion back into the
+    region is allowed.
 
     Parameters
     ----------
@@ -607,7 +645,7 @@ def workspace_limit_joint_velocity(
     """
     velocity = np.ascontiguousarray(linear_jacobian) @ qdot
     lower, upper = camera_region(min_height, box_lower, box_upper)
-    lo, hi = _rate_bounds(position, lower, upper, dt)
+    lo, hi = _rate_bounds(position, lower - WORKSPACE_TOLERANCE_M, upper + WORKSPACE_TOLERANCE_M, dt)
     scale = 1.0
     for v, v_lo, v_hi in zip(velocity, lo, hi):
         # v > v_hi >= 0 or v < v_lo <= 0 implies v != 0.
@@ -642,7 +680,7 @@ def _limit_command(
     dt: float,
 ) -> tuple[FloatArray, float, tuple[bool, bool, bool, bool, bool, bool]]:
     workspace = workspace_limit_twist(position, twist, limits.min_camera_height, limits.workspace_lower,
-                                      limits.workspace_upper, dt)
+                                      limits.workspace_upper, dt, limits.workspace_deceleration)
     threshold = limits.singular_value_threshold
     damping_sq = singularity_damping(capped_smallest_singular_value(jacobian, threshold), threshold,
                                      limits.damping_max)
