@@ -5,22 +5,33 @@ client to an in-process router; a second session streams a slowly varying
 camera twist (so the arm keeps moving without reaching a limit) and reads
 the loop statistics from the bridge's status queryable at the end. The
 loop thread asks for SCHED_FIFO on the last CPU, as on the robot PC.
+
+Before that, the same pacer runs for a few seconds with no work on the same
+CPU and priority (``host_*``): what the machine itself does to a 2 ms loop.
+On a VM its stalls set a floor under ``overruns`` that no loop can beat, and
+that floor moves with the host's load.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import threading
 import time
 from typing import Any
 
+import numpy as np
+
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session, router
 from laif.common.messages import CameraTwistCommand, ServiceStatus
 from laif.common.service import run_service
+from laif.services.robot_bridge.backend import ClockPacer
 from laif.services.robot_bridge.config import REFERENCE_STARTS, SERVICE_NAME, LoopSettings, RobotBridgeSettings
+from laif.services.robot_bridge.loop import OVERRUN_FACTOR, configure_loop_thread
 from laif.services.robot_bridge.service import RobotBridgeService
+from laif.services.robot_bridge.sim.config import SimBackendConfig
 
 CELL = "bench"
 REALTIME_PRIORITY = 80
@@ -59,6 +70,36 @@ def stream_twists(bus: Bus, duration_s: float) -> int:
     return sent
 
 
+def host_baseline(loop: LoopSettings, duration_s: float) -> dict[str, Any]:
+    """Period figures of the sim backend's pacer doing nothing else, in a thread scheduled like the loop."""
+    periods: list[float] = []
+
+    def pace() -> None:
+        configure_loop_thread(loop, logging.getLogger("bench.robot"))
+        pacer = ClockPacer(loop.period_s, SimBackendConfig().spin_s)
+        previous = time.perf_counter()
+        for _ in range(math.ceil(duration_s / loop.period_s)):
+            pacer.wait()
+            now = time.perf_counter()
+            periods.append(now - previous)
+            previous = now
+
+    thread = threading.Thread(target=pace, name="host-baseline")
+    thread.start()
+    thread.join()
+    # The first period starts before the pacer's first deadline.
+    measured = np.array(periods[1:])
+    errors_us = np.abs(measured - loop.period_s) * 1e6
+    overruns = int(np.count_nonzero(measured > OVERRUN_FACTOR * loop.period_s))
+    return {
+        "host_cycles": int(measured.size),
+        "host_overruns": overruns,
+        "host_overrun_fraction": overruns / max(measured.size, 1),
+        "host_period_error_us_p99": float(np.percentile(errors_us, 99.0)),
+        "host_period_error_us_max": float(errors_us.max()),
+    }
+
+
 def run(quick: bool = False) -> dict[str, Any]:
     duration_s = 3.0 if quick else 30.0
     # As deployed on the robot PC: the loop thread pinned to the last CPU with SCHED_FIFO; without the
@@ -74,6 +115,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         loop=LoopSettings(statistics_window_s=duration_s + 10.0, realtime_priority=REALTIME_PRIORITY,
                           cpu_affinity=[last_cpu]),
     )
+    baseline = host_baseline(settings.loop, 1.0 if quick else 10.0)
     stop = threading.Event()
     with router([endpoint]), open_session(client) as session, Bus(session, CELL) as bus:
         first_state = threading.Event()
@@ -110,4 +152,5 @@ def run(quick: bool = False) -> dict[str, Any]:
         "twists_sent": sent,
         "twists_received": status.counters.get("received", 0),
         "duration_s": duration_s,
+        **baseline,
     }
