@@ -136,7 +136,8 @@ class SafetyLimits:
         than two margins apart.
     min_camera_height : float
         Lowest allowed camera z in the base frame, m (the reference stops
-        downward motion below 0.20 m). Within the box's z range.
+        downward motion below 0.20 m). Within the box's z range. Like every
+        workspace face it holds to :data:`WORKSPACE_TOLERANCE_M` (1 mm).
     workspace_lower, workspace_upper : tuple of 3 float
         Axis-aligned box for the camera origin in the base frame, m. The
         default encloses the UR5e reach (0.85 m) above the base plane.
