@@ -21,15 +21,13 @@ import threading
 import time
 from typing import Any
 
-import numpy as np
-
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session, router
 from laif.common.messages import CameraTwistCommand, ServiceStatus
 from laif.common.service import run_service
 from laif.services.robot_bridge.backend import ClockPacer
 from laif.services.robot_bridge.config import REFERENCE_STARTS, SERVICE_NAME, LoopSettings, RobotBridgeSettings
-from laif.services.robot_bridge.loop import OVERRUN_FACTOR, configure_loop_thread
+from laif.services.robot_bridge.loop import LoopStatistics, configure_loop_thread
 from laif.services.robot_bridge.service import RobotBridgeService
 from laif.services.robot_bridge.sim.config import SimBackendConfig
 
@@ -72,31 +70,30 @@ def stream_twists(bus: Bus, duration_s: float) -> int:
 
 def host_baseline(loop: LoopSettings, duration_s: float) -> dict[str, Any]:
     """Period figures of the sim backend's pacer doing nothing else, in a thread scheduled like the loop."""
-    periods: list[float] = []
+    cycles = math.ceil(duration_s / loop.period_s)
+    statistics = LoopStatistics(loop.period_s, cycles)
 
     def pace() -> None:
         configure_loop_thread(loop, logging.getLogger("bench.robot"))
         pacer = ClockPacer(loop.period_s, SimBackendConfig().spin_s)
+        pacer.wait()  # sets the deadline grid; periods count from here
         previous = time.perf_counter()
-        for _ in range(math.ceil(duration_s / loop.period_s)):
+        for _ in range(cycles):
             pacer.wait()
             now = time.perf_counter()
-            periods.append(now - previous)
+            statistics.record_period(now - previous)
             previous = now
 
     thread = threading.Thread(target=pace, name="host-baseline")
     thread.start()
     thread.join()
-    # The first period starts before the pacer's first deadline.
-    measured = np.array(periods[1:])
-    errors_us = np.abs(measured - loop.period_s) * 1e6
-    overruns = int(np.count_nonzero(measured > OVERRUN_FACTOR * loop.period_s))
+    figures = statistics.summary()
     return {
-        "host_cycles": int(measured.size),
-        "host_overruns": overruns,
-        "host_overrun_fraction": overruns / max(measured.size, 1),
-        "host_period_error_us_p99": float(np.percentile(errors_us, 99.0)),
-        "host_period_error_us_max": float(errors_us.max()),
+        "host_cycles": statistics.periods,
+        "host_overruns": figures["overruns"],
+        "host_overrun_fraction": figures["overruns"] / max(statistics.periods, 1),
+        "host_period_error_us_p99": figures["period_error_us_p99"],
+        "host_period_error_us_max": figures["period_error_us_max"],
     }
 
 
