@@ -5,6 +5,15 @@ overrides, logging, a Zenoh session, a liveliness token, a status queryable
 (counters, settings, service details), and a clean shutdown on SIGINT and
 SIGTERM that undeclares everything. A service class only declares what it
 needs in :meth:`Service.start` and does its work in :meth:`Service.run`.
+
+Readiness: the liveliness token ``laif/<cell>/alive/<service>`` means *ready*,
+i.e. the service can do its job now, not merely that its process runs. A
+service whose ``ready_on_start`` is true is ready once :meth:`Service.start`
+has returned; any other calls :meth:`Service.mark_ready` itself when it is
+(the robot bridge after its loop's first cycles and state, perception after
+its first frame...). Until then its status says ``state = "starting"``, so
+whoever waits for a service (``laif launch``, the demo, the benchmarks) waits
+for the token, never for the process.
 """
 
 from __future__ import annotations
@@ -104,6 +113,8 @@ class Service(ABC, Generic[S]):
 
     name: ClassVar[str]
     settings_model: ClassVar[type[ServiceSettings]]
+    #: Ready as soon as :meth:`start` returns; a service that needs more calls :meth:`mark_ready` itself.
+    ready_on_start: ClassVar[bool] = True
 
     def __init__(self, settings: S, bus: Bus) -> None:
         self.settings = settings
@@ -111,6 +122,23 @@ class Service(ABC, Generic[S]):
         self.logger = logging.getLogger(f"laif.{self.name}")
         self.started_at = time.monotonic()
         self.state = "starting"
+        self.ready = threading.Event()
+        self._ready_lock = threading.Lock()
+
+    def mark_ready(self) -> None:
+        """Declare the liveliness token: the service can do its job now (any thread; only the first call counts)."""
+        with self._ready_lock:
+            if self.ready.is_set() or self.state != "starting":
+                return
+            self.bus.liveliness_token(keys.ALIVE.key(self.settings.cell, service=self.name))
+            self.state = "running"
+            self.ready.set()
+        self.logger.info("ready after %.2f s", time.monotonic() - self.started_at)
+
+    def mark_stopping(self) -> None:
+        """From now on the service is stopping: a late :meth:`mark_ready` declares nothing."""
+        with self._ready_lock:
+            self.state = "stopping"
 
     @abstractmethod
     def start(self) -> None:
@@ -165,13 +193,20 @@ def run_service(service_cls: type[Service[S]], settings: S, stop: threading.Even
             try:
                 service.start()
                 bus.queryable(keys.STATUS.key(settings.cell, service=service.name), None, lambda _r, _p: service.status())
-                bus.liveliness_token(keys.ALIVE.key(settings.cell, service=service.name))
-                service.state = "running"
-                logger.info("running (pid %d, cell %s)", os.getpid(), settings.cell)
+                logger.info("started (pid %d, cell %s)", os.getpid(), settings.cell)
+                if service.ready_on_start:
+                    service.mark_ready()
                 service.run(stop)
-            finally:
-                service.state = "stopping"
-                service.shutdown()
+            except BaseException:
+                # A failing shutdown must not replace the error that ended the service.
+                service.mark_stopping()
+                try:
+                    service.shutdown()
+                except Exception:
+                    logger.exception("shutdown after a failure failed too")
+                raise
+            service.mark_stopping()
+            service.shutdown()
         logger.info("stopped")
         return 0
     finally:

@@ -24,6 +24,8 @@ class PerceptionService(Service[PerceptionSettings]):
 
     name: ClassVar[str] = "perception"
     settings_model = PerceptionSettings
+    # Ready once the first frame went through the models and out: the models load and the camera opens by then.
+    ready_on_start: ClassVar[bool] = False
 
     source: FrameSource | None = None
     pipeline: FramePipeline | None = None
@@ -56,6 +58,8 @@ class PerceptionService(Service[PerceptionSettings]):
                 self.publisher.put(result.observation)
                 self.latencies_ms.append((time.time_ns() - frame.stamp_ns) * 1e-6)
                 self.published += 1
+                if self.published == 1:
+                    self.mark_ready()
                 self.detections += int(result.observation.hand_detected)
                 self.frame_rate.tick()
                 if self.previewer is not None:

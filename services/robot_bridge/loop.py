@@ -238,6 +238,7 @@ class RobotLoop:
         self.twists: Mailbox[TimedTwist] = Mailbox()
         self._commands: queue.SimpleQueue[_PendingCommand] = queue.SimpleQueue()
         self._running = threading.Event()
+        self._ended = threading.Event()
         self.statistics = LoopStatistics(settings.period_s, math.ceil(settings.statistics_window_s / settings.period_s))
         self.mode: Mode = "idle"
         self._move: _Move | None = None
@@ -253,12 +254,19 @@ class RobotLoop:
         self.twists.post(TimedTwist(np.array(twist, dtype=float), time.monotonic()))
 
     def execute(self, command: RobotCommand, timeout_s: float = 1.0) -> CommandReply:
-        """Queue ``command`` for the next cycle and wait (up to ``timeout_s``) for the loop's reply."""
-        if not self._running.is_set():
+        """Queue ``command`` for the next cycle and wait (up to ``timeout_s``) for the loop's reply.
+
+        A command that arrives while the loop is still starting waits for it within the same timeout.
+        """
+        deadline = time.monotonic() + timeout_s
+        if self._ended.is_set() or not self._running.wait(timeout_s):
             return CommandReply(stamp_ns=time.time_ns(), ok=False, message="the robot loop is not running")
         pending = _PendingCommand(command)
         self._commands.put(pending)
-        if not pending.done.wait(timeout_s) or pending.reply is None:
+        if self._ended.is_set():
+            # The loop ended between the check and the put: nobody else will answer this command.
+            self._refuse_pending_commands()
+        if not pending.done.wait(max(0.0, deadline - time.monotonic())) or pending.reply is None:
             return CommandReply(stamp_ns=time.time_ns(), ok=False,
                                 message=f"the robot loop did not answer within {timeout_s} s")
         return pending.reply
@@ -289,6 +297,7 @@ class RobotLoop:
             self._stop("shutdown")
             self._come_to_rest()
         finally:
+            self._ended.set()
             self._running.clear()
             self._refuse_pending_commands()
             self.command_rest()

@@ -13,6 +13,7 @@ import gc
 import logging
 import sys
 import threading
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import pinocchio as pin
@@ -36,6 +37,8 @@ PUBLISHER_POLL_S = 0.1
 #: Longest a thread holding the GIL keeps it while the loop waits for it, s (Python's default, 5 ms,
 #: is longer than the loop period).
 GIL_SWITCH_INTERVAL_S = 0.0005
+#: The bridge is ready once the loop has run this many cycles and a state has been published.
+READY_AFTER_CYCLES = 10
 
 
 def state_message(snapshot: RobotSnapshot) -> RobotState:
@@ -64,11 +67,15 @@ class StatePublisher:
     publisher : TypedPublisher
         The robot-state publisher (declared to drop rather than block when congested).
     logger : logging.Logger
+    on_published : callable
+        Called in the publisher's thread after each state was published (it must return at once).
     """
 
-    def __init__(self, publisher: TypedPublisher, logger: logging.Logger) -> None:
+    def __init__(self, publisher: TypedPublisher, logger: logging.Logger,
+                 on_published: Callable[[], None] = lambda: None) -> None:
         self.snapshots: Mailbox[RobotSnapshot] = Mailbox()
         self._publisher = publisher
+        self._on_published = on_published
         self._warn = RateLimitedLog(logger)
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._publish_until_closed, name="robot-state", daemon=True)
@@ -95,6 +102,8 @@ class StatePublisher:
                 self._publisher.put(state_message(letter.value))
             except (InvalidMessage, zenoh.ZError) as exc:
                 self._warn.warning("state", f"robot state not published: {exc}")
+                continue
+            self._on_published()
 
 
 class RobotBridgeService(Service[RobotBridgeSettings]):
@@ -102,6 +111,7 @@ class RobotBridgeService(Service[RobotBridgeSettings]):
 
     name: ClassVar[str] = SERVICE_NAME
     settings_model = RobotBridgeSettings
+    ready_on_start: ClassVar[bool] = False
 
     def __init__(self, settings: RobotBridgeSettings, bus: Bus) -> None:
         super().__init__(settings, bus)
@@ -117,7 +127,8 @@ class RobotBridgeService(Service[RobotBridgeSettings]):
     def start(self) -> None:
         settings = self.settings
         self._state_publisher = StatePublisher(
-            self.bus.publisher(keys.ROBOT_STATE.key(settings.cell), drop_when_congested=True), self.logger
+            self.bus.publisher(keys.ROBOT_STATE.key(settings.cell), drop_when_congested=True), self.logger,
+            self._on_state_published,
         )
         self._loop = RobotLoop(
             self.create_backend(),
@@ -158,6 +169,11 @@ class RobotBridgeService(Service[RobotBridgeSettings]):
 
     def status_details(self) -> dict[str, Any]:
         return {} if self._loop is None else self._loop.status()
+
+    def _on_state_published(self) -> None:
+        """Publisher thread: the bridge is ready once its loop runs and its states go out."""
+        if not self.ready.is_set() and self._loop is not None and self._loop.statistics.cycles >= READY_AFTER_CYCLES:
+            self.mark_ready()
 
     def _on_twist(self, command: CameraTwistCommand) -> None:
         """Zenoh's thread: check the frame and hand the twist to the loop."""

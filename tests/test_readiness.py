@@ -1,0 +1,138 @@
+"""Readiness: a service's liveliness token appears only when the service can do its job.
+
+The robot bridge is ready after its loop has run its first cycles and published a state, so a command
+sent the instant its token appears is accepted; a command that reaches the loop while it is still
+starting waits for it instead of being refused.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+import zenoh
+
+from laif.common import keys
+from laif.common.bus import Bus, ZenohSettings
+from laif.common.messages import CommandReply, RobotCommand, RobotState, ServiceStatus
+from laif.common.service import run_service
+from laif.services.robot_bridge.config import SERVICE_NAME, LoopSettings, RobotBridgeSettings
+from laif.services.robot_bridge.kinematics import UR5eKinematics
+from laif.services.robot_bridge.loop import RobotLoop
+from laif.services.robot_bridge.safety import SafetyLimits
+from laif.services.robot_bridge.service import RobotBridgeService
+from laif.services.robot_bridge.sim.backend import SimBackend
+from laif.services.robot_bridge.sim.config import SimBackendConfig
+from support.waiting import wait_for
+
+CELL = "ready"
+COLD_STARTS = 12
+
+
+def _command(bus: Bus, action: str) -> CommandReply:
+    [reply] = bus.query(keys.ROBOT_COMMAND.key(CELL), CommandReply,
+                        RobotCommand(stamp_ns=time.time_ns(), action=action), timeout_s=3.0)
+    return reply
+
+
+def test_a_command_sent_the_instant_the_bridge_is_alive_is_accepted(
+    client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    observer = open_bus(CELL)
+    states: list[RobotState] = []
+    observer.subscribe(keys.ROBOT_STATE.key(CELL), RobotState, states.append)
+    appeared = threading.Event()
+
+    def on_token(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            appeared.set()
+
+    token_key = keys.ALIVE.key(CELL, service=SERVICE_NAME)
+    subscriber = observer.session.liveliness().declare_subscriber(token_key, on_token)
+    replies: list[CommandReply] = []
+    try:
+        for _ in range(COLD_STARTS):
+            appeared.clear()
+            states.clear()
+            stop = threading.Event()
+            settings = RobotBridgeSettings(cell=CELL, zenoh=client_settings)
+            thread = threading.Thread(target=run_service, args=(RobotBridgeService, settings, stop))
+            thread.start()
+            try:
+                assert appeared.wait(20.0), "the bridge never became alive"
+                replies.append(_command(observer, "stop"))
+                # Ready means a state was published before the token appeared.
+                assert wait_for(lambda: bool(states), 2.0)
+            finally:
+                stop.set()
+                thread.join(10.0)
+            assert not thread.is_alive()
+            assert wait_for(lambda: not any(r.ok for r in observer.session.liveliness().get(token_key, timeout=0.5)))
+    finally:
+        subscriber.undeclare()
+    assert [reply.ok for reply in replies] == [True] * COLD_STARTS, [reply.message for reply in replies]
+
+
+def test_a_bridge_whose_loop_has_not_run_is_starting_and_not_alive(
+    client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    """A backend that cannot connect yet keeps the bridge out of the liveliness key and in state "starting"."""
+    release = threading.Event()
+
+    class SlowBackend(SimBackend):
+        def connect(self) -> None:
+            release.wait(10.0)
+            super().connect()
+
+    class SlowBridge(RobotBridgeService):
+        def create_backend(self) -> SimBackend:
+            settings = self.settings
+            return SlowBackend(SimBackendConfig(), settings.start_joint_positions_rad, settings.loop.period_s)
+
+    observer = open_bus(CELL)
+    stop = threading.Event()
+    settings = RobotBridgeSettings(cell=CELL, zenoh=client_settings)
+    thread = threading.Thread(target=run_service, args=(SlowBridge, settings, stop))
+    thread.start()
+    token_key = keys.ALIVE.key(CELL, service=SERVICE_NAME)
+    try:
+        time.sleep(0.5)
+        assert not any(r.ok for r in observer.session.liveliness().get(token_key, timeout=0.5))
+        release.set()
+        assert wait_for(lambda: any(r.ok for r in observer.session.liveliness().get(token_key, timeout=0.5)))
+        [status] = observer.query(keys.STATUS.key(CELL, service=SERVICE_NAME), ServiceStatus)
+        assert status.state == "running" and status.details["cycles"] >= 10
+    finally:
+        release.set()
+        stop.set()
+        thread.join(10.0)
+    assert not thread.is_alive()
+
+
+def test_a_command_that_arrives_before_the_loop_runs_waits_for_it() -> None:
+    loop_settings = LoopSettings()
+    start = np.array(RobotBridgeSettings().start_joint_positions_rad)
+    backend = SimBackend(SimBackendConfig(), tuple(start), loop_settings.period_s)
+    loop = RobotLoop(backend, UR5eKinematics(), SafetyLimits(), loop_settings, start, lambda _s: None,
+                     logging.getLogger("test"))
+    backend.connect()
+    replies: list[CommandReply] = []
+    caller = threading.Thread(
+        target=lambda: replies.append(loop.execute(RobotCommand(stamp_ns=time.time_ns(), action="stop"), 2.0)))
+    caller.start()
+    time.sleep(0.3)  # the command is waiting while the loop has not started
+    stop = threading.Event()
+    runner = threading.Thread(target=loop.run, args=(stop,))
+    runner.start()
+    caller.join(3.0)
+    stop.set()
+    runner.join(5.0)
+    backend.disconnect()
+    assert replies and replies[0].ok, replies
+    # Once the loop has ended, a command is refused at once.
+    began = time.monotonic()
+    late = loop.execute(RobotCommand(stamp_ns=time.time_ns(), action="stop"), 2.0)
+    assert not late.ok and "not running" in late.message and time.monotonic() - began < 0.5
