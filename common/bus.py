@@ -21,13 +21,17 @@ from typing import Literal, NamedTuple, TypeVar
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
-from laif.common.errors import InvalidMessage, LaifError, SettingsError
+from laif.common.errors import InvalidMessage, LaifError, OversizedPayload, SettingsError
 from laif.common.messages import Message
 
 M = TypeVar("M", bound=Message)
 R = TypeVar("R", bound=Message)
 
 JSON_ENCODING = "application/json"
+#: The largest message any LAIF key carries is a model record (see ``ModelRecord.MAX_PAYLOAD_BYTES``), bytes.
+MAX_MESSAGE_SIZE_BYTES = 256 * 1024 * 1024
+#: A lost process's liveliness token disappears within about this long, ms (keep-alives every quarter).
+LEASE_MS = 2000
 
 
 class ZenohSettings(BaseModel):
@@ -47,6 +51,13 @@ class ZenohSettings(BaseModel):
     config_file: Path | None = Field(
         default=None, description="A Zenoh JSON5 configuration applied first (TLS, access control...)."
     )
+    max_message_size_bytes: int = Field(
+        default=MAX_MESSAGE_SIZE_BYTES, ge=64 * 1024,
+        description="Zenoh drops a received message larger than this before it reaches Python (Zenoh's own "
+                    "default is 1 GiB); each key's receiver bounds its payloads further.")
+    lease_ms: int = Field(
+        default=LEASE_MS, ge=500, le=60_000,
+        description="A peer silent this long is gone: its liveliness tokens vanish (Zenoh's default is 10 s).")
 
 
 def make_config(settings: ZenohSettings) -> zenoh.Config:
@@ -63,6 +74,8 @@ def make_config(settings: ZenohSettings) -> zenoh.Config:
     if settings.listen:
         config.insert_json5("listen/endpoints", json.dumps(settings.listen))
     config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+    config.insert_json5("transport/link/rx/max_message_size", json.dumps(settings.max_message_size_bytes))
+    config.insert_json5("transport/link/tx/lease", json.dumps(settings.lease_ms))
     return config
 
 
@@ -168,9 +181,11 @@ class Bus:
         def on_sample(sample: zenoh.Sample) -> None:
             self.counters.add("received")
             try:
-                message = model.decode(sample.payload.to_bytes())
+                message = model.decode(bounded_payload(sample.payload, model))
             except InvalidMessage as exc:
                 self.counters.add("invalid")
+                if isinstance(exc, OversizedPayload):
+                    self.counters.add("oversized")
                 self._warn.warning(f"invalid:{key}", f"dropped a message on {sample.key_expr}: {exc}")
                 return
             try:
@@ -202,10 +217,12 @@ class Bus:
                 if request_model is not None:
                     if query.payload is None:
                         raise InvalidMessage(request_model.__name__, "", None, "request has no payload")
-                    request = request_model.decode(query.payload.to_bytes())
+                    request = request_model.decode(bounded_payload(query.payload, request_model))
                 reply = handler(request, Selector(str(query.key_expr), str(query.parameters)))
             except InvalidMessage as exc:
                 self.counters.add("invalid")
+                if isinstance(exc, OversizedPayload):
+                    self.counters.add("oversized")
                 self._warn.warning(f"invalid:{key}", f"rejected a query on {query.key_expr}: {exc}")
                 query.reply_err(str(exc))
                 return
@@ -244,12 +261,25 @@ class Bus:
                 errors.append(reply.err.payload.to_string())
                 continue
             try:
-                replies.append(reply_model.decode(reply.ok.payload.to_bytes()))
+                replies.append(reply_model.decode(bounded_payload(reply.ok.payload, reply_model)))
             except InvalidMessage as exc:
                 errors.append(str(exc))
         if errors or not replies:
             raise QueryFailed(selector, errors or [f"no reply within {timeout_s} s"])
         return replies
+
+
+def bounded_payload(payload: zenoh.ZBytes, model: type[Message]) -> bytes:
+    """The bytes of ``payload``, or :class:`InvalidMessage` if it is larger than ``model`` allows.
+
+    The size is read before the bytes are copied out of Zenoh, so an oversized
+    payload costs nothing under the GIL.
+    """
+    size = len(payload)
+    if size > model.MAX_PAYLOAD_BYTES:
+        raise OversizedPayload(model.__name__, "", f"<{size} bytes>",
+                               f"payload of {size} bytes exceeds {model.MAX_PAYLOAD_BYTES} bytes")
+    return payload.to_bytes()
 
 
 class QueryFailed(LaifError):

@@ -34,3 +34,7 @@ class ModelFileError(SettingsError):
 def _short(value: object, limit: int = 80) -> str:
     text = repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class OversizedPayload(InvalidMessage):
+    """A payload larger than its message type allows, refused before it was decoded."""

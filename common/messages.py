@@ -14,7 +14,10 @@ Conventions, stated once and repeated in the field names:
 - Matrices are nested row-major lists.
 
 Every message has a ``schema_version``; a payload with another version is
-rejected rather than half-understood. :meth:`Message.decode` raises
+rejected rather than half-understood. Every message type also bounds its
+encoded size (``MAX_PAYLOAD_BYTES``), which receivers check before decoding,
+and commands parse their numbers strictly (``true`` or ``"0.05"`` is not a
+number). :meth:`Message.decode` raises
 :class:`~laif.common.errors.InvalidMessage` naming the field and value for
 anything that is not a valid message: bytes that are not JSON, wrong fields,
 NaN or infinite numbers, wrong shapes, covariances that are not symmetric
@@ -40,6 +43,17 @@ from laif.common.errors import InvalidMessage
 
 QUATERNION_NORM_TOLERANCE = 1e-3
 SYMMETRY_TOLERANCE = 1e-9
+#: Largest payload of a message type unless it says otherwise, bytes (an observation with 100 boxes is ~20 kB).
+DEFAULT_MAX_PAYLOAD_BYTES = 64 * 1024
+#: Largest payload of a command (a twist or a robot command is a few hundred bytes), bytes.
+COMMAND_MAX_PAYLOAD_BYTES = 1024
+#: Largest payload of a model record (P(t) and the fit residual of a repetition of minutes), bytes.
+MODEL_MAX_PAYLOAD_BYTES = 256 * 1024 * 1024
+#: Largest camera twist a message may carry: the UR5e's rated tool speed, m/s, and its joint speed, rad/s.
+MAX_TWIST_LINEAR_M_S = 1.0
+MAX_TWIST_ANGULAR_RAD_S = math.pi
+#: Smallest ``speed_scale`` of a robot move (a full-range move then takes minutes, not 1e300 s).
+MIN_SPEED_SCALE = 0.01
 
 
 def _unit_quaternion(q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
@@ -85,6 +99,8 @@ class Message(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     SCHEMA_VERSION: ClassVar[int] = 1
+    #: Receivers drop a larger payload before decoding it (a 10 MB JSON array would hold the GIL for 0.3 s).
+    MAX_PAYLOAD_BYTES: ClassVar[int] = DEFAULT_MAX_PAYLOAD_BYTES
 
     schema_version: int = Field(default=1, description="Schema version of this message type.")
     stamp_ns: int = Field(ge=0, description="Capture time of the data, ns since the UNIX epoch.")
@@ -216,15 +232,30 @@ class RobotState(Message):
     protective_stop: bool = False
 
 
+def _norm_at_most(limit: float, unit: str) -> AfterValidator:
+    def check(vector: Vec3) -> Vec3:
+        norm = math.sqrt(sum(c * c for c in vector))
+        if norm > limit:
+            raise ValueError(f"norm {norm:.6g} {unit} exceeds {limit:.6g} {unit}")
+        return vector
+
+    return AfterValidator(check)
+
+
 class CameraTwistCommand(Message):
     """Commanded camera twist in the world frame: linear velocity of the camera origin, angular velocity.
 
     ``stamp_ns`` is when the command was computed; ``source_stamp_ns`` is the
-    capture stamp of the observation it was computed from (for latency).
+    capture stamp of the observation it was computed from (for latency). The
+    norms are bounded by the UR5e's rated speeds; the robot loop's own limits
+    are tighter.
     """
 
-    linear_m_s: Vec3
-    angular_rad_s: Vec3
+    model_config = ConfigDict(strict=True)
+    MAX_PAYLOAD_BYTES: ClassVar[int] = COMMAND_MAX_PAYLOAD_BYTES
+
+    linear_m_s: Annotated[Vec3, _norm_at_most(MAX_TWIST_LINEAR_M_S, "m/s")]
+    angular_rad_s: Annotated[Vec3, _norm_at_most(MAX_TWIST_ANGULAR_RAD_S, "rad/s")]
     source_stamp_ns: int = Field(default=0, ge=0)
     sender: Name = "viewpoint"
 
@@ -268,16 +299,22 @@ class RepetitionEvent(Message):
 class RepetitionCommand(Message):
     """Operator request to the fusion service."""
 
+    model_config = ConfigDict(strict=True)
+    MAX_PAYLOAD_BYTES: ClassVar[int] = COMMAND_MAX_PAYLOAD_BYTES
+
     action: Literal["start", "stop", "abort"]
     skill: Name = "default"
 
 
 class RobotCommand(Message):
-    """Operator request to the robot bridge. ``move_to`` needs ``joint_positions_rad``."""
+    """Operator request to the robot bridge. ``move_to`` without ``joint_positions_rad`` goes to the start pose."""
+
+    model_config = ConfigDict(strict=True)
+    MAX_PAYLOAD_BYTES: ClassVar[int] = COMMAND_MAX_PAYLOAD_BYTES
 
     action: Literal["move_to", "stop", "resume"]
     joint_positions_rad: Joints6 | None = None
-    speed_scale: float = Field(default=1.0, gt=0.0, le=1.0)
+    speed_scale: float = Field(default=1.0, ge=MIN_SPEED_SCALE, le=1.0)
 
     @field_validator("joint_positions_rad")
     @classmethod
@@ -307,6 +344,8 @@ class ModelSummary(BaseModel):
 class ModelIndex(Message):
     """Listing of the model store (every skill and its stored repetitions)."""
 
+    MAX_PAYLOAD_BYTES: ClassVar[int] = 16 * 1024 * 1024
+
     entries: list[ModelSummary] = Field(default_factory=list)
 
 
@@ -316,6 +355,8 @@ class ModelRecord(Message):
     Only these are kept per repetition, not the raw observations (the paper's
     memory argument). ``covariances_m2[k]`` is P at ``t = k * covariance_dt_s``.
     """
+
+    MAX_PAYLOAD_BYTES: ClassVar[int] = MODEL_MAX_PAYLOAD_BYTES
 
     skill: Name
     repetition: int = Field(ge=1)
@@ -331,6 +372,8 @@ class ModelRecord(Message):
 
 class ServiceStatus(Message):
     """What a service's status queryable answers."""
+
+    MAX_PAYLOAD_BYTES: ClassVar[int] = 1024 * 1024
 
     service: Name
     version: str
@@ -357,6 +400,8 @@ class CompressedImage(Message):
     ``{sec, nsec}`` form so Foxglove's image panel reads the message as is;
     ``data`` is the base64 of the compressed bytes and ``format`` their codec.
     """
+
+    MAX_PAYLOAD_BYTES: ClassVar[int] = 16_500_000
 
     camera: Name = "camera"
     timestamp: FoxgloveTime

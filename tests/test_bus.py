@@ -13,7 +13,7 @@ import zenoh
 from laif.bench.samples import sample_messages
 from laif.common import keys
 from laif.common.bus import Bus, QueryFailed, Selector, ZenohSettings, make_config
-from laif.common.messages import CommandReply, Message, RepetitionCommand, RobotState
+from laif.common.messages import CameraTwistCommand, CommandReply, Message, RepetitionCommand, RobotState
 from support.waiting import wait_for
 
 STATE = sample_messages()["RobotState"]
@@ -151,3 +151,30 @@ def test_publish_is_thread_safe_and_counted(open_bus: Callable[[], Bus]) -> None
         thread.join()
     assert sender.counters.get("published") - published_before == 400
     assert wait_for(lambda: inbox.qsize() == 400)
+
+
+def test_config_bounds_message_size_and_lease() -> None:
+    config = make_config(ZenohSettings(max_message_size_bytes=1_000_000, lease_ms=1500))
+    assert json.loads(config.get_json("transport/link/rx/max_message_size")) == 1_000_000
+    assert json.loads(config.get_json("transport/link/tx/lease")) == 1500
+
+
+def test_an_oversized_payload_is_dropped_before_decoding_and_counted(open_bus: Callable[[], Bus]) -> None:
+    key = keys.TWIST.key("test")
+    sender, receiver = open_bus(), open_bus()
+    inbox: queue.Queue[CameraTwistCommand] = queue.Queue()
+    receiver.subscribe(key, CameraTwistCommand, inbox.put)
+    small = CameraTwistCommand(stamp_ns=1, linear_m_s=(0.01, 0.0, 0.0), angular_rad_s=(0.0, 0.0, 0.0))
+    publisher = sender.publisher(key)
+    assert wait_for(lambda: (publisher.put(small), not inbox.empty())[1]), "subscription never matched"
+    # A valid twist padded with spaces past the bound: JSON would decode it, the size check must not let it.
+    padded = small.encode()[:-1] + b" " * CameraTwistCommand.MAX_PAYLOAD_BYTES + b"}"
+    assert CameraTwistCommand.decode(padded) == small
+    flood = b"[" + b"0," * 5_000_000 + b"0]"
+    before = receiver.counters.snapshot()
+    for payload in (padded, flood):
+        sender.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_for(lambda: receiver.counters.get("oversized") - before.get("oversized", 0) == 2)
+    assert receiver.counters.get("invalid") - before.get("invalid", 0) == 2
+    while not inbox.empty():
+        assert inbox.get() == small

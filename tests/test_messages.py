@@ -13,6 +13,10 @@ from laif.common.errors import InvalidMessage
 from laif.common.keys import TOPICS, topic_for_key
 from laif.common.messages import (
     ALL_MESSAGES,
+    MAX_TWIST_ANGULAR_RAD_S,
+    MAX_TWIST_LINEAR_M_S,
+    MIN_SPEED_SCALE,
+    CameraTwistCommand,
     FusionEstimate,
     RobotCommand,
     RobotState,
@@ -125,3 +129,38 @@ def test_key_chunks_reject_wildcards_and_slashes() -> None:
     for bad in ("**", "a/b", "cam 0", "$x", ""):
         with pytest.raises(SettingsError):
             FINGERTIP.key("lab1", camera=bad)
+
+
+TWIST = CameraTwistCommand(stamp_ns=1, linear_m_s=(0.05, 0.0, 0.0), angular_rad_s=(0.0, 0.0, 0.25))
+
+
+@pytest.mark.parametrize("replacement", [b"true", b'"0.05"', b"null"])
+def test_commands_parse_numbers_strictly(replacement: bytes) -> None:
+    with pytest.raises(InvalidMessage, match="linear_m_s.0"):
+        CameraTwistCommand.decode(TWIST.encode().replace(b"0.05", replacement, 1))
+    move = RobotCommand(stamp_ns=1, action="move_to", speed_scale=0.5).encode()
+    with pytest.raises(InvalidMessage, match="speed_scale"):
+        RobotCommand.decode(move.replace(b"0.5", replacement))
+    # A whole number is still a number: JSON writers print 1.0 as 1.
+    assert RobotCommand.decode(move.replace(b"0.5", b"1")).speed_scale == 1.0
+    with pytest.raises(InvalidMessage, match="stamp_ns"):
+        CameraTwistCommand.decode(TWIST.encode().replace(b'"stamp_ns":1', b'"stamp_ns":1.0'))
+
+
+def test_speed_scale_and_twist_norms_are_bounded() -> None:
+    with pytest.raises(InvalidMessage, match="speed_scale"):
+        RobotCommand.from_fields(stamp_ns=1, action="move_to", speed_scale=1e-300)
+    assert RobotCommand.from_fields(stamp_ns=1, action="move_to", speed_scale=MIN_SPEED_SCALE).speed_scale > 0
+    with pytest.raises(InvalidMessage, match="linear_m_s"):
+        CameraTwistCommand.from_fields(stamp_ns=1, linear_m_s=(0.8, 0.8, 0.0), angular_rad_s=(0.0, 0.0, 0.0))
+    with pytest.raises(InvalidMessage, match="angular_rad_s"):
+        CameraTwistCommand.from_fields(stamp_ns=1, linear_m_s=(0.0, 0.0, 0.0), angular_rad_s=(0.0, 0.0, -3.2))
+    fastest = CameraTwistCommand.from_fields(stamp_ns=1, linear_m_s=(MAX_TWIST_LINEAR_M_S, 0.0, 0.0),
+                                             angular_rad_s=(0.0, MAX_TWIST_ANGULAR_RAD_S, 0.0))
+    assert CameraTwistCommand.decode(fastest.encode()) == fastest
+
+
+@pytest.mark.parametrize("name", sorted(SAMPLES))
+def test_every_sample_fits_its_payload_bound(name: str) -> None:
+    message = SAMPLES[name]
+    assert len(message.encode()) <= type(message).MAX_PAYLOAD_BYTES

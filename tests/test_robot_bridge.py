@@ -279,3 +279,37 @@ def test_the_service_process_rests_the_robot_and_exits_on_sigterm(
             process.kill()
         process.wait()
         log.close()
+
+
+@pytest.mark.parametrize("stamp_ns", [1, time.time_ns() + 100 * 365 * 86400 * 10**9, 2**63 - 1],
+                         ids=["1970", "in-100-years", "int64-max"])
+def test_twists_and_commands_with_unbelievable_stamps_are_refused_and_counted(
+    start_bridge: Callable[..., BridgeClient], stamp_ns: int
+) -> None:
+    bridge = start_bridge()
+    start_q = bridge.states[-1].joint_positions_rad
+    twist = CameraTwistCommand(stamp_ns=stamp_ns, frame_id="base", linear_m_s=(0.05, 0.0, 0.0),
+                               angular_rad_s=ZERO, sender="test")
+    publisher = bridge.bus.publisher(keys.TWIST.key(CELL))
+    for _ in range(30):
+        publisher.put(twist)
+        time.sleep(0.005)
+    assert wait_for(lambda: bridge.status().counters.get("stale_twists", 0) == 30), bridge.status().counters
+    bridge.settle()
+    assert all(joint_speeds(s) == 0.0 for s in bridge.states)
+    assert bridge.states[-1].joint_positions_rad == start_q
+    [reply] = bridge.bus.query(keys.ROBOT_COMMAND.key(CELL), CommandReply,
+                               RobotCommand(stamp_ns=stamp_ns, action="move_to"))
+    assert not reply.ok and "loop.max_stamp_offset_s" in reply.message
+    assert bridge.status().counters.get("stale_commands") == 1
+    assert bridge.command("stop").ok, "a command stamped now is accepted"
+
+
+def test_the_stamp_bound_is_a_setting(start_bridge: Callable[..., BridgeClient]) -> None:
+    bridge = start_bridge(loop=LoopSettings(max_stamp_offset_s=5.0))
+    [reply] = bridge.bus.query(keys.ROBOT_COMMAND.key(CELL), CommandReply,
+                               RobotCommand(stamp_ns=time.time_ns() - 2 * 10**9, action="stop"))
+    assert reply.ok, reply.message
+    [reply] = bridge.bus.query(keys.ROBOT_COMMAND.key(CELL), CommandReply,
+                               RobotCommand(stamp_ns=time.time_ns() - 6 * 10**9, action="stop"))
+    assert not reply.ok

@@ -47,6 +47,14 @@ class LoopSettings(BaseModel):
     command_timeout_s: float = Field(
         default=0.1, gt=0.0, description="Age at which a twist is stale and the watchdog ramps to rest."
     )
+    max_stamp_offset_s: float = Field(
+        default=0.5, gt=0.0, le=60.0,
+        description=(
+            "A twist or command stamped further than this from this host's clock (past or future) is refused "
+            "and counted. The lab's clocks are synchronised (chrony, about 1 ms apart); keep this well above "
+            "the measured offset plus the network delay."
+        ),
+    )
     speedj_acceleration: float = Field(
         default=10.0, gt=0.0, le=40.0,
         description=(

@@ -13,6 +13,7 @@ import gc
 import logging
 import sys
 import threading
+import time
 from collections.abc import Callable
 from typing import Any, ClassVar
 
@@ -22,7 +23,7 @@ import zenoh
 from laif.common import keys
 from laif.common.bus import Bus, RateLimitedLog, TypedPublisher
 from laif.common.errors import InvalidMessage
-from laif.common.messages import CameraTwistCommand, RobotCommand, RobotState
+from laif.common.messages import CameraTwistCommand, CommandReply, RobotCommand, RobotState
 from laif.common.service import Service
 from laif.services.robot_bridge.backend import RobotBackend
 from laif.services.robot_bridge.config import SERVICE_NAME, RobotBridgeSettings, make_backend
@@ -140,9 +141,8 @@ class RobotBridgeService(Service[RobotBridgeSettings]):
             self.logger,
         )
         self.bus.subscribe(keys.TWIST.key(settings.cell), CameraTwistCommand, self._on_twist)
+        self.bus.queryable(keys.ROBOT_COMMAND.key(settings.cell), RobotCommand, self._on_command)
         loop = self._loop
-        self.bus.queryable(keys.ROBOT_COMMAND.key(settings.cell), RobotCommand,
-                           lambda command, _parameters: loop.execute(command))
         loop.backend.connect()
         self._connected = True
         self._state_publisher.start()
@@ -175,12 +175,36 @@ class RobotBridgeService(Service[RobotBridgeSettings]):
         if not self.ready.is_set() and self._loop is not None and self._loop.statistics.cycles >= READY_AFTER_CYCLES:
             self.mark_ready()
 
+    def _stamp_problem(self, stamp_ns: int) -> str | None:
+        """Why a message's stamp is not believable on this host's clock, or ``None``."""
+        offset_s = (stamp_ns - time.time_ns()) * 1e-9
+        bound_s = self.settings.loop.max_stamp_offset_s
+        if abs(offset_s) <= bound_s:
+            return None
+        return (f"stamp_ns {stamp_ns} is {offset_s:+.3g} s from this host's clock, beyond the "
+                f"{bound_s} s of setting loop.max_stamp_offset_s (clocks not synchronised?)")
+
+    def _on_command(self, command: RobotCommand | None, _selector: object) -> CommandReply:
+        """Zenoh's thread: a command with a believable stamp goes to the loop, which answers it."""
+        assert command is not None and self._loop is not None
+        problem = self._stamp_problem(command.stamp_ns)
+        if problem is not None:
+            self.bus.counters.add("stale_commands")
+            self._warn.warning("command-stamp", f"refused a {command.action} command: {problem}")
+            return CommandReply(stamp_ns=time.time_ns(), ok=False, message=f"refused: {problem}")
+        return self._loop.execute(command)
+
     def _on_twist(self, command: CameraTwistCommand) -> None:
-        """Zenoh's thread: check the frame and hand the twist to the loop."""
+        """Zenoh's thread: check the frame and the stamp, and hand the twist to the loop."""
         if command.frame_id not in TWIST_FRAMES:
             self.bus.counters.add("invalid")
             self._warn.warning("twist-frame",
                                f"dropped a twist in frame {command.frame_id!r}: twists are in the base frame")
+            return
+        problem = self._stamp_problem(command.stamp_ns)
+        if problem is not None:
+            self.bus.counters.add("stale_twists")
+            self._warn.warning("twist-stamp", f"dropped a twist from {command.sender}: {problem}")
             return
         assert self._loop is not None
         self._loop.post_twist(command.linear_m_s + command.angular_rad_s)
