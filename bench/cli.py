@@ -15,6 +15,8 @@ SUITES: dict[str, str] = {
     "recording": "laif.bench.recording",
     "pipeline": "laif.bench.pipeline",
     "faults": "laif.bench.faults",
+    "hardening": "laif.bench.hardening",
+    "cold-starts": "laif.bench.cold_starts",
 }
 
 

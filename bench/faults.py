@@ -58,6 +58,7 @@ from typing import Any
 
 import zenoh
 
+from laif.bench import hardening
 from laif.common import keys
 from laif.common.bus import Bus, QueryFailed, ZenohSettings, open_session
 from laif.common.errors import LaifError
@@ -1232,7 +1233,8 @@ def _recover(lab: Lab) -> None:
 
 
 def run(quick: bool = False) -> dict[str, Any]:
-    """The fault report (``laif bench faults``): network namespaces when available, else loopback."""
+    """The fault report (``laif bench faults``): the lab's scenarios (network namespaces when available, else
+    loopback), then the hardening figures of :mod:`laif.bench.hardening`."""
     reason = netns_unavailable_reason()
     with tempfile.TemporaryDirectory(prefix="laif-bench-faults-") as folder, lab_hosts(reason is None) as hosts:
         with Lab(hosts, Path(folder), LabOptions(path_duration_s=3.0 if quick else 4.0)) as lab:
@@ -1240,6 +1242,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     report["mode"] = "netns" if reason is None else "loopback"
     if reason is not None:
         report["netns_unavailable"] = reason
+    report |= hardening.run(quick)
     return report
 
 

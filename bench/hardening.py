@@ -1,0 +1,243 @@
+"""Hardening figures of ``laif bench faults`` (also ``laif bench hardening`` on its own).
+
+Each case runs real services as separate processes against an in-process
+Zenoh router on loopback, and judges them only by what they publish and
+answer:
+
+``readiness``   N cold starts of the robot bridge; a command sent the instant its liveliness token
+                appears must be accepted (``readiness_refusals``, target 0)
+``flood``       the loop's period error p99 while oversized (1 MB, 10 MB) and malformed payloads arrive
+                at the twist and command keys, against the same bridge's quiet figure measured just
+                before (``loop_period_error_us_p99_under_flood``, target within 2x of the quiet one)
+``stale``       twists stamped in 1970, 100 years ahead and at 2^63-1 (``stale_twists_followed``, target 0)
+``store``       fusion's model store failing and recovering (``store_failures_lost_models``, target 0)
+``limits``      hostile twist sequences with loop stalls at the workspace faces
+                (``limit_breach_mm_max`` <= 1 mm, ``frozen_at_limit_cycles`` 0)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from laif.common import keys
+from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session, router
+from laif.common.messages import CameraTwistCommand, CommandReply, RobotCommand, RobotState, ServiceStatus
+from laif.services.robot_bridge.config import SERVICE_NAME
+
+CELL = "hardening"
+#: Loop statistics window of the measured bridge, s: each phase's percentiles cover only that phase.
+STATISTICS_WINDOW_S = 4.0
+#: The robot bridge's Zenoh message-size limit in the deploy settings, bytes.
+ROBOT_BRIDGE_MAX_MESSAGE_BYTES = 1024 * 1024
+
+
+def _bridge_settings(folder: Path, endpoint: str) -> Path:
+    path = folder / "robot_bridge.toml"
+    # As deploy/*/robot_bridge.toml: Zenoh drops a message over 1 MiB before the bridge's Python sees it.
+    path.write_text(f'cell = "{CELL}"\nlog_level = "WARNING"\n'
+                    f'[zenoh]\nconnect = ["{endpoint}"]\nmax_message_size_bytes = {ROBOT_BRIDGE_MAX_MESSAGE_BYTES}\n'
+                    f"[loop]\nstatistics_window_s = {STATISTICS_WINDOW_S}\n")
+    return path
+
+
+@contextlib.contextmanager
+def _bridge_process(settings: Path) -> Iterator[subprocess.Popen[bytes]]:
+    """``laif robot-bridge`` as its own process; SIGTERM and reaped on exit."""
+    process = subprocess.Popen([sys.executable, "-m", "laif", "robot-bridge", "--config", str(settings)],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        yield process
+    finally:
+        if process.poll() is None:
+            process.send_signal(signal.SIGTERM)
+            try:
+                process.wait(10.0)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+
+
+def _command(bus: Bus, action: str, timeout_s: float = 3.0) -> CommandReply:
+    [reply] = bus.query(keys.ROBOT_COMMAND.key(CELL), CommandReply,
+                        RobotCommand(stamp_ns=time.time_ns(), action=action), timeout_s=timeout_s)
+    return reply
+
+
+def _status(bus: Bus) -> ServiceStatus:
+    [status] = bus.query(keys.STATUS.key(CELL, service=SERVICE_NAME), ServiceStatus)
+    return status
+
+
+def readiness(bus: Bus, settings: Path, cold_starts: int) -> dict[str, Any]:
+    """Cold-start the bridge ``cold_starts`` times; send ``stop`` the instant its token appears."""
+    appeared = threading.Event()
+
+    def on_token(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            appeared.set()
+
+    token = keys.ALIVE.key(CELL, service=SERVICE_NAME)
+    refusals: list[str] = []
+    ready_s: list[float] = []
+    subscriber = bus.session.liveliness().declare_subscriber(token, on_token)
+    try:
+        for _ in range(cold_starts):
+            appeared.clear()
+            began = time.monotonic()
+            with _bridge_process(settings):
+                if not appeared.wait(60.0):
+                    refusals.append("never became alive")
+                    continue
+                ready_s.append(time.monotonic() - began)
+                reply = _command(bus, "stop")
+                if not reply.ok:
+                    refusals.append(reply.message)
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline and any(r.ok for r in bus.session.liveliness().get(token, timeout=0.5)):
+                time.sleep(0.05)
+    finally:
+        subscriber.undeclare()
+    return {"readiness_cold_starts": cold_starts, "readiness_refusals": len(refusals),
+            "readiness_refusal_messages": sorted(set(refusals)),
+            "cold_start_to_ready_s_p50": float(np.median(ready_s)) if ready_s else None,
+            "cold_start_to_ready_s_max": max(ready_s) if ready_s else None}
+
+
+def _twist(stamp_ns: int) -> CameraTwistCommand:
+    return CameraTwistCommand(stamp_ns=stamp_ns, frame_id="base", linear_m_s=(0.0, 0.0, 0.0),
+                              angular_rad_s=(0.0, 0.0, 0.0), sender="bench")
+
+
+#: One flood round every this many seconds; a 10 MB payload every ``HUGE_EVERY`` rounds.
+FLOOD_ROUND_S = 0.01
+HUGE_EVERY = 10
+
+
+def _hostile_payloads() -> tuple[bytes, list[bytes]]:
+    """A 10 MB JSON array, and a round of smaller hostile payloads (1 MB, padded, malformed, loose types)."""
+    valid = _twist(time.time_ns()).encode()
+    return b"[" + b"0," * (5 * 1024 * 1024 - 1) + b"0]", [
+        b"[" + b"0," * (512 * 1024 - 1) + b"0]",
+        valid[:-1] + b" " * 2048 + b"}",  # a valid twist padded past its bound
+        b"{" * 5000,
+        b'{"stamp_ns": true}',
+        valid.replace(b'"linear_m_s":[0.0', b'"linear_m_s":["0.05"'),
+        b"\xff\xfe\x00",
+        b"",
+    ]
+
+
+def flood(bus: Bus, settings: Path, phase_s: float) -> dict[str, Any]:
+    """The bridge's period error p99 over a quiet phase, then over a flood of hostile payloads."""
+    twist_key, command_key = keys.TWIST.key(CELL), keys.ROBOT_COMMAND.key(CELL)
+    token = keys.ALIVE.key(CELL, service=SERVICE_NAME)
+    with _bridge_process(settings):
+        deadline = time.monotonic() + 60.0
+        while not any(r.ok for r in bus.session.liveliness().get(token, timeout=0.5)):
+            if time.monotonic() > deadline:
+                raise RuntimeError("the robot bridge did not become ready within 60 s")
+        publisher = bus.publisher(twist_key)
+        streaming = threading.Event()
+        streaming.set()
+
+        def stream() -> None:  # the viewpoint's 100 Hz twists keep the loop following, in both phases
+            while streaming.is_set():
+                publisher.put(_twist(time.time_ns()))
+                time.sleep(0.01)
+
+        streamer = threading.Thread(target=stream, daemon=True)
+        streamer.start()
+        try:
+            time.sleep(phase_s)
+            quiet = _status(bus)
+            huge, payloads = _hostile_payloads()
+            sent = sent_bytes = rounds = 0
+            began = time.monotonic()
+            while time.monotonic() - began < phase_s:
+                batch = payloads + ([huge] if rounds % HUGE_EVERY == 0 else [])
+                for payload in batch:
+                    bus.session.put(twist_key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+                for payload in payloads[:3]:
+                    with contextlib.suppress(zenoh.ZError):
+                        list(bus.session.get(command_key, payload=payload, timeout=0.5))
+                sent += len(batch) + 3
+                sent_bytes += sum(map(len, batch)) + sum(map(len, payloads[:3]))
+                rounds += 1
+                time.sleep(max(0.0, began + rounds * FLOOD_ROUND_S - time.monotonic()))
+            flood_s = time.monotonic() - began
+            flooded = _status(bus)
+        finally:
+            streaming.clear()
+            streamer.join(1.0)
+    quiet_p99 = quiet.details["period_error_us_p99"]
+    flood_p99 = flooded.details["period_error_us_p99"]
+    return {
+        "loop_period_error_us_p99_quiet": quiet_p99,
+        "loop_period_error_us_p99_under_flood": flood_p99,
+        "loop_period_error_flood_ratio": flood_p99 / max(quiet_p99, 1.0),
+        "flood_messages": sent,
+        "flood_msgs_per_s": sent / flood_s,
+        "flood_mb_per_s": sent_bytes / flood_s / 1e6,
+        "flood_oversized_dropped": flooded.counters.get("oversized", 0) - quiet.counters.get("oversized", 0),
+        "flood_invalid_dropped": flooded.counters.get("invalid", 0) - quiet.counters.get("invalid", 0),
+        "flood_overruns": flooded.details["overruns"] - quiet.details["overruns"],
+    }
+
+
+def stale(bus: Bus, settings: Path) -> dict[str, Any]:
+    """Twists with unbelievable stamps (moving ones): how many the bridge followed."""
+    moving: list[RobotState] = []
+    bus.subscribe(keys.ROBOT_STATE.key(CELL), RobotState,
+                  lambda s: moving.append(s) if max(map(abs, s.joint_velocities_rad_s)) > 0.0 else None)
+    token = keys.ALIVE.key(CELL, service=SERVICE_NAME)
+    stamps = (1, time.time_ns() + 100 * 365 * 86_400 * 10**9, 2**63 - 1)
+    sent = 0
+    with _bridge_process(settings):
+        deadline = time.monotonic() + 60.0
+        while not any(r.ok for r in bus.session.liveliness().get(token, timeout=0.5)):
+            if time.monotonic() > deadline:
+                raise RuntimeError("the robot bridge did not become ready within 60 s")
+        before = _status(bus).counters.get("stale_twists", 0)
+        publisher = bus.publisher(keys.TWIST.key(CELL))
+        for stamp_ns in stamps:
+            twist = CameraTwistCommand(stamp_ns=stamp_ns, frame_id="base", linear_m_s=(0.0, 0.05, 0.0),
+                                       angular_rad_s=(0.0, 0.0, 0.0), sender="bench")
+            for _ in range(50):
+                publisher.put(twist)
+                sent += 1
+                time.sleep(0.01)
+        time.sleep(0.3)
+        refused = _status(bus).counters.get("stale_twists", 0) - before
+    return {"stale_twists_sent": sent, "stale_twists_refused": refused,
+            "stale_twists_followed": sent - refused, "states_in_motion_during_stale_twists": len(moving)}
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    """Every hardening figure (see the module docstring)."""
+    from laif.bench.store_faults import store_failure_figures
+    from laif.bench.workspace_limits import hostile_twist_figures
+
+    report: dict[str, Any] = {}
+    endpoint = free_loopback_endpoint()
+    with tempfile.TemporaryDirectory(prefix="laif-bench-hardening-") as folder, router([endpoint]):
+        settings = _bridge_settings(Path(folder), endpoint)
+        with open_session(ZenohSettings(connect=[endpoint])) as session, Bus(session, CELL) as bus:
+            report |= readiness(bus, settings, cold_starts=3 if quick else 10)
+            report |= flood(bus, settings, phase_s=STATISTICS_WINDOW_S + 1.0)
+            report |= stale(bus, settings)
+    report |= store_failure_figures()
+    report |= hostile_twist_figures(seeds=5 if quick else 20)
+    return report
+
