@@ -18,6 +18,7 @@ answer:
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import subprocess
 import sys
@@ -34,6 +35,7 @@ import zenoh
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session, router
 from laif.common.messages import CameraTwistCommand, CommandReply, RobotCommand, RobotState, ServiceStatus
+from laif.bench.robot import REALTIME_PRIORITY
 from laif.services.robot_bridge.config import SERVICE_NAME
 
 CELL = "hardening"
@@ -48,7 +50,9 @@ def _bridge_settings(folder: Path, endpoint: str) -> Path:
     # As deploy/*/robot_bridge.toml: Zenoh drops a message over 1 MiB before the bridge's Python sees it.
     path.write_text(f'cell = "{CELL}"\nlog_level = "WARNING"\n'
                     f'[zenoh]\nconnect = ["{endpoint}"]\nmax_message_size_bytes = {ROBOT_BRIDGE_MAX_MESSAGE_BYTES}\n'
-                    f"[loop]\nstatistics_window_s = {STATISTICS_WINDOW_S}\n")
+                    f"[loop]\nstatistics_window_s = {STATISTICS_WINDOW_S}\n"
+                    # As `laif bench robot` and a lab's robot PC: the loop on its own CPU at SCHED_FIFO (as root).
+                    f"realtime_priority = {REALTIME_PRIORITY}\ncpu_affinity = [{max(os.sched_getaffinity(0))}]\n")
     return path
 
 
