@@ -24,7 +24,6 @@ import os
 import signal
 import threading
 import time
-import tomllib
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from pathlib import Path
@@ -33,12 +32,14 @@ from typing import Any, ClassVar, Generic, TypeVar
 
 from pydantic import Field, ValidationError
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+from pydantic_settings import SettingsError as SourceError
 
 import laif
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, open_session
 from laif.common.errors import SettingsError
 from laif.common.messages import ServiceStatus
+from laif.common.settings_loading import check_environment, env_name_of, environment_parse_error, read_settings_file
 
 S = TypeVar("S", bound="ServiceSettings")
 
@@ -77,24 +78,23 @@ def env_prefix(service_name: str) -> str:
 def load_settings(model: type[S], service_name: str, path: Path | None = None) -> S:
     """Settings of ``service_name`` from an optional TOML file and the environment.
 
-    Raises :class:`SettingsError` naming the setting, its value and where it came from.
+    Raises :class:`SettingsError` naming the setting, its value and where it came from: a settings file that
+    is missing, a folder, unreadable, not UTF-8 or not TOML; a ``LAIF_<SERVICE>__...`` variable that names no
+    setting (with the closest one) or holds invalid JSON for a structured setting; a bad value. The ``laif``
+    command line reports it as a runtime (configuration) failure: exit status 1.
     """
-    values: dict[str, Any] = {}
-    if path is not None:
-        try:
-            values = tomllib.loads(Path(path).read_text())
-        except FileNotFoundError:
-            raise SettingsError(f"settings file {path} does not exist") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise SettingsError(f"settings file {path} is not valid TOML: {exc}") from None
+    values: dict[str, Any] = read_settings_file(path) if path is not None else {}
     prefix = env_prefix(service_name)
+    check_environment(model, service_name, prefix)
     bound = type(model.__name__, (model,), {"model_config": SettingsConfigDict(env_prefix=prefix)})
     try:
         return bound(**values)
+    except SourceError as exc:
+        raise environment_parse_error(exc, model, service_name, prefix) from None
     except ValidationError as exc:
         first = exc.errors(include_url=False)[0]
         setting = ".".join(str(part) for part in first["loc"])
-        env_name = prefix + setting.upper().replace(".", "__")
+        env_name = env_name_of(model, prefix, first["loc"])
         source = f"{path} or ${env_name}" if path else f"${env_name}"
         raise SettingsError(
             f"setting {service_name}.{setting} = {first.get('input')!r} ({source}): {first['msg']}"

@@ -2,6 +2,14 @@
 
 Subcommand modules are imported only when chosen, so ``laif --help`` works on
 a robot PC that has none of the perception stack installed.
+
+Exit status: 0 success; 1 a runtime failure (a :class:`LaifError` a command
+raises: a bad setting or settings file, a connection failure, a refused
+command, a damaged recording, a failed check), reported as one line
+``laif COMMAND: error: ...`` on stderr; 2 a usage error (unknown command,
+bad arguments such as ``--reps 0``: argparse's usage message); 130 after
+Ctrl-C; 141 when stdout was closed early (``laif schemas --json | head``):
+the status a shell gives a program killed by SIGPIPE, without a traceback.
 """
 
 from __future__ import annotations
@@ -33,6 +41,24 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: Exit status of a runtime failure (a LaifError) and of a usage error (argparse's own code).
+EXIT_FAILURE = 1
+EXIT_USAGE = 2
+#: Exit status when stdout is closed before the output is written (128 + SIGPIPE, as a shell reports it).
+EXIT_BROKEN_PIPE = 141
+
+
+def positive_int(text: str) -> int:
+    """An argparse ``type``: a whole number of at least 1 (a usage error otherwise)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, not {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="laif", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -45,7 +71,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in COMMANDS:
         build_parser().parse_args(argv)  # prints help or the usage error, and exits
-        return 2
+        return EXIT_USAGE
     name, rest = argv[0], argv[1:]
     # LAIF's matrices are tiny: threaded BLAS only adds spinning threads that fight the 2 ms loops
     # (set before numpy is first imported; an explicit setting wins).
@@ -57,12 +83,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     module.add_arguments(command_parser)
     command_args = command_parser.parse_args(rest)
     try:
-        return int(module.main(command_args) or 0)
+        code = int(module.main(command_args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's shutdown
+        return code
+    except BrokenPipeError:
+        _silence_stdout()
+        return EXIT_BROKEN_PIPE
     except LaifError as exc:
         print(f"laif {name}: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_FAILURE
     except KeyboardInterrupt:
         return 130
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so that Python's final flush of the closed pipe raises nothing."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):  # stdout replaced (tests) or already closed
+        pass
 
 
 if __name__ == "__main__":

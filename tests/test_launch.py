@@ -153,7 +153,7 @@ def test_the_cli_reports_a_bad_map_and_a_dry_run_prints_the_plan(tmp_path: Path)
     path.write_text('[[service]]\nname = "x"\ncommand = ["a"]\nrestart = "sometimes"\n')
     bad = subprocess.run([sys.executable, "-m", "laif", "launch", str(path)], capture_output=True, text=True,
                          timeout=30)
-    assert bad.returncode == 2
+    assert bad.returncode == 1
     assert "laif launch: error: host map" in bad.stderr and "service[0] ('x').restart" in bad.stderr
     good = subprocess.run([sys.executable, "-m", "laif", "launch", str(write_map(tmp_path, "tcp/127.0.0.1:9")),
                            "--dry-run", "--host", "gpu-box"], capture_output=True, text=True, timeout=30)
@@ -193,7 +193,7 @@ def test_router_and_two_services_run_a_killed_one_restarts_and_stop_is_clean(tmp
     assert all(process_gone(pid) for pid in pids if pid is not None)  # type: ignore[arg-type]
     assert all(s.state == "stopped" and s.returncode == 0 for s in launcher.processes.values())
     assert process_gone(first_pid)
-    assert "[echo_a]" in output.getvalue() and "running (pid" in output.getvalue()
+    assert "[echo_a]" in output.getvalue() and "started (pid" in output.getvalue() and "ready after" in output.getvalue()
 
 
 def test_restart_cap_and_policies(tmp_path: Path) -> None:
@@ -347,6 +347,6 @@ def test_laif_launch_exits_with_an_error_when_a_service_cannot_start(tmp_path: P
     path.write_text('[[service]]\nname = "broken"\ncommand = ["python", "-c", "import sys; sys.exit(\'no luck\')"]\n')
     result = subprocess.run([sys.executable, "-m", "laif", "launch", str(path)], capture_output=True, text=True,
                             timeout=30)
-    assert result.returncode == 2
+    assert result.returncode == 1
     assert "laif launch: error: service 'broken' failed to start" in result.stderr
     assert "no luck" in result.stderr

@@ -187,7 +187,7 @@ def test_files_that_are_not_mcap_are_refused_clearly(tmp_path: Path, capsys: pyt
     with pytest.raises(RecordingError, match="no such recording"):
         McapFile(tmp_path / "missing.mcap")
     assert issubclass(NotMcapError, RecordingError)
-    assert laif_main(["record", "info", str(text)]) == 2
+    assert laif_main(["record", "info", str(text)]) == 1
     assert "not an MCAP file" in capsys.readouterr().err
 
 

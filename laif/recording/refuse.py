@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -318,7 +319,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cell", default=None, help="the recording's cell (default: from its metadata)")
     parser.add_argument("--overwrite", action="store_true", help="replace repetitions already in the store")
     parser.add_argument("--check", action="store_true",
-                        help="exit with 1 unless every re-fused model is identical to the recorded live one")
+                        help="exit with 1 unless at least one repetition was re-fused and every re-fused model is "
+                             "identical to the recorded live one")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
@@ -352,6 +354,29 @@ def main(args: argparse.Namespace) -> int:
         for warning in result.warnings:
             print(f"  warning: {warning}")
         print(f"model store: {output}")
-    if args.check and any(r.outcome == "trained" and r.identical_to_live is not True for r in result.repetitions):
-        return 1
+    if args.check:
+        failures = check_failures(result)
+        for failure in failures:
+            print(f"laif refuse: check failed: {failure}", file=sys.stderr)
+        if failures:
+            return 1
     return 0
+
+
+def check_failures(result: RefuseResult) -> list[str]:
+    """Why ``--check`` fails: nothing re-fused, or a re-fused model that is not (known to be) the live one."""
+    trained = [r for r in result.repetitions if r.outcome == "trained"]
+    if not trained:
+        if not result.repetitions:
+            return [f"nothing was re-fused: no repetition of skill {result.skill!r} started in the recording"]
+        outcomes = ", ".join(f"{r.repetition}: {r.outcome}" for r in result.repetitions)
+        return [f"nothing was re-fused: no recorded repetition of skill {result.skill!r} could be trained "
+                f"({outcomes})"]
+    failures = []
+    for rep in trained:
+        if rep.identical_to_live is None:
+            failures.append(f"repetition {rep.repetition}: the live model is not in the recording, nothing to "
+                            "compare with")
+        elif not rep.identical_to_live:
+            failures.append(f"repetition {rep.repetition}: the re-fused model differs from the live one")
+    return failures

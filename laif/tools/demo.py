@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from laif.cli import positive_int
 from laif.demo.run import EXPERIMENTS, DemoOptions, run_demo
 from laif.simulation.metrics import format_table
 
@@ -20,7 +21,8 @@ COLUMNS = ["experiment", "rep", "mean_det_P", "max_det_P", "rms_error_m", "rms_e
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--reps", type=int, default=3, help="repetitions per experiment (default 3)")
+    parser.add_argument("--reps", type=positive_int, default=3,
+                        help="repetitions per experiment, at least 1 (default 3)")
     parser.add_argument("--passive", action="store_true", help="fixed camera (the viewpoint service publishes nothing)")
     parser.add_argument("--experiment", choices=[*EXPERIMENTS, "both"], default="both")
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/demo-<time>)")

@@ -52,7 +52,7 @@ after ``stop_timeout_s``), then the router; the exit code is 0 after such a
 stop. A service that fails to start (cannot be executed, or exits with an error
 code within ``startup_grace_s`` of its first start, before it was seen alive)
 is an error naming it and showing its last output; with ``fail_fast`` the
-launch stops (exit code 2). A service killed by a signal is a crash (restart
+launch stops (exit code 1). A service killed by a signal is a crash (restart
 policy), not a start failure.
 """
 

@@ -11,6 +11,7 @@ import json
 import logging
 from typing import Any
 
+from laif.cli import positive_int
 from laif.simulation.metrics import format_table
 from laif.simulation.paper2d import Paper2DSettings, simulate_paper2d
 from laif.simulation.paper3d import EXPERIMENTS, Paper3DSettings, simulate_paper3d
@@ -20,7 +21,8 @@ COLUMNS = ["rep", "mean_det_P", "max_det_P", "rms_error_m", "nees_mean", "sensor
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", default="paper3d", choices=["paper2d", "paper3d"])
-    parser.add_argument("--reps", type=int, default=None, help="repetitions (default: 10 for paper2d, 3 for paper3d)")
+    parser.add_argument("--reps", type=positive_int, default=None,
+                        help="repetitions, at least 1 (default: 10 for paper2d, 3 for paper3d)")
     parser.add_argument("--passive", action="store_true", help="fixed sensor instead of the active one")
     parser.add_argument("--paper", action="store_true",
                         help="the paper's options: eq. (11) gradient of det P with its gain, Q = previous P")
@@ -36,12 +38,13 @@ def simulate(args: argparse.Namespace) -> list[dict[str, Any]]:
     if args.scenario == "paper2d":
         overrides = {"noise": args.noise == "on"}
         settings2d = Paper2DSettings.paper(**overrides) if args.paper else Paper2DSettings(**overrides)
-        return [r.report.as_dict() for r in simulate_paper2d(args.reps or 10, settings2d, active, args.seed)]
+        reps = 10 if args.reps is None else args.reps
+        return [r.report.as_dict() for r in simulate_paper2d(reps, settings2d, active, args.seed)]
     settings3d = Paper3DSettings.paper() if args.paper else Paper3DSettings()
     experiments = EXPERIMENTS if args.experiment == "both" else (args.experiment,)
     rows: list[dict[str, Any]] = []
     for experiment in experiments:
-        for rep in simulate_paper3d(args.reps or 3, experiment, settings3d, active, args.seed):
+        for rep in simulate_paper3d(3 if args.reps is None else args.reps, experiment, settings3d, active, args.seed):
             rows.append({"experiment": experiment, **rep.report.as_dict(),
                          "rms_error_occluded_m": rep.rms_error_occluded_m})
     return rows

@@ -156,4 +156,4 @@ if __name__ == "__main__":
         sys.exit(main(parser.parse_args()))
     except LaifError as error:
         print(f"laif perception: error: {error}", file=sys.stderr)
-        sys.exit(2)
+        sys.exit(1)
