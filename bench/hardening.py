@@ -84,6 +84,14 @@ def _status(bus: Bus) -> ServiceStatus:
     return status
 
 
+def _wait_ready(bus: Bus, timeout_s: float = 60.0) -> None:
+    token = keys.ALIVE.key(CELL, service=SERVICE_NAME)
+    deadline = time.monotonic() + timeout_s
+    while not any(r.ok for r in bus.session.liveliness().get(token, timeout=0.5)):
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the robot bridge did not become ready within {timeout_s:.0f} s")
+
+
 def readiness(bus: Bus, settings: Path, cold_starts: int) -> dict[str, Any]:
     """Cold-start the bridge ``cold_starts`` times; send ``stop`` the instant its token appears."""
     appeared = threading.Event()
@@ -95,24 +103,21 @@ def readiness(bus: Bus, settings: Path, cold_starts: int) -> dict[str, Any]:
     token = keys.ALIVE.key(CELL, service=SERVICE_NAME)
     refusals: list[str] = []
     ready_s: list[float] = []
-    subscriber = bus.session.liveliness().declare_subscriber(token, on_token)
-    try:
-        for _ in range(cold_starts):
-            appeared.clear()
-            began = time.monotonic()
-            with _bridge_process(settings):
-                if not appeared.wait(60.0):
-                    refusals.append("never became alive")
-                    continue
-                ready_s.append(time.monotonic() - began)
-                reply = _command(bus, "stop")
-                if not reply.ok:
-                    refusals.append(reply.message)
-            deadline = time.monotonic() + 10.0
-            while time.monotonic() < deadline and any(r.ok for r in bus.session.liveliness().get(token, timeout=0.5)):
-                time.sleep(0.05)
-    finally:
-        subscriber.undeclare()
+    bus.liveliness_subscriber(token, on_token, history=False)
+    for _ in range(cold_starts):
+        appeared.clear()
+        began = time.monotonic()
+        with _bridge_process(settings):
+            if not appeared.wait(60.0):
+                refusals.append("never became alive")
+                continue
+            ready_s.append(time.monotonic() - began)
+            reply = _command(bus, "stop")
+            if not reply.ok:
+                refusals.append(reply.message)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and any(r.ok for r in bus.session.liveliness().get(token, timeout=0.5)):
+            time.sleep(0.05)
     return {"readiness_cold_starts": cold_starts, "readiness_refusals": len(refusals),
             "readiness_refusal_messages": sorted(set(refusals)),
             "cold_start_to_ready_s_p50": float(np.median(ready_s)) if ready_s else None,
@@ -146,12 +151,8 @@ def _hostile_payloads() -> tuple[bytes, list[bytes]]:
 def flood(bus: Bus, settings: Path, phase_s: float) -> dict[str, Any]:
     """The bridge's period error p99 over a quiet phase, then over a flood of hostile payloads."""
     twist_key, command_key = keys.TWIST.key(CELL), keys.ROBOT_COMMAND.key(CELL)
-    token = keys.ALIVE.key(CELL, service=SERVICE_NAME)
     with _bridge_process(settings):
-        deadline = time.monotonic() + 60.0
-        while not any(r.ok for r in bus.session.liveliness().get(token, timeout=0.5)):
-            if time.monotonic() > deadline:
-                raise RuntimeError("the robot bridge did not become ready within 60 s")
+        _wait_ready(bus)
         publisher = bus.publisher(twist_key)
         streaming = threading.Event()
         streaming.set()
@@ -205,14 +206,10 @@ def stale(bus: Bus, settings: Path) -> dict[str, Any]:
     moving: list[RobotState] = []
     bus.subscribe(keys.ROBOT_STATE.key(CELL), RobotState,
                   lambda s: moving.append(s) if max(map(abs, s.joint_velocities_rad_s)) > 0.0 else None)
-    token = keys.ALIVE.key(CELL, service=SERVICE_NAME)
     stamps = (1, time.time_ns() + 100 * 365 * 86_400 * 10**9, 2**63 - 1)
     sent = 0
     with _bridge_process(settings):
-        deadline = time.monotonic() + 60.0
-        while not any(r.ok for r in bus.session.liveliness().get(token, timeout=0.5)):
-            if time.monotonic() > deadline:
-                raise RuntimeError("the robot bridge did not become ready within 60 s")
+        _wait_ready(bus)
         before = _status(bus).counters.get("stale_twists", 0)
         publisher = bus.publisher(keys.TWIST.key(CELL))
         for stamp_ns in stamps:
@@ -230,7 +227,7 @@ def stale(bus: Bus, settings: Path) -> dict[str, Any]:
 
 def run(quick: bool = False) -> dict[str, Any]:
     """Every hardening figure (see the module docstring)."""
-    from laif.bench.store_faults import store_failure_figures
+    from laif.bench.store_faults import StoreFaultUnavailable, store_failure_figures
     from laif.bench.workspace_limits import hostile_twist_figures
 
     report: dict[str, Any] = {}
@@ -241,7 +238,10 @@ def run(quick: bool = False) -> dict[str, Any]:
             report |= readiness(bus, settings, cold_starts=3 if quick else 10)
             report |= flood(bus, settings, phase_s=STATISTICS_WINDOW_S + 1.0)
             report |= stale(bus, settings)
-    report |= store_failure_figures()
+    try:
+        report |= store_failure_figures()
+    except StoreFaultUnavailable as exc:
+        report["store_failures_skipped"] = str(exc)
     report |= hostile_twist_figures(seeds=5 if quick else 20)
     return report
 

@@ -152,7 +152,7 @@ class Bus:
         self.counters = Counters()
         self.logger = logger or logging.getLogger("laif.bus")
         self._warn = RateLimitedLog(self.logger)
-        self._declared: list[zenoh.Publisher | zenoh.Subscriber | zenoh.Queryable | zenoh.LivelinessToken] = []
+        self._declared: list[zenoh.Publisher | zenoh.Subscriber[None] | zenoh.Queryable[None] | zenoh.LivelinessToken] = []
 
     def __enter__(self) -> Bus:
         return self
@@ -237,6 +237,13 @@ class Bus:
 
     def liveliness_token(self, key: str) -> None:
         self._declared.append(self.session.liveliness().declare_token(key))
+
+    def liveliness_subscriber(self, key: str, callback: Callable[[zenoh.Sample], None], history: bool = True) -> None:
+        """Report tokens on ``key`` appearing (PUT) and disappearing (DELETE) to ``callback`` (Zenoh's thread).
+
+        With ``history`` the tokens alive at the declaration are reported too.
+        """
+        self._declared.append(self.session.liveliness().declare_subscriber(key, callback, history=history))
 
     def query(
         self,

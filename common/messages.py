@@ -291,7 +291,7 @@ class RepetitionEvent(Message):
 
     skill: Name
     repetition: int = Field(ge=1)
-    event: Literal["started", "stopped", "aborted", "trained"]
+    event: Literal["started", "stopped", "aborted", "trained", "store_failed"]
     reason: str = Field(default="", max_length=512)
     stats: RepetitionStats | None = None
 

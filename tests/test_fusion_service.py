@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import json
+import logging
 import queue
 import threading
 import time
@@ -10,29 +13,36 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 
 from laif.common import keys
 from laif.common.bus import Bus, QueryFailed, ZenohSettings
 from laif.common.covariance import CovarianceSettings, measurement_information
 from laif.common.fusion import fit_residual_covariance, fuse_batch
 from laif.common.geometry import look_at_rotation, matrix_to_quat_wxyz, so3_exp
+from laif.bench.store_faults import unwritable, unwritable_unavailable_reason
+from laif.common.dmp import DMP, DMPConfig
+from laif.common.errors import SettingsError
 from laif.common.messages import (
     CameraIntrinsics,
     CommandReply,
     FingertipObservation,
+    FusionEstimate,
     ModelIndex,
     ModelRecord,
     RepetitionCommand,
     RepetitionEvent,
     RobotState,
+    ServiceStatus,
 )
 from laif.common.model import first_prior, prior_from_record
 from laif.common.pose_history import PoseHistory
 from laif.common.covariance import project
 from laif.common.service import run_service
 from laif.common.settings import DmpSettings, ModelSettings
-from laif.services.fusion.repetition import FusionSettingsCore, RepetitionFusion, train
+from laif.services.fusion.repetition import FusionSettingsCore, RepetitionFusion, min_training_ticks, train
 from laif.services.fusion.service import FusionService, FusionSettings
+from laif.services.fusion.store import ModelStore
 from laif.simulation.scene import PIVOT_M, TablePath
 from support.waiting import wait_for
 
@@ -184,10 +194,10 @@ def test_training_keeps_w_p_and_residual_and_the_next_model_rebuilds_q() -> None
 class ServiceThread:
     """A fusion service running in a thread of the test process."""
 
-    def __init__(self, settings: FusionSettings) -> None:
+    def __init__(self, settings: FusionSettings, service_cls: type[FusionService] = FusionService) -> None:
         self.stop = threading.Event()
         self.codes: list[int] = []
-        self.thread = threading.Thread(target=lambda: self.codes.append(run_service(FusionService, settings, self.stop)))
+        self.thread = threading.Thread(target=lambda: self.codes.append(run_service(service_cls, settings, self.stop)))
         self.thread.start()
 
     def close(self) -> None:
@@ -220,8 +230,18 @@ def run_live_repetition(bus: Bus, events: queue.Queue[RepetitionEvent], duration
     assert reply.ok, reply.message
     started = events.get(timeout=5.0)
     assert started.event == "started"
-    states, observations = bus.publisher(keys.ROBOT_STATE.key("fusiontest")), bus.publisher(
-        keys.FINGERTIP.key("fusiontest", camera="camera"))
+    stream(bus, started, duration_s, depth_offset)
+    assert command(bus, "stop").ok
+    assert events.get(timeout=5.0).event == "stopped"
+    trained = events.get(timeout=10.0)
+    assert trained.event == "trained" and trained.stats is not None
+    return trained.repetition
+
+
+def stream(bus: Bus, started: RepetitionEvent, duration_s: float, depth_offset: float = 0.0) -> None:
+    """Robot states every 2 ms and observations every 50 ms of the repetition ``started``, in real time."""
+    states, observations = bus.publisher(keys.ROBOT_STATE.key(bus.cell)), bus.publisher(
+        keys.FINGERTIP.key(bus.cell, camera="camera"))
     path = TablePath(duration_s=duration_s)
     t0 = time.monotonic()
     next_observation = 0.0
@@ -232,11 +252,6 @@ def run_live_repetition(bus: Bus, events: queue.Queue[RepetitionEvent], duration
             observations.put(observe(t, path.position(np.array([elapsed]))[0], depth_offset=depth_offset))
             next_observation += 0.05
         time.sleep(0.002)
-    assert command(bus, "stop").ok
-    assert events.get(timeout=5.0).event == "stopped"
-    trained = events.get(timeout=10.0)
-    assert trained.event == "trained" and trained.stats is not None
-    return trained.repetition
 
 
 def test_service_runs_repetitions_stores_models_and_serves_them(
@@ -300,5 +315,306 @@ def test_service_ends_a_repetition_at_its_maximum_duration(
         # Nothing was observed, yet the repetition is learned: the model is the prior's prediction.
         trained = events.get(timeout=5.0)
         assert trained.event == "trained" and trained.stats.measured_ticks == 0
+    finally:
+        service.close()
+
+
+# --- short repetitions and errors in the worker ------------------------------------------------
+
+
+def test_training_refuses_repetitions_shorter_than_the_dmp_fit_needs() -> None:
+    config = DmpSettings().config()
+    minimum = min_training_ticks(config)
+    assert minimum == config.savgol_window == 21
+
+    def repetition(ticks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.arange(ticks) * 0.002
+        estimate = np.column_stack([0.3 + 0.1 * t, 0.15 + 0.2 * t**2, 0.0 * t])
+        return t, estimate, np.broadcast_to(np.eye(3) * 1e-4, (ticks, 3, 3)).copy()
+
+    for ticks in (0, 1, 2, 5, 20):
+        t, estimate, P = repetition(ticks)
+        with pytest.raises(ValueError, match=f"{ticks} ticks is too short to train a DMP: at least 21"):
+            train("curve", 1, START_NS, t, estimate, P, np.ones(ticks, dtype=bool), config)
+    # The limit is DMP.fit's own: one tick fewer fails inside the fit, the minimum trains and loads back.
+    t, estimate, P = repetition(minimum)
+    with pytest.raises(ValueError, match="savgol_window"):
+        DMP.fit(t[:-1], estimate[:-1], config)
+    record = train("curve", 1, START_NS, t, estimate, P, np.ones(minimum, dtype=bool), config)
+    assert record.stats.ticks == minimum
+    prior_from_record(ModelRecord.decode(record.encode()), ModelSettings())
+    gradient = DMPConfig(derivative="gradient")
+    assert min_training_ticks(gradient) == 3
+    DMP.fit(t[:3], estimate[:3], gradient)
+
+
+def _service_events(bus: Bus, cell: str) -> tuple[queue.Queue[RepetitionEvent], zenoh.Subscriber[None]]:
+    """The fusion service's events only: not the ones this test publishes on the same key (a recording)."""
+    events: queue.Queue[RepetitionEvent] = queue.Queue()
+    subscriber = bus.session.declare_subscriber(
+        keys.REPETITION_EVENT.key(cell), lambda sample: events.put(RepetitionEvent.decode(sample.payload.to_bytes())),
+        allowed_origin=zenoh.Locality.REMOTE)
+    return events, subscriber
+
+
+def _status(bus: Bus, cell: str = "fusiontest") -> ServiceStatus:
+    [status] = bus.query(keys.STATUS.key(cell, service="fusion"), ServiceStatus)
+    return status
+
+
+def _alive(bus: Bus, cell: str = "fusiontest") -> bool:
+    return any(r.ok for r in bus.session.liveliness().get(keys.ALIVE.key(cell, service="fusion"), timeout=1.0))
+
+
+def test_repetitions_too_short_to_train_are_aborted_with_the_reason_and_the_service_keeps_running(
+    tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    """Exact tick counts: the service follows replayed events on the robot-state clock (follow_events)."""
+    cell = "shorttest"
+    settings = FusionSettings(cell=cell, skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
+                              follow_events=True)
+    service = ServiceThread(settings)
+    bus = open_bus(cell)
+    events, subscriber = _service_events(bus, cell)
+    try:
+        assert wait_for(lambda: _alive(bus, cell))
+        states, recording = bus.publisher(keys.ROBOT_STATE.key(cell)), bus.publisher(keys.REPETITION_EVENT.key(cell))
+        tick_ns = 2_000_000
+        start_ns = START_NS
+        for ticks in (1, 2, 5, 20, 21):
+            # Tick k is at start + k * tick: a stop at tick ticks - 1 makes a repetition of exactly `ticks` ticks.
+            stop_ns = start_ns + (ticks - 1) * tick_ns
+            for stamp in range(start_ns - 20 * tick_ns, start_ns, tick_ns):
+                states.put(state_at((stamp - START_NS) / 1e9))
+            recording.put(RepetitionEvent(stamp_ns=start_ns, skill="curve", repetition=1, event="started"))
+            for stamp in range(start_ns, stop_ns + 1, tick_ns):
+                states.put(state_at((stamp - START_NS) / 1e9))
+            recording.put(RepetitionEvent(stamp_ns=stop_ns, skill="curve", repetition=1, event="stopped",
+                                          reason="replayed stop"))
+            for stamp in range(stop_ns + tick_ns, stop_ns + 60 * tick_ns, tick_ns):  # past the 30 ms lag
+                states.put(state_at((stamp - START_NS) / 1e9))
+            started = events.get(timeout=10.0)
+            assert started.event == "started" and started.stamp_ns == start_ns
+            outcome = events.get(timeout=10.0)
+            if ticks < 21:
+                assert outcome.event == "aborted", outcome
+                assert outcome.reason == (f"replayed stop: too short to learn: {ticks} ticks of 2 ms, training a "
+                                          "DMP needs at least 21 ticks (0.04 s)")
+                # Nothing was stored: the next repetition is numbered the same.
+                assert outcome.repetition == started.repetition == 1
+            else:
+                assert (outcome.event, outcome.stamp_ns) == ("stopped", stop_ns)
+                trained = events.get(timeout=10.0)
+                assert trained.event == "trained" and trained.stats is not None and trained.stats.ticks == 21
+            start_ns = stop_ns + 10**9
+        status = _status(bus, cell)
+        assert status.state == "running" and status.details["stored"] == {"curve": [1]}
+        assert _alive(bus, cell)
+        assert ModelStore(tmp_path / "models").load("curve", 1).stats.ticks == 21
+    finally:
+        subscriber.undeclare()
+        service.close()
+
+
+def test_a_repetition_stopped_at_once_is_aborted_and_the_next_one_trains(
+    fusion_service: FusionSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    """The issue's case live: start and stop a few ms apart (training raised ValueError and fusion exited)."""
+    bus = open_bus("fusiontest")
+    events: queue.Queue[RepetitionEvent] = queue.Queue()
+    bus.subscribe(keys.REPETITION_EVENT.key("fusiontest"), RepetitionEvent, events.put)
+    assert wait_for(lambda: _answers(bus))
+    assert command(bus, "start").ok
+    assert command(bus, "stop").ok
+    assert events.get(timeout=5.0).event == "started"
+    aborted = events.get(timeout=5.0)
+    assert aborted.event == "aborted" and "too short to learn" in aborted.reason and "at least 21" in aborted.reason
+    assert _status(bus).state == "running"
+    assert run_live_repetition(bus, events, 0.5) == 1
+
+
+@pytest.mark.parametrize("where", ["training", "fusing"])
+def test_an_error_in_the_worker_aborts_the_repetition_and_the_service_keeps_running(
+    where: str, tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    fail = threading.Event()
+    fail.set()
+
+    class Faulty(FusionService):
+        """A bug injected into training (at the repetition's end) or into fusing a tick (in the worker's step)."""
+
+        def _train(self, running, stop_ns):  # type: ignore[no-untyped-def]
+            if where == "training" and fail.is_set():
+                raise RuntimeError("injected training bug")
+            return super()._train(running, stop_ns)
+
+        def _pose_at(self, camera, stamp_ns):  # type: ignore[no-untyped-def]
+            if where == "fusing" and fail.is_set():
+                raise RuntimeError("injected fusing bug")
+            return super()._pose_at(camera, stamp_ns)
+
+    settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
+                              max_duration_s=5.0, hand_lost_timeout_s=0.0, end_at_model_duration=False)
+    service = ServiceThread(settings, Faulty)
+    try:
+        bus = open_bus("fusiontest")
+        events: queue.Queue[RepetitionEvent] = queue.Queue()
+        bus.subscribe(keys.REPETITION_EVENT.key("fusiontest"), RepetitionEvent, events.put)
+        assert wait_for(lambda: _answers(bus))
+        assert command(bus, "start").ok
+        started = events.get(timeout=5.0)
+        stream(bus, started, 0.3)
+        if where == "training":
+            assert command(bus, "stop").ok
+            assert events.get(timeout=5.0).event == "stopped"
+        else:
+            assert not command(bus, "stop").ok  # aborted while it ran: nothing is running any more
+        aborted = events.get(timeout=5.0)
+        assert aborted.event == "aborted" and aborted.repetition == started.repetition
+        assert aborted.reason == f"internal error: RuntimeError: injected {where} bug"
+        status = _status(bus)
+        assert status.state == "running" and status.counters["worker_errors"] == 1
+        assert not (tmp_path / "models" / ".running-curve.json").exists()
+        fail.clear()
+        assert run_live_repetition(bus, events, 0.5) == 1
+    finally:
+        service.close()
+
+
+# --- the model store: unwritable, failing mid-run, bad files ---------------------------------
+
+
+def _skip_without_unwritable(folder: Path) -> None:
+    reason = unwritable_unavailable_reason(folder)
+    if reason is not None:
+        pytest.skip(reason)
+
+
+@pytest.mark.parametrize("how", ["under a file", "unwritable store", "unwritable skill folder"])
+def test_fusion_refuses_to_start_on_a_store_it_cannot_write(
+    how: str, tmp_path: Path, client_settings: ZenohSettings, caplog: pytest.LogCaptureFixture
+) -> None:
+    refused: Path
+    fault: contextlib.AbstractContextManager[object] = contextlib.nullcontext()
+    if how == "under a file":
+        blocker = tmp_path / "blocker"
+        blocker.write_text("a file where a folder should be")
+        store_dir = refused = blocker / "models"
+    else:
+        _skip_without_unwritable(tmp_path)
+        store_dir = tmp_path / "models"
+        refused = store_dir if how == "unwritable store" else store_dir / "curve"
+        refused.mkdir(parents=True)
+        fault = unwritable(refused)
+    settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=store_dir, zenoh=client_settings)
+    with fault, caplog.at_level(logging.ERROR), pytest.raises(SettingsError) as info:
+        run_service(FusionService, settings, threading.Event())
+    message = str(info.value)
+    assert message.startswith(f"setting fusion.store_dir = '{store_dir}': the model store cannot be written: "
+                              f"{refused}: "), message
+    assert "shutdown after a failure failed too" not in caplog.text  # the cleanup no longer hides the error
+
+
+def test_a_deeply_nested_file_in_the_store_is_refused_and_fusion_starts(
+    tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    bad = tmp_path / "models" / "curve" / "rep_0001.json"
+    bad.parent.mkdir(parents=True)
+    bad.write_bytes(b"[" * 100_000 + b"]" * 100_000)  # raised RecursionError and stopped fusion from starting
+    service = ServiceThread(FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models",
+                                           zenoh=client_settings))
+    try:
+        bus = open_bus("fusiontest")
+        assert wait_for(lambda: _alive(bus))
+        status = _status(bus)
+        assert status.state == "running"
+        assert status.details["store_problems"] == [f"{bad}: JSON nested too deeply to parse (not a model store file)"]
+        assert "started repetition 2" in command(bus, "start").message  # the refused file keeps its number
+    finally:
+        service.close()
+
+
+def test_a_store_failing_mid_run_keeps_the_model_served_and_writes_it_when_it_recovers(
+    tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    _skip_without_unwritable(tmp_path)
+    root = tmp_path / "models"
+    settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=root, zenoh=client_settings,
+                              max_duration_s=5.0, hand_lost_timeout_s=0.0, end_at_model_duration=False,
+                              store_retry_s=0.2)
+    service = ServiceThread(settings)
+    try:
+        bus = open_bus("fusiontest")
+        events: queue.Queue[RepetitionEvent] = queue.Queue()
+        bus.subscribe(keys.REPETITION_EVENT.key("fusiontest"), RepetitionEvent, events.put)
+        estimates: list[FusionEstimate] = []
+        bus.subscribe(keys.ESTIMATE.key("fusiontest"), FusionEstimate, estimates.append)
+        assert wait_for(lambda: _answers(bus))
+        assert run_live_repetition(bus, events, 0.5) == 1
+
+        with unwritable(root / "curve"):
+            assert run_live_repetition(bus, events, 0.5) == 2
+            failed = events.get(timeout=5.0)
+            assert failed.event == "store_failed" and failed.repetition == 2
+            assert failed.reason.startswith("not stored; the model is kept in memory and served, and written "
+                                            "again every 0.2 s: model store file ")
+            assert "rep_0002.json: cannot write" in failed.reason
+            status = _status(bus)
+            assert status.state == "running" and _alive(bus)
+            assert [w["repetition"] for w in status.details["pending_writes"]] == [2]
+            assert status.details["store_failures"] >= 1 and status.details["stored"] == {"curve": [1]}
+            # Served as if stored: the viewpoint's and the next repetition's model.
+            [served] = bus.query(keys.MODEL.key("fusiontest", skill="curve", repetition=2), ModelRecord)
+            assert served.stats == failed.stats
+            [index] = bus.query(keys.MODEL_INDEX.key("fusiontest"), ModelIndex)
+            assert [e.repetition for e in index.entries] == [1, 2]
+            # A crash now would report the unstored model lost at the next start.
+            assert json.loads((root / ".running-curve.json").read_text())["unstored"] == [2]
+
+            estimates.clear()
+            assert run_live_repetition(bus, events, 0.5) == 3  # numbered after the unstored one...
+            assert events.get(timeout=5.0).event == "store_failed"
+            prior = prior_from_record(served, ModelSettings())
+            third = [e for e in estimates if e.repetition == 3]
+            assert third
+            for estimate in third:  # ...and fused against its model
+                np.testing.assert_allclose(estimate.prediction_m, prior.prediction(estimate.tick), atol=1e-12)
+            assert not (root / "curve" / "rep_0002.json").exists()
+            assert [w["repetition"] for w in _status(bus).details["pending_writes"]] == [2, 3]
+
+        assert wait_for(lambda: not _status(bus).details["pending_writes"], 5.0)
+        status = _status(bus)
+        assert status.details["stored"] == {"curve": [1, 2, 3]} and status.details["store_failures"] >= 2
+        on_disk = ModelStore(root)
+        assert on_disk.repetitions("curve") == [1, 2, 3] and on_disk.problems == []
+        assert on_disk.load("curve", 2).encode() == served.encode()
+        assert not (root / ".running-curve.json").exists()
+        assert run_live_repetition(bus, events, 0.5) == 4
+        assert ModelStore(root).repetitions("curve") == [1, 2, 3, 4]
+    finally:
+        service.close()
+
+
+def test_a_restart_reports_the_models_a_previous_process_could_not_store_lost(
+    tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    root = tmp_path / "models"
+    root.mkdir()
+    # What a fusion process that died with repetition 3 unstored (and 4 running) leaves behind.
+    (root / ".running-curve.json").write_text(json.dumps({"skill": "curve", "repetition": 4, "unstored": [3],
+                                                          "pid": 999999}))
+    bus = open_bus("fusiontest")
+    events: queue.Queue[RepetitionEvent] = queue.Queue()
+    bus.subscribe(keys.REPETITION_EVENT.key("fusiontest"), RepetitionEvent, events.put)
+    time.sleep(0.2)
+    service = ServiceThread(FusionSettings(cell="fusiontest", skill="curve", store_dir=root, zenoh=client_settings))
+    try:
+        reported = [events.get(timeout=10.0), events.get(timeout=5.0)]
+        assert [(e.repetition, e.event) for e in reported] == [(4, "aborted"), (3, "aborted")]
+        assert reported[1].reason.startswith("lost: the fusion service (pid 999999) ended before the store could")
+        assert wait_for(lambda: _alive(bus))
+        status = _status(bus)
+        assert status.details["interrupted_repetitions"] == [4] and status.details["lost_repetitions"] == [3]
+        assert not (root / ".running-curve.json").exists()
     finally:
         service.close()

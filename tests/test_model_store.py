@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from laif.bench.store_faults import unwritable, unwritable_unavailable_reason
 from laif.common.dmp import DMP
 from laif.common.errors import LaifError
 from laif.common.fusion import fit_residual_covariance
@@ -202,6 +203,28 @@ def _re_encoded(path: Path) -> None:
     path.write_text(json.dumps(json.loads(path.read_bytes()), indent=2))
 
 
+def _deeply_nested(path: Path) -> None:
+    # Python's json parser recurses per level: this raised RecursionError and stopped fusion from starting.
+    path.write_bytes(b"[" * 100_000 + b"]" * 100_000)
+
+
+def _deeply_nested_record(path: Path) -> None:
+    body = b'{"skill":' + b"[" * 100_000 + b"]" * 100_000 + b"}"
+    header = f'{{"format":"{FORMAT}","version":1,"sha256":"{hashlib.sha256(body).hexdigest()}","record":'
+    path.write_bytes(header.encode() + body + b"}\n")
+
+
+def _a_directory(path: Path) -> None:
+    path.unlink()
+    path.mkdir()
+
+
+def _a_fifo(path: Path) -> None:
+    # Reading it would block the store's opening for ever.
+    path.unlink()
+    os.mkfifo(path)
+
+
 CORRUPTIONS = {
     "flipped byte": (_flip_a_byte, "checksum mismatch"),
     "truncated": (_truncate, "not valid JSON"),
@@ -210,6 +233,10 @@ CORRUPTIONS = {
     "wrong version": (_wrong_version, "unsupported laif.model-store version 2"),
     "empty": (_empty, "file is empty"),
     "edited by hand": (_re_encoded, "exact layout"),
+    "deeply nested JSON": (_deeply_nested, "nested too deeply"),
+    "deeply nested record": (_deeply_nested_record, "record does not decode"),
+    "a directory": (_a_directory, "not a regular file"),
+    "a FIFO": (_a_fifo, "not a regular file"),
 }
 
 
@@ -343,6 +370,74 @@ def test_a_crash_before_the_rename_leaves_the_previous_content(
     reopened = ModelStore(store.root)
     assert reopened.repetitions("table_curve") == [1] and reopened.problems == []
     assert sorted(p.name for p in (store.root / "table_curve").iterdir()) == ["rep_0001.json"]
+
+
+def test_a_folder_that_refuses_writes_gives_a_store_error_and_saving_works_once_it_accepts_them(
+    store: ModelStore,
+) -> None:
+    """A real unwritable folder (immutable as root, read-only otherwise): StoreError, never a bare OSError."""
+    reason = unwritable_unavailable_reason(store.root)
+    if reason is not None:
+        pytest.skip(reason)
+    first, second = make_record(repetition=1, ticks=30), make_record(repetition=2, ticks=30, seed=4)
+    store.save(first)
+    directory = store.root / "table_curve"
+    with unwritable(directory):
+        with pytest.raises(StoreError, match="cannot write") as info:
+            store.save(second)
+        assert info.value.path == store.path("table_curve", 2)
+        with pytest.raises(StoreError, match="cannot create a file in it") as probe:
+            store.check_writable("table_curve")
+        assert probe.value.path == directory
+        store.check_writable()  # the root itself still takes files
+        assert_bit_exact(store.load("table_curve", 1), first)  # reading is unaffected
+        assert store.repetitions("table_curve") == [1]
+    store.check_writable("table_curve")
+    store.save(second)
+    assert_bit_exact(ModelStore(store.root).load("table_curve", 2), second)
+    assert not [p for p in directory.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_a_store_under_a_file_or_in_an_unwritable_root_is_refused(tmp_path: Path) -> None:
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("a file where the store's parent should be")
+    with pytest.raises(StoreError, match="cannot create the store directory") as info:
+        ModelStore(blocker / "models")
+    assert info.value.path == blocker / "models"
+    reason = unwritable_unavailable_reason(tmp_path)
+    if reason is not None:
+        pytest.skip(reason)
+    root = tmp_path / "models"
+    root.mkdir()
+    with unwritable(root):
+        store = ModelStore(root)  # reading an unwritable store is fine
+        with pytest.raises(StoreError, match="cannot create a file in it"):
+            store.check_writable()
+        with pytest.raises(StoreError, match="cannot create a file in it") as info:
+            store.check_writable("new_skill")
+        assert info.value.path == root
+        with pytest.raises(StoreError, match="cannot create the directory") as info:
+            store.save(make_record(skill="new_skill", ticks=20))
+        assert info.value.path == root / "new_skill"
+
+
+def test_check_writable_leaves_nothing_behind_and_a_dead_probe_is_removed(store: ModelStore) -> None:
+    store.check_writable("table_curve")
+    assert sorted(p.name for p in store.root.rglob("*")) == ["table_curve"]
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    left = store.root / f".write-probe.{int(dead.stdout)}.x1y2.tmp"
+    left.write_bytes(b"probe")
+    ModelStore(store.root)
+    assert not left.exists()
+
+
+def test_saving_the_same_record_again_succeeds_a_different_one_is_refused(store: ModelStore) -> None:
+    record = make_record(ticks=20)
+    path = store.save(record)
+    assert store.save(record) == path  # a retry whose first attempt landed
+    with pytest.raises(StoreError, match="already exists"):
+        store.save(make_record(ticks=20, seed=3))
+    assert_bit_exact(store.load("table_curve", 1), record)
 
 
 def test_an_os_error_while_writing_is_a_store_error(store: ModelStore, monkeypatch: pytest.MonkeyPatch) -> None:

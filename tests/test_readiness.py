@@ -51,28 +51,25 @@ def test_a_command_sent_the_instant_the_bridge_is_alive_is_accepted(
             appeared.set()
 
     token_key = keys.ALIVE.key(CELL, service=SERVICE_NAME)
-    subscriber = observer.session.liveliness().declare_subscriber(token_key, on_token)
+    observer.liveliness_subscriber(token_key, on_token, history=False)
     replies: list[CommandReply] = []
-    try:
-        for _ in range(COLD_STARTS):
-            appeared.clear()
-            states.clear()
-            stop = threading.Event()
-            settings = RobotBridgeSettings(cell=CELL, zenoh=client_settings)
-            thread = threading.Thread(target=run_service, args=(RobotBridgeService, settings, stop))
-            thread.start()
-            try:
-                assert appeared.wait(20.0), "the bridge never became alive"
-                replies.append(_command(observer, "stop"))
-                # Ready means a state was published before the token appeared.
-                assert wait_for(lambda: bool(states), 2.0)
-            finally:
-                stop.set()
-                thread.join(10.0)
-            assert not thread.is_alive()
-            assert wait_for(lambda: not any(r.ok for r in observer.session.liveliness().get(token_key, timeout=0.5)))
-    finally:
-        subscriber.undeclare()
+    for _ in range(COLD_STARTS):
+        appeared.clear()
+        states.clear()
+        stop = threading.Event()
+        settings = RobotBridgeSettings(cell=CELL, zenoh=client_settings)
+        thread = threading.Thread(target=run_service, args=(RobotBridgeService, settings, stop))
+        thread.start()
+        try:
+            assert appeared.wait(20.0), "the bridge never became alive"
+            replies.append(_command(observer, "stop"))
+            # Ready means a state was published before the token appeared.
+            assert wait_for(lambda: bool(states), 2.0)
+        finally:
+            stop.set()
+            thread.join(10.0)
+        assert not thread.is_alive()
+        assert wait_for(lambda: not any(r.ok for r in observer.session.liveliness().get(token_key, timeout=0.5)))
     assert [reply.ok for reply in replies] == [True] * COLD_STARTS, [reply.message for reply in replies]
 
 

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import os
 import queue
+import signal
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,16 +25,21 @@ from laif.common.messages import (
     FingertipObservation,
     Message,
     ModelRecord,
+    CommandReply,
+    RepetitionCommand,
     RepetitionEvent,
     RobotState,
+    ServiceStatus,
 )
 from laif.common.model import prior_from_record
 from laif.common.service import run_service
 from laif.common.settings import DmpSettings, ModelSettings
 from laif.common.viewpoint import viewpoint_step
 from laif.services.fusion.repetition import train
+from laif.services.fusion.store import ModelStore
 from laif.services.viewpoint.service import ViewpointService, ViewpointServiceSettings
 from laif.simulation.scene import PIVOT_M, TablePath
+from support.waiting import wait_for
 
 CELL = "vptest"
 INTRINSICS = CameraIntrinsics(fx_px=533.895, fy_px=534.07, cx_px=632.69, cy_px=379.6325, width_px=1280, height_px=720)
@@ -181,3 +191,103 @@ def test_passive_mode_publishes_nothing(viewpoint: ViewpointServiceSettings, ope
         rig.states.put(state(time.time_ns()))
         time.sleep(0.02)
     assert rig.twists.empty()
+
+
+def _alive(bus: Bus, service: str) -> bool:
+    return any(r.ok for r in bus.session.liveliness().get(keys.ALIVE.key(CELL, service=service), timeout=0.5))
+
+
+def _status(bus: Bus) -> ServiceStatus:
+    [status] = bus.query(keys.STATUS.key(CELL, service="viewpoint"), ServiceStatus)
+    return status
+
+
+def test_the_viewpoint_is_ready_only_once_robot_states_flow(
+    viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    bus = open_bus(CELL)
+    assert wait_for(lambda: _status_answers(bus))
+    time.sleep(0.5)  # long enough for a token declared at start to have reached this session
+    assert not _alive(bus, "viewpoint")
+    assert _status(bus).state == "starting"
+    rig = Rig(bus)
+    assert connected(rig)
+    assert wait_for(lambda: _alive(bus, "viewpoint"), 5.0)
+    assert _status(bus).state == "running"
+
+
+def _status_answers(bus: Bus) -> bool:
+    try:
+        _status(bus)
+    except Exception:  # noqa: BLE001 - QueryFailed until the queryable is reachable
+        return False
+    return True
+
+
+class Feed:
+    """Robot states every 5 ms and observations every 20 ms, stamped now, from a background thread."""
+
+    def __init__(self, rig: Rig) -> None:
+        self.rig = rig
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        k = 0
+        while not self.stop.wait(0.005):
+            now = time.time_ns()
+            self.rig.states.put(state(now))
+            if k % 4 == 0:
+                self.rig.observations.put(observation(now))
+            k += 1
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5.0)
+
+
+def _steering(twists: list[tuple[float, CameraTwistCommand]]) -> bool:
+    return bool(twists) and np.linalg.norm(twists[-1][1].angular_rad_s) > 1e-3
+
+
+def test_the_camera_stops_as_soon_as_the_fusion_service_dies(
+    viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus], tmp_path: Path, zenoh_endpoint: str
+) -> None:
+    """A real fusion process, killed with SIGKILL mid-repetition: no event says so, its liveliness token does."""
+    ModelStore(tmp_path / "models").save(stored_model())  # repetition 2 steers with a real, elongated Q(t)
+    config = tmp_path / "fusion.toml"
+    config.write_text(f'cell = "{CELL}"\nskill = "curve"\nstore_dir = "{tmp_path / "models"}"\n'
+                      f'hand_lost_timeout_s = 0.0\nend_at_model_duration = false\nlog_level = "WARNING"\n'
+                      f'[zenoh]\nconnect = ["{zenoh_endpoint}"]\n')
+    fusion = subprocess.Popen([sys.executable, "-m", "laif", "fusion", "--config", str(config)],
+                              env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    bus = open_bus(CELL)
+    twists: list[tuple[float, CameraTwistCommand]] = []
+    bus.subscribe(keys.TWIST.key(CELL), CameraTwistCommand, lambda t: twists.append((time.monotonic(), t)))
+    feed = Feed(Rig(bus))
+    try:
+        assert wait_for(lambda: _alive(bus, "fusion") and _alive(bus, "viewpoint"), 30.0)
+        assert wait_for(lambda: _status(bus).details["fusion_alive"] is True, 5.0)
+        [reply] = bus.query(keys.REPETITION_COMMAND.key(CELL), CommandReply,
+                            RepetitionCommand(stamp_ns=time.time_ns(), action="start", skill="curve"))
+        assert reply.ok and reply.message == "started repetition 2", reply.message
+        assert wait_for(lambda: _steering(twists), 10.0), "the viewpoint never steered"
+
+        killed = time.monotonic()
+        fusion.send_signal(signal.SIGKILL)
+        assert fusion.wait(timeout=10.0) == -signal.SIGKILL
+        assert wait_for(lambda: any(at > killed and t.angular_rad_s == (0.0, 0.0, 0.0) for at, t in twists), 5.0)
+        stopped = min(at for at, t in twists if at > killed and t.angular_rad_s == (0.0, 0.0, 0.0))
+        assert stopped - killed < 0.5, f"the camera stopped {stopped - killed:.2f} s after fusion died"
+        time.sleep(0.3)
+        after = [t for at, t in twists if at > stopped]
+        assert after and all(t.angular_rad_s == (0.0, 0.0, 0.0) and t.linear_m_s == (0.0, 0.0, 0.0) for t in after)
+        status = _status(bus)
+        assert status.details["fusion_alive"] is False and status.details["steering"] is False
+        assert status.counters["fusion_lost"] == 1
+    finally:
+        feed.close()
+        if fusion.poll() is None:
+            fusion.kill()
+            fusion.wait()

@@ -219,12 +219,43 @@ class RepetitionFusion:
                 del queue[:index]
 
 
+def min_training_ticks(dmp_config: DMPConfig) -> int:
+    """The fewest ticks a repetition needs for :func:`train` to fit its DMP.
+
+    :meth:`DMP.fit` needs three samples for second derivatives and, with the
+    default forcing objective and Savitzky-Golay derivatives, at least
+    ``savgol_window`` samples (21 by default: 40 ms at 2 ms ticks).
+
+    Parameters
+    ----------
+    dmp_config : the DMP options training uses.
+
+    Returns
+    -------
+    int
+        The minimum number of ticks.
+    """
+    needed = 3
+    if dmp_config.objective == "forcing" and dmp_config.derivative == "savgol":
+        needed = max(needed, dmp_config.savgol_window)
+    return needed
+
+
 def train(skill: str, repetition: int, stamp_ns: int, t: FloatArray, estimate: FloatArray, P: FloatArray,
           measured: np.ndarray, dmp_config: DMPConfig) -> ModelRecord:
     """Train the DMP on a repetition's fused estimate and keep only what the next repetition needs.
 
     Returns the record of W (the DMP), P(t), the fit residual and the statistics.
+
+    Raises
+    ------
+    ValueError
+        With fewer than :func:`min_training_ticks` ticks (naming both numbers).
     """
+    minimum = min_training_ticks(dmp_config)
+    if t.shape[0] < minimum:
+        raise ValueError(f"a repetition of {t.shape[0]} ticks is too short to train a DMP: "
+                         f"at least {minimum} are needed")
     dmp = DMP.fit(t, estimate, dmp_config)
     residual = dmp.residual(t, estimate)
     det = np.linalg.det(P)

@@ -5,6 +5,18 @@ little behind real time (``lag_s``, so observations that arrive after their
 capture are still on time), trains the DMP when a repetition ends and saves
 the model. Commands and model queries are answered from Zenoh's threads under
 the service lock.
+
+Readiness: everything the service needs is in :meth:`FusionService.start` --
+the store opened, every file verified, the store proved writable by a real
+write, the subscriptions and queryables declared, an interrupted repetition
+reported -- so it is ready when ``start`` returns (``ready_on_start``).
+
+Failures never end the service: a repetition too short to train
+(:func:`~laif.services.fusion.repetition.min_training_ticks`) or one whose
+processing raised is reported ``aborted`` with the reason; a model the store
+cannot write is reported ``store_failed``, kept in memory and served as if
+stored, listed in the status (``pending_writes``), and written again every
+``store_retry_s`` and at every repetition end until the write succeeds.
 """
 
 from __future__ import annotations
@@ -23,15 +35,17 @@ import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
 from laif.common import keys
-from laif.common.bus import Selector
-from laif.common.errors import InvalidMessage
+from laif.common.bus import Bus, Selector, bounded_payload
+from laif.common.errors import InvalidMessage, SettingsError
 from laif.common.geometry import FloatArray, quat_wxyz_to_matrix
 from laif.common.messages import (
     CommandReply,
     FingertipObservation,
     FusionEstimate,
     Message,
+    ModelIndex,
     ModelRecord,
+    ModelSummary,
     RepetitionCommand,
     RepetitionEvent,
     RobotState,
@@ -41,7 +55,7 @@ from laif.common.model import Prior, first_prior, prior_from_record
 from laif.common.pose_history import PoseHistory
 from laif.common.service import Service, ServiceSettings
 from laif.common.settings import CameraModelSettings, DmpSettings, ModelSettings
-from laif.services.fusion.repetition import FusionSettingsCore, RepetitionFusion, train
+from laif.services.fusion.repetition import FusionSettingsCore, RepetitionFusion, min_training_ticks, train
 from laif.services.fusion.store import MissingModel, ModelStore, StoreError
 
 
@@ -60,7 +74,11 @@ class FusionSettings(ServiceSettings):
     """Settings of ``laif fusion`` (TOML file plus ``LAIF_FUSION__...`` environment overrides)."""
 
     skill: str = Field(default="default", pattern=r"^[A-Za-z0-9_.\-]+$")
-    store_dir: Path = Path("models")
+    store_dir: Path = Field(default=Path("models"), description="The model store; must be writable (checked at start).")
+    store_retry_s: float = Field(
+        default=5.0, gt=0,
+        description="How often a trained model the store could not write is written again (it is kept in memory "
+                    "and served meanwhile, and also written again at every repetition end).")
     model: ModelSettings = Field(default_factory=ModelSettings)
     lag_s: float = Field(default=0.03, ge=0, description="How far behind real time the tick grid runs.")
     max_lag_s: float = Field(default=0.05, gt=0, description="A tick fused later than this missed real time.")
@@ -108,26 +126,58 @@ class _Running:
         self.published_tick = -1
 
 
+class _PendingWrite:
+    """A trained model the store has not written yet (kept in memory and served meanwhile)."""
+
+    def __init__(self, record: ModelRecord, error: str) -> None:
+        self.record = record
+        self.error = error  # the newest failure's
+        self.failed_attempts = 1
+        self.since_s = time.monotonic()
+
+
 class FusionService(Service[FusionSettings]):
     name: ClassVar[str] = "fusion"
     settings_model = FusionSettings
+    # Ready when start() returns: the store is then open, verified and writable, and every subscription and
+    # queryable is declared (see the module docstring).
+    ready_on_start: ClassVar[bool] = True
+
+    def __init__(self, settings: FusionSettings, bus: Bus) -> None:
+        super().__init__(settings, bus)
+        # Everything shutdown() touches exists before start() runs: a start that fails half-way must end with
+        # its own error, not an AttributeError of the cleanup.
+        self.lock = threading.RLock()  # reentrant: a repetition's end, under the lock, retries pending writes
+        self.running: _Running | None = None
+        self.pending: dict[int, _PendingWrite] = {}
+        self.store_failures = 0
+        self.lost: list[int] = []
+        self.follow_subscriber: Any = None
+        self._probe_stop = threading.Event()
+        self._prober: threading.Thread | None = None
+        self._next_retry_s = 0.0
+        self._last_worker_error_s = -float("inf")
+        self.running_marker = Path(settings.store_dir) / f".running-{settings.skill}.json"
 
     def start(self) -> None:
         s, cell = self.settings, self.settings.cell
-        self.store = ModelStore(s.store_dir)
+        try:
+            self.store = ModelStore(s.store_dir)
+            # A real write now, rather than a PermissionError at the end of the first repetition.
+            self.store.check_writable(s.skill)
+        except StoreError as exc:
+            where = exc.path if exc.path is not None else Path(s.store_dir).absolute()
+            raise SettingsError(f"setting fusion.store_dir = {str(s.store_dir)!r}: the model store cannot be "
+                                f"written: {where}: {exc.reason}") from None
         for problem in self.store.problems:
             self.logger.error("model store: %s", problem)
-        self.running_marker = Path(s.store_dir) / f".running-{s.skill}.json"
         self.interrupted: list[int] = []
         self.clock_offsets: dict[str, dict[str, float]] = {}
         self._clock_samples: dict[str, deque[tuple[float, float, float]]] = {}
-        self._probe_stop = threading.Event()
-        self._prober: threading.Thread | None = None
         self.core = FusionSettingsCore(s.model.tick_s, s.max_observation_age_s, s.camera_model.covariance_settings())
+        self.min_ticks = min_training_ticks(s.dmp.config())
         self.cameras = {c.name: c for c in s.cameras}
         self.poses = PoseHistory()
-        self.lock = threading.Lock()
-        self.running: _Running | None = None
         self.recent: deque[FingertipObservation] = deque(maxlen=64)
         self.armed = False
         self.robot_mode = ""
@@ -139,7 +189,6 @@ class FusionService(Service[FusionSettings]):
         self.state_seen_ns: int | None = None
         self.newest_observation_ns = 0
         self.late_arrivals: dict[int, list[tuple[str, int, int, int]]] = {}
-        self.follow_subscriber: Any = None
         if s.follow_events:
             self.poses = PoseHistory(capacity=60_000)  # a fast replay may run far ahead of the tick grid
             # One subscriber for states, observations and events, queued and handled in arrival order by the
@@ -153,13 +202,15 @@ class FusionService(Service[FusionSettings]):
                 allowed_origin=zenoh.Locality.REMOTE)
         self.estimate_pub = self.bus.publisher(keys.ESTIMATE.key(cell), drop_when_congested=True)
         self.event_pub = self.bus.publisher(keys.REPETITION_EVENT.key(cell))
+        # Before anything can start a repetition: a start command answered first would write this process's
+        # own marker, which the recovery would then report as an interrupted repetition.
+        self._recover_interrupted()
         if not s.follow_events:
             self.bus.subscribe(keys.ROBOT_STATE.key(cell), RobotState, self._on_state)
             self.bus.subscribe(keys.FINGERTIP.pattern(cell), FingertipObservation, self._on_observation)
         self.bus.queryable(keys.REPETITION_COMMAND.key(cell), RepetitionCommand, self._on_command)
-        self.bus.queryable(keys.MODEL_INDEX.key(cell), None, lambda _r, _s: self.store.index())
+        self.bus.queryable(keys.MODEL_INDEX.key(cell), None, lambda _r, _s: self._index())
         self.bus.queryable(keys.MODEL.pattern(cell), None, self._on_model_query)
-        self._recover_interrupted()
         if s.clock_probe:
             self._prober = threading.Thread(target=self._probe_clocks, name="fusion-clock-probe", daemon=True)
             self._prober.start()
@@ -177,7 +228,8 @@ class FusionService(Service[FusionSettings]):
             self._clear_marker()
             return
         repetition = marker.get("repetition") if isinstance(marker, dict) else None
-        if isinstance(repetition, int) and repetition in self.store.repetitions(self.settings.skill):
+        stored = self.store.repetitions(self.settings.skill)
+        if isinstance(repetition, int) and repetition in stored:
             self.logger.info("repetition %d of %s was stored before the previous process ended",
                              repetition, self.settings.skill)
         elif isinstance(repetition, int) and repetition >= 1:
@@ -186,14 +238,32 @@ class FusionService(Service[FusionSettings]):
             self.interrupted.append(repetition)
             self._event(time.time_ns(), repetition, "aborted", reason)
             self.logger.warning("repetition %d of %s was %s", repetition, self.settings.skill, reason)
+        unstored = marker.get("unstored") if isinstance(marker, dict) else None
+        for lost in unstored if isinstance(unstored, list) else []:
+            if isinstance(lost, int) and lost >= 1 and lost not in stored:
+                reason = (f"lost: the fusion service (pid {marker.get('pid')}) ended before the store could write "
+                          "the trained model")
+                self.lost.append(lost)
+                self._event(time.time_ns(), lost, "aborted", reason)
+                self.logger.error("repetition %d of %s was %s", lost, self.settings.skill, reason)
         self._clear_marker()
 
-    def _write_marker(self, repetition: int, start_ns: int) -> None:
-        """Note the running repetition on disk (atomically), so a restart after a crash can report it."""
+    def _update_marker(self) -> None:
+        """Note the running repetition and the unstored models on disk (atomically), or remove the note.
+
+        A restart after a crash reports them (see :meth:`_recover_interrupted`).
+        """
+        with self.lock:
+            running, unstored = self.running, sorted(self.pending)
+        if running is None and not unstored:
+            self._clear_marker()
+            return
         temp = self.running_marker.with_name(self.running_marker.name + f".{os.getpid()}.tmp")
         try:
-            temp.write_text(json.dumps({"skill": self.settings.skill, "repetition": repetition,
-                                        "start_ns": start_ns, "pid": os.getpid()}))
+            temp.write_text(json.dumps({
+                "skill": self.settings.skill, "repetition": None if running is None else running.repetition,
+                "start_ns": None if running is None else running.fusion.start_ns, "unstored": unstored,
+                "pid": os.getpid()}))
             os.replace(temp, self.running_marker)
         except OSError as exc:
             self.logger.error("cannot write the running-repetition marker %s: %s", self.running_marker, exc)
@@ -226,7 +296,7 @@ class FusionService(Service[FusionSettings]):
             # must never hold up this service's other traffic.
             replies = list(self.bus.session.get(key, timeout=1.0, congestion_control=zenoh.CongestionControl.DROP))
             received = time.time_ns()
-            [status] = [ServiceStatus.decode(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+            [status] = [ServiceStatus.decode(bounded_payload(r.ok.payload, ServiceStatus)) for r in replies if r.ok is not None]
         except (zenoh.ZError, InvalidMessage, ValueError):
             self.bus.counters.add("clock_probe_failures")
             return
@@ -301,6 +371,10 @@ class FusionService(Service[FusionSettings]):
         *_, skill, repetition = selector.key.split("/")
         if not repetition.isdigit():
             raise InvalidMessage("ModelQuery", "repetition", repetition, "must be a repetition number")
+        with self.lock:
+            pending = self.pending.get(int(repetition)) if skill == self.settings.skill else None
+        if pending is not None:
+            return pending.record  # trained, not yet written: the next repetition and the viewpoint need it now
         try:
             return self.store.load(skill, int(repetition))
         except StoreError as exc:
@@ -311,17 +385,39 @@ class FusionService(Service[FusionSettings]):
 
     # lifecycle ----------------------------------------------------------------------------
 
-    def _start_locked(self, start_ns: int, reason: str) -> int:
+    def _index(self) -> ModelIndex:
+        """The store's listing plus the models waiting to be written (served all the same)."""
+        index = self.store.index()
+        listed = {(e.skill, e.repetition) for e in index.entries}
+        with self.lock:
+            # A model written just now may still be pending for a moment: listed once.
+            waiting = [ModelSummary(skill=p.record.skill, repetition=p.record.repetition, stats=p.record.stats)
+                       for p in self.pending.values() if (p.record.skill, p.record.repetition) not in listed]
+        if not waiting:
+            return index
+        entries = sorted([*index.entries, *waiting], key=lambda e: (e.skill, e.repetition))
+        return ModelIndex(stamp_ns=index.stamp_ns, entries=entries)
+
+    def _latest_model(self) -> ModelRecord | None:
+        """The newest model of the skill, stored or waiting to be written."""
         latest = self.store.latest(self.settings.skill)
+        with self.lock:
+            newest = max(self.pending, default=0)
+            if newest and (latest is None or newest > latest.repetition):
+                return self.pending[newest].record
+        return latest
+
+    def _start_locked(self, start_ns: int, reason: str) -> int:
+        latest = self._latest_model()
         prior: Prior = first_prior(self.settings.model) if latest is None else prior_from_record(
             latest, self.settings.model)
-        repetition = self.store.next_repetition(self.settings.skill)
+        repetition = max(self.store.next_repetition(self.settings.skill), max(self.pending, default=0) + 1)
         fusion = RepetitionFusion(start_ns, prior, self.core, self._pose_at, np.array(self.settings.scene_centre_m))
         for observation in self.recent:
             fusion.add(observation)
         self.recent.clear()
         self.running = _Running(repetition, fusion)
-        self._write_marker(repetition, start_ns)
+        self._update_marker()
         self._event(start_ns, repetition, "started", reason)
         self.logger.info("repetition %d of %s started (%s)", repetition, self.settings.skill, reason)
         return repetition
@@ -397,9 +493,14 @@ class FusionService(Service[FusionSettings]):
 
     def run(self, stop: threading.Event) -> None:
         while not stop.wait(0.005):
-            if self.settings.follow_events:
-                self._handle_followed(2000)  # then a step: the grid advances between messages, in order
-            self.step(self.data_clock_ns() if self.settings.follow_events else time.time_ns())
+            try:
+                if self.settings.follow_events:
+                    self._handle_followed(2000)  # then a step: the grid advances between messages, in order
+                self.step(self.data_clock_ns() if self.settings.follow_events else time.time_ns())
+            except Exception as exc:  # a bug or a bad input must cost one repetition, never the service
+                self._abort_running_after_error(exc)
+            if self.pending and time.monotonic() >= self._next_retry_s:
+                self._retry_pending()
 
     def _pose_gate(self, horizon: int) -> int:
         """``horizon`` held back until a robot state newer than it has arrived (or the robot is silent)."""
@@ -457,12 +558,23 @@ class FusionService(Service[FusionSettings]):
         ))
 
     def _finish(self, running: _Running, now_ns: int) -> None:
+        """End ``running`` (already detached from ``self.running``): abort it, or train and store its model."""
+        try:
+            self._finish_repetition(running, now_ns)
+        except Exception as exc:  # e.g. training raised: the repetition is lost, the service is not
+            self._abort_after_error(running, exc)
+
+    def _finish_repetition(self, running: _Running, now_ns: int) -> None:
         self.late_arrivals[running.repetition] = list(running.fusion.late_arrivals)
         for old in sorted(self.late_arrivals)[:-32]:
             del self.late_arrivals[old]
-        if running.abort or running.fusion.ticks < 2:
-            reason = running.stop_reason if running.abort else f"{running.stop_reason}: too short to learn"
-            self._clear_marker()
+        ticks = running.fusion.ticks
+        if running.abort or ticks < self.min_ticks:
+            tick_s = self.settings.model.tick_s
+            reason = running.stop_reason if running.abort else (
+                f"{running.stop_reason}: too short to learn: {ticks} ticks of {tick_s * 1e3:g} ms, training a DMP "
+                f"needs at least {self.min_ticks} ticks ({(self.min_ticks - 1) * tick_s:g} s)")
+            self._update_marker()
             self._event(now_ns, running.repetition, "aborted", reason)
             self.logger.warning("repetition %d aborted (%s)", running.repetition, reason)
             return
@@ -470,18 +582,95 @@ class FusionService(Service[FusionSettings]):
         # events says where the repetition ended, and the model record is reproducible bit for bit.
         stop_ns = running.stop_ns if running.stop_ns is not None else now_ns
         self._event(stop_ns, running.repetition, "stopped", running.stop_reason)
-        t, estimate, P, measured = running.fusion.result()
-        record = train(self.settings.skill, running.repetition, stop_ns, t, estimate, P, measured,
-                       self.settings.dmp.config())
-        self.store.save(record)
-        self._clear_marker()
+        record = self._train(running, stop_ns)
+        # Older unwritten models first, so the store fills in repetition order when it works again.
+        self._retry_pending()
+        error = self._save(record)
+        self._update_marker()
         self._event(time.time_ns(), running.repetition, "trained", running.stop_reason, record)
         self.logger.info("repetition %d trained: mean det P %.3g, max det P %.3g over %d ticks (%d measured)",
                          running.repetition, record.stats.mean_det_P, record.stats.max_det_P,
                          record.stats.ticks, record.stats.measured_ticks)
+        if error is not None:
+            self._event(time.time_ns(), running.repetition, "store_failed",
+                        f"not stored; the model is kept in memory and served, and written again every "
+                        f"{self.settings.store_retry_s:g} s: {error}", record)
+
+    def _train(self, running: _Running, stop_ns: int) -> ModelRecord:
+        t, estimate, P, measured = running.fusion.result()
+        return train(self.settings.skill, running.repetition, stop_ns, t, estimate, P, measured,
+                     self.settings.dmp.config())
+
+    # failures -------------------------------------------------------------------------------
+
+    def _abort_running_after_error(self, exc: Exception) -> None:
+        """The worker's step raised: abort the running repetition (if any) with the error as the reason."""
+        with self.lock:
+            running, self.running = self.running, None
+        if running is not None:
+            self._abort_after_error(running, exc)
+            return
+        self.bus.counters.add("worker_errors")
+        now = time.monotonic()
+        if now - self._last_worker_error_s >= 5.0:  # the same bug every 5 ms must not flood the log
+            self._last_worker_error_s = now
+            self.logger.exception("the fusion worker failed outside a repetition (continuing)")
+
+    def _abort_after_error(self, running: _Running, exc: Exception) -> None:
+        """Report ``running`` aborted because its processing raised ``exc`` (called in the except block)."""
+        self.bus.counters.add("worker_errors")
+        reason = f"internal error: {type(exc).__name__}: {exc}"
+        self.logger.exception("repetition %d aborted (%s)", running.repetition, reason)
+        try:
+            self._update_marker()
+            self._event(time.time_ns(), running.repetition, "aborted", reason)
+        except Exception:  # e.g. the session is closing: the log above already says what happened
+            self.logger.exception("cannot report repetition %d aborted", running.repetition)
+
+    def _save(self, record: ModelRecord) -> str | None:
+        """Store ``record``; on failure keep it pending (served, retried) and return the reason."""
+        try:
+            self.store.save(record)
+        except StoreError as exc:
+            with self.lock:
+                self.store_failures += 1
+                self.pending[record.repetition] = _PendingWrite(record, str(exc))
+                self._next_retry_s = time.monotonic() + self.settings.store_retry_s
+            self.bus.counters.add("store_failures")
+            self.logger.error("repetition %d: the trained model was not stored (%s); keeping it in memory and "
+                              "writing it again every %g s", record.repetition, exc, self.settings.store_retry_s)
+            return str(exc)
+        return None
+
+    def _retry_pending(self) -> None:
+        """Write the models waiting for the store again, oldest first; the ones that fail stay pending."""
+        with self.lock:
+            waiting = sorted(self.pending.items())
+            self._next_retry_s = time.monotonic() + self.settings.store_retry_s
+        stored = False
+        for repetition, pending in waiting:
+            try:
+                self.store.save(pending.record)
+            except StoreError as exc:
+                with self.lock:
+                    pending.failed_attempts += 1
+                    pending.error = str(exc)
+                    self.store_failures += 1
+                self.bus.counters.add("store_failures")
+                self.logger.warning("repetition %d: still not stored after %d failed attempts (%s)",
+                                    repetition, pending.failed_attempts, exc)
+                continue
+            with self.lock:
+                self.pending.pop(repetition, None)
+            stored = True
+            self.logger.info("repetition %d: stored after %d failed attempts", repetition, pending.failed_attempts)
+        if stored:
+            self._update_marker()
 
     def _event(self, stamp_ns: int, repetition: int, event: str, reason: str,
                record: ModelRecord | None = None) -> None:
+        if len(reason) > 512:  # the message's limit: a long OS error must not make the event itself fail
+            reason = reason[:509] + "..."
         self.event_pub.put(RepetitionEvent(stamp_ns=stamp_ns, skill=self.settings.skill, repetition=repetition,
                                            event=event, reason=reason,  # type: ignore[arg-type]
                                            stats=None if record is None else record.stats))
@@ -491,18 +680,24 @@ class FusionService(Service[FusionSettings]):
         return CommandReply(stamp_ns=time.time_ns(), ok=ok, message=message)
 
     def shutdown(self) -> None:
-        if getattr(self, "follow_subscriber", None) is not None:
+        # Only what __init__ set up is assumed: this also runs after a start() that failed half-way.
+        if self.follow_subscriber is not None:
             self.follow_subscriber.undeclare()
             self.follow_subscriber = None
-        if hasattr(self, "_probe_stop"):
-            self._probe_stop.set()
-            if self._prober is not None:
-                self._prober.join(timeout=2.0)
+        self._probe_stop.set()
+        if self._prober is not None:
+            self._prober.join(timeout=2.0)
         with self.lock:
-            if self.running is not None:
-                self._event(time.time_ns(), self.running.repetition, "aborted", "service shutdown")
-                self.running = None
-                self._clear_marker()
+            running, self.running = self.running, None
+        if running is not None:
+            self._event(time.time_ns(), running.repetition, "aborted", "service shutdown")
+        if self.pending:
+            self._retry_pending()  # a last chance: the store may work again
+        if self.pending:
+            # The marker keeps their numbers: the next start reports them lost (if the marker could be written).
+            self.logger.error("models of repetitions %s were never stored and are lost", sorted(self.pending))
+        if running is not None or self.pending:
+            self._update_marker()
 
     def status_details(self) -> dict[str, Any]:
         with self.lock:
@@ -515,6 +710,13 @@ class FusionService(Service[FusionSettings]):
                 "late_observations": None if running is None else running.fusion.late_observations,
                 "stored": {skill: self.store.repetitions(skill) for skill in self.store.skills()},
                 "store_problems": [str(p) for p in self.store.problems],
+                # Trained models the store could not write yet (served from memory, written again periodically),
+                # every failed write so far, and models a previous process could not store before it ended.
+                "pending_writes": [{"repetition": rep, "failed_attempts": p.failed_attempts, "error": p.error,
+                                    "pending_s": time.monotonic() - p.since_s}
+                                   for rep, p in sorted(self.pending.items())],
+                "store_failures": self.store_failures,
+                "lost_repetitions": list(self.lost),
                 "tick_lag_ms_p50": float(np.percentile(lag, 50)),
                 "tick_lag_ms_p99": float(np.percentile(lag, 99)),
                 "ticks_later_than_max_lag": self.late_ticks,

@@ -49,6 +49,17 @@ A file that fails verification is never served: it is listed in
 disk untouched for inspection, and fetching it raises :class:`StoreError`
 naming the file and the reason. Files are verified when the store opens and
 again every time they are loaded, so corruption after opening is caught too.
+Any bad file is refused this way -- not only damaged bytes but also JSON
+nested too deeply to parse, a directory or a FIFO under a model's name --
+so one bad file never stops the store from opening.
+
+A save that cannot write (read-only or full file system, permissions, an
+immutable directory) raises :class:`StoreError` naming the file and the
+operating system's reason, never a bare :class:`OSError`; the record is then
+not stored and the caller may save it again later. Saving a record whose
+file already holds exactly its bytes succeeds (a retry after a save whose
+last step failed). :meth:`ModelStore.check_writable` tries a real write, so
+a writer can refuse to start on a store it could not save to.
 
 Concurrency
 -----------
@@ -88,8 +99,8 @@ LOGGER = logging.getLogger("laif.fusion.store")
 # Same characters as messages.Name; "." and ".." and hidden names are refused on top.
 _SKILL = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,127}$")
 _REPETITION_FILE = re.compile(r"^rep_(\d+)\.json$")
-# .rep_0001.json.<writer pid>.<random>.tmp
-_TEMP_FILE = re.compile(r"^\.rep_[0-9]+\.json\.(?P<pid>[0-9]+)\.[^/]*\.tmp$")
+# .rep_0001.json.<writer pid>.<random>.tmp (a save) or .write-probe.<writer pid>.<random>.tmp (check_writable)
+_TEMP_FILE = re.compile(r"^\.(?:rep_[0-9]+\.json|write-probe)\.(?P<pid>[0-9]+)\.[^/]*\.tmp$")
 _HEADER = re.compile(
     rb'^\{"format":"(?P<format>[^"\\]*)","version":(?P<version>-?[0-9]+),'
     rb'"sha256":"(?P<sha256>[0-9a-f]{64})","record":'
@@ -173,6 +184,14 @@ def decode_file(data: bytes, skill: str | None = None, repetition: int | None = 
         checksum mismatch, a record that does not decode or does not match
         ``skill``/``repetition``, a DMP record that does not rebuild.
     """
+    try:
+        return _decode_file(data, skill, repetition)
+    except RecursionError:
+        # Python's json parser (used to diagnose a file not in the store's layout) recurses per nesting level.
+        raise ValueError("JSON nested too deeply to parse (not a model store file)") from None
+
+
+def _decode_file(data: bytes, skill: str | None, repetition: int | None) -> ModelRecord:
     if not data:
         raise ValueError("file is empty")
     header = _HEADER.match(data)
@@ -234,6 +253,14 @@ def _process_exists(pid: int) -> bool:
     return True
 
 
+def _sync_or_raise(directory: Path) -> None:
+    """:func:`_fsync_directory`, an OSError becoming a :class:`StoreError` naming the directory."""
+    try:
+        _fsync_directory(directory)
+    except OSError as exc:
+        raise StoreError(f"cannot sync the directory: {exc}", directory) from exc
+
+
 def _fsync_directory(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
     try:
@@ -266,7 +293,10 @@ class ModelStore:
             raise StoreError(f"cannot create the store directory: {exc}", self.root) from None
         if not self.root.is_dir():
             raise StoreError("is not a directory", self.root)
-        self.rescan()
+        try:
+            self.rescan()
+        except OSError as exc:  # e.g. a folder that cannot be listed
+            raise StoreError(f"cannot read the store: {exc}", self.root) from None
 
     # -- reading -----------------------------------------------------------------------------------
 
@@ -280,19 +310,13 @@ class ModelStore:
         problems: dict[Path, StoreProblem] = {}
         for directory in sorted(self.root.iterdir()):
             if not directory.is_dir():
+                self._remove_if_orphan(directory)
                 continue
             if not _SKILL.match(directory.name):
                 LOGGER.warning("ignoring %s: not a valid skill name", directory)
                 continue
             for path in sorted(directory.iterdir()):
-                temp = _TEMP_FILE.match(path.name)
-                if temp is not None:
-                    if not _process_exists(int(temp["pid"])):
-                        LOGGER.warning("removing %s, left by an interrupted save", path)
-                        try:
-                            path.unlink()
-                        except OSError as exc:
-                            LOGGER.warning("cannot remove %s: %s", path, exc)
+                if self._remove_if_orphan(path) is not None:
                     continue
                 match = _REPETITION_FILE.match(path.name)
                 if match is None:
@@ -300,6 +324,10 @@ class ModelStore:
                 repetition = int(match[1])
                 if repetition < 1 or path.name != file_name(repetition):
                     problems[path] = StoreProblem(path, f"file name is not {file_name(max(repetition, 1))}")
+                    continue
+                if not path.is_file():
+                    # Reading a FIFO would block the start for ever; a directory cannot be a model.
+                    problems[path] = StoreProblem(path, "not a regular file")
                     continue
                 try:
                     record = decode_file(path.read_bytes(), directory.name, repetition)
@@ -423,7 +451,14 @@ class ModelStore:
             raise StoreError(f"refusing to save an invalid record: {exc}", path) from None
         with self._lock:
             if path.exists() and not overwrite:
-                raise StoreError("already exists; pass overwrite=True to replace it", path)
+                if not self._holds(path, data):
+                    raise StoreError("already exists; pass overwrite=True to replace it", path)
+                # A retry of a save whose file landed but whose last step (the directory sync) failed.
+                _sync_or_raise(path.parent)
+                self._problems.pop(path, None)
+                self._entries.setdefault(skill, {})[record.repetition] = _Entry(path, record.stats)
+                LOGGER.info("%s already holds this record", path)
+                return path
             expected = self.next_repetition(skill)
             if record.repetition != expected and not (overwrite and path.exists()):
                 LOGGER.warning("skill %r: saving repetition %d, expected %d", skill, record.repetition, expected)
@@ -433,16 +468,73 @@ class ModelStore:
         LOGGER.info("saved %s (%d bytes)", path, len(data))
         return path
 
-    def _write_atomically(self, path: Path, data: bytes) -> None:
-        directory = path.parent
-        if not directory.is_dir():
+    def check_writable(self, skill: str | None = None) -> None:
+        """Raise :class:`StoreError` unless a file can be written, synced and removed in the store.
+
+        Tries it for real in :attr:`root` and, when ``skill`` is given, in the
+        skill's directory (created if missing): permission bits say nothing
+        for root, an immutable directory or a read-only mount, whereas a write
+        tells. The probe file is removed at once (and, if the process dies in
+        between, the next opening of the store removes it).
+
+        Parameters
+        ----------
+        skill : also check (and create) this skill's directory.
+
+        Raises
+        ------
+        StoreError
+            Naming the directory that refused and the operating system's reason.
+        """
+        self._probe(self.root)
+        if skill is not None:
+            self._probe(self._skill_directory(validate_skill(skill)))
+
+    @staticmethod
+    def _probe(directory: Path) -> None:
+        """A real write, sync and removal of a probe file in ``directory`` (see :meth:`check_writable`)."""
+        try:
+            fd, name = tempfile.mkstemp(prefix=f".write-probe.{os.getpid()}.", suffix=".tmp", dir=directory)
+        except OSError as exc:
+            raise StoreError(f"cannot create a file in it: {exc.strerror or exc}", directory) from None
+        try:
+            with os.fdopen(fd, "wb") as handle:
+                handle.write(b"probe")
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.unlink(name)
+            _fsync_directory(directory)
+        except OSError as exc:
+            raise StoreError(f"cannot write and remove a file in it: {exc.strerror or exc}", directory) from None
+        finally:
             try:
-                directory.mkdir()
-            except FileExistsError:
-                if not directory.is_dir():
-                    raise StoreError("is not a directory", directory) from None
-            _fsync_directory(self.root)
-        fd, temp_name = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=directory)
+                os.unlink(name)
+            except OSError:
+                pass
+
+    def _skill_directory(self, skill: str) -> Path:
+        """``root/skill``, created (and the creation made durable) if missing."""
+        directory = self.root / skill
+        if directory.is_dir():
+            return directory
+        try:
+            directory.mkdir()
+        except FileExistsError:
+            if not directory.is_dir():
+                raise StoreError("is not a directory", directory) from None
+        except OSError as exc:
+            raise StoreError(f"cannot create the directory: {exc.strerror or exc}", directory) from None
+        _sync_or_raise(self.root)
+        return directory
+
+    def _write_atomically(self, path: Path, data: bytes) -> None:
+        # Every OSError (EPERM, EROFS, ENOSPC, EIO...) becomes a StoreError naming the file: a caller that
+        # handles StoreError never sees a failed write as a crash.
+        directory = self._skill_directory(path.parent.name)
+        try:
+            fd, temp_name = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=directory)
+        except OSError as exc:
+            raise StoreError(f"cannot write: {exc}", path) from exc
         temp = Path(temp_name)
         try:
             with os.fdopen(fd, "wb") as handle:
@@ -458,9 +550,28 @@ class ModelStore:
             if isinstance(exc, OSError):
                 raise StoreError(f"cannot write: {exc}", path) from exc
             raise
-        _fsync_directory(directory)
+        _sync_or_raise(directory)
 
     # -- helpers -----------------------------------------------------------------------------------
+
+    @staticmethod
+    def _remove_if_orphan(path: Path) -> re.Match[str] | None:
+        """The temp-file match of ``path`` (removing the file if its writer is gone), or None if not one."""
+        temp = _TEMP_FILE.match(path.name)
+        if temp is not None and not _process_exists(int(temp["pid"])):
+            LOGGER.warning("removing %s, left by an interrupted save", path)
+            try:
+                path.unlink()
+            except OSError as exc:
+                LOGGER.warning("cannot remove %s: %s", path, exc)
+        return temp
+
+    @staticmethod
+    def _holds(path: Path, data: bytes) -> bool:
+        try:
+            return path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data
+        except OSError:
+            return False
 
     def _refuse(self, problem: StoreProblem, skill: str, repetition: int) -> None:
         LOGGER.error("refusing model store file %s", problem)

@@ -4,6 +4,15 @@ At every robot state it computes, from the camera pose, the newest observation
 and the running repetition's Q(t), the camera twist that descends det P (or
 log det P) and publishes it. Outside a repetition, or when its inputs are
 stale, it publishes a zero twist; in passive mode it publishes nothing.
+
+Readiness: the service is ready (its liveliness token appears) once the first
+robot state has arrived: without one it has no camera pose to steer from.
+
+Fusion's liveliness: the running repetition belongs to the fusion service. The
+moment fusion's token ``laif/<cell>/alive/fusion`` disappears (it stopped,
+crashed or lost its link), the repetition is over for the viewpoint too: it
+stops steering and publishes a zero twist at once, instead of steering on
+until a restarted fusion reports the repetition aborted.
 """
 
 from __future__ import annotations
@@ -15,6 +24,7 @@ from dataclasses import replace
 from typing import Any, ClassVar, Literal
 
 import numpy as np
+import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
 from laif.common import keys
@@ -83,6 +93,8 @@ class _Target:
 class ViewpointService(Service[ViewpointServiceSettings]):
     name: ClassVar[str] = "viewpoint"
     settings_model = ViewpointServiceSettings
+    # Ready on the first robot state (see the module docstring), not when start() returns.
+    ready_on_start: ClassVar[bool] = False
 
     def start(self) -> None:
         s, cell = self.settings, self.settings.cell
@@ -94,24 +106,62 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         self.prior: Prior | None = None
         self.start_ns = 0
         self.target: _Target | None = None
-        self.events: queue.Queue[RepetitionEvent] = queue.Queue()
+        # Each event carries the fusion epoch it arrived in: one of a fusion that has gone since starts nothing.
+        self.events: queue.Queue[tuple[int, RepetitionEvent]] = queue.Queue()
+        self.fusion_epoch = 0  # incremented whenever fusion's liveliness token disappears
+        # Held from a twist's computation check to its publication and by the loss of fusion: no twist computed
+        # before fusion went away is published after the zero twist that says so.
+        self.publish_lock = threading.Lock()
+        self.fusion_alive: bool | None = None  # None: not seen yet
         self.step_us: list[float] = []
         self.last_arrival_s: float | None = None  # time.monotonic() of the newest observation's arrival
         self.twist_pub = None if s.passive else self.bus.publisher(keys.TWIST.key(cell), drop_when_congested=True)
-        self.bus.subscribe(keys.REPETITION_EVENT.key(cell), RepetitionEvent, self.events.put)
+        self.bus.subscribe(keys.REPETITION_EVENT.key(cell), RepetitionEvent,
+                           lambda event: self.events.put((self.fusion_epoch, event)))
         self.bus.subscribe(keys.FINGERTIP.key(cell, camera=s.camera), FingertipObservation, self._on_observation)
         self.bus.subscribe(keys.ROBOT_STATE.key(cell), RobotState, self._on_state)
+        # history: a fusion that is already alive is reported at once.
+        self.bus.liveliness_subscriber(keys.ALIVE.key(cell, service="fusion"), self._on_fusion_liveliness)
+
+    def _on_fusion_liveliness(self, sample: zenoh.Sample) -> None:
+        """Fusion's token appeared or disappeared (Zenoh's thread)."""
+        try:
+            if sample.kind != zenoh.SampleKind.DELETE:
+                self.fusion_alive = True
+                self.logger.info("the fusion service is alive")
+                return
+            with self.publish_lock:
+                with self.lock:
+                    self.fusion_epoch += 1
+                    steering, self.prior = self.prior is not None, None
+                    self.fusion_alive = False
+                self._publish_zero()
+            self.bus.counters.add("fusion_lost")
+            if steering:
+                self.logger.warning("the fusion service's liveliness token disappeared during a repetition: "
+                                    "the camera stops")
+            else:
+                self.logger.warning("the fusion service's liveliness token disappeared")
+        except Exception:  # never let a bug here kill Zenoh's delivery thread
+            self.bus.counters.add("handler_errors")
+            self.logger.exception("handling fusion's liveliness failed")
+
+    def _publish_zero(self) -> None:
+        """A zero twist now, without waiting for the next robot state."""
+        if self.twist_pub is not None:
+            self.twist_pub.put(CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base",
+                                                  linear_m_s=(0.0, 0.0, 0.0), angular_rad_s=(0.0, 0.0, 0.0)))
 
     def run(self, stop: threading.Event) -> None:
         # Model fetches are queries: they run here, never in a Zenoh callback.
         while not stop.is_set():
             try:
-                event = self.events.get(timeout=0.05)
+                epoch, event = self.events.get(timeout=0.05)
             except queue.Empty:
                 continue
-            self._on_event(event)
+            self._on_event(event, epoch)
 
-    def _on_event(self, event: RepetitionEvent) -> None:
+    def _on_event(self, event: RepetitionEvent, epoch: int) -> None:
         if event.skill != self.settings.skill:
             return
         if event.event != "started":
@@ -130,6 +180,11 @@ class ViewpointService(Service[ViewpointServiceSettings]):
                                   event.repetition, exc)
                 return
         with self.lock:
+            if epoch != self.fusion_epoch:
+                # The fusion that started it went away while the event waited or the model was fetched.
+                self.logger.warning("repetition %d: the fusion service that started it is gone; camera stays still",
+                                    event.repetition)
+                return
             self.prior, self.start_ns = prior, event.stamp_ns
         self.logger.info("repetition %d started: steering with %s", event.repetition,
                          "Q = sigma0^2 I" if event.repetition == 1 else f"the model of repetition {event.repetition - 1}")
@@ -150,12 +205,18 @@ class ViewpointService(Service[ViewpointServiceSettings]):
 
     def _on_state(self, state: RobotState) -> None:
         self.poses.add(state.stamp_ns, np.array(state.camera_position_m), np.array(state.camera_quat_wxyz))
+        if not self.ready.is_set():
+            self.mark_ready()  # a camera pose to steer from: the service can do its job now
         if self.twist_pub is None:
             return
         started = time.perf_counter()
+        epoch = self.fusion_epoch
         linear, angular, source = self._twist(state, time.time_ns())
-        self.twist_pub.put(CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base", linear_m_s=linear,
-                                              angular_rad_s=angular, source_stamp_ns=source))
+        with self.publish_lock:
+            if self.fusion_epoch != epoch:  # fusion went away meanwhile: its zero twist stands
+                linear, angular, source = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0
+            self.twist_pub.put(CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base", linear_m_s=linear,
+                                                  angular_rad_s=angular, source_stamp_ns=source))
         self.step_us.append((time.perf_counter() - started) * 1e6)
         del self.step_us[:-5000]
 
@@ -196,7 +257,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
             running = self.prior is not None
             target = self.target
         arrival = self.last_arrival_s
-        return {"passive": self.settings.passive, "steering": running,
+        return {"passive": self.settings.passive, "steering": running, "fusion_alive": self.fusion_alive,
                 "step_us_p50": float(np.percentile(steps, 50)), "step_us_p99": float(np.percentile(steps, 99)),
                 # Capture age of the observation steered by (includes latency and any clock offset between the
                 # hosts) and time since any observation arrived (a lost link to the camera's host shows here).
