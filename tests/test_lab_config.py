@@ -6,10 +6,15 @@ The multi-host behaviour (a real network boundary in Linux namespaces) is in
 
 from __future__ import annotations
 
+import base64
 import json
 import os
 import random
+import shlex
+import shutil
 import stat
+import subprocess
+import sys
 import threading
 import time
 import tomllib
@@ -33,7 +38,7 @@ from laif.common.messages import (
 )
 from laif.common.service import load_settings, run_service
 from laif.services.fusion.service import FusionService, FusionSettings
-from laif.tools.certs import IDENTITIES, generate, read_passwords
+from laif.tools.certs import IDENTITIES, ROUTER_CREDENTIALS_DIR, ROUTER_UNIT, generate, read_passwords
 from laif.tools.launch import Launcher, load_host_map
 
 REPO = Path(__file__).resolve().parents[1]
@@ -60,7 +65,9 @@ def test_the_lab_map_runs_the_router_as_its_own_process_on_the_robot_pc() -> Non
     assert sorted(Launcher(DEPLOY / "lab.toml", host="gpu-box").processes) == ["perception"]
     perception = next(e for e in lab.service if e.name == "perception")
     assert perception.policy(lab.defaults).fail_fast is False  # waits for the robot PC's router
-    assert lab.zenoh is not None and lab.zenoh.config_file == Path("/etc/laif/secrets/zenoh/monitor.json5")
+    # The router's config is its unit's credential (no launcher watches the lab's liveliness: systemd runs it).
+    assert router.command[router.command.index("--config") + 1] == f"{ROUTER_CREDENTIALS_DIR}/router.json5"
+    assert lab.zenoh is None
 
 
 @pytest.mark.parametrize("name, model_path, service", [
@@ -75,7 +82,8 @@ def test_every_lab_settings_file_loads_and_uses_its_own_identity(name: str, mode
     module, cls = model_path.split(":")
     settings = load_settings(getattr(importlib.import_module(module), cls), service, DEPLOY / "lab" / f"{name}.toml")
     assert settings.cell == "lab1"
-    assert settings.zenoh.config_file == Path(f"/etc/laif/secrets/zenoh/{service}.json5")
+    # Its own unit's credential (LoadCredential=zenoh.json5:...), readable by that unit's user only.
+    assert settings.zenoh.config_file == Path(f"/run/credentials/laif-{service}.service/zenoh.json5")
     endpoint = settings.zenoh.connect[0]
     # The robot PC's services use the loopback router; only the GPU box crosses the network, over TLS.
     assert endpoint == ("tls/robot-pc:7448" if name == "perception" else "tcp/127.0.0.1:7447")
@@ -103,6 +111,94 @@ def test_systemd_unit_runs_as_its_user_with_an_environment_file_and_restarts() -
     assert "LAIF_HOST=" in env and "password" not in env.lower().replace("passwords live", "")
 
 
+#: The identity (Zenoh user, certificate CN, credential file) and so the systemd unit of each entry of lab.toml.
+LAB_IDENTITIES = {"router": "router", "robot_bridge": "robot-bridge", "fusion": "fusion", "viewpoint": "viewpoint",
+                  "perception": "perception"}
+CREDENTIALS = "/etc/laif/credentials"
+
+
+def unit_entries(path: Path) -> dict[str, list[tuple[str, str]]]:
+    """The ``key=value`` lines of a systemd unit by section, in order (keys may repeat)."""
+    sections: dict[str, list[tuple[str, str]]] = {}
+    current: list[tuple[str, str]] = []
+    for raw in path.read_text().splitlines():
+        line = raw.strip()
+        if not line or line.startswith(("#", ";")):
+            continue
+        if line.startswith("[") and line.endswith("]"):
+            current = sections.setdefault(line[1:-1], [])
+            continue
+        key, _, value = line.partition("=")
+        current.append((key.strip(), value.strip()))
+    return sections
+
+
+def values(entries: list[tuple[str, str]], key: str) -> list[str]:
+    return [value for name, value in entries if name == key]
+
+
+def test_every_lab_service_is_a_unit_of_its_own_user_loading_only_its_own_credential() -> None:
+    lab = load_host_map(DEPLOY / "lab.toml")
+    every_credential = {f"{CREDENTIALS}/{identity}.json5" for identity in IDENTITIES} | {
+        f"{CREDENTIALS}/router.json5", f"{CREDENTIALS}/passwords.txt"}
+    users: dict[str, str] = {}
+    for entry in lab.service:
+        identity = LAB_IDENTITIES[entry.name]
+        unit = DEPLOY / "systemd" / f"laif-{identity}.service"
+        text = unit.read_text()
+        service = unit_entries(unit)["Service"]
+        [user] = values(service, "User")
+        assert user == f"laif-{identity}" and values(service, "Group") == [user]
+        users[unit.name] = user
+        own = ({f"router.json5:{CREDENTIALS}/router.json5", f"passwords.txt:{CREDENTIALS}/passwords.txt"}
+               if entry.name == "router" else {f"zenoh.json5:{CREDENTIALS}/{identity}.json5"})
+        assert set(values(service, "LoadCredential")) == own, unit.name
+        # No other identity's credential is named anywhere in the unit, nor a folder of everyone's secrets.
+        others = every_credential - {credential.split(":", 1)[1] for credential in own}
+        assert [path for path in others if path in text] == [], unit.name
+        assert "/etc/laif/secrets" not in text and "SupplementaryGroups=laif" not in text
+        # It runs the map's entry, and that reads the credential this unit loads, where systemd puts it.
+        [exec_start] = values(service, "ExecStart")
+        argv = shlex.split(exec_start)
+        assert argv[:3] == ["/opt/laif/.venv/bin/python", "-m", "laif"]
+        assert entry.command is not None and entry.command[0] == "laif"
+        config = ["--config", f"/opt/laif/deploy/{entry.config.as_posix()}"] if entry.config is not None else []
+        assert argv[3:] == [*entry.command[1:], *entry.args, *config], unit.name
+        runtime = f"/run/credentials/{unit.name}/"
+        if entry.name == "router":
+            assert argv[argv.index("--config") + 1] == runtime + "router.json5"
+            assert ROUTER_UNIT == unit.name and ROUTER_CREDENTIALS_DIR + "/" == runtime  # where it names passwords.txt
+        else:
+            assert entry.config is not None
+            settings = tomllib.loads((DEPLOY / entry.config).read_text())
+            assert settings["zenoh"]["config_file"] == runtime + "zenoh.json5", unit.name
+        # The map's restart policy and environment; hardening.
+        assert values(service, "Restart") == [entry.policy(lab.defaults).restart], unit.name
+        environment = " ".join(values(service, "Environment"))
+        assert all(f"{key}={value}" in environment.split() for key, value in lab.env.items()), unit.name
+        for key, value in (("NoNewPrivileges", "true"), ("ProtectProc", "invisible"), ("ProtectSystem", "strict"),
+                           ("ProtectHome", "true"), ("KillMode", "mixed")):
+            assert values(service, key) == [value], (unit.name, key)
+    assert len(set(users.values())) == len(users) == len(lab.service)  # one user per service
+
+
+def test_the_systemd_units_pass_systemd_analyze_verify(tmp_path: Path) -> None:
+    analyze = shutil.which("systemd-analyze")
+    if analyze is None:
+        pytest.skip("no systemd-analyze")
+    names = []
+    for unit in sorted((DEPLOY / "systemd").glob("*.service")):
+        name = unit.name.replace("@.service", "@sim.service")
+        # The venv's interpreter, which exists here, in place of the lab's /opt/laif one.
+        (tmp_path / name).write_text(unit.read_text().replace("/opt/laif/.venv/bin/python", sys.executable))
+        names.append(name)
+    result = subprocess.run([analyze, "verify", "--man=no", *names], cwd=tmp_path, capture_output=True, text=True,
+                            timeout=60)
+    output = (result.stdout + result.stderr).splitlines()
+    problems = [line for line in output if "laif-" in line]  # unknown keys, bad values, wrong sections...
+    assert problems == [], "\n".join(output)
+
+
 def test_no_secret_in_the_repository_templates() -> None:
     for template in (DEPLOY / "lab" / "zenoh").glob("*.json5"):
         text = template.read_text()
@@ -118,7 +214,9 @@ def test_no_secret_in_the_repository_templates() -> None:
 @pytest.fixture(scope="module")
 def secrets(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("lab") / "secrets"
-    generate(out, router_names=["robot-pc", "localhost"], router_addresses=["127.0.0.1", "192.168.1.2"])
+    # The router's credential names its dictionary in the folder it is read from (here: credentials/ itself).
+    generate(out, router_names=["robot-pc", "localhost"], router_addresses=["127.0.0.1", "192.168.1.2"],
+             router_credentials_dir=str(out / "credentials"))
     return out
 
 
@@ -149,6 +247,77 @@ def test_certs_writes_a_ca_certificates_passwords_and_configs_privately(secrets:
     zenoh.Config.from_file(str(secrets / "zenoh" / "router.json5"))
 
 
+def test_certs_writes_one_private_self_contained_credential_per_identity(secrets: Path) -> None:
+    folder = secrets / "credentials"
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700
+    assert sorted(path.name for path in folder.iterdir()) == sorted(
+        [f"{identity}.json5" for identity in IDENTITIES] + ["router.json5", "passwords.txt"])
+    for path in folder.iterdir():
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, path.name
+    passwords = read_passwords(secrets / "passwords.txt")
+
+    def b64(name: str) -> str:
+        return base64.b64encode((secrets / name).read_bytes()).decode()
+
+    material = {name: b64(name) for name in ["ca.key", "router.key", "router.pem",
+                                             *(f"{i}.{ext}" for i in IDENTITIES for ext in ("key", "pem"))]}
+    for identity in IDENTITIES:
+        path = folder / f"{identity}.json5"
+        text = path.read_text()
+        own = {f"{identity}.key", f"{identity}.pem"}
+        # Its own certificate, key and password and the CA, inline; nothing of any other identity.
+        assert all(material[name] in text for name in own) and b64("ca.pem") in text
+        assert [name for name, value in material.items() if name not in own and value in text] == []
+        assert passwords[identity] in text
+        assert [user for user, password in passwords.items() if user != identity and password in text] == []
+        assert "${" not in text and str(secrets) not in text  # it refers to no other file
+        config = zenoh.Config.from_file(str(path))
+        assert json.loads(config.get_json("transport/auth/usrpwd/user")) == identity
+        tls = json.loads(config.get_json("transport/link/tls"))
+        assert tls["enable_mtls"] is True and tls["connect_private_key"] is tls["root_ca_certificate"] is None
+    router = (folder / "router.json5").read_text()
+    assert all(material[name] in router for name in ("router.key", "router.pem")) and b64("ca.pem") in router
+    assert [name for name, value in material.items() if value in router] == ["router.key", "router.pem"]
+    assert not any(password in router for password in passwords.values())
+    config = zenoh.Config.from_file(str(folder / "router.json5"))
+    assert json.loads(config.get_json("transport/auth/usrpwd/dictionary_file")) == str(folder / "passwords.txt")
+    assert (folder / "passwords.txt").read_bytes() == (secrets / "passwords.txt").read_bytes()
+
+
+def test_the_router_admits_the_operator_only_on_the_robot_pc_or_with_its_own_certificate(secrets: Path) -> None:
+    """Every subject is a user AND where it may connect from: the router host's loopback, or its own certificate."""
+    for path in (secrets / "zenoh" / "router.json5", secrets / "credentials" / "router.json5"):
+        acl = json.loads(zenoh.Config.from_file(str(path)).get_json("access_control"))
+        assert acl["enabled"] is True and acl["default_permission"] == "deny"
+        subjects = {subject["id"]: subject for subject in acl["subjects"]}
+        where: dict[str, set[str]] = {}
+        for subject in subjects.values():
+            [user] = subject["usernames"]  # never a subject without a user (a wildcard)
+            assert not subject["zids"] and not subject["link_protocols"], subject
+            if subject["interfaces"] is not None:
+                assert subject["interfaces"] == ["lo"] and subject["cert_common_names"] is None, subject
+                where.setdefault(user, set()).add("loopback")
+            else:
+                assert subject["cert_common_names"] == [user], subject  # a password alone is nobody
+                where.setdefault(user, set()).add("own certificate")
+        assert where == {"robot-bridge": {"loopback"}, "fusion": {"loopback"}, "viewpoint": {"loopback"},
+                         "perception": {"own certificate"}, "operator": {"loopback", "own certificate"},
+                         "monitor": {"loopback", "own certificate"}}
+        rules: dict[str, set[str]] = {}
+        for policy in acl["policies"]:
+            for subject_id in policy["subjects"]:
+                rules.setdefault(subjects[subject_id]["usernames"][0], set()).update(policy["rules"])
+
+        def holders(rule: str) -> set[str]:
+            return {user for user, granted in rules.items() if rule in granted}
+
+        assert holders("command-robot") == holders("command-fusion") == {"operator"}
+        assert holders("publish-twist") == {"viewpoint"}
+        # Both ways in of the operator get the same rules (one policy).
+        assert [set(policy["subjects"]) for policy in acl["policies"] if "command-robot" in policy["rules"]] == [
+            {"operator-local", "operator-cert"}]
+
+
 def test_certs_again_keeps_the_ca_and_the_passwords(secrets: Path, tmp_path: Path) -> None:
     out = tmp_path / "again"
     generate(out, identities=["operator"])
@@ -156,6 +325,24 @@ def test_certs_again_keeps_the_ca_and_the_passwords(secrets: Path, tmp_path: Pat
     generate(out, identities=["operator", "fusion"])
     assert (out / "ca.pem").read_bytes() == ca
     assert read_passwords(out / "passwords.txt")["operator"] == passwords["operator"]
+    assert passwords["operator"] in (out / "credentials" / "operator.json5").read_text()
+    # By default the router's credential names its dictionary where laif-router.service gets it from systemd.
+    config = zenoh.Config.from_file(str(out / "credentials" / "router.json5"))
+    assert json.loads(config.get_json("transport/auth/usrpwd/dictionary_file")) == \
+        f"/run/credentials/{ROUTER_UNIT}/passwords.txt"
+    assert (DEPLOY / "systemd" / ROUTER_UNIT).is_file()
+    # A template referring to a file a credential cannot carry is refused, not half rendered.
+    templates = tmp_path / "templates"
+    templates.mkdir()
+    (templates / "router.json5").write_text((DEPLOY / "lab" / "zenoh" / "router.json5").read_text())
+    before = (out / "credentials" / "operator.json5").read_bytes()
+    for template in ('{ plugins_loading: { search_dirs: ["${LAIF_SECRETS}/plugins"] } }',
+                     '{ transport: { link: { tls: { root_ca_certificate: "${LAIF_SECRETS}/ca.pem" } } },'
+                     '  metadata: { file: "${LAIF_SECRETS}/notes.txt" } }'):
+        (templates / "client.json5").write_text(template)
+        with pytest.raises(SettingsError, match="credential cannot"):
+            generate(out, identities=["operator"], templates=templates)
+        assert (out / "credentials" / "operator.json5").read_bytes() == before
     with pytest.raises(SettingsError, match="not an IP address"):
         generate(out, router_addresses=["robot-pc"])
 
@@ -168,14 +355,16 @@ def secure_router(secrets: Path) -> Iterator[tuple[str, str]]:
     """The lab's router config (mTLS, passwords, access control) on two free loopback ports."""
     tcp = free_loopback_endpoint()
     tls = "tls/" + free_loopback_endpoint().split("/", 1)[1]
+    # What a lab installs: the router's self-contained credential (its dictionary next to it).
     settings = ZenohSettings(mode="router", connect=[], listen=[tcp, tls],
-                             config_file=secrets / "zenoh" / "router.json5")
+                             config_file=secrets / "credentials" / "router.json5")
     with open_session(settings):
         yield tcp, tls
 
 
 def client(secrets: Path, identity: str, endpoint: str) -> ZenohSettings:
-    return ZenohSettings(mode="client", connect=[endpoint], config_file=secrets / "zenoh" / f"{identity}.json5")
+    """A client with the identity's credential, the one file its service gets."""
+    return ZenohSettings(mode="client", connect=[endpoint], config_file=secrets / "credentials" / f"{identity}.json5")
 
 
 def twist(sender: str) -> CameraTwistCommand:

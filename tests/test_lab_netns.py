@@ -5,12 +5,16 @@ The robot PC's namespace runs the router, robot bridge, fusion and viewpoint
 gpu-box``); they talk only over a veth pair, with the lab's TLS, passwords and
 access control. This process is the operator, on a second veth pair to the
 robot PC. The scenarios run once, in order, on one lab (``laif bench faults``
-runs the same ones); each test checks one of them. The namespaces and veths
-are removed at the end, also after a failure.
+runs the same ones); each test checks one of them. Then the operator's own
+credential is tried from each host (``operator_origin``). The namespaces and
+veths are removed at the end, also after a failure.
 """
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -25,11 +29,91 @@ REASON = faults.netns_unavailable_reason()
 pytestmark = pytest.mark.skipif(REASON is not None, reason=f"needs Linux network namespaces: {REASON}")
 
 
+#: Run on a host (``python -c PROBE ARGS``): each case opens a client from a credential file, optionally with
+#: another identity's certificate and key in place of its own ("" removes them), on an endpoint, and reports
+#: whether it connected, how many robot states it received in 0.5 s, and whether its robot command (a
+#: ``resume``: no motion) and its status query of the robot bridge were answered.
+PROBE = r"""
+import base64, json, sys, time
+import zenoh
+from laif.common import keys
+from laif.common.messages import RobotCommand
+
+args = json.loads(sys.argv[1])
+cell, results = args["cell"], {}
+for case in args["cases"]:
+    config = zenoh.Config.from_file(case["credential"])
+    other = case.get("certificate_of")
+    if other is not None:
+        for key, extension in (("connect_certificate_base64", "pem"), ("connect_private_key_base64", "key")):
+            value = json.dumps(base64.b64encode(open(f"{args['secrets']}/{other}.{extension}", "rb").read()).decode()) \
+                if other else "null"
+            config.insert_json5(f"transport/link/tls/{key}", value)
+    config.insert_json5("connect/endpoints", json.dumps([case["endpoint"]]))
+    config.insert_json5("connect/timeout_ms", "3000")
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        results[case["name"]] = {"connected": False, "error": str(exc).splitlines()[0][:200]}
+        continue
+    with session:
+        states = []
+        subscriber = session.declare_subscriber(keys.ROBOT_STATE.key(cell), lambda sample: states.append(1))
+        time.sleep(0.5)
+        count = len(states)
+        command = RobotCommand(stamp_ns=time.time_ns(), action="resume")
+        replies = list(session.get(keys.ROBOT_COMMAND.key(cell), payload=command.encode(), timeout=1.0))
+        status = list(session.get(keys.STATUS.key(cell, service="robot-bridge"), timeout=1.0))
+        results[case["name"]] = {"connected": True, "states": count,
+                                 "command_replies": sum(r.ok is not None for r in replies),
+                                 "status_replies": sum(r.ok is not None for r in status)}
+        subscriber.undeclare()
+print(json.dumps(results))
+"""
+
+
+def operator_origin(lab: faults.Lab) -> dict[str, Any]:
+    """The operator's credential (``credentials/operator.json5``, what the lab installs) from each host."""
+    h = lab.hosts
+    credential = str(lab.secrets / "credentials" / "operator.json5")
+    link = f"tls/{h.robot_lab_ip}:{h.tls_port}"
+    cases = {
+        # The GPU box holds perception's and monitor's certificates, never the operator's: with the operator's
+        # password (leaked) it passes mTLS and the password check, and is nobody.
+        "gpu-box": [
+            {"name": "gpu_operator_password_perception_certificate", "endpoint": link, "certificate_of": "perception"},
+            {"name": "gpu_operator_password_monitor_certificate", "endpoint": link, "certificate_of": "monitor"},
+            {"name": "gpu_operator_password_no_certificate", "endpoint": link, "certificate_of": ""},
+        ],
+        "robot-pc": [
+            {"name": "robot_pc_loopback_tcp", "endpoint": f"tcp/127.0.0.1:{h.router_port}"},
+            {"name": "robot_pc_loopback_tls", "endpoint": f"tls/127.0.0.1:{h.tls_port}"},
+            # Not on loopback: the certificate decides, not the host.
+            {"name": "robot_pc_lab_address_operator_certificate", "endpoint": link},
+            {"name": "robot_pc_lab_address_perception_certificate", "endpoint": link, "certificate_of": "perception"},
+        ],
+    }
+    results: dict[str, Any] = {}
+    for host, host_cases in cases.items():
+        args = {"cell": lab.cell, "secrets": str(lab.secrets),
+                "cases": [{**case, "credential": credential} for case in host_cases]}
+        argv = [*h.prefix(host), sys.executable, "-c", PROBE, json.dumps(args)]
+        answer = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=lab.dir)
+        if answer.returncode != 0:
+            raise RuntimeError(f"probe on {host} failed ({answer.returncode}): {answer.stderr[-2000:]}")
+        results.update(json.loads(answer.stdout.strip().splitlines()[-1]))
+    return results
+
+
 @pytest.fixture(scope="module")
 def report() -> Iterator[dict[str, Any]]:
     with tempfile.TemporaryDirectory(prefix="laif-lab-netns-") as folder, faults.lab_hosts(netns=True) as hosts:
         with faults.Lab(hosts, Path(folder), faults.LabOptions(path_duration_s=3.0)) as lab:
             result = faults.run_scenarios(lab)
+            try:
+                result["operator_origin"] = operator_origin(lab)
+            except Exception as exc:  # reported by its test; the scenarios' tests still run
+                result["operator_origin"] = {"error": f"{type(exc).__name__}: {exc}"}
             result["_logs"] = lab.log_tail(40)
         yield result
     assert faults.netns_unavailable_reason() is None
@@ -111,3 +195,21 @@ def test_a_fuzz_of_10000_hostile_messages_crashes_nothing_and_never_reaches_the_
     assert result["rejected"] >= result["messages_sent"] - result["replies"]["data"]
     for service, counts in result["per_service"].items():
         assert counts["invalid"] > 0, service
+
+
+def test_the_operators_credential_commands_the_robot_from_the_robot_pc_only(report: dict[str, Any]) -> None:
+    result = report["operator_origin"]
+    assert "error" not in result, f"{result.get('error')}\n{report['_logs']}"
+    nobody = {"connected": True, "states": 0, "command_replies": 0, "status_replies": 0}
+    # From the GPU box: the operator's password with the certificates that machine holds gets nothing at all
+    # (no command, no status, not even the robot state), and without a certificate no connection.
+    assert result["gpu_operator_password_perception_certificate"] == nobody
+    assert result["gpu_operator_password_monitor_certificate"] == nobody
+    assert result["gpu_operator_password_no_certificate"]["connected"] is False
+    # On the robot PC it works: on loopback (plain TCP or TLS), or with the operator's own certificate.
+    for name in ("robot_pc_loopback_tcp", "robot_pc_loopback_tls", "robot_pc_lab_address_operator_certificate"):
+        got = result[name]
+        assert got["connected"] and got["command_replies"] == 1 and got["status_replies"] == 1, (name, got)
+        assert got["states"] > 10, (name, got)  # the 500 Hz robot state
+    # Off loopback, the operator's password with another identity's certificate is nobody, on any host.
+    assert result["robot_pc_lab_address_perception_certificate"] == nobody

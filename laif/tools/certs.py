@@ -3,7 +3,7 @@
 For tests and for bringing up a lab; a lab with its own PKI issues the same
 files from it (see ``deploy/README.md``). Nothing this writes belongs in the
 repository: the output folder holds private keys and passwords (files mode
-0600, folder 0700).
+0600, folders 0700).
 
 Output (``--out DIR``)::
 
@@ -11,13 +11,23 @@ Output (``--out DIR``)::
     router.pem  router.key          the router's server certificate: SAN = --router-name / --router-address
     <identity>.pem  <identity>.key  one client certificate per identity, CN = the identity
     passwords.txt                   the router's Zenoh user/password dictionary (user:password per line)
-    zenoh/router.json5              the router's Zenoh config (TLS, mTLS, authentication, access control)
-    zenoh/<identity>.json5          each identity's client config (its certificate, user and password)
+    credentials/<identity>.json5    what a lab installs: one self-contained file per identity, its only
+                                    secret (its Zenoh client config with the CA, its own certificate and key
+                                    inlined, its user and password), delivered to its service by systemd
+                                    (LoadCredential=zenoh.json5:/etc/laif/credentials/<identity>.json5)
+    credentials/router.json5        the router's config, self-contained the same way (its key and certificate)
+    credentials/passwords.txt       the dictionary again, for the router's unit; router.json5 names it in
+                                    --router-credentials-dir (default: laif-router.service's credentials folder)
+    zenoh/router.json5              the router's Zenoh config referring to the files above by path
+    zenoh/<identity>.json5          each identity's client config referring to its files by path
 
 The Zenoh configs are rendered from the templates in ``deploy/lab/zenoh/``
-(``router.json5`` and ``client.json5``): ``${LAIF_SECRETS}`` becomes the
-output folder (or ``--secrets-path``, where the folder will live on the lab
-machines), ``${IDENTITY}`` and ``${PASSWORD}`` the identity and its password.
+(``router.json5`` and ``client.json5``): ``${IDENTITY}`` and ``${PASSWORD}``
+become the identity and its password; in ``zenoh/``, ``${LAIF_SECRETS}`` becomes
+the output folder (or ``--secrets-path``, where the folder will live); in
+``credentials/``, each ``key: "${LAIF_SECRETS}/file"`` of a certificate or key
+becomes ``key_base64: "<the file, base64>"`` and the dictionary is named in
+``--router-credentials-dir``, so that no credential refers to another file.
 Running the command again keeps an existing CA, keys and passwords (so certificates
 already copied to the other machine stay valid) unless ``--force``.
 """
@@ -25,10 +35,12 @@ already copied to the other machine stay valid) unless ``--force``.
 from __future__ import annotations
 
 import argparse
+import base64
 import datetime
 import ipaddress
 import json
 import os
+import re
 import secrets
 from collections.abc import Iterable
 from pathlib import Path
@@ -40,6 +52,14 @@ from laif.common.errors import SettingsError
 IDENTITIES = ("robot-bridge", "fusion", "viewpoint", "perception", "operator", "monitor")
 TEMPLATES = Path(__file__).resolve().parents[2] / "deploy" / "lab" / "zenoh"
 SECRETS_PLACEHOLDER = "${LAIF_SECRETS}"
+#: Where systemd puts the credentials of the router's unit (deploy/systemd/laif-router.service): its
+#: $CREDENTIALS_DIRECTORY. The router's credential names its password dictionary there.
+ROUTER_UNIT = "laif-router.service"
+ROUTER_CREDENTIALS_DIR = f"/run/credentials/{ROUTER_UNIT}"
+#: Template keys naming a certificate or key file that a credential carries inline (Zenoh's ``<key>_base64``).
+INLINE_KEYS = ("root_ca_certificate", "listen_private_key", "listen_certificate", "connect_private_key",
+               "connect_certificate")
+_FILE_REFERENCE = re.compile(r'\b([A-Za-z_]+)(\s*:\s*)"\$\{LAIF_SECRETS\}/([^"$]+)"')
 DEFAULT_DAYS = 825
 CA_NAME = "LAIF lab test CA"
 
@@ -134,22 +154,62 @@ def read_passwords(path: Path) -> dict[str, str]:
     return passwords
 
 
+def _escaped(value: str) -> str:
+    return json.dumps(value)[1:-1]
+
+
 def render(template: str, secrets_path: str, identity: str = "", password: str = "") -> str:
     """A Zenoh config template with its placeholders filled (values JSON-escaped)."""
-    def escaped(value: str) -> str:
-        return json.dumps(value)[1:-1]
+    return (template.replace(SECRETS_PLACEHOLDER, _escaped(secrets_path))
+            .replace("${IDENTITY}", _escaped(identity)).replace("${PASSWORD}", _escaped(password)))
 
-    return (template.replace(SECRETS_PLACEHOLDER, escaped(secrets_path))
-            .replace("${IDENTITY}", escaped(identity)).replace("${PASSWORD}", escaped(password)))
+
+def render_credential(template: str, folder: Path, identity: str = "", password: str = "",
+                      dictionary_dir: str = ROUTER_CREDENTIALS_DIR) -> str:
+    """A template rendered into one self-contained file: certificates and keys of ``folder`` inlined.
+
+    Each ``key: "${LAIF_SECRETS}/file"`` with ``key`` in :data:`INLINE_KEYS`
+    becomes ``key_base64: "<base64 of folder/file>"``; the router's
+    ``dictionary_file`` (Zenoh reads it only from a file) is named in
+    ``dictionary_dir``. Any other reference to the secrets folder is an error:
+    the credential would not work where it is installed.
+    """
+    text = template.replace("${IDENTITY}", _escaped(identity)).replace("${PASSWORD}", _escaped(password))
+
+    def inline(match: re.Match[str]) -> str:
+        key, colon, name = match.groups()
+        if key in INLINE_KEYS:
+            try:
+                content = (folder / name).read_bytes()
+            except OSError as exc:
+                raise SettingsError(f"laif certs: {key} of the template: cannot read {folder / name}: {exc}") \
+                    from None
+            return f'{key}_base64{colon}"{base64.b64encode(content).decode("ascii")}"'
+        if key == "dictionary_file":
+            return f'{key}{colon}"{_escaped(dictionary_dir.rstrip("/") + "/" + name)}"'
+        raise SettingsError(f"laif certs: {key} of the template refers to {SECRETS_PLACEHOLDER}/{name}, which a "
+                            f"self-contained credential cannot carry (only {', '.join(INLINE_KEYS)} and "
+                            "dictionary_file)")
+
+    text = _FILE_REFERENCE.sub(inline, text)
+    # A placeholder in a comment line ("... filling ${LAIF_SECRETS}") is only words.
+    text = "".join(line.replace(SECRETS_PLACEHOLDER, "the secrets folder") if line.lstrip().startswith("//") else line
+                   for line in text.splitlines(keepends=True))
+    if "${" in text:
+        raise SettingsError("laif certs: the template has a placeholder that a credential cannot fill: "
+                            + text[text.index("${"):].split("\n", 1)[0][:80])
+    return text
 
 
 def generate(out: Path, router_names: Iterable[str] = ("localhost",), router_addresses: Iterable[str] = ("127.0.0.1",),
              identities: Iterable[str] = IDENTITIES, days: int = DEFAULT_DAYS, force: bool = False,
-             templates: Path = TEMPLATES, secrets_path: str | None = None) -> dict[str, Path]:
-    """Write the CA, the router's and every identity's certificate, the passwords and the Zenoh configs.
+             templates: Path = TEMPLATES, secrets_path: str | None = None,
+             router_credentials_dir: str = ROUTER_CREDENTIALS_DIR) -> dict[str, Path]:
+    """Write the CA, the router's and every identity's certificate, the passwords, the Zenoh configs and credentials.
 
     Returns the written files by name (``ca``, ``router``, ``router_config``,
-    ``passwords``, ``<identity>_config``...).
+    ``passwords``, ``<identity>_config``, ``router_credential``,
+    ``passwords_credential``, ``<identity>_credential``...).
     """
     identities = list(identities)
     for identity in identities:
@@ -205,6 +265,21 @@ def generate(out: Path, router_names: Iterable[str] = ("localhost",), router_add
         path = out / "zenoh" / f"{identity}.json5"
         _write_private(path, render(client_template.read_text(), where, identity, passwords[identity]).encode())
         written[f"{identity}_config"] = path
+
+    # One file per identity (and the router's two), each holding that identity's secrets only.
+    # Rendered first, written after: a template a credential cannot carry leaves none half written.
+    credentials = out / "credentials"
+    contents = {"router_credential": ("router.json5", render_credential(
+        router_template.read_text(), out, dictionary_dir=router_credentials_dir).encode()),
+        "passwords_credential": ("passwords.txt", (out / "passwords.txt").read_bytes())}
+    for identity in identities:
+        contents[f"{identity}_credential"] = (f"{identity}.json5", render_credential(
+            client_template.read_text(), out, identity, passwords[identity]).encode())
+    credentials.mkdir(exist_ok=True)
+    os.chmod(credentials, 0o700)
+    for name, (file_name, content) in contents.items():
+        _write_private(credentials / file_name, content)
+        written[name] = credentials / file_name
     return written
 
 
@@ -219,13 +294,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--days", type=int, default=DEFAULT_DAYS, help="validity of the certificates")
     parser.add_argument("--secrets-path", default=None,
                         help="where the folder will be on the lab machines (paths in the configs); default --out")
+    parser.add_argument("--router-credentials-dir", default=ROUTER_CREDENTIALS_DIR, metavar="DIR",
+                        help="where the router finds credentials/passwords.txt when it runs (named in "
+                             f"credentials/router.json5); default {ROUTER_CREDENTIALS_DIR}, the credentials "
+                             f"folder of {ROUTER_UNIT}")
     parser.add_argument("--templates", type=Path, default=TEMPLATES, help="folder of router.json5 and client.json5")
     parser.add_argument("--force", action="store_true", help="new CA, keys and passwords even if they exist")
 
 
 def main(args: argparse.Namespace) -> int:
     written = generate(args.out, args.router_name or ["localhost"], args.router_address or ["127.0.0.1"],
-                       args.identity or IDENTITIES, args.days, args.force, args.templates, args.secrets_path)
+                       args.identity or IDENTITIES, args.days, args.force, args.templates, args.secrets_path,
+                       args.router_credentials_dir)
     for name, path in written.items():
         print(f"{name}: {path}")
     return 0
