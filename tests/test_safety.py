@@ -16,14 +16,18 @@ from laif.services.robot_bridge.safety import (
     ACCELERATION_TOLERANCE,
     WORKSPACE_TOLERANCE_M,
     SafetyLimits,
+    brake_command,
+    camera_path_derivatives,
     capped_smallest_singular_value,
     clamp_joint_speed,
     damped_least_squares,
     joint_position_limit,
     limit_command,
     limit_joint_acceleration,
+    outward_speed_limit,
     ramp_to_rest,
     singularity_damping,
+    stall_speed,
     workspace_limit_joint_velocity,
     workspace_limit_twist,
 )
@@ -338,22 +342,106 @@ def test_workspace_twist_brakes_towards_a_face_and_returns_from_just_beyond_it(
     assert np.all(~(below > 0) | (v >= 0)) and np.all(~(above > 0) | (v <= 0))
 
 
-@given(positions, joint_vectors)
-def test_workspace_prediction_scales_uniformly_into_the_region(position: np.ndarray, qdot: np.ndarray) -> None:
-    jv = jacobian_with_singular_values(np.array([2.0, 1.0, 1.0, 0.5, 0.3, 0.1]))[:3]
-    # The final check keeps the camera in the region grown by the tolerance band.
-    lower = np.array([BOX_LOWER[0], BOX_LOWER[1], 0.2]) - WORKSPACE_TOLERANCE_M
-    upper = BOX_UPPER + WORKSPACE_TOLERANCE_M
-    out, active = workspace_limit_joint_velocity(position, jv, qdot, DT, 0.2, BOX_LOWER, BOX_UPPER)
-    assert_parallel(out, qdot)
-    assert np.all(np.abs(out) <= np.abs(qdot))
-    v = jv @ out
-    assert not np.any((position >= upper) & (v > 1e-15)) and not np.any((position <= lower) & (v < -1e-15))
-    if np.all((position >= lower) & (position <= upper)):
-        nxt = position + v * DT
-        assert np.all(nxt >= lower - 1e-12) and np.all(nxt <= upper + 1e-12)
+@given(positions, twists, st.floats(0.1, 2.0), st.floats(0.01, 0.3))
+def test_workspace_twist_with_a_horizon_lets_a_stall_then_braking_end_within_the_band(
+    position: np.ndarray, twist: np.ndarray, brake: float, horizon: float
+) -> None:
+    lower = np.array([BOX_LOWER[0], BOX_LOWER[1], 0.2])
+    out, _ = workspace_limit_twist(position, twist, 0.2, BOX_LOWER, BOX_UPPER, DT, brake, horizon)
+    v = out[:3]
+    np.testing.assert_array_equal(out[3:], twist[3:])
+    for outward, distance in ((v, BOX_UPPER - position), (-v, position - lower)):
+        towards = np.maximum(outward, 0.0)
+        reach = towards * horizon + towards**2 / (2 * brake)
+        assert np.all((towards == 0) | (reach <= distance + WORKSPACE_TOLERANCE_M + 1e-12))
+    # Beyond the band too, the camera is brought back.
+    beyond = position < lower - WORKSPACE_TOLERANCE_M
+    assert np.all(~beyond | (v >= np.sqrt(2 * brake * WORKSPACE_TOLERANCE_M) - 1e-12))
+
+
+@given(st.floats(0.0, 0.05), st.floats(0.0, 0.05), st.floats(0.0, 1.0), st.floats(0.01, 0.3), st.floats(0.1, 2.0))
+def test_outward_speed_limit_is_the_largest_speed_within_the_budget(
+    budget: float, drift: float, drift_rate: float, horizon: float, brake: float
+) -> None:
+    def reach(w: float) -> float:
+        return max(0.0, w * horizon + drift) + max(w + drift_rate, 0.0) ** 2 / (2 * brake)
+
+    w = outward_speed_limit(budget, drift, drift_rate, horizon, brake)
+    assert reach(w) <= budget * (1 + 1e-9) + 1e-15
+    assert reach(w + 1e-6) > budget
+    assert outward_speed_limit(budget, 0.0, 0.0, horizon, brake) == pytest.approx(
+        stall_speed(budget, horizon, brake), rel=1e-12, abs=1e-15)
+
+
+joint_configurations = st.lists(st.floats(-np.pi, np.pi), min_size=6, max_size=6).map(np.array)
+joint_rates = st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6).map(np.array)
+
+
+@given(joint_configurations, joint_rates)
+def test_camera_path_derivatives_follow_the_kinematics_over_a_stall(q: np.ndarray, qdot: np.ndarray) -> None:
+    kin = UR5eKinematics()
+    state = kin.update(q)
+    derivatives = camera_path_derivatives(state.jacobian, qdot)
+    np.testing.assert_allclose(derivatives[0], state.jacobian[:3] @ qdot, atol=1e-12)
+    spin = float(np.abs(qdot).sum())
+    reach = float(np.linalg.norm(state.jacobian[:3], axis=0).max())
+    for t in (0.02, 0.05, 0.1):
+        taylor = state.position + sum(derivatives[k] * t ** (k + 1) / math.factorial(k + 1) for k in range(4))
+        rest = reach * spin**5 * math.exp(spin * t) * t**5 / 120
+        assert np.linalg.norm(kin.update(q + qdot * t).position - taylor) <= rest + 1e-12
+
+
+def stall_path_heights(kin: UR5eKinematics, q: np.ndarray, qdot: np.ndarray, horizon: float) -> np.ndarray:
+    """Camera z along the stall path ``q + qdot t``, t in [0, horizon]."""
+    return np.array([kin.update(q + qdot * t).position[2] for t in np.linspace(0.0, horizon, 21)])
+
+
+@given(joint_configurations, joint_rates, st.floats(-0.003, 0.005), st.floats(0.5, 2.0))
+def test_workspace_prediction_keeps_a_stall_within_the_band_and_never_freezes(
+    q: np.ndarray, qdot: np.ndarray, height_above: float, speed: float
+) -> None:
+    """Against the real kinematics: whatever the joint velocity, the path of a stall at the sent velocity stays
+    above the band (from beyond it, no lower), and a velocity with a part along the floor still moves the camera."""
+    kin = UR5eKinematics()
+    qdot = qdot * speed
+    state = kin.update(q)
+    min_height = state.position[2] - height_above
+    assume(0.0 < min_height < 0.9)
+    horizon, brake = 0.1 + DT, 0.5
+    out, active = workspace_limit_joint_velocity(state.position, state.jacobian, qdot, DT, min_height, BOX_LOWER,
+                                                 BOX_UPPER, horizon, brake)
     if not active:
         np.testing.assert_array_equal(out, qdot)
+    floor = min(min_height - WORKSPACE_TOLERANCE_M, state.position[2])
+    assert stall_path_heights(kin, q, out, horizon).min() >= floor - 1e-9
+    # On or beyond the floor, never further down, however close to zero the component is.
+    v = state.jacobian[:3] @ out
+    assert height_above > 0.0 or v[2] >= 0.0
+    along = np.linalg.norm((state.jacobian[:3] @ qdot)[:2])
+    if along > 1e-3 and np.all(np.abs(state.position[:2]) < 0.8):
+        assert np.linalg.norm(v) > 1e-6, "the arm froze at the floor"
+
+
+def test_a_sideways_twist_moves_a_camera_that_a_stall_took_beyond_the_band(kin: UR5eKinematics) -> None:
+    """Issue 12: 1.17 mm below the floor and still moving down (the arm going on at the last command), every
+    twist, even one along the floor, gave zero motion."""
+    start = kin.update(REP1)
+    limits = dataclasses.replace(SafetyLimits(), min_camera_height=start.position[2] + 0.00117)
+    down = damped_least_squares(start.jacobian, np.array([0.0, 0.0, -0.05, 0.0, 0.0, 0.0]), 0.0)
+    for sideways in ([0.05, 0.0, 0.0], [0.0, -0.05, 0.01], [0.03, 0.03, -0.02]):
+        q, qdot, lowest = REP1.copy(), down, start.position[2]
+        for _ in range(100):
+            state = kin.update(q)
+            qdot = limit_command(limits, q, state.position, state.jacobian, np.array([*sideways, 0.0, 0.0, 0.0]),
+                                 qdot, DT).qdot
+            v = state.jacobian[:3] @ qdot
+            assert np.linalg.norm(v[:2]) > 1e-5, f"frozen at {state.position}"
+            assert state.position[2] > limits.min_camera_height or v[2] >= 0.0, "further down from beyond the floor"
+            q = q + qdot * DT
+            lowest = min(lowest, kin.update(q).position[2])
+        moved = kin.update(q).position - start.position
+        assert moved[:2] @ np.array(sideways[:2]) > 0.2 * 0.05**2 * 100 * DT
+        assert lowest >= start.position[2] - 1e-9
 
 
 # --- limits object ----------------------------------------------------------------------------
@@ -471,3 +559,20 @@ def test_pipeline_through_the_wrist_singularity_stays_bounded(kin: UR5eKinematic
     for state, command in run_closed_loop(kin, q, twist, 300, SafetyLimits()):
         seen.update(command.active)
     assert "singularity" in seen
+
+
+def test_brake_keeps_a_resting_arm_at_rest_and_ramps_a_moving_one_away_from_the_faces(kin: UR5eKinematics) -> None:
+    limits = SafetyLimits()
+    state = kin.update(REP1)
+    rest = brake_command(limits, REP1, state.position, state.jacobian, np.zeros(6), DT)
+    assert not np.any(rest.qdot) and rest.active == ()
+    moving = np.array([0.3, -0.2, 0.1, 0.0, 0.2, -0.1])
+    braked = brake_command(limits, REP1, state.position, state.jacobian, moving, DT)
+    # The camera is well inside the workspace here: the brake is the plain ramp.
+    np.testing.assert_allclose(braked.qdot, ramp_to_rest(moving, limits.joint_acceleration, DT), atol=1e-12)
+    qdot, cycles = moving, 0
+    while np.any(qdot) and cycles < 1000:
+        qdot = brake_command(limits, REP1, state.position, state.jacobian, qdot, DT).qdot
+        cycles += 1
+    assert not np.any(qdot), "the brake never reached rest"
+    assert cycles <= math.ceil(np.abs(moving).max() / limits.joint_acceleration / DT) + 1

@@ -50,10 +50,10 @@ from laif.services.robot_bridge.mailbox import Mailbox
 from laif.services.robot_bridge.safety import (
     LIMIT_NAMES,
     SafetyLimits,
+    brake_command,
     camera_region,
     limit_command,
     limit_joint_velocity,
-    ramp_to_rest,
 )
 from laif.services.robot_bridge.trajectory import JointMove, plan_joint_move
 
@@ -345,9 +345,9 @@ class RobotLoop:
             self.mode = "stopped"
             self._logger.warning("robot safety stop cleared; staying stopped until a resume command")
         if self.mode == "stopped":
-            return ramp_to_rest(self._qdot_sent, self._limits.joint_acceleration, self._dt)
+            return self._brake(reading, frame)
         if self.mode == "moving":
-            return self._track_move(reading, now)
+            return self._track_move(reading, frame, now)
         return self._follow_twist(reading, frame, now)
 
     def _follow_twist(self, reading: JointReading, frame: FrameState, now: float) -> FloatArray:
@@ -359,14 +359,19 @@ class RobotLoop:
                     "watchdog", f"no twist for {self._settings.command_timeout_s} s: ramping the joints to rest"
                 )
             self.mode = "idle"
-            return ramp_to_rest(self._qdot_sent, self._limits.joint_acceleration, self._dt)
+            return self._brake(reading, frame)
         self.mode = "running"
         command = limit_command(self._limits, reading.q, frame.position, frame.jacobian, letter.value.twist,
                                 self._qdot_sent, self._dt)
         self._note_limits(command.active)
         return command.qdot
 
-    def _track_move(self, reading: JointReading, now: float) -> FloatArray | None:
+    def _brake(self, reading: JointReading, frame: FrameState) -> FloatArray:
+        command = brake_command(self._limits, reading.q, frame.position, frame.jacobian, self._qdot_sent, self._dt)
+        self._note_limits(command.active)
+        return command.qdot
+
+    def _track_move(self, reading: JointReading, frame: FrameState, now: float) -> FloatArray | None:
         move = self._move
         assert move is not None, "mode 'moving' without a move"
         if self.backend.executes_moves:
@@ -376,7 +381,7 @@ class RobotLoop:
         if move.plan is None:
             # Plans are rest to rest: brake first if the arm was following twists.
             if np.any(self._qdot_sent):
-                return ramp_to_rest(self._qdot_sent, self._limits.joint_acceleration, self._dt)
+                return self._brake(reading, frame)
             move.plan = plan_joint_move(reading.q, move.target, move.speed, move.acceleration)
             move.started_s = now
         elapsed = now - move.started_s
