@@ -242,6 +242,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         report |= store_failure_figures()
     except StoreFaultUnavailable as exc:
         report["store_failures_skipped"] = str(exc)
-    report |= hostile_twist_figures(seeds=5 if quick else 20)
+    limits = hostile_twist_figures(seeds=5 if quick else 20)
+    report |= {name if name.startswith("limit_") or name.startswith("frozen_") else f"limit_{name}": value
+               for name, value in limits.items()}
     return report
 
