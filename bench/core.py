@@ -14,7 +14,7 @@ from laif.common.dmp import DMP, DMPConfig
 from laif.common.fusion import fuse_batch
 from laif.common.geometry import look_at_rotation
 from laif.common.viewpoint import ViewpointSettings, viewpoint_step
-from laif.simulation.scene import PIVOT_M, TablePath
+from laif.common.scene import PIVOT_M, TablePath
 
 
 def median_ms(action: Callable[[], object], repeats: int) -> float:

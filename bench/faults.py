@@ -56,6 +56,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import tomli_w
 import zenoh
 
 from laif.bench import hardening
@@ -231,46 +232,6 @@ def lab_hosts(netns: bool) -> Iterator[Hosts]:
 # -- rendering the lab's configuration for the test hosts ------------------------------------------
 
 
-def _toml_key(key: str) -> str:
-    return key if re.match(r"^[A-Za-z0-9_\-]+$", key) else json.dumps(key)
-
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(item) for item in value) + "]"
-    if isinstance(value, dict):
-        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items()) + " }"
-    raise TypeError(f"cannot write {value!r} as TOML")
-
-
-def dump_toml(document: dict[str, Any], prefix: str = "") -> str:
-    """A TOML document of nested dicts, lists of tables and plain values (what the settings files use)."""
-    lines: list[str] = []
-    tables: list[tuple[str, dict[str, Any]]] = []
-    arrays: list[tuple[str, list[dict[str, Any]]]] = []
-    for key, value in document.items():
-        if isinstance(value, dict) and value and prefix.count(".") < 2:
-            tables.append((key, value))
-        elif isinstance(value, list) and value and all(isinstance(item, dict) for item in value):
-            arrays.append((key, value))
-        else:
-            lines.append(f"{_toml_key(key)} = {_toml_value(value)}")
-    for key, table in tables:
-        name = prefix + _toml_key(key)
-        lines += ["", f"[{name}]", dump_toml(table, name + ".")]
-    for key, items in arrays:
-        name = prefix + _toml_key(key)
-        for item in items:
-            lines += ["", f"[[{name}]]", dump_toml(item, name + ".")]
-    return "\n".join(line for line in lines if line is not None).strip("\n") + "\n"
-
-
 def service_settings(name: str, overrides: dict[str, Any]) -> dict[str, Any]:
     """The lab's settings of ``name`` with the simulator's hardware sections, plus ``overrides``."""
     file = {"robot_bridge": "robot_bridge.toml", "fusion": "fusion.toml", "viewpoint": "viewpoint.toml",
@@ -346,7 +307,7 @@ class Lab:
             if name == "perception":
                 overrides["source"] = {"path": {"duration_s": self.options.path_duration_s}}
             path = self.dir / f"{name}.toml"
-            path.write_text(dump_toml(service_settings(name, overrides)))
+            path.write_text(tomli_w.dumps(service_settings(name, overrides)))
             configs[name] = path
         lab = tomllib.loads((DEPLOY / "lab.toml").read_text())
         lab["cell"] = self.cell
@@ -364,7 +325,7 @@ class Lab:
             if "alive" in service:
                 service["alive"] = keys.ALIVE.key(self.cell, service=ALIVE_NAMES[service["name"]])
         path = self.dir / "lab.toml"
-        path.write_text(dump_toml(lab))
+        path.write_text(tomli_w.dumps(lab))
         return {"robot-pc": path, "gpu-box": path}
 
     # -- lifecycle ----------------------------------------------------------------------------------

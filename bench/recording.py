@@ -36,11 +36,11 @@ from laif.common.bus import Counters, ZenohSettings, free_loopback_endpoint, ope
 from laif.common.covariance import CovarianceSettings, project
 from laif.common.geometry import look_at_rotation, matrix_to_quat_wxyz
 from laif.common.messages import CameraIntrinsics, FingertipObservation, Message, ModelRecord, RobotState
-from laif.recording.reader import McapFile
+from laif.common.recording.reader import McapFile
 from laif.recording.recorder import McapRecorder
 from laif.recording.replay import Replayer
-from laif.recording.writer import RecordingWriter
-from laif.simulation.scene import PIVOT_M, TablePath
+from laif.common.recording.writer import RecordingWriter
+from laif.common.scene import PIVOT_M, TablePath
 
 _BLOCK = zenoh.CongestionControl.BLOCK  # like Bus.publisher: nothing is dropped on the way, so losses are ours
 INTRINSICS = CameraIntrinsics(fx_px=533.895, fy_px=534.07, cx_px=632.69, cy_px=379.6325, width_px=1280,

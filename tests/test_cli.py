@@ -135,7 +135,7 @@ def test_a_runtime_failure_exits_with_1_in_a_subprocess_too(tmp_path: Path) -> N
 def write_recording_without_repetitions(path: Path) -> None:
     from laif.bench.recording import robot_state
     from laif.common import keys
-    from laif.recording import RecordingWriter
+    from laif.common.recording import RecordingWriter
     from laif.services.fusion.service import FusionSettings
 
     with RecordingWriter(path) as writer:

@@ -43,7 +43,7 @@ from laif.common.settings import DmpSettings, ModelSettings
 from laif.services.fusion.repetition import FusionSettingsCore, RepetitionFusion, min_training_ticks, train
 from laif.services.fusion.service import FusionService, FusionSettings
 from laif.services.fusion.store import ModelStore
-from laif.simulation.scene import PIVOT_M, TablePath
+from laif.common.scene import PIVOT_M, TablePath
 from support.waiting import wait_for
 
 INTRINSICS = CameraIntrinsics(fx_px=533.895, fy_px=534.07, cx_px=632.69, cy_px=379.6325, width_px=1280, height_px=720)

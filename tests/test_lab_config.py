@@ -542,11 +542,14 @@ def test_bench_suite_faults_is_registered() -> None:
     assert callable(faults.run)
 
 
-def test_toml_writer_round_trips_the_lab_map() -> None:
-    lab = tomllib.loads((DEPLOY / "lab.toml").read_text())
-    assert tomllib.loads(faults.dump_toml(lab)) == lab
+def test_the_bench_lab_settings_are_the_lab_files_with_the_simulated_hardware() -> None:
     fusion = faults.service_settings("fusion", {"store_dir": "/tmp/x"})
-    assert tomllib.loads(faults.dump_toml(fusion)) == fusion and fusion["cameras"][0]["name"] == "cam0"
+    lab = tomllib.loads((DEPLOY / "lab" / "fusion.toml").read_text())
+    assert fusion["store_dir"] == "/tmp/x" and fusion["cameras"][0]["name"] == "cam0"
+    assert fusion["zenoh"] == lab["zenoh"]
+    robot = faults.service_settings("robot_bridge", {})
+    assert robot["backend"]["type"] == "sim" and robot["limits"] == tomllib.loads(
+        (DEPLOY / "lab" / "robot_bridge.toml").read_text())["limits"]
 
 
 def test_netns_probe_says_why_not(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -569,7 +572,7 @@ def test_viewpoint_zeroes_its_twist_when_observations_stop_arriving(open_bus) ->
     from laif.common.settings import DmpSettings
     from laif.services.fusion.repetition import train
     from laif.services.viewpoint.service import ViewpointService, ViewpointServiceSettings
-    from laif.simulation.scene import PIVOT_M, TablePath
+    from laif.common.scene import PIVOT_M, TablePath
 
     cell = "gaptest"
     pivot = np.array(PIVOT_M)

@@ -44,7 +44,7 @@ from laif.services.perception.service import PerceptionService
 from laif.services.perception.settings import PerceptionSettings
 from laif.services.perception.sources import Frame, SimSourceConfig, SimulatedDetection, SourceContext
 from laif.services.perception.sources.sim.source import HumanTiming
-from laif.simulation.scene import Sphere, TablePath, ray_sphere_entry
+from laif.common.scene import Sphere, TablePath, ray_sphere_entry
 from support.waiting import wait_for
 
 DEPTH = DepthSettings()

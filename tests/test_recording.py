@@ -23,7 +23,7 @@ from laif.cli import main as laif_main
 from laif.common import keys
 from laif.common.bus import Bus
 from laif.common.messages import CompressedImage, Message, RobotState, ServiceStatus
-from laif.recording import DamagedRecordingError, McapFile, NotMcapError, RecordingError, RecordingWriter
+from laif.common.recording import DamagedRecordingError, McapFile, NotMcapError, RecordingError, RecordingWriter
 from laif.recording.recorder import McapRecorder
 from laif.recording.refuse import refuse
 from laif.recording.replay import Replayer

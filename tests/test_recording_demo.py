@@ -15,7 +15,7 @@ from laif.common import keys
 from laif.common.bus import ZenohSettings, free_loopback_endpoint, open_session, router
 from laif.common.service import run_service
 from laif.demo.run import CELL, SKILL, DemoOptions, run_demo
-from laif.recording import McapFile
+from laif.common.recording import McapFile
 from laif.recording.refuse import recorded_fusion_settings
 from laif.recording.replay import Replayer
 from laif.services.fusion.service import FusionService, FusionSettings

@@ -21,7 +21,7 @@ from laif.common.bus import Bus, ZenohSettings
 from laif.common.errors import SettingsError
 from laif.common.messages import CompressedImage, FingertipObservation
 from laif.common.service import run_service
-from laif.recording import McapFile, RecordingWriter
+from laif.common.recording import McapFile, RecordingWriter
 from laif.recording.frames import frame_topic, write_frames
 
 cv2 = pytest.importorskip("cv2")

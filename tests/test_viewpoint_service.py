@@ -38,7 +38,7 @@ from laif.common.viewpoint import viewpoint_step
 from laif.services.fusion.repetition import train
 from laif.services.fusion.store import ModelStore
 from laif.services.viewpoint.service import ViewpointService, ViewpointServiceSettings
-from laif.simulation.scene import PIVOT_M, TablePath
+from laif.common.scene import PIVOT_M, TablePath
 from support.waiting import wait_for
 
 CELL = "vptest"

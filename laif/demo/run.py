@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
 from laif.common import keys
 from laif.common.bus import Bus, QueryFailed, ZenohSettings, free_loopback_endpoint, open_session
@@ -43,7 +44,7 @@ from laif.common.messages import (
 from laif.demo.analysis import RepetitionLog, occluded_window, repetition_row, theorem1_fraction
 from laif.recording.recorder import McapRecorder
 from laif.services.robot_bridge.kinematics import UR5eKinematics
-from laif.simulation.scene import TablePath
+from laif.common.scene import TablePath
 from laif.tools.launch import Launcher
 
 LOGGER = logging.getLogger("laif.demo")
@@ -150,20 +151,21 @@ def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint
     if experiment == "occlusion":
         overrides["perception"]["LAIF_PERCEPTION__SOURCE__OCCLUDER"] = json.dumps(
             {"centre_m": occluder_centre(START_CONFIGURATIONS[0]).tolist()})
-    lines = [f'cell = "{CELL}"', "", "[router]", f"listen = {json.dumps([endpoint])}", "", "[defaults]"]
-    lines += [f"{key} = {json.dumps(value)}" for key, value in base.get("defaults", {}).items()]
-    lines += ["", "[env]"] + [f"{key} = {json.dumps(value)}" for key, value in base.get("env", {}).items()]
+    services = []
     for service in base["service"]:
         name = service["name"]
         prefix = "LAIF_" + name.upper().replace("-", "_") + "__"
-        env = {**service.get("env", {}), prefix + "ZENOH__CONNECT": connect, **overrides.get(name, {})}
-        lines += ["", "[[service]]", f"name = {json.dumps(name)}", f"command = {json.dumps(service['command'])}",
-                  f"config = {json.dumps(str((options.host_map.parent / service['config']).resolve()))}",
-                  "env = { " + ", ".join(f"{k} = {json.dumps(v)}" for k, v in env.items()) + " }"]
-        lines += [f"{key} = {json.dumps(service[key])}" for key in ("restart", "alive") if key in service]
+        services.append({
+            "name": name, "command": service["command"],
+            "config": str((options.host_map.parent / service["config"]).resolve()),
+            "env": {**service.get("env", {}), prefix + "ZENOH__CONNECT": connect, **overrides.get(name, {})},
+            **{key: service[key] for key in ("restart", "alive") if key in service},
+        })
+    document = {"cell": CELL, "router": {"listen": [endpoint]}, "defaults": base.get("defaults", {}),
+                "env": base.get("env", {}), "service": services}
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "launch.toml"
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text(tomli_w.dumps(document))
     return path
 
 

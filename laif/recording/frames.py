@@ -28,8 +28,8 @@ from typing import IO, Literal
 import numpy as np
 
 from laif.common.messages import CompressedImage
-from laif.recording.errors import RecordingError
-from laif.recording.writer import RecordingWriter
+from laif.common.recording.errors import RecordingError
+from laif.common.recording.writer import RecordingWriter
 
 IMAGE_SUFFIX = "image"
 DEPTH_SUFFIX = "depth"

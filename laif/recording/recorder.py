@@ -29,7 +29,7 @@ What is recorded
 
 Samples are queued by Zenoh's callback and written by one writer thread, so
 a slow disk never stalls Zenoh's delivery; see
-:mod:`laif.recording.writer` for the file layout and crash tolerance.
+:mod:`laif.common.recording.writer` for the file layout and crash tolerance.
 """
 
 from __future__ import annotations
@@ -52,8 +52,8 @@ from laif.common import keys
 from laif.common.bus import JSON_ENCODING, RateLimitedLog
 from laif.common.errors import InvalidMessage
 from laif.common.messages import CompressedImage, Message, ModelIndex, ModelRecord, RepetitionEvent, ServiceStatus
-from laif.recording.errors import RecordingError
-from laif.recording.writer import Compression, RecordingWriter
+from laif.common.recording.errors import RecordingError
+from laif.common.recording.writer import Compression, RecordingWriter
 
 LOGGER = logging.getLogger("laif.record")
 

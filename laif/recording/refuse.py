@@ -55,11 +55,15 @@ from laif.common.messages import FingertipObservation, ModelRecord, RepetitionEv
 from laif.common.model import Prior, first_prior, prior_from_record
 from laif.common.pose_history import PoseHistory
 from laif.common.service import load_settings
-from laif.recording.errors import RefuseError
-from laif.recording.reader import McapFile
+from laif.common.recording.errors import RecordingError
+from laif.common.recording.reader import McapFile
 from laif.services.fusion.repetition import FusionSettingsCore, RepetitionFusion, train
 from laif.services.fusion.service import FusionSettings
 from laif.services.fusion.store import ModelStore
+
+
+class RefuseError(RecordingError):
+    """``laif refuse`` cannot re-run fusion on a recording (names what is missing)."""
 
 
 class _RecordedFusionSettings(FusionSettings):

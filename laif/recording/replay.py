@@ -33,8 +33,8 @@ import zenoh
 from laif.common import keys
 from laif.common.bus import JSON_ENCODING, ZenohSettings, open_session
 from laif.common.errors import InvalidMessage
-from laif.recording.errors import RecordingError
-from laif.recording.reader import McapFile, RecordedMessage
+from laif.common.recording.errors import RecordingError
+from laif.common.recording.reader import McapFile, RecordedMessage
 
 LOGGER = logging.getLogger("laif.replay")
 COMMAND_TOPICS = (keys.TWIST,)  # published commands: a live robot bridge would execute them

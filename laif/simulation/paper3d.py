@@ -19,32 +19,24 @@ import numpy as np
 from laif.common.covariance import CovarianceSettings, measurement_information
 from laif.common.dmp import DMP, DMPConfig
 from laif.common.fusion import first_repetition_covariance, fuse_batch, model_covariance
-from laif.common.geometry import look_at_rotation, so3_exp, so3_log
+from laif.common.geometry import so3_exp, so3_log
 from laif.common.viewpoint import ViewpointSettings, viewpoint_step
 from laif.services.robot_bridge.safety import workspace_limit_twist
 from laif.simulation.metrics import FloatArray, RepetitionReport, repetition_report
 from laif.simulation.paper2d import ModelRule
-from laif.simulation.scene import PIVOT_M, CameraNoise, Sphere, TablePath, view_fingertip
+from laif.common.scene import (
+    DEFAULT_STARTS,
+    PIVOT_M,
+    CameraNoise,
+    CameraStart,
+    Sphere,
+    TablePath,
+    place_occluder,
+    view_fingertip,
+)
 
 Experiment = Literal["no_occlusion", "occlusion"]
 EXPERIMENTS: tuple[Experiment, ...] = ("no_occlusion", "occlusion")
-
-
-@dataclass(frozen=True)
-class CameraStart:
-    """Start pose of a repetition: on a sphere about the pivot, looking at it."""
-
-    distance_m: float
-    azimuth_deg: float
-    elevation_deg: float
-
-    def pose(self, pivot: FloatArray) -> tuple[FloatArray, FloatArray]:
-        az, el = np.radians(self.azimuth_deg), np.radians(self.elevation_deg)
-        position = pivot + self.distance_m * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-        return position, look_at_rotation(position, pivot)
-
-
-DEFAULT_STARTS = (CameraStart(0.55, 200.0, 55.0), CameraStart(0.55, 235.0, 60.0), CameraStart(0.55, 165.0, 50.0))
 
 
 @dataclass(frozen=True)
@@ -83,15 +75,6 @@ class Paper3DSettings:
 
     def start(self, rep: int) -> CameraStart:
         return self.starts[(rep - 1) % len(self.starts)]
-
-
-def place_occluder(settings: Paper3DSettings) -> Sphere:
-    """A sphere between the first start pose and the middle of the path, hiding part of the stroke."""
-    pivot = np.asarray(PIVOT_M)
-    middle = settings.path.position(np.array([settings.path.duration_s / 2]))[0]
-    camera, _ = settings.start(1).pose(pivot)
-    towards_camera = (camera - middle) / np.linalg.norm(camera - middle)
-    return Sphere(tuple(middle + settings.occluder_offset_m * towards_camera), settings.occluder_radius_m)
 
 
 @dataclass
@@ -184,7 +167,8 @@ def simulate_paper3d(
     n = int(round(settings.path.duration_s / settings.dt_s)) + 1
     t = np.arange(n) * settings.dt_s
     truth = settings.path.position(t)
-    occluder = place_occluder(settings) if experiment == "occlusion" else None
+    occluder = (place_occluder(settings.path, settings.start(1), settings.occluder_radius_m, settings.occluder_offset_m)
+                if experiment == "occlusion" else None)
     model = DMP.linear(truth[0], truth[-1], settings.path.duration_s, settings.dmp)
     Q = first_repetition_covariance(n, dim=3, sigma0=settings.sigma0_m)
     occluded_segment: np.ndarray | None = None

@@ -9,7 +9,7 @@ Recording subscribes to ``laif/<cell>/**`` (``--cell``, default ``sim``, the
 simulated deployment's cell; ``--cell '*'`` records every cell; ``--keys``
 replaces the subscription) until Ctrl-C/SIGTERM (or ``--duration``), and
 then writes the summary. See :mod:`laif.recording.recorder` for what is
-recorded and :mod:`laif.recording.writer` for the format and what survives a
+recorded and :mod:`laif.common.recording.writer` for the format and what survives a
 crash. ``info`` lists the channels, counts, rates, durations, the recorded
 services and any damage (exit code 1 for a damaged file); ``repair``
 rewrites what can be read of a damaged file as a complete MCAP; ``frames``
@@ -28,9 +28,9 @@ from typing import Any
 
 from laif.common.bus import ZenohSettings, open_session
 from laif.common.service import install_stop_signals
-from laif.recording.errors import RecordingError
-from laif.recording.reader import McapFile
-from laif.recording.writer import RecordingWriter
+from laif.common.recording.errors import RecordingError
+from laif.common.recording.reader import McapFile
+from laif.common.recording.writer import RecordingWriter
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

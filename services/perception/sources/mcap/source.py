@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 
 from laif.common.errors import InvalidMessage, LaifError, SettingsError
 from laif.common.messages import CameraIntrinsics, CompressedImage
+from laif.common.recording import McapFile, RecordingError
 from laif.services.perception.depth import depth_in_metres
 from laif.services.perception.sources.base import Frame, FrameSource, SourceContext, StrictlyIncreasingStamps
 from laif.services.perception.sources.mcap.config import McapSourceConfig
@@ -32,8 +33,6 @@ class McapSource(FrameSource):
 
     def connect(self, context: SourceContext) -> None:
         import cv2
-
-        from laif.recording import McapFile, RecordingError
 
         self.context = context
         self._cv2 = cv2

@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from laif.simulation.scene import PIVOT_M
+from laif.common.scene import PIVOT_M
 
 if TYPE_CHECKING:
     from laif.services.perception.sources.base import FrameSource
@@ -15,7 +15,7 @@ Vec3 = tuple[float, float, float]
 
 
 class SimPath(BaseModel):
-    """The fingertip's stroke on the table (:class:`laif.simulation.scene.TablePath`)."""
+    """The fingertip's stroke on the table (:class:`laif.common.scene.TablePath`)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -27,7 +27,7 @@ class SimPath(BaseModel):
 
 
 class SimNoise(BaseModel):
-    """What the simulated camera does wrong (:class:`laif.simulation.scene.CameraNoise`)."""
+    """What the simulated camera does wrong (:class:`laif.common.scene.CameraNoise`)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -38,7 +38,7 @@ class SimNoise(BaseModel):
 
 class SimOccluder(BaseModel):
     """A fruit-sized sphere. Without ``centre_m`` it is placed as in the offline experiment
-    (:func:`laif.simulation.paper3d.place_occluder`): ``offset_m`` from the middle of the path towards the
+    (:func:`laif.common.scene.place_occluder`): ``offset_m`` from the middle of the path towards the
     first repetition's start pose of the camera, so it hides part of the stroke from there."""
 
     model_config = ConfigDict(extra="forbid")

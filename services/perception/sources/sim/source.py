@@ -1,4 +1,4 @@
-"""The simulated camera: :func:`laif.simulation.scene.view_fingertip` at a frame rate, with Zenoh around it.
+"""The simulated camera: :func:`laif.common.scene.view_fingertip` at a frame rate, with Zenoh around it.
 
 The camera pose comes from the newest robot state (``ROBOT_STATE``), the
 human's repetitions from the fusion's repetition events (or a loop), and the
@@ -31,7 +31,7 @@ from laif.services.perception.sources.base import (
     StrictlyIncreasingStamps,
 )
 from laif.services.perception.sources.sim.config import SimSourceConfig
-from laif.simulation.scene import CameraNoise, Sphere, TablePath, view_fingertip
+from laif.common.scene import DEFAULT_STARTS, CameraNoise, Sphere, TablePath, place_occluder, view_fingertip
 
 
 class HumanTiming:
@@ -106,10 +106,7 @@ class SimSource(FrameSource):
             return None
         if settings.centre_m is not None:
             return Sphere(settings.centre_m, settings.radius_m)
-        from laif.simulation.paper3d import Paper3DSettings, place_occluder
-
-        return place_occluder(Paper3DSettings(path=self.path, occluder_radius_m=settings.radius_m,
-                                              occluder_offset_m=settings.offset_m))
+        return place_occluder(self.path, DEFAULT_STARTS[0], settings.radius_m, settings.offset_m)
 
     def connect(self, context: SourceContext) -> None:
         self.context = context

@@ -1,7 +1,7 @@
 """Writing LAIF recordings: MCAP with one channel per key and each message's pydantic JSON schema.
 
 Layout of a recording (what :class:`RecordingWriter` writes and
-:mod:`laif.recording.reader` expects):
+:mod:`laif.common.recording.reader` expects):
 
 - One MCAP channel per concrete Zenoh key (``laif/sim/robot/state``,
   ``laif/sim/perception/cam0/fingertip``, ...): the channel's topic *is* the key.
@@ -25,7 +25,7 @@ chunk is closed at least every ``flush_interval_s`` (a chunk is the unit that
 survives a crash), and every channel definition is also written as a small
 ``laif.channel`` metadata record outside the chunks, so a lost chunk loses
 only its own messages. After a SIGKILL the file has no summary and no footer;
-:class:`laif.recording.reader.McapFile` reads it linearly and returns every
+:class:`laif.common.recording.reader.McapFile` reads it linearly and returns every
 message of every complete chunk (``laif record info FILE`` shows what was
 recovered, ``laif record repair FILE -o OUT`` rewrites it as a complete MCAP).
 """
@@ -42,7 +42,7 @@ from mcap.writer import CompressionType, Writer
 
 import laif
 from laif.common.messages import CompressedImage, Message
-from laif.recording.errors import RecordingError
+from laif.common.recording.errors import RecordingError
 
 PROFILE = ""  # no MCAP profile: JSON channels with JSON schemas are understood as they are
 LIBRARY = f"laif-record/{laif.__version__}"

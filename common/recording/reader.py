@@ -4,7 +4,7 @@
 framing, so that damage is contained:
 
 - a file that does not start with the MCAP magic is refused at once
-  (:class:`~laif.recording.errors.NotMcapError`);
+  (:class:`~laif.common.recording.errors.NotMcapError`);
 - a file without footer (the recorder was killed, or is still writing) is
   read up to its last complete record: every complete chunk is recovered,
   the partial last one is reported;
@@ -15,10 +15,10 @@ framing, so that damage is contained:
 
 Channel definitions come from the summary (complete files), the channel
 records, and the ``laif.channel`` metadata records that
-:class:`~laif.recording.writer.RecordingWriter` writes outside the chunks, so
+:class:`~laif.common.recording.writer.RecordingWriter` writes outside the chunks, so
 a lost chunk loses only its own messages. Every problem is a sentence in
 :attr:`McapFile.problems` naming the byte offset; with ``strict=True`` the
-first one raises :class:`~laif.recording.errors.DamagedRecordingError`.
+first one raises :class:`~laif.common.recording.errors.DamagedRecordingError`.
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Me
 from laif.common.errors import InvalidMessage
 from laif.common.messages import ALL_MESSAGES
 from laif.common.messages import Message as LaifMessage
-from laif.recording.errors import DamagedRecordingError, NotMcapError, RecordingError
-from laif.recording.writer import CHANNEL_METADATA
+from laif.common.recording.errors import DamagedRecordingError, NotMcapError, RecordingError
+from laif.common.recording.writer import CHANNEL_METADATA
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
 _FRAME = struct.Struct("<BQ")
@@ -548,7 +548,7 @@ def _channel_from_metadata(values: dict[str, str]) -> ChannelInfo | None:
     model = _MODELS.get(values.get("model", ""))
     schema_data = b""
     if model is not None:
-        from laif.recording.writer import schema_data as model_schema
+        from laif.common.recording.writer import schema_data as model_schema
 
         schema_data = model_schema(model)
     metadata = {"laif.kind": values.get("kind", "publish")}

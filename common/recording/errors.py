@@ -1,4 +1,4 @@
-"""The recording tools' exceptions: every one is a :class:`RecordingError` (a :class:`~laif.common.errors.LaifError`)."""
+"""The MCAP format's exceptions: every one is a :class:`RecordingError` (a :class:`~laif.common.errors.LaifError`)."""
 
 from __future__ import annotations
 
@@ -25,6 +25,3 @@ class DamagedRecordingError(RecordingError):
         self.problems = list(problems)
         super().__init__(f"{path}: damaged recording: " + "; ".join(self.problems))
 
-
-class RefuseError(RecordingError):
-    """``laif refuse`` cannot re-run fusion on a recording (names what is missing)."""

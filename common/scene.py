@@ -13,7 +13,7 @@ import numpy as np
 
 from laif.common.covariance import CameraIntrinsics, project
 from laif.common.dmp import smoothstep5
-from laif.common.geometry import FloatArray
+from laif.common.geometry import FloatArray, look_at_rotation
 from laif.common.occlusion import Box, is_occluded
 
 PIVOT_M = (0.27, 0.15, 0.0)
@@ -147,3 +147,39 @@ def view_fingertip(
         depth = float("nan")
     occluded = is_occluded(float(pixel[0]), float(pixel[1]), None if np.isnan(depth) else depth, boxes)
     return SimulatedView(pixel, depth, occluded, hidden, boxes)
+
+
+@dataclass(frozen=True)
+class CameraStart:
+    """Start pose of a repetition: on a sphere about the pivot, looking at it."""
+
+    distance_m: float
+    azimuth_deg: float
+    elevation_deg: float
+
+    def pose(self, pivot: FloatArray) -> tuple[FloatArray, FloatArray]:
+        az, el = np.radians(self.azimuth_deg), np.radians(self.elevation_deg)
+        position = pivot + self.distance_m * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        return position, look_at_rotation(position, pivot)
+
+
+DEFAULT_STARTS = (CameraStart(0.55, 200.0, 55.0), CameraStart(0.55, 235.0, 60.0), CameraStart(0.55, 165.0, 50.0))
+
+
+def place_occluder(path: TablePath, first_start: CameraStart, radius_m: float, offset_m: float) -> Sphere:
+    """A sphere between the first start pose and the middle of the path, hiding part of the stroke.
+
+    Parameters
+    ----------
+    path : TablePath
+    first_start : CameraStart
+        The camera's start pose of repetition 1 (about :data:`PIVOT_M`).
+    radius_m : float
+    offset_m : float
+        From the middle of the path towards that camera, m.
+    """
+    pivot = np.asarray(PIVOT_M)
+    middle = path.position(np.array([path.duration_s / 2]))[0]
+    camera, _ = first_start.pose(pivot)
+    towards_camera = (camera - middle) / np.linalg.norm(camera - middle)
+    return Sphere(tuple(middle + offset_m * towards_camera), radius_m)
