@@ -74,8 +74,8 @@ from laif.common.messages import (
     RobotState,
     ServiceStatus,
 )
+from laif.deploy import DEPLOY
 
-DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 #: Liveliness names of the map's services (the robot bridge's token is "robot-bridge").
 ALIVE_NAMES = {"router": "router", "robot_bridge": "robot-bridge", "fusion": "fusion", "viewpoint": "viewpoint",
                "perception": "perception"}

@@ -41,14 +41,14 @@ from laif.common.messages import (
     RobotCommand,
     RobotState,
 )
+from laif.common.scene import TablePath
 from laif.demo.analysis import RepetitionLog, occluded_window, repetition_row, theorem1_fraction
+from laif.deploy import DEPLOY
 from laif.recording.recorder import McapRecorder
 from laif.services.robot_bridge.kinematics import UR5eKinematics
-from laif.common.scene import TablePath
 from laif.tools.launch import Launcher
 
 LOGGER = logging.getLogger("laif.demo")
-DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 CELL = "sim"
 SKILL = "table_curve"
 EXPERIMENTS = ("no_occlusion", "occlusion")

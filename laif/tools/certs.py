@@ -46,11 +46,12 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from laif.common.errors import SettingsError
+from laif.deploy import DEPLOY
 
 #: The identities of a lab: the four services, the operator (robot and repetition commands, monitoring)
 #: and the launchers' liveliness/status watcher. Each is a Zenoh user and a certificate CN.
 IDENTITIES = ("robot-bridge", "fusion", "viewpoint", "perception", "operator", "monitor")
-TEMPLATES = Path(__file__).resolve().parents[2] / "deploy" / "lab" / "zenoh"
+TEMPLATES = DEPLOY / "lab" / "zenoh"
 SECRETS_PLACEHOLDER = "${LAIF_SECRETS}"
 #: Where systemd puts the credentials of the router's unit (deploy/systemd/laif-router.service): its
 #: $CREDENTIALS_DIRECTORY. The router's credential names its password dictionary there.
