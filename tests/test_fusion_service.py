@@ -257,9 +257,7 @@ def stream(bus: Bus, started: RepetitionEvent, duration_s: float, depth_offset: 
 def test_service_runs_repetitions_stores_models_and_serves_them(
     fusion_service: FusionSettings, open_bus: Callable[[str], Bus]
 ) -> None:
-    bus = open_bus("fusiontest")
-    events: queue.Queue[RepetitionEvent] = queue.Queue()
-    bus.subscribe(keys.REPETITION_EVENT.key("fusiontest"), RepetitionEvent, events.put)
+    bus, events = _event_bus(open_bus)
     assert wait_for(lambda: _answers(bus))
 
     assert not command(bus, "stop").ok  # nothing is running
@@ -289,6 +287,14 @@ def test_service_runs_repetitions_stores_models_and_serves_them(
     assert len(index.entries) == 2
 
 
+def _event_bus(open_bus: Callable[[str], Bus]) -> tuple[Bus, queue.Queue[RepetitionEvent]]:
+    """A client bus of the test cell and a queue of every repetition event on it."""
+    bus = open_bus("fusiontest")
+    events: queue.Queue[RepetitionEvent] = queue.Queue()
+    bus.subscribe(keys.REPETITION_EVENT.key("fusiontest"), RepetitionEvent, events.put)
+    return bus, events
+
+
 def _answers(bus: Bus) -> bool:
     try:
         bus.query(keys.MODEL_INDEX.key("fusiontest"), ModelIndex, timeout_s=0.5)
@@ -304,9 +310,7 @@ def test_service_ends_a_repetition_at_its_maximum_duration(
                               zenoh=client_settings, max_duration_s=0.3, hand_lost_timeout_s=0.0)
     service = ServiceThread(settings)
     try:
-        bus = open_bus("fusiontest")
-        events: queue.Queue[RepetitionEvent] = queue.Queue()
-        bus.subscribe(keys.REPETITION_EVENT.key("fusiontest"), RepetitionEvent, events.put)
+        bus, events = _event_bus(open_bus)
         assert wait_for(lambda: _answers(bus))
         assert command(bus, "start").ok
         assert events.get(timeout=5.0).event == "started"
@@ -420,9 +424,7 @@ def test_a_repetition_stopped_at_once_is_aborted_and_the_next_one_trains(
     fusion_service: FusionSettings, open_bus: Callable[[str], Bus]
 ) -> None:
     """The issue's case live: start and stop a few ms apart (training raised ValueError and fusion exited)."""
-    bus = open_bus("fusiontest")
-    events: queue.Queue[RepetitionEvent] = queue.Queue()
-    bus.subscribe(keys.REPETITION_EVENT.key("fusiontest"), RepetitionEvent, events.put)
+    bus, events = _event_bus(open_bus)
     assert wait_for(lambda: _answers(bus))
     assert command(bus, "start").ok
     assert command(bus, "stop").ok
@@ -457,9 +459,7 @@ def test_an_error_in_the_worker_aborts_the_repetition_and_the_service_keeps_runn
                               max_duration_s=5.0, hand_lost_timeout_s=0.0, end_at_model_duration=False)
     service = ServiceThread(settings, Faulty)
     try:
-        bus = open_bus("fusiontest")
-        events: queue.Queue[RepetitionEvent] = queue.Queue()
-        bus.subscribe(keys.REPETITION_EVENT.key("fusiontest"), RepetitionEvent, events.put)
+        bus, events = _event_bus(open_bus)
         assert wait_for(lambda: _answers(bus))
         assert command(bus, "start").ok
         started = events.get(timeout=5.0)
@@ -544,9 +544,7 @@ def test_a_store_failing_mid_run_keeps_the_model_served_and_writes_it_when_it_re
                               store_retry_s=0.2)
     service = ServiceThread(settings)
     try:
-        bus = open_bus("fusiontest")
-        events: queue.Queue[RepetitionEvent] = queue.Queue()
-        bus.subscribe(keys.REPETITION_EVENT.key("fusiontest"), RepetitionEvent, events.put)
+        bus, events = _event_bus(open_bus)
         estimates: list[FusionEstimate] = []
         bus.subscribe(keys.ESTIMATE.key("fusiontest"), FusionEstimate, estimates.append)
         assert wait_for(lambda: _answers(bus))
@@ -603,9 +601,7 @@ def test_a_restart_reports_the_models_a_previous_process_could_not_store_lost(
     # What a fusion process that died with repetition 3 unstored (and 4 running) leaves behind.
     (root / ".running-curve.json").write_text(json.dumps({"skill": "curve", "repetition": 4, "unstored": [3],
                                                           "pid": 999999}))
-    bus = open_bus("fusiontest")
-    events: queue.Queue[RepetitionEvent] = queue.Queue()
-    bus.subscribe(keys.REPETITION_EVENT.key("fusiontest"), RepetitionEvent, events.put)
+    bus, events = _event_bus(open_bus)
     time.sleep(0.2)
     service = ServiceThread(FusionSettings(cell="fusiontest", skill="curve", store_dir=root, zenoh=client_settings))
     try:
