@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -33,9 +34,11 @@ from numpy.typing import ArrayLike
 
 from laif.common.geometry import FloatArray
 from laif.services.robot_bridge.config import REFERENCE_STARTS, LoopSettings
-from laif.services.robot_bridge.kinematics import UR5eKinematics
+from laif.services.robot_bridge.backend import JointReading
+from laif.services.robot_bridge.kinematics import FrameState, UR5eKinematics
 from laif.services.robot_bridge.safety import (
     WORKSPACE_TOLERANCE_M,
+    Command,
     SafetyLimits,
     brake_command,
     camera_region,
@@ -160,34 +163,33 @@ class ClosedLoop:
         self.figures.breach_max_m = max(self.figures.breach_max_m, beyond)
         return position
 
-    def cycle(self, twist: FloatArray) -> FloatArray:
-        """One loop cycle following ``twist`` (6,); returns the commanded camera velocity ``J_v qdot`` (3,)."""
+    def _step(self, command: Callable[[JointReading, FrameState], Command]) -> FrameState:
+        """One loop cycle sending ``command(reading, state)``; returns the state the command was computed at."""
         reading = self.backend.read()
         state = self.kinematics.update(reading.q)
-        command = limit_command(self.limits, reading.q, state.position, state.jacobian, twist, self.sent, PERIOD_S)
-        self.backend.send_joint_velocity(command.qdot, SPEEDJ_ACCELERATION)
-        self.sent = command.qdot
-        velocity = state.jacobian[:3] @ command.qdot
+        self.sent = command(reading, state).qdot
+        self.backend.send_joint_velocity(self.sent, SPEEDJ_ACCELERATION)
+        self.figures.cycles += 1
+        self.clock.now += PERIOD_S
+        self.position = self._observe()
+        return state
+
+    def cycle(self, twist: FloatArray) -> FloatArray:
+        """One loop cycle following ``twist`` (6,); returns the commanded camera velocity ``J_v qdot`` (3,)."""
+        state = self._step(lambda reading, state: limit_command(
+            self.limits, reading.q, state.position, state.jacobian, twist, self.sent, PERIOD_S))
+        velocity = state.jacobian[:3] @ self.sent
         allowed = allowed_linear(state.position, twist[:3], self.lower, self.upper)
         at_face = face_distances(state.position, self.lower, self.upper).min() <= AT_FACE_M
         if at_face and np.linalg.norm(allowed) >= MOVING_TWIST_M_S and np.linalg.norm(velocity) < FROZEN_SPEED_M_S:
             self.figures.frozen_cycles += 1
-        self.figures.cycles += 1
-        self.clock.now += PERIOD_S
-        self.position = self._observe()
         return velocity
 
     def brake(self, cycles: int) -> None:
         """``cycles`` loop cycles that find no fresh twist: the watchdog brakes as the robot loop does."""
         for _ in range(cycles):
-            reading = self.backend.read()
-            state = self.kinematics.update(reading.q)
-            command = brake_command(self.limits, reading.q, state.position, state.jacobian, self.sent, PERIOD_S)
-            self.backend.send_joint_velocity(command.qdot, SPEEDJ_ACCELERATION)
-            self.sent = command.qdot
-            self.figures.cycles += 1
-            self.clock.now += PERIOD_S
-            self.position = self._observe()
+            self._step(lambda reading, state: brake_command(
+                self.limits, reading.q, state.position, state.jacobian, self.sent, PERIOD_S))
 
     def stall(self, seconds: float) -> None:
         """The loop does not run for ``seconds``: the arm keeps heading for the last command."""

@@ -183,9 +183,7 @@ class Bus:
             try:
                 message = model.decode(bounded_payload(sample.payload, model))
             except InvalidMessage as exc:
-                self.counters.add("invalid")
-                if isinstance(exc, OversizedPayload):
-                    self.counters.add("oversized")
+                self._count_invalid(exc)
                 self._warn.warning(f"invalid:{key}", f"dropped a message on {sample.key_expr}: {exc}")
                 return
             try:
@@ -220,9 +218,7 @@ class Bus:
                     request = request_model.decode(bounded_payload(query.payload, request_model))
                 reply = handler(request, Selector(str(query.key_expr), str(query.parameters)))
             except InvalidMessage as exc:
-                self.counters.add("invalid")
-                if isinstance(exc, OversizedPayload):
-                    self.counters.add("oversized")
+                self._count_invalid(exc)
                 self._warn.warning(f"invalid:{key}", f"rejected a query on {query.key_expr}: {exc}")
                 query.reply_err(str(exc))
                 return
@@ -234,6 +230,11 @@ class Bus:
             query.reply(query.key_expr, reply.encode(), encoding=JSON_ENCODING)
 
         self._declared.append(self.session.declare_queryable(key, on_query))
+
+    def _count_invalid(self, exc: InvalidMessage) -> None:
+        self.counters.add("invalid")
+        if isinstance(exc, OversizedPayload):
+            self.counters.add("oversized")
 
     def liveliness_token(self, key: str) -> None:
         self._declared.append(self.session.liveliness().declare_token(key))

@@ -129,10 +129,10 @@ class _Running:
 class _PendingWrite:
     """A trained model the store has not written yet (kept in memory and served meanwhile)."""
 
-    def __init__(self, record: ModelRecord, error: str) -> None:
+    def __init__(self, record: ModelRecord) -> None:
         self.record = record
-        self.error = error  # the newest failure's
-        self.failed_attempts = 1
+        self.error = ""  # the newest failure's
+        self.failed_attempts = 0
         self.since_s = time.monotonic()
 
 
@@ -583,8 +583,6 @@ class FusionService(Service[FusionSettings]):
         stop_ns = running.stop_ns if running.stop_ns is not None else now_ns
         self._event(stop_ns, running.repetition, "stopped", running.stop_reason)
         record = self._train(running, stop_ns)
-        # Older unwritten models first, so the store fills in repetition order when it works again.
-        self._retry_pending()
         error = self._save(record)
         self._update_marker()
         self._event(time.time_ns(), running.repetition, "trained", running.stop_reason, record)
@@ -628,22 +626,17 @@ class FusionService(Service[FusionSettings]):
             self.logger.exception("cannot report repetition %d aborted", running.repetition)
 
     def _save(self, record: ModelRecord) -> str | None:
-        """Store ``record``; on failure keep it pending (served, retried) and return the reason."""
-        try:
-            self.store.save(record)
-        except StoreError as exc:
-            with self.lock:
-                self.store_failures += 1
-                self.pending[record.repetition] = _PendingWrite(record, str(exc))
-                self._next_retry_s = time.monotonic() + self.settings.store_retry_s
-            self.bus.counters.add("store_failures")
-            self.logger.error("repetition %d: the trained model was not stored (%s); keeping it in memory and "
-                              "writing it again every %g s", record.repetition, exc, self.settings.store_retry_s)
-            return str(exc)
-        return None
+        """Store ``record`` after the older unwritten models; on failure it stays pending: the reason."""
+        with self.lock:
+            self.pending[record.repetition] = _PendingWrite(record)
+        self._retry_pending()
+        with self.lock:
+            pending = self.pending.get(record.repetition)
+        return None if pending is None else pending.error
 
     def _retry_pending(self) -> None:
-        """Write the models waiting for the store again, oldest first; the ones that fail stay pending."""
+        """Write the models waiting for the store, oldest first (so the store fills in repetition order); the
+        ones that fail stay pending, served and written again every ``store_retry_s``."""
         with self.lock:
             waiting = sorted(self.pending.items())
             self._next_retry_s = time.monotonic() + self.settings.store_retry_s
@@ -657,13 +650,19 @@ class FusionService(Service[FusionSettings]):
                     pending.error = str(exc)
                     self.store_failures += 1
                 self.bus.counters.add("store_failures")
-                self.logger.warning("repetition %d: still not stored after %d failed attempts (%s)",
-                                    repetition, pending.failed_attempts, exc)
+                if pending.failed_attempts == 1:
+                    self.logger.error("repetition %d: the trained model was not stored (%s); keeping it in memory "
+                                      "and writing it again every %g s", repetition, exc, self.settings.store_retry_s)
+                else:
+                    self.logger.warning("repetition %d: still not stored after %d failed attempts (%s)",
+                                        repetition, pending.failed_attempts, exc)
                 continue
             with self.lock:
                 self.pending.pop(repetition, None)
-            stored = True
-            self.logger.info("repetition %d: stored after %d failed attempts", repetition, pending.failed_attempts)
+            if pending.failed_attempts:
+                stored = True
+                self.logger.info("repetition %d: stored after %d failed attempts", repetition,
+                                 pending.failed_attempts)
         if stored:
             self._update_marker()
 

@@ -149,8 +149,13 @@ class ViewpointService(Service[ViewpointServiceSettings]):
     def _publish_zero(self) -> None:
         """A zero twist now, without waiting for the next robot state."""
         if self.twist_pub is not None:
-            self.twist_pub.put(CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base",
-                                                  linear_m_s=(0.0, 0.0, 0.0), angular_rad_s=(0.0, 0.0, 0.0)))
+            self._put_twist((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0)
+
+    def _put_twist(self, linear: tuple[float, float, float], angular: tuple[float, float, float],
+                   source_stamp_ns: int) -> None:
+        assert self.twist_pub is not None
+        self.twist_pub.put(CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base", linear_m_s=linear,
+                                              angular_rad_s=angular, source_stamp_ns=source_stamp_ns))
 
     def run(self, stop: threading.Event) -> None:
         # Model fetches are queries: they run here, never in a Zenoh callback.
@@ -214,9 +219,9 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         linear, angular, source = self._twist(state, time.time_ns())
         with self.publish_lock:
             if self.fusion_epoch != epoch:  # fusion went away meanwhile: its zero twist stands
-                linear, angular, source = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0
-            self.twist_pub.put(CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base", linear_m_s=linear,
-                                                  angular_rad_s=angular, source_stamp_ns=source))
+                self._publish_zero()
+            else:
+                self._put_twist(linear, angular, source)
         self.step_us.append((time.perf_counter() - started) * 1e6)
         del self.step_us[:-5000]
 
