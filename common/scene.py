@@ -15,8 +15,7 @@ from laif.common.covariance import CameraIntrinsics, project
 from laif.common.dmp import smoothstep5
 from laif.common.geometry import FloatArray, look_at_rotation
 from laif.common.occlusion import Box, is_occluded
-
-PIVOT_M = (0.27, 0.15, 0.0)
+from laif.common.reference import PIVOT_M
 
 
 @dataclass(frozen=True)

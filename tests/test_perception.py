@@ -28,8 +28,10 @@ from laif.common.messages import (
     ServiceStatus,
 )
 from laif.common.occlusion import Box, is_occluded
+from laif.common.reference import ZED2_HD720
+from laif.common.scene import Sphere, TablePath, ray_sphere_entry
 from laif.common.service import load_settings, run_service
-from laif.services.perception.camera import ZED2_HD720, fit_intrinsics, undistort_pixels
+from laif.services.perception.camera import fit_intrinsics, undistort_pixels
 from laif.services.perception.depth import DepthSettings, depth_in_metres, robust_depth
 from laif.services.perception.hands import HandCandidate, HandDetector, HandSelector, HandSettings
 from laif.services.perception.occluders import (
@@ -44,7 +46,6 @@ from laif.services.perception.service import PerceptionService
 from laif.services.perception.settings import PerceptionSettings
 from laif.services.perception.sources import Frame, SimSourceConfig, SimulatedDetection, SourceContext
 from laif.services.perception.sources.sim.source import HumanTiming
-from laif.common.scene import Sphere, TablePath, ray_sphere_entry
 from support.waiting import wait_for
 
 DEPTH = DepthSettings()

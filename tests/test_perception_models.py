@@ -37,7 +37,8 @@ YOLO_MODEL = MODELS / "yolov8n_int8.tflite"
 if not (HAND_MODEL.is_file() and YOLO_MODEL.is_file() and MEDIA.is_dir()):
     pytest.skip(f"models or media missing under {MODELS} / {MEDIA}", allow_module_level=True)
 
-from laif.services.perception.camera import ZED2_HD720, fit_intrinsics, undistort_pixels  # noqa: E402
+from laif.common.reference import ZED2_HD720  # noqa: E402
+from laif.services.perception.camera import fit_intrinsics, undistort_pixels  # noqa: E402
 from laif.services.perception.depth import DepthSettings  # noqa: E402
 from laif.services.perception.hands import HandSettings  # noqa: E402
 from laif.services.perception.occluders import OccluderDetector, OccluderSettings  # noqa: E402

@@ -17,7 +17,8 @@ from laif.common.bus import Bus
 from laif.common.errors import SettingsError
 from laif.common.messages import CameraIntrinsics
 from laif.common.occlusion import Box
-from laif.services.perception.camera import ZED2_HD720, fit_intrinsics
+from laif.common.reference import ZED2_HD720
+from laif.services.perception.camera import fit_intrinsics
 
 
 @dataclass(frozen=True)

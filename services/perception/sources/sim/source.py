@@ -22,7 +22,6 @@ from laif.common import keys
 from laif.common.geometry import look_at_rotation, quat_wxyz_to_matrix
 from laif.common.messages import GroundTruthPoint, RepetitionEvent, RobotState
 from laif.common.covariance import pinhole
-from laif.services.perception.camera import ZED2_HD720
 from laif.services.perception.sources.base import (
     Frame,
     FrameSource,
@@ -32,6 +31,7 @@ from laif.services.perception.sources.base import (
 )
 from laif.services.perception.sources.sim.config import SimSourceConfig
 from laif.common.scene import DEFAULT_STARTS, CameraNoise, Sphere, TablePath, place_occluder, view_fingertip
+from laif.common.reference import ZED2_HD720
 
 
 class HumanTiming:
