@@ -13,8 +13,9 @@ from laif.common.covariance import CovarianceSettings, back_project, camera_cova
 from laif.common.dmp import DMP, DMPConfig
 from laif.common.fusion import fuse_batch
 from laif.common.geometry import look_at_rotation
+from laif.common.reference import PIVOT_M, ZED2_HD720_PINHOLE
+from laif.common.scene import TablePath
 from laif.common.viewpoint import ViewpointSettings, viewpoint_step
-from laif.common.scene import PIVOT_M, TablePath
 
 
 def median_ms(action: Callable[[], object], repeats: int) -> float:
@@ -67,10 +68,11 @@ def viewpoint_step_us(repeats: int) -> float:
     camera = CovarianceSettings()
     Q = np.diag([4e-4, 1e-4, 2.5e-3])
     point = pivot + np.array([0.05, -0.02, 0.01])
-    control = ViewpointSettings(gain=0.5, objective="logdet")
+    control = ViewpointSettings()
     calls = 200
     per_batch = median_ms(
-        lambda: [viewpoint_step(Q, rotation, position, pivot, camera, point, False, control) for _ in range(calls)],
+        lambda: [viewpoint_step(Q, rotation, position, pivot, camera, point, False, control, ZED2_HD720_PINHOLE)
+                 for _ in range(calls)],
         max(3, repeats // 5),
     )
     return per_batch * 1e3 / calls
@@ -83,17 +85,17 @@ def covariance_mc_max_rel_err(samples: int = 200_000) -> float:
     off-diagonals do not divide by zero.
     """
     settings = CovarianceSettings()
-    f = settings.intrinsics
+    f = ZED2_HD720_PINHOLE
     rng = np.random.default_rng(0)
     worst = 0.0
-    for pixel in ((f.cx, f.cy), (40.0, 30.0)):
+    for pixel in ((f.cx_px, f.cy_px), (40.0, 30.0)):
         for depth in (0.5, 2.5):
             u = pixel[0] + settings.sigma_u_px * rng.standard_normal(samples)
             v = pixel[1] + settings.sigma_v_px * rng.standard_normal(samples)
             z = depth + settings.sigma_depth_m * rng.standard_normal(samples)
             cloud = back_project(np.stack([u, v], axis=-1), z, f)
             sample_cov = np.cov(cloud, rowvar=False)
-            model = camera_covariance(back_project(np.array(pixel), np.array(depth), f), settings)
+            model = camera_covariance(back_project(np.array(pixel), np.array(depth), f), f, settings)
             scale = np.sqrt(np.outer(np.diag(model), np.diag(model)))
             worst = max(worst, float(np.max(np.abs(sample_cov - model) / scale)))
     return worst
@@ -103,7 +105,8 @@ def run(quick: bool = False) -> dict[str, Any]:
     repeats = 5 if quick else 50
     # measurement_information is the per-observation path of the services; keep it warm and report it too.
     camera = CovarianceSettings()
-    observe = lambda: measurement_information(np.array([700.0, 300.0]), np.array(0.6), camera)  # noqa: E731
+    observe = lambda: measurement_information(  # noqa: E731
+        np.array([700.0, 300.0]), np.array(0.6), ZED2_HD720_PINHOLE, camera)
     return {
         **dmp_figures(repeats),
         "fusion_batch_us_per_tick": fusion_us_per_tick(repeats),

@@ -30,11 +30,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 import zenoh
 
+from laif.client.operator import OperatorClient, OperatorError
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session, router
-from laif.common.messages import CameraTwistCommand, CommandReply, RobotCommand, RobotState, ServiceStatus
+from laif.common.messages import CameraTwistCommand, RobotState
 from laif.bench.robot import REALTIME_PRIORITY
 from laif.services.robot_bridge.config import SERVICE_NAME
 
@@ -48,11 +50,13 @@ ROBOT_BRIDGE_MAX_MESSAGE_BYTES = 1024 * 1024
 def _bridge_settings(folder: Path, endpoint: str) -> Path:
     path = folder / "robot_bridge.toml"
     # As deploy/*/robot_bridge.toml: Zenoh drops a message over 1 MiB before the bridge's Python sees it.
-    path.write_text(f'cell = "{CELL}"\nlog_level = "WARNING"\n'
-                    f'[zenoh]\nconnect = ["{endpoint}"]\nmax_message_size_bytes = {ROBOT_BRIDGE_MAX_MESSAGE_BYTES}\n'
-                    f"[loop]\nstatistics_window_s = {STATISTICS_WINDOW_S}\n"
-                    # As `laif bench robot` and a lab's robot PC: the loop on its own CPU at SCHED_FIFO (as root).
-                    f"realtime_priority = {REALTIME_PRIORITY}\ncpu_affinity = [{max(os.sched_getaffinity(0))}]\n")
+    path.write_text(tomli_w.dumps({
+        "cell": CELL, "log_level": "WARNING",
+        "zenoh": {"connect": [endpoint], "max_message_size_bytes": ROBOT_BRIDGE_MAX_MESSAGE_BYTES},
+        # As `laif bench robot` and a lab's robot PC: the loop on its own CPU at SCHED_FIFO (as root).
+        "loop": {"statistics_window_s": STATISTICS_WINDOW_S, "realtime_priority": REALTIME_PRIORITY,
+                 "cpu_affinity": [max(os.sched_getaffinity(0))]},
+    }))
     return path
 
 
@@ -73,27 +77,16 @@ def _bridge_process(settings: Path) -> Iterator[subprocess.Popen[bytes]]:
                 process.wait()
 
 
-def _command(bus: Bus, action: str, timeout_s: float = 3.0) -> CommandReply:
-    [reply] = bus.query(keys.ROBOT_COMMAND.key(CELL), CommandReply,
-                        RobotCommand(stamp_ns=time.time_ns(), action=action), timeout_s=timeout_s)
-    return reply
-
-
-def _status(bus: Bus) -> ServiceStatus:
-    [status] = bus.query(keys.STATUS.key(CELL, service=SERVICE_NAME), ServiceStatus)
-    return status
-
-
-def _wait_ready(bus: Bus, timeout_s: float = 60.0) -> None:
-    token = keys.ALIVE.key(CELL, service=SERVICE_NAME)
+def _wait_ready(operator: OperatorClient, timeout_s: float = 60.0) -> None:
     deadline = time.monotonic() + timeout_s
-    while not any(r.ok for r in bus.session.liveliness().get(token, timeout=0.5)):
+    while SERVICE_NAME not in operator.alive(timeout_s=0.5):
         if time.monotonic() > deadline:
             raise RuntimeError(f"the robot bridge did not become ready within {timeout_s:.0f} s")
 
 
-def readiness(bus: Bus, settings: Path, cold_starts: int) -> dict[str, Any]:
+def readiness(operator: OperatorClient, settings: Path, cold_starts: int) -> dict[str, Any]:
     """Cold-start the bridge ``cold_starts`` times; send ``stop`` the instant its token appears."""
+    bus = operator.bus
     appeared = threading.Event()
 
     def on_token(sample: zenoh.Sample) -> None:
@@ -112,11 +105,12 @@ def readiness(bus: Bus, settings: Path, cold_starts: int) -> dict[str, Any]:
                 refusals.append("never became alive")
                 continue
             ready_s.append(time.monotonic() - began)
-            reply = _command(bus, "stop")
-            if not reply.ok:
-                refusals.append(reply.message)
+            try:
+                operator.stop_robot()
+            except OperatorError as exc:
+                refusals.append(exc.reason)
         deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and any(r.ok for r in bus.session.liveliness().get(token, timeout=0.5)):
+        while time.monotonic() < deadline and SERVICE_NAME in operator.alive(timeout_s=0.5):
             time.sleep(0.05)
     return {"readiness_cold_starts": cold_starts, "readiness_refusals": len(refusals),
             "readiness_refusal_messages": sorted(set(refusals)),
@@ -148,11 +142,12 @@ def _hostile_payloads() -> tuple[bytes, list[bytes]]:
     ]
 
 
-def flood(bus: Bus, settings: Path, phase_s: float) -> dict[str, Any]:
+def flood(operator: OperatorClient, settings: Path, phase_s: float) -> dict[str, Any]:
     """The bridge's period error p99 over a quiet phase, then over a flood of hostile payloads."""
+    bus = operator.bus
     twist_key, command_key = keys.TWIST.key(CELL), keys.ROBOT_COMMAND.key(CELL)
     with _bridge_process(settings):
-        _wait_ready(bus)
+        _wait_ready(operator)
         publisher = bus.publisher(twist_key)
         streaming = threading.Event()
         streaming.set()
@@ -166,7 +161,7 @@ def flood(bus: Bus, settings: Path, phase_s: float) -> dict[str, Any]:
         streamer.start()
         try:
             time.sleep(phase_s)
-            quiet = _status(bus)
+            quiet = operator.status(SERVICE_NAME)
             huge, payloads = _hostile_payloads()
             sent = sent_bytes = rounds = 0
             began = time.monotonic()
@@ -182,7 +177,7 @@ def flood(bus: Bus, settings: Path, phase_s: float) -> dict[str, Any]:
                 rounds += 1
                 time.sleep(max(0.0, began + rounds * FLOOD_ROUND_S - time.monotonic()))
             flood_s = time.monotonic() - began
-            flooded = _status(bus)
+            flooded = operator.status(SERVICE_NAME)
         finally:
             streaming.clear()
             streamer.join(1.0)
@@ -201,16 +196,17 @@ def flood(bus: Bus, settings: Path, phase_s: float) -> dict[str, Any]:
     }
 
 
-def stale(bus: Bus, settings: Path) -> dict[str, Any]:
+def stale(operator: OperatorClient, settings: Path) -> dict[str, Any]:
     """Twists with unbelievable stamps (moving ones): how many the bridge followed."""
+    bus = operator.bus
     moving: list[RobotState] = []
     bus.subscribe(keys.ROBOT_STATE.key(CELL), RobotState,
                   lambda s: moving.append(s) if max(map(abs, s.joint_velocities_rad_s)) > 0.0 else None)
     stamps = (1, time.time_ns() + 100 * 365 * 86_400 * 10**9, 2**63 - 1)
     sent = 0
     with _bridge_process(settings):
-        _wait_ready(bus)
-        before = _status(bus).counters.get("stale_twists", 0)
+        _wait_ready(operator)
+        before = operator.status(SERVICE_NAME).counters.get("stale_twists", 0)
         publisher = bus.publisher(keys.TWIST.key(CELL))
         for stamp_ns in stamps:
             twist = CameraTwistCommand(stamp_ns=stamp_ns, frame_id="base", linear_m_s=(0.0, 0.05, 0.0),
@@ -220,7 +216,7 @@ def stale(bus: Bus, settings: Path) -> dict[str, Any]:
                 sent += 1
                 time.sleep(0.01)
         time.sleep(0.3)
-        refused = _status(bus).counters.get("stale_twists", 0) - before
+        refused = operator.status(SERVICE_NAME).counters.get("stale_twists", 0) - before
     return {"stale_twists_sent": sent, "stale_twists_refused": refused,
             "stale_twists_followed": sent - refused, "states_in_motion_during_stale_twists": len(moving)}
 
@@ -235,9 +231,11 @@ def run(quick: bool = False) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="laif-bench-hardening-") as folder, router([endpoint]):
         settings = _bridge_settings(Path(folder), endpoint)
         with open_session(ZenohSettings(connect=[endpoint])) as session, Bus(session, CELL) as bus:
-            report |= readiness(bus, settings, cold_starts=3 if quick else 10)
-            report |= flood(bus, settings, phase_s=STATISTICS_WINDOW_S + 1.0)
-            report |= stale(bus, settings)
+            # The bridge answers within its loop's own 1 s wait; 3 s only bounds a reply lost on the way.
+            operator = OperatorClient(bus, command_timeout_s=3.0)
+            report |= readiness(operator, settings, cold_starts=3 if quick else 10)
+            report |= flood(operator, settings, phase_s=STATISTICS_WINDOW_S + 1.0)
+            report |= stale(operator, settings)
     try:
         report |= store_failure_figures()
     except StoreFaultUnavailable as exc:

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from laif.bench.samples import sample_messages
+from laif.common.samples import sample_messages
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session, router
 from laif.common.messages import Message, RobotState

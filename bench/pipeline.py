@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from laif.common import keys
-from laif.common.messages import CameraTwistCommand, ServiceStatus
+from laif.common.messages import CameraTwistCommand
 from laif.demo.run import CELL, DemoOptions, pipeline, run_repetition
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
@@ -54,8 +54,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         options = DemoOptions(out=Path(folder), reps=2, experiments=("no_occlusion",),
                               path_duration_s=3.0 if quick else 8.0)
         latency = TwistLatency()
-        with pipeline("no_occlusion", options, lambda _m: None) as (launcher, bus, recorder):
-            bus.subscribe(keys.TWIST.key(CELL), CameraTwistCommand, latency.on_twist)
+        with pipeline("no_occlusion", options, lambda _m: None) as (launcher, operator, recorder):
+            operator.bus.subscribe(keys.TWIST.key(CELL), CameraTwistCommand, latency.on_twist)
             pids = {name: status.pid for name, status in launcher.processes.items() if status.pid is not None}
             cpu = {name: 0.0 for name in pids}
             wall = 0.0
@@ -63,11 +63,11 @@ def run(quick: bool = False) -> dict[str, Any]:
             for rep in range(1, options.reps + 1):
                 before = {name: cpu_seconds(pid) for name, pid in pids.items()}
                 started = time.monotonic()
-                run_repetition("no_occlusion", rep, bus, recorder, options, lambda _m: None)
+                run_repetition("no_occlusion", rep, operator, recorder, options, lambda _m: None)
                 wall += time.monotonic() - started
                 for name, pid in pids.items():
                     cpu[name] += cpu_seconds(pid) - before[name]
-                [status] = bus.query(keys.STATUS.key(CELL, service="fusion"), ServiceStatus)
+                status = operator.status("fusion")
                 lag_p99.append(status.details["tick_lag_ms_p99"])
                 dropped = status.details["ticks_later_than_max_lag"]
     samples = np.array(latency.latencies_ms)

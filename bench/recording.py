@@ -33,26 +33,22 @@ import zenoh
 
 from laif.common import keys
 from laif.common.bus import Counters, ZenohSettings, free_loopback_endpoint, open_session, router
-from laif.common.covariance import CovarianceSettings, project
-from laif.common.geometry import look_at_rotation, matrix_to_quat_wxyz
-from laif.common.messages import CameraIntrinsics, FingertipObservation, Message, ModelRecord, RobotState
+from laif.common.covariance import project
+from laif.common.geometry import matrix_to_quat_wxyz
+from laif.common.messages import FingertipObservation, Message, ModelRecord, RobotState
 from laif.common.recording.reader import McapFile
 from laif.recording.recorder import McapRecorder
 from laif.recording.replay import Replayer
 from laif.common.recording.writer import RecordingWriter
-from laif.common.scene import PIVOT_M, TablePath
+from laif.common.reference import ZED2_HD720_PINHOLE
+from laif.common.scene import TablePath, circling_camera_pose
 
 _BLOCK = zenoh.CongestionControl.BLOCK  # like Bus.publisher: nothing is dropped on the way, so losses are ours
-INTRINSICS = CameraIntrinsics(fx_px=533.895, fy_px=534.07, cx_px=632.69, cy_px=379.6325, width_px=1280,
-                              height_px=720)
 
 
 def robot_state(stamp_ns: int, t: float = 0.0) -> RobotState:
     """A robot state of the camera circling the pivot, ``t`` seconds into the motion."""
-    pivot = np.array(PIVOT_M)
-    angle = 3.4 + 0.2 * t
-    position = pivot + np.array([0.35 * np.cos(angle), 0.35 * np.sin(angle), 0.4])
-    rotation = look_at_rotation(position, pivot)
+    position, rotation = circling_camera_pose(t)
     return RobotState(stamp_ns=stamp_ns, frame_id="base", joint_positions_rad=(0.1, -1.2, 1.3, -0.4, 0.5, 0.6),
                       joint_velocities_rad_s=(0.01, -0.02, 0.03, -0.04, 0.05, 0.06),
                       camera_position_m=tuple(position), camera_quat_wxyz=tuple(matrix_to_quat_wxyz(rotation)),
@@ -68,12 +64,12 @@ def observation(stamp_ns: int, t: float, state: RobotState, seq: int, rng: np.ra
     rotation = quat_wxyz_to_matrix(np.array(state.camera_quat_wxyz))
     point = TablePath().position(np.array([t if path_t is None else path_t]))[0]
     point_c = rotation.T @ (point - position)
-    u, v = project(point_c, CovarianceSettings().intrinsics)
+    u, v = project(point_c, ZED2_HD720_PINHOLE)
     u, v = float(u + rng.normal(0, 2.0)), float(v + rng.normal(0, 2.0))
     depth = float(point_c[2] + rng.normal(0, 0.01))
     return FingertipObservation(stamp_ns=stamp_ns, frame_id=f"{camera}_optical", camera=camera, seq=seq,
                                 hand_detected=True, hand_score=0.9, pixel_uv_px=(u, v), depth_m=depth,
-                                intrinsics=INTRINSICS)
+                                intrinsics=ZED2_HD720_PINHOLE)
 
 
 # -- a live session in simulated time ------------------------------------------------------------
@@ -130,7 +126,8 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
     repetition (with the late arrivals unless ``record_late_arrivals`` is
     false) and each trained model, as ``laif record`` does.
     """
-    from laif.services.fusion.service import CameraMount, FusionService, FusionSettings
+    from laif.services.fusion.service import FusionService
+    from laif.services.fusion.settings import CameraMount, FusionSettings
 
     settings = FusionSettings(cell=cell, skill="curve", store_dir=Path(store_dir), lag_s=0.03,
                               cameras=[CameraMount(name="cam0")], hand_lost_timeout_s=0.0,

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import logging
 import os
-import queue
 import shutil
 import subprocess
 import tempfile
@@ -32,22 +31,17 @@ from typing import Any
 
 import numpy as np
 
+from laif.client.operator import OperatorClient, OperatorError
 from laif.common import keys
-from laif.common.bus import Bus, QueryFailed, ZenohSettings, free_loopback_endpoint, open_session, router
-from laif.common.covariance import CovarianceSettings, project
+from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session, router
+from laif.common.covariance import project
 from laif.common.errors import LaifError
 from laif.common.geometry import look_at_rotation, matrix_to_quat_wxyz
-from laif.common.messages import (
-    CameraIntrinsics,
-    CommandReply,
-    FingertipObservation,
-    ModelRecord,
-    RepetitionCommand,
-    RepetitionEvent,
-    ServiceStatus,
-)
+from laif.common.messages import FingertipObservation, ModelRecord, RepetitionEvent
+from laif.common.reference import PIVOT_M, ZED2_HD720_PINHOLE
 from laif.common.service import run_service
-from laif.services.fusion.service import CameraMount, FusionService, FusionSettings
+from laif.services.fusion.service import FusionService
+from laif.services.fusion.settings import CameraMount, FusionSettings
 from laif.services.fusion.store import ModelStore, StoreError
 
 LOGGER = logging.getLogger("laif.bench.store_faults")
@@ -56,12 +50,8 @@ CELL = "storefaults"
 SKILL = "faults"
 #: A fixed camera above the scene: no robot states are needed to fuse its observations.
 CAMERA_POSITION_M = np.array([0.27, -0.15, 0.55])
-SCENE_CENTRE_M = np.array([0.27, 0.15, 0.0])
+SCENE_CENTRE_M = np.array(PIVOT_M)
 CAMERA_ROTATION = look_at_rotation(CAMERA_POSITION_M, SCENE_CENTRE_M)
-_DEFAULT_PINHOLE = CovarianceSettings().intrinsics
-INTRINSICS = CameraIntrinsics(fx_px=_DEFAULT_PINHOLE.fx, fy_px=_DEFAULT_PINHOLE.fy, cx_px=_DEFAULT_PINHOLE.cx,
-                              cy_px=_DEFAULT_PINHOLE.cy, width_px=_DEFAULT_PINHOLE.width,
-                              height_px=_DEFAULT_PINHOLE.height)
 
 
 class StoreFaultUnavailable(LaifError):
@@ -129,50 +119,24 @@ def unwritable_unavailable_reason(folder: Path) -> str | None:
 def observation(stamp_ns: int, point_m: np.ndarray, seq: int) -> FingertipObservation:
     """An exact observation of ``point_m`` (world) by the fixed camera."""
     point_c = CAMERA_ROTATION.T @ (point_m - CAMERA_POSITION_M)
-    u, v = project(point_c, _DEFAULT_PINHOLE)
+    u, v = project(point_c, ZED2_HD720_PINHOLE)
     return FingertipObservation(stamp_ns=stamp_ns, frame_id="camera", camera="camera", seq=seq, hand_detected=True,
                                 hand_score=0.9, pixel_uv_px=(float(u), float(v)), depth_m=float(point_c[2]),
-                                intrinsics=INTRINSICS)
+                                intrinsics=ZED2_HD720_PINHOLE)
 
 
 class _Operator:
-    """The bench's side of the bus: commands, observations, and the fusion's events."""
+    """The bench's side of the bus: the operator client and the fixed camera's observations."""
 
     def __init__(self, bus: Bus) -> None:
-        self.bus = bus
-        self.events: queue.Queue[RepetitionEvent] = queue.Queue()
-        bus.subscribe(keys.REPETITION_EVENT.key(CELL), RepetitionEvent, self.events.put)
+        self.client = OperatorClient(bus, SKILL)
         self.observations = bus.publisher(keys.FINGERTIP.key(CELL, camera="camera"))
         self.seq = 0
 
-    def command(self, action: str) -> CommandReply:
-        [reply] = self.bus.query(keys.REPETITION_COMMAND.key(CELL), CommandReply,
-                                 RepetitionCommand(stamp_ns=time.time_ns(), action=action, skill=SKILL))  # type: ignore[arg-type]
-        return reply
-
-    def status(self) -> ServiceStatus:
-        [status] = self.bus.query(keys.STATUS.key(CELL, service="fusion"), ServiceStatus)
-        return status
-
-    def event(self, repetition: int, kinds: tuple[str, ...], timeout_s: float) -> RepetitionEvent:
-        deadline = time.monotonic() + timeout_s
-        while (remaining := deadline - time.monotonic()) > 0:
-            try:
-                event = self.events.get(timeout=remaining)
-            except queue.Empty:
-                break
-            if event.repetition == repetition and event.event in kinds:
-                return event
-        raise LaifError(f"store faults bench: no {'/'.join(kinds)} event for repetition {repetition} "
-                        f"within {timeout_s:g} s")
-
     def repetition(self, duration_s: float) -> tuple[int, RepetitionEvent]:
         """One repetition of ``duration_s`` with observations every 20 ms; returns its number and outcome."""
-        reply = self.command("start")
-        if not reply.ok:
-            raise LaifError(f"store faults bench: the fusion service refused to start a repetition: {reply.message}")
-        repetition = int(reply.message.rsplit(" ", 1)[1])
-        started = self.event(repetition, ("started",), 5.0)
+        repetition = self.client.start_repetition().repetition
+        started = self.client.wait_for_event(repetition, "started", 5.0)
         end = time.monotonic() + duration_s
         while (now := time.monotonic()) < end:
             elapsed = (time.time_ns() - started.stamp_ns) / 1e9
@@ -180,8 +144,8 @@ class _Operator:
             self.seq += 1
             self.observations.put(observation(time.time_ns(), point, self.seq))
             time.sleep(max(0.0, min(0.02, end - now)))
-        self.command("stop")
-        return repetition, self.event(repetition, ("trained", "aborted"), 10.0)
+        self.client.stop_repetition()
+        return repetition, self.client.wait_for_event(repetition, ("trained", "aborted"), 10.0)
 
 
 def store_failure_figures(folder: Path | None = None, repetitions: int = 6,
@@ -260,15 +224,15 @@ def _run(store_dir: Path, zenoh_settings: ZenohSettings, repetitions: int,
                     repetition, outcome = operator.repetition(duration_s)
                     if outcome.event == "trained":
                         # Served from memory while not stored: the next repetition and the viewpoint use it.
-                        [trained[repetition]] = bus.query(
-                            keys.MODEL.key(CELL, skill=SKILL, repetition=repetition), ModelRecord, timeout_s=5.0)
+                        trained[repetition] = operator.client.model(repetition, timeout_s=5.0)
                         if failing_now:
-                            operator.event(repetition, ("store_failed",), 5.0)
+                            operator.client.wait_for_event(repetition, "store_failed", 5.0)
                             failed_repetitions.add(repetition)
                     if any(last == index for _, last in failing):
                         fault.close()  # writable again: the pending models must now reach the disk
-            _wait(lambda: not operator.status().details["pending_writes"], 10.0, "the pending writes", errors)
-            failures = int(operator.status().details["store_failures"])
+            _wait(lambda: not operator.client.status("fusion").details["pending_writes"], 10.0, "the pending writes",
+                  errors)
+            failures = int(operator.client.status("fusion").details["store_failures"])
         finally:
             stop.set()
             service.join(timeout=10.0)
@@ -291,8 +255,8 @@ def _on_disk(store: ModelStore, record: ModelRecord) -> bool:
 
 def _answers(operator: _Operator) -> bool:
     try:
-        operator.status()
-    except QueryFailed:
+        operator.client.status("fusion")
+    except OperatorError:
         return False
     return True
 

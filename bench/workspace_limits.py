@@ -50,7 +50,7 @@ from laif.services.robot_bridge.sim.config import SimBackendConfig
 _LOOP = LoopSettings()
 #: The loop's period and speedJ acceleration, s and rad/s^2 (the defaults of the bridge).
 PERIOD_S = _LOOP.period_s
-SPEEDJ_ACCELERATION = _LOOP.speedj_acceleration
+SPEEDJ_ACCELERATION = _LOOP.speedj_acceleration_rad_s2
 
 #: Inside distance to a face, m, from which on the camera counts as at that face (on it, in the band or beyond).
 AT_FACE_M = WORKSPACE_TOLERANCE_M
@@ -152,8 +152,8 @@ class ClosedLoop:
         self.backend = SimBackend(SimBackendConfig(spin_s=0.0), start_q, PERIOD_S, clock=self.clock)
         self.backend.connect()
         self.sent: FloatArray = np.zeros(6)
-        self.lower, self.upper = camera_region(limits.min_camera_height, limits.arrays.workspace_lower,
-                                               limits.arrays.workspace_upper)
+        self.lower, self.upper = camera_region(limits.min_camera_height_m, limits.arrays.workspace_lower_m,
+                                               limits.arrays.workspace_upper_m)
         self.figures = SequenceFigures()
         self.position = self._observe()
 
@@ -287,7 +287,7 @@ def run_sequence(
         for _ in range(burst.cycles):
             loop.cycle(twist)
         if burst.stall_s > 0.0:
-            loop.stall(min(burst.stall_s, limits.command_timeout))
+            loop.stall(min(burst.stall_s, limits.command_timeout_s))
         if burst.stream_lost:
             loop.brake(WATCHDOG_BRAKE_CYCLES)
     pin_and_probe(loop, rng)
@@ -323,7 +323,7 @@ def hostile_twist_figures(
     breach, frozen, cycles, probes = 0.0, 0, 0, []
     for seed in range(seeds):
         rng = np.random.default_rng(seed)
-        figures = run_sequence(hostile_bursts(rng, bursts, limits.command_timeout),
+        figures = run_sequence(hostile_bursts(rng, bursts, limits.command_timeout_s),
                                REFERENCE_STARTS[seed % len(REFERENCE_STARTS)], rng, limits, kinematics)
         breach = max(breach, figures.breach_max_m)
         frozen += figures.frozen_cycles

@@ -30,105 +30,55 @@ information of a point placed at a nominal depth on that ray.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from laif.common import messages
 from laif.common.geometry import FloatArray
+from laif.common.messages import CameraIntrinsics
 
 NDArrayBool = NDArray[np.bool_]
 CovarianceModel = Literal["ray", "diagonal"]
 
 
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics in pixels; defaults: ZED 2 left camera at HD720 (1280x720)."""
+class CovarianceSettings(BaseModel):
+    """Noise model of one RGB-D camera (SPEC section 2); defaults are the paper's values.
 
-    fx: float = 533.895
-    fy: float = 534.07
-    cx: float = 632.69
-    cy: float = 379.6325
-    width: int = 1280
-    height: int = 720
-
-    def __post_init__(self) -> None:
-        for name in ("fx", "fy"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"CameraIntrinsics.{name} must be finite and > 0, got {value!r}")
-        for name in ("cx", "cy"):
-            value = getattr(self, name)
-            if not math.isfinite(value):
-                raise ValueError(f"CameraIntrinsics.{name} must be finite, got {value!r}")
-        for name in ("width", "height"):
-            value = getattr(self, name)
-            if value <= 0:
-                raise ValueError(f"CameraIntrinsics.{name} must be > 0, got {value!r}")
-
-
-def pinhole(intrinsics: messages.CameraIntrinsics) -> CameraIntrinsics:
-    """The distortion-free pinhole of an observation's intrinsics (a message's, in pixels)."""
-    return CameraIntrinsics(fx=intrinsics.fx_px, fy=intrinsics.fy_px, cx=intrinsics.cx_px, cy=intrinsics.cy_px,
-                            width=intrinsics.width_px, height=intrinsics.height_px)
-
-
-@dataclass(frozen=True)
-class CovarianceSettings:
-    """Noise model of one RGB-D camera; defaults are the paper's values.
-
-    Attributes
-    ----------
-    intrinsics : pinhole intrinsics.
-    sigma_u_px, sigma_v_px : pixel noise standard deviations (px).
-    sigma_depth_m : depth noise standard deviation (m).
-    model : ``"ray"`` (exact second moments) or ``"diagonal"`` (reference code).
-    occlusion_factor : covariance multiplier of an occluded observation
-        (the paper's ``2^mu``), >= 1.
-    depth_min_m, depth_max_m : depths outside this range count as missing.
-    nominal_depth_m : depth at which a missing-depth observation is placed on
-        its ray; it sets the lateral information (pixel noise times depth).
-    missing_depth_ray_sigma_m : standard deviation along the ray of a
-        missing-depth observation; ``inf`` (default) gives exactly zero
-        information there, a finite value makes the information invertible
-        (for consumers that need a covariance) at the price of a weak pull
-        towards the nominal depth.
+    The intrinsics are not part of it: they come with each observation. The
+    services embed it as their ``camera_model`` section.
     """
 
-    intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics)
-    sigma_u_px: float = 40.0
-    sigma_v_px: float = 40.0
-    sigma_depth_m: float = 0.3
-    model: CovarianceModel = "ray"
-    occlusion_factor: float = 2.0
-    depth_min_m: float = 0.2
-    depth_max_m: float = 20.0
-    nominal_depth_m: float = 1.0
-    missing_depth_ray_sigma_m: float = math.inf
+    model_config = ConfigDict(frozen=True, extra="forbid")
 
-    def __post_init__(self) -> None:
-        for name in ("sigma_u_px", "sigma_v_px", "sigma_depth_m", "depth_min_m", "nominal_depth_m"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"CovarianceSettings.{name} must be finite and > 0, got {value!r}")
-        if self.model not in ("ray", "diagonal"):
-            raise ValueError(f"CovarianceSettings.model must be 'ray' or 'diagonal', got {self.model!r}")
-        if not (math.isfinite(self.occlusion_factor) and self.occlusion_factor >= 1.0):
-            raise ValueError(
-                f"CovarianceSettings.occlusion_factor must be finite and >= 1, got {self.occlusion_factor!r}"
-            )
+    sigma_u_px: float = Field(default=40.0, gt=0, allow_inf_nan=False, description="Pixel noise std along u.")
+    sigma_v_px: float = Field(default=40.0, gt=0, allow_inf_nan=False, description="Pixel noise std along v.")
+    sigma_depth_m: float = Field(default=0.3, gt=0, allow_inf_nan=False, description="Depth noise std.")
+    model: CovarianceModel = Field(
+        default="ray", description="'ray': exact second moments; 'diagonal': their diagonal (reference code).")
+    occlusion_factor: float = Field(
+        default=2.0, ge=1.0, allow_inf_nan=False,
+        description="Covariance multiplier of an occluded observation (the paper's 2^mu).")
+    depth_min_m: float = Field(default=0.2, gt=0, allow_inf_nan=False,
+                               description="Depths below this count as missing.")
+    depth_max_m: float = Field(default=20.0, gt=0, description="Depths above this count as missing.")
+    nominal_depth_m: float = Field(
+        default=1.0, gt=0, allow_inf_nan=False,
+        description="Depth at which a missing-depth observation is placed on its ray when no prediction gives "
+                    "one; it sets the lateral information (pixel noise times depth).")
+    missing_depth_ray_sigma_m: float = Field(
+        default=math.inf, gt=0,
+        description="Std along the ray of an observation without depth: inf gives it no information there; "
+                    "a finite value makes the information invertible at the price of a weak pull towards the "
+                    "nominal depth.")
+
+    @model_validator(mode="after")
+    def _depth_range(self) -> CovarianceSettings:
         if not self.depth_max_m > self.depth_min_m:
-            raise ValueError(
-                f"CovarianceSettings.depth_max_m must exceed depth_min_m={self.depth_min_m!r}, "
-                f"got {self.depth_max_m!r}"
-            )
-        if not self.missing_depth_ray_sigma_m > 0.0:
-            raise ValueError(
-                "CovarianceSettings.missing_depth_ray_sigma_m must be > 0 (inf for no information), "
-                f"got {self.missing_depth_ray_sigma_m!r}"
-            )
+            raise ValueError(f"depth_max_m={self.depth_max_m!r} must exceed depth_min_m={self.depth_min_m!r}")
+        return self
 
 
 @dataclass(frozen=True)
@@ -176,8 +126,8 @@ def back_project(pixels: FloatArray, depth: FloatArray, intrinsics: CameraIntrin
     """
     uv = _last_axis(pixels, 2, "pixels")
     z = np.asarray(depth, dtype=float)
-    a = (uv[..., 0] - intrinsics.cx) / intrinsics.fx
-    b = (uv[..., 1] - intrinsics.cy) / intrinsics.fy
+    a = (uv[..., 0] - intrinsics.cx_px) / intrinsics.fx_px
+    b = (uv[..., 1] - intrinsics.cy_px) / intrinsics.fy_px
     return np.stack(np.broadcast_arrays(a * z, b * z, z), axis=-1)
 
 
@@ -197,7 +147,7 @@ def project(points: FloatArray, intrinsics: CameraIntrinsics) -> FloatArray:
     # NaN rather than an error: simulations project whole trajectories, some behind the camera.
     z = np.where(p[..., 2] > 0.0, p[..., 2], np.nan)
     return np.stack(
-        [intrinsics.fx * p[..., 0] / z + intrinsics.cx, intrinsics.fy * p[..., 1] / z + intrinsics.cy],
+        [intrinsics.fx_px * p[..., 0] / z + intrinsics.cx_px, intrinsics.fy_px * p[..., 1] / z + intrinsics.cy_px],
         axis=-1,
     )
 
@@ -230,13 +180,15 @@ def _positive_depth_points(points: FloatArray, name: str) -> FloatArray:
 
 
 def camera_covariance(
-    points: FloatArray, settings: CovarianceSettings, occluded: bool | NDArrayBool = False
+    points: FloatArray, intrinsics: CameraIntrinsics, settings: CovarianceSettings,
+    occluded: bool | NDArrayBool = False,
 ) -> FloatArray:
     """Camera-frame covariance of back-projected points (model from ``settings``).
 
     Parameters
     ----------
     points : (..., 3) mean camera-frame points ``(X, Y, Z)``, ``Z > 0``.
+    intrinsics : pinhole intrinsics (their distortion is not used).
     settings : noise model.
     occluded : bool or (...,) bool; occluded covariances are scaled by ``occlusion_factor``.
 
@@ -245,8 +197,7 @@ def camera_covariance(
     (..., 3, 3) symmetric positive-definite covariances in m^2.
     """
     p = _positive_depth_points(points, "points")
-    f = settings.intrinsics
-    sa2, sb2 = (settings.sigma_u_px / f.fx) ** 2, (settings.sigma_v_px / f.fy) ** 2
+    sa2, sb2 = (settings.sigma_u_px / intrinsics.fx_px) ** 2, (settings.sigma_v_px / intrinsics.fy_px) ** 2
     sd2 = settings.sigma_depth_m**2
     z = p[..., 2]
     ray = p / z[..., None]
@@ -264,13 +215,15 @@ def camera_covariance(
 
 
 def camera_covariance_derivative(
-    points: FloatArray, settings: CovarianceSettings, occluded: bool | NDArrayBool = False
+    points: FloatArray, intrinsics: CameraIntrinsics, settings: CovarianceSettings,
+    occluded: bool | NDArrayBool = False,
 ) -> FloatArray:
     """Derivative of :func:`camera_covariance` with respect to the camera-frame point.
 
     Parameters
     ----------
     points : (..., 3) camera-frame points, ``Z > 0``.
+    intrinsics : pinhole intrinsics (their distortion is not used).
     settings : noise model.
     occluded : bool or (...,) bool.
 
@@ -279,8 +232,7 @@ def camera_covariance_derivative(
     (..., 3, 3, 3) array ``D`` with ``D[..., i, k, j] = d Sigma_c[i, k] / d p[j]``.
     """
     p = _positive_depth_points(points, "points")
-    f = settings.intrinsics
-    sa2, sb2 = (settings.sigma_u_px / f.fx) ** 2, (settings.sigma_v_px / f.fy) ** 2
+    sa2, sb2 = (settings.sigma_u_px / intrinsics.fx_px) ** 2, (settings.sigma_v_px / intrinsics.fy_px) ** 2
     sd2 = settings.sigma_depth_m**2
     z = p[..., 2]
     a, b = p[..., 0] / z, p[..., 1] / z
@@ -339,7 +291,9 @@ def information_from_covariance(covariance: FloatArray) -> FloatArray:
     return np.swapaxes(inv_chol, -1, -2) @ inv_chol
 
 
-def _missing_depth_information(ray: FloatArray, settings: CovarianceSettings, depth: FloatArray) -> FloatArray:
+def _missing_depth_information(
+    ray: FloatArray, intrinsics: CameraIntrinsics, settings: CovarianceSettings, depth: FloatArray
+) -> FloatArray:
     """Rank-2 information of points known only up to their ray, camera frame.
 
     The limit of ``(D + s^2 r r^T)^-1`` for ``s -> inf`` is
@@ -347,7 +301,6 @@ def _missing_depth_information(ray: FloatArray, settings: CovarianceSettings, de
     normal to ``r``, and ``D = Z^2 diag(s_a^2, s_b^2, 0)`` the pixel-only
     lateral covariance at depth ``Z``.
     """
-    f = settings.intrinsics
     a = ray[..., 0]
     # (1, 0, -a) is normal to r = (a, b, 1) and never zero, so V needs no case split.
     v1 = np.stack([np.ones_like(a), np.zeros_like(a), -a], axis=-1)
@@ -356,7 +309,8 @@ def _missing_depth_information(ray: FloatArray, settings: CovarianceSettings, de
     v2 = np.cross(unit_ray, v1)
     basis = np.stack([v1, v2], axis=-1)  # (..., 3, 2)
     lateral = np.stack(
-        [(settings.sigma_u_px / f.fx * depth) ** 2, (settings.sigma_v_px / f.fy * depth) ** 2, np.zeros_like(depth)],
+        [(settings.sigma_u_px / intrinsics.fx_px * depth) ** 2, (settings.sigma_v_px / intrinsics.fy_px * depth) ** 2,
+         np.zeros_like(depth)],
         axis=-1,
     )
     reduced = np.swapaxes(basis, -1, -2) @ (lateral[..., :, None] * basis)  # (..., 2, 2), SPD
@@ -370,6 +324,7 @@ def _missing_depth_information(ray: FloatArray, settings: CovarianceSettings, de
 def measurement_information(
     pixels: FloatArray,
     depth: FloatArray,
+    intrinsics: CameraIntrinsics,
     settings: CovarianceSettings,
     occluded: bool | NDArrayBool = False,
     camera_rotation: FloatArray | None = None,
@@ -383,6 +338,7 @@ def measurement_information(
     pixels : (..., 2) finite undistorted pixels ``(u, v)``.
     depth : (...,) depths in m; NaN, inf, <= 0 or outside the configured range
         count as missing (no information along the ray).
+    intrinsics : pinhole intrinsics of the image the pixels refer to (their distortion is not used).
     settings : noise model.
     occluded : bool or (...,) bool; occluded information is divided by ``occlusion_factor``.
     camera_rotation : optional (..., 3, 3) world-from-camera rotation; given,
@@ -406,11 +362,11 @@ def measurement_information(
     )
     if not (np.isfinite(z_nominal) & (z_nominal > 0.0)).all():
         raise ValueError(f"nominal_depth must be finite and > 0, got {np.asarray(nominal_depth).tolist()!r}")
-    point = back_project(uv, np.where(valid, z, z_nominal), settings.intrinsics)
-    ray = back_project(uv, 1.0, settings.intrinsics)
-    info = _missing_depth_information(ray, settings, z_nominal)
+    point = back_project(uv, np.where(valid, z, z_nominal), intrinsics)
+    ray = back_project(uv, 1.0, intrinsics)
+    info = _missing_depth_information(ray, intrinsics, settings, z_nominal)
     if valid.any():
-        info[valid] = information_from_covariance(camera_covariance(point[valid], settings))
+        info[valid] = information_from_covariance(camera_covariance(point[valid], intrinsics, settings))
     info = info / occlusion_scale(np.broadcast_to(occluded, uv.shape[:-1]), settings)[..., None, None]
     if camera_rotation is not None:
         rotation = _rotation(camera_rotation, 3, "camera_rotation")

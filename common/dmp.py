@@ -19,7 +19,7 @@ the forcing by a meaningless ratio. The default here is ``scaling="none"``
 (``scale = 1``): the system is then linear in ``(y0, g, f)``, so moving start
 and goal by the same offset translates the trajectory exactly. ``"goal"`` keeps
 the reference behaviour for goal-directed generalisation, but an axis with
-``|g - y0| < goal_threshold`` uses ``scale = 1`` instead.
+``|g - y0| < goal_threshold_m`` uses ``scale = 1`` instead.
 
 Everything is vectorised over samples, kernels and axes: training is one
 regularised least-squares solve with ``D`` right-hand sides, and the rollout is
@@ -32,7 +32,6 @@ Units: SI (seconds, metres); arrays are ``float64``.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -42,13 +41,15 @@ import numpy as np
 import scipy.linalg
 import scipy.linalg.blas
 from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 from scipy.interpolate import CubicHermiteSpline
 from scipy.signal import lfilter, savgol_filter
 
 FloatArray = NDArray[np.float64]
 
 RECORD_SCHEMA = "laif.dmp"
-RECORD_VERSION = 1
+# Version 1 named the goal threshold "goal_threshold"; it still loads.
+RECORD_VERSION = 2
 
 # Logits of the normalised kernels are clamped at this value before exp():
 # exp(-50) ~ 2e-22 is far below float64 resolution next to the dominant kernel
@@ -61,11 +62,10 @@ _STEPS_PER_KERNEL = 40
 _UNIFORM_RTOL = 1e-6
 
 
-@dataclass(frozen=True)
-class DMPConfig:
+class DMPConfig(BaseModel):
     """Options of a DMP (the SPEC's symbols in the descriptions), validated on construction.
 
-    Raises ``ValueError`` naming the field and the value when one is out of range.
+    The services embed it as their ``dmp`` section; a stored model record carries it.
 
     Attributes
     ----------
@@ -84,8 +84,8 @@ class DMPConfig:
         fraction of ``T``, in (0, 1].
     scaling : {"none", "goal"}
         Forcing scale: 1, or ``g - y0`` per axis (guarded, see the module docstring).
-    goal_threshold : float
-        With ``scaling="goal"``, axes with ``|g - y0|`` below this (m) use scale 1.
+    goal_threshold_m : float
+        With ``scaling="goal"``, axes with ``|g - y0|`` below this use scale 1.
     objective : {"forcing", "position"}
         Training target. ``"forcing"`` (SPEC/reference): regress the forcing
         term computed from numerical derivatives. ``"position"``: regress the
@@ -105,51 +105,27 @@ class DMPConfig:
         the Gram matrix (> 0).
     """
 
-    alpha: float = 20.0
-    beta: float = 0.8
-    n_kernels: int = 100
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    alpha: float = Field(default=20.0, gt=0)
+    beta: float = Field(default=0.8, gt=0)
+    n_kernels: int = Field(default=100, ge=2)
     phase: Literal["linear", "exponential"] = "linear"
-    alpha_x: float = 4.6
-    gate_width: float = 0.05
+    alpha_x: float = Field(default=4.6, gt=0)
+    gate_width: float = Field(default=0.05, gt=0, le=1)
     scaling: Literal["none", "goal"] = "none"
-    goal_threshold: float = 1e-2
+    goal_threshold_m: float = Field(default=1e-2, gt=0)
     objective: Literal["forcing", "position"] = "forcing"
     derivative: Literal["savgol", "gradient"] = "savgol"
-    savgol_window: int = 21
-    ridge: float = 1e-10
+    savgol_window: int = Field(default=21, ge=5)
+    ridge: float = Field(default=1e-10, gt=0)
 
-    def __post_init__(self) -> None:
-        def bad(name: str, requirement: str) -> ValueError:
-            return ValueError(f"DMPConfig.{name} must be {requirement}, got {getattr(self, name)!r}")
-
-        for name, low_open, high in (
-            ("alpha", 0.0, math.inf),
-            ("beta", 0.0, math.inf),
-            ("alpha_x", 0.0, math.inf),
-            ("gate_width", 0.0, 1.0),
-            ("goal_threshold", 0.0, math.inf),
-            ("ridge", 0.0, math.inf),
-        ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise bad(name, "a real number")
-            if not (math.isfinite(value) and low_open < value <= high):
-                raise bad(name, f"finite and in ({low_open:g}, {high:g}]")
-            object.__setattr__(self, name, float(value))
-        for name, low in (("n_kernels", 2), ("savgol_window", 5)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise bad(name, f"an integer >= {low}")
-        if self.savgol_window % 2 == 0:
-            raise bad("savgol_window", "odd")
-        for name, allowed in (
-            ("phase", ("linear", "exponential")),
-            ("scaling", ("none", "goal")),
-            ("objective", ("forcing", "position")),
-            ("derivative", ("savgol", "gradient")),
-        ):
-            if getattr(self, name) not in allowed:
-                raise bad(name, f"one of {allowed}")
+    @field_validator("savgol_window")
+    @classmethod
+    def _odd_window(cls, window: int) -> int:
+        if window % 2 == 0:
+            raise ValueError(f"savgol_window must be odd, got {window!r}")
+        return window
 
 
 # ---------------------------------------------------------------------------
@@ -261,12 +237,12 @@ def forcing_scale(y0: ArrayLike, goal: ArrayLike, config: DMPConfig) -> FloatArr
     """Per-axis forcing scale, (D,) start and goal -> (D,).
 
     1 for ``scaling="none"``; ``g - y0`` for ``scaling="goal"``, except 1 on axes
-    where ``|g - y0| < goal_threshold`` (no division by a near-zero number).
+    where ``|g - y0| < goal_threshold_m`` (no division by a near-zero number).
     """
     delta = np.asarray(goal, dtype=float) - np.asarray(y0, dtype=float)
     if config.scaling == "none":
         return np.ones_like(delta)
-    return np.where(np.abs(delta) < config.goal_threshold, 1.0, delta)
+    return np.where(np.abs(delta) < config.goal_threshold_m, 1.0, delta)
 
 
 def derivatives(t: FloatArray, Y: FloatArray, config: DMPConfig) -> tuple[FloatArray, FloatArray]:
@@ -556,7 +532,7 @@ class DMP:
         return {
             "schema": RECORD_SCHEMA,
             "version": RECORD_VERSION,
-            "config": dataclasses.asdict(self.config),
+            "config": self.config.model_dump(),
             "y0": self.y0.tolist(),
             "goal": self.goal.tolist(),
             "duration": self.duration,
@@ -581,13 +557,17 @@ class DMP:
         if record["schema"] != RECORD_SCHEMA:
             raise ValueError(f"schema must be {RECORD_SCHEMA!r}, got {record['schema']!r}")
         version = record["version"]
-        if type(version) is not int or version != RECORD_VERSION:
-            raise ValueError(f"version must be {RECORD_VERSION}, got {version!r}")
-        fields = {f.name for f in dataclasses.fields(DMPConfig)}
-        config = record["config"]
-        if not isinstance(config, Mapping) or set(config) != fields:
+        if type(version) is not int or version not in (1, RECORD_VERSION):
+            raise ValueError(f"version must be 1 or {RECORD_VERSION}, got {version!r}")
+        fields = set(DMPConfig.model_fields)
+        options = record["config"]
+        if isinstance(options, Mapping) and version == 1:
+            options = {"goal_threshold_m" if name == "goal_threshold" else name: value
+                       for name, value in options.items()}
+        if not isinstance(options, Mapping) or set(options) != fields:
             raise ValueError(f"config must be a mapping with fields {sorted(fields)}")
-        config = DMPConfig(**config)
+        # Strict: a record holds JSON numbers, never strings to be coerced.
+        config = DMPConfig.model_validate(options, strict=True)
         y0, goal, weights, duration = (
             _finite_array(record[name], name, ndim)
             for name, ndim in (("y0", 1), ("goal", 1), ("weights", 2), ("duration", 0))

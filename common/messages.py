@@ -329,6 +329,8 @@ class CommandReply(Message):
 
     ok: bool
     message: str = Field(default="", max_length=2048)
+    repetition: int | None = Field(default=None, ge=1,
+                                   description="The repetition an accepted start, stop or abort applies to.")
 
 
 class ModelSummary(BaseModel):

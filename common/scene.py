@@ -10,32 +10,39 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
-from laif.common.covariance import CameraIntrinsics, project
+from laif.common.covariance import project
 from laif.common.dmp import smoothstep5
 from laif.common.geometry import FloatArray, look_at_rotation
+from laif.common.messages import CameraIntrinsics
 from laif.common.occlusion import Box, is_occluded
-from laif.common.reference import PIVOT_M
+from laif.common.reference import PIVOT_M, CameraStart
 
 
-@dataclass(frozen=True)
-class TablePath:
+class TablePath(BaseModel):
     """A wavy stroke across the table around ``centre_m`` with minimum-jerk timing.
 
     The human may start late (``start_delay_s``) and move at another pace
     (``speed``: 1.2 is 20 % faster); before the start and after the end the
-    fingertip rests at the path's ends.
+    fingertip rests at the path's ends. The simulated camera's ``path`` section.
     """
 
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
     centre_m: tuple[float, float, float] = PIVOT_M
-    length_m: float = 0.30
+    length_m: float = Field(default=0.30, gt=0)
     wiggle_m: float = 0.06
     height_m: float = 0.01
-    duration_s: float = 8.0
+    duration_s: float = Field(default=8.0, gt=0)
 
     def position(self, t: FloatArray, start_delay_s: float = 0.0, speed: float = 1.0) -> FloatArray:
         """Fingertip position at times ``t`` (N,) since the repetition start -> (N, 3) metres."""
-        s = smoothstep5((np.asarray(t, dtype=float) - start_delay_s) * speed / self.duration_s)
+        return self.at_fraction((np.asarray(t, dtype=float) - start_delay_s) * speed / self.duration_s)
+
+    def at_fraction(self, u: FloatArray) -> FloatArray:
+        """Fingertip position at fractions ``u`` (N,) of the duration (clipped to [0, 1]) -> (N, 3) metres."""
+        s = smoothstep5(u)
         cx, cy, cz = self.centre_m
         return np.stack(
             [
@@ -55,17 +62,18 @@ class Sphere:
     radius_m: float = 0.035
 
 
-@dataclass(frozen=True)
-class CameraNoise:
+class CameraNoise(BaseModel):
     """What the simulated camera really does (the fusion's noise *model* is set separately).
 
     ``nan_probability`` is the chance that a frame's depth at the fingertip is
-    a hole (NaN), like the ZED's depth spikes.
+    a hole (NaN), like the ZED's depth spikes. The simulated camera's ``noise`` section.
     """
 
-    pixel_sigma_px: float = 3.0
-    depth_sigma_m: float = 0.015
-    nan_probability: float = 0.05
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    pixel_sigma_px: float = Field(default=3.0, ge=0)
+    depth_sigma_m: float = Field(default=0.015, ge=0)
+    nan_probability: float = Field(default=0.05, ge=0, le=1)
 
 
 @dataclass(frozen=True)
@@ -106,8 +114,8 @@ def sphere_box(sphere: Sphere, camera_position: FloatArray, camera_rotation: Flo
     u, v = project(centre_c, intrinsics)
     # Half-extent of the silhouette of a sphere seen at distance d: f r / sqrt(d^2 - r^2).
     distance = float(np.linalg.norm(centre_c))
-    half_u = intrinsics.fx * sphere.radius_m / np.sqrt(distance**2 - sphere.radius_m**2)
-    half_v = intrinsics.fy * sphere.radius_m / np.sqrt(distance**2 - sphere.radius_m**2)
+    half_u = intrinsics.fx_px * sphere.radius_m / np.sqrt(distance**2 - sphere.radius_m**2)
+    half_v = intrinsics.fy_px * sphere.radius_m / np.sqrt(distance**2 - sphere.radius_m**2)
     # The ray through the centre meets the surface at distance d - r.
     depth = (distance - sphere.radius_m) * centre_c[2] / distance
     return Box(u - half_u, v - half_v, u + half_u, v + half_v, float(depth))
@@ -127,7 +135,7 @@ def view_fingertip(
     if point_c[2] <= 0.0:
         return SimulatedView(None, float("nan"), False, False)
     pixel = project(point_c, intrinsics) + rng.normal(0.0, noise.pixel_sigma_px, 2)
-    if not (0.0 <= pixel[0] < intrinsics.width and 0.0 <= pixel[1] < intrinsics.height):
+    if not (0.0 <= pixel[0] < intrinsics.width_px and 0.0 <= pixel[1] < intrinsics.height_px):
         return SimulatedView(None, float("nan"), False, False)
     depth = float(point_c[2])
     hidden = False
@@ -148,23 +156,6 @@ def view_fingertip(
     return SimulatedView(pixel, depth, occluded, hidden, boxes)
 
 
-@dataclass(frozen=True)
-class CameraStart:
-    """Start pose of a repetition: on a sphere about the pivot, looking at it."""
-
-    distance_m: float
-    azimuth_deg: float
-    elevation_deg: float
-
-    def pose(self, pivot: FloatArray) -> tuple[FloatArray, FloatArray]:
-        az, el = np.radians(self.azimuth_deg), np.radians(self.elevation_deg)
-        position = pivot + self.distance_m * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-        return position, look_at_rotation(position, pivot)
-
-
-DEFAULT_STARTS = (CameraStart(0.55, 200.0, 55.0), CameraStart(0.55, 235.0, 60.0), CameraStart(0.55, 165.0, 50.0))
-
-
 def place_occluder(path: TablePath, first_start: CameraStart, radius_m: float, offset_m: float) -> Sphere:
     """A sphere between the first start pose and the middle of the path, hiding part of the stroke.
 
@@ -182,3 +173,18 @@ def place_occluder(path: TablePath, first_start: CameraStart, radius_m: float, o
     camera, _ = first_start.pose(pivot)
     towards_camera = (camera - middle) / np.linalg.norm(camera - middle)
     return Sphere(tuple(middle + offset_m * towards_camera), radius_m)
+
+
+def circling_camera_pose(t: float) -> tuple[FloatArray, FloatArray]:
+    """A camera circling slowly about :data:`PIVOT_M` 0.4 m above it, looking at it, ``t`` seconds in.
+
+    The camera motion of the synthetic sessions of the benchmarks and the tests.
+
+    Returns
+    -------
+    Camera position (3,) and world-from-camera rotation (3, 3).
+    """
+    pivot = np.asarray(PIVOT_M)
+    angle = 3.4 + 0.2 * t
+    position = pivot + np.array([0.35 * np.cos(angle), 0.35 * np.sin(angle), 0.4])
+    return position, look_at_rotation(position, pivot)

@@ -15,7 +15,6 @@ line instead of a traceback:
 
 from __future__ import annotations
 
-import dataclasses
 import difflib
 import json
 import os
@@ -24,7 +23,7 @@ import tomllib
 import types
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Annotated, Any, Literal, NamedTuple, Union, get_args, get_origin, get_type_hints
+from typing import Annotated, Any, Literal, NamedTuple, Union, get_args, get_origin
 
 from pydantic import BaseModel
 
@@ -58,8 +57,8 @@ def read_settings_file(path: Path | str) -> dict[str, Any]:
 
 
 # -- the model's structure -------------------------------------------------------------------------
-# A "section" is a class whose fields nest in environment names: a pydantic model or a dataclass
-# (pydantic-settings explodes both, e.g. LAIF_ROBOT_BRIDGE__LIMITS__JOINT_SPEED).
+# A "section" is a pydantic model whose fields nest in environment names
+# (e.g. LAIF_ROBOT_BRIDGE__LIMITS__JOINT_SPEED_RAD_S).
 
 
 class _Field(NamedTuple):
@@ -69,23 +68,13 @@ class _Field(NamedTuple):
 
 
 def _is_section(annotation: Any) -> bool:
-    return isinstance(annotation, type) and (issubclass(annotation, BaseModel) or dataclasses.is_dataclass(annotation))
+    return isinstance(annotation, type) and issubclass(annotation, BaseModel)
 
 
-def _section_fields(section: type) -> list[tuple[list[str], _Field]]:
+def _section_fields(section: type[BaseModel]) -> list[tuple[list[str], _Field]]:
     """The fields of a section, each with the names (field name, aliases) an environment variable may use."""
-    if issubclass(section, BaseModel):
-        infos = section.model_fields
-    else:
-        infos = getattr(section, "__pydantic_fields__", None)
-    if infos is not None:
-        return [([name, *(a for a in (info.alias, info.validation_alias) if isinstance(a, str))],
-                 _Field(name, info.annotation, info.discriminator)) for name, info in infos.items()]
-    try:
-        hints = get_type_hints(section, include_extras=True)
-    except (NameError, TypeError):  # an unresolvable annotation: the field then takes anything
-        hints = {}
-    return [([f.name], _Field(f.name, hints.get(f.name, Any), None)) for f in dataclasses.fields(section)]
+    return [([name, *(a for a in (info.alias, info.validation_alias) if isinstance(a, str))],
+             _Field(name, info.annotation, info.discriminator)) for name, info in section.model_fields.items()]
 
 
 def _members(annotation: Any) -> tuple[list[type], bool]:

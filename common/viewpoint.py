@@ -33,9 +33,11 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 from laif.common.covariance import CovarianceSettings, camera_covariance, camera_covariance_derivative
 from laif.common.geometry import FloatArray
+from laif.common.messages import CameraIntrinsics
 
 Objective = Literal["det", "logdet"]
 GradientForm = Literal["exact", "paper"]
@@ -121,6 +123,7 @@ def point_motion_gradient(
     camera_rotation: FloatArray,
     point_camera: FloatArray,
     lever: FloatArray,
+    intrinsics: CameraIntrinsics,
     settings: CovarianceSettings,
     occluded: bool = False,
     objective: Objective = "det",
@@ -140,7 +143,7 @@ def point_motion_gradient(
     camera_rotation : (3, 3) world-from-camera rotation ``R``.
     point_camera : (3,) point in the camera frame, ``Z > 0``.
     lever : (3,) ``p - pc``, point minus pivot, world frame.
-    settings, occluded : camera noise model (see :func:`camera_covariance`).
+    intrinsics, settings, occluded : camera and its noise model (see :func:`camera_covariance`).
     objective : ``"det"`` or ``"logdet"``.
 
     Returns
@@ -149,8 +152,8 @@ def point_motion_gradient(
     """
     _check_objective(objective)
     r = np.asarray(camera_rotation, dtype=float)
-    sigma_c = camera_covariance(point_camera, settings, occluded)
-    d_sigma_c = camera_covariance_derivative(point_camera, settings, occluded)
+    sigma_c = camera_covariance(point_camera, intrinsics, settings, occluded)
+    d_sigma_c = camera_covariance_derivative(point_camera, intrinsics, settings, occluded)
     q_c = r.T @ np.asarray(Q, dtype=float) @ r
     # In the camera frame M_c = Sigma_c^-1 P_c Sigma_c^-1 = Sigma_c^-1 K_c with K_c = Q_c (Q_c + Sigma_c)^-1.
     gain_c_t = np.linalg.solve(q_c + sigma_c, q_c)
@@ -227,35 +230,25 @@ def saturate_twist(
     return scaled_w, lin * factor
 
 
-@dataclass(frozen=True)
-class ViewpointSettings:
-    """Control-law settings of :func:`viewpoint_step`.
+class ViewpointSettings(BaseModel):
+    """The control law of :func:`viewpoint_step`; the viewpoint service embeds it as its ``control`` section.
 
-    Attributes
-    ----------
-    gain : multiplies the SO(3) gradient; default 1e5 reproduces the paper's
-        ``ka = 5e4`` (no occlusion) with the ``det`` objective.
-    objective : ``"det"`` (paper) or ``"logdet"`` (scale-free; needs a much smaller gain).
-    gradient : ``"exact"``, ``"paper"`` (eq. 11) or ``"full"`` (exact plus the
-        motion of the point in the camera frame; 3-D pinhole model only).
-    max_angular_rad_s, max_linear_m_s : twist saturation.
+    The defaults are the services': the scale-free ``logdet`` objective with
+    its gain. The paper's ``ka = 5e4`` (no occlusion) is ``gain=1e5`` with
+    ``objective="det"`` (see the module docstring for the factor 2).
     """
 
-    gain: float = 1e5
-    objective: Objective = "det"
-    gradient: StepGradient = "exact"
-    max_angular_rad_s: float = 0.5
-    max_linear_m_s: float = 0.25
+    model_config = ConfigDict(frozen=True, extra="forbid")
 
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.gain) and self.gain >= 0.0):
-            raise ValueError(f"ViewpointSettings.gain must be finite and >= 0, got {self.gain!r}")
-        _check_objective(self.objective)
-        if self.gradient not in ("exact", "paper", "full"):
-            raise ValueError(f"ViewpointSettings.gradient must be 'exact', 'paper' or 'full', got {self.gradient!r}")
-        for name in ("max_angular_rad_s", "max_linear_m_s"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"ViewpointSettings.{name} must be > 0, got {getattr(self, name)!r}")
+    gain: float = Field(default=0.5, ge=0, allow_inf_nan=False,
+                        description="Multiplies the SO(3) gradient: 0.5 for logdet; the paper's 1e5 with det.")
+    objective: Objective = Field(default="logdet", description="'det' (paper) or 'logdet' (scale-free).")
+    gradient: StepGradient = Field(
+        default="exact",
+        description="'exact', 'paper' (eq. 11) or 'full' (exact plus the motion of the point in the camera "
+                    "frame; 3-D pinhole model only).")
+    max_angular_rad_s: float = Field(default=0.5, gt=0, description="Twist saturation, angular part.")
+    max_linear_m_s: float = Field(default=0.25, gt=0, description="Twist saturation, linear part.")
 
 
 @dataclass(frozen=True)
@@ -277,6 +270,7 @@ def viewpoint_step(
     point_world: FloatArray | None = None,
     occluded: bool = False,
     settings: ViewpointSettings = ViewpointSettings(),
+    intrinsics: CameraIntrinsics | None = None,
 ) -> ViewpointResult:
     """One active-perception tick: measurement covariance, ``det P``, gradient and saturated twist.
 
@@ -293,6 +287,7 @@ def viewpoint_step(
         with the pinhole model; it must be in front of the camera.
     occluded : scales the pinhole model's covariance by its occlusion factor.
     settings : gain, objective, gradient form, speed limits.
+    intrinsics : the camera's pinhole intrinsics, needed with the pinhole model.
 
     Returns
     -------
@@ -301,11 +296,11 @@ def viewpoint_step(
     r = np.asarray(camera_rotation, dtype=float)
     position = np.asarray(camera_position, dtype=float)
     if isinstance(camera_model, CovarianceSettings):
-        if point_world is None:
-            raise ValueError("point_world is required with a pinhole camera model")
+        if point_world is None or intrinsics is None:
+            raise ValueError("point_world and intrinsics are required with a pinhole camera model")
         point = np.asarray(point_world, dtype=float)
         point_camera = r.T @ (point - position)
-        sigma_c = camera_covariance(point_camera, camera_model, occluded)
+        sigma_c = camera_covariance(point_camera, intrinsics, camera_model, occluded)
     else:
         if occluded:
             raise ValueError("occluded needs the pinhole camera model; scale a fixed camera covariance yourself")
@@ -316,7 +311,8 @@ def viewpoint_step(
     value, gradient = rotation_gradient(Q, r @ sigma_c @ r.T, settings.objective, form)
     if settings.gradient == "full":
         gradient = gradient + point_motion_gradient(
-            Q, r, point_camera, point - np.asarray(pivot, dtype=float), camera_model, occluded, settings.objective
+            Q, r, point_camera, point - np.asarray(pivot, dtype=float), intrinsics, camera_model, occluded,
+            settings.objective
         )
     omega, v = pivot_twist(gradient, position, pivot, settings.gain)
     omega, v = saturate_twist(omega, v, settings.max_angular_rad_s, settings.max_linear_m_s)

@@ -1,7 +1,7 @@
 """The layers of the tree hold: common <- services <- the tools, and no service imports another.
 
 The contracts are ``.importlinter``'s, checked by import-linter on the tree as
-it is installed (``common/``, ``services/``, ``bench/`` and ``deploy/`` under ``laif``, as
+it is installed (``common/``, ``services/``, ``client/``, ``bench/`` and ``deploy/`` under ``laif``, as
 ``package-dir`` maps them), so that a forbidden import fails the test suite.
 """
 
@@ -18,7 +18,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 #: Where each top-level folder lives in the installed ``laif`` package (pyproject's package-dir).
 INSTALLED_AS = {"laif": "laif", "common": "laif/common", "services": "laif/services", "bench": "laif/bench",
-                "deploy": "laif/deploy"}
+                "client": "laif/client", "deploy": "laif/deploy"}
 
 
 def _installed_tree(target: Path) -> Path:

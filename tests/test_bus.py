@@ -10,10 +10,11 @@ from collections.abc import Callable
 import pytest
 import zenoh
 
-from laif.bench.samples import sample_messages
+from laif.common.samples import sample_messages
 from laif.common import keys
 from laif.common.bus import Bus, QueryFailed, Selector, ZenohSettings, make_config
 from laif.common.messages import CameraTwistCommand, CommandReply, Message, RepetitionCommand, RobotState
+from support.bus import alive_tokens, subscribed
 from support.waiting import wait_for
 
 STATE = sample_messages()["RobotState"]
@@ -34,28 +35,12 @@ HOSTILE_PAYLOADS: list[bytes] = [
 
 
 
-PROBE_STAMP = 1
-
-
 def connected_pair(open_bus: Callable[[], Bus], key: str) -> tuple[Bus, Bus, "queue.Queue[Message]"]:
-    """A publishing bus and a subscribing bus whose subscription has reached the publisher.
-
-    The inbox receives every message except the probes used to detect the match.
-    """
+    """A publishing bus and a subscribing bus whose subscription has reached the publisher, and its inbox."""
     sender, receiver = open_bus(), open_bus()
     inbox: queue.Queue[Message] = queue.Queue()
-    matched = threading.Event()
-
-    def deliver(state: RobotState) -> None:
-        if state.stamp_ns == PROBE_STAMP:
-            matched.set()
-        else:
-            inbox.put(state)
-
-    receiver.subscribe(key, RobotState, deliver)
-    publisher = sender.publisher(key)
-    probe = STATE.model_copy(update={"stamp_ns": PROBE_STAMP})
-    assert wait_for(lambda: (publisher.put(probe), matched.is_set())[1]), "subscription never matched"
+    receiver.subscribe(key, RobotState, inbox.put)
+    assert subscribed(sender.session, key), "subscription never matched"
     return sender, receiver, inbox
 
 
@@ -131,7 +116,7 @@ def test_liveliness_token_is_visible_and_goes_away(open_bus: Callable[[], Bus]) 
     key = keys.ALIVE.key("test", service="fusion")
 
     def alive() -> list[str]:
-        return [str(r.ok.key_expr) for r in observer.session.liveliness().get(keys.ALIVE.pattern("test"), timeout=1.0) if r.ok]
+        return alive_tokens(observer.session, keys.ALIVE.pattern("test"), 1.0)
 
     owner.liveliness_token(key)
     assert wait_for(lambda: alive() == [key])
@@ -166,7 +151,9 @@ def test_an_oversized_payload_is_dropped_before_decoding_and_counted(open_bus: C
     receiver.subscribe(key, CameraTwistCommand, inbox.put)
     small = CameraTwistCommand(stamp_ns=1, linear_m_s=(0.01, 0.0, 0.0), angular_rad_s=(0.0, 0.0, 0.0))
     publisher = sender.publisher(key)
-    assert wait_for(lambda: (publisher.put(small), not inbox.empty())[1]), "subscription never matched"
+    assert subscribed(sender.session, key), "subscription never matched"
+    publisher.put(small)
+    assert wait_for(lambda: not inbox.empty())
     # A valid twist padded with spaces past the bound: JSON would decode it, the size check must not let it.
     padded = small.encode()[:-1] + b" " * CameraTwistCommand.MAX_PAYLOAD_BYTES + b"}"
     assert CameraTwistCommand.decode(padded) == small

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from laif.cli import COMMANDS
+from support.robot import circling_state
 
 
 def laif(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
@@ -133,16 +134,15 @@ def test_a_runtime_failure_exits_with_1_in_a_subprocess_too(tmp_path: Path) -> N
 
 
 def write_recording_without_repetitions(path: Path) -> None:
-    from laif.bench.recording import robot_state
     from laif.common import keys
     from laif.common.recording import RecordingWriter
-    from laif.services.fusion.service import FusionSettings
+    from laif.services.fusion.settings import FusionSettings
 
     with RecordingWriter(path) as writer:
         writer.add_metadata("laif.recording", {"software": "laif", "cell": "rec", "keys": ["laif/rec/**"]})
         writer.add_metadata("laif.service.fusion", {"settings": FusionSettings().model_dump(mode="json")})
         for k in range(3):
-            state = robot_state(1_700_000_000_000_000_000 + k * 2_000_000, k * 0.002)
+            state = circling_state(1_700_000_000_000_000_000 + k * 2_000_000, k * 0.002)
             writer.write_message(keys.ROBOT_STATE.key("rec"), state, state.stamp_ns + 500_000)
 
 

@@ -12,6 +12,10 @@ from laif.demo.run import DemoOptions, DemoResult, run_demo
 from laif.services.fusion.store import ModelStore
 
 
+# Every test here runs the whole demo (router and services as processes).
+pytestmark = pytest.mark.slow
+
+
 def quiet(_message: str) -> None:
     pass
 
@@ -49,7 +53,6 @@ def test_short_live_run_writes_the_run_folder(short_run: tuple[DemoOptions, Demo
     assert "laif.fusion" in (options.out / "occlusion" / "services.log").read_text()
 
 
-@pytest.mark.slow
 def test_full_demo_shows_the_papers_claims(tmp_path: Path) -> None:
     active = run_demo(DemoOptions(out=tmp_path / "active"), quiet).rows
     passive = run_demo(DemoOptions(out=tmp_path / "passive", passive=True), quiet).rows

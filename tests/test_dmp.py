@@ -89,7 +89,7 @@ def test_goal_scaling_open_curve_and_new_goal() -> None:
     model = DMP.fit(TIMES, Y, DMPConfig(scaling="goal"))
     assert rms(model.rollout(TIMES) - Y) <= 0.5e-3
     # Doubling g - y0 on every axis doubles the trajectory about y0 (all |g - y0| > threshold).
-    assert np.all(np.abs(model.goal - model.y0) > model.config.goal_threshold)
+    assert np.all(np.abs(model.goal - model.y0) > model.config.goal_threshold_m)
     goal = model.y0 + 2.0 * (model.goal - model.y0)
     stretched = model.rollout(TIMES, goal=goal)
     np.testing.assert_allclose(stretched - model.y0, 2.0 * (model.rollout(TIMES) - model.y0), atol=1e-12)
@@ -313,6 +313,16 @@ def test_record_round_trips_bit_exactly() -> None:
     assert json.dumps(back.to_record()) == text
 
 
+def test_a_version_1_record_loads_its_goal_threshold_under_the_new_name() -> None:
+    model = DMP.fit(TIMES, fingertip_path(TIMES), DMPConfig(scaling="goal", goal_threshold_m=0.02))
+    record = json.loads(json.dumps(model.to_record()))
+    record["version"] = 1
+    record["config"]["goal_threshold"] = record["config"].pop("goal_threshold_m")
+    back = DMP.from_record(record)
+    assert back.config == model.config
+    assert back.rollout(TIMES).tobytes() == model.rollout(TIMES).tobytes()
+
+
 def _record() -> dict:
     return json.loads(json.dumps(DMP.fit(TIMES[:1001], closed_loop(TIMES[:1001] * 4.0)).to_record()))
 
@@ -320,7 +330,7 @@ def _record() -> dict:
 @pytest.mark.parametrize(
     ("field", "mutate"),
     [
-        ("version", lambda r: r.update(version=2)),
+        ("version", lambda r: r.update(version=3)),
         ("version", lambda r: r.update(version=True)),
         ("version", lambda r: r.update(version=1.0)),
         ("schema", lambda r: r.update(schema="pickle")),
@@ -355,14 +365,13 @@ def test_record_rejects_bad_fields(field: str, mutate) -> None:
         ("alpha", math.inf),
         ("beta", -1.0),
         ("n_kernels", 1),
-        ("n_kernels", 10.0),
         ("n_kernels", True),
         ("phase", "log"),
         ("alpha_x", math.nan),
         ("gate_width", 0.0),
         ("gate_width", 1.5),
         ("scaling", "start"),
-        ("goal_threshold", -1e-3),
+        ("goal_threshold_m", -1e-3),
         ("objective", "velocity"),
         ("derivative", "spline"),
         ("savgol_window", 20),
@@ -371,7 +380,7 @@ def test_record_rejects_bad_fields(field: str, mutate) -> None:
     ],
 )
 def test_config_validation_names_the_field(field: str, value: object) -> None:
-    with pytest.raises(ValueError, match=rf"DMPConfig\.{field} .*{value!r}"):
+    with pytest.raises(ValueError, match=rf"(?s){field}.*{value!r}"):
         DMPConfig(**{field: value})
 
 

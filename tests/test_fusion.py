@@ -20,6 +20,7 @@ from laif.common.fusion import (
     model_covariance,
 )
 from laif.common.geometry import quat_wxyz_to_matrix, rotation_2d
+from laif.common.reference import ZED2_HD720_PINHOLE
 
 # Eigenvalues within a factor 1e3 of each other: well conditioned, so the
 # enclosure margins are far above rounding.
@@ -152,12 +153,13 @@ def test_monte_carlo_error_covariance_matches_P():
 
 def test_rank_deficient_information_keeps_model_information_along_ray():
     cam = CovarianceSettings()
-    meas = measurement_information(np.array([[200.0, 500.0]]), np.array([np.nan]), cam, nominal_depth=0.8)
+    meas = measurement_information(np.array([[200.0, 500.0]]), np.array([np.nan]), ZED2_HD720_PINHOLE, cam,
+                                  nominal_depth=0.8)
     rng = np.random.default_rng(10)
     Q = random_spd(rng, (), 3) * 1e-3
     x1 = np.array([0.1, 0.2, 0.9])
     p_star, P = fuse(x1, Q, [Observation(meas.point[0], meas.information[0])])
-    ray = viewing_ray(np.array([200.0, 500.0]), cam.intrinsics)
+    ray = viewing_ray(np.array([200.0, 500.0]), ZED2_HD720_PINHOLE)
     info_p, info_q = np.linalg.inv(P), np.linalg.inv(Q)
     assert np.allclose(info_p @ ray, info_q @ ray, rtol=1e-8)
     assert ellipsoid_enclosed(P, Q)

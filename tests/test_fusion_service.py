@@ -19,12 +19,11 @@ from laif.common import keys
 from laif.common.bus import Bus, QueryFailed, ZenohSettings
 from laif.common.covariance import CovarianceSettings, measurement_information
 from laif.common.fusion import fit_residual_covariance, fuse_batch
-from laif.common.geometry import look_at_rotation, matrix_to_quat_wxyz, so3_exp
+from laif.common.geometry import matrix_to_quat_wxyz, so3_exp
 from laif.bench.store_faults import unwritable, unwritable_unavailable_reason
 from laif.common.dmp import DMP, DMPConfig
 from laif.common.errors import SettingsError
 from laif.common.messages import (
-    CameraIntrinsics,
     CommandReply,
     FingertipObservation,
     FusionEstimate,
@@ -39,42 +38,32 @@ from laif.common.model import first_prior, prior_from_record
 from laif.common.pose_history import PoseHistory
 from laif.common.covariance import project
 from laif.common.service import run_service
-from laif.common.settings import DmpSettings, ModelSettings
-from laif.services.fusion.repetition import FusionSettingsCore, RepetitionFusion, min_training_ticks, train
-from laif.services.fusion.service import FusionService, FusionSettings
+from laif.common.settings import ModelSettings
+from laif.services.fusion.repetition import RepetitionFusion, min_training_ticks, train
+from laif.services.fusion.service import FusionService
+from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import ModelStore
-from laif.common.scene import PIVOT_M, TablePath
+from laif.common.reference import PIVOT_M
+from laif.common.scene import TablePath, circling_camera_pose
+from support.bus import alive_tokens, subscribed
+from support.camera import ZED2, observation_of
+from support.robot import circling_state
+from support.services import ServiceThread
 from support.waiting import wait_for
 
-INTRINSICS = CameraIntrinsics(fx_px=533.895, fy_px=534.07, cx_px=632.69, cy_px=379.6325, width_px=1280, height_px=720)
 START_NS = 1_700_000_000_000_000_000
 PIVOT = np.array(PIVOT_M)
 
 
-def camera_pose(t: float) -> tuple[np.ndarray, np.ndarray]:
-    """A camera circling slowly about the pivot, looking at it."""
-    angle = 3.4 + 0.2 * t
-    position = PIVOT + np.array([0.35 * np.cos(angle), 0.35 * np.sin(angle), 0.4])
-    return position, look_at_rotation(position, PIVOT)
-
-
 def state_at(t: float) -> RobotState:
-    position, rotation = camera_pose(t)
-    return RobotState(stamp_ns=START_NS + int(t * 1e9), frame_id="base", joint_positions_rad=(0.0,) * 6,
-                      joint_velocities_rad_s=(0.0,) * 6, camera_position_m=tuple(position),
-                      camera_quat_wxyz=tuple(matrix_to_quat_wxyz(rotation)), mode="running")
+    """The robot state ``t`` seconds after START_NS into the circling camera motion."""
+    return circling_state(START_NS + int(t * 1e9), t)
 
 
-def observe(t: float, point: np.ndarray, camera: str = "camera", depth_offset: float = 0.0,
-            start_ns: int = START_NS) -> FingertipObservation:
-    """An exact observation of ``point`` from the camera pose at ``t`` (optionally a depth error)."""
-    position, rotation = camera_pose(t)
-    point_c = rotation.T @ (point - position)
-    u, v = project(point_c, CovarianceSettings().intrinsics)
-    depth = float(point_c[2] + depth_offset)
-    return FingertipObservation(stamp_ns=start_ns + int(t * 1e9), frame_id=camera, camera=camera, seq=0,
-                                hand_detected=True, hand_score=0.9, pixel_uv_px=(float(u), float(v)),
-                                depth_m=depth, intrinsics=INTRINSICS)
+def observe(t: float, point: np.ndarray, camera: str = "camera", depth_offset: float = 0.0) -> FingertipObservation:
+    """An exact observation of ``point`` from the circling camera's pose at ``t`` (optionally a depth error)."""
+    return observation_of(point, *circling_camera_pose(t), START_NS + int(t * 1e9), camera=camera,
+                          depth_offset_m=depth_offset)
 
 
 def pose_lookup_from_states(states: list[RobotState]) -> Callable[[str, int], tuple[np.ndarray, np.ndarray] | None]:
@@ -99,14 +88,14 @@ def test_pose_history_interpolates_position_and_rotation() -> None:
     np.testing.assert_allclose(history.at(250_000)[0], [0.25, 0.5, 0.75])
 
 
-def fusion_core() -> FusionSettingsCore:
-    return FusionSettingsCore(tick_s=0.002, max_observation_age_s=0.1, camera_model=CovarianceSettings())
+def fusion_settings() -> FusionSettings:
+    return FusionSettings(max_observation_age_s=0.1)
 
 
 def test_observations_use_the_pose_at_capture_not_the_latest() -> None:
     states = [state_at(k * 0.002) for k in range(600)]
     truth = PIVOT + np.array([0.02, -0.03, 0.01])
-    fusion = RepetitionFusion(START_NS, first_prior(ModelSettings()), fusion_core(),
+    fusion = RepetitionFusion(START_NS, first_prior(ModelSettings()), fusion_settings(),
                               pose_lookup_from_states(states), PIVOT)
     fusion.add(observe(0.5, truth))
     fusion.advance(START_NS + int(0.55 * 1e9))
@@ -125,7 +114,7 @@ def test_fusion_does_not_depend_on_arrival_order() -> None:
                     for t in np.arange(0.0, 1.9, 0.071)]
 
     def run(order: list[FingertipObservation], chunks: int) -> tuple[np.ndarray, np.ndarray]:
-        fusion = RepetitionFusion(START_NS, first_prior(ModelSettings()), fusion_core(),
+        fusion = RepetitionFusion(START_NS, first_prior(ModelSettings()), fusion_settings(),
                                   pose_lookup_from_states(states), PIVOT)
         for observation in order:
             fusion.add(observation)
@@ -146,7 +135,7 @@ def test_two_cameras_are_fused_together() -> None:
     states = [state_at(k * 0.002) for k in range(200)]
     poses = pose_lookup_from_states(states)
     point = PIVOT + np.array([0.01, 0.02, 0.0])
-    fusion = RepetitionFusion(START_NS, first_prior(ModelSettings()), fusion_core(), poses, PIVOT)
+    fusion = RepetitionFusion(START_NS, first_prior(ModelSettings()), fusion_settings(), poses, PIVOT)
     fusion.add(observe(0.1, point, camera="left", depth_offset=0.05))
     fusion.add(observe(0.1, point, camera="right", depth_offset=-0.02))
     fusion.advance(START_NS + int(0.1 * 1e9))
@@ -158,9 +147,10 @@ def test_two_cameras_are_fused_together() -> None:
     measurements = []
     for offset in (0.05, -0.02):
         point_c = rotation.T @ (point - position)
-        pixel = project(point_c, CovarianceSettings().intrinsics)
-        measurements.append(measurement_information(pixel, np.array(point_c[2] + offset), CovarianceSettings(),
-                                                    camera_rotation=rotation, camera_position=position,
+        pixel = project(point_c, ZED2)
+        measurements.append(measurement_information(pixel, np.array(point_c[2] + offset), ZED2,
+                                                    CovarianceSettings(), camera_rotation=rotation,
+                                                    camera_position=position,
                                                     nominal_depth=np.array((rotation.T @ (PIVOT - position))[2])))
     x1 = PIVOT
     Q = np.eye(3) * 1e4
@@ -174,7 +164,7 @@ def test_training_keeps_w_p_and_residual_and_the_next_model_rebuilds_q() -> None
     t = np.arange(2001) * 0.002
     estimate = TablePath(duration_s=4.0).position(t)
     P = np.broadcast_to(np.diag([1e-4, 2e-4, 3e-4]), (t.size, 3, 3)).copy()
-    record = train("curve", 1, START_NS, t, estimate, P, np.ones(t.size, dtype=bool), DmpSettings().config())
+    record = train("curve", 1, START_NS, t, estimate, P, np.ones(t.size, dtype=bool), DMPConfig())
     assert ModelRecord.decode(record.encode()) == record
     assert record.stats.ticks == 2001 and record.stats.measured_ticks == 2001
     np.testing.assert_allclose(record.stats.mean_det_P, 6e-12)
@@ -191,22 +181,6 @@ def test_training_keeps_w_p_and_residual_and_the_next_model_rebuilds_q() -> None
 # --- the service through a real router -------------------------------------------------------
 
 
-class ServiceThread:
-    """A fusion service running in a thread of the test process."""
-
-    def __init__(self, settings: FusionSettings, service_cls: type[FusionService] = FusionService) -> None:
-        self.stop = threading.Event()
-        self.codes: list[int] = []
-        self.thread = threading.Thread(target=lambda: self.codes.append(run_service(service_cls, settings, self.stop)))
-        self.thread.start()
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(timeout=5.0)
-        assert self.codes == [0]
-
-
-
 def command(bus: Bus, action: str, skill: str = "curve") -> CommandReply:
     [reply] = bus.query(keys.REPETITION_COMMAND.key("fusiontest"), CommandReply,
                         RepetitionCommand(stamp_ns=time.time_ns(), action=action, skill=skill))
@@ -218,9 +192,9 @@ def fusion_service(tmp_path: Path, client_settings: ZenohSettings):  # type: ign
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models",
                               zenoh=client_settings, max_duration_s=5.0, hand_lost_timeout_s=0.0,
                               end_at_model_duration=False)
-    service = ServiceThread(settings)
+    service = ServiceThread(FusionService, settings)
     yield settings
-    service.close()
+    assert service.stop() == 0
 
 
 def run_live_repetition(bus: Bus, events: queue.Queue[RepetitionEvent], duration_s: float,
@@ -251,7 +225,7 @@ def stream(bus: Bus, started: RepetitionEvent, duration_s: float, depth_offset: 
         if elapsed >= next_observation:
             observations.put(observe(t, path.position(np.array([elapsed]))[0], depth_offset=depth_offset))
             next_observation += 0.05
-        time.sleep(0.002)
+        time.sleep(0.002)  # the robot state's period
 
 
 def test_service_runs_repetitions_stores_models_and_serves_them(
@@ -308,7 +282,7 @@ def test_service_ends_a_repetition_at_its_maximum_duration(
 ) -> None:
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models",
                               zenoh=client_settings, max_duration_s=0.3, hand_lost_timeout_s=0.0)
-    service = ServiceThread(settings)
+    service = ServiceThread(FusionService, settings)
     try:
         bus, events = _event_bus(open_bus)
         assert wait_for(lambda: _answers(bus))
@@ -320,14 +294,14 @@ def test_service_ends_a_repetition_at_its_maximum_duration(
         trained = events.get(timeout=5.0)
         assert trained.event == "trained" and trained.stats.measured_ticks == 0
     finally:
-        service.close()
+        assert service.stop() == 0
 
 
 # --- short repetitions and errors in the worker ------------------------------------------------
 
 
 def test_training_refuses_repetitions_shorter_than_the_dmp_fit_needs() -> None:
-    config = DmpSettings().config()
+    config = DMPConfig()
     minimum = min_training_ticks(config)
     assert minimum == config.savgol_window == 21
 
@@ -367,7 +341,7 @@ def _status(bus: Bus, cell: str = "fusiontest") -> ServiceStatus:
 
 
 def _alive(bus: Bus, cell: str = "fusiontest") -> bool:
-    return any(r.ok for r in bus.session.liveliness().get(keys.ALIVE.key(cell, service="fusion"), timeout=1.0))
+    return bool(alive_tokens(bus.session, keys.ALIVE.key(cell, service="fusion"), 1.0))
 
 
 def test_repetitions_too_short_to_train_are_aborted_with_the_reason_and_the_service_keeps_running(
@@ -377,7 +351,7 @@ def test_repetitions_too_short_to_train_are_aborted_with_the_reason_and_the_serv
     cell = "shorttest"
     settings = FusionSettings(cell=cell, skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
                               follow_events=True)
-    service = ServiceThread(settings)
+    service = ServiceThread(FusionService, settings)
     bus = open_bus(cell)
     events, subscriber = _service_events(bus, cell)
     try:
@@ -417,7 +391,7 @@ def test_repetitions_too_short_to_train_are_aborted_with_the_reason_and_the_serv
         assert ModelStore(tmp_path / "models").load("curve", 1).stats.ticks == 21
     finally:
         subscriber.undeclare()
-        service.close()
+        assert service.stop() == 0
 
 
 def test_a_repetition_stopped_at_once_is_aborted_and_the_next_one_trains(
@@ -457,7 +431,7 @@ def test_an_error_in_the_worker_aborts_the_repetition_and_the_service_keeps_runn
 
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
                               max_duration_s=5.0, hand_lost_timeout_s=0.0, end_at_model_duration=False)
-    service = ServiceThread(settings, Faulty)
+    service = ServiceThread(Faulty, settings)
     try:
         bus, events = _event_bus(open_bus)
         assert wait_for(lambda: _answers(bus))
@@ -478,7 +452,7 @@ def test_an_error_in_the_worker_aborts_the_repetition_and_the_service_keeps_runn
         fail.clear()
         assert run_live_repetition(bus, events, 0.5) == 1
     finally:
-        service.close()
+        assert service.stop() == 0
 
 
 # --- the model store: unwritable, failing mid-run, bad files ---------------------------------
@@ -521,8 +495,8 @@ def test_a_deeply_nested_file_in_the_store_is_refused_and_fusion_starts(
     bad = tmp_path / "models" / "curve" / "rep_0001.json"
     bad.parent.mkdir(parents=True)
     bad.write_bytes(b"[" * 100_000 + b"]" * 100_000)  # raised RecursionError and stopped fusion from starting
-    service = ServiceThread(FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models",
-                                           zenoh=client_settings))
+    service = ServiceThread(FusionService, FusionSettings(cell="fusiontest", skill="curve",
+                                                          store_dir=tmp_path / "models", zenoh=client_settings))
     try:
         bus = open_bus("fusiontest")
         assert wait_for(lambda: _alive(bus))
@@ -531,7 +505,7 @@ def test_a_deeply_nested_file_in_the_store_is_refused_and_fusion_starts(
         assert status.details["store_problems"] == [f"{bad}: JSON nested too deeply to parse (not a model store file)"]
         assert "started repetition 2" in command(bus, "start").message  # the refused file keeps its number
     finally:
-        service.close()
+        assert service.stop() == 0
 
 
 def test_a_store_failing_mid_run_keeps_the_model_served_and_writes_it_when_it_recovers(
@@ -542,7 +516,7 @@ def test_a_store_failing_mid_run_keeps_the_model_served_and_writes_it_when_it_re
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=root, zenoh=client_settings,
                               max_duration_s=5.0, hand_lost_timeout_s=0.0, end_at_model_duration=False,
                               store_retry_s=0.2)
-    service = ServiceThread(settings)
+    service = ServiceThread(FusionService, settings)
     try:
         bus, events = _event_bus(open_bus)
         estimates: list[FusionEstimate] = []
@@ -590,7 +564,7 @@ def test_a_store_failing_mid_run_keeps_the_model_served_and_writes_it_when_it_re
         assert run_live_repetition(bus, events, 0.5) == 4
         assert ModelStore(root).repetitions("curve") == [1, 2, 3, 4]
     finally:
-        service.close()
+        assert service.stop() == 0
 
 
 def test_a_restart_reports_the_models_a_previous_process_could_not_store_lost(
@@ -602,8 +576,9 @@ def test_a_restart_reports_the_models_a_previous_process_could_not_store_lost(
     (root / ".running-curve.json").write_text(json.dumps({"skill": "curve", "repetition": 4, "unstored": [3],
                                                           "pid": 999999}))
     bus, events = _event_bus(open_bus)
-    time.sleep(0.2)
-    service = ServiceThread(FusionSettings(cell="fusiontest", skill="curve", store_dir=root, zenoh=client_settings))
+    assert subscribed(open_bus("fusiontest").session, keys.REPETITION_EVENT.key("fusiontest"))  # before the reports
+    service = ServiceThread(FusionService, FusionSettings(cell="fusiontest", skill="curve", store_dir=root,
+                                                          zenoh=client_settings))
     try:
         reported = [events.get(timeout=10.0), events.get(timeout=5.0)]
         assert [(e.repetition, e.event) for e in reported] == [(4, "aborted"), (3, "aborted")]
@@ -613,4 +588,58 @@ def test_a_restart_reports_the_models_a_previous_process_could_not_store_lost(
         assert status.details["interrupted_repetitions"] == [4] and status.details["lost_repetitions"] == [3]
         assert not (root / ".running-curve.json").exists()
     finally:
-        service.close()
+        assert service.stop() == 0
+
+
+# --- a restart after a crash, the clock offset of a probed service -------------------------------------
+
+
+def test_a_restarted_fusion_reports_the_interrupted_repetition_aborted(
+    tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    store = tmp_path / "models"
+    store.mkdir()
+    # What a fusion process killed during repetition 4 leaves behind.
+    (store / ".running-curve.json").write_text(json.dumps({"skill": "curve", "repetition": 4, "pid": 999999}))
+    bus = open_bus("marker")
+    events: list[RepetitionEvent] = []
+    bus.subscribe(keys.REPETITION_EVENT.key("marker"), RepetitionEvent, events.append)
+    assert subscribed(open_bus("marker").session, keys.REPETITION_EVENT.key("marker"))  # before the report
+    settings = FusionSettings(cell="marker", skill="curve", store_dir=store, zenoh=client_settings)
+    with ServiceThread(FusionService, settings) as service:
+        assert wait_for(lambda: bool(events))
+        assert [(e.repetition, e.event) for e in events] == [(4, "aborted")]
+        assert "interrupted" in events[0].reason
+        assert not (store / ".running-curve.json").exists()
+        assert _status(bus, "marker").details["interrupted_repetitions"] == [4]
+    assert service.exit_code == 0
+
+
+def test_fusion_measures_the_clock_offset_of_a_probed_service(
+    tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    bus = open_bus("clock")
+    offset_ns = 40_000_000  # the other host's clock is 40 ms ahead
+
+    def status(_request: object, _selector: object) -> ServiceStatus:
+        return ServiceStatus(stamp_ns=time.time_ns() + offset_ns, service="perception", version="x",
+                             state="running", uptime_s=1.0)
+
+    bus.queryable(keys.STATUS.key("clock", service="perception"), None, status)
+    settings = FusionSettings(cell="clock", skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
+                              clock_probe=["perception"], clock_probe_interval_s=0.2, max_clock_offset_ms=5.0)
+
+    def probed_three_times() -> bool:
+        try:
+            offsets = _status(bus, "clock").details["clock_offsets"].get("perception", {})
+        except QueryFailed:  # not up yet
+            return False
+        return offsets.get("probes", 0) >= 3
+
+    with ServiceThread(FusionService, settings) as service:
+        assert wait_for(probed_three_times, 10.0, poll_s=0.2)
+        reply = _status(bus, "clock")
+        offsets = reply.details["clock_offsets"]["perception"]
+        assert abs(offsets["offset_ms"] - 40.0) <= offsets["uncertainty_ms"] + 1.0
+        assert reply.counters.get("clock_offset_exceeded", 0) >= 1  # 40 ms > max_clock_offset_ms: logged
+    assert service.exit_code == 0

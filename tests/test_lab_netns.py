@@ -22,11 +22,15 @@ from typing import Any
 
 import pytest
 
-from laif.bench import faults
+from laif.bench.faults.lab import AT_REST_RAD_S, MOVING_RAD_S, Lab, LabOptions
+from laif.bench.faults.namespaces import _ip, lab_hosts, netns_unavailable_reason
+from laif.bench.faults.report import run_scenarios
 
 pytest.importorskip("cryptography")
-REASON = faults.netns_unavailable_reason()
-pytestmark = pytest.mark.skipif(REASON is not None, reason=f"needs Linux network namespaces: {REASON}")
+REASON = netns_unavailable_reason()
+# The fixture runs the whole demo on a lab of network namespaces, once for all the tests.
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(REASON is not None, reason=f"needs Linux network namespaces: {REASON}")]
 
 
 #: Run on a host (``python -c PROBE ARGS``): each case opens a client from a credential file, optionally with
@@ -72,7 +76,7 @@ print(json.dumps(results))
 """
 
 
-def operator_origin(lab: faults.Lab) -> dict[str, Any]:
+def operator_origin(lab: Lab) -> dict[str, Any]:
     """The operator's credential (``credentials/operator.json5``, what the lab installs) from each host."""
     h = lab.hosts
     credential = str(lab.secrets / "credentials" / "operator.json5")
@@ -107,17 +111,17 @@ def operator_origin(lab: faults.Lab) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def report() -> Iterator[dict[str, Any]]:
-    with tempfile.TemporaryDirectory(prefix="laif-lab-netns-") as folder, faults.lab_hosts(netns=True) as hosts:
-        with faults.Lab(hosts, Path(folder), faults.LabOptions(path_duration_s=3.0)) as lab:
-            result = faults.run_scenarios(lab)
+    with tempfile.TemporaryDirectory(prefix="laif-lab-netns-") as folder, lab_hosts(netns=True) as hosts:
+        with Lab(hosts, Path(folder), LabOptions(path_duration_s=3.0)) as lab:
+            result = run_scenarios(lab)
             try:
                 result["operator_origin"] = operator_origin(lab)
             except Exception as exc:  # reported by its test; the scenarios' tests still run
                 result["operator_origin"] = {"error": f"{type(exc).__name__}: {exc}"}
             result["_logs"] = lab.log_tail(40)
         yield result
-    assert faults.netns_unavailable_reason() is None
-    assert not any(name in faults._ip("netns", "list").stdout for name in (hosts.robot_ns, hosts.gpu_ns))
+    assert netns_unavailable_reason() is None
+    assert not any(name in _ip("netns", "list").stdout for name in (hosts.robot_ns, hosts.gpu_ns))
 
 
 def scenario(report: dict[str, Any], name: str) -> dict[str, Any]:
@@ -138,7 +142,7 @@ def test_the_pipeline_runs_across_the_link(report: dict[str, Any]) -> None:
 def test_cutting_the_link_stops_the_robot_within_the_watchdog_timeout_and_restoring_it_resumes(
         report: dict[str, Any]) -> None:
     result = scenario(report, "link_cut")
-    assert result["speed_before_cut_rad_s"] > faults.MOVING_RAD_S  # it was following the viewpoint's twists
+    assert result["speed_before_cut_rad_s"] > MOVING_RAD_S  # it was following the viewpoint's twists
     # The viewpoint stops commanding within its observation gap, the robot is at rest within watchdog + 0.1 s.
     assert result["stop_command_latency_s"] <= result["max_observation_gap_s"] + 0.02
     assert result["stop_latency_s"] <= result["limit_s"] and result["at_rest_after_stop"]
@@ -175,11 +179,11 @@ def test_twists_without_credentials_or_as_perception_do_not_move_the_robot(repor
     for name in ("perception_identity", "viewpoint_identity_over_the_link"):
         assert clients[name]["connected"] and clients[name]["sent"] > 100, name
         assert clients[name]["delivered"] == 0 and clients[name]["command_replies"] == 0, name
-    assert all(c["robot_max_speed_rad_s"] < faults.MOVING_RAD_S for c in clients.values())
+    assert all(c["robot_max_speed_rad_s"] < MOVING_RAD_S for c in clients.values())
     # The same client code with the viewpoint's identity on the robot PC does move it: the check can see motion.
     control = result["positive_control"]
     assert control["delivered"] == control["sent"] > 100
-    assert control["robot_max_speed_rad_s"] > faults.MOVING_RAD_S
+    assert control["robot_max_speed_rad_s"] > MOVING_RAD_S
     assert result["rejected"] == result["messages_sent"] + 3
 
 
@@ -188,7 +192,7 @@ def test_a_fuzz_of_10000_hostile_messages_crashes_nothing_and_never_reaches_the_
     result = scenario(report, "fuzz")
     assert result["messages_sent"] >= 10_000
     assert result["handler_errors"] == 0
-    assert result["robot_max_speed_rad_s"] < faults.AT_REST_RAD_S
+    assert result["robot_max_speed_rad_s"] < AT_REST_RAD_S
     assert result["replies"]["accepted"] == 0 and result["hostile_delivered"] == 0
     # Every payload that reached a service was refused by it (counted per receiving service), and every reply
     # to a hostile query was an error or a refusal (or read-only data: the model index, a status).

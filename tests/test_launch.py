@@ -15,8 +15,10 @@ import pytest
 from laif.common import keys
 from laif.common.bus import ZenohSettings, free_loopback_endpoint, open_session
 from laif.common.errors import SettingsError
-from laif.tools.launch import LaunchError, Launcher, load_host_map
-from support.waiting import wait_for
+from laif.tools.hostmap import load_host_map
+from laif.tools.supervisor import LaunchError, Launcher
+from support.bus import alive_tokens
+from support.waiting import holds_throughout, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 ECHO = REPO / "tests" / "support" / "echo_service.py"
@@ -177,7 +179,7 @@ def test_router_and_two_services_run_a_killed_one_restarts_and_stop_is_clean(tmp
 
         # The router is the launcher's, the services are clients of it, with the map's settings.
         with open_session(ZenohSettings(connect=[endpoint])) as session:
-            alive = [str(r.ok.key_expr) for r in session.liveliness().get("laif/*/alive/*", timeout=1.0) if r.ok]
+            alive = alive_tokens(session, "laif/*/alive/*", 1.0)
             assert sorted(alive) == ["laif/a/alive/echo", "laif/b/alive/echo"]
             status = session.get(keys.STATUS.key("b", service="echo"), timeout=2.0)
             assert "elsewhere" in [r.ok.payload.to_string() for r in status if r.ok][0]
@@ -222,7 +224,9 @@ command = ["python", "-c", "pass"]
 """)
     with Launcher(path, output=io.StringIO()) as launcher:
         assert wait_for(lambda: all(s.state in ("failed", "exited") for s in launcher.processes.values()), 15)
-        time.sleep(0.3)  # no restart beyond the cap
+        starts = {name: status.starts for name, status in launcher.processes.items()}
+        # No restart beyond the cap: nothing starts again for a while.
+        assert holds_throughout(lambda: {n: st.starts for n, st in launcher.processes.items()} == starts, 0.3)
         statuses = launcher.processes
     capped = statuses["capped"]
     assert (capped.state, capped.starts, capped.restarts, capped.returncode) == ("failed", 3, 2, 3)
@@ -315,8 +319,7 @@ def test_laif_launch_stops_everything_with_exit_0_on_sigterm(tmp_path: Path) -> 
         def services_alive() -> bool:
             try:
                 with open_session(ZenohSettings(connect=[endpoint])) as session:
-                    replies = session.liveliness().get("laif/*/alive/echo", timeout=0.5)
-                    return len([r for r in replies if r.ok]) == 2
+                    return len(alive_tokens(session, "laif/*/alive/echo")) == 2
             except SettingsError:
                 return False  # the router is not up yet
 

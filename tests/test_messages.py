@@ -8,7 +8,7 @@ import jsonschema
 import numpy as np
 import pytest
 
-from laif.bench.samples import sample_messages
+from laif.common.samples import sample_messages
 from laif.common.errors import InvalidMessage
 from laif.common.keys import TOPICS, topic_for_key
 from laif.common.messages import (

@@ -30,6 +30,7 @@ from laif.services.fusion.store import (
     encode_file,
     file_name,
 )
+from support.waiting import wait_for
 
 DT = 0.002
 
@@ -104,6 +105,19 @@ def test_file_is_the_documented_json_with_a_checksum_of_the_record_bytes(store: 
     assert ModelRecord.model_validate(document["record"]) == record
     assert set(document["record"]) >= {"dmp", "covariances_m2", "fit_residual_m", "stats"}  # no raw data
     assert data == encode_file(record)
+
+
+def test_a_model_stored_before_the_dmp_options_had_unit_suffixes_still_loads(tmp_path: Path) -> None:
+    record = make_record()
+    options = {"goal_threshold" if name == "goal_threshold_m" else name: value
+               for name, value in record.dmp["config"].items()}
+    old = record.model_copy(update={"dmp": {**record.dmp, "version": 1, "config": options}})
+    path = tmp_path / "models" / old.skill / file_name(old.repetition)
+    path.parent.mkdir(parents=True)
+    path.write_bytes(encode_file(old))
+    loaded = ModelStore(tmp_path / "models").load(old.skill, old.repetition)
+    assert loaded == old
+    assert DMP.from_record(loaded.dmp).config == DMP.from_record(record.dmp).config
 
 
 def test_records_persist_across_store_instances(tmp_path: Path) -> None:
@@ -469,11 +483,7 @@ while True:
 
 def _kill_while_a_temp_file_exists(writer: subprocess.Popen[str], directory: Path, timeout_s: float) -> None:
     """SIGKILL ``writer`` as soon as a save's temporary file is seen (or after ``timeout_s``)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if any(name.endswith(".tmp") for name in os.listdir(directory)):
-            break
-        time.sleep(0.0005)
+    wait_for(lambda: any(name.endswith(".tmp") for name in os.listdir(directory)), timeout_s, poll_s=0.0005)
     writer.send_signal(signal.SIGKILL)
 
 
@@ -491,7 +501,7 @@ def test_a_writer_killed_with_sigkill_never_leaves_a_corrupt_visible_entry(tmp_p
             if round_ == 0:
                 _kill_while_a_temp_file_exists(writer, root / "table_curve", timeout_s=2.0)
             else:
-                time.sleep(random.Random(7).uniform(0.1, 0.4))
+                time.sleep(random.Random(7).uniform(0.1, 0.4))  # a kill at some moment of the writes is the test
                 writer.send_signal(signal.SIGKILL)
             assert writer.wait(timeout=10) == -signal.SIGKILL
             reported += 1 + len(writer.stdout.read().splitlines())

@@ -14,21 +14,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tomli_w
 
 from laif.common import keys
-from laif.common.bus import Bus, ZenohSettings
+from laif.common.bus import Bus, QueryFailed, ZenohSettings
 from laif.common.errors import ModelFileError, SettingsError
-from laif.common.geometry import look_at_rotation
 from laif.common.messages import (
     CompressedImage,
     FingertipObservation,
     GroundTruthPoint,
     RepetitionEvent,
-    RobotState,
     ServiceStatus,
 )
 from laif.common.occlusion import Box, is_occluded
-from laif.common.reference import ZED2_HD720
+from laif.common.reference import DEFAULT_STARTS, PIVOT_M, ZED2_HD720
 from laif.common.scene import Sphere, TablePath, ray_sphere_entry
 from laif.common.service import load_settings, run_service
 from laif.services.perception.camera import fit_intrinsics, undistort_pixels
@@ -46,10 +45,13 @@ from laif.services.perception.service import PerceptionService
 from laif.services.perception.settings import PerceptionSettings
 from laif.services.perception.sources import Frame, SimSourceConfig, SimulatedDetection, SourceContext
 from laif.services.perception.sources.sim.source import HumanTiming
-from support.waiting import wait_for
+from support.bus import alive_tokens
+from support.camera import ZED2
+from support.robot import robot_state
+from support.services import ServiceThread, laif_process
+from support.waiting import holds_throughout, wait_for
 
 DEPTH = DepthSettings()
-PINHOLE = ZED2_HD720.model_copy(update={"distortion_k1_k2_p1_p2_k3": (0.0,) * 5})
 
 
 
@@ -153,7 +155,7 @@ def pipeline_with(pixel: tuple[float, float] | None,
                          InlineOccluders(FakeDetector(found)))  # type: ignore[arg-type]
 
 
-def image_frame(depth: np.ndarray | None, stamp_ns: int = 1_000_000_000, intrinsics=PINHOLE) -> Frame:
+def image_frame(depth: np.ndarray | None, stamp_ns: int = 1_000_000_000, intrinsics=ZED2) -> Frame:
     return Frame(stamp_ns, np.zeros((720, 1280, 3), np.uint8), depth, intrinsics)
 
 
@@ -228,15 +230,15 @@ def test_simulated_frames_skip_the_models_and_share_the_rest() -> None:
                                     OccluderSettings(model_path=None), DEPTH, simulated=True)
     assert pipeline.hands is None and pipeline.occluders is None  # no model needed at all
     box = Box(600, 300, 700, 400, 0.5)
-    hidden = Frame(1, None, None, PINHOLE, simulated=SimulatedDetection((650.0, 350.0), 0.52, (box,), True))
+    hidden = Frame(1, None, None, ZED2, simulated=SimulatedDetection((650.0, 350.0), 0.52, (box,), True))
     obs = pipeline.process(hidden).observation
     assert obs.occluded and obs.depth_m == pytest.approx(0.52) and obs.occluder_boxes[0].class_name == "sphere"
-    hole = Frame(2, None, None, PINHOLE, simulated=SimulatedDetection((650.0, 350.0), float("nan"), (box,)))
+    hole = Frame(2, None, None, ZED2, simulated=SimulatedDetection((650.0, 350.0), float("nan"), (box,)))
     obs = pipeline.process(hole).observation
     assert obs.occluded and obs.depth_m is None and obs.point_camera_m is None
-    away = Frame(3, None, None, PINHOLE, simulated=SimulatedDetection((100.0, 350.0), 0.8, (box,)))
+    away = Frame(3, None, None, ZED2, simulated=SimulatedDetection((100.0, 350.0), 0.8, (box,)))
     assert not pipeline.process(away).observation.occluded
-    unseen = Frame(4, None, None, PINHOLE, simulated=SimulatedDetection(None, float("nan")))
+    unseen = Frame(4, None, None, ZED2, simulated=SimulatedDetection(None, float("nan")))
     assert not pipeline.process(unseen).observation.hand_detected
     assert [pipeline.seq] == [4]
 
@@ -352,8 +354,8 @@ def test_live_grabber_keeps_only_the_newest_frame_and_reports_the_end() -> None:
         index = next(produced, None)
         if index is None:
             raise SourceEnded
-        time.sleep(0.001)
-        return Frame(index + 1, None, None, PINHOLE, index)
+        time.sleep(0.001)  # a camera's frame time
+        return Frame(index + 1, None, None, ZED2, index)
 
     grabber = LatestFrameGrabber(grab, "test-grabber")
     seen = []
@@ -395,10 +397,8 @@ def test_human_timing_varies_per_repetition() -> None:
 
 
 def camera_pose() -> tuple[np.ndarray, np.ndarray]:
-    pivot = np.array([0.27, 0.15, 0.0])
-    az, el = np.radians(200.0), np.radians(55.0)
-    position = pivot + 0.55 * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-    return position, look_at_rotation(position, pivot)
+    """The camera's start pose of repetition 1."""
+    return DEFAULT_STARTS[0].pose(np.array(PIVOT_M))
 
 
 @pytest.mark.parametrize(("depth_sigma_m", "min_flagged"), [(0.015, 0.55), (0.0, 0.9)])
@@ -430,16 +430,10 @@ def test_sim_backend_matches_ground_truth_within_the_noise_and_flags_the_occlude
     bus.subscribe(keys.FINGERTIP.key("sim", camera="simcam"), FingertipObservation, observations.append)
     bus.subscribe(keys.GROUND_TRUTH.key("sim", camera="simcam"), GroundTruthPoint,
                   lambda g: truth.__setitem__(g.stamp_ns, g))
-    stop = threading.Event()
-    runner = threading.Thread(target=run_service, args=(PerceptionService, settings, stop))
-    runner.start()
-    try:
+    with ServiceThread(PerceptionService, settings) as service:
         assert wait_for(lambda: len(observations) >= 420, timeout_s=30.0), f"{len(observations)} observations"
         [status] = bus.query(keys.STATUS.key("sim", service="perception"), ServiceStatus)
-    finally:
-        stop.set()
-        runner.join(timeout=10.0)
-    assert not runner.is_alive()
+    assert service.exit_code == 0
     assert status.details["frames"] >= 420 and status.details["frame_hz"] > 0
     assert status.details["source"]["occluder_centre_m"] == pytest.approx(list(sphere.centre_m))
 
@@ -492,6 +486,14 @@ def test_sim_backend_matches_ground_truth_within_the_noise_and_flags_the_occlude
     assert np.mean(visible_flags) < 0.05, f"{np.mean(visible_flags):.2f} of the visible frames flagged"
 
 
+def _status_answers(bus: Bus, cell: str) -> bool:
+    try:
+        bus.query(keys.STATUS.key(cell, service="perception"), ServiceStatus, timeout_s=0.5)
+    except QueryFailed:
+        return False
+    return True
+
+
 def test_sim_camera_follows_the_robot_state_and_repetition_events(
     client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
 ) -> None:
@@ -504,29 +506,19 @@ def test_sim_camera_follows_the_robot_state_and_repetition_events(
     bus.subscribe(keys.GROUND_TRUTH.key("simrs", camera="cam0"), GroundTruthPoint, truth.append)
     state_pub = bus.publisher(keys.ROBOT_STATE.key("simrs"))
     event_pub = bus.publisher(keys.REPETITION_EVENT.key("simrs"))
-    stop = threading.Event()
-    runner = threading.Thread(target=run_service, args=(PerceptionService, settings, stop))
-    runner.start()
-    try:
-        position, rotation = camera_pose()
-        from laif.common.geometry import matrix_to_quat_wxyz
-
-        quat = tuple(float(q) for q in matrix_to_quat_wxyz(rotation))
-        state = RobotState(stamp_ns=time.time_ns(), frame_id="base", joint_positions_rad=(0.0,) * 6,
-                           joint_velocities_rad_s=(0.0,) * 6, camera_position_m=tuple(position),
-                           camera_quat_wxyz=quat, mode="running")
-        # No frames without a camera pose; then frames from the pose of the robot state.
-        time.sleep(0.3)
-        assert observations == []
+    position, rotation = camera_pose()
+    state = robot_state(time.time_ns(), position, rotation)
+    with ServiceThread(PerceptionService, settings) as service:
+        # The service runs, but sends no frames without a camera pose; then frames from the robot state's pose.
+        assert wait_for(lambda: _status_answers(bus, "simrs"))
+        assert holds_throughout(lambda: observations == [], 0.3)
         assert wait_for(lambda: (state_pub.put(state), len(observations) > 10)[1])
         assert {g.repetition for g in truth} == {0}
         assert wait_for(lambda: (event_pub.put(RepetitionEvent(stamp_ns=time.time_ns(), skill="s", repetition=2,
                                                                event="started")),
                                  bool(truth) and truth[-1].repetition == 2)[1])
         assert wait_for(lambda: truth[-1].t_s > 0.2)
-    finally:
-        stop.set()
-        runner.join(timeout=10.0)
+    assert service.exit_code == 0
     first = observations[0]
     g = next(g for g in truth if g.stamp_ns == first.stamp_ns)
     true_c = rotation.T @ (np.asarray(g.position_m) - position)
@@ -552,28 +544,20 @@ def test_service_process_stops_cleanly_on_sigterm(tmp_path: Path, zenoh_endpoint
                                                    open_bus: Callable[[str], Bus]) -> None:
     import signal
     import subprocess
-    import sys
 
     config = tmp_path / "perception.toml"
-    config.write_text(
-        f'cell = "proc"\n[zenoh]\nconnect = ["{zenoh_endpoint}"]\n'
-        '[source]\ntype = "sim"\nrate_hz = 50\ntrigger = "loop"\n[source.static_camera]\nposition_m = [0.0, 0.0, 0.5]\n'
-    )
-    process = subprocess.Popen([sys.executable, "-m", "laif", "perception", "--config", str(config)],
-                               stderr=subprocess.PIPE, text=True)
-    try:
+    config.write_text(tomli_w.dumps({
+        "cell": "proc", "zenoh": {"connect": [zenoh_endpoint]},
+        "source": {"type": "sim", "rate_hz": 50, "trigger": "loop", "static_camera": {"position_m": [0.0, 0.0, 0.5]}},
+    }))
+    with laif_process("perception", "--config", str(config), stderr=subprocess.PIPE, text=True) as process:
         bus = open_bus("proc")
         seen: list[FingertipObservation] = []
         bus.subscribe(keys.FINGERTIP.key("proc", camera="cam0"), FingertipObservation, seen.append)
         assert wait_for(lambda: len(seen) > 5), "no observations from the service process"
         process.send_signal(signal.SIGTERM)
         assert process.wait(timeout=5.0) == 0
-        alive = bus.session.liveliness().get(keys.ALIVE.pattern("proc"), timeout=1.0)
-        assert [r for r in alive if r.ok] == []
-    finally:
-        if process.poll() is None:
-            process.kill()
-        process.wait()
+        assert alive_tokens(bus.session, keys.ALIVE.pattern("proc"), 1.0) == []
 
 
 def test_image_folder_with_aligned_millimetre_depth(tmp_path: Path) -> None:

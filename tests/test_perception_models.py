@@ -17,13 +17,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import shared_path
 
 from laif.common import keys
-from laif.common.bus import Bus, ZenohSettings
+from laif.common.bus import Bus, QueryFailed, ZenohSettings
 from laif.common.errors import ModelFileError, SettingsError
 from laif.common.messages import CompressedImage, FingertipObservation, ServiceStatus
-from laif.common.service import run_service
+from support.services import ServiceThread
+from support.shared import shared_path
+from support.waiting import wait_for
 
 cv2 = pytest.importorskip("cv2")
 mp = pytest.importorskip("mediapipe")
@@ -161,29 +162,25 @@ def test_service_publishes_an_observation_for_the_frames_with_a_hand(
     previews: list[CompressedImage] = []
     bus.subscribe(keys.FINGERTIP.key("video", camera="cam0"), FingertipObservation, observations.append)
     bus.subscribe(keys.PREVIEW.key("video", camera="cam0"), CompressedImage, previews.append)
-    stop = threading.Event()
-    codes: list[int] = []
-    runner = threading.Thread(target=lambda: codes.append(run_service(PerceptionService, settings, stop)))
-    runner.start()
+    service = ServiceThread(PerceptionService, settings)
 
     def status() -> ServiceStatus:
         return bus.query(keys.STATUS.key("video", service="perception"), ServiceStatus, timeout_s=5.0)[0]
 
+    def source_finished() -> bool:
+        assert service.exit_code is None, "the perception service ended"
+        try:
+            return bool(status().details.get("source_finished"))
+        except QueryFailed:  # not up yet
+            return False
+
     try:
-        deadline = time.monotonic() + 120.0
-        while time.monotonic() < deadline and runner.is_alive():
-            try:
-                if status().details.get("source_finished"):
-                    break
-            except Exception:  # not up yet
-                pass
-            time.sleep(0.2)
+        assert wait_for(source_finished, 120.0, poll_s=0.2)
         details = status().details
-        time.sleep(0.3)  # the last observations in flight
+        assert wait_for(lambda: len(observations) >= details["frames"])  # the last observations in flight
     finally:
-        stop.set()
-        runner.join(timeout=20.0)
-    assert codes == [0]
+        code = service.stop(20.0)
+    assert code == 0
     assert details["source_finished"] and details["frames"] == frame_count
     assert len(observations) == frame_count
     detected = [o for o in observations if o.hand_detected]

@@ -18,7 +18,6 @@ import zenoh
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings
 from laif.common.messages import CommandReply, RobotCommand, RobotState, ServiceStatus
-from laif.common.service import run_service
 from laif.services.robot_bridge.config import SERVICE_NAME, LoopSettings, RobotBridgeSettings
 from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.services.robot_bridge.loop import RobotLoop
@@ -26,7 +25,9 @@ from laif.services.robot_bridge.safety import SafetyLimits
 from laif.services.robot_bridge.service import RobotBridgeService
 from laif.services.robot_bridge.sim.backend import SimBackend
 from laif.services.robot_bridge.sim.config import SimBackendConfig
-from support.waiting import wait_for
+from support.bus import alive_tokens
+from support.services import ServiceThread
+from support.waiting import holds_throughout, wait_for
 
 CELL = "ready"
 COLD_STARTS = 12
@@ -56,20 +57,13 @@ def test_a_command_sent_the_instant_the_bridge_is_alive_is_accepted(
     for _ in range(COLD_STARTS):
         appeared.clear()
         states.clear()
-        stop = threading.Event()
-        settings = RobotBridgeSettings(cell=CELL, zenoh=client_settings)
-        thread = threading.Thread(target=run_service, args=(RobotBridgeService, settings, stop))
-        thread.start()
-        try:
+        with ServiceThread(RobotBridgeService, RobotBridgeSettings(cell=CELL, zenoh=client_settings)) as bridge:
             assert appeared.wait(20.0), "the bridge never became alive"
             replies.append(_command(observer, "stop"))
             # Ready means a state was published before the token appeared.
             assert wait_for(lambda: bool(states), 2.0)
-        finally:
-            stop.set()
-            thread.join(10.0)
-        assert not thread.is_alive()
-        assert wait_for(lambda: not any(r.ok for r in observer.session.liveliness().get(token_key, timeout=0.5)))
+        assert bridge.exit_code == 0
+        assert wait_for(lambda: not alive_tokens(observer.session, token_key))
     assert [reply.ok for reply in replies] == [True] * COLD_STARTS, [reply.message for reply in replies]
 
 
@@ -90,23 +84,22 @@ def test_a_bridge_whose_loop_has_not_run_is_starting_and_not_alive(
             return SlowBackend(SimBackendConfig(), settings.start_joint_positions_rad, settings.loop.period_s)
 
     observer = open_bus(CELL)
-    stop = threading.Event()
-    settings = RobotBridgeSettings(cell=CELL, zenoh=client_settings)
-    thread = threading.Thread(target=run_service, args=(SlowBridge, settings, stop))
-    thread.start()
     token_key = keys.ALIVE.key(CELL, service=SERVICE_NAME)
-    try:
-        time.sleep(0.5)
-        assert not any(r.ok for r in observer.session.liveliness().get(token_key, timeout=0.5))
-        release.set()
-        assert wait_for(lambda: any(r.ok for r in observer.session.liveliness().get(token_key, timeout=0.5)))
-        [status] = observer.query(keys.STATUS.key(CELL, service=SERVICE_NAME), ServiceStatus)
-        assert status.state == "running" and status.details["cycles"] >= 10
-    finally:
-        release.set()
-        stop.set()
-        thread.join(10.0)
-    assert not thread.is_alive()
+
+    def alive() -> bool:
+        return bool(alive_tokens(observer.session, token_key))
+
+    with ServiceThread(SlowBridge, RobotBridgeSettings(cell=CELL, zenoh=client_settings)) as bridge:
+        try:
+            # Nothing of the bridge answers while its backend connects: no token for a while is the test.
+            assert holds_throughout(lambda: not alive(), 0.5)
+            release.set()
+            assert wait_for(alive)
+            [status] = observer.query(keys.STATUS.key(CELL, service=SERVICE_NAME), ServiceStatus)
+            assert status.state == "running" and status.details["cycles"] >= 10
+        finally:
+            release.set()
+    assert bridge.exit_code == 0
 
 
 def test_a_command_that_arrives_before_the_loop_runs_waits_for_it() -> None:
@@ -120,7 +113,7 @@ def test_a_command_that_arrives_before_the_loop_runs_waits_for_it() -> None:
     caller = threading.Thread(
         target=lambda: replies.append(loop.execute(RobotCommand(stamp_ns=time.time_ns(), action="stop"), 2.0)))
     caller.start()
-    time.sleep(0.3)  # the command is waiting while the loop has not started
+    assert holds_throughout(lambda: caller.is_alive() and not replies, 0.3)  # it waits, not refused at once
     stop = threading.Event()
     runner = threading.Thread(target=loop.run, args=(stop,))
     runner.start()

@@ -7,7 +7,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -17,8 +16,8 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from laif.bench.recording import pipeline_recording, robot_state, synthetic_session
-from laif.bench.samples import sample_messages
+from laif.bench.recording import pipeline_recording, synthetic_session
+from laif.common.samples import sample_messages
 from laif.cli import main as laif_main
 from laif.common import keys
 from laif.common.bus import Bus
@@ -29,6 +28,10 @@ from laif.recording.refuse import refuse
 from laif.recording.replay import Replayer
 from laif.services.fusion.store import ModelStore
 from laif.tools.record import repair
+from support.bus import subscribed
+from support.robot import circling_state
+from support.services import laif_process
+from support.waiting import wait_for
 
 CELL = "rec"
 
@@ -59,7 +62,7 @@ def write_samples(output: io.BytesIO | Path, copies: int = 3, chunk_size: int = 
 
 
 def many_states(output: io.BytesIO | Path, count: int, chunk_size: int = 8192) -> list[RobotState]:
-    states = [robot_state(1_700_000_000_000_000_000 + k * 2_000_000, k * 0.002) for k in range(count)]
+    states = [circling_state(1_700_000_000_000_000_000 + k * 2_000_000, k * 0.002) for k in range(count)]
     with RecordingWriter(output, chunk_size=chunk_size) as writer:
         for state in states:
             writer.write_message(keys.ROBOT_STATE.key(CELL), state, state.stamp_ns + 500_000)
@@ -113,7 +116,7 @@ def test_every_channel_schema_validates_its_messages() -> None:
         validators[channel.id].validate(json.loads(message.data))
     assert len(validators) == len({type(m) for m in sample_messages(covariance_ticks=5).values() if topic_key(m)})
     # and a payload the model refuses is refused by the schema too
-    state = json.loads(robot_state(1).encode())
+    state = json.loads(circling_state(1, 0.0).encode())
     state["mode"] = "dancing"
     schema = json.loads(next(c for c in file.channels.values() if c.model is RobotState).schema_data)
     with pytest.raises(jsonschema.ValidationError):
@@ -215,12 +218,13 @@ def test_info_and_repair(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
 
 
 def paced(rate_hz: float, seconds: float, publish: Callable[[int], None]) -> int:
+    """Call ``publish(i)`` at ``rate_hz`` for ``seconds`` (the pipeline's rates: the recorder must keep up)."""
     count, began = 0, time.monotonic()
     while (elapsed := time.monotonic() - began) < seconds:
         while count < int(elapsed * rate_hz) + 1:
             publish(count)
             count += 1
-        time.sleep(0.001)
+        time.sleep(0.001)  # the pacing's resolution
     return count
 
 
@@ -234,8 +238,8 @@ def test_recorder_keeps_up_with_the_pipeline_rates_and_records_settings(
     recorder_bus = open_bus(CELL)
     path = tmp_path / "live.mcap"
     recorder = McapRecorder(recorder_bus.session, path, cell=CELL, flush_interval_s=0.2).start()
-    time.sleep(0.5)
     publisher = open_bus(CELL)
+    assert subscribed(publisher.session, keys.ROBOT_STATE.key(CELL))
     states = publisher.publisher(keys.ROBOT_STATE.key(CELL))
     fingertip = publisher.publisher(keys.FINGERTIP.key(CELL, camera="cam0"))
     template = sample_messages(covariance_ticks=5)["FingertipObservation"]
@@ -249,13 +253,13 @@ def test_recorder_keeps_up_with_the_pipeline_rates_and_records_settings(
 
     thread = threading.Thread(target=observations)
     thread.start()
-    sent = paced(500.0, 3.0, lambda i: states.put(robot_state(time.time_ns(), i * 0.002)))
+    sent = paced(500.0, 3.0, lambda i: states.put(circling_state(time.time_ns(), i * 0.002)))
     thread.join()
     publisher.session.put(keys.ROBOT_STATE.key(CELL), b'{"schema_version": 1}')  # invalid: counted, not written
     publisher.session.put(f"laif/{CELL}/experimental/thing", b'{"stamp_ns": 7, "x": 1}')  # unknown key: raw
     frame = CompressedImage.from_bytes(time.time_ns(), b"\xff\xd8 not really a jpeg")
     publisher.session.put(f"laif/{CELL}/perception/cam0/image", frame.encode())  # raw frames: Foxglove images
-    time.sleep(0.5)
+    assert wait_for(lambda: recorder.stats.received >= sent + len(published_obs) + 3), recorder.stats
     stats = recorder.stop()
     file = McapFile(path)
     counts: dict[str, int] = {}
@@ -282,33 +286,29 @@ def test_after_a_sigkill_everything_up_to_the_last_flushed_chunk_reads_back(
     tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
 ) -> None:
     path = tmp_path / "killed.mcap"
-    process = subprocess.Popen(
-        [sys.executable, "-m", "laif", "record", "-o", str(path), "--connect", zenoh_endpoint, "--cell", "crash",
-         "--flush-interval", "0.2", "--no-queries"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
+    with laif_process("record", "-o", str(path), "--connect", zenoh_endpoint, "--cell", "crash", "--flush-interval",
+                      "0.2", "--no-queries", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                      start_new_session=True) as process:
         bus = open_bus("crash")
         probe = bus.session.declare_publisher("laif/crash/probe")
-        deadline = time.monotonic() + 20.0
-        while not (path.exists() and McapFile(path).scan().channels):  # subscribed and flushing
-            assert time.monotonic() < deadline and process.poll() is None
+
+        def recording() -> bool:
+            assert process.poll() is None, "the recorder ended"
             probe.put(b'{"probe": true}')
-            time.sleep(0.05)
+            return path.exists() and bool(McapFile(path).scan().channels)  # subscribed and flushing
+
+        assert wait_for(recording, 20.0, poll_s=0.05)
         states = bus.publisher(keys.ROBOT_STATE.key("crash"))
         sent_at: list[float] = []
 
         def put(i: int) -> None:
-            states.put(robot_state(1_700_000_000_000_000_000 + i, i * 0.002))
+            states.put(circling_state(1_700_000_000_000_000_000 + i, i * 0.002))
             sent_at.append(time.monotonic())
 
         paced(500.0, 1.5, put)
         killed_at = time.monotonic()
         os.kill(process.pid, signal.SIGKILL)
         process.wait(timeout=10)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
     with pytest.raises(DamagedRecordingError, match="no footer"):
         list(McapFile(path, strict=True).messages())
     file = McapFile(path)
@@ -329,9 +329,9 @@ def test_replay_republishes_with_the_recorded_timing_and_filters(open_bus: Calla
     subscriber.session.declare_subscriber(f"laif/{CELL}/**", lambda s: received.append(
         (str(s.key_expr), time.monotonic_ns(), s.payload.to_bytes())))
     replay_bus = open_bus(CELL)
-    time.sleep(0.3)
+    assert subscribed(replay_bus.session, keys.ROBOT_STATE.key(CELL))
     stats = Replayer(replay_bus.session, data, speed=1.0).run()
-    time.sleep(0.3)
+    assert wait_for(lambda: len(received) >= len(recorded))
     assert [(k, d) for k, _, d in received] == [(m.topic, m.data) for m in recorded]
     error_ms = [abs((r[1] - received[0][1]) - (m.log_time_ns - recorded[0].log_time_ns)) / 1e6
                 for r, m in zip(received, recorded)]
@@ -343,15 +343,15 @@ def test_replay_republishes_with_the_recorded_timing_and_filters(open_bus: Calla
     received.clear()
     began = time.monotonic()
     Replayer(replay_bus.session, data, speed=0.0, key_exprs=[f"laif/{CELL}/perception/**"], start_s=0.5).run()
-    time.sleep(0.3)
     expected = [m for m in recorded if m.topic.endswith("/fingertip")
                 and m.log_time_ns >= recorded[0].log_time_ns + 500_000_000]
+    assert wait_for(lambda: len(received) >= len(expected))
     assert [d for _, _, d in received] == [m.data for m in expected]
     assert time.monotonic() - began < stats.recorded_duration_s  # as fast as possible, not in recorded time
 
     received.clear()
     Replayer(replay_bus.session, data, speed=0.0, end_s=0.01, restamp=True).run()
-    time.sleep(0.3)
+    assert wait_for(lambda: any(k.endswith("/robot/state") for k, _, _ in received))
     shifted = [RobotState.decode(d) for k, _, d in received if k.endswith("/robot/state")]
     assert shifted and abs(shifted[0].stamp_ns - time.time_ns()) < 2e9  # stamps now, not in the recording's past
 
@@ -362,16 +362,15 @@ def test_query_replies_and_robot_commands_are_not_republished(open_bus: Callable
     subscriber = open_bus(CELL)
     received: list[str] = []
     subscriber.session.declare_subscriber(f"laif/{CELL}/**", lambda s: received.append(str(s.key_expr)))
-    time.sleep(0.2)
     replay_session = open_bus(CELL).session
+    assert subscribed(replay_session, keys.ROBOT_STATE.key(CELL))
     stats = Replayer(replay_session, buffer.getvalue(), speed=0.0).run()
-    time.sleep(0.3)
+    assert wait_for(lambda: len(received) >= stats.published)
     assert received and all(keys.topic_for_key(k) is not None for k in received)
     assert keys.TWIST.key(CELL) not in received and stats.skipped_commands == 1  # they would move a live robot
     received.clear()
     Replayer(replay_session, buffer.getvalue(), speed=0.0, commands=True).run()
-    time.sleep(0.3)
-    assert keys.TWIST.key(CELL) in received
+    assert wait_for(lambda: keys.TWIST.key(CELL) in received)
 
 
 # -- refuse ---------------------------------------------------------------------------------------

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import threading
-import time
 from pathlib import Path
 
 import jsonschema
@@ -12,13 +10,20 @@ import pytest
 
 from laif.cli import main as laif_main
 from laif.common import keys
-from laif.common.bus import ZenohSettings, free_loopback_endpoint, open_session, router
-from laif.common.service import run_service
+from laif.common.bus import ZenohSettings, open_session
 from laif.demo.run import CELL, SKILL, DemoOptions, run_demo
 from laif.common.recording import McapFile
 from laif.recording.refuse import recorded_fusion_settings
 from laif.recording.replay import Replayer
-from laif.services.fusion.service import FusionService, FusionSettings
+from laif.services.fusion.service import FusionService
+from laif.services.fusion.settings import FusionSettings
+from support.bus import alive_tokens, subscribed
+from support.services import ServiceThread
+from support.waiting import wait_for
+
+
+# Every test here reads a recording of the whole demo, run once by the fixture.
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
@@ -65,28 +70,21 @@ def test_refuse_reproduces_the_live_models_bit_for_bit(demo: Path, tmp_path: Pat
 
 
 def test_the_recording_replayed_into_a_fresh_fusion_service_gives_the_identical_models(
-    demo: Path, tmp_path: Path
+    demo: Path, tmp_path: Path, client_settings: ZenohSettings
 ) -> None:
     file = McapFile(demo / "session.mcap")
     values, _source = recorded_fusion_settings(file, CELL)
     assert values is not None
-    endpoint = free_loopback_endpoint()
-    with router([endpoint]):
-        client = ZenohSettings(mode="client", connect=[endpoint])
-        settings = FusionSettings(**{**values, "store_dir": tmp_path / "replayed", "zenoh": client,
-                                     "follow_events": True})
-        stop = threading.Event()
-        service = threading.Thread(target=run_service, args=(FusionService, settings, stop), daemon=True)
-        service.start()
-        try:
-            time.sleep(1.0)
-            with open_session(client) as session:
-                Replayer(session, file, speed=0.0, key_exprs=[
-                    keys.ROBOT_STATE.key(CELL), keys.FINGERTIP.pattern(CELL), keys.REPETITION_EVENT.key(CELL)]).run()
-            deadline = time.monotonic() + 15.0
-            while len(live_models(tmp_path / "replayed")) < 2 and time.monotonic() < deadline:
-                time.sleep(0.05)
-        finally:
-            stop.set()
-            service.join(timeout=10.0)
+    settings = FusionSettings(**{**values, "store_dir": tmp_path / "replayed", "zenoh": client_settings,
+                                 "follow_events": True})
+    with ServiceThread(FusionService, settings), open_session(client_settings) as session:
+        alive = keys.ALIVE.key(CELL, service="fusion")
+        assert wait_for(lambda: bool(alive_tokens(session, alive)))  # ready
+        # And listening to what is replayed, before the replay starts.
+        for key in (keys.ROBOT_STATE.key(CELL), keys.FINGERTIP.key(CELL, camera="cam0"),
+                    keys.REPETITION_EVENT.key(CELL)):
+            assert subscribed(session, key), key
+        Replayer(session, file, speed=0.0, key_exprs=[
+            keys.ROBOT_STATE.key(CELL), keys.FINGERTIP.pattern(CELL), keys.REPETITION_EVENT.key(CELL)]).run()
+        assert wait_for(lambda: len(live_models(tmp_path / "replayed")) >= 2, 15.0, poll_s=0.05)
     assert live_models(tmp_path / "replayed") == live_models(demo / "models")

@@ -8,21 +8,21 @@ skipped without them.
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import shared_path
 
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings
 from laif.common.errors import SettingsError
 from laif.common.messages import CompressedImage, FingertipObservation
-from laif.common.service import run_service
 from laif.common.recording import McapFile, RecordingWriter
 from laif.recording.frames import frame_topic, write_frames
+from support.services import ServiceThread
+from support.shared import shared_path
+from support.waiting import wait_for
 
 cv2 = pytest.importorskip("cv2")
 pytest.importorskip("mediapipe")
@@ -124,18 +124,12 @@ def test_the_service_replays_recorded_frames_through_mediapipe_and_yolo(
     bus = open_bus("replay")
     observations: list[FingertipObservation] = []
     bus.subscribe(keys.FINGERTIP.key("replay", camera="cam0"), FingertipObservation, observations.append)
-    stop = threading.Event()
-    codes: list[int] = []
-    runner = threading.Thread(target=lambda: codes.append(run_service(PerceptionService, settings, stop)))
-    runner.start()
+    service = ServiceThread(PerceptionService, settings)
     try:
-        deadline = time.monotonic() + 90.0
-        while len(observations) < FRAMES and time.monotonic() < deadline and runner.is_alive():
-            time.sleep(0.1)
+        assert wait_for(lambda: len(observations) >= FRAMES or service.exit_code is not None, 90.0, poll_s=0.1)
     finally:
-        stop.set()
-        runner.join(timeout=20.0)
-    assert codes == [0] and len(observations) == FRAMES
+        code = service.stop(20.0)
+    assert code == 0 and len(observations) == FRAMES
     recorded = [m.publish_time_ns for m in McapFile(frames_mcap).messages([frame_topic("replay", "cam0")])]
     assert [o.stamp_ns for o in observations] == recorded  # the recorded capture stamps go through
     detected = [o for o in observations if o.hand_detected]

@@ -9,8 +9,6 @@ what it publishes: robot states and its status.
 from __future__ import annotations
 
 import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -18,16 +16,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tomli_w
+import zenoh
 
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings
 from laif.common.geometry import quat_wxyz_to_matrix, so3_log
 from laif.common.messages import CameraTwistCommand, CommandReply, RobotCommand, RobotState, ServiceStatus
-from laif.common.service import run_service
-from laif.services.robot_bridge.config import REFERENCE_STARTS, SERVICE_NAME, LoopSettings, RobotBridgeSettings
+from laif.common.reference import REFERENCE_STARTS
+from laif.services.robot_bridge.config import SERVICE_NAME, LoopSettings, RobotBridgeSettings
 from laif.services.robot_bridge.safety import SafetyLimits
 from laif.services.robot_bridge.service import RobotBridgeService
-from support.waiting import wait_for
+from support.services import ServiceThread, laif_process
+from support.waiting import holds_throughout, wait_for
 
 CELL = "robot"
 LIMITS = SafetyLimits()
@@ -58,7 +59,7 @@ class BridgeClient:
         end = time.monotonic() + duration_s
         stamp_ns = self.twist(linear, angular)
         while time.monotonic() < end:
-            time.sleep(1.0 / rate_hz)
+            time.sleep(1.0 / rate_hz)  # the stream's rate, as the viewpoint service sends it
             stamp_ns = self.twist(linear, angular)
         return stamp_ns
 
@@ -74,9 +75,10 @@ class BridgeClient:
     def states_since(self, stamp_ns: int) -> list[RobotState]:
         return [state for state in list(self.states) if state.stamp_ns >= stamp_ns]
 
-    def settle(self, seconds: float = 0.05) -> None:
-        """Let states sampled up to now arrive."""
-        time.sleep(seconds)
+    def settle(self) -> None:
+        """Wait for a state sampled after now: every state sampled before it has arrived."""
+        now_ns = time.time_ns()
+        assert wait_for(lambda: bool(self.states) and self.states[-1].stamp_ns > now_ns, 5.0), "no new state"
 
 
 @pytest.fixture()
@@ -84,25 +86,18 @@ def start_bridge(
     client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
 ) -> Iterator[Callable[..., BridgeClient]]:
     """Factory: run a sim-backed bridge in a thread with the given settings; stopped at teardown."""
-    running: list[tuple[threading.Event, threading.Thread, list[int]]] = []
+    running: list[ServiceThread] = []
 
     def start(**overrides: object) -> BridgeClient:
         settings = RobotBridgeSettings(cell=CELL, zenoh=client_settings, **overrides)
-        stop = threading.Event()
-        codes: list[int] = []
-        thread = threading.Thread(target=lambda: codes.append(run_service(RobotBridgeService, settings, stop)))
-        thread.start()
-        running.append((stop, thread, codes))
+        running.append(ServiceThread(RobotBridgeService, settings))
         client = BridgeClient(open_bus(CELL))
         assert wait_for(lambda: bool(client.states), 10.0), "the bridge published no state"
         return client
 
     yield start
-    for stop, thread, codes in running:
-        stop.set()
-        thread.join(5.0)
-        assert not thread.is_alive(), "the bridge did not stop"
-        assert codes == [0]
+    for service in running:
+        assert service.stop() == 0, "the bridge did not stop cleanly"
 
 
 def joint_speeds(state: RobotState) -> float:
@@ -140,7 +135,8 @@ def test_stopping_the_stream_brings_every_joint_to_rest_within_the_timeout(
     bridge = start_bridge(start_joint_positions_rad=REFERENCE_STARTS[1])
     last_twist_ns = bridge.stream((0.02, 0.01, 0.01), (0.0, 0.0, 0.05), duration_s=0.5)
     assert joint_speeds(bridge.states[-1]) > 0.0
-    time.sleep(TIMEOUT_S + 0.3)
+    assert wait_for(lambda: bridge.states[-1].mode == "idle" and joint_speeds(bridge.states[-1]) == 0.0, 5.0)
+    bridge.settle()
     after = bridge.states_since(last_twist_ns)
     at_rest = [s for s in after if joint_speeds(s) == 0.0]
     assert at_rest, "the joints did not come to rest"
@@ -166,8 +162,7 @@ def test_invalid_or_nan_twists_never_reach_the_robot(start_bridge: Callable[...,
     assert all(payload != valid for payload in bad_payloads)
     start_q = bridge.states[-1].joint_positions_rad
     for payload in bad_payloads * 3:
-        bridge.bus.session.put(keys.TWIST.key(CELL), payload)
-        time.sleep(0.01)
+        bridge.bus.session.put(keys.TWIST.key(CELL), payload, congestion_control=zenoh.CongestionControl.BLOCK)
     expected = 3 * len(bad_payloads)
     assert wait_for(lambda: bridge.status().counters.get("invalid", 0) == expected), bridge.status().counters
     bridge.settle()
@@ -180,15 +175,15 @@ def test_a_twist_towards_the_floor_stops_at_the_minimum_camera_height(
     start_bridge: Callable[..., BridgeClient],
 ) -> None:
     bridge = start_bridge()  # rep-1 start: the camera is 0.224 m above the base plane
-    assert bridge.states[-1].camera_position_m[2] > LIMITS.min_camera_height + 0.02
+    assert bridge.states[-1].camera_position_m[2] > LIMITS.min_camera_height_m + 0.02
     started_ns = time.time_ns()
     bridge.stream((0.02, 0.0, -0.06), duration_s=1.2)
     bridge.settle()
     states = bridge.states_since(started_ns)
     heights = [s.camera_position_m[2] for s in states]
     # The final workspace cut reaches the arm through speedJ's acceleration: a sub-millimetre dip.
-    assert min(heights) >= LIMITS.min_camera_height - 0.001
-    assert heights[-1] < LIMITS.min_camera_height + 0.002, "the camera never reached the floor"
+    assert min(heights) >= LIMITS.min_camera_height_m - 0.001
+    assert heights[-1] < LIMITS.min_camera_height_m + 0.002, "the camera never reached the floor"
     tail = [s for s in states if s.stamp_ns >= states[-1].stamp_ns - 300_000_000]
     linear, _ = camera_twist_between(tail[0], tail[-1])
     assert abs(linear[2]) < 0.001, "the downward motion did not stop"
@@ -203,7 +198,7 @@ def test_the_stop_command_wins_over_a_twist_stream_until_resume(start_bridge: Ca
     def keep_streaming() -> None:
         while streaming.is_set():
             bridge.twist((0.02, 0.0, 0.02))
-            time.sleep(0.01)
+            time.sleep(0.01)  # a 100 Hz stream
 
     streamer = threading.Thread(target=keep_streaming)
     streamer.start()
@@ -212,10 +207,10 @@ def test_the_stop_command_wins_over_a_twist_stream_until_resume(start_bridge: Ca
         reply = bridge.command("stop")
         assert reply.ok, reply.message
         stopped_ns = time.time_ns()
-        time.sleep(0.4)
-        after_stop = bridge.states_since(stopped_ns)
-        assert all(s.mode == "stopped" for s in after_stop)
-        assert joint_speeds(after_stop[-1]) == 0.0
+        assert wait_for(lambda: bool(after := bridge.states_since(stopped_ns)) and joint_speeds(after[-1]) == 0.0)
+        # The twists keep coming: the stop must hold against them.
+        assert holds_throughout(lambda: all(s.mode == "stopped" for s in bridge.states_since(stopped_ns))
+                                and joint_speeds(bridge.states[-1]) == 0.0, 0.3)
         refused = bridge.command("move_to", joint_positions_rad=REFERENCE_STARTS[0])
         assert not refused.ok and "resume" in refused.message
         assert bridge.command("resume").ok
@@ -237,10 +232,10 @@ def test_move_to_reaches_the_target_and_refuses_targets_outside_the_limits(
     final = bridge.states[-1]
     assert final.mode == "idle"
     np.testing.assert_allclose(final.joint_positions_rad, target, atol=1e-3)
-    assert max(joint_speeds(s) for s in bridge.states) <= LIMITS.joint_speed + 1e-9
+    assert max(joint_speeds(s) for s in bridge.states) <= LIMITS.joint_speed_rad_s + 1e-9
 
     beyond = list(target)
-    beyond[2] = LIMITS.joint_upper[2] - LIMITS.joint_position_margin / 2
+    beyond[2] = LIMITS.joint_upper_rad[2] - LIMITS.joint_position_margin_rad / 2
     refused = bridge.command("move_to", joint_positions_rad=tuple(beyond))
     assert not refused.ok and "joint limits" in refused.message
     # Rep 1 with the shoulder lowered by 0.3 rad: the camera would be 0.11 m above the base plane.
@@ -255,13 +250,12 @@ def test_the_service_process_rests_the_robot_and_exits_on_sigterm(
     tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
 ) -> None:
     config = tmp_path / "robot_bridge.toml"
-    config.write_text(
-        f'cell = "{CELL}"\nstart_joint_positions_rad = {list(REFERENCE_STARTS[1])}\n'
-        f'[zenoh]\nmode = "client"\nconnect = ["{zenoh_endpoint}"]\n[backend]\ntype = "sim"\n'
-    )
-    log = (tmp_path / "robot_bridge.log").open("w")
-    process = subprocess.Popen([sys.executable, "-m", "laif", "robot-bridge", "--config", str(config)], stderr=log)
-    try:
+    config.write_text(tomli_w.dumps({
+        "cell": CELL, "start_joint_positions_rad": list(REFERENCE_STARTS[1]),
+        "zenoh": {"mode": "client", "connect": [zenoh_endpoint]}, "backend": {"type": "sim"},
+    }))
+    with (tmp_path / "robot_bridge.log").open("w") as log, \
+            laif_process("robot-bridge", "--config", str(config), stderr=log) as process:
         bridge = BridgeClient(open_bus(CELL))
         assert wait_for(lambda: bool(bridge.states), 15.0), "the bridge process published no state"
         bridge.stream((0.03, 0.0, 0.03), duration_s=0.3)
@@ -274,11 +268,6 @@ def test_the_service_process_rests_the_robot_and_exits_on_sigterm(
         final = bridge.states[-1]
         assert final.mode == "stopped"
         assert joint_speeds(final) == 0.0
-    finally:
-        if process.poll() is None:
-            process.kill()
-        process.wait()
-        log.close()
 
 
 @pytest.mark.parametrize("stamp_ns", [1, time.time_ns() + 100 * 365 * 86400 * 10**9, 2**63 - 1],
@@ -293,7 +282,6 @@ def test_twists_and_commands_with_unbelievable_stamps_are_refused_and_counted(
     publisher = bridge.bus.publisher(keys.TWIST.key(CELL))
     for _ in range(30):
         publisher.put(twist)
-        time.sleep(0.005)
     assert wait_for(lambda: bridge.status().counters.get("stale_twists", 0) == 30), bridge.status().counters
     bridge.settle()
     assert all(joint_speeds(s) == 0.0 for s in bridge.states)

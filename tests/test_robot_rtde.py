@@ -13,7 +13,6 @@ import importlib.util
 import json
 import logging
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -24,19 +23,22 @@ from typing import Any
 
 import numpy as np
 import pytest
+import tomli_w
 
 from laif.common import keys
 from laif.common.bus import Bus
 from laif.common.errors import SettingsError
 from laif.common.messages import CameraTwistCommand, RobotCommand, RobotState
 from laif.services.robot_bridge.backend import RobotBackend, RobotFault
-from laif.services.robot_bridge.config import REFERENCE_STARTS, LoopSettings
+from laif.common.reference import REFERENCE_STARTS
+from laif.services.robot_bridge.config import LoopSettings
 from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.services.robot_bridge.loop import RobotLoop, RobotSnapshot
 from laif.services.robot_bridge.safety import ACCELERATION_TOLERANCE, SafetyLimits
 from laif.services.robot_bridge.service import RobotBridgeService
 from laif.services.robot_bridge.ur_rtde.backend import URRTDEBackend
 from laif.services.robot_bridge.ur_rtde.config import URRTDEBackendConfig
+from support.services import script_process
 from support.waiting import wait_for
 
 PERIOD_S = 0.002
@@ -94,7 +96,7 @@ class FakeControl:
 
     def waitPeriod(self, t_cycle_start: float) -> None:
         self.robot.record("waitPeriod")
-        time.sleep(max(0.0, t_cycle_start + PERIOD_S - time.perf_counter()))
+        time.sleep(max(0.0, t_cycle_start + PERIOD_S - time.perf_counter()))  # the controller's 2 ms clock
 
     def speedJ(self, qd: list[float], acceleration: float, time: float) -> bool:
         robot = self.robot
@@ -230,7 +232,7 @@ class RunningLoop:
         end = time.monotonic() + duration_s
         while time.monotonic() < end:
             self.loop.post_twist(twist)
-            time.sleep(0.01)
+            time.sleep(0.01)  # a 100 Hz stream
 
     def command(self, action: str, **fields: Any) -> tuple[bool, str]:
         reply = self.loop.execute(RobotCommand(stamp_ns=time.time_ns(), action=action, **fields))
@@ -274,10 +276,10 @@ def test_speedj_follows_the_twist_within_the_limits_and_shutdown_ends_with_speed
     assert len(speeds) > 100
     previous = np.zeros(6)
     for qd, acceleration, dt in speeds:
-        assert len(qd) == 6 and acceleration == LOOP.speedj_acceleration and dt == PERIOD_S
-        assert np.abs(qd).max() <= LIMITS.joint_speed
+        assert len(qd) == 6 and acceleration == LOOP.speedj_acceleration_rad_s2 and dt == PERIOD_S
+        assert np.abs(qd).max() <= LIMITS.joint_speed_rad_s
         # Away from every limit the loop itself bounds the acceleration.
-        assert np.abs(np.subtract(qd, previous)).max() <= LIMITS.joint_acceleration * PERIOD_S * (
+        assert np.abs(np.subtract(qd, previous)).max() <= LIMITS.joint_acceleration_rad_s2 * PERIOD_S * (
             1 + ACCELERATION_TOLERANCE)
         previous = np.array(qd)
     assert max(np.abs(qd).max() for qd, _, _ in speeds) > 0.01
@@ -285,7 +287,7 @@ def test_speedj_follows_the_twist_within_the_limits_and_shutdown_ends_with_speed
     assert robot.count("initPeriod") == robot.count("waitPeriod") == robot.count("kickWatchdog")
     # The shutdown ramps the speed command to zero, then speedStop, then the script and connections close.
     motion = robot.motion_calls()
-    assert motion[-1] == ("speedStop", (LIMITS.joint_acceleration,))
+    assert motion[-1] == ("speedStop", (LIMITS.joint_acceleration_rad_s2,))
     assert np.all(speed_commands(motion)[-1] == 0.0)
     assert [name for name, _ in robot.calls[-3:]] == ["stopScript", "disconnect", "receive.disconnect"]
 
@@ -298,7 +300,7 @@ def test_an_exception_in_the_loop_ends_with_speed_stop() -> None:
         robot.broken_reading = [float("nan")] * 6  # kinematics refuses a non-finite reading
         running.thread.join(2.0)
         assert isinstance(running.error, ValueError)
-        assert robot.motion_calls()[-1] == ("speedStop", (LIMITS.joint_acceleration,))
+        assert robot.motion_calls()[-1] == ("speedStop", (LIMITS.joint_acceleration_rad_s2,))
         assert running.loop.execute(RobotCommand(stamp_ns=1, action="resume")).ok is False
 
 
@@ -310,7 +312,7 @@ def test_a_lost_connection_issues_speed_stop_reconnects_and_stays_stopped_until_
         assert wait_for(lambda: robot.count("reconnect") > 0)
         assert wait_for(lambda: running.loop.mode == "stopped")
         lost_at = robot.calls.index(("reconnect", ()))
-        assert ("speedStop", (LIMITS.joint_acceleration,)) in robot.calls[:lost_at]
+        assert ("speedStop", (LIMITS.joint_acceleration_rad_s2,)) in robot.calls[:lost_at]
         assert running.loop.status()["connection_losses"] == 1
         # Twists are ignored until the operator resumes.
         running.stream(TWIST, 0.1)
@@ -327,7 +329,7 @@ def test_a_robot_state_that_stops_updating_counts_as_a_lost_connection() -> None
         robot.frozen_timestamp = 42.0
         assert wait_for(lambda: robot.count("receive.reconnect") > 0)
         lost_at = robot.calls.index(("receive.reconnect", ()))
-        assert ("speedStop", (LIMITS.joint_acceleration,)) in robot.calls[:lost_at]
+        assert ("speedStop", (LIMITS.joint_acceleration_rad_s2,)) in robot.calls[:lost_at]
         robot.frozen_timestamp = None
         assert wait_for(lambda: running.loop.mode == "stopped")
 
@@ -377,12 +379,12 @@ def test_move_to_runs_movej_on_the_robot_and_stop_cancels_it_with_stopj() -> Non
         ok, message = running.command("move_to", joint_positions_rad=target, speed_scale=0.5)
         assert ok, message
         assert robot.motion_calls()[-1] == (
-            "moveJ", (list(target), 0.5 * LIMITS.joint_speed, 0.5 * LIMITS.joint_acceleration, True))
+            "moveJ", (list(target), 0.5 * LIMITS.joint_speed_rad_s, 0.5 * LIMITS.joint_acceleration_rad_s2, True))
         assert running.loop.mode == "moving"
         assert wait_for(lambda: running.loop.mode == "idle")
         assert wait_for(lambda: np.allclose(running.snapshots[-1].q, target))
         beyond = list(START)
-        beyond[0] = LIMITS.joint_upper[0] - LIMITS.joint_position_margin / 2
+        beyond[0] = LIMITS.joint_upper_rad[0] - LIMITS.joint_position_margin_rad / 2
         ok, message = running.command("move_to", joint_positions_rad=tuple(beyond))
         assert not ok and "joint limits" in message
         ok, _ = running.command("move_to", joint_positions_rad=tuple(START))
@@ -391,7 +393,7 @@ def test_move_to_runs_movej_on_the_robot_and_stop_cancels_it_with_stopj() -> Non
         assert running.loop.mode == "stopped"
         motion = robot.motion_calls()
         last_move = max(i for i, (name, _) in enumerate(motion) if name == "moveJ")
-        assert motion[last_move + 1] == ("stopJ", (LIMITS.joint_acceleration, False))
+        assert motion[last_move + 1] == ("stopJ", (LIMITS.joint_acceleration_rad_s2, False))
         assert all(np.all(qd == 0.0) for qd in speed_commands(motion[last_move:]))
 
 
@@ -423,28 +425,26 @@ def test_sigterm_stops_the_service_with_speed_stop_and_exit_code_0(
     tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
 ) -> None:
     config = tmp_path / "bridge.toml"
-    config.write_text(f'cell = "fake"\n[zenoh]\nmode = "client"\nconnect = ["{zenoh_endpoint}"]\n'
-                      '[backend]\ntype = "ur_rtde"\nhost = "ur-fake"\n')
+    config.write_text(tomli_w.dumps({"cell": "fake", "zenoh": {"mode": "client", "connect": [zenoh_endpoint]},
+                                     "backend": {"type": "ur_rtde", "host": "ur-fake"}}))
     calls_path = tmp_path / "calls.json"
-    process = subprocess.Popen([sys.executable, __file__, str(config), str(calls_path)])
-    try:
+    with script_process(__file__, str(config), str(calls_path)) as process:
         bus = open_bus("fake")
         states: list[RobotState] = []
         bus.subscribe(keys.ROBOT_STATE.key("fake"), RobotState, states.append)
         assert wait_for(lambda: bool(states), 15.0), "the service published no state"
         publisher = bus.publisher(keys.TWIST.key("fake"))
-        for _ in range(30):
+
+        def moving_on_twists() -> bool:
             publisher.put(CameraTwistCommand(stamp_ns=time.time_ns(), linear_m_s=(0.03, 0.0, 0.02),
                                              angular_rad_s=(0.0, 0.0, 0.0)))
-            time.sleep(0.01)
+            return max(map(abs, states[-1].joint_velocities_rad_s)) > 0.0
+
+        assert wait_for(moving_on_twists)
         process.send_signal(signal.SIGTERM)
         signalled = time.monotonic()
         assert process.wait(timeout=5.0) == 0
         assert time.monotonic() - signalled < 2.0
-    finally:
-        if process.poll() is None:
-            process.kill()
-        process.wait()
     calls = json.loads(calls_path.read_text())
     names = [name for name, _ in calls]
     speeds = [np.array(args[0]) for name, args in calls if name == "speedJ"]

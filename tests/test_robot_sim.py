@@ -24,7 +24,7 @@ from laif.bench.workspace_limits import (
 )
 from laif.common.geometry import matrix_to_quat_wxyz, so3_exp
 from laif.services.robot_bridge.backend import ClockPacer
-from laif.services.robot_bridge.config import REFERENCE_STARTS
+from laif.common.reference import REFERENCE_STARTS
 from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.services.robot_bridge.loop import RobotSnapshot
 from laif.services.robot_bridge.mailbox import Mailbox
@@ -34,7 +34,7 @@ from laif.services.robot_bridge.sim.backend import SimBackend
 from laif.services.robot_bridge.sim.config import SimBackendConfig
 from laif.services.robot_bridge.trajectory import plan_joint_move
 
-START = np.array([0.3533, -1.2308, -1.8594, -1.5464, 1.9796, -1.5163])
+START = np.array(REFERENCE_STARTS[1])
 DT = 0.002
 
 
@@ -177,7 +177,7 @@ def hostile_bursts(draw: st.DrawFn) -> Burst:
     else:
         v = np.array([0.3 * direction[0], 0.3 * direction[1], -1.0]) * max(speed, 0.2)
     omega = spin * axis if kind != "dive" else 0.3 * spin * axis
-    stall = draw(st.one_of(st.just(0.0), st.floats(0.0, LIMITS.command_timeout), st.just(LIMITS.command_timeout)))
+    stall = draw(st.one_of(st.just(0.0), st.floats(0.0, LIMITS.command_timeout_s), st.just(LIMITS.command_timeout_s)))
     return Burst(np.concatenate([v, omega]), draw(st.integers(1, 120)), stall)
 
 

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from laif.common.geometry import so3_log
 from laif.services.robot_bridge.kinematics import UR5eKinematics
@@ -426,7 +426,7 @@ def test_a_sideways_twist_moves_a_camera_that_a_stall_took_beyond_the_band(kin: 
     """Issue 12: 1.17 mm below the floor and still moving down (the arm going on at the last command), every
     twist, even one along the floor, gave zero motion."""
     start = kin.update(REP1)
-    limits = dataclasses.replace(SafetyLimits(), min_camera_height=start.position[2] + 0.00117)
+    limits = SafetyLimits(min_camera_height_m=start.position[2] + 0.00117)
     down = damped_least_squares(start.jacobian, np.array([0.0, 0.0, -0.05, 0.0, 0.0, 0.0]), 0.0)
     for sideways in ([0.05, 0.0, 0.0], [0.0, -0.05, 0.01], [0.03, 0.03, -0.02]):
         q, qdot, lowest = REP1.copy(), down, start.position[2]
@@ -436,7 +436,7 @@ def test_a_sideways_twist_moves_a_camera_that_a_stall_took_beyond_the_band(kin: 
                                  qdot, DT).qdot
             v = state.jacobian[:3] @ qdot
             assert np.linalg.norm(v[:2]) > 1e-5, f"frozen at {state.position}"
-            assert state.position[2] > limits.min_camera_height or v[2] >= 0.0, "further down from beyond the floor"
+            assert state.position[2] > limits.min_camera_height_m or v[2] >= 0.0, "further down from beyond the floor"
             q = q + qdot * DT
             lowest = min(lowest, kin.update(q).position[2])
         moved = kin.update(q).position - start.position
@@ -449,42 +449,42 @@ def test_a_sideways_twist_moves_a_camera_that_a_stall_took_beyond_the_band(kin: 
 
 def test_default_limits() -> None:
     limits = SafetyLimits()
-    assert limits.joint_speed == 1.0 and limits.min_camera_height == 0.20
-    assert limits.joint_upper == (2 * np.pi,) * 6
+    assert limits.joint_speed_rad_s == 1.0 and limits.min_camera_height_m == 0.20
+    assert limits.joint_upper_rad == (2 * np.pi,) * 6
     hash(limits)
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        limits.joint_speed = 2.0  # type: ignore[misc]
+    with pytest.raises(ValidationError, match="frozen"):
+        limits.joint_speed_rad_s = 2.0  # type: ignore[misc]
 
 
 def test_sequences_are_stored_as_tuples() -> None:
-    limits = SafetyLimits(workspace_lower=[-0.5, -0.5, 0.1], joint_lower=np.full(6, -np.pi))
-    assert limits.workspace_lower == (-0.5, -0.5, 0.1)
-    assert isinstance(limits.joint_lower, tuple)
+    limits = SafetyLimits(workspace_lower_m=[-0.5, -0.5, 0.1], joint_lower_rad=np.full(6, -np.pi))
+    assert limits.workspace_lower_m == (-0.5, -0.5, 0.1)
+    assert isinstance(limits.joint_lower_rad, tuple)
 
 
 @pytest.mark.parametrize(
     "field, value",
     [
-        ("joint_speed", 3.2),
-        ("joint_speed", 0.0),
-        ("joint_speed", float("nan")),
-        ("joint_acceleration", -1.0),
-        ("joint_position_margin", -0.01),
-        ("joint_lower", (-7.0,) * 6),
-        ("joint_upper", (1.0,) * 5),
-        ("joint_upper", (-6.2,) * 6),
-        ("workspace_lower", (0.0, 0.0)),
-        ("workspace_upper", (0.85, -0.9, 1.0)),
-        ("min_camera_height", 1.5),
-        ("min_camera_height", -0.1),
+        ("joint_speed_rad_s", 3.2),
+        ("joint_speed_rad_s", 0.0),
+        ("joint_speed_rad_s", float("nan")),
+        ("joint_acceleration_rad_s2", -1.0),
+        ("joint_position_margin_rad", -0.01),
+        ("joint_lower_rad", (-7.0,) * 6),
+        ("joint_upper_rad", (1.0,) * 5),
+        ("joint_upper_rad", (-6.2,) * 6),
+        ("workspace_lower_m", (0.0, 0.0)),
+        ("workspace_upper_m", (0.85, -0.9, 1.0)),
+        ("min_camera_height_m", 1.5),
+        ("min_camera_height_m", -0.1),
         ("singular_value_threshold", 0.0),
         ("damping_max", -0.1),
-        ("command_timeout", 0.0),
-        ("command_timeout", float("inf")),
+        ("command_timeout_s", 0.0),
+        ("command_timeout_s", float("inf")),
     ],
 )
 def test_invalid_limits_name_the_field(field: str, value) -> None:
-    with pytest.raises(ValueError, match=f"SafetyLimits.{field} "):
+    with pytest.raises(ValueError, match=field):
         SafetyLimits(**{field: value})
 
 
@@ -498,8 +498,8 @@ def run_closed_loop(kin: UR5eKinematics, q: np.ndarray, twist: np.ndarray, steps
         command = limit_command(limits, q, state.position, state.jacobian, twist, qdot, DT)
         change = np.abs(command.qdot - qdot)
         if not {"joint_position", "workspace_prediction"} & set(command.active):
-            assert np.all(change <= limits.joint_acceleration * DT * (1 + ACCELERATION_TOLERANCE))
-        assert np.all(np.abs(command.qdot) <= limits.joint_speed)
+            assert np.all(change <= limits.joint_acceleration_rad_s2 * DT * (1 + ACCELERATION_TOLERANCE))
+        assert np.all(np.abs(command.qdot) <= limits.joint_speed_rad_s)
         qdot = command.qdot
         q = q + qdot * DT
         yield kin.update(q), command
@@ -519,9 +519,9 @@ def test_pipeline_keeps_the_camera_above_min_height(kin: UR5eKinematics) -> None
     for state, command in run_closed_loop(kin, REP1.copy(), twist, 500, limits):
         seen.update(command.active)
         # On the floor while turning, the camera may dip into the tolerance band, from where it is brought back.
-        assert state.position[2] >= limits.min_camera_height - WORKSPACE_TOLERANCE_M
+        assert state.position[2] >= limits.min_camera_height_m - WORKSPACE_TOLERANCE_M
     assert "workspace" in seen
-    assert state.position[2] == pytest.approx(limits.min_camera_height, abs=1e-3)
+    assert state.position[2] == pytest.approx(limits.min_camera_height_m, abs=1e-3)
 
 
 def test_pipeline_with_a_lagging_robot_stops_on_the_floor_and_keeps_moving_along_it(kin: UR5eKinematics) -> None:
@@ -536,14 +536,14 @@ def test_pipeline_with_a_lagging_robot_stops_on_the_floor_and_keeps_moving_along
         for _ in range(steps):
             state = kin.update(q)
             sent = limit_command(limits, q, state.position, state.jacobian, twist, sent, DT).qdot
-            assert state.position[2] >= limits.min_camera_height - 1e-4, name
+            assert state.position[2] >= limits.min_camera_height_m - 1e-4, name
             if name != "dive":
                 assert sent.any(), f"{name}: the arm froze on the floor"
             new = limit_joint_acceleration(sent, actual, 10.0, DT).value
             q, actual = q + 0.5 * (actual + new) * DT, new
         end = kin.update(q)
         if name == "dive":
-            assert end.position[2] == pytest.approx(limits.min_camera_height, abs=1e-4)
+            assert end.position[2] == pytest.approx(limits.min_camera_height_m, abs=1e-4)
         elif name == "turn":
             turned = np.linalg.norm(so3_log(end.rotation @ start.rotation.T))
             assert turned > 0.5 * np.linalg.norm(twist[3:]) * steps * DT
@@ -569,10 +569,10 @@ def test_brake_keeps_a_resting_arm_at_rest_and_ramps_a_moving_one_away_from_the_
     moving = np.array([0.3, -0.2, 0.1, 0.0, 0.2, -0.1])
     braked = brake_command(limits, REP1, state.position, state.jacobian, moving, DT)
     # The camera is well inside the workspace here: the brake is the plain ramp.
-    np.testing.assert_allclose(braked.qdot, ramp_to_rest(moving, limits.joint_acceleration, DT), atol=1e-12)
+    np.testing.assert_allclose(braked.qdot, ramp_to_rest(moving, limits.joint_acceleration_rad_s2, DT), atol=1e-12)
     qdot, cycles = moving, 0
     while np.any(qdot) and cycles < 1000:
         qdot = brake_command(limits, REP1, state.position, state.jacobian, qdot, DT).qdot
         cycles += 1
     assert not np.any(qdot), "the brake never reached rest"
-    assert cycles <= math.ceil(np.abs(moving).max() / limits.joint_acceleration / DT) + 1
+    assert cycles <= math.ceil(np.abs(moving).max() / limits.joint_acceleration_rad_s2 / DT) + 1

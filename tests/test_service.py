@@ -5,30 +5,29 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+import tomli_w
 
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings
 from laif.common.errors import SettingsError
 from laif.common.messages import GroundTruthPoint, ServiceStatus
-from laif.common.service import load_settings, run_service
+from laif.common.service import load_settings
+from support.bus import alive_tokens
+from support.echo_service import EchoService, EchoSettings
+from support.services import ServiceThread, script_process
 from support.waiting import wait_for
-
-sys.path.insert(0, str(Path(__file__).parent / "support"))
-from echo_service import EchoService, EchoSettings  # noqa: E402
 
 ECHO = Path(__file__).parent / "support" / "echo_service.py"
 
 
 def write_settings(tmp_path: Path, endpoint: str, cell: str = "proc") -> Path:
     path = tmp_path / "echo.toml"
-    path.write_text(f'cell = "{cell}"\n[zenoh]\nmode = "client"\nconnect = ["{endpoint}"]\n')
+    path.write_text(tomli_w.dumps({"cell": cell, "zenoh": {"mode": "client", "connect": [endpoint]}}))
     return path
 
 
@@ -64,9 +63,8 @@ def test_bad_setting_names_the_setting_value_and_source(tmp_path: Path, monkeypa
 def test_two_processes_exchange_typed_messages_and_the_service_stops_on_sigterm(
     tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
 ) -> None:
-    process = subprocess.Popen([sys.executable, str(ECHO), str(write_settings(tmp_path, zenoh_endpoint))],
-                               stderr=subprocess.PIPE, text=True)
-    try:
+    with script_process(str(ECHO), str(write_settings(tmp_path, zenoh_endpoint)), stderr=subprocess.PIPE,
+                        text=True) as process:
         bus = open_bus("proc")
         echoed: list[GroundTruthPoint] = []
         bus.subscribe("laif/proc/test/out", GroundTruthPoint, echoed.append)
@@ -88,43 +86,28 @@ def test_two_processes_exchange_typed_messages_and_the_service_stops_on_sigterm(
         elapsed = time.monotonic() - started
         assert code == 0
         assert elapsed < 2.0, f"took {elapsed:.2f} s to stop"
-        alive = bus.session.liveliness().get(keys.ALIVE.pattern("proc"), timeout=1.0)
-        assert [r for r in alive if r.ok] == []
-    finally:
-        if process.poll() is None:
-            process.kill()
-        process.wait()
+        assert alive_tokens(bus.session, keys.ALIVE.pattern("proc"), 1.0) == []
 
 
 def test_sigint_stops_the_service_too(tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]) -> None:
-    process = subprocess.Popen([sys.executable, str(ECHO), str(write_settings(tmp_path, zenoh_endpoint))])
-    try:
+    with script_process(str(ECHO), str(write_settings(tmp_path, zenoh_endpoint))) as process:
         bus = open_bus("proc")
         key = keys.ALIVE.key("proc", service="echo")
-        assert wait_for(lambda: any(r.ok for r in bus.session.liveliness().get(key, timeout=0.5)))
+        assert wait_for(lambda: bool(alive_tokens(bus.session, key)))
         process.send_signal(signal.SIGINT)
         assert process.wait(timeout=2.0) == 0
-    finally:
-        if process.poll() is None:
-            process.kill()
-        process.wait()
 
 
 def test_in_thread_service_undeclares_everything_when_stopped(
     client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
 ) -> None:
     settings = EchoSettings(cell="thread", zenoh=client_settings)
-    stop = threading.Event()
-    codes: list[int] = []
-    runner = threading.Thread(target=lambda: codes.append(run_service(EchoService, settings, stop)))
-    runner.start()
+    service = ServiceThread(EchoService, settings)
     observer = open_bus("thread")
     key = keys.ALIVE.key("thread", service="echo")
-    assert wait_for(lambda: any(r.ok for r in observer.session.liveliness().get(key, timeout=0.5)))
-    stop.set()
-    runner.join(timeout=2.0)
-    assert codes == [0]
-    assert not any(r.ok for r in observer.session.liveliness().get(key, timeout=0.5))
+    assert wait_for(lambda: bool(alive_tokens(observer.session, key)))
+    assert service.stop(2.0) == 0
+    assert not alive_tokens(observer.session, key)
     assert not os.environ.get("LAIF_ECHO__SUFFIX")
 
 

@@ -97,7 +97,7 @@ def test_without_noise_the_error_is_the_model_share_of_the_prediction_error() ->
 
 def test_paper_options_run_the_reference_configuration() -> None:
     settings = Paper2DSettings.paper()
-    assert (settings.gradient_form, settings.objective, settings.gain, settings.model_rule) == (
+    assert (settings.control.gradient, settings.control.objective, settings.control.gain, settings.model_rule) == (
         "paper", "det", 400.0, "paper")
     reps = simulate_paper2d(3, settings, seed=3)
     # Q = previous P: the model covariance is exactly the previous fused covariance.

@@ -7,6 +7,7 @@ import pytest
 
 from laif.common.covariance import CovarianceSettings, camera_covariance
 from laif.common.geometry import look_at_rotation, rotation_2d, skew, so3_exp
+from laif.common.reference import PIVOT_M, ZED2_HD720_PINHOLE
 from laif.common.viewpoint import (
     ViewpointSettings,
     pivot_twist,
@@ -18,6 +19,8 @@ from laif.common.viewpoint import (
 
 H = 1e-5  # central differences: truncation ~H^2, rounding ~1e-16 / H, both << RTOL
 RTOL = 1e-6
+
+CAMERA = ZED2_HD720_PINHOLE
 
 
 def random_spd(rng: np.random.Generator, dim: int, scale: float) -> np.ndarray:
@@ -131,7 +134,7 @@ def test_batched_gradient_equals_single():
 def test_full_gradient_with_moving_point_matches_finite_differences(model, objective):
     rng = np.random.default_rng(6)
     cam = CovarianceSettings(model=model)
-    pivot = np.array([0.27, 0.15, 0.0])
+    pivot = np.array(PIVOT_M)
     point = np.array([0.35, 0.05, 0.03])
     position = np.array([0.45, 0.45, 0.55])
     R = so3_exp(0.15 * rng.normal(size=3)) @ look_at_rotation(position, pivot)
@@ -142,15 +145,16 @@ def test_full_gradient_with_moving_point_matches_finite_differences(model, objec
         # The camera turns about the pivot: orientation and position move together.
         r = so3_exp(delta) @ R
         p = pivot + so3_exp(delta) @ (position - pivot)
-        sigma_c = camera_covariance(r.T @ (point - p), cam, occluded)
+        sigma_c = camera_covariance(r.T @ (point - p), CAMERA, cam, occluded)
         return reference_objective(Q, r @ sigma_c @ r.T, objective)
 
     point_c = R.T @ (point - position)
-    _, g_rot = rotation_gradient(Q, R @ camera_covariance(point_c, cam, occluded) @ R.T, objective)
-    g = g_rot + point_motion_gradient(Q, R, point_c, point - pivot, cam, occluded, objective)
+    _, g_rot = rotation_gradient(Q, R @ camera_covariance(point_c, CAMERA, cam, occluded) @ R.T, objective)
+    g = g_rot + point_motion_gradient(Q, R, point_c, point - pivot, CAMERA, cam, occluded, objective)
     fd = np.array([(objective_of(H * e) - objective_of(-H * e)) / (2 * H) for e in np.eye(3)])
     assert_close_vector(g, fd)
-    step = viewpoint_step(Q, R, position, pivot, cam, point, occluded, ViewpointSettings(objective=objective, gradient="full"))
+    step = viewpoint_step(Q, R, position, pivot, cam, point, occluded,
+                          ViewpointSettings(objective=objective, gradient="full"), CAMERA)
     assert_close_vector(step.gradient, fd)
 
 
@@ -178,7 +182,7 @@ def test_gradient_descent_reaches_remark_3_monotonically():
 
 def test_twist_rotates_about_the_pivot():
     g = np.array([0.3, -1.2, 0.5])
-    position, pivot = np.array([0.5, 0.4, 0.6]), np.array([0.27, 0.15, 0.0])
+    position, pivot = np.array([0.5, 0.4, 0.6]), np.array(PIVOT_M)
     omega, v = pivot_twist(g, position, pivot, gain=2.0)
     assert np.allclose(omega, -2.0 * g)
     assert np.allclose(v, np.cross(omega, position - pivot))
@@ -207,17 +211,17 @@ def test_saturation_caps_norms_and_keeps_direction():
 def test_viewpoint_step_3d_and_2d():
     rng = np.random.default_rng(8)
     cam = CovarianceSettings()
-    pivot, position, point = np.array([0.27, 0.15, 0.0]), np.array([0.3, 0.5, 0.6]), np.array([0.25, 0.1, 0.02])
+    pivot, position, point = np.array(PIVOT_M), np.array([0.3, 0.5, 0.6]), np.array([0.25, 0.1, 0.02])
     R = look_at_rotation(position, pivot)
     Q = random_spd(rng, 3, 1e-4)
-    settings = ViewpointSettings(gain=1.0, max_angular_rad_s=np.inf, max_linear_m_s=np.inf)
-    step = viewpoint_step(Q, R, position, pivot, cam, point, occluded=True, settings=settings)
-    sigma = R @ camera_covariance(R.T @ (point - position), cam, occluded=True) @ R.T
+    settings = ViewpointSettings(gain=1.0, objective="det", max_angular_rad_s=np.inf, max_linear_m_s=np.inf)
+    step = viewpoint_step(Q, R, position, pivot, cam, point, occluded=True, settings=settings, intrinsics=CAMERA)
+    sigma = R @ camera_covariance(R.T @ (point - position), CAMERA, cam, occluded=True) @ R.T
     det_p, g = rotation_gradient(Q, sigma)
     assert step.det_P == pytest.approx(float(det_p), rel=1e-12)
     assert np.allclose(step.gradient, g) and np.allclose(step.omega, -g)
     assert np.allclose(step.v, np.cross(step.omega, position - pivot))
-    capped = viewpoint_step(Q, R, position, pivot, cam, point, settings=ViewpointSettings(gain=1e12))
+    capped = viewpoint_step(Q, R, position, pivot, cam, point, settings=ViewpointSettings(gain=1e12), intrinsics=CAMERA)
     assert np.linalg.norm(capped.omega) <= 0.5 + 1e-12 and np.linalg.norm(capped.v) <= 0.25 + 1e-12
 
     sigma_c = np.diag([0.8**2, 0.03**2])
@@ -244,9 +248,12 @@ def test_invalid_inputs_raise():
     with pytest.raises(ValueError, match="Q must have shape"):
         rotation_gradient(np.eye(4), np.eye(4))
     with pytest.raises(ValueError, match="point_world"):
-        viewpoint_step(np.eye(3), np.eye(3), np.zeros(3), np.ones(3), cam)
+        viewpoint_step(np.eye(3), np.eye(3), np.zeros(3), np.ones(3), cam, intrinsics=CAMERA)
+    with pytest.raises(ValueError, match="intrinsics"):
+        viewpoint_step(np.eye(3), np.eye(3), np.zeros(3), np.ones(3), cam, point_world=np.array([0.0, 0.0, 1.0]))
     with pytest.raises(ValueError, match="depth Z > 0"):
-        viewpoint_step(np.eye(3), np.eye(3), np.zeros(3), np.ones(3), cam, point_world=np.array([0.0, 0.0, -1.0]))
+        viewpoint_step(np.eye(3), np.eye(3), np.zeros(3), np.ones(3), cam, point_world=np.array([0.0, 0.0, -1.0]),
+                       intrinsics=CAMERA)
     with pytest.raises(ValueError, match="pinhole"):
         viewpoint_step(np.eye(2), np.eye(2), np.zeros(2), np.ones(2), np.eye(2), occluded=True)
     with pytest.raises(ValueError, match="gradient"):

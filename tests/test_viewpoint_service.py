@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -14,13 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tomli_w
 
 from laif.common import keys
 from laif.common.bus import Bus, Selector, ZenohSettings
-from laif.common.covariance import CovarianceSettings, project
-from laif.common.geometry import look_at_rotation, matrix_to_quat_wxyz
+from laif.common.geometry import look_at_rotation
 from laif.common.messages import (
-    CameraIntrinsics,
     CameraTwistCommand,
     FingertipObservation,
     Message,
@@ -32,17 +30,21 @@ from laif.common.messages import (
     ServiceStatus,
 )
 from laif.common.model import prior_from_record
-from laif.common.service import run_service
-from laif.common.settings import DmpSettings, ModelSettings
+from laif.common.dmp import DMPConfig
+from laif.common.settings import ModelSettings
 from laif.common.viewpoint import viewpoint_step
 from laif.services.fusion.repetition import train
 from laif.services.fusion.store import ModelStore
 from laif.services.viewpoint.service import ViewpointService, ViewpointServiceSettings
-from laif.common.scene import PIVOT_M, TablePath
-from support.waiting import wait_for
+from laif.common.reference import PIVOT_M
+from laif.common.scene import TablePath
+from support.bus import alive_tokens, subscribed
+from support.camera import ZED2, observation_of
+from support.robot import robot_state
+from support.services import ServiceThread, laif_process
+from support.waiting import holds_throughout, wait_for
 
 CELL = "vptest"
-INTRINSICS = CameraIntrinsics(fx_px=533.895, fy_px=534.07, cx_px=632.69, cy_px=379.6325, width_px=1280, height_px=720)
 PIVOT = np.array(PIVOT_M)
 POSITION = PIVOT + np.array([-0.3, -0.25, 0.4])
 ROTATION = look_at_rotation(POSITION, PIVOT)
@@ -54,35 +56,24 @@ def stored_model() -> ModelRecord:
     t = np.arange(1001) * 0.002
     estimate = TablePath(duration_s=2.0).position(t)
     P = np.broadcast_to(np.diag([4e-2, 1e-4, 1e-4]), (t.size, 3, 3)).copy()
-    return train("curve", 1, 1, t, estimate, P, np.ones(t.size, dtype=bool), DmpSettings().config())
+    return train("curve", 1, 1, t, estimate, P, np.ones(t.size, dtype=bool), DMPConfig())
 
 
 @pytest.fixture()
 def viewpoint(client_settings: ZenohSettings, request: pytest.FixtureRequest) -> Iterator[ViewpointServiceSettings]:
     settings = ViewpointServiceSettings(cell=CELL, skill="curve", zenoh=client_settings,
                                         passive=getattr(request, "param", False))
-    stop = threading.Event()
-    codes: list[int] = []
-    thread = threading.Thread(target=lambda: codes.append(run_service(ViewpointService, settings, stop)))
-    thread.start()
+    service = ServiceThread(ViewpointService, settings)
     yield settings
-    stop.set()
-    thread.join(timeout=5.0)
-    assert codes == [0]
+    assert service.stop() == 0
 
 
 def state(stamp_ns: int) -> RobotState:
-    return RobotState(stamp_ns=stamp_ns, frame_id="base", joint_positions_rad=(0.0,) * 6,
-                      joint_velocities_rad_s=(0.0,) * 6, camera_position_m=tuple(POSITION),
-                      camera_quat_wxyz=tuple(matrix_to_quat_wxyz(ROTATION)), mode="running")
+    return robot_state(stamp_ns, POSITION, ROTATION)
 
 
 def observation(stamp_ns: int) -> FingertipObservation:
-    point_c = ROTATION.T @ (POINT - POSITION)
-    u, v = project(point_c, CovarianceSettings().intrinsics)
-    return FingertipObservation(stamp_ns=stamp_ns, frame_id="camera", camera="camera", seq=1, hand_detected=True,
-                                pixel_uv_px=(float(u), float(v)), depth_m=float(point_c[2]),
-                                point_camera_m=tuple(point_c), intrinsics=INTRINSICS)
+    return observation_of(POINT, POSITION, ROTATION, stamp_ns, seq=1, with_camera_point=True)
 
 
 class Rig:
@@ -107,11 +98,7 @@ class Rig:
 
 
 def connected(rig: Rig) -> bool:
-    deadline = time.monotonic() + 10.0
-    while time.monotonic() < deadline:
-        if rig.twist_after_state() is not None:
-            return True
-    return False
+    return wait_for(lambda: rig.twist_after_state() is not None, 10.0)
 
 
 def serve_model(bus: Bus, record: ModelRecord) -> None:
@@ -148,8 +135,7 @@ def test_twist_follows_the_control_law_and_is_zero_outside_a_repetition(
     prior = prior_from_record(record, ModelSettings())
     settings = ViewpointServiceSettings()
     expected = viewpoint_step(prior.covariance(np.array([tick]))[0], ROTATION, POSITION, PIVOT,
-                              settings.camera_model.covariance_settings(), POINT, False,
-                              settings.control.viewpoint_settings())
+                              settings.camera_model, POINT, False, settings.control, ZED2)
     # The state stamp (not the twist stamp) sets the tick; Q varies only slowly, so a nearby tick agrees.
     np.testing.assert_allclose(twist.angular_rad_s, expected.omega, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(twist.linear_m_s, expected.v, rtol=1e-6, atol=1e-7)
@@ -165,36 +151,50 @@ def test_twist_follows_the_control_law_and_is_zero_outside_a_repetition(
 
 
 def wait_until_zero(rig: Rig) -> bool:
-    deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline:
+    def zero() -> bool:
         twist = rig.twist_after_state()
-        if twist is not None and twist.angular_rad_s == (0.0, 0.0, 0.0):
-            return True
-    return False
+        return twist is not None and twist.angular_rad_s == (0.0, 0.0, 0.0)
+
+    return wait_for(zero, 5.0)
 
 
 def test_stale_observation_gives_zero_twist(viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus]) -> None:
     rig = Rig(open_bus(CELL))
-    assert connected(rig)
-    rig.events.put(RepetitionEvent(stamp_ns=time.time_ns(), skill="curve", repetition=1, event="started"))
     old = time.time_ns() - int(1e9)
+    # The camera pose when the observation was captured is known: a state stamped then, before any newer one.
+    assert wait_for(lambda: rig.twist_after_state(old) is not None, 10.0)
+    rig.events.put(RepetitionEvent(stamp_ns=time.time_ns(), skill="curve", repetition=1, event="started"))
     rig.observations.put(observation(old))
-    time.sleep(0.2)
-    twist = rig.twist_after_state()
-    assert twist.source_stamp_ns == 0 and twist.angular_rad_s == (0.0, 0.0, 0.0)
+
+    def judged_stale() -> bool:
+        twist = rig.twist_after_state()
+        assert twist is not None and twist.source_stamp_ns == 0 and twist.angular_rad_s == (0.0, 0.0, 0.0)
+        return _status(rig.bus).counters.get("stale_observation", 0) > 0  # it arrived, and was too old
+
+    assert wait_for(judged_stale, 5.0)
 
 
 @pytest.mark.parametrize("viewpoint", [True], indirect=True)
 def test_passive_mode_publishes_nothing(viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus]) -> None:
     rig = Rig(open_bus(CELL))
-    for _ in range(20):
+    assert subscribed(open_bus(CELL).session, keys.TWIST.key(CELL))  # a twist would reach the rig
+
+    def running_on_robot_states() -> bool:
         rig.states.put(state(time.time_ns()))
-        time.sleep(0.02)
-    assert rig.twists.empty()
+        return _status_answers(rig.bus) and _status(rig.bus).state == "running"  # ready on its first state
+
+    assert wait_for(running_on_robot_states)
+    assert _status(rig.bus).details["passive"] is True
+
+    def no_twist_after_a_state() -> bool:
+        rig.states.put(state(time.time_ns()))
+        return rig.twists.empty()
+
+    assert holds_throughout(no_twist_after_a_state, 0.5, poll_s=0.02)
 
 
 def _alive(bus: Bus, service: str) -> bool:
-    return any(r.ok for r in bus.session.liveliness().get(keys.ALIVE.key(CELL, service=service), timeout=0.5))
+    return bool(alive_tokens(bus.session, keys.ALIVE.key(CELL, service=service)))
 
 
 def _status(bus: Bus) -> ServiceStatus:
@@ -207,8 +207,8 @@ def test_the_viewpoint_is_ready_only_once_robot_states_flow(
 ) -> None:
     bus = open_bus(CELL)
     assert wait_for(lambda: _status_answers(bus))
-    time.sleep(0.5)  # long enough for a token declared at start to have reached this session
-    assert not _alive(bus, "viewpoint")
+    # Long enough for a token declared at start to have reached this session.
+    assert holds_throughout(lambda: not _alive(bus, "viewpoint"), 0.5)
     assert _status(bus).state == "starting"
     rig = Rig(bus)
     assert connected(rig)
@@ -257,16 +257,14 @@ def test_the_camera_stops_as_soon_as_the_fusion_service_dies(
     """A real fusion process, killed with SIGKILL mid-repetition: no event says so, its liveliness token does."""
     ModelStore(tmp_path / "models").save(stored_model())  # repetition 2 steers with a real, elongated Q(t)
     config = tmp_path / "fusion.toml"
-    config.write_text(f'cell = "{CELL}"\nskill = "curve"\nstore_dir = "{tmp_path / "models"}"\n'
-                      f'hand_lost_timeout_s = 0.0\nend_at_model_duration = false\nlog_level = "WARNING"\n'
-                      f'[zenoh]\nconnect = ["{zenoh_endpoint}"]\n')
-    fusion = subprocess.Popen([sys.executable, "-m", "laif", "fusion", "--config", str(config)],
-                              env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    config.write_text(tomli_w.dumps({"cell": CELL, "skill": "curve", "store_dir": str(tmp_path / "models"),
+                                     "hand_lost_timeout_s": 0.0, "end_at_model_duration": False,
+                                     "log_level": "WARNING", "zenoh": {"connect": [zenoh_endpoint]}}))
     bus = open_bus(CELL)
     twists: list[tuple[float, CameraTwistCommand]] = []
     bus.subscribe(keys.TWIST.key(CELL), CameraTwistCommand, lambda t: twists.append((time.monotonic(), t)))
-    feed = Feed(Rig(bus))
-    try:
+    with laif_process("fusion", "--config", str(config), env={**os.environ, "PYTHONUNBUFFERED": "1"}) as fusion, \
+            contextlib.closing(Feed(Rig(bus))):
         assert wait_for(lambda: _alive(bus, "fusion") and _alive(bus, "viewpoint"), 30.0)
         assert wait_for(lambda: _status(bus).details["fusion_alive"] is True, 5.0)
         [reply] = bus.query(keys.REPETITION_COMMAND.key(CELL), CommandReply,
@@ -280,14 +278,54 @@ def test_the_camera_stops_as_soon_as_the_fusion_service_dies(
         assert wait_for(lambda: any(at > killed and t.angular_rad_s == (0.0, 0.0, 0.0) for at, t in twists), 5.0)
         stopped = min(at for at, t in twists if at > killed and t.angular_rad_s == (0.0, 0.0, 0.0))
         assert stopped - killed < 0.5, f"the camera stopped {stopped - killed:.2f} s after fusion died"
-        time.sleep(0.3)
-        after = [t for at, t in twists if at > stopped]
-        assert after and all(t.angular_rad_s == (0.0, 0.0, 0.0) and t.linear_m_s == (0.0, 0.0, 0.0) for t in after)
+
+        def still_after_stopping() -> bool:
+            after = [t for at, t in twists if at > stopped]
+            return all(t.angular_rad_s == (0.0, 0.0, 0.0) and t.linear_m_s == (0.0, 0.0, 0.0) for t in after)
+
+        assert wait_for(lambda: any(at > stopped for at, _ in twists), 5.0)
+        assert holds_throughout(still_after_stopping, 0.3)  # and it stays still
         status = _status(bus)
         assert status.details["fusion_alive"] is False and status.details["steering"] is False
         assert status.counters["fusion_lost"] == 1
-    finally:
-        feed.close()
-        if fusion.poll() is None:
-            fusion.kill()
-            fusion.wait()
+
+
+def test_the_twist_is_zero_once_observations_stop_arriving(
+    client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    """The arrival-gap timeout, which bounds the motion after a lost link."""
+    bus = open_bus(CELL)
+    serve_model(bus, stored_model())
+    rig = Rig(bus)
+    settings = ViewpointServiceSettings(cell=CELL, skill="curve", max_observation_gap_s=0.1, zenoh=client_settings)
+
+    def steering(seconds: float, with_observations: bool) -> list[CameraTwistCommand]:
+        """The twists answering robot states at 100 Hz (with an observation each, or none) for ``seconds``."""
+        while not rig.twists.empty():
+            rig.twists.get()
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            now = time.time_ns()
+            if with_observations:
+                rig.observations.put(observation(now))
+            rig.states.put(state(now))
+            time.sleep(0.01)  # the rate of the states
+        twists = []
+        while not rig.twists.empty():
+            twists.append(rig.twists.get())
+        return twists
+
+    with ServiceThread(ViewpointService, settings) as service:
+        assert connected(rig)
+        rig.events.put(RepetitionEvent(stamp_ns=time.time_ns(), skill="curve", repetition=2, event="started"))
+        assert wait_for(lambda: _status(bus).details["steering"] is True)  # repetition 1's model fetched
+        fed = steering(0.5, with_observations=True)
+        assert any(np.linalg.norm(t.angular_rad_s) > 1e-3 for t in fed[-10:])
+        # Observations stop (a cut link); the last one is only 0.15-0.25 s old, younger than max_observation_age_s
+        # (0.3 s): the arrival gap, not the age, zeroes the twist.
+        starved = steering(0.25, with_observations=False)
+        late = [t for t in starved if t.stamp_ns > starved[0].stamp_ns + 150_000_000]
+        assert late and all(t.angular_rad_s == (0.0, 0.0, 0.0) for t in late)
+        status = _status(bus)
+        assert status.counters.get("observation_gap", 0) > 0 and status.details["observation_gap_s"] > 0.1
+    assert service.exit_code == 0

@@ -26,19 +26,15 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from laif.client.operator import OperatorClient
 from laif.common import keys
-from laif.common.bus import Bus, QueryFailed, ZenohSettings, free_loopback_endpoint, open_session
+from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session
 from laif.common.errors import LaifError
 from laif.common.messages import (
-    CommandReply,
     FingertipObservation,
     FusionEstimate,
     GroundTruthPoint,
     Message,
-    ModelRecord,
-    RepetitionCommand,
-    RepetitionEvent,
-    RobotCommand,
     RobotState,
 )
 from laif.common.scene import TablePath
@@ -46,7 +42,7 @@ from laif.demo.analysis import RepetitionLog, occluded_window, repetition_row, t
 from laif.deploy import DEPLOY
 from laif.recording.recorder import McapRecorder
 from laif.services.robot_bridge.kinematics import UR5eKinematics
-from laif.tools.launch import Launcher
+from laif.tools.supervisor import Launcher
 
 LOGGER = logging.getLogger("laif.demo")
 CELL = "sim"
@@ -83,34 +79,16 @@ class Recorder:
         self.lock = threading.Lock()
         self.messages: dict[type[Message], list[Any]] = {m: [] for m in
                                                          (FusionEstimate, GroundTruthPoint, FingertipObservation,
-                                                          RobotState, RepetitionEvent)}
-        self.event_arrived = threading.Condition(self.lock)
+                                                          RobotState)}
         for topic, model in ((keys.ESTIMATE.key(CELL), FusionEstimate),
                              (keys.GROUND_TRUTH.key(CELL, camera=camera), GroundTruthPoint),
                              (keys.FINGERTIP.key(CELL, camera=camera), FingertipObservation),
-                             (keys.ROBOT_STATE.key(CELL), RobotState),
-                             (keys.REPETITION_EVENT.key(CELL), RepetitionEvent)):
+                             (keys.ROBOT_STATE.key(CELL), RobotState)):
             bus.subscribe(topic, model, self._keep)
 
     def _keep(self, message: Message) -> None:
         with self.lock:
             self.messages[type(message)].append(message)
-            if isinstance(message, RepetitionEvent):
-                self.event_arrived.notify_all()
-
-    def wait_event(self, repetition: int, event: str, timeout_s: float) -> RepetitionEvent:
-        deadline = time.monotonic() + timeout_s
-        with self.lock:
-            while True:
-                for e in self.messages[RepetitionEvent]:
-                    if e.repetition == repetition and e.event in (event, "aborted"):
-                        if e.event == "aborted" and event != "aborted":
-                            raise DemoError(f"repetition {repetition} was aborted: {e.reason}")
-                        return e
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise DemoError(f"no '{event}' event for repetition {repetition} within {timeout_s:.0f} s")
-                self.event_arrived.wait(remaining)
 
     def hand_seen_within(self, age_s: float) -> bool:
         """Whether the newest observation saw the hand and is at most ``age_s`` old."""
@@ -119,10 +97,6 @@ class Recorder:
             newest = observations[-1] if observations else None
         return (newest is not None and newest.hand_detected and newest.depth_m is not None
                 and time.time_ns() - newest.stamp_ns <= age_s * 1e9)
-
-    def latest_state(self) -> RobotState | None:
-        with self.lock:
-            return self.messages[RobotState][-1] if self.messages[RobotState] else None
 
     def log(self, repetition: int, start_ns: int, stop_ns: int) -> RepetitionLog:
         with self.lock:
@@ -181,35 +155,10 @@ def occluder_centre(joints: tuple[float, ...], offset_m: float = 0.12) -> np.nda
     return middle + offset_m * (camera - middle) / np.linalg.norm(camera - middle)
 
 
-def query_ok(bus: Bus, key: str, request: Message, what: str) -> CommandReply:
-    try:
-        [reply] = bus.query(key, CommandReply, request, timeout_s=10.0)
-    except QueryFailed as exc:
-        raise DemoError(f"{what}: {exc}") from None
-    if not reply.ok:
-        raise DemoError(f"{what}: refused: {reply.message}")
-    return reply
-
-
-def move_to_start(bus: Bus, recorder: Recorder, joints: tuple[float, ...], timeout_s: float = 60.0) -> None:
-    """Move the robot to a joint configuration and wait until it is there and at rest."""
-    query_ok(bus, keys.ROBOT_COMMAND.key(CELL),
-             RobotCommand(stamp_ns=time.time_ns(), action="move_to", joint_positions_rad=joints), "move to start")
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        state = recorder.latest_state()
-        if (state is not None and state.mode != "moving"
-                and np.max(np.abs(np.subtract(state.joint_positions_rad, joints))) < 1e-3
-                and np.max(np.abs(state.joint_velocities_rad_s)) < 1e-3):
-            return
-        time.sleep(0.05)
-    raise DemoError(f"the robot did not reach the start configuration within {timeout_s:.0f} s")
-
-
 @contextlib.contextmanager
 def pipeline(experiment: str, options: DemoOptions,
-             progress: Callable[[str], None]) -> Iterator[tuple[Launcher, Bus, Recorder]]:
-    """The launched services of one experiment, a client bus on their router and a recorder."""
+             progress: Callable[[str], None]) -> Iterator[tuple[Launcher, OperatorClient, Recorder]]:
+    """The launched services of one experiment, an operator client on their router and a recorder."""
     folder = options.out / experiment
     if folder.exists() and any(folder.iterdir()):
         raise DemoError(f"run folder {folder} is not empty: a demo starts from an empty model store (choose --out)")
@@ -224,7 +173,7 @@ def pipeline(experiment: str, options: DemoOptions,
             # `laif record info`, `laif replay` and `laif refuse` (which re-fuses it bit for bit).
             recording = McapRecorder(session, folder / "session.mcap", cell=CELL) if options.record else None
             with recording if recording is not None else contextlib.nullcontext():
-                yield launcher, bus, Recorder(bus, camera)
+                yield launcher, OperatorClient(bus, SKILL), Recorder(bus, camera)
 
 
 def wait_for_hand(recorder: Recorder, timeout_s: float = 30.0) -> None:
@@ -236,29 +185,23 @@ def wait_for_hand(recorder: Recorder, timeout_s: float = 30.0) -> None:
         time.sleep(0.01)
 
 
-def run_repetition(experiment: str, rep: int, bus: Bus, recorder: Recorder, options: DemoOptions,
-                   progress: Callable[[str], None]) -> RepetitionLog:
+def run_repetition(experiment: str, rep: int, operator: OperatorClient, recorder: Recorder,
+                   options: DemoOptions, progress: Callable[[str], None]) -> RepetitionLog:
     """Move to the start configuration, start, let the human draw the path, stop, fetch the trained model."""
     # A fixed camera stays where repetition 1 starts; the active one starts each repetition anew.
     joints = START_CONFIGURATIONS[0 if options.passive else (rep - 1) % len(START_CONFIGURATIONS)]
     progress(f"{experiment}: repetition {rep}: moving to the start configuration")
-    move_to_start(bus, recorder, joints)
+    operator.move_to(joints)
     wait_for_hand(recorder)
-    query_ok(bus, keys.REPETITION_COMMAND.key(CELL),
-             RepetitionCommand(stamp_ns=time.time_ns(), action="start", skill=SKILL), "start")
-    started = recorder.wait_event(rep, "started", 10.0)
+    repetition = operator.start_repetition().repetition
+    started = operator.wait_for_event(repetition, "started", 10.0)
     progress(f"{experiment}: repetition {rep}: the human draws the path ({options.path_duration_s:.0f} s)")
     time.sleep(max(0.0, started.stamp_ns / 1e9 + options.path_duration_s - time.time()))
-    query_ok(bus, keys.REPETITION_COMMAND.key(CELL),
-             RepetitionCommand(stamp_ns=time.time_ns(), action="stop", skill=SKILL), "stop")
-    stopped = recorder.wait_event(rep, "stopped", 10.0)
-    trained = recorder.wait_event(rep, "trained", 60.0)
-    try:
-        [record] = bus.query(keys.MODEL.key(CELL, skill=SKILL, repetition=rep), ModelRecord, timeout_s=10.0)
-    except QueryFailed as exc:
-        raise DemoError(f"fetching the model of repetition {rep}: {exc}") from None
-    log = recorder.log(rep, started.stamp_ns, stopped.stamp_ns)
-    log.record = record
+    operator.stop_repetition()
+    stopped = operator.wait_for_event(repetition, "stopped", 10.0)
+    trained = operator.wait_for_event(repetition, "trained", 60.0)
+    log = recorder.log(repetition, started.stamp_ns, stopped.stamp_ns)
+    log.record = operator.model(repetition)
     progress(f"{experiment}: repetition {rep}: trained, mean det P {trained.stats.mean_det_P:.3g}"
              if trained.stats else f"{experiment}: repetition {rep}: trained")
     return log
@@ -266,8 +209,8 @@ def run_repetition(experiment: str, rep: int, bus: Bus, recorder: Recorder, opti
 
 def run_experiment(experiment: str, options: DemoOptions, progress: Callable[[str], None]) -> list[RepetitionLog]:
     """Launch the pipeline for one experiment and run its repetitions."""
-    with pipeline(experiment, options, progress) as (_launcher, bus, recorder):
-        return [run_repetition(experiment, rep, bus, recorder, options, progress)
+    with pipeline(experiment, options, progress) as (_launcher, operator, recorder):
+        return [run_repetition(experiment, rep, operator, recorder, options, progress)
                 for rep in range(1, options.reps + 1)]
 
 

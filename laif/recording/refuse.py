@@ -57,8 +57,8 @@ from laif.common.pose_history import PoseHistory
 from laif.common.service import load_settings
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.reader import McapFile
-from laif.services.fusion.repetition import FusionSettingsCore, RepetitionFusion, train
-from laif.services.fusion.service import FusionSettings
+from laif.services.fusion.repetition import RepetitionFusion, train
+from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import ModelStore
 
 
@@ -217,9 +217,6 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
             store.save(record, overwrite=overwrite)
             result.seeded.append(record.repetition)
 
-    core = FusionSettingsCore(settings.model.tick_s, settings.max_observation_age_s,
-                              settings.camera_model.covariance_settings())
-
     def pose_at(camera: str, stamp_ns: int) -> tuple[FloatArray, FloatArray] | None:
         mount = cameras[camera]
         if mount.mount == "fixed":
@@ -248,7 +245,7 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
             result.warnings.append(f"repetition {rep.number}: the model of repetition {rep.number - 1} is not in "
                                    "the recording or the store; its prior differs from the live run's")
         prior: Prior = first_prior(settings.model) if latest is None else prior_from_record(latest, settings.model)
-        fusion = RepetitionFusion(rep.start_ns, prior, core, pose_at, np.array(settings.scene_centre_m))
+        fusion = RepetitionFusion(rep.start_ns, prior, settings, pose_at, np.array(settings.scene_centre_m))
         earliest = rep.start_ns - int(round(settings.max_observation_age_s * 1e9)) - 1
         for log_ns, observation in observations:
             if not earliest <= observation.stamp_ns <= rep.stop_ns:
@@ -265,7 +262,7 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
             outcome.outcome, outcome.reason = "too short", f"{rep.reason}: too short to learn"
             continue
         t, estimate, P, measured = fusion.result()
-        record = train(skill, rep.number, rep.stop_ns, t, estimate, P, measured, settings.dmp.config())
+        record = train(skill, rep.number, rep.stop_ns, t, estimate, P, measured, settings.dmp)
         outcome.path = str(store.save(record, overwrite=overwrite))
         outcome.outcome = "trained"
         outcome.measured_ticks = record.stats.measured_ticks

@@ -11,6 +11,7 @@ exact gradient and the consistent model covariance (``Q = P + Q_fit``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -20,7 +21,7 @@ from laif.common.covariance import information_from_covariance
 from laif.common.dmp import DMP, DMPConfig, smoothstep5
 from laif.common.fusion import first_repetition_covariance, fuse_batch, model_covariance
 from laif.common.geometry import rotation_2d
-from laif.common.viewpoint import GradientForm, Objective, ViewpointSettings, viewpoint_step
+from laif.common.viewpoint import ViewpointSettings, viewpoint_step
 from laif.simulation.metrics import FloatArray, RepetitionReport, repetition_report
 
 ModelRule = Literal["paper", "consistent"]
@@ -38,11 +39,10 @@ class Paper2DSettings:
     dt_s: float = 1e-3
     duration_s: float = 10.0
     sensor_sigma_m: tuple[float, float] = (0.8, 0.03)
-    gain: float = 0.2
+    # The planar sensor turns freely: no twist saturation.
+    control: ViewpointSettings = ViewpointSettings(gain=0.2, max_angular_rad_s=math.inf, max_linear_m_s=math.inf)
     sigma0_m: float = 10.0
     dmp: DMPConfig = field(default_factory=lambda: DMPConfig(n_kernels=40, alpha=4.0, beta=1.0))
-    gradient_form: GradientForm = "exact"
-    objective: Objective = "logdet"
     model_rule: ModelRule = "consistent"
     residual_window_ticks: int = 250
     noise: bool = True
@@ -61,7 +61,8 @@ class Paper2DSettings:
         true derivative by about the eccentricity of Sigma (x355 here), so
         the exact gradient gets the scale-free log det objective and its own gain.
         """
-        paper = cls(gradient_form="paper", objective="det", gain=400.0, model_rule="paper")
+        paper = cls(control=cls().control.model_copy(update={"gradient": "paper", "objective": "det", "gain": 400.0}),
+                    model_rule="paper")
         return replace(paper, **overrides)  # type: ignore[arg-type]
 
 
@@ -115,8 +116,6 @@ def drive_sensor(
     start : (2,) sensor position at the first tick; it heads at ``pivot`` (2,).
     """
     n = Q.shape[0]
-    control = ViewpointSettings(gain=settings.gain, objective=settings.objective, gradient=settings.gradient_form,
-                                max_angular_rad_s=np.inf, max_linear_m_s=np.inf)
     sigma_c = np.diag(np.square(settings.sensor_sigma_m))
     position = np.array(start, dtype=float)
     heading = float(np.arctan2(*(pivot - position)[::-1]))
@@ -124,7 +123,7 @@ def drive_sensor(
     for k in range(n):
         positions[k], headings[k] = position, heading
         if active:
-            step = viewpoint_step(Q[k], rotation_2d(heading), position, pivot, sigma_c, settings=control)
+            step = viewpoint_step(Q[k], rotation_2d(heading), position, pivot, sigma_c, settings=settings.control)
             rates[k] = float(step.omega)
             heading += rates[k] * settings.dt_s
             position = position + step.v * settings.dt_s

@@ -16,24 +16,28 @@ from typing import Literal
 
 import numpy as np
 
+from laif.common.alignment import (
+    EndDetector,
+    EndReason,
+    RepetitionEndSettings,
+    interpolate_ticks,
+    phase_at_ticks,
+    reaching_ticks,
+    to_reference,
+)
 from laif.common.covariance import CovarianceSettings, measurement_information
 from laif.common.dmp import DMP, DMPConfig
 from laif.common.fusion import first_repetition_covariance, fuse_batch, model_covariance
 from laif.common.geometry import so3_exp, so3_log
+from laif.common.human import Demonstrator, HumanSettings, demonstrations
+from laif.common.messages import CameraIntrinsics
+from laif.common.phase import PhaseFilter, PhaseModel, PhaseSettings, smooth_phase
+from laif.common.reference import DEFAULT_STARTS, PIVOT_M, ZED2_HD720_PINHOLE, CameraStart
+from laif.common.scene import CameraNoise, Sphere, TablePath, place_occluder, view_fingertip
 from laif.common.viewpoint import ViewpointSettings, viewpoint_step
 from laif.services.robot_bridge.safety import workspace_limit_twist
 from laif.simulation.metrics import FloatArray, RepetitionReport, repetition_report
 from laif.simulation.paper2d import ModelRule
-from laif.common.scene import (
-    DEFAULT_STARTS,
-    PIVOT_M,
-    CameraNoise,
-    CameraStart,
-    Sphere,
-    TablePath,
-    place_occluder,
-    view_fingertip,
-)
 
 Experiment = Literal["no_occlusion", "occlusion"]
 EXPERIMENTS: tuple[Experiment, ...] = ("no_occlusion", "occlusion")
@@ -44,18 +48,18 @@ class Paper3DSettings:
     """Every parameter of the 3-D experiment (SI units).
 
     ``camera_model`` is what fusion and control assume (the paper's 40 px,
-    0.3 m); ``camera_noise`` is what the simulated camera really does.
+    0.3 m); ``camera_noise`` is what the simulated camera really does. The
+    camera is the ZED 2 at HD720 as an ideal pinhole.
     """
 
     dt_s: float = 2e-3
     path: TablePath = field(default_factory=TablePath)
     observation_period_s: float = 0.072
     max_observation_age_s: float = 0.1
+    intrinsics: CameraIntrinsics = ZED2_HD720_PINHOLE
     camera_model: CovarianceSettings = field(default_factory=CovarianceSettings)
     camera_noise: CameraNoise = field(default_factory=CameraNoise)
-    control: ViewpointSettings = field(
-        default_factory=lambda: ViewpointSettings(gain=0.5, objective="logdet", gradient="exact")
-    )
+    control: ViewpointSettings = field(default_factory=ViewpointSettings)
     model_rule: ModelRule = "consistent"
     residual_window_ticks: int = 125
     sigma0_m: float = 100.0
@@ -66,6 +70,10 @@ class Paper3DSettings:
     workspace_upper_m: tuple[float, float, float] = (1.0, 1.0, 1.2)
     occluder_radius_m: float = 0.035
     occluder_offset_m: float = 0.12
+    human: HumanSettings = field(default_factory=HumanSettings)
+    align: bool = False
+    phase: PhaseSettings = field(default_factory=PhaseSettings)
+    end: RepetitionEndSettings = field(default_factory=RepetitionEndSettings)
 
     @classmethod
     def paper(cls, **overrides: object) -> Paper3DSettings:
@@ -93,107 +101,201 @@ class Paper3DRepetition:
     observations_m: FloatArray
     observation_occluded: FloatArray
     hidden: FloatArray
+    phase_s: FloatArray
+    end_reason: EndReason | None
+    estimate_reference_m: FloatArray
+    P_reference: FloatArray
+    goal_error_m: float
+
+
+@dataclass
+class _Run:
+    """What the control loop of one repetition produced, on its own ticks."""
+
+    estimate: FloatArray
+    P: FloatArray
+    x1: FloatArray
+    Q: FloatArray
+    phase_s: FloatArray
+    truth: FloatArray
+    camera: FloatArray
+    observations: FloatArray
+    observation_occluded: FloatArray
+    hidden: FloatArray
+    rotation_total_rad: float
+    end_reason: EndReason | None
 
 
 def run_repetition(
-    settings: Paper3DSettings, rep: int, model: DMP, Q: FloatArray, occluder: Sphere | None,
-    active: bool, rng: np.random.Generator,
-) -> tuple[FloatArray, FloatArray, FloatArray, dict[str, FloatArray], float]:
-    """Control loop of one repetition; returns (estimate, P, x1, logs, camera rotation)."""
+    settings: Paper3DSettings, rep: int, demonstration: Demonstrator, x1_ref: FloatArray, Q_ref: FloatArray,
+    phase_model: PhaseModel | None, occluder: Sphere | None, active: bool, rng: np.random.Generator,
+) -> _Run:
+    """Control loop of one repetition against the model ``x1_ref`` (N, 3), ``Q_ref`` (N, 3, 3) on the
+    reference ticks.
+
+    Without ``phase_model`` tick ``k`` meets reference tick ``k`` and the repetition lasts the model's N
+    ticks. With it, the live phase filter places every tick in the model (for the camera's control), the
+    repetition ends from its data (:class:`~laif.common.alignment.EndDetector`), and the fusion runs on
+    the phase map smoothed over all of its observations.
+    """
     pivot = np.asarray(PIVOT_M)
-    n = Q.shape[0]
-    t = np.arange(n) * settings.dt_s
-    truth = settings.path.position(t)
-    x1 = model.rollout(t)
+    dt = settings.dt_s
+    live = None if phase_model is None else PhaseFilter(phase_model)
+    x1_rate = np.gradient(x1_ref, dt, axis=0)
+    end = None if phase_model is None else EndDetector(settings.end, phase_model.duration_s)
+    n = Q_ref.shape[0] if end is None else int(end.max_duration_s / dt) + 1
+    t = np.arange(n) * dt
+    truth = demonstration.position(t)
     position, rotation = settings.start(1 if not active else rep).pose(pivot)
     start_rotation = rotation
-    every = max(1, int(round(settings.observation_period_s / settings.dt_s)))
-    max_age_ticks = int(settings.max_observation_age_s / settings.dt_s)
+    every = max(1, int(round(settings.observation_period_s / dt)))
+    max_age_ticks = int(settings.max_observation_age_s / dt)
     obs_points = np.full((n, 3), np.nan)
     obs_info = np.zeros((n, 3, 3))
     obs_valid = np.zeros(n, dtype=bool)
+    obs_fresh = np.zeros(n, dtype=bool)
+    phase_info = np.zeros((n, 3, 3))  # the observations weighed with the real noise, for the phase
+    phase_camera = settings.phase.camera_model(settings.camera_model)
     obs_occluded = np.zeros(n, dtype=bool)
     hidden = np.zeros(n, dtype=bool)
     camera_positions = np.empty((n, 3))
     rotation_total = 0.0
+    end_reason: EndReason | None = None
     box_lower, box_upper = np.array(settings.workspace_lower_m), np.array(settings.workspace_upper_m)
     latest: tuple[int, FloatArray, bool] | None = None  # (tick, world point, occluded)
     for k in range(n):
+        if live is None:
+            x1_k, Q_k = x1_ref[k], Q_ref[k]
+        else:
+            where = np.array([live.phase_at(t[k]) / dt])
+            x1_k, Q_k = interpolate_ticks(x1_ref, where)[0], interpolate_ticks(Q_ref, where)[0]
+            # An uncertain phase widens the prior along the path: Q + sigma_phase^2 v v^T.
+            velocity = interpolate_ticks(x1_rate, where)[0]
+            Q_k = Q_k + live.estimate().phase_std_s**2 * np.outer(velocity, velocity)
         camera_positions[k] = position
         if k % every == 0:
-            view = view_fingertip(truth[k], position, rotation, settings.camera_model.intrinsics,
+            view = view_fingertip(truth[k], position, rotation, settings.intrinsics,
                                   settings.camera_noise, rng, occluder)
             hidden[k] = view.hidden
             if view.pixel is not None:
-                nominal = float((rotation.T @ (x1[k] - position))[2])
+                nominal = float((rotation.T @ (x1_k - position))[2])
                 measurement = measurement_information(
-                    view.pixel, np.array(view.depth_m), settings.camera_model, view.occluded,
+                    view.pixel, np.array(view.depth_m), settings.intrinsics, settings.camera_model, view.occluded,
                     camera_rotation=rotation, camera_position=position,
                     nominal_depth=np.array(max(nominal, settings.camera_model.depth_min_m)),
                 )
                 latest = (k, measurement.point, view.occluded)
                 obs_points[k], obs_info[k], obs_valid[k], obs_occluded[k] = (
                     measurement.point, measurement.information, True, view.occluded)
+                obs_fresh[k] = True
+                if live is not None and end is not None:
+                    phase_info[k] = measurement_information(
+                        view.pixel, np.array(view.depth_m), settings.intrinsics, phase_camera, view.occluded,
+                        camera_rotation=rotation, camera_position=position,
+                        nominal_depth=np.array(max(nominal, settings.camera_model.depth_min_m)),
+                    ).information
+                    end.observed(live.observe(t[k], measurement.point, phase_info[k]))
         if latest is not None and k - latest[0] > max_age_ticks:
             latest = None
         if latest is not None and k % every != 0:
             obs_points[k], obs_info[k], obs_valid[k] = obs_points[latest[0]], obs_info[latest[0]], True
+        if end is not None and (end_reason := end.ended(float(t[k]))) is not None:
+            n = k + 1
+            break
         if not active:
             continue
-        target = latest[1] if latest is not None else x1[k]
+        target = latest[1] if latest is not None else x1_k
         if (rotation.T @ (target - position))[2] <= 0.0:
             continue
-        step = viewpoint_step(Q[k], rotation, position, pivot, settings.camera_model, target,
-                              bool(latest[2]) if latest is not None else False, settings.control)
+        step = viewpoint_step(Q_k, rotation, position, pivot, settings.camera_model, target,
+                              bool(latest[2]) if latest is not None else False, settings.control, settings.intrinsics)
         twist = workspace_limit_twist(position, np.concatenate([step.v, step.omega]), settings.min_camera_height_m,
-                                      box_lower, box_upper, settings.dt_s).value
-        position = position + twist[:3] * settings.dt_s
-        rotation = so3_exp(twist[3:] * settings.dt_s) @ rotation
-        rotation_total += float(np.linalg.norm(twist[3:])) * settings.dt_s
-    estimate, P = fuse_batch(x1, Q, obs_points[:, None, :], obs_info[:, None, :, :], obs_valid[:, None])
-    logs = {"truth": truth, "camera": camera_positions, "observations": np.where(obs_valid[:, None], obs_points, np.nan),
-            "observation_occluded": obs_occluded, "hidden": hidden,
-            "net_rotation": np.array(np.linalg.norm(so3_log(rotation @ start_rotation.T)))}
-    return estimate, P, x1, logs, rotation_total
+                                      box_lower, box_upper, dt).value
+        position = position + twist[:3] * dt
+        rotation = so3_exp(twist[3:] * dt) @ rotation
+        rotation_total += float(np.linalg.norm(twist[3:])) * dt
+    if phase_model is None:
+        x1, Q, phase = x1_ref, Q_ref, t
+    else:
+        fresh = np.flatnonzero(obs_fresh[:n])
+        smoothed = smooth_phase(phase_model, t[fresh], obs_points[fresh], phase_info[fresh])
+        phase = phase_at_ticks(t[fresh], smoothed.phase_s, n, dt)
+        x1, Q = interpolate_ticks(x1_ref, phase / dt), interpolate_ticks(Q_ref, phase / dt)
+        if fresh.size:
+            # Between observations the prior is the model over the phase posterior (moment-matched).
+            inside = (t[:n] >= t[fresh[0]]) & (t[:n] <= t[fresh[-1]])
+            at = np.interp(t[:n][inside], t[fresh], np.arange(fresh.size))
+            x1[inside] = interpolate_ticks(smoothed.prior_mean_m, at)
+            Q[inside] = interpolate_ticks(smoothed.prior_covariance_m2, at)
+    estimate, P = fuse_batch(x1, Q, obs_points[:n, None, :], obs_info[:n, None, :, :], obs_valid[:n, None])
+    return _Run(estimate, P, x1, Q, phase[:n], truth[:n], camera_positions[:n],
+                np.where(obs_valid[:n, None], obs_points[:n], np.nan), obs_occluded[:n], hidden[:n],
+                rotation_total, end_reason)
 
 
 def simulate_paper3d(
     repetitions: int, experiment: Experiment, settings: Paper3DSettings | None = None, active: bool = True,
     seed: int = 0,
 ) -> list[Paper3DRepetition]:
-    """Run one experiment for ``repetitions`` repetitions; deterministic for a seed."""
+    """Run one experiment for ``repetitions`` repetitions; deterministic for a seed.
+
+    Repetition 1 defines the reference time (its ticks are the model's). With ``settings.align`` each later
+    repetition is aligned to the model, resampled on the reference ticks, and its DMP trained on the
+    reference phase scaled to the repetition's own duration.
+    """
     settings = settings or Paper3DSettings()
     rng = np.random.default_rng(seed)
-    n = int(round(settings.path.duration_s / settings.dt_s)) + 1
-    t = np.arange(n) * settings.dt_s
-    truth = settings.path.position(t)
+    people = demonstrations(settings.path, settings.human, repetitions, np.random.default_rng([seed, 1]))
+    dt = settings.dt_s
+    n = int(round(settings.path.duration_s / dt)) + 1
+    t = np.arange(n) * dt
+    reference = settings.path.position(t)
     occluder = (place_occluder(settings.path, settings.start(1), settings.occluder_radius_m, settings.occluder_offset_m)
                 if experiment == "occlusion" else None)
-    model = DMP.linear(truth[0], truth[-1], settings.path.duration_s, settings.dmp)
-    Q = first_repetition_covariance(n, dim=3, sigma0=settings.sigma0_m)
-    occluded_segment: np.ndarray | None = None
+    model = DMP.linear(reference[0], reference[-1], settings.path.duration_s, settings.dmp)
+    x1_ref, Q_ref = model.rollout(t), first_repetition_covariance(n, dim=3, sigma0=settings.sigma0_m)
+    occluded_phase: tuple[float, float] | None = None
     results: list[Paper3DRepetition] = []
-    for rep in range(1, repetitions + 1):
-        estimate, P, x1, logs, rotation_total = run_repetition(settings, rep, model, Q, occluder, active, rng)
-        if occluder is not None and occluded_segment is None:
-            occluded_segment = occluded_ticks(logs["hidden"], settings)
-        report = repetition_report(rep, estimate, P, logs["truth"], rotation_total)
+    for rep, person in enumerate(people, start=1):
+        phase_model = PhaseModel.from_model(x1_ref, Q_ref, dt, settings.phase) if settings.align and rep > 1 else None
+        run = run_repetition(settings, rep, person, x1_ref, Q_ref, phase_model, occluder, active, rng)
+        if occluder is not None and occluded_phase is None:
+            occluded_phase = occluded_stretch(run.hidden, run.phase_s)
+        report = repetition_report(rep, run.estimate, run.P, run.truth, run.rotation_total_rad)
         occluded_rms = None
-        if occluded_segment is not None and occluded_segment.any():
-            error = estimate[occluded_segment] - logs["truth"][occluded_segment]
-            occluded_rms = float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
-        results.append(Paper3DRepetition(report, occluded_rms, t, logs["truth"], x1, estimate, P, Q,
-                                         logs["camera"], logs["observations"], logs["observation_occluded"],
-                                         logs["hidden"]))
-        model = DMP.fit(t, estimate, settings.dmp)
-        Q = model_covariance(P, settings.model_rule, model.residual(t, estimate), settings.residual_window_ticks)
+        if occluded_phase is not None:
+            true_phase = person.reference_time(np.arange(run.truth.shape[0]) * dt)
+            segment = (true_phase >= occluded_phase[0]) & (true_phase <= occluded_phase[1])
+            if segment.any():
+                error = run.estimate[segment] - run.truth[segment]
+                occluded_rms = float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
+        if phase_model is None:
+            estimate_ref, P_ref, model_t = run.estimate, run.P, t
+        else:
+            estimate_ref, P_ref = to_reference(run.phase_s, run.estimate, n, dt), to_reference(run.phase_s, run.P, n, dt)
+            model_t = t * (repetition_duration_s(run.phase_s, settings.path.duration_s, dt) / settings.path.duration_s)
+        model = DMP.fit(model_t, estimate_ref, settings.dmp)
+        x1_ref = model.rollout(model_t)
+        Q_next = model_covariance(P_ref, settings.model_rule, model.residual(model_t, estimate_ref),
+                                  settings.residual_window_ticks)
+        goal_error = float(np.linalg.norm(model.goal - person.position(np.array([1e9]))[0]))
+        results.append(Paper3DRepetition(report, occluded_rms, np.arange(run.truth.shape[0]) * dt, run.truth, run.x1,
+                                         run.estimate, run.P, run.Q, run.camera, run.observations,
+                                         run.observation_occluded, run.hidden, run.phase_s, run.end_reason,
+                                         estimate_ref, P_ref, goal_error))
+        Q_ref = Q_next
     return results
 
 
-def occluded_ticks(hidden_frames: FloatArray, settings: Paper3DSettings) -> np.ndarray:
-    """Ticks between the first and last frame of repetition 1 in which the occluder hid the fingertip."""
+def repetition_duration_s(tick_phase_s: FloatArray, model_duration_s: float, dt_s: float) -> float:
+    """How long a repetition took to go through the model: the time from 5 % to 95 % of its phase, scaled
+    to the whole (the rests at the two ends have no phase to measure)."""
+    low, high = reaching_ticks(tick_phase_s, np.array([0.05, 0.95]) * model_duration_s)
+    return float((high - low) * dt_s / 0.9)
+
+
+def occluded_stretch(hidden_frames: FloatArray, phase_s: FloatArray) -> tuple[float, float] | None:
+    """The phases (s) between the first and last frame of a repetition in which the occluder hid the
+    fingertip, or None if it never did."""
     frames = np.flatnonzero(hidden_frames)
-    segment = np.zeros(hidden_frames.shape[0], dtype=bool)
-    if frames.size:
-        segment[frames[0]: frames[-1] + 1] = True
-    return segment
+    return (float(phase_s[frames[0]]), float(phase_s[frames[-1]])) if frames.size else None

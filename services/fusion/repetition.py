@@ -17,16 +17,17 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from laif.common.covariance import CameraIntrinsics, CovarianceSettings, measurement_information, pinhole
+from laif.common.covariance import measurement_information
 from laif.common.dmp import DMP, DMPConfig
 from laif.common.fusion import fuse_batch
 from laif.common.geometry import FloatArray
-from laif.common.messages import FingertipObservation, ModelRecord, RepetitionStats
+from laif.common.messages import CameraIntrinsics, FingertipObservation, ModelRecord, RepetitionStats
 from laif.common.model import Prior
+from laif.services.fusion.settings import FusionSettings
 
 # (camera name, capture stamp) -> world-from-camera (position (3,), rotation (3, 3)), or None if unknown.
 PoseLookup = Callable[[str, int], tuple[FloatArray, FloatArray] | None]
@@ -43,15 +44,6 @@ class _Observation:
     first_tick: int = 0  # the first tick that may use it (later than its stamp for a late arrival)
 
 
-@dataclass(frozen=True)
-class FusionSettingsCore:
-    """The numerical settings of the fusion (the service's settings carry them)."""
-
-    tick_s: float = 0.002
-    max_observation_age_s: float = 0.1
-    camera_model: CovarianceSettings = field(default_factory=CovarianceSettings)
-
-
 class RepetitionFusion:
     """Accumulates the fused estimate of one repetition tick by tick.
 
@@ -59,18 +51,19 @@ class RepetitionFusion:
     ----------
     start_ns : repetition start (tick 0).
     prior : the model of this repetition.
-    settings : tick, observation age, camera noise model.
+    settings : the service's settings; the fusion uses the tick (``model.tick_s``), the oldest
+        observation fused at a tick (``max_observation_age_s``) and the noise model (``camera_model``).
     poses : camera pose lookup at a capture time.
     fallback_point : (3,) prediction of the first repetition before anything was seen.
     """
 
-    def __init__(self, start_ns: int, prior: Prior, settings: FusionSettingsCore, poses: PoseLookup,
+    def __init__(self, start_ns: int, prior: Prior, settings: FusionSettings, poses: PoseLookup,
                  fallback_point: FloatArray) -> None:
         self.start_ns = start_ns
         self.prior = prior
         self.settings = settings
         self._poses = poses
-        self._tick_ns = int(round(settings.tick_s * 1e9))
+        self._tick_ns = int(round(settings.model.tick_s * 1e9))
         self._max_age_ns = int(round(settings.max_observation_age_s * 1e9))
         self._observations: dict[str, list[_Observation]] = {}
         self._held_point = np.asarray(fallback_point, dtype=float)
@@ -125,7 +118,7 @@ class RepetitionFusion:
         entry = _Observation(
             observation.stamp_ns, np.array(observation.pixel_uv_px),
             observation.depth_m if observation.depth_m is not None else math.nan, observation.occluded,
-            pinhole(observation.intrinsics),
+            observation.intrinsics,
             first_tick=first_tick,
         )
         stamps = [o.stamp_ns for o in queue]
@@ -177,7 +170,7 @@ class RepetitionFusion:
     def result(self) -> tuple[FloatArray, FloatArray, FloatArray, np.ndarray]:
         """Tick times (N,), estimate (N, 3), P (N, 3, 3), measurements per tick (N,)."""
         n = self.ticks
-        return (np.arange(n) * self.settings.tick_s, np.concatenate(self._estimates),
+        return (np.arange(n) * self.settings.model.tick_s, np.concatenate(self._estimates),
                 np.concatenate(self._covariances), np.concatenate(self._measured))
 
     def _prediction(self, tick: int) -> FloatArray:
@@ -203,8 +196,7 @@ class RepetitionFusion:
             model = self.settings.camera_model
             nominal = float((rotation.T @ (x1 - position))[2])
             measurement = measurement_information(
-                observation.pixel, np.array(observation.depth_m),
-                replace(model, intrinsics=observation.intrinsics),
+                observation.pixel, np.array(observation.depth_m), observation.intrinsics, model,
                 observation.occluded, camera_rotation=rotation, camera_position=position,
                 nominal_depth=np.array(max(nominal, model.depth_min_m)),
             )

@@ -17,25 +17,26 @@ processing raised is reported ``aborted`` with the reason; a model the store
 cannot write is reported ``store_failed``, kept in memory and served as if
 stored, listed in the status (``pending_writes``), and written again every
 ``store_retry_s`` and at every repetition end until the write succeeds.
+
+The settings are in :mod:`~laif.services.fusion.settings`, the crash marker in
+:mod:`~laif.services.fusion.marker`, replay follow mode's input in
+:mod:`~laif.services.fusion.follow` and the clock probe in
+:mod:`~laif.services.fusion.clock`.
 """
 
 from __future__ import annotations
 
-import json
-import os
-import queue
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
 import numpy as np
-import zenoh
-from pydantic import BaseModel, ConfigDict, Field
 
 from laif.common import keys
-from laif.common.bus import Bus, Selector, bounded_payload
+from laif.common.bus import Bus, Selector
 from laif.common.errors import InvalidMessage, SettingsError
 from laif.common.geometry import FloatArray, quat_wxyz_to_matrix
 from laif.common.messages import (
@@ -49,68 +50,16 @@ from laif.common.messages import (
     RepetitionCommand,
     RepetitionEvent,
     RobotState,
-    ServiceStatus,
 )
 from laif.common.model import Prior, first_prior, prior_from_record
 from laif.common.pose_history import PoseHistory
-from laif.common.service import Service, ServiceSettings
-from laif.common.settings import CameraModelSettings, DmpSettings, ModelSettings
-from laif.services.fusion.repetition import FusionSettingsCore, RepetitionFusion, min_training_ticks, train
+from laif.common.service import Service
+from laif.services.fusion.clock import ClockProbe
+from laif.services.fusion.follow import FollowedMessages
+from laif.services.fusion.marker import RunningMarker
+from laif.services.fusion.repetition import RepetitionFusion, min_training_ticks, train
+from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import MissingModel, ModelStore, StoreError
-
-
-class CameraMount(BaseModel):
-    """A camera whose observations are fused: on the robot (pose from the robot state) or fixed in the world."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    name: str = Field(pattern=r"^[A-Za-z0-9_.\-]+$")
-    mount: Literal["robot", "fixed"] = "robot"
-    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
-
-
-class FusionSettings(ServiceSettings):
-    """Settings of ``laif fusion`` (TOML file plus ``LAIF_FUSION__...`` environment overrides)."""
-
-    skill: str = Field(default="default", pattern=r"^[A-Za-z0-9_.\-]+$")
-    store_dir: Path = Field(default=Path("models"), description="The model store; must be writable (checked at start).")
-    store_retry_s: float = Field(
-        default=5.0, gt=0,
-        description="How often a trained model the store could not write is written again (it is kept in memory "
-                    "and served meanwhile, and also written again at every repetition end).")
-    model: ModelSettings = Field(default_factory=ModelSettings)
-    lag_s: float = Field(default=0.03, ge=0, description="How far behind real time the tick grid runs.")
-    max_lag_s: float = Field(default=0.05, gt=0, description="A tick fused later than this missed real time.")
-    max_observation_age_s: float = Field(default=0.2, gt=0, description="Oldest observation fused at a tick.")
-    camera_model: CameraModelSettings = Field(default_factory=CameraModelSettings)
-    cameras: list[CameraMount] = Field(default_factory=lambda: [CameraMount(name="camera")], min_length=1)
-    dmp: DmpSettings = Field(default_factory=DmpSettings)
-    publish_every_ticks: int = Field(default=10, ge=1)
-    max_duration_s: float = Field(default=30.0, gt=0, description="End of a repetition without a model duration.")
-    end_at_model_duration: bool = True
-    hand_lost_timeout_s: float = Field(default=1.0, ge=0, description="0 disables the hand-lost end.")
-    auto_start: bool = Field(default=False, description="Start when the hand is seen after a move to the start pose.")
-    scene_centre_m: tuple[float, float, float] = (0.27, 0.15, 0.0)
-    pose_wait_s: float = Field(
-        default=0.25, ge=0,
-        description="Ticks are fused only once a robot state past them has arrived (poses interpolated, never "
-                    "extrapolated: deterministic replay), waiting at most this long for a silent robot; 0: no wait.")
-    follow_events: bool = Field(
-        default=False,
-        description="Replay mode: start and stop repetitions at the stamps of the repetition events on the bus "
-                    "(e.g. `laif replay`) and run the tick grid on the robot-state clock; commands are refused.")
-    follow_delay_s: float = Field(default=1.0, ge=0,
-                                  description="Replay mode: how far the tick grid stays behind the robot-state clock "
-                                              "until the repetition's stop event has arrived.")
-    clock_probe: list[str] = Field(
-        default_factory=list,
-        description="Services on other hosts (e.g. ['perception']) whose clock offset to this host is measured "
-                    "from their status replies (NTP-like: remote stamp minus the middle of the round trip, best "
-                    "of the recent probes) and reported in the status: observations are stamped at capture on "
-                    "their host and fused with the robot pose at that stamp, so an offset is a pose error.")
-    clock_probe_interval_s: float = Field(default=2.0, gt=0)
-    max_clock_offset_ms: float = Field(default=2.0, gt=0, description="A larger measured offset is logged as an error.")
 
 
 class _Running:
@@ -152,12 +101,11 @@ class FusionService(Service[FusionSettings]):
         self.pending: dict[int, _PendingWrite] = {}
         self.store_failures = 0
         self.lost: list[int] = []
-        self.follow_subscriber: Any = None
-        self._probe_stop = threading.Event()
-        self._prober: threading.Thread | None = None
+        self.followed: FollowedMessages | None = None
+        self.clock_probe = ClockProbe(settings, bus, self.logger)
         self._next_retry_s = 0.0
         self._last_worker_error_s = -float("inf")
-        self.running_marker = Path(settings.store_dir) / f".running-{settings.skill}.json"
+        self.running_marker = RunningMarker(settings.store_dir, settings.skill, self.logger)
 
     def start(self) -> None:
         s, cell = self.settings, self.settings.cell
@@ -172,10 +120,7 @@ class FusionService(Service[FusionSettings]):
         for problem in self.store.problems:
             self.logger.error("model store: %s", problem)
         self.interrupted: list[int] = []
-        self.clock_offsets: dict[str, dict[str, float]] = {}
-        self._clock_samples: dict[str, deque[tuple[float, float, float]]] = {}
-        self.core = FusionSettingsCore(s.model.tick_s, s.max_observation_age_s, s.camera_model.covariance_settings())
-        self.min_ticks = min_training_ticks(s.dmp.config())
+        self.min_ticks = min_training_ticks(s.dmp)
         self.cameras = {c.name: c for c in s.cameras}
         self.poses = PoseHistory()
         self.recent: deque[FingertipObservation] = deque(maxlen=64)
@@ -191,15 +136,7 @@ class FusionService(Service[FusionSettings]):
         self.late_arrivals: dict[int, list[tuple[str, int, int, int]]] = {}
         if s.follow_events:
             self.poses = PoseHistory(capacity=60_000)  # a fast replay may run far ahead of the tick grid
-            # One subscriber for states, observations and events, queued and handled in arrival order by the
-            # worker between its steps: the robot-state clock never runs ahead of observations (or events) that
-            # came before it, and Zenoh's delivery thread never waits for the service lock. Remote samples
-            # only: this service's own events must not start or stop anything.
-            self.follow_queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
-            self.follow_subscriber = self.bus.session.declare_subscriber(
-                f"laif/{cell}/**", lambda sample: self.follow_queue.put((str(sample.key_expr),
-                                                                         sample.payload.to_bytes())),
-                allowed_origin=zenoh.Locality.REMOTE)
+            self.followed = FollowedMessages(self.bus, cell, self.logger)
         self.estimate_pub = self.bus.publisher(keys.ESTIMATE.key(cell), drop_when_congested=True)
         self.event_pub = self.bus.publisher(keys.REPETITION_EVENT.key(cell))
         # Before anything can start a repetition: a start command answered first would write this process's
@@ -212,22 +149,16 @@ class FusionService(Service[FusionSettings]):
         self.bus.queryable(keys.MODEL_INDEX.key(cell), None, lambda _r, _s: self._index())
         self.bus.queryable(keys.MODEL.pattern(cell), None, self._on_model_query)
         if s.clock_probe:
-            self._prober = threading.Thread(target=self._probe_clocks, name="fusion-clock-probe", daemon=True)
-            self._prober.start()
+            self.clock_probe.start()
 
     # crash safety -----------------------------------------------------------------------------
 
     def _recover_interrupted(self) -> None:
         """A marker left by a process that died in a repetition: report that repetition aborted."""
-        try:
-            marker = json.loads(self.running_marker.read_text())
-        except FileNotFoundError:
+        marker = self.running_marker.read()
+        if marker is None:
             return
-        except (OSError, ValueError) as exc:
-            self.logger.error("unreadable running-repetition marker %s (%s): removing it", self.running_marker, exc)
-            self._clear_marker()
-            return
-        repetition = marker.get("repetition") if isinstance(marker, dict) else None
+        repetition = marker.get("repetition")
         stored = self.store.repetitions(self.settings.skill)
         if isinstance(repetition, int) and repetition in stored:
             self.logger.info("repetition %d of %s was stored before the previous process ended",
@@ -238,7 +169,7 @@ class FusionService(Service[FusionSettings]):
             self.interrupted.append(repetition)
             self._event(time.time_ns(), repetition, "aborted", reason)
             self.logger.warning("repetition %d of %s was %s", repetition, self.settings.skill, reason)
-        unstored = marker.get("unstored") if isinstance(marker, dict) else None
+        unstored = marker.get("unstored")
         for lost in unstored if isinstance(unstored, list) else []:
             if isinstance(lost, int) and lost >= 1 and lost not in stored:
                 reason = (f"lost: the fusion service (pid {marker.get('pid')}) ended before the store could write "
@@ -246,7 +177,7 @@ class FusionService(Service[FusionSettings]):
                 self.lost.append(lost)
                 self._event(time.time_ns(), lost, "aborted", reason)
                 self.logger.error("repetition %d of %s was %s", lost, self.settings.skill, reason)
-        self._clear_marker()
+        self.running_marker.clear()
 
     def _update_marker(self) -> None:
         """Note the running repetition and the unstored models on disk (atomically), or remove the note.
@@ -256,66 +187,10 @@ class FusionService(Service[FusionSettings]):
         with self.lock:
             running, unstored = self.running, sorted(self.pending)
         if running is None and not unstored:
-            self._clear_marker()
-            return
-        temp = self.running_marker.with_name(self.running_marker.name + f".{os.getpid()}.tmp")
-        try:
-            temp.write_text(json.dumps({
-                "skill": self.settings.skill, "repetition": None if running is None else running.repetition,
-                "start_ns": None if running is None else running.fusion.start_ns, "unstored": unstored,
-                "pid": os.getpid()}))
-            os.replace(temp, self.running_marker)
-        except OSError as exc:
-            self.logger.error("cannot write the running-repetition marker %s: %s", self.running_marker, exc)
-
-    def _clear_marker(self) -> None:
-        try:
-            self.running_marker.unlink()
-        except FileNotFoundError:
-            pass
-        except OSError as exc:
-            self.logger.error("cannot remove the running-repetition marker %s: %s", self.running_marker, exc)
-
-    # clock offsets ----------------------------------------------------------------------------
-
-    def _probe_clocks(self) -> None:
-        probes = 0
-        # Quickly at first (a figure within seconds of the start), then every clock_probe_interval_s.
-        while not self._probe_stop.wait(min(0.5, self.settings.clock_probe_interval_s) if probes < 8
-                                        else self.settings.clock_probe_interval_s):
-            probes += 1
-            for service in self.settings.clock_probe:
-                self.probe_clock(service)
-
-    def probe_clock(self, service: str) -> None:
-        """One NTP-like exchange with ``service``'s status queryable; keeps the best of the last 8."""
-        key = keys.STATUS.key(self.settings.cell, service=service)
-        sent = time.time_ns()
-        try:
-            # Dropped rather than queued behind a congested link (a cut cable to the other host): the probe
-            # must never hold up this service's other traffic.
-            replies = list(self.bus.session.get(key, timeout=1.0, congestion_control=zenoh.CongestionControl.DROP))
-            received = time.time_ns()
-            [status] = [ServiceStatus.decode(bounded_payload(r.ok.payload, ServiceStatus)) for r in replies if r.ok is not None]
-        except (zenoh.ZError, InvalidMessage, ValueError):
-            self.bus.counters.add("clock_probe_failures")
-            return
-        rtt_ms = (received - sent) / 1e6
-        offset_ms = (status.stamp_ns - (sent + received) / 2) / 1e6
-        samples = self._clock_samples.setdefault(service, deque(maxlen=8))
-        samples.append((rtt_ms, offset_ms, time.monotonic()))
-        best_rtt, best_offset, _ = min(samples)
-        self.clock_offsets[service] = {"offset_ms": best_offset, "uncertainty_ms": best_rtt / 2,
-                                       "rtt_ms": best_rtt, "probes": len(samples)}
-        if abs(best_offset) - best_rtt / 2 > self.settings.max_clock_offset_ms:
-            self._warn_clock(service, best_offset, best_rtt / 2)
-
-    def _warn_clock(self, service: str, offset_ms: float, uncertainty_ms: float) -> None:
-        self.bus.counters.add("clock_offset_exceeded")
-        self.logger.error("the clock of %s's host is %+.1f ms (+-%.1f) off this host's (more than %.1f ms): "
-                          "observations are fused with the wrong robot pose; synchronise the clocks "
-                          "(chrony/PTP, deploy/README.md)", service, offset_ms, uncertainty_ms,
-                          self.settings.max_clock_offset_ms)
+            self.running_marker.clear()
+        else:
+            self.running_marker.write(None if running is None else running.repetition,
+                                      None if running is None else running.fusion.start_ns, unstored)
 
     # Zenoh threads -------------------------------------------------------------------------
 
@@ -359,13 +234,13 @@ class FusionService(Service[FusionSettings]):
                 if self.running is not None:
                     return self._reply(False, f"repetition {self.running.repetition} is already running")
                 repetition = self._start_locked(time.time_ns(), "operator")
-                return self._reply(True, f"started repetition {repetition}")
+                return self._reply(True, f"started repetition {repetition}", repetition)
             if self.running is None:
                 return self._reply(False, "no repetition is running")
             self.running.stop_ns = self.running.stop_ns or time.time_ns()
             self.running.abort = command.action == "abort"
             self.running.stop_reason = "operator " + command.action
-            return self._reply(True, f"{command.action} repetition {self.running.repetition}")
+            return self._reply(True, f"{command.action} repetition {self.running.repetition}", self.running.repetition)
 
     def _on_model_query(self, _request: Message | None, selector: Selector) -> ModelRecord:
         *_, skill, repetition = selector.key.split("/")
@@ -412,7 +287,7 @@ class FusionService(Service[FusionSettings]):
         prior: Prior = first_prior(self.settings.model) if latest is None else prior_from_record(
             latest, self.settings.model)
         repetition = max(self.store.next_repetition(self.settings.skill), max(self.pending, default=0) + 1)
-        fusion = RepetitionFusion(start_ns, prior, self.core, self._pose_at, np.array(self.settings.scene_centre_m))
+        fusion = RepetitionFusion(start_ns, prior, self.settings, self._pose_at, np.array(self.settings.scene_centre_m))
         for observation in self.recent:
             fusion.add(observation)
         self.recent.clear()
@@ -460,31 +335,12 @@ class FusionService(Service[FusionSettings]):
 
     def _handle_followed(self, limit: int) -> None:
         """Replay mode: robot states, fingertip observations and repetition events, in arrival order."""
-        handlers: dict[Any, Any] = {keys.ROBOT_STATE: self._on_state, keys.FINGERTIP: self._on_observation,
-                                    keys.REPETITION_EVENT: self._on_event}
-        for _ in range(limit):
-            try:
-                key, payload = self.follow_queue.get_nowait()
-            except queue.Empty:
-                return
-            topic = keys.topic_for_key(key)
-            handler = handlers.get(topic)
-            if handler is None or topic is None or topic.model is None:
-                continue
-            self.bus.counters.add("received")
-            try:
-                message = topic.model.decode(payload)
-            except InvalidMessage as exc:
-                self.bus.counters.add("invalid")
-                self.logger.debug("dropped a message on %s: %s", key, exc)
-                continue
-            if topic is keys.REPETITION_EVENT:
-                self.step(self.data_clock_ns())  # a repetition that is due to end ends before the next starts
-            try:
-                handler(message)
-            except Exception:  # like Bus.subscribe: a handler bug drops the message, not the service
-                self.bus.counters.add("handler_errors")
-                self.logger.exception("handler for %s failed", key)
+        assert self.followed is not None
+        handlers: dict[keys.Topic, Callable[[Any], None]] = {
+            keys.ROBOT_STATE: self._on_state, keys.FINGERTIP: self._on_observation,
+            keys.REPETITION_EVENT: self._on_event}
+        # A repetition that is due to end ends before the next starts.
+        self.followed.handle(limit, handlers, lambda: self.step(self.data_clock_ns()))
 
     def data_clock_ns(self) -> int:
         """Replay mode's clock: the newest robot-state stamp (the newest observation's without robot cameras)."""
@@ -597,7 +453,7 @@ class FusionService(Service[FusionSettings]):
     def _train(self, running: _Running, stop_ns: int) -> ModelRecord:
         t, estimate, P, measured = running.fusion.result()
         return train(self.settings.skill, running.repetition, stop_ns, t, estimate, P, measured,
-                     self.settings.dmp.config())
+                     self.settings.dmp)
 
     # failures -------------------------------------------------------------------------------
 
@@ -674,18 +530,16 @@ class FusionService(Service[FusionSettings]):
                                            event=event, reason=reason,  # type: ignore[arg-type]
                                            stats=None if record is None else record.stats))
 
-    def _reply(self, ok: bool, message: str) -> CommandReply:
+    def _reply(self, ok: bool, message: str, repetition: int | None = None) -> CommandReply:
         (self.logger.info if ok else self.logger.warning)("command: %s", message)
-        return CommandReply(stamp_ns=time.time_ns(), ok=ok, message=message)
+        return CommandReply(stamp_ns=time.time_ns(), ok=ok, message=message, repetition=repetition)
 
     def shutdown(self) -> None:
         # Only what __init__ set up is assumed: this also runs after a start() that failed half-way.
-        if self.follow_subscriber is not None:
-            self.follow_subscriber.undeclare()
-            self.follow_subscriber = None
-        self._probe_stop.set()
-        if self._prober is not None:
-            self._prober.join(timeout=2.0)
+        if self.followed is not None:
+            self.followed.close()
+            self.followed = None
+        self.clock_probe.stop()
         with self.lock:
             running, self.running = self.running, None
         if running is not None:
@@ -728,7 +582,7 @@ class FusionService(Service[FusionSettings]):
                 # the clock offset of its host to this one (positive: its clock is ahead).
                 "newest_observation_age_s": ((time.time_ns() - self.newest_observation_ns) / 1e9
                                              if self.newest_observation_ns else None),
-                "clock_offsets": dict(self.clock_offsets),
+                "clock_offsets": dict(self.clock_probe.offsets),
             }
 
 

@@ -76,9 +76,8 @@ def undistort_box(box: Box4, intrinsics: CameraIntrinsics) -> Box4:
 def back_project(pixel_uv: tuple[float, float], depth_m: float | None,
                  intrinsics: CameraIntrinsics) -> tuple[tuple[float, float, float], tuple[float, float, float] | None]:
     """Unit viewing ray and (with a depth) camera-frame point of an undistorted pixel."""
-    model = covariance.pinhole(intrinsics)
     uv = np.asarray(pixel_uv, dtype=float)
-    ray = covariance.viewing_ray(uv, model)
-    point = None if depth_m is None else covariance.back_project(uv, depth_m, model)
+    ray = covariance.viewing_ray(uv, intrinsics)
+    point = None if depth_m is None else covariance.back_project(uv, depth_m, intrinsics)
     return (float(ray[0]), float(ray[1]), float(ray[2])), (
         None if point is None else (float(point[0]), float(point[1]), float(point[2])))

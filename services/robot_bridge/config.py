@@ -4,18 +4,18 @@ Sections: ``[backend]`` (chosen by ``type``: ``"sim"`` or ``"ur_rtde"``),
 ``[loop]``, ``[limits]`` (the fields of
 :class:`~laif.services.robot_bridge.safety.SafetyLimits`), ``[hand_eye]``.
 Environment variables override the file, e.g.
-``LAIF_ROBOT_BRIDGE__LIMITS__JOINT_SPEED=0.5`` or
+``LAIF_ROBOT_BRIDGE__LIMITS__JOINT_SPEED_RAD_S=0.5`` or
 ``LAIF_ROBOT_BRIDGE__BACKEND__TYPE=sim``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Annotated, Any, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from laif.common.messages import Joints6, QuatWxyz, Vec3
+from laif.common.reference import REFERENCE_STARTS
 from laif.common.service import ServiceSettings
 from laif.services.robot_bridge.backend import RobotBackend
 from laif.services.robot_bridge.kinematics import DEFAULT_HAND_EYE_TRANSLATION
@@ -24,13 +24,6 @@ from laif.services.robot_bridge.sim.config import SimBackendConfig
 from laif.services.robot_bridge.ur_rtde.config import URRTDEBackendConfig
 
 SERVICE_NAME = "robot-bridge"
-
-#: Reference start configurations of the three repetitions (SPEC section 6), rad.
-REFERENCE_STARTS: tuple[Joints6, ...] = (
-    (0.0205, -1.4097, -2.2172, -1.0383, 2.2139, -1.2630),
-    (0.3533, -1.2308, -1.8594, -1.5464, 1.9796, -1.5163),
-    (1.7741, -0.9472, -1.8968, -2.1336, 1.0459, 0.5071),
-)
 
 BackendConfig = Annotated[SimBackendConfig | URRTDEBackendConfig, Field(discriminator="type")]
 
@@ -55,11 +48,11 @@ class LoopSettings(BaseModel):
             "the measured offset plus the network delay."
         ),
     )
-    speedj_acceleration: float = Field(
+    speedj_acceleration_rad_s2: float = Field(
         default=10.0, gt=0.0, le=40.0,
         description=(
-            "speedJ acceleration, rad/s^2 (leading axis). The loop itself limits the command to "
-            "limits.joint_acceleration; this larger value lets the robot track that command, so the final "
+            "speedJ acceleration (leading axis). The loop itself limits the command to "
+            "limits.joint_acceleration_rad_s2; this larger value lets the robot track that command, so the final "
             "joint-position and workspace cuts act within a cycle instead of being smoothed into an overshoot."
         ),
     )
@@ -107,8 +100,8 @@ class RobotBridgeSettings(ServiceSettings):
     @field_validator("limits", mode="before")
     @classmethod
     def _timeout_lives_in_loop(cls, value: Any) -> Any:
-        if isinstance(value, dict) and "command_timeout" in value:
-            raise ValueError("set the watchdog timeout as loop.command_timeout_s, not limits.command_timeout")
+        if isinstance(value, dict) and "command_timeout_s" in value:
+            raise ValueError("set the watchdog timeout as loop.command_timeout_s, not limits.command_timeout_s")
         return value
 
     @field_validator("limits")
@@ -117,19 +110,21 @@ class RobotBridgeSettings(ServiceSettings):
         loop: LoopSettings | None = info.data.get("loop")
         if loop is None:  # the loop section failed and is reported itself
             return limits
-        if loop.speedj_acceleration < limits.joint_acceleration:
-            raise ValueError(f"joint_acceleration {limits.joint_acceleration} exceeds loop.speedj_acceleration "
-                             f"{loop.speedj_acceleration}: the robot would lag behind the loop's command")
+        if loop.speedj_acceleration_rad_s2 < limits.joint_acceleration_rad_s2:
+            raise ValueError(f"joint_acceleration_rad_s2 {limits.joint_acceleration_rad_s2} exceeds "
+                             f"loop.speedj_acceleration_rad_s2 {loop.speedj_acceleration_rad_s2}: the robot would lag "
+                             "behind the loop's command")
         # One watchdog timeout: the loop's, copied into the limits the safety layer sees.
-        return dataclasses.replace(limits, command_timeout=loop.command_timeout_s)
+        return SafetyLimits.model_validate({**limits.model_dump(), "command_timeout_s": loop.command_timeout_s})
 
     @field_validator("start_joint_positions_rad")
     @classmethod
     def _start_within_limits(cls, start: Joints6, info: ValidationInfo) -> Joints6:
         limits: SafetyLimits = info.data.get("limits", SafetyLimits())
-        margin = limits.joint_position_margin
-        if not all(lo + margin <= q <= hi - margin for lo, q, hi in zip(limits.joint_lower, start, limits.joint_upper)):
-            raise ValueError("must lie within the joint limits minus limits.joint_position_margin")
+        margin = limits.joint_position_margin_rad
+        if not all(lo + margin <= q <= hi - margin
+                   for lo, q, hi in zip(limits.joint_lower_rad, start, limits.joint_upper_rad)):
+            raise ValueError("must lie within the joint limits minus limits.joint_position_margin_rad")
         return start
 
 

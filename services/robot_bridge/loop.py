@@ -305,7 +305,7 @@ class RobotLoop:
     def command_rest(self) -> None:
         """``speedStop`` at the acceleration limit. Never raises: it runs on every exit path."""
         try:
-            self.backend.stop_motion(self._limits.joint_acceleration)
+            self.backend.stop_motion(self._limits.joint_acceleration_rad_s2)
         except Exception:  # the last safety action must not hide the error that led here
             self._logger.exception("commanding the robot to rest failed")
 
@@ -327,7 +327,7 @@ class RobotLoop:
         qdot = self._control(reading, frame, now)
         self.statistics.record_compute(time.perf_counter() - compute_start)
         if qdot is not None:
-            self.backend.send_joint_velocity(qdot, self._settings.speedj_acceleration)
+            self.backend.send_joint_velocity(qdot, self._settings.speedj_acceleration_rad_s2)
             self._qdot_sent = qdot
         self._cycles_to_publish -= 1
         if self._cycles_to_publish <= 0:
@@ -443,7 +443,7 @@ class RobotLoop:
 
     def _come_to_rest(self) -> None:
         """Run cycles until the ramp to rest is complete, and publish the final state."""
-        ramp_cycles = math.ceil(self._limits.joint_speed / self._limits.joint_acceleration / self._dt)
+        ramp_cycles = math.ceil(self._limits.joint_speed_rad_s / self._limits.joint_acceleration_rad_s2 / self._dt)
         for _ in range(ramp_cycles + 1):
             if not np.any(self._qdot_sent):
                 break
@@ -488,8 +488,8 @@ class RobotLoop:
         problem = self._target_problem(target)
         if problem is not None:
             return False, problem
-        speed = self._limits.joint_speed * command.speed_scale
-        acceleration = self._limits.joint_acceleration * command.speed_scale
+        speed = self._limits.joint_speed_rad_s * command.speed_scale
+        acceleration = self._limits.joint_acceleration_rad_s2 * command.speed_scale
         if self.backend.executes_moves and not self.backend.start_move(target, speed, acceleration):
             return False, "the robot refused the joint move"
         self._move = _Move(target, speed, acceleration)
@@ -501,16 +501,16 @@ class RobotLoop:
     def _target_problem(self, target: FloatArray) -> str | None:
         """Why a move_to target is refused, or ``None`` if it is within the joint limits and the workspace."""
         limits = self._limits
-        lower = np.asarray(limits.joint_lower) + limits.joint_position_margin
-        upper = np.asarray(limits.joint_upper) - limits.joint_position_margin
+        lower = np.asarray(limits.joint_lower_rad) + limits.joint_position_margin_rad
+        upper = np.asarray(limits.joint_upper_rad) - limits.joint_position_margin_rad
         outside = np.flatnonzero((target < lower) | (target > upper))
         if outside.size:
             joints = ", ".join(f"joint {i + 1} = {target[i]:.4f} not in [{lower[i]:.4f}, {upper[i]:.4f}]"
                                for i in outside)
-            return f"move_to target outside the joint limits (margin {limits.joint_position_margin} rad): {joints}"
+            return f"move_to target outside the joint limits (margin {limits.joint_position_margin_rad} rad): {joints}"
         position, _ = self._kinematics.camera_pose(target)
-        region_lower, region_upper = camera_region(limits.min_camera_height, limits.arrays.workspace_lower,
-                                                   limits.arrays.workspace_upper)
+        region_lower, region_upper = camera_region(limits.min_camera_height_m, limits.arrays.workspace_lower_m,
+                                                   limits.arrays.workspace_upper_m)
         if np.any(position < region_lower) or np.any(position > region_upper):
             return (f"move_to target puts the camera at {np.round(position, 3).tolist()} m, outside the workspace "
                     f"{region_lower.tolist()} .. {region_upper.tolist()} m")

@@ -47,7 +47,6 @@ type; they too take float64 arrays, not lists or tuples.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
 from functools import cached_property
 from typing import Any, NamedTuple
 
@@ -55,9 +54,11 @@ import numpy as np
 from numba import njit, typeof
 from numba.types import float64
 from numpy.typing import ArrayLike
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from laif.common.geometry import FloatArray
-from laif.services.robot_bridge.kinematics import JOINT_LOWER, JOINT_SPEED_MAX, JOINT_UPPER, N_JOINTS
+from laif.common.messages import Joints6, Vec3
+from laif.services.robot_bridge.kinematics import JOINT_LOWER, JOINT_SPEED_MAX, JOINT_UPPER
 
 #: Relative slack of the acceleration limit. A ramp of an exact number of
 #: steps ends a few ulps above ``a_max * dt``; without the slack it would
@@ -145,42 +146,36 @@ class Command(NamedTuple):
     active: tuple[str, ...]
 
 
-def _require(condition: bool, field: str, message: str) -> None:
-    if not condition:
-        raise ValueError(f"SafetyLimits.{field} {message}")
-
-
-@dataclass(frozen=True)
-class SafetyLimits:
-    """Safety parameters of the robot loop, validated on construction.
+class SafetyLimits(BaseModel):
+    """Safety parameters of the robot loop, validated on construction (the robot bridge's ``limits`` section).
 
     Attributes
     ----------
-    joint_speed : float
-        Joint speed limit, rad/s, in (0, pi] (pi is the UR5e hardware maximum).
-    joint_acceleration : float
-        Acceleration of the leading joint, rad/s^2, > 0.
-    joint_position_margin : float
-        Distance kept from each joint limit, rad, >= 0.
-    joint_lower, joint_upper : tuple of 6 float
-        Joint limits, rad, within the UR5e hardware range +-2 pi and more
-        than two margins apart.
-    min_camera_height : float
-        Lowest allowed camera z in the base frame, m (the reference stops
+    joint_speed_rad_s : float
+        Joint speed limit, in (0, pi] (pi is the UR5e hardware maximum).
+    joint_acceleration_rad_s2 : float
+        Acceleration of the leading joint, > 0.
+    joint_position_margin_rad : float
+        Distance kept from each joint limit, >= 0.
+    joint_lower_rad, joint_upper_rad : tuple of 6 float
+        Joint limits, within the UR5e hardware range +-2 pi and more than
+        two margins apart.
+    min_camera_height_m : float
+        Lowest allowed camera z in the base frame (the reference stops
         downward motion below 0.20 m). Within the box's z range. Like every
         workspace face it holds to :data:`WORKSPACE_TOLERANCE_M` (1 mm).
-    workspace_lower, workspace_upper : tuple of 3 float
-        Axis-aligned box for the camera origin in the base frame, m. The
+    workspace_lower_m, workspace_upper_m : tuple of 3 float
+        Axis-aligned box for the camera origin in the base frame. The
         default encloses the UR5e reach (0.85 m) above the base plane.
-    workspace_deceleration : float
-        Deceleration of the camera towards a workspace face, m/s^2, > 0: the
+    workspace_deceleration_m_s2 : float
+        Deceleration of the camera towards a workspace face, > 0: the
         speed towards a face is capped at ``sqrt(2 a distance)`` so that the
         arm, which follows the command with a lag, stops on the face instead
         of overshooting it, and so that ``v T + v^2 / (2 a)`` (a stall of the
-        loop of up to ``T = command_timeout``, then braking) stays within the
+        loop of up to ``T = command_timeout_s``, then braking) stays within the
         distance plus :data:`WORKSPACE_TOLERANCE_M`. It must stay below what
-        ``joint_acceleration`` gives at the camera: with 2 rad/s^2, 0.5 m/s^2
-        stops a 0.4 m/s dive within 0.01 mm of the floor, 1.0 m/s^2
+        ``joint_acceleration_rad_s2`` gives at the camera: with 2 rad/s^2,
+        0.5 m/s^2 stops a 0.4 m/s dive within 0.01 mm of the floor, 1.0 m/s^2
         overshoots by 2 mm.
     singular_value_threshold : float
         Smallest singular value of the camera Jacobian below which damping
@@ -191,114 +186,86 @@ class SafetyLimits:
         lambda at a singularity, >= 0. Equal to the threshold, the joint
         speed per unit twist is bounded by 1 / threshold and never peaks
         inside the damped region.
-    command_timeout : float
-        Age, s, after which a twist command is stale and the watchdog ramps
+    command_timeout_s : float
+        Age after which a twist command is stale and the watchdog ramps
         to rest (MoveIt Servo halts after 0.1 s), > 0. Also the longest stall
         of the loop the workspace limit plans for: a longer one trips the
-        watchdog.
+        watchdog. The robot bridge sets it from ``loop.command_timeout_s``.
 
     Raises
     ------
-    ValueError
-        Naming the offending field.
+    pydantic.ValidationError
+        A ``ValueError`` naming the offending field.
     """
 
-    joint_speed: float = 1.0
-    joint_acceleration: float = 2.0
-    joint_position_margin: float = 0.05
-    joint_lower: tuple[float, ...] = tuple(JOINT_LOWER.tolist())
-    joint_upper: tuple[float, ...] = tuple(JOINT_UPPER.tolist())
-    min_camera_height: float = 0.20
-    workspace_lower: tuple[float, ...] = (-0.85, -0.85, 0.0)
-    workspace_upper: tuple[float, ...] = (0.85, 0.85, 1.0)
-    workspace_deceleration: float = 0.5
-    singular_value_threshold: float = 0.1
-    damping_max: float = 0.1
-    command_timeout: float = 0.1
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, (float, int)):
-                _require(math.isfinite(value), f.name, f"must be finite, got {value}")
-            else:
-                # Tuples keep the frozen dataclass hashable and immutable.
-                value = tuple(float(v) for v in value)
-                _require(all(map(math.isfinite, value)), f.name, f"must be finite, got {value}")
-                object.__setattr__(self, f.name, value)
-        _require(
-            0.0 < self.joint_speed <= JOINT_SPEED_MAX,
-            "joint_speed",
-            f"must be in (0, {JOINT_SPEED_MAX}] (UR5e maximum), got {self.joint_speed}",
-        )
-        _require(self.joint_acceleration > 0.0, "joint_acceleration", f"must be > 0, got {self.joint_acceleration}")
-        _require(
-            self.joint_position_margin >= 0.0,
-            "joint_position_margin",
-            f"must be >= 0, got {self.joint_position_margin}",
-        )
-        for name in ("joint_lower", "joint_upper"):
-            value = getattr(self, name)
-            _require(len(value) == N_JOINTS, name, f"must have {N_JOINTS} entries, got {len(value)}")
-            within = np.all((JOINT_LOWER <= value) & (np.asarray(value) <= JOINT_UPPER))
-            _require(bool(within), name, f"must be within the UR5e range +-2 pi, got {value}")
-        _require(
-            bool(np.all(np.subtract(self.joint_upper, self.joint_lower) > 2.0 * self.joint_position_margin)),
-            "joint_upper",
-            "must exceed joint_lower by more than two joint_position_margin",
-        )
-        for name in ("workspace_lower", "workspace_upper"):
-            _require(len(getattr(self, name)) == 3, name, f"must have 3 entries, got {len(getattr(self, name))}")
-        _require(
-            all(lo < hi for lo, hi in zip(self.workspace_lower, self.workspace_upper)),
-            "workspace_upper",
-            "must exceed workspace_lower on every axis",
-        )
-        _require(
-            self.workspace_lower[2] <= self.min_camera_height < self.workspace_upper[2],
-            "min_camera_height",
-            f"must be within the workspace z range, got {self.min_camera_height}",
-        )
-        _require(self.workspace_deceleration > 0.0, "workspace_deceleration", "must be > 0")
-        _require(self.singular_value_threshold > 0.0, "singular_value_threshold", "must be > 0")
-        _require(self.damping_max >= 0.0, "damping_max", "must be >= 0")
-        _require(self.command_timeout > 0.0, "command_timeout", "must be > 0")
+    joint_speed_rad_s: float = Field(default=1.0, gt=0.0, le=JOINT_SPEED_MAX)
+    joint_acceleration_rad_s2: float = Field(default=2.0, gt=0.0)
+    joint_position_margin_rad: float = Field(default=0.05, ge=0.0)
+    joint_lower_rad: Joints6 = tuple(JOINT_LOWER.tolist())
+    joint_upper_rad: Joints6 = tuple(JOINT_UPPER.tolist())
+    min_camera_height_m: float = 0.20
+    workspace_lower_m: Vec3 = (-0.85, -0.85, 0.0)
+    workspace_upper_m: Vec3 = (0.85, 0.85, 1.0)
+    workspace_deceleration_m_s2: float = Field(default=0.5, gt=0.0)
+    singular_value_threshold: float = Field(default=0.1, gt=0.0)
+    damping_max: float = Field(default=0.1, ge=0.0)
+    command_timeout_s: float = Field(default=0.1, gt=0.0)
+
+    @field_validator("joint_lower_rad", "joint_upper_rad")
+    @classmethod
+    def _within_hardware_range(cls, value: Joints6, info: ValidationInfo) -> Joints6:
+        if not np.all((JOINT_LOWER <= value) & (np.asarray(value) <= JOINT_UPPER)):
+            raise ValueError(f"{info.field_name} must be within the UR5e range +-2 pi, got {value}")
+        return value
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SafetyLimits:
+        if not np.all(np.subtract(self.joint_upper_rad, self.joint_lower_rad) > 2.0 * self.joint_position_margin_rad):
+            raise ValueError("joint_upper_rad must exceed joint_lower_rad by more than two joint_position_margin_rad")
+        if not all(lo < hi for lo, hi in zip(self.workspace_lower_m, self.workspace_upper_m)):
+            raise ValueError("workspace_upper_m must exceed workspace_lower_m on every axis, got "
+                             f"{self.workspace_lower_m} and {self.workspace_upper_m}")
+        if not self.workspace_lower_m[2] <= self.min_camera_height_m < self.workspace_upper_m[2]:
+            raise ValueError(f"min_camera_height_m must be within the workspace z range, got {self.min_camera_height_m}")
+        return self
 
     @cached_property
     def arrays(self) -> LimitArrays:
         """The limits in the form the compiled chain takes (computed once per instance)."""
         # Floats and float64 arrays throughout: another type would compile another version of the chain.
         return LimitArrays(
-            float(self.joint_speed),
-            float(self.joint_acceleration),
-            as_vector(self.joint_lower),
-            as_vector(self.joint_upper),
-            float(self.joint_position_margin),
-            float(self.min_camera_height),
-            as_vector(self.workspace_lower),
-            as_vector(self.workspace_upper),
-            float(self.workspace_deceleration),
+            float(self.joint_speed_rad_s),
+            float(self.joint_acceleration_rad_s2),
+            as_vector(self.joint_lower_rad),
+            as_vector(self.joint_upper_rad),
+            float(self.joint_position_margin_rad),
+            float(self.min_camera_height_m),
+            as_vector(self.workspace_lower_m),
+            as_vector(self.workspace_upper_m),
+            float(self.workspace_deceleration_m_s2),
             float(self.singular_value_threshold),
             float(self.damping_max),
-            float(self.command_timeout),
+            float(self.command_timeout_s),
         )
 
 
 class LimitArrays(NamedTuple):
     """:class:`SafetyLimits` as floats and float64 arrays, the argument of the compiled chain."""
 
-    joint_speed: float
-    joint_acceleration: float
-    joint_lower: FloatArray
-    joint_upper: FloatArray
-    joint_position_margin: float
-    min_camera_height: float
-    workspace_lower: FloatArray
-    workspace_upper: FloatArray
-    workspace_deceleration: float
+    joint_speed_rad_s: float
+    joint_acceleration_rad_s2: float
+    joint_lower_rad: FloatArray
+    joint_upper_rad: FloatArray
+    joint_position_margin_rad: float
+    min_camera_height_m: float
+    workspace_lower_m: FloatArray
+    workspace_upper_m: FloatArray
+    workspace_deceleration_m_s2: float
     singular_value_threshold: float
     damping_max: float
-    command_timeout: float
+    command_timeout_s: float
 
 
 def as_vector(values: ArrayLike) -> FloatArray:
@@ -1075,10 +1042,10 @@ def _scale_into(qdot: FloatArray, lo: FloatArray, hi: FloatArray) -> Limited:
 def _limit_joint_velocity(
     limits: LimitArrays, q: FloatArray, qdot: FloatArray, qdot_prev: FloatArray, dt: float
 ) -> tuple[FloatArray, tuple[bool, bool, bool]]:
-    speed = clamp_joint_speed(qdot, limits.joint_speed)
-    acceleration = limit_joint_acceleration(speed.value, qdot_prev, limits.joint_acceleration, dt)
-    position = joint_position_limit(q, acceleration.value, limits.joint_lower, limits.joint_upper,
-                                    limits.joint_position_margin, dt, limits.joint_acceleration)
+    speed = clamp_joint_speed(qdot, limits.joint_speed_rad_s)
+    acceleration = limit_joint_acceleration(speed.value, qdot_prev, limits.joint_acceleration_rad_s2, dt)
+    position = joint_position_limit(q, acceleration.value, limits.joint_lower_rad, limits.joint_upper_rad,
+                                    limits.joint_position_margin_rad, dt, limits.joint_acceleration_rad_s2)
     return position.value, (speed.active, acceleration.active, position.active)
 
 
@@ -1093,23 +1060,23 @@ def _limit_command(
     dt: float,
 ) -> tuple[FloatArray, float, tuple[bool, bool, bool, bool, bool, bool]]:
     # Until the loop acts again: a stall of up to the command timeout (a longer one trips the watchdog), then a cycle.
-    horizon = limits.command_timeout + dt
-    workspace = workspace_limit_twist(position, twist, limits.min_camera_height, limits.workspace_lower,
-                                      limits.workspace_upper, dt, limits.workspace_deceleration, horizon)
+    horizon = limits.command_timeout_s + dt
+    workspace = workspace_limit_twist(position, twist, limits.min_camera_height_m, limits.workspace_lower_m,
+                                      limits.workspace_upper_m, dt, limits.workspace_deceleration_m_s2, horizon)
     threshold = limits.singular_value_threshold
     damping_sq = singularity_damping(capped_smallest_singular_value(jacobian, threshold), threshold,
                                      limits.damping_max)
     qdot = damped_least_squares(jacobian, workspace.value, damping_sq)
     qdot, (speed, acceleration, joint_position) = _limit_joint_velocity(limits, q, qdot, qdot_prev, dt)
-    joint_lo, joint_hi = _rate_bounds(q, limits.joint_lower + limits.joint_position_margin,
-                                      limits.joint_upper - limits.joint_position_margin, dt, limits.joint_acceleration)
-    joint_lo = np.maximum(joint_lo, -limits.joint_speed)
-    joint_hi = np.minimum(joint_hi, limits.joint_speed)
+    joint_lo, joint_hi = _rate_bounds(q, limits.joint_lower_rad + limits.joint_position_margin_rad,
+                                      limits.joint_upper_rad - limits.joint_position_margin_rad, dt, limits.joint_acceleration_rad_s2)
+    joint_lo = np.maximum(joint_lo, -limits.joint_speed_rad_s)
+    joint_hi = np.minimum(joint_hi, limits.joint_speed_rad_s)
     # A joint held at its position limit must stay out of the correction, or the scale below would stop the arm.
     movable = ((joint_lo < 0.0) & (joint_hi > 0.0)).astype(np.float64)
-    prediction = workspace_limit_joint_velocity(position, jacobian, qdot, dt, limits.min_camera_height,
-                                                limits.workspace_lower, limits.workspace_upper, horizon,
-                                                limits.workspace_deceleration, damping_sq, movable)
+    prediction = workspace_limit_joint_velocity(position, jacobian, qdot, dt, limits.min_camera_height_m,
+                                                limits.workspace_lower_m, limits.workspace_upper_m, horizon,
+                                                limits.workspace_deceleration_m_s2, damping_sq, movable)
     # The correction may speed up a joint; the uniform scale back keeps the workspace bound (it only shrinks it).
     joints = _scale_into(prediction.value, joint_lo, joint_hi)
     return (joints.value, damping_sq,

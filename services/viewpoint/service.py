@@ -20,18 +20,18 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from dataclasses import replace
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
 import numpy as np
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from laif.common import keys
 from laif.common.bus import QueryFailed
-from laif.common.covariance import CameraIntrinsics, CovarianceSettings, pinhole
+from laif.common.covariance import CovarianceSettings
 from laif.common.geometry import FloatArray, quat_wxyz_to_matrix
 from laif.common.messages import (
+    CameraIntrinsics,
     CameraTwistCommand,
     FingertipObservation,
     ModelRecord,
@@ -41,25 +41,9 @@ from laif.common.messages import (
 from laif.common.model import Prior, first_prior, prior_from_record
 from laif.common.pose_history import PoseHistory
 from laif.common.service import Service, ServiceSettings
-from laif.common.settings import CameraModelSettings, ModelSettings
+from laif.common.reference import PIVOT_M
+from laif.common.settings import ModelSettings
 from laif.common.viewpoint import ViewpointSettings, viewpoint_step
-
-
-class ControlSettings(BaseModel):
-    """The control law: gain, objective, gradient form, saturation, pivot."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    gain: float = Field(default=0.5, ge=0, description="0.5 for logdet; the paper's ka = 5e4 is 1e5 with det.")
-    objective: Literal["det", "logdet"] = "logdet"
-    gradient: Literal["exact", "paper", "full"] = "exact"
-    max_angular_rad_s: float = Field(default=0.5, gt=0)
-    max_linear_m_s: float = Field(default=0.25, gt=0)
-    pivot_m: tuple[float, float, float] = (0.27, 0.15, 0.0)
-
-    def viewpoint_settings(self) -> ViewpointSettings:
-        return ViewpointSettings(gain=self.gain, objective=self.objective, gradient=self.gradient,
-                                 max_angular_rad_s=self.max_angular_rad_s, max_linear_m_s=self.max_linear_m_s)
 
 
 class ViewpointServiceSettings(ServiceSettings):
@@ -68,8 +52,9 @@ class ViewpointServiceSettings(ServiceSettings):
     skill: str = Field(default="default", pattern=r"^[A-Za-z0-9_.\-]+$")
     camera: str = Field(default="camera", pattern=r"^[A-Za-z0-9_.\-]+$", description="The eye-in-hand camera.")
     passive: bool = Field(default=False, description="Publish nothing (a fixed camera, for comparisons).")
-    control: ControlSettings = Field(default_factory=ControlSettings)
-    camera_model: CameraModelSettings = Field(default_factory=CameraModelSettings)
+    control: ViewpointSettings = Field(default_factory=ViewpointSettings)
+    pivot_m: tuple[float, float, float] = Field(default=PIVOT_M, description="The pivot p_c the camera turns about.")
+    camera_model: CovarianceSettings = Field(default_factory=CovarianceSettings)
     model: ModelSettings = Field(default_factory=ModelSettings)
     max_observation_age_s: float = Field(default=0.3, gt=0)
     max_state_age_s: float = Field(default=0.05, gt=0)
@@ -98,9 +83,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
 
     def start(self) -> None:
         s, cell = self.settings, self.settings.cell
-        self.control = s.control.viewpoint_settings()
-        self.pivot = np.array(s.control.pivot_m)
-        self.camera_model = s.camera_model.covariance_settings()
+        self.pivot = np.array(s.pivot_m)
         self.poses = PoseHistory()
         self.lock = threading.Lock()
         self.prior: Prior | None = None
@@ -205,8 +188,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         position, rotation = pose
         with self.lock:
             self.target = _Target(observation.stamp_ns, position + rotation @ np.array(observation.point_camera_m),
-                                  observation.occluded,
-                                  pinhole(observation.intrinsics))
+                                  observation.occluded, observation.intrinsics)
 
     def _on_state(self, state: RobotState) -> None:
         self.poses.add(state.stamp_ns, np.array(state.camera_position_m), np.array(state.camera_quat_wxyz))
@@ -246,10 +228,9 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         Q = prior.covariance(np.array([tick]))[0]
         rotation = quat_wxyz_to_matrix(np.array(state.camera_quat_wxyz))
         position = np.array(state.camera_position_m)
-        camera: CovarianceSettings = replace(self.camera_model, intrinsics=target.intrinsics)
         try:
-            step = viewpoint_step(Q, rotation, position, self.pivot, camera, target.point, target.occluded,
-                                  self.control)
+            step = viewpoint_step(Q, rotation, position, self.pivot, self.settings.camera_model, target.point,
+                                  target.occluded, self.settings.control, target.intrinsics)
         except ValueError as exc:  # e.g. the point is behind the camera
             self.bus.counters.add("step_errors")
             self.logger.debug("no twist: %s", exc)

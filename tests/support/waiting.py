@@ -14,3 +14,17 @@ def wait_for(condition: Callable[[], bool], timeout_s: float = 10.0, poll_s: flo
             return True
         time.sleep(poll_s)
     return condition()
+
+
+def holds_throughout(condition: Callable[[], bool], duration_s: float, poll_s: float = 0.01) -> bool:
+    """True if ``condition()`` holds at every poll for ``duration_s``, False as soon as it does not.
+
+    For what must *not* happen ("no twist arrives"): the whole duration is the test, so it always waits it out
+    when the condition holds.
+    """
+    deadline = time.monotonic() + duration_s
+    while time.monotonic() < deadline:
+        if not condition():
+            return False
+        time.sleep(poll_s)
+    return condition()

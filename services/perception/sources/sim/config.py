@@ -6,34 +6,13 @@ from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from laif.common.scene import PIVOT_M
+from laif.common.reference import PIVOT_M
+from laif.common.scene import CameraNoise, TablePath
 
 if TYPE_CHECKING:
     from laif.services.perception.sources.base import FrameSource
 
 Vec3 = tuple[float, float, float]
-
-
-class SimPath(BaseModel):
-    """The fingertip's stroke on the table (:class:`laif.common.scene.TablePath`)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    centre_m: Vec3 = PIVOT_M
-    length_m: float = Field(default=0.30, gt=0)
-    wiggle_m: float = 0.06
-    height_m: float = 0.01
-    duration_s: float = Field(default=8.0, gt=0)
-
-
-class SimNoise(BaseModel):
-    """What the simulated camera does wrong (:class:`laif.common.scene.CameraNoise`)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    pixel_sigma_px: float = Field(default=3.0, ge=0)
-    depth_sigma_m: float = Field(default=0.015, ge=0)
-    nan_probability: float = Field(default=0.05, ge=0, le=1)
 
 
 class SimOccluder(BaseModel):
@@ -73,8 +52,8 @@ class SimSourceConfig(BaseModel):
     type: Literal["sim"] = "sim"
     rate_hz: float = Field(default=15.0, gt=0, le=1000)
     seed: int = 0
-    path: SimPath = Field(default_factory=SimPath)
-    noise: SimNoise = Field(default_factory=SimNoise)
+    path: TablePath = Field(default_factory=TablePath)
+    noise: CameraNoise = Field(default_factory=CameraNoise)
     occluder: SimOccluder | None = None
     trigger: Literal["repetition_event", "loop"] = "repetition_event"
     start_delays_s: list[Annotated[float, Field(ge=0)]] = Field(default_factory=lambda: [0.0], min_length=1)

@@ -21,7 +21,6 @@ import numpy as np
 from laif.common import keys
 from laif.common.geometry import look_at_rotation, quat_wxyz_to_matrix
 from laif.common.messages import GroundTruthPoint, RepetitionEvent, RobotState
-from laif.common.covariance import pinhole
 from laif.services.perception.sources.base import (
     Frame,
     FrameSource,
@@ -30,8 +29,8 @@ from laif.services.perception.sources.base import (
     StrictlyIncreasingStamps,
 )
 from laif.services.perception.sources.sim.config import SimSourceConfig
-from laif.common.scene import DEFAULT_STARTS, CameraNoise, Sphere, TablePath, place_occluder, view_fingertip
-from laif.common.reference import ZED2_HD720
+from laif.common.scene import Sphere, TablePath, place_occluder, view_fingertip
+from laif.common.reference import DEFAULT_STARTS, ZED2_HD720
 
 
 class HumanTiming:
@@ -86,8 +85,8 @@ class SimSource(FrameSource):
     def __init__(self, config: SimSourceConfig) -> None:
         super().__init__()
         self.config = config
-        self.path = TablePath(**config.path.model_dump())
-        self.noise = CameraNoise(**config.noise.model_dump())
+        self.path = config.path
+        self.noise = config.noise
         self.rng = np.random.default_rng(config.seed)
         self._pose_lock = threading.Lock()
         self._pose: tuple[np.ndarray, np.ndarray] | None = None
@@ -132,7 +131,6 @@ class SimSource(FrameSource):
         assert self.timing is not None, "connect() first"
         period_s = 1.0 / self.config.rate_hz
         stamps = StrictlyIncreasingStamps()
-        model = pinhole(self.intrinsics)
         waiting_logged = False
         next_time = time.monotonic()
         while not stop.is_set():
@@ -149,7 +147,7 @@ class SimSource(FrameSource):
                 continue
             stamp = stamps()
             repetition, t_s, truth = self.timing.at(stamp)
-            view = view_fingertip(truth, pose[0], pose[1], model, self.noise, self.rng, self.occluder)
+            view = view_fingertip(truth, pose[0], pose[1], self.intrinsics, self.noise, self.rng, self.occluder)
             self.hidden_frames += int(view.hidden)
             if self._ground_truth is not None:
                 self._ground_truth.put(GroundTruthPoint(

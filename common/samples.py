@@ -1,11 +1,10 @@
-"""Representative instances of every message, used by the benchmarks and the tests."""
+"""Representative instances of every message: what the message benchmarks time and the tests round-trip."""
 
 from __future__ import annotations
 
 import time
 
 from laif.common.messages import (
-    CameraIntrinsics,
     CameraTwistCommand,
     CommandReply,
     CompressedImage,
@@ -24,11 +23,8 @@ from laif.common.messages import (
     RobotState,
     ServiceStatus,
 )
+from laif.common.reference import PIVOT_M, REFERENCE_STARTS, ZED2_HD720
 
-ZED2_HD720 = CameraIntrinsics(
-    fx_px=533.895, fy_px=534.07, cx_px=632.69, cy_px=379.6325, width_px=1280, height_px=720,
-    distortion_k1_k2_p1_p2_k3=(-0.0489421, 0.0208547, 0.000261529, -0.000580449, -0.00836067),
-)
 COVARIANCE = ((4e-4, 1e-5, 2e-5), (1e-5, 3e-4, -1e-5), (2e-5, -1e-5, 9e-2))
 STATS = RepetitionStats(ticks=4000, measured_ticks=3900, duration_s=8.0, mean_det_P=2.5e-9, max_det_P=1e-7)
 
@@ -46,10 +42,10 @@ def sample_messages(covariance_ticks: int = 4000) -> dict[str, Message]:
                 score=0.81, depth_m=0.55)],
             occluder_age_s=0.04, intrinsics=ZED2_HD720,
         ),
-        GroundTruthPoint(stamp_ns=now, frame_id="base", position_m=(0.27, 0.15, 0.0), repetition=1, t_s=1.25),
+        GroundTruthPoint(stamp_ns=now, frame_id="base", position_m=PIVOT_M, repetition=1, t_s=1.25),
         RobotState(
             stamp_ns=now, frame_id="base",
-            joint_positions_rad=(0.0205, -1.4097, -2.2172, -1.0383, 2.2139, -1.2630),
+            joint_positions_rad=REFERENCE_STARTS[0],
             joint_velocities_rad_s=(0.01, -0.02, 0.03, 0.0, 0.05, -0.01),
             camera_position_m=(0.42, 0.18, 0.55), camera_quat_wxyz=(0.7071068, 0.7071068, 0.0, 0.0),
             mode="running",
@@ -62,7 +58,7 @@ def sample_messages(covariance_ticks: int = 4000) -> dict[str, Message]:
         RepetitionEvent(stamp_ns=now, skill="table_curve", repetition=2, event="trained", stats=STATS),
         RepetitionCommand(stamp_ns=now, action="start", skill="table_curve"),
         RobotCommand(stamp_ns=now, action="move_to",
-                     joint_positions_rad=(0.3533, -1.2308, -1.8594, -1.5464, 1.9796, -1.5163)),
+                     joint_positions_rad=REFERENCE_STARTS[1]),
         CommandReply(stamp_ns=now, ok=True, message="started repetition 2"),
         ModelIndex(stamp_ns=now, entries=[ModelSummary(skill="table_curve", repetition=r, stats=STATS) for r in (1, 2)]),
         ServiceStatus(stamp_ns=now, service="fusion", version="0.1.0", state="running", uptime_s=12.5,

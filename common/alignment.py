@@ -1,0 +1,139 @@
+"""Between a repetition's own time and the model's reference time: the phase map and its inverse.
+
+A repetition is fused on its own tick grid ``t_k = k dt``; the model lives on
+the reference grid ``tau_j = j dt``. The phase map ``tau(t_k)`` (from
+:mod:`laif.common.phase`) takes the model to the repetition (the prior of tick
+``k`` is the model at ``tau(t_k)``), and its inverse takes the fused
+repetition back to the reference grid for training. Both interpolate
+linearly, so a covariance stays symmetric positive definite (a convex
+combination of SPD matrices is SPD).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from laif.common.geometry import FloatArray
+from laif.common.phase import PhaseEstimate
+
+EndReason = Literal["phase_end", "hand_lost", "max_duration"]
+
+
+def interpolate_ticks(values: FloatArray, position: FloatArray) -> FloatArray:
+    """``values`` (N, ...) on ticks 0..N-1, linearly interpolated at fractional ``position`` (n,), held beyond
+    the ends -> (n, ...)."""
+    values = np.asarray(values, dtype=float)
+    position = np.clip(np.asarray(position, dtype=float), 0.0, values.shape[0] - 1)
+    low = np.minimum(np.floor(position).astype(int), values.shape[0] - 1)
+    high = np.minimum(low + 1, values.shape[0] - 1)
+    weight = (position - low).reshape((-1,) + (1,) * (values.ndim - 1))
+    return (1.0 - weight) * values[low] + weight * values[high]
+
+
+def phase_at_ticks(observation_t_s: FloatArray, observation_phase_s: FloatArray, ticks: int,
+                   tick_s: float) -> FloatArray:
+    """The phase map on a repetition's ticks from its value at the observations.
+
+    Parameters
+    ----------
+    observation_t_s : (K,) increasing observation times since the start signal.
+    observation_phase_s : (K,) non-decreasing phases (reference seconds) there.
+    ticks : number of ticks of the repetition.
+    tick_s : tick period.
+
+    Returns
+    -------
+    (ticks,) phase at ``k tick_s``: linear between observations, continued at
+    the last observed rate after the last one (never back, never past the
+    last phase's trend), held at the first before the first observation.
+    """
+    t = np.arange(ticks) * tick_s
+    times, phases = np.asarray(observation_t_s, dtype=float), np.asarray(observation_phase_s, dtype=float)
+    if times.size == 0:
+        return t.copy()
+    mapped = np.interp(t, times, phases)
+    if times.size >= 2 and times[-1] > times[-2]:
+        rate = max((phases[-1] - phases[-2]) / (times[-1] - times[-2]), 0.0)
+        after = t > times[-1]
+        mapped[after] = phases[-1] + rate * (t[after] - times[-1])
+    return mapped
+
+
+def to_reference(tick_phase_s: FloatArray, values: FloatArray, reference_ticks: int, tick_s: float) -> FloatArray:
+    """A repetition's per-tick ``values`` (n, ...) resampled on the reference grid -> (reference_ticks, ...).
+
+    Reference tick ``j`` takes the repetition's value at the time where the
+    non-decreasing phase map ``tick_phase_s`` (n,) reaches ``j tick_s`` (within
+    a pause, its middle); reference times beyond the map's range take the
+    value at its end.
+    """
+    phase = np.asarray(tick_phase_s, dtype=float)
+    if np.any(np.diff(phase) < 0.0):
+        raise ValueError("the phase map must be non-decreasing")
+    return interpolate_ticks(values, reaching_ticks(phase, np.arange(reference_ticks) * tick_s))
+
+
+def reaching_ticks(tick_phase_s: FloatArray, phase_s: FloatArray) -> FloatArray:
+    """The fractional ticks (m,) where the non-decreasing map (n,) reaches each of ``phase_s`` (m,).
+
+    Within a plateau (a pause) the middle of it; before the map's first
+    value tick 0, after its last tick ``n - 1``.
+    """
+    phase, target = np.asarray(tick_phase_s, dtype=float), np.asarray(phase_s, dtype=float)
+    first_at = np.searchsorted(phase, target, side="left")  # first tick with phase >= target
+    last_at = np.searchsorted(phase, target, side="right") - 1  # last tick with phase <= target
+    ticks = 0.5 * (first_at + last_at).astype(float)  # on a plateau, or exactly on a sample
+    between = (last_at < first_at) & (last_at >= 0) & (first_at < phase.size)
+    low, high = last_at[between], first_at[between]
+    ticks[between] = low + (target[between] - phase[low]) / (phase[high] - phase[low])
+    return np.clip(ticks, 0.0, phase.size - 1)
+
+
+class RepetitionEndSettings(BaseModel):
+    """When a repetition ends from its data (besides the operator's stop)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    end_probability: float = Field(default=0.7, gt=0, le=1,
+                                   description="Phase belief mass at the model's end that counts as the end.")
+    rest_s: float = Field(default=0.3, ge=0, description="How long the end must hold.")
+    hand_lost_s: float = Field(default=2.0, gt=0, description="No observation of the hand for this long.")
+    max_duration_factor: float = Field(default=2.5, gt=1, description="Longest repetition, times the model's.")
+
+
+class EndDetector:
+    """Says when a repetition is over: the phase at the model's end for ``rest_s``, the hand unseen for
+    ``hand_lost_s`` (once it was seen), or ``max_duration_factor`` times the model's duration.
+
+    Parameters
+    ----------
+    settings : the criteria.
+    model_duration_s : the model's duration ``T``.
+    """
+
+    def __init__(self, settings: RepetitionEndSettings, model_duration_s: float) -> None:
+        self.settings = settings
+        self.max_duration_s = settings.max_duration_factor * model_duration_s
+        self._end_since_s: float | None = None
+        self._last_seen_s: float | None = None
+
+    def observed(self, estimate: PhaseEstimate) -> None:
+        """An observation of the hand and the phase estimate after it."""
+        self._last_seen_s = estimate.t_s
+        if estimate.end_probability < self.settings.end_probability:
+            self._end_since_s = None
+        elif self._end_since_s is None:
+            self._end_since_s = estimate.t_s
+
+    def ended(self, t_s: float) -> EndReason | None:
+        """Why the repetition is over at ``t_s`` (seconds since the start signal), or None."""
+        if self._end_since_s is not None and t_s - self._end_since_s >= self.settings.rest_s:
+            return "phase_end"
+        if self._last_seen_s is not None and t_s - self._last_seen_s >= self.settings.hand_lost_s:
+            return "hand_lost"
+        if t_s >= self.max_duration_s:
+            return "max_duration"
+        return None

@@ -1,0 +1,425 @@
+"""Where in the model a running repetition is: a grid filter over phase and phase rate.
+
+The model of a repetition is a path ``x1(tau)`` with covariance ``Q(tau)`` on
+its *reference time* ``tau`` in ``[0, T]`` (the time axis of the repetition
+that defined it). A person repeating the motion follows it at their own pace:
+``tau = phi(t)``, with ``phi`` monotone but not the identity. The state is
+``(phi, r)``, phase and rate ``r = dphi/dt``, on a grid:
+
+- phase cells of ``cell_s`` from ``-late_start_max_s`` to ``T``. A negative
+  phase is the hand still at rest at the start (``x1(tau < 0) = x1(0)``), so a
+  late start is a negative initial phase at the usual rate, and an early
+  start a positive one; past ``T`` the mass stays in the last cell (at rest
+  at the goal);
+- rate cells from 0 (a pause) to ``rate_max``.
+
+Between two observations, ``dt`` apart, the belief moves by the transition
+``A = J Bphi Br S``: ``S`` shifts each rate row by ``r dt`` (split linearly
+between two cells), ``Br`` and ``Bphi`` are random walks of the rate and the
+phase (mass-conserving three-point blurs, repeated so each pass moves at most
+a quarter of a cell's mass), and ``J`` re-draws the rate with probability
+``rate_jump_per_s dt`` (a pause, or a sudden change of pace). An observation
+``p`` with information ``L`` (rank 2 when its depth is missing) weighs each
+phase cell by its likelihood under ``p ~ N(x1(tau), Q(tau) + s^2 I + L^-1)``;
+in information form, up to a factor common to all cells::
+
+    log l(tau) = -1/2 d^T (I + L Q')^-1 L d - 1/2 log det(I + L Q'),
+    d = p - x1(tau),  Q' = Q(tau) + s^2 I,
+
+``s = model_floor_m`` allowing for the person's own spatial variation.
+
+The live filter (:class:`PhaseFilter`) is causal and cheap (one observation
+is ``O(rates x cells)``); :func:`smooth_phase` runs the same model forward and
+backward over a finished repetition (``gamma_k ~ alpha_k beta_k`` with
+``beta_{k-1} = A_k^T (l_k beta_k)``) for the best phase map given all of its
+observations. Every operator has its adjoint here; the tests check
+``<A x, y> = <x, A^T y>``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from pydantic import BaseModel, ConfigDict, Field
+
+from laif.common.covariance import CovarianceSettings
+from laif.common.geometry import FloatArray
+
+_compiled = njit(cache=True, error_model="numpy")
+# One blur pass moves at most this fraction of a cell's mass to each neighbour (keeps it positive).
+_MAX_BLUR_FRACTION = 0.25
+
+
+class PhaseSettings(BaseModel):
+    """The phase model of :mod:`laif.common.phase`; rates are model seconds per second."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    cell_s: float = Field(default=0.02, gt=0, description="Phase grid resolution (reference seconds).")
+    rate_max: float = Field(default=2.0, gt=0)
+    rate_cells: int = Field(default=21, ge=3)
+    rate_prior_mean: float = Field(default=1.0, gt=0)
+    rate_prior_std: float = Field(default=0.35, gt=0)
+    rate_walk_per_sqrt_s: float = Field(default=0.3, ge=0, description="Random walk of the rate.")
+    phase_walk_s_per_sqrt_s: float = Field(default=0.05, ge=0, description="Random walk of the phase.")
+    rate_jump_per_s: float = Field(default=0.2, ge=0, description="Rate of sudden pace changes and pauses.")
+    pause_weight: float = Field(default=0.3, ge=0, le=1, description="Share of a jump that lands on rate 0.")
+    late_start_max_s: float = Field(default=2.0, ge=0, description="Longest wait at rest after the start signal.")
+    early_start_max_s: float = Field(default=0.5, ge=0,
+                                     description="Most model time done before the start signal.")
+    model_floor_m: float = Field(default=0.005, gt=0, description="Std added to Q: the person's own variation.")
+    end_radius_m: float = Field(default=0.01, gt=0,
+                                description="The end: the phases from which on the model stays this close to its goal.")
+    pixel_sigma_px: float = Field(
+        default=5.0, gt=0, description="The detector's real pixel noise. Fusion's camera model is conservative "
+                                       "by design (the paper's 40 px); weighing phases with it would blur them.")
+    depth_sigma_m: float = Field(default=0.03, gt=0, description="The camera's real depth noise.")
+
+    def camera_model(self, fusion_model: CovarianceSettings) -> CovarianceSettings:
+        """Fusion's camera model with the real pixel and depth noise: the one that weighs phases."""
+        return fusion_model.model_copy(update={"sigma_u_px": self.pixel_sigma_px, "sigma_v_px": self.pixel_sigma_px,
+                                               "sigma_depth_m": self.depth_sigma_m})
+
+
+@dataclass(frozen=True)
+class PhaseModel:
+    """The model and the phase dynamics on the filter's grid (C phase cells, R rate cells).
+
+    Attributes
+    ----------
+    phase_s : (C,) cell centres, reference seconds, from ``-late_start_max_s`` to ``T``.
+    mean_m : (C, 3) ``x1`` at the cells (clamped to ``[0, T]``).
+    covariance_m2 : (C, 3, 3) ``Q + s^2 I`` at the cells.
+    floor_m2 : ``s^2``.
+    rate : (R,) rate cells, from 0.
+    duration_s : ``T``.
+    cell_s : phase cell width.
+    rate_walk_cells2_per_s, phase_walk_cells2_per_s : random-walk variances per second, in cells^2.
+    rate_jump_per_s : rate of jumps.
+    jump_target : (R,) where a jump sends the rate: a pause with ``pause_weight``, else the rate prior.
+    initial_belief : (R, C) the belief at the start signal: the rate prior times a uniform phase over
+        ``[-late_start_max_s, early_start_max_s]``.
+    end_from : first cell of the end (see ``end_radius_m``).
+    """
+
+    phase_s: FloatArray
+    mean_m: FloatArray
+    covariance_m2: FloatArray
+    floor_m2: float
+    rate: FloatArray
+    duration_s: float
+    cell_s: float
+    rate_walk_cells2_per_s: float
+    phase_walk_cells2_per_s: float
+    rate_jump_per_s: float
+    jump_target: FloatArray
+    initial_belief: FloatArray
+    end_from: int
+
+    @classmethod
+    def from_model(cls, x1: FloatArray, Q: FloatArray, tick_s: float, settings: PhaseSettings) -> PhaseModel:
+        """The phase model of a path ``x1`` (N, 3) with covariances ``Q`` (N, 3, 3) on ticks of ``tick_s``."""
+        x1, Q = np.asarray(x1, dtype=float), np.asarray(Q, dtype=float)
+        if x1.ndim != 2 or x1.shape[1] != 3 or x1.shape[0] < 2 or Q.shape != (x1.shape[0], 3, 3):
+            raise ValueError(f"x1 must be (N >= 2, 3) and Q (N, 3, 3), got {x1.shape} and {Q.shape}")
+        duration = (x1.shape[0] - 1) * tick_s
+        first = -settings.late_start_max_s
+        cells = int(math.ceil((duration - first) / settings.cell_s)) + 1
+        phase = first + settings.cell_s * np.arange(cells)
+        phase[-1] = min(phase[-1], duration)
+        index = np.clip(np.rint(phase / tick_s).astype(int), 0, x1.shape[0] - 1)
+        rate = np.linspace(0.0, settings.rate_max, settings.rate_cells)
+        prior = rate_prior(rate, settings)
+        target = (1.0 - settings.pause_weight) * prior
+        target[0] += settings.pause_weight
+        window = (phase >= first - 1e-12) & (phase <= settings.early_start_max_s)
+        return cls(
+            phase_s=phase, mean_m=np.ascontiguousarray(x1[index]),
+            covariance_m2=Q[index] + settings.model_floor_m**2 * np.eye(3), floor_m2=settings.model_floor_m**2,
+            rate=rate, duration_s=duration,
+            cell_s=settings.cell_s,
+            rate_walk_cells2_per_s=settings.rate_walk_per_sqrt_s**2 / (rate[1] - rate[0]) ** 2,
+            phase_walk_cells2_per_s=settings.phase_walk_s_per_sqrt_s**2 / settings.cell_s**2,
+            rate_jump_per_s=settings.rate_jump_per_s, jump_target=target,
+            initial_belief=prior[:, None] * (window / window.sum())[None, :],
+            end_from=_end_cell(x1[index], settings.end_radius_m),
+        )
+
+
+def _end_cell(mean_m: FloatArray, radius_m: float) -> int:
+    """The first of the (C, 3) cells from which on the model stays within ``radius_m`` of its last point."""
+    away = np.flatnonzero(np.linalg.norm(mean_m - mean_m[-1], axis=1) > radius_m)
+    return int(away[-1]) + 1 if away.size else 0
+
+
+def rate_prior(rate: FloatArray, settings: PhaseSettings) -> FloatArray:
+    """(R,) the rate distribution of the start: a normal around ``rate_prior_mean`` on the (R,) rate cells."""
+    weights = np.exp(-0.5 * ((rate - settings.rate_prior_mean) / settings.rate_prior_std) ** 2)
+    return weights / weights.sum()
+
+
+@dataclass(frozen=True)
+class PhaseEstimate:
+    """The filter's belief summarised.
+
+    Attributes
+    ----------
+    t_s : time of the belief, since the start signal.
+    phase_s : posterior mean of the reference time (negative phases count as 0).
+    phase_std_s : its standard deviation.
+    rate : posterior mean rate.
+    end_probability : belief mass at the model's end (within ``end_radius_m`` of its goal).
+    """
+
+    t_s: float
+    phase_s: float
+    phase_std_s: float
+    rate: float
+    end_probability: float
+
+
+def _blur(variance_cells2: float) -> tuple[int, float]:
+    """Passes and fraction of a three-point blur of total variance ``variance_cells2``."""
+    if variance_cells2 <= 0.0:
+        return 0, 0.0
+    passes = int(math.ceil(variance_cells2 / (2.0 * _MAX_BLUR_FRACTION)))
+    return passes, variance_cells2 / (2.0 * passes)
+
+
+@_compiled
+def _shift(belief: FloatArray, shift_cells: FloatArray, adjoint: bool) -> FloatArray:
+    rates, cells = belief.shape
+    out = np.zeros_like(belief)
+    for j in range(rates):
+        whole = int(math.floor(shift_cells[j]))
+        fraction = shift_cells[j] - whole
+        for c in range(cells):
+            near = min(c + whole, cells - 1)
+            far = min(c + whole + 1, cells - 1)
+            if adjoint:
+                out[j, c] = (1.0 - fraction) * belief[j, near] + fraction * belief[j, far]
+            else:
+                mass = belief[j, c]
+                out[j, near] += (1.0 - fraction) * mass
+                out[j, far] += fraction * mass
+    return out
+
+
+@_compiled
+def _blur_axis(belief: FloatArray, passes: int, fraction: float, along_rates: bool) -> FloatArray:
+    """Three-point blur (symmetric: its own adjoint) along the rate or the phase axis; mass at an edge stays."""
+    out = belief.copy()
+    rates, cells = belief.shape
+    n = rates if along_rates else cells
+    for _ in range(passes):
+        previous = out.copy()
+        for j in range(rates):
+            for c in range(cells):
+                i = j if along_rates else c
+                centre = previous[j, c]
+                value = (1.0 - 2.0 * fraction) * centre
+                if i > 0:
+                    value += fraction * (previous[j - 1, c] if along_rates else previous[j, c - 1])
+                else:
+                    value += fraction * centre
+                if i < n - 1:
+                    value += fraction * (previous[j + 1, c] if along_rates else previous[j, c + 1])
+                else:
+                    value += fraction * centre
+                out[j, c] = value
+    return out
+
+
+@_compiled
+def _jump(belief: FloatArray, probability: float, target: FloatArray, adjoint: bool) -> FloatArray:
+    rates, cells = belief.shape
+    out = (1.0 - probability) * belief
+    for c in range(cells):
+        total = 0.0
+        for j in range(rates):
+            total += (target[j] if adjoint else 1.0) * belief[j, c]
+        for j in range(rates):
+            out[j, c] += probability * total * (1.0 if adjoint else target[j])
+    return out
+
+
+@_compiled
+def _transition(belief: FloatArray, shift_cells: FloatArray, rate_passes: int, rate_fraction: float,
+                phase_passes: int, phase_fraction: float, jump: float, target: FloatArray,
+                adjoint: bool) -> FloatArray:
+    if adjoint:
+        belief = _jump(belief, jump, target, True)
+        belief = _blur_axis(belief, phase_passes, phase_fraction, False)
+        belief = _blur_axis(belief, rate_passes, rate_fraction, True)
+        return _shift(belief, shift_cells, True)
+    belief = _shift(belief, shift_cells, False)
+    belief = _blur_axis(belief, rate_passes, rate_fraction, True)
+    belief = _blur_axis(belief, phase_passes, phase_fraction, False)
+    return _jump(belief, jump, target, False)
+
+
+def transition(belief: FloatArray, model: PhaseModel, dt_s: float, adjoint: bool = False) -> FloatArray:
+    """``A belief`` (or ``A^T belief``) for a step of ``dt_s`` >= 0; (R, C) -> (R, C)."""
+    rate_passes, rate_fraction = _blur(model.rate_walk_cells2_per_s * dt_s)
+    phase_passes, phase_fraction = _blur(model.phase_walk_cells2_per_s * dt_s)
+    return _transition(belief, model.rate * (dt_s / model.cell_s), rate_passes, rate_fraction, phase_passes,
+                       phase_fraction, -math.expm1(-model.rate_jump_per_s * dt_s), model.jump_target, adjoint)
+
+
+@_compiled
+def _log_likelihood(point: FloatArray, information: FloatArray, mean: FloatArray,
+                    covariance: FloatArray) -> FloatArray:
+    cells = mean.shape[0]
+    out = np.empty(cells)
+    a = np.empty((3, 3))
+    for c in range(cells):
+        # a = I + L Q'
+        for i in range(3):
+            for k in range(3):
+                total = 1.0 if i == k else 0.0
+                for m in range(3):
+                    total += information[i, m] * covariance[c, m, k]
+                a[i, k] = total
+        det = (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1])
+               - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
+               + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
+        d0 = point[0] - mean[c, 0]
+        d1 = point[1] - mean[c, 1]
+        d2 = point[2] - mean[c, 2]
+        # y = L d, then z = a^-1 y by the adjugate, and the quadratic form d . z
+        y0 = information[0, 0] * d0 + information[0, 1] * d1 + information[0, 2] * d2
+        y1 = information[1, 0] * d0 + information[1, 1] * d1 + information[1, 2] * d2
+        y2 = information[2, 0] * d0 + information[2, 1] * d1 + information[2, 2] * d2
+        z0 = ((a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]) * y0 - (a[0, 1] * a[2, 2] - a[0, 2] * a[2, 1]) * y1
+              + (a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]) * y2) / det
+        z1 = (-(a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0]) * y0 + (a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]) * y1
+              - (a[0, 0] * a[1, 2] - a[0, 2] * a[1, 0]) * y2) / det
+        z2 = ((a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]) * y0 - (a[0, 0] * a[2, 1] - a[0, 1] * a[2, 0]) * y1
+              + (a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]) * y2) / det
+        out[c] = -0.5 * (d0 * z0 + d1 * z1 + d2 * z2) - 0.5 * math.log(det)
+    return out
+
+
+def log_likelihood(model: PhaseModel, point: FloatArray, information: FloatArray) -> FloatArray:
+    """(C,) log-likelihood of an observation at every phase cell, up to a constant common to all cells.
+
+    Parameters
+    ----------
+    point : (3,) observed position, world frame.
+    information : (3, 3) its PSD information matrix (rank 2 without depth).
+    """
+    return _log_likelihood(np.asarray(point, dtype=float), np.asarray(information, dtype=float),
+                           model.mean_m, model.covariance_m2)
+
+
+@_compiled
+def _weigh(belief: FloatArray, log_l: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The belief times the likelihood, normalised (unchanged if the product vanishes), and the likelihood."""
+    likelihood = np.exp(log_l - log_l.max())
+    weighted = belief * likelihood.reshape(1, -1)
+    total = weighted.sum()
+    return (weighted / total if total > 0.0 else belief.copy()), likelihood
+
+
+@_compiled
+def _summary(belief: FloatArray, phase_s: FloatArray, rate: FloatArray, end_from: int) -> tuple[float, float, float,
+                                                                                                   float]:
+    over_phase = belief.sum(axis=0)
+    phase = np.maximum(phase_s, 0.0)
+    mean = (over_phase * phase).sum()
+    variance = (over_phase * (phase - mean) ** 2).sum()
+    return mean, math.sqrt(max(variance, 0.0)), (belief.sum(axis=1) * rate).sum(), over_phase[end_from:].sum()
+
+
+class PhaseFilter:
+    """The live phase of a running repetition (causal; see the module docstring).
+
+    Parameters
+    ----------
+    model : the model and dynamics on the phase grid (:meth:`PhaseModel.from_model`).
+    """
+
+    def __init__(self, model: PhaseModel) -> None:
+        self.model = model
+        self.belief = model.initial_belief.copy()
+        self.t_s = 0.0
+
+    def predict(self, t_s: float) -> None:
+        """Move the belief to ``t_s`` (seconds since the start signal); earlier times are ignored."""
+        if t_s > self.t_s:
+            self.belief = transition(self.belief, self.model, t_s - self.t_s)
+            self.t_s = t_s
+
+    def observe(self, t_s: float, point: FloatArray, information: FloatArray) -> PhaseEstimate:
+        """Weigh the belief at ``t_s`` by an observation: (3,) point and its (3, 3) information."""
+        self.predict(t_s)
+        self.belief, _ = _weigh(self.belief, log_likelihood(self.model, point, information))
+        return self.estimate()
+
+    def estimate(self) -> PhaseEstimate:
+        model = self.model
+        return PhaseEstimate(self.t_s, *_summary(self.belief, model.phase_s, model.rate, model.end_from))
+
+    def phase_at(self, t_s: float) -> float:
+        """The phase extrapolated to ``t_s`` at the estimated rate, in ``[0, T]`` (the belief is unchanged)."""
+        estimate = self.estimate()
+        phase = estimate.phase_s + estimate.rate * max(t_s - self.t_s, 0.0)
+        return min(max(phase, 0.0), self.model.duration_s)
+
+
+@dataclass(frozen=True)
+class SmoothedPhase:
+    """The phase of every observation of a finished repetition given all of them, and the model there.
+
+    Attributes
+    ----------
+    phase_s : (K,) posterior mean phase (reference seconds, >= 0), made non-decreasing (a person does not
+        go back along the path).
+    prior_mean_m : (K, 3) the model's mean over the phase posterior, ``sum_c w_c x1(c)``.
+    prior_covariance_m2 : (K, 3, 3) its covariance: the model's ``Q`` (without the floor) averaged over
+        the posterior plus the spread of ``x1`` over it, so an uncertain phase widens the prior along the
+        path (moment matching of the mixture).
+    """
+
+    phase_s: FloatArray
+    prior_mean_m: FloatArray
+    prior_covariance_m2: FloatArray
+
+
+def smooth_phase(model: PhaseModel, t_s: FloatArray, points: FloatArray, information: FloatArray) -> SmoothedPhase:
+    """The phase of every observation of a finished repetition, given all of them (forward-backward).
+
+    Parameters
+    ----------
+    t_s : (K,) non-decreasing observation times since the start signal, >= 0.
+    points : (K, 3) observed positions.
+    information : (K, 3, 3) their information matrices.
+    """
+    t_s = np.asarray(t_s, dtype=float)
+    if t_s.size == 0:
+        return SmoothedPhase(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3)))
+    if np.any(np.diff(t_s) < 0.0) or t_s[0] < 0.0:
+        raise ValueError("observation times must be >= 0 and non-decreasing")
+    steps = np.diff(t_s, prepend=0.0)
+    beliefs, likelihoods = [], []
+    belief = model.initial_belief
+    for k in range(t_s.size):
+        belief, likelihood = _weigh(transition(belief, model, steps[k]),
+                                    log_likelihood(model, points[k], information[k]))
+        beliefs.append(belief)
+        likelihoods.append(likelihood)
+    weights = np.empty((t_s.size, model.phase_s.size))
+    backward = np.ones_like(belief)
+    for k in range(t_s.size - 1, -1, -1):
+        posterior = beliefs[k] * backward
+        weights[k] = posterior.sum(axis=0) / posterior.sum()
+        backward = transition(likelihoods[k][None, :] * backward, model, steps[k], adjoint=True)
+        backward /= backward.max()
+    mean = weights @ model.mean_m
+    spread = model.mean_m[None, :, :] - mean[:, None, :]
+    covariance = (np.einsum("kc,cij->kij", weights, model.covariance_m2) - model.floor_m2 * np.eye(3)
+                  + np.einsum("kc,kci,kcj->kij", weights, spread, spread))
+    return SmoothedPhase(np.maximum.accumulate(weights @ np.maximum(model.phase_s, 0.0)), mean, covariance)

@@ -1,0 +1,68 @@
+"""The settings of ``laif fusion``: :class:`FusionSettings` and the cameras it fuses (:class:`CameraMount`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from laif.common.covariance import CovarianceSettings
+from laif.common.dmp import DMPConfig
+from laif.common.reference import PIVOT_M
+from laif.common.service import ServiceSettings
+from laif.common.settings import ModelSettings
+
+
+class CameraMount(BaseModel):
+    """A camera whose observations are fused: on the robot (pose from the robot state) or fixed in the world."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(pattern=r"^[A-Za-z0-9_.\-]+$")
+    mount: Literal["robot", "fixed"] = "robot"
+    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+
+class FusionSettings(ServiceSettings):
+    """Settings of ``laif fusion`` (TOML file plus ``LAIF_FUSION__...`` environment overrides)."""
+
+    skill: str = Field(default="default", pattern=r"^[A-Za-z0-9_.\-]+$")
+    store_dir: Path = Field(default=Path("models"), description="The model store; must be writable (checked at start).")
+    store_retry_s: float = Field(
+        default=5.0, gt=0,
+        description="How often a trained model the store could not write is written again (it is kept in memory "
+                    "and served meanwhile, and also written again at every repetition end).")
+    model: ModelSettings = Field(default_factory=ModelSettings)
+    lag_s: float = Field(default=0.03, ge=0, description="How far behind real time the tick grid runs.")
+    max_lag_s: float = Field(default=0.05, gt=0, description="A tick fused later than this missed real time.")
+    max_observation_age_s: float = Field(default=0.2, gt=0, description="Oldest observation fused at a tick.")
+    camera_model: CovarianceSettings = Field(default_factory=CovarianceSettings)
+    cameras: list[CameraMount] = Field(default_factory=lambda: [CameraMount(name="camera")], min_length=1)
+    dmp: DMPConfig = Field(default_factory=DMPConfig)
+    publish_every_ticks: int = Field(default=10, ge=1)
+    max_duration_s: float = Field(default=30.0, gt=0, description="End of a repetition without a model duration.")
+    end_at_model_duration: bool = True
+    hand_lost_timeout_s: float = Field(default=1.0, ge=0, description="0 disables the hand-lost end.")
+    auto_start: bool = Field(default=False, description="Start when the hand is seen after a move to the start pose.")
+    scene_centre_m: tuple[float, float, float] = PIVOT_M
+    pose_wait_s: float = Field(
+        default=0.25, ge=0,
+        description="Ticks are fused only once a robot state past them has arrived (poses interpolated, never "
+                    "extrapolated: deterministic replay), waiting at most this long for a silent robot; 0: no wait.")
+    follow_events: bool = Field(
+        default=False,
+        description="Replay mode: start and stop repetitions at the stamps of the repetition events on the bus "
+                    "(e.g. `laif replay`) and run the tick grid on the robot-state clock; commands are refused.")
+    follow_delay_s: float = Field(default=1.0, ge=0,
+                                  description="Replay mode: how far the tick grid stays behind the robot-state clock "
+                                              "until the repetition's stop event has arrived.")
+    clock_probe: list[str] = Field(
+        default_factory=list,
+        description="Services on other hosts (e.g. ['perception']) whose clock offset to this host is measured "
+                    "from their status replies (NTP-like: remote stamp minus the middle of the round trip, best "
+                    "of the recent probes) and reported in the status: observations are stamped at capture on "
+                    "their host and fused with the robot pose at that stamp, so an offset is a pose error.")
+    clock_probe_interval_s: float = Field(default=2.0, gt=0)
+    max_clock_offset_ms: float = Field(default=2.0, gt=0, description="A larger measured offset is logged as an error.")

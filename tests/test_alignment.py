@@ -1,0 +1,54 @@
+"""The phase map between a repetition's ticks and the model's reference grid (laif.common.alignment)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from laif.common.alignment import interpolate_ticks, phase_at_ticks, reaching_ticks, to_reference
+from laif.common.human import VariedDemonstration
+from laif.common.scene import TablePath
+
+TICK_S = 0.002
+
+
+def test_resampling_a_slow_warped_repetition_gives_the_reference_back() -> None:
+    """A repetition at pace 0.7 with a warp, sampled on its own ticks, resampled on the reference grid,
+    is the path at the reference times (to the linear interpolation's error)."""
+    path = TablePath()
+    demo = VariedDemonstration(path, pace=0.7, start_delay_s=0.4, warp_fraction=0.3,
+                               warp_coefficients=np.array([0.5, -0.3, 0.2]))
+    t = np.arange(int(demo.duration_s / TICK_S) + 200) * TICK_S
+    reference_ticks = int(round(path.duration_s / TICK_S)) + 1
+    resampled = to_reference(demo.reference_time(t), demo.position(t), reference_ticks, TICK_S)
+    truth = path.position(np.arange(reference_ticks) * TICK_S)
+    assert np.abs(resampled - truth).max() < 1e-6
+
+
+def test_a_pause_is_resampled_from_its_middle() -> None:
+    phase = np.array([0.0, 0.1, 0.2, 0.2, 0.2, 0.2, 0.3])
+    np.testing.assert_allclose(reaching_ticks(phase, np.array([0.05, 0.2, 0.25, -1.0, 9.0])),
+                               [0.5, 3.5, 5.5, 0.0, 6.0])
+    with pytest.raises(ValueError, match="non-decreasing"):
+        to_reference(np.array([0.0, 0.2, 0.1]), np.zeros(3), 4, 0.1)
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), positions=st.lists(st.floats(-2.0, 12.0), min_size=1, max_size=20))
+def test_interpolated_covariances_stay_positive_definite(seed: int, positions: list[float]) -> None:
+    rng = np.random.default_rng(seed)
+    factors = rng.normal(size=(10, 3, 3))
+    covariances = factors @ factors.transpose(0, 2, 1) + 1e-9 * np.eye(3)
+    between = interpolate_ticks(covariances, np.array(positions))
+    assert np.linalg.eigvalsh(between).min() > 0.0
+    np.testing.assert_allclose(between, between.transpose(0, 2, 1))
+
+
+def test_the_phase_on_ticks_runs_on_at_the_last_rate() -> None:
+    phase = phase_at_ticks(np.array([0.1, 0.2, 0.3]), np.array([0.0, 0.05, 0.1]), 251, TICK_S)
+    assert phase[0] == 0.0  # held before the first observation
+    assert phase[100] == pytest.approx(0.05)
+    assert phase[250] == pytest.approx(0.1 + 0.5 * 0.2)
+    np.testing.assert_array_equal(phase_at_ticks(np.zeros(0), np.zeros(0), 4, 0.5), [0.0, 0.5, 1.0, 1.5])

@@ -1,0 +1,147 @@
+"""``laif certs``: the lab's CA, certificates, passwords and one self-contained credential per identity."""
+
+from __future__ import annotations
+
+import base64
+import json
+import stat
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from laif.common.errors import SettingsError
+from laif.tools.certs import IDENTITIES, ROUTER_UNIT, generate, read_passwords
+
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
+pytest.importorskip("cryptography")
+
+
+# -- laif certs --------------------------------------------------------------------------------------
+
+
+def test_certs_writes_a_ca_certificates_passwords_and_configs_privately(secrets: Path) -> None:
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    assert stat.S_IMODE(secrets.stat().st_mode) == 0o700
+    ca = x509.load_pem_x509_certificate((secrets / "ca.pem").read_bytes())
+    router = x509.load_pem_x509_certificate((secrets / "router.pem").read_bytes())
+    router.verify_directly_issued_by(ca)
+    names = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert set(names.get_values_for_type(x509.DNSName)) == {"robot-pc", "localhost"}
+    assert {str(ip) for ip in names.get_values_for_type(x509.IPAddress)} == {"127.0.0.1", "192.168.1.2"}
+    passwords = read_passwords(secrets / "passwords.txt")
+    assert set(passwords) == set(IDENTITIES) and len(set(passwords.values())) == len(IDENTITIES)
+    for identity in IDENTITIES:
+        cert = x509.load_pem_x509_certificate((secrets / f"{identity}.pem").read_bytes())
+        cert.verify_directly_issued_by(ca)
+        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == identity
+        for private in (secrets / f"{identity}.key", secrets / "zenoh" / f"{identity}.json5"):
+            assert stat.S_IMODE(private.stat().st_mode) == 0o600
+        config = (secrets / "zenoh" / f"{identity}.json5").read_text()
+        assert "${" not in config and passwords[identity] in config
+        zenoh.Config.from_file(str(secrets / "zenoh" / f"{identity}.json5"))
+    router_config = (secrets / "zenoh" / "router.json5").read_text()
+    assert "${" not in router_config and not any(p in router_config for p in passwords.values())
+    zenoh.Config.from_file(str(secrets / "zenoh" / "router.json5"))
+
+
+def test_certs_writes_one_private_self_contained_credential_per_identity(secrets: Path) -> None:
+    folder = secrets / "credentials"
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700
+    assert sorted(path.name for path in folder.iterdir()) == sorted(
+        [f"{identity}.json5" for identity in IDENTITIES] + ["router.json5", "passwords.txt"])
+    for path in folder.iterdir():
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, path.name
+    passwords = read_passwords(secrets / "passwords.txt")
+
+    def b64(name: str) -> str:
+        return base64.b64encode((secrets / name).read_bytes()).decode()
+
+    material = {name: b64(name) for name in ["ca.key", "router.key", "router.pem",
+                                             *(f"{i}.{ext}" for i in IDENTITIES for ext in ("key", "pem"))]}
+    for identity in IDENTITIES:
+        path = folder / f"{identity}.json5"
+        text = path.read_text()
+        own = {f"{identity}.key", f"{identity}.pem"}
+        # Its own certificate, key and password and the CA, inline; nothing of any other identity.
+        assert all(material[name] in text for name in own) and b64("ca.pem") in text
+        assert [name for name, value in material.items() if name not in own and value in text] == []
+        assert passwords[identity] in text
+        assert [user for user, password in passwords.items() if user != identity and password in text] == []
+        assert "${" not in text and str(secrets) not in text  # it refers to no other file
+        config = zenoh.Config.from_file(str(path))
+        assert json.loads(config.get_json("transport/auth/usrpwd/user")) == identity
+        tls = json.loads(config.get_json("transport/link/tls"))
+        assert tls["enable_mtls"] is True and tls["connect_private_key"] is tls["root_ca_certificate"] is None
+    router = (folder / "router.json5").read_text()
+    assert all(material[name] in router for name in ("router.key", "router.pem")) and b64("ca.pem") in router
+    assert [name for name, value in material.items() if value in router] == ["router.key", "router.pem"]
+    assert not any(password in router for password in passwords.values())
+    config = zenoh.Config.from_file(str(folder / "router.json5"))
+    assert json.loads(config.get_json("transport/auth/usrpwd/dictionary_file")) == str(folder / "passwords.txt")
+    assert (folder / "passwords.txt").read_bytes() == (secrets / "passwords.txt").read_bytes()
+
+
+def test_the_router_admits_the_operator_only_on_the_robot_pc_or_with_its_own_certificate(secrets: Path) -> None:
+    """Every subject is a user AND where it may connect from: the router host's loopback, or its own certificate."""
+    for path in (secrets / "zenoh" / "router.json5", secrets / "credentials" / "router.json5"):
+        acl = json.loads(zenoh.Config.from_file(str(path)).get_json("access_control"))
+        assert acl["enabled"] is True and acl["default_permission"] == "deny"
+        subjects = {subject["id"]: subject for subject in acl["subjects"]}
+        where: dict[str, set[str]] = {}
+        for subject in subjects.values():
+            [user] = subject["usernames"]  # never a subject without a user (a wildcard)
+            assert not subject["zids"] and not subject["link_protocols"], subject
+            if subject["interfaces"] is not None:
+                assert subject["interfaces"] == ["lo"] and subject["cert_common_names"] is None, subject
+                where.setdefault(user, set()).add("loopback")
+            else:
+                assert subject["cert_common_names"] == [user], subject  # a password alone is nobody
+                where.setdefault(user, set()).add("own certificate")
+        assert where == {"robot-bridge": {"loopback"}, "fusion": {"loopback"}, "viewpoint": {"loopback"},
+                         "perception": {"own certificate"}, "operator": {"loopback", "own certificate"},
+                         "monitor": {"loopback", "own certificate"}}
+        rules: dict[str, set[str]] = {}
+        for policy in acl["policies"]:
+            for subject_id in policy["subjects"]:
+                rules.setdefault(subjects[subject_id]["usernames"][0], set()).update(policy["rules"])
+
+        def holders(rule: str) -> set[str]:
+            return {user for user, granted in rules.items() if rule in granted}
+
+        assert holders("command-robot") == holders("command-fusion") == {"operator"}
+        assert holders("publish-twist") == {"viewpoint"}
+        # Both ways in of the operator get the same rules (one policy).
+        assert [set(policy["subjects"]) for policy in acl["policies"] if "command-robot" in policy["rules"]] == [
+            {"operator-local", "operator-cert"}]
+
+
+def test_certs_again_keeps_the_ca_and_the_passwords(tmp_path: Path) -> None:
+    out = tmp_path / "again"
+    generate(out, identities=["operator"])
+    ca, passwords = (out / "ca.pem").read_bytes(), read_passwords(out / "passwords.txt")
+    generate(out, identities=["operator", "fusion"])
+    assert (out / "ca.pem").read_bytes() == ca
+    assert read_passwords(out / "passwords.txt")["operator"] == passwords["operator"]
+    assert passwords["operator"] in (out / "credentials" / "operator.json5").read_text()
+    # By default the router's credential names its dictionary where laif-router.service gets it from systemd.
+    config = zenoh.Config.from_file(str(out / "credentials" / "router.json5"))
+    assert json.loads(config.get_json("transport/auth/usrpwd/dictionary_file")) == \
+        f"/run/credentials/{ROUTER_UNIT}/passwords.txt"
+    assert (DEPLOY / "systemd" / ROUTER_UNIT).is_file()
+    # A template referring to a file a credential cannot carry is refused, not half rendered.
+    templates = tmp_path / "templates"
+    templates.mkdir()
+    (templates / "router.json5").write_text((DEPLOY / "lab" / "zenoh" / "router.json5").read_text())
+    before = (out / "credentials" / "operator.json5").read_bytes()
+    for template in ('{ plugins_loading: { search_dirs: ["${LAIF_SECRETS}/plugins"] } }',
+                     '{ transport: { link: { tls: { root_ca_certificate: "${LAIF_SECRETS}/ca.pem" } } },'
+                     '  metadata: { file: "${LAIF_SECRETS}/notes.txt" } }'):
+        (templates / "client.json5").write_text(template)
+        with pytest.raises(SettingsError, match="credential cannot"):
+            generate(out, identities=["operator"], templates=templates)
+        assert (out / "credentials" / "operator.json5").read_bytes() == before
+    with pytest.raises(SettingsError, match="not an IP address"):
+        generate(out, router_addresses=["robot-pc"])
