@@ -17,6 +17,7 @@ SUITES: dict[str, str] = {
     "faults": "laif.bench.faults.report",
     "hardening": "laif.bench.hardening",
     "cold-starts": "laif.bench.cold_starts",
+    "alignment": "laif.bench.alignment",
 }
 
 

@@ -26,6 +26,7 @@ demonstrations (:func:`load_demonstrations`).
 from __future__ import annotations
 
 import csv
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Protocol
@@ -212,6 +213,18 @@ def demonstrations(path: TablePath, settings: HumanSettings, repetitions: int,
     if settings.first_repetition_same:
         drawn[0] = VariedDemonstration(path)
     return drawn
+
+
+def scheduled_repetitions(path: TablePath, timing: Sequence[tuple[float, float]], warp_fraction: float,
+                          rng: np.random.Generator) -> list[Demonstrator]:
+    """Repetition 1 at the reference pace, then one per ``(pace, start delay s)`` of ``timing``, each
+    with a time warp of ``warp_fraction`` and random coefficients."""
+    people: list[Demonstrator] = [VariedDemonstration(path)]
+    for pace, delay in timing:
+        b = rng.normal(size=3)
+        people.append(VariedDemonstration(path, pace=pace, start_delay_s=delay, warp_fraction=warp_fraction,
+                                          warp_coefficients=b / np.abs(b).sum()))
+    return people
 
 
 def load_demonstrations(file: Path) -> list[RecordedDemonstration]:

@@ -58,9 +58,9 @@ class PhaseSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    cell_s: float = Field(default=0.02, gt=0, description="Phase grid resolution (reference seconds).")
+    cell_s: float = Field(default=0.04, gt=0, description="Phase grid resolution (reference seconds).")
     rate_max: float = Field(default=2.0, gt=0)
-    rate_cells: int = Field(default=21, ge=3)
+    rate_cells: int = Field(default=11, ge=3)
     rate_prior_mean: float = Field(default=1.0, gt=0)
     rate_prior_std: float = Field(default=0.35, gt=0)
     rate_walk_per_sqrt_s: float = Field(default=0.3, ge=0, description="Random walk of the rate.")
@@ -68,6 +68,10 @@ class PhaseSettings(BaseModel):
     rate_jump_per_s: float = Field(default=0.2, ge=0, description="Rate of sudden pace changes and pauses.")
     pause_weight: float = Field(default=0.3, ge=0, le=1, description="Share of a jump that lands on rate 0.")
     late_start_max_s: float = Field(default=2.0, ge=0, description="Longest wait at rest after the start signal.")
+    start_sigma_s: float = Field(default=0.2, gt=0, description="Spread of a start on the signal.")
+    start_anywhere_weight: float = Field(
+        default=0.3, ge=0, le=1, description="Share of the start belief spread evenly over the whole window "
+                                              "[-late_start_max_s, early_start_max_s]; the rest is on the signal.")
     early_start_max_s: float = Field(default=0.5, ge=0,
                                      description="Most model time done before the start signal.")
     model_floor_m: float = Field(default=0.005, gt=0, description="Std added to Q: the person's own variation.")
@@ -100,8 +104,9 @@ class PhaseModel:
     rate_walk_cells2_per_s, phase_walk_cells2_per_s : random-walk variances per second, in cells^2.
     rate_jump_per_s : rate of jumps.
     jump_target : (R,) where a jump sends the rate: a pause with ``pause_weight``, else the rate prior.
-    initial_belief : (R, C) the belief at the start signal: the rate prior times a uniform phase over
-        ``[-late_start_max_s, early_start_max_s]``.
+    initial_belief : (R, C) the belief at the start signal: the rate prior times the start's phase (a
+        normal of ``start_sigma_s`` about 0 mixed with a uniform over ``[-late_start_max_s,
+        early_start_max_s]``).
     end_from : first cell of the end (see ``end_radius_m``).
     """
 
@@ -136,6 +141,9 @@ class PhaseModel:
         target = (1.0 - settings.pause_weight) * prior
         target[0] += settings.pause_weight
         window = (phase >= first - 1e-12) & (phase <= settings.early_start_max_s)
+        on_signal = window * np.exp(-0.5 * (phase / settings.start_sigma_s) ** 2)
+        start = (settings.start_anywhere_weight * window / window.sum()
+                 + (1.0 - settings.start_anywhere_weight) * on_signal / on_signal.sum())
         return cls(
             phase_s=phase, mean_m=np.ascontiguousarray(x1[index]),
             covariance_m2=Q[index] + settings.model_floor_m**2 * np.eye(3), floor_m2=settings.model_floor_m**2,
@@ -144,7 +152,7 @@ class PhaseModel:
             rate_walk_cells2_per_s=settings.rate_walk_per_sqrt_s**2 / (rate[1] - rate[0]) ** 2,
             phase_walk_cells2_per_s=settings.phase_walk_s_per_sqrt_s**2 / settings.cell_s**2,
             rate_jump_per_s=settings.rate_jump_per_s, jump_target=target,
-            initial_belief=prior[:, None] * (window / window.sum())[None, :],
+            initial_belief=prior[:, None] * start[None, :],
             end_from=_end_cell(x1[index], settings.end_radius_m),
         )
 
@@ -190,75 +198,74 @@ def _blur(variance_cells2: float) -> tuple[int, float]:
 
 
 @_compiled
-def _shift(belief: FloatArray, shift_cells: FloatArray, adjoint: bool) -> FloatArray:
+def _shift(belief: FloatArray, shift_cells: FloatArray, adjoint: bool, out: FloatArray) -> None:
     rates, cells = belief.shape
-    out = np.zeros_like(belief)
     for j in range(rates):
         whole = int(math.floor(shift_cells[j]))
         fraction = shift_cells[j] - whole
-        for c in range(cells):
-            near = min(c + whole, cells - 1)
-            far = min(c + whole + 1, cells - 1)
-            if adjoint:
-                out[j, c] = (1.0 - fraction) * belief[j, near] + fraction * belief[j, far]
-            else:
-                mass = belief[j, c]
-                out[j, near] += (1.0 - fraction) * mass
-                out[j, far] += fraction * mass
-    return out
-
-
-@_compiled
-def _blur_axis(belief: FloatArray, passes: int, fraction: float, along_rates: bool) -> FloatArray:
-    """Three-point blur (symmetric: its own adjoint) along the rate or the phase axis; mass at an edge stays."""
-    out = belief.copy()
-    rates, cells = belief.shape
-    n = rates if along_rates else cells
-    for _ in range(passes):
-        previous = out.copy()
-        for j in range(rates):
+        if adjoint:
             for c in range(cells):
-                i = j if along_rates else c
-                centre = previous[j, c]
-                value = (1.0 - 2.0 * fraction) * centre
-                if i > 0:
-                    value += fraction * (previous[j - 1, c] if along_rates else previous[j, c - 1])
-                else:
-                    value += fraction * centre
-                if i < n - 1:
-                    value += fraction * (previous[j + 1, c] if along_rates else previous[j, c + 1])
-                else:
-                    value += fraction * centre
-                out[j, c] = value
-    return out
+                out[j, c] = ((1.0 - fraction) * belief[j, min(c + whole, cells - 1)]
+                             + fraction * belief[j, min(c + whole + 1, cells - 1)])
+        else:
+            out[j, :] = 0.0
+            for c in range(cells):
+                mass = belief[j, c]
+                out[j, min(c + whole, cells - 1)] += (1.0 - fraction) * mass
+                out[j, min(c + whole + 1, cells - 1)] += fraction * mass
 
 
 @_compiled
-def _jump(belief: FloatArray, probability: float, target: FloatArray, adjoint: bool) -> FloatArray:
+def _blur_pass(source: FloatArray, fraction: float, along_rates: bool, out: FloatArray) -> None:
+    """One three-point blur pass (symmetric: its own adjoint) along an axis; mass at an edge stays."""
+    rates, cells = source.shape
+    keep = 1.0 - 2.0 * fraction
+    for j in range(rates):
+        for c in range(cells):
+            centre = source[j, c]
+            if along_rates:
+                before = source[j - 1, c] if j > 0 else centre
+                after = source[j + 1, c] if j < rates - 1 else centre
+            else:
+                before = source[j, c - 1] if c > 0 else centre
+                after = source[j, c + 1] if c < cells - 1 else centre
+            out[j, c] = keep * centre + fraction * (before + after)
+
+
+@_compiled
+def _jump(belief: FloatArray, probability: float, target: FloatArray, adjoint: bool) -> None:
+    """In place: keep ``1 - probability`` of the belief, send the rest to ``target`` rates (or the adjoint)."""
     rates, cells = belief.shape
-    out = (1.0 - probability) * belief
     for c in range(cells):
         total = 0.0
         for j in range(rates):
             total += (target[j] if adjoint else 1.0) * belief[j, c]
         for j in range(rates):
-            out[j, c] += probability * total * (1.0 if adjoint else target[j])
-    return out
+            belief[j, c] = (1.0 - probability) * belief[j, c] + probability * total * (1.0 if adjoint else target[j])
 
 
 @_compiled
 def _transition(belief: FloatArray, shift_cells: FloatArray, rate_passes: int, rate_fraction: float,
                 phase_passes: int, phase_fraction: float, jump: float, target: FloatArray,
                 adjoint: bool) -> FloatArray:
+    current = np.empty_like(belief)
+    spare = np.empty_like(belief)
     if adjoint:
-        belief = _jump(belief, jump, target, True)
-        belief = _blur_axis(belief, phase_passes, phase_fraction, False)
-        belief = _blur_axis(belief, rate_passes, rate_fraction, True)
-        return _shift(belief, shift_cells, True)
-    belief = _shift(belief, shift_cells, False)
-    belief = _blur_axis(belief, rate_passes, rate_fraction, True)
-    belief = _blur_axis(belief, phase_passes, phase_fraction, False)
-    return _jump(belief, jump, target, False)
+        current[:, :] = belief
+        _jump(current, jump, target, True)
+    else:
+        _shift(belief, shift_cells, False, current)
+    for _ in range(phase_passes if adjoint else rate_passes):
+        _blur_pass(current, phase_fraction if adjoint else rate_fraction, not adjoint, spare)
+        current, spare = spare, current
+    for _ in range(rate_passes if adjoint else phase_passes):
+        _blur_pass(current, rate_fraction if adjoint else phase_fraction, adjoint, spare)
+        current, spare = spare, current
+    if adjoint:
+        _shift(current, shift_cells, True, spare)
+        return spare
+    _jump(current, jump, target, False)
+    return current
 
 
 def transition(belief: FloatArray, model: PhaseModel, dt_s: float, adjoint: bool = False) -> FloatArray:

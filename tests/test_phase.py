@@ -60,9 +60,12 @@ def test_the_belief_moves_at_its_rate() -> None:
     rate = int(np.argmin(np.abs(quiet.rate - 1.0)))
     belief[rate, int(np.argmin(np.abs(quiet.phase_s - 1.0)))] = 1.0
     moved = transition(belief, quiet, 0.4)
-    assert moved.sum(axis=0) @ quiet.phase_s == pytest.approx(1.4, abs=1e-9)
+    over_phase = moved.sum(axis=0)
+    assert over_phase @ quiet.phase_s == pytest.approx(1.4, abs=1e-9)
     assert moved.sum(axis=1) @ quiet.rate == pytest.approx(1.0, abs=1e-12)
-    assert moved.sum(axis=0).max() < 0.5  # and it spread
+    # It spread by at least the phase walk's variance (the linear split of the shift adds to it).
+    variance = over_phase @ (quiet.phase_s - 1.4) ** 2
+    assert variance >= PhaseSettings().phase_walk_s_per_sqrt_s**2 * 0.4 * (1 - 1e-9)
 
 
 def test_the_likelihood_is_the_gaussian_of_the_prediction_plus_the_measurement() -> None:
@@ -71,7 +74,7 @@ def test_the_likelihood_is_the_gaussian_of_the_prediction_plus_the_measurement()
     covariance = rng.normal(size=(3, 3)) * 0.01
     covariance = covariance @ covariance.T + 1e-4 * np.eye(3)
     information = np.linalg.inv(covariance)
-    point = MODEL.mean_m[250] + rng.normal(scale=0.01, size=3)
+    point = MODEL.mean_m[MODEL.phase_s.size // 2] + rng.normal(scale=0.01, size=3)
     log_l = log_likelihood(MODEL, point, information)
     exact = np.array([multivariate_normal.logpdf(point, MODEL.mean_m[c], MODEL.covariance_m2[c] + covariance)
                       for c in range(MODEL.phase_s.size)])
@@ -84,7 +87,7 @@ def test_an_observation_without_depth_says_nothing_along_its_ray() -> None:
     ray = np.array([0.3, -0.2, 0.93])
     ray /= np.linalg.norm(ray)
     lateral = (np.eye(3) - np.outer(ray, ray)) / 0.01**2
-    point = MODEL.mean_m[300] + np.array([0.004, -0.003, 0.002])
+    point = MODEL.mean_m[MODEL.phase_s.size // 2] + np.array([0.004, -0.003, 0.002])
     log_l = log_likelihood(MODEL, point, lateral)
     shifted = log_likelihood(MODEL, point + 0.25 * ray, lateral)
     np.testing.assert_allclose(shifted, log_l, rtol=1e-9, atol=1e-9)

@@ -9,6 +9,8 @@ import sys
 import numpy as np
 import pytest
 
+from laif.common.human import scheduled_repetitions
+from laif.common.scene import TablePath
 from laif.simulation.paper2d import Paper2DRepetition, Paper2DSettings, ground_truth, noise_burst, simulate_paper2d
 from laif.simulation.paper3d import Paper3DRepetition, Paper3DSettings, simulate_paper3d
 
@@ -37,7 +39,7 @@ def test_ground_truth_is_the_reference_curve() -> None:
 def test_noise_burst_draws_every_40th_step_and_holds() -> None:
     settings = Paper2DSettings()
     noise = noise_burst(settings, 10001, np.random.default_rng(0))
-    t = np.arange(10001) * settings.dt_s
+    t = np.arange(10001) * settings.model.tick_s
     assert not noise[(t <= 3.0) | (t >= 3.5)].any()
     nonzero = np.flatnonzero(np.any(noise != 0.0, axis=1))
     # The first draw is at 1-based step 3030 (t = 3.029 s); each is held for 40 steps.
@@ -97,7 +99,7 @@ def test_without_noise_the_error_is_the_model_share_of_the_prediction_error() ->
 
 def test_paper_options_run_the_reference_configuration() -> None:
     settings = Paper2DSettings.paper()
-    assert (settings.control.gradient, settings.control.objective, settings.control.gain, settings.model_rule) == (
+    assert (settings.control.gradient, settings.control.objective, settings.control.gain, settings.model.rule) == (
         "paper", "det", 400.0, "paper")
     reps = simulate_paper2d(3, settings, seed=3)
     # Q = previous P: the model covariance is exactly the previous fused covariance.
@@ -137,3 +139,47 @@ def test_cli_prints_per_repetition_json() -> None:
     assert [r["rep"] for r in rows] == [1, 2]
     for key in ("mean_det_P", "max_det_P", "rms_error_m", "nees_mean", "sensor_rotation_rad"):
         assert all(np.isfinite(r[key]) for r in rows)
+
+
+@pytest.fixture(scope="module")
+def slow_and_late() -> dict[str, list[Paper3DRepetition]]:
+    """Repetition 2 at pace 0.7 starting 0.3 s early, repetition 3 at pace 1.3 starting 0.8 s late, both
+    warped; against the same person; with and without alignment."""
+    people = scheduled_repetitions(TablePath(), ((0.7, -0.3), (1.3, 0.8)), 0.3, np.random.default_rng(5))
+    aligned = Paper3DSettings(align=True)
+    return {"same": simulate_paper3d(3, "no_occlusion", aligned, seed=2),
+            "aligned": simulate_paper3d(3, "no_occlusion", aligned, seed=2, people=people),
+            "clock": simulate_paper3d(3, "no_occlusion", Paper3DSettings(), seed=2, people=people)}
+
+
+def test_alignment_keeps_a_person_at_another_pace_as_accurate_as_a_steady_one(
+    slow_and_late: dict[str, list[Paper3DRepetition]],
+) -> None:
+    same, aligned, clock = (slow_and_late[name] for name in ("same", "aligned", "clock"))
+    for rep in (1, 2):
+        assert aligned[rep].report.rms_error_m <= 1.5 * same[rep].report.rms_error_m
+        assert aligned[rep].report.rms_error_m * 3 <= clock[rep].report.rms_error_m
+    # On the clock the slow repetition is cut at the model's 8 s and its goal learned off the end.
+    assert clock[1].t_s[-1] == pytest.approx(8.0)
+    assert clock[1].goal_error_m > 0.02
+    assert aligned[1].goal_error_m < 0.01
+
+
+def test_a_slow_repetition_is_observed_to_its_end(slow_and_late: dict[str, list[Paper3DRepetition]]) -> None:
+    slow = slow_and_late["aligned"][1]
+    assert slow.end_reason == "phase_end"
+    assert slow.t_s[-1] >= -0.3 + 8.0 / 0.7
+    assert slow.t_s[-1] <= -0.3 + 8.0 / 0.7 + 3.0
+    assert np.all(np.diff(slow.phase_s) >= 0.0)
+    assert slow.phase_s[-1] == pytest.approx(8.0, abs=0.3)
+
+
+def test_cli_simulates_a_variable_person_and_names_a_bad_parameter() -> None:
+    run = [sys.executable, "-m", "laif", "simulate", "paper3d", "--reps", "2", "--experiment", "no_occlusion",
+           "--json", "--human", "variable", "--align", "on"]
+    rows = json.loads(subprocess.run(run, check=True, capture_output=True, text=True).stdout)
+    assert [r["end"] for r in rows] == [None, "phase_end"]
+    bad = subprocess.run(run + ["--human-param", "pace_min=-1"], capture_output=True, text=True)
+    assert bad.returncode == 1
+    assert bad.stderr.strip().splitlines() == [
+        "laif simulate: error: --human-param pace_min = '-1': Input should be greater than 0"]

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Literal
 
 import numpy as np
 
@@ -21,10 +20,9 @@ from laif.common.covariance import information_from_covariance
 from laif.common.dmp import DMP, DMPConfig, smoothstep5
 from laif.common.fusion import first_repetition_covariance, fuse_batch, model_covariance
 from laif.common.geometry import rotation_2d
+from laif.common.settings import ModelSettings
 from laif.common.viewpoint import ViewpointSettings, viewpoint_step
 from laif.simulation.metrics import FloatArray, RepetitionReport, repetition_report
-
-ModelRule = Literal["paper", "consistent"]
 
 
 @dataclass(frozen=True)
@@ -36,15 +34,13 @@ class Paper2DSettings:
     sensor-frame draw is taken and held; outside the burst measurements are exact.
     """
 
-    dt_s: float = 1e-3
+    model: ModelSettings = field(default_factory=lambda: ModelSettings(tick_s=1e-3, sigma0_m=10.0,
+                                                                       residual_window_ticks=250))
     duration_s: float = 10.0
     sensor_sigma_m: tuple[float, float] = (0.8, 0.03)
     # The planar sensor turns freely: no twist saturation.
     control: ViewpointSettings = ViewpointSettings(gain=0.2, max_angular_rad_s=math.inf, max_linear_m_s=math.inf)
-    sigma0_m: float = 10.0
     dmp: DMPConfig = field(default_factory=lambda: DMPConfig(n_kernels=40, alpha=4.0, beta=1.0))
-    model_rule: ModelRule = "consistent"
-    residual_window_ticks: int = 250
     noise: bool = True
     noise_start_s: float = 3.0
     noise_end_s: float = 3.5
@@ -62,7 +58,7 @@ class Paper2DSettings:
         the exact gradient gets the scale-free log det objective and its own gain.
         """
         paper = cls(control=cls().control.model_copy(update={"gradient": "paper", "objective": "det", "gain": 400.0}),
-                    model_rule="paper")
+                    model=cls().model.model_copy(update={"rule": "paper"}))
         return replace(paper, **overrides)  # type: ignore[arg-type]
 
 
@@ -79,7 +75,7 @@ def ground_truth(t: FloatArray) -> FloatArray:
 
 def noise_burst(settings: Paper2DSettings, n_ticks: int, rng: np.random.Generator) -> FloatArray:
     """Sensor-frame measurement noise of one repetition, (n_ticks, 2); zero outside the burst."""
-    t = np.arange(n_ticks) * settings.dt_s
+    t = np.arange(n_ticks) * settings.model.tick_s
     step = np.arange(1, n_ticks + 1)
     inside = (t > settings.noise_start_s) & (t < settings.noise_end_s) & settings.noise
     draws = inside & (step % settings.noise_hold_steps == settings.noise_phase)
@@ -125,8 +121,8 @@ def drive_sensor(
         if active:
             step = viewpoint_step(Q[k], rotation_2d(heading), position, pivot, sigma_c, settings=settings.control)
             rates[k] = float(step.omega)
-            heading += rates[k] * settings.dt_s
-            position = position + step.v * settings.dt_s
+            heading += rates[k] * settings.model.tick_s
+            position = position + step.v * settings.model.tick_s
     return SensorPath(positions, headings, rates)
 
 
@@ -151,12 +147,12 @@ def simulate_paper2d(
     """Run ``repetitions`` repetitions; deterministic for a seed."""
     settings = settings or Paper2DSettings()
     rng = np.random.default_rng(seed)
-    n_ticks = int(round(settings.duration_s / settings.dt_s)) + 1
-    t = np.arange(n_ticks) * settings.dt_s
+    n_ticks = int(round(settings.duration_s / settings.model.tick_s)) + 1
+    t = np.arange(n_ticks) * settings.model.tick_s
     truth = ground_truth(t)
     pivot = truth.mean(axis=0)
     model = DMP.linear(truth[0], truth[-1], settings.duration_s, settings.dmp)
-    Q = first_repetition_covariance(n_ticks, dim=2, sigma0=settings.sigma0_m)
+    Q = first_repetition_covariance(n_ticks, dim=2, sigma0=settings.model.sigma0_m)
     results: list[Paper2DRepetition] = []
     for rep in range(1, repetitions + 1):
         x1 = model.rollout(t)
@@ -169,9 +165,9 @@ def simulate_paper2d(
         measured = truth + np.einsum("nij,nj->ni", rotation, noise_burst(settings, n_ticks, rng))
         information = information_from_covariance(sigma)
         estimate, P = fuse_batch(x1, Q, measured[:, None, :], information[:, None, :, :])
-        rotation_total = float(np.sum(np.abs(sensor.heading_rate_rad_s)) * settings.dt_s)
+        rotation_total = float(np.sum(np.abs(sensor.heading_rate_rad_s)) * settings.model.tick_s)
         report = repetition_report(rep, estimate, P, truth, rotation_total)
         results.append(Paper2DRepetition(report, t, truth, measured, x1, estimate, P, Q, sensor))
         model = DMP.fit(t, estimate, settings.dmp)
-        Q = model_covariance(P, settings.model_rule, model.residual(t, estimate), settings.residual_window_ticks)
+        Q = model_covariance(P, settings.model.rule, model.residual(t, estimate), settings.model.residual_window_ticks)
     return results

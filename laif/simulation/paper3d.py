@@ -11,6 +11,7 @@ ideal twist integrator.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -34,10 +35,10 @@ from laif.common.messages import CameraIntrinsics
 from laif.common.phase import PhaseFilter, PhaseModel, PhaseSettings, smooth_phase
 from laif.common.reference import DEFAULT_STARTS, PIVOT_M, ZED2_HD720_PINHOLE, CameraStart
 from laif.common.scene import CameraNoise, Sphere, TablePath, place_occluder, view_fingertip
+from laif.common.settings import ModelSettings
 from laif.common.viewpoint import ViewpointSettings, viewpoint_step
 from laif.services.robot_bridge.safety import workspace_limit_twist
 from laif.simulation.metrics import FloatArray, RepetitionReport, repetition_report
-from laif.simulation.paper2d import ModelRule
 
 Experiment = Literal["no_occlusion", "occlusion"]
 EXPERIMENTS: tuple[Experiment, ...] = ("no_occlusion", "occlusion")
@@ -52,7 +53,7 @@ class Paper3DSettings:
     camera is the ZED 2 at HD720 as an ideal pinhole.
     """
 
-    dt_s: float = 2e-3
+    model: ModelSettings = field(default_factory=ModelSettings)
     path: TablePath = field(default_factory=TablePath)
     observation_period_s: float = 0.072
     max_observation_age_s: float = 0.1
@@ -60,9 +61,6 @@ class Paper3DSettings:
     camera_model: CovarianceSettings = field(default_factory=CovarianceSettings)
     camera_noise: CameraNoise = field(default_factory=CameraNoise)
     control: ViewpointSettings = field(default_factory=ViewpointSettings)
-    model_rule: ModelRule = "consistent"
-    residual_window_ticks: int = 125
-    sigma0_m: float = 100.0
     dmp: DMPConfig = field(default_factory=DMPConfig)
     starts: tuple[CameraStart, ...] = DEFAULT_STARTS
     min_camera_height_m: float = 0.20
@@ -78,7 +76,8 @@ class Paper3DSettings:
     @classmethod
     def paper(cls, **overrides: object) -> Paper3DSettings:
         """The reference's options: eq. (11) gradient of det P with ka = 5e4, ``iQ = (i-1)P``."""
-        paper = cls(control=ViewpointSettings(gain=1e5, objective="det", gradient="paper"), model_rule="paper")
+        paper = cls(control=ViewpointSettings(gain=1e5, objective="det", gradient="paper"),
+                    model=ModelSettings(rule="paper"))
         return replace(paper, **overrides)  # type: ignore[arg-type]
 
     def start(self, rep: int) -> CameraStart:
@@ -139,7 +138,7 @@ def run_repetition(
     the phase map smoothed over all of its observations.
     """
     pivot = np.asarray(PIVOT_M)
-    dt = settings.dt_s
+    dt = settings.model.tick_s
     live = None if phase_model is None else PhaseFilter(phase_model)
     x1_rate = np.gradient(x1_ref, dt, axis=0)
     end = None if phase_model is None else EndDetector(settings.end, phase_model.duration_s)
@@ -235,9 +234,12 @@ def run_repetition(
 
 def simulate_paper3d(
     repetitions: int, experiment: Experiment, settings: Paper3DSettings | None = None, active: bool = True,
-    seed: int = 0,
+    seed: int = 0, people: Sequence[Demonstrator] | None = None,
 ) -> list[Paper3DRepetition]:
     """Run one experiment for ``repetitions`` repetitions; deterministic for a seed.
+
+    The person repeating the motion is ``settings.human`` unless ``people`` gives each repetition's
+    demonstration.
 
     Repetition 1 defines the reference time (its ticks are the model's). With ``settings.align`` each later
     repetition is aligned to the model, resampled on the reference ticks, and its DMP trained on the
@@ -245,18 +247,21 @@ def simulate_paper3d(
     """
     settings = settings or Paper3DSettings()
     rng = np.random.default_rng(seed)
-    people = demonstrations(settings.path, settings.human, repetitions, np.random.default_rng([seed, 1]))
-    dt = settings.dt_s
+    if people is None:
+        people = demonstrations(settings.path, settings.human, repetitions, np.random.default_rng([seed, 1]))
+    elif len(people) < repetitions:
+        raise ValueError(f"{len(people)} demonstrations for {repetitions} repetitions")
+    dt = settings.model.tick_s
     n = int(round(settings.path.duration_s / dt)) + 1
     t = np.arange(n) * dt
     reference = settings.path.position(t)
     occluder = (place_occluder(settings.path, settings.start(1), settings.occluder_radius_m, settings.occluder_offset_m)
                 if experiment == "occlusion" else None)
     model = DMP.linear(reference[0], reference[-1], settings.path.duration_s, settings.dmp)
-    x1_ref, Q_ref = model.rollout(t), first_repetition_covariance(n, dim=3, sigma0=settings.sigma0_m)
+    x1_ref, Q_ref = model.rollout(t), first_repetition_covariance(n, dim=3, sigma0=settings.model.sigma0_m)
     occluded_phase: tuple[float, float] | None = None
     results: list[Paper3DRepetition] = []
-    for rep, person in enumerate(people, start=1):
+    for rep, person in enumerate(people[:repetitions], start=1):
         phase_model = PhaseModel.from_model(x1_ref, Q_ref, dt, settings.phase) if settings.align and rep > 1 else None
         run = run_repetition(settings, rep, person, x1_ref, Q_ref, phase_model, occluder, active, rng)
         if occluder is not None and occluded_phase is None:
@@ -276,8 +281,8 @@ def simulate_paper3d(
             model_t = t * (repetition_duration_s(run.phase_s, settings.path.duration_s, dt) / settings.path.duration_s)
         model = DMP.fit(model_t, estimate_ref, settings.dmp)
         x1_ref = model.rollout(model_t)
-        Q_next = model_covariance(P_ref, settings.model_rule, model.residual(model_t, estimate_ref),
-                                  settings.residual_window_ticks)
+        Q_next = model_covariance(P_ref, settings.model.rule, model.residual(model_t, estimate_ref),
+                                  settings.model.residual_window_ticks)
         goal_error = float(np.linalg.norm(model.goal - person.position(np.array([1e9]))[0]))
         results.append(Paper3DRepetition(report, occluded_rms, np.arange(run.truth.shape[0]) * dt, run.truth, run.x1,
                                          run.estimate, run.P, run.Q, run.camera, run.observations,
