@@ -294,8 +294,11 @@ def simulate_paper3d(
 
 def repetition_duration_s(tick_phase_s: FloatArray, model_duration_s: float, dt_s: float) -> float:
     """How long a repetition took to go through the model: the time from 5 % to 95 % of its phase, scaled
-    to the whole (the rests at the two ends have no phase to measure)."""
+    to the whole (the rests at the two ends have no phase to measure). A repetition whose phase never got
+    through the model (the alignment lost it) keeps the model's duration."""
     low, high = reaching_ticks(tick_phase_s, np.array([0.05, 0.95]) * model_duration_s)
+    if tick_phase_s[-1] < 0.95 * model_duration_s or high <= low:
+        return model_duration_s
     return float((high - low) * dt_s / 0.9)
 
 
