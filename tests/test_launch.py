@@ -307,7 +307,9 @@ def test_a_service_ignoring_sigterm_is_killed_with_its_children(tmp_path: Path) 
         started = time.monotonic()
     assert 0.4 < time.monotonic() - started < 3.0
     assert launcher.processes["stubborn"].returncode == -signal.SIGKILL
-    assert pid is not None and process_gone(pid) and process_gone(grandchild)
+    assert pid is not None and process_gone(pid)
+    # The group's SIGKILL reaches the orphaned grandchild asynchronously, and init reaps it after.
+    assert wait_for(lambda: process_gone(grandchild), 5.0)
 
 
 def test_laif_launch_stops_everything_with_exit_0_on_sigterm(tmp_path: Path) -> None:
