@@ -175,11 +175,16 @@ class RecordedDemonstration:
         return np.stack([np.interp(t, self.t_s, self.position_m[:, axis]) for axis in range(3)], axis=-1)
 
 
+def warp_coefficients(harmonics: int, rng: np.random.Generator) -> FloatArray:
+    """(harmonics,) random warp coefficients ``b_j`` with ``sum |b_j| = 1`` (so the warp stays monotone)."""
+    b = rng.normal(size=harmonics)
+    return b / np.sum(np.abs(b))
+
+
 def varied_repetition(path: TablePath, settings: HumanSettings, rng: np.random.Generator) -> VariedDemonstration:
     """Draw one repetition of the variable person from ``rng``."""
     harmonics = settings.warp_harmonics
-    b = rng.normal(size=harmonics)
-    b /= np.sum(np.abs(b))
+    b = warp_coefficients(harmonics, rng)
     offsets = rng.normal(scale=settings.spatial_m, size=(harmonics + 1, 3))
     offsets[:, 2] = 0.0
     return VariedDemonstration(
@@ -221,9 +226,8 @@ def scheduled_repetitions(path: TablePath, timing: Sequence[tuple[float, float]]
     with a time warp of ``warp_fraction`` and random coefficients."""
     people: list[Demonstrator] = [VariedDemonstration(path)]
     for pace, delay in timing:
-        b = rng.normal(size=3)
         people.append(VariedDemonstration(path, pace=pace, start_delay_s=delay, warp_fraction=warp_fraction,
-                                          warp_coefficients=b / np.abs(b).sum()))
+                                          warp_coefficients=warp_coefficients(3, rng)))
     return people
 
 

@@ -353,22 +353,32 @@ class PhaseFilter:
         self.model = model
         self.belief = model.initial_belief.copy()
         self.t_s = 0.0
+        self._summary = self._summarise()
 
-    def predict(self, t_s: float) -> None:
-        """Move the belief to ``t_s`` (seconds since the start signal); earlier times are ignored."""
+    def _summarise(self) -> PhaseEstimate:
+        model = self.model
+        return PhaseEstimate(self.t_s, *_summary(self.belief, model.phase_s, model.rate, model.end_from))
+
+    def _advance(self, t_s: float) -> None:
         if t_s > self.t_s:
             self.belief = transition(self.belief, self.model, t_s - self.t_s)
             self.t_s = t_s
 
+    def predict(self, t_s: float) -> None:
+        """Move the belief to ``t_s`` (seconds since the start signal); earlier times are ignored."""
+        self._advance(t_s)
+        self._summary = self._summarise()
+
     def observe(self, t_s: float, point: FloatArray, information: FloatArray) -> PhaseEstimate:
         """Weigh the belief at ``t_s`` by an observation: (3,) point and its (3, 3) information."""
-        self.predict(t_s)
+        self._advance(t_s)
         self.belief, _ = _weigh(self.belief, log_likelihood(self.model, point, information))
-        return self.estimate()
+        self._summary = self._summarise()
+        return self._summary
 
     def estimate(self) -> PhaseEstimate:
-        model = self.model
-        return PhaseEstimate(self.t_s, *_summary(self.belief, model.phase_s, model.rate, model.end_from))
+        """The summary of the current belief (computed once per change of the belief)."""
+        return self._summary
 
     def phase_at(self, t_s: float) -> float:
         """The phase extrapolated to ``t_s`` at the estimated rate, in ``[0, T]`` (the belief is unchanged)."""

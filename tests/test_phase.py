@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import multivariate_normal
 
-from laif.common.human import VariedDemonstration
+from laif.common.human import VariedDemonstration, warp_coefficients
 from laif.common.phase import PhaseFilter, PhaseModel, PhaseSettings, log_likelihood, smooth_phase, transition
 from laif.common.scene import TablePath
 
@@ -125,10 +125,8 @@ def path_errors(t: np.ndarray, points: np.ndarray, information: np.ndarray,
 @given(pace=st.floats(0.6, 1.6), delay=st.floats(-0.3, 0.8), warp=st.floats(0.0, 0.3), seed=st.integers(0, 1000))
 def test_the_phase_of_a_person_at_another_pace_is_recovered(pace: float, delay: float, warp: float,
                                                             seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    b = rng.normal(size=3)
     demo = VariedDemonstration(PATH, pace=pace, start_delay_s=delay, warp_fraction=warp,
-                               warp_coefficients=b / np.abs(b).sum())
+                               warp_coefficients=warp_coefficients(3, np.random.default_rng(seed)))
     t, points, information, tau = observe(demo, demo.reference_time, demo.duration_s + 1.0, seed=seed)
     live, smoothed, end = path_errors(t, points, information, tau)
     assert np.sqrt(np.mean(live**2)) < 0.005

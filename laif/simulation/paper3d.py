@@ -26,7 +26,7 @@ from laif.common.alignment import (
     reaching_ticks,
     to_reference,
 )
-from laif.common.covariance import CovarianceSettings, measurement_information
+from laif.common.covariance import CovarianceSettings, Measurement, measurement_information
 from laif.common.dmp import DMP, DMPConfig
 from laif.common.fusion import first_repetition_covariance, fuse_batch, model_covariance
 from laif.common.geometry import so3_exp, so3_log
@@ -177,22 +177,20 @@ def run_repetition(
                                   settings.camera_noise, rng, occluder)
             hidden[k] = view.hidden
             if view.pixel is not None:
-                nominal = float((rotation.T @ (x1_k - position))[2])
-                measurement = measurement_information(
-                    view.pixel, np.array(view.depth_m), settings.intrinsics, settings.camera_model, view.occluded,
-                    camera_rotation=rotation, camera_position=position,
-                    nominal_depth=np.array(max(nominal, settings.camera_model.depth_min_m)),
-                )
+                nominal = np.array(max(float((rotation.T @ (x1_k - position))[2]), settings.camera_model.depth_min_m))
+
+                def measured(camera_model: CovarianceSettings) -> Measurement:
+                    return measurement_information(view.pixel, np.array(view.depth_m), settings.intrinsics,
+                                                   camera_model, view.occluded, camera_rotation=rotation,
+                                                   camera_position=position, nominal_depth=nominal)
+
+                measurement = measured(settings.camera_model)
                 latest = (k, measurement.point, view.occluded)
                 obs_points[k], obs_info[k], obs_valid[k], obs_occluded[k] = (
                     measurement.point, measurement.information, True, view.occluded)
                 obs_fresh[k] = True
                 if live is not None and end is not None:
-                    phase_info[k] = measurement_information(
-                        view.pixel, np.array(view.depth_m), settings.intrinsics, phase_camera, view.occluded,
-                        camera_rotation=rotation, camera_position=position,
-                        nominal_depth=np.array(max(nominal, settings.camera_model.depth_min_m)),
-                    ).information
+                    phase_info[k] = measured(phase_camera).information
                     end.observed(live.observe(t[k], measurement.point, phase_info[k]))
         if latest is not None and k - latest[0] > max_age_ticks:
             latest = None
@@ -268,8 +266,9 @@ def simulate_paper3d(
             occluded_phase = occluded_stretch(run.hidden, run.phase_s)
         report = repetition_report(rep, run.estimate, run.P, run.truth, run.rotation_total_rad)
         occluded_rms = None
+        t_run = np.arange(run.truth.shape[0]) * dt
         if occluded_phase is not None:
-            true_phase = person.reference_time(np.arange(run.truth.shape[0]) * dt)
+            true_phase = person.reference_time(t_run)
             segment = (true_phase >= occluded_phase[0]) & (true_phase <= occluded_phase[1])
             if segment.any():
                 error = run.estimate[segment] - run.truth[segment]
@@ -284,7 +283,7 @@ def simulate_paper3d(
         Q_next = model_covariance(P_ref, settings.model.rule, model.residual(model_t, estimate_ref),
                                   settings.model.residual_window_ticks)
         goal_error = float(np.linalg.norm(model.goal - person.position(np.array([1e9]))[0]))
-        results.append(Paper3DRepetition(report, occluded_rms, np.arange(run.truth.shape[0]) * dt, run.truth, run.x1,
+        results.append(Paper3DRepetition(report, occluded_rms, t_run, run.truth, run.x1,
                                          run.estimate, run.P, run.Q, run.camera, run.observations,
                                          run.observation_occluded, run.hidden, run.phase_s, run.end_reason,
                                          estimate_ref, P_ref, goal_error))
