@@ -452,8 +452,11 @@ class CompressedImage(Message):
     camera: Name = "camera"
     timestamp: FoxgloveTime
     format: Literal["jpeg", "png"] = "jpeg"
+    # contentEncoding: how Foxglove (and any JSON-schema reader) knows the string holds bytes, as in
+    # Foxglove's own JSON schema of CompressedImage.
     data: str = Field(max_length=16_000_000, pattern=r"^[A-Za-z0-9+/]*={0,2}$",
-                      description="Base64 of the compressed image bytes.")
+                      description="Base64 of the compressed image bytes.",
+                      json_schema_extra={"contentEncoding": "base64"})
 
     @field_validator("timestamp")
     @classmethod

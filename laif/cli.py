@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "schemas": ("laif.tools.schemas", "list every key expression with its message and JSON schema"),
     "fusion": ("laif.services.fusion.main", "the fusion service: repetitions, fusion, DMP training, model store"),
     "viewpoint": ("laif.services.viewpoint.main", "the viewpoint service: camera twist that descends det P"),
+    "viz": ("laif.viz.main", "the live 3-D view: a Foxglove WebSocket server showing the cell over Zenoh"),
     "demo": ("laif.tools.demo", "the paper's two experiments through the real services over Zenoh (simulated)"),
     "simulate": ("laif.tools.simulate", "run the whole method offline on a simulated scene (no Zenoh)"),
     "bench": ("laif.bench.cli", "run a benchmark suite and print its numbers"),
@@ -62,6 +63,14 @@ def positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, not {value}")
+    return value
+
+
+def port_number(text: str) -> int:
+    """An argparse ``type``: a TCP port, 1..65535 (a usage error otherwise)."""
+    value = positive_int(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"a port is at most 65535, not {value}")
     return value
 
 

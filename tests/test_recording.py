@@ -27,7 +27,7 @@ from laif.recording.recorder import McapRecorder
 from laif.recording.refuse import refuse
 from laif.recording.replay import Replayer
 from laif.services.fusion.store import ModelStore
-from laif.tools.record import repair
+from laif.recording.copy import copy_recording
 from support.bus import subscribed
 from support.robot import circling_state
 from support.services import laif_process
@@ -207,7 +207,7 @@ def test_info_and_repair(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert laif_main(["record", "info", str(broken)]) == 1  # damaged: still summarised
     assert "truncated" in capsys.readouterr().out
     fixed = tmp_path / "fixed.mcap"
-    result = repair(broken, fixed)
+    result = copy_recording(broken, fixed)
     assert 0 < result["messages"] < 1500 and result["problems"]
     reader = make_reader(open(fixed, "rb"))  # noqa: SIM115
     assert sum(1 for _ in reader.iter_messages()) == result["messages"]

@@ -70,7 +70,9 @@ class ChannelInfo:
 
     @property
     def model(self) -> type[LaifMessage] | None:
-        """The LAIF message model of this channel's messages, if it has one."""
+        """The LAIF message model of this channel's messages, if it has one (LAIF messages are JSON)."""
+        if self.message_encoding != "json":
+            return None
         name = self.metadata.get("laif.model") or self.schema_name.rpartition(".")[2]
         return _MODELS.get(name)
 

@@ -43,6 +43,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Callable
 from typing import IO, Any, Literal
 
 import zenoh
@@ -70,13 +71,14 @@ class RecorderStats:
     dropped_queue_full: int = 0
     replies: int = 0
     errors: int = 0
+    scene_errors: int = 0
     invalid_by_key: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {"received": self.received, "written": self.written, "invalid": self.invalid,
                 "unknown_recorded": self.unknown_recorded, "unknown_skipped": self.unknown_skipped,
                 "dropped_queue_full": self.dropped_queue_full, "replies": self.replies, "errors": self.errors,
-                "invalid_by_key": dict(self.invalid_by_key)}
+                "scene_errors": self.scene_errors, "invalid_by_key": dict(self.invalid_by_key)}
 
 
 class _Reply:
@@ -113,13 +115,15 @@ class McapRecorder:
     unknown : ``record`` (raw JSON) or ``skip`` samples on keys that are not in the registry.
     query_services : fetch statuses and models (off: only what is published is recorded).
     max_queue : samples waiting for the writer before new ones are dropped (and counted).
+    foxglove : also write the Foxglove scene channels (:mod:`laif.viz.export`), drawn from the messages as
+        they are written, so the file opens in Foxglove as a 3-D scene.
     """
 
     def __init__(self, session: zenoh.Session, output: str | Path | IO[bytes], cell: str = "sim",
                  key_exprs: list[str] | None = None, compression: Compression = "zstd",
                  chunk_size: int = 1024 * 1024, flush_interval_s: float = 1.0, fsync: bool = False,
                  unknown: Literal["record", "skip"] = "record", query_services: bool = True,
-                 max_queue: int = 2_000_000, query_timeout_s: float = 3.0) -> None:
+                 max_queue: int = 2_000_000, query_timeout_s: float = 3.0, foxglove: bool = False) -> None:
         self.session = session
         self.output = output
         self.cell = cell
@@ -132,6 +136,8 @@ class McapRecorder:
         self.query_services = query_services
         self.max_queue = max_queue
         self.query_timeout_s = query_timeout_s
+        self.foxglove = foxglove
+        self._scene: SceneChannels | None = None
         self.stats = RecorderStats()
         self._samples: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._tasks: queue.SimpleQueue[Any] = queue.SimpleQueue()
@@ -150,6 +156,10 @@ class McapRecorder:
     def start(self) -> McapRecorder:
         self._writer = RecordingWriter(self.output, self.compression, self.chunk_size, self.flush_interval_s,
                                        self.fsync)
+        if self.foxglove:
+            from laif.viz.export import SceneChannels  # noqa: PLC0415 - foxglove-sdk only when asked for
+
+            self._scene = SceneChannels(self._writer)
         self._writer.add_metadata("laif.recording", {
             "software": "laif", "version": laif.__version__, "cell": self.cell, "keys": self.key_exprs,
             "started_ns": str(time.time_ns()), "host": socket.gethostname(), "pid": str(os.getpid()),
@@ -250,6 +260,8 @@ class McapRecorder:
                     writer.write(item.key, item.payload, item.recv_ns, _stamp(item.payload, item.recv_ns),
                                  item.model, kind="reply")
                     self.stats.replies += 1
+                    if self._scene is not None and item.model is ModelRecord:
+                        self._draw(item.key, lambda: ModelRecord.decode(item.payload), item.recv_ns)
                 elif isinstance(item, _Metadata):
                     writer.add_metadata(item.name, item.values)
                 elif isinstance(item, _Barrier):
@@ -285,6 +297,8 @@ class McapRecorder:
                 return
             writer.write(key, payload, recv_ns, message.stamp_ns, model)
             self.stats.written += 1
+            if self._scene is not None:
+                self._draw(key, lambda: message, recv_ns)
             if model is RepetitionEvent:
                 self._on_event(message, key.split("/")[1])  # type: ignore[arg-type]
             return
@@ -294,6 +308,15 @@ class McapRecorder:
         writer.write(key, payload, recv_ns, _stamp(payload, recv_ns), None)
         self.stats.written += 1
         self.stats.unknown_recorded += 1
+
+    def _draw(self, key: str, message: Callable[[], Message], recv_ns: int) -> None:
+        """The scene of one recorded message; a failure costs only the drawing (counted), never the recording."""
+        assert self._scene is not None
+        try:
+            self._scene.add(key, message(), recv_ns)
+        except Exception:  # noqa: BLE001
+            self.stats.scene_errors += 1
+            self._warn.warning(f"scene:{key}", f"cannot draw a message of {key} (it is recorded)")
 
     def _on_event(self, event: RepetitionEvent, cell: str) -> None:
         """After a repetition: the statuses (fusion's late arrivals) and the trained model."""

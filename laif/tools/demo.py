@@ -12,9 +12,10 @@ import sys
 import time
 from pathlib import Path
 
-from laif.cli import positive_int
+from laif.cli import port_number, positive_int
 from laif.demo.run import EXPERIMENTS, DemoOptions, run_demo
 from laif.simulation.metrics import format_table
+from laif.viz.launch import DEFAULT_PORT
 
 COLUMNS = ["experiment", "rep", "mean_det_P", "max_det_P", "rms_error_m", "rms_error_occluded_m", "live_rms_error_m",
            "nees_mean", "camera_rotation_rad", "size_improvement", "enough"]
@@ -28,12 +29,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/demo-<time>)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulated camera")
     parser.add_argument("--json", action="store_true", help="print the table as a JSON list of rows")
+    parser.add_argument("--viz", type=port_number, nargs="?", const=DEFAULT_PORT, default=None, metavar="PORT",
+                        help=f"show the run live in Foxglove: laif viz on ws://localhost:PORT (default {DEFAULT_PORT})")
 
 
 def main(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
     options = DemoOptions(out=out.resolve(), reps=args.reps, passive=args.passive, seed=args.seed,
-                          experiments=EXPERIMENTS if args.experiment == "both" else (args.experiment,))
+                          experiments=EXPERIMENTS if args.experiment == "both" else (args.experiment,),
+                          viz_port=args.viz)
     started = time.monotonic()
 
     def progress(message: str) -> None:

@@ -4,6 +4,7 @@
                 [--keys KEYEXPR ...] [--duration S]
     laif record info FILE.mcap [--json]
     laif record repair FILE.mcap -o FIXED.mcap
+    laif record export-foxglove FILE.mcap -o SCENE.mcap [--camera cam0]
     laif record frames VIDEO -o FRAMES.mcap [--cell sim] [--camera cam0] [--format png|jpeg] [--depth D]
 
 Recording subscribes to ``laif/<cell>/**`` (``--cell``; default the host
@@ -15,7 +16,9 @@ then writes the summary. See :mod:`laif.recording.recorder` for what is
 recorded and :mod:`laif.common.recording.writer` for the format and what survives a
 crash. ``info`` lists the channels, counts, rates, durations, the recorded
 services and any damage (exit code 1 for a damaged file); ``repair``
-rewrites what can be read of a damaged file as a complete MCAP; ``frames``
+rewrites what can be read of a damaged file as a complete MCAP; ``export-foxglove``
+adds the Foxglove scene (:mod:`laif.viz.export`; ``--foxglove`` records it
+live); ``frames``
 writes camera frames for the perception ``mcap`` source.
 """
 
@@ -36,7 +39,7 @@ from laif.common.bus import open_session
 from laif.common.service import install_stop_signals
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.reader import McapFile
-from laif.common.recording.writer import RecordingWriter
+from laif.recording.copy import copy_recording
 from laif.tools import connection
 
 
@@ -58,6 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="do not query the services' statuses and stored models")
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this long")
     parser.add_argument("--force", action="store_true", help="overwrite an existing recording")
+    parser.add_argument("--foxglove", action="store_true",
+                        help="also write the Foxglove scene channels live (the file opens as a 3-D scene)")
     sub = parser.add_subparsers(dest="action", metavar="ACTION")
     info = sub.add_parser("info", help="channels, counts, durations and damage of a recording")
     info.add_argument("file", type=Path)
@@ -65,6 +70,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     repair = sub.add_parser("repair", help="rewrite what can be read of a damaged recording as a complete MCAP")
     repair.add_argument("file", type=Path)
     repair.add_argument("-o", "--output", dest="repaired", type=Path, required=True)
+    export = sub.add_parser("export-foxglove", help="a copy of a recording with the Foxglove scene channels added "
+                                                    "(3-D view, det P plots, image, events; laif.viz.export)")
+    export.add_argument("file", type=Path)
+    export.add_argument("-o", "--output", dest="exported", type=Path, required=True)
+    export.add_argument("--camera", dest="export_camera", default=None,
+                        help="the camera whose observations are drawn (default: every camera's)")
     frames = sub.add_parser("frames", help="write video/image frames as CompressedImage messages (mcap source)")
     frames.add_argument("source", type=Path, help="video file, image, or folder of images")
     frames.add_argument("-o", "--output", dest="frames_output", type=Path, required=True)
@@ -85,6 +96,8 @@ def main(args: argparse.Namespace) -> int:
         return repair_main(args)
     if args.action == "frames":
         return frames_main(args)
+    if args.action == "export-foxglove":
+        return export_main(args)
     if args.output is None:
         raise RecordingError("say where to write: laif record -o FILE.mcap (or: laif record info FILE)")
     if args.output.exists() and not args.force:
@@ -103,7 +116,8 @@ def record_main(args: argparse.Namespace) -> int:
         with open_session(joined.zenoh) as session:
             cell = joined.cell if joined.cell is not None else recorded_cell(session)
             recorder = McapRecorder(session, args.output, cell, args.keys, args.compression, args.chunk_size,
-                                    args.flush_interval, args.fsync, args.unknown, not args.no_queries)
+                                    args.flush_interval, args.fsync, args.unknown, not args.no_queries,
+                                    foxglove=args.foxglove)
             recorder.start()
             deadline = None if args.duration is None else time.monotonic() + args.duration
             try:
@@ -164,34 +178,25 @@ def format_info(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def repair(source: Path | str, output: Path | str) -> dict[str, Any]:
-    """Copy everything readable of ``source`` into a complete MCAP ``output``; returns counts and problems."""
-    if Path(source).resolve() == Path(output).resolve():
-        raise RecordingError("repair writes a new file: give another output path")
-    copied = 0
-    with McapFile(source) as file, RecordingWriter(output) as writer:
-        channels: set[int] = set()
-        for message in file.messages():
-            channel = message.channel
-            if channel.id not in channels:
-                writer.copy_channel(channel.topic, channel.message_encoding, channel.schema_name,
-                                    channel.schema_encoding, channel.schema_data, channel.metadata)
-                channels.add(channel.id)
-            writer.write(channel.topic, message.data, message.log_time_ns, message.publish_time_ns)
-            copied += 1
-        for name, values in file.metadata:
-            writer.add_metadata(name, values)
-        for attachment in file.attachments:
-            writer.add_attachment(attachment.name, attachment.data, attachment.media_type, attachment.log_time)
-        problems = list(file.problems)
-    return {"messages": copied, "problems": problems}
-
-
 def repair_main(args: argparse.Namespace) -> int:
-    result = repair(args.file, args.repaired)
+    result = copy_recording(args.file, args.repaired)
     for problem in result["problems"]:
         print(f"recovered around: {problem}")
     print(f"wrote {result['messages']} messages to {args.repaired}")
+    return 0
+
+
+def export_main(args: argparse.Namespace) -> int:
+    from laif.viz.export import export_foxglove
+
+    if args.exported.exists() and not args.force:
+        raise RecordingError(f"{args.exported} exists: choose another name or pass --force to overwrite it")
+    started = time.monotonic()
+    result = export_foxglove(args.file, args.exported, camera=args.export_camera)
+    for problem in result["problems"]:
+        print(f"recovered around: {problem}")
+    print(f"wrote {result['messages']} recorded and {result['scene_messages']} scene messages to {args.exported} "
+          f"in {time.monotonic() - started:.1f} s; open it in Foxglove with the layout deploy/foxglove/laif.json")
     return 0
 
 

@@ -334,6 +334,13 @@ class UR5eKinematics:
         pose = pin.updateFramePlacement(self._model, self._data, self._flange_id)
         return np.array(pose.translation), np.array(pose.rotation)
 
+    def joint_poses(self, q: ArrayLike) -> list[FloatArray]:
+        """World-from-joint transforms (4, 4) of joints 1..6, then world-from-flange, at ``q`` (6,)."""
+        pin.forwardKinematics(self._model, self._data, self._as_configuration(q))
+        flange = pin.updateFramePlacement(self._model, self._data, self._flange_id)
+        return [np.array(self._data.oMi[j].homogeneous) for j in range(1, self._model.njoints)] + \
+            [np.array(flange.homogeneous)]
+
     @staticmethod
     def _as_configuration(q: ArrayLike) -> FloatArray:
         q = np.asarray(q, dtype=float)

@@ -1,0 +1,165 @@
+"""``laif viz``: the live 3-D view, a Foxglove WebSocket server fed over Zenoh.
+
+A service of its own, so it can run on any machine of the cell (a laptop
+beside the robot, the GPU box) and never burdens the robot PC's loop. It
+subscribes to the cell's robot states, observations, estimates, events,
+previews and (simulated) ground truth, turns them into the Foxglove scene of
+:mod:`laif.viz.scene` and logs that to a foxglove-sdk WebSocket server: open
+``ws://HOST:PORT`` in the Foxglove app (Open connection -> Foxglove
+WebSocket) with the layout ``deploy/foxglove/laif.json``.
+
+Zenoh's callbacks only queue the messages (a bounded queue: when it is full
+the oldest is dropped and counted, ``dropped_backlog``); one worker thread
+builds the scene and logs it, and fetches each trained model from the model
+store (a query, never in a callback) so the next repetition's model path is
+drawn. The status reports per channel the messages logged and the rate over
+the last seconds (``published_hz``), and the latency from a robot state's
+stamp to its transforms leaving for the clients (``latency_ms_p50``).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import foxglove
+from pydantic import Field
+
+from laif.common import keys
+from laif.common.bus import QueryFailed
+from laif.common.errors import SettingsError
+from laif.common.messages import (
+    CompressedImage,
+    FingertipObservation,
+    FusionEstimate,
+    GroundTruthPoint,
+    Message,
+    ModelRecord,
+    RepetitionEvent,
+    RobotState,
+)
+from laif.common.service import Service, ServiceSettings
+from laif.viz import topics
+from laif.viz.scene import Scene, SceneSettings, VizMessage, message_encoding, schema_of
+
+RATE_WINDOW_S = 5.0
+
+
+class VizSettings(ServiceSettings):
+    """Settings of ``laif viz`` (TOML file plus ``LAIF_VIZ__...`` environment overrides)."""
+
+    host: str = Field(default="127.0.0.1",
+                      description="Address the WebSocket server binds; 0.0.0.0 to be seen from other machines.")
+    port: int = Field(default=8765, ge=0, le=65535, description="WebSocket port (0: any free port).")
+    camera: str = Field(default="camera", pattern=r"^[A-Za-z0-9_.\-]+$", description="The eye-in-hand camera shown.")
+    backlog: int = Field(default=5000, ge=10, description="Messages queued for the scene before the oldest drop.")
+    model_query_timeout_s: float = Field(default=2.0, gt=0)
+    scene: SceneSettings = Field(default_factory=SceneSettings)
+
+
+class VizService(Service[VizSettings]):
+    name = "viz"
+    settings_model = VizSettings
+
+    def start(self) -> None:
+        s, cell = self.settings, self.settings.cell
+        self.scene = Scene(s.scene)
+        self.inbox: queue.Queue[Message] = queue.Queue(maxsize=s.backlog)
+        self.context = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(name=f"laif {cell}", host=s.host, port=s.port, context=self.context)
+        except Exception as exc:  # the SDK raises its own error type for a busy or invalid address
+            raise SettingsError(f"laif viz cannot serve on host={s.host!r} port={s.port} (settings viz.host, "
+                                f"viz.port): {exc}") from None
+        self.channels = {topic: foxglove.Channel(topic.topic, schema=schema_of(topic),
+                                                 message_encoding=message_encoding(topic), context=self.context)
+                         for topic in topics.VIZ_TOPICS}
+        self.logged = {topic.topic: 0 for topic in topics.VIZ_TOPICS}
+        self.log_times: dict[str, deque[float]] = {topic.topic: deque(maxlen=4000) for topic in topics.VIZ_TOPICS}
+        self.latency_ms: deque[float] = deque(maxlen=2000)
+        self.lock = threading.Lock()
+        for topic, model in ((keys.ROBOT_STATE.key(cell), RobotState),
+                             (keys.FINGERTIP.key(cell, camera=s.camera), FingertipObservation),
+                             (keys.GROUND_TRUTH.key(cell, camera=s.camera), GroundTruthPoint),
+                             (keys.PREVIEW.key(cell, camera=s.camera), CompressedImage),
+                             (keys.ESTIMATE.key(cell), FusionEstimate),
+                             (keys.REPETITION_EVENT.key(cell), RepetitionEvent)):
+            self.bus.subscribe(topic, model, self._enqueue)
+        self.logger.info("live view on %s (Foxglove: Open connection -> Foxglove WebSocket)", self.address)
+
+    @property
+    def address(self) -> str:
+        host = "localhost" if self.settings.host in ("0.0.0.0", "127.0.0.1", "::") else self.settings.host
+        return f"ws://{host}:{self.server.port}"
+
+    def _enqueue(self, message: Message) -> None:
+        """Zenoh's thread: queue, dropping the oldest when the worker falls behind."""
+        while True:
+            try:
+                self.inbox.put_nowait(message)
+                return
+            except queue.Full:
+                try:
+                    self.inbox.get_nowait()
+                    self.bus.counters.add("dropped_backlog")
+                except queue.Empty:
+                    pass
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            try:
+                message = self.inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                self._show(message)
+            except Exception:  # a bug drawing one message must not end the view
+                self.bus.counters.add("handler_errors")
+                self.logger.exception("drawing a %s failed", type(message).__name__)
+
+    def _show(self, message: Message) -> None:
+        for out in self.scene.on_message(message):
+            self._log(out)
+        if isinstance(message, RepetitionEvent) and message.event in ("started", "trained"):
+            # The model of the next repetition: the one just trained, or (joining late) the previous one.
+            repetition = message.repetition if message.event == "trained" else message.repetition - 1
+            if repetition >= 1 and not self.scene.has_model(message.skill, repetition + 1):
+                self._fetch_model(message.skill, repetition)
+
+    def _log(self, out: VizMessage) -> None:
+        self.channels[out.topic].log(out.data, log_time=out.stamp_ns)
+        now_ns = time.time_ns()
+        with self.lock:
+            self.logged[out.topic.topic] += 1
+            self.log_times[out.topic.topic].append(time.monotonic())
+            if out.topic is topics.TRANSFORMS:
+                self.latency_ms.append((now_ns - out.stamp_ns) / 1e6)
+
+    def _fetch_model(self, skill: str, repetition: int) -> None:
+        try:
+            records = self.bus.query(keys.MODEL.key(self.settings.cell, skill=skill, repetition=repetition),
+                                     ModelRecord, timeout_s=self.settings.model_query_timeout_s)
+        except QueryFailed as exc:
+            self.bus.counters.add("model_fetch_failed")
+            self.logger.warning("no model path for %s repetition %d: %s", skill, repetition + 1, exc)
+            return
+        for record in records:
+            self.scene.on_model(record)
+
+    def status_details(self) -> dict[str, Any]:
+        now = time.monotonic()
+        with self.lock:
+            logged = dict(self.logged)
+            hz = {topic: sum(1 for t in times if now - t <= RATE_WINDOW_S) / RATE_WINDOW_S
+                  for topic, times in self.log_times.items()}
+            latency = sorted(self.latency_ms)
+        return {"address": self.address, "app_url": self.server.app_url(), "logged": logged, "published_hz": hz,
+                "latency_ms_p50": latency[len(latency) // 2] if latency else None, "backlog": self.inbox.qsize()}
+
+    def shutdown(self) -> None:
+        for channel in self.channels.values():
+            channel.close()
+        self.server.stop()
