@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from laif.common.messages import CompressedImage, Message
+from laif.common.messages import Message
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.reader import McapFile
 from laif.common.recording.writer import RecordingWriter
@@ -29,18 +29,12 @@ from support.waiting import wait_for
 CELL = "test"
 
 
-def session(with_preview: bool = True) -> list[tuple[str, Message, str]]:
+def session(preview: bool = True) -> list[tuple[str, Message, str]]:
     """Two synthetic repetitions (the second with the first's model), with a JPEG preview every 0.5 s."""
-    messages = session_messages([make_log(1, np.eye(3) / 3, 1e4 * np.eye(3)),
-                                 make_log(2, 1e-5 * np.eye(3), np.eye(3) / 3)], CELL)
-    if with_preview:
-        cv2 = pytest.importorskip("cv2")
-        jpeg = cv2.imencode(".jpg", np.full((120, 160, 3), 90, np.uint8))[1].tobytes()
-        stamps = [m.stamp_ns for _, m, _ in messages]
-        previews = [(f"laif/{CELL}/perception/cam0/preview", CompressedImage.from_bytes(s, jpeg, camera="cam0"),
-                     "publish") for s in range(min(stamps), max(stamps), 500_000_000)]
-        messages = sorted(messages + previews, key=lambda item: item[1].stamp_ns)
-    return messages
+    if preview:
+        pytest.importorskip("cv2")
+    return session_messages([make_log(1, np.eye(3) / 3, 1e4 * np.eye(3)),
+                             make_log(2, 1e-5 * np.eye(3), np.eye(3) / 3)], CELL, preview=preview)
 
 
 def write_recording(path: Path, messages: list[tuple[str, Message, str]]) -> None:
@@ -109,7 +103,7 @@ def test_the_recorder_draws_the_same_scene_live_as_from_its_file(open_bus, tmp_p
     """Recorded live with foxglove=True, then the file's own raw messages drawn again: the same bytes."""
     publisher = open_bus(CELL)
     path = tmp_path / "live.mcap"
-    messages = [item for item in session(with_preview=False) if item[2] == "publish"]
+    messages = [item for item in session(preview=False) if item[2] == "publish"]
     recorder = McapRecorder(publisher.session, path, cell=CELL, query_services=False, foxglove=True)
     with recorder:
         assert wait_for(lambda: subscribed(open_bus(CELL).session, f"laif/{CELL}/robot/state"), 10.0)

@@ -409,6 +409,11 @@ class Scene:
             self._models[(record.skill, record.repetition + 1)] = x1[:: max(1, len(x1) // 500)]
         return []
 
+    @property
+    def models(self) -> list[str]:
+        """The model paths known, as ``skill/repetition`` (the repetition they are the model of)."""
+        return [f"{skill}/{repetition}" for skill, repetition in sorted(list(self._models))]
+
     def has_model(self, skill: str, repetition: int) -> bool:
         """Whether the model path of ``repetition`` (the previous one's model) is known."""
         return (skill, repetition) in self._models

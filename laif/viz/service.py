@@ -157,7 +157,8 @@ class VizService(Service[VizSettings]):
                   for topic, times in self.log_times.items()}
             latency = sorted(self.latency_ms)
         return {"address": self.address, "app_url": self.server.app_url(), "logged": logged, "published_hz": hz,
-                "latency_ms_p50": latency[len(latency) // 2] if latency else None, "backlog": self.inbox.qsize()}
+                "latency_ms_p50": latency[len(latency) // 2] if latency else None, "backlog": self.inbox.qsize(),
+                "models": self.scene.models}
 
     def shutdown(self) -> None:
         for channel in self.channels.values():

@@ -86,16 +86,17 @@ def occlusion_run() -> list[RepetitionLog]:
             make_log(3, 1e-6 * np.eye(3), 2e-6 * np.eye(3), truth=False)]
 
 
-def session_messages(logs: list[RepetitionLog], cell: str = "test",
-                     camera: str = "cam0") -> list[tuple[str, Message, str]]:
+def session_messages(logs: list[RepetitionLog], cell: str = "test", camera: str = "cam0",
+                     preview: bool = False) -> list[tuple[str, Message, str]]:
     """The messages of a session in stamp order, as a recording holds them: ``(key, message, kind)``.
 
     Each repetition is framed by its ``started``, ``stopped`` and ``trained`` events; the trained record
     follows as the model store's reply (kind ``reply``), as the recorder fetches it. The observations get a
-    camera-frame point at 0.4 m and, every tenth, an occluder box with a depth.
+    camera-frame point at 0.4 m and, every tenth, an occluder box with a depth. ``preview``: a JPEG preview
+    (160 x 120, OpenCV) every 0.5 s of each repetition.
     """
     from laif.common import keys
-    from laif.common.messages import OccluderBox, RepetitionEvent
+    from laif.common.messages import CompressedImage, OccluderBox, RepetitionEvent
 
     stream: list[tuple[int, int, str, Message, str]] = []
     order = 0
@@ -121,6 +122,12 @@ def session_messages(logs: list[RepetitionLog], cell: str = "test",
             add(keys.GROUND_TRUTH.key(cell, camera=camera), truth)
         for estimate in log.estimates:
             add(keys.ESTIMATE.key(cell), estimate)
+        if preview:
+            import cv2
+
+            jpeg = cv2.imencode(".jpg", np.full((120, 160, 3), 90, np.uint8))[1].tobytes()
+            for stamp in range(log.start_ns, log.stop_ns, 500_000_000):
+                add(keys.PREVIEW.key(cell, camera=camera), CompressedImage.from_bytes(stamp, jpeg, camera=camera))
         add(keys.REPETITION_EVENT.key(cell), RepetitionEvent(stamp_ns=log.stop_ns + 1, skill=skill,
                                                              repetition=log.repetition, event="stopped"))
         if log.record is not None:
