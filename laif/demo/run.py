@@ -45,7 +45,6 @@ from laif.deploy import DEPLOY
 from laif.recording.recorder import McapRecorder
 from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.tools.supervisor import Launcher
-from laif.viz.launch import viz_process
 
 LOGGER = logging.getLogger("laif.demo")
 CELL = "sim"
@@ -70,7 +69,8 @@ class DemoOptions:
     path_duration_s: float = 8.0
     seed: int = 0
     record: bool = True  # the session's Zenoh traffic to <out>/<experiment>/session.mcap (laif.recording)
-    viz_port: int | None = None  # the live view (laif viz) on this port while the experiments run
+    record_scene: bool = True  # ... with the Foxglove scene channels (laif.viz.export): it opens as a 3-D scene
+    viz_port: int | None = None  # the live view (laif viz, one more launched service) on this port
 
 
 class Recorder:
@@ -131,6 +131,9 @@ def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint
     if experiment == "occlusion":
         overrides["perception"]["LAIF_PERCEPTION__SOURCE__OCCLUDER"] = json.dumps(
             {"centre_m": occluder_centre(REFERENCE_STARTS[0]).tolist()})
+    if options.viz_port is not None:
+        overrides["viz"] = {"LAIF_VIZ__PORT": str(options.viz_port)}
+        base["service"] = [*base["service"], {"name": "viz", "command": ["laif", "viz"], "config": "sim/viz.toml"}]
     services = []
     for service in base["service"]:
         name = service["name"]
@@ -173,18 +176,14 @@ def pipeline(experiment: str, options: DemoOptions,
     with open(folder / "services.log", "w") as service_log, Launcher(map_path, output=service_log) as launcher:
         progress(f"{experiment}: starting the services ({', '.join(launcher.processes)})")
         launcher.wait_until_alive(timeout_s=60.0)
-        zenoh = ZenohSettings(mode="client", connect=[endpoint])
-        viz = (viz_process(CELL, zenoh, options.viz_port, service_log, options.host_map.parent / "sim" / "viz.toml")
-               if options.viz_port is not None else contextlib.nullcontext())
-        with viz as address, open_session(zenoh) as session, Bus(session, CELL) as bus:
-            if address is not None:
-                progress(f"{experiment}: live view on {address} (Foxglove: Open connection -> Foxglove WebSocket; "
-                         f"layout deploy/foxglove/laif.json)")
+        if options.viz_port is not None:
+            progress(f"{experiment}: live view on ws://localhost:{options.viz_port} (Foxglove: Open connection -> "
+                     f"Foxglove WebSocket; layout deploy/foxglove/laif.json)")
+        with open_session(ZenohSettings(mode="client", connect=[endpoint])) as session, Bus(session, CELL) as bus:
             camera = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get("camera", "cam0")
             # Everything on the cell's keys, the services' settings and the trained models, for
-            # `laif record info`, `laif replay` and `laif refuse` (which re-fuses it bit for bit), with the
-            # Foxglove scene (laif.viz.export): the file opens in Foxglove as a 3-D scene.
-            recording = (McapRecorder(session, folder / "session.mcap", cell=CELL, foxglove=True)
+            # `laif record info`, `laif replay` and `laif refuse` (which re-fuses it bit for bit).
+            recording = (McapRecorder(session, folder / "session.mcap", cell=CELL, foxglove=options.record_scene)
                          if options.record else None)
             with recording if recording is not None else contextlib.nullcontext():
                 yield launcher, OperatorClient(bus, SKILL), Recorder(bus, camera)

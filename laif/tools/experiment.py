@@ -1,7 +1,8 @@
 """``laif experiment``: run the repetitions of a skill on a cell, as the demo does on the simulated one.
 
     laif experiment --map deploy/lab.toml [--host NAME] [--skill NAME] --reps N [--out DIR] [--yes]
-                    [--first-duration S] [--max-duration S] [--connect ... | --zenoh-config FILE] [--cell CELL]
+                    [--first-duration S] [--max-duration S] [--viz [PORT]] [--viz-config FILE]
+                    [--connect ... | --zenoh-config FILE] [--cell CELL]
 
 Per repetition: move the robot to the reference start configuration (cycled;
 on a real robot after one confirmation, skipped with ``--yes``), wait until
@@ -13,6 +14,8 @@ detection) or press Enter to stop it, wait for the trained model. Repetition
 table (det P, camera motion, the enough-repetitions cue; the errors too when
 a simulated camera publishes the ground truth) and the figures go to the
 terminal and to the run folder (``--out``, default ``runs/experiment-<time>``).
+``--viz`` runs the live view (``laif viz``) on this machine for the run and
+prints the address to open in Foxglove.
 """
 
 from __future__ import annotations
@@ -26,9 +29,11 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from laif.cli import positive_int
+import zenoh
+
+from laif.cli import port_number, positive_int
 from laif.client.operator import FUSION, OperatorClient
-from laif.common.bus import Bus, open_session
+from laif.common.bus import Bus, ZenohSettings, open_session
 from laif.common.reference import REFERENCE_STARTS
 from laif.demo.analysis import repetition_row, theorem1_fraction
 from laif.demo.figures import save_figures
@@ -37,6 +42,7 @@ from laif.simulation.metrics import format_table
 from laif.tools import connection
 from laif.tools.operator import DEFAULT_CELL, ConsoleError, confirm_motion
 from laif.tools.supervisor import Launcher
+from laif.viz.launch import DEFAULT_PORT, viz_process
 
 COLUMNS = ["rep", "mean_det_P", "max_det_P", "rms_error_m", "camera_rotation_rad", "size_improvement", "enough"]
 
@@ -53,6 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop later repetitions this long after their start unless their data ended them "
                              "(default: fusion's own limit)")
     parser.add_argument("--json", action="store_true", help="print the table as a JSON list of rows")
+    parser.add_argument("--viz", type=port_number, nargs="?", const=DEFAULT_PORT, default=None, metavar="PORT",
+                        help=f"show the run live in Foxglove: laif viz on this machine, ws://localhost:PORT "
+                             f"(default {DEFAULT_PORT})")
+    parser.add_argument("--viz-config", type=Path, default=None, metavar="FILE",
+                        help="laif viz's settings (e.g. its camera; default its defaults)")
     connection.add_arguments(parser)
 
 
@@ -66,7 +77,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"[{time.monotonic() - started:6.1f} s] {message}", file=sys.stderr, flush=True)
 
     with launched(args.map, args.host, out, progress), open_session(joined.zenoh) as session, \
-            Bus(session, cell) as bus:
+            Bus(session, cell) as bus, viewed(args.viz, args.viz_config, session, cell, joined.zenoh, out, progress):
         operator = OperatorClient(bus, args.skill or "default")
         recorder = Recorder(bus)
         if args.skill is None:
@@ -114,6 +125,20 @@ def enter_stops() -> threading.Event:
 
     threading.Thread(target=read, name="enter-stops", daemon=True).start()
     return requested
+
+
+@contextlib.contextmanager
+def viewed(port: int | None, config: Path | None, session: zenoh.Session, cell: str, zenoh_settings: ZenohSettings,
+           out: Path, progress: Callable[[str], None]) -> Iterator[None]:
+    """``laif viz`` on this machine for the run (nothing without ``--viz``); its log in the run folder."""
+    if port is None:
+        yield
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "viz.log", "w") as log, viz_process(session, cell, zenoh_settings, port, log, config) as address:
+        progress(f"live view on {address} (Foxglove: Open connection -> Foxglove WebSocket; layout "
+                 f"deploy/foxglove/laif.json)")
+        yield
 
 
 @contextlib.contextmanager

@@ -1,4 +1,4 @@
-"""``--viz`` of ``laif demo`` and ``laif experiment``: the live view as a child process for the run."""
+"""``laif experiment --viz``: the live view as a child process of the run (the demo launches it from its host map)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
+import zenoh
+
+from laif.common import keys
 from laif.common.bus import ZenohSettings
 from laif.common.errors import LaifError
 
@@ -28,23 +31,32 @@ def _accepts(port: int) -> bool:
         return probe.connect_ex(("127.0.0.1", port)) == 0
 
 
+def _alive(session: zenoh.Session, key: str) -> bool:
+    try:
+        return any(reply.ok is not None for reply in session.liveliness().get(key, timeout=0.5))
+    except zenoh.ZError:
+        return False
+
+
 @contextlib.contextmanager
-def viz_process(cell: str, zenoh: ZenohSettings, port: int, log: IO[str], config: Path | None = None,
-                host: str = "127.0.0.1", timeout_s: float = 30.0) -> Iterator[str]:
+def viz_process(session: zenoh.Session, cell: str, zenoh_settings: ZenohSettings, port: int, log: IO[str],
+                config: Path | None = None, host: str = "127.0.0.1", timeout_s: float = 30.0) -> Iterator[str]:
     """Run ``laif viz`` on ``cell`` until the block ends; yields the address to open in Foxglove.
 
-    ``config`` is its settings file (``deploy/sim/viz.toml`` for the demo);
-    the cell, the Zenoh connection, the host and the port given here override it.
+    ``config`` is its settings file; the cell, the Zenoh connection
+    (``zenoh_settings``), the host and the port given here override it. It is
+    up when its liveliness token appears (seen through ``session``).
     """
     if _accepts(port):
         raise VizLaunchError(f"port {port} is already in use: choose another with --viz PORT")
     env = {"LAIF_VIZ__CELL": cell, "LAIF_VIZ__PORT": str(port), "LAIF_VIZ__HOST": host,
-           "LAIF_VIZ__ZENOH": zenoh.model_dump_json()}
+           "LAIF_VIZ__ZENOH": zenoh_settings.model_dump_json()}
     command = [sys.executable, "-m", "laif", "viz"] + (["--config", str(config)] if config is not None else [])
     process = subprocess.Popen(command, env={**os.environ, **env}, stdout=log, stderr=subprocess.STDOUT)
     try:
         deadline = time.monotonic() + timeout_s
-        while not _accepts(port):
+        alive_key = keys.ALIVE.key(cell, service="viz")
+        while not (_accepts(port) and _alive(session, alive_key)):
             if process.poll() is not None:
                 raise VizLaunchError(f"laif viz exited with status {process.returncode} before serving on port "
                                      f"{port} (its log: {getattr(log, 'name', 'the run log')})")
