@@ -224,6 +224,9 @@ def run_repetition(label: str, rep: int, operator: OperatorClient, recorder: Rec
     wait_for_hand(recorder)
     repetition = operator.start_repetition().repetition
     started = operator.wait_for_event(repetition, "started", 10.0)
+    if repetition != rep:  # the model store already held repetitions of this skill: fusion's number counts
+        progress(f"{label}: repetition {rep} is the skill's repetition {repetition} (the store held "
+                 f"{repetition - 1} already)")
     progress(f"{label}: repetition {rep}: {plan.what}")
     wait_s = None if plan.stop_after_s is None else max(0.0, started.stamp_ns / 1e9 + plan.stop_after_s - time.time())
     if stop_requested is not None:
