@@ -54,7 +54,8 @@ class VizSettings(ServiceSettings):
     host: str = Field(default="127.0.0.1",
                       description="Address the WebSocket server binds; 0.0.0.0 to be seen from other machines.")
     port: int = Field(default=8765, ge=0, le=65535, description="WebSocket port (0: any free port).")
-    camera: str = Field(default="camera", pattern=r"^[A-Za-z0-9_.\-]+$", description="The eye-in-hand camera shown.")
+    camera: str = Field(default="cam0", pattern=r"^[A-Za-z0-9_.\-]+$",
+                        description="The eye-in-hand camera shown (perception's default name).")
     backlog: int = Field(default=5000, ge=10, description="Messages queued for the scene before the oldest drop.")
     model_query_timeout_s: float = Field(default=2.0, gt=0)
     scene: SceneSettings = Field(default_factory=SceneSettings)
