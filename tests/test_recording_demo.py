@@ -17,6 +17,9 @@ from laif.recording.refuse import recorded_fusion_settings
 from laif.recording.replay import Replayer
 from laif.services.fusion.service import FusionService
 from laif.services.fusion.settings import FusionSettings
+from laif.viz.export import VIZ_KIND
+from laif.viz.topics import VIZ_TOPICS
+from node_clients import check_mcap
 from support.bus import alive_tokens, subscribed
 from support.services import ServiceThread
 from support.waiting import wait_for
@@ -55,11 +58,18 @@ def test_the_demo_run_folder_holds_a_complete_recording_of_the_session(demo: Pat
     validators: dict[int, jsonschema.protocols.Validator] = {}
     for message in file.messages():
         channel = message.channel
+        if channel.kind == VIZ_KIND:
+            continue  # protobuf: decoded by the official TypeScript reader below
         if channel.id not in validators:
             schema = json.loads(channel.schema_data)
             validators[channel.id] = jsonschema.validators.validator_for(schema)(schema)
         validators[channel.id].validate(json.loads(message.data))
-    assert len(validators) == len(info["channels"])
+    scene = {c.topic for c in file.channels.values() if c.kind == VIZ_KIND}
+    # Recorded live: it opens in Foxglove as a scene (no occluder in this experiment).
+    assert scene == {t.topic for t in VIZ_TOPICS} - {"/occluder"}
+    assert len(validators) + len(scene) == len(info["channels"])
+    report = check_mcap(demo / "session.mcap")
+    assert all(entry["failed"] == 0 and entry["decoded"] == entry["messages"] for entry in report["topics"].values())
 
 
 def test_refuse_reproduces_the_live_models_bit_for_bit(demo: Path, tmp_path: Path,
@@ -69,23 +79,17 @@ def test_refuse_reproduces_the_live_models_bit_for_bit(demo: Path, tmp_path: Pat
     assert live_models(tmp_path / "refused") == live_models(demo / "models") and len(live_models(demo / "models")) == 2
 
 
-@pytest.mark.xfail(strict=False, reason="follow mode decides late arrivals anew from Zenoh's cross-key delivery "
-                   "order and, since alignment, now differs from the live run in most CI runs (see the session's "
-                   "closing note); laif refuse, which replays the recorded decisions, is bit-exact (test above)")
 def test_the_recording_replayed_into_a_fresh_fusion_service_gives_the_identical_models(
     demo: Path, tmp_path: Path, client_settings: ZenohSettings
 ) -> None:
+    """Follow mode applies the live run's late-arrival decisions (the replayer puts the recorded fusion status
+    listing them before each repetition's start) and ends each repetition at its recorded stop, as laif refuse
+    does: the models are the live ones, bit for bit, however fast the replay."""
     file = McapFile(demo / "session.mcap")
     values, _source = recorded_fusion_settings(file, CELL)
     assert values is not None
-    # Follow mode decides late arrivals anew, from the order in which Zenoh delivers samples of different keys
-    # (laif refuse replays the recorded decisions instead): an unlucky order can differ from the live run's, so
-    # a second replay into a fresh service is allowed; a systematic difference fails both.
-    for attempt in range(2):
-        replayed = replay_into_fresh_fusion(file, values, tmp_path / f"replayed{attempt}", client_settings)
-        if replayed == live_models(demo / "models"):
-            break
-    assert replayed == live_models(demo / "models")
+    replayed = replay_into_fresh_fusion(file, values, tmp_path / "replayed", client_settings)
+    assert replayed == live_models(demo / "models") and len(replayed) == 2
 
 
 def replay_into_fresh_fusion(file: McapFile, values: dict, store: Path,
@@ -98,10 +102,10 @@ def replay_into_fresh_fusion(file: McapFile, values: dict, store: Path,
         for key in (keys.ROBOT_STATE.key(CELL), keys.FINGERTIP.key(CELL, camera="cam0"),
                     keys.REPETITION_EVENT.key(CELL)):
             assert subscribed(session, key), key
-        # Twice the recorded pace, not as fast as possible: Zenoh orders each key's samples, not samples across
-        # keys, and at full speed an observation can reach fusion after a second of robot states, i.e. after
-        # follow_delay_s of the data clock: a late arrival the live run never had.
-        Replayer(session, file, speed=2.0, key_exprs=[
+        # As fast as possible: nothing depends on the replay's timing (the live run's late arrivals and stops are
+        # the recorded ones, as in laif refuse).
+        stats = Replayer(session, file, speed=0.0, key_exprs=[
             keys.ROBOT_STATE.key(CELL), keys.FINGERTIP.pattern(CELL), keys.REPETITION_EVENT.key(CELL)]).run()
+        assert stats.fusion_decisions == 2  # each repetition's recorded late arrivals, put before its start
         assert wait_for(lambda: len(live_models(store)) >= 2, 30.0, poll_s=0.05)
     return live_models(store)

@@ -56,8 +56,13 @@ from laif.common.model import Prior, first_prior, prior_from_record
 from laif.common.pose_history import PoseHistory
 from laif.common.service import load_settings
 from laif.common.recording.errors import RecordingError
-from laif.common.recording.reader import McapFile
-from laif.services.fusion.repetition import RepetitionFusion
+from laif.common.recording.reader import McapFile, RecordedMessage
+from laif.services.fusion.repetition import (
+    LateArrival,
+    RepetitionFusion,
+    listed_late_arrivals,
+    replayed_first_tick,
+)
 from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import ModelStore
 
@@ -135,6 +140,63 @@ def recording_cell(file: McapFile) -> str | None:
     return cells.pop() if len(cells) == 1 else None
 
 
+class RecordedLateArrivals:
+    """Each recorded repetition's late arrivals: the fusion status reply the recorder fetched after it ended.
+
+    Fed a recording's repetition events and fusion status replies in file order (:meth:`feed`, or :meth:`read`
+    for a whole file), it pairs every repetition -- known by its cell and the log time of its ``started``
+    event -- with the first fusion status reply after its ``stopped`` (or ``aborted``) event that lists it
+    (and notes that stop: :attr:`stops`).
+    ``laif refuse`` applies these decisions offline and ``laif replay`` republishes the status before the
+    repetition's ``started`` event, for a fusion service in follow mode to apply them live: both through
+    :func:`~laif.services.fusion.repetition.replayed_first_tick`.
+    """
+
+    def __init__(self) -> None:
+        self.statuses: dict[tuple[str, int], tuple[RecordedMessage, ServiceStatus]] = {}
+        # (cell, started log time) -> the repetition's recorded stop: (its stamp, the log time of its event)
+        self.stops: dict[tuple[str, int], tuple[int, int]] = {}
+        self._open: dict[tuple[str, str, int], int] = {}  # (cell, skill, repetition) -> started log time
+        self._ended: list[tuple[str, str, int, int]] = []  # ended, no status listing them yet
+
+    @classmethod
+    def read(cls, file: McapFile) -> RecordedLateArrivals:
+        paired = cls()
+        for recorded, message in file.decoded([keys.REPETITION_EVENT.pattern(), keys.STATUS.pattern()]):
+            paired.feed(recorded, message)
+        return paired
+
+    def feed(self, recorded: RecordedMessage, message: object) -> None:
+        cell = recorded.topic.split("/")[1] if recorded.topic.count("/") >= 2 else ""
+        if isinstance(message, RepetitionEvent) and recorded.topic == keys.REPETITION_EVENT.key(cell):
+            if message.event == "started":
+                self._open[(cell, message.skill, message.repetition)] = recorded.log_time_ns
+            elif message.event in ("stopped", "aborted"):
+                started = self._open.pop((cell, message.skill, message.repetition), None)
+                if started is not None:
+                    self._ended.append((cell, message.skill, message.repetition, started))
+                    self.stops[(cell, started)] = (message.stamp_ns, recorded.log_time_ns)
+        elif (isinstance(message, ServiceStatus) and recorded.channel.kind == "reply" and message.service == "fusion"
+              and recorded.topic == keys.STATUS.key(cell, service="fusion")):
+            waiting = []
+            for ended in self._ended:
+                if ended[0] == cell and listed_late_arrivals(message.details, ended[1], ended[2]) is not None:
+                    self.statuses[(cell, ended[3])] = (recorded, message)
+                else:
+                    waiting.append(ended)
+            self._ended = waiting
+
+    def status(self, cell: str, started_log_ns: int) -> tuple[RecordedMessage, ServiceStatus] | None:
+        """The recorded fusion status listing the late arrivals of the repetition started at ``started_log_ns``."""
+        return self.statuses.get((cell, started_log_ns))
+
+    def late_arrivals(self, cell: str, started_log_ns: int, skill: str,
+                      repetition: int) -> dict[LateArrival, int] | None:
+        """That repetition's late arrivals (None: no recorded status lists them)."""
+        found = self.status(cell, started_log_ns)
+        return None if found is None else listed_late_arrivals(found[1].details, skill, repetition)
+
+
 @dataclass
 class _Repetition:
     number: int
@@ -180,10 +242,11 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
     observations: list[tuple[int, FingertipObservation]] = []
     repetitions: list[_Repetition] = []
     open_reps: dict[int, _Repetition] = {}
-    statuses: list[tuple[int, ServiceStatus]] = []
+    decisions = RecordedLateArrivals()
     models: list[tuple[int, ModelRecord]] = []
     for recorded, message in file.decoded([state_key, event_key, fingertips, status_key, models_key]):
         topic = recorded.topic
+        decisions.feed(recorded, message)
         if topic == state_key and isinstance(message, RobotState):
             poses.add(message.stamp_ns, np.array(message.camera_position_m), np.array(message.camera_quat_wxyz))
             state_stamps.append(message.stamp_ns)
@@ -201,8 +264,6 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
                 rep = open_reps.pop(message.repetition)
                 rep.stop_ns, rep.stop_log_ns = message.stamp_ns, recorded.log_time_ns
                 rep.outcome, rep.reason = message.event, message.reason
-        elif isinstance(message, ServiceStatus) and recorded.channel.kind == "reply":
-            statuses.append((recorded.log_time_ns, message))
         elif isinstance(message, ModelRecord) and message.skill == skill:
             models.append((recorded.log_time_ns, message))
     if not repetitions:
@@ -235,9 +296,10 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
             continue
         if rep.outcome == "aborted":
             continue
-        late, late_recorded = _late_arrivals(statuses, rep)
-        outcome.late_arrivals_recorded = late_recorded
-        if not late_recorded:
+        listed = decisions.late_arrivals(cell, rep.start_log_ns, skill, rep.number)
+        late = listed or {}
+        outcome.late_arrivals_recorded = listed is not None
+        if listed is None:
             result.warnings.append(f"repetition {rep.number}: the fusion status after it is not in the recording; "
                                    "assuming no observation arrived late")
         if any(c.mount == "robot" for c in cameras.values()):
@@ -252,10 +314,11 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
         for log_ns, observation in observations:
             if not earliest <= observation.stamp_ns <= rep.stop_ns:
                 continue
-            first_tick = late.get((observation.camera, observation.seq, observation.stamp_ns))
-            if first_tick is None and log_ns > rep.stop_log_ns:
-                continue  # arrived after the live repetition had ended: it never saw it
-            if fusion.add(observation, first_tick=first_tick if first_tick is not None else 0):
+            # One arriving after the live repetition had ended was never seen live (unless listed as late).
+            first_tick = replayed_first_tick(late, observation, after_stop=log_ns > rep.stop_log_ns)
+            if first_tick is None:
+                continue
+            if fusion.add(observation, first_tick=first_tick):
                 outcome.observations += 1
         outcome.late_arrivals = len(late)
         fusion.advance(rep.stop_ns)
@@ -275,18 +338,6 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
             outcome.max_abs_diff_P = _max_diff(live.covariances_m2, record.covariances_m2)
         outcome.seconds = time.perf_counter() - began
     return result
-
-
-def _late_arrivals(statuses: list[tuple[int, ServiceStatus]],
-                   rep: _Repetition) -> tuple[dict[tuple[str, int, int], int], bool]:
-    assert rep.stop_log_ns is not None
-    for log_ns, status in statuses:
-        if log_ns < rep.stop_log_ns or status.service != "fusion":
-            continue
-        listed = status.details.get("late_arrivals", {})
-        if str(rep.number) in listed:
-            return {(str(c), int(q), int(s)): int(k) for c, q, s, k in listed[str(rep.number)]}, True
-    return {}, False
 
 
 def _check_states(stamps: np.ndarray, rep: _Repetition, settings: FusionSettings, result: RefuseResult) -> None:

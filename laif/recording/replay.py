@@ -12,6 +12,23 @@ clock) re-fuses the session; ``restamp`` shifts every stamp to the replay's
 wall clock instead, for consumers that need live-looking stamps (e.g.
 ``--loop`` into live services). The recorded camera twist commands are left
 out unless ``commands`` is set: a running robot bridge would execute them.
+
+For that following fusion service, so that it trains the live models bit for
+bit however fast the replay (as ``laif refuse`` does offline), two things
+differ from the plain log-time order (not with ``restamp``, whose stamps are
+no longer the recorded ones, nor with ``fusion_decisions = False``):
+
+- one recorded reply goes out: just before each repetition's ``started``
+  event, the recorded fusion status that lists the repetition's late arrivals
+  (the first one after its stop, as ``laif refuse`` pairs them:
+  :class:`~laif.recording.refuse.RecordedLateArrivals`) is put on the fusion's
+  status key; the follower applies the live run's decisions instead of
+  deciding anew from the replay's timing;
+- robot states stamped past a repetition's recorded stop wait until its
+  ``stopped`` (or ``aborted``) event has gone out: the live service published
+  that event once its tick grid had reached the stop, on a loaded host seconds
+  of robot states later, and the follower, whose grid runs on the robot-state
+  clock, would fuse past a stop it does not know yet.
 """
 
 from __future__ import annotations
@@ -25,7 +42,7 @@ import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import zenoh
@@ -36,6 +53,9 @@ from laif.common.errors import InvalidMessage
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.reader import McapFile, RecordedMessage
 from laif.tools import connection
+
+if TYPE_CHECKING:
+    from laif.recording.refuse import RecordedLateArrivals
 
 LOGGER = logging.getLogger("laif.replay")
 COMMAND_TOPICS = (keys.TWIST,)  # published commands: a live robot bridge would execute them
@@ -53,6 +73,7 @@ class ReplayStats:
     lateness_ms: list[float] = field(default_factory=list)
     per_topic: dict[str, int] = field(default_factory=dict)
     skipped_commands: int = 0
+    fusion_decisions: int = 0  # recorded fusion statuses put before their repetitions' starts (see the module doc)
 
     def summary(self) -> dict[str, Any]:
         late = np.abs(np.array(self.lateness_ms)) if self.lateness_ms else np.zeros(1)
@@ -76,11 +97,14 @@ class Replayer:
     start_s, end_s : replay only ``[start, end)`` seconds after the first message (log time).
     restamp : shift each message's stamps to the replay's wall clock.
     commands : also replay command streams (camera twists, which move a live robot); off by default.
+    fusion_decisions : put the recorded fusion status listing each repetition's late arrivals before its
+        ``started`` event (see the module doc); on by default, never with ``restamp``.
     """
 
     def __init__(self, session: zenoh.Session, recording: str | Path | bytes | McapFile, speed: float = 1.0,
                  loop: bool = False, key_exprs: Iterable[str] | None = None, start_s: float | None = None,
-                 end_s: float | None = None, restamp: bool = False, commands: bool = False) -> None:
+                 end_s: float | None = None, restamp: bool = False, commands: bool = False,
+                 fusion_decisions: bool = True) -> None:
         if speed < 0:
             raise RecordingError(f"speed {speed}: must be >= 0 (0: as fast as possible)")
         self.session = session
@@ -91,6 +115,8 @@ class Replayer:
         self.start_s, self.end_s = start_s, end_s
         self.restamp = restamp
         self.commands = commands
+        self.fusion_decisions = fusion_decisions and not restamp
+        self._decisions: RecordedLateArrivals | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self.stats = ReplayStats()
 
@@ -141,7 +167,11 @@ class Replayer:
         count = 0
         speed = self.speed
         lateness = self.stats.lateness_ms
-        per_topic = self.stats.per_topic
+        if self.fusion_decisions and self._decisions is None:
+            from laif.recording.refuse import RecordedLateArrivals  # fusion's code: only when needed
+
+            self._decisions = RecordedLateArrivals.read(self.file)
+        order = None if self._decisions is None else _FollowOrder(self._decisions)
         for message in _in_log_time_order(self.file.messages(self.key_exprs, start_ns, end_ns, kinds=("publish",))):
             if stop.is_set():
                 break
@@ -151,6 +181,8 @@ class Replayer:
             if origin_log is None:
                 origin_log, origin_wall = message.log_time_ns, time.monotonic()
                 shift_ns = time.time_ns() - message.log_time_ns
+            if order is not None and order.hold(message):
+                continue  # goes out after the repetition's stop event
             if speed > 0:
                 target = origin_wall + (message.log_time_ns - origin_log) / 1e9 / speed
                 # time.sleep, not Event.wait: a timed wait on a lock wakes up to milliseconds late.
@@ -161,15 +193,81 @@ class Replayer:
                 while time.monotonic() < target:
                     time.sleep(0)  # spin, but let other threads (and their GIL needs) run
                 lateness.append((time.monotonic() - target) * 1e3)
-            data = _restamped(message, shift_ns) if self.restamp else message.data
-            self._publisher(message.topic).put(data)
-            per_topic[message.topic] = per_topic.get(message.topic, 0) + 1
-            count += 1
-            self.stats.published += 1
+            status = None if order is None else order.before(message)
+            if status is not None:
+                self._publisher(status.topic).put(status.data)
+                self.stats.fusion_decisions += 1
+            count += self._put(message, shift_ns)
+            for held in [] if order is None else order.after(message):
+                count += self._put(held, shift_ns)
+        for held in [] if order is None else order.flush():
+            count += self._put(held, shift_ns)
         if origin_log is not None:
             self.stats.recorded_duration_s = max(self.stats.recorded_duration_s,
                                                  (message.log_time_ns - origin_log) / 1e9)
         return count
+
+    def _put(self, message: RecordedMessage, shift_ns: int) -> int:
+        data = _restamped(message, shift_ns) if self.restamp else message.data
+        self._publisher(message.topic).put(data)
+        self.stats.per_topic[message.topic] = self.stats.per_topic.get(message.topic, 0) + 1
+        self.stats.published += 1
+        return 1
+
+
+class _FollowOrder:
+    """What a following fusion needs besides the log-time order (see the module doc), from the recording's
+    repetitions (:class:`~laif.recording.refuse.RecordedLateArrivals`)."""
+
+    def __init__(self, decisions: RecordedLateArrivals) -> None:
+        self.decisions = decisions
+        self.channels: dict[int, tuple[str, keys.Topic | None]] = {}  # channel id -> (cell, topic)
+        self.stopping: dict[str, tuple[int, int]] = {}  # cell -> the replayed repetition's (stop stamp, event log)
+        self.held: dict[str, list[RecordedMessage]] = {}
+
+    def _channel(self, message: RecordedMessage) -> tuple[str, keys.Topic | None]:
+        known = self.channels.get(message.channel.id)
+        if known is None:
+            topic = message.topic
+            known = self.channels[message.channel.id] = (
+                topic.split("/")[1] if topic.count("/") >= 2 else "", keys.topic_for_key(topic))
+        return known
+
+    def hold(self, message: RecordedMessage) -> bool:
+        """Whether ``message`` is a robot state past the replayed repetition's stop (then kept for :meth:`after`)."""
+        cell, topic = self._channel(message)
+        stopping = self.stopping.get(cell)
+        if topic is not keys.ROBOT_STATE or stopping is None or message.publish_time_ns <= stopping[0]:
+            return False
+        self.held.setdefault(cell, []).append(message)
+        return True
+
+    def before(self, message: RecordedMessage) -> RecordedMessage | None:
+        """The recorded fusion status to put just before ``message`` (a ``started`` event), if any."""
+        cell, topic = self._channel(message)
+        if topic is not keys.REPETITION_EVENT:
+            return None
+        stop = self.decisions.stops.get((cell, message.log_time_ns))
+        if stop is not None:
+            self.stopping[cell] = stop
+        paired = self.decisions.status(cell, message.log_time_ns)
+        return None if paired is None else paired[0]
+
+    def after(self, message: RecordedMessage) -> list[RecordedMessage]:
+        """The robot states held back until ``message`` (the replayed repetition's stop event) had gone out."""
+        cell, topic = self._channel(message)
+        stopping = self.stopping.get(cell)
+        if topic is not keys.REPETITION_EVENT or stopping is None or message.log_time_ns != stopping[1]:
+            return []
+        del self.stopping[cell]
+        return self.held.pop(cell, [])
+
+    def flush(self) -> list[RecordedMessage]:
+        """Whatever is still held at the end of the pass (a stop event outside the replayed window)."""
+        held = [m for messages in self.held.values() for m in messages]
+        self.held.clear()
+        self.stopping.clear()
+        return held
 
 
 def _is_command(topic: str) -> bool:

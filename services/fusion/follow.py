@@ -6,6 +6,12 @@ steps: the robot-state clock never runs ahead of observations (or events)
 that came before it, and Zenoh's delivery thread never waits for the service
 lock. Remote samples only: the service's own events must not start or stop
 anything.
+
+A recorded fusion status put on the fusion's status key (``laif replay``
+republishes the one listing a repetition's late arrivals just before that
+repetition's ``started`` event) hands the service the live run's late-arrival
+decisions, so that it applies them instead of deciding anew from the replay's
+timing (see :func:`~laif.services.fusion.repetition.replayed_first_tick`).
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ class FollowedMessages:
         self.bus = bus
         self.logger = logger
         self.queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        self.status_key = keys.STATUS.key(cell, service="fusion")  # replayed status replies (a put, not a query)
         self.subscriber: Any = bus.session.declare_subscriber(
             f"laif/{cell}/**", lambda sample: self.queue.put((str(sample.key_expr), sample.payload.to_bytes())),
             allowed_origin=zenoh.Locality.REMOTE)
@@ -45,12 +52,13 @@ class FollowedMessages:
                 key, payload = self.queue.get_nowait()
             except queue.Empty:
                 return
-            topic = keys.topic_for_key(key)
-            if topic is None or topic.model is None or topic not in handlers:
+            topic = keys.STATUS if key == self.status_key else keys.topic_for_key(key)
+            model = topic.reply if topic is keys.STATUS else None if topic is None else topic.model
+            if topic is None or model is None or topic not in handlers:
                 continue
             self.bus.counters.add("received")
             try:
-                message = topic.model.decode(payload)
+                message = model.decode(payload)
             except InvalidMessage as exc:
                 self.bus.counters.add("invalid")
                 self.logger.debug("dropped a message on %s: %s", key, exc)

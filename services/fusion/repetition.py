@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -40,6 +41,40 @@ from laif.services.fusion.settings import FusionSettings
 
 # (camera name, capture stamp) -> world-from-camera (position (3,), rotation (3, 3)), or None if unknown.
 PoseLookup = Callable[[str, int], tuple[FloatArray, FloatArray] | None]
+# A late arrival's observation: (camera, seq, stamp_ns); with it, the first tick that may use it.
+LateArrival = tuple[str, int, int]
+
+
+def listed_late_arrivals(details: Mapping[str, Any], skill: str, repetition: int) -> dict[LateArrival, int] | None:
+    """Repetition ``repetition``'s late arrivals as a fusion status lists them (``details``: the status's details),
+    or None when the status does not list that repetition (or is another skill's fusion).
+
+    Both replays of a recording use these decisions: ``laif refuse`` and a
+    fusion service in follow mode (``laif replay`` republishes the recorded
+    status before the repetition's start), through :func:`replayed_first_tick`.
+    """
+    if details.get("skill", skill) != skill:
+        return None
+    listed = details.get("late_arrivals", {})
+    if not isinstance(listed, Mapping) or str(repetition) not in listed:
+        return None
+    return {(str(c), int(q), int(s)): int(k) for c, q, s, k in listed[str(repetition)]}
+
+
+def replayed_first_tick(late: Mapping[LateArrival, int], observation: FingertipObservation,
+                        after_stop: bool) -> int | None:
+    """The first tick that may use ``observation`` in a recorded repetition replayed with its recorded late
+    arrivals ``late`` (:func:`listed_late_arrivals`), or None when the live repetition never had it.
+
+    ``after_stop``: the observation arrived after the repetition's recorded ``stopped`` (or ``aborted``) event; the
+    live service had ended the repetition by then, so only a listed late arrival (which it did get) counts. Every
+    other observation is used from tick 0 on, as the live service did: nothing is decided anew from the replay's
+    own timing.
+    """
+    first_tick = late.get((observation.camera, observation.seq, observation.stamp_ns))
+    if first_tick is None:
+        return None if after_stop else 0
+    return first_tick
 
 
 @dataclass
@@ -135,9 +170,10 @@ class RepetitionFusion:
             first_tick = 0
             if ticks > 0 and observation.stamp_ns <= self.tick_stamp_ns(ticks - 1):
                 first_tick = ticks
-                if len(self.late_arrivals) < 100_000:
-                    self.late_arrivals.append((observation.camera, observation.seq, observation.stamp_ns, ticks))
-        if observation.stamp_ns < self.tick_stamp_ns(max(ticks - 1, 0)) - self._max_age_ns:
+        if first_tick > 0 and len(self.late_arrivals) < 100_000:  # decided here, or a replayed decision
+            self.late_arrivals.append((observation.camera, observation.seq, observation.stamp_ns, first_tick))
+        # Too old for any tick it may be used at (a replayed late arrival: dropped as it was live).
+        if observation.stamp_ns < self.tick_stamp_ns(max(ticks, first_tick, 1) - 1) - self._max_age_ns:
             self.late_observations += 1
             return False
         queue = self._observations.setdefault(observation.camera, [])

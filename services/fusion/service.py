@@ -52,6 +52,7 @@ from laif.common.messages import (
     RepetitionEvent,
     RepetitionProgress,
     RobotState,
+    ServiceStatus,
 )
 from laif.common.model import Prior, first_prior, prior_from_record
 from laif.common.progress import CameraMotion, repetition_progress
@@ -60,7 +61,14 @@ from laif.common.service import Service
 from laif.services.fusion.clock import ClockProbe
 from laif.services.fusion.follow import FollowedMessages
 from laif.services.fusion.marker import RunningMarker
-from laif.services.fusion.repetition import RepetitionFusion, compile_alignment, min_training_ticks
+from laif.services.fusion.repetition import (
+    LateArrival,
+    RepetitionFusion,
+    compile_alignment,
+    listed_late_arrivals,
+    min_training_ticks,
+    replayed_first_tick,
+)
 from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import MissingModel, ModelStore, StoreError
 
@@ -72,9 +80,15 @@ _END_REASONS = {"phase_end": "the model's end reached (hand at rest near its goa
 class _Running:
     """The repetition in progress."""
 
-    def __init__(self, repetition: int, fusion: RepetitionFusion) -> None:
+    def __init__(self, repetition: int, fusion: RepetitionFusion,
+                 late: dict[LateArrival, int] | None = None) -> None:
         self.repetition = repetition
         self.fusion = fusion
+        # Follow mode: the recorded repetition's late arrivals (None: not recorded, decided here) and whether its
+        # recorded stop has arrived (the live service never saw what arrived after it).
+        self.late = late
+        self.recorded_stop = False
+        self.followed_repetition: int | None = None  # follow mode: the recording's number of this repetition
         self.motion = CameraMotion(fusion.start_ns)  # for the enough-repetitions cue
         self.stop_ns: int | None = None
         self.stop_reason = ""
@@ -110,6 +124,7 @@ class FusionService(Service[FusionSettings]):
         self.store_failures = 0
         self.lost: list[int] = []
         self.followed: FollowedMessages | None = None
+        self.replayed_status: dict[str, Any] | None = None  # follow mode: a recorded fusion status's details
         self.clock_probe = ClockProbe(settings, bus, self.logger)
         self._next_retry_s = 0.0
         self._last_worker_error_s = -float("inf")
@@ -226,13 +241,23 @@ class FusionService(Service[FusionSettings]):
             if self.running is None and self.armed and observation.hand_detected:
                 self.armed = False
                 self._start_locked(observation.stamp_ns, "hand seen after reaching the start pose")
-            if self.running is None:
+            first_tick = None if self.running is None else self._replayed_first_tick(self.running, observation)
+            if self.running is None or first_tick is False:
                 # The first ticks of the next repetition may use what was seen just before it started.
                 self.recent.append(observation)
                 return
-            self.running.fusion.add(observation)
+            self.running.fusion.add(observation, first_tick=first_tick)
             if observation.hand_detected:
                 self.running.last_hand_ns = max(self.running.last_hand_ns or 0, observation.stamp_ns)
+
+    @staticmethod
+    def _replayed_first_tick(running: _Running, observation: FingertipObservation) -> int | None | bool:
+        """The recorded decision for ``observation`` (follow mode; see ``replayed_first_tick``): its first tick,
+        False when the live repetition never had it, None when there is none to replay (decided by the fusion)."""
+        if running.late is None and not running.recorded_stop:
+            return None
+        first_tick = replayed_first_tick(running.late or {}, observation, running.recorded_stop)
+        return False if first_tick is None else first_tick
 
     def _on_command(self, command: RepetitionCommand | None, _selector: Selector) -> CommandReply:
         assert command is not None
@@ -295,16 +320,19 @@ class FusionService(Service[FusionSettings]):
                 return self.pending[newest].record
         return latest
 
-    def _start_locked(self, start_ns: int, reason: str) -> int:
+    def _start_locked(self, start_ns: int, reason: str, late: dict[LateArrival, int] | None = None) -> int:
         latest = self._latest_model()
         prior: Prior = first_prior(self.settings.model) if latest is None else prior_from_record(
             latest, self.settings.model)
         repetition = max(self.store.next_repetition(self.settings.skill), max(self.pending, default=0) + 1)
         fusion = RepetitionFusion(start_ns, prior, self.settings, self._pose_at, np.array(self.settings.scene_centre_m))
+        running = _Running(repetition, fusion, late)
         for observation in self.recent:
-            fusion.add(observation)
+            first_tick = self._replayed_first_tick(running, observation)
+            if first_tick is not False:
+                fusion.add(observation, first_tick=first_tick)
         self.recent.clear()
-        self.running = _Running(repetition, fusion)
+        self.running = running
         self._update_marker()
         self._event(start_ns, repetition, "started", reason)
         self.logger.info("repetition %d of %s started (%s)", repetition, self.settings.skill, reason)
@@ -341,18 +369,40 @@ class FusionService(Service[FusionSettings]):
         with self.lock:
             running = self.running
             if event.event == "started" and running is None:
-                self._start_locked(event.stamp_ns, f"following repetition {event.repetition} of the recording")
-            elif (event.event in ("stopped", "aborted") and running is not None and running.stop_ns is None
+                # With the live run's late arrivals, if the recorded status listing them came before the start.
+                details, self.replayed_status = self.replayed_status, None
+                late = None if details is None else listed_late_arrivals(details, self.settings.skill,
+                                                                         event.repetition)
+                self._start_locked(event.stamp_ns, f"following repetition {event.repetition} of the recording",
+                                   late)
+                assert self.running is not None
+                self.running.followed_repetition = event.repetition
+            elif (event.event in ("stopped", "aborted") and running is not None
                   and event.stamp_ns >= running.fusion.start_ns):
-                running.stop_ns, running.stop_reason = event.stamp_ns, event.reason
-                running.abort = event.event == "aborted"  # never trained live: not here either
+                running.recorded_stop = True
+                if running.stop_ns is None:  # following, only the recorded event stops it
+                    running.stop_ns, running.stop_reason = event.stamp_ns, event.reason
+                    running.abort = event.event == "aborted"  # never trained live: not here either
+
+    def _on_recorded_status(self, status: ServiceStatus) -> None:
+        """Replay mode: a recorded fusion status (``laif replay`` republishes the one listing a repetition's late
+        arrivals before that repetition starts): its decisions are applied instead of decided anew."""
+        if status.service != "fusion":
+            return
+        with self.lock:
+            running = self.running
+            if (running is not None and running.late is None and running.followed_repetition is not None
+                    and not running.recorded_stop):
+                # It came after the start (another key's sample): it applies to what arrives from now on.
+                running.late = listed_late_arrivals(status.details, self.settings.skill, running.followed_repetition)
+            self.replayed_status = dict(status.details)  # for the next start
 
     def _handle_followed(self, limit: int) -> None:
         """Replay mode: robot states, fingertip observations and repetition events, in arrival order."""
         assert self.followed is not None
         handlers: dict[keys.Topic, Callable[[Any], None]] = {
             keys.ROBOT_STATE: self._on_state, keys.FINGERTIP: self._on_observation,
-            keys.REPETITION_EVENT: self._on_event}
+            keys.REPETITION_EVENT: self._on_event, keys.STATUS: self._on_recorded_status}
         # A repetition that is due to end ends before the next starts.
         self.followed.handle(limit, handlers, lambda: self.step(self.data_clock_ns()))
 
@@ -403,8 +453,11 @@ class FusionService(Service[FusionSettings]):
             horizon = self._pose_gate(horizon)
             fusion = running.fusion
             first, end = fusion.advance(horizon)
-            if running.stop_ns is None and fusion.end_reason is not None:
-                # The data ended it: the stop is the tick at which it did (nothing after it was fused).
+            if running.stop_ns is None and fusion.end_reason is not None and not self.settings.follow_events:
+                # The data ended it: the stop is the tick at which it did (nothing after it was fused). Following,
+                # the recorded stop is the stop (as in laif refuse): the live operator's stop may have come first,
+                # while the data end, at an earlier tick, had not been fused yet; either way no tick after the
+                # data end is fused.
                 running.stop_ns = fusion.tick_stamp_ns(fusion.end_tick)  # type: ignore[arg-type]
                 running.stop_reason = _END_REASONS[fusion.end_reason]
             if end > first:

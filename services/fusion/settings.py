@@ -72,7 +72,9 @@ class FusionSettings(ServiceSettings):
     follow_events: bool = Field(
         default=False,
         description="Replay mode: start and stop repetitions at the stamps of the repetition events on the bus "
-                    "(e.g. `laif replay`) and run the tick grid on the robot-state clock; commands are refused.")
+                    "(e.g. `laif replay`), apply the live run's late arrivals (the recorded fusion status `laif "
+                    "replay` puts before each start) and run the tick grid on the robot-state clock; commands are "
+                    "refused.")
     follow_delay_s: float = Field(default=1.0, ge=0,
                                   description="Replay mode: how far the tick grid stays behind the robot-state clock "
                                               "until the repetition's stop event has arrived.")
