@@ -93,6 +93,7 @@ def test_each_link_is_drawn_from_its_joint_to_the_next() -> None:
     poses = kinematics.joint_poses(q)  # joint1..6, then the flange
     entities = decoded(robot)["entities"]
     assert [e["frame_id"] for e in entities] == [f"joint{i}" for i in range(1, 7)]
+    assert all(e["frame_locked"] for e in entities)  # they move with their links
     for index, entity in enumerate(entities):
         cylinder = entity["cylinders"][0]
         T = poses[index] @ matrix(cylinder["pose"])

@@ -230,10 +230,16 @@ def forever() -> fg.Duration:
 
 
 def entity(stamp_ns: int, entity_id: str, frame_id: str = BASE_FRAME, lifetime_s: float = 0.0,
-           **primitives: Any) -> fg.SceneEntity:
+           frame_locked: bool = False, **primitives: Any) -> fg.SceneEntity:
+    """A scene entity (``lifetime_s`` 0: until replaced).
+
+    ``frame_locked``: it moves with its frame (the robot's links); otherwise
+    it stays where its frame was at its timestamp (an observation's Sigma,
+    an occluder seen from the camera at capture).
+    """
     lifetime = fg.Duration(sec=int(lifetime_s), nsec=int(round((lifetime_s % 1.0) * 1e9)))
     return fg.SceneEntity(timestamp=timestamp(stamp_ns), frame_id=frame_id, id=entity_id, lifetime=lifetime,
-                          frame_locked=frame_id != BASE_FRAME, **primitives)
+                          frame_locked=frame_locked, **primitives)
 
 
 # -- the robot ---------------------------------------------------------------------------------------
@@ -287,7 +293,7 @@ class RobotDrawing:
         return fg.FrameTransforms(transforms=out)
 
     def primitives(self, stamp_ns: int) -> fg.SceneUpdate:
-        entities = [entity(stamp_ns, f"link/{link.frame}", link.frame,
+        entities = [entity(stamp_ns, f"link/{link.frame}", link.frame, frame_locked=True,
                            cylinders=[cylinder_between(np.zeros(3), link.end_in_frame, self.LINK_DIAMETER_M,
                                                        LINK_COLOR)])
                     for link in self.links]
