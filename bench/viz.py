@@ -11,8 +11,10 @@ channel, the recorder writing the scene live). Reports:
 - ``viz_publish_hz``: per channel, messages the client received per second of
   repetition;
 - ``live_latency_ms_p50`` / ``_p99``: a robot state's stamp to its
-  FrameTransforms arriving at the client (the server's log time is the state's
-  stamp; loopback, so arrival is leaving the server), target p50 <= 50;
+  FrameTransforms leaving the server (the viz service's own measure, over its
+  last 2000 transforms), target p50 <= 50; ``client_latency_ms_p50`` / ``_p99``:
+  to its arrival at the client (the server's log time is the state's stamp),
+  which also counts the client's process: the demo's, busy recording;
 - ``export_s_per_repetition``: ``laif record export-foxglove`` of the view-off
   recording, seconds per repetition;
 - ``demo_off`` / ``demo_on``: the demo's own figures per repetition (mean det P,
@@ -126,6 +128,7 @@ def run_demo(folder: Path, view: bool, reps: int, duration_s: float) -> dict[str
                 if pid is not None:
                     cpu_s += cpu_seconds(pid) - before
                 rows.append({key: repetition_row(EXPERIMENT, log, None)[key] for key in ROWS})
+            viz_status = operator.status("viz").details if view else None
         finally:
             if client is not None:
                 client.close()
@@ -134,6 +137,7 @@ def run_demo(folder: Path, view: bool, reps: int, duration_s: float) -> dict[str
         result["viz_cpu_percent"] = 100.0 * cpu_s / wall_s
         result["viz_publish_hz"] = {topic: count / wall_s for topic, count in sorted(client.counts.items())}
         result["tf_age_ms"] = client.tf_age_ms
+        result["server_latency_ms"] = (viz_status["latency_ms_p50"], viz_status["latency_ms_p99"])
     return result
 
 
@@ -149,8 +153,10 @@ def run(quick: bool = False) -> dict[str, Any]:
     return {
         "viz_cpu_percent": on["viz_cpu_percent"],
         "viz_publish_hz": on["viz_publish_hz"],
-        "live_latency_ms_p50": float(np.percentile(ages, 50)) if ages.size else None,
-        "live_latency_ms_p99": float(np.percentile(ages, 99)) if ages.size else None,
+        "live_latency_ms_p50": on["server_latency_ms"][0],
+        "live_latency_ms_p99": on["server_latency_ms"][1],
+        "client_latency_ms_p50": float(np.percentile(ages, 50)) if ages.size else None,
+        "client_latency_ms_p99": float(np.percentile(ages, 99)) if ages.size else None,
         "export_s_per_repetition": export_s / reps,
         "demo_off": off["rows"],
         "demo_on": on["rows"],

@@ -7,6 +7,7 @@ Every Foxglove message is decoded from its bytes with the protobuf schema its ch
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -45,6 +46,15 @@ def state_at(q: np.ndarray, kinematics: UR5eKinematics, stamp_ns: int = STAMP) -
                       mode="running")
 
 
+def world_poses(kinematics: UR5eKinematics, q: np.ndarray) -> list[np.ndarray]:
+    """World-from-joint (4, 4) of joints 1..6, then of the flange, from pinocchio's own forward kinematics."""
+    model = kinematics.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    return [data.oMi[j].homogeneous for j in range(1, model.njoints)] + \
+        [data.oMf[model.getFrameId("flange")].homogeneous]
+
+
 spd = arrays(np.float64, (3, 3), elements=st.floats(-1.0, 1.0)).map(lambda a: a @ a.T + 1e-4 * np.eye(3))
 
 
@@ -81,7 +91,7 @@ def test_the_transform_chain_puts_the_flange_and_the_camera_where_the_kinematics
     camera_position, camera_rotation = kinematics.camera_pose(q)
     assert np.allclose(world["camera"][:3, 3], camera_position, atol=1e-9)
     assert np.allclose(world["camera"][:3, :3], camera_rotation, atol=1e-9)
-    for joint, pose in zip([f"joint{i}" for i in range(1, 7)], kinematics.joint_poses(q)):
+    for joint, pose in zip([f"joint{i}" for i in range(1, 7)], world_poses(kinematics, q)):
         assert np.allclose(world[joint], pose, atol=1e-9)
 
 
@@ -90,7 +100,7 @@ def test_each_link_is_drawn_from_its_joint_to_the_next() -> None:
     q = np.array([0.3, -1.2, 1.4, -1.7, -1.57, 0.2])
     scene = Scene()
     robot = [m for m in scene.on_robot_state(state_at(q, kinematics)) if m.topic is topics.ROBOT][0]
-    poses = kinematics.joint_poses(q)  # joint1..6, then the flange
+    poses = world_poses(kinematics, q)  # joint1..6, then the flange
     entities = decoded(robot)["entities"]
     assert [e["frame_id"] for e in entities] == [f"joint{i}" for i in range(1, 7)]
     assert all(e["frame_locked"] for e in entities)  # they move with their links

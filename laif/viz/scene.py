@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 from foxglove import Schema
 from foxglove import messages as fg
 from pydantic import BaseModel, ConfigDict, Field
@@ -197,11 +198,13 @@ def line_strip(points: FloatArray, color: fg.Color, thickness_px: float = 3.0) -
                             scale_invariant=True, points=[point(p) for p in points], color=color)
 
 
-def transform(stamp_ns: int, parent: str, child: str, position: FloatArray, rotation: FloatArray) -> fg.FrameTransform:
-    p = np.asarray(position, dtype=float)
+def transform(stamp_ns: int, parent: str, child: str, placement: pin.SE3) -> fg.FrameTransform:
+    """The parent-from-child ``placement`` as a Foxglove transform."""
+    x, y, z, w = pin.Quaternion(placement.rotation).coeffs()  # pinocchio stores (x, y, z, w)
+    p = placement.translation
     return fg.FrameTransform(timestamp=timestamp(stamp_ns), parent_frame_id=parent, child_frame_id=child,
                              translation=fg.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                             rotation=quaternion(rotation))
+                             rotation=fg.Quaternion(x=float(x), y=float(y), z=float(z), w=float(w)))
 
 
 def color(r: float, g: float, b: float, a: float = 1.0) -> fg.Color:
@@ -275,21 +278,15 @@ class RobotDrawing:
     def transforms(self, state: RobotState) -> fg.FrameTransforms:
         """base -> joint1 -> ... -> joint6 -> tool0 -> camera at the state's joint angles."""
         stamp = state.stamp_ns
-        poses = self._kinematics.joint_poses(state.joint_positions_rad)
-        out = []
-        previous = np.eye(4)
-        for link, world_from_joint in zip(self.links, poses[:-1]):
-            relative = np.linalg.solve(previous, world_from_joint)
-            out.append(transform(stamp, link.parent, link.frame, relative[:3, 3], relative[:3, :3]))
-            previous = world_from_joint
-        world_from_flange = poses[-1]
-        relative = np.linalg.solve(previous, world_from_flange)
-        out.append(transform(stamp, self.links[-1].frame, FLANGE_FRAME, relative[:3, 3], relative[:3, :3]))
-        world_from_camera = np.eye(4)
-        world_from_camera[:3, :3] = quat_wxyz_to_matrix(np.array(state.camera_quat_wxyz, dtype=float))
-        world_from_camera[:3, 3] = state.camera_position_m
-        flange_from_camera = np.linalg.solve(world_from_flange, world_from_camera)
-        out.append(transform(stamp, FLANGE_FRAME, CAMERA_FRAME, flange_from_camera[:3, 3], flange_from_camera[:3, :3]))
+        placements = self._kinematics.link_placements(state.joint_positions_rad)
+        out = [transform(stamp, link.parent, link.frame, placement) for link, placement in zip(self.links, placements)]
+        out.append(transform(stamp, self.links[-1].frame, FLANGE_FRAME, placements[-1]))
+        world_from_flange = pin.SE3.Identity()
+        for placement in placements:
+            world_from_flange = world_from_flange * placement
+        world_from_camera = pin.SE3(quat_wxyz_to_matrix(np.array(state.camera_quat_wxyz, dtype=float)),
+                                    np.array(state.camera_position_m, dtype=float))
+        out.append(transform(stamp, FLANGE_FRAME, CAMERA_FRAME, world_from_flange.actInv(world_from_camera)))
         return fg.FrameTransforms(transforms=out)
 
     def primitives(self, stamp_ns: int) -> fg.SceneUpdate:
@@ -345,6 +342,7 @@ class Scene:
         self._repetitions: dict[int, _RepetitionView] = {}
         self._models: dict[tuple[str, int], FloatArray] = {}
         self._truth: deque[GroundTruthPoint] = deque(maxlen=self.TRUTH_WINDOW)
+        self._truth_arrays: tuple[FloatArray, FloatArray] | None = None
         self._truth_paths: dict[int, list[FloatArray]] = {}
         self._sigma: tuple[int, FloatArray, FloatArray] | None = None
         self._image_width: int | None = None
@@ -404,6 +402,7 @@ class Scene:
 
     def on_ground_truth(self, truth: GroundTruthPoint) -> list[VizMessage]:
         self._truth.append(truth)
+        self._truth_arrays = None
         self._truth_paths.setdefault(truth.repetition, []).append(np.array(truth.position_m, dtype=float))
         return []
 
@@ -487,12 +486,14 @@ class Scene:
         """The ground truth interpolated at a stamp, None without truth around it (within 50 ms)."""
         if not self._truth:
             return None
-        stamps = np.array([t.stamp_ns for t in self._truth], dtype=float)
+        if self._truth_arrays is None:  # rebuilt only when a truth point arrived since
+            order = sorted(self._truth, key=lambda t: t.stamp_ns)
+            self._truth_arrays = (np.array([t.stamp_ns for t in order], dtype=float),
+                                  np.array([t.position_m for t in order]))
+        stamps, positions = self._truth_arrays
         if not stamps[0] - 5e7 <= stamp_ns <= stamps[-1] + 5e7:
             return None
-        order = np.argsort(stamps, kind="stable")
-        positions = np.array([self._truth[i].position_m for i in order])
-        return np.array([np.interp(stamp_ns, stamps[order], positions[:, k]) for k in range(3)])
+        return np.array([np.interp(stamp_ns, stamps, positions[:, k]) for k in range(3)])
 
     def _ellipsoids(self, estimate: FusionEstimate, view: _RepetitionView, p: FloatArray, P: FloatArray,
                     Q: FloatArray) -> fg.SceneUpdate:

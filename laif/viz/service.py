@@ -10,9 +10,10 @@ WebSocket) with the layout ``deploy/foxglove/laif.json``.
 
 Zenoh's callbacks only queue the messages (a bounded queue: when it is full
 the oldest is dropped and counted, ``dropped_backlog``); one worker thread
-builds the scene and logs it, and fetches each trained model from the model
-store (a query, never in a callback) so the next repetition's model path is
-drawn. The status reports per channel the messages logged and the rate over
+builds the scene and logs it. A second thread fetches each trained model
+from the model store (a query: never in a callback, and never holding up the
+transforms) and queues it for the worker, so the next repetition's model
+path is drawn. The status reports per channel the messages logged and the rate over
 the last seconds (``published_hz``), and the latency from a robot state's
 stamp to its transforms leaving for the clients (``latency_ms_p50``).
 """
@@ -81,6 +82,8 @@ class VizService(Service[VizSettings]):
         self.logged = {topic.topic: 0 for topic in topics.VIZ_TOPICS}
         self.log_times: dict[str, deque[float]] = {topic.topic: deque(maxlen=4000) for topic in topics.VIZ_TOPICS}
         self.latency_ms: deque[float] = deque(maxlen=2000)
+        self.fetches: queue.Queue[tuple[str, int]] = queue.Queue()
+        self.requested: set[tuple[str, int]] = set()
         self.lock = threading.Lock()
         for topic, model in ((keys.ROBOT_STATE.key(cell), RobotState),
                              (keys.FINGERTIP.key(cell, camera=s.camera), FingertipObservation),
@@ -110,6 +113,8 @@ class VizService(Service[VizSettings]):
                     pass
 
     def run(self, stop: threading.Event) -> None:
+        fetcher = threading.Thread(target=self._fetch_models, args=(stop,), name="laif-viz-models", daemon=True)
+        fetcher.start()
         while not stop.is_set():
             try:
                 message = self.inbox.get(timeout=0.1)
@@ -127,8 +132,11 @@ class VizService(Service[VizSettings]):
         if isinstance(message, RepetitionEvent) and message.event in ("started", "trained"):
             # The model of the next repetition: the one just trained, or (joining late) the previous one.
             repetition = message.repetition if message.event == "trained" else message.repetition - 1
-            if repetition >= 1 and not self.scene.has_model(message.skill, repetition + 1):
-                self._fetch_model(message.skill, repetition)
+            wanted = (message.skill, repetition)
+            if repetition >= 1 and not self.scene.has_model(message.skill, repetition + 1) \
+                    and wanted not in self.requested:
+                self.requested.add(wanted)
+                self.fetches.put(wanted)
 
     def _log(self, out: VizMessage) -> None:
         self.channels[out.topic].log(out.data, log_time=out.stamp_ns)
@@ -139,16 +147,26 @@ class VizService(Service[VizSettings]):
             if out.topic is topics.TRANSFORMS:
                 self.latency_ms.append((now_ns - out.stamp_ns) / 1e6)
 
-    def _fetch_model(self, skill: str, repetition: int) -> None:
-        try:
-            records = self.bus.query(keys.MODEL.key(self.settings.cell, skill=skill, repetition=repetition),
-                                     ModelRecord, timeout_s=self.settings.model_query_timeout_s)
-        except QueryFailed as exc:
-            self.bus.counters.add("model_fetch_failed")
-            self.logger.warning("no model path for %s repetition %d: %s", skill, repetition + 1, exc)
-            return
-        for record in records:
-            self.scene.on_model(record)
+    def _fetch_models(self, stop: threading.Event) -> None:
+        """The model fetcher's thread: each requested model, from the store to the worker's queue."""
+        while not stop.is_set():
+            try:
+                skill, repetition = self.fetches.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                records = self.bus.query(keys.MODEL.key(self.settings.cell, skill=skill, repetition=repetition),
+                                         ModelRecord, timeout_s=self.settings.model_query_timeout_s)
+            except QueryFailed as exc:
+                self.bus.counters.add("model_fetch_failed")
+                self.logger.warning("no model path for %s repetition %d: %s", skill, repetition + 1, exc)
+                continue
+            except Exception:  # e.g. the session closing under it: the view goes on without that path
+                self.bus.counters.add("model_fetch_failed")
+                self.logger.exception("fetching the model of %s repetition %d failed", skill, repetition)
+                continue
+            for record in records:
+                self._enqueue(record)
 
     def status_details(self) -> dict[str, Any]:
         now = time.monotonic()
@@ -158,7 +176,9 @@ class VizService(Service[VizSettings]):
                   for topic, times in self.log_times.items()}
             latency = sorted(self.latency_ms)
         return {"address": self.address, "app_url": self.server.app_url(), "logged": logged, "published_hz": hz,
-                "latency_ms_p50": latency[len(latency) // 2] if latency else None, "backlog": self.inbox.qsize(),
+                "latency_ms_p50": latency[len(latency) // 2] if latency else None,
+                "latency_ms_p99": latency[int(0.99 * (len(latency) - 1))] if latency else None,
+                "backlog": self.inbox.qsize(),
                 "models": self.scene.models}
 
     def shutdown(self) -> None:

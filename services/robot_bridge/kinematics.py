@@ -334,12 +334,12 @@ class UR5eKinematics:
         pose = pin.updateFramePlacement(self._model, self._data, self._flange_id)
         return np.array(pose.translation), np.array(pose.rotation)
 
-    def joint_poses(self, q: ArrayLike) -> list[FloatArray]:
-        """World-from-joint transforms (4, 4) of joints 1..6, then world-from-flange, at ``q`` (6,)."""
+    def link_placements(self, q: ArrayLike) -> list[pin.SE3]:
+        """Parent-from-child placements along the chain at ``q`` (6,): base -> joint1, joint1 -> joint2, ...,
+        joint5 -> joint6, then joint6 -> flange (copies; compose them for world poses)."""
         pin.forwardKinematics(self._model, self._data, self._as_configuration(q))
-        flange = pin.updateFramePlacement(self._model, self._data, self._flange_id)
-        return [np.array(self._data.oMi[j].homogeneous) for j in range(1, self._model.njoints)] + \
-            [np.array(flange.homogeneous)]
+        return [pin.SE3(self._data.liMi[j]) for j in range(1, self._model.njoints)] + \
+            [pin.SE3(self._model.frames[self._flange_id].placement)]
 
     @staticmethod
     def _as_configuration(q: ArrayLike) -> FloatArray:
