@@ -108,3 +108,29 @@ def test_perception_reads_the_robot_state(
             publisher.put(robot_state(time.time_ns(), np.array([0.3, 0.1, 0.5]), np.eye(3), mode="idle"))
         assert wait_for(lambda: len(states) >= 3)
     assert len(states) == 3
+
+
+def test_the_live_view_runs_as_the_operator(secrets: Path, secure_router: tuple[str, str]) -> None:
+    """laif experiment --viz hands laif viz the operator's identity: it reads the cell, declares its token and
+    answers its status; the monitor sees both."""
+    from laif.common.messages import ServiceStatus
+    from laif.viz.service import VizService, VizSettings
+    from support.bus import alive_tokens
+    from support.services import ServiceThread
+
+    tcp, _tls = secure_router
+    cell = "acltest3"
+    settings = VizSettings(cell=cell, port=0, zenoh=client(secrets, "operator", tcp))
+    with ServiceThread(VizService, settings), \
+            open_session(client(secrets, "monitor", tcp)) as monitor, Bus(monitor, cell) as monitor_bus, \
+            open_session(client(secrets, "robot-bridge", tcp)) as robot, Bus(robot, cell) as robot_bus:
+        assert wait_for(lambda: alive_tokens(monitor, keys.ALIVE.key(cell, service="viz")), 10.0)
+        publisher = robot_bus.publisher(keys.ROBOT_STATE.key(cell))
+        assert subscribed(robot, keys.ROBOT_STATE.key(cell))
+
+        def logged_transforms() -> int:
+            publisher.put(robot_state(time.time_ns(), np.array([0.3, 0.1, 0.5]), np.eye(3), mode="idle"))
+            status = monitor_bus.query(keys.STATUS.key(cell, service="viz"), ServiceStatus)[0]
+            return int(status.details["logged"]["/tf"])
+
+        assert wait_for(lambda: logged_transforms() > 0, 10.0)
