@@ -9,16 +9,26 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from foxglove_decode import decode
 from laif.common.geometry import matrix_to_quat_wxyz, quat_wxyz_to_matrix
-from laif.common.messages import CompressedImage, FusionEstimate, GroundTruthPoint, RobotState
+from laif.common.messages import CompressedImage, FusionEstimate, GroundTruthPoint, OccluderBox, RobotState
+from laif.common.scene import Sphere, sphere_box
 from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.viz import topics
-from laif.viz.scene import Scene, SceneSettings, VizMessage, camera_calibration, ellipsoid_axes, image_width, schema_of
+from laif.viz.scene import (
+    Scene,
+    SceneSettings,
+    VizMessage,
+    camera_calibration,
+    ellipsoid_axes,
+    image_width,
+    occluder_sphere,
+    schema_of,
+)
 from support.session import INTRINSICS, make_log, session_messages
 
 STAMP = 1_800_000_000_000_000_000
@@ -203,3 +213,17 @@ def test_the_frustum_is_scaled_to_the_preview_image() -> None:
                                              INTRINSICS.fy_px / 2, INTRINSICS.cy_px / 2, 0, 0, 1])
     unscaled = decoded(VizMessage(topics.CALIBRATION, camera_calibration(observation).encode(), STAMP))
     assert unscaled["width"] == INTRINSICS.width_px
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-0.15, 0.15), st.floats(-0.1, 0.1), st.floats(0.25, 1.2), st.floats(0.01, 0.08))
+def test_an_occluder_is_the_sphere_whose_silhouette_and_depth_the_detector_reports(
+        x: float, y: float, z: float, radius: float) -> None:
+    """The inverse of the simulated detector's box (laif.common.scene.sphere_box): centre and radius back."""
+    sphere = Sphere(centre_m=(x, y, z), radius_m=radius)
+    box = sphere_box(sphere, np.zeros(3), np.eye(3), INTRINSICS)
+    assume(box is not None and box.depth_m > 0)
+    detected = OccluderBox(x_min_px=box.x_min, y_min_px=box.y_min, x_max_px=box.x_max, y_max_px=box.y_max,
+                           class_name="apple", score=0.9, depth_m=box.depth_m)
+    centre, estimated_radius = occluder_sphere(detected, INTRINSICS)
+    assert np.allclose(centre, (x, y, z), atol=1e-9) and estimated_radius == pytest.approx(radius, abs=1e-9)

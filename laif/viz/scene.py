@@ -46,15 +46,17 @@ from foxglove import Schema
 from foxglove import messages as fg
 from pydantic import BaseModel, ConfigDict, Field
 
-from laif.common.covariance import CovarianceSettings, camera_covariance
+from laif.common.covariance import CovarianceSettings, camera_covariance, viewing_ray
 from laif.common.geometry import FloatArray, matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from laif.common.messages import (
+    CameraIntrinsics,
     CompressedImage,
     FingertipObservation,
     FusionEstimate,
     GroundTruthPoint,
     Message,
     ModelRecord,
+    OccluderBox,
     RepetitionEvent,
     RobotState,
 )
@@ -395,7 +397,7 @@ class Scene:
             self._sigma = (stamp, p, sigma)
         boxes = [b for b in observation.occluder_boxes if b.depth_m is not None]
         if boxes and self._due(topics.OCCLUDER, stamp):
-            spheres = [occluder_sphere(box, observation) for box in boxes]
+            spheres = [occluder_primitive(box, observation) for box in boxes]
             out.append(self._out(topics.OCCLUDER, fg.SceneUpdate(
                 entities=[entity(stamp, "occluders", CAMERA_FRAME, lifetime_s=1.0, spheres=spheres)]), stamp))
         return out
@@ -559,14 +561,25 @@ def image_width(data: bytes, image_format: str) -> int | None:
     return None
 
 
-def occluder_sphere(box: Any, observation: FingertipObservation) -> fg.SpherePrimitive:
-    """A detected occluder as a sphere in the camera frame: the box's centre at its depth, its width across."""
-    k = observation.intrinsics
-    depth = float(box.depth_m)
+def occluder_sphere(box: OccluderBox, intrinsics: CameraIntrinsics) -> tuple[FloatArray, float]:
+    """The sphere a detector box and its depth describe: centre (3,) in the camera frame and radius.
+
+    The inverse of the silhouette of a sphere (``laif.common.scene.sphere_box``):
+    the ray through the box centre meets the surface at the box's depth
+    (along the optical axis), at distance ``L`` along the ray; the box's half
+    width ``h`` is ``fx r / sqrt(D^2 - r^2)`` for a centre at distance ``D = L + r``,
+    so ``sin(alpha) = r / D`` with ``tan(alpha) = h / fx``, and ``r = L s / (1 - s)``.
+    """
     u, v = 0.5 * (box.x_min_px + box.x_max_px), 0.5 * (box.y_min_px + box.y_max_px)
-    center = np.array([(u - k.cx_px) * depth / k.fx_px, (v - k.cy_px) * depth / k.fy_px, depth])
-    diameter = max((box.x_max_px - box.x_min_px) * depth / k.fx_px, 1e-3)
-    # The depth is the near surface: the centre lies a radius further.
-    center *= (depth + 0.5 * diameter) / depth
-    return fg.SpherePrimitive(pose=pose(center), size=fg.Vector3(x=diameter, y=diameter, z=diameter),
+    ray = viewing_ray(np.array([u, v]), intrinsics)
+    near = float(box.depth_m) / ray[2]
+    tangent = 0.5 * (box.x_max_px - box.x_min_px) / intrinsics.fx_px
+    sine = tangent / np.sqrt(1.0 + tangent**2)
+    radius = near * sine / (1.0 - sine)
+    return ray * (near + radius), float(radius)
+
+
+def occluder_primitive(box: OccluderBox, observation: FingertipObservation) -> fg.SpherePrimitive:
+    centre, radius = occluder_sphere(box, observation.intrinsics)
+    return fg.SpherePrimitive(pose=pose(centre), size=fg.Vector3(x=2 * radius, y=2 * radius, z=2 * radius),
                               color=OCCLUDER_COLOR)
