@@ -37,7 +37,7 @@ from __future__ import annotations
 import base64
 import json
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -195,9 +195,9 @@ def cylinder_between(start: FloatArray, end: FloatArray, diameter_m: float, colo
                                 size=fg.Vector3(x=diameter_m, y=diameter_m, z=max(length, 1e-3)), color=color)
 
 
-def line_strip(points: FloatArray, color: fg.Color, thickness_px: float = 3.0) -> fg.LinePrimitive:
+def line_strip(points: list[fg.Point3], color: fg.Color, thickness_px: float = 3.0) -> fg.LinePrimitive:
     return fg.LinePrimitive(type=fg.LinePrimitiveLineType.LineStrip, pose=pose(np.zeros(3)), thickness=thickness_px,
-                            scale_invariant=True, points=[point(p) for p in points], color=color)
+                            scale_invariant=True, points=points, color=color)
 
 
 def transform(stamp_ns: int, parent: str, child: str, placement: pin.SE3) -> fg.FrameTransform:
@@ -318,10 +318,12 @@ class _Rate:
 
 @dataclass
 class _RepetitionView:
+    """What is drawn of one repetition so far (built once per point: a path is sent again, not rebuilt)."""
+
     skill: str
     repetition: int
-    fused: list[FloatArray]
-    trail: list[tuple[FloatArray, FloatArray]]
+    fused: list[fg.Point3] = field(default_factory=list)
+    trail: list[fg.SpherePrimitive] = field(default_factory=list)
     next_trail_ns: int = 0
 
 
@@ -342,10 +344,10 @@ class Scene:
                        topics.IMAGE: _Rate(s.image_hz), topics.CALIBRATION: _Rate(1.0 / s.calibration_period_s),
                        topics.ROBOT: _Rate(1.0 / s.robot_period_s)}
         self._repetitions: dict[int, _RepetitionView] = {}
-        self._models: dict[tuple[str, int], FloatArray] = {}
+        self._models: dict[tuple[str, int], list[fg.Point3]] = {}
         self._truth: deque[GroundTruthPoint] = deque(maxlen=self.TRUTH_WINDOW)
         self._truth_arrays: tuple[FloatArray, FloatArray] | None = None
-        self._truth_paths: dict[int, list[FloatArray]] = {}
+        self._truth_paths: dict[int, list[fg.Point3]] = {}
         self._sigma: tuple[int, FloatArray, FloatArray] | None = None
         self._image_width: int | None = None
 
@@ -405,7 +407,7 @@ class Scene:
     def on_ground_truth(self, truth: GroundTruthPoint) -> list[VizMessage]:
         self._truth.append(truth)
         self._truth_arrays = None
-        self._truth_paths.setdefault(truth.repetition, []).append(np.array(truth.position_m, dtype=float))
+        self._truth_paths.setdefault(truth.repetition, []).append(point(truth.position_m))
         return []
 
     def on_model(self, record: ModelRecord) -> list[VizMessage]:
@@ -413,7 +415,7 @@ class Scene:
         # Only x1 is drawn: the rollout on the record's own ticks, whatever rule builds Q.
         x1 = prior_from_record(record, ModelSettings(tick_s=record.covariance_dt_s, rule="paper")).x1
         if x1 is not None:
-            self._models[(record.skill, record.repetition + 1)] = x1[:: max(1, len(x1) // 500)]
+            self._models[(record.skill, record.repetition + 1)] = [point(p) for p in x1[:: max(1, len(x1) // 500)]]
         return []
 
     @property
@@ -436,7 +438,7 @@ class Scene:
     def on_event(self, event: RepetitionEvent) -> list[VizMessage]:
         stamp = event.stamp_ns
         if event.event == "started":
-            self._repetitions[event.repetition] = _RepetitionView(event.skill, event.repetition, [], [])
+            self._repetitions[event.repetition] = _RepetitionView(event.skill, event.repetition)
         text = f"{event.skill} repetition {event.repetition} {event.event}"
         if event.reason:
             text += f": {event.reason}"
@@ -451,14 +453,13 @@ class Scene:
         stamp = estimate.stamp_ns
         view = self._repetitions.get(estimate.repetition)
         if view is None or view.skill != estimate.skill:
-            view = self._repetitions[estimate.repetition] = _RepetitionView(estimate.skill, estimate.repetition,
-                                                                             [], [])
+            view = self._repetitions[estimate.repetition] = _RepetitionView(estimate.skill, estimate.repetition)
         p = np.array(estimate.position_m, dtype=float)
         P = np.array(estimate.covariance_m2, dtype=float)
         Q = np.array(estimate.model_covariance_m2, dtype=float)
-        view.fused.append(p)
+        view.fused.append(point(p))
         if stamp >= view.next_trail_ns:
-            view.trail.append((p, P))
+            view.trail.append(ellipsoid(p, P, repetition_color(view.repetition, 0.3), self.settings))
             view.next_trail_ns = stamp + int(self.settings.trail_period_s * 1e9)
         out = [VizMessage(topics.METRICS, self.metrics(estimate, p, P, Q).model_dump_json().encode(), stamp)]
         if self._due(topics.ELLIPSOIDS, stamp):
@@ -481,7 +482,7 @@ class Scene:
         return VizMetrics(timestamp={"sec": estimate.stamp_ns // 1_000_000_000,
                                      "nsec": estimate.stamp_ns % 1_000_000_000},
                           skill=estimate.skill, repetition=estimate.repetition, tick=estimate.tick, t_s=estimate.t_s,
-                          det_p_m6=float(np.linalg.det(P)), log_det_p=float(log_det_p), log_det_q=float(log_det_q),
+                          det_p_m6=float(sign_p * np.exp(log_det_p)), log_det_p=float(log_det_p), log_det_q=float(log_det_q),
                           measurements=estimate.measurements, phase_s=estimate.phase_s, error_m=error, nees=nees)
 
     def _truth_at(self, stamp_ns: int) -> FloatArray | None:
@@ -504,7 +505,7 @@ class Scene:
             entity(stamp, "P", spheres=[ellipsoid(p, P, P_COLOR, s)]),
             entity(stamp, "Q", spheres=[ellipsoid(np.array(estimate.prediction_m), Q, Q_COLOR, s)]),
             entity(stamp, f"trail/{view.repetition}",
-                   spheres=[ellipsoid(c, C, repetition_color(view.repetition, 0.3), s) for c, C in view.trail]),
+                   spheres=view.trail),
         ]
         if self._sigma is not None and stamp - self._sigma[0] < 200_000_000:
             _, point_camera, sigma = self._sigma
@@ -516,17 +517,14 @@ class Scene:
 
     def _paths(self, estimate: FusionEstimate, view: _RepetitionView) -> fg.SceneUpdate:
         stamp = estimate.stamp_ns
-        step = max(1, len(view.fused) // 1000)
         entities = [entity(stamp, f"fused/{view.repetition}",
-                           lines=[line_strip(np.array(view.fused[::step]), repetition_color(view.repetition))])]
+                           lines=[line_strip(view.fused, repetition_color(view.repetition))])]
         model = self._models.get((view.skill, view.repetition))
         if model is not None:
             entities.append(entity(stamp, "model", lines=[line_strip(model, MODEL_COLOR, 2.0)]))
         truth = self._truth_paths.get(view.repetition)
         if truth:
-            entities.append(entity(stamp, f"truth/{view.repetition}",
-                                   lines=[line_strip(np.array(truth[:: max(1, len(truth) // 1000)]),
-                                                     TRUTH_COLOR, 1.5)]))
+            entities.append(entity(stamp, f"truth/{view.repetition}", lines=[line_strip(truth, TRUTH_COLOR, 1.5)]))
         return fg.SceneUpdate(entities=entities)
 
 
