@@ -79,6 +79,12 @@ def test_the_export_keeps_every_recorded_message_as_it_was_and_adds_the_scene(ex
     assert channels["/metrics"].message_encoding == "json" and channels["/metrics"].schema_encoding == "jsonschema"
 
 
+def test_scene_topics_are_selected_by_name_beside_key_expressions(exported: tuple[Path, Path]) -> None:
+    with McapFile(exported[1]) as file:
+        topics_read = {m.topic for m in file.messages(["/tf", f"laif/{CELL}/robot/*"])}
+    assert topics_read == {"/tf", f"laif/{CELL}/robot/state"}
+
+
 def test_every_scene_channel_decodes_with_the_official_typescript_reader(exported: tuple[Path, Path]) -> None:
     report = check_mcap(exported[1])
     for topic in topics.VIZ_TOPICS:

@@ -100,14 +100,22 @@ class RecordedMessage:
 
 
 def matches(patterns: Iterable[str] | None, topic: str) -> bool:
-    """Whether ``topic`` is matched by any Zenoh key expression in ``patterns`` (None matches all)."""
+    """Whether ``topic`` is matched by any pattern in ``patterns`` (None matches all).
+
+    A pattern is a Zenoh key expression (``laif/sim/**``), or, starting with
+    ``/``, a topic name matched exactly: the Foxglove scene's ``/tf``, ``/paths``
+    (no key expression starts with ``/``).
+    """
     if patterns is None:
+        return True
+    exact = [p for p in patterns if p.startswith("/")]
+    if topic in exact:
         return True
     try:
         key = zenoh.KeyExpr(topic)
     except zenoh.ZError:
         return any(p == topic for p in patterns)
-    return any(_key_expr(p).includes(key) for p in patterns)
+    return any(_key_expr(p).includes(key) for p in patterns if not p.startswith("/"))
 
 
 _KEY_EXPRS: dict[str, zenoh.KeyExpr] = {}
