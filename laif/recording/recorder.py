@@ -44,7 +44,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from collections.abc import Callable
-from typing import IO, Any, Literal
+from typing import IO, TYPE_CHECKING, Any, Literal
 
 import zenoh
 
@@ -55,6 +55,9 @@ from laif.common.errors import InvalidMessage
 from laif.common.messages import CompressedImage, Message, ModelIndex, ModelRecord, RepetitionEvent, ServiceStatus
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.writer import Compression, RecordingWriter
+
+if TYPE_CHECKING:
+    from laif.viz.export import SceneChannels
 
 LOGGER = logging.getLogger("laif.record")
 

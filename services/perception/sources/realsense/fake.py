@@ -34,17 +34,16 @@ from __future__ import annotations
 
 import enum
 import sys
-import threading
 import time
 import types
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-#: ``scene(index, width, height) -> (bgr (H, W, 3) uint8, depth_m (H, W) float32 in the colour frame, NaN holes)``.
-Scene = Callable[[int, int, int], tuple[NDArray[np.uint8], NDArray[np.float32]]]
+from laif.services.perception.sources.scripted import Scene, ScriptedCamera, moving_square
+
 #: A D435's colour camera at 1280x720 (fx, fy, ppx, ppy), other resolutions scaled from it.
 COLOUR_1280 = (912.41, 911.37, 648.92, 362.27)
 #: Its depth camera at 1280x720.
@@ -53,16 +52,8 @@ DEPTH_1280 = (641.25, 641.25, 639.51, 357.92)
 SUPPORTED = {(1920, 1080), (1280, 720), (848, 480), (640, 480), (640, 360), (424, 240)}
 
 
-def default_scene(index: int, width: int, height: int) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
-    """A grey gradient with a bright square that moves one pixel a frame; a plane at 0.8 m, the square at 0.5 m."""
-    bgr = np.empty((height, width, 3), dtype=np.uint8)
-    bgr[:] = (np.arange(width, dtype=np.uint32) * 255 // max(width - 1, 1)).astype(np.uint8)[None, :, None]
-    depth = np.full((height, width), 0.8, dtype=np.float32)
-    side = max(4, min(width, height) // 8)
-    x0, y0 = (width // 4 + index) % max(width - side, 1), height // 2 - side // 2
-    bgr[y0:y0 + side, x0:x0 + side] = (40, 200, 250)
-    depth[y0:y0 + side, x0:x0 + side] = 0.5
-    return bgr, depth
+default_scene: Scene = moving_square
+"""The default scene: a moving square (holes come from the depth sensor's parallax)."""
 
 
 class stream(enum.Enum):  # noqa: N801 - the SDK's names
@@ -345,7 +336,7 @@ class pipeline:  # noqa: N801
         raise NotImplementedError
 
 
-class FakeRealSense(types.ModuleType):
+class FakeRealSense(types.ModuleType, ScriptedCamera):
     """A ``pyrealsense2`` module with one simulated camera (see the module's docstring)."""
 
     stream = stream
@@ -365,7 +356,7 @@ class FakeRealSense(types.ModuleType):
                  colour_1280: tuple[float, float, float, float] = COLOUR_1280,
                  max_timeout_sleep_s: float = 10.0) -> None:
         super().__init__("pyrealsense2", "fake pyrealsense2 (laif.services.perception.sources.realsense.fake)")
-        self.scene = scene
+        ScriptedCamera.__init__(self, scene)
         self.serial = serial
         self.depth_scale = depth_scale
         self.domain = domain
@@ -378,15 +369,8 @@ class FakeRealSense(types.ModuleType):
         self.colour_coeffs = tuple(colour_coeffs)
         self.colour_1280 = colour_1280
         self.max_timeout_sleep_s = max_timeout_sleep_s
-        self.calls: list[tuple[str, tuple[Any, ...]]] = []
-        self.served: list[int] = []
-        self.lock = threading.Lock()
-        self.plugged = True
-        self.plugged_since_ns = 0
-        self.generation = 0
         self.starts = 0
         self.timeouts = 0
-        self._cache: tuple[int, int, int, tuple[NDArray[np.uint8], NDArray[np.float32]]] | None = None
 
     # --- the SDK's factories (bound to this camera) ---------------------------------------------------
 
@@ -405,25 +389,6 @@ class FakeRealSense(types.ModuleType):
     def install(self, monkeypatch: Any) -> None:
         """Put this fake where ``import pyrealsense2`` finds it, through pytest's ``monkeypatch``."""
         monkeypatch.setitem(sys.modules, "pyrealsense2", self)
-
-    def record(self, name: str, *args: Any) -> None:
-        self.calls.append((name, args))
-
-    def count(self, name: str) -> int:
-        return sum(1 for call in list(self.calls) if call[0] == name)
-
-    def names(self) -> list[str]:
-        return [call[0] for call in list(self.calls)]
-
-    def unplug(self) -> None:
-        with self.lock:
-            self.plugged = False
-
-    def replug(self) -> None:
-        with self.lock:
-            self.plugged = True
-            self.plugged_since_ns = time.time_ns()
-            self.generation += 1
 
     def intrinsics_of(self, kind: stream, width: int, height: int) -> intrinsics:
         if kind is stream.color:
@@ -453,12 +418,3 @@ class FakeRealSense(types.ModuleType):
         rows = np.arange(height) * depth_m.shape[0] // height
         cols = np.arange(width) * depth_m.shape[1] // width
         return shifted[rows][:, cols]
-
-    def scene_frame(self, index: int, width: int, height: int) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
-        cache = self._cache
-        if cache is not None and cache[:3] == (index, width, height):
-            return cache[3]
-        bgr, depth = self.scene(index, width, height)
-        assert bgr.shape == (height, width, 3) and depth.shape == (height, width), "scene of the wrong size"
-        self._cache = (index, width, height, (bgr, depth))
-        return bgr, depth

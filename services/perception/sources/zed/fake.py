@@ -29,8 +29,8 @@ Put it where the source imports it (``sys.modules["pyzed.sl"]``, see
 from __future__ import annotations
 
 import enum
+import functools
 import sys
-import threading
 import time
 import types
 from collections.abc import Callable
@@ -39,8 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-#: ``scene(index, width, height) -> (bgr (H, W, 3) uint8, depth_m (H, W) float32, NaN for no depth)``.
-Scene = Callable[[int, int, int], tuple[NDArray[np.uint8], NDArray[np.float32]]]
+from laif.services.perception.sources.scripted import Scene, ScriptedCamera, moving_square
 
 #: Image sizes of the ZED 2's resolutions.
 RESOLUTION_SIZES = {"HD2K": (2208, 1242), "HD1080": (1920, 1080), "HD720": (1280, 720), "VGA": (672, 376)}
@@ -50,18 +49,8 @@ LEFT_HD720 = (528.43, 528.59, 641.37, 363.71)
 RAW_DISTORTION = (-0.0489421, 0.0208547, 0.000261529, -0.000580449, -0.00836067)
 
 
-def default_scene(index: int, width: int, height: int) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
-    """A grey gradient with a bright square that moves one pixel a frame; a plane at 0.8 m, the square at 0.5 m,
-    a hole (NaN) in the top-left corner."""
-    bgr = np.empty((height, width, 3), dtype=np.uint8)
-    bgr[:] = (np.arange(width, dtype=np.uint32) * 255 // max(width - 1, 1)).astype(np.uint8)[None, :, None]
-    depth = np.full((height, width), 0.8, dtype=np.float32)
-    side = max(4, min(width, height) // 8)
-    x0, y0 = (width // 4 + index) % max(width - side, 1), height // 2 - side // 2
-    bgr[y0:y0 + side, x0:x0 + side] = (40, 200, 250)
-    depth[y0:y0 + side, x0:x0 + side] = 0.5
-    depth[: height // 10, : width // 10] = np.nan
-    return bgr, depth
+default_scene: Scene = functools.partial(moving_square, hole=True)
+"""The default scene: a moving square, and a depth hole in the top-left corner."""
 
 
 class _Named(enum.Enum):
@@ -320,7 +309,7 @@ class Camera:
         self._sdk.record("Camera.retrieve_image", view)
         if self._grabbed is None:
             return ERROR_CODE.INVALID_FUNCTION_CALL
-        bgr, _ = self._sdk.frame(self._grabbed, *self._size)
+        bgr, _ = self._sdk.scene_frame(self._grabbed, *self._size)
         if view not in (VIEW.LEFT, VIEW.RIGHT, VIEW.LEFT_UNRECTIFIED):
             return ERROR_CODE.FAILURE
         bgra = np.empty((*bgr.shape[:2], 4), dtype=np.uint8)
@@ -337,7 +326,7 @@ class Camera:
             return ERROR_CODE.INVALID_FUNCTION_CALL
         if measure is not MEASURE.DEPTH or self._params.depth_mode is DEPTH_MODE.NONE:
             return ERROR_CODE.FAILURE
-        _, depth_m = self._sdk.frame(self._grabbed, *self._size)
+        _, depth_m = self._sdk.scene_frame(self._grabbed, *self._size)
         mat._data = (depth_m * np.float32(UNIT_SCALE[self._params.coordinate_units])).astype(np.float32)
         return ERROR_CODE.SUCCESS
 
@@ -367,7 +356,7 @@ class Camera:
                                                                  calibration(RAW_DISTORTION)))
 
 
-class FakeZedSDK(types.ModuleType):
+class FakeZedSDK(types.ModuleType, ScriptedCamera):
     """A ``pyzed.sl`` module with one simulated camera (see the module's docstring)."""
 
     ERROR_CODE = ERROR_CODE
@@ -388,7 +377,7 @@ class FakeZedSDK(types.ModuleType):
                  capture_stamp: Callable[[int, int], int] | None = None) -> None:
         """``capture_stamp(index, default_ns) -> ns`` scripts the IMAGE timestamps (e.g. a clock step)."""
         super().__init__("pyzed.sl", "fake ZED SDK (laif.services.perception.sources.zed.fake)")
-        self.scene = scene
+        ScriptedCamera.__init__(self, scene)
         self.serial = serial
         self.latency_s = latency_s
         self.t0_ns = time.time_ns() if t0_ns is None else t0_ns
@@ -397,15 +386,8 @@ class FakeZedSDK(types.ModuleType):
         self.grab_fail_s = grab_fail_s
         self.capture_stamp = capture_stamp
         self.svo_files: dict[str, int] = {}
-        self.calls: list[tuple[str, tuple[Any, ...]]] = []
-        self.served: list[int] = []
-        self.lock = threading.Lock()
-        self.plugged = True
-        self.plugged_since_ns = 0
-        self.generation = 0
         self.opened = 0
         self.failed_grabs = 0
-        self._cache: tuple[int, int, int, tuple[NDArray[np.uint8], NDArray[np.float32]]] | None = None
 
     # --- the SDK's factories (bound to this camera) ---------------------------------------------------
 
@@ -426,27 +408,6 @@ class FakeZedSDK(types.ModuleType):
         monkeypatch.setitem(sys.modules, "pyzed", package)
         monkeypatch.setitem(sys.modules, "pyzed.sl", self)
 
-    def record(self, name: str, *args: Any) -> None:
-        self.calls.append((name, args))
-
-    def count(self, name: str) -> int:
-        return sum(1 for call in list(self.calls) if call[0] == name)
-
-    def names(self) -> list[str]:
-        return [call[0] for call in list(self.calls)]
-
-    def unplug(self) -> None:
-        """The cable is pulled: ``grab`` fails and ``open`` cannot find the camera."""
-        with self.lock:
-            self.plugged = False
-
-    def replug(self) -> None:
-        """The cable is back (a new connection: a camera opened before only recovers if ``recovers_in_grab``)."""
-        with self.lock:
-            self.plugged = True
-            self.plugged_since_ns = time.time_ns()
-            self.generation += 1
-
     def add_svo(self, path: str, frames: int) -> None:
         """An SVO recording of ``frames`` frames of the scene that ``set_from_svo_file(path)`` opens."""
         self.svo_files[str(path)] = frames
@@ -461,13 +422,3 @@ class FakeZedSDK(types.ModuleType):
         """The host-clock capture time of frame ``index`` (what TIME_REFERENCE.IMAGE reports)."""
         stamp = self.t0_ns + index * int(1e9 / fps)
         return stamp if self.capture_stamp is None else int(self.capture_stamp(index, stamp))
-
-    def frame(self, index: int, width: int, height: int) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
-        """The scene's frame ``index`` (computed once for the image and the depth measure)."""
-        cache = self._cache
-        if cache is not None and cache[:3] == (index, width, height):
-            return cache[3]
-        bgr, depth = self.scene(index, width, height)
-        assert bgr.shape == (height, width, 3) and depth.shape == (height, width), "scene of the wrong size"
-        self._cache = (index, width, height, (bgr, depth))
-        return bgr, depth
