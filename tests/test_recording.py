@@ -265,7 +265,10 @@ def test_recorder_keeps_up_with_the_pipeline_rates_and_records_settings(
     counts: dict[str, int] = {}
     for message in file.messages():
         counts[message.topic] = counts.get(message.topic, 0) + 1
-    assert counts[keys.ROBOT_STATE.key(CELL)] == sent == 1500 and stats.dropped_queue_full == 0
+    # Seen once in CI under load: 1486 of 1500 states in the file although the writer had received enough samples;
+    # the message says what the recorder counted and whether the file was damaged, for the next one.
+    assert counts[keys.ROBOT_STATE.key(CELL)] == sent == 1500 and stats.dropped_queue_full == 0, (
+        counts, stats.as_dict(), file.problems)
     assert counts[keys.FINGERTIP.key(CELL, camera="cam0")] == len(published_obs) == 45
     assert stats.invalid == 1 and stats.invalid_by_key == {keys.ROBOT_STATE.key(CELL): 1}
     unknown = [m for m in file.messages([f"laif/{CELL}/experimental/**"])]

@@ -230,7 +230,8 @@ class McapFile:
                  end_ns: int | None = None, kinds: Iterable[str] | None = None) -> Iterator[RecordedMessage]:
         """Messages in file order (the recorder's receive order), filtered.
 
-        ``topics`` are Zenoh key expressions matched against channel topics;
+        ``topics`` are Zenoh key expressions matched against channel topics, or
+        topic names starting with ``/`` matched exactly (:func:`matches`);
         ``start_ns``/``end_ns`` bound the log time (``[start, end)``);
         ``kinds`` selects ``publish`` and/or ``reply`` channels.
         """
