@@ -136,6 +136,7 @@ def test_sigterm_stops_the_service_cleanly_and_a_busy_port_is_named(zenoh_endpoi
         with laif_process("viz", env={**os.environ, **env}, stderr=subprocess.PIPE, text=True) as second:
             _, error = second.communicate(timeout=30)
             assert second.returncode == 1 and f"port={port}" in error and "viz.port" in error
+            assert "Traceback" not in error  # the half-started service shuts down cleanly
         first.send_signal(signal.SIGTERM)
         _, log = first.communicate(timeout=30)
         assert first.returncode == 0 and "stopped" in log

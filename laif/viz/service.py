@@ -71,6 +71,8 @@ class VizService(Service[VizSettings]):
         self.scene = Scene(s.scene)
         self.inbox: queue.Queue[Message] = queue.Queue(maxsize=s.backlog)
         self.context = foxglove.Context()
+        self.channels: dict[topics.VizTopic, foxglove.Channel] = {}
+        self.server: foxglove.WebSocketServer | None = None  # shutdown() closes what start() got to
         try:
             self.server = foxglove.start_server(name=f"laif {cell}", host=s.host, port=s.port, context=self.context)
         except Exception as exc:  # the SDK raises its own error type for a busy or invalid address
@@ -184,4 +186,5 @@ class VizService(Service[VizSettings]):
     def shutdown(self) -> None:
         for channel in self.channels.values():
             channel.close()
-        self.server.stop()
+        if self.server is not None:
+            self.server.stop()
