@@ -29,8 +29,6 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-import zenoh
-
 from laif.cli import port_number, positive_int
 from laif.client.operator import FUSION, OperatorClient
 from laif.common.bus import Bus, ZenohSettings, open_session
@@ -42,7 +40,8 @@ from laif.simulation.metrics import format_table
 from laif.tools import connection
 from laif.tools.operator import DEFAULT_CELL, ConsoleError, confirm_motion
 from laif.tools.supervisor import Launcher
-from laif.viz.launch import DEFAULT_PORT, viz_process
+from laif.viz.launch import DEFAULT_PORT, viz_host_map
+from laif.viz.service import viz_address
 
 COLUMNS = ["rep", "mean_det_P", "max_det_P", "rms_error_m", "camera_rotation_rad", "size_improvement", "enough"]
 
@@ -76,8 +75,9 @@ def main(args: argparse.Namespace) -> int:
     def progress(message: str) -> None:
         print(f"[{time.monotonic() - started:6.1f} s] {message}", file=sys.stderr, flush=True)
 
-    with launched(args.map, args.host, out, progress), open_session(joined.zenoh) as session, \
-            Bus(session, cell) as bus, viewed(args.viz, args.viz_config, session, cell, joined.zenoh, out, progress):
+    with launched(args.map, args.host, out, progress), viewed(args.viz, args.viz_config, cell, joined.zenoh, out,
+                                                              progress), \
+            open_session(joined.zenoh) as session, Bus(session, cell) as bus:
         operator = OperatorClient(bus, args.skill or "default")
         recorder = Recorder(bus)
         if args.skill is None:
@@ -128,16 +128,18 @@ def enter_stops() -> threading.Event:
 
 
 @contextlib.contextmanager
-def viewed(port: int | None, config: Path | None, session: zenoh.Session, cell: str, zenoh_settings: ZenohSettings,
-           out: Path, progress: Callable[[str], None]) -> Iterator[None]:
+def viewed(port: int | None, config: Path | None, cell: str, zenoh_settings: ZenohSettings, out: Path,
+           progress: Callable[[str], None]) -> Iterator[None]:
     """``laif viz`` on this machine for the run (nothing without ``--viz``); its log in the run folder."""
     if port is None:
         yield
         return
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "viz.log", "w") as log, viz_process(session, cell, zenoh_settings, port, log, config) as address:
-        progress(f"live view on {address} (Foxglove: Open connection -> Foxglove WebSocket; layout "
-                 f"deploy/foxglove/laif.json)")
+    with open(out / "viz.log", "w") as log, \
+            Launcher(viz_host_map(out, cell, zenoh_settings, port, config), output=log) as launcher:
+        launcher.wait_until_alive(timeout_s=30.0)
+        progress(f"live view on {viz_address('127.0.0.1', port)} (Foxglove: Open connection -> Foxglove "
+                 f"WebSocket; layout deploy/foxglove/laif.json)")
         yield
 
 

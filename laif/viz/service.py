@@ -49,6 +49,11 @@ from laif.viz.scene import Scene, SceneSettings, VizMessage, message_encoding, s
 RATE_WINDOW_S = 5.0
 
 
+def viz_address(host: str, port: int) -> str:
+    """The address to open in Foxglove for a server bound to ``host`` (a local or any-address bind: localhost)."""
+    return f"ws://{'localhost' if host in ('0.0.0.0', '127.0.0.1', '::') else host}:{port}"
+
+
 class VizSettings(ServiceSettings):
     """Settings of ``laif viz`` (TOML file plus ``LAIF_VIZ__...`` environment overrides)."""
 
@@ -98,8 +103,7 @@ class VizService(Service[VizSettings]):
 
     @property
     def address(self) -> str:
-        host = "localhost" if self.settings.host in ("0.0.0.0", "127.0.0.1", "::") else self.settings.host
-        return f"ws://{host}:{self.server.port}"
+        return viz_address(self.settings.host, self.server.port)
 
     def _enqueue(self, message: Message) -> None:
         """Zenoh's thread: queue, dropping the oldest when the worker falls behind."""
