@@ -37,6 +37,7 @@ from __future__ import annotations
 import base64
 import json
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,7 +48,7 @@ from foxglove import messages as fg
 from pydantic import BaseModel, ConfigDict, Field
 
 from laif.common.covariance import CovarianceSettings, camera_covariance, viewing_ray
-from laif.common.geometry import FloatArray, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from laif.common.geometry import FloatArray, quat_wxyz_to_matrix
 from laif.common.messages import (
     CameraIntrinsics,
     CompressedImage,
@@ -140,16 +141,18 @@ def timestamp(stamp_ns: int) -> fg.Timestamp:
     return fg.Timestamp(sec=stamp_ns // 1_000_000_000, nsec=stamp_ns % 1_000_000_000)
 
 
+def vector3(v: FloatArray) -> fg.Vector3:
+    return fg.Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
 def quaternion(rotation: FloatArray) -> fg.Quaternion:
     """A rotation matrix (3, 3) as Foxglove's (x, y, z, w) quaternion."""
-    w, x, y, z = matrix_to_quat_wxyz(rotation)
+    x, y, z, w = pin.Quaternion(np.asarray(rotation, dtype=float)).coeffs()  # pinocchio stores (x, y, z, w)
     return fg.Quaternion(x=float(x), y=float(y), z=float(z), w=float(w))
 
 
 def pose(position: FloatArray, rotation: FloatArray | None = None) -> fg.Pose:
-    p = np.asarray(position, dtype=float)
-    return fg.Pose(position=fg.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                   orientation=quaternion(np.eye(3) if rotation is None else rotation))
+    return fg.Pose(position=vector3(position), orientation=quaternion(np.eye(3) if rotation is None else rotation))
 
 
 def point(p: FloatArray) -> fg.Point3:
@@ -177,7 +180,7 @@ def ellipsoid(center: FloatArray, covariance: FloatArray, color: fg.Color, setti
     rotation, diameters = ellipsoid_axes(np.asarray(covariance, dtype=float), settings.sigma_scale,
                                          settings.max_ellipsoid_m)
     return fg.SpherePrimitive(pose=pose(center, rotation),
-                              size=fg.Vector3(x=float(diameters[0]), y=float(diameters[1]), z=float(diameters[2])),
+                              size=vector3(diameters),
                               color=color)
 
 
@@ -202,11 +205,8 @@ def line_strip(points: list[fg.Point3], color: fg.Color, thickness_px: float = 3
 
 def transform(stamp_ns: int, parent: str, child: str, placement: pin.SE3) -> fg.FrameTransform:
     """The parent-from-child ``placement`` as a Foxglove transform."""
-    x, y, z, w = pin.Quaternion(placement.rotation).coeffs()  # pinocchio stores (x, y, z, w)
-    p = placement.translation
     return fg.FrameTransform(timestamp=timestamp(stamp_ns), parent_frame_id=parent, child_frame_id=child,
-                             translation=fg.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                             rotation=fg.Quaternion(x=float(x), y=float(y), z=float(z), w=float(w)))
+                             translation=vector3(placement.translation), rotation=quaternion(placement.rotation))
 
 
 def color(r: float, g: float, b: float, a: float = 1.0) -> fg.Color:
@@ -228,10 +228,6 @@ LINK_COLOR = color(0.7, 0.72, 0.75, 1.0)
 def repetition_color(repetition: int, alpha: float = 1.0) -> fg.Color:
     r, g, b = REPETITION_COLORS[(repetition - 1) % len(REPETITION_COLORS)]
     return color(r, g, b, alpha)
-
-
-def forever() -> fg.Duration:
-    return fg.Duration(sec=0, nsec=0)
 
 
 def entity(stamp_ns: int, entity_id: str, frame_id: str = BASE_FRAME, lifetime_s: float = 0.0,
@@ -275,7 +271,6 @@ class RobotDrawing:
             links.append(Link(name, BASE_FRAME if index == 0 else joints[index - 1],
                               np.array(after.translation, dtype=float)))
         self.links: tuple[Link, ...] = tuple(links)
-        self._flange_in_last = flange
 
     def transforms(self, state: RobotState) -> fg.FrameTransforms:
         """base -> joint1 -> ... -> joint6 -> tool0 -> camera at the state's joint angles."""
@@ -350,26 +345,17 @@ class Scene:
         self._truth_paths: dict[int, list[fg.Point3]] = {}
         self._sigma: tuple[int, FloatArray, FloatArray] | None = None
         self._image_width: int | None = None
+        self._handlers: dict[type[Message], Callable[[Any], list[VizMessage]]] = {
+            RobotState: self.on_robot_state, FusionEstimate: self.on_estimate,
+            FingertipObservation: self.on_observation, GroundTruthPoint: self.on_ground_truth,
+            RepetitionEvent: self.on_event, ModelRecord: self.on_model, CompressedImage: self.on_preview}
 
     # -- dispatch ----------------------------------------------------------------------------------
 
     def on_message(self, message: Message) -> list[VizMessage]:
         """The Foxglove messages one pipeline message produces (often none: rate limits, unused types)."""
-        if isinstance(message, RobotState):
-            return self.on_robot_state(message)
-        if isinstance(message, FusionEstimate):
-            return self.on_estimate(message)
-        if isinstance(message, FingertipObservation):
-            return self.on_observation(message)
-        if isinstance(message, GroundTruthPoint):
-            return self.on_ground_truth(message)
-        if isinstance(message, RepetitionEvent):
-            return self.on_event(message)
-        if isinstance(message, ModelRecord):
-            return self.on_model(message)
-        if isinstance(message, CompressedImage):
-            return self.on_preview(message)
-        return []
+        handler = self._handlers.get(type(message))
+        return [] if handler is None else handler(message)
 
     def _due(self, topic: VizTopic, stamp_ns: int) -> bool:
         return self._rates[topic].due(stamp_ns)
