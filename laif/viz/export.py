@@ -78,8 +78,8 @@ def export_foxglove(source: Path | str, output: Path | str, settings: SceneSetti
         nonlocal scene
         if scene is None:
             scene = SceneChannels(writer, settings, camera)
-        if message.channel.model is None:
-            return
+        if not scene.scene.draws(message.channel.model):
+            return  # robot commands, statuses, ...: copied, never decoded
         try:
             decoded = message.decode()
         except Exception:  # noqa: BLE001 - the copy keeps it; the scene just skips what does not decode

@@ -357,6 +357,10 @@ class Scene:
         handler = self._handlers.get(type(message))
         return [] if handler is None else handler(message)
 
+    def draws(self, model: type[Message] | None) -> bool:
+        """Whether messages of ``model`` can produce anything (others need not even be decoded)."""
+        return model in self._handlers
+
     def _due(self, topic: VizTopic, stamp_ns: int) -> bool:
         return self._rates[topic].due(stamp_ns)
 
