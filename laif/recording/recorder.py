@@ -43,7 +43,6 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Callable
 from typing import IO, TYPE_CHECKING, Any, Literal
 
 import zenoh
@@ -85,10 +84,12 @@ class RecorderStats:
 
 
 class _Reply:
-    __slots__ = ("recv_ns", "key", "payload", "model")
+    """A query reply the recorder fetched: its bytes as received and the message they validated as."""
 
-    def __init__(self, recv_ns: int, key: str, payload: bytes, model: type[Message]) -> None:
-        self.recv_ns, self.key, self.payload, self.model = recv_ns, key, payload, model
+    __slots__ = ("recv_ns", "key", "payload", "message")
+
+    def __init__(self, recv_ns: int, key: str, payload: bytes, message: Message) -> None:
+        self.recv_ns, self.key, self.payload, self.message = recv_ns, key, payload, message
 
 
 class _Metadata:
@@ -260,11 +261,11 @@ class McapRecorder:
                 elif item is _STOP:
                     break
                 elif isinstance(item, _Reply):
-                    writer.write(item.key, item.payload, item.recv_ns, _stamp(item.payload, item.recv_ns),
-                                 item.model, kind="reply")
+                    writer.write(item.key, item.payload, item.recv_ns, item.message.stamp_ns, type(item.message),
+                                 kind="reply")
                     self.stats.replies += 1
-                    if self._scene is not None and item.model is ModelRecord:
-                        self._draw(item.key, lambda: ModelRecord.decode(item.payload), item.recv_ns)
+                    if self._scene is not None and isinstance(item.message, ModelRecord):
+                        self._draw(item.key, item.message, item.recv_ns)
                 elif isinstance(item, _Metadata):
                     writer.add_metadata(item.name, item.values)
                 elif isinstance(item, _Barrier):
@@ -301,7 +302,7 @@ class McapRecorder:
             writer.write(key, payload, recv_ns, message.stamp_ns, model)
             self.stats.written += 1
             if self._scene is not None:
-                self._draw(key, lambda: message, recv_ns)
+                self._draw(key, message, recv_ns)
             if model is RepetitionEvent:
                 self._on_event(message, key.split("/")[1])  # type: ignore[arg-type]
             return
@@ -312,11 +313,11 @@ class McapRecorder:
         self.stats.written += 1
         self.stats.unknown_recorded += 1
 
-    def _draw(self, key: str, message: Callable[[], Message], recv_ns: int) -> None:
+    def _draw(self, key: str, message: Message, recv_ns: int) -> None:
         """The scene of one recorded message; a failure costs only the drawing (counted), never the recording."""
         assert self._scene is not None
         try:
-            self._scene.add(key, message(), recv_ns)
+            self._scene.add(key, message, recv_ns)
         except Exception:  # noqa: BLE001
             self.stats.scene_errors += 1
             self._warn.warning(f"scene:{key}", f"cannot draw a message of {key} (it is recorded)")
@@ -369,7 +370,7 @@ class McapRecorder:
             key = str(reply.ok.key_expr)
             if isinstance(message, ServiceStatus):  # the services answer on the queried (wildcard) key
                 key = selector.rpartition("/")[0] + "/" + message.service
-            self._samples.put(_Reply(time.time_ns(), key, payload, model))
+            self._samples.put(_Reply(time.time_ns(), key, payload, message))
         return replies
 
     def _fetch_statuses(self, cell: str, as_metadata: bool) -> None:
