@@ -26,7 +26,6 @@ channel, the recorder writing the scene live). Reports:
 from __future__ import annotations
 
 import json
-import socket
 import struct
 import tempfile
 import threading
@@ -38,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from laif.bench.pipeline import cpu_seconds
+from laif.common.bus import free_loopback_port
 from laif.demo.analysis import repetition_row
 from laif.demo.run import DemoOptions, demo_plan, pipeline, run_repetition
 from laif.viz.export import export_foxglove
@@ -47,11 +47,6 @@ SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 MESSAGE_DATA = 0x01
 ROWS = ("mean_det_P", "rms_error_m", "live_rms_error_m")
 
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 class FoxgloveClient:
@@ -108,7 +103,7 @@ class FoxgloveClient:
 def run_demo(folder: Path, view: bool, reps: int, duration_s: float) -> dict[str, Any]:
     """One experiment; with ``view``: laif viz, a client and the recorder's live scene."""
     options = DemoOptions(out=folder, reps=reps, experiments=(EXPERIMENT,), path_duration_s=duration_s,
-                          record_scene=view, viz_port=free_port() if view else None)
+                          record_scene=view, viz_port=free_loopback_port() if view else None)
     rows, cpu_s, wall_s = [], 0.0, 0.0
     client = None
     with pipeline(EXPERIMENT, options, lambda _m: None) as (launcher, operator, recorder):
@@ -132,7 +127,7 @@ def run_demo(folder: Path, view: bool, reps: int, duration_s: float) -> dict[str
         finally:
             if client is not None:
                 client.close()
-    result: dict[str, Any] = {"rows": rows, "repetition_s": wall_s, "recording": folder / EXPERIMENT / "session.mcap"}
+    result: dict[str, Any] = {"rows": rows, "recording": folder / EXPERIMENT / "session.mcap"}
     if client is not None:
         result["viz_cpu_percent"] = 100.0 * cpu_s / wall_s
         result["viz_publish_hz"] = {topic: count / wall_s for topic, count in sorted(client.counts.items())}

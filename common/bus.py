@@ -319,8 +319,13 @@ def router(listen: list[str]) -> Iterator[zenoh.Session]:
         yield session
 
 
-def free_loopback_endpoint() -> str:
-    """A ``tcp/127.0.0.1:<port>`` endpoint on a port that was free a moment ago (tests, benchmarks)."""
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (tests, benchmarks)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
         probe.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{probe.getsockname()[1]}"
+        return int(probe.getsockname()[1])
+
+
+def free_loopback_endpoint() -> str:
+    """A ``tcp/127.0.0.1:<port>`` endpoint on a port that was free a moment ago (tests, benchmarks)."""
+    return f"tcp/127.0.0.1:{free_loopback_port()}"

@@ -7,31 +7,25 @@ command a lab runs, as a process of its own, with stdin closed (repetition 1 end
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from laif.common.bus import free_loopback_endpoint
+from laif.common.bus import free_loopback_endpoint, free_loopback_port
 from laif.demo.run import CELL, DemoOptions, write_host_map
 from laif.tools.supervisor import Launcher
 
 pytestmark = pytest.mark.slow
 
 
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
 
 def test_the_experiment_runs_the_repetitions_and_its_live_view_comes_and_goes(tmp_path: Path) -> None:
     endpoint = free_loopback_endpoint()
     map_path = write_host_map(tmp_path / "cell", "no_occlusion", DemoOptions(out=tmp_path, path_duration_s=3.0),
                               endpoint)
-    port, out = free_port(), tmp_path / "run"
+    port, out = free_loopback_port(), tmp_path / "run"
     with open(tmp_path / "services.log", "w") as log, Launcher(map_path, output=log) as launcher:
         launcher.wait_until_alive(timeout_s=60.0)
         result = subprocess.run(

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from laif.common import keys
-from laif.common.bus import Bus, ZenohSettings
+from laif.common.bus import Bus, ZenohSettings, free_loopback_port
 from laif.common.messages import CompressedImage, Message, ServiceStatus
 from laif.viz import topics
 from laif.viz.service import VizService, VizSettings
@@ -32,11 +32,6 @@ from support.waiting import wait_for
 
 CELL = "viztest"
 
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def now_stamped(message: Message, offset_ns: int) -> Message:
@@ -77,7 +72,7 @@ class Publisher:
 
 @pytest.fixture()
 def viz(client_settings: ZenohSettings, open_bus) -> Iterator[tuple[str, Publisher, Bus]]:  # type: ignore[no-untyped-def]
-    port = free_port()
+    port = free_loopback_port()
     settings = VizSettings(cell=CELL, port=port, camera="cam0", zenoh=client_settings)
     with ServiceThread(VizService, settings):
         bus = open_bus(CELL)
@@ -127,7 +122,7 @@ def test_invalid_messages_are_dropped_and_counted_and_the_view_goes_on(viz: tupl
 
 
 def test_sigterm_stops_the_service_cleanly_and_a_busy_port_is_named(zenoh_endpoint: str) -> None:
-    port = free_port()
+    port = free_loopback_port()
     env = {"LAIF_VIZ__CELL": CELL, "LAIF_VIZ__PORT": str(port),
            "LAIF_VIZ__ZENOH": ZenohSettings(connect=[zenoh_endpoint]).model_dump_json()}
 

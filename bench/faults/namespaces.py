@@ -12,11 +12,11 @@ import contextlib
 import os
 import re
 import shutil
-import socket
 import subprocess
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+from laif.common.bus import free_loopback_port
 from laif.common.errors import LaifError
 
 ROUTER_PORT, TLS_PORT = 7447, 7448
@@ -98,12 +98,6 @@ class Hosts:
         _ip("-n", self.gpu_ns, "link", "set", self.lab_links[1], "up")  # type: ignore[arg-type]
 
 
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
 def _free_subnet(pid: int) -> int:
     """A 10.231.<n>.0/29 that no interface of this namespace uses (another run's management link may)."""
     used = set(re.findall(r"inet 10\.231\.(\d+)\.", _ip("-o", "-4", "addr", "show", check=False).stdout))
@@ -121,7 +115,7 @@ def lab_hosts(netns: bool) -> Iterator[Hosts]:
     Everything created is deleted on exit, also after an error.
     """
     if not netns:
-        yield Hosts(None, None, "127.0.0.1", "127.0.0.1", "127.0.0.1", _free_port(), _free_port())
+        yield Hosts(None, None, "127.0.0.1", "127.0.0.1", "127.0.0.1", free_loopback_port(), free_loopback_port())
         return
     remove_stale_namespaces()
     pid = os.getpid()
