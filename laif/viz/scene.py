@@ -413,10 +413,6 @@ class Scene:
         """The model paths known, as ``skill/repetition`` (the repetition they are the model of)."""
         return [f"{skill}/{repetition}" for skill, repetition in sorted(list(self._models))]
 
-    def has_model(self, skill: str, repetition: int) -> bool:
-        """Whether the model path of ``repetition`` (the previous one's model) is known."""
-        return (skill, repetition) in self._models
-
     def on_preview(self, image: CompressedImage) -> list[VizMessage]:
         if not self._due(topics.IMAGE, image.stamp_ns):
             return []

@@ -139,8 +139,7 @@ class VizService(Service[VizSettings]):
             # The model of the next repetition: the one just trained, or (joining late) the previous one.
             repetition = message.repetition if message.event == "trained" else message.repetition - 1
             wanted = (message.skill, repetition)
-            if repetition >= 1 and not self.scene.has_model(message.skill, repetition + 1) \
-                    and wanted not in self.requested:
+            if repetition >= 1 and wanted not in self.requested:  # each model is fetched once
                 self.requested.add(wanted)
                 self.fetches.put(wanted)
 
