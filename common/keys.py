@@ -136,3 +136,9 @@ def topic_for_key(key: str) -> Topic | None:
         if regex.match(key):
             return topic
     return None
+
+
+def cell_of(key: str) -> str:
+    """The cell chunk of a ``laif/<cell>/...`` key; ``""`` for any other key."""
+    parts = key.split("/", 2)
+    return parts[1] if len(parts) == 3 and parts[0] == "laif" else ""

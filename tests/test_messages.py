@@ -10,7 +10,7 @@ import pytest
 
 from laif.common.samples import sample_messages
 from laif.common.errors import InvalidMessage
-from laif.common.keys import TOPICS, topic_for_key
+from laif.common.keys import TOPICS, cell_of, topic_for_key
 from laif.common.messages import (
     ALL_MESSAGES,
     MAX_TWIST_ANGULAR_RAD_S,
@@ -119,7 +119,9 @@ def test_every_published_key_maps_back_to_its_topic() -> None:
             continue
         key = topic.key("lab1", camera="cam0")
         assert topic_for_key(key) is topic
+        assert cell_of(key) == "lab1"
     assert topic_for_key("laif/lab1/unknown/thing") is None
+    assert cell_of("/tf") == cell_of("laif/lab1") == cell_of("other/lab1/x") == ""
 
 
 def test_key_chunks_reject_wildcards_and_slashes() -> None:

@@ -304,7 +304,7 @@ class McapRecorder:
             if self._scene is not None:
                 self._draw(key, message, recv_ns)
             if model is RepetitionEvent:
-                self._on_event(message, key.split("/")[1])  # type: ignore[arg-type]
+                self._on_event(message, keys.cell_of(key))  # type: ignore[arg-type]
             return
         if self.unknown == "skip" or not _is_json(payload, encoding):
             self.stats.unknown_skipped += 1

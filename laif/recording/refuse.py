@@ -136,7 +136,7 @@ def recording_cell(file: McapFile) -> str | None:
     if recording.get("cell") and "*" not in recording["cell"]:
         return recording["cell"]
     topics = {c.topic for c in file.channels.values()}
-    cells = {t.split("/")[1] for t in topics if t.startswith("laif/") and t.count("/") >= 2}
+    cells = {cell for topic in topics if (cell := keys.cell_of(topic))}
     return cells.pop() if len(cells) == 1 else None
 
 
@@ -167,7 +167,7 @@ class RecordedLateArrivals:
         return paired
 
     def feed(self, recorded: RecordedMessage, message: object) -> None:
-        cell = recorded.topic.split("/")[1] if recorded.topic.count("/") >= 2 else ""
+        cell = keys.cell_of(recorded.topic)
         if isinstance(message, RepetitionEvent) and recorded.topic == keys.REPETITION_EVENT.key(cell):
             if message.event == "started":
                 self._open[(cell, message.skill, message.repetition)] = recorded.log_time_ns

@@ -229,8 +229,7 @@ class _FollowOrder:
         known = self.channels.get(message.channel.id)
         if known is None:
             topic = message.topic
-            known = self.channels[message.channel.id] = (
-                topic.split("/")[1] if topic.count("/") >= 2 else "", keys.topic_for_key(topic))
+            known = self.channels[message.channel.id] = (keys.cell_of(topic), keys.topic_for_key(topic))
         return known
 
     def hold(self, message: RecordedMessage) -> bool:
