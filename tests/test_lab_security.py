@@ -17,9 +17,11 @@ import zenoh
 from laif.bench.faults.attacks import client_config
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session
-from laif.common.messages import CameraTwistCommand, CommandReply, RobotCommand, RobotState
-from support.bus import subscribed
+from laif.common.messages import CameraTwistCommand, CommandReply, RobotCommand, RobotState, ServiceStatus
+from laif.viz.service import VizService, VizSettings
+from support.bus import alive_tokens, subscribed
 from support.robot import robot_state
+from support.services import ServiceThread
 from support.waiting import wait_for
 
 pytest.importorskip("cryptography")
@@ -113,11 +115,6 @@ def test_perception_reads_the_robot_state(
 def test_the_live_view_runs_as_the_operator(secrets: Path, secure_router: tuple[str, str]) -> None:
     """laif experiment --viz hands laif viz the operator's identity: it reads the cell, declares its token and
     answers its status; the monitor sees both."""
-    from laif.common.messages import ServiceStatus
-    from laif.viz.service import VizService, VizSettings
-    from support.bus import alive_tokens
-    from support.services import ServiceThread
-
     tcp, _tls = secure_router
     cell = "acltest3"
     settings = VizSettings(cell=cell, port=0, zenoh=client(secrets, "operator", tcp))
