@@ -78,12 +78,6 @@ def ensure_node_modules() -> Path:
     return NODE_DIR
 
 
-@pytest.fixture(scope="session")
-def node_clients() -> Path:
-    """The session fixture form of ensure_node_modules() (import it into a test module to use it)."""
-    return ensure_node_modules()
-
-
 def _run(what: str, args: list[str], timeout: float) -> dict[str, Any]:
     ensure_node_modules()
     done = subprocess.run(["node", *args], cwd=NODE_DIR, capture_output=True, text=True, timeout=timeout)

@@ -8,15 +8,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from laif.common import keys
 from laif.common.dmp import DMP
 from laif.common.geometry import look_at_rotation, matrix_to_quat_wxyz
 from laif.common.messages import (
     CameraIntrinsics,
+    CompressedImage,
     FingertipObservation,
     FusionEstimate,
     GroundTruthPoint,
     Message,
     ModelRecord,
+    OccluderBox,
+    RepetitionEvent,
     RepetitionStats,
     RobotState,
 )
@@ -95,9 +99,6 @@ def session_messages(logs: list[RepetitionLog], cell: str = "test", camera: str 
     camera-frame point at 0.4 m and, every tenth, an occluder box with a depth. ``preview``: a JPEG preview
     (160 x 120, OpenCV) every 0.5 s of each repetition.
     """
-    from laif.common import keys
-    from laif.common.messages import CompressedImage, OccluderBox, RepetitionEvent
-
     stream: list[tuple[int, int, str, Message, str]] = []
     order = 0
 
