@@ -45,6 +45,7 @@ from laif.deploy import DEPLOY
 from laif.recording.recorder import McapRecorder
 from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.tools.supervisor import Launcher
+from laif.viz.launch import viz_service
 
 LOGGER = logging.getLogger("laif.demo")
 CELL = "sim"
@@ -132,8 +133,8 @@ def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint
         overrides["perception"]["LAIF_PERCEPTION__SOURCE__OCCLUDER"] = json.dumps(
             {"centre_m": occluder_centre(REFERENCE_STARTS[0]).tolist()})
     if options.viz_port is not None:
-        overrides["viz"] = {"LAIF_VIZ__PORT": str(options.viz_port)}
-        base["service"] = [*base["service"], {"name": "viz", "command": ["laif", "viz"], "config": "sim/viz.toml"}]
+        viz = viz_service(options.viz_port, options.host_map.parent / "sim" / "viz.toml")
+        base["service"] = [*base["service"], viz]
     services = []
     for service in base["service"]:
         name = service["name"]
@@ -142,7 +143,7 @@ def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint
             "name": name, "command": service["command"],
             "config": str((options.host_map.parent / service["config"]).resolve()),
             "env": {**service.get("env", {}), prefix + "ZENOH__CONNECT": connect, **overrides.get(name, {})},
-            **{key: service[key] for key in ("restart", "alive") if key in service},
+            **{key: service[key] for key in ("restart", "alive", "startup_grace_s") if key in service},
         })
     document = {"cell": CELL, "router": {"listen": [endpoint]}, "defaults": base.get("defaults", {}),
                 "env": base.get("env", {}), "service": services}

@@ -26,7 +26,7 @@ ROBOT = VizTopic("/robot", "foxglove.SceneUpdate", "The arm as a chain of primit
 PATHS = VizTopic("/paths", "foxglove.SceneUpdate",
                  "Fused path (per repetition), the model's path, the ground truth when simulated.")
 ELLIPSOIDS = VizTopic("/ellipsoids", "foxglove.SceneUpdate", "P, Q and Sigma at the newest tick, a trail of P.")
-OCCLUDER = VizTopic("/occluder", "foxglove.SceneUpdate", "The detected occluders, as spheres in the base frame.")
+OCCLUDER = VizTopic("/occluder", "foxglove.SceneUpdate", "The detected occluders, as spheres where the camera saw them.")
 CALIBRATION = VizTopic("/camera/calibration", "foxglove.CameraCalibration", "The camera's intrinsics: its frustum.")
 IMAGE = VizTopic("/camera/image", "foxglove.CompressedImage", "The annotated preview image.")
 METRICS = VizTopic("/metrics", "laif.VizMetrics", "Per-tick det P, log det P, log det Q, NEES, error: plottable.")
