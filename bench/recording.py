@@ -126,8 +126,9 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
     repetition (with the late arrivals unless ``record_late_arrivals`` is
     false) and each trained model, as ``laif record`` does.
     """
+    from laif.common.repetition import CameraMount
     from laif.services.fusion.service import FusionService
-    from laif.services.fusion.settings import CameraMount, FusionSettings
+    from laif.services.fusion.settings import FusionSettings
 
     settings = FusionSettings(cell=cell, skill="curve", store_dir=Path(store_dir), lag_s=0.03,
                               cameras=[CameraMount(name="cam0")], hand_lost_timeout_s=0.0,

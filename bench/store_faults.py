@@ -39,9 +39,10 @@ from laif.common.errors import LaifError
 from laif.common.geometry import look_at_rotation, matrix_to_quat_wxyz
 from laif.common.messages import FingertipObservation, ModelRecord, RepetitionEvent
 from laif.common.reference import PIVOT_M, ZED2_HD720_PINHOLE
+from laif.common.repetition import CameraMount
 from laif.common.service import run_service
 from laif.services.fusion.service import FusionService
-from laif.services.fusion.settings import CameraMount, FusionSettings
+from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import ModelStore, StoreError
 
 LOGGER = logging.getLogger("laif.bench.store_faults")

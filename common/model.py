@@ -45,6 +45,11 @@ def first_prior(settings: ModelSettings) -> Prior:
     return Prior(None, first_repetition_covariance(1, 3, settings.sigma0_m), None)
 
 
+def prior_for(latest: ModelRecord | None, settings: ModelSettings) -> Prior:
+    """The model of the next repetition: from the newest stored one, or the first repetition's without one."""
+    return first_prior(settings) if latest is None else prior_from_record(latest, settings)
+
+
 def prior_from_record(record: ModelRecord, settings: ModelSettings) -> Prior:
     """The next repetition's model: the DMP rolled out on the tick grid, ``Q`` from ``P`` (+ ``Q_fit``)."""
     if not math.isclose(record.covariance_dt_s, settings.tick_s):

@@ -1,4 +1,4 @@
-"""Fusion's alignment (services/fusion/repetition.py with ``align``): a person at another pace, offline."""
+"""Fusion's alignment (common/repetition with ``align``): a person at another pace, offline."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from laif.common.human import VariedDemonstration
 from laif.common.messages import ModelRecord
 from laif.common.model import first_prior, prior_from_record
 from laif.common.scene import TablePath, circling_camera_pose
-from laif.services.fusion.repetition import RepetitionFusion
+from laif.common.repetition import RepetitionFusion
 from laif.services.fusion.settings import FusionSettings
 from support.camera import observation_of
 
@@ -32,7 +32,7 @@ def repetition(model: ModelRecord | None, demonstrator: VariedDemonstration | Ta
     ``chunks`` advances up to ``duration_s`` (or until the data ends it), then trained."""
     prior = first_prior(SETTINGS.model) if model is None else prior_from_record(model, SETTINGS.model)
     start_ns = START_NS + int(start_s * 1e9)
-    fusion = RepetitionFusion(start_ns, prior, SETTINGS, poses, np.zeros(3))
+    fusion = RepetitionFusion(start_ns, prior, SETTINGS, poses)
     times = np.arange(0.0, duration_s, 0.05)
     for t, point in zip(times, demonstrator.position(times)):
         stamp = start_ns + int(round(t * 1e9))
@@ -91,7 +91,7 @@ def test_alignment_costs_little_for_a_person_at_the_reference_pace(first_model: 
     3.8 mm on the clock."""
     clock = SETTINGS.model_copy(update={"align": False})
     prior = prior_from_record(first_model, clock.model)
-    fusion = RepetitionFusion(START_NS + int(10e9), prior, clock, poses, np.zeros(3))
+    fusion = RepetitionFusion(START_NS + int(10e9), prior, clock, poses)
     for t, point in zip(times := np.arange(0.0, PATH.duration_s, 0.05), PATH.position(times)):
         stamp = START_NS + int(10e9) + int(round(t * 1e9))
         fusion.add(observation_of(point, *poses("camera", stamp), stamp))
@@ -114,7 +114,7 @@ def test_advancing_in_chunks_fuses_the_same_repetition_bit_for_bit(first_model: 
 def test_without_alignment_a_repetition_is_fused_on_the_clock(first_model: ModelRecord) -> None:
     settings = SETTINGS.model_copy(update={"align": False})
     prior = prior_from_record(first_model, settings.model)
-    fusion = RepetitionFusion(START_NS, prior, settings, poses, np.zeros(3))
+    fusion = RepetitionFusion(START_NS, prior, settings, poses)
     assert fusion.phase_model is None
     fusion.advance(START_NS + int(5e9))
     assert fusion.end_reason is None and fusion.ticks == 2501
@@ -124,7 +124,7 @@ def test_without_alignment_a_repetition_is_fused_on_the_clock(first_model: Model
 def test_an_operator_driven_cell_can_keep_the_data_from_ending_a_repetition(first_model: ModelRecord) -> None:
     # end_on_data = false: aligned as ever, but only the operator (or a time limit) ends the repetition.
     settings = SETTINGS.model_copy(update={"end_on_data": False})
-    fusion = RepetitionFusion(START_NS, prior_from_record(first_model, settings.model), settings, poses, np.zeros(3))
+    fusion = RepetitionFusion(START_NS, prior_from_record(first_model, settings.model), settings, poses)
     assert fusion.phase_model is not None
     for t, point in zip(times := np.arange(0.0, PATH.duration_s, 0.05), PATH.position(times)):
         stamp = START_NS + int(round(t * 1e9))

@@ -40,7 +40,7 @@ from laif.common.pose_history import PoseHistory
 from laif.common.covariance import project
 from laif.common.service import run_service
 from laif.common.settings import ModelSettings
-from laif.services.fusion.repetition import RepetitionFusion, min_training_ticks, train
+from laif.common.repetition import RepetitionFusion, min_training_ticks, train
 from laif.services.fusion.service import FusionService
 from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import ModelStore
@@ -97,7 +97,7 @@ def test_observations_use_the_pose_at_capture_not_the_latest() -> None:
     states = [state_at(k * 0.002) for k in range(600)]
     truth = PIVOT + np.array([0.02, -0.03, 0.01])
     fusion = RepetitionFusion(START_NS, first_prior(ModelSettings()), fusion_settings(),
-                              pose_lookup_from_states(states), PIVOT)
+                              pose_lookup_from_states(states))
     fusion.add(observe(0.5, truth))
     fusion.advance(START_NS + int(0.55 * 1e9))
     _, estimate, P, measured = fusion.result()
@@ -116,7 +116,7 @@ def test_fusion_does_not_depend_on_arrival_order() -> None:
 
     def run(order: list[FingertipObservation], chunks: int) -> tuple[np.ndarray, np.ndarray]:
         fusion = RepetitionFusion(START_NS, first_prior(ModelSettings()), fusion_settings(),
-                                  pose_lookup_from_states(states), PIVOT)
+                                  pose_lookup_from_states(states))
         for observation in order:
             fusion.add(observation)
         for end in np.linspace(0.0, 1.95, chunks):
@@ -136,7 +136,7 @@ def test_two_cameras_are_fused_together() -> None:
     states = [state_at(k * 0.002) for k in range(200)]
     poses = pose_lookup_from_states(states)
     point = PIVOT + np.array([0.01, 0.02, 0.0])
-    fusion = RepetitionFusion(START_NS, first_prior(ModelSettings()), fusion_settings(), poses, PIVOT)
+    fusion = RepetitionFusion(START_NS, first_prior(ModelSettings()), fusion_settings(), poses)
     fusion.add(observe(0.1, point, camera="left", depth_offset=0.05))
     fusion.add(observe(0.1, point, camera="right", depth_offset=-0.02))
     fusion.advance(START_NS + int(0.1 * 1e9))
@@ -450,10 +450,16 @@ def test_an_error_in_the_worker_aborts_the_repetition_and_the_service_keeps_runn
                 raise RuntimeError("injected training bug")
             return super()._train(running, stop_ns)
 
-        def _pose_at(self, camera, stamp_ns):  # type: ignore[no-untyped-def]
-            if where == "fusing" and fail.is_set():
-                raise RuntimeError("injected fusing bug")
-            return super()._pose_at(camera, stamp_ns)
+        def start(self) -> None:
+            super().start()
+            lookup = self.pose_at
+
+            def faulty_lookup(camera, stamp_ns):  # type: ignore[no-untyped-def]
+                if where == "fusing" and fail.is_set():
+                    raise RuntimeError("injected fusing bug")
+                return lookup(camera, stamp_ns)
+
+            self.pose_at = faulty_lookup
 
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
                               max_duration_s=5.0, hand_lost_timeout_s=0.0, end_at_model_duration=False)

@@ -36,7 +36,7 @@ from laif.common.model import prior_from_record
 from laif.common.dmp import DMPConfig
 from laif.common.settings import ModelSettings
 from laif.common.viewpoint import ViewpointResult, ViewpointSettings, viewpoint_step
-from laif.services.fusion.repetition import train
+from laif.common.repetition import train
 from laif.services.fusion.store import ModelStore
 from laif.services.viewpoint.service import ViewpointService, ViewpointServiceSettings
 from laif.common.reference import PIVOT_M

@@ -19,7 +19,7 @@ Inputs taken from the recording (cell from its ``laif.recording`` metadata):
 
 Why the result is the live model bit for bit (same W, same P(t), same bytes)
 -------------------------------------------------------------------------------
-:class:`~laif.services.fusion.repetition.RepetitionFusion` uses stamps only:
+:class:`~laif.common.repetition.RepetitionFusion` (the code the live service runs) uses stamps only:
 tick ``k`` is at ``start + k * tick``; at each tick the newest observation
 captured at or before it (within the maximum age) is fused, with the camera
 pose at its capture stamp. The live service adds two things that depend on
@@ -50,16 +50,16 @@ from pydantic_settings import BaseSettings, PydanticBaseSettingsSource
 
 from laif.common import keys
 from laif.common.errors import SettingsError
-from laif.common.geometry import FloatArray, quat_wxyz_to_matrix
 from laif.common.messages import FingertipObservation, ModelRecord, RepetitionEvent, RobotState, ServiceStatus
-from laif.common.model import Prior, first_prior, prior_from_record
+from laif.common.model import prior_for
 from laif.common.pose_history import PoseHistory
 from laif.common.service import load_settings
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.reader import McapFile, RecordedMessage
-from laif.services.fusion.repetition import (
+from laif.common.repetition import (
     LateArrival,
     RepetitionFusion,
+    camera_pose_lookup,
     listed_late_arrivals,
     replayed_first_tick,
 )
@@ -149,7 +149,7 @@ class RecordedLateArrivals:
     (and notes that stop: :attr:`stops`).
     ``laif refuse`` applies these decisions offline and ``laif replay`` republishes the status before the
     repetition's ``started`` event, for a fusion service in follow mode to apply them live: both through
-    :func:`~laif.services.fusion.repetition.replayed_first_tick`.
+    :func:`~laif.common.repetition.replayed_first_tick`.
     """
 
     def __init__(self) -> None:
@@ -280,12 +280,7 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
             store.save(record, overwrite=overwrite)
             result.seeded.append(record.repetition)
 
-    def pose_at(camera: str, stamp_ns: int) -> tuple[FloatArray, FloatArray] | None:
-        mount = cameras[camera]
-        if mount.mount == "fixed":
-            return np.array(mount.position_m), quat_wxyz_to_matrix(np.array(mount.quat_wxyz))
-        return poses.at(stamp_ns)
-
+    pose_at = camera_pose_lookup(settings.cameras, poses)
     stamps = np.array(state_stamps, dtype=np.int64)
     for rep in repetitions:
         began = time.perf_counter()
@@ -308,8 +303,7 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
         if rep.number > 1 and (latest is None or latest.repetition != rep.number - 1):
             result.warnings.append(f"repetition {rep.number}: the model of repetition {rep.number - 1} is not in "
                                    "the recording or the store; its prior differs from the live run's")
-        prior: Prior = first_prior(settings.model) if latest is None else prior_from_record(latest, settings.model)
-        fusion = RepetitionFusion(rep.start_ns, prior, settings, pose_at, np.array(settings.scene_centre_m))
+        fusion = RepetitionFusion(rep.start_ns, prior_for(latest, settings.model), settings, pose_at)
         earliest = rep.start_ns - int(round(settings.max_observation_age_s * 1e9)) - 1
         for log_ns, observation in observations:
             if not earliest <= observation.stamp_ns <= rep.stop_ns:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 def main() -> None:
     import laif.services.robot_bridge.safety  # noqa: F401  (compiles at import)
-    from laif.services.fusion.repetition import compile_alignment
+    from laif.common.repetition import compile_alignment
     from laif.services.fusion.settings import FusionSettings
 
     compile_alignment(FusionSettings())

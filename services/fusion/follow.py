@@ -11,7 +11,7 @@ A recorded fusion status put on the fusion's status key (``laif replay``
 republishes the one listing a repetition's late arrivals just before that
 repetition's ``started`` event) hands the service the live run's late-arrival
 decisions, so that it applies them instead of deciding anew from the replay's
-timing (see :func:`~laif.services.fusion.repetition.replayed_first_tick`).
+timing (see :func:`~laif.common.repetition.replayed_first_tick`).
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ queryables declared, an interrupted repetition reported -- so it is ready
 when ``start`` returns (``ready_on_start``).
 
 Failures never end the service: a repetition too short to train
-(:func:`~laif.services.fusion.repetition.min_training_ticks`) or one whose
+(:func:`~laif.common.repetition.min_training_ticks`) or one whose
 processing raised is reported ``aborted`` with the reason; a model the store
 cannot write is reported ``store_failed``, kept in memory and served as if
 stored, listed in the status (``pending_writes``), and written again every
@@ -39,7 +39,6 @@ import numpy as np
 from laif.common import keys
 from laif.common.bus import Bus, Selector
 from laif.common.errors import InvalidMessage, SettingsError
-from laif.common.geometry import FloatArray, quat_wxyz_to_matrix
 from laif.common.messages import (
     CommandReply,
     FingertipObservation,
@@ -54,16 +53,17 @@ from laif.common.messages import (
     RobotState,
     ServiceStatus,
 )
-from laif.common.model import Prior, first_prior, prior_from_record
+from laif.common.model import prior_for
 from laif.common.progress import CameraMotion, repetition_progress
 from laif.common.pose_history import PoseHistory
 from laif.common.service import Service
 from laif.services.fusion.clock import ClockProbe
 from laif.services.fusion.follow import FollowedMessages
 from laif.services.fusion.marker import RunningMarker
-from laif.services.fusion.repetition import (
+from laif.common.repetition import (
     LateArrival,
     RepetitionFusion,
+    camera_pose_lookup,
     compile_alignment,
     listed_late_arrivals,
     min_training_ticks,
@@ -146,8 +146,10 @@ class FusionService(Service[FusionSettings]):
         self.min_ticks = min_training_ticks(s.dmp)
         if s.align:
             compile_alignment(s)
-        self.cameras = {c.name: c for c in s.cameras}
-        self.poses = PoseHistory()
+        self.cameras = {c.name for c in s.cameras}
+        # A fast replay may run far ahead of the tick grid.
+        self.poses = PoseHistory(capacity=60_000) if s.follow_events else PoseHistory()
+        self.pose_at = camera_pose_lookup(s.cameras, self.poses)
         self.recent: deque[FingertipObservation] = deque(maxlen=64)
         self.armed = False
         self.robot_mode = ""
@@ -160,7 +162,6 @@ class FusionService(Service[FusionSettings]):
         self.newest_observation_ns = 0
         self.late_arrivals: dict[int, list[tuple[str, int, int, int]]] = {}
         if s.follow_events:
-            self.poses = PoseHistory(capacity=60_000)  # a fast replay may run far ahead of the tick grid
             self.followed = FollowedMessages(self.bus, cell, self.logger)
         self.estimate_pub = self.bus.publisher(keys.ESTIMATE.key(cell), drop_when_congested=True)
         self.event_pub = self.bus.publisher(keys.REPETITION_EVENT.key(cell))
@@ -321,11 +322,9 @@ class FusionService(Service[FusionSettings]):
         return latest
 
     def _start_locked(self, start_ns: int, reason: str, late: dict[LateArrival, int] | None = None) -> int:
-        latest = self._latest_model()
-        prior: Prior = first_prior(self.settings.model) if latest is None else prior_from_record(
-            latest, self.settings.model)
+        prior = prior_for(self._latest_model(), self.settings.model)
         repetition = max(self.store.next_repetition(self.settings.skill), max(self.pending, default=0) + 1)
-        fusion = RepetitionFusion(start_ns, prior, self.settings, self._pose_at, np.array(self.settings.scene_centre_m))
+        fusion = RepetitionFusion(start_ns, prior, self.settings, self.pose_at)
         running = _Running(repetition, fusion, late)
         for observation in self.recent:
             first_tick = self._replayed_first_tick(running, observation)
@@ -337,12 +336,6 @@ class FusionService(Service[FusionSettings]):
         self._event(start_ns, repetition, "started", reason)
         self.logger.info("repetition %d of %s started (%s)", repetition, self.settings.skill, reason)
         return repetition
-
-    def _pose_at(self, camera: str, stamp_ns: int) -> tuple[FloatArray, FloatArray] | None:
-        mount = self.cameras[camera]
-        if mount.mount == "fixed":
-            return np.array(mount.position_m), quat_wxyz_to_matrix(np.array(mount.quat_wxyz))
-        return self.poses.at(stamp_ns)
 
     def _end_condition(self, running: _Running, now_ns: int) -> str | None:
         elapsed = (now_ns - running.fusion.start_ns) / 1e9

@@ -1,34 +1,21 @@
-"""The settings of ``laif fusion``: :class:`FusionSettings` and the cameras it fuses (:class:`CameraMount`)."""
+"""The settings of ``laif fusion``: :class:`FusionSettings`."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from laif.common.alignment import RepetitionEndSettings
-from laif.common.covariance import CovarianceSettings
-from laif.common.dmp import DMPConfig
-from laif.common.phase import PhaseSettings
-from laif.common.reference import PIVOT_M
+from laif.common.repetition import RepetitionSettings
 from laif.common.service import ServiceSettings
-from laif.common.settings import ModelSettings
 
 
-class CameraMount(BaseModel):
-    """A camera whose observations are fused: on the robot (pose from the robot state) or fixed in the world."""
+class FusionSettings(ServiceSettings, RepetitionSettings):
+    """Settings of ``laif fusion`` (TOML file plus ``LAIF_FUSION__...`` environment overrides).
 
-    model_config = ConfigDict(extra="forbid")
-
-    name: str = Field(pattern=r"^[A-Za-z0-9_.\-]+$")
-    mount: Literal["robot", "fixed"] = "robot"
-    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
-
-
-class FusionSettings(ServiceSettings):
-    """Settings of ``laif fusion`` (TOML file plus ``LAIF_FUSION__...`` environment overrides)."""
+    The repetition's own (the tick grid, the noise model, the alignment, the end, the DMP) are those of
+    :class:`~laif.common.repetition.RepetitionSettings`, inherited as top-level fields and sections.
+    """
 
     skill: str = Field(default="default", pattern=r"^[A-Za-z0-9_.\-]+$")
     store_dir: Path = Field(default=Path("models"), description="The model store; must be writable (checked at start).")
@@ -36,20 +23,8 @@ class FusionSettings(ServiceSettings):
         default=5.0, gt=0,
         description="How often a trained model the store could not write is written again (it is kept in memory "
                     "and served meanwhile, and also written again at every repetition end).")
-    model: ModelSettings = Field(default_factory=ModelSettings)
     lag_s: float = Field(default=0.03, ge=0, description="How far behind real time the tick grid runs.")
     max_lag_s: float = Field(default=0.05, gt=0, description="A tick fused later than this missed real time.")
-    max_observation_age_s: float = Field(default=0.2, gt=0, description="Oldest observation fused at a tick.")
-    camera_model: CovarianceSettings = Field(default_factory=CovarianceSettings)
-    cameras: list[CameraMount] = Field(default_factory=lambda: [CameraMount(name="camera")], min_length=1)
-    dmp: DMPConfig = Field(default_factory=DMPConfig)
-    align: bool = Field(
-        default=True,
-        description="Fuse each repetition against the model at its estimated phase (a person never repeats at "
-                    "the same pace), end it from its data, and train on the reference phase; false: tick k "
-                    "against the model's tick k, ended by the operator or the model's duration.")
-    phase: PhaseSettings = Field(default_factory=PhaseSettings)
-    end: RepetitionEndSettings = Field(default_factory=RepetitionEndSettings)
     enough_size_improvement: float = Field(
         default=0.25, ge=0, le=1,
         description="After a repetition, say that another would add little when the uncertainty ellipsoid's size "
@@ -59,12 +34,8 @@ class FusionSettings(ServiceSettings):
     max_duration_s: float = Field(default=30.0, gt=0, description="End of a repetition without a model duration.")
     end_at_model_duration: bool = Field(
         default=True, description="Without alignment: end a repetition at the model's duration.")
-    end_on_data: bool = Field(
-        default=True, description="With alignment: end a repetition when its data says so ([end]); false: only the "
-                                  "operator, max_duration_s or hand_lost_timeout_s end it.")
     hand_lost_timeout_s: float = Field(default=1.0, ge=0, description="0 disables the hand-lost end.")
     auto_start: bool = Field(default=False, description="Start when the hand is seen after a move to the start pose.")
-    scene_centre_m: tuple[float, float, float] = PIVOT_M
     pose_wait_s: float = Field(
         default=0.25, ge=0,
         description="Ticks are fused only once a robot state past them has arrived (poses interpolated, never "

@@ -1,4 +1,11 @@
-"""One repetition's fusion on a fixed tick grid, independent of Zenoh (the service feeds it).
+"""One repetition's fusion on a fixed tick grid, independent of Zenoh: the code that the fusion service, ``laif
+refuse`` and the offline study all drive.
+
+The caller passes in what differs between them: the camera pose lookup (the
+robot states over Zenoh, a recording's, the simulated robot's), the clock
+(``advance(until_ns)``: the wall clock a little behind real time, a recorded
+stop, the simulated time) and the end (the data's own, :mod:`.end`, or only the
+caller's stop).
 
 Tick ``k`` is at ``start + k * tick``. At each tick and for each camera, the
 newest observation captured at or before the tick and not older than the
@@ -16,65 +23,38 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
-from laif.common.alignment import (
-    EndDetector,
-    EndReason,
-    aligned_model,
-    model_at_phase,
-    repetition_duration_s,
-    to_reference,
-)
+from laif.common.alignment import aligned_model, model_at_phase, repetition_duration_s, to_reference
 from laif.common.covariance import CovarianceSettings, measurement_information
-from laif.common.dmp import DMP, DMPConfig
+from laif.common.dmp import DMPConfig
 from laif.common.fusion import fuse_batch
 from laif.common.geometry import FloatArray
-from laif.common.messages import CameraIntrinsics, FingertipObservation, ModelRecord, RepetitionStats
+from laif.common.messages import CameraIntrinsics, FingertipObservation, ModelRecord
 from laif.common.model import Prior
 from laif.common.phase import PhaseFilter, PhaseModel
-from laif.services.fusion.settings import FusionSettings
+from laif.common.pose_history import PoseHistory
+from laif.common.repetition.end import EndDetector, EndReason
+from laif.common.repetition.settings import CameraMount, RepetitionSettings
+from laif.common.repetition.training import train
 
 # (camera name, capture stamp) -> world-from-camera (position (3,), rotation (3, 3)), or None if unknown.
 PoseLookup = Callable[[str, int], tuple[FloatArray, FloatArray] | None]
-# A late arrival's observation: (camera, seq, stamp_ns); with it, the first tick that may use it.
-LateArrival = tuple[str, int, int]
 
 
-def listed_late_arrivals(details: Mapping[str, Any], skill: str, repetition: int) -> dict[LateArrival, int] | None:
-    """Repetition ``repetition``'s late arrivals as a fusion status lists them (``details``: the status's details),
-    or None when the status does not list that repetition (or is another skill's fusion).
+def camera_pose_lookup(cameras: Sequence[CameraMount], robot_poses: PoseHistory) -> PoseLookup:
+    """The pose of each of ``cameras`` at a capture stamp: a fixed camera's own, a robot camera's interpolated
+    in the robot's camera poses ``robot_poses`` (None where they do not reach)."""
+    mounts = {camera.name: camera for camera in cameras}
 
-    Both replays of a recording use these decisions: ``laif refuse`` and a
-    fusion service in follow mode (``laif replay`` republishes the recorded
-    status before the repetition's start), through :func:`replayed_first_tick`.
-    """
-    if details.get("skill", skill) != skill:
-        return None
-    listed = details.get("late_arrivals", {})
-    if not isinstance(listed, Mapping) or str(repetition) not in listed:
-        return None
-    return {(str(c), int(q), int(s)): int(k) for c, q, s, k in listed[str(repetition)]}
+    def pose_at(camera: str, stamp_ns: int) -> tuple[FloatArray, FloatArray] | None:
+        mount = mounts[camera]
+        return mount.fixed_pose() if mount.mount == "fixed" else robot_poses.at(stamp_ns)
 
-
-def replayed_first_tick(late: Mapping[LateArrival, int], observation: FingertipObservation,
-                        after_stop: bool) -> int | None:
-    """The first tick that may use ``observation`` in a recorded repetition replayed with its recorded late
-    arrivals ``late`` (:func:`listed_late_arrivals`), or None when the live repetition never had it.
-
-    ``after_stop``: the observation arrived after the repetition's recorded ``stopped`` (or ``aborted``) event; the
-    live service had ended the repetition by then, so only a listed late arrival (which it did get) counts. Every
-    other observation is used from tick 0 on, as the live service did: nothing is decided anew from the replay's
-    own timing.
-    """
-    first_tick = late.get((observation.camera, observation.seq, observation.stamp_ns))
-    if first_tick is None:
-        return None if after_stop else 0
-    return first_tick
+    return pose_at
 
 
 @dataclass
@@ -97,14 +77,12 @@ class RepetitionFusion:
     ----------
     start_ns : repetition start (tick 0).
     prior : the model of this repetition.
-    settings : the service's settings; the fusion uses the tick (``model.tick_s``), the oldest
-        observation fused at a tick (``max_observation_age_s``) and the noise model (``camera_model``).
-    poses : camera pose lookup at a capture time.
-    fallback_point : (3,) prediction of the first repetition before anything was seen.
+    settings : the tick (``model.tick_s``), the oldest observation fused at a tick (``max_observation_age_s``),
+        the noise model (``camera_model``), the alignment (``align``, ``phase``) and the data's end (``end``).
+    poses : camera pose lookup at a capture time (:func:`camera_pose_lookup`).
     """
 
-    def __init__(self, start_ns: int, prior: Prior, settings: FusionSettings, poses: PoseLookup,
-                 fallback_point: FloatArray) -> None:
+    def __init__(self, start_ns: int, prior: Prior, settings: RepetitionSettings, poses: PoseLookup) -> None:
         self.start_ns = start_ns
         self.prior = prior
         self.settings = settings
@@ -112,7 +90,7 @@ class RepetitionFusion:
         self._tick_ns = int(round(settings.model.tick_s * 1e9))
         self._max_age_ns = int(round(settings.max_observation_age_s * 1e9))
         self._observations: dict[str, list[_Observation]] = {}
-        self._held_point = np.asarray(fallback_point, dtype=float)
+        self._held_point = np.array(settings.scene_centre_m)  # the first repetition's, until the hand is seen
         self._estimates: list[FloatArray] = []
         self._covariances: list[FloatArray] = []
         self._predictions: list[FloatArray] = []
@@ -346,7 +324,7 @@ class RepetitionFusion:
                 del queue[:index]
 
 
-def compile_alignment(settings: FusionSettings) -> None:
+def compile_alignment(settings: RepetitionSettings) -> None:
     """Run the phase filter and smoother once on a tiny model, so that their compiled kernels are loaded (or,
     on a first run, compiled) before a repetition needs them rather than in its first ticks."""
     tick_s = settings.model.tick_s
@@ -355,67 +333,3 @@ def compile_alignment(settings: FusionSettings) -> None:
     model = PhaseModel.from_model(x1, Q, tick_s, settings.phase)
     PhaseFilter(model).observe(0.05, x1[25], np.eye(3))
     aligned_model(model, x1, Q, np.array([0.0, 0.05]), x1[[0, 25]], np.array([np.eye(3)] * 2), 51, tick_s)
-
-
-def min_training_ticks(dmp_config: DMPConfig) -> int:
-    """The fewest ticks a repetition needs for :func:`train` to fit its DMP.
-
-    :meth:`DMP.fit` needs three samples for second derivatives and, with the
-    default forcing objective and Savitzky-Golay derivatives, at least
-    ``savgol_window`` samples (21 by default: 40 ms at 2 ms ticks).
-
-    Parameters
-    ----------
-    dmp_config : the DMP options training uses.
-
-    Returns
-    -------
-    int
-        The minimum number of ticks.
-    """
-    needed = 3
-    if dmp_config.objective == "forcing" and dmp_config.derivative == "savgol":
-        needed = max(needed, dmp_config.savgol_window)
-    return needed
-
-
-def train(skill: str, repetition: int, stamp_ns: int, t: FloatArray, estimate: FloatArray, P: FloatArray,
-          measured: np.ndarray, dmp_config: DMPConfig, phase_map_s: FloatArray | None = None,
-          tick_s: float | None = None) -> ModelRecord:
-    """Train the DMP on a repetition's fused estimate and keep only what the next repetition needs.
-
-    Returns the record of W (the DMP), P(t), the fit residual and the statistics.
-
-    Parameters
-    ----------
-    t : (N,) the DMP's time of each sample.
-    estimate : (N, 3) the fused estimate; ``P`` (N, 3, 3) its covariance.
-    measured : (n,) measurements at each of the repetition's own ticks.
-    dmp_config : the DMP options.
-    phase_map_s : (n,) an aligned repetition's phase map; ``estimate`` and ``P`` are then on the
-        reference ticks and ``t`` is their time scaled to the repetition's own duration.
-    tick_s : the tick of ``P`` (default ``t[1] - t[0]``; required with a phase map).
-
-    Raises
-    ------
-    ValueError
-        With fewer than :func:`min_training_ticks` ticks (naming both numbers).
-    """
-    minimum = min_training_ticks(dmp_config)
-    if t.shape[0] < minimum:
-        raise ValueError(f"a repetition of {t.shape[0]} ticks is too short to train a DMP: "
-                         f"at least {minimum} are needed")
-    dmp = DMP.fit(t, estimate, dmp_config)
-    residual = dmp.residual(t, estimate)
-    det = np.linalg.det(P)
-    tick = float(t[1] - t[0]) if tick_s is None else tick_s
-    ticks = int(measured.shape[0])
-    stats = RepetitionStats(ticks=ticks, measured_ticks=int(np.count_nonzero(measured)),
-                            duration_s=float(t[-1]) if phase_map_s is None else (ticks - 1) * tick,
-                            mean_det_P=float(det.mean()), max_det_P=float(det.max()))
-    return ModelRecord(
-        stamp_ns=stamp_ns, frame_id="base", skill=skill, repetition=repetition, dmp=dmp.to_record(),
-        covariance_dt_s=tick, covariances_m2=[tuple(map(tuple, p)) for p in P.tolist()],
-        fit_residual_m=[tuple(r) for r in residual.tolist()], stats=stats,
-        phase_map_s=[] if phase_map_s is None else np.asarray(phase_map_s, dtype=float).tolist(),
-    )
