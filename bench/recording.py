@@ -131,8 +131,9 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
     from laif.services.fusion.settings import FusionSettings
 
     settings = FusionSettings(cell=cell, skill="curve", store_dir=Path(store_dir), lag_s=0.03,
-                              cameras=[CameraMount(name="cam0")], hand_lost_timeout_s=0.0,
-                              end_at_model_duration=False, end_on_data=False, max_duration_s=60.0)
+                              cameras=[CameraMount(name="cam0")],
+                              end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0,
+                                   "max_duration_s": 60.0})
     bus = _OfflineBus(cell)
     service = FusionService(settings, bus)  # type: ignore[arg-type]
     service.start()

@@ -194,8 +194,8 @@ def _run(store_dir: Path, zenoh_settings: ZenohSettings, repetitions: int,
                                                    position_m=tuple(CAMERA_POSITION_M),  # type: ignore[arg-type]
                                                    quat_wxyz=tuple(matrix_to_quat_wxyz(CAMERA_ROTATION)))],  # type: ignore[arg-type]
                               scene_centre_m=tuple(SCENE_CENTRE_M),  # type: ignore[arg-type]
-                              hand_lost_timeout_s=0.0, end_at_model_duration=False, end_on_data=False,
-                              max_duration_s=10.0,
+                              end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0,
+                                   "max_duration_s": 10.0},
                               store_retry_s=0.2, log_level="WARNING")
     stop = threading.Event()
     codes: list[int] = []

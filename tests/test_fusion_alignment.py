@@ -15,7 +15,7 @@ from support.camera import observation_of
 
 START_NS = 1_700_000_000_000_000_000
 PATH = TablePath(duration_s=3.0)
-SETTINGS = FusionSettings(skill="curve", max_duration_s=20.0)
+SETTINGS = FusionSettings(skill="curve", end={"max_duration_s": 20.0})
 
 
 def poses(camera: str, stamp_ns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -116,19 +116,23 @@ def test_without_alignment_a_repetition_is_fused_on_the_clock(first_model: Model
     prior = prior_from_record(first_model, settings.model)
     fusion = RepetitionFusion(START_NS, prior, settings, poses)
     assert fusion.phase_model is None
-    fusion.advance(START_NS + int(5e9))
-    assert fusion.end_reason is None and fusion.ticks == 2501
+    fusion.advance(START_NS + int(2 * prior.duration_s * 1e9))
+    # On the data clock, at the model's duration (end.at_model_duration).
+    assert fusion.end_reason == "model_duration" and fusion.ticks == prior.Q.shape[0]
     assert fusion.training_record("curve", 2, START_NS, settings.dmp).phase_map_s == []
 
 
 def test_an_operator_driven_cell_can_keep_the_data_from_ending_a_repetition(first_model: ModelRecord) -> None:
-    # end_on_data = false: aligned as ever, but only the operator (or a time limit) ends the repetition.
-    settings = SETTINGS.model_copy(update={"end_on_data": False})
+    # end.on_data = false, hand_lost_s = 0: aligned as ever, but only the operator (or a time limit) ends it.
+    settings = SETTINGS.model_copy(update={"end": SETTINGS.end.model_copy(update={"on_data": False,
+                                                                                  "hand_lost_s": 0.0})})
     fusion = RepetitionFusion(START_NS, prior_from_record(first_model, settings.model), settings, poses)
     assert fusion.phase_model is not None
     for t, point in zip(times := np.arange(0.0, PATH.duration_s, 0.05), PATH.position(times)):
         stamp = START_NS + int(round(t * 1e9))
         fusion.add(observation_of(point, *poses("camera", stamp), stamp))
-    fusion.advance(START_NS + int(2.5 * PATH.duration_s * 1e9))
-    assert fusion.end_reason is None and fusion.ticks == int(2.5 * PATH.duration_s / 0.002) + 1
+    fusion.advance(START_NS + int(3 * PATH.duration_s * 1e9))
+    # The data never ended it: the time limit did, at end.max_duration_factor times the model's duration.
+    assert fusion.end_reason == "max_duration"
+    assert fusion.ticks == int(round(SETTINGS.end.max_duration_factor * PATH.duration_s / 0.002)) + 1
 

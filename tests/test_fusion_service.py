@@ -191,8 +191,8 @@ def command(bus: Bus, action: str, skill: str = "curve") -> CommandReply:
 @pytest.fixture()
 def fusion_service(tmp_path: Path, client_settings: ZenohSettings):  # type: ignore[no-untyped-def]
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models",
-                              zenoh=client_settings, max_duration_s=5.0, hand_lost_timeout_s=0.0,
-                              end_at_model_duration=False)
+                              zenoh=client_settings,
+                              end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False})
     service = ServiceThread(FusionService, settings)
     yield settings
     assert service.stop() == 0
@@ -299,7 +299,7 @@ def test_service_ends_a_repetition_at_its_maximum_duration(
     tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
 ) -> None:
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models",
-                              zenoh=client_settings, max_duration_s=0.3, hand_lost_timeout_s=0.0)
+                              zenoh=client_settings, end={"max_duration_s": 0.3, "hand_lost_s": 0.0})
     service = ServiceThread(FusionService, settings)
     try:
         bus, events = _event_bus(open_bus)
@@ -462,7 +462,7 @@ def test_an_error_in_the_worker_aborts_the_repetition_and_the_service_keeps_runn
             self.pose_at = faulty_lookup
 
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
-                              max_duration_s=5.0, hand_lost_timeout_s=0.0, end_at_model_duration=False)
+                              end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False})
     service = ServiceThread(Faulty, settings)
     try:
         bus, events = _event_bus(open_bus)
@@ -546,7 +546,7 @@ def test_a_store_failing_mid_run_keeps_the_model_served_and_writes_it_when_it_re
     _skip_without_unwritable(tmp_path)
     root = tmp_path / "models"
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=root, zenoh=client_settings,
-                              max_duration_s=5.0, hand_lost_timeout_s=0.0, end_at_model_duration=False,
+                              end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False},
                               store_retry_s=0.2)
     service = ServiceThread(FusionService, settings)
     try:

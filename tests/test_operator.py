@@ -34,7 +34,7 @@ CELL = "consoletest"
 def cell(tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]) -> Iterator[OperatorClient]:
     """A ready robot bridge (simulated UR5e) and fusion service, and a client of them."""
     fusion = FusionSettings(cell=CELL, skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
-                            hand_lost_timeout_s=0.0)
+                            end={"hand_lost_s": 0.0})
     with ServiceThread(RobotBridgeService, RobotBridgeSettings(cell=CELL, zenoh=client_settings)), \
             ServiceThread(FusionService, fusion):
         client = OperatorClient(open_bus(CELL), "curve")

@@ -112,8 +112,8 @@ class Lab:
             }
             if name == "fusion":
                 # The operator (here: the scenarios) ends each repetition, also across a cut link.
-                overrides.update(store_dir=str(self.store), end_at_model_duration=False, end_on_data=False,
-                                 hand_lost_timeout_s=0.0)
+                overrides.update(store_dir=str(self.store),
+                                 end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0})
             if name == "perception":
                 overrides["source"] = {"path": {"duration_s": self.options.path_duration_s}}
             path = self.dir / f"{name}.toml"

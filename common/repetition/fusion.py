@@ -102,13 +102,13 @@ class RepetitionFusion:
         if settings.align and prior.x1 is not None:
             self.phase_model = PhaseModel.from_model(prior.x1, prior.Q, settings.model.tick_s, settings.phase)
             self._phase = PhaseFilter(self.phase_model)
-            self._end = EndDetector(settings.end, self.phase_model.duration_s)
+        self._end = EndDetector(settings.end, prior.duration_s, aligned=self.phase_model is not None)
         self._phase_camera: CovarianceSettings = settings.phase.camera_model(settings.camera_model)
-        self._unphased: list[_Observation] = []  # queued, not yet weighed by the phase filter
-        self._phased: list[_Observation] = []  # weighed, in the order the filter saw them
+        self._waiting: list[_Observation] = []  # queued, not yet due at a tick (for the phase filter and the end)
+        self._phased: list[_Observation] = []  # weighed by the phase filter, in the order it saw them
         self._phases: list[FloatArray] = []  # (n, 3) per chunk of ticks: phase, its std, rate
-        # Why and at which tick the data ended the repetition (the phase at the model's end, the hand lost, too
-        # long); no tick after it is fused.
+        # Why and at which tick the data ended the repetition (see laif.common.repetition.end); no tick after it
+        # is fused.
         self.end_reason: EndReason | None = None
         self.end_tick: int | None = None
         self.ticks_without_pose = 0
@@ -163,16 +163,15 @@ class RepetitionFusion:
         )
         stamps = [o.stamp_ns for o in queue]
         queue.insert(bisect.bisect_right(stamps, entry.stamp_ns), entry)
-        if self.phase_model is not None:
-            self._unphased.append(entry)
+        self._waiting.append(entry)
         return True
 
     def advance(self, until_ns: int) -> tuple[int, int]:
         """Fuse every tick at or before ``until_ns``; returns the range ``[first, end)`` of new ticks.
 
-        Aligned, each tick first gives the phase filter the observations it may use (in stamp order), then
-        takes the model at the estimated phase; the tick at which the data ends the repetition
-        (:attr:`end_tick`) is the last one ever fused.
+        Each tick first takes the observations it may use (in stamp order): the end rules see them and, aligned,
+        the phase filter weighs them, and the tick takes the model at the estimated phase. The tick at which the
+        data ends the repetition (:attr:`end_tick`) is the last one ever fused.
         """
         first = self.ticks
         end = max(first, (until_ns - self.start_ns) // self._tick_ns + 1)
@@ -182,18 +181,23 @@ class RepetitionFusion:
             return first, first
         ticks = np.arange(first, end)
         phases = np.full((ticks.size, 3), np.nan)
+        tick_s = self.settings.model.tick_s
+        for row, tick in enumerate(ticks.tolist()):
+            due = self._due(self.tick_stamp_ns(tick), tick)
+            for observation in due:
+                self._end.seen(max(observation.stamp_ns - self.start_ns, 0) / 1e9)
+            if self.phase_model is not None:
+                phases[row] = self._phase_step(due, tick)
+            reason = self._end.ended(tick * tick_s)
+            if reason is not None:
+                self.end_reason, self.end_tick = reason, tick
+                ticks, phases, end = ticks[:row + 1], phases[:row + 1], tick + 1
+                break
         if self.phase_model is None:
             x1, Q = np.empty((ticks.size, 3)), self.prior.covariance(ticks)  # x1 below: it may hold the last point
         else:
-            for row, tick in enumerate(ticks):
-                phases[row] = self._phase_step(self.tick_stamp_ns(int(tick)), int(tick))
-                reason = self._end.ended(int(tick) * self.settings.model.tick_s) if self.settings.end_on_data else None
-                if reason is not None:
-                    self.end_reason, self.end_tick = reason, int(tick)
-                    ticks, phases, end = ticks[:row + 1], phases[:row + 1], int(tick) + 1
-                    break
             x1, Q = model_at_phase(self.prior.x1, self.prior.Q, phases[:, 0], phases[:, 1],  # type: ignore[arg-type]
-                                   self.settings.model.tick_s)
+                                   tick_s)
         cameras = sorted(self._observations)
         n, m = ticks.size, max(1, len(cameras))
         points, information, valid = np.zeros((n, m, 3)), np.zeros((n, m, 3, 3)), np.zeros((n, m), dtype=bool)
@@ -223,21 +227,26 @@ class RepetitionFusion:
         self._forget_before(self.tick_stamp_ns(end - 1) - self._max_age_ns)
         return first, end
 
-    def _phase_step(self, stamp_ns: int, tick: int) -> FloatArray:
-        """Weigh the observations due at ``tick`` (stamp order); (phase, std, rate) of the tick."""
-        due = [o for o in self._unphased if o.stamp_ns <= stamp_ns and o.first_tick <= tick]
+    def _due(self, stamp_ns: int, tick: int) -> list[_Observation]:
+        """The waiting observations that tick ``tick`` (at ``stamp_ns``) may use, in stamp order."""
+        if not self._waiting:
+            return []
+        due = [o for o in self._waiting if o.stamp_ns <= stamp_ns and o.first_tick <= tick]
         if due:
-            self._unphased = [o for o in self._unphased if not (o.stamp_ns <= stamp_ns and o.first_tick <= tick)]
-            for observation in sorted(due, key=lambda o: (o.stamp_ns, o.camera)):
-                t_s = max(observation.stamp_ns - self.start_ns, 0) / 1e9
-                at = model_at_phase(self.prior.x1, self.prior.Q, np.array([self._phase.phase_at(t_s)]),  # type: ignore[arg-type]
-                                    np.zeros(1), self.settings.model.tick_s)[0][0]
-                if self._convert(observation.camera, observation, at) is None:
-                    continue
-                assert observation.measurement is not None and observation.phase_information is not None
-                self._end.observed(self._phase.observe(t_s, observation.measurement[0],
-                                                       observation.phase_information))
-                self._phased.append(observation)
+            self._waiting = [o for o in self._waiting if not (o.stamp_ns <= stamp_ns and o.first_tick <= tick)]
+        return sorted(due, key=lambda o: (o.stamp_ns, o.camera))
+
+    def _phase_step(self, due: list[_Observation], tick: int) -> FloatArray:
+        """Weigh the observations ``due`` at ``tick`` (stamp order); (phase, std, rate) of the tick."""
+        for observation in due:
+            t_s = max(observation.stamp_ns - self.start_ns, 0) / 1e9
+            at = model_at_phase(self.prior.x1, self.prior.Q, np.array([self._phase.phase_at(t_s)]),  # type: ignore[arg-type]
+                                np.zeros(1), self.settings.model.tick_s)[0][0]
+            if self._convert(observation.camera, observation, at) is None:
+                continue
+            assert observation.measurement is not None and observation.phase_information is not None
+            self._end.phased(self._phase.observe(t_s, observation.measurement[0], observation.phase_information))
+            self._phased.append(observation)
         t_s = tick * self.settings.model.tick_s
         estimate = self._phase.estimate()
         return np.array([self._phase.phase_at(t_s), estimate.phase_std_s, estimate.rate])

@@ -54,8 +54,5 @@ class RepetitionSettings(BaseModel):
                     "against the model's tick k, ended by the operator or the model's duration.")
     phase: PhaseSettings = Field(default_factory=PhaseSettings)
     end: RepetitionEndSettings = Field(default_factory=RepetitionEndSettings)
-    end_on_data: bool = Field(
-        default=True, description="With alignment: end a repetition when its data says so ([end]); false: only the "
-                                  "operator, max_duration_s or hand_lost_timeout_s end it.")
     scene_centre_m: tuple[float, float, float] = Field(
         default=PIVOT_M, description="The first repetition's prediction before the hand was seen (no model yet).")

@@ -118,6 +118,25 @@ class RefuseResult:
         return asdict(self)
 
 
+def migrated_fusion_settings(recorded: dict[str, Any]) -> dict[str, Any]:
+    """Fusion settings recorded by an earlier version, in this version's names.
+
+    A recording from before alignment existed was fused on the clock. The ends that ran outside the repetition
+    (``max_duration_s``, ``end_at_model_duration``, ``end_on_data``) are ``[end]``'s now; the wall-clock
+    ``hand_lost_timeout_s`` is gone: where it ended a live repetition, the recorded stop says so.
+    """
+    values = {"align": False, **recorded}
+    end = dict(values.get("end", {}))
+    for old, new in (("max_duration_s", "max_duration_s"), ("end_at_model_duration", "at_model_duration"),
+                     ("end_on_data", "on_data")):
+        if old in values:
+            end.setdefault(new, values.pop(old))
+    values.pop("hand_lost_timeout_s", None)
+    if end:
+        values["end"] = end
+    return values
+
+
 def recorded_fusion_settings(file: McapFile, cell: str) -> tuple[dict[str, Any] | None, str]:
     """The fusion settings a recording carries (metadata, else the first status reply) and where they came from."""
     file.scan()
@@ -221,10 +240,8 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
         if values is None:
             raise RefuseError(f"{file.name} holds no fusion settings (no laif.service.fusion metadata and no "
                               "fusion status reply): pass --settings fusion.toml")
-        # A recording from before alignment existed was fused on the clock.
-        values = {"align": False, **values}
         try:
-            settings = _RecordedFusionSettings(**values)
+            settings = _RecordedFusionSettings(**migrated_fusion_settings(values))
         except Exception as exc:  # noqa: BLE001 - pydantic's error, with the recorded value
             raise RefuseError(f"the recorded fusion settings do not load in this version: {exc}") from None
     skill = settings.skill

@@ -39,6 +39,7 @@ import numpy as np
 from laif.common import keys
 from laif.common.bus import Bus, Selector
 from laif.common.errors import InvalidMessage, SettingsError
+from laif.common.geometry import FloatArray
 from laif.common.messages import (
     CommandReply,
     FingertipObservation,
@@ -61,6 +62,7 @@ from laif.services.fusion.clock import ClockProbe
 from laif.services.fusion.follow import FollowedMessages
 from laif.services.fusion.marker import RunningMarker
 from laif.common.repetition import (
+    END_REASON_TEXT,
     LateArrival,
     RepetitionFusion,
     camera_pose_lookup,
@@ -71,10 +73,6 @@ from laif.common.repetition import (
 )
 from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import MissingModel, ModelStore, StoreError
-
-
-_END_REASONS = {"phase_end": "the model's end reached (hand at rest near its goal)",
-                "hand_lost": "hand lost", "max_duration": "longer than the model allows (end.max_duration_factor)"}
 
 
 class _Running:
@@ -93,7 +91,6 @@ class _Running:
         self.stop_ns: int | None = None
         self.stop_reason = ""
         self.abort = False
-        self.last_hand_ns: int | None = None
         self.published_tick = -1
 
 
@@ -248,8 +245,6 @@ class FusionService(Service[FusionSettings]):
                 self.recent.append(observation)
                 return
             self.running.fusion.add(observation, first_tick=first_tick)
-            if observation.hand_detected:
-                self.running.last_hand_ns = max(self.running.last_hand_ns or 0, observation.stamp_ns)
 
     @staticmethod
     def _replayed_first_tick(running: _Running, observation: FingertipObservation) -> int | None | bool:
@@ -337,19 +332,6 @@ class FusionService(Service[FusionSettings]):
         self.logger.info("repetition %d of %s started (%s)", repetition, self.settings.skill, reason)
         return repetition
 
-    def _end_condition(self, running: _Running, now_ns: int) -> str | None:
-        elapsed = (now_ns - running.fusion.start_ns) / 1e9
-        duration = running.fusion.prior.duration_s
-        aligned = running.fusion.phase_model is not None  # then the data says when it ends (see step)
-        if duration is not None and self.settings.end_at_model_duration and not aligned and elapsed >= duration:
-            return "model duration reached"
-        if elapsed >= self.settings.max_duration_s:
-            return "maximum duration reached"
-        timeout = self.settings.hand_lost_timeout_s
-        if timeout > 0 and running.last_hand_ns is not None and (now_ns - running.last_hand_ns) / 1e9 > timeout:
-            return "hand lost"
-        return None
-
     def _on_event(self, event: RepetitionEvent) -> None:
         """Replay mode: repetitions start and stop at the stamps of the (replayed) events.
 
@@ -434,10 +416,6 @@ class FusionService(Service[FusionSettings]):
             running = self.running
             if running is None:
                 return
-            if running.stop_ns is None and not self.settings.follow_events:
-                reason = self._end_condition(running, now_ns)
-                if reason is not None:
-                    running.stop_ns, running.stop_reason = now_ns, reason
             horizon = now_ns - int(self.settings.lag_s * 1e9)
             if self.settings.follow_events and running.stop_ns is None:
                 horizon -= int(self.settings.follow_delay_s * 1e9)
@@ -452,7 +430,7 @@ class FusionService(Service[FusionSettings]):
                 # while the data end, at an earlier tick, had not been fused yet; either way no tick after the
                 # data end is fused.
                 running.stop_ns = fusion.tick_stamp_ns(fusion.end_tick)  # type: ignore[arg-type]
-                running.stop_reason = _END_REASONS[fusion.end_reason]
+                running.stop_reason = END_REASON_TEXT[fusion.end_reason]
             if end > first:
                 self.lag_ms.append((now_ns - fusion.tick_stamp_ns(end - 1)) / 1e6)
                 # Ticks fused later than the allowed lag missed real time (counted as dropped).

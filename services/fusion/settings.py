@@ -31,10 +31,6 @@ class FusionSettings(ServiceSettings, RepetitionSettings):
                     "((det P)^(1/6)) shrank by less than this fraction from the previous one (the paper stopped at "
                     "three repetitions on this cue; see laif.common.progress).")
     publish_every_ticks: int = Field(default=10, ge=1)
-    max_duration_s: float = Field(default=30.0, gt=0, description="End of a repetition without a model duration.")
-    end_at_model_duration: bool = Field(
-        default=True, description="Without alignment: end a repetition at the model's duration.")
-    hand_lost_timeout_s: float = Field(default=1.0, ge=0, description="0 disables the hand-lost end.")
     auto_start: bool = Field(default=False, description="Start when the hand is seen after a move to the start pose.")
     pose_wait_s: float = Field(
         default=0.25, ge=0,

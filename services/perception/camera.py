@@ -8,7 +8,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from laif.common import covariance
 from laif.common.messages import CameraIntrinsics
 
 
@@ -71,13 +70,3 @@ def undistort_box(box: Box4, intrinsics: CameraIntrinsics) -> Box4:
                               intrinsics)
     (ux0, uy0), (ux1, uy1) = points.min(axis=0), points.max(axis=0)
     return float(ux0), float(uy0), float(ux1), float(uy1)
-
-
-def back_project(pixel_uv: tuple[float, float], depth_m: float | None,
-                 intrinsics: CameraIntrinsics) -> tuple[tuple[float, float, float], tuple[float, float, float] | None]:
-    """Unit viewing ray and (with a depth) camera-frame point of an undistorted pixel."""
-    uv = np.asarray(pixel_uv, dtype=float)
-    ray = covariance.viewing_ray(uv, intrinsics)
-    point = None if depth_m is None else covariance.back_project(uv, depth_m, intrinsics)
-    return (float(ray[0]), float(ray[1]), float(ray[2])), (
-        None if point is None else (float(point[0]), float(point[1]), float(point[2])))

@@ -21,8 +21,9 @@ from dataclasses import dataclass
 from typing import Literal
 
 from laif.common.messages import FingertipObservation, OccluderBox
+from laif.common.observation import seen_fingertip
 from laif.common.occlusion import is_occluded
-from laif.services.perception.camera import back_project, undistort_box, undistort_pixels
+from laif.services.perception.camera import undistort_box, undistort_pixels
 from laif.services.perception.depth import DepthSettings, depth_in_range, robust_depth
 from laif.services.perception.hands import HandCandidate, HandDetector, HandSelector, HandSettings
 from laif.services.perception.occluders import (
@@ -142,12 +143,10 @@ class FramePipeline:
             observation = FingertipObservation(hand_detected=False, **common)
         else:
             (u, v), = undistort_pixels([raw_pixel], intrinsics)
-            ray, point = back_project((float(u), float(v)), depth, intrinsics)
-            observation = FingertipObservation(
-                hand_detected=True,
+            observation = seen_fingertip(
+                (float(u), float(v)), depth,
                 hand_score=chosen.score if chosen is not None else 1.0,
                 handedness=chosen.handedness if chosen is not None else None,
-                pixel_uv_px=(float(u), float(v)), depth_m=depth, ray_camera=ray, point_camera_m=point,
                 occluded=is_occluded(raw_pixel[0], raw_pixel[1], depth, [d.rule_box() for d in detections]),
                 **common,
             )

@@ -5,35 +5,11 @@ and the running repetition's Q, the camera twist that descends det P (or
 log det P) and publishes it. Outside a repetition, or when its inputs are
 stale, it publishes a zero twist; in passive mode it publishes nothing.
 
-Q at the estimated phase: a person never repeats at the same pace, so tick k
-of the running repetition is not the model's tick k. Fusion estimates live
-where in the model the repetition is and publishes it in its estimates
-(``phase_s``, ``phase_std_s``, ``phase_rate``). While the newest estimate of
-the running repetition has a phase and is fresh (within ``max_estimate_age_s``
-of the robot state), the Q of a robot state stamped ``s`` is the model's at
-``phase_s + phase_rate (s - estimate stamp)`` (clamped to the model's range;
-a missing rate counts as 1), widened by the phase's spread
-(:func:`laif.common.alignment.model_at_phase`). Without one (fusion does not
-align, or its estimates stopped) Q is taken on the clock, the model's tick
-``(s - start) / tick_s``, as before. The status counts the steps of each kind
-(``steps_on_phase``, ``steps_on_clock``, ``steps_first_repetition``: in the
-first repetition there is no model and Q is ``sigma0^2 I`` either way).
-
-Observations without depth: in a depth hole (a specular or too near
-fingertip, a depth out of range) or with a webcam, perception still reports
-the fingertip's pixel, and fusion fuses its ray (a rank-2 information, none
-along the ray). Dropping such observations, as this service did, stopped the
-camera exactly where a better view is needed. The control law needs a point
-(its camera-frame position sets the measurement covariance), and the ray
-fixes all of it but the distance: the service steers at the point of the ray
-(through the undistorted pixel, with the observation's intrinsics, from the
-camera pose at capture) closest to the best guess of the fingertip at that
-time: the model's prediction x1 at the observation's phase or tick; in the
-first repetition, without a model, the newest fused estimate of the
-repetition (when fresh); else at ``camera_model.nominal_depth_m`` along the
-optical axis. It steers with the camera's noise model at that point, as for
-any observation: the twist improves the next views, which may well have a
-depth again. The status counts them (``ray_only_observations``).
+How it steers (Q at the estimated phase, observations without depth) is
+:mod:`laif.common.steering`, which the offline study runs too. The status
+counts the steps by where their Q came from (``steps_on_phase``,
+``steps_on_clock``, ``steps_first_repetition``) and the observations without
+depth (``ray_only_observations``).
 
 Readiness: the service is ready (its liveliness token appears) once the first
 robot state has arrived: without one it has no camera pose to steer from.
@@ -50,20 +26,17 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from dataclasses import dataclass
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
 import numpy as np
 import zenoh
 from pydantic import Field
 
 from laif.common import keys
-from laif.common.alignment import model_at_phase
 from laif.common.bus import QueryFailed
-from laif.common.covariance import CovarianceSettings, viewing_ray
-from laif.common.geometry import FloatArray, quat_wxyz_to_matrix
+from laif.common.covariance import CovarianceSettings
+from laif.common.geometry import quat_wxyz_to_matrix
 from laif.common.messages import (
-    CameraIntrinsics,
     CameraTwistCommand,
     FingertipObservation,
     FusionEstimate,
@@ -76,11 +49,13 @@ from laif.common.pose_history import PoseHistory
 from laif.common.service import Service, ServiceSettings
 from laif.common.reference import PIVOT_M
 from laif.common.settings import ModelSettings
-from laif.common.viewpoint import ViewpointSettings, viewpoint_step
+from laif.common.steering import QSource, SteeringSettings, Target, steering_step, target_of
+from laif.common.viewpoint import ViewpointSettings
 
 
-class ViewpointServiceSettings(ServiceSettings):
-    """Settings of ``laif viewpoint`` (TOML file plus ``LAIF_VIEWPOINT__...`` environment overrides)."""
+class ViewpointServiceSettings(ServiceSettings, SteeringSettings):
+    """Settings of ``laif viewpoint`` (TOML file plus ``LAIF_VIEWPOINT__...`` environment overrides); the input
+    ages of a steering step are :class:`~laif.common.steering.SteeringSettings`', inherited as top-level fields."""
 
     skill: str = Field(default="default", pattern=r"^[A-Za-z0-9_.\-]+$")
     camera: str = Field(default="camera", pattern=r"^[A-Za-z0-9_.\-]+$", description="The eye-in-hand camera.")
@@ -89,13 +64,7 @@ class ViewpointServiceSettings(ServiceSettings):
     pivot_m: tuple[float, float, float] = Field(default=PIVOT_M, description="The pivot p_c the camera turns about.")
     camera_model: CovarianceSettings = Field(default_factory=CovarianceSettings)
     model: ModelSettings = Field(default_factory=ModelSettings)
-    max_observation_age_s: float = Field(default=0.3, gt=0)
     max_state_age_s: float = Field(default=0.05, gt=0)
-    max_estimate_age_s: float = Field(
-        default=0.3, gt=0,
-        description="Q is taken at the phase of fusion's newest estimate while it is at most this far from the "
-                    "robot state's stamp (fusion runs ~30-60 ms behind real time), else on the clock. It also "
-                    "bounds the age of the fused position that places a ray-only observation in repetition 1.")
     max_observation_gap_s: float | None = Field(
         default=None, gt=0,
         description="Zero twist when no observation of the camera has *arrived* for this long (this host's "
@@ -103,68 +72,8 @@ class ViewpointServiceSettings(ServiceSettings):
                     "link to the camera's host; set it above the observation period plus jitter. None: off.")
 
 
-QSource = Literal["phase", "clock", "first_repetition"]
 _STEP_COUNTERS: dict[QSource, str] = {"phase": "steps_on_phase", "clock": "steps_on_clock",
                                       "first_repetition": "steps_first_repetition"}
-
-
-@dataclass(frozen=True)
-class Ray:
-    """The viewing ray of an observation without depth, world frame.
-
-    ``origin`` (3,) is the camera position at capture, ``direction`` (3,) the
-    unit ray; ``min_range_m`` is the distance along it where the depth (along
-    the optical axis) reaches the camera model's ``depth_min_m``, and
-    ``nominal_range_m`` where it reaches ``nominal_depth_m``.
-    """
-
-    origin: FloatArray
-    direction: FloatArray
-    min_range_m: float
-    nominal_range_m: float
-
-    def closest_to(self, point: FloatArray) -> FloatArray:
-        """The point of the ray closest to ``point`` (3,), no nearer than ``min_range_m`` -> (3,)."""
-        distance = max(float(self.direction @ (np.asarray(point, dtype=float) - self.origin)), self.min_range_m)
-        return self.origin + distance * self.direction
-
-    def nominal(self) -> FloatArray:
-        """The ray's point at the nominal depth -> (3,)."""
-        return self.origin + self.nominal_range_m * self.direction
-
-
-def observation_ray(observation: FingertipObservation, position: FloatArray, rotation: FloatArray,
-                    settings: CovarianceSettings) -> Ray | None:
-    """The world-frame ray of a fingertip seen without depth from the camera pose ``(position, rotation)``.
-
-    The pixel is already undistorted (perception publishes it so); its ray is
-    :func:`laif.common.covariance.viewing_ray` with the observation's
-    intrinsics, or the observation's ``ray_camera`` when it has no pixel.
-    None when neither is given or the ray does not point forward.
-    """
-    if observation.pixel_uv_px is not None:
-        ray_camera = viewing_ray(np.array(observation.pixel_uv_px, dtype=float), observation.intrinsics)
-    elif observation.ray_camera is not None:
-        ray_camera = np.array(observation.ray_camera, dtype=float)
-        ray_camera /= np.linalg.norm(ray_camera)
-    else:
-        return None
-    if not ray_camera[2] > 0.0:
-        return None
-    return Ray(np.asarray(position, dtype=float), rotation @ ray_camera, settings.depth_min_m / ray_camera[2],
-               settings.nominal_depth_m / ray_camera[2])
-
-
-class _Target:
-    """The newest observed fingertip, in the world frame: its point, or only its ray when the depth is missing."""
-
-    def __init__(self, stamp_ns: int, point: FloatArray | None, occluded: bool, intrinsics: CameraIntrinsics,
-                 ray: Ray | None = None) -> None:
-        self.stamp_ns = stamp_ns
-        self.point = point
-        self.occluded = occluded
-        self.intrinsics = intrinsics
-        self.ray = ray
 
 
 class ViewpointService(Service[ViewpointServiceSettings]):
@@ -181,7 +90,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         self.prior: Prior | None = None
         self.start_ns = 0
         self.repetition = 0  # the running one's number (with prior and start_ns)
-        self.target: _Target | None = None
+        self.target: Target | None = None
         self.estimate: FusionEstimate | None = None  # fusion's newest estimate of this skill (any repetition)
         self.last_q_source: QSource | None = None
         # Each event carries the fusion epoch it arrived in: one of a fusion that has gone since starts nothing.
@@ -289,17 +198,12 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         if pose is None:
             self.bus.counters.add("observation_without_pose")
             return
-        position, rotation = pose
+        target = target_of(observation, *pose, self.settings.camera_model)
+        if target is None:
+            self.bus.counters.add("ray_behind_camera")
+            return
         if ray_only:
-            ray = observation_ray(observation, position, rotation, self.settings.camera_model)
-            if ray is None:
-                self.bus.counters.add("ray_behind_camera")
-                return
-            target = _Target(observation.stamp_ns, None, observation.occluded, observation.intrinsics, ray)
             self.bus.counters.add("ray_only_observations")
-        else:
-            target = _Target(observation.stamp_ns, position + rotation @ np.array(observation.point_camera_m),
-                             observation.occluded, observation.intrinsics)
         with self.lock:
             self.target = target
 
@@ -340,49 +244,19 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         if gap is not None and (self.last_arrival_s is None or time.monotonic() - self.last_arrival_s > gap):
             self.bus.counters.add("observation_gap")
             return zero
-        Q, x1, source = self._model(prior, start_ns, estimate, state.stamp_ns, target.stamp_ns)
-        self.last_q_source = source
-        self.bus.counters.add(_STEP_COUNTERS[source])
-        point = target.point
-        if point is None:  # a ray only: at its point closest to the best guess of the fingertip then
-            assert target.ray is not None
-            near = x1
-            if near is None and estimate is not None and abs(target.stamp_ns - estimate.stamp_ns) / 1e9 <= \
-                    self.settings.max_estimate_age_s:
-                near = np.array(estimate.position_m)
-            point = target.ray.nominal() if near is None else target.ray.closest_to(near)
         rotation = quat_wxyz_to_matrix(np.array(state.camera_quat_wxyz))
-        position = np.array(state.camera_position_m)
         try:
-            step = viewpoint_step(Q, rotation, position, self.pivot, self.settings.camera_model, point,
-                                  target.occluded, self.settings.control, target.intrinsics)
+            step, source = steering_step(prior, start_ns, estimate, target, state.stamp_ns,
+                                         np.array(state.camera_position_m), rotation, self.pivot,
+                                         self.settings.camera_model, self.settings.control,
+                                         self.settings.model.tick_s, self.settings)
         except ValueError as exc:  # e.g. the point is behind the camera
             self.bus.counters.add("step_errors")
             self.logger.debug("no twist: %s", exc)
             return zero
+        self.last_q_source = source
+        self.bus.counters.add(_STEP_COUNTERS[source])
         return tuple(step.v.tolist()), tuple(np.asarray(step.omega).tolist()), target.stamp_ns  # type: ignore[return-value]
-
-    def _model(self, prior: Prior, start_ns: int, estimate: FusionEstimate | None, state_ns: int,
-               observation_ns: int) -> tuple[FloatArray, FloatArray | None, QSource]:
-        """Q (3, 3) at the robot state, x1 (3,) at the observation (None without a model) and what placed them.
-
-        At the newest estimate's phase, extrapolated at its rate, while it is fresh (see the module
-        docstring); else on the clock since the repetition's start.
-        """
-        if prior.x1 is None:
-            return prior.Q[0], None, "first_repetition"
-        tick_s = self.settings.model.tick_s
-        if (estimate is not None and estimate.phase_s is not None
-                and abs(state_ns - estimate.stamp_ns) / 1e9 <= self.settings.max_estimate_age_s):
-            rate = 1.0 if estimate.phase_rate is None else estimate.phase_rate
-            since_s = (np.array([state_ns, observation_ns], dtype=np.int64) - estimate.stamp_ns) / 1e9
-            phase = np.clip(estimate.phase_s + rate * since_s, 0.0, (prior.Q.shape[0] - 1) * tick_s)
-            std = np.full(2, estimate.phase_std_s or 0.0)
-            x1, Q = model_at_phase(prior.x1, prior.Q, phase, std, tick_s)
-            return Q[0], x1[1], "phase"
-        state_tick = max(0, int((state_ns - start_ns) / 1e9 / tick_s))
-        observation_tick = max(0, int((observation_ns - start_ns) / 1e9 / tick_s))
-        return prior.covariance(np.array([state_tick]))[0], prior.prediction(observation_tick), "clock"
 
     def status_details(self) -> dict[str, Any]:
         steps = np.array(self.step_us) if self.step_us else np.zeros(1)
