@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import gc
 import time
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -76,8 +75,8 @@ def _time_updates(model: PhaseModel, path: TablePath, rng: np.random.Generator, 
 
 def run(quick: bool = False) -> dict[str, Any]:
     seeds, repetitions = (SEEDS[:1], 3) if quick else (SEEDS, 5)
-    base = Paper3DSettings()
-    aligned = replace(base, align=True)
+    aligned = Paper3DSettings()
+    base = aligned.with_repetition(align=False)
     figures: dict[str, list[list[float]]] = {name: [] for name in (
         "rms_error_m_same_pace", "rms_error_m_same_pace_no_align", "rms_error_m_variable",
         "rms_error_m_variable_no_align", "nees_mean_matched", "nees_mean_matched_no_align")}
@@ -100,7 +99,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         figures["nees_mean_matched"].append([r.report.nees_mean for r in errors(matched(aligned), False)])
         figures["nees_mean_matched_no_align"].append([r.report.nees_mean for r in errors(matched(base), False)])
         theorem["consistent"].append(theorem1_fraction(variable))
-        paper_rule = replace(aligned, model=aligned.model.model_copy(update={"rule": "paper"}))
+        paper_rule = aligned.with_repetition(model=aligned.repetition.model.model_copy(update={"rule": "paper"}))
         theorem["paper"].append(theorem1_fraction(errors(paper_rule, True)))
     per_rep = {name: np.mean(values, axis=0).tolist() for name, values in figures.items()}
     same, varied, unaligned = (np.array(per_rep[name][1:]) for name in (

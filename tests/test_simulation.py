@@ -146,10 +146,10 @@ def slow_and_late() -> dict[str, list[Paper3DRepetition]]:
     """Repetition 2 at pace 0.7 starting 0.3 s early, repetition 3 at pace 1.3 starting 0.8 s late, both
     warped; against the same person; with and without alignment."""
     people = scheduled_repetitions(TablePath(), ((0.7, -0.3), (1.3, 0.8)), 0.3, np.random.default_rng(5))
-    aligned = Paper3DSettings(align=True)
+    aligned = Paper3DSettings()
     return {"same": simulate_paper3d(3, "no_occlusion", aligned, seed=2),
             "aligned": simulate_paper3d(3, "no_occlusion", aligned, seed=2, people=people),
-            "clock": simulate_paper3d(3, "no_occlusion", Paper3DSettings(), seed=2, people=people)}
+            "clock": simulate_paper3d(3, "no_occlusion", aligned.with_repetition(align=False), seed=2, people=people)}
 
 
 def test_alignment_keeps_a_person_at_another_pace_as_accurate_as_a_steady_one(
@@ -179,8 +179,8 @@ def test_under_matched_noise_the_aligned_estimate_is_consistent() -> None:
     better than the observations and a third of its ticks keep sigma0 along a ray, yet the aligned
     estimate stays consistent, NEES (expectation 3) between 1 and 6 at every repetition, like the clock's,
     instead of locking the phase at a wrong place (NEES 8-14 with each tick's own Q in the phase grid)."""
-    settings = Paper3DSettings(align=True).matched_noise()
-    assert settings.camera_noise.pixel_sigma_px == settings.camera_model.sigma_u_px == 40.0
+    settings = Paper3DSettings().matched_noise()
+    assert settings.camera_noise.pixel_sigma_px == settings.repetition.camera_model.sigma_u_px == 40.0
     for rep in simulate_paper3d(3, "no_occlusion", settings, seed=0):
         assert 1.0 <= rep.report.nees_mean <= 6.0, rep.report
 

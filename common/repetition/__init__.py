@@ -1,13 +1,19 @@
 """One repetition, from observations to the trained model, without Zenoh (see :mod:`.fusion`)."""
 
 from laif.common.repetition.end import END_REASON_TEXT, EndDetector, EndReason, RepetitionEndSettings
-from laif.common.repetition.fusion import PoseLookup, RepetitionFusion, camera_pose_lookup, compile_alignment
+from laif.common.repetition.fusion import (
+    PoseLookup,
+    RepetitionFusion,
+    RepetitionTrace,
+    camera_pose_lookup,
+    compile_alignment,
+)
 from laif.common.repetition.late import LateArrival, listed_late_arrivals, replayed_first_tick
 from laif.common.repetition.settings import CameraMount, RepetitionSettings
 from laif.common.repetition.training import min_training_ticks, train
 
 __all__ = [
     "END_REASON_TEXT", "CameraMount", "EndDetector", "EndReason", "LateArrival", "PoseLookup", "RepetitionEndSettings", "RepetitionFusion",
-    "RepetitionSettings", "camera_pose_lookup", "compile_alignment", "listed_late_arrivals", "min_training_ticks",
+    "RepetitionSettings", "RepetitionTrace", "camera_pose_lookup", "compile_alignment", "listed_late_arrivals", "min_training_ticks",
     "replayed_first_tick", "train",
 ]

@@ -33,7 +33,7 @@ from laif.common.covariance import CovarianceSettings, measurement_information
 from laif.common.dmp import DMPConfig
 from laif.common.fusion import fuse_batch
 from laif.common.geometry import FloatArray
-from laif.common.messages import CameraIntrinsics, FingertipObservation, ModelRecord
+from laif.common.messages import CameraIntrinsics, FingertipObservation, FusionEstimate, ModelRecord
 from laif.common.model import Prior
 from laif.common.phase import PhaseFilter, PhaseModel
 from laif.common.pose_history import PoseHistory
@@ -55,6 +55,29 @@ def camera_pose_lookup(cameras: Sequence[CameraMount], robot_poses: PoseHistory)
         return mount.fixed_pose() if mount.mount == "fixed" else robot_poses.at(stamp_ns)
 
     return pose_at
+
+
+@dataclass(frozen=True)
+class RepetitionTrace:
+    """What a repetition's ticks were fused from and to, live (N ticks).
+
+    Attributes
+    ----------
+    t_s : (N,) tick times since the start.
+    estimate_m : (N, 3) the fused estimate; ``P_m2`` (N, 3, 3) its covariance.
+    prediction_m : (N, 3) the model's prediction x1 at the tick (at its estimated phase when aligned);
+        ``Q_m2`` (N, 3, 3) its covariance.
+    measurements : (N,) how many measurements each tick fused.
+    phase : (N, 3) the live phase, its std and its rate (NaN on the clock).
+    """
+
+    t_s: FloatArray
+    estimate_m: FloatArray
+    P_m2: FloatArray
+    prediction_m: FloatArray
+    Q_m2: FloatArray
+    measurements: np.ndarray
+    phase: FloatArray
 
 
 @dataclass
@@ -116,6 +139,11 @@ class RepetitionFusion:
         # (camera, seq, stamp_ns, first tick that may use it) of every observation that arrived after a
         # tick at or past its stamp was fused: what an offline re-run needs to decide the same way.
         self.late_arrivals: list[tuple[str, int, int, int]] = []
+
+    @property
+    def max_duration_s(self) -> float:
+        """The longest this repetition may last (``[end]``'s limit for its model, or without one)."""
+        return self._end.max_duration_s
 
     @property
     def ticks(self) -> int:
@@ -251,13 +279,27 @@ class RepetitionFusion:
         estimate = self._phase.estimate()
         return np.array([self._phase.phase_at(t_s), estimate.phase_std_s, estimate.rate])
 
-    def latest(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, int, FloatArray] | None:
-        """The newest tick's (estimate, P, x1, Q, measurements, (phase, std, rate) or NaN on the clock), or None
-        before the first tick."""
+    def estimate(self, skill: str, repetition: int) -> FusionEstimate | None:
+        """The newest tick's estimate as fusion publishes it, or None before the first tick."""
         if not self._estimates:
             return None
-        return (self._estimates[-1][-1], self._covariances[-1][-1], self._predictions[-1][-1],
-                self._model_covariances[-1][-1], int(self._measured[-1][-1]), self._phases[-1][-1])
+        tick = self.ticks - 1
+        phase, phase_std, rate = (float(value) for value in self._phases[-1][-1])
+        aligned = not math.isnan(phase)
+        return FusionEstimate(
+            stamp_ns=self.tick_stamp_ns(tick), frame_id="base", skill=skill, repetition=repetition, tick=tick,
+            t_s=tick * self.settings.model.tick_s, position_m=tuple(self._estimates[-1][-1]),
+            covariance_m2=_rows(self._covariances[-1][-1]), prediction_m=tuple(self._predictions[-1][-1]),
+            model_covariance_m2=_rows(self._model_covariances[-1][-1]), measurements=int(self._measured[-1][-1]),
+            phase_s=phase if aligned else None, phase_std_s=phase_std if aligned else None,
+            phase_rate=rate if aligned else None,
+        )
+
+    def trace(self) -> RepetitionTrace:
+        """Every fused tick so far (:class:`RepetitionTrace`)."""
+        t, estimate, P, measured = self.result()
+        return RepetitionTrace(t, estimate, P, np.concatenate(self._predictions), np.concatenate(self._model_covariances),
+                               measured, np.concatenate(self._phases))
 
     def result(self) -> tuple[FloatArray, FloatArray, FloatArray, np.ndarray]:
         """Tick times (N,), estimate (N, 3), P (N, 3, 3), measurements per tick (N,)."""
@@ -331,6 +373,12 @@ class RepetitionFusion:
             index = bisect.bisect_right([o.stamp_ns for o in queue], stamp_ns) - 1
             if index > 0:
                 del queue[:index]
+
+
+def _rows(matrix: FloatArray) -> tuple[tuple[float, float, float], ...]:
+    # Rounding in the batched solve leaves ~1e-19 asymmetry; the message demands symmetry.
+    symmetric = 0.5 * (matrix + matrix.T)
+    return tuple(tuple(row) for row in symmetric.tolist())  # type: ignore[return-value]
 
 
 def compile_alignment(settings: RepetitionSettings) -> None:

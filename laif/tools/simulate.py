@@ -43,8 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "[, repetition])")
     parser.add_argument("--human-param", action="append", default=[], metavar="NAME=VALUE",
                         help="paper3d: one setting of the simulated human, e.g. pace_min=0.6 (repeatable)")
-    parser.add_argument("--align", choices=["on", "off"], default="off",
-                        help="paper3d: align each repetition to the model in phase (on) or on the clock (off)")
+    parser.add_argument("--align", choices=["on", "off"], default=None,
+                        help="paper3d: align each repetition to the model in phase (on, the lab's default) or fuse "
+                             "it on the clock (off, the paper's; the default with --paper)")
     parser.add_argument("--json", action="store_true", help="print a JSON list of per-repetition objects")
 
 
@@ -57,7 +58,9 @@ def simulate(args: argparse.Namespace) -> list[dict[str, Any]]:
         reps = 10 if args.reps is None else args.reps
         return [r.report.as_dict() for r in simulate_paper2d(reps, settings2d, active, args.seed)]
     settings3d = Paper3DSettings.paper() if args.paper else Paper3DSettings()
-    settings3d = replace(settings3d, human=human_settings(args), align=args.align == "on")
+    settings3d = replace(settings3d, human=human_settings(args))
+    if args.align is not None:
+        settings3d = settings3d.with_repetition(align=args.align == "on")
     experiments = EXPERIMENTS if args.experiment == "both" else (args.experiment,)
     rows: list[dict[str, Any]] = []
     for experiment in experiments:

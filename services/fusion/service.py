@@ -39,11 +39,9 @@ import numpy as np
 from laif.common import keys
 from laif.common.bus import Bus, Selector
 from laif.common.errors import InvalidMessage, SettingsError
-from laif.common.geometry import FloatArray
 from laif.common.messages import (
     CommandReply,
     FingertipObservation,
-    FusionEstimate,
     Message,
     ModelIndex,
     ModelRecord,
@@ -447,16 +445,7 @@ class FusionService(Service[FusionSettings]):
         if newest_due < first or newest_due <= running.published_tick:
             return
         running.published_tick = newest_due
-        estimate, P, x1, Q, measurements, phase = running.fusion.latest()  # type: ignore[misc]
-        aligned = not np.isnan(phase[0])
-        self.estimate_pub.put(FusionEstimate(
-            stamp_ns=running.fusion.tick_stamp_ns(end - 1), frame_id="base", skill=self.settings.skill,
-            repetition=running.repetition, tick=end - 1, t_s=(end - 1) * self.settings.model.tick_s,
-            position_m=tuple(estimate), covariance_m2=_rows(P), prediction_m=tuple(x1),
-            model_covariance_m2=_rows(Q), measurements=measurements,
-            phase_s=float(phase[0]) if aligned else None, phase_std_s=float(phase[1]) if aligned else None,
-            phase_rate=float(phase[2]) if aligned else None,
-        ))
+        self.estimate_pub.put(running.fusion.estimate(self.settings.skill, running.repetition))
 
     def _finish(self, running: _Running, now_ns: int) -> None:
         """End ``running`` (already detached from ``self.running``): abort it, or train and store its model."""
@@ -633,9 +622,3 @@ class FusionService(Service[FusionSettings]):
                                              if self.newest_observation_ns else None),
                 "clock_offsets": dict(self.clock_probe.offsets),
             }
-
-
-def _rows(matrix: FloatArray) -> tuple[tuple[float, float, float], ...]:
-    # Rounding in the batched solve leaves ~1e-19 asymmetry; the message demands symmetry.
-    symmetric = 0.5 * (matrix + matrix.T)
-    return tuple(tuple(row) for row in symmetric.tolist())  # type: ignore[return-value]
