@@ -19,6 +19,7 @@ SUITES: dict[str, str] = {
     "cold-starts": "laif.bench.cold_starts",
     "alignment": "laif.bench.alignment",
     "gradients": "laif.bench.gradients",
+    "demonstrators": "laif.bench.demonstrators",
     "viz": "laif.bench.viz",
 }
 

@@ -59,7 +59,7 @@ def measure(
     """Per repetition, mean over ``seeds``: ``mean_det_P_<experiment>_<case>``,
     ``rms_error_m_<experiment>_<case>`` and ``rotation_rad_<experiment>_<case>`` (``case`` a gradient or
     ``passive``), and the same per seed (a list per seed) under ``per_seed_<key>``."""
-    base = base or Paper3DSettings()
+    base = base or Paper3DSettings.paper_assumptions()
     figures: dict[str, Any] = {}
     for experiment in experiments:
         cases: list[tuple[str, Paper3DSettings, bool]] = [

@@ -35,23 +35,26 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import ConfigDict, Field, model_validator
 
 from laif.common.geometry import FloatArray
-from laif.common.messages import CameraIntrinsics
+from laif.common.messages import CameraIntrinsics, CameraNoise
 
 NDArrayBool = NDArray[np.bool_]
 CovarianceModel = Literal["ray", "diagonal"]
 
 
-class CovarianceSettings(BaseModel):
-    """Noise model of one RGB-D camera (SPEC section 2); defaults are the paper's values.
+class CovarianceSettings(CameraNoise):
+    """Noise model of one RGB-D camera (SPEC section 2): its noise (the paper's by default) and how the
+    measurement covariance is built from it.
 
-    The intrinsics are not part of it: they come with each observation. The
-    services embed it as their ``camera_model`` section.
+    The intrinsics are not part of it: they come with each observation, and so does the camera's identified
+    noise, which replaces the noise here unless ``use_identified_noise`` is false (:meth:`for_observation`).
+    The services embed it as their ``camera_model`` section.
     """
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    # Unlike a camera's noise, the model may be infinite where it means "no information" (missing_depth_...).
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=True)
 
     sigma_u_px: float = Field(default=40.0, gt=0, allow_inf_nan=False, description="Pixel noise std along u.")
     sigma_v_px: float = Field(default=40.0, gt=0, allow_inf_nan=False, description="Pixel noise std along v.")
@@ -74,11 +77,24 @@ class CovarianceSettings(BaseModel):
                     "a finite value makes the information invertible at the price of a weak pull towards the "
                     "nominal depth.")
 
+    use_identified_noise: bool = Field(
+        default=True, description="Use the noise an observation carries (its camera's, identified by `laif "
+                                  "calibrate noise`) instead of the sigmas here; false: always these (the "
+                                  "paper's conservative choice by default).")
+
     @model_validator(mode="after")
     def _depth_range(self) -> CovarianceSettings:
         if not self.depth_max_m > self.depth_min_m:
             raise ValueError(f"depth_max_m={self.depth_max_m!r} must exceed depth_min_m={self.depth_min_m!r}")
         return self
+
+    def with_noise(self, noise: CameraNoise) -> CovarianceSettings:
+        """This model with another camera noise (it must be positive)."""
+        return self.model_copy(update=noise.model_dump())
+
+    def for_observation(self, noise: CameraNoise | None) -> CovarianceSettings:
+        """The model an observation carrying ``noise`` (its camera's identified noise, or None) is fused with."""
+        return self if noise is None or not self.use_identified_noise else self.with_noise(noise)
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ from pydantic import (
 )
 
 from laif.common.errors import InvalidMessage
+from laif.common.settings import ModelSettings
 
 QUATERNION_NORM_TOLERANCE = 1e-3
 SYMMETRY_TOLERANCE = 1e-9
@@ -86,11 +87,32 @@ def _spd(rows: tuple[tuple[float, float, float], ...]) -> tuple[tuple[float, flo
     return rows
 
 
+def is_symmetric_positive_semidefinite_3x3(rows: tuple[tuple[float, float, float], ...]) -> bool:
+    """Symmetry, and every principal minor non-negative (within rounding of the largest entry): PSD."""
+    (a, b, c), (d, e, f), (g, h, i) = rows
+    scale = max(abs(a), abs(e), abs(i), abs(b), abs(c), abs(f))
+    tolerance = SYMMETRY_TOLERANCE * scale
+    if abs(b - d) > tolerance or abs(c - g) > tolerance or abs(f - h) > tolerance:
+        return False
+    minors_1 = (a, e, i)
+    minors_2 = (a * e - b * b, a * i - c * c, e * i - f * f)
+    determinant = a * (e * i - f * f) - b * (b * i - c * f) + c * (b * f - c * e)
+    return (min(minors_1) >= -tolerance and min(minors_2) >= -tolerance * scale
+            and determinant >= -tolerance * scale * scale)
+
+
+def _psd(rows: tuple[tuple[float, float, float], ...]) -> tuple[tuple[float, float, float], ...]:
+    if not is_symmetric_positive_semidefinite_3x3(rows):
+        raise ValueError("information matrix is not symmetric positive semidefinite")
+    return rows
+
+
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
 Joints6 = tuple[float, float, float, float, float, float]
 QuatWxyz = Annotated[tuple[float, float, float, float], AfterValidator(_unit_quaternion)]
 Covariance3 = Annotated[tuple[Vec3, Vec3, Vec3], AfterValidator(_spd)]
+Information3 = Annotated[tuple[Vec3, Vec3, Vec3], AfterValidator(_psd)]
 Name = Annotated[str, Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.\-]+$")]
 
 
@@ -156,6 +178,25 @@ class CameraIntrinsics(BaseModel):
     distortion_k1_k2_p1_p2_k3: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
+class CameraNoise(BaseModel):
+    """The pixel and depth noise of a camera and its fingertip detector (1 sigma): what fusion assumes, what the
+    phase filter weighs with, and what the simulated camera draws from (0: an exact camera).
+
+    The defaults are the paper's conservative 40 px, 0.3 m; ``laif calibrate noise`` identifies a real camera's
+    from a fingertip held still (:mod:`laif.common.noise`).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    sigma_u_px: float = Field(default=40.0, ge=0, description="Pixel noise std along u.")
+    sigma_v_px: float = Field(default=40.0, ge=0, description="Pixel noise std along v.")
+    sigma_depth_m: float = Field(default=0.3, ge=0, description="Depth noise std.")
+
+    def is_positive(self) -> bool:
+        """Whether every std is positive (a noise a measurement covariance can be built from)."""
+        return self.sigma_u_px > 0 and self.sigma_v_px > 0 and self.sigma_depth_m > 0
+
+
 class OccluderBox(BaseModel):
     """An object detected in the image that may hide the fingertip."""
 
@@ -205,6 +246,17 @@ class FingertipObservation(Message):
     occluder_boxes: list[OccluderBox] = Field(default_factory=list, max_length=100)
     occluder_age_s: float | None = Field(default=None, ge=0, description="Age of the boxes at capture time.")
     intrinsics: CameraIntrinsics
+    noise: CameraNoise | None = Field(
+        default=None, description="The camera's identified pixel and depth noise (`laif calibrate noise`), which "
+                                  "fusion and the viewpoint use for this observation; None: not identified.")
+
+    @field_validator("noise")
+    @classmethod
+    def _positive_noise(cls, noise: CameraNoise | None) -> CameraNoise | None:
+        if noise is not None and not noise.is_positive():
+            raise ValueError("an identified noise must be positive: a zero std would make the observation "
+                             "infinitely confident")
+        return noise
 
     @field_validator("ray_camera")
     @classmethod
@@ -296,8 +348,18 @@ class RepetitionStats(BaseModel):
     ticks: int = Field(ge=0)
     measured_ticks: int = Field(ge=0)
     duration_s: float = Field(ge=0)
-    mean_det_P: float = Field(ge=0)
+    mean_det_P: float = Field(ge=0, description="Mean over the ticks of det P, m^6: the volume of the fused "
+                                                "estimate's uncertainty ellipsoid, squared, up to a constant.")
     max_det_P: float = Field(ge=0)
+    skill_uncertainty_m: float | None = Field(
+        default=None, ge=0, description="The learned skill's (the mean motion's) uncertainty, sqrt(mean tr M): "
+                                        "it shrinks with every repetition. None: a record before version 3.")
+    person_spread_m: float | None = Field(
+        default=None, ge=0, description="The person's own spread around it, sqrt(mean tr S): the RMS distance of a "
+                                        "repetition from the mean; it does not shrink. None: not estimated.")
+    person_spread_dof: float | None = Field(
+        default=None, ge=0, description="How many repetitions' worth of evidence the spread rests on (its "
+                                        "relative standard error is about sqrt(2 / dof)).")
 
 
 class RepetitionProgress(BaseModel):
@@ -409,11 +471,55 @@ class ModelRecord(Message):
                     "apart); covariances_m2 and fit_residual_m are then on the reference ticks, and the DMP's "
                     "duration is the repetition's own. Empty: fused on the clock, tick k against tick k.")
 
+    model: ModelSettings | None = Field(
+        default=None, description="How the next repetition's model covariance is built from this record (what "
+                                  "fusion and the viewpoint use); None: a record before version 3 (the reader's).")
+    spread_dt_s: float | None = Field(
+        default=None, gt=0, description="The step, in reference seconds, of the phase grid of the fields below.")
+    person_spread_m2: list[Covariance3] = Field(
+        default_factory=list, max_length=1_000_000,
+        description="The person's spread S around the mean motion at each phase of the grid (how much a "
+                    "repetition differs from the next; laif.common.spread).")
+    person_spread_dof: list[float] = Field(default_factory=list, max_length=1_000_000,
+                                           description="The evidence S rests on at each phase of the grid.")
+    skill_covariances_m2: list[Covariance3] = Field(
+        default_factory=list, max_length=1_000_000,
+        description="The skill's (the mean motion's) posterior covariance M at each phase of the grid; the next "
+                    "repetition's prior is M + S (+ the fit residual's).")
+    observed_information_m2: list[Information3] = Field(
+        default_factory=list, max_length=1_000_000,
+        description="This repetition's data-only information (the sum of its measurements' inverse covariances) "
+                    "at each phase of the grid; later repetitions estimate the spread from these.")
+    observed_information_vector: list[Vec3] = Field(
+        default_factory=list, max_length=1_000_000,
+        description="The matching information vector (sum of L p) at each phase of the grid.")
+    observed_phase_s: list[float] = Field(
+        default_factory=list, max_length=1_000_000,
+        description="This repetition's observations with a depth (not occluded), each once: the reference time of "
+                    "each (its phase at capture); later repetitions sample the spread with them.")
+    observed_points_m: list[Vec3] = Field(default_factory=list, max_length=1_000_000,
+                                          description="Their world points.")
+    observed_covariances_m2: list[Covariance3] = Field(default_factory=list, max_length=1_000_000,
+                                                       description="Their measurement covariances.")
+
     @model_validator(mode="after")
     def _phase_map_non_decreasing(self) -> ModelRecord:
         if any(b < a for a, b in zip(self.phase_map_s, self.phase_map_s[1:])):
             raise ValueError("phase_map_s must be non-decreasing")
+        grid = {len(self.person_spread_m2), len(self.person_spread_dof), len(self.skill_covariances_m2),
+                len(self.observed_information_m2), len(self.observed_information_vector)}
+        if len(grid) != 1:
+            raise ValueError("the spread's fields must all hold one value per phase of the grid")
+        if grid != {0} and self.spread_dt_s is None:
+            raise ValueError("the spread's fields need spread_dt_s, the step of their phase grid")
+        if not len(self.observed_phase_s) == len(self.observed_points_m) == len(self.observed_covariances_m2):
+            raise ValueError("observed_phase_s, observed_points_m and observed_covariances_m2 must be as long")
         return self
+
+    @property
+    def has_spread(self) -> bool:
+        """Whether the record carries the person's spread (version 3 with ``person_spread = "estimated"``)."""
+        return bool(self.person_spread_m2)
 
 
 class ServiceStatus(Message):

@@ -49,7 +49,6 @@ import numpy as np
 from numba import njit
 from pydantic import BaseModel, ConfigDict, Field
 
-from laif.common.covariance import CovarianceSettings
 from laif.common.geometry import FloatArray
 
 # Reassociation lets the sums vectorise; no assumption that values are finite (fastmath's nnan, ninf).
@@ -88,15 +87,6 @@ class PhaseSettings(BaseModel):
                                              "observation (1: the Gaussian's); see PhaseModel.")
     end_radius_m: float = Field(default=0.003, gt=0,
                                 description="The end: the phases from which on the model stays this close to its goal.")
-    pixel_sigma_px: float = Field(
-        default=5.0, gt=0, description="The detector's real pixel noise. Fusion's camera model is conservative "
-                                       "by design (the paper's 40 px); weighing phases with it would blur them.")
-    depth_sigma_m: float = Field(default=0.03, gt=0, description="The camera's real depth noise.")
-
-    def camera_model(self, fusion_model: CovarianceSettings) -> CovarianceSettings:
-        """Fusion's camera model with the real pixel and depth noise: the one that weighs phases."""
-        return fusion_model.model_copy(update={"sigma_u_px": self.pixel_sigma_px, "sigma_v_px": self.pixel_sigma_px,
-                                               "sigma_depth_m": self.depth_sigma_m})
 
 
 @dataclass(frozen=True)

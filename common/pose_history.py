@@ -40,12 +40,16 @@ class PoseHistory:
 
     def add(self, stamp_ns: int, position: FloatArray, quat_wxyz: FloatArray) -> None:
         """Append a pose; poses older than the newest one are ignored (out-of-order delivery)."""
+        self.add_rotation(stamp_ns, position, quat_wxyz_to_matrix(np.asarray(quat_wxyz, dtype=float)))
+
+    def add_rotation(self, stamp_ns: int, position: FloatArray, rotation: FloatArray) -> None:
+        """:meth:`add` with the orientation as a (3, 3) rotation matrix."""
         with self._lock:
             if self._stamps and stamp_ns <= self._stamps[-1]:
                 return
             self._stamps.append(stamp_ns)
             self._positions.append(np.asarray(position, dtype=float))
-            self._rotations.append(quat_wxyz_to_matrix(np.asarray(quat_wxyz, dtype=float)))
+            self._rotations.append(np.asarray(rotation, dtype=float))
 
     def newest_stamp_ns(self) -> int | None:
         with self._lock:

@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from laif.common.covariance import project
 from laif.common.dmp import smoothstep5
 from laif.common.geometry import FloatArray, look_at_rotation
-from laif.common.messages import CameraIntrinsics
+from laif.common.messages import CameraIntrinsics, CameraNoise
 from laif.common.occlusion import Box, is_occluded
 from laif.common.reference import PIVOT_M, CameraStart
 
@@ -62,18 +62,11 @@ class Sphere:
     radius_m: float = 0.035
 
 
-class CameraNoise(BaseModel):
-    """What the simulated camera really does (the fusion's noise *model* is set separately).
-
-    ``nan_probability`` is the chance that a frame's depth at the fingertip is
-    a hole (NaN), like the ZED's depth spikes. The simulated camera's ``noise`` section.
-    """
-
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
-
-    pixel_sigma_px: float = Field(default=3.0, ge=0)
-    depth_sigma_m: float = Field(default=0.015, ge=0)
-    nan_probability: float = Field(default=0.05, ge=0, le=1)
+#: What the simulated camera really does by default (the fusion's noise *model* is set separately): a few pixels
+#: of detector noise and 1.5 cm of depth noise, about a ZED 2's at half a metre.
+SIMULATED_NOISE = CameraNoise(sigma_u_px=3.0, sigma_v_px=3.0, sigma_depth_m=0.015)
+#: The chance that a frame's depth at the fingertip is a hole (NaN), like the ZED's depth spikes.
+DEPTH_HOLE_PROBABILITY = 0.05
 
 
 @dataclass(frozen=True)
@@ -129,12 +122,13 @@ def view_fingertip(
     noise: CameraNoise,
     rng: np.random.Generator,
     occluder: Sphere | None = None,
+    depth_hole_probability: float = DEPTH_HOLE_PROBABILITY,
 ) -> SimulatedView:
     """Simulate one frame: pixel and depth noise, depth holes, field of view, occluder depth, detector rule."""
     point_c = camera_rotation.T @ (np.asarray(fingertip_world, dtype=float) - camera_position)
     if point_c[2] <= 0.0:
         return SimulatedView(None, float("nan"), False, False)
-    pixel = project(point_c, intrinsics) + rng.normal(0.0, noise.pixel_sigma_px, 2)
+    pixel = project(point_c, intrinsics) + rng.normal(0.0, (noise.sigma_u_px, noise.sigma_v_px), 2)
     if not (0.0 <= pixel[0] < intrinsics.width_px and 0.0 <= pixel[1] < intrinsics.height_px):
         return SimulatedView(None, float("nan"), False, False)
     depth = float(point_c[2])
@@ -149,8 +143,8 @@ def view_fingertip(
             depth = entry * point_c[2] / distance
         box = sphere_box(occluder, camera_position, camera_rotation, intrinsics)
         boxes = () if box is None else (box,)
-    depth += float(rng.normal(0.0, noise.depth_sigma_m))
-    if rng.random() < noise.nan_probability:
+    depth += float(rng.normal(0.0, noise.sigma_depth_m))
+    if rng.random() < depth_hole_probability:
         depth = float("nan")
     occluded = is_occluded(float(pixel[0]), float(pixel[1]), None if np.isnan(depth) else depth, boxes)
     return SimulatedView(pixel, depth, occluded, hidden, boxes)

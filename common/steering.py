@@ -40,7 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from laif.common.alignment import model_at_phase
 from laif.common.covariance import CovarianceSettings, viewing_ray
 from laif.common.geometry import FloatArray
-from laif.common.messages import CameraIntrinsics, FingertipObservation, FusionEstimate
+from laif.common.messages import CameraIntrinsics, CameraNoise, FingertipObservation, FusionEstimate
 from laif.common.model import Prior
 from laif.common.viewpoint import ViewpointResult, ViewpointSettings, viewpoint_step
 
@@ -116,6 +116,7 @@ class Target:
     occluded: bool
     intrinsics: CameraIntrinsics
     ray: Ray | None = None
+    noise: CameraNoise | None = None  # the camera's identified noise, if the observation carried it
 
     def point_near(self, guess: FloatArray | None) -> FloatArray:
         """The observed point; of a ray, its point closest to ``guess`` (3,), or at the nominal depth."""
@@ -131,12 +132,12 @@ def target_of(observation: FingertipObservation, position: FloatArray, rotation:
     None when the frame shows no fingertip or its ray does not point forward."""
     if observation.point_camera_m is not None:
         return Target(observation.stamp_ns, position + rotation @ np.array(observation.point_camera_m),
-                      observation.occluded, observation.intrinsics)
+                      observation.occluded, observation.intrinsics, noise=observation.noise)
     if not observation.hand_detected:
         return None
     ray = observation_ray(observation, position, rotation, camera_model)
     return None if ray is None else Target(observation.stamp_ns, None, observation.occluded, observation.intrinsics,
-                                           ray)
+                                           ray, observation.noise)
 
 
 def steering_prior(prior: Prior, start_ns: int, estimate: FusionEstimate | None, state_ns: int,
@@ -168,7 +169,7 @@ def steering_step(prior: Prior, start_ns: int, estimate: FusionEstimate | None, 
                   settings: SteeringSettings) -> tuple[ViewpointResult, QSource]:
     """The control law's twist for a robot state stamped ``state_ns`` with camera pose ``(position (3,), rotation
     (3, 3))``, steering at ``target`` with the running repetition's ``prior`` and fusion's newest ``estimate`` of
-    it (None: none yet).
+    it (None: none yet), with the camera model fusion uses for the target's observation.
 
     Raises
     ------
@@ -181,6 +182,6 @@ def steering_step(prior: Prior, start_ns: int, estimate: FusionEstimate | None, 
     if guess is None and estimate is not None and abs(target.stamp_ns - estimate.stamp_ns) / 1e9 <= \
             settings.max_estimate_age_s:
         guess = np.array(estimate.position_m)
-    step = viewpoint_step(Q, rotation, position, pivot, camera_model, target.point_near(guess), target.occluded,
-                          control, target.intrinsics)
+    step = viewpoint_step(Q, rotation, position, pivot, camera_model.for_observation(target.noise),
+                          target.point_near(guess), target.occluded, control, target.intrinsics)
     return step, source

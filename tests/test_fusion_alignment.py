@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from laif.common.human import VariedDemonstration
-from laif.common.messages import ModelRecord
+from laif.common.messages import CameraNoise, ModelRecord
 from laif.common.model import first_prior, prior_from_record
 from laif.common.scene import TablePath, circling_camera_pose
 from laif.common.repetition import RepetitionFusion
@@ -16,6 +16,9 @@ from support.camera import observation_of
 START_NS = 1_700_000_000_000_000_000
 PATH = TablePath(duration_s=3.0)
 SETTINGS = FusionSettings(skill="curve", end={"max_duration_s": 20.0})
+# The observations are exact; the camera's identified noise they carry is a few pixels and centimetres, as a
+# detector's would be: what fusion and the phase filter weigh them with.
+NOISE = CameraNoise(sigma_u_px=5.0, sigma_v_px=5.0, sigma_depth_m=0.03)
 
 
 def poses(camera: str, stamp_ns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -36,11 +39,13 @@ def repetition(model: ModelRecord | None, demonstrator: VariedDemonstration | Ta
     times = np.arange(0.0, duration_s, 0.05)
     for t, point in zip(times, demonstrator.position(times)):
         stamp = start_ns + int(round(t * 1e9))
-        fusion.add(observation_of(point, *poses("camera", stamp), stamp))
+        fusion.add(observation_of(point, *poses("camera", stamp), stamp, noise=NOISE))
     for until_s in np.linspace(0.0, duration_s, chunks + 1)[1:]:
         fusion.advance(start_ns + int(until_s * 1e9))
     end = fusion.tick_stamp_ns(fusion.ticks - 1)
-    return fusion, fusion.training_record("curve", 1 if model is None else model.repetition + 1, end, SETTINGS.dmp)
+    # As the service trains it: with the skill's previous model (the person's spread's evidence).
+    return fusion, fusion.training_record("curve", 1 if model is None else model.repetition + 1, end, SETTINGS.dmp,
+                                          [] if model is None else [model])
 
 
 @pytest.fixture(scope="module")
@@ -94,9 +99,9 @@ def test_alignment_costs_little_for_a_person_at_the_reference_pace(first_model: 
     fusion = RepetitionFusion(START_NS + int(10e9), prior, clock, poses)
     for t, point in zip(times := np.arange(0.0, PATH.duration_s, 0.05), PATH.position(times)):
         stamp = START_NS + int(10e9) + int(round(t * 1e9))
-        fusion.add(observation_of(point, *poses("camera", stamp), stamp))
+        fusion.add(observation_of(point, *poses("camera", stamp), stamp, noise=NOISE))
     fusion.advance(START_NS + int(10e9) + int(PATH.duration_s * 1e9))
-    on_clock = model_error_m(fusion.training_record("curve", 2, START_NS, clock.dmp))
+    on_clock = model_error_m(fusion.training_record("curve", 2, START_NS, clock.dmp, [first_model]))
     aligned = model_error_m(repetition(first_model, PATH, 10.0, 2.5 * PATH.duration_s)[1])
     assert aligned <= 2.0 * on_clock
 
@@ -130,7 +135,7 @@ def test_an_operator_driven_cell_can_keep_the_data_from_ending_a_repetition(firs
     assert fusion.phase_model is not None
     for t, point in zip(times := np.arange(0.0, PATH.duration_s, 0.05), PATH.position(times)):
         stamp = START_NS + int(round(t * 1e9))
-        fusion.add(observation_of(point, *poses("camera", stamp), stamp))
+        fusion.add(observation_of(point, *poses("camera", stamp), stamp, noise=NOISE))
     fusion.advance(START_NS + int(3 * PATH.duration_s * 1e9))
     # The data never ended it: the time limit did, at end.max_duration_factor times the model's duration.
     assert fusion.end_reason == "max_duration"

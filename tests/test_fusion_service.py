@@ -192,7 +192,8 @@ def command(bus: Bus, action: str, skill: str = "curve") -> CommandReply:
 def fusion_service(tmp_path: Path, client_settings: ZenohSettings):  # type: ignore[no-untyped-def]
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models",
                               zenoh=client_settings,
-                              end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False})
+                              end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False,
+                                   "on_data": False})  # the operator (the test) ends each repetition
     service = ServiceThread(FusionService, settings)
     yield settings
     assert service.stop() == 0
@@ -462,7 +463,7 @@ def test_an_error_in_the_worker_aborts_the_repetition_and_the_service_keeps_runn
             self.pose_at = faulty_lookup
 
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
-                              end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False})
+                              end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False, "on_data": False})
     service = ServiceThread(Faulty, settings)
     try:
         bus, events = _event_bus(open_bus)
@@ -546,7 +547,7 @@ def test_a_store_failing_mid_run_keeps_the_model_served_and_writes_it_when_it_re
     _skip_without_unwritable(tmp_path)
     root = tmp_path / "models"
     settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=root, zenoh=client_settings,
-                              end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False},
+                              end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False, "on_data": False},
                               store_retry_s=0.2)
     service = ServiceThread(FusionService, settings)
     try:

@@ -101,7 +101,7 @@ def test_file_is_the_documented_json_with_a_checksum_of_the_record_bytes(store: 
     record = make_record(ticks=20)
     data = store.save(record).read_bytes()
     document = json.loads(data)
-    assert document["format"] == FORMAT and document["version"] == VERSION == 2
+    assert document["format"] == FORMAT and document["version"] == VERSION == 3
     assert document["sha256"] == hashlib.sha256(record.encode()).hexdigest()
     assert ModelRecord.model_validate(document["record"]) == record
     assert set(document["record"]) >= {"dmp", "covariances_m2", "fit_residual_m", "stats"}  # no raw data
@@ -200,15 +200,24 @@ def _wrong_checksum(path: Path) -> None:
     path.write_bytes(data[:start] + b"0" * 64 + data[start + 64 :])
 
 
-def test_a_version_1_file_from_before_alignment_still_loads(tmp_path: Path) -> None:
+# The fields version 3 added, as they encode when empty (a record without the person's spread).
+_VERSION_3_FIELDS = (b',"model":null,"spread_dt_s":null,"person_spread_m2":[],"person_spread_dof":[],'
+                     b'"skill_covariances_m2":[],"observed_information_m2":[],"observed_information_vector":[]')
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_a_file_of_an_earlier_version_still_loads(tmp_path: Path, version: int) -> None:
+    """Version 1 (before alignment: no phase map) and version 2 (before the person's spread)."""
     record = make_record(ticks=20)
     body = record.encode()
-    assert b"phase_map_s" in body  # version 2 writes the (empty) phase map; version 1 had no such field
-    old_body = body.replace(b',"phase_map_s":[]', b"")
-    assert old_body != body
+    assert _VERSION_3_FIELDS in body
+    old_body = body.replace(_VERSION_3_FIELDS, b"")
+    if version == 1:
+        assert b"phase_map_s" in old_body  # version 2 writes the (empty) phase map; version 1 had no such field
+        old_body = old_body.replace(b',"phase_map_s":[]', b"")
     path = tmp_path / "models" / record.skill / file_name(record.repetition)
     path.parent.mkdir(parents=True)
-    path.write_bytes(f'{{"format":"{FORMAT}","version":1,"sha256":"{hashlib.sha256(old_body).hexdigest()}",'
+    path.write_bytes(f'{{"format":"{FORMAT}","version":{version},"sha256":"{hashlib.sha256(old_body).hexdigest()}",'
                      f'"record":'.encode() + old_body + b"}\n")
     store = ModelStore(tmp_path / "models")
     assert store.problems == []
@@ -228,7 +237,7 @@ def _not_json(path: Path) -> None:
 
 
 def _wrong_version(path: Path) -> None:
-    path.write_bytes(path.read_bytes().replace(b'"version":2,"sha256"', b'"version":3,"sha256"', 1))
+    path.write_bytes(path.read_bytes().replace(b'"version":3,"sha256"', b'"version":4,"sha256"', 1))
 
 
 def _empty(path: Path) -> None:
@@ -248,7 +257,7 @@ def _deeply_nested(path: Path) -> None:
 
 def _deeply_nested_record(path: Path) -> None:
     body = b'{"skill":' + b"[" * 100_000 + b"]" * 100_000 + b"}"
-    header = f'{{"format":"{FORMAT}","version":2,"sha256":"{hashlib.sha256(body).hexdigest()}","record":'
+    header = f'{{"format":"{FORMAT}","version":3,"sha256":"{hashlib.sha256(body).hexdigest()}","record":'
     path.write_bytes(header.encode() + body + b"}\n")
 
 
@@ -268,7 +277,7 @@ CORRUPTIONS = {
     "truncated": (_truncate, "not valid JSON"),
     "wrong checksum": (_wrong_checksum, "checksum mismatch"),
     "not JSON": (_not_json, "not valid JSON"),
-    "wrong version": (_wrong_version, "unsupported laif.model-store version 3"),
+    "wrong version": (_wrong_version, "unsupported laif.model-store version 4"),
     "empty": (_empty, "file is empty"),
     "edited by hand": (_re_encoded, "exact layout"),
     "deeply nested JSON": (_deeply_nested, "nested too deeply"),

@@ -398,7 +398,7 @@ def test_sim_backend_matches_ground_truth_within_the_noise_and_flags_the_occlude
     path = TablePath(duration_s=2.0)
     middle = path.position(np.array([1.0]))[0]
     sphere = Sphere(tuple(middle + 0.12 * (position - middle) / np.linalg.norm(position - middle)), 0.035)
-    noise = {"pixel_sigma_px": 3.0, "depth_sigma_m": depth_sigma_m, "nan_probability": 0.05}
+    noise = {"sigma_u_px": 3.0, "sigma_v_px": 3.0, "sigma_depth_m": depth_sigma_m}
     settings = PerceptionSettings(
         cell="sim", zenoh=client_settings, camera="simcam",
         source={"type": "sim", "rate_hz": 150.0, "trigger": "loop", "rest_s": 0.3, "seed": 3, "noise": noise,
@@ -479,7 +479,7 @@ def test_sim_camera_follows_the_robot_state_and_repetition_events(
     client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
 ) -> None:
     settings = PerceptionSettings(cell="simrs", zenoh=client_settings,
-                                  source={"type": "sim", "rate_hz": 100.0, "noise": {"nan_probability": 0.0}})
+                                  source={"type": "sim", "rate_hz": 100.0, "depth_hole_probability": 0.0})
     bus = open_bus("simrs")
     observations: list[FingertipObservation] = []
     truth: list[GroundTruthPoint] = []

@@ -15,7 +15,8 @@ from laif.common.geometry import look_at_rotation
 from laif.common.human import HumanSettings, demonstrations
 from laif.common.messages import RepetitionEvent
 from laif.common.reference import DEFAULT_STARTS, PIVOT_M
-from laif.common.scene import CameraNoise, TablePath, view_fingertip
+from laif.common.messages import CameraNoise
+from laif.common.scene import SIMULATED_NOISE, TablePath, view_fingertip
 from laif.services.perception.sources import SimSourceConfig, SourceContext
 from laif.services.perception.sources.sim.source import HumanTiming, SimSource, human_rng, rest_position
 
@@ -178,7 +179,8 @@ def test_frames_show_the_human_and_the_camera_noise_stream_is_unchanged() -> Non
     position = DEFAULT_STARTS[0].pose(np.array(PIVOT_M))[0]
     human = VARIABLE.model_copy(update={"first_repetition_same": False})
     exact = SimSourceConfig(path=PATH, seed=2, human=human, trigger="loop", rate_hz=500.0,
-                            noise=CameraNoise(pixel_sigma_px=0.0, depth_sigma_m=0.0, nan_probability=0.0),
+                            noise=CameraNoise(sigma_u_px=0.0, sigma_v_px=0.0, sigma_depth_m=0.0),
+                            depth_hole_probability=0.0,
                             static_camera={"position_m": tuple(position), "look_at_m": PIVOT_M})
     source = SimSource(exact)
     source.connect(SourceContext())
@@ -200,12 +202,12 @@ def test_frames_show_the_human_and_the_camera_noise_stream_is_unchanged() -> Non
         assert truth.reference_time_s == pytest.approx(
             person.reference_time(np.array([(frame.stamp_ns - start_ns) * 1e-9]))[0], abs=1e-12)
         view = view_fingertip(expected, position, look_at_rotation(position, PIVOT_M), source.intrinsics, exact.noise,
-                              np.random.default_rng(0))
+                              np.random.default_rng(0), depth_hole_probability=0.0)
         assert view.pixel is not None and frame.simulated is not None
         assert frame.simulated.pixel_uv_px == pytest.approx(tuple(view.pixel), abs=1e-9)
         assert frame.simulated.depth_m == pytest.approx(view.depth_m, abs=1e-12)
     # With noise: the camera's draws are those of default_rng(seed), whatever the human.
-    noisy = SimSource(exact.model_copy(update={"noise": CameraNoise()}))
+    noisy = SimSource(exact.model_copy(update={"noise": SIMULATED_NOISE}))
     noisy.connect(SourceContext())
     noisy.timing.at(noisy.timing.start_ns + 3 * S)
     reference = np.random.default_rng(2)

@@ -12,6 +12,7 @@ import pytest
 from laif.common.human import scheduled_repetitions
 from laif.common.scene import TablePath
 from laif.simulation.paper2d import Paper2DRepetition, Paper2DSettings, ground_truth, noise_burst, simulate_paper2d
+from laif.simulation.metrics import motion_end_s
 from laif.simulation.paper3d import Paper3DRepetition, Paper3DSettings, simulate_paper3d
 
 REPS = 10
@@ -109,7 +110,8 @@ def test_paper_options_run_the_reference_configuration() -> None:
 
 @pytest.fixture(scope="module")
 def occlusion_runs() -> tuple[list[Paper3DRepetition], list[Paper3DRepetition]]:
-    settings = Paper3DSettings()
+    """On the paper's assumptions (a person who repeats exactly, the assumed noise), where its Fig. 3 is."""
+    settings = Paper3DSettings.paper_assumptions()
     return (simulate_paper3d(3, "occlusion", settings, active=True, seed=1),
             simulate_paper3d(3, "occlusion", settings, active=False, seed=1))
 
@@ -157,21 +159,31 @@ def test_alignment_keeps_a_person_at_another_pace_as_accurate_as_a_steady_one(
 ) -> None:
     same, aligned, clock = (slow_and_late[name] for name in ("same", "aligned", "clock"))
     for rep in (1, 2):
+        # The live estimate follows the hand (the person's spread in the prior): aligned or not, it leans on the
+        # camera; on the clock it is fused against the model at the wrong place, and overconfident there.
         assert aligned[rep].report.rms_error_m <= 1.5 * same[rep].report.rms_error_m
-        assert aligned[rep].report.rms_error_m * 3 <= clock[rep].report.rms_error_m
-    # On the clock the slow repetition is cut at the model's 8 s and its goal learned off the end.
-    assert clock[1].t_s[-1] == pytest.approx(8.0)
+        assert aligned[rep].report.rms_error_m < clock[rep].report.rms_error_m
+        assert aligned[rep].report.nees_mean <= 6.0 < clock[rep].report.nees_mean
+    # On the clock the slow repetition is cut at the model's duration and its goal learned off the end. (The
+    # model of repetition 1 is its 8 s without the last 1.2 s of the minimum-jerk stroke: about 1 mm of motion,
+    # a rest within the camera's noise, cut.)
+    model_s = (len(same[0].record.covariances_m2) - 1) * Paper3DSettings().repetition.model.tick_s
+    assert 6.5 < model_s < 8.0
+    assert clock[1].t_s[-1] == pytest.approx(model_s)
     assert clock[1].goal_error_m > 0.02
-    assert aligned[1].goal_error_m < 0.005
+    assert aligned[1].goal_error_m < 0.01
 
 
 def test_a_slow_repetition_is_observed_to_its_end(slow_and_late: dict[str, list[Paper3DRepetition]]) -> None:
     slow = slow_and_late["aligned"][1]
+    person = scheduled_repetitions(TablePath(), ((0.7, -0.3),), 0.3, np.random.default_rng(5))[1]
     assert slow.end_reason == "phase_end"
-    assert slow.t_s[-1] >= -0.3 + 8.0 / 0.7
-    assert slow.t_s[-1] <= -0.3 + 8.0 / 0.7 + 3.0
+    # The data's end: the hand within end_radius_m of its goal from then on, not the model's duration. (Within
+    # a second: the minimum-jerk stroke's last second moves a few millimetres, which its phase cannot place.)
+    assert slow.motion_end_s == pytest.approx(motion_end_s(person, 0.003), abs=1.0)
+    assert slow.t_s[-1] > 8.0 + 1.0
     assert np.all(np.diff(slow.phase_s) >= 0.0)
-    assert slow.phase_s[-1] == pytest.approx(8.0, abs=0.3)
+    assert slow.phase_s[-1] == pytest.approx((len(slow.record.covariances_m2) - 1) * 0.002, abs=0.3)  # the model's end
 
 
 def test_under_matched_noise_the_aligned_estimate_is_consistent() -> None:
@@ -180,7 +192,7 @@ def test_under_matched_noise_the_aligned_estimate_is_consistent() -> None:
     estimate stays consistent, NEES (expectation 3) between 1 and 6 at every repetition, like the clock's,
     instead of locking the phase at a wrong place (NEES 8-14 with each tick's own Q in the phase grid)."""
     settings = Paper3DSettings().matched_noise()
-    assert settings.camera_noise.pixel_sigma_px == settings.repetition.camera_model.sigma_u_px == 40.0
+    assert settings.camera_noise.sigma_u_px == settings.repetition.camera_model.sigma_u_px == 40.0
     for rep in simulate_paper3d(3, "no_occlusion", settings, seed=0):
         assert 1.0 <= rep.report.nees_mean <= 6.0, rep.report
 

@@ -262,7 +262,7 @@ def test_the_camera_stops_as_soon_as_the_fusion_service_dies(
     ModelStore(tmp_path / "models").save(stored_model())  # repetition 2 steers with a real, elongated Q(t)
     config = tmp_path / "fusion.toml"
     config.write_text(tomli_w.dumps({"cell": CELL, "skill": "curve", "store_dir": str(tmp_path / "models"),
-                                     "end": {"hand_lost_s": 0.0, "at_model_duration": False},
+                                     "end": {"hand_lost_s": 0.0, "at_model_duration": False, "on_data": False},
                                      "log_level": "WARNING", "zenoh": {"connect": [zenoh_endpoint]}}))
     bus = open_bus(CELL)
     twists: list[tuple[float, CameraTwistCommand]] = []

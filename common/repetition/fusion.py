@@ -28,18 +28,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from laif.common.alignment import aligned_model, model_at_phase, repetition_duration_s, to_reference
-from laif.common.covariance import CovarianceSettings, measurement_information
+from laif.common.alignment import (
+    aligned_model,
+    interpolate_ticks,
+    model_at_phase,
+    repetition_duration_s,
+    resting_point,
+    to_reference,
+)
+from laif.common.covariance import depth_is_valid, measurement_information
 from laif.common.dmp import DMPConfig
 from laif.common.fusion import fuse_batch
 from laif.common.geometry import FloatArray
-from laif.common.messages import CameraIntrinsics, FingertipObservation, FusionEstimate, ModelRecord
-from laif.common.model import Prior
+from laif.common.messages import CameraIntrinsics, CameraNoise, FingertipObservation, FusionEstimate, ModelRecord
+from laif.common.model import Prior, resampled
 from laif.common.phase import PhaseFilter, PhaseModel
 from laif.common.pose_history import PoseHistory
 from laif.common.repetition.end import EndDetector, EndReason
 from laif.common.repetition.settings import CameraMount, RepetitionSettings
-from laif.common.repetition.training import train
+from laif.common.repetition.rest import trailing_rest
+from laif.common.spread import PhaseObservations, smooth_along_phase
+from laif.common.repetition.training import on_phase_grid, phase_grid, spread_and_mean, tick_information, train
 
 # (camera name, capture stamp) -> world-from-camera (position (3,), rotation (3, 3)), or None if unknown.
 PoseLookup = Callable[[str, int], tuple[FloatArray, FloatArray] | None]
@@ -89,8 +98,11 @@ class _Observation:
     occluded: bool
     intrinsics: CameraIntrinsics
     measurement: tuple[FloatArray, FloatArray] | None = None  # world (point, information), once converted
-    phase_information: FloatArray | None = None  # its information under the real noise, for the phase
+    noise: CameraNoise | None = None  # its camera's identified noise
     first_tick: int = 0  # the first tick that may use it (later than its stamp for a late arrival)
+    # On the clock, the model's prediction at its capture tick: a later tick fuses it moved by the model's
+    # motion since (compensate_motion; aligned, the motion is taken at the tick's phase and rate).
+    capture_prediction: FloatArray | None = None
 
 
 class RepetitionFusion:
@@ -119,6 +131,7 @@ class RepetitionFusion:
         self._predictions: list[FloatArray] = []
         self._model_covariances: list[FloatArray] = []
         self._measured: list[np.ndarray] = []
+        self._ticks = 0
         # Each tick's measurements, kept for the re-fusion on the smoothed phase map at the end.
         self._tick_measurements: list[tuple[FloatArray, FloatArray, np.ndarray]] = []
         self.phase_model: PhaseModel | None = None
@@ -126,9 +139,9 @@ class RepetitionFusion:
             self.phase_model = PhaseModel.from_model(prior.x1, prior.Q, settings.model.tick_s, settings.phase)
             self._phase = PhaseFilter(self.phase_model)
         self._end = EndDetector(settings.end, prior.duration_s, aligned=self.phase_model is not None)
-        self._phase_camera: CovarianceSettings = settings.phase.camera_model(settings.camera_model)
+        self._smoothed: FloatArray | None = None
         self._waiting: list[_Observation] = []  # queued, not yet due at a tick (for the phase filter and the end)
-        self._phased: list[_Observation] = []  # weighed by the phase filter, in the order it saw them
+        self._seen: list[_Observation] = []  # every observation converted to the world frame, in that order
         self._phases: list[FloatArray] = []  # (n, 3) per chunk of ticks: phase, its std, rate
         # Why and at which tick the data ended the repetition (see laif.common.repetition.end); no tick after it
         # is fused.
@@ -141,13 +154,20 @@ class RepetitionFusion:
         self.late_arrivals: list[tuple[str, int, int, int]] = []
 
     @property
+    def motion_end_s(self) -> float | None:
+        """When, by the data, the person's motion ended (seconds since the start): the phase at the model's end or
+        the start of the rest that ended the repetition (the end fires once it has held); None otherwise."""
+        return self._end.motion_end_s if self.end_reason in ("phase_end", "rest") else None
+
+    @property
     def max_duration_s(self) -> float:
         """The longest this repetition may last (``[end]``'s limit for its model, or without one)."""
         return self._end.max_duration_s
 
     @property
     def ticks(self) -> int:
-        return sum(len(chunk) for chunk in self._measured)
+        """How many ticks have been fused."""
+        return self._ticks
 
     def tick_stamp_ns(self, k: int) -> int:
         return self.start_ns + k * self._tick_ns
@@ -186,8 +206,7 @@ class RepetitionFusion:
         entry = _Observation(
             observation.camera, observation.stamp_ns, np.array(observation.pixel_uv_px),
             observation.depth_m if observation.depth_m is not None else math.nan, observation.occluded,
-            observation.intrinsics,
-            first_tick=first_tick,
+            observation.intrinsics, noise=observation.noise, first_tick=first_tick,
         )
         stamps = [o.stamp_ns for o in queue]
         queue.insert(bisect.bisect_right(stamps, entry.stamp_ns), entry)
@@ -213,9 +232,11 @@ class RepetitionFusion:
         for row, tick in enumerate(ticks.tolist()):
             due = self._due(self.tick_stamp_ns(tick), tick)
             for observation in due:
-                self._end.seen(max(observation.stamp_ns - self.start_ns, 0) / 1e9)
+                self._end.seen(self._time_s(observation))
             if self.phase_model is not None:
                 phases[row] = self._phase_step(due, tick)
+            else:
+                self._clock_step(due)
             reason = self._end.ended(tick * tick_s)
             if reason is not None:
                 self.end_reason, self.end_tick = reason, tick
@@ -229,6 +250,8 @@ class RepetitionFusion:
         cameras = sorted(self._observations)
         n, m = ticks.size, max(1, len(cameras))
         points, information, valid = np.zeros((n, m, 3)), np.zeros((n, m, 3, 3)), np.zeros((n, m), dtype=bool)
+        captured = np.full((n, m), -1, dtype=np.int64)
+        shift = np.zeros((n, m, 3))
         for row, tick in enumerate(ticks):
             stamp = self.tick_stamp_ns(int(tick))
             if self.phase_model is None:
@@ -242,15 +265,21 @@ class RepetitionFusion:
                     continue
                 points[row, column], information[row, column] = converted
                 valid[row, column] = True
+                captured[row, column] = observation.stamp_ns
+                if self.settings.compensate_motion and observation.capture_prediction is not None:
+                    shift[row, column] = x1[row] - observation.capture_prediction
                 if self.prior.x1 is None:
                     self._held_point = converted[0]
-        estimate, P = fuse_batch(x1, Q, points, information, valid)
+        if self.settings.compensate_motion and self.phase_model is not None:
+            shift = self._motion_at_rate(x1, phases, captured, valid, ticks)
+        estimate, P = fuse_batch(x1, Q, points + shift, self._aged(information, captured, valid, ticks), valid)
         self._estimates.append(estimate)
         self._covariances.append(P)
         self._predictions.append(x1)
         self._model_covariances.append(Q)
         self._measured.append(valid.sum(axis=1))
-        self._tick_measurements.append((points, information, valid))
+        self._ticks = end
+        self._tick_measurements.append((points, information, valid, captured))
         self._phases.append(phases)
         self._forget_before(self.tick_stamp_ns(end - 1) - self._max_age_ns)
         return first, end
@@ -264,20 +293,38 @@ class RepetitionFusion:
             self._waiting = [o for o in self._waiting if not (o.stamp_ns <= stamp_ns and o.first_tick <= tick)]
         return sorted(due, key=lambda o: (o.stamp_ns, o.camera))
 
+    def _time_s(self, observation: _Observation) -> float:
+        """An observation's capture time, seconds since the start (0 for one captured before it)."""
+        return max(observation.stamp_ns - self.start_ns, 0) / 1e9
+
     def _phase_step(self, due: list[_Observation], tick: int) -> FloatArray:
         """Weigh the observations ``due`` at ``tick`` (stamp order); (phase, std, rate) of the tick."""
         for observation in due:
-            t_s = max(observation.stamp_ns - self.start_ns, 0) / 1e9
+            t_s = self._time_s(observation)
             at = model_at_phase(self.prior.x1, self.prior.Q, np.array([self._phase.phase_at(t_s)]),  # type: ignore[arg-type]
                                 np.zeros(1), self.settings.model.tick_s)[0][0]
             if self._convert(observation.camera, observation, at) is None:
                 continue
-            assert observation.measurement is not None and observation.phase_information is not None
-            self._end.phased(self._phase.observe(t_s, observation.measurement[0], observation.phase_information))
-            self._phased.append(observation)
+            assert observation.measurement is not None
+            self._end.phased(self._phase.observe(t_s, *observation.measurement))
+            if depth_is_valid(np.array(observation.depth_m), self.settings.camera_model):
+                self._end.located(t_s, *observation.measurement)
         t_s = tick * self.settings.model.tick_s
         estimate = self._phase.estimate()
         return np.array([self._phase.phase_at(t_s), estimate.phase_std_s, estimate.rate])
+
+    def _clock_step(self, due: list[_Observation]) -> None:
+        """On the clock: the model's prediction at each due observation's capture tick; without a model, the
+        first repetition's rest sees its observations with a depth (their point does not depend on a
+        prediction)."""
+        for observation in due:
+            if self.prior.x1 is not None:
+                observation.capture_prediction = self.prior.prediction(
+                    int((observation.stamp_ns - self.start_ns) // self._tick_ns))
+            elif depth_is_valid(np.array(observation.depth_m), self.settings.camera_model):
+                converted = self._convert(observation.camera, observation, self._held_point)
+                if converted is not None:
+                    self._end.located(self._time_s(observation), *converted)
 
     def estimate(self, skill: str, repetition: int) -> FusionEstimate | None:
         """The newest tick's estimate as fusion publishes it, or None before the first tick."""
@@ -307,32 +354,142 @@ class RepetitionFusion:
         return (np.arange(n) * self.settings.model.tick_s, np.concatenate(self._estimates),
                 np.concatenate(self._covariances), np.concatenate(self._measured))
 
-    def training_record(self, skill: str, repetition: int, stamp_ns: int, dmp_config: DMPConfig) -> ModelRecord:
-        """The trained model of the repetition so far (see :func:`train`).
+    def training_record(self, skill: str, repetition: int, stamp_ns: int, dmp_config: DMPConfig,
+                        history: Sequence[ModelRecord] = ()) -> ModelRecord:
+        """The trained model of the repetition so far (:func:`~laif.common.repetition.training.train`).
 
         Aligned, the repetition is first fused again on its phase map smoothed over all of its observations,
         resampled on the model's reference ticks and trained there with its own duration as the time scale;
-        the record keeps the phase map.
+        the record keeps the phase map. The first repetition (no model) is cut where the hand came to rest: its
+        time is the reference time from then on, and a rest at its end would hold every later repetition's
+        phase back. Where the hand rested at the end, the goal is the rest fused from all of its observations.
+        With the person's spread estimated, the DMP learns the skill's mean over this repetition and those of
+        ``history`` (the skill's previous records).
         """
-        t, estimate, P, measured = self.result()
-        if self.phase_model is None or self.prior.x1 is None:
-            return train(skill, repetition, stamp_ns, t, estimate, P, measured, dmp_config)
+        trace = self.trace()
         tick_s = self.settings.model.tick_s
-        phased = sorted(self._phased, key=lambda o: o.stamp_ns)
-        times = np.array([max(o.stamp_ns - self.start_ns, 0) / 1e9 for o in phased])
-        observed = np.array([o.measurement[0] for o in phased]).reshape(-1, 3)  # type: ignore[index]
-        weights = np.array([o.phase_information for o in phased]).reshape(-1, 3, 3)
-        aligned = aligned_model(self.phase_model, self.prior.x1, self.prior.Q, times, observed, weights,
-                                t.shape[0], tick_s)
-        points, information, valid = (np.concatenate(parts) for parts in zip(*self._tick_measurements))
-        estimate, P = fuse_batch(aligned.x1_m, aligned.Q_m2, points, information, valid)
-        reference_ticks = self.prior.x1.shape[0]
-        duration = repetition_duration_s(aligned.phase_s, self.phase_model.duration_s, tick_s)
-        model_t = np.arange(reference_ticks) * tick_s * (duration / self.phase_model.duration_s)
-        return train(skill, repetition, stamp_ns, model_t, to_reference(aligned.phase_s, estimate, reference_ticks,
-                                                                       tick_s),
-                     to_reference(aligned.phase_s, P, reference_ticks, tick_s), measured, dmp_config,
-                     phase_map_s=aligned.phase_s, tick_s=tick_s)
+        points, information, valid, captured = (np.concatenate(parts) for parts in zip(*self._tick_measurements))
+        seen = sorted(self._seen, key=lambda o: o.stamp_ns)
+        observed = np.array([o.measurement[0] for o in seen]).reshape(-1, 3)  # type: ignore[index]
+        weights = np.array([o.measurement[1] for o in seen]).reshape(-1, 3, 3)  # type: ignore[index]
+        rest = np.zeros(len(seen), dtype=bool)
+        ticks = trace.t_s.shape[0]  # the ticks kept for training
+        phase_map: FloatArray | None = None
+        x1, Q = trace.prediction_m, trace.Q_m2
+        estimate, P = trace.estimate_m, trace.P_m2
+        if self.phase_model is not None and self.prior.x1 is not None:
+            times = np.array([self._time_s(o) for o in seen])
+            aligned = aligned_model(self.phase_model, self.prior.x1, self.prior.Q, times, observed, weights, ticks,
+                                    tick_s)
+            x1, Q, phase_map = aligned.x1_m, aligned.Q_m2, aligned.phase_s
+            if self.settings.compensate_motion:
+                points = points + self._motion_since_capture(x1, captured, valid)
+            estimate, P = fuse_batch(x1, Q, points, self._aged(information, captured, valid,
+                                                                 np.arange(information.shape[0])), valid)
+            if self.motion_end_s is not None:
+                rest = times >= self.motion_end_s
+        elif self.prior.x1 is None:
+            first = trailing_rest(observed, weights, self.settings.end.rest_radius_m,
+                                  np.array([self._time_s(o) for o in seen]))
+            # A rest as long as one that ends a repetition (a shorter one may be a slow arrival, within the noise).
+            if (0 < first < len(seen) - 1
+                    and (seen[-1].stamp_ns - seen[first].stamp_ns) / 1e9 >= self.settings.end.trim_rest_s):
+                rest[first:] = True
+                ticks = min(ticks, self._tick_of(seen[first]) + 1)
+        elif self.settings.compensate_motion:  # on the clock: as the live fusion moved them
+            points = points + self._motion_since_capture(x1, captured, valid)
+        goal = None
+        if rest.any():
+            goal = resting_point(x1[ticks - 1], Q[ticks - 1], observed[rest], weights[rest])[0]
+        kept = slice(0, ticks)
+        if phase_map is None:
+            reference_ticks, own_phase = ticks, trace.t_s[:ticks]
+            model_t, estimate_ref, P_ref = own_phase, estimate[kept].copy(), P[kept]
+        else:
+            assert self.phase_model is not None and self.prior.x1 is not None
+            reference_ticks, own_phase = self.prior.x1.shape[0], phase_map
+            duration = repetition_duration_s(phase_map, self.phase_model.duration_s, tick_s)
+            model_t = np.arange(reference_ticks) * tick_s * (duration / self.phase_model.duration_s)
+            estimate_ref = to_reference(phase_map, estimate, reference_ticks, tick_s)
+            P_ref = to_reference(phase_map, P, reference_ticks, tick_s)
+        if goal is not None:
+            estimate_ref[-1] = goal
+        target, spread = estimate_ref, None
+        model = self.settings.model
+        if model.estimates_spread:
+            grid = phase_grid(reference_ticks, tick_s, model.spread_grid_s)
+            tick_lam, tick_eta = tick_information(points[kept], information[kept], valid[kept])
+            lam, eta = on_phase_grid(own_phase, tick_lam, grid), on_phase_grid(own_phase, tick_eta, grid)
+            if goal is not None:  # the goal: every observation of the rest, once each
+                lam[-1] = weights[rest].sum(axis=0)
+                eta[-1] = np.einsum("kij,kj->i", weights[rest], observed[rest])
+            grid_s = float(grid[1] - grid[0])
+            spread, mean = spread_and_mean(history, lam, eta, self._own_observations(seen, phase_map, ticks),
+                                           resampled(estimate_ref, tick_s, grid.size, grid_s), grid_s, model)
+            target = resampled(mean, grid_s, reference_ticks, tick_s)
+        return train(skill, repetition, stamp_ns, model_t, target, P_ref, trace.measurements[kept], dmp_config,
+                     phase_map_s=phase_map, tick_s=tick_s, model=model, spread=spread)
+
+    def _aged(self, information: FloatArray, captured: np.ndarray, valid: np.ndarray,
+              ticks: np.ndarray) -> FloatArray:
+        """The measurements' information (n, K, 3, 3) at ticks ``ticks`` (n,), less by their age: the hand moved
+        since their capture (stamps (n, K)) by ``motion_noise_m_s`` times the age more than the model says,
+        ``L (I + a^2 L)^-1`` (the information of ``L^-1 + a^2 I``, for a rank-deficient ``L`` too)."""
+        noise = self.settings.motion_noise_m_s
+        if noise <= 0:
+            return information
+        age_s = np.where(valid, (self.tick_stamps_ns(int(ticks[0]), int(ticks[-1]) + 1)[:, None] - captured) / 1e9,
+                         0.0)
+        spread = (noise * np.maximum(age_s, 0.0))[..., None, None] ** 2
+        return np.linalg.solve(np.eye(3) + spread * information, information)
+
+    def _own_observations(self, seen: list[_Observation], phase_map: FloatArray | None,
+                          ticks: int) -> PhaseObservations:
+        """The repetition's observations with a depth, not occluded, within its trained ticks, each once at its
+        phase (the phase map at its capture, or its own time)."""
+        kept = [o for o in seen if not o.occluded and self._tick_of(o) < ticks
+                and depth_is_valid(np.array(o.depth_m), self.settings.camera_model)]
+        capture = np.array([self._tick_of(o) for o in kept], dtype=float)
+        tick_s = self.settings.model.tick_s
+        phase = capture * tick_s if phase_map is None else interpolate_ticks(phase_map, capture)
+        points = np.array([o.measurement[0] for o in kept]).reshape(-1, 3)  # type: ignore[index]
+        information = np.array([o.measurement[1] for o in kept]).reshape(-1, 3, 3)  # type: ignore[index]
+        return PhaseObservations(phase, points, np.linalg.inv(information) if kept else information)
+
+    def _motion_at_rate(self, x1: FloatArray, phases: FloatArray, captured: np.ndarray, valid: np.ndarray,
+                        ticks: np.ndarray) -> FloatArray:
+        """(n, K, 3) aligned, live: the model's motion over each measurement's age (n, K) at the tick's phase and
+        rate (one estimate for both ends: a jump of the phase estimate between the capture and the tick is not
+        motion)."""
+        assert self.prior.x1 is not None
+        age_s = (self.tick_stamps_ns(int(ticks[0]), int(ticks[-1]) + 1)[:, None] - captured) / 1e9
+        tick_s = self.settings.model.tick_s
+        at_capture = np.clip(phases[:, None, 0] - phases[:, None, 2] * age_s, 0.0,
+                             (self.prior.x1.shape[0] - 1) * tick_s)
+        n, k = captured.shape
+        smooth = self._smooth_model()
+        now = interpolate_ticks(smooth, phases[:, 0] / tick_s)
+        x1_then = interpolate_ticks(smooth, (at_capture / tick_s).ravel()).reshape(n, k, 3)
+        return np.where(valid[..., None], now[:, None, :] - x1_then, 0.0)
+
+    def _smooth_model(self) -> FloatArray:
+        """The model's path smoothed over 0.1 s either side: its motion over an observation's age without the
+        short wiggles a model learned from noisy repetitions carries."""
+        if self._smoothed is None:
+            assert self.prior.x1 is not None
+            self._smoothed = smooth_along_phase(self.prior.x1, int(round(0.1 / self.settings.model.tick_s)))
+        return self._smoothed
+
+    def _motion_since_capture(self, x1: FloatArray, captured: np.ndarray, valid: np.ndarray) -> FloatArray:
+        """(n, K, 3) the motion of the per-tick model ``x1`` (n, 3) from the capture of each tick's measurements
+        (stamps (n, K)) to the tick, zero where ``valid`` (n, K) is not."""
+        n, k = captured.shape
+        at_capture = interpolate_ticks(x1, ((captured - self.start_ns) / self._tick_ns).ravel()).reshape(n, k, 3)
+        return np.where(valid[..., None], x1[:, None, :] - at_capture, 0.0)
+
+    def _tick_of(self, observation: _Observation) -> int:
+        """The tick at (or just before) an observation's capture."""
+        return max(0, int((observation.stamp_ns - self.start_ns) // self._tick_ns))
 
     def _prediction(self, tick: int) -> FloatArray:
         prediction = self.prior.prediction(tick)
@@ -354,17 +511,13 @@ class RepetitionFusion:
                 self.ticks_without_pose += 1
                 return None
             position, rotation = pose
-            nominal = np.array(max(float((rotation.T @ (x1 - position))[2]), self.settings.camera_model.depth_min_m))
-
-            def measured(model: CovarianceSettings) -> tuple[FloatArray, FloatArray]:
-                measurement = measurement_information(
-                    observation.pixel, np.array(observation.depth_m), observation.intrinsics, model,
-                    observation.occluded, camera_rotation=rotation, camera_position=position, nominal_depth=nominal)
-                return measurement.point, measurement.information
-
-            observation.measurement = measured(self.settings.camera_model)
-            if self.phase_model is not None:
-                observation.phase_information = measured(self._phase_camera)[1]
+            model = self.settings.camera_model.for_observation(observation.noise)
+            nominal = np.array(max(float((rotation.T @ (x1 - position))[2]), model.depth_min_m))
+            measurement = measurement_information(
+                observation.pixel, np.array(observation.depth_m), observation.intrinsics, model,
+                observation.occluded, camera_rotation=rotation, camera_position=position, nominal_depth=nominal)
+            observation.measurement = measurement.point, measurement.information
+            self._seen.append(observation)
         return observation.measurement
 
     def _forget_before(self, stamp_ns: int) -> None:

@@ -337,7 +337,8 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
         if fusion.ticks < 2:
             outcome.outcome, outcome.reason = "too short", f"{rep.reason}: too short to learn"
             continue
-        record = fusion.training_record(skill, rep.number, rep.stop_ns, settings.dmp)
+        record = fusion.training_record(skill, rep.number, rep.stop_ns, settings.dmp,
+                                        store.history(skill, rep.number) if settings.model.estimates_spread else [])
         outcome.path = str(store.save(record, overwrite=overwrite))
         outcome.outcome = "trained"
         outcome.measured_ticks = record.stats.measured_ticks

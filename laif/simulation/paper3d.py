@@ -23,15 +23,34 @@ from typing import Any, Literal
 import numpy as np
 
 from laif.common.dmp import DMP
-from laif.common.geometry import matrix_to_quat_wxyz, so3_exp
+from laif.common.geometry import so3_exp
 from laif.common.human import Demonstrator, HumanSettings, demonstrations
-from laif.common.messages import CameraIntrinsics, ModelRecord
+from laif.common.messages import CameraIntrinsics, CameraNoise, ModelRecord
 from laif.common.model import Prior, prior_for, prior_from_record
+from laif.common.noise import identify_camera_noise
 from laif.common.observation import seen_fingertip
 from laif.common.pose_history import PoseHistory
-from laif.common.reference import DEFAULT_STARTS, PIVOT_M, ZED2_HD720_PINHOLE, CameraStart
-from laif.common.repetition import CameraMount, EndReason, RepetitionFusion, RepetitionSettings, camera_pose_lookup
-from laif.common.scene import CameraNoise, Sphere, TablePath, place_occluder, view_fingertip
+from laif.common.reference import (
+    DEFAULT_STARTS,
+    PIVOT_M,
+    ZED2_HD720_PINHOLE,
+    CameraStart,
+)
+from laif.common.repetition import (
+    CameraMount,
+    EndReason,
+    RepetitionFusion,
+    RepetitionSettings,
+    camera_pose_lookup,
+)
+from laif.common.scene import (
+    DEPTH_HOLE_PROBABILITY,
+    SIMULATED_NOISE,
+    Sphere,
+    TablePath,
+    place_occluder,
+    view_fingertip,
+)
 from laif.common.settings import ModelSettings
 from laif.common.steering import SteeringSettings, Target, steering_step, target_of
 from laif.common.viewpoint import ViewpointSettings
@@ -51,8 +70,11 @@ class Paper3DSettings:
     """Every parameter of the 3-D experiment (SI units).
 
     ``repetition`` is the fusion service's (its defaults are the lab's); its
-    ``camera_model`` is what fusion and control assume (the paper's 40 px,
-    0.3 m), ``camera_noise`` what the simulated camera really does.
+    ``camera_model`` is the noise fusion and control assume without an
+    identified one (the paper's 40 px, 0.3 m), ``camera_noise`` what the
+    simulated camera really does. Before the first repetition the camera's
+    noise is identified as a lab does it (:func:`identify_noise`, for
+    ``identify_noise_s``; 0: not identified, fusion keeps ``camera_model``).
     """
 
     repetition: RepetitionSettings = field(
@@ -64,7 +86,9 @@ class Paper3DSettings:
     # Fusion's publish_every_ticks: how often the camera gets a new estimate (and its phase).
     estimate_every_ticks: int = 10
     intrinsics: CameraIntrinsics = ZED2_HD720_PINHOLE
-    camera_noise: CameraNoise = field(default_factory=CameraNoise)
+    camera_noise: CameraNoise = SIMULATED_NOISE
+    depth_hole_probability: float = DEPTH_HOLE_PROBABILITY
+    identify_noise_s: float = 5.0
     starts: tuple[CameraStart, ...] = DEFAULT_STARTS
     min_camera_height_m: float = 0.20
     workspace_lower_m: tuple[float, float, float] = (-1.0, -1.0, 0.0)
@@ -74,25 +98,30 @@ class Paper3DSettings:
     human: HumanSettings = field(default_factory=HumanSettings)
 
     @classmethod
+    def paper_assumptions(cls, **overrides: Any) -> Paper3DSettings:
+        """The paper's model of the person and the camera, this implementation's method otherwise: a person who
+        repeats exactly (no spread: ``Q = P + Q_fit``), the assumed noise (none identified), on the clock. The
+        paper's claims (Theorem 1, the active camera's det P against the fixed one's, Fig. 3) are stated there."""
+        assumed = cls(identify_noise_s=0.0)
+        return replace(assumed.with_repetition(model=ModelSettings(person_spread="none"), align=False), **overrides)
+
+    @classmethod
     def paper(cls, **overrides: Any) -> Paper3DSettings:
-        """The reference's options: eq. (11) gradient of det P with ka = 5e4, ``iQ = (i-1)P``, on the clock."""
-        paper = cls(control=ViewpointSettings(gain=1e5, objective="det", gradient="paper"))
-        return replace(paper.with_repetition(model=ModelSettings(rule="paper"), align=False), **overrides)
+        """The reference's options on the paper's assumptions: eq. (11) gradient of det P with ka = 5e4,
+        ``iQ = (i-1)P``."""
+        paper = cls.paper_assumptions(control=ViewpointSettings(gain=1e5, objective="det", gradient="paper"))
+        return replace(paper.with_repetition(model=ModelSettings(rule="paper", person_spread="none")), **overrides)
 
     def with_repetition(self, **updates: Any) -> Paper3DSettings:
         """These settings with some of the repetition's (``align``, ``model``, ``phase`` ...) replaced."""
         return replace(self, repetition=self.repetition.model_copy(update=updates))
 
     def matched_noise(self) -> Paper3DSettings:
-        """The same settings with a simulated camera that draws from the noise model fusion assumes
-        (``camera_model``: the paper's 40 px, 0.3 m), and the phase filter, which weighs observations with
-        the camera's real noise, told that it is that one: where NEES can show consistency."""
+        """The same settings with a simulated camera that draws from the noise model fusion assumes without an
+        identified one (``camera_model``: the paper's 40 px, 0.3 m): where NEES can show consistency."""
         model = self.repetition.camera_model
-        noise = CameraNoise(pixel_sigma_px=model.sigma_u_px, depth_sigma_m=model.sigma_depth_m,
-                            nan_probability=self.camera_noise.nan_probability)
-        phase = self.repetition.phase.model_copy(update={"pixel_sigma_px": model.sigma_u_px,
-                                                         "depth_sigma_m": model.sigma_depth_m})
-        return replace(self, camera_noise=noise).with_repetition(phase=phase)
+        return replace(self, camera_noise=CameraNoise(sigma_u_px=model.sigma_u_px, sigma_v_px=model.sigma_v_px,
+                                                      sigma_depth_m=model.sigma_depth_m))
 
     def start(self, rep: int) -> CameraStart:
         return self.starts[(rep - 1) % len(self.starts)]
@@ -119,6 +148,7 @@ class Paper3DRepetition:
     hidden: FloatArray
     phase_s: FloatArray
     end_reason: EndReason | None
+    motion_end_s: float | None
     record: ModelRecord
     P_reference: FloatArray
     goal_error_m: float
@@ -136,8 +166,27 @@ class _Run:
     rotation_total_rad: float
 
 
+def identify_noise(settings: Paper3DSettings, fingertip: FloatArray, rng: np.random.Generator) -> CameraNoise | None:
+    """The simulated camera's noise identified as a lab identifies a real one (:mod:`laif.common.noise`): the
+    camera at the first start configuration sees the fingertip held still at ``fingertip`` (3,) for
+    ``identify_noise_s`` at the detector's rate (None when that is 0)."""
+    if settings.identify_noise_s <= 0:
+        return None
+    position, rotation = settings.start(1).pose(np.asarray(PIVOT_M))
+    observations = []
+    for seq, t in enumerate(np.arange(0.0, settings.identify_noise_s, settings.observation_period_s)):
+        view = view_fingertip(fingertip, position, rotation, settings.intrinsics, settings.camera_noise, rng,
+                              depth_hole_probability=settings.depth_hole_probability)
+        if view.pixel is not None:
+            observations.append(seen_fingertip((float(view.pixel[0]), float(view.pixel[1])), view.depth_m,
+                                               settings.intrinsics, stamp_ns=START_NS + int(t * 1e9), camera=CAMERA,
+                                               seq=seq))
+    return identify_camera_noise(observations).noise
+
+
 def run_repetition(settings: Paper3DSettings, rep: int, demonstration: Demonstrator, prior: Prior,
-                   occluder: Sphere | None, active: bool, rng: np.random.Generator) -> _Run:
+                   occluder: Sphere | None, active: bool, rng: np.random.Generator,
+                   noise: CameraNoise | None = None, history: Sequence[ModelRecord] = ()) -> _Run:
     """One repetition against ``prior``, through the lab's pipeline, from the start configuration of ``rep``
     (of repetition 1 with the fixed camera).
 
@@ -145,7 +194,8 @@ def run_repetition(settings: Paper3DSettings, rep: int, demonstration: Demonstra
     every ``observation_period_s`` a frame of the simulated camera arrives as an observation, fusion fuses up to
     the tick every ``estimate_every_ticks`` and the camera steers by its newest estimate. It ends where the
     repetition's data end it, or where the operator stops the first one (no model to tell its end): at the end
-    of the person's motion.
+    of the person's motion. The observations carry the camera's identified ``noise`` (None: none);
+    ``history`` holds the previous repetitions' records.
     """
     s = settings.repetition
     pivot = np.asarray(PIVOT_M)
@@ -166,16 +216,16 @@ def run_repetition(settings: Paper3DSettings, rep: int, demonstration: Demonstra
     rotation_total, seq, k = 0.0, 0, 0
     for k in range(limit):
         stamp = START_NS + k * tick_ns
-        robot.add(stamp, position, matrix_to_quat_wxyz(rotation))
+        robot.add_rotation(stamp, position, rotation)
         camera[k] = position
         if k % every == 0:
             view = view_fingertip(truth[k], position, rotation, settings.intrinsics, settings.camera_noise, rng,
-                                  occluder)
+                                  occluder, settings.depth_hole_probability)
             hidden[k] = view.hidden
             if view.pixel is not None:
                 observation = seen_fingertip((float(view.pixel[0]), float(view.pixel[1])), view.depth_m,
                                              settings.intrinsics, stamp_ns=stamp, frame_id=f"{CAMERA}_optical",
-                                             camera=CAMERA, seq=seq, occluded=view.occluded)
+                                             camera=CAMERA, seq=seq, occluded=view.occluded, noise=noise)
                 seq += 1
                 fusion.add(observation)
                 target = target_of(observation, position, rotation, s.camera_model) or target
@@ -199,7 +249,7 @@ def run_repetition(settings: Paper3DSettings, rep: int, demonstration: Demonstra
     stop_ns = START_NS + k * tick_ns if fusion.end_tick is None else fusion.tick_stamp_ns(fusion.end_tick)
     fusion.advance(stop_ns)
     n = fusion.ticks
-    record = fusion.training_record(SKILL, rep, stop_ns, s.dmp)
+    record = fusion.training_record(SKILL, rep, stop_ns, s.dmp, history)
     return _Run(fusion, record, truth[:n], camera[:n], hidden[:n], rotation_total)
 
 
@@ -222,10 +272,12 @@ def simulate_paper3d(
     occluder = (place_occluder(settings.path, settings.start(1), settings.occluder_radius_m, settings.occluder_offset_m)
                 if experiment == "occlusion" else None)
     prior = prior_for(None, model_settings)
+    noise = identify_noise(settings, people[0].position(np.array([-1.0]))[0], rng)
     occluded_phase: tuple[float, float] | None = None
     results: list[Paper3DRepetition] = []
     for rep, person in enumerate(people[:repetitions], start=1):
-        run = run_repetition(settings, rep, person, prior, occluder, active, rng)
+        run = run_repetition(settings, rep, person, prior, occluder, active, rng, noise,
+                             [r.record for r in results])
         trace = run.fusion.trace()
         # The phase map training used (smoothed over the whole repetition); on the clock, the tick's time.
         phase = np.asarray(run.record.phase_map_s) if run.record.phase_map_s else trace.t_s
@@ -243,7 +295,7 @@ def simulate_paper3d(
         goal_error = float(np.linalg.norm(goal - person.position(np.array([1e9]))[0]))
         results.append(Paper3DRepetition(
             report, occluded_rms, trace.t_s, run.truth, trace.prediction_m, trace.estimate_m, trace.P_m2, trace.Q_m2,
-            run.camera, run.hidden, phase, run.fusion.end_reason, run.record,
+            run.camera, run.hidden, phase, run.fusion.end_reason, run.fusion.motion_end_s, run.record,
             np.asarray(run.record.covariances_m2, dtype=float), goal_error))
         prior = prior_from_record(run.record, model_settings)
     return results

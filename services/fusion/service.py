@@ -491,7 +491,18 @@ class FusionService(Service[FusionSettings]):
                         f"{self.settings.store_retry_s:g} s: {error}", record)
 
     def _train(self, running: _Running, stop_ns: int) -> ModelRecord:
-        return running.fusion.training_record(self.settings.skill, running.repetition, stop_ns, self.settings.dmp)
+        return running.fusion.training_record(self.settings.skill, running.repetition, stop_ns, self.settings.dmp,
+                                              self._history(running.repetition))
+
+    def _history(self, before: int) -> list[ModelRecord]:
+        """The skill's models below repetition ``before``, stored or waiting to be written (the spread's
+        evidence); none when the spread is not estimated."""
+        if not self.settings.model.estimates_spread:
+            return []
+        records = {r.repetition: r for r in self.store.history(self.settings.skill, before)}
+        with self.lock:
+            records.update({rep: p.record for rep, p in self.pending.items() if rep < before})
+        return [records[rep] for rep in sorted(records)]
 
     # failures -------------------------------------------------------------------------------
 

@@ -18,11 +18,11 @@ named ``.rep_NNNN.json.<pid>.<random>.tmp`` are temporary files of a save in
 progress: they are never read, and the store deletes the ones whose writer
 process no longer exists (left by a crash) when it opens.
 
-File format (``laif.model-store`` version 2)
+File format (``laif.model-store`` version 3)
 ---------------------------------------------
 Each file is one JSON document, written in exactly this layout::
 
-    {"format":"laif.model-store","version":2,"sha256":"<64 hex>","record":<RECORD>}\\n
+    {"format":"laif.model-store","version":3,"sha256":"<64 hex>","record":<RECORD>}\\n
 
 where ``<RECORD>`` is the canonical JSON encoding of the record
 (:meth:`ModelRecord.encode`, the same bytes as on the wire) and ``sha256`` is
@@ -34,9 +34,12 @@ record rebuilds a :class:`~laif.common.dmp.DMP`, and that the record's skill
 and repetition match the directory and file name. Floats round-trip
 bit-exactly (shortest round-trip decimal representation).
 
-Version 2 records may carry an aligned repetition's phase map
-(``phase_map_s``; the DMP's duration is then the repetition's own). Version
-1 files (every record before alignment) still load: they have none.
+Version 3 records carry the model settings the next repetition's covariance
+is built with (``model``) and, with the person's spread estimated, the spread,
+the skill's covariance and the repetition's data-only information on a phase
+grid (:mod:`laif.common.spread`). Version 2 records may carry an aligned
+repetition's phase map (``phase_map_s``; the DMP's duration is then the
+repetition's own). Version 1 and 2 files still load: they have neither.
 
 Durability
 ----------
@@ -96,8 +99,10 @@ from laif.common.errors import InvalidMessage, LaifError
 from laif.common.messages import ModelIndex, ModelRecord, ModelSummary, RepetitionStats
 
 FORMAT = "laif.model-store"
-VERSION = 2
-READABLE_VERSIONS = (1, 2)  # version 1: records without a phase map
+VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)  # version 1: records without a phase map; 2: without the person's spread
+# The first field each version added to the record, as its encoding writes it.
+_FIELDS_SINCE = ((2, b'"phase_map_s":'), (3, b'"person_spread_m2":'))
 
 LOGGER = logging.getLogger("laif.fusion.store")
 
@@ -213,6 +218,11 @@ def _decode_file(data: bytes, skill: str | None, repetition: int | None) -> Mode
     actual = hashlib.sha256(body).hexdigest()
     if actual != expected:
         raise ValueError(f"checksum mismatch: the file records sha256 {expected}, its record hashes to {actual}")
+    # The checksum does not cover the header: a record holds the fields of its version's writer, so a changed
+    # version number shows as a record too new for it.
+    newer = next((field for since, field in _FIELDS_SINCE if version < since and field in body), None)
+    if newer is not None:
+        raise ValueError(f"a {FORMAT} version {version} record cannot hold {newer.decode()} (damaged header?)")
     try:
         record = ModelRecord.decode(body)
     except InvalidMessage as exc:
@@ -405,6 +415,19 @@ class ModelStore:
             with self._lock:
                 self._refuse(StoreProblem(path, str(exc)), skill, repetition)
             raise StoreError(str(exc), path) from None
+
+    def history(self, skill: str, before: int) -> list[ModelRecord]:
+        """The valid stored records of ``skill`` below repetition ``before``, ascending (a file that fails
+        verification is left out, and listed in :attr:`problems`)."""
+        records = []
+        for repetition in self.repetitions(skill):
+            if repetition >= before:
+                break
+            try:
+                records.append(self.load(skill, repetition))
+            except StoreError:
+                continue
+        return records
 
     def latest(self, skill: str) -> ModelRecord | None:
         """The newest valid repetition of ``skill``, or ``None`` when it has none.

@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass
 from typing import Literal
 
-from laif.common.messages import FingertipObservation, OccluderBox
+from laif.common.messages import CameraNoise, FingertipObservation, OccluderBox
 from laif.common.observation import seen_fingertip
 from laif.common.occlusion import is_occluded
 from laif.services.perception.camera import undistort_box, undistort_pixels
@@ -58,9 +58,10 @@ class FramePipeline:
 
     def __init__(self, camera: str, frame_id: str, hand: HandSettings, depth: DepthSettings,
                  occluder_max_age_s: float, hands: HandDetector | None = None,
-                 occluders: OccluderStage | None = None) -> None:
+                 occluders: OccluderStage | None = None, noise: CameraNoise | None = None) -> None:
         self.camera = camera
         self.frame_id = frame_id
+        self.noise = noise
         self.depth = depth
         self.occluder_max_age_s = occluder_max_age_s
         self.hands = hands
@@ -72,10 +73,12 @@ class FramePipeline:
     @classmethod
     def create(cls, camera: str, frame_id: str, hand: HandSettings, occluders: OccluderSettings,
                depth: DepthSettings, simulated: bool = False, background_occluders: bool = True,
-               running_mode: Literal["video", "image"] | None = None) -> FramePipeline:
-        """Load the models the frames need (raises :class:`~laif.common.errors.ModelFileError` at once)."""
+               running_mode: Literal["video", "image"] | None = None,
+               noise: CameraNoise | None = None) -> FramePipeline:
+        """Load the models the frames need (raises :class:`~laif.common.errors.ModelFileError` at once);
+        ``noise``: the camera's identified noise, which every observation carries."""
         if simulated:
-            return cls(camera, frame_id, hand, depth, occluders.max_age_s)
+            return cls(camera, frame_id, hand, depth, occluders.max_age_s, noise=noise)
         hands = HandDetector(hand, running_mode)
         try:
             detector = OccluderDetector(occluders, depth) if occluders.enabled else None
@@ -86,7 +89,7 @@ class FramePipeline:
         if detector is not None:
             stage = (BackgroundOccluders(detector, occluders.rate_hz) if background_occluders
                      else InlineOccluders(detector))
-        return cls(camera, frame_id, hand, depth, occluders.max_age_s, hands, stage)
+        return cls(camera, frame_id, hand, depth, occluders.max_age_s, hands, stage, noise)
 
     def close(self) -> None:
         if self.occluders is not None:
@@ -138,7 +141,7 @@ class FramePipeline:
             boxes.append(OccluderBox(x_min_px=x0, y_min_px=y0, x_max_px=x1, y_max_px=y1,
                                      class_name=d.class_name[:64], score=d.score, depth_m=d.depth_m))
         common = {"stamp_ns": frame.stamp_ns, "frame_id": self.frame_id, "camera": self.camera, "seq": self.seq,
-                  "occluder_boxes": boxes, "occluder_age_s": age_s, "intrinsics": intrinsics}
+                  "occluder_boxes": boxes, "occluder_age_s": age_s, "intrinsics": intrinsics, "noise": self.noise}
         if raw_pixel is None:
             observation = FingertipObservation(hand_detected=False, **common)
         else:

@@ -40,7 +40,7 @@ class PerceptionService(Service[PerceptionSettings]):
         source = s.source.create()
         # Models first: a missing model fails the start before any device is opened.
         self.pipeline = FramePipeline.create(s.camera, s.optical_frame, s.hand, s.occluders, s.depth,
-                                             simulated=source.simulated)
+                                             simulated=source.simulated, noise=s.noise)
         self.publisher = self.bus.publisher(keys.FINGERTIP.key(s.cell, camera=s.camera))
         self.previewer = None
         if s.preview.enabled:

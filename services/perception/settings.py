@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
-from laif.common.messages import CameraIntrinsics, Name
+from laif.common.messages import CameraIntrinsics, CameraNoise, Name
 from laif.common.service import ServiceSettings
 from laif.services.perception.depth import DepthSettings
 from laif.services.perception.hands import HandSettings
@@ -31,6 +31,17 @@ class PerceptionSettings(ServiceSettings):
     occluders: OccluderSettings = Field(default_factory=OccluderSettings)
     depth: DepthSettings = Field(default_factory=DepthSettings)
     preview: PreviewSettings = Field(default_factory=PreviewSettings)
+    noise: CameraNoise | None = Field(
+        default=None, description="The camera's pixel and depth noise as `laif calibrate noise` identified it "
+                                  "(a fingertip held still): every observation carries it, and fusion and the "
+                                  "viewpoint use it instead of their assumed (conservative) noise.")
+
+    @field_validator("noise")
+    @classmethod
+    def _positive_noise(cls, noise: CameraNoise | None) -> CameraNoise | None:
+        if noise is not None and not noise.is_positive():
+            raise ValueError("an identified noise must be positive in every std")
+        return noise
 
     @property
     def optical_frame(self) -> str:

@@ -8,7 +8,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from laif.common.human import HumanSettings
 from laif.common.reference import PIVOT_M
-from laif.common.scene import CameraNoise, TablePath
+from laif.common.messages import CameraNoise
+from laif.common.scene import DEPTH_HOLE_PROBABILITY, SIMULATED_NOISE, TablePath
 
 if TYPE_CHECKING:
     from laif.services.perception.sources.base import FrameSource
@@ -59,7 +60,10 @@ class SimSourceConfig(BaseModel):
     rate_hz: float = Field(default=15.0, gt=0, le=1000)
     seed: int = Field(default=0, ge=0, description="Seeds the camera noise and, on a separate stream, the human.")
     path: TablePath = Field(default_factory=TablePath)
-    noise: CameraNoise = Field(default_factory=CameraNoise)
+    noise: CameraNoise = Field(default=SIMULATED_NOISE, description="What the simulated camera really does (the "
+                                                                  "noise fusion assumes is set in fusion).")
+    depth_hole_probability: float = Field(default=DEPTH_HOLE_PROBABILITY, ge=0, le=1,
+                                          description="The chance that a frame's depth at the fingertip is a hole.")
     occluder: SimOccluder | None = None
     trigger: Literal["repetition_event", "loop"] = "repetition_event"
     human: HumanSettings = Field(default_factory=HumanSettings)

@@ -162,6 +162,7 @@ class SimSource(FrameSource):
         self.config = config
         self.path = config.path
         self.noise = config.noise
+        self.depth_hole_probability = config.depth_hole_probability
         self.rng = np.random.default_rng(config.seed)
         self._pose_lock = threading.Lock()
         self._pose: tuple[np.ndarray, np.ndarray] | None = None
@@ -222,7 +223,8 @@ class SimSource(FrameSource):
                 continue
             stamp = stamps()
             repetition, t_s, truth, reference_s = self.timing.at(stamp)
-            view = view_fingertip(truth, pose[0], pose[1], self.intrinsics, self.noise, self.rng, self.occluder)
+            view = view_fingertip(truth, pose[0], pose[1], self.intrinsics, self.noise, self.rng, self.occluder,
+                                  self.depth_hole_probability)
             self.hidden_frames += int(view.hidden)
             if self._ground_truth is not None:
                 self._ground_truth.put(GroundTruthPoint(
