@@ -11,7 +11,9 @@ take a live cell) takes the same options, parsed here only:
   its router's ``listen`` endpoints) when neither of the above is given.
 - ``--cell CELL``: the work cell; default the map's.
 
-Without any of them: the router on this machine (``tcp/127.0.0.1:7447``).
+Without any of them: the router on this machine (``tcp/127.0.0.1:7447``), or
+a service's own Zenoh settings (``laif viz``). A tool that needs a cell and is
+told none finds the one alive on the router (:func:`only_alive_cell`).
 """
 
 from __future__ import annotations
@@ -20,6 +22,9 @@ import argparse
 from dataclasses import dataclass
 from pathlib import Path
 
+import zenoh as zenoh_api
+
+from laif.client.operator import alive_cells
 from laif.common.bus import ZenohSettings
 from laif.common.errors import SettingsError
 from laif.tools.hostmap import load_host_map
@@ -48,8 +53,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             "password); its endpoints are used unless --connect is given")
 
 
-def resolve(args: argparse.Namespace) -> Connection:
+def resolve(args: argparse.Namespace, own: ZenohSettings | None = None) -> Connection:
     """The connection the options of :func:`add_arguments` ask for.
+
+    ``own``: the Zenoh settings of a service started by hand (``laif viz``), kept as they are unless
+    ``--map``, ``--connect`` or ``--zenoh-config`` says otherwise; a tool's own is the router on this machine.
 
     Raises
     ------
@@ -64,7 +72,8 @@ def resolve(args: argparse.Namespace) -> Connection:
             raise SettingsError(f"--map {args.map}: {exc}") from None
     if args.zenoh_config is not None and not args.zenoh_config.is_file():
         raise SettingsError(f"--zenoh-config {args.zenoh_config}: no such file")
-    zenoh = ZenohSettings()
+    given = host_map is not None or args.zenoh_config is not None or args.connect is not None
+    zenoh = own if own is not None else ZenohSettings()
     if host_map is not None and host_map.zenoh is not None:
         zenoh = host_map.zenoh.model_copy()
     elif host_map is not None and host_map.router is not None:
@@ -73,6 +82,27 @@ def resolve(args: argparse.Namespace) -> Connection:
         zenoh = zenoh.model_copy(update={"config_file": args.zenoh_config, "connect": []})  # the file's endpoints
     if args.connect is not None:
         zenoh = zenoh.model_copy(update={"connect": list(args.connect)})
-    zenoh = zenoh.model_copy(update={"mode": "client"})
+    if given:
+        zenoh = zenoh.model_copy(update={"mode": "client"})
     cell = args.cell if args.cell is not None else (host_map.cell if host_map is not None else None)
     return Connection(zenoh, cell)
+
+
+def only_alive_cell(session: zenoh_api.Session, what: str, choose: str = "choose one with --cell") -> str:
+    """The one cell alive on the router ``session`` reaches: for a tool told no cell (no ``--cell``, no map).
+
+    ``what`` is what the tool does with the cell ("record"), ``choose`` how to pick one of several; both are for
+    the messages.
+
+    Raises
+    ------
+    SettingsError
+        No cell alive, or several (naming them).
+    """
+    cells = alive_cells(session)
+    if len(cells) == 1:
+        return cells[0]
+    if not cells:
+        raise SettingsError(f"no service is alive on the router, so there is no cell to {what}: pass --cell CELL "
+                            "(or --map MAP)")
+    raise SettingsError(f"the router has several cells alive ({', '.join(cells)}): {choose}")

@@ -34,7 +34,6 @@ from typing import Any
 
 import zenoh
 
-from laif.client.operator import alive_cells
 from laif.common.bus import open_session
 from laif.common.service import install_stop_signals
 from laif.common.recording.errors import RecordingError
@@ -135,15 +134,9 @@ def record_main(args: argparse.Namespace) -> int:
 
 def recorded_cell(session: zenoh.Session) -> str:
     """Without ``--cell`` or a map: the one cell alive on the router (an error naming them when it is not one)."""
-    cells = alive_cells(session)
-    if len(cells) == 1:
-        logging.getLogger("laif.record").info("recording cell %s (the only one alive on the router)", cells[0])
-        return cells[0]
-    if not cells:
-        raise RecordingError("no service is alive on the router, so there is no cell to record: pass --cell CELL "
-                             "(or --map MAP)")
-    raise RecordingError(f"the router has several cells alive ({', '.join(cells)}): choose one with --cell "
-                         "('*' records all)")
+    cell = connection.only_alive_cell(session, "record", "choose one with --cell ('*' records all)")
+    logging.getLogger("laif.record").info("recording cell %s (the only one alive on the router)", cell)
+    return cell
 
 
 def info_main(args: argparse.Namespace) -> int:
