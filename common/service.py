@@ -101,6 +101,23 @@ def load_settings(model: type[S], service_name: str, path: Path | None = None) -
         ) from None
 
 
+def override_settings(settings: S, service_name: str, source: str, **values: Any) -> S:
+    """A copy of ``settings`` with ``values`` (by field name) validated as a settings file's would be.
+
+    For command-line options, which win over the file and the environment; ``source`` names the option in the
+    :class:`SettingsError` a bad value raises, e.g. ``setting viz.cell = '*' (--cell): String should match ...``.
+    """
+    copy = settings.model_copy(deep=True)
+    for name, value in values.items():
+        try:
+            # Validation of one assignment: the constraints of the field, without reading the environment again.
+            type(copy).__pydantic_validator__.validate_assignment(copy, name, value)
+        except ValidationError as exc:
+            raise SettingsError(f"setting {service_name}.{name} = {value!r} ({source}): "
+                                f"{exc.errors(include_url=False)[0]['msg']}") from None
+    return copy
+
+
 def configure_logging(level: str) -> None:
     logging.basicConfig(
         level=getattr(logging, level),
