@@ -15,7 +15,8 @@ from the model store (a query: never in a callback, and never holding up the
 transforms) and queues it for the worker, so the next repetition's model
 path is drawn. The status reports per channel the messages logged and the rate over
 the last seconds (``published_hz``), and the latency from a robot state's
-stamp to its transforms leaving for the clients (``latency_ms_p50``).
+stamp to its transforms leaving for the clients (``latency_ms_p50``). A
+client's disconnect is one INFO line of the log (:mod:`laif.viz.disconnects`).
 """
 
 from __future__ import annotations
@@ -44,9 +45,12 @@ from laif.common.messages import (
 )
 from laif.common.service import Service, ServiceSettings
 from laif.viz import topics
+from laif.viz.disconnects import ClientDisconnects
 from laif.viz.scene import Scene, SceneSettings, VizMessage, message_encoding, schema_of
 
 RATE_WINDOW_S = 5.0
+#: One per process: foxglove-sdk's loggers are the process's, whichever server logs.
+DISCONNECTS = ClientDisconnects()
 
 
 def viz_address(host: str, port: int) -> str:
@@ -78,6 +82,7 @@ class VizService(Service[VizSettings]):
         self.context = foxglove.Context()
         self.channels: dict[topics.VizTopic, foxglove.Channel] = {}
         self.server: foxglove.WebSocketServer | None = None  # shutdown() closes what start() got to
+        DISCONNECTS.install()
         try:
             self.server = foxglove.start_server(name=f"laif {cell}", host=s.host, port=s.port, context=self.context)
         except Exception as exc:  # the SDK raises its own error type for a busy or invalid address
