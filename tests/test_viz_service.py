@@ -2,19 +2,25 @@
 
 The official TypeScript client (@foxglove/ws-protocol, tests/node) subscribes to every advertised channel and
 decodes what arrives against @foxglove/schemas; the service's status, its handling of invalid input and its
-shutdown are checked as for every service.
+shutdown are checked as for every service. ``laif viz`` as a command finds its cell as every tool does (the
+connection options, else the one cell alive), and a client's disconnect is one INFO line of its log.
 """
 
 from __future__ import annotations
 
 import base64
+import logging
 import os
+import re
 import signal
 import socket
+import struct
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -23,6 +29,7 @@ from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_port
 from laif.common.messages import CompressedImage, Message, ServiceStatus
 from laif.viz import topics
+from laif.viz.disconnects import POLLER_LOGGER, SERVER_LOGGER, ClientDisconnects
 from laif.viz.service import VizService, VizSettings
 from node_clients import check_ws
 from support.bus import alive_tokens, subscribed
@@ -31,7 +38,6 @@ from support.session import make_log, session_messages
 from support.waiting import wait_for
 
 CELL = "viztest"
-
 
 
 def now_stamped(message: Message, offset_ns: int) -> Message:
@@ -141,3 +147,125 @@ def _accepts(port: int) -> bool:
     with socket.socket() as probe:
         probe.settimeout(0.2)
         return probe.connect_ex(("127.0.0.1", port)) == 0
+
+
+def alive_cell(open_bus, name: str = CELL) -> Bus:  # type: ignore[no-untyped-def]
+    """A bus on cell ``name``, which is alive on the router (a service's liveliness token)."""
+    bus = open_bus(name)
+    bus.liveliness_token(keys.ALIVE.key(name, service="fusion"))
+    return bus
+
+
+@contextmanager
+def playing(bus: Bus) -> Iterator[None]:
+    """The synthetic session on CELL's keys once ``laif viz`` is ready and subscribed (so it sees all of it)."""
+    assert wait_for(lambda: alive_tokens(bus.session, keys.ALIVE.key(CELL, service="viz")), 30.0)
+    assert wait_for(lambda: subscribed(bus.session, keys.ROBOT_STATE.key(CELL)), 10.0)
+    publisher = Publisher(bus)
+    publisher.thread.start()
+    try:
+        yield
+    finally:
+        publisher.stop.set()
+        publisher.thread.join(timeout=5)
+
+
+def viz_command(*args: str, port: int) -> subprocess.Popen[str]:
+    """``laif viz ARGS`` on ``port``, its log on stderr (a context manager: killed if the test does not stop it)."""
+    return laif_process("viz", *args, env={**os.environ, "LAIF_VIZ__PORT": str(port)}, stderr=subprocess.PIPE,
+                        text=True)
+
+
+def vanishing_client(port: int) -> None:
+    """A client that connects and goes away without the closing handshake, the server's greeting unread (a reset,
+    as from a closed browser tab or a killed app)."""
+    with socket.create_connection(("127.0.0.1", port), timeout=5.0) as sock:
+        key = base64.b64encode(os.urandom(16)).decode()
+        sock.sendall(f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                     f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                     "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n".encode())
+        assert b" 101 " in sock.recv(4096).split(b"\r\n", 1)[0]
+        time.sleep(0.5)  # the server info and the advertisements arrive, unread
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+
+
+def disconnect_lines(log: str) -> dict[str, list[str]]:
+    """Per client address that connected: the log's lines naming it, but its connection's."""
+    clients = re.findall(r"Registered client (\S+)", log)
+    return {client: [line for line in log.splitlines() if client in line and "Registered client" not in line]
+            for client in clients}
+
+
+def test_the_command_shows_the_only_cell_alive_and_a_client_s_disconnect_is_one_info_line(
+        zenoh_endpoint: str, open_bus) -> None:  # type: ignore[no-untyped-def]
+    port, bus = free_loopback_port(), alive_cell(open_bus)
+    with viz_command("--connect", zenoh_endpoint, port=port) as viz, playing(bus):
+        report = check_ws(f"ws://127.0.0.1:{port}", seconds=4.0, min_per_channel=1)  # closes as the app does
+        assert {t.topic for t in topics.VIZ_TOPICS} <= {topic for topic, entry in report["topics"].items()
+                                                        if entry["messages"] > 0}, report["topics"]
+        vanishing_client(port)
+        time.sleep(0.5)  # the server notices the reset
+        viz.send_signal(signal.SIGTERM)
+        _, log = viz.communicate(timeout=30)
+    assert viz.returncode == 0, log
+    assert f"showing cell {CELL} (the only one alive on the router)" in log
+    assert " ERROR " not in log, log
+    departures = disconnect_lines(log)
+    assert len(departures) == 2, log
+    for client, lines in departures.items():
+        assert len(lines) == 1 and f"INFO {POLLER_LOGGER}: Connection closed by client {client}" in lines[0], lines
+    assert "without a closing handshake" in departures[list(departures)[1]][0]
+
+
+def test_the_command_names_the_cells_alive_and_shows_the_one_its_cell_option_names(
+        zenoh_endpoint: str, open_bus) -> None:  # type: ignore[no-untyped-def]
+    port, bus = free_loopback_port(), alive_cell(open_bus)
+    alive_cell(open_bus, "other")
+    with viz_command("--connect", zenoh_endpoint, port=port) as refused:
+        _, error = refused.communicate(timeout=30)
+    assert refused.returncode == 1 and f"several cells alive (other, {CELL}): choose one with --cell" in error
+    with viz_command("--connect", zenoh_endpoint, "--cell", CELL, port=port) as viz, playing(bus):
+        assert check_ws(f"ws://127.0.0.1:{port}", seconds=3.0)["topics"]["/tf"]["messages"] > 0
+        viz.send_signal(signal.SIGTERM)
+        _, log = viz.communicate(timeout=30)
+    assert viz.returncode == 0 and f"cell {CELL})" in log, log
+
+
+def test_a_bad_cell_option_is_named() -> None:
+    result = subprocess.run([sys.executable, "-m", "laif", "viz", "--cell", "a/b", "--connect", "tcp/127.0.0.1:9"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1
+    assert "setting viz.cell = 'a/b' (--cell)" in result.stderr and "Traceback" not in result.stderr
+
+
+def _shown(disconnects: ClientDisconnects, *records: tuple[str, int, str]) -> list[tuple[str, str]]:
+    """What of foxglove-sdk's ``records`` (logger, level, message) the filter lets through, as (level, message)."""
+    shown = []
+    for name, level, message in records:
+        record = logging.LogRecord(name, level, "poller.rs", 0, message, (), None)
+        if disconnects.filter(record):
+            shown.append((record.levelname, record.getMessage()))
+    return shown
+
+
+def test_a_departed_client_s_errors_fold_into_its_close_and_other_errors_stay() -> None:
+    client = "127.0.0.1:40000"
+    reset = f"Error sending message to client {client}: IO error: Connection reset by peer (os error 104)"
+    pipe = f"Error sending message to client {client}: IO error: Broken pipe (os error 32)"
+    eof = f"Error receiving from client {client}: WebSocket protocol error: Connection reset without closing handshake"
+    shown = _shown(ClientDisconnects(), (SERVER_LOGGER, logging.INFO, f"Registered client {client}"),
+                   (POLLER_LOGGER, logging.ERROR, reset), *[(POLLER_LOGGER, logging.ERROR, pipe)] * 3,
+                   (POLLER_LOGGER, logging.ERROR, eof),
+                   (POLLER_LOGGER, logging.INFO, f"Connection closed by client {client}"),
+                   (SERVER_LOGGER, logging.INFO, f"Unregistered client {client}"))
+    assert shown == [("INFO", f"Registered client {client}"),
+                     ("INFO", f"Connection closed by client {client} without a closing handshake (IO error: "
+                              "Connection reset by peer (os error 104); 4 queued messages not sent)")]
+    # A clean close is the poller's line alone; an error that does not say the client is gone stays an error.
+    other = f"Error sending message to client {client}: Space limit exceeded: Message too long: 70000000 > 67108864"
+    shown = _shown(ClientDisconnects(), (POLLER_LOGGER, logging.ERROR, other),
+                   (POLLER_LOGGER, logging.INFO, f"Connection closed by client {client}"),
+                   (SERVER_LOGGER, logging.INFO, f"Unregistered client {client}"),
+                   (SERVER_LOGGER, logging.INFO, "Unregistered client 127.0.0.1:40001"))  # at the server's stop
+    assert shown == [("ERROR", other), ("INFO", f"Connection closed by client {client}"),
+                     ("INFO", "Unregistered client 127.0.0.1:40001")]
