@@ -17,6 +17,10 @@ Per experiment (``<name>`` is the experiment):
 * ``summary_<name>.png``: one grid a reader of the paper recognises: the paths with their ellipses per
   repetition on top; det P(t), the 3-D paths, the camera and the error (or the camera's angles on a
   real cell) below.
+
+They need matplotlib, the ``plots`` extra, which a robot PC's install may lack: without it
+:class:`PlotsUnavailable` says so, and a run writes its results before it draws (the figures are the last
+thing it writes).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from laif.common.errors import LaifError
 from laif.common.geometry import FloatArray
 from laif.demo.analysis import RepetitionLog, learned_estimate, occluded_window
 
@@ -37,12 +42,19 @@ ELLIPSE_TICKS = 7
 P_COLOUR, Q_COLOUR, TRUTH_COLOUR, OCCLUDED_COLOUR = "tab:blue", "tab:red", "goldenrod", "red"
 
 
+class PlotsUnavailable(LaifError):
+    """matplotlib cannot be imported: no figures (the message names the extra that installs it)."""
+
+
 def _pyplot():  # type: ignore[no-untyped-def]
-    import matplotlib
+    try:
+        import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:  # also a broken install (a dependency of matplotlib missing): the same cure
+        raise PlotsUnavailable(f"no figures: matplotlib cannot be imported ({exc}); install the plots extra to "
+                               "draw them: pip install '.[plots]'") from None
     return plt
 
 
@@ -447,7 +459,9 @@ def build_figures(experiment: str, logs: Sequence[RepetitionLog],
 
 def save_figures(folder: Path, experiment: str, logs: list[RepetitionLog],
                  occluder_m: Sequence[float] | None = None) -> list[Path]:
-    """Writes the figures of :func:`build_figures` into ``folder``; returns the files."""
+    """Writes the figures of :func:`build_figures` into ``folder``; returns the files.
+
+    Raises :class:`PlotsUnavailable` without matplotlib, before it writes anything."""
     plt = _pyplot()
     folder.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []

@@ -279,19 +279,29 @@ class DemoResult:
 
 
 def run_demo(options: DemoOptions, progress: Callable[[str], None]) -> DemoResult:
-    """Both experiments (or the chosen ones); writes the run folder and returns the table."""
-    from laif.demo.figures import save_figures
+    """Both experiments (or the chosen ones); writes the run folder and returns the table.
+
+    ``summary.json`` holds the results of every experiment done so far, written before that experiment's
+    figures: a failed figure (matplotlib missing: one progress line, then no figures) loses no result."""
+    from laif.demo.figures import PlotsUnavailable, save_figures
 
     result = DemoResult()
+    plots = True
     for experiment in options.experiments:
         logs = run_experiment(experiment, options, progress)
         window = occluded_window(logs[0]) if experiment == "occlusion" else None
         result.rows += [repetition_row(experiment, log, window) for log in logs]
         result.theorem1[experiment] = [theorem1_fraction(a.record, b.record)  # type: ignore[arg-type]
                                        for a, b in zip(logs, logs[1:])]
+        (options.out / "summary.json").write_text(json.dumps(
+            {"rows": result.rows, "theorem1_fraction_of_ticks": result.theorem1,
+             "passive": options.passive, "seed": options.seed}, indent=2))
+        if not plots:
+            continue
         occluder = tuple(occluder_centre(REFERENCE_STARTS[0])) if experiment == "occlusion" else None
-        result.figures += save_figures(options.out / experiment, experiment, logs, occluder_m=occluder)
-    (options.out / "summary.json").write_text(json.dumps(
-        {"rows": result.rows, "theorem1_fraction_of_ticks": result.theorem1,
-         "passive": options.passive, "seed": options.seed}, indent=2))
+        try:
+            result.figures += save_figures(options.out / experiment, experiment, logs, occluder_m=occluder)
+        except PlotsUnavailable as exc:
+            plots = False
+            progress(str(exc))
     return result

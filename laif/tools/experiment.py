@@ -12,8 +12,10 @@ detection) or press Enter to stop it, wait for the trained model. Repetition
 ``--host NAME`` also launches that host's services of the map for the run (as
 ``laif launch`` does); without it the cell's services must already run. The
 table (det P, camera motion, the enough-repetitions cue; the errors too when
-a simulated camera publishes the ground truth) and the figures go to the
-terminal and to the run folder (``--out``, default ``runs/experiment-<time>``).
+a simulated camera publishes the ground truth) goes to the terminal and to
+the run folder (``--out``, default ``runs/experiment-<time>``; ``summary.json``),
+then the figures (matplotlib, the ``plots`` extra: without it one line says so
+and the results stay).
 ``--viz`` runs the live view (``laif viz``) on this machine for the run and
 prints the address to open in Foxglove.
 """
@@ -33,8 +35,8 @@ from laif.cli import port_number, positive_int
 from laif.client.operator import FUSION, OperatorClient
 from laif.common.bus import Bus, ZenohSettings, open_session
 from laif.common.reference import REFERENCE_STARTS
-from laif.demo.analysis import repetition_row, theorem1_fraction
-from laif.demo.figures import save_figures
+from laif.demo.analysis import RepetitionLog, repetition_row, theorem1_fraction
+from laif.demo.figures import PlotsUnavailable, save_figures
 from laif.demo.run import Recorder, RepetitionPlan, run_repetition
 from laif.simulation.metrics import format_table
 from laif.tools import connection
@@ -89,20 +91,38 @@ def main(args: argparse.Namespace) -> int:
         logs = [run_repetition(f"{cell}/{operator.skill}", rep, operator, recorder,
                                plan(rep, args.first_duration, args.max_duration), progress, stop_requested)
                 for rep in range(1, args.reps + 1)]
-    rows = [repetition_row(operator.skill, log, None) for log in logs]
+    return report(out, cell, operator.skill, logs, args.json, progress)
+
+
+def report(out: Path, cell: str, skill: str, logs: list[RepetitionLog], as_json: bool,
+           progress: Callable[[str], None]) -> int:
+    """The run's results: ``summary.json`` and the table (or ``--json``'s rows) first, then the figures.
+
+    The figures come last because they can fail where the results cannot (a robot PC without the ``plots``
+    extra): one line says so and the results stand."""
+    rows = [repetition_row(skill, log, None) for log in logs]
     fractions = [theorem1_fraction(a.record, b.record) for a, b in zip(logs, logs[1:])]  # type: ignore[arg-type]
-    figures = save_figures(out, operator.skill, logs)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps({"cell": cell, "skill": operator.skill, "rows": rows,
+    (out / "summary.json").write_text(json.dumps({"cell": cell, "skill": skill, "rows": rows,
                                                   "theorem1_fraction_of_ticks": fractions}, indent=2))
-    if args.json:
+    if as_json:
         print(json.dumps(rows))
-        return 0
-    print(f"\n{cell}/{operator.skill}")
-    print(format_table(rows, COLUMNS))
-    if fractions:
-        print("ticks where det P fell from the previous repetition: " + ", ".join(f"{f:.1%}" for f in fractions))
-    print(f"figures: {', '.join(str(f) for f in figures)}\nrun folder: {out}")
+    else:
+        print(f"\n{cell}/{skill}")
+        print(format_table(rows, COLUMNS))
+        if fractions:
+            print("ticks where det P fell from the previous repetition: "
+                  + ", ".join(f"{f:.1%}" for f in fractions))
+    sys.stdout.flush()  # the results shown before the seconds the figures take
+    try:
+        figures = save_figures(out, skill, logs)
+    except PlotsUnavailable as exc:
+        figures = []
+        progress(str(exc))
+    if not as_json:
+        if figures:
+            print(f"figures: {', '.join(str(f) for f in figures)}")
+        print(f"run folder: {out}")
     return 0
 
 
