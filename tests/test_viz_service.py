@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 
 import numpy as np
@@ -156,24 +157,48 @@ def alive_cell(open_bus, name: str = CELL) -> Bus:  # type: ignore[no-untyped-de
     return bus
 
 
-@contextmanager
-def playing(bus: Bus) -> Iterator[None]:
-    """The synthetic session on CELL's keys once ``laif viz`` is ready and subscribed (so it sees all of it)."""
+def view_ready(bus: Bus) -> None:
+    """Wait until ``laif viz`` on CELL is ready and subscribed."""
     assert wait_for(lambda: alive_tokens(bus.session, keys.ALIVE.key(CELL, service="viz")), 30.0)
     assert wait_for(lambda: subscribed(bus.session, keys.ROBOT_STATE.key(CELL)), 10.0)
-    publisher = Publisher(bus)
-    publisher.thread.start()
-    try:
-        yield
-    finally:
-        publisher.stop.set()
-        publisher.thread.join(timeout=5)
 
 
-def viz_command(*args: str, port: int) -> subprocess.Popen[str]:
-    """``laif viz ARGS`` on ``port``, its log on stderr (a context manager: killed if the test does not stop it)."""
-    return laif_process("viz", *args, env={**os.environ, "LAIF_VIZ__PORT": str(port)}, stderr=subprocess.PIPE,
-                        text=True)
+def seen_by_a_client(port: int, bus: Bus, log: list[str], seconds: float, min_per_channel: int) -> dict:  # type: ignore[type-arg]
+    """Foxglove's client's report (check_ws) of the synthetic session, played once the client is connected: it
+    sees all of repetition 1 whatever the machine's load (the loop then pauses for seconds)."""
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        checked = pool.submit(check_ws, f"ws://127.0.0.1:{port}", seconds, min_per_channel)
+        assert wait_for(lambda: any("Registered client" in line for line in log), 60.0)
+        publisher = Publisher(bus)
+        publisher.thread.start()
+        try:
+            return checked.result(timeout=seconds + 90.0)
+        finally:
+            publisher.stop.set()
+            publisher.thread.join(timeout=5)
+
+
+@contextmanager
+def viz_command(*args: str, port: int) -> Iterator[tuple[subprocess.Popen[str], list[str]]]:
+    """``laif viz ARGS`` on ``port`` as a process (killed if the test does not stop it) and its log lines, read
+    as they come so that a test can wait for one."""
+    with laif_process("viz", *args, env={**os.environ, "LAIF_VIZ__PORT": str(port)}, stderr=subprocess.PIPE,
+                      text=True) as process:
+        lines: list[str] = []
+
+        def read() -> None:
+            for line in process.stderr:  # type: ignore[union-attr]
+                lines.append(line)
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        try:
+            yield process, lines
+        finally:
+            if process.poll() is None:
+                process.kill()
+            process.wait()
+            reader.join(timeout=5)
 
 
 def vanishing_client(port: int) -> None:
@@ -199,21 +224,23 @@ def disconnect_lines(log: str) -> dict[str, list[str]]:
 def test_the_command_shows_the_only_cell_alive_and_a_client_s_disconnect_is_one_info_line(
         zenoh_endpoint: str, open_bus) -> None:  # type: ignore[no-untyped-def]
     port, bus = free_loopback_port(), alive_cell(open_bus)
-    with viz_command("--connect", zenoh_endpoint, port=port) as viz, playing(bus):
-        report = check_ws(f"ws://127.0.0.1:{port}", seconds=4.0, min_per_channel=1)  # closes as the app does
+    with viz_command("--connect", zenoh_endpoint, port=port) as (viz, lines):
+        view_ready(bus)
+        report = seen_by_a_client(port, bus, lines, seconds=5.0, min_per_channel=1)  # it closes as the app does
         assert {t.topic for t in topics.VIZ_TOPICS} <= {topic for topic, entry in report["topics"].items()
                                                         if entry["messages"] > 0}, report["topics"]
         vanishing_client(port)
         time.sleep(0.5)  # the server notices the reset
         viz.send_signal(signal.SIGTERM)
-        _, log = viz.communicate(timeout=30)
-    assert viz.returncode == 0, log
+        assert viz.wait(timeout=30) == 0
+    log = "".join(lines)
     assert f"showing cell {CELL} (the only one alive on the router)" in log
     assert " ERROR " not in log, log
     departures = disconnect_lines(log)
     assert len(departures) == 2, log
-    for client, lines in departures.items():
-        assert len(lines) == 1 and f"INFO {POLLER_LOGGER}: Connection closed by client {client}" in lines[0], lines
+    for client, client_lines in departures.items():
+        assert len(client_lines) == 1, client_lines
+        assert f"INFO {POLLER_LOGGER}: Connection closed by client {client}" in client_lines[0], client_lines
     assert "without a closing handshake" in departures[list(departures)[1]][0]
 
 
@@ -221,14 +248,17 @@ def test_the_command_names_the_cells_alive_and_shows_the_one_its_cell_option_nam
         zenoh_endpoint: str, open_bus) -> None:  # type: ignore[no-untyped-def]
     port, bus = free_loopback_port(), alive_cell(open_bus)
     alive_cell(open_bus, "other")
-    with viz_command("--connect", zenoh_endpoint, port=port) as refused:
-        _, error = refused.communicate(timeout=30)
-    assert refused.returncode == 1 and f"several cells alive (other, {CELL}): choose one with --cell" in error
-    with viz_command("--connect", zenoh_endpoint, "--cell", CELL, port=port) as viz, playing(bus):
-        assert check_ws(f"ws://127.0.0.1:{port}", seconds=3.0)["topics"]["/tf"]["messages"] > 0
+    refused = subprocess.run([sys.executable, "-m", "laif", "viz", "--connect", zenoh_endpoint],
+                             env={**os.environ, "LAIF_VIZ__PORT": str(port)}, capture_output=True, text=True,
+                             timeout=60)
+    assert refused.returncode == 1
+    assert f"several cells alive (other, {CELL}): choose one with --cell" in refused.stderr
+    with viz_command("--connect", zenoh_endpoint, "--cell", CELL, port=port) as (viz, lines):
+        view_ready(bus)
+        assert seen_by_a_client(port, bus, lines, seconds=2.0, min_per_channel=0)["topics"]["/tf"]["messages"] > 0
         viz.send_signal(signal.SIGTERM)
-        _, log = viz.communicate(timeout=30)
-    assert viz.returncode == 0 and f"cell {CELL})" in log, log
+        assert viz.wait(timeout=30) == 0
+    assert f"cell {CELL})" in "".join(lines)
 
 
 def test_a_bad_cell_option_is_named() -> None:
