@@ -1,7 +1,7 @@
 """How a tool joins the lab's Zenoh network: ``--map``, ``--cell``, ``--connect`` and ``--zenoh-config``.
 
-Every tool that connects (record, replay, operator, experiment, bench suites that
-take a live cell) takes the same options, parsed here only:
+Every tool that connects (record, replay, operator, experiment, viz, bench suites
+that take a live cell) takes the same options, parsed here only:
 
 - ``--zenoh-config FILE``: a Zenoh JSON5 configuration, e.g. an identity's
   credential rendered by ``laif certs`` (TLS certificates, user and password,
