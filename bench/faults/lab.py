@@ -24,13 +24,20 @@ from pathlib import Path
 from typing import Any
 
 import tomli_w
+import zenoh
 
 from laif.bench.faults.namespaces import FaultBenchError, Hosts
 from laif.client.operator import OperatorClient
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, open_session
 from laif.common.errors import LaifError
-from laif.common.messages import CameraTwistCommand, RepetitionEvent, RobotState, ServiceStatus
+from laif.common.messages import (
+    CameraTwistCommand,
+    FingertipObservation,
+    RepetitionEvent,
+    RobotState,
+    ServiceStatus,
+)
 from laif.deploy import DEPLOY
 
 #: Liveliness names of the map's services (the robot bridge's token is "robot-bridge").
@@ -86,6 +93,10 @@ class Lab:
         self._operator: OperatorClient | None = None
         self.states: deque[tuple[int, int, float, str]] = deque(maxlen=200_000)  # (recv ns, stamp ns, max|qdot|, mode)
         self.twists: deque[CameraTwistCommand] = deque(maxlen=100_000)
+        # What the operator sees of the GPU box: (recv ns, stamp ns) of its observations, and the liveliness
+        # tokens appearing and vanishing, (recv ns, service, alive): a query polls, these are the events' times.
+        self.observations: deque[tuple[int, int]] = deque(maxlen=100_000)
+        self.tokens: deque[tuple[int, str, bool]] = deque(maxlen=10_000)
         self.skill = tomllib.loads((DEPLOY / "lab" / "fusion.toml").read_text()).get("skill", "default")
 
     # -- configuration -----------------------------------------------------------------------------
@@ -164,6 +175,9 @@ class Lab:
         bus = self._open_operator()
         bus.subscribe(keys.ROBOT_STATE.key(self.cell), RobotState, self._on_state)
         bus.subscribe(keys.TWIST.key(self.cell), CameraTwistCommand, self.twists.append)
+        bus.subscribe(keys.FINGERTIP.pattern(self.cell), FingertipObservation,
+                      lambda o: self.observations.append((time.time_ns(), o.stamp_ns)))
+        bus.liveliness_subscriber(keys.ALIVE.pattern(self.cell), self._on_token, history=False)
         self._operator = OperatorClient(bus, self.skill)
         self.wait_alive(set(ALIVE_NAMES.values()), timeout_s)
 
@@ -207,6 +221,10 @@ class Lab:
     def _on_state(self, state: RobotState) -> None:
         self.states.append((time.time_ns(), state.stamp_ns, max(abs(v) for v in state.joint_velocities_rad_s),
                             state.mode))
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        self.tokens.append((time.time_ns(), str(sample.key_expr).rsplit("/", 1)[1],
+                            sample.kind == zenoh.SampleKind.PUT))
 
     def alive(self) -> set[str]:
         return self.operator.alive()

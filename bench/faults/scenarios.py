@@ -22,6 +22,12 @@ from laif.common.errors import LaifError
 from laif.common.reference import REFERENCE_STARTS
 
 
+#: A cut lab link is seen (perception's liveliness token gone) within this long, s,
+LIVELINESS_LOST_TARGET_S = 3.0
+#: and after the repair the first new observation arrives within this long, s (issue 24).
+DATA_BACK_TARGET_S = 3.0
+
+
 def _result(**figures: Any) -> dict[str, Any]:
     """A scenario's object: its figures plus crashes / rejected / reached_robot (0 unless given)."""
     return {"crashes": 0, "rejected": 0, "reached_robot": 0, **figures}
@@ -55,13 +61,21 @@ def _crashes(before: dict[str, int], after: dict[str, int], expected: tuple[str,
     return sum(1 for name, pid in before.items() if name not in expected and after.get(name) != pid)
 
 
-def scenario_link_cut(lab: Lab, max_hold_s: float = 3.5) -> dict[str, Any]:
-    """Cut the lab link while the robot follows twists; restore it; nothing is restarted.
+def scenario_link_cut(lab: Lab, hold_s: float = 3.5, liveliness_target_s: float = LIVELINESS_LOST_TARGET_S,
+                      data_back_target_s: float = DATA_BACK_TARGET_S) -> dict[str, Any]:
+    """Cut the lab link while the robot follows twists for ``hold_s``; restore it; nothing is restarted.
 
     ``stop_command_latency_s``: from the cut to the viewpoint's zero twists (its
     ``max_observation_gap_s`` after the last observation arrived);
     ``stop_latency_s``: from the cut to the robot at rest (that plus the
     deceleration at ``limits.joint_acceleration_rad_s2`` from the speed it had).
+    ``liveliness_lost_after_cut_s``: from the cut to the operator's liveliness
+    subscriber seeing perception's token go (also when that happens only after
+    the repair; ``None``: never); ``data_back_after_repair_s``: from the repair
+    to the first observation captured after it reaching the operator. Their
+    targets are ``liveliness_lost_target_s`` and ``data_back_target_s``. The
+    link stays down ``hold_s`` (longer than the liveliness target and the lease)
+    whatever happens, so every run repairs a link whose sessions are gone.
     """
     if not lab.hosts.netns:
         return {"skipped": "needs network namespaces (ip netns)"}
@@ -88,10 +102,9 @@ def scenario_link_cut(lab: Lab, max_hold_s: float = 3.5) -> dict[str, Any]:
         viewpoint_status = lab.status("viewpoint")
         fusion_status = lab.status("fusion")
         lost_s = None
-        while (time.time_ns() - cut_ns) / 1e9 < max_hold_s:
-            if "perception" not in lab.alive():
+        while (time.time_ns() - cut_ns) / 1e9 < hold_s:
+            if lost_s is None and "perception" not in lab.alive():
                 lost_s = (time.time_ns() - cut_ns) / 1e9
-                break
             time.sleep(0.2)
     finally:
         restored_ns = time.time_ns()
@@ -108,6 +121,11 @@ def scenario_link_cut(lab: Lab, max_hold_s: float = 3.5) -> dict[str, Any]:
     moving_again_s = (time.time_ns() - restored_ns) / 1e9
     trained = lab.finish_repetition(repetition)
     after = lab.service_pids()
+    gone_ns = min((ns for ns, service, alive in list(lab.tokens)
+                   if service == "perception" and not alive and ns >= cut_ns), default=None)
+    fresh_ns = min((ns for ns, stamp_ns in list(lab.observations) if stamp_ns >= restored_ns), default=None)
+    liveliness_lost_s = None if gone_ns is None else (gone_ns - cut_ns) / 1e9
+    data_back_s = None if fresh_ns is None else (fresh_ns - restored_ns) / 1e9
     return _result(
         repetition=repetition, speed_before_cut_rad_s=speed_before,
         stop_command_latency_s=None if zero_from is None else (zero_from - cut_ns) / 1e9,
@@ -120,6 +138,10 @@ def scenario_link_cut(lab: Lab, max_hold_s: float = 3.5) -> dict[str, Any]:
         fusion_observation_age_s=fusion_status.details.get("newest_observation_age_s"),
         perception_liveliness_lost_s=lost_s, link_down_s=(restored_ns - cut_ns) / 1e9,
         perception_back_s=back_s, observations_again_s=resumed_s, robot_following_again_s=moving_again_s,
+        liveliness_lost_after_cut_s=liveliness_lost_s, liveliness_lost_target_s=liveliness_target_s,
+        data_back_after_repair_s=data_back_s, data_back_target_s=data_back_target_s,
+        within_targets=(liveliness_lost_s is not None and liveliness_lost_s <= liveliness_target_s
+                        and data_back_s is not None and data_back_s <= data_back_target_s),
         repetition_outcome=trained.event, services_restarted=_crashes(pids, after), crashes=_crashes(pids, after),
     )
 
