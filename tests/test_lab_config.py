@@ -8,6 +8,7 @@ The lab's certificates are checked in ``test_lab_certificates.py``, its Zenoh se
 from __future__ import annotations
 
 import importlib
+import json
 import os
 import shlex
 import shutil
@@ -17,14 +18,19 @@ import tomllib
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from laif.bench.faults import namespaces, report
 from laif.bench.faults.lab import service_settings
+from laif.bench.faults.scenarios import DATA_BACK_TARGET_S, LIVELINESS_LOST_TARGET_S
 from laif.common import keys
+from laif.common.bus import LEASE_MS
+from laif.common.errors import SettingsError
 from laif.common.service import load_settings
-from laif.tools.certs import IDENTITIES, ROUTER_CREDENTIALS_DIR, ROUTER_UNIT
+from laif.tools.certs import IDENTITIES, ROUTER_CREDENTIALS_DIR, ROUTER_UNIT, TEMPLATES, render
 from laif.tools.hostmap import load_host_map
 from laif.tools.supervisor import Launcher
+from laif.tools.sysctl import LAB_LINK_SYSCTL, read_sysctl_conf, tcp_give_up_s, tcp_retries2_timeout_s
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 
@@ -188,6 +194,69 @@ def test_no_secret_in_the_repository_templates() -> None:
         assert "BEGIN" not in text  # no key or certificate material
     client = (DEPLOY / "lab" / "zenoh" / "client.json5").read_text()
     assert 'password: "${PASSWORD}"' in client
+
+
+# -- the lab link's kernel settings ---------------------------------------------------------------
+
+
+def test_both_lab_machines_reset_a_tcp_connection_unacknowledged_for_half_the_liveliness_target() -> None:
+    """Without it a cut link's session lingers until TCP gives up (about 15 min) or the repair (deploy/README.md)."""
+    settings = read_sysctl_conf(LAB_LINK_SYSCTL)
+    assert "net.ipv4.tcp_retries2" in settings, f"{LAB_LINK_SYSCTL} must set net.ipv4.tcp_retries2"
+    # The other half: room for a retransmission timeout above its 200 ms minimum and for the session's close.
+    assert tcp_give_up_s(settings["net.ipv4.tcp_retries2"]) <= LIVELINESS_LOST_TARGET_S / 2
+
+
+def _template(name: str) -> zenoh.Config:
+    return zenoh.Config.from_json5(render((TEMPLATES / name).read_text(), "/secrets", "perception", "password"))
+
+
+def test_a_client_sends_a_fresh_syn_soon_enough_after_a_repair_for_the_data_back_target() -> None:
+    """A cut loses each connection attempt's SYN; the kernel retries it after 1 s, then later and later."""
+    client = _template("client.json5")
+    open_timeout_ms = json.loads(client.get_json("transport/unicast/open_timeout"))
+    retry_ms = json.loads(client.get_json("connect/retry"))["period_max_ms"]
+    # The longest wait for a SYN: from an attempt's retry at 1 s to the next attempt's first SYN.
+    longest_gap_s = (open_timeout_ms - 1000 + retry_ms) / 1000
+    # The rest: the TLS and Zenoh handshakes and the first observation (0.1 to 1.6 s measured in all).
+    assert longest_gap_s <= DATA_BACK_TARGET_S - 1.0, (open_timeout_ms, retry_ms)
+
+
+@pytest.mark.parametrize("name", ["client.json5", "router.json5"])
+def test_the_templates_lease_is_the_one_every_laif_process_sets(name: str) -> None:
+    assert json.loads(_template(name).get_json("transport/link/tx/lease")) == LEASE_MS
+
+
+def test_the_tcp_give_up_time_is_the_kernels_model() -> None:
+    # Documentation/networking/ip-sysctl.rst: "The default value of 15 yields a hypothetical timeout of 924.6 s".
+    assert tcp_retries2_timeout_s(15) == pytest.approx(924.6)
+    # Counted from the first retransmission and checked when the timer fires. In the fault bench's cut (every
+    # frame lost, RTO 204 ms) perception's token went 1.5 to 1.7 s after the cut with 1, 3.2 to 3.3 s with 2.
+    assert [tcp_give_up_s(n) for n in (1, 2, 3)] == pytest.approx([1.4, 3.0, 6.2])
+    assert tcp_give_up_s(1, rto_ms=300) == pytest.approx(0.9)  # a slower link: one retransmission, then the reset
+
+
+@pytest.mark.parametrize("line, message", [
+    ("net.ipv4.tcp_retries2 = two", "setting net.ipv4.tcp_retries2 = 'two' is not an integer"),
+    ("net.ipv4.tcp_retries2 = 0", "setting net.ipv4.tcp_retries2 = 0 is outside 1..255"),
+    ("net.ipv4.tcp_retries = 2", "unknown setting 'net.ipv4.tcp_retries'"),
+    ("net.ipv4.tcp_retries2", "expected 'setting = value'"),
+])
+def test_a_bad_sysctl_line_is_refused_naming_the_file_line_setting_and_value(
+        tmp_path: Path, line: str, message: str) -> None:
+    path = tmp_path / "link.conf"
+    path.write_text(f"# the lab link\n\n{line}\n")
+    with pytest.raises(SettingsError) as error:
+        read_sysctl_conf(path)
+    assert f"{path}:3: {message}" in str(error.value)
+
+
+def test_sysctl_files_accept_slashes_and_comments(tmp_path: Path) -> None:
+    path = tmp_path / "link.conf"
+    path.write_text("; a comment\nnet/ipv4/tcp_retries2=3\n")
+    assert read_sysctl_conf(path) == {"net.ipv4.tcp_retries2": 3}
+    with pytest.raises(SettingsError, match="missing.conf"):
+        read_sysctl_conf(tmp_path / "missing.conf")
 
 
 # -- the fault benchmark's lab ------------------------------------------------------------------

@@ -43,6 +43,7 @@ def test_the_installed_package_is_the_one_imported(installed: dict[str, str], tm
     deploy = Path(found.stdout.strip())
     assert deploy.is_relative_to(Path(installed["PYTHONPATH"])), deploy
     assert (deploy / "sim.toml").is_file() and (deploy / "lab" / "zenoh" / "router.json5").is_file()
+    assert (deploy / "lab" / "sysctl" / "90-laif-lab-link.conf").is_file()  # laif bench faults applies it
 
 
 def test_laif_certs_runs_from_an_install(installed: dict[str, str], tmp_path: Path) -> None:
