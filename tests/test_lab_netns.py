@@ -2,8 +2,9 @@
 
 The robot PC's namespace runs the router, robot bridge, fusion and viewpoint
 (its ``laif launch --host robot-pc``), the GPU box's runs perception (``--host
-gpu-box``); they talk only over a veth pair, with the lab's TLS, passwords and
-access control. This process is the operator, on a second veth pair to the
+gpu-box``); they talk only through a third namespace, the lab switch, with the
+lab's TLS, passwords and access control, and have the lab machines' kernel
+settings (``deploy/lab/sysctl/``). This process is the operator, on a second veth pair to the
 robot PC. The scenarios run once, in order, on one lab (``laif bench faults``
 runs the same ones); each test checks one of them. Then the operator's own
 credential is tried from each host (``operator_origin``). The namespaces and
@@ -25,6 +26,7 @@ import pytest
 from laif.bench.faults.lab import AT_REST_RAD_S, MOVING_RAD_S, Lab, LabOptions
 from laif.bench.faults.namespaces import _ip, lab_hosts, netns_unavailable_reason
 from laif.bench.faults.report import run_scenarios
+from laif.tools.sysctl import LAB_LINK_SYSCTL, read_sysctl_conf
 
 pytest.importorskip("cryptography")
 REASON = netns_unavailable_reason()
@@ -121,7 +123,7 @@ def report() -> Iterator[dict[str, Any]]:
             result["_logs"] = lab.log_tail(40)
         yield result
     assert netns_unavailable_reason() is None
-    assert not any(name in _ip("netns", "list").stdout for name in (hosts.robot_ns, hosts.gpu_ns))
+    assert not any(name in _ip("netns", "list").stdout for name in (hosts.robot_ns, hosts.gpu_ns, hosts.switch_ns))
 
 
 def scenario(report: dict[str, Any], name: str) -> dict[str, Any]:
@@ -152,6 +154,19 @@ def test_cutting_the_link_stops_the_robot_within_the_watchdog_timeout_and_restor
     # Restored: observations are fused again and the robot follows twists, no service restarted.
     assert result["observations_again_s"] < 15.0 and result["robot_following_again_s"] < 15.0
     assert result["services_restarted"] == 0 and result["repetition_outcome"] == "trained"
+
+
+def test_a_cut_link_is_seen_within_3_s_and_the_data_is_back_within_3_s_of_the_repair(
+        report: dict[str, Any]) -> None:
+    result = scenario(report, "link_cut")
+    # Both hosts ran with the lab machines' kernel settings, which bound how long a dead TCP socket holds on.
+    assert result["host_sysctls"] == read_sysctl_conf(LAB_LINK_SYSCTL)
+    assert result["link_down_s"] > result["liveliness_lost_target_s"] == 3.0  # a loss after the target is seen
+    assert result["liveliness_lost_after_cut_s"] is not None, "perception's liveliness never went"
+    assert result["liveliness_lost_after_cut_s"] <= result["liveliness_lost_target_s"]
+    assert result["data_back_after_repair_s"] is not None, "no observation after the repair"
+    assert result["data_back_after_repair_s"] <= result["data_back_target_s"] == 3.0
+    assert result["within_targets"]
 
 
 def test_fusion_killed_in_a_repetition_leaves_the_store_intact_and_the_repetition_aborted(

@@ -1,9 +1,10 @@
 """``laif bench faults``: the two-machine lab deployment under faults and hostile input.
 
 The lab of ``deploy/lab.toml`` runs on two hosts made of Linux network
-namespaces joined by a veth pair (the "lab link"): the robot PC (router,
-robot bridge, fusion, viewpoint: each host's ``laif launch``) and the GPU box
-(perception), with the real security configuration (mutual TLS on the lab
+namespaces joined through a third one, the lab switch (the "lab link"), with
+the lab machines' kernel settings (``deploy/lab/sysctl/``): the robot PC
+(router, robot bridge, fusion, viewpoint: each host's ``laif launch``) and the
+GPU box (perception), with the real security configuration (mutual TLS on the lab
 link, user/password per identity, the router's access control) rendered by
 ``laif certs`` into a temporary folder, and the simulated robot and camera in
 place of the hardware. The measuring side (the "operator") is this process,
@@ -13,9 +14,9 @@ management link) with the operator identity.
 Scenarios, in order, each reporting its figures (``run`` returns them all):
 
 ``pipeline``        a repetition across the link: observations fused, model trained, clock offset measured
-``link_cut``        the lab link down (``ip link set down``) while the robot follows twists: time until the
-                    robot is at rest, what the stack reports, and the link restored: data flows again and no
-                    service was restarted
+``link_cut``        the lab switch drops every frame for 3.5 s while the robot follows twists: time until the
+                    robot is at rest, what the stack reports, until perception's liveliness is gone (target 3 s),
+                    and the link restored: data back (target 3 s) and no service was restarted
 ``fusion_kill``     SIGKILL of fusion during a repetition, restarted by its launcher: the stored
                     repetitions intact, the running one reported aborted
 ``router_restart``  SIGKILL of the router process, restarted by its launcher: time until every service is

@@ -63,7 +63,9 @@ def _crashes(before: dict[str, int], after: dict[str, int], expected: tuple[str,
 
 def scenario_link_cut(lab: Lab, hold_s: float = 3.5, liveliness_target_s: float = LIVELINESS_LOST_TARGET_S,
                       data_back_target_s: float = DATA_BACK_TARGET_S) -> dict[str, Any]:
-    """Cut the lab link while the robot follows twists for ``hold_s``; restore it; nothing is restarted.
+    """Cut the lab link for ``hold_s`` while the robot follows twists; restore it; nothing is restarted.
+
+    The cut is :meth:`~laif.bench.faults.namespaces.Hosts.cut`: the lab switch drops every frame.
 
     ``stop_command_latency_s``: from the cut to the viewpoint's zero twists (its
     ``max_observation_gap_s`` after the last observation arrived);
@@ -73,9 +75,10 @@ def scenario_link_cut(lab: Lab, hold_s: float = 3.5, liveliness_target_s: float 
     subscriber seeing perception's token go (also when that happens only after
     the repair; ``None``: never); ``data_back_after_repair_s``: from the repair
     to the first observation captured after it reaching the operator. Their
-    targets are ``liveliness_lost_target_s`` and ``data_back_target_s``. The
-    link stays down ``hold_s`` (longer than the liveliness target and the lease)
-    whatever happens, so every run repairs a link whose sessions are gone.
+    targets are ``liveliness_lost_target_s`` and ``data_back_target_s``;
+    ``host_sysctls`` the kernel settings both hosts ran with. The link stays
+    cut ``hold_s`` (longer than the liveliness target and the lease) whatever
+    happens, so every run repairs a link whose sessions are gone.
     """
     if not lab.hosts.netns:
         return {"skipped": "needs network namespaces (ip netns)"}
@@ -140,6 +143,7 @@ def scenario_link_cut(lab: Lab, hold_s: float = 3.5, liveliness_target_s: float 
         perception_back_s=back_s, observations_again_s=resumed_s, robot_following_again_s=moving_again_s,
         liveliness_lost_after_cut_s=liveliness_lost_s, liveliness_lost_target_s=liveliness_target_s,
         data_back_after_repair_s=data_back_s, data_back_target_s=data_back_target_s,
+        host_sysctls=lab.hosts.sysctls,
         within_targets=(liveliness_lost_s is not None and liveliness_lost_s <= liveliness_target_s
                         and data_back_s is not None and data_back_s <= data_back_target_s),
         repetition_outcome=trained.event, services_restarted=_crashes(pids, after), crashes=_crashes(pids, after),
