@@ -205,6 +205,7 @@ def test_both_lab_machines_reset_a_tcp_connection_unacknowledged_for_half_the_li
     assert "net.ipv4.tcp_retries2" in settings, f"{LAB_LINK_SYSCTL} must set net.ipv4.tcp_retries2"
     # The other half: room for a retransmission timeout above its 200 ms minimum and for the session's close.
     assert tcp_give_up_s(settings["net.ipv4.tcp_retries2"]) <= LIVELINESS_LOST_TARGET_S / 2
+    assert f"deploy/lab/sysctl/{LAB_LINK_SYSCTL.name}" in (DEPLOY / "README.md").read_text()
 
 
 def _template(name: str) -> zenoh.Config:
