@@ -32,14 +32,17 @@ from laif.common.scene import Sphere, TablePath, ray_sphere_entry
 from laif.common.service import load_settings, run_service
 from laif.services.perception.camera import fit_intrinsics, undistort_pixels
 from laif.services.perception.depth import DepthSettings, depth_in_metres, robust_depth
-from laif.services.perception.hands import HandCandidate, HandDetector, HandSelector, HandSettings
-from laif.services.perception.occluders import (
+from laif.services.perception.detections import (
+    Detection,
     DetectionSet,
-    InlineOccluders,
-    OccluderDetector,
-    OccluderSettings,
+    Region,
+    crop_around,
+    full_frame,
+    join_crop,
     with_depths,
 )
+from laif.services.perception.hands import HandCandidate, HandDetector, HandSelector, HandSettings
+from laif.services.perception.occluders import CropSchedule, InlineOccluders, OccluderDetector, OccluderSettings
 from laif.services.perception.pipeline import FramePipeline
 from laif.services.perception.service import PerceptionService
 from laif.services.perception.settings import PerceptionSettings
@@ -144,7 +147,8 @@ class FakeDetector:
     def __init__(self, found: list[tuple[tuple[float, float, float, float], str, float]]) -> None:
         self.found = found
 
-    def detect(self, bgr: np.ndarray, depth_m: np.ndarray | None, stamp_ns: int) -> DetectionSet:
+    def detect(self, bgr: np.ndarray, depth_m: np.ndarray | None, stamp_ns: int,
+               region: Region | None = None) -> DetectionSet:
         return DetectionSet(stamp_ns, with_depths(self.found, depth_m, DEPTH))
 
 
@@ -213,7 +217,7 @@ def test_no_hand_and_no_depth_image() -> None:
 
 def test_stale_boxes_are_not_used() -> None:
     class OldBoxes(InlineOccluders):
-        def submit(self, frame: Frame) -> None:
+        def submit(self, frame: Frame, fingertip_px: tuple[float, float] | None = None) -> None:
             self._latest = DetectionSet(frame.stamp_ns - 3_000_000_000, (
                 with_depths([((0.0, 0.0, 1280.0, 720.0), "cup", 0.9)], None, DEPTH)))
 
@@ -240,6 +244,117 @@ def test_simulated_frames_skip_the_models_and_share_the_rest() -> None:
     unseen = Frame(4, None, None, ZED2, simulated=SimulatedDetection(None, float("nan")))
     assert not pipeline.process(unseen).observation.hand_detected
     assert [pipeline.seq] == [4]
+
+
+# --- occluder passes: full frame, crops around the fingertip --------------------------------------------
+
+
+def test_full_frame_passes_scale_the_longer_side_and_pad_to_the_stride() -> None:
+    assert full_frame((720, 1280), 640) == Region(0, 0, 1280, 720, (384, 640), True)  # not 640x640
+    assert full_frame((640, 427), 640).input_hw == (640, 448)  # the portrait photo
+    assert full_frame((576, 768), 640).input_hw == (480, 640)
+    assert full_frame((360, 640), 640).input_hw == (384, 640)
+
+
+def test_crops_keep_the_full_frame_scale_and_stay_inside_the_frame() -> None:
+    # 320 model pixels at 1280x720 (scale 0.5) are 640 frame pixels, centred on the fingertip.
+    assert crop_around((720, 1280), (640.0, 360.0), 640, 320) == Region(320, 40, 960, 680, (320, 320), False)
+    corner = crop_around((720, 1280), (5.0, 710.0), 640, 320)
+    assert (corner.x0, corner.y0, corner.x1, corner.y1) == (0, 80, 640, 720)
+    # At scale 1 a 640x360 frame is shorter than the crop: the crop spans its height.
+    small = crop_around((360, 640), (600.0, 10.0), 640, 320)
+    assert (small.x0, small.y0, small.x1, small.y1, small.input_hw) == (320, 0, 640, 320, (320, 320))
+    assert crop_around((360, 640), (320.0, 180.0), 640, 512).input_hw == (384, 512)
+    # A small photo is scaled up: 320 model pixels are 150 of its pixels.
+    assert crop_around((200, 300), (150.0, 100.0), 640, 320) == Region(75, 25, 225, 175, (320, 320), False)
+
+
+def detection(box: tuple[float, float, float, float], name: str = "cup") -> Detection:
+    return Detection(box, name, 0.8, None)
+
+
+def test_a_crop_keeps_what_it_saw_and_the_full_pass_boxes_reaching_out_of_it() -> None:
+    crop = Region(320, 40, 960, 680, (320, 320), False)
+    hw = (720, 1280)
+    old_cup = detection((500.0, 300.0, 560.0, 380.0))  # inside the crop
+    far_bottle = detection((1000.0, 100.0, 1100.0, 300.0), "bottle")  # outside it
+    table = detection((100.0, 500.0, 1200.0, 720.0), "dining table")  # reaching out of it
+    full = [old_cup, far_bottle, table]
+    cup_now = detection((510.0, 305.0, 570.0, 385.0))
+    table_part = detection((320.0, 500.0, 960.0, 680.0), "dining table")  # cut by the crop's edges
+    new_apple = detection((700.0, 200.0, 760.0, 260.0), "apple")
+    joined = join_crop(crop, [cup_now, table_part, new_apple], full, hw, 0.5)
+    assert set(joined) == {cup_now, new_apple, far_bottle, table}
+    # The crop no longer sees the cup: it moved or went, and its old box goes too.
+    assert set(join_crop(crop, [], full, hw, 0.5)) == {far_bottle, table}
+    # A box reaching out of the crop that the crop now sees whole (the object moved in) is replaced.
+    moving = detection((300.0, 100.0, 400.0, 200.0))
+    moved = detection((325.0, 100.0, 425.0, 200.0))
+    assert join_crop(crop, [moved], [moving], hw, 0.5) == (moved,)
+    # A cut fresh box with no full-pass box of its class is a new object: kept as seen.
+    entering = detection((320.0, 600.0, 400.0, 680.0), "banana")
+    assert join_crop(crop, [entering], full, hw, 0.5) == (entering, far_bottle, table)
+    # The frame's own borders cut nothing.
+    at_border = Region(0, 80, 640, 720, (320, 320), False)
+    assert not at_border.cuts((0.0, 600.0, 100.0, 720.0), hw) and at_border.cuts((500.0, 600.0, 640.0, 700.0), hw)
+
+
+def test_the_crop_schedule_runs_a_full_pass_first_then_crops_until_it_is_due() -> None:
+    schedule = CropSchedule(OccluderSettings(model_path=None, full_frame_period_s=0.5))
+    hw, tip = (720, 1280), (640.0, 360.0)
+    ms = 1_000_000
+    assert schedule.region(hw, tip, 0).full  # nothing to carry over yet
+    schedule.join(schedule.region(hw, tip, 0), DetectionSet(0, (detection((0.0, 0.0, 50.0, 50.0)),)), hw)
+    crop = schedule.region(hw, tip, 100 * ms)
+    assert not crop.full and (crop.x0, crop.y0) == (320, 40)
+    joined = schedule.join(crop, DetectionSet(100 * ms, ()), hw)
+    assert joined.stamp_ns == 0 and len(joined.detections) == 1  # carried: as old as the full pass
+    assert schedule.region(hw, None, 200 * ms).full  # no fingertip: nothing to crop around
+    assert schedule.region(hw, tip, 500 * ms).full  # due
+    assert schedule.region((360, 640), tip, 200 * ms).full  # another frame size
+    never = CropSchedule(OccluderSettings(model_path=None, crop_size_px=0))
+    never.join(never.region(hw, tip, 0), DetectionSet(0, ()), hw)
+    assert never.region(hw, tip, 1).full
+
+
+def test_the_stage_crops_around_the_submitted_fingertip() -> None:
+    class Recording(FakeDetector):
+        def __init__(self, found: list[tuple[tuple[float, float, float, float], str, float]]) -> None:
+            super().__init__(found)
+            self.regions: list[Region | None] = []
+
+        def detect(self, bgr: np.ndarray, depth_m: np.ndarray | None, stamp_ns: int,
+                   region: Region | None = None) -> DetectionSet:
+            self.regions.append(region)
+            return super().detect(bgr, depth_m, stamp_ns, region)
+
+    detector = Recording([((500.0, 300.0, 620.0, 420.0), "apple", 0.8)])
+    stage = InlineOccluders(detector, CropSchedule(OccluderSettings(model_path=None)))  # type: ignore[arg-type]
+    pipeline = FramePipeline("cam0", "f", HandSettings(), DEPTH, 1.0,
+                             FakeHands((530.0, 340.0)), stage)  # type: ignore[arg-type]
+    depth = np.full((720, 1280), 1.2, dtype=np.float32)
+    depth[300:420, 500:620] = 0.5  # the object, in front of the fingertip
+    depth[335:346, 525:536] = 0.9
+    for k in range(3):
+        obs = pipeline.process(image_frame(depth, stamp_ns=(k + 1) * 50_000_000)).observation
+        assert obs.occluded and obs.occluder_boxes[0].depth_m == pytest.approx(0.5)
+    assert [r is not None and r.full for r in detector.regions] == [True, False, False]
+    assert (detector.regions[1].x0, detector.regions[1].y0) == (210, 20)  # 640x640 around (530, 340)
+    assert stage.runs == 3 and stage.full_runs == 1 and [full for full, _ in stage.durations_s] == [True, False, False]
+
+
+@pytest.mark.parametrize(("occluders", "message"), [
+    ({"crop_size_px": 300}, r"perception\.occluders\.crop_size_px = 300 .*multiple of 32"),
+    ({"crop_size_px": 640}, r"perception\.occluders\.crop_size_px = 640 .*smaller than image_size \(640\)"),
+    ({"image_size": 320, "crop_size_px": 320}, r"perception\.occluders\.crop_size_px = 320 .*image_size \(320\)"),
+    ({"full_frame_period_s": 1.0}, r"perception\.occluders\.full_frame_period_s = 1\.0 .*max_age_s \(1\.0\)"),
+    ({"full_frame_period_s": 0}, r"perception\.occluders\.full_frame_period_s = 0 .*greater than 0"),
+])
+def test_bad_crop_settings_name_the_setting(tmp_path: Path, occluders: dict[str, float], message: str) -> None:
+    path = tmp_path / "perception.toml"
+    path.write_text(tomli_w.dumps({"occluders": occluders}))
+    with pytest.raises(SettingsError, match=message):
+        load_settings(PerceptionSettings, "perception", path)
 
 
 # --- hand choice, intrinsics -----------------------------------------------------------------------------

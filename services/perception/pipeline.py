@@ -24,10 +24,11 @@ from laif.common.messages import FingertipObservation, OccluderBox
 from laif.common.occlusion import is_occluded
 from laif.services.perception.camera import back_project, undistort_box, undistort_pixels
 from laif.services.perception.depth import DepthSettings, depth_in_range, robust_depth
+from laif.services.perception.detections import Detection
 from laif.services.perception.hands import HandCandidate, HandDetector, HandSelector, HandSettings
 from laif.services.perception.occluders import (
     BackgroundOccluders,
-    Detection,
+    CropSchedule,
     InlineOccluders,
     OccluderDetector,
     OccluderSettings,
@@ -83,7 +84,7 @@ class FramePipeline:
             raise
         stage: OccluderStage | None = None
         if detector is not None:
-            stage = (BackgroundOccluders(detector, occluders.rate_hz) if background_occluders
+            stage = (BackgroundOccluders(detector, occluders.rate_hz, CropSchedule(occluders)) if background_occluders
                      else InlineOccluders(detector))
         return cls(camera, frame_id, hand, depth, occluders.max_age_s, hands, stage)
 
@@ -109,14 +110,15 @@ class FramePipeline:
         u, v = chosen.pixel_px
         return hands, chosen, chosen.pixel_px, robust_depth(frame.depth_m, u, v, self.depth)
 
-    def _boxes(self, frame: Frame) -> tuple[tuple[Detection, ...], float | None]:
-        """Newest detections usable at this frame's capture and their age (s)."""
+    def _boxes(self, frame: Frame, fingertip_px: tuple[float, float] | None
+               ) -> tuple[tuple[Detection, ...], float | None]:
+        """Newest detections usable at this frame's capture and their age (s); crops go around ``fingertip_px``."""
         if frame.simulated is not None:
             return tuple(Detection((b.x_min, b.y_min, b.x_max, b.y_max), "sphere", 1.0, b.depth_m)
                          for b in frame.simulated.boxes), 0.0
         if self.occluders is None:
             return (), None
-        self.occluders.submit(frame)
+        self.occluders.submit(frame, fingertip_px)
         latest = self.occluders.latest()
         if latest is None:
             return (), None
@@ -129,7 +131,7 @@ class FramePipeline:
     def process(self, frame: Frame) -> FrameResult:
         started = time.perf_counter()
         hands, chosen, raw_pixel, depth = self._fingertip(frame)
-        detections, age_s = self._boxes(frame)
+        detections, age_s = self._boxes(frame, raw_pixel)
         intrinsics = frame.intrinsics
         boxes = []
         for d in detections:

@@ -80,7 +80,12 @@ class PerceptionService(Service[PerceptionSettings]):
             return {}
         latencies = np.array(list(self.latencies_ms), dtype=float)  # list(): one atomic copy of the deque
         occluders = self.pipeline.occluders
-        detect_s = list(occluders.durations_s) if occluders is not None else []
+        passes = list(occluders.durations_s) if occluders is not None else []  # list(): one atomic copy
+
+        def detect_ms_p50(full: bool | None) -> float | None:
+            seconds = [s for is_full, s in passes if full is None or is_full == full]
+            return float(np.median(seconds)) * 1e3 if seconds else None
+
         return {
             "frames": self.published,
             "frame_hz": self.frame_rate.rate(),
@@ -88,7 +93,10 @@ class PerceptionService(Service[PerceptionSettings]):
             "detection_rate": self.detections / self.published if self.published else 0.0,
             "occluder_runs": occluders.runs if occluders is not None else 0,
             "occluder_hz": occluders.rate.rate() if occluders is not None else 0.0,
-            "occluder_ms_p50": float(np.median(detect_s)) * 1e3 if detect_s else None,
+            "occluder_full_runs": occluders.full_runs if occluders is not None else 0,
+            "occluder_ms_p50": detect_ms_p50(None),
+            "occluder_full_ms_p50": detect_ms_p50(True),
+            "occluder_crop_ms_p50": detect_ms_p50(False),
             "stale_occluder_frames": self.pipeline.stale_boxes,
             "frame_to_publish_ms_p50": float(np.percentile(latencies, 50)) if latencies.size else None,
             "frame_to_publish_ms_p99": float(np.percentile(latencies, 99)) if latencies.size else None,
