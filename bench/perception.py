@@ -3,13 +3,20 @@
 The shared hand video (640x360) is scaled to 1280x720 with OpenCV into a
 temporary folder; the service reads it as fast as it processes it (no frame
 dropped, looping for the full run), with a constant depth, MediaPipe on every
-frame and YOLO on its own thread at ``occluder_rate_hz``: the top-level
-figures. ``camera_60fps`` (full run only) plays the same video at 60 frames
-a second, like a live camera, which leaves the detector more of the CPU. A subscriber on
-another Zenoh session (through an in-process router) counts the observations
-and measures capture-to-receipt latency; the detector rate comes from the
-service's status. Needs the ``perception`` extra and ``$LAIF_MODELS`` /
-``$LAIF_MEDIA`` (default ``../shared/...``).
+frame and YOLO on its own thread at ``rate_hz`` (15), full-frame passes
+every ``full_frame_period_s`` and crops around the fingertip between them:
+the top-level figures. The full run adds ``camera_60fps``, the same video
+played at 60 frames a second like a live camera (which leaves the detector
+more of the CPU), and ``full_frame_only``, the service without crops. A
+subscriber on another Zenoh session (through an in-process router) counts
+the observations and measures capture-to-receipt latency; the detector rate
+comes from the service's status. First, with nothing else running, the
+``detect_ms_*`` and ``detection_*`` figures of :mod:`.occluder_quality`:
+the detection before the resized passes (ultralytics' own predict at
+640x640) against a full-frame and a crop pass, their times on a 1280x720
+frame and the boxes they find on the shared photos. Needs the
+``perception`` extra and ``$LAIF_MODELS`` / ``$LAIF_MEDIA`` (default
+``../shared/...``).
 """
 
 from __future__ import annotations
@@ -59,12 +66,12 @@ def scaled_video(source: Path, target: Path, width: int = WIDTH, height: int = H
     return target, frames
 
 
-def measure(video: Path, duration_s: float, warmup_s: float, occluder_rate_hz: float, camera_fps: float | None,
+def measure(video: Path, duration_s: float, warmup_s: float, occluders: dict[str, Any], camera_fps: float | None,
             hand: dict[str, Any] | None = None) -> dict[str, Any]:
     """The service on ``video`` (looped) for ``warmup_s`` then ``duration_s``.
 
-    ``camera_fps`` plays the video like a camera at that rate (None: as fast as it is processed);
-    ``hand`` overrides hand settings.
+    ``occluders`` and ``hand`` override occluder and hand settings; ``camera_fps`` plays the video like a
+    camera at that rate (None: as fast as it is processed).
     """
     paced = {"realtime": True, "fps": camera_fps} if camera_fps is not None else {}
     from laif.services.perception.service import PerceptionService
@@ -75,7 +82,7 @@ def measure(video: Path, duration_s: float, warmup_s: float, occluder_rate_hz: f
     settings = PerceptionSettings(
         cell="bench", zenoh=client, camera="bench", log_level="WARNING",
         source={"type": "video", "path": str(video), "depth": 0.6, "loop": True, **paced},
-        occluders={"rate_hz": occluder_rate_hz}, hand=hand or {},
+        occluders=occluders, hand=hand or {},
     )
     received: list[tuple[int, int, bool]] = []  # (receipt ns, capture ns, hand detected)
     lock = threading.Lock()
@@ -117,9 +124,11 @@ def measure(video: Path, duration_s: float, warmup_s: float, occluder_rate_hz: f
     latencies_ms = np.array([(now - stamp) * 1e-6 for now, stamp, _ in window])
     elapsed_s = (window_end - window_start) * 1e-9
     runs = last["occluder_runs"] - first["occluder_runs"]
+    full_runs = last["occluder_full_runs"] - first["occluder_full_runs"]
     return {
         "fingertip_hz": len(window) / elapsed_s,
         "occluder_hz": runs / elapsed_s,
+        "occluder_full_frame_hz": full_runs / elapsed_s,
         "frame_to_publish_ms_p50": float(np.percentile(latencies_ms, 50)),
         "frame_to_publish_ms_p99": float(np.percentile(latencies_ms, 99)),
         "detection_rate": float(np.mean([d for _, _, d in window])),
@@ -128,27 +137,41 @@ def measure(video: Path, duration_s: float, warmup_s: float, occluder_rate_hz: f
         "start_up_s": start_up_s,
         "service_capture_to_put_ms_p50": last["frame_to_publish_ms_p50"],
         "occluder_detect_ms_p50": last["occluder_ms_p50"],
+        "occluder_full_frame_ms_p50": last["occluder_full_ms_p50"],
+        "occluder_crop_ms_p50": last["occluder_crop_ms_p50"],
     }
 
 
 def run(quick: bool = False) -> dict[str, Any]:
+    import cv2
+
+    from laif.bench import occluder_quality
+
     media = shared_folder("LAIF_MEDIA", "media")
-    os.environ.setdefault("LAIF_MODELS", str(shared_folder("LAIF_MODELS", "models")))
-    occluder_rate_hz = 10.0
+    models = shared_folder("LAIF_MODELS", "models")
+    os.environ.setdefault("LAIF_MODELS", str(models))
+    occluders = {"rate_hz": 15.0, "crop_size_px": 320, "full_frame_period_s": 0.5}
+    frame = cv2.resize(cv2.imread(str(media / "dog.jpg")), (WIDTH, HEIGHT))
+    quality = occluder_quality.run(media, models / "yolov8n_int8.tflite", frame, repeats=4 if quick else 10)
     with tempfile.TemporaryDirectory(prefix="laif-bench-perception-") as folder:
         video, frames = scaled_video(media / "hand_landmarker_test_video.mp4", Path(folder) / "hands_1280x720.mp4")
         results = measure(video, duration_s=5.0 if quick else 20.0, warmup_s=1.0 if quick else 3.0,
-                          occluder_rate_hz=occluder_rate_hz, camera_fps=None)
+                          occluders=occluders, camera_fps=None)
         # The same video played like the ZED 2 at HD720@60: what a live camera leaves the detector.
-        camera = None if quick else measure(video, duration_s=10.0, warmup_s=2.0,
-                                            occluder_rate_hz=occluder_rate_hz, camera_fps=60.0)
+        camera = None if quick else measure(video, duration_s=10.0, warmup_s=2.0, occluders=occluders,
+                                            camera_fps=60.0)
+        # What the crops add: every pass full-frame (at 640x384).
+        full_only = None if quick else measure(video, duration_s=10.0, warmup_s=2.0,
+                                               occluders={**occluders, "crop_size_px": 0}, camera_fps=None)
     return {
         **results,
+        **quality,
         "camera_60fps": camera,
-        "targets": {"fingertip_hz": 30.0, "occluder_hz": 10.0},
+        "full_frame_only": full_only,
+        "targets": {"fingertip_hz": 30.0, "occluder_hz": 15.0},
         "setup": {
-            "resolution": f"{WIDTH}x{HEIGHT}", "video_frames": frames, "constant_depth_m": 0.6,
-            "occluder_rate_hz": occluder_rate_hz, "cpus": os.cpu_count(), "machine": platform.machine(),
-            "load_average_1min": os.getloadavg()[0], "quick": quick,
+            "resolution": f"{WIDTH}x{HEIGHT}", "video_frames": frames, "constant_depth_m": 0.6, **occluders,
+            "cpus": os.cpu_count(), "machine": platform.machine(), "load_average_1min": os.getloadavg()[0],
+            "quick": quick,
         },
     }

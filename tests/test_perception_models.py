@@ -38,15 +38,23 @@ YOLO_MODEL = MODELS / "yolov8n_int8.tflite"
 if not (HAND_MODEL.is_file() and YOLO_MODEL.is_file() and MEDIA.is_dir()):
     pytest.skip(f"models or media missing under {MODELS} / {MEDIA}", allow_module_level=True)
 
+from laif.bench import occluder_quality  # noqa: E402
 from laif.common.reference import ZED2_HD720  # noqa: E402
 from laif.services.perception.camera import fit_intrinsics, undistort_pixels  # noqa: E402
 from laif.services.perception.depth import DepthSettings  # noqa: E402
 from laif.services.perception.hands import HandSettings  # noqa: E402
-from laif.services.perception.occluders import OccluderDetector, OccluderSettings  # noqa: E402
+from laif.services.perception.hands import HandCandidate  # noqa: E402
+from laif.services.perception.occluders import (  # noqa: E402
+    CropSchedule,
+    InlineOccluders,
+    OccluderDetector,
+    OccluderSettings,
+)
 from laif.services.perception.pipeline import FramePipeline  # noqa: E402
 from laif.services.perception.service import PerceptionService  # noqa: E402
 from laif.services.perception.settings import PerceptionSettings  # noqa: E402
 from laif.services.perception.sources import Frame  # noqa: E402
+from laif.services.perception.yolo_litert import GraphNotResizable, LiteRTYolo, decode_head, sized_graph  # noqa: E402
 
 HAND_IMAGES = ("hand_landmarker_test_image.jpg", "hand_thumb_up.jpg")
 VIDEO = MEDIA / "hand_landmarker_test_video.mp4"
@@ -125,6 +133,102 @@ def test_service_mode_fingertip_matches_mediapipe_image_mode(name: str) -> None:
     # No depth image: the depth is missing, never made up; the ray is still given.
     assert result.observation.depth_m is None and result.observation.point_camera_m is None
     assert result.observation.ray_camera is not None
+
+
+@pytest.fixture(scope="module")
+def detector() -> OccluderDetector:
+    return OccluderDetector(OccluderSettings(model_path=YOLO_MODEL), DepthSettings())
+
+
+@pytest.fixture(scope="module")
+def before(detector: OccluderDetector) -> occluder_quality.Before:
+    """The detection before the resized passes: ultralytics' own predict at 640x640."""
+    return occluder_quality.Before(detector)
+
+
+def test_the_shipped_tflite_runs_at_other_sizes_with_its_own_arithmetic(detector: OccluderDetector) -> None:
+    from ai_edge_litert.interpreter import Interpreter
+
+    assert isinstance(detector.backend, LiteRTYolo)  # the rewrite passed its check against the original at load
+    model = YOLO_MODEL.read_bytes()
+    original = Interpreter(model_content=model, num_threads=1)
+    original.allocate_tensors()
+    image = cv2.resize(cv2.imread(str(MEDIA / "dog.jpg")), (640, 640))[None, :, :, ::-1].astype(np.float32) / 255
+    original.set_tensor(original.get_input_details()[0]["index"], image)
+    original.invoke()
+    expected = original.get_tensor(original.get_output_details()[0]["index"])[0]
+    expected[:4] *= 640  # the export's boxes are normalised
+    for input_hw, cells in (((640, 640), [(80, 80), (40, 40), (20, 20)]), ((384, 640), [(48, 80), (24, 40), (12, 20)])):
+        sized = Interpreter(model_content=sized_graph(model, input_hw, 80), num_threads=1)
+        sized.allocate_tensors()
+        assert [tuple(d["shape"][1:3]) for d in sized.get_output_details()] == cells
+        if input_hw == (640, 640):
+            sized.set_tensor(sized.get_input_details()[0]["index"], image)
+            sized.invoke()
+            got = decode_head([sized.get_tensor(d["index"]) for d in sized.get_output_details()], input_hw)
+            assert got.shape == (84, 8400)
+            assert np.abs(got[:4] - expected[:4]).max() < 0.01 and np.abs(got[4:] - expected[4:]).max() < 1e-5
+    with pytest.raises(ValueError, match="multiple of 32"):
+        sized_graph(model, (360, 640), 80)
+    with pytest.raises(GraphNotResizable, match="0 head maps of 143 channels"):
+        sized_graph(model, (384, 640), 79)
+
+
+@pytest.mark.parametrize("photo", occluder_quality.PHOTOS)
+def test_the_resized_and_cropped_passes_find_the_boxes_found_before(
+    detector: OccluderDetector, before: occluder_quality.Before, photo: str
+) -> None:
+    """The full-frame pass and crops around every box against ultralytics' own predict at 640x640 (the figures of
+    ``laif bench perception``): every box matched by class, none found on one side only unless its score is
+    within 0.05 of the threshold, and the IoU of each pair printed."""
+    quality = occluder_quality.photo_quality(detector, before, cv2.imread(str(MEDIA / photo)))
+    print(photo, json.dumps(quality))
+    assert quality["unmatched_not_marginal"] == 0, quality
+    if quality["boxes_before"]:
+        # The large, ill-bounded dining table of the tabletop photo moves most (0.68): the square input pads its edge.
+        assert quality["iou_full_min"] >= 0.6 and quality["iou_crop_min"] >= 0.6
+        assert quality["iou_full_mean"] >= 0.9
+    expected = {"object_detection_test_image.jpg": 6, "dog.jpg": 4}.get(photo, 0)
+    assert quality["boxes_before"] == expected == quality["boxes_full"]
+
+
+class FixedFingertip:
+    """The hand stage with the fingertip where the test puts it: the photo has no hand, the occluders are real."""
+
+    def __init__(self, pixel: tuple[float, float]) -> None:
+        self.pixel = pixel
+
+    def detect(self, bgr: np.ndarray, stamp_ns: int) -> list[HandCandidate]:
+        h, w = bgr.shape[:2]
+        return [HandCandidate(self.pixel, (self.pixel[0] / w, self.pixel[1] / h), "right", 0.9, np.zeros((21, 2)))]
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize(("fingertip_depth_m", "inside", "occluded"), [(0.9, True, True), (0.3, True, False),
+                                                                       (np.nan, True, True), (0.9, False, False)])
+def test_the_occlusion_rule_holds_on_crop_passes_of_the_real_detector(
+    detector: OccluderDetector, fingertip_depth_m: float, inside: bool, occluded: bool
+) -> None:
+    """SPEC section 3 on the dog photo at 1280x720: the dog's box (depth 0.5 m at its centre) hides a fingertip
+    inside it that is deeper, not one in front of it or outside; after the first pass, the boxes come from crops."""
+    bgr = cv2.resize(cv2.imread(str(MEDIA / "dog.jpg")), (1280, 720))
+    [dog] = [d for d in detector.detect(bgr, None, 0).detections if d.class_name == "dog"]
+    x0, y0, x1, y1 = (int(v) for v in dog.box_px)
+    depth = np.full((720, 1280), 3.0, dtype=np.float32)
+    depth[y0:y1, x0:x1] = 0.5
+    tip = (float(x0 + 15), float(y0 + 15)) if inside else (1250.0, 30.0)
+    depth[int(tip[1]) - 5:int(tip[1]) + 6, int(tip[0]) - 5:int(tip[0]) + 6] = fingertip_depth_m
+    stage = InlineOccluders(detector, CropSchedule(detector.settings))
+    pipeline = FramePipeline("cam0", "cam0_optical", HandSettings(), DepthSettings(), 1.0,
+                             FixedFingertip(tip), stage)  # type: ignore[arg-type]
+    for k in range(3):
+        obs = pipeline.process(Frame((k + 1) * 66_000_000, bgr, depth, ZED2_HD720)).observation
+        assert obs.occluded is occluded, k
+        boxes = {b.class_name: b for b in obs.occluder_boxes}
+        assert {"dog", "bicycle"} <= set(boxes) and boxes["dog"].depth_m == pytest.approx(0.5)
+    assert stage.runs == 3 and stage.full_runs == 1
 
 
 def test_yolo_class_list_is_checked_against_the_model() -> None:
