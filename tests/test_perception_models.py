@@ -8,6 +8,7 @@ OpenCV) and the shared model and media folders (``$LAIF_MODELS``,
 from __future__ import annotations
 
 import base64
+import copy
 import json
 import shutil
 import threading
@@ -42,13 +43,14 @@ from laif.bench import occluder_quality  # noqa: E402
 from laif.common.reference import ZED2_HD720  # noqa: E402
 from laif.services.perception.camera import fit_intrinsics, undistort_pixels  # noqa: E402
 from laif.services.perception.depth import DepthSettings  # noqa: E402
-from laif.services.perception.hands import HandSettings  # noqa: E402
-from laif.services.perception.hands import HandCandidate  # noqa: E402
+from laif.services.perception.detections import box_iou, crop_around, full_frame  # noqa: E402
+from laif.services.perception.hands import HandCandidate, HandSettings  # noqa: E402
 from laif.services.perception.occluders import (  # noqa: E402
     CropSchedule,
     InlineOccluders,
     OccluderDetector,
     OccluderSettings,
+    UltralyticsYolo,
 )
 from laif.services.perception.pipeline import FramePipeline  # noqa: E402
 from laif.services.perception.service import PerceptionService  # noqa: E402
@@ -190,6 +192,27 @@ def test_the_resized_and_cropped_passes_find_the_boxes_found_before(
         assert quality["iou_full_mean"] >= 0.9
     expected = {"object_detection_test_image.jpg": 6, "dog.jpg": 4}.get(photo, 0)
     assert quality["boxes_before"] == expected == quality["boxes_full"]
+
+
+def test_weights_it_cannot_resize_go_through_ultralytics_on_the_same_regions(detector: OccluderDetector) -> None:
+    """The fallback backend (ultralytics' predict, here the fixed-size .tflite at its own 640x640): on the full
+    frame the boxes of the resized pass; on a crop ultralytics' boxes of the crop image, in frame pixels."""
+    from ultralytics import YOLO
+
+    model = YOLO(str(YOLO_MODEL), task="detect")
+    fallback = copy.copy(detector)
+    fallback.backend = UltralyticsYolo(model, detector.settings, detector.class_ids)
+    bgr = cv2.resize(cv2.imread(str(MEDIA / "dog.jpg")), (1280, 720))
+    resized = {d.class_name: d.box_px for d in detector.detect(bgr, None, 0).detections}
+    fixed = {d.class_name: d.box_px for d in fallback.detect(bgr, None, 0).detections}
+    assert set(fixed) == set(resized) and "dog" in fixed, (fixed, resized)
+    assert all(box_iou(fixed[name], resized[name]) > 0.9 for name in fixed)
+    crop = crop_around((720, 1280), (450.0, 360.0), 640, 320)
+    window = np.ascontiguousarray(bgr[crop.y0:crop.y1, crop.x0:crop.x1])
+    own = model.predict(window, conf=0.3, iou=0.5, classes=detector.class_ids, verbose=False)[0].boxes.xyxy.numpy()
+    found = np.array([d.box_px for d in fallback.detect(bgr, None, 0, crop).detections])
+    assert len(found) == len(own) > 0
+    assert np.abs(found - (own + [crop.x0, crop.y0, crop.x0, crop.y0])).max() < 1e-3
 
 
 class FixedFingertip:

@@ -114,9 +114,12 @@ def _quiet_ultralytics() -> None:
 
 
 class YoloBackend(Protocol):
+    """Runs the model on an image at a given input size, with the configured thresholds and classes."""
+
     def predict(self, bgr: NDArray[np.uint8], input_hw: tuple[int, int]
                 ) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
-        """Boxes ``(n, 4)`` in ``bgr``'s pixels, class ids ``(n,)`` and scores ``(n,)`` at input ``input_hw``."""
+        """Boxes ``(n, 4)`` (``x_min, y_min, x_max, y_max`` in the pixels of the ``(h, w, 3)`` image ``bgr``),
+        class ids ``(n,)`` and scores ``(n,)``, the image letterboxed into ``input_hw`` ``(height, width)``."""
 
 
 class UltralyticsYolo:
@@ -180,7 +183,24 @@ class OccluderDetector:
 
     def detect(self, bgr: NDArray[np.uint8], depth_m: NDArray[np.float32] | None, stamp_ns: int,
                region: Region | None = None) -> DetectionSet:
-        """The objects in ``region`` of the ``(h, w, 3)`` frame (None: the whole frame), boxes in frame pixels."""
+        """The objects in a region of a frame.
+
+        Parameters
+        ----------
+        bgr : ndarray, shape (h, w, 3), uint8
+            The frame.
+        depth_m : ndarray, shape (h, w), float32, or None
+            Its aligned depth image (metres), read at each box centre; None: the depths are missing.
+        stamp_ns
+            The frame's capture stamp.
+        region
+            Where to look and at what model input (None: the whole frame, :func:`.detections.full_frame`).
+
+        Returns
+        -------
+        DetectionSet
+            Boxes in frame pixels (a box of a crop ends at the crop's edge), stamped ``stamp_ns``.
+        """
         if not self.class_ids:
             return DetectionSet(stamp_ns, ())
         region = region or full_frame(bgr.shape[:2], self.settings.image_size)
