@@ -170,6 +170,9 @@ def test_the_shipped_tflite_runs_at_other_sizes_with_its_own_arithmetic(detector
             got = decode_head([sized.get_tensor(d["index"]) for d in sized.get_output_details()], input_hw)
             assert got.shape == (84, 8400)
             assert np.abs(got[:4] - expected[:4]).max() < 0.01 and np.abs(got[4:] - expected[4:]).max() < 1e-5
+            # Leaving out the cells that NMS drops first (best score <= the threshold) changes nothing else.
+            kept = decode_head([sized.get_tensor(d["index"]) for d in sized.get_output_details()], input_hw, 0.3)
+            assert 0 < kept.shape[1] < 100 and np.array_equal(kept, got[:, got[4:].max(axis=0) > 0.3])
     with pytest.raises(ValueError, match="multiple of 32"):
         sized_graph(model, (360, 640), 80)
     with pytest.raises(GraphNotResizable, match="0 head maps of 143 channels"):

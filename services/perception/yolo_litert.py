@@ -113,7 +113,12 @@ def sized_graph(model_bytes: bytes, input_hw: tuple[int, int], classes: int) -> 
     return bytes(flatbuffer_utils.convert_object_to_bytearray(model))
 
 
-def decode_head(maps: list[NDArray[np.float32]], input_hw: tuple[int, int]) -> NDArray[np.float32]:
+def _sigmoid(logits: NDArray[np.float32]) -> NDArray[np.float32]:
+    return 1.0 / (1.0 + np.exp(-logits))
+
+
+def decode_head(maps: list[NDArray[np.float32]], input_hw: tuple[int, int],
+                min_score: float | None = None) -> NDArray[np.float32]:
     """What the original graph computes from the head maps: boxes and class scores per cell.
 
     Parameters
@@ -122,27 +127,34 @@ def decode_head(maps: list[NDArray[np.float32]], input_hw: tuple[int, int]) -> N
         The head maps, ``(1, gh, gw, 64 + classes)`` each, any order of strides.
     input_hw
         The input ``(height, width)`` in pixels (the stride of a map is ``height / gh``).
+    min_score
+        Keep only the cells whose best class scores above it (None: every cell).
 
     Returns
     -------
     ndarray, shape (4 + classes, N)
-        Per cell of every map: box centre x, y, width, height in input pixels, then the class
-        probabilities (``N`` = the number of cells, 8400 at 640x640); ultralytics' NMS input.
+        Per cell of every map (``N`` = the number of cells, 8400 at 640x640, or those kept): box centre
+        x, y, width, height in input pixels, then the class probabilities; ultralytics' NMS input.
     """
     parts = []
     bins = np.arange(DFL_BINS, dtype=np.float32)
     for head in maps:
         _, rows, cols, channels = head.shape
         cells = head.reshape(rows * cols, channels)
+        index = np.arange(rows * cols)
+        if min_score is not None:
+            # NMS drops these cells first (best score <= its threshold); not decoding them saves most of the work.
+            index = np.flatnonzero(_sigmoid(cells[:, BOX_CHANNELS:].max(axis=1)) > min_score)
+            cells = cells[index]
         logits = cells[:, :BOX_CHANNELS].reshape(-1, 4, DFL_BINS)
         weights = np.exp(logits - logits.max(axis=2, keepdims=True))
         distance = (weights @ bins) / weights.sum(axis=2)  # (N, 4): left, top, right, bottom, in cells
-        row, col = np.divmod(np.arange(rows * cols, dtype=np.float32), cols)
+        row, col = np.divmod(index.astype(np.float32), cols)
         x0, y0 = col + 0.5 - distance[:, 0], row + 0.5 - distance[:, 1]
         x1, y1 = col + 0.5 + distance[:, 2], row + 0.5 + distance[:, 3]
         stride = input_hw[0] / rows
         boxes = np.stack([(x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0]) * stride
-        scores = 1.0 / (1.0 + np.exp(-cells[:, BOX_CHANNELS:].T))
+        scores = _sigmoid(cells[:, BOX_CHANNELS:].T)
         parts.append(np.concatenate([boxes, scores]).astype(np.float32))
     return np.concatenate(parts, axis=1)
 
@@ -177,13 +189,17 @@ class LiteRTYolo:
                 self._graphs.popitem(last=False)
         return self._graphs[input_hw]
 
-    def raw(self, images: NDArray[np.float32]) -> NDArray[np.float32]:
-        """Boxes and class scores per cell, ``(4 + classes, N)``, of ``(1, H, W, 3)`` RGB images in [0, 1]."""
+    def raw(self, images: NDArray[np.float32], min_score: float | None = None) -> NDArray[np.float32]:
+        """Boxes and class scores per cell, ``(4 + classes, N)``, of ``(1, H, W, 3)`` RGB images in [0, 1].
+
+        ``min_score`` as in :func:`decode_head`.
+        """
         input_hw = (int(images.shape[1]), int(images.shape[2]))
         interpreter = self._graph(input_hw)
         interpreter.set_tensor(interpreter.get_input_details()[0]["index"], images)
         interpreter.invoke()
-        return decode_head([interpreter.get_tensor(d["index"]) for d in interpreter.get_output_details()], input_hw)
+        maps = [interpreter.get_tensor(d["index"]) for d in interpreter.get_output_details()]
+        return decode_head(maps, input_hw, min_score)
 
     def _check_against_original(self) -> None:
         original = self._interpreter(self._bytes)
@@ -223,7 +239,7 @@ class LiteRTYolo:
         s = self._settings
         letterboxed = LetterBox(input_hw, auto=False, stride=STRIDE_PX)(image=bgr)
         images = letterboxed[None, :, :, ::-1].astype(np.float32) / np.float32(255.0)  # BGR to RGB in [0, 1]
-        raw = torch.from_numpy(self.raw(images)[None])
+        raw = torch.from_numpy(self.raw(images, s.confidence)[None])
         [found] = non_max_suppression(raw, s.confidence, s.iou, self._class_ids, max_det=s.max_detections)
         boxes = scale_boxes(input_hw, found[:, :4], bgr.shape[:2])
         return boxes.numpy(), found[:, 5].numpy().astype(np.int64), found[:, 4].numpy()
