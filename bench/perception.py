@@ -3,9 +3,9 @@
 The shared hand video (640x360) is scaled to 1280x720 with OpenCV into a
 temporary folder; the service reads it as fast as it processes it (no frame
 dropped, looping for the full run), with a constant depth, MediaPipe on every
-frame and YOLO on its own thread at ``rate_hz`` (15), full-frame passes
-every ``full_frame_period_s`` and crops around the fingertip between them:
-the top-level figures. The full run adds ``camera_60fps``, the same video
+frame and YOLO on its own thread asked for 20 Hz (the target is 15),
+full-frame passes every ``full_frame_period_s`` and crops around the
+fingertip between them: the top-level figures. The full run adds ``camera_60fps``, the same video
 played at 60 frames a second like a live camera (which leaves the detector
 more of the CPU), and ``full_frame_only``, the service without crops. A
 subscriber on another Zenoh session (through an in-process router) counts
@@ -150,7 +150,8 @@ def run(quick: bool = False) -> dict[str, Any]:
     media = shared_folder("LAIF_MEDIA", "media")
     models = shared_folder("LAIF_MODELS", "models")
     os.environ.setdefault("LAIF_MODELS", str(models))
-    occluders = {"rate_hz": 15.0, "crop_size_px": 320, "full_frame_period_s": 0.5}
+    # Asked for a third more than the 15 Hz target: the figure is the rate the detector keeps up, not the cap.
+    occluders = {"rate_hz": 20.0, "crop_size_px": 320, "full_frame_period_s": 0.5}
     frame = cv2.resize(cv2.imread(str(media / "dog.jpg")), (WIDTH, HEIGHT))
     quality = occluder_quality.run(media, models / "yolov8n_int8.tflite", frame, repeats=4 if quick else 10)
     with tempfile.TemporaryDirectory(prefix="laif-bench-perception-") as folder:
