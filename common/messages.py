@@ -352,8 +352,9 @@ class RepetitionStats(BaseModel):
                                                 "estimate's uncertainty ellipsoid, squared, up to a constant.")
     max_det_P: float = Field(ge=0)
     skill_uncertainty_m: float | None = Field(
-        default=None, ge=0, description="The learned skill's (the mean motion's) uncertainty, sqrt(mean tr M): "
-                                        "it shrinks with every repetition. None: a record before version 3.")
+        default=None, ge=0, description="The learned skill's (the mean motion's) uncertainty, the median over the "
+                                        "phase of sqrt(tr M): it shrinks with every repetition. None: a record "
+                                        "before version 3.")
     person_spread_m: float | None = Field(
         default=None, ge=0, description="The person's own spread around it, sqrt(mean tr S): the RMS distance of a "
                                         "repetition from the mean; it does not shrink. None: not estimated.")
@@ -376,7 +377,12 @@ class RepetitionProgress(BaseModel):
     camera_rotation_rad: float = Field(ge=0)
     threshold: float = Field(ge=0, le=1, description="The size improvement below which another repetition "
                                                      "adds little.")
-    enough: bool = Field(description="Another repetition would add little (size_improvement < threshold).")
+    skill_uncertainty_m: float | None = Field(default=None, ge=0,
+                                              description="The skill's uncertainty after it (RepetitionStats).")
+    person_spread_m: float | None = Field(default=None, ge=0, description="The person's spread (RepetitionStats).")
+    enough: bool = Field(description="Another repetition would add little: the skill's uncertainty below "
+                                     "enough_skill_to_spread times the person's spread, or, without the spread, "
+                                     "size_improvement < threshold.")
 
 
 class RepetitionEvent(Message):

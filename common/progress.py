@@ -1,5 +1,8 @@
 """Whether another repetition is worth it: the paper's "enough repetitions" cue as a measured criterion.
 
+With the person's spread estimated (the default): enough once the skill's uncertainty has fallen below the
+person's own spread (:func:`repetition_progress`). Without it, as follows.
+
 The paper (section IV) stops after three repetitions because by then "the
 velocity (i.e. its total motion) of the sensor ... was significantly reduced,
 as the volume of iP was relatively small". Both are measured here after each
@@ -67,22 +70,33 @@ class CameraMotion:
 
 
 def repetition_progress(previous: RepetitionStats | None, current: RepetitionStats, motion: CameraMotion,
-                        threshold: float) -> RepetitionProgress:
+                        threshold: float, skill_to_spread: float = 1.0) -> RepetitionProgress:
     """The cue after a repetition, from its statistics and the previous repetition's (None for the first).
+
+    With the person's spread estimated, another repetition adds little once the skill is known better than the
+    person repeats it: its uncertainty (``skill_uncertainty_m``) below ``skill_to_spread`` times their spread
+    (``person_spread_m``); a repetition more then teaches the skill less than the person's own variation
+    blurs it. Without the spread (the paper's person, who never varies), the size rule of the module docstring.
 
     Parameters
     ----------
-    previous, current : the two repetitions' statistics (``mean_det_P``).
+    previous, current : the two repetitions' statistics.
     motion : the camera's motion during the current repetition.
     threshold : the smallest size improvement (fraction) worth another repetition.
+    skill_to_spread : the ratio of the skill's uncertainty to the person's spread below which it is enough.
     """
     det_improvement = size_improvement = None
     if previous is not None and previous.mean_det_P > 0.0:
         ratio = current.mean_det_P / previous.mean_det_P
         det_improvement = 1.0 - ratio
         size_improvement = 1.0 - math.pow(ratio, 1.0 / 6.0)
+    spread, skill = current.person_spread_m, current.skill_uncertainty_m
+    if spread is not None and skill is not None and previous is not None:
+        enough = skill < skill_to_spread * spread
+    else:
+        enough = size_improvement is not None and size_improvement < threshold
     return RepetitionProgress(
         det_P_improvement=det_improvement, size_improvement=size_improvement,
         camera_travel_m=motion.travel_m, camera_rotation_rad=motion.rotation_rad, threshold=threshold,
-        enough=size_improvement is not None and size_improvement < threshold,
+        skill_uncertainty_m=skill, person_spread_m=spread, enough=enough,
     )

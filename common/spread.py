@@ -215,3 +215,9 @@ def estimate_spread(information: FloatArray, information_vector: FloatArray,
 def spread_rms_m(spread_m2: FloatArray) -> float:
     """The person's spread as one figure: the RMS distance of a repetition from the mean, ``sqrt(mean tr S)``."""
     return float(np.sqrt(np.mean(np.trace(np.asarray(spread_m2, dtype=float), axis1=-2, axis2=-1))))
+
+
+def typical_size_m(covariance_m2: FloatArray) -> float:
+    """How large (N, 3, 3) covariances typically are along the phase, the median of ``sqrt(tr)``: a few phases no
+    repetition measured in full (``sigma0`` along a ray) do not make it."""
+    return float(np.median(np.sqrt(np.trace(np.asarray(covariance_m2, dtype=float), axis1=-2, axis2=-1))))

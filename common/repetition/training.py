@@ -21,7 +21,7 @@ from laif.common.dmp import DMP, DMPConfig
 from laif.common.geometry import FloatArray
 from laif.common.messages import ModelRecord, RepetitionStats
 from laif.common.settings import ModelSettings
-from laif.common.spread import PhaseObservations, estimate_spread, spread_rms_m
+from laif.common.spread import PhaseObservations, estimate_spread, spread_rms_m, typical_size_m
 
 @dataclass(frozen=True)
 class SpreadSummary:
@@ -165,7 +165,7 @@ def train(skill: str, repetition: int, stamp_ns: int, t: FloatArray, estimate: F
         ticks=ticks, measured_ticks=int(np.count_nonzero(measured)),
         duration_s=float(t[-1]) if phase_map_s is None else (ticks - 1) * tick,
         mean_det_P=float(det.mean()), max_det_P=float(det.max()),
-        skill_uncertainty_m=spread_rms_m(skill_covariance),
+        skill_uncertainty_m=typical_size_m(skill_covariance),
         person_spread_m=None if spread is None else spread_rms_m(spread.spread_m2),
         person_spread_dof=None if spread is None else float(spread.dof.mean()))
     fields = {} if spread is None else {

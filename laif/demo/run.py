@@ -15,11 +15,12 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import threading
 import time
 import tomllib
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,7 @@ from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session
 from laif.common.errors import LaifError
 from laif.common.messages import (
+    CameraNoise,
     FingertipObservation,
     FusionEstimate,
     GroundTruthPoint,
@@ -38,8 +40,10 @@ from laif.common.messages import (
     RepetitionProgress,
     RobotState,
 )
+from laif.common.noise import NoiseIdentificationError
 from laif.common.reference import REFERENCE_STARTS
 from laif.common.scene import TablePath
+from laif.calibration.noise import identify_on_cell
 from laif.demo.analysis import RepetitionLog, occluded_window, repetition_row, theorem1_fraction
 from laif.deploy import DEPLOY
 from laif.recording.recorder import McapRecorder
@@ -72,6 +76,10 @@ class DemoOptions:
     record: bool = True  # the session's Zenoh traffic to <out>/<experiment>/session.mcap (laif.recording)
     record_scene: bool = True  # ... with the Foxglove scene channels (laif.viz.export): it opens as a 3-D scene
     viz_port: int | None = None  # the live view (laif viz, one more launched service) on this port
+    # How long the camera watches the simulated fingertip held still before the experiments, to identify its
+    # noise as a lab does (laif calibrate noise); 0: fusion keeps its assumed (the paper's) noise.
+    identify_noise_s: float = 4.0
+    noise: CameraNoise | None = None  # the identified noise perception attaches to its observations
 
 
 class Recorder:
@@ -125,7 +133,8 @@ def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint
     overrides = {
         "robot_bridge": {},
         "perception": {"LAIF_PERCEPTION__SOURCE__SEED": str(options.seed),
-                       "LAIF_PERCEPTION__SOURCE__PATH__DURATION_S": str(options.path_duration_s)},
+                       "LAIF_PERCEPTION__SOURCE__PATH__DURATION_S": str(options.path_duration_s),
+                       **({} if options.noise is None else {"LAIF_PERCEPTION__NOISE": options.noise.model_dump_json()})},
         "fusion": {"LAIF_FUSION__STORE_DIR": str(folder / "models"), "LAIF_FUSION__SKILL": SKILL},
         "viewpoint": {"LAIF_VIEWPOINT__PASSIVE": json.dumps(options.passive), "LAIF_VIEWPOINT__SKILL": SKILL},
     }
@@ -250,13 +259,32 @@ def demo_plan(rep: int, options: DemoOptions) -> RepetitionPlan:
     # A fixed camera stays where repetition 1 starts; the active one starts each repetition anew.
     joints = REFERENCE_STARTS[0 if options.passive else (rep - 1) % len(REFERENCE_STARTS)]
     return RepetitionPlan(joints, options.path_duration_s * (1.0 if rep == 1 else END_WAIT_FACTOR),
-                          f"the human draws the path ({options.path_duration_s:.0f} s at the reference pace)")
+                          person_note(rep, options))
+
+
+def person_note(rep: int, options: DemoOptions) -> str:
+    """What the simulated person does in repetition ``rep``, for the progress line (the perception settings'
+    ``[source.human]``, or the environment's override)."""
+    human = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get(
+        "source", {}).get("human", {})
+    kind = os.environ.get("LAIF_PERCEPTION__SOURCE__HUMAN__KIND", human.get("kind", "same"))
+    if kind == "playback":
+        return f"the person plays back recording {rep} of the playback file"
+    if kind == "same" or (rep == 1 and human.get("first_repetition_same", True)):
+        return f"the person draws the path ({options.path_duration_s:.0f} s at the reference pace)"
+    return "the person draws the path at their own pace (start, speed and hesitations vary)"
 
 
 def progress_note(cue: RepetitionProgress | None) -> str:
     """The enough-repetitions cue for the progress line ("" before there is one to compare)."""
     if cue is None or cue.size_improvement is None:
         return ""
+    if cue.person_spread_m is not None and cue.skill_uncertainty_m is not None:
+        note = (f"; the skill known to {cue.skill_uncertainty_m * 1e3:.1f} mm, the person varies by "
+                f"{cue.person_spread_m * 1e3:.1f} mm, camera turned {cue.camera_rotation_rad:.2f} rad")
+        if cue.enough:
+            note += ": another repetition would add little (the skill is known better than the person repeats it)"
+        return note
     note = (f"; uncertainty {100 * cue.size_improvement:.0f} % smaller (det P {100 * cue.det_P_improvement:.0f} % "
             f"smaller), camera turned {cue.camera_rotation_rad:.2f} rad")
     if cue.enough:
@@ -278,13 +306,44 @@ class DemoResult:
     figures: list[Path] = field(default_factory=list)
 
 
+def identify_noise(options: DemoOptions, progress: Callable[[str], None]) -> CameraNoise:
+    """The simulated camera's noise identified as a lab identifies a real one's (``laif calibrate noise``): the
+    robot bridge and perception alone, the camera at the first start configuration, the simulated fingertip
+    still at the start of its path for ``identify_noise_s``."""
+    folder = options.out / "camera_noise"
+    if folder.exists() and any(folder.iterdir()):
+        raise DemoError(f"run folder {folder} is not empty (choose --out)")
+    endpoint = free_loopback_endpoint()
+    map_path = write_host_map(folder, "no_occlusion", options, endpoint)
+    with open(folder / "services.log", "w") as service_log, \
+            Launcher(map_path, services=["robot_bridge", "perception"], output=service_log) as launcher:
+        launcher.wait_until_alive(timeout_s=60.0)
+        with open_session(ZenohSettings(mode="client", connect=[endpoint])) as session, Bus(session, CELL) as bus:
+            camera = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get("camera",
+                                                                                                         "cam0")
+            OperatorClient(bus, SKILL).move_to(REFERENCE_STARTS[0])
+            progress(f"camera noise: watching the still fingertip for {options.identify_noise_s:g} s "
+                     "(as laif calibrate noise does)")
+            try:
+                found = identify_on_cell(bus, camera, options.identify_noise_s)
+            except NoiseIdentificationError as exc:
+                raise DemoError(f"identifying the camera's noise: {exc}") from None
+    noise = found.noise
+    progress(f"camera noise: {noise.sigma_u_px:.1f} px, {noise.sigma_v_px:.1f} px, depth "
+             f"{noise.sigma_depth_m * 1e3:.1f} mm (from {found.frames} frames): fusion and the viewpoint use it")
+    return noise
+
+
 def run_demo(options: DemoOptions, progress: Callable[[str], None]) -> DemoResult:
     """Both experiments (or the chosen ones); writes the run folder and returns the table.
 
+    First, unless ``identify_noise_s`` is 0, the camera's noise is identified (:func:`identify_noise`).
     ``summary.json`` holds the results of every experiment done so far, written before that experiment's
     figures: a failed figure (matplotlib missing: one progress line, then no figures) loses no result."""
     from laif.demo.figures import PlotsUnavailable, save_figures
 
+    if options.identify_noise_s > 0 and options.noise is None:
+        options = replace(options, noise=identify_noise(options, progress))
     result = DemoResult()
     plots = True
     for experiment in options.experiments:
@@ -295,7 +354,8 @@ def run_demo(options: DemoOptions, progress: Callable[[str], None]) -> DemoResul
                                        for a, b in zip(logs, logs[1:])]
         (options.out / "summary.json").write_text(json.dumps(
             {"rows": result.rows, "theorem1_fraction_of_ticks": result.theorem1,
-             "passive": options.passive, "seed": options.seed}, indent=2))
+             "passive": options.passive, "seed": options.seed,
+             "camera_noise": None if options.noise is None else options.noise.model_dump()}, indent=2))
         if not plots:
             continue
         occluder = tuple(occluder_centre(REFERENCE_STARTS[0])) if experiment == "occlusion" else None

@@ -6,6 +6,7 @@
     laif calibrate hand-eye --plan [--settings ROBOT_BRIDGE.toml] [--board-at X Y Z] [--save-plan FILE]
     laif calibrate hand-eye --live --record DIR --perception PERCEPTION.toml [--settings ROBOT_BRIDGE.toml]
     laif calibrate render --out DIR                                  # synthetic views: a dry run of the above
+    laif calibrate noise [--seconds 5] [--camera cam0] [--write PERCEPTION.toml] [--json] [connection options]
 
 The board options (``--squares X Y --square-m --marker-m --dictionary
 --legacy-pattern``) default to a 7 x 5 board of 40 mm squares with 30 mm
@@ -13,9 +14,14 @@ DICT_5X5_100 markers; give the *measured* square size of the print. SOURCE of
 ``--check``/``--intrinsics``: ``zed2-hd720``, a perception settings TOML (its
 ``[intrinsics]``) or the JSON of ``laif calibrate intrinsics --json``.
 
-``--write`` replaces only the ``[intrinsics]`` or ``[hand_eye]`` section of the
-settings file (created if missing) and keeps every other line, comments
-included. See :mod:`laif.calibration` for the methods.
+``noise`` identifies the camera's pixel and depth noise from a fingertip held
+still in its view, on the live cell (:mod:`laif.calibration.noise`); every
+observation then carries it, and fusion, its phase filter and the viewpoint use
+it instead of the paper's conservative 40 px, 0.3 m.
+
+``--write`` replaces only the ``[intrinsics]``, ``[hand_eye]`` or ``[noise]``
+section of the settings file (created if missing) and keeps every other line,
+comments included. See :mod:`laif.calibration` for the methods.
 """
 
 from __future__ import annotations
@@ -108,6 +114,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     # --live: how to reach the cell (the operator's identity; the cell defaults to the --settings file's).
     connection.add_arguments(hand_eye)
 
+    noise = sub.add_parser("noise", help="the camera's pixel and depth noise from a fingertip held still in view")
+    noise.add_argument("--seconds", type=float, default=5.0, help="how long to watch the still fingertip (5 s)")
+    noise.add_argument("--camera", default="cam0", help="the camera (its fingertip observations' key)")
+    noise.add_argument("--write", type=Path, metavar="PERCEPTION.toml",
+                       help="write [noise] into this perception settings file (restart perception to use it)")
+    noise.add_argument("--json", action="store_true", help="print one JSON object")
+    connection.add_arguments(noise)
+
     render = sub.add_parser("render", help="synthetic views of the board (known answers) for a dry run")
     render.add_argument("--out", type=Path, required=True, help="folder to write")
     render.add_argument("--views", type=int, default=15, help="intrinsics views (15)")
@@ -118,6 +132,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.action == "noise":
+        return _noise_main(args)
     try:
         import cv2  # noqa: F401
     except ImportError:
@@ -125,6 +141,38 @@ def main(args: argparse.Namespace) -> int:
     actions = {"board": _board_main, "intrinsics": _intrinsics_main, "hand-eye": _hand_eye_main,
                "render": _render_main}
     return actions[args.action](args)
+
+
+def _noise_main(args: argparse.Namespace) -> int:
+    from laif.calibration.noise import identify_on_cell
+    from laif.calibration.settings_file import write_section
+    from laif.common.bus import Bus, open_session
+
+    if not args.seconds > 0:
+        raise LaifError(f"--seconds {args.seconds:g}: must be positive")
+    if args.write is not None:
+        _check_writable_settings(args.write)
+    joined = connection.resolve(args)
+    with open_session(joined.zenoh) as session:
+        cell = joined.cell or connection.only_alive_cell(session, "watch")
+        with Bus(session, cell) as bus:
+            print(f"hold the fingertip still in view of {args.camera} (camera still) for {args.seconds:g} s ...",
+                  file=sys.stderr)
+            found = identify_on_cell(bus, args.camera, args.seconds)
+    noise = found.noise
+    if args.write is not None:
+        write_section(args.write, "noise", noise.model_dump(), [
+            f"identified by laif calibrate noise at {_stamp()} from {found.frames} frames of a still fingertip "
+            f"({found.depth_frames} with depth); each std known to about {100 * found.relative_std_error:.0f} %"])
+    if args.json:
+        _print_json({**found.as_dict(), "written": None if args.write is None else str(args.write)})
+        return 0
+    print(f"{args.camera}: pixel noise {noise.sigma_u_px:.2f} px (u), {noise.sigma_v_px:.2f} px (v), depth noise "
+          f"{noise.sigma_depth_m * 1e3:.1f} mm, from {found.frames} frames ({found.depth_frames} with depth, "
+          f"{100 * found.depth_hole_fraction:.0f} % holes), each to about {100 * found.relative_std_error:.0f} %")
+    if args.write is not None:
+        print(f"wrote [noise] into {args.write}: restart perception to use it")
+    return 0
 
 
 # -- shared ----------------------------------------------------------------------------------------------

@@ -477,7 +477,7 @@ class FusionService(Service[FusionSettings]):
         running.motion.stop_ns = stop_ns
         progress = repetition_progress(
             previous.stats if previous is not None and previous.repetition == running.repetition - 1 else None,
-            record.stats, running.motion, self.settings.enough_size_improvement)
+            record.stats, running.motion, self.settings.enough_size_improvement, self.settings.enough_skill_to_spread)
         error = self._save(record)
         self._update_marker()
         self._event(time.time_ns(), running.repetition, "trained", running.stop_reason, record, progress)

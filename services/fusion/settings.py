@@ -27,9 +27,13 @@ class FusionSettings(ServiceSettings, RepetitionSettings):
     max_lag_s: float = Field(default=0.05, gt=0, description="A tick fused later than this missed real time.")
     enough_size_improvement: float = Field(
         default=0.25, ge=0, le=1,
-        description="After a repetition, say that another would add little when the uncertainty ellipsoid's size "
-                    "((det P)^(1/6)) shrank by less than this fraction from the previous one (the paper stopped at "
-                    "three repetitions on this cue; see laif.common.progress).")
+        description="Without the person's spread: after a repetition, say that another would add little when the "
+                    "uncertainty ellipsoid's size ((det P)^(1/6)) shrank by less than this fraction from the previous "
+                    "one (the paper stopped at three repetitions on this cue; see laif.common.progress).")
+    enough_skill_to_spread: float = Field(
+        default=1.0, gt=0,
+        description="With the person's spread estimated, say that another repetition would add little once the "
+                    "skill's uncertainty has fallen below this fraction of the person's spread (laif.common.progress).")
     publish_every_ticks: int = Field(default=10, ge=1)
     auto_start: bool = Field(default=False, description="Start when the hand is seen after a move to the start pose.")
     pose_wait_s: float = Field(

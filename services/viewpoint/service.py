@@ -63,7 +63,10 @@ class ViewpointServiceSettings(ServiceSettings, SteeringSettings):
     control: ViewpointSettings = Field(default_factory=ViewpointSettings)
     pivot_m: tuple[float, float, float] = Field(default=PIVOT_M, description="The pivot p_c the camera turns about.")
     camera_model: CovarianceSettings = Field(default_factory=CovarianceSettings)
-    model: ModelSettings = Field(default_factory=ModelSettings)
+    model: ModelSettings = Field(
+        default_factory=ModelSettings,
+        description="How Q is rebuilt from a model record before version 3 and in the first repetition; a "
+                    "version 3 record carries fusion's own, which it uses.")
     max_state_age_s: float = Field(default=0.05, gt=0)
     max_observation_gap_s: float | None = Field(
         default=None, gt=0,
@@ -249,7 +252,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
             step, source = steering_step(prior, start_ns, estimate, target, state.stamp_ns,
                                          np.array(state.camera_position_m), rotation, self.pivot,
                                          self.settings.camera_model, self.settings.control,
-                                         self.settings.model.tick_s, self.settings)
+                                         prior.tick_s, self.settings)
         except ValueError as exc:  # e.g. the point is behind the camera
             self.bus.counters.add("step_errors")
             self.logger.debug("no twist: %s", exc)
