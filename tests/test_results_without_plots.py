@@ -59,7 +59,7 @@ def test_the_demo_writes_every_experiment_s_results_and_says_once_that_figures_n
         tmp_path: Path, logs: list[RepetitionLog], monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(run, "run_experiment", lambda _experiment, _options, _progress: logs)
     lines: list[str] = []
-    result = run_demo(DemoOptions(out=tmp_path), lines.append)
+    result = run_demo(DemoOptions(out=tmp_path, identify_noise_s=0.0), lines.append)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert [(row["experiment"], row["rep"]) for row in summary["rows"]] == [
         ("no_occlusion", 1), ("no_occlusion", 2), ("occlusion", 1), ("occlusion", 2)]

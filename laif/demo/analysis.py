@@ -8,6 +8,7 @@ repetition 1.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,7 +25,7 @@ from laif.common.messages import (
 from laif.common.model import prior_from_record
 from laif.common.progress import camera_rotation_rad
 from laif.common.settings import ModelSettings
-from laif.simulation.metrics import normalised_errors
+from laif.simulation.metrics import normalised_errors, skill_against_paths
 
 
 @dataclass
@@ -70,6 +71,11 @@ class RepetitionLog:
         p = np.array([g.position_m for g in truth])[first]
         return np.stack([np.interp(reference_s, phase, p[:, axis]) for axis in range(3)], axis=-1)
 
+    def demonstrated(self) -> FloatArray:
+        """The true fingertip over the repetition, in time order (m, 3)."""
+        truth = sorted((g for g in self.truth if self.start_ns <= g.stamp_ns <= self.stop_ns), key=lambda g: g.stamp_ns)
+        return np.array([g.position_m for g in truth]).reshape(-1, 3)
+
     def camera_path(self) -> tuple[FloatArray, FloatArray]:
         """Camera positions (n, 3) and rotations (n, 3, 3) during the repetition."""
         states = [s for s in sorted(self.states, key=lambda s: s.stamp_ns) if self.start_ns <= s.stamp_ns <= self.stop_ns]
@@ -90,12 +96,12 @@ def occluded_window(log: RepetitionLog) -> tuple[float, float] | None:
 
 
 def learned_estimate(record: ModelRecord) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The final fused estimate a model was trained on, on its reference ticks: reference times (n,),
-    estimate (n, 3), P (n, 3, 3).
+    """What a model was trained on, on its reference ticks: reference times (n,), the path (n, 3) and the
+    repetition's fused P (n, 3, 3).
 
     The record keeps the DMP and its fit residual (rollout minus training data), so the training data is
-    the rollout minus the residual; for an aligned repetition that is its estimate fused again on the
-    smoothed phase map, resampled on the reference ticks.
+    the rollout minus the residual: the skill's mean over the repetitions so far, with the person's spread
+    estimated (the repetition's own fused estimate without it).
     """
     prior = prior_from_record(record, ModelSettings(tick_s=record.covariance_dt_s))
     assert prior.x1 is not None
@@ -104,25 +110,33 @@ def learned_estimate(record: ModelRecord) -> tuple[FloatArray, FloatArray, Float
             np.array(record.covariances_m2))
 
 
-def repetition_row(experiment: str, log: RepetitionLog, window: tuple[float, float] | None) -> dict[str, object]:
-    """One row of the demo table: the learned estimate (:func:`learned_estimate`) against the truth on the
-    stroke, and the live estimates against the truth at their stamps."""
+def repetition_row(experiment: str, log: RepetitionLog, window: tuple[float, float] | None,
+                   earlier: Sequence[RepetitionLog] = ()) -> dict[str, object]:
+    """One row of the demo table: the live estimates against the truth at their stamps (the headline: the
+    hand at the same instant), and the learned skill (:func:`learned_estimate`) against the mean of the
+    demonstrations so far (``earlier`` and this one): on the stroke (the simulated person's true phase, also
+    over the occluded ``window``) and aligned by dynamic time warping (what a recording allows)."""
     assert log.record is not None
     errors: dict[str, float | None] = {"rms_error_m": None, "rms_error_occluded_m": None, "live_rms_error_m": None,
-                                       "nees_mean": None}
+                                       "nees_mean": None, "skill_error_m": None}
     if log.truth:  # a simulated camera's ground truth: a real cell has none
-        reference_s, estimate, P = learned_estimate(log.record)
-        truth = log.truth_on_stroke(reference_s)
+        reference_s, estimate, _ = learned_estimate(log.record)
+        people = [*earlier, log]
+        truth = np.mean([person.truth_on_stroke(reference_s) for person in people], axis=0)
         error = np.linalg.norm(estimate - truth, axis=1)
         if window is not None:
             segment = (reference_s >= window[0]) & (reference_s <= window[1])
             errors["rms_error_occluded_m"] = float(np.sqrt(np.mean(error[segment] ** 2))) if segment.any() else None
-        stamps, t_s, live, _ = log.estimate_arrays()
+        stamps, t_s, live, P = log.estimate_arrays()
         inside = t_s <= (log.stop_ns - log.start_ns) / 1e9
-        live_error = np.linalg.norm(live[inside] - log.truth_at(stamps[inside]), axis=1)
+        at = log.truth_at(stamps[inside])
+        live_error = np.linalg.norm(live[inside] - at, axis=1)
+        step = max(1, int(round(0.02 / log.record.covariance_dt_s)))
         errors.update(rms_error_m=float(np.sqrt(np.mean(error**2))),
                       live_rms_error_m=float(np.sqrt(np.mean(live_error**2))),
-                      nees_mean=float(normalised_errors(estimate, P, truth).mean()))
+                      nees_mean=float(normalised_errors(live[inside], P[inside], at).mean()),
+                      skill_error_m=skill_against_paths(estimate[::step], [person.demonstrated() for person in
+                                                                            people])[0])
     stats = log.record.stats
     _, rotations = log.camera_path()
     return {
@@ -131,6 +145,8 @@ def repetition_row(experiment: str, log: RepetitionLog, window: tuple[float, flo
         "mean_det_P": stats.mean_det_P,
         "max_det_P": stats.max_det_P,
         **errors,
+        "skill_uncertainty_m": stats.skill_uncertainty_m,
+        "person_spread_m": stats.person_spread_m,
         "camera_rotation_rad": camera_rotation_rad(rotations),
         "size_improvement": None if log.progress is None else log.progress.size_improvement,
         "enough": None if log.progress is None else log.progress.enough,
@@ -138,8 +154,12 @@ def repetition_row(experiment: str, log: RepetitionLog, window: tuple[float, flo
 
 
 def theorem1_fraction(previous: ModelRecord, current: ModelRecord) -> float:
-    """Fraction of the common ticks at which det P of ``current`` is below that of ``previous``."""
-    n = min(len(previous.covariances_m2), len(current.covariances_m2))
-    det_previous = np.linalg.det(np.array(previous.covariances_m2[:n]))
-    det_current = np.linalg.det(np.array(current.covariances_m2[:n]))
-    return float(np.mean(det_current < det_previous))
+    """Fraction of the common phases at which the skill's uncertainty shrank from ``previous`` to ``current``:
+    det M where the records carry the skill's covariance (the person's spread estimated), else det P (the
+    paper's Theorem 1)."""
+    def covariances(record: ModelRecord) -> FloatArray:
+        return np.array(record.skill_covariances_m2 if record.has_spread else record.covariances_m2)
+
+    before, after = covariances(previous), covariances(current)
+    n = min(len(before), len(after))
+    return float(np.mean(np.linalg.det(after[:n]) < np.linalg.det(before[:n])))

@@ -349,7 +349,7 @@ def run_demo(options: DemoOptions, progress: Callable[[str], None]) -> DemoResul
     for experiment in options.experiments:
         logs = run_experiment(experiment, options, progress)
         window = occluded_window(logs[0]) if experiment == "occlusion" else None
-        result.rows += [repetition_row(experiment, log, window) for log in logs]
+        result.rows += [repetition_row(experiment, log, window, logs[:i]) for i, log in enumerate(logs)]
         result.theorem1[experiment] = [theorem1_fraction(a.record, b.record)  # type: ignore[arg-type]
                                        for a, b in zip(logs, logs[1:])]
         (options.out / "summary.json").write_text(json.dumps(

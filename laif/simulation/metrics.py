@@ -120,7 +120,12 @@ def skill_against_demonstrations(skill_m: FloatArray, demonstrations: Sequence[D
     """The learned skill's path (n, 3) against the demonstrations so far, each aligned to it by dynamic time
     warping: (the RMS distance of the skill from their mean, the demonstrations' own RMS spread around that
     mean, unbiased; None for one demonstration) in metres."""
-    matched = np.stack([dtw_matches(skill_m, path) for path in demonstrated_paths(demonstrations, step_s)])
+    return skill_against_paths(skill_m, demonstrated_paths(demonstrations, step_s))
+
+
+def skill_against_paths(skill_m: FloatArray, paths: Sequence[FloatArray]) -> tuple[float, float | None]:
+    """:func:`skill_against_demonstrations` of demonstrated paths (each (m, 3), in time order)."""
+    matched = np.stack([dtw_matches(skill_m, path) for path in paths])
     mean = matched.mean(axis=0)
     error = float(np.sqrt(np.mean(np.sum((skill_m - mean) ** 2, axis=1))))
     if matched.shape[0] < 2:

@@ -17,8 +17,8 @@ from laif.demo.run import EXPERIMENTS, DemoOptions, run_demo
 from laif.simulation.metrics import format_table
 from laif.viz.launch import DEFAULT_PORT
 
-COLUMNS = ["experiment", "rep", "mean_det_P", "max_det_P", "rms_error_m", "rms_error_occluded_m", "live_rms_error_m",
-           "nees_mean", "camera_rotation_rad", "size_improvement", "enough"]
+COLUMNS = ["experiment", "rep", "live_rms_error_m", "nees_mean", "skill_error_m", "rms_error_occluded_m",
+           "skill_uncertainty_m", "person_spread_m", "mean_det_P", "camera_rotation_rad", "enough"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -53,7 +53,7 @@ def main(args: argparse.Namespace) -> int:
         print(format_table(rows, COLUMNS[1:]))
         fractions = result.theorem1.get(experiment, [])
         if fractions:
-            print("ticks where det P fell from the previous repetition: "
+            print("phases where the skill's uncertainty (det M; det P without the spread) fell from the previous repetition: "
                   + ", ".join(f"{f:.1%}" for f in fractions))
         enough = next((r["rep"] for r in rows if r.get("enough")), None)
         print(f"enough repetitions: fusion said after repetition {enough} that another would add little"

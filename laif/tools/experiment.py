@@ -100,7 +100,7 @@ def report(out: Path, cell: str, skill: str, logs: list[RepetitionLog], as_json:
 
     The figures come last because they can fail where the results cannot (a robot PC without the ``plots``
     extra): one line says so and the results stand."""
-    rows = [repetition_row(skill, log, None) for log in logs]
+    rows = [repetition_row(skill, log, None, logs[:i]) for i, log in enumerate(logs)]
     fractions = [theorem1_fraction(a.record, b.record) for a, b in zip(logs, logs[1:])]  # type: ignore[arg-type]
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps({"cell": cell, "skill": skill, "rows": rows,
@@ -111,7 +111,7 @@ def report(out: Path, cell: str, skill: str, logs: list[RepetitionLog], as_json:
         print(f"\n{cell}/{skill}")
         print(format_table(rows, COLUMNS))
         if fractions:
-            print("ticks where det P fell from the previous repetition: "
+            print("phases where the skill's uncertainty (det M; det P without the spread) fell from the previous repetition: "
                   + ", ".join(f"{f:.1%}" for f in fractions))
     sys.stdout.flush()  # the results shown before the seconds the figures take
     try:
