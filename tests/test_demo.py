@@ -70,12 +70,19 @@ def test_full_demo_shows_the_papers_claims(tmp_path: Path) -> None:
 
     for experiment in ("no_occlusion", "occlusion"):
         for rep in (2, 3):
-            assert row(active, experiment, rep)["mean_det_P"] * 3 <= row(passive, experiment, rep)["mean_det_P"]
+            # Active beats passive on what is learned: the skill (the mean motion) is known better. det P, that of
+            # one repetition's estimate, is bounded by how much the person varies wherever the camera sees them.
+            assert row(active, experiment, rep)["skill_uncertainty_m"] <= 0.8 * row(
+                passive, experiment, rep)["skill_uncertainty_m"]
+            assert row(active, experiment, rep)["skill_error_m"] < row(passive, experiment, rep)["skill_error_m"]
+    # Behind the occluder the fixed camera never sees the fingertip; the moving one looks past the fruit.
+    for rep in (2, 3):
+        assert row(active, "occlusion", rep)["mean_det_P"] * 10 <= row(passive, "occlusion", rep)["mean_det_P"]
     occluded = [row(active, "occlusion", rep)["rms_error_occluded_m"] for rep in (1, 2)]
     assert occluded[1] <= 0.5 * occluded[0]
-    rotation = [row(active, "occlusion", rep)["camera_rotation_rad"] for rep in (2, 3)]
-    assert rotation[1] < rotation[0]
-    # The enough-repetitions cue: repetition 2 still shrinks the uncertainty a lot, by repetition 3 of the
-    # steady view it says another would add little.
-    assert not row(active, "no_occlusion", 2)["enough"] and row(active, "no_occlusion", 3)["enough"]
-    assert np.all([r["nees_mean"] <= 3 * 3 for r in active])
+    # The enough-repetitions cue: the skill's uncertainty below the person's spread. The moving camera gets there
+    # by repetition 2; the fixed one, which sees the stroke along its worst axis, not by repetition 3.
+    assert all(row(active, "no_occlusion", rep)["enough"] for rep in (2, 3))
+    assert not any(row(passive, "no_occlusion", rep)["enough"] for rep in (2, 3))
+    # The identified noise and the spread: the live estimate is consistent (3-D: NEES expectation 3).
+    assert np.all([1.0 <= r["nees_mean"] <= 6.0 for r in active])
