@@ -46,7 +46,7 @@ from laif.services.perception.occluders import CropSchedule, InlineOccluders, Oc
 from laif.services.perception.pipeline import FramePipeline
 from laif.services.perception.service import PerceptionService
 from laif.services.perception.settings import PerceptionSettings
-from laif.services.perception.sources import Frame, SimSourceConfig, SimulatedDetection, SourceContext
+from laif.services.perception.sources import Frame, SimulatedDetection, SourceContext
 from support.bus import alive_tokens
 from support.camera import ZED2
 from support.robot import robot_state

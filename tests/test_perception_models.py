@@ -43,7 +43,7 @@ from laif.bench import occluder_quality  # noqa: E402
 from laif.common.reference import ZED2_HD720  # noqa: E402
 from laif.services.perception.camera import fit_intrinsics, undistort_pixels  # noqa: E402
 from laif.services.perception.depth import DepthSettings  # noqa: E402
-from laif.services.perception.detections import box_iou, crop_around, full_frame  # noqa: E402
+from laif.services.perception.detections import box_iou, crop_around  # noqa: E402
 from laif.services.perception.hands import HandCandidate, HandSettings  # noqa: E402
 from laif.services.perception.occluders import (  # noqa: E402
     CropSchedule,
