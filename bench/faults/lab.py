@@ -122,9 +122,11 @@ class Lab:
                           "config_file": str(self.secrets / "zenoh" / f"{identity}.json5")},
             }
             if name == "fusion":
-                # The operator (here: the scenarios) ends each repetition, also across a cut link.
+                # The operator (here: the scenarios) ends each repetition, also across a cut link: no end of
+                # [end] may come first, however long the scenarios hold a repetition open.
                 overrides.update(store_dir=str(self.store),
-                                 end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0})
+                                 end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0,
+                                      "max_duration_factor": 1000.0, "max_duration_s": 3600.0})
             if name == "perception":
                 overrides["source"] = {"path": {"duration_s": self.options.path_duration_s}}
             path = self.dir / f"{name}.toml"
