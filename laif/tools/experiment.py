@@ -45,7 +45,8 @@ from laif.tools.supervisor import Launcher
 from laif.viz.launch import DEFAULT_PORT, viz_host_map
 from laif.viz.service import viz_address
 
-COLUMNS = ["rep", "mean_det_P", "max_det_P", "rms_error_m", "camera_rotation_rad", "size_improvement", "enough"]
+COLUMNS = ["rep", "live_rms_error_m", "skill_uncertainty_m", "person_spread_m", "mean_det_P", "max_det_P", "rms_error_m",
+           "camera_rotation_rad", "size_improvement", "enough"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
