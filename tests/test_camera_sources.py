@@ -1,7 +1,7 @@
 """The ZED, RealSense and OpenCV sources against fakes of their SDKs, and ``laif perception detect --source``.
 
-The fakes (``sources/zed/fake.py``, ``sources/realsense/fake.py``,
-``sources/opencv/fake.py``) record every call, serve a scripted scene at the
+The fakes (``tests/fakes/zed.py``, ``tests/fakes/realsense.py``,
+``tests/fakes/opencv.py``) record every call, serve a scripted scene at the
 camera's rate with the camera's timestamps, and pull and put back the cable.
 The tests check what the sources make of it: the intrinsics are the SDK's
 (the colour/left camera's, with the distortion mapped to OpenCV's), the depth
@@ -36,14 +36,14 @@ from laif.services.perception.sources import (
     ZedSourceConfig,
 )
 from laif.services.perception.sources.base import FrameSource
-from laif.services.perception.sources.opencv.fake import FakeWebcams
 from laif.services.perception.sources.base import CameraReadError
 from laif.services.perception.sources.opencv.source import OpenCVSource
-from laif.services.perception.sources.realsense import fake as rsfake
-from laif.services.perception.sources.realsense.fake import FakeRealSense
 from laif.services.perception.sources.realsense.source import RealSenseSource
-from laif.services.perception.sources.zed.fake import RAW_DISTORTION, FakeZedSDK, default_scene
 from laif.services.perception.sources.zed.source import ZedSource
+from fakes import realsense as rsfake
+from fakes.opencv import FakeWebcams
+from fakes.realsense import FakeRealSense
+from fakes.zed import RAW_DISTORTION, FakeZedSDK, default_scene
 from support.shared import shared_path
 from support.waiting import wait_for
 

@@ -1,12 +1,12 @@
 """The ur_rtde backend in the robot loop, against a fake UR controller behind the two RTDE interfaces.
 
-The fake records every call and integrates ``speedJ`` like an ideal arm;
+The fake (``tests/fakes/ur_rtde.py``) records every call and integrates ``speedJ`` like an ideal arm;
 tests drop its connection, raise its safety stop or break a reading, and
 check what the loop sent: ``speedJ`` within the limits, ``speedStop`` on
 every failure path, ``moveJ``/``stopJ`` for joint moves; in read-only mode
 (the dry run) that the control interface is never even opened while the
-would-be velocities are those the commanding loop sends. Run as a script,
-this module is the bridge service with the fake robot (for the SIGTERM tests).
+would-be velocities are those the commanding loop sends; and the bridge service on the fake robot, as a
+process (for the SIGTERM tests).
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import importlib.util
 import json
 import logging
 import signal
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -31,192 +30,26 @@ from laif.common import keys
 from laif.common.bus import Bus
 from laif.common.errors import SettingsError
 from laif.common.messages import CameraTwistCommand, CommandReply, RobotCommand, RobotState, ServiceStatus
-from laif.services.robot_bridge.backend import RobotBackend, RobotFault
+from laif.services.robot_bridge.backend import RobotFault
 from laif.common.reference import REFERENCE_STARTS
 from laif.services.robot_bridge.config import SERVICE_NAME, LoopSettings
 from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.services.robot_bridge.loop import RobotLoop, RobotSnapshot
 from laif.services.robot_bridge.safety import ACCELERATION_TOLERANCE, SafetyLimits
-from laif.services.robot_bridge.service import RobotBridgeService
 from laif.services.robot_bridge.ur_rtde.backend import URRTDEBackend
 from laif.services.robot_bridge.ur_rtde.config import URRTDEBackendConfig
+from fakes.ur_rtde import MOTION_CALLS, PERIOD_S, START, FakeUR, fake_backend
 from support.services import script_process
+from support.shared import REPO
 from support.waiting import wait_for
 
-PERIOD_S = 0.002
 LIMITS = SafetyLimits()
 LOOP = LoopSettings()
-START = np.array(REFERENCE_STARTS[1])
 TWIST = np.array([0.03, -0.02, 0.02, 0.0, 0.0, 0.1])
-#: RTDE calls that command motion (the rest read state or manage the connection).
-MOTION_CALLS = {"speedJ", "speedStop", "moveJ", "stopJ"}
 #: What the receive interface records; every other recorded call needs the control interface.
 RECEIVE_CALLS = {"open_receive", "receive.reconnect", "receive.disconnect"}
-#: getAsyncOperationProgress polls before the fake's moveJ has arrived.
-MOVE_POLLS = 25
-
-
-class FakeUR:
-    """A UR controller as seen through RTDE: an ideal arm, a call log, and switches for failures."""
-
-    def __init__(self, q: np.ndarray) -> None:
-        self.q = np.array(q, dtype=float)
-        self.qd = np.zeros(6)
-        self.calls: list[tuple[str, tuple[Any, ...]]] = []
-        self.connected = True
-        self.reconnectable = True
-        self.safety_mode = 1
-        self.program_running = True
-        self.broken_reading: list[float] | None = None
-        self.frozen_timestamp: float | None = None
-        # An arm that records speedJ but does not move (so two loops see the same joints every cycle).
-        self.frozen_arm = False
-        self._move_target: np.ndarray | None = None
-        self._move_polls = 0
-
-    def open_receive(self, host: str, frequency_hz: float) -> FakeReceive:
-        self.record("open_receive", host, frequency_hz)
-        return FakeReceive(self)
-
-    def open_control(self, host: str, frequency_hz: float) -> FakeControl:
-        self.record("open_control", host, frequency_hz)
-        return FakeControl(self)
-
-    def record(self, name: str, *args: Any) -> None:
-        self.calls.append((name, args))
-
-    def require_connection(self) -> None:
-        if not self.connected:
-            raise RuntimeError("RTDE connection lost")
-
-    def motion_calls(self) -> list[tuple[str, tuple[Any, ...]]]:
-        return [call for call in list(self.calls) if call[0] in MOTION_CALLS]
-
-    def count(self, name: str) -> int:
-        return sum(1 for call in list(self.calls) if call[0] == name)
-
-
-class FakeControl:
-    def __init__(self, robot: FakeUR) -> None:
-        self.robot = robot
-
-    def initPeriod(self) -> float:
-        self.robot.record("initPeriod")
-        return time.perf_counter()
-
-    def waitPeriod(self, t_cycle_start: float) -> None:
-        self.robot.record("waitPeriod")
-        time.sleep(max(0.0, t_cycle_start + PERIOD_S - time.perf_counter()))  # the controller's 2 ms clock
-
-    def speedJ(self, qd: list[float], acceleration: float, time: float) -> bool:
-        robot = self.robot
-        robot.record("speedJ", list(qd), acceleration, time)
-        robot.require_connection()
-        if robot.safety_mode != 1:
-            return False
-        if robot.frozen_arm:
-            return True
-        robot.qd = np.array(qd)
-        robot.q = robot.q + robot.qd * time
-        return True
-
-    def speedStop(self, a: float) -> bool:
-        self.robot.record("speedStop", a)
-        self.robot.require_connection()
-        self.robot.qd = np.zeros(6)
-        return True
-
-    def moveJ(self, q: list[float], speed: float, acceleration: float, asynchronous: bool) -> bool:
-        self.robot.record("moveJ", list(q), speed, acceleration, asynchronous)
-        self.robot.require_connection()
-        self.robot._move_target = np.array(q)
-        self.robot._move_polls = 0
-        return True
-
-    def stopJ(self, a: float, asynchronous: bool) -> None:
-        self.robot.record("stopJ", a, asynchronous)
-        self.robot.require_connection()
-        self.robot._move_target = None
-
-    def getAsyncOperationProgress(self) -> int:
-        robot = self.robot
-        robot.require_connection()
-        if robot._move_target is None:
-            return -1
-        # The arm arrives one poll before the controller reports the move done.
-        robot._move_polls += 1
-        if robot._move_polls == MOVE_POLLS - 1:
-            robot.q = robot._move_target
-        if robot._move_polls >= MOVE_POLLS:
-            robot._move_target = None
-            return -1
-        return robot._move_polls
-
-    def setWatchdog(self, min_frequency: float) -> bool:
-        self.robot.record("setWatchdog", min_frequency)
-        return True
-
-    def kickWatchdog(self) -> bool:
-        self.robot.record("kickWatchdog")
-        return True
-
-    def isConnected(self) -> bool:
-        return self.robot.connected
-
-    def isProgramRunning(self) -> bool:
-        return self.robot.program_running
-
-    def reconnect(self) -> bool:
-        self.robot.record("reconnect")
-        self.robot.connected = self.robot.reconnectable
-        return self.robot.connected
-
-    def reuploadScript(self) -> bool:
-        self.robot.record("reuploadScript")
-        self.robot.program_running = True
-        return True
-
-    def stopScript(self) -> None:
-        self.robot.record("stopScript")
-
-    def disconnect(self) -> None:
-        self.robot.record("disconnect")
-
-
-class FakeReceive:
-    def __init__(self, robot: FakeUR) -> None:
-        self.robot = robot
-
-    def getTimestamp(self) -> float:
-        return self.robot.frozen_timestamp or time.monotonic()
-
-    def getActualQ(self) -> list[float]:
-        self.robot.require_connection()
-        return self.robot.broken_reading or self.robot.q.tolist()
-
-    def getActualQd(self) -> list[float]:
-        self.robot.require_connection()
-        return self.robot.qd.tolist()
-
-    def getSafetyMode(self) -> int:
-        return self.robot.safety_mode
-
-    def isConnected(self) -> bool:
-        return self.robot.connected
-
-    def reconnect(self) -> bool:
-        self.robot.record("receive.reconnect")
-        self.robot.connected = self.robot.reconnectable
-        return self.robot.connected
-
-    def disconnect(self) -> None:
-        self.robot.record("receive.disconnect")
-
-
-def fake_backend(robot: FakeUR, read_only: bool = False) -> URRTDEBackend:
-    config = URRTDEBackendConfig(type="ur_rtde", host="ur-fake", reconnect_attempts=2, reconnect_delay_s=0.0)
-    return URRTDEBackend(config, PERIOD_S, open_receive=robot.open_receive, open_control=robot.open_control,
-                         read_only=read_only)
+#: tests/, from where ``python -m fakes.ur_rtde`` runs the bridge service on the fake robot.
+TESTS = REPO / "tests"
 
 
 class RunningLoop:
@@ -485,23 +318,6 @@ def test_the_backend_names_the_robot_extra_when_ur_rtde_is_missing() -> None:
         backend.connect()
 
 
-# --- the service process with the fake robot ------------------------------------------------------
-
-
-class FakeRobotBridge(RobotBridgeService):
-    """The bridge service on a fake UR; writes the robot's call log to ``calls_path`` when it exits."""
-
-    calls_path: Path
-
-    def create_backend(self) -> RobotBackend:
-        self.robot = FakeUR(START)
-        return fake_backend(self.robot, self.settings.read_only)
-
-    def shutdown(self) -> None:
-        super().shutdown()
-        self.calls_path.write_text(json.dumps(self.robot.calls))
-
-
 def test_sigterm_stops_the_service_with_speed_stop_and_exit_code_0(
     tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
 ) -> None:
@@ -509,7 +325,7 @@ def test_sigterm_stops_the_service_with_speed_stop_and_exit_code_0(
     config.write_text(tomli_w.dumps({"cell": "fake", "zenoh": {"mode": "client", "connect": [zenoh_endpoint]},
                                      "backend": {"type": "ur_rtde", "host": "ur-fake"}}))
     calls_path = tmp_path / "calls.json"
-    with script_process(__file__, str(config), str(calls_path)) as process:
+    with script_process("-m", "fakes.ur_rtde", str(config), str(calls_path), cwd=TESTS) as process:
         bus = open_bus("fake")
         states: list[RobotState] = []
         bus.subscribe(keys.ROBOT_STATE.key("fake"), RobotState, states.append)
@@ -544,7 +360,7 @@ def test_a_read_only_service_publishes_would_be_velocities_and_never_opens_the_c
                                      "zenoh": {"mode": "client", "connect": [zenoh_endpoint]},
                                      "backend": {"type": "ur_rtde", "host": "ur-fake"}}))
     calls_path = tmp_path / "calls.json"
-    with script_process(__file__, str(config), str(calls_path)) as process:
+    with script_process("-m", "fakes.ur_rtde", str(config), str(calls_path), cwd=TESTS) as process:
         bus = open_bus("fake")
         states: list[RobotState] = []
         bus.subscribe(keys.ROBOT_STATE.key("fake"), RobotState, states.append)
@@ -570,13 +386,3 @@ def test_a_read_only_service_publishes_would_be_velocities_and_never_opens_the_c
         assert process.wait(timeout=5.0) == 0
     names = {name for name, _ in json.loads(calls_path.read_text())}
     assert names <= RECEIVE_CALLS, sorted(names - RECEIVE_CALLS)
-
-
-if __name__ == "__main__":
-    from laif.common.service import configure_logging, load_settings, run_service
-    from laif.services.robot_bridge.config import RobotBridgeSettings
-
-    bridge_settings = load_settings(RobotBridgeSettings, SERVICE_NAME, Path(sys.argv[1]))
-    FakeRobotBridge.calls_path = Path(sys.argv[2])
-    configure_logging(bridge_settings.log_level)
-    sys.exit(run_service(FakeRobotBridge, bridge_settings))

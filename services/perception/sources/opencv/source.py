@@ -3,7 +3,7 @@
 OpenCV gives no capture time: a frame is stamped when ``read()`` returns it.
 The intrinsics are ``perception.intrinsics`` (else the ZED 2 HD720 values)
 fitted to the frame size. ``cv2.VideoCapture`` can be replaced (the tests
-give :class:`~.fake.FakeWebcams`' one).
+give the one of ``FakeWebcams`` in ``tests/fakes/opencv.py``).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ frame's timestamp when librealsense gives it on the host clock (the
 else the host's arrival time, forced strictly increasing. A camera that
 stops delivering is restarted (see :class:`RealSenseSourceConfig`). The SDK
 module is ``pyrealsense2`` unless one is given (the tests give
-:class:`~.fake.FakeRealSense`).
+``FakeRealSense`` of ``tests/fakes/realsense.py``).
 """
 
 from __future__ import annotations

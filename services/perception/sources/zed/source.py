@@ -4,7 +4,7 @@ The capture stamp is the SDK's ``TIME_REFERENCE.IMAGE`` timestamp, which the
 SDK already gives on the host clock (ns since the epoch), forced strictly
 increasing. A live camera that stops delivering is reopened (see
 :class:`ZedSourceConfig`). The SDK module is ``pyzed.sl`` unless one is given
-(the tests give :class:`~.fake.FakeZedSDK`).
+(the tests give ``FakeZedSDK`` of ``tests/fakes/zed.py``).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
-"""What the fake camera SDKs (``zed/fake.py``, ``realsense/fake.py``) share: the test's side of one camera.
+"""What the fake camera SDKs (``zed.py``, ``realsense.py``) share: the test's side of one camera.
 
 A fake records every call, serves frames of a scripted scene and can be
 unplugged and plugged back; the SDK-specific part (its classes, enums,
-timing and stamps) stays in each backend's ``fake.py``.
+timing and stamps) stays in each SDK's fake.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """A fake of ``pyrealsense2`` for tests without a camera (like the ur_rtde fake).
 
 :class:`FakeRealSense` is a module object with the part of ``pyrealsense2``
-that :mod:`.source` calls (``pipeline``, ``config``, ``align``, frames,
+that :mod:`laif.services.perception.sources.realsense.source` calls (``pipeline``, ``config``, ``align``, frames,
 profiles, intrinsics and the enums), backed by one simulated D400 camera:
 
 - it records every call (``calls``, :meth:`FakeRealSense.count`);
@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from laif.services.perception.sources.scripted import Scene, ScriptedCamera, moving_square
+from fakes.scripted import Scene, ScriptedCamera, moving_square
 
 #: A D435's colour camera at 1280x720 (fx, fy, ppx, ppy), other resolutions scaled from it.
 COLOUR_1280 = (912.41, 911.37, 648.92, 362.27)
@@ -355,7 +355,7 @@ class FakeRealSense(types.ModuleType, ScriptedCamera):
                  colour_coeffs: Sequence[float] = (0.0,) * 5,
                  colour_1280: tuple[float, float, float, float] = COLOUR_1280,
                  max_timeout_sleep_s: float = 10.0) -> None:
-        super().__init__("pyrealsense2", "fake pyrealsense2 (laif.services.perception.sources.realsense.fake)")
+        super().__init__("pyrealsense2", "fake pyrealsense2 (tests/fakes/realsense.py)")
         ScriptedCamera.__init__(self, scene)
         self.serial = serial
         self.depth_scale = depth_scale

@@ -1,7 +1,7 @@
 """A fake of the ZED SDK's Python module ``pyzed.sl`` for tests without a camera (like the ur_rtde fake).
 
 :class:`FakeZedSDK` is a module object with the part of ``pyzed.sl`` that
-:mod:`.source` calls (``Camera``, ``InitParameters``, ``RuntimeParameters``,
+:mod:`laif.services.perception.sources.zed.source` calls (``Camera``, ``InitParameters``, ``RuntimeParameters``,
 ``Mat``, ``Timestamp`` and the enums), backed by one simulated camera:
 
 - it records every call (``calls``, :meth:`FakeZedSDK.count`);
@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from laif.services.perception.sources.scripted import Scene, ScriptedCamera, moving_square
+from fakes.scripted import Scene, ScriptedCamera, moving_square
 
 #: Image sizes of the ZED 2's resolutions.
 RESOLUTION_SIZES = {"HD2K": (2208, 1242), "HD1080": (1920, 1080), "HD720": (1280, 720), "VGA": (672, 376)}
@@ -376,7 +376,7 @@ class FakeZedSDK(types.ModuleType, ScriptedCamera):
                  recovers_in_grab: bool = True, grab_fail_s: float = 0.02,
                  capture_stamp: Callable[[int, int], int] | None = None) -> None:
         """``capture_stamp(index, default_ns) -> ns`` scripts the IMAGE timestamps (e.g. a clock step)."""
-        super().__init__("pyzed.sl", "fake ZED SDK (laif.services.perception.sources.zed.fake)")
+        super().__init__("pyzed.sl", "fake ZED SDK (tests/fakes/zed.py)")
         ScriptedCamera.__init__(self, scene)
         self.serial = serial
         self.latency_s = latency_s
