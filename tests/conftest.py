@@ -1,4 +1,4 @@
-"""Settings of the whole suite; the fixtures are in tests/support (its bus and lab fixtures are registered here)."""
+"""Settings of the whole suite; the fixtures are in tests/support (its modules with fixtures are registered here)."""
 
 from __future__ import annotations
 
@@ -8,4 +8,4 @@ import os
 for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
-pytest_plugins = ["support.bus", "support.lab"]
+pytest_plugins = ["support.bus", "support.lab", "support.calibration", "support.viewpoint", "support.viz"]

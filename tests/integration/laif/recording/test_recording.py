@@ -1,0 +1,177 @@
+"""Recording to MCAP, reading back (and recovering), replaying, and re-fusing offline (laif.recording)."""
+
+from __future__ import annotations
+
+import io
+import json
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from laif.bench.recording import pipeline_recording
+from laif.common import keys
+from laif.common.bus import Bus
+from laif.common.messages import CompressedImage, Message, RobotState, ServiceStatus
+from laif.common.recording import McapFile, RecordingWriter
+from laif.common.samples import sample_messages
+from laif.recording.recorder import McapRecorder
+from laif.recording.replay import Replayer
+from support.bus import subscribed
+from support.robot import circling_state
+from support.waiting import wait_for
+
+CELL = "rec"
+
+
+def topic_key(message: Message) -> str | None:
+    """The key a sample message travels on: its published topic or the queryable it is the reply of.
+
+    Query requests (robot and repetition commands) are not traffic a recorder sees: None.
+    """
+    matching = [t for t in keys.TOPICS if t.kind == "publish" and t.model is type(message)]
+    matching += [t for t in keys.TOPICS if t.kind == "query" and t.reply is type(message)]
+    return matching[0].key(CELL, camera="cam0", skill="s", repetition=1, service="fusion") if matching else None
+
+
+def write_samples(output: io.BytesIO | Path, copies: int = 3, chunk_size: int = 1 << 20) -> list[tuple[str, Message]]:
+    written = []
+    with RecordingWriter(output, chunk_size=chunk_size) as writer:
+        for copy in range(copies):
+            for message in sample_messages(covariance_ticks=50).values():
+                key = topic_key(message)
+                if key is None:
+                    continue
+                kind = "publish" if keys.topic_for_key(key) is not None else "reply"
+                writer.write_message(key, message, log_time_ns=message.stamp_ns + 1000 * (copy + 1), kind=kind)
+                written.append((key, message))
+        writer.add_metadata("laif.recording", {"software": "laif", "cell": CELL, "keys": [f"laif/{CELL}/**"]})
+    return written
+
+
+# -- recording live traffic ----------------------------------------------------------------------
+
+
+def paced(rate_hz: float, seconds: float, publish: Callable[[int], None]) -> int:
+    """Call ``publish(i)`` at ``rate_hz`` for ``seconds`` (the pipeline's rates: the recorder must keep up)."""
+    count, began = 0, time.monotonic()
+    while (elapsed := time.monotonic() - began) < seconds:
+        while count < int(elapsed * rate_hz) + 1:
+            publish(count)
+            count += 1
+        time.sleep(0.001)  # the pacing's resolution
+    return count
+
+
+def test_recorder_keeps_up_with_the_pipeline_rates_and_records_settings(
+    tmp_path: Path, open_bus: Callable[[str], Bus]
+) -> None:
+    services = open_bus(CELL)
+    status = ServiceStatus(stamp_ns=time.time_ns(), service="fusion", version="9.9", state="running", uptime_s=1.0,
+                           settings={"skill": "s", "lag_s": 0.03}, details={})
+    services.queryable(keys.STATUS.key(CELL, service="fusion"), None, lambda _r, _s: status)
+    recorder_bus = open_bus(CELL)
+    path = tmp_path / "live.mcap"
+    recorder = McapRecorder(recorder_bus.session, path, cell=CELL, flush_interval_s=0.2).start()
+    publisher = open_bus(CELL)
+    assert subscribed(publisher.session, keys.ROBOT_STATE.key(CELL))
+    states = publisher.publisher(keys.ROBOT_STATE.key(CELL))
+    fingertip = publisher.publisher(keys.FINGERTIP.key(CELL, camera="cam0"))
+    template = sample_messages(covariance_ticks=5)["FingertipObservation"]
+    published_obs: list[int] = []
+
+    def observations() -> None:
+        def put(i: int) -> None:
+            fingertip.put(template.model_copy(update={"seq": i, "stamp_ns": time.time_ns()}))
+            published_obs.append(i)
+        paced(15.0, 3.0, put)
+
+    thread = threading.Thread(target=observations)
+    thread.start()
+    sent = paced(500.0, 3.0, lambda i: states.put(circling_state(time.time_ns(), i * 0.002)))
+    thread.join()
+    publisher.session.put(keys.ROBOT_STATE.key(CELL), b'{"schema_version": 1}')  # invalid: counted, not written
+    publisher.session.put(f"laif/{CELL}/experimental/thing", b'{"stamp_ns": 7, "x": 1}')  # unknown key: raw
+    frame = CompressedImage.from_bytes(time.time_ns(), b"\xff\xd8 not really a jpeg")
+    publisher.session.put(f"laif/{CELL}/perception/cam0/image", frame.encode())  # raw frames: Foxglove images
+    assert wait_for(lambda: recorder.stats.received >= sent + len(published_obs) + 3), recorder.stats
+    stats = recorder.stop()
+    file = McapFile(path)
+    counts: dict[str, int] = {}
+    for message in file.messages():
+        counts[message.topic] = counts.get(message.topic, 0) + 1
+    # Seen once in CI under load: 1486 of 1500 states in the file although the writer had received enough samples;
+    # the message says what the recorder counted and whether the file was damaged, for the next one.
+    assert counts[keys.ROBOT_STATE.key(CELL)] == sent == 1500 and stats.dropped_queue_full == 0, (
+        counts, stats.as_dict(), file.problems)
+    assert counts[keys.FINGERTIP.key(CELL, camera="cam0")] == len(published_obs) == 45
+    assert stats.invalid == 1 and stats.invalid_by_key == {keys.ROBOT_STATE.key(CELL): 1}
+    unknown = [m for m in file.messages([f"laif/{CELL}/experimental/**"])]
+    assert len(unknown) == 1 and unknown[0].channel.schema_name == "" and unknown[0].publish_time_ns == 7
+    [image] = list(file.messages([f"laif/{CELL}/perception/cam0/image"]))
+    assert image.channel.schema_name == "foxglove.CompressedImage" and image.publish_time_ns == frame.stamp_ns
+    service = file.metadata_dict("laif.service.fusion")
+    assert service is not None and json.loads(service["settings"]) == {"skill": "s", "lag_s": 0.03}
+    recording = file.metadata_dict("laif.recording")
+    assert recording is not None and recording["version"] and json.loads(recording["keys"]) == [f"laif/{CELL}/**"]
+    assert json.loads(file.metadata_dict("laif.recorder.stats")["invalid"]) == 1  # type: ignore[index]
+    assert [m.decode().service for m in file.messages([keys.STATUS.pattern(CELL)])] == ["fusion"]
+    # log time = receive time, publish time = capture stamp, received after captured
+    assert all(0 <= m.log_time_ns - m.publish_time_ns < 1e9 for m in file.messages([keys.ROBOT_STATE.key(CELL)]))
+
+
+# -- replay ---------------------------------------------------------------------------------------
+
+
+def test_replay_republishes_with_the_recorded_timing_and_filters(open_bus: Callable[[str], Bus]) -> None:
+    data = pipeline_recording(1.0, cell=CELL)
+    recorded = list(McapFile(data).messages())
+    subscriber = open_bus(CELL)
+    received: list[tuple[str, int, bytes]] = []
+    subscriber.session.declare_subscriber(f"laif/{CELL}/**", lambda s: received.append(
+        (str(s.key_expr), time.monotonic_ns(), s.payload.to_bytes())))
+    replay_bus = open_bus(CELL)
+    assert subscribed(replay_bus.session, keys.ROBOT_STATE.key(CELL))
+    stats = Replayer(replay_bus.session, data, speed=1.0).run()
+    assert wait_for(lambda: len(received) >= len(recorded))
+    assert [(k, d) for k, _, d in received] == [(m.topic, m.data) for m in recorded]
+    error_ms = [abs((r[1] - received[0][1]) - (m.log_time_ns - recorded[0].log_time_ns)) / 1e6
+                for r, m in zip(received, recorded)]
+    # It follows the recorded timing (the benchmark measures how closely: 2 ms p99 target), rather than
+    # bursting: the median message is where the recording puts it within a loose, load-proof margin.
+    assert sorted(error_ms)[len(error_ms) // 2] < 50.0
+    assert stats.recorded_duration_s == pytest.approx(0.998, abs=0.01) and stats.duration_s >= 0.95
+
+    received.clear()
+    began = time.monotonic()
+    Replayer(replay_bus.session, data, speed=0.0, key_exprs=[f"laif/{CELL}/perception/**"], start_s=0.5).run()
+    expected = [m for m in recorded if m.topic.endswith("/fingertip")
+                and m.log_time_ns >= recorded[0].log_time_ns + 500_000_000]
+    assert wait_for(lambda: len(received) >= len(expected))
+    assert [d for _, _, d in received] == [m.data for m in expected]
+    assert time.monotonic() - began < stats.recorded_duration_s  # as fast as possible, not in recorded time
+
+    received.clear()
+    Replayer(replay_bus.session, data, speed=0.0, end_s=0.01, restamp=True).run()
+    assert wait_for(lambda: any(k.endswith("/robot/state") for k, _, _ in received))
+    shifted = [RobotState.decode(d) for k, _, d in received if k.endswith("/robot/state")]
+    assert shifted and abs(shifted[0].stamp_ns - time.time_ns()) < 2e9  # stamps now, not in the recording's past
+
+
+def test_query_replies_and_robot_commands_are_not_republished(open_bus: Callable[[str], Bus]) -> None:
+    buffer = io.BytesIO()
+    write_samples(buffer, copies=1)
+    subscriber = open_bus(CELL)
+    received: list[str] = []
+    subscriber.session.declare_subscriber(f"laif/{CELL}/**", lambda s: received.append(str(s.key_expr)))
+    replay_session = open_bus(CELL).session
+    assert subscribed(replay_session, keys.ROBOT_STATE.key(CELL))
+    stats = Replayer(replay_session, buffer.getvalue(), speed=0.0).run()
+    assert wait_for(lambda: len(received) >= stats.published)
+    assert received and all(keys.topic_for_key(k) is not None for k in received)
+    assert keys.TWIST.key(CELL) not in received and stats.skipped_commands == 1  # they would move a live robot
+    received.clear()
+    Replayer(replay_session, buffer.getvalue(), speed=0.0, commands=True).run()
+    assert wait_for(lambda: keys.TWIST.key(CELL) in received)

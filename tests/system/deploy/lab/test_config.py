@@ -1,0 +1,34 @@
+"""The two-machine lab deployment's files: host map, settings, systemd units, and the fault benchmark's lab.
+
+The lab's certificates are checked in ``tests/*/laif/tools/test_certs.py``, its Zenoh security on loopback in
+``tests/integration/deploy/lab/test_security.py``, the multi-host behaviour (a real network boundary in Linux namespaces) in
+``tests/system/deploy/lab/test_netns.py``; these checks need no privileges and run anywhere.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+DEPLOY = Path(__file__).resolve().parents[4] / "deploy"
+
+
+def test_the_systemd_units_pass_systemd_analyze_verify(tmp_path: Path) -> None:
+    analyze = shutil.which("systemd-analyze")
+    if analyze is None:
+        pytest.skip("no systemd-analyze")
+    names = []
+    for unit in sorted((DEPLOY / "systemd").glob("*.service")):
+        name = unit.name.replace("@.service", "@sim.service")
+        # The venv's interpreter, which exists here, in place of the lab's /opt/laif one.
+        (tmp_path / name).write_text(unit.read_text().replace("/opt/laif/.venv/bin/python", sys.executable))
+        names.append(name)
+    result = subprocess.run([analyze, "verify", "--man=no", *names], cwd=tmp_path, capture_output=True, text=True,
+                            timeout=60)
+    output = (result.stdout + result.stderr).splitlines()
+    problems = [line for line in output if "laif-" in line]  # unknown keys, bad values, wrong sections...
+    assert problems == [], "\n".join(output)
