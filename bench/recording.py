@@ -114,7 +114,8 @@ class SyntheticSession:
 
 def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, reps: int = 2,
                       duration_s: float = 2.0, cell: str = "synth", seed: int = 0, late_every: int = 4,
-                      late_latency_s: float = 0.06, record_late_arrivals: bool = True) -> SyntheticSession:
+                      late_latency_s: float = 0.06, record_late_arrivals: bool = True,
+                      recorder_delay_s: float = 0.0) -> SyntheticSession:
     """Run the real fusion service's code in simulated time and write what a recorder would have recorded.
 
     Robot states at 500 Hz arrive 1 ms after capture, observations at 15 Hz
@@ -123,8 +124,12 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
     each repetition, stops it ``duration_s`` later, and the service's worker
     steps every 5 ms. Every delivered message is written with its arrival
     time as log time, plus the service's events, its status after each
-    repetition (with the late arrivals unless ``record_late_arrivals`` is
-    false) and each trained model, as ``laif record`` does.
+    repetition (with its decisions -- the late arrivals and the newest
+    observation received -- unless ``record_late_arrivals`` is false, as in a
+    recording made before they were listed) and each trained model, as ``laif
+    record`` does. The recorder receives each observation ``recorder_delay_s``
+    after fusion did (another subscriber: one received just before a stop may
+    be logged after the stop event).
     """
     from laif.common.repetition import CameraMount
     from laif.services.fusion.service import FusionService
@@ -188,6 +193,8 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
                 writer.write_message(state_key, payload, now)
             elif kind == "obs":
                 service._on_observation(payload)
+                push(now + int(recorder_delay_s * 1e9), "recorded obs", payload)
+            elif kind == "recorded obs":
                 writer.write_message(obs_key, payload, now)
             elif kind == "start":
                 with service.lock:
@@ -198,7 +205,7 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
                     service.running.stop_ns, service.running.stop_reason = now, "operator stop"
             else:
                 service.step(now)
-            messages += kind in ("state", "obs")
+            messages += kind in ("state", "recorded obs")
             for key, message in bus.published:
                 if key.endswith("/fusion/estimate"):
                     continue
@@ -208,7 +215,8 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
                     status = service.status()
                     if not record_late_arrivals:
                         status = status.model_copy(update={"details": {
-                            k: v for k, v in status.details.items() if k != "late_arrivals"}})
+                            k: v for k, v in status.details.items()
+                            if k not in ("late_arrivals", "received_through_ns")}})
                     writer.write_message(keys.STATUS.key(cell, service="fusion"), status, now, kind="reply")
                     record = service.store.load("curve", message.repetition)  # type: ignore[attr-defined]
                     trained.append(record)

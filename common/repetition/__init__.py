@@ -8,12 +8,12 @@ from laif.common.repetition.fusion import (
     camera_pose_lookup,
     compile_alignment,
 )
-from laif.common.repetition.late import LateArrival, listed_late_arrivals, replayed_first_tick
+from laif.common.repetition.late import NOTHING_RECORDED, LateArrival, RecordedDecisions, listed_decisions
 from laif.common.repetition.settings import CameraMount, RepetitionSettings
 from laif.common.repetition.training import min_training_ticks, train
 
 __all__ = [
-    "END_REASON_TEXT", "CameraMount", "EndDetector", "EndReason", "LateArrival", "PoseLookup", "RepetitionEndSettings", "RepetitionFusion",
-    "RepetitionSettings", "RepetitionTrace", "camera_pose_lookup", "compile_alignment", "listed_late_arrivals", "min_training_ticks",
-    "replayed_first_tick", "train",
+    "END_REASON_TEXT", "NOTHING_RECORDED", "CameraMount", "EndDetector", "EndReason", "LateArrival", "PoseLookup",
+    "RecordedDecisions", "RepetitionEndSettings", "RepetitionFusion", "RepetitionSettings", "RepetitionTrace",
+    "camera_pose_lookup", "compile_alignment", "listed_decisions", "min_training_ticks", "train",
 ]

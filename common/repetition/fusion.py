@@ -152,6 +152,9 @@ class RepetitionFusion:
         # (camera, seq, stamp_ns, first tick that may use it) of every observation that arrived after a
         # tick at or past its stamp was fused: what an offline re-run needs to decide the same way.
         self.late_arrivals: list[tuple[str, int, int, int]] = []
+        # Per camera, the capture stamp of the newest observation received: the replays take exactly the
+        # observations stamped at or before it, whatever the recorder's arrival order around the end.
+        self.received_through_ns: dict[str, int] = {}
 
     @property
     def motion_end_s(self) -> float | None:
@@ -189,6 +192,8 @@ class RepetitionFusion:
         observation of a recorded repetition (with the recorded late arrivals'
         first ticks) and then advancing in one call reproduces the live run.
         """
+        newest = self.received_through_ns.get(observation.camera, observation.stamp_ns)
+        self.received_through_ns[observation.camera] = max(newest, observation.stamp_ns)
         if not observation.hand_detected or observation.pixel_uv_px is None:
             return False
         ticks = self.ticks

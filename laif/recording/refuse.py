@@ -29,7 +29,9 @@ uses is interpolated between the same two states offline and live, never
 extrapolated), and an observation that arrives after a tick at or past its
 stamp was fused is used from the next unfused tick on -- the live service
 lists these (``late_arrivals`` in its status) and the offline run applies the
-same first tick. Start and stop are the events' stamps, the model record is
+same first tick. Which observations the live repetition received before it
+ended is listed too (``received_through_ns``: per camera, the newest one's
+stamp), not inferred from the recorder's arrival order around the stop. Start and stop are the events' stamps, the model record is
 stamped with the stop, the prior of each repetition is the previous model read
 back from the store (floats round-trip exactly through JSON), and the tick
 grid, the fusion and the DMP fit are deterministic numpy code.
@@ -57,11 +59,11 @@ from laif.common.service import load_settings
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.reader import McapFile, RecordedMessage
 from laif.common.repetition import (
-    LateArrival,
     RepetitionFusion,
     camera_pose_lookup,
-    listed_late_arrivals,
-    replayed_first_tick,
+    NOTHING_RECORDED,
+    RecordedDecisions,
+    listed_decisions,
 )
 from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import ModelStore
@@ -168,7 +170,7 @@ class RecordedLateArrivals:
     (and notes that stop: :attr:`stops`).
     ``laif refuse`` applies these decisions offline and ``laif replay`` republishes the status before the
     repetition's ``started`` event, for a fusion service in follow mode to apply them live: both through
-    :func:`~laif.common.repetition.replayed_first_tick`.
+    :class:`~laif.common.repetition.RecordedDecisions`.
     """
 
     def __init__(self) -> None:
@@ -199,7 +201,7 @@ class RecordedLateArrivals:
               and recorded.topic == keys.STATUS.key(cell, service="fusion")):
             waiting = []
             for ended in self._ended:
-                if ended[0] == cell and listed_late_arrivals(message.details, ended[1], ended[2]) is not None:
+                if ended[0] == cell and listed_decisions(message.details, ended[1], ended[2]) is not None:
                     self.statuses[(cell, ended[3])] = (recorded, message)
                 else:
                     waiting.append(ended)
@@ -209,11 +211,10 @@ class RecordedLateArrivals:
         """The recorded fusion status listing the late arrivals of the repetition started at ``started_log_ns``."""
         return self.statuses.get((cell, started_log_ns))
 
-    def late_arrivals(self, cell: str, started_log_ns: int, skill: str,
-                      repetition: int) -> dict[LateArrival, int] | None:
-        """That repetition's late arrivals (None: no recorded status lists them)."""
+    def decisions(self, cell: str, started_log_ns: int, skill: str, repetition: int) -> RecordedDecisions | None:
+        """That repetition's recorded decisions (None: no recorded status lists them)."""
         found = self.status(cell, started_log_ns)
-        return None if found is None else listed_late_arrivals(found[1].details, skill, repetition)
+        return None if found is None else listed_decisions(found[1].details, skill, repetition)
 
 
 @dataclass
@@ -308,8 +309,8 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
             continue
         if rep.outcome == "aborted":
             continue
-        listed = decisions.late_arrivals(cell, rep.start_log_ns, skill, rep.number)
-        late = listed or {}
+        listed = decisions.decisions(cell, rep.start_log_ns, skill, rep.number)
+        decided = listed or NOTHING_RECORDED
         outcome.late_arrivals_recorded = listed is not None
         if listed is None:
             result.warnings.append(f"repetition {rep.number}: the fusion status after it is not in the recording; "
@@ -325,13 +326,13 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
         for log_ns, observation in observations:
             if not earliest <= observation.stamp_ns <= rep.stop_ns:
                 continue
-            # One arriving after the live repetition had ended was never seen live (unless listed as late).
-            first_tick = replayed_first_tick(late, observation, after_stop=log_ns > rep.stop_log_ns)
+            # One the live repetition never received (it arrived after the end) is left out.
+            first_tick = decided.first_tick(observation, after_stop=log_ns > rep.stop_log_ns)
             if first_tick is None:
                 continue
             if fusion.add(observation, first_tick=first_tick):
                 outcome.observations += 1
-        outcome.late_arrivals = len(late)
+        outcome.late_arrivals = len(decided.late)
         fusion.advance(rep.stop_ns)
         outcome.ticks = fusion.ticks
         if fusion.ticks < 2:

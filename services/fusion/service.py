@@ -61,13 +61,13 @@ from laif.services.fusion.follow import FollowedMessages
 from laif.services.fusion.marker import RunningMarker
 from laif.common.repetition import (
     END_REASON_TEXT,
-    LateArrival,
+    NOTHING_RECORDED,
+    RecordedDecisions,
     RepetitionFusion,
     camera_pose_lookup,
     compile_alignment,
-    listed_late_arrivals,
+    listed_decisions,
     min_training_ticks,
-    replayed_first_tick,
 )
 from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import MissingModel, ModelStore, StoreError
@@ -77,10 +77,10 @@ class _Running:
     """The repetition in progress."""
 
     def __init__(self, repetition: int, fusion: RepetitionFusion,
-                 late: dict[LateArrival, int] | None = None) -> None:
+                 late: RecordedDecisions | None = None) -> None:
         self.repetition = repetition
         self.fusion = fusion
-        # Follow mode: the recorded repetition's late arrivals (None: not recorded, decided here) and whether its
+        # Follow mode: the recorded repetition's decisions (None: not recorded, decided here) and whether its
         # recorded stop has arrived (the live service never saw what arrived after it).
         self.late = late
         self.recorded_stop = False
@@ -151,11 +151,13 @@ class FusionService(Service[FusionSettings]):
         self.lag_ms: list[float] = []
         self.late_ticks = 0
         # Determinism (see laif.recording): ticks wait for a robot state past them, and each repetition's
-        # late arrivals are kept for the status queryable, so a recording can be re-fused offline.
+        # late arrivals and newest observation per camera are kept for the status queryable, so a recording
+        # can be re-fused offline.
         self.needs_poses = any(c.mount == "robot" for c in s.cameras)
         self.state_seen_ns: int | None = None
         self.newest_observation_ns = 0
         self.late_arrivals: dict[int, list[tuple[str, int, int, int]]] = {}
+        self.received_through_ns: dict[int, dict[str, int]] = {}
         if s.follow_events:
             self.followed = FollowedMessages(self.bus, cell, self.logger)
         self.estimate_pub = self.bus.publisher(keys.ESTIMATE.key(cell), drop_when_congested=True)
@@ -246,11 +248,11 @@ class FusionService(Service[FusionSettings]):
 
     @staticmethod
     def _replayed_first_tick(running: _Running, observation: FingertipObservation) -> int | None | bool:
-        """The recorded decision for ``observation`` (follow mode; see ``replayed_first_tick``): its first tick,
+        """The recorded decision for ``observation`` (follow mode; see ``RecordedDecisions``): its first tick,
         False when the live repetition never had it, None when there is none to replay (decided by the fusion)."""
         if running.late is None and not running.recorded_stop:
             return None
-        first_tick = replayed_first_tick(running.late or {}, observation, running.recorded_stop)
+        first_tick = (running.late or NOTHING_RECORDED).first_tick(observation, running.recorded_stop)
         return False if first_tick is None else first_tick
 
     def _on_command(self, command: RepetitionCommand | None, _selector: Selector) -> CommandReply:
@@ -314,7 +316,7 @@ class FusionService(Service[FusionSettings]):
                 return self.pending[newest].record
         return latest
 
-    def _start_locked(self, start_ns: int, reason: str, late: dict[LateArrival, int] | None = None) -> int:
+    def _start_locked(self, start_ns: int, reason: str, late: RecordedDecisions | None = None) -> int:
         prior = prior_for(self._latest_model(), self.settings.model)
         repetition = max(self.store.next_repetition(self.settings.skill), max(self.pending, default=0) + 1)
         fusion = RepetitionFusion(start_ns, prior, self.settings, self.pose_at)
@@ -344,8 +346,7 @@ class FusionService(Service[FusionSettings]):
             if event.event == "started" and running is None:
                 # With the live run's late arrivals, if the recorded status listing them came before the start.
                 details, self.replayed_status = self.replayed_status, None
-                late = None if details is None else listed_late_arrivals(details, self.settings.skill,
-                                                                         event.repetition)
+                late = None if details is None else listed_decisions(details, self.settings.skill, event.repetition)
                 self._start_locked(event.stamp_ns, f"following repetition {event.repetition} of the recording",
                                    late)
                 assert self.running is not None
@@ -367,7 +368,7 @@ class FusionService(Service[FusionSettings]):
             if (running is not None and running.late is None and running.followed_repetition is not None
                     and not running.recorded_stop):
                 # It came after the start (another key's sample): it applies to what arrives from now on.
-                running.late = listed_late_arrivals(status.details, self.settings.skill, running.followed_repetition)
+                running.late = listed_decisions(status.details, self.settings.skill, running.followed_repetition)
             self.replayed_status = dict(status.details)  # for the next start
 
     def _handle_followed(self, limit: int) -> None:
@@ -456,8 +457,9 @@ class FusionService(Service[FusionSettings]):
 
     def _finish_repetition(self, running: _Running, now_ns: int) -> None:
         self.late_arrivals[running.repetition] = list(running.fusion.late_arrivals)
+        self.received_through_ns[running.repetition] = dict(running.fusion.received_through_ns)
         for old in sorted(self.late_arrivals)[:-32]:
-            del self.late_arrivals[old]
+            del self.late_arrivals[old], self.received_through_ns[old]
         ticks = running.fusion.ticks
         if running.abort or ticks < self.min_ticks:
             tick_s = self.settings.model.tick_s
@@ -625,6 +627,8 @@ class FusionService(Service[FusionSettings]):
                 # Per finished repetition: [camera, seq, stamp_ns, first tick that used it] of each observation
                 # that arrived after a tick at or past its stamp was fused (laif refuse replays these).
                 "late_arrivals": {str(rep): [list(a) for a in late] for rep, late in self.late_arrivals.items()},
+                # Per finished repetition and camera: the capture stamp of the newest observation it received.
+                "received_through_ns": {str(rep): through for rep, through in self.received_through_ns.items()},
                 # Repetitions a previous process was running when it died (reported aborted at this start).
                 "interrupted_repetitions": list(self.interrupted),
                 # Capture age of the newest observation (a lost camera link shows here) and, per probed service,
