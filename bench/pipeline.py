@@ -5,6 +5,13 @@ repetitions and measures: capture stamp of an observation to the first twist
 computed from it leaving the viewpoint service, how far fusion's tick grid
 runs behind real time, ticks fused more than ``max_lag_s`` (50 ms) behind real
 time (``dropped_ticks``), and each service's CPU use during the repetitions.
+
+Beside it, in this process, the cost of one fusion tick aligned against on the
+clock (``aligned_over_clock_tick_cost``): the same repetition of the simulated
+person, seen by a fixed camera at 30 Hz, fused as the service does it (each
+observation added when it arrives, the tick grid advanced every 5 ms to 30 ms
+behind, until the operator's stop after the last observation), with
+repetition 1's model as the prior, one way and the other in turn.
 """
 
 from __future__ import annotations
@@ -19,7 +26,16 @@ from typing import Any
 import numpy as np
 
 from laif.common import keys
-from laif.common.messages import CameraTwistCommand
+from laif.common.geometry import matrix_to_quat_wxyz
+from laif.common.human import HumanSettings, demonstrations
+from laif.common.messages import CameraTwistCommand, FingertipObservation, ModelRecord
+from laif.common.model import prior_for
+from laif.common.observation import seen_fingertip
+from laif.common.pose_history import PoseHistory
+from laif.common.reference import DEFAULT_STARTS, PIVOT_M, ZED2_HD720_PINHOLE
+from laif.common.repetition import CameraMount, RepetitionFusion, RepetitionSettings, camera_pose_lookup
+from laif.common.repetition.offline import START_NS, ObservedRepetition, fuse_repetition
+from laif.common.scene import SIMULATED_NOISE, TablePath, view_fingertip
 from laif.demo.run import CELL, DemoOptions, demo_plan, pipeline, run_repetition
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
@@ -49,7 +65,75 @@ class TwistLatency:
             self.latencies_ms.append((twist.stamp_ns - twist.source_stamp_ns) / 1e6)
 
 
+class _TickCost:
+    """Two repetitions of the simulated person seen by a fixed camera; repetition 1 trained, repetition 2 to
+    fuse tick by tick as the service does."""
+
+    step_ns, lag_ns, latency_ns = 5_000_000, 30_000_000, 8_000_000
+
+    def __init__(self) -> None:
+        people = demonstrations(TablePath(duration_s=4.0), HumanSettings(kind="variable"), 2,
+                                np.random.default_rng([0, 1]))
+        self.position, rotation = DEFAULT_STARTS[0].pose(np.array(PIVOT_M))
+        self.quat = matrix_to_quat_wxyz(rotation)
+        rng = np.random.default_rng(0)
+        # The operator ends it (the end rules, which differ on the clock, would fuse other ticks).
+        self.settings = RepetitionSettings(cameras=[CameraMount(name="camera")],
+                                           end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0})
+        seen = []
+        for person in people:
+            t = np.arange(0.0, person.duration_s, 1 / 30)
+            views = [view_fingertip(p, self.position, rotation, ZED2_HD720_PINHOLE, SIMULATED_NOISE, rng)
+                     for p in person.position(t)]
+            kept = [(ti, v) for ti, v in zip(t, views, strict=True) if v.pixel is not None]
+            seen.append([(float(ti), v.pixel, float(v.depth_m)) for ti, v in kept])
+        first = seen[0]
+        self.model: ModelRecord = fuse_repetition(ObservedRepetition(
+            np.array([o[0] for o in first]), np.array([o[1] for o in first]), np.array([o[2] for o in first]),
+            np.tile(self.position, (len(first), 1)), np.tile(self.quat, (len(first), 1)), ZED2_HD720_PINHOLE),
+            settings=self.settings)
+        self.observations: list[FingertipObservation] = [
+            seen_fingertip((float(pixel[0]), float(pixel[1])), depth, ZED2_HD720_PINHOLE,
+                           stamp_ns=START_NS + int(round(t_s * 1e9)), frame_id="camera_optical", camera="camera",
+                           seq=seq)
+            for seq, (t_s, pixel, depth) in enumerate(seen[1])]
+
+    def us_per_tick(self, align: bool) -> float:
+        """CPU time of the tick grid's advances over repetition 2, per fused tick (this thread's: on a shared
+        machine, wall time would count the other processes)."""
+        settings = self.settings.model_copy(update={"align": align})
+        robot = PoseHistory(capacity=4)
+        robot.add(0, self.position, self.quat)
+        robot.add(START_NS + 3_600 * 10**9, self.position, self.quat)
+        fusion = RepetitionFusion(START_NS, prior_for(self.model, settings.model), settings,
+                                  camera_pose_lookup(settings.cameras, robot))
+        waiting = list(self.observations)
+        now, spent = START_NS, 0.0
+        while waiting and fusion.end_tick is None:
+            now += self.step_ns
+            while waiting and waiting[0].stamp_ns + self.latency_ns <= now:
+                fusion.add(waiting.pop(0))
+            began = time.thread_time()
+            fusion.advance(now - self.lag_ns)
+            spent += time.thread_time() - began
+        return 1e6 * spent / max(fusion.ticks, 1)
+
+
+def tick_costs(rounds: int) -> dict[str, float]:
+    """Median cost of one fusion tick on the clock and aligned, us, measured in turn over ``rounds`` rounds
+    (after one round unmeasured: the compiled kernels load), and their ratio."""
+    cost = _TickCost()
+    cost.us_per_tick(True), cost.us_per_tick(False)
+    clock, aligned = [], []
+    for _ in range(rounds):
+        clock.append(cost.us_per_tick(False))
+        aligned.append(cost.us_per_tick(True))
+    return {"clock_tick_us": float(np.median(clock)), "aligned_tick_us": float(np.median(aligned)),
+            "aligned_over_clock_tick_cost": float(np.median(np.array(aligned) / np.array(clock)))}
+
+
 def run(quick: bool = False) -> dict[str, Any]:
+    ticks = tick_costs(3 if quick else 9)
     with tempfile.TemporaryDirectory(prefix="laif-bench-pipeline-") as folder:
         options = DemoOptions(out=Path(folder), reps=2, experiments=("no_occlusion",),
                               path_duration_s=3.0 if quick else 8.0)
@@ -72,6 +156,7 @@ def run(quick: bool = False) -> dict[str, Any]:
                 dropped = status.details["ticks_later_than_max_lag"]
     samples = np.array(latency.latencies_ms)
     return {
+        **ticks,
         "observation_to_twist_ms_p50": float(np.percentile(samples, 50)),
         "observation_to_twist_ms_p99": float(np.percentile(samples, 99)),
         "observations_steered": int(samples.size),

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from laif.common.fusion import fuse_batch
 from laif.common.geometry import FloatArray
@@ -24,11 +25,25 @@ def interpolate_ticks(values: FloatArray, position: FloatArray) -> FloatArray:
     """``values`` (N, ...) on ticks 0..N-1, linearly interpolated at fractional ``position`` (n,), held beyond
     the ends -> (n, ...)."""
     values = np.asarray(values, dtype=float)
-    position = np.clip(np.asarray(position, dtype=float), 0.0, values.shape[0] - 1)
-    low = np.minimum(np.floor(position).astype(int), values.shape[0] - 1)
-    high = np.minimum(low + 1, values.shape[0] - 1)
-    weight = (position - low).reshape((-1,) + (1,) * (values.ndim - 1))
-    return (1.0 - weight) * values[low] + weight * values[high]
+    position = np.asarray(position, dtype=float).reshape(-1)
+    rows = np.ascontiguousarray(values.reshape(values.shape[0], -1))
+    return _interpolate_rows(rows, position).reshape((position.size,) + values.shape[1:])
+
+
+@njit(cache=True)
+def _interpolate_rows(rows: FloatArray, position: FloatArray) -> FloatArray:  # pragma: no cover - compiled
+    """``rows`` (N, d) at ``position`` (n,) -> (n, d); compiled because fusion calls it at every tick (a few
+    rows each time, where numpy's per-call cost is the whole cost)."""
+    last = rows.shape[0] - 1
+    out = np.empty((position.size, rows.shape[1]))
+    for r in range(position.size):
+        at = min(max(position[r], 0.0), float(last))
+        low = min(int(np.floor(at)), last)
+        high = min(low + 1, last)
+        weight = at - low
+        for c in range(rows.shape[1]):
+            out[r, c] = (1.0 - weight) * rows[low, c] + weight * rows[high, c]
+    return out
 
 
 def model_at_phase(x1: FloatArray, Q: FloatArray, phase_s: FloatArray, phase_std_s: FloatArray,
@@ -50,10 +65,67 @@ def model_at_phase(x1: FloatArray, Q: FloatArray, phase_s: FloatArray, phase_std
     -------
     (n, 3) predictions and (n, 3, 3) covariances.
     """
-    where = np.asarray(phase_s, dtype=float) / tick_s
-    velocity = (interpolate_ticks(x1, where + 0.5) - interpolate_ticks(x1, where - 0.5)) / tick_s
-    spread = np.asarray(phase_std_s, dtype=float)[:, None, None] ** 2 * np.einsum("ni,nj->nij", velocity, velocity)
-    return interpolate_ticks(x1, where), interpolate_ticks(Q, where) + spread
+    x1 = np.ascontiguousarray(x1, dtype=float)
+    Q9 = np.ascontiguousarray(np.asarray(Q, dtype=float).reshape(-1, 9))
+    where = np.asarray(phase_s, dtype=float).reshape(-1) / tick_s
+    prediction, covariance = _model_at_phase(x1, Q9, where, np.asarray(phase_std_s, dtype=float).reshape(-1),
+                                             tick_s)
+    return prediction, covariance.reshape(-1, 3, 3)
+
+
+@njit(cache=True)
+def _model_at_phase(x1: FloatArray, Q9: FloatArray, where: FloatArray, std: FloatArray,
+                    tick_s: float) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+    prediction = _interpolate_rows(x1, where)
+    velocity = (_interpolate_rows(x1, where + 0.5) - _interpolate_rows(x1, where - 0.5)) / tick_s
+    covariance = _interpolate_rows(Q9, where)
+    for r in range(where.size):
+        variance = std[r] ** 2
+        for i in range(3):
+            for j in range(3):
+                covariance[r, 3 * i + j] += variance * (velocity[r, i] * velocity[r, j])
+    return prediction, covariance
+
+
+def motion_over_age(path: FloatArray, phase_s: FloatArray, rate: FloatArray, age_s: FloatArray,
+                    valid: np.ndarray, tick_s: float) -> FloatArray:
+    """The motion along a model's path over each measurement's age, at the tick's phase and rate.
+
+    Parameters
+    ----------
+    path : (N, 3) the model's path on its reference ticks.
+    phase_s : (n,) each tick's phase (reference seconds); ``rate`` (n,) its rate (reference s per s).
+    age_s : (n, K) each measurement's age at the tick (s).
+    valid : (n, K) which measurements there are (zero motion elsewhere).
+    tick_s : the reference tick.
+
+    Returns
+    -------
+    (n, K, 3) ``path(phase) - path(phase - rate age)``, the earlier phase held in ``[0, (N - 1) tick_s]``.
+    """
+    return _motion_over_age(np.ascontiguousarray(path, dtype=float), np.asarray(phase_s, dtype=float),
+                            np.asarray(rate, dtype=float), np.asarray(age_s, dtype=float),
+                            np.asarray(valid, dtype=np.bool_), tick_s)
+
+
+@njit(cache=True)
+def _motion_over_age(path: FloatArray, phase_s: FloatArray, rate: FloatArray, age_s: FloatArray,
+                     valid: np.ndarray, tick_s: float) -> FloatArray:  # pragma: no cover - compiled
+    n, k = age_s.shape
+    end_s = (path.shape[0] - 1) * tick_s
+    now = _interpolate_rows(path, phase_s / tick_s)
+    then_s = np.empty(n * k)
+    for r in range(n):
+        for c in range(k):
+            then_s[r * k + c] = min(max(phase_s[r] - rate[r] * age_s[r, c], 0.0), end_s) / tick_s
+    then = _interpolate_rows(path, then_s)
+    motion = np.zeros((n, k, 3))
+    for r in range(n):
+        for c in range(k):
+            if valid[r, c]:
+                for i in range(3):
+                    motion[r, c, i] = now[r, i] - then[r * k + c, i]
+    return motion
 
 
 def phase_at_ticks(observation_t_s: FloatArray, observation_phase_s: FloatArray, ticks: int,

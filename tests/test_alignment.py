@@ -7,7 +7,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from laif.common.alignment import interpolate_ticks, phase_at_ticks, reaching_ticks, resting_point, to_reference
+from laif.common.alignment import (
+    interpolate_ticks,
+    model_at_phase,
+    motion_over_age,
+    phase_at_ticks,
+    reaching_ticks,
+    resting_point,
+    to_reference,
+)
 from laif.common.human import VariedDemonstration
 from laif.common.scene import TablePath
 
@@ -80,3 +88,41 @@ def test_the_resting_point_counts_the_model_once_and_every_frame(seed: int, n: i
     once = resting_point(x1, Q, points[:1], n * information[:1])
     np.testing.assert_allclose(copies[0], once[0], atol=1e-12)
     np.testing.assert_allclose(copies[1], once[1], rtol=1e-9, atol=1e-15)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.lists(st.floats(-20.0, 520.0), min_size=1, max_size=9))
+def test_interpolation_on_ticks_is_numpys_linear_interpolation_held_at_the_ends(seed: int,
+                                                                               positions: list[float]) -> None:
+    values = np.random.default_rng(seed).normal(size=(500, 3, 3))
+    at = np.array(positions)
+    got = interpolate_ticks(values, at)
+    assert got.shape == (at.size, 3, 3)
+    for i in range(3):
+        for j in range(3):
+            np.testing.assert_allclose(got[:, i, j], np.interp(at, np.arange(500), values[:, i, j]), rtol=1e-12,
+                                       atol=1e-12)
+
+
+def test_the_model_at_an_uncertain_phase_is_widened_along_its_velocity() -> None:
+    tick_s, speed = 0.002, np.array([0.1, -0.05, 0.02])
+    x1 = np.arange(501)[:, None] * tick_s * speed  # a straight line at constant velocity
+    Q = np.broadcast_to(np.eye(3) * 1e-6, (501, 3, 3))
+    prediction, covariance = model_at_phase(x1, Q, np.array([0.3, 0.5017, 2.0]), np.array([0.0, 0.02, 0.02]),
+                                            tick_s)
+    np.testing.assert_allclose(prediction, [0.3 * speed, 0.5017 * speed, 1.0 * speed], atol=1e-15)
+    np.testing.assert_allclose(covariance[0], Q[0], atol=1e-18)
+    np.testing.assert_allclose(covariance[1], Q[0] + 0.02**2 * np.outer(speed, speed), rtol=1e-9)
+
+
+def test_the_motion_over_an_age_is_the_rate_times_the_path_velocity_held_at_the_start() -> None:
+    tick_s, speed = 0.002, np.array([0.1, -0.05, 0.02])
+    path = np.arange(501)[:, None] * tick_s * speed
+    phase, rate = np.array([0.5, 0.01]), np.array([1.5, 1.0])
+    age = np.array([[0.02, 0.1], [0.03, 0.0]])
+    valid = np.array([[True, False], [True, True]])
+    motion = motion_over_age(path, phase, rate, age, valid, tick_s)
+    np.testing.assert_allclose(motion[0, 0], 1.5 * 0.02 * speed, rtol=1e-9)
+    assert not motion[0, 1].any()  # no measurement there
+    np.testing.assert_allclose(motion[1, 0], 0.01 * speed, rtol=1e-9)  # the earlier phase held at 0
+    np.testing.assert_allclose(motion[1, 1], 0.0, atol=1e-18)

@@ -31,6 +31,7 @@ import numpy as np
 from laif.common.alignment import (
     aligned_model,
     interpolate_ticks,
+    motion_over_age,
     model_at_phase,
     repetition_duration_s,
     resting_point,
@@ -276,7 +277,7 @@ class RepetitionFusion:
                 if self.prior.x1 is None:
                     self._held_point = converted[0]
         if self.settings.compensate_motion and self.phase_model is not None:
-            shift = self._motion_at_rate(x1, phases, captured, valid, ticks)
+            shift = self._motion_at_rate(phases, captured, valid, ticks)
         estimate, P = fuse_batch(x1, Q, points + shift, self._aged(information, captured, valid, ticks), valid)
         self._estimates.append(estimate)
         self._covariances.append(P)
@@ -461,21 +462,14 @@ class RepetitionFusion:
         information = np.array([o.measurement[1] for o in kept]).reshape(-1, 3, 3)  # type: ignore[index]
         return PhaseObservations(phase, points, np.linalg.inv(information) if kept else information)
 
-    def _motion_at_rate(self, x1: FloatArray, phases: FloatArray, captured: np.ndarray, valid: np.ndarray,
+    def _motion_at_rate(self, phases: FloatArray, captured: np.ndarray, valid: np.ndarray,
                         ticks: np.ndarray) -> FloatArray:
         """(n, K, 3) aligned, live: the model's motion over each measurement's age (n, K) at the tick's phase and
         rate (one estimate for both ends: a jump of the phase estimate between the capture and the tick is not
         motion)."""
-        assert self.prior.x1 is not None
         age_s = (self.tick_stamps_ns(int(ticks[0]), int(ticks[-1]) + 1)[:, None] - captured) / 1e9
-        tick_s = self.settings.model.tick_s
-        at_capture = np.clip(phases[:, None, 0] - phases[:, None, 2] * age_s, 0.0,
-                             (self.prior.x1.shape[0] - 1) * tick_s)
-        n, k = captured.shape
-        smooth = self._smooth_model()
-        now = interpolate_ticks(smooth, phases[:, 0] / tick_s)
-        x1_then = interpolate_ticks(smooth, (at_capture / tick_s).ravel()).reshape(n, k, 3)
-        return np.where(valid[..., None], now[:, None, :] - x1_then, 0.0)
+        return motion_over_age(self._smooth_model(), phases[:, 0], phases[:, 2], age_s, valid,
+                               self.settings.model.tick_s)
 
     def _smooth_model(self) -> FloatArray:
         """The model's path smoothed over 0.1 s either side: its motion over an observation's age without the
@@ -540,11 +534,15 @@ def _rows(matrix: FloatArray) -> tuple[tuple[float, float, float], ...]:
 
 
 def compile_alignment(settings: RepetitionSettings) -> None:
-    """Run the phase filter and smoother once on a tiny model, so that their compiled kernels are loaded (or,
-    on a first run, compiled) before a repetition needs them rather than in its first ticks."""
+    """Run the phase filter, the smoother, the model at a phase, its motion and the rest test once on a tiny
+    model, so that their compiled kernels are loaded (or, on a first run, compiled) before a repetition needs
+    them rather than in its first ticks."""
     tick_s = settings.model.tick_s
     x1 = np.linspace(0.0, 0.1, 51)[:, None] * np.ones(3)
     Q = np.broadcast_to(1e-4 * np.eye(3), (51, 3, 3))
     model = PhaseModel.from_model(x1, Q, tick_s, settings.phase)
     PhaseFilter(model).observe(0.05, x1[25], np.eye(3))
     aligned_model(model, x1, Q, np.array([0.0, 0.05]), x1[[0, 25]], np.array([np.eye(3)] * 2), 51, tick_s)
+    model_at_phase(x1, Q, np.array([0.05]), np.array([0.01]), tick_s)
+    motion_over_age(x1, np.array([0.05]), np.array([1.0]), np.array([[0.01]]), np.array([[True]]), tick_s)
+    trailing_rest(x1[:5], np.array([np.eye(3)] * 5), settings.end.rest_radius_m)

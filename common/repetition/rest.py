@@ -14,6 +14,7 @@ it is free, beyond it must be noise (at the 0.999 level for one observation,
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from laif.common.geometry import FloatArray
 
@@ -24,49 +25,96 @@ _CHI2_3_DRIFT = 11.34
 _VAGUE = 1.0
 
 
-def _beyond(deviation: FloatArray, radius_m: float) -> FloatArray:
-    """Each deviation (..., 3) shortened by ``radius_m`` (zero within it)."""
-    length = np.linalg.norm(deviation, axis=-1, keepdims=True)
-    return deviation * np.clip(1.0 - radius_m / np.maximum(length, 1e-300), 0.0, None)
+# Compiled: the end rules test the last seconds of observations at every observation of an aligned repetition.
+_compiled = njit(cache=True)
 
 
-def _fused(points: FloatArray, information: FloatArray) -> FloatArray:
+@_compiled
+def _beyond(deviation: FloatArray, radius_m: float) -> FloatArray:  # pragma: no cover - compiled
+    """Each deviation (K, 3) shortened by ``radius_m`` (zero within it)."""
+    out = np.zeros_like(deviation)
+    for k in range(deviation.shape[0]):
+        length = np.sqrt(deviation[k, 0] ** 2 + deviation[k, 1] ** 2 + deviation[k, 2] ** 2)
+        scale = max(1.0 - radius_m / max(length, 1e-300), 0.0)
+        for i in range(3):
+            out[k, i] = deviation[k, i] * scale
+    return out
+
+
+@_compiled
+def _squared_norm(vector: FloatArray, information: FloatArray) -> float:  # pragma: no cover - compiled
+    """``v^T L v`` of a (3,) vector and (3, 3) information."""
+    total = 0.0
+    for i in range(3):
+        for j in range(3):
+            total += vector[i] * information[i, j] * vector[j]
+    return total
+
+
+@_compiled
+def _weighted_sums(points: FloatArray, information: FloatArray,
+                   weight: FloatArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+    """``sum_k w_k L_k`` (3, 3) and ``sum_k w_k L_k p_k`` (3,) of (K, 3) points, (K, 3, 3) information."""
+    matrix, vector = np.zeros((3, 3)), np.zeros(3)
+    for k in range(points.shape[0]):
+        for i in range(3):
+            for j in range(3):
+                matrix[i, j] += weight[k] * information[k, i, j]
+                vector[i] += weight[k] * information[k, i, j] * points[k, j]
+    return matrix, vector
+
+
+@_compiled
+def _fused(points: FloatArray, information: FloatArray) -> FloatArray:  # pragma: no cover - compiled
     """The point (3,) that (K, 3) points of (K, 3, 3) information fuse to."""
-    total = information.sum(axis=0) + _VAGUE * np.eye(3)
-    return np.linalg.solve(total, np.einsum("kij,kj->i", information, points))
+    total, weighted = _weighted_sums(points, information, np.ones(points.shape[0]))
+    return np.linalg.solve(total + _VAGUE * np.eye(3), weighted)
 
 
-def _drift(t_s: FloatArray, points: FloatArray, information: FloatArray) -> tuple[FloatArray, FloatArray]:
+@_compiled
+def _drift(t_s: FloatArray, points: FloatArray,
+           information: FloatArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
     """The fitted motion over the stretch (3,) and its information (3, 3): ``p_k = c + v (t_k - mean t)``
     weighted by the information, ``drift = v (t_K - t_1)``."""
     tau = t_s - t_s.mean()
-    span = float(t_s[-1] - t_s[0])
+    span = t_s[-1] - t_s[0]
     # Normal equations of (c, v): [[sum L, sum tau L], [sum tau L, sum tau^2 L]].
+    centre, centre_right = _weighted_sums(points, information, np.ones(points.shape[0]))
+    cross, velocity_right = _weighted_sums(points, information, tau)
+    square, _ = _weighted_sums(points, information, tau**2)
     normal = np.zeros((6, 6))
-    normal[:3, :3] = information.sum(axis=0) + _VAGUE * np.eye(3)
-    normal[:3, 3:] = normal[3:, :3] = np.einsum("k,kij->ij", tau, information)
-    normal[3:, 3:] = np.einsum("k,kij->ij", tau**2, information) + _VAGUE * span**2 * np.eye(3)
-    right = np.concatenate([np.einsum("kij,kj->i", information, points),
-                            np.einsum("k,kij,kj->i", tau, information, points)])
+    normal[:3, :3] = centre + _VAGUE * np.eye(3)
+    normal[:3, 3:] = cross
+    normal[3:, :3] = cross
+    normal[3:, 3:] = square + _VAGUE * span**2 * np.eye(3)
+    right = np.concatenate((centre_right, velocity_right))
     solution = np.linalg.solve(normal, right)
     # The velocity's information is the Schur complement of the centre's block.
-    velocity_information = normal[3:, 3:] - normal[3:, :3] @ np.linalg.solve(normal[:3, :3], normal[:3, 3:])
+    velocity_information = square + _VAGUE * span**2 * np.eye(3) - cross @ np.linalg.solve(normal[:3, :3], cross)
     return solution[3:] * span, velocity_information / max(span, 1e-9) ** 2
+
+
+@_compiled
+def _is_rest(points: FloatArray, information: FloatArray, radius_m: float,
+             t_s: FloatArray) -> bool:  # pragma: no cover - compiled
+    beyond = _beyond(points - _fused(points, information), radius_m)
+    for k in range(points.shape[0]):
+        if _squared_norm(beyond[k], information[k]) > _CHI2_3:
+            return False
+    if points.shape[0] < 4:
+        return True
+    drift, drift_information = _drift(t_s, points, information)
+    moved = _beyond(drift.reshape(1, 3), radius_m)[0]
+    return _squared_norm(moved, drift_information) <= _CHI2_3_DRIFT
 
 
 def is_rest(points: FloatArray, information: FloatArray, radius_m: float, t_s: FloatArray | None = None) -> bool:
     """Whether (K, 3) observations of (K, 3, 3) information at times ``t_s`` (K,; default evenly spaced) are of
     a fingertip at rest (module docstring)."""
-    centre = _fused(points, information)
-    beyond = _beyond(points - centre, radius_m)
-    if np.max(np.einsum("ki,kij,kj->k", beyond, information, beyond)) > _CHI2_3:
-        return False
-    if len(points) < 4:
-        return True
+    points = np.ascontiguousarray(points, dtype=float)
     times = np.arange(len(points), dtype=float) if t_s is None else np.asarray(t_s, dtype=float)
-    drift, drift_information = _drift(times, points, information)
-    moved = _beyond(drift, radius_m)
-    return float(moved @ drift_information @ moved) <= _CHI2_3_DRIFT
+    return bool(_is_rest(points, np.ascontiguousarray(information, dtype=float), float(radius_m),
+                         np.ascontiguousarray(times)))
 
 
 def trailing_rest(points: FloatArray, information: FloatArray, radius_m: float, t_s: FloatArray | None = None) -> int:
