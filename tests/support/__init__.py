@@ -8,4 +8,12 @@
 - :mod:`support.waiting`: polling for a condition (and for its holding throughout a while).
 - :mod:`support.shared`: the models and media in ../shared.
 - :mod:`support.echo_service`: a minimal service on the skeleton, run as a script.
+- :mod:`support.session`: a synthetic session's repetition logs and messages (figures, the live view).
+- :mod:`support.models`: trained model records of a synthetic skill (the model store).
+- :mod:`support.calibration`, :mod:`support.launch`, :mod:`support.robot_bridge`, :mod:`support.viewpoint`,
+  :mod:`support.viz`: what a component's tests in two tiers share (its rig, fixtures, helpers).
+- :mod:`support.node_clients`: the official TypeScript Foxglove clients of tests/node, run through node.
+- :mod:`support.foxglove_decode`: Foxglove messages decoded as Foxglove reads them.
+
+The fakes of the hardware SDKs are in tests/fakes; the tiers are tests/unit, tests/integration, tests/system.
 """

@@ -1,4 +1,5 @@
-"""The service skeleton: settings, separate processes through the router, clean shutdown on signals."""
+"""The service skeleton in a thread of the test process against a real router: everything undeclared when it
+stops."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The service skeleton: settings, separate processes through the router, clean shutdown on signals."""
+"""The service skeleton as separate processes through the router: typed messages, clean shutdown on SIGTERM and
+SIGINT."""
 
 from __future__ import annotations
 

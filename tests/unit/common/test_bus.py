@@ -1,4 +1,5 @@
-"""Typed Zenoh plumbing through a real in-process router."""
+"""The Zenoh configuration the bus builds: multicast off, the endpoints, the message size and lease bounds (no
+session)."""
 
 from __future__ import annotations
 

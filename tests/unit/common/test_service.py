@@ -1,4 +1,4 @@
-"""The service skeleton: settings, separate processes through the router, clean shutdown on signals."""
+"""The service skeleton's settings: TOML with environment overrides, and every bad setting refused naming it."""
 
 from __future__ import annotations
 

@@ -1,5 +1,4 @@
-"""The examples/ scripts run as a researcher runs them: on a recorded session, on a CSV of observations, on the
-models they wrote."""
+"""The examples/ scripts' input checks, in-process: a bad observations CSV is named with its line."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The ``laif`` command line: every subcommand is listed and answers --help; benches print JSON."""
+"""The ``laif`` command line run in-process: usage and runtime failures named, ``simulate``'s repetitions,
+``refuse --check``."""
 
 from __future__ import annotations
 

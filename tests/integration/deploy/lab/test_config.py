@@ -1,9 +1,4 @@
-"""The two-machine lab deployment's files: host map, settings, systemd units, and the fault benchmark's lab.
-
-The lab's certificates are checked in ``tests/*/laif/tools/test_certs.py``, its Zenoh security on loopback in
-``tests/integration/deploy/lab/test_security.py``, the multi-host behaviour (a real network boundary in Linux namespaces) in
-``tests/system/deploy/lab/test_netns.py``; these checks need no privileges and run anywhere.
-"""
+"""The lab's host map through the launcher: the router as its own process on the robot PC (the map, not a run)."""
 
 from __future__ import annotations
 

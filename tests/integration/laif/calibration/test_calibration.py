@@ -1,12 +1,5 @@
-"""Calibration with a ChArUco board, without hardware: the board rendered from known camera poses.
-
-The simulated camera is the ZED 2 at HD720 with its factory distortion
-(``ZED2_HD720``). The intrinsics come back within 0.5 % from 15 rendered
-views; the hand-eye transform within 1 mm and 0.1 deg from 12 views taken by
-a fake robot that moves through the planned poses with the camera mounted a
-few millimetres and degrees off the nominal mount; the command line writes
-only its section of a settings file and names a damaged input in one line.
-"""
+"""A live calibration: the robot moved through the plan over a router, the images rendered from its poses, the
+result written."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Recording to MCAP, reading back (and recovering), replaying, and re-fusing offline (laif.recording)."""
+"""The recorder and the replay against a real router: the pipeline's rates without drops, the recorded timing and
+filters, what is not republished."""
 
 from __future__ import annotations
 

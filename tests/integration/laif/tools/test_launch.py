@@ -1,4 +1,4 @@
-"""``laif launch``: host maps, the router first, liveliness, restarts with a cap, a clean stop."""
+"""``laif launch``'s launcher against its router: two services run, a killed one restarts, the stop is clean."""
 
 from __future__ import annotations
 

@@ -1,8 +1,4 @@
-"""Recordings that open as a scene: ``laif record export-foxglove`` and the recorder's live scene (laif.viz.export).
-
-The exported file is read back with our reader (the raw channels unchanged, message for message) and with the
-official TypeScript MCAP reader (tests/node: every foxglove channel decodes against @foxglove/schemas).
-"""
+"""The recorder's live scene (laif.viz.export) against a real router: the same scene live as from its file."""
 
 from __future__ import annotations
 

@@ -1,8 +1,5 @@
-"""Perception without the image models: depth window, occlusion rule, pipeline, settings, errors, the sim camera.
-
-The tests that need MediaPipe, ultralytics and the real media are in
-``tests/unit/services/perception/test_models.py``.
-"""
+"""The perception service in a thread against a real router: a missing model fails at start, the sim camera
+against ground truth and following the robot."""
 
 from __future__ import annotations
 

@@ -1,9 +1,4 @@
-"""The two-machine lab deployment's files: host map, settings, systemd units, and the fault benchmark's lab.
-
-The lab's certificates are checked in ``tests/*/laif/tools/test_certs.py``, its Zenoh security on loopback in
-``tests/integration/deploy/lab/test_security.py``, the multi-host behaviour (a real network boundary in Linux namespaces) in
-``tests/system/deploy/lab/test_netns.py``; these checks need no privileges and run anywhere.
-"""
+"""The lab's systemd units pass ``systemd-analyze verify`` (skipped where systemd-analyze is missing)."""
 
 from __future__ import annotations
 

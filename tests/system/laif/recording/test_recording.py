@@ -1,4 +1,4 @@
-"""Recording to MCAP, reading back (and recovering), replaying, and re-fusing offline (laif.recording)."""
+"""The recorder as a process: after a SIGKILL everything up to the last flushed chunk reads back."""
 
 from __future__ import annotations
 

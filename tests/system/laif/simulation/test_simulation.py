@@ -1,4 +1,4 @@
-"""The offline simulation: the planar reference study and the 3-D experiment, with the claims they must show."""
+"""``laif simulate`` as a process: per-repetition JSON, a variable person, a bad parameter named."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""``laif launch``: host maps, the router first, liveliness, restarts with a cap, a clean stop."""
+"""``laif launch`` with processes: the command line, restarts with a cap and the policies, a program that fails or
+is missing, SIGTERM to everything, a service ignoring SIGTERM killed with its children."""
 
 from __future__ import annotations
 

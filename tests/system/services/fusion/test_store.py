@@ -1,4 +1,5 @@
-"""The persistent model store: bit-exact round trips, verification of every file, atomic saves."""
+"""The persistent model store under real faults: temp files of a dead writer, a writer killed with SIGKILL, a
+folder that refuses writes (chattr)."""
 
 from __future__ import annotations
 

@@ -1,8 +1,4 @@
-"""Perception without the image models: depth window, occlusion rule, pipeline, settings, errors, the sim camera.
-
-The tests that need MediaPipe, ultralytics and the real media are in
-``tests/unit/services/perception/test_models.py``.
-"""
+"""The perception service as a process: it stops cleanly on SIGTERM."""
 
 from __future__ import annotations
 

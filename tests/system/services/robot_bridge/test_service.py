@@ -1,11 +1,4 @@
-"""The robot bridge with the simulated UR5e, end to end through an in-process Zenoh router.
-
-Each test runs the service in a thread (one test runs it as a subprocess),
-drives it like the viewpoint service and the operator would (twists on the
-twist key, commands through the command queryable) and judges it only by
-what it publishes: robot states and its status. One test runs the dry run
-(``read_only``): the states carry the joint velocities it would command.
-"""
+"""The robot bridge as a process with the simulated UR5e: it rests the robot and exits on SIGTERM."""
 
 from __future__ import annotations
 

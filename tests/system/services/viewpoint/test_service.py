@@ -1,5 +1,4 @@
-"""The viewpoint service: the control law on live inputs, zero twist when idle or stale, passive mode, Q at
-fusion's estimated phase (the clock without a fresh one), observations without depth."""
+"""The viewpoint service with fusion as a process: the camera stops as soon as the fusion service dies."""
 
 from __future__ import annotations
 

@@ -1,9 +1,5 @@
-"""Recorded camera frames replayed through the perception pipeline (the ``mcap`` source) with the real models.
-
-Needs the ``perception`` extra (mediapipe, ultralytics, ai-edge-litert,
-OpenCV) and the shared models and media (``$LAIF_MODELS``, ``$LAIF_MEDIA``);
-skipped without them.
-"""
+"""Recorded camera frames (the ``mcap`` source): written as Foxglove images and read back losslessly; a recording
+without frames is named."""
 
 from __future__ import annotations
 

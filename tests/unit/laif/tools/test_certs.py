@@ -1,4 +1,5 @@
-"""``laif certs``: the lab's CA, certificates, passwords and one self-contained credential per identity."""
+"""``laif certs`` without a router: running it again keeps the CA and the passwords, the router's ACL admits the
+operator only as it should."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``laif launch``: host maps, the router first, liveliness, restarts with a cap, a clean stop."""
+"""``laif launch``'s host maps: validation, the entry a bad map names, the hosts selected."""
 
 from __future__ import annotations
 

@@ -1,10 +1,5 @@
-"""``laif viz``: the live view over a real in-process Zenoh router, checked with Foxglove's own WebSocket client.
-
-The official TypeScript client (@foxglove/ws-protocol, tests/node) subscribes to every advertised channel and
-decodes what arrives against @foxglove/schemas; the service's status, its handling of invalid input and its
-shutdown are checked as for every service. ``laif viz`` as a command finds its cell as every tool does (the
-connection options, else the one cell alive), and a client's disconnect is one INFO line of its log.
-"""
+"""``laif viz``'s log of departed clients (laif.viz.disconnects): a client's errors fold into its close, other
+errors stay."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The fusion service: tick-grid fusion, pose interpolation, training, the model store over Zenoh."""
+"""The fusion service's core without a bus: pose interpolation, fusion at the pose of capture and in any arrival
+order, two cameras, training."""
 
 from __future__ import annotations
 

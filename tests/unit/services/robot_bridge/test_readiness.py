@@ -1,9 +1,4 @@
-"""Readiness: a service's liveliness token appears only when the service can do its job.
-
-The robot bridge is ready after its loop has run its first cycles and published a state, so a command
-sent the instant its token appears is accepted; a command that reaches the loop while it is still
-starting waits for it instead of being refused.
-"""
+"""Readiness of the robot loop without a bus: a command that arrives before the loop runs waits for it."""
 
 from __future__ import annotations
 

@@ -1,13 +1,5 @@
-"""The ur_rtde backend in the robot loop, against a fake UR controller behind the two RTDE interfaces.
-
-The fake (``tests/fakes/ur_rtde.py``) records every call and integrates ``speedJ`` like an ideal arm;
-tests drop its connection, raise its safety stop or break a reading, and
-check what the loop sent: ``speedJ`` within the limits, ``speedStop`` on
-every failure path, ``moveJ``/``stopJ`` for joint moves; in read-only mode
-(the dry run) that the control interface is never even opened while the
-would-be velocities are those the commanding loop sends; and the bridge service on the fake robot, as a
-process (for the SIGTERM tests).
-"""
+"""The bridge service on the fake UR controller as a process (``python -m fakes.ur_rtde``): SIGTERM ends with
+speedStop, read-only never opens the control interface."""
 
 from __future__ import annotations
 
