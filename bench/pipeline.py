@@ -2,7 +2,8 @@
 
 Runs the services as separate processes (the demo's launch), performs active
 repetitions and measures: capture stamp of an observation to the first twist
-computed from it leaving the viewpoint service, how far fusion's tick grid
+computed from it leaving the viewpoint service and to the bridge's first cycle
+applying it, how far fusion's tick grid
 runs behind real time, ticks fused more than ``max_lag_s`` (50 ms) behind real
 time (``dropped_ticks``), and each service's CPU use during the repetitions.
 
@@ -154,12 +155,16 @@ def run(quick: bool = False) -> dict[str, Any]:
                 status = operator.status("fusion")
                 lag_p99.append(status.details["tick_lag_ms_p99"])
                 dropped = status.details["ticks_later_than_max_lag"]
+            applied = operator.status("robot_bridge").details
     samples = np.array(latency.latencies_ms)
     return {
         **ticks,
         "observation_to_twist_ms_p50": float(np.percentile(samples, 50)),
         "observation_to_twist_ms_p99": float(np.percentile(samples, 99)),
         "observations_steered": int(samples.size),
+        # To the first bridge cycle that applies it (the bridge's window of recent twists).
+        "observation_to_applied_twist_ms_p50": applied["capture_to_applied_twist_ms_p50"],
+        "observation_to_applied_twist_ms_p99": applied["capture_to_applied_twist_ms_p99"],
         "fusion_tick_lag_ms_p99": float(max(lag_p99)),
         "dropped_ticks": int(dropped),
         "cpu_percent": {name: 100.0 * seconds / wall for name, seconds in cpu.items()},

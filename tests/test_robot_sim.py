@@ -3,6 +3,7 @@ and the safety chain in closed loop with the simulated UR5e under hostile twists
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 
@@ -26,13 +27,15 @@ from laif.common.geometry import matrix_to_quat_wxyz, so3_exp
 from laif.services.robot_bridge.backend import ClockPacer
 from laif.common.reference import REFERENCE_STARTS
 from laif.services.robot_bridge.kinematics import UR5eKinematics
-from laif.services.robot_bridge.loop import RobotSnapshot
+from laif.services.robot_bridge.config import LoopSettings, RobotBridgeSettings
+from laif.services.robot_bridge.loop import RobotLoop, RobotSnapshot
 from laif.services.robot_bridge.mailbox import Mailbox
 from laif.services.robot_bridge.safety import WORKSPACE_TOLERANCE_M, SafetyLimits
 from laif.services.robot_bridge.service import state_message
 from laif.services.robot_bridge.sim.backend import SimBackend
 from laif.services.robot_bridge.sim.config import SimBackendConfig
 from laif.services.robot_bridge.trajectory import plan_joint_move
+from support.waiting import wait_for
 
 START = np.array(REFERENCE_STARTS[1])
 DT = 0.002
@@ -225,3 +228,33 @@ def test_hostile_twist_bench_meets_its_targets() -> None:
     assert figures["limit_breach_mm_max"] <= 1e3 * WORKSPACE_TOLERANCE_M
     assert figures["frozen_at_limit_cycles"] == 0
     assert figures["probe_speed_mm_s_min"] > 0.0
+
+
+def test_the_loop_measures_each_observation_to_the_cycle_applying_its_twist() -> None:
+    """Capture to applied, once per source observation: a twist sent again (the viewpoint does at every state)
+    or a jog (no source) adds nothing."""
+    settings = LoopSettings()
+    start = np.array(RobotBridgeSettings().start_joint_positions_rad)
+    backend = SimBackend(SimBackendConfig(), tuple(start), settings.period_s)
+    loop = RobotLoop(backend, UR5eKinematics(), SafetyLimits(), settings, start, lambda _s: None,
+                     logging.getLogger("test"))
+    backend.connect()
+    stop = threading.Event()
+    runner = threading.Thread(target=loop.run, args=(stop,))
+    runner.start()
+    try:
+        twist = [0.0, 0.0, 0.0, 0.0, 0.0, 0.01]
+        captured_ns = time.time_ns() - 40_000_000  # an observation captured 40 ms ago
+        for _ in range(3):
+            loop.post_twist(twist, captured_ns)
+            time.sleep(0.02)
+        loop.post_twist(twist)  # no source
+        assert wait_for(lambda: loop.statistics.twists_applied >= 1)
+        time.sleep(0.05)
+        summary = loop.statistics.summary()
+        assert loop.statistics.twists_applied == 1
+        assert 40.0 <= summary["capture_to_applied_twist_ms_p50"] < 1000.0
+    finally:
+        stop.set()
+        runner.join(5.0)
+        backend.disconnect()

@@ -100,6 +100,21 @@ class Rig:
         except queue.Empty:
             return None
 
+    def twist_after_observation(self, observation: FingertipObservation) -> CameraTwistCommand | None:
+        """The twist the service sends when ``observation`` arrives, before any further robot state."""
+        while not self.twists.empty():
+            self.twists.get()
+        self.observations.put(observation)
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            try:
+                twist = self.twists.get(timeout=max(deadline - time.monotonic(), 0.0))
+            except queue.Empty:
+                return None
+            if twist.source_stamp_ns == observation.stamp_ns:
+                return twist
+        return None
+
 
 def connected(rig: Rig) -> bool:
     return wait_for(lambda: rig.twist_after_state() is not None, 10.0)
@@ -383,11 +398,13 @@ def assert_twist(twist: CameraTwistCommand, expected: ViewpointResult) -> None:
 
 def twist_for(rig: Rig, observe: Callable[[int], FingertipObservation],
               before: Callable[[int], None] = lambda _pose_ns: None) -> tuple[CameraTwistCommand, int]:
-    """The twist answering a robot state, and that state's stamp, once the service steers by ``observe(stamp)``.
+    """The twist the service steers by once it has ``observe(stamp)``, and the stamp of the state it was
+    computed from.
 
     A robot state stamped ``pose_ns`` is answered first (the camera pose at capture is then in the service's
-    history), then ``before(pose_ns)`` runs (e.g. an estimate is published) and the observation stamped
-    ``pose_ns`` follows; every state's twist is awaited, so the twist returned answers the state returned.
+    history and the newest state), then ``before(pose_ns)`` runs (e.g. an estimate is published) and the
+    observation stamped ``pose_ns`` follows: the service computes the twist when it arrives, from that state,
+    and sends it at once.
     """
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline:
@@ -395,12 +412,9 @@ def twist_for(rig: Rig, observe: Callable[[int], FingertipObservation],
         if rig.twist_after_state(pose_ns) is None:
             continue
         before(pose_ns)
-        rig.observations.put(observe(pose_ns))
-        for _ in range(20):
-            state_ns = time.time_ns()
-            twist = rig.twist_after_state(state_ns)
-            if twist is not None and twist.source_stamp_ns == pose_ns:
-                return twist, state_ns
+        twist = rig.twist_after_observation(observe(pose_ns))
+        if twist is not None:
+            return twist, pose_ns
     raise AssertionError("the service never steered by the observation")
 
 

@@ -78,10 +78,12 @@ MOVE_SETTLE_TIMEOUT_S = 1.0
 
 
 class TimedTwist(NamedTuple):
-    """A camera twist ``[v; omega]`` (6,), world frame, and when it arrived (``time.monotonic()``, s)."""
+    """A camera twist ``[v; omega]`` (6,), world frame, when it arrived (``time.monotonic()``, s) and the
+    capture stamp of the observation it was computed from (wall clock, ns; 0: none)."""
 
     twist: FloatArray
     received_s: float
+    source_stamp_ns: int = 0
 
 
 class RobotSnapshot(NamedTuple):
@@ -121,6 +123,8 @@ class LoopStatistics:
         self._period_s = period_s
         self._period_errors_us = np.zeros(window)
         self._compute_us = np.zeros(window)
+        self._capture_to_applied_ms = np.zeros(window)
+        self.twists_applied = 0  # twists from a new observation taken by a cycle
         self.periods = 0
         self.cycles = 0
         self.overruns = 0
@@ -134,6 +138,10 @@ class LoopStatistics:
         self.periods += 1
         if period_s > OVERRUN_FACTOR * self._period_s:
             self.overruns += 1
+
+    def record_twist_applied(self, capture_to_applied_ms: float) -> None:
+        self._capture_to_applied_ms[self.twists_applied % self._capture_to_applied_ms.size] = capture_to_applied_ms
+        self.twists_applied += 1
 
     def record_compute(self, compute_s: float) -> None:
         self._compute_us[self.cycles % self._compute_us.size] = compute_s * 1e6
@@ -152,6 +160,9 @@ class LoopStatistics:
         for name, samples, count in (
             ("period_error_us", self._period_errors_us, self.periods),
             ("cycle_compute_us", self._compute_us, self.cycles),
+            # From the capture of the observation a twist was computed from to the first cycle that applies it
+            # (wall clocks: across two hosts, their offset is in it).
+            ("capture_to_applied_twist_ms", self._capture_to_applied_ms, self.twists_applied),
         ):
             recent = samples[: min(count, samples.size)].copy()
             for label, value in (("p50", 50.0), ("p99", 99.0), ("max", 100.0)):
@@ -261,6 +272,7 @@ class RobotLoop:
         self._logger = logger
         self._warn = RateLimitedLog(logger)
         self.twists: Mailbox[TimedTwist] = Mailbox()
+        self._applied_source_ns = 0  # the newest twist's source stamp a cycle applied
         self._commands: queue.SimpleQueue[_PendingCommand] = queue.SimpleQueue()
         self._running = threading.Event()
         self._ended = threading.Event()
@@ -275,9 +287,10 @@ class RobotLoop:
 
     # --- other threads -------------------------------------------------------------------------
 
-    def post_twist(self, twist: ArrayLike) -> None:
-        """Hand a camera twist ``[v; omega]`` (6,), world frame, to the loop (any thread, never blocks)."""
-        self.twists.post(TimedTwist(np.array(twist, dtype=float), time.monotonic()))
+    def post_twist(self, twist: ArrayLike, source_stamp_ns: int = 0) -> None:
+        """Hand a camera twist ``[v; omega]`` (6,), world frame, computed from the observation captured at
+        ``source_stamp_ns`` (0: none), to the loop (any thread, never blocks)."""
+        self.twists.post(TimedTwist(np.array(twist, dtype=float), time.monotonic(), source_stamp_ns))
 
     def execute(self, command: RobotCommand, timeout_s: float = 1.0) -> CommandReply:
         """Queue ``command`` for the next cycle and wait (up to ``timeout_s``) for the loop's reply.
@@ -395,6 +408,10 @@ class RobotLoop:
             self.mode = "idle"
             return self._brake(reading, frame)
         self.mode = "running"
+        source_ns = letter.value.source_stamp_ns
+        if source_ns and source_ns != self._applied_source_ns:
+            self._applied_source_ns = source_ns
+            self.statistics.record_twist_applied((time.time_ns() - source_ns) / 1e6)
         command = limit_command(self._limits, reading.q, frame.position, frame.jacobian, letter.value.twist,
                                 self._qdot_sent, self._dt)
         self._note_limits(command.active)

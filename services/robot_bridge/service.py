@@ -241,5 +241,5 @@ class RobotBridgeService(Service[RobotBridgeSettings]):
             self._warn.warning("twist-stamp", f"dropped a twist from {command.sender}: {problem}")
             return False
         assert self._loop is not None
-        self._loop.post_twist(command.linear_m_s + command.angular_rad_s)
+        self._loop.post_twist(command.linear_m_s + command.angular_rad_s, command.source_stamp_ns)
         return True

@@ -1,9 +1,12 @@
 """The viewpoint service: the active-perception control law of SPEC section 2 over Zenoh.
 
-At every robot state it computes, from the camera pose, the newest observation
-and the running repetition's Q, the camera twist that descends det P (or
-log det P) and publishes it. Outside a repetition, or when its inputs are
-stale, it publishes a zero twist; in passive mode it publishes nothing.
+When an observation arrives it computes, from it, the newest camera pose and
+the running repetition's Q, the camera twist that descends det P (or log det P)
+and publishes it at once (the bridge applies it at its next cycle). At every
+robot state it publishes that twist again, so that the bridge's watchdog sees
+a fresh command, or a zero twist when it is stale: outside a repetition, or
+when the observation or the state is too old. In passive mode it publishes
+nothing.
 
 How it steers (Q at the estimated phase, observations without depth) is
 :mod:`laif.common.steering`, which the offline study runs too. The status
@@ -75,6 +78,10 @@ class ViewpointServiceSettings(ServiceSettings, SteeringSettings):
                     "link to the camera's host; set it above the observation period plus jitter. None: off.")
 
 
+#: (linear m/s, angular rad/s, stamp of the observation it was computed from; 0: none).
+Twist = tuple[tuple[float, float, float], tuple[float, float, float], int]
+ZERO_TWIST: Twist = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0)
+
 _STEP_COUNTERS: dict[QSource, str] = {"phase": "steps_on_phase", "clock": "steps_on_clock",
                                       "first_repetition": "steps_first_repetition"}
 
@@ -96,6 +103,9 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         self.target: Target | None = None
         self.estimate: FusionEstimate | None = None  # fusion's newest estimate of this skill (any repetition)
         self.last_q_source: QSource | None = None
+        self.robot_state: RobotState | None = None  # the newest: the camera pose to steer from
+        self.command: Twist | None = None  # the twist computed at the newest observation (None: none yet)
+        self.steering_pending = False  # the newest observation's twist is being computed on its thread
         # Each event carries the fusion epoch it arrived in: one of a fusion that has gone since starts nothing.
         self.events: queue.Queue[tuple[int, RepetitionEvent]] = queue.Queue()
         self.fusion_epoch = 0  # incremented whenever fusion's liveliness token disappears
@@ -124,7 +134,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
             with self.publish_lock:
                 with self.lock:
                     self.fusion_epoch += 1
-                    steering, self.prior = self.prior is not None, None
+                    steering, self.prior, self.command = self.prior is not None, None, None
                     self.fusion_alive = False
                 self._publish_zero()
             self.bus.counters.add("fusion_lost")
@@ -140,7 +150,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
     def _publish_zero(self) -> None:
         """A zero twist now, without waiting for the next robot state."""
         if self.twist_pub is not None:
-            self._put_twist((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0)
+            self._put_twist(*ZERO_TWIST)
 
     def _put_twist(self, linear: tuple[float, float, float], angular: tuple[float, float, float],
                    source_stamp_ns: int) -> None:
@@ -162,7 +172,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
             return
         if event.event != "started":
             with self.lock:
-                self.prior = None
+                self.prior, self.command = None, None
             return
         prior = first_prior(self.settings.model)
         if event.repetition > 1:
@@ -182,6 +192,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
                                     event.repetition)
                 return
             self.prior, self.start_ns, self.repetition = prior, event.stamp_ns, event.repetition
+            self.command = None  # the previous repetition's
         self.logger.info("repetition %d started: steering with %s", event.repetition,
                          "Q = sigma0^2 I" if event.repetition == 1 else f"the model of repetition {event.repetition - 1}")
 
@@ -208,45 +219,75 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         if ray_only:
             self.bus.counters.add("ray_only_observations")
         with self.lock:
-            self.target = target
+            self.target, self.steering_pending = target, True
+        self._steer()
 
     def _on_state(self, state: RobotState) -> None:
         self.poses.add(state.stamp_ns, np.array(state.camera_position_m), np.array(state.camera_quat_wxyz))
+        self.robot_state = state
         if not self.ready.is_set():
             self.mark_ready()  # a camera pose to steer from: the service can do its job now
         if self.twist_pub is None:
             return
+        epoch = self.fusion_epoch
+        fresh = self._inputs_fresh(state, time.time_ns())
+        with self.lock:
+            command, steer = self.command, self.target is not None and not self.steering_pending
+        if fresh and command is None and steer:
+            self._steer()  # nothing to steer by from the newest observation yet (it came before the repetition)
+        else:
+            self._publish(command if fresh and command is not None else ZERO_TWIST, epoch)
+
+    def _steer(self) -> None:
+        """The twist from the newest observation and state, published at once and kept for :meth:`_on_state`."""
+        state = self.robot_state
+        if self.twist_pub is None or state is None:
+            return
         started = time.perf_counter()
         epoch = self.fusion_epoch
-        linear, angular, source = self._twist(state, time.time_ns())
+        twist = self._twist(state, time.time_ns())
+        with self.lock:
+            self.command, self.steering_pending = (twist if twist[2] else None), False
+        self._publish(twist, epoch)
+        self.step_us.append((time.perf_counter() - started) * 1e6)
+        del self.step_us[:-5000]
+
+    def _publish(self, twist: Twist, epoch: int) -> None:
         with self.publish_lock:
             if self.fusion_epoch != epoch:  # fusion went away meanwhile: its zero twist stands
                 self._publish_zero()
             else:
-                self._put_twist(linear, angular, source)
-        self.step_us.append((time.perf_counter() - started) * 1e6)
-        del self.step_us[:-5000]
+                self._put_twist(*twist)
 
-    def _twist(self, state: RobotState, now_ns: int) -> tuple[tuple[float, float, float], tuple[float, float, float], int]:
-        """(linear, angular, source observation stamp); zero when not running or the inputs are stale."""
-        zero = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0)
+    def _inputs_fresh(self, state: RobotState, now_ns: int) -> bool:
+        """Whether a repetition runs with an observation to steer by and neither it nor ``state`` is stale."""
         with self.lock:
-            prior, start_ns, repetition, target = self.prior, self.start_ns, self.repetition, self.target
-            estimate = self.estimate
-        if prior is None or target is None:
-            return zero
-        if estimate is not None and (estimate.repetition != repetition or estimate.stamp_ns < start_ns):
-            estimate = None  # another repetition's
+            running, target = self.prior is not None, self.target
+        if not running or target is None:
+            return False
         if (now_ns - state.stamp_ns) / 1e9 > self.settings.max_state_age_s:
             self.bus.counters.add("stale_state")
-            return zero
+            return False
         if (now_ns - target.stamp_ns) / 1e9 > self.settings.max_observation_age_s:
             self.bus.counters.add("stale_observation")
-            return zero
+            return False
         gap = self.settings.max_observation_gap_s
         if gap is not None and (self.last_arrival_s is None or time.monotonic() - self.last_arrival_s > gap):
             self.bus.counters.add("observation_gap")
-            return zero
+            return False
+        return True
+
+    def _twist(self, state: RobotState, now_ns: int) -> Twist:
+        """(linear, angular, source observation stamp); zero when not running or the inputs are stale."""
+        if not self._inputs_fresh(state, now_ns):
+            return ZERO_TWIST
+        with self.lock:
+            prior, start_ns, repetition, target = self.prior, self.start_ns, self.repetition, self.target
+            estimate = self.estimate
+        if prior is None or target is None:  # the repetition ended meanwhile
+            return ZERO_TWIST
+        if estimate is not None and (estimate.repetition != repetition or estimate.stamp_ns < start_ns):
+            estimate = None  # another repetition's
         rotation = quat_wxyz_to_matrix(np.array(state.camera_quat_wxyz))
         try:
             step, source = steering_step(prior, start_ns, estimate, target, state.stamp_ns,
@@ -256,7 +297,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         except ValueError as exc:  # e.g. the point is behind the camera
             self.bus.counters.add("step_errors")
             self.logger.debug("no twist: %s", exc)
-            return zero
+            return ZERO_TWIST
         self.last_q_source = source
         self.bus.counters.add(_STEP_COUNTERS[source])
         return tuple(step.v.tolist()), tuple(np.asarray(step.omega).tolist()), target.stamp_ns  # type: ignore[return-value]
