@@ -25,10 +25,11 @@ from laif.bench.workspace_limits import (
 from laif.common.geometry import matrix_to_quat_wxyz, so3_exp
 from laif.services.robot_bridge.backend import ClockPacer
 from laif.common.reference import REFERENCE_STARTS
+from laif.common.workspace import WORKSPACE_TOLERANCE_M
 from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.services.robot_bridge.loop import RobotSnapshot
 from laif.services.robot_bridge.mailbox import Mailbox
-from laif.services.robot_bridge.safety import WORKSPACE_TOLERANCE_M, SafetyLimits
+from laif.services.robot_bridge.safety import SafetyLimits
 from laif.services.robot_bridge.service import state_message
 from laif.services.robot_bridge.sim.backend import SimBackend
 from laif.services.robot_bridge.sim.config import SimBackendConfig

@@ -12,9 +12,9 @@ from pydantic import ValidationError
 
 from laif.common.geometry import so3_log
 from laif.services.robot_bridge.kinematics import UR5eKinematics
+from laif.common.workspace import WORKSPACE_TOLERANCE_M, stall_speed, workspace_limit_twist
 from laif.services.robot_bridge.safety import (
     ACCELERATION_TOLERANCE,
-    WORKSPACE_TOLERANCE_M,
     SafetyLimits,
     brake_command,
     camera_path_derivatives,
@@ -27,9 +27,7 @@ from laif.services.robot_bridge.safety import (
     outward_speed_limit,
     ramp_to_rest,
     singularity_damping,
-    stall_speed,
     workspace_limit_joint_velocity,
-    workspace_limit_twist,
 )
 
 # The shared CI cores are slow and noisy; correctness, not speed, is tested here.

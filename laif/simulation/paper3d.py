@@ -10,7 +10,7 @@ an ideal pinhole, at the paper's detector rate of about 14 Hz); the camera is
 steered by the viewpoint service's step (:func:`~laif.common.steering.steering_step`)
 from the estimates fusion would publish. The robot is an ideal twist
 integrator that keeps the camera inside the workspace (the robot bridge's
-workspace rule). The operator stops the first repetition when the person's
+workspace rule, :mod:`laif.common.workspace`). The operator stops the first repetition when the person's
 motion is over; later ones end on their data, as in the lab.
 """
 
@@ -54,7 +54,7 @@ from laif.common.scene import (
 from laif.common.settings import ModelSettings
 from laif.common.steering import SteeringSettings, Target, steering_step, target_of
 from laif.common.viewpoint import ViewpointSettings
-from laif.services.robot_bridge.safety import workspace_limit_twist
+from laif.common.workspace import workspace_limit_twist
 from laif.simulation.metrics import FloatArray, RepetitionReport, repetition_report
 
 Experiment = Literal["no_occlusion", "occlusion"]

@@ -51,6 +51,7 @@ from numpy.typing import ArrayLike
 from laif.common.bus import RateLimitedLog
 from laif.common.geometry import FloatArray
 from laif.common.messages import CommandReply, RobotCommand
+from laif.common.workspace import camera_region
 from laif.services.robot_bridge.backend import ConnectionLost, JointReading, RobotBackend, RobotFault
 from laif.services.robot_bridge.config import LoopSettings
 from laif.services.robot_bridge.kinematics import FrameState, UR5eKinematics
@@ -59,7 +60,6 @@ from laif.services.robot_bridge.safety import (
     LIMIT_NAMES,
     SafetyLimits,
     brake_command,
-    camera_region,
     limit_command,
     limit_joint_velocity,
 )
