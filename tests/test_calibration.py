@@ -399,14 +399,13 @@ class RenderingCamera:
 def test_a_live_calibration_moves_the_robot_through_the_plan_and_writes_the_result(
         renderer: Renderer, tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus],
         monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from laif.calibration import live
     from laif.client.operator import ROBOT_BRIDGE, OperatorClient
     from laif.common.service import load_settings
     from laif.services.robot_bridge.config import RobotBridgeSettings
     from laif.services.robot_bridge.service import RobotBridgeService
     from support.services import ServiceThread
     from support.waiting import wait_for
-
-    import laif.tools.calibrate as calibrate_tool
 
     cell = "caltest"
     settings = tmp_path / "robot_bridge.toml"
@@ -417,7 +416,7 @@ def test_a_live_calibration_moves_the_robot_through_the_plan_and_writes_the_resu
     bridge = load_settings(RobotBridgeSettings, "robot-bridge", settings)
     board = board_on_table(BOARD, (0.27, 0.15, 0.0))
     camera = RenderingCamera(renderer, open_bus(cell), cell, board)
-    monkeypatch.setattr(calibrate_tool, "_open_camera", lambda perception, cell_name: camera)
+    monkeypatch.setattr(live, "open_camera", lambda perception, cell_name: camera)
     with ServiceThread(RobotBridgeService, bridge):
         watcher = OperatorClient(open_bus(cell))
         assert wait_for(lambda: ROBOT_BRIDGE in watcher.alive(), 30.0)

@@ -112,3 +112,12 @@ def write_section(path: Path, section: str, values: Mapping[str, Any],
         Path(temporary).unlink(missing_ok=True)
         raise CalibrationError(f"settings file {path} cannot be written: {exc.strerror or exc}") from None
     return created
+
+
+def check_writable(path: Path | None) -> None:
+    """Refuse a ``--write`` file that is there but not TOML before any work (a live run moves the robot)."""
+    if path is not None and path.exists():
+        try:
+            read_settings_file(path)
+        except SettingsError as exc:
+            raise CalibrationError(str(exc)) from None

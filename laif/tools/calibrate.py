@@ -29,8 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import threading
-import time
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -145,13 +143,13 @@ def main(args: argparse.Namespace) -> int:
 
 def _noise_main(args: argparse.Namespace) -> int:
     from laif.calibration.noise import identify_on_cell
-    from laif.calibration.settings_file import write_section
+    from laif.calibration.settings_file import check_writable, write_section
     from laif.common.bus import Bus, open_session
 
     if not args.seconds > 0:
         raise LaifError(f"--seconds {args.seconds:g}: must be positive")
     if args.write is not None:
-        _check_writable_settings(args.write)
+        check_writable(args.write)
     joined = connection.resolve(args)
     with open_session(joined.zenoh) as session:
         cell = joined.cell or connection.only_alive_cell(session, "watch")
@@ -207,30 +205,6 @@ def _print_json(value: Any) -> None:
     print(json.dumps(value, indent=2))
 
 
-def _robot_settings(path: Path | None) -> Any:
-    from laif.common.service import load_settings
-    from laif.services.robot_bridge.config import SERVICE_NAME, RobotBridgeSettings
-
-    return load_settings(RobotBridgeSettings, SERVICE_NAME, path)
-
-
-def _nominal_hand_eye(settings: Any) -> Any:
-    from laif.calibration import transforms as tf
-
-    return tf.from_quat(settings.hand_eye.translation_m, settings.hand_eye.quat_wxyz)
-
-
-def _kinematics(settings: Any, hand_eye: Any = None) -> Any:
-    """The bridge's kinematics of ``settings``: its DH table (``[kinematics]``, the arm's factory calibration, when
-    the bridge has one) and ``hand_eye`` (default the nominal mount)."""
-    from laif.services.robot_bridge.kinematics import UR5eKinematics
-
-    kinematics = getattr(settings, "kinematics", None) if settings is not None else None
-    if kinematics is None or not hasattr(kinematics, "dh"):
-        return UR5eKinematics(hand_eye)
-    return UR5eKinematics(hand_eye, kinematics.dh())
-
-
 # -- board ----------------------------------------------------------------------------------------------
 
 
@@ -262,9 +236,9 @@ def _intrinsics_main(args: argparse.Namespace) -> int:
     from laif.calibration.errors import CalibrationError
     from laif.calibration.images import folder_images, video_frames
     from laif.calibration.intrinsics import calibrate, check_factory
-    from laif.calibration.settings_file import write_section
+    from laif.calibration.settings_file import check_writable, write_section
 
-    _check_writable_settings(args.write)
+    check_writable(args.write)
     board = _board_settings(args).board()
     if args.images is not None:
         images = list(folder_images(args.images))
@@ -365,11 +339,12 @@ def _plan_settings(args: argparse.Namespace, settings: Any, centre: Any = None, 
 
 
 def _plan_main(args: argparse.Namespace) -> int:
+    from laif.calibration.bridge import bridge_kinematics, nominal_hand_eye, robot_settings
     from laif.calibration.plan import plan
 
-    settings = _robot_settings(args.settings)
+    settings = robot_settings(args.settings)
     start = args.start or settings.start_joint_positions_rad
-    result = plan(_plan_settings(args, settings), start, _kinematics(settings, _nominal_hand_eye(settings)))
+    result = plan(_plan_settings(args, settings), start, bridge_kinematics(settings, nominal_hand_eye(settings)))
     document = result.model_dump(mode="json")
     if args.save_plan is not None:
         args.save_plan.parent.mkdir(parents=True, exist_ok=True)
@@ -392,41 +367,25 @@ def _plan_main(args: argparse.Namespace) -> int:
 
 def _solve_main(args: argparse.Namespace, pairs_path: Path) -> int:
     from laif.calibration import transforms as tf
+    from laif.calibration.bridge import bridge_kinematics, robot_settings
     from laif.calibration.camera import load_intrinsics
-    from laif.calibration.errors import CalibrationError
-    from laif.calibration.hand_eye import solve
-    from laif.calibration.pairs import build_pairs, load_pairs
-    from laif.calibration.settings_file import write_section
+    from laif.calibration.pairs import load_pairs
+    from laif.calibration.settings_file import check_writable, write_section
+    from laif.calibration.solve import solve_pairs
 
-    _check_writable_settings(args.write)
+    check_writable(args.write)
     # The joints go through the kinematics of the bridge that will use the result: --settings, else --write's file.
     robot_file = args.settings or (args.write if args.write is not None and args.write.exists() else None)
-    kinematics = _kinematics(_robot_settings(robot_file) if robot_file is not None else None)
+    kinematics = bridge_kinematics(robot_settings(robot_file) if robot_file is not None else None)
     recorded = load_pairs(pairs_path)
     board = _board_settings(args, recorded.board).board()
-    if args.intrinsics is not None:
-        intrinsics = load_intrinsics(args.intrinsics)
-    elif recorded.intrinsics is not None:
-        intrinsics = recorded.intrinsics
-    else:
-        raise CalibrationError(f"pairs file {pairs_path} has no intrinsics: give --intrinsics "
-                               "(zed2-hd720, a perception settings TOML or a laif calibrate intrinsics --json file)")
-    if not recorded.pairs:
-        raise CalibrationError(f"pairs file {pairs_path} has no pairs")
-    pairs, views = build_pairs(recorded, pairs_path.parent, board, intrinsics, kinematics)
-    result = solve(pairs, intrinsics, method=args.method)
-    report: dict[str, Any] = {"pairs_file": str(pairs_path), "pairs": len(recorded.pairs),
-                              "images": [v.model_dump(mode="json") for v in views],
-                              **result.model_dump(mode="json")}
+    intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics is not None else None
+    solution = solve_pairs(recorded, pairs_path, board, intrinsics, kinematics, args.method)
+    views, result = solution
+    report = solution.report(pairs_path, recorded)
     if args.write is not None:
-        translation = [round(v, 6) for v in result.translation_m]
-        quat = [round(v, 8) for v in result.quat_wxyz]
-        created = write_section(args.write, "hand_eye", {"translation_m": translation, "quat_wxyz": quat}, [
-            "Flange-from-camera transform (eye-in-hand).",
-            f"laif calibrate hand-eye, {_stamp()}: {result.pairs_used} pairs of {pairs_path}, {result.method}; "
-            f"residuals {result.residual_translation_mm:.2f} mm, {result.residual_rotation_deg:.3f} deg"
-            + (f", {result.reprojection_rms_px:.2f} px" if result.reprojection_rms_px is not None else "")
-            + f"; methods' spread {result.spread_translation_mm:.2f} mm, {result.spread_rotation_deg:.3f} deg"])
+        values, comments = solution.hand_eye_section(pairs_path, _stamp())
+        created = write_section(args.write, "hand_eye", values, comments)
         report["written"] = {"file": str(args.write), "section": "hand_eye", "created": created}
     if args.json:
         _print_json(report)
@@ -458,124 +417,43 @@ def _solve_main(args: argparse.Namespace, pairs_path: Path) -> int:
     return 0
 
 
-class _LiveCamera:
-    """A live source's newest frames; :meth:`capture` returns the first grey image taken after the call."""
-
-    def __init__(self, source: Any, name: Path) -> None:
-        self._source = source
-        self._stop = threading.Event()
-        self._frames = source.frames(self._stop)
-        self._name = name
-        self.intrinsics: Any = None
-
-    def capture(self) -> Any:
-        import cv2
-
-        from laif.calibration.errors import CalibrationError
-
-        after = time.time_ns()
-        for frame in self._frames:
-            if frame.stamp_ns >= after and frame.bgr is not None:
-                self.intrinsics = frame.intrinsics
-                return cv2.cvtColor(frame.bgr, cv2.COLOR_BGR2GRAY)
-        raise CalibrationError(f"the camera of {self._name} stopped delivering frames")
-
-    def close(self) -> None:
-        self._stop.set()
-        self._source.disconnect()
-
-
-def _open_camera(perception: Path, cell: str) -> Any:
-    """The camera of a perception settings file (its [source], its [intrinsics] if set), connected."""
-    from laif.calibration.errors import CalibrationError
-    from laif.common.service import load_settings
-    from laif.services.perception.settings import PerceptionSettings
-    from laif.services.perception.sources import SourceContext
-
-    settings = load_settings(PerceptionSettings, "perception", perception)
-    source = settings.source.create()
-    if source.simulated:
-        raise CalibrationError(f"the camera of {perception} is the simulated one ([source] type = \"sim\"), "
-                               "which has no images; use `laif calibrate render` for a dry run")
-    source.connect(SourceContext(camera=settings.camera, cell=cell, intrinsics=settings.intrinsics,
-                                 scale_intrinsics=settings.scale_intrinsics))
-    return _LiveCamera(source, perception)
-
-
 def _live_main(args: argparse.Namespace) -> int:
     """Move the robot through the plan with the operator client, record the pairs, solve."""
+    from laif.calibration import live
+    from laif.calibration.bridge import bridge_kinematics, nominal_hand_eye, robot_settings
     from laif.calibration.errors import CalibrationError
-    from laif.calibration.pairs import board_from_view, record_pairs
-    from laif.calibration.plan import plan
+    from laif.calibration.settings_file import check_writable
     from laif.client.operator import OperatorClient
     from laif.common.bus import Bus, open_session
 
     if args.record is None or args.perception is None:
         raise CalibrationError("--live needs --record DIR (where the pairs go) and --perception FILE (the camera)")
-    _check_writable_settings(args.write)
-    settings = _robot_settings(args.settings)
+    check_writable(args.write)
+    settings = robot_settings(args.settings)
     board_settings = _board_settings(args)
-    board = board_settings.board()
     # The operator's identity (laif certs' operator.json5), not the robot bridge's own from its settings file.
     reach = connection.resolve(args)
     zenoh, cell = reach.zenoh, reach.cell or settings.cell
-    kinematics = _kinematics(settings, _nominal_hand_eye(settings))
-    camera = _open_camera(args.perception, cell)
+    kinematics = bridge_kinematics(settings, nominal_hand_eye(settings))
+    camera = live.open_camera(args.perception, cell)
     try:
         session = open_session(zenoh)
         try:
             with Bus(session, cell) as bus:
-                client = OperatorClient(bus)
                 start = tuple(args.start or settings.start_joint_positions_rad)
                 print(f"cell {cell}: the robot goes to the start configuration {list(start)}", file=sys.stderr)
-                if not args.yes and not _confirm("move the robot to the start configuration?"):
-                    return 1
-                client.move_to(start, speed_scale=args.speed_scale)
-                image = camera.capture()
-                state = client.latest_state()
-                joints_now = state.joint_positions_rad if state is not None else start
-                centre, normal = board_from_view(image, joints_now, board, camera.intrinsics, kinematics)
-                planned = plan(_plan_settings(args, settings, centre, normal), joints_now, kinematics)
-                for reason in planned.left_out:
-                    print(f"  left out: {reason}", file=sys.stderr)
-                if len(planned.poses) < 3:
-                    raise CalibrationError(f"only {len(planned.poses)} of the planned poses are reachable")
-                print(f"the board is at {[round(float(v), 3) for v in centre]} (base frame); "
-                      f"{len(planned.poses)} poses planned", file=sys.stderr)
-                if not args.yes and not _confirm(f"move the robot through {len(planned.poses)} poses?"):
-                    return 1
-
-                def read_joints() -> Any:
-                    latest = client.latest_state()
-                    if latest is None:
-                        raise CalibrationError("no robot state from the robot bridge")
-                    return latest.joint_positions_rad
-
-                pairs_path = record_pairs(
-                    [pose.joints_rad for pose in planned.poses],
-                    lambda q: client.move_to(q, speed_scale=args.speed_scale), read_joints, camera.capture,
-                    args.record, board_settings, camera.intrinsics, settle_s=args.settle_s,
-                    progress=lambda line: print(line, file=sys.stderr))
-                print("back to the start configuration", file=sys.stderr)
-                client.move_to(start, speed_scale=args.speed_scale)
+                pairs_path = live.record_live(
+                    OperatorClient(bus), camera, start, kinematics, board_settings,
+                    lambda centre, normal: _plan_settings(args, settings, centre, normal), args.record,
+                    args.speed_scale, args.settle_s, lambda question: args.yes or _confirm(question),
+                    lambda line: print(line, file=sys.stderr))
         finally:
             session.close()
     finally:
         camera.close()
+    if pairs_path is None:
+        return 1
     return _solve_main(args, pairs_path)
-
-
-def _check_writable_settings(path: Path | None) -> None:
-    """Refuse a ``--write`` file that is there but not TOML before any work (a live run moves the robot)."""
-    from laif.calibration.errors import CalibrationError
-    from laif.common.errors import SettingsError
-    from laif.common.settings_loading import read_settings_file
-
-    if path is not None and path.exists():
-        try:
-            read_settings_file(path)
-        except SettingsError as exc:
-            raise CalibrationError(str(exc)) from None
 
 
 def _confirm(question: str) -> bool:
@@ -593,12 +471,13 @@ def _confirm(question: str) -> bool:
 
 
 def _render_main(args: argparse.Namespace) -> int:
+    from laif.calibration.bridge import nominal_hand_eye, robot_settings
     from laif.calibration.synthetic import write_dry_run
     from laif.common.reference import ZED2_HD720
 
-    settings = _robot_settings(args.settings)
+    settings = robot_settings(args.settings)
     written = write_dry_run(args.out, _board_settings(args), ZED2_HD720, settings.start_joint_positions_rad,
-                            _nominal_hand_eye(settings), views=args.views, seed=args.seed)
+                            nominal_hand_eye(settings), views=args.views, seed=args.seed)
     print(f"wrote {args.views} intrinsics views to {written['intrinsics']}, hand-eye pairs to {written['pairs']} "
           f"and the true values to {written['truth']} (ZED 2 HD720 with its distortion); try:")
     print(f"  laif calibrate intrinsics --images {written['intrinsics']} --check zed2-hd720")
