@@ -21,6 +21,13 @@ ZED2_HD720_PINHOLE = ZED2_HD720.model_copy(update={"distortion_k1_k2_p1_p2_k3": 
 # Pivot p_c of the camera motion and centre of the demonstrated path on the table (robot base frame, m).
 PIVOT_M = (0.27, 0.15, 0.0)
 
+# The camera's workspace (robot base frame, m): a box that encloses the UR5e's reach (0.85 m) above the base
+# plane, its floor raised to the lowest camera height (the reference stops downward motion below 0.20 m). The
+# robot bridge's [limits] defaults, and the region the offline simulation's camera keeps to.
+MIN_CAMERA_HEIGHT_M = 0.20
+WORKSPACE_LOWER_M = (-0.85, -0.85, 0.0)
+WORKSPACE_UPPER_M = (0.85, 0.85, 1.0)
+
 # The robot's joint configurations at the start of the three repetitions (SPEC section 6), rad.
 REFERENCE_STARTS: tuple[Joints6, ...] = (
     (0.0205, -1.4097, -2.2172, -1.0383, 2.2139, -1.2630),

@@ -30,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from laif.calibration import transforms as tf
 from laif.calibration.transforms import Transform
 from laif.common.geometry import so3_log
+from laif.common.reference import MIN_CAMERA_HEIGHT_M, PIVOT_M
 from laif.services.robot_bridge.kinematics import JOINT_LOWER, JOINT_UPPER, UR5eKinematics
 
 
@@ -38,14 +39,14 @@ class PlanSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    board_centre_m: tuple[float, float, float] = (0.27, 0.15, 0.0)
+    board_centre_m: tuple[float, float, float] = PIVOT_M
     board_normal: tuple[float, float, float] = Field(default=(0.0, 0.0, 1.0),
                                                      description="Towards the camera side of the board.")
     distance_m: float = Field(default=0.4, gt=0.1, le=1.5)
     cap_deg: float = Field(default=30.0, ge=5.0, le=70.0)
     roll_deg: float = Field(default=30.0, ge=0.0, le=90.0)
     poses: int = Field(default=12, ge=3, le=100)
-    min_camera_height_m: float = 0.20
+    min_camera_height_m: float = MIN_CAMERA_HEIGHT_M
     joint_margin_rad: float = 0.05
 
 

@@ -9,8 +9,8 @@ from the simulated camera of :mod:`laif.common.scene` (the ZED 2 at HD720 as
 an ideal pinhole, at the paper's detector rate of about 14 Hz); the camera is
 steered by the viewpoint service's step (:func:`~laif.common.steering.steering_step`)
 from the estimates fusion would publish. The robot is an ideal twist
-integrator that keeps the camera inside the workspace (the robot bridge's
-workspace rule, :mod:`laif.common.workspace`). The operator stops the first repetition when the person's
+integrator that keeps the camera inside the robot bridge's workspace (its
+rule, :mod:`laif.common.workspace`, and its default box). The operator stops the first repetition when the person's
 motion is over; later ones end on their data, as in the lab.
 """
 
@@ -32,7 +32,10 @@ from laif.common.observation import seen_fingertip
 from laif.common.pose_history import PoseHistory
 from laif.common.reference import (
     DEFAULT_STARTS,
+    MIN_CAMERA_HEIGHT_M,
     PIVOT_M,
+    WORKSPACE_LOWER_M,
+    WORKSPACE_UPPER_M,
     ZED2_HD720_PINHOLE,
     CameraStart,
 )
@@ -90,9 +93,10 @@ class Paper3DSettings:
     depth_hole_probability: float = DEPTH_HOLE_PROBABILITY
     identify_noise_s: float = 5.0
     starts: tuple[CameraStart, ...] = DEFAULT_STARTS
-    min_camera_height_m: float = 0.20
-    workspace_lower_m: tuple[float, float, float] = (-1.0, -1.0, 0.0)
-    workspace_upper_m: tuple[float, float, float] = (1.0, 1.0, 1.2)
+    # The robot bridge's workspace (its [limits] defaults).
+    min_camera_height_m: float = MIN_CAMERA_HEIGHT_M
+    workspace_lower_m: tuple[float, float, float] = WORKSPACE_LOWER_M
+    workspace_upper_m: tuple[float, float, float] = WORKSPACE_UPPER_M
     occluder_radius_m: float = 0.035
     occluder_offset_m: float = 0.12
     human: HumanSettings = field(default_factory=HumanSettings)

@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validat
 from laif.common.geometry import FloatArray
 from laif.common.kernels import as_vector
 from laif.common.messages import Joints6, Vec3
+from laif.common.reference import MIN_CAMERA_HEIGHT_M, WORKSPACE_LOWER_M, WORKSPACE_UPPER_M
 from laif.services.robot_bridge.kinematics import JOINT_LOWER, JOINT_SPEED_MAX, JOINT_UPPER
 
 
@@ -74,9 +75,9 @@ class SafetyLimits(BaseModel):
     joint_position_margin_rad: float = Field(default=0.05, ge=0.0)
     joint_lower_rad: Joints6 = tuple(JOINT_LOWER.tolist())
     joint_upper_rad: Joints6 = tuple(JOINT_UPPER.tolist())
-    min_camera_height_m: float = 0.20
-    workspace_lower_m: Vec3 = (-0.85, -0.85, 0.0)
-    workspace_upper_m: Vec3 = (0.85, 0.85, 1.0)
+    min_camera_height_m: float = MIN_CAMERA_HEIGHT_M
+    workspace_lower_m: Vec3 = WORKSPACE_LOWER_M
+    workspace_upper_m: Vec3 = WORKSPACE_UPPER_M
     workspace_deceleration_m_s2: float = Field(default=0.5, gt=0.0)
     singular_value_threshold: float = Field(default=0.1, gt=0.0)
     damping_max: float = Field(default=0.1, ge=0.0)
