@@ -1,0 +1,58 @@
+"""The docs: the site builds with ``mkdocs build --strict`` (a broken link or a missing page fails), the
+generated reference pages equal what the code writes, and the README front page stays short."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("mkdocs") is None or importlib.util.find_spec("material") is None,
+                    reason="mkdocs and mkdocs-material are not installed (the dev extra has them)")
+def test_the_site_builds_strictly(tmp_path: Path) -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--quiet",
+         "--config-file", str(ROOT / "mkdocs.yml"), "--site-dir", str(tmp_path / "site")],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    assert result.returncode == 0, f"mkdocs build --strict failed:\n{result.stdout}\n{result.stderr}"
+    assert (tmp_path / "site" / "index.html").is_file()
+
+
+def test_the_reference_pages_are_those_the_code_writes() -> None:
+    from laif.tools import reference
+
+    stale = [str(path.relative_to(ROOT)) for path, text in reference.pages().items()
+             if not path.is_file() or path.read_text(encoding="utf-8") != text]
+    assert not stale, (f"{', '.join(stale)} differ from the code: run `python -m laif.tools.reference` "
+                       "and commit the result")
+
+
+def test_the_reference_pages_hold_no_machine_specific_text() -> None:
+    for path in (ROOT / "docs" / "reference").glob("*.md"):
+        text = path.read_text(encoding="utf-8")
+        assert str(ROOT) not in text and str(Path.home()) not in text, path
+        assert " object at 0x" not in text, path
+
+
+def test_every_command_and_settings_section_is_in_the_reference() -> None:
+    from laif import cli
+
+    cli_page = (ROOT / "docs" / "reference" / "cli.md").read_text(encoding="utf-8")
+    for name in cli.COMMANDS:
+        assert f"## `laif {name}`" in cli_page, name
+    settings_page = (ROOT / "docs" / "reference" / "settings.md").read_text(encoding="utf-8")
+    for section in ("[model]", "[camera_model]", "[end]", "[phase]", "[limits]", "[loop]", "[control]",
+                    "[source] type = \"zed\"", "[backend] type = \"ur_rtde\"", "[scene]", "[[service]]"):
+        assert f"`{section}`" in settings_page, section
+
+
+def test_the_front_page_is_at_most_200_lines() -> None:
+    lines = (ROOT / "README.md").read_text(encoding="utf-8").splitlines()
+    assert len(lines) <= 200, f"README.md has {len(lines)} lines; move detail into docs/"
