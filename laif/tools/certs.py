@@ -1,7 +1,7 @@
 """``laif certs``: a test CA, TLS certificates, Zenoh passwords and the rendered Zenoh configs of a lab.
 
 For tests and for bringing up a lab; a lab with its own PKI issues the same
-files from it (see ``deploy/README.md``). Nothing this writes belongs in the
+files from it (see ``docs/lab.md``). Nothing this writes belongs in the
 repository: the output folder holds private keys and passwords (files mode
 0600, folders 0700).
 

@@ -35,7 +35,7 @@ marked)::
     config_flag = "--config"         # "" passes the path as a positional argument
     env = { LAIF_ROBOT_BRIDGE__CELL = "sim" }
     cwd = "."                        # relative to the map file; default: the launcher's directory
-    alive = "laif/sim/alive/robot_bridge"  # liveliness key (default from cell and name)
+    alive = "laif/sim/alive/robot-bridge"  # liveliness key (default laif/<cell>/alive/<name>; the bridge's token is robot-bridge)
     enabled = true
     restart = "always"               # any [defaults] key
 

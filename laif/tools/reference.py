@@ -158,6 +158,7 @@ def _option_text(action: argparse.Action) -> str:
 
 
 def _parser_section(parser: argparse.ArgumentParser, level: int, summary: str) -> list[str]:
+    parser.formatter_class = _Formatter  # sub-parsers do not inherit it: the terminal's width would show
     lines = [f"{'#' * level} `{parser.prog}`", ""]
     description = summary or parser.description or ""
     if description:
@@ -462,12 +463,14 @@ def settings_page() -> str:
 def pages() -> dict[Path, str]:
     """The pages, computed without this machine's ``LAIF_*`` variables (defaults such as ``$LAIF_MODELS/...``
     would otherwise differ from one machine to the next)."""
-    saved = {name: value for name, value in os.environ.items() if name.startswith("LAIF_")}
+    saved = {name: value for name, value in os.environ.items() if name.startswith("LAIF_") or name == "COLUMNS"}
     for name in saved:
         del os.environ[name]
+    os.environ["COLUMNS"] = "100"
     try:
         return {DOCS / "cli.md": cli_page(), DOCS / "settings.md": settings_page()}
     finally:
+        del os.environ["COLUMNS"]
         os.environ.update(saved)
 
 
@@ -476,7 +479,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--check", action="store_true",
                         help="write nothing; exit 1 when a checked-in page differs from what would be written")
     args = parser.parse_args(argv)
-    os.environ.setdefault("COLUMNS", "100")
     stale = []
     for path, text in pages().items():
         current = path.read_text(encoding="utf-8") if path.exists() else None

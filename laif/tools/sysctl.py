@@ -7,7 +7,7 @@ from pathlib import Path
 from laif.common.errors import SettingsError
 from laif.deploy import DEPLOY
 
-#: Both lab machines' settings for the lab link (a sysctl.d file; deploy/README.md, "A lab").
+#: Both lab machines' settings for the lab link (a sysctl.d file; docs/lab.md).
 LAB_LINK_SYSCTL = DEPLOY / "lab" / "sysctl" / "90-laif-lab-link.conf"
 #: The settings a LAIF sysctl file may hold and the values accepted (the kernel's own range).
 KNOWN_SETTINGS = {"net.ipv4.tcp_retries2": range(1, 256)}
