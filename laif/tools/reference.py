@@ -267,10 +267,42 @@ def _source_notes(model: type) -> dict[str, str]:
     return notes
 
 
+def _docstring_attributes(model: type) -> dict[str, str]:
+    """The ``Attributes`` (or ``Parameters``) section of a numpydoc class docstring: name -> description."""
+    doc = inspect.cleandoc(model.__dict__.get("__doc__") or "")
+    lines = doc.splitlines()
+    notes: dict[str, str] = {}
+    for start, line in enumerate(lines[:-1]):
+        if line.strip() in ("Attributes", "Parameters") and set(lines[start + 1].strip()) == {"-"}:
+            break
+    else:
+        return notes
+    names: list[str] = []
+    text: list[str] = []
+
+    def flush() -> None:
+        for name in names:
+            notes[name] = " ".join(" ".join(text).split())
+
+    for index in range(start + 2, len(lines)):
+        line = lines[index]
+        if line and not line[0].isspace():
+            if index + 1 < len(lines) and set(lines[index + 1].strip()) == {"-"}:
+                break  # the next section
+            flush()
+            names = [name.strip() for name in line.split(":")[0].split(",") if name.strip()]
+            text = []
+        elif line.strip():
+            text.append(line.strip())
+    flush()
+    return notes
+
+
 def _notes(model: type[BaseModel]) -> dict[str, str]:
     notes: dict[str, str] = {}
     for klass in reversed(model.__mro__):
         if isinstance(klass, type) and issubclass(klass, BaseModel) and klass is not BaseModel:
+            notes.update(_docstring_attributes(klass))
             notes.update(_source_notes(klass))
     return notes
 
