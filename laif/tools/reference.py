@@ -26,6 +26,7 @@ import inspect
 import io
 import math
 import os
+import re
 import sys
 import textwrap
 import tokenize
@@ -73,13 +74,24 @@ def _relative(text: str) -> str:
     return text
 
 
+_CODE_SPAN = re.compile(r"(`+)(.+?)\1")
+
+
 def _cell(text: str) -> str:
-    """One Markdown table cell: one line, pipes escaped."""
-    return " ".join(_relative(text).split()).replace("|", "\\|")
+    """One Markdown table cell: one line, pipes escaped outside code spans (the table extension keeps a code
+    span's pipes, and would show a backslash there)."""
+    text = " ".join(_relative(text).split())
+    out, position = [], 0
+    for match in _CODE_SPAN.finditer(text):
+        out.append(text[position:match.start()].replace("|", "\\|"))
+        out.append(match.group(0))
+        position = match.end()
+    out.append(text[position:].replace("|", "\\|"))
+    return "".join(out)
 
 
 def _code(text: str) -> str:
-    text = _cell(text)
+    text = " ".join(_relative(text).split())
     return f"`` {text} ``" if "`" in text else f"`{text}`"
 
 
