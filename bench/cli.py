@@ -14,6 +14,7 @@ SUITES: dict[str, str] = {
     "core": "laif.bench.core",
     "recording": "laif.bench.recording",
     "pipeline": "laif.bench.pipeline",
+    "load": "laif.bench.load",
     "faults": "laif.bench.faults.report",
     "hardening": "laif.bench.hardening",
     "cold-starts": "laif.bench.cold_starts",

@@ -26,6 +26,7 @@ import platform
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -67,11 +68,13 @@ def scaled_video(source: Path, target: Path, width: int = WIDTH, height: int = H
 
 
 def measure(video: Path, duration_s: float, warmup_s: float, occluders: dict[str, Any], camera_fps: float | None,
-            hand: dict[str, Any] | None = None) -> dict[str, Any]:
+            hand: dict[str, Any] | None = None, window: Callable[[], None] | None = None,
+            on_ready: Callable[[], None] = lambda: None) -> dict[str, Any]:
     """The service on ``video`` (looped) for ``warmup_s`` then ``duration_s``.
 
     ``occluders`` and ``hand`` override occluder and hand settings; ``camera_fps`` plays the video like a
-    camera at that rate (None: as fast as it is processed).
+    camera at that rate (None: as fast as it is processed). ``window``, when given, is the measured window
+    instead of ``duration_s``: it returns when the window is over; ``on_ready`` is called as it opens.
     """
     paced = {"realtime": True, "fps": camera_fps} if camera_fps is not None else {}
     from laif.services.perception.service import PerceptionService
@@ -113,7 +116,8 @@ def measure(video: Path, duration_s: float, warmup_s: float, occluders: dict[str
             time.sleep(warmup_s)
             first = status()
             window_start = time.time_ns()
-            time.sleep(duration_s)
+            on_ready()
+            (window or (lambda: time.sleep(duration_s)))()
             window_end = time.time_ns()
             last = status()
         finally:

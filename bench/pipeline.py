@@ -38,6 +38,7 @@ from laif.common.repetition import CameraMount, RepetitionFusion, RepetitionSett
 from laif.common.repetition.offline import START_NS, ObservedRepetition, fuse_repetition
 from laif.common.scene import SIMULATED_NOISE, TablePath, view_fingertip
 from laif.demo.run import CELL, DemoOptions, demo_plan, pipeline, run_repetition
+from laif.services.robot_bridge.config import SERVICE_NAME as BRIDGE
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
@@ -155,7 +156,7 @@ def run(quick: bool = False) -> dict[str, Any]:
                 status = operator.status("fusion")
                 lag_p99.append(status.details["tick_lag_ms_p99"])
                 dropped = status.details["ticks_later_than_max_lag"]
-            applied = operator.status("robot_bridge").details
+            applied = operator.status(BRIDGE).details
     samples = np.array(latency.latencies_ms)
     return {
         **ticks,

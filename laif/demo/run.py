@@ -80,6 +80,8 @@ class DemoOptions:
     # noise as a lab does (laif calibrate noise); 0: fusion keeps its assumed (the paper's) noise.
     identify_noise_s: float = 4.0
     noise: CameraNoise | None = None  # the identified noise perception attaches to its observations
+    # More environment per launched service (its name -> variable -> value), e.g. a benchmark's scheduling.
+    service_env: dict[str, dict[str, str]] = field(default_factory=dict)
 
 
 class Recorder:
@@ -151,7 +153,8 @@ def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint
         services.append({
             "name": name, "command": service["command"],
             "config": str((options.host_map.parent / service["config"]).resolve()),
-            "env": {**service.get("env", {}), prefix + "ZENOH__CONNECT": connect, **overrides.get(name, {})},
+            "env": {**service.get("env", {}), prefix + "ZENOH__CONNECT": connect, **overrides.get(name, {}),
+                    **options.service_env.get(name, {})},
             **{key: service[key] for key in ("restart", "alive", "startup_grace_s") if key in service},
         })
     document = {"cell": CELL, "router": {"listen": [endpoint]}, "defaults": base.get("defaults", {}),
