@@ -11,10 +11,10 @@
   receive time minus its recorded log time, less the median of that
   difference (the constant network latency); ``replay_lateness_ms_p99``:
   the publisher's own lateness against its schedule.
-- ``refuse_s_per_repetition``: ``laif refuse`` on a synthetic session
+- ``fuse_s_per_repetition``: ``laif fuse`` on a synthetic session
   (:func:`synthetic_session`: the fusion service's own code driven in
   simulated time, 8 s repetitions, 500 Hz states, 15 Hz observations, some
-  arriving late), per repetition, with ``refuse_identical`` saying whether
+  arriving late), per repetition, with ``fuse_identical`` saying whether
   every re-fused model is the live one bit for bit.
 """
 
@@ -340,20 +340,20 @@ def replay_timing(seconds: float) -> dict[str, float]:
             "replay_messages": float(len(recorded)), "replay_received": float(len(received))}
 
 
-def refuse_speed(reps: int, duration_s: float) -> dict[str, Any]:
-    from laif.recording.refuse import refuse
+def fuse_speed(reps: int, duration_s: float) -> dict[str, Any]:
+    from laif.recording.fuse import fuse
 
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "session.mcap"
         session = synthetic_session(path, Path(folder) / "live", reps=reps, duration_s=duration_s)
         began = time.perf_counter()
-        result = refuse(path, Path(folder) / "refused")
+        result = fuse(path, Path(folder) / "fused")
         elapsed = time.perf_counter() - began
     trained = [r for r in result.repetitions if r.outcome == "trained"]
-    return {"refuse_s_per_repetition": elapsed / max(1, len(trained)),
-            "refuse_repetition_s": duration_s,
-            "refuse_identical": bool(trained) and all(r.identical_to_live for r in trained),
-            "refuse_late_arrivals": session.late_arrivals}
+    return {"fuse_s_per_repetition": elapsed / max(1, len(trained)),
+            "fuse_repetition_s": duration_s,
+            "fuse_identical": bool(trained) and all(r.identical_to_live for r in trained),
+            "fuse_late_arrivals": session.late_arrivals}
 
 
 def run(quick: bool = False) -> dict[str, Any]:
@@ -363,5 +363,5 @@ def run(quick: bool = False) -> dict[str, Any]:
     results: dict[str, Any] = {k: v for k, v in throughput.items() if k != "rates"}
     results["record_rates"] = throughput["rates"]
     results.update(replay_timing(2.0 if quick else 5.0))
-    results.update(refuse_speed(2 if quick else 3, 2.0 if quick else 8.0))
+    results.update(fuse_speed(2 if quick else 3, 2.0 if quick else 8.0))
     return results

@@ -9,11 +9,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from laif.recording.refuse import refuse
+from laif.recording.fuse import fuse
 
 
 def main(recording: Path, store: Path) -> None:
-    result = refuse(recording, store)
+    result = fuse(recording, store)
     for rep in result.repetitions:
         same = {True: "the live model, bit for bit", False: "differs from the live model",
                 None: "(live model not recorded)"}[rep.identical_to_live]

@@ -35,7 +35,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("laif.bench.cli", "run a benchmark suite and print its numbers"),
     "record": ("laif.tools.record", "record the pipeline's Zenoh traffic to MCAP; `record info FILE` summarises one"),
     "replay": ("laif.recording.replay", "republish a recording on Zenoh with its recorded timing (or faster)"),
-    "refuse": ("laif.recording.refuse", "re-run fusion and DMP training offline on a recording into a model store"),
+    "fuse": ("laif.recording.fuse", "re-run fusion and DMP training offline on a recording into a model store"),
     "launch": ("laif.tools.launch", "start a host's services from a host map, restart crashed ones, stop all cleanly"),
     "perception": ("laif.services.perception.main", "the perception service: camera frames -> fingertip observations"),
     "robot-bridge": ("laif.services.robot_bridge.main", "run the robot bridge (2 ms UR5e velocity loop); "
@@ -45,6 +45,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
                                         "stop-robot, resume, jog"),
     "certs": ("laif.tools.certs", "generate a test CA, TLS certificates, Zenoh passwords and configs for a lab"),
     "calibrate": ("laif.tools.calibrate", "camera intrinsics and hand-eye calibration with a ChArUco board"),
+}
+
+#: Commands renamed, kept under their old name for one release: old name -> new name. Run by the old name, a
+#: command says once on stderr that the name is deprecated (``laif refuse`` read as "refuse", i.e. reject).
+RENAMED: dict[str, str] = {
+    "refuse": "fuse",
 }
 
 
@@ -80,11 +86,18 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (_module, summary) in COMMANDS.items():
         sub.add_parser(name, help=summary, description=summary, add_help=False)
+    for old, new in RENAMED.items():
+        summary = f"deprecated: renamed to `laif {new}` (this name goes in the next release)"
+        sub.add_parser(old, help=summary, description=summary, add_help=False)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in RENAMED:
+        print(f"laif {argv[0]}: deprecated: the command is renamed to laif {RENAMED[argv[0]]} (the old name goes in "
+              "the next release)", file=sys.stderr)
+        argv[0] = RENAMED[argv[0]]
     if not argv or argv[0] not in COMMANDS:
         build_parser().parse_args(argv)  # prints help or the usage error, and exits
         return EXIT_USAGE

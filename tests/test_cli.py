@@ -153,14 +153,32 @@ def write_recording_without_repetitions(path: Path) -> None:
             writer.write_message(keys.ROBOT_STATE.key("rec"), state, state.stamp_ns + 500_000)
 
 
-def test_refuse_check_fails_when_nothing_was_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_fuse_check_fails_when_nothing_was_fused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "idle.mcap"
     write_recording_without_repetitions(path)
-    assert run_main(["refuse", str(path), "-o", str(tmp_path / "plain")]) == 0  # without --check: a warning
+    assert run_main(["fuse", str(path), "-o", str(tmp_path / "plain")]) == 0  # without --check: a warning
     assert "nothing to re-fuse" in capsys.readouterr().out
-    assert run_main(["refuse", str(path), "-o", str(tmp_path / "checked"), "--check"]) == 1
-    assert ("laif refuse: check failed: nothing was re-fused: no repetition of skill 'default' started in the "
+    assert run_main(["fuse", str(path), "-o", str(tmp_path / "checked"), "--check"]) == 1
+    assert ("laif fuse: check failed: nothing was re-fused: no repetition of skill 'default' started in the "
             "recording") in capsys.readouterr().err
+
+
+def test_laif_refuse_still_runs_laif_fuse_and_says_once_that_it_is_renamed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "idle.mcap"
+    write_recording_without_repetitions(path)
+    assert run_main(["fuse", str(path), "-o", str(tmp_path / "new"), "--check"]) == 1
+    new = capsys.readouterr()
+    assert run_main(["refuse", str(path), "-o", str(tmp_path / "old"), "--check"]) == 1
+    old = capsys.readouterr()
+    assert old.out.replace("old", "new") == new.out  # the same command, the same result
+    notice = "laif refuse: deprecated: the command is renamed to laif fuse (the old name goes in the next release)"
+    assert old.err.splitlines() == [notice, *new.err.splitlines()]
+    assert "deprecated" not in new.err
+    from laif.cli import build_parser
+
+    assert "renamed to `laif fuse`" in build_parser().format_help()
 
 
 @pytest.mark.parametrize("command", ["schemas", "record-info"])

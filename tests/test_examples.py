@@ -85,7 +85,7 @@ def test_a_bad_observations_csv_is_named_with_its_line(tmp_path: Path) -> None:
         read_observations_csv(tmp_path / "short.csv", ZED2_HD720_PINHOLE)
 
 
-def test_a_recorded_session_refuses_into_the_live_models(tmp_path: Path) -> None:
+def test_a_recorded_session_fuses_into_the_live_models(tmp_path: Path) -> None:
     synthetic_session(tmp_path / "session.mcap", tmp_path / "live", reps=2, duration_s=1.0)
-    out = run("fuse_recording.py", tmp_path / "session.mcap", tmp_path / "refused")
+    out = run("fuse_recording.py", tmp_path / "session.mcap", tmp_path / "fused")
     assert out.count("the live model, bit for bit") == 2, out

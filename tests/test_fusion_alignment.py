@@ -107,7 +107,7 @@ def test_alignment_costs_little_for_a_person_at_the_reference_pace(first_model: 
 
 
 def test_advancing_in_chunks_fuses_the_same_repetition_bit_for_bit(first_model: ModelRecord) -> None:
-    # What the live service does (small advances as time passes) and what laif refuse does (one advance).
+    # What the live service does (small advances as time passes) and what laif fuse does (one advance).
     slow = person(0.8, 0.3)
     once, record = repetition(first_model, slow, 10.0, 2.5 * PATH.duration_s)
     for chunks in (7, 113):

@@ -24,7 +24,7 @@ from laif.common.bus import Bus
 from laif.common.messages import CompressedImage, Message, RobotState, ServiceStatus
 from laif.common.recording import DamagedRecordingError, McapFile, NotMcapError, RecordingError, RecordingWriter
 from laif.recording.recorder import McapRecorder
-from laif.recording.refuse import refuse
+from laif.recording.fuse import fuse
 from laif.recording.replay import Replayer
 from laif.services.fusion.store import ModelStore
 from laif.recording.copy import copy_recording
@@ -376,34 +376,34 @@ def test_query_replies_and_robot_commands_are_not_republished(open_bus: Callable
     assert wait_for(lambda: keys.TWIST.key(CELL) in received)
 
 
-# -- refuse ---------------------------------------------------------------------------------------
+# -- fuse -----------------------------------------------------------------------------------------
 
 
-def test_refuse_reproduces_the_live_models_bit_for_bit_including_late_arrivals(
+def test_fuse_reproduces_the_live_models_bit_for_bit_including_late_arrivals(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     session = synthetic_session(tmp_path / "session.mcap", tmp_path / "live", reps=2, duration_s=1.5)
     assert session.late_arrivals > 0  # some observations did arrive after their ticks were fused
-    assert laif_main(["refuse", str(tmp_path / "session.mcap"), "-o", str(tmp_path / "refused"), "--check",
+    assert laif_main(["fuse", str(tmp_path / "session.mcap"), "-o", str(tmp_path / "fused"), "--check",
                       "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert [r["identical_to_live"] for r in result["repetitions"]] == [True, True]
     assert all(r["late_arrivals"] > 0 and r["late_arrivals_recorded"] for r in result["repetitions"])
     for rep in (1, 2):
         live = tmp_path / "live" / "curve" / f"rep_{rep:04d}.json"
-        assert (tmp_path / "refused" / "curve" / live.name).read_bytes() == live.read_bytes()
+        assert (tmp_path / "fused" / "curve" / live.name).read_bytes() == live.read_bytes()
     # Without the late arrivals the offline run would decide differently: the record matters.
     blind = synthetic_session(tmp_path / "blind.mcap", tmp_path / "live_blind", reps=1, duration_s=1.5,
                               record_late_arrivals=False)
-    outcome = refuse(tmp_path / "blind.mcap", tmp_path / "refused_blind")
+    outcome = fuse(tmp_path / "blind.mcap", tmp_path / "fused_blind")
     assert blind.late_arrivals > 0 and outcome.repetitions[0].identical_to_live is False
     assert any("assuming no observation arrived late" in w for w in outcome.warnings)
     # The store must be new; overridden settings give another model (and --check says so).
     with pytest.raises(RecordingError, match="already holds"):
-        refuse(tmp_path / "session.mcap", tmp_path / "refused")
+        fuse(tmp_path / "session.mcap", tmp_path / "fused")
     settings = tmp_path / "fusion.toml"
     settings.write_text('skill = "curve"\n[[cameras]]\nname = "cam0"\n[camera_model]\nsigma_depth_m = 0.05\n')
-    assert laif_main(["refuse", str(tmp_path / "session.mcap"), "-o", str(tmp_path / "other"), "--settings",
+    assert laif_main(["fuse", str(tmp_path / "session.mcap"), "-o", str(tmp_path / "other"), "--settings",
                       str(settings), "--check"]) == 1
     assert "DIFFERS" in capsys.readouterr().out
     assert ModelStore(tmp_path / "other").repetitions("curve") == [1, 2]

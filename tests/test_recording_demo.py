@@ -13,7 +13,7 @@ from laif.common import keys
 from laif.common.bus import ZenohSettings, open_session
 from laif.demo.run import CELL, SKILL, DemoOptions, run_demo
 from laif.common.recording import McapFile
-from laif.recording.refuse import recorded_fusion_settings
+from laif.recording.fuse import recorded_fusion_settings
 from laif.recording.replay import Replayer
 from laif.services.fusion.service import FusionService
 from laif.services.fusion.settings import FusionSettings
@@ -72,18 +72,18 @@ def test_the_demo_run_folder_holds_a_complete_recording_of_the_session(demo: Pat
     assert all(entry["failed"] == 0 and entry["decoded"] == entry["messages"] for entry in report["topics"].values())
 
 
-def test_refuse_reproduces_the_live_models_bit_for_bit(demo: Path, tmp_path: Path,
-                                                        capsys: pytest.CaptureFixture[str]) -> None:
-    assert laif_main(["refuse", str(demo / "session.mcap"), "-o", str(tmp_path / "refused"), "--check"]) == 0
+def test_fuse_reproduces_the_live_models_bit_for_bit(demo: Path, tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    assert laif_main(["fuse", str(demo / "session.mcap"), "-o", str(tmp_path / "fused"), "--check"]) == 0
     assert capsys.readouterr().out.count("identical to the live model") == 2
-    assert live_models(tmp_path / "refused") == live_models(demo / "models") and len(live_models(demo / "models")) == 2
+    assert live_models(tmp_path / "fused") == live_models(demo / "models") and len(live_models(demo / "models")) == 2
 
 
 def test_the_recording_replayed_into_a_fresh_fusion_service_gives_the_identical_models(
     demo: Path, tmp_path: Path, client_settings: ZenohSettings
 ) -> None:
     """Follow mode applies the live run's late-arrival decisions (the replayer puts the recorded fusion status
-    listing them before each repetition's start) and ends each repetition at its recorded stop, as laif refuse
+    listing them before each repetition's start) and ends each repetition at its recorded stop, as laif fuse
     does: the models are the live ones, bit for bit, however fast the replay."""
     file = McapFile(demo / "session.mcap")
     values, _source = recorded_fusion_settings(file, CELL)
@@ -103,7 +103,7 @@ def replay_into_fresh_fusion(file: McapFile, values: dict, store: Path,
                     keys.REPETITION_EVENT.key(CELL)):
             assert subscribed(session, key), key
         # As fast as possible: nothing depends on the replay's timing (the live run's late arrivals and stops are
-        # the recorded ones, as in laif refuse).
+        # the recorded ones, as in laif fuse).
         stats = Replayer(session, file, speed=0.0, key_exprs=[
             keys.ROBOT_STATE.key(CELL), keys.FINGERTIP.pattern(CELL), keys.REPETITION_EVENT.key(CELL)]).run()
         assert stats.fusion_decisions == 2  # each repetition's recorded late arrivals, put before its start

@@ -68,7 +68,7 @@ def exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 def test_the_export_keeps_every_recorded_message_as_it_was_and_adds_the_scene(exported: tuple[Path, Path]) -> None:
     source, output = exported
-    assert raw(output) == raw(source)  # topics, log and publish times, bytes: laif refuse reads the same file
+    assert raw(output) == raw(source)  # topics, log and publish times, bytes: laif fuse reads the same file
     with McapFile(output) as file:
         channels = {c.topic: c for c in file.channels.values()}
         assert file.complete

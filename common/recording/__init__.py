@@ -3,7 +3,7 @@
 - :mod:`laif.common.recording.writer`: the file layout and crash tolerance.
 - :mod:`laif.common.recording.reader`: reading recordings, recovering truncated and damaged ones.
 
-Both the tools (``laif record``, ``laif replay``, ``laif refuse``) and the
+Both the tools (``laif record``, ``laif replay``, ``laif fuse``) and the
 services (perception's ``mcap`` source) read and write it, so it is a common
 module. Every error is a :class:`~laif.common.recording.errors.RecordingError`.
 """

@@ -6,7 +6,7 @@ from laif.common.errors import LaifError
 
 
 class RecordingError(LaifError):
-    """Base of every error of ``laif record``, ``laif replay`` and ``laif refuse``."""
+    """Base of every error of ``laif record``, ``laif replay`` and ``laif fuse``."""
 
 
 class NotMcapError(RecordingError):

@@ -192,7 +192,7 @@ def pipeline(experiment: str, options: DemoOptions,
         with open_session(ZenohSettings(mode="client", connect=[endpoint])) as session, Bus(session, CELL) as bus:
             camera = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get("camera", "cam0")
             # Everything on the cell's keys, the services' settings and the trained models, for
-            # `laif record info`, `laif replay` and `laif refuse` (which re-fuses it bit for bit).
+            # `laif record info`, `laif replay` and `laif fuse` (which re-fuses it bit for bit).
             recording = (McapRecorder(session, folder / "session.mcap", cell=CELL, foxglove=options.record_scene)
                          if options.record else None)
             with recording if recording is not None else contextlib.nullcontext():

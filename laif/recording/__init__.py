@@ -2,7 +2,7 @@
 
 - :mod:`laif.recording.recorder`: ``laif record`` (Zenoh -> MCAP).
 - :mod:`laif.recording.replay`: ``laif replay`` (MCAP -> Zenoh, with the recorded timing).
-- :mod:`laif.recording.refuse`: ``laif refuse`` (fusion and DMP training on a recording, bit for bit).
+- :mod:`laif.recording.fuse`: ``laif fuse`` (fusion and DMP training on a recording, bit for bit).
 - :mod:`laif.recording.frames`: camera frames (video, images) as CompressedImage recordings for the perception
   ``mcap`` source.
 

@@ -20,7 +20,7 @@ What is recorded
   counters) when the recording starts -- as ``laif.service.<name>`` metadata
   records and as messages on the status channels -- and again after each
   repetition ends (the fusion status then lists the repetition's late
-  arrivals, which ``laif refuse`` needs for a bit-exact re-run).
+  arrivals, which ``laif fuse`` needs for a bit-exact re-run).
 - The models already in the store when the recording starts and each newly
   trained one (replies of ``laif/<cell>/model/<skill>/<rep>``), so a
   recording can be re-fused from where the live run started and the result

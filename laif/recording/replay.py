@@ -14,14 +14,14 @@ wall clock instead, for consumers that need live-looking stamps (e.g.
 out unless ``commands`` is set: a running robot bridge would execute them.
 
 For that following fusion service, so that it trains the live models bit for
-bit however fast the replay (as ``laif refuse`` does offline), two things
+bit however fast the replay (as ``laif fuse`` does offline), two things
 differ from the plain log-time order (not with ``restamp``, whose stamps are
 no longer the recorded ones, nor with ``fusion_decisions = False``):
 
 - one recorded reply goes out: just before each repetition's ``started``
   event, the recorded fusion status that lists the repetition's late arrivals
-  (the first one after its stop, as ``laif refuse`` pairs them:
-  :class:`~laif.recording.refuse.RecordedLateArrivals`) is put on the fusion's
+  (the first one after its stop, as ``laif fuse`` pairs them:
+  :class:`~laif.recording.fuse.RecordedLateArrivals`) is put on the fusion's
   status key; the follower applies the live run's decisions instead of
   deciding anew from the replay's timing;
 - robot states stamped past a repetition's recorded stop wait until its
@@ -55,7 +55,7 @@ from laif.common.recording.reader import McapFile, RecordedMessage
 from laif.tools import connection
 
 if TYPE_CHECKING:
-    from laif.recording.refuse import RecordedLateArrivals
+    from laif.recording.fuse import RecordedLateArrivals
 
 LOGGER = logging.getLogger("laif.replay")
 COMMAND_TOPICS = (keys.TWIST,)  # published commands: a live robot bridge would execute them
@@ -168,7 +168,7 @@ class Replayer:
         speed = self.speed
         lateness = self.stats.lateness_ms
         if self.fusion_decisions and self._decisions is None:
-            from laif.recording.refuse import RecordedLateArrivals  # fusion's code: only when needed
+            from laif.recording.fuse import RecordedLateArrivals  # fusion's code: only when needed
 
             self._decisions = RecordedLateArrivals.read(self.file)
         order = None if self._decisions is None else _FollowOrder(self._decisions)
@@ -217,7 +217,7 @@ class Replayer:
 
 class _FollowOrder:
     """What a following fusion needs besides the log-time order (see the module doc), from the recording's
-    repetitions (:class:`~laif.recording.refuse.RecordedLateArrivals`)."""
+    repetitions (:class:`~laif.recording.fuse.RecordedLateArrivals`)."""
 
     def __init__(self, decisions: RecordedLateArrivals) -> None:
         self.decisions = decisions

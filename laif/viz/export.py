@@ -8,7 +8,7 @@ Two ways to get them, with the same bytes for the same messages:
   (:func:`export_foxglove`): a copy of ``IN`` with every channel, message,
   metadata record and attachment as they were, plus the scene channels.
 
-The raw ``laif/...`` channels are never changed, so ``laif refuse`` and
+The raw ``laif/...`` channels are never changed, so ``laif fuse`` and
 ``laif replay`` read an exported file exactly as the original. The scene's
 channels are marked ``laif.kind = viz``: replay does not republish them and
 the LAIF reader does not decode them as LAIF messages. Their log time is the

@@ -424,7 +424,7 @@ class FusionService(Service[FusionSettings]):
             first, end = fusion.advance(horizon)
             if running.stop_ns is None and fusion.end_reason is not None and not self.settings.follow_events:
                 # The data ended it: the stop is the tick at which it did (nothing after it was fused). Following,
-                # the recorded stop is the stop (as in laif refuse): the live operator's stop may have come first,
+                # the recorded stop is the stop (as in laif fuse): the live operator's stop may have come first,
                 # while the data end, at an earlier tick, had not been fused yet; either way no tick after the
                 # data end is fused.
                 running.stop_ns = fusion.tick_stamp_ns(fusion.end_tick)  # type: ignore[arg-type]
@@ -623,7 +623,7 @@ class FusionService(Service[FusionSettings]):
                 "tick_lag_ms_p99": float(np.percentile(lag, 99)),
                 "ticks_later_than_max_lag": self.late_ticks,
                 # Per finished repetition: [camera, seq, stamp_ns, first tick that used it] of each observation
-                # that arrived after a tick at or past its stamp was fused (laif refuse replays these).
+                # that arrived after a tick at or past its stamp was fused (laif fuse replays these).
                 "late_arrivals": {str(rep): [list(a) for a in late] for rep, late in self.late_arrivals.items()},
                 # Repetitions a previous process was running when it died (reported aborted at this start).
                 "interrupted_repetitions": list(self.interrupted),

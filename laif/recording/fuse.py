@@ -1,4 +1,4 @@
-"""``laif refuse FILE.mcap``: fusion and DMP training re-run offline on a recording, into a model store.
+"""``laif fuse FILE.mcap``: fusion and DMP training re-run offline on a recording, into a model store.
 
 Inputs taken from the recording (cell from its ``laif.recording`` metadata):
 
@@ -67,8 +67,8 @@ from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import ModelStore
 
 
-class RefuseError(RecordingError):
-    """``laif refuse`` cannot re-run fusion on a recording (names what is missing)."""
+class FuseError(RecordingError):
+    """``laif fuse`` cannot re-run fusion on a recording (names what is missing)."""
 
 
 class _RecordedFusionSettings(FusionSettings):
@@ -83,7 +83,7 @@ class _RecordedFusionSettings(FusionSettings):
 
 
 @dataclass
-class RefusedRepetition:
+class FusedRepetition:
     """The offline result of one recorded repetition."""
 
     repetition: int
@@ -105,13 +105,13 @@ class RefusedRepetition:
 
 
 @dataclass
-class RefuseResult:
+class FuseResult:
     store_dir: str
     cell: str
     skill: str
     settings_source: str
     seeded: list[int] = field(default_factory=list)
-    repetitions: list[RefusedRepetition] = field(default_factory=list)
+    repetitions: list[FusedRepetition] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
@@ -166,7 +166,7 @@ class RecordedLateArrivals:
     for a whole file), it pairs every repetition -- known by its cell and the log time of its ``started``
     event -- with the first fusion status reply after its ``stopped`` (or ``aborted``) event that lists it
     (and notes that stop: :attr:`stops`).
-    ``laif refuse`` applies these decisions offline and ``laif replay`` republishes the status before the
+    ``laif fuse`` applies these decisions offline and ``laif replay`` republishes the status before the
     repetition's ``started`` event, for a fusion service in follow mode to apply them live: both through
     :func:`~laif.common.repetition.replayed_first_tick`.
     """
@@ -227,25 +227,25 @@ class _Repetition:
     reason: str = ""
 
 
-def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: FusionSettings | None = None,
-           cell: str | None = None, overwrite: bool = False) -> RefuseResult:
+def fuse(recording: str | Path | McapFile, store_dir: str | Path, settings: FusionSettings | None = None,
+         cell: str | None = None, overwrite: bool = False) -> FuseResult:
     """Re-run fusion and training on ``recording`` into the model store ``store_dir`` (see the module doc)."""
     file = recording if isinstance(recording, McapFile) else McapFile(recording)
     cell = cell or recording_cell(file)
     if cell is None:
-        raise RefuseError(f"{file.name}: cannot tell the recording's cell; pass --cell")
+        raise FuseError(f"{file.name}: cannot tell the recording's cell; pass --cell")
     source = "--settings"
     if settings is None:
         values, source = recorded_fusion_settings(file, cell)
         if values is None:
-            raise RefuseError(f"{file.name} holds no fusion settings (no laif.service.fusion metadata and no "
+            raise FuseError(f"{file.name} holds no fusion settings (no laif.service.fusion metadata and no "
                               "fusion status reply): pass --settings fusion.toml")
         try:
             settings = _RecordedFusionSettings(**migrated_fusion_settings(values))
         except Exception as exc:  # noqa: BLE001 - pydantic's error, with the recorded value
-            raise RefuseError(f"the recorded fusion settings do not load in this version: {exc}") from None
+            raise FuseError(f"the recorded fusion settings do not load in this version: {exc}") from None
     skill = settings.skill
-    result = RefuseResult(str(store_dir), cell, skill, source)
+    result = FuseResult(str(store_dir), cell, skill, source)
     result.warnings += [f"recording: {p}" for p in file.problems]
 
     state_key = keys.ROBOT_STATE.key(cell)
@@ -290,8 +290,8 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
     existing = store.repetitions(skill)
     started = {rep.number for rep in repetitions}
     if existing and not overwrite:
-        raise RefuseError(f"the store {store_dir} already holds repetitions {existing} of {skill!r}: "
-                          "use an empty directory (or --overwrite)")
+        raise FuseError(f"the store {store_dir} already holds repetitions {existing} of {skill!r}: "
+                        "use an empty directory (or --overwrite)")
     for _log, record in sorted(models, key=lambda item: item[1].repetition):
         if record.repetition not in started and record.repetition not in store.repetitions(skill):
             store.save(record, overwrite=overwrite)
@@ -301,7 +301,7 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
     stamps = np.array(state_stamps, dtype=np.int64)
     for rep in repetitions:
         began = time.perf_counter()
-        outcome = RefusedRepetition(rep.number, rep.start_ns, rep.stop_ns or 0, rep.outcome, rep.reason)
+        outcome = FusedRepetition(rep.number, rep.start_ns, rep.stop_ns or 0, rep.outcome, rep.reason)
         result.repetitions.append(outcome)
         if rep.stop_ns is None or rep.stop_log_ns is None:
             result.warnings.append(f"repetition {rep.number} has no stop event in the recording: not re-fused")
@@ -352,7 +352,7 @@ def refuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fu
     return result
 
 
-def _check_states(stamps: np.ndarray, rep: _Repetition, settings: FusionSettings, result: RefuseResult) -> None:
+def _check_states(stamps: np.ndarray, rep: _Repetition, settings: FusionSettings, result: FuseResult) -> None:
     assert rep.stop_ns is not None
     inside = stamps[(stamps >= rep.start_ns - int(settings.max_observation_age_s * 1e9)) & (stamps <= rep.stop_ns)]
     if inside.size < 2:
@@ -380,7 +380,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--settings", type=Path, default=None, metavar="FUSION_TOML",
                         help="fusion settings to use instead of the recorded ones (LAIF_FUSION__* apply on top)")
     parser.add_argument("-o", "--output", type=Path, default=None, metavar="STORE_DIR",
-                        help="model store to write (default: <FILE without .mcap>.refused next to the file)")
+                        help="model store to write (default: <FILE without .mcap>.fused next to the file)")
     parser.add_argument("--cell", default=None, help="the recording's cell (default: from its metadata)")
     parser.add_argument("--overwrite", action="store_true", help="replace repetitions already in the store")
     parser.add_argument("--check", action="store_true",
@@ -395,10 +395,10 @@ def main(args: argparse.Namespace) -> int:
         try:
             settings = load_settings(FusionSettings, "fusion", args.settings)
         except SettingsError as exc:
-            raise RefuseError(str(exc)) from None
-    output = args.output or args.file.with_suffix(".refused")
+            raise FuseError(str(exc)) from None
+    output = args.output or args.file.with_suffix(".fused")
     with McapFile(args.file) as file:
-        result = refuse(file, output, settings, args.cell, args.overwrite)
+        result = fuse(file, output, settings, args.cell, args.overwrite)
     if args.json:
         print(json.dumps(result.as_dict(), indent=2))
     else:
@@ -422,13 +422,13 @@ def main(args: argparse.Namespace) -> int:
     if args.check:
         failures = check_failures(result)
         for failure in failures:
-            print(f"laif refuse: check failed: {failure}", file=sys.stderr)
+            print(f"laif fuse: check failed: {failure}", file=sys.stderr)
         if failures:
             return 1
     return 0
 
 
-def check_failures(result: RefuseResult) -> list[str]:
+def check_failures(result: FuseResult) -> list[str]:
     """Why ``--check`` fails: nothing re-fused, or a re-fused model that is not (known to be) the live one."""
     trained = [r for r in result.repetitions if r.outcome == "trained"]
     if not trained:
