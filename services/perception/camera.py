@@ -50,7 +50,7 @@ def undistort_pixels(pixels: Sequence[Sequence[float]] | np.ndarray, intrinsics:
     uv = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
     if not has_distortion(intrinsics) or uv.size == 0:
         return uv.copy()
-    import cv2  # the perception extra; only cameras with distortion get here
+    import cv2  # only cameras with distortion get here
 
     k = np.array([[intrinsics.fx_px, 0.0, intrinsics.cx_px], [0.0, intrinsics.fy_px, intrinsics.cy_px], [0, 0, 1]])
     d = np.array(intrinsics.distortion_k1_k2_p1_p2_k3, dtype=np.float64)

@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from laif.common.errors import ModelFileError
-from laif.services.perception.models import default_model_path, read_model_file
+from laif.services.perception.models import default_model_path, read_model_file, require_perception_extra
 
 INDEX_FINGER_TIP = 8
 MODEL_SETTING = "perception.hand.model_path"
@@ -95,6 +95,7 @@ class HandDetector:
     def __init__(self, settings: HandSettings, running_mode: Literal["video", "image"] | None = None) -> None:
         self.settings = settings
         self.running_mode = running_mode or settings.running_mode
+        require_perception_extra("the hand detector (MediaPipe)", "mediapipe")
         model = read_model_file(settings.model_path, MODEL_SETTING, "MediaPipe hand landmarker model")
         import cv2
         import mediapipe as mp

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import importlib
 import os
 from pathlib import Path
 
-from laif.common.errors import ModelFileError
+from laif.common.errors import ModelFileError, SettingsError
 
 MODELS_ENV = "LAIF_MODELS"
 
@@ -19,6 +20,17 @@ def default_model_path(filename: str) -> Path | None:
 def env_name(setting: str) -> str:
     """The environment override of a dotted setting, e.g. ``LAIF_PERCEPTION__HAND__MODEL_PATH``."""
     return "LAIF_" + setting.upper().replace(".", "__")
+
+
+def require_perception_extra(what: str, *modules: str) -> None:
+    """Raise :class:`SettingsError` naming the perception extra when one of ``modules`` does not import (an install
+    without it: ``./run demo`` sets up the core, which runs the simulated camera only)."""
+    for module in modules:
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise SettingsError(f"{what} needs {module}, which is not installed ({exc}): install the perception "
+                                "extra, pip install 'laif[perception]'") from None
 
 
 def read_model_file(path: Path | None, setting: str, what: str) -> bytes:

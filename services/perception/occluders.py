@@ -42,7 +42,7 @@ from laif.services.perception.detections import (
     join_crop,
     with_depths,
 )
-from laif.services.perception.models import default_model_path, read_model_file
+from laif.services.perception.models import default_model_path, read_model_file, require_perception_extra
 from laif.services.perception.sources.base import Frame
 from laif.services.perception.stats import RateMeter
 
@@ -142,8 +142,9 @@ class OccluderDetector:
     def __init__(self, settings: OccluderSettings, depth: DepthSettings) -> None:
         self.settings = settings
         self.depth = depth
-        weights = read_model_file(settings.model_path, MODEL_SETTING, "YOLO model")  # exists and is readable
         _quiet_ultralytics()
+        require_perception_extra("the occluder detector (YOLO)", "torch", "ultralytics")
+        weights = read_model_file(settings.model_path, MODEL_SETTING, "YOLO model")  # exists and is readable
         import torch
         from ultralytics import YOLO
         from ultralytics.utils import NUM_THREADS
