@@ -11,23 +11,31 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+PIP = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
 
 
 @pytest.fixture(scope="module")
-def installed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
-    """The environment of a process that imports ``laif`` from a fresh non-editable install."""
+def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    """The wheel built from the repository, and what the build printed."""
     wheels = tmp_path_factory.mktemp("wheel")
-    target = tmp_path_factory.mktemp("site")
-    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
-    subprocess.run([*pip, "wheel", "--no-deps", "--no-build-isolation", str(REPO), "-w", str(wheels)],
-                   check=True, capture_output=True, timeout=300)
+    build = subprocess.run([*PIP, "wheel", "--no-deps", "--no-build-isolation", str(REPO), "-w", str(wheels)],
+                           check=True, capture_output=True, text=True, timeout=300)
     [wheel] = wheels.glob("laif-*.whl")
-    subprocess.run([*pip, "install", "--no-deps", "--target", str(target), str(wheel)],
+    return wheel, build.stdout + build.stderr
+
+
+@pytest.fixture(scope="module")
+def installed(built: tuple[Path, str], tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    """The environment of a process that imports ``laif`` from a fresh non-editable install."""
+    wheel, _output = built
+    target = tmp_path_factory.mktemp("site")
+    subprocess.run([*PIP, "install", "--no-deps", "--target", str(target), str(wheel)],
                    check=True, capture_output=True, timeout=300)
     return {**os.environ, "PYTHONPATH": str(target)}
 
@@ -35,6 +43,25 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
 def _laif(args: list[str], env: dict[str, str], cwd: Path, timeout_s: float) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "laif", *args], env=env, cwd=cwd, capture_output=True, text=True,
                           timeout=timeout_s)
+
+
+def test_the_build_prints_no_packaging_warning(built: tuple[Path, str]) -> None:
+    """setuptools warns about a data folder that is not a declared package ("there is no concept of package data
+    directory") and about a deprecated license table: neither may be left in the declaration."""
+    _wheel, output = built
+    # setuptools' warnings: a "...Warning: ..." line framed by "!!" (pip's own say "WARNING:").
+    assert [line for line in output.splitlines() if "Warning" in line or "!!" in line] == [], output
+
+
+def test_the_wheel_carries_every_deployment_file(built: tuple[Path, str]) -> None:
+    wheel, _output = built
+    with zipfile.ZipFile(wheel) as archive:
+        shipped = {name.removeprefix("laif/deploy/") for name in archive.namelist() if name.startswith("laif/deploy/")}
+    tracked = subprocess.run(["git", "ls-files", "deploy"], cwd=REPO, capture_output=True, text=True, check=True,
+                             timeout=60).stdout.split()
+    if not tracked:
+        pytest.skip("not a git checkout")
+    assert {path.removeprefix("deploy/") for path in tracked} <= shipped
 
 
 def test_the_installed_package_is_the_one_imported(installed: dict[str, str], tmp_path: Path) -> None:
