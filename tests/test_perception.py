@@ -7,6 +7,7 @@ The tests that need MediaPipe, ultralytics and the real media are in
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -682,3 +683,18 @@ def test_image_folder_with_aligned_millimetre_depth(tmp_path: Path) -> None:
         VideoSourceConfig(path=colour, depth=depth).create().connect(SourceContext())
     with pytest.raises(SettingsError, match="no such file"):
         VideoSourceConfig(path=tmp_path / "missing.mp4").create().connect(SourceContext())
+
+
+@pytest.mark.parametrize(("missing", "build", "what"), [
+    ("mediapipe", lambda: HandDetector(HandSettings()), "the hand detector (MediaPipe) needs mediapipe"),
+    ("torch", lambda: OccluderDetector(OccluderSettings(), DepthSettings()), "the occluder detector (YOLO) needs torch"),
+])
+def test_a_detector_without_the_perception_extra_says_in_one_line_which_extra_to_install(
+    missing: str, build: Callable[[], object], what: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(sys.modules, missing, None)  # as on a core install: importing it fails
+    with pytest.raises(SettingsError) as raised:
+        build()  # before the model file is looked for: the extra is the first thing missing
+    message = str(raised.value)
+    assert message.startswith(what) and message.endswith("install the perception extra, pip install "
+                                                         "'laif[perception]'") and "\n" not in message
