@@ -409,17 +409,17 @@ def test_fuse_reproduces_the_live_models_bit_for_bit_including_late_arrivals(
     assert ModelStore(tmp_path / "other").repetitions("curve") == [1, 2]
 
 
-def test_refuse_takes_what_fusion_received_not_what_the_recorder_logged_before_the_stop(tmp_path: Path) -> None:
+def test_fuse_takes_what_fusion_received_not_what_the_recorder_logged_before_the_stop(tmp_path: Path) -> None:
     """The recorder is another subscriber: an observation fusion fused just before the stop may be logged after
     the stop event. The status's ``received_through_ns`` keeps the replay exact; a recording without it (made
     before it was listed) decides by the log order and, here, differs."""
     delayed = dict(reps=2, duration_s=1.5, recorder_delay_s=0.05)
     synthetic_session(tmp_path / "session.mcap", tmp_path / "live", **delayed)  # type: ignore[arg-type]
-    outcome = refuse(tmp_path / "session.mcap", tmp_path / "refused")
+    outcome = fuse(tmp_path / "session.mcap", tmp_path / "fused")
     assert [r.identical_to_live for r in outcome.repetitions] == [True, True]
     synthetic_session(tmp_path / "old.mcap", tmp_path / "live_old", record_late_arrivals=False,
                       **delayed)  # type: ignore[arg-type]
-    old = refuse(tmp_path / "old.mcap", tmp_path / "refused_old")
+    old = fuse(tmp_path / "old.mcap", tmp_path / "fused_old")
     assert False in [r.identical_to_live for r in old.repetitions]
 
 

@@ -1,7 +1,7 @@
 """When a repetition ends: one ``[end]`` section, evaluated on the data clock (the tick times), and why it ended.
 
 Every end but the operator's is decided here, tick by tick, from what the
-repetition has seen; the fusion service, ``laif refuse`` and the offline study
+repetition has seen; the fusion service, ``laif fuse`` and the offline study
 evaluate the same rules on the same ticks, so a recording replays to the same
 end. In order of precedence at a tick:
 

@@ -1,5 +1,5 @@
 """One repetition's fusion on a fixed tick grid, independent of Zenoh: the code that the fusion service, ``laif
-refuse`` and the offline study all drive.
+fuse`` and the offline study all drive.
 
 The caller passes in what differs between them: the camera pose lookup (the
 robot states over Zenoh, a recording's, the simulated robot's), the clock

@@ -5,7 +5,7 @@ The live fusion lists each one with the first tick that used it
 camera, the newest observation it received
 (:attr:`~laif.common.repetition.fusion.RepetitionFusion.received_through_ns`),
 in its status; both replays of a recording apply those decisions instead of
-deciding anew from the replay's own timing: ``laif refuse`` and a fusion service
+deciding anew from the replay's own timing: ``laif fuse`` and a fusion service
 in follow mode (``laif replay`` republishes the recorded status before the
 repetition's start).
 """
