@@ -30,6 +30,7 @@ validation:
     unrecognized_links: warn
 nav:
   - Home: index.md
+  - Installing: install.md
   - The demo: demo.md
   - Offline studies: studies.md
   - The method: method.md
