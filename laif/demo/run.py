@@ -80,6 +80,8 @@ class DemoOptions:
     # noise as a lab does (laif calibrate noise); 0: fusion keeps its assumed (the paper's) noise.
     identify_noise_s: float = 4.0
     noise: CameraNoise | None = None  # the identified noise perception attaches to its observations
+    # More environment per launched service (its name -> variable -> value), e.g. a benchmark's scheduling.
+    service_env: dict[str, dict[str, str]] = field(default_factory=dict)
 
 
 class Recorder:
@@ -151,7 +153,8 @@ def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint
         services.append({
             "name": name, "command": service["command"],
             "config": str((options.host_map.parent / service["config"]).resolve()),
-            "env": {**service.get("env", {}), prefix + "ZENOH__CONNECT": connect, **overrides.get(name, {})},
+            "env": {**service.get("env", {}), prefix + "ZENOH__CONNECT": connect, **overrides.get(name, {}),
+                    **options.service_env.get(name, {})},
             **{key: service[key] for key in ("restart", "alive", "startup_grace_s") if key in service},
         })
     document = {"cell": CELL, "router": {"listen": [endpoint]}, "defaults": base.get("defaults", {}),
@@ -192,7 +195,7 @@ def pipeline(experiment: str, options: DemoOptions,
         with open_session(ZenohSettings(mode="client", connect=[endpoint])) as session, Bus(session, CELL) as bus:
             camera = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get("camera", "cam0")
             # Everything on the cell's keys, the services' settings and the trained models, for
-            # `laif record info`, `laif replay` and `laif refuse` (which re-fuses it bit for bit).
+            # `laif record info`, `laif replay` and `laif fuse` (which re-fuses it bit for bit).
             recording = (McapRecorder(session, folder / "session.mcap", cell=CELL, foxglove=options.record_scene)
                          if options.record else None)
             with recording if recording is not None else contextlib.nullcontext():

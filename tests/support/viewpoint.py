@@ -82,6 +82,21 @@ class Rig:
         except queue.Empty:
             return None
 
+    def twist_after_observation(self, observation: FingertipObservation) -> CameraTwistCommand | None:
+        """The twist the service sends when ``observation`` arrives, before any further robot state."""
+        while not self.twists.empty():
+            self.twists.get()
+        self.observations.put(observation)
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            try:
+                twist = self.twists.get(timeout=max(deadline - time.monotonic(), 0.0))
+            except queue.Empty:
+                return None
+            if twist.source_stamp_ns == observation.stamp_ns:
+                return twist
+        return None
+
 
 def _alive(bus: Bus, service: str) -> bool:
     return bool(alive_tokens(bus.session, keys.ALIVE.key(CELL, service=service)))

@@ -19,8 +19,9 @@ from laif.bench.workspace_limits import (
     hostile_twist_figures,
 )
 from laif.common.reference import REFERENCE_STARTS
+from laif.common.workspace import WORKSPACE_TOLERANCE_M
 from laif.services.robot_bridge.kinematics import UR5eKinematics
-from laif.services.robot_bridge.safety import WORKSPACE_TOLERANCE_M, SafetyLimits
+from laif.services.robot_bridge.safety import SafetyLimits
 
 # --- the safety chain at the workspace limits, in closed loop with the sim backend ----------------------
 
