@@ -26,11 +26,11 @@ def test_the_site_builds_strictly(tmp_path: Path) -> None:
 
 
 def test_the_reference_pages_are_those_the_code_writes() -> None:
-    from laif.tools import reference
+    from laif import reference
 
     stale = [str(path.relative_to(ROOT)) for path, text in reference.pages().items()
              if not path.is_file() or path.read_text(encoding="utf-8") != text]
-    assert not stale, (f"{', '.join(stale)} differ from the code: run `python -m laif.tools.reference` "
+    assert not stale, (f"{', '.join(stale)} differ from the code: run `python -m laif.reference` "
                        "and commit the result")
 
 

@@ -15,7 +15,7 @@ import pytest
 
 from laif.common.bus import free_loopback_endpoint, free_loopback_port
 from laif.demo.run import CELL, DemoOptions, write_host_map
-from laif.tools.supervisor import Launcher
+from laif.deployment.supervisor import Launcher
 
 pytestmark = pytest.mark.slow
 

@@ -15,8 +15,8 @@ import pytest
 from laif.common import keys
 from laif.common.bus import ZenohSettings, free_loopback_endpoint, open_session
 from laif.common.errors import SettingsError
-from laif.tools.hostmap import load_host_map
-from laif.tools.supervisor import LaunchError, Launcher
+from laif.deployment.hostmap import load_host_map
+from laif.deployment.supervisor import LaunchError, Launcher
 from support.bus import alive_tokens
 from support.waiting import holds_throughout, wait_for
 

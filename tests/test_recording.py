@@ -27,7 +27,7 @@ from laif.recording.recorder import McapRecorder
 from laif.recording.fuse import fuse
 from laif.recording.replay import Replayer
 from laif.services.fusion.store import ModelStore
-from laif.recording.copy import copy_recording
+from laif.common.recording.copy import copy_recording
 from support.bus import subscribed
 from support.robot import circling_state
 from support.services import laif_process

@@ -3,7 +3,7 @@
 The shipped files are the TOML files under ``deploy/``: a service's settings
 (``<service>.toml``, e.g. ``deploy/lab/fusion.toml``, loaded as that service
 loads it, :func:`~laif.common.service.load_settings`) or a host map
-(``lab.toml``, ``sim.toml``, :func:`~laif.tools.hostmap.load_host_map`).
+(``lab.toml``, ``sim.toml``, :func:`~laif.deployment.hostmap.load_host_map`).
 
 The rule, checked on the file's text: a key whose value differs from its
 field's default carries a comment, at the end of its line or on the line
@@ -35,7 +35,7 @@ from laif.services.fusion.settings import FusionSettings
 from laif.services.perception.settings import PerceptionSettings
 from laif.services.robot_bridge.config import SERVICE_NAME as ROBOT_BRIDGE, RobotBridgeSettings
 from laif.services.viewpoint.service import ViewpointServiceSettings
-from laif.tools.hostmap import load_host_map
+from laif.deployment.hostmap import load_host_map
 from laif.viz.service import VizSettings
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"

@@ -48,7 +48,7 @@ from laif.demo.analysis import RepetitionLog, occluded_window, repetition_row, t
 from laif.deploy import DEPLOY
 from laif.recording.recorder import McapRecorder
 from laif.services.robot_bridge.kinematics import UR5eKinematics
-from laif.tools.supervisor import Launcher
+from laif.deployment.supervisor import Launcher
 from laif.viz.launch import viz_service
 
 LOGGER = logging.getLogger("laif.demo")

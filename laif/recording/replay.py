@@ -52,7 +52,7 @@ from laif.common.bus import JSON_ENCODING, open_session
 from laif.common.errors import InvalidMessage
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.reader import McapFile, RecordedMessage
-from laif.tools import connection
+from laif.deployment import connection
 
 if TYPE_CHECKING:
     from laif.recording.fuse import RecordedLateArrivals

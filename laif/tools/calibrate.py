@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from laif.common.errors import LaifError
-from laif.tools import connection
+from laif.deployment import connection
 
 METHOD_CHOICES = ("refined", "tsai", "park", "horaud", "andreff", "daniilidis")
 #: Above these the methods disagree enough to distrust the calibration (the report warns).

@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from laif.cli import port_number, positive_int
+from laif.tools.arguments import port_number, positive_int
 from laif.demo.run import EXPERIMENTS, DemoOptions, run_demo
 from laif.simulation.metrics import format_table
 from laif.viz.launch import DEFAULT_PORT

@@ -1,7 +1,7 @@
 """``laif launch``: run one host's services from a host map, restart crashed ones, stop all cleanly.
 
-The host map's format is in :mod:`laif.tools.hostmap`, how the services are
-run, restarted and stopped in :mod:`laif.tools.supervisor`.
+The host map's format is in :mod:`laif.deployment.hostmap`, how the services are
+run, restarted and stopped in :mod:`laif.deployment.supervisor`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import threading
 from pathlib import Path
 
 from laif.common.service import configure_logging, install_stop_signals
-from laif.tools.supervisor import Launcher
+from laif.deployment.supervisor import Launcher
 
 LOGGER = logging.getLogger("laif.launch")
 

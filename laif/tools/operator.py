@@ -9,7 +9,7 @@
     laif operator stop-robot|resume        stop the robot (it refuses motion until resumed) / resume
     laif operator jog                      an interactive jog of the camera (see laif.tools.jog)
 
-The connection options are :mod:`laif.tools.connection`'s (``--map``, ``--cell``,
+The connection options are :mod:`laif.deployment.connection`'s (``--map``, ``--cell``,
 ``--connect``, ``--zenoh-config``).
 """
 
@@ -26,7 +26,7 @@ from laif.common import keys
 from laif.common.bus import Bus, open_session
 from laif.common.errors import LaifError
 from laif.common.reference import REFERENCE_STARTS
-from laif.tools import connection
+from laif.deployment import connection
 
 ACTIONS = ("status", "move-to", "start", "stop", "abort", "stop-robot", "resume", "jog")
 DEFAULT_CELL = "sim"

@@ -10,7 +10,7 @@
 Recording subscribes to ``laif/<cell>/**`` (``--cell``; default the host
 map's cell, else the one cell alive on the router, else an error naming the
 cells it sees; ``--cell '*'`` records every cell; ``--keys`` replaces the
-subscription; the connection options are :mod:`laif.tools.connection`'s)
+subscription; the connection options are :mod:`laif.deployment.connection`'s)
 until Ctrl-C/SIGTERM (or ``--duration``), and
 then writes the summary. See :mod:`laif.recording.recorder` for what is
 recorded and :mod:`laif.common.recording.writer` for the format and what survives a
@@ -38,8 +38,8 @@ from laif.common.bus import open_session
 from laif.common.service import install_stop_signals
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.reader import McapFile
-from laif.recording.copy import copy_recording
-from laif.tools import connection
+from laif.common.recording.copy import copy_recording
+from laif.deployment import connection
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

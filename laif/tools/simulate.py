@@ -15,7 +15,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from laif.cli import positive_int
+from laif.tools.arguments import positive_int
 from laif.common.errors import SettingsError
 from laif.common.human import HumanSettings
 from laif.simulation.metrics import format_table

@@ -1,7 +1,7 @@
 """``laif experiment --viz``: the live view beside the run, launched like any service of a host map.
 
 The run folder gets a one-service host map (``viz.toml``): the launcher
-(:class:`laif.tools.supervisor.Launcher`) starts ``laif viz`` with the run's
+(:class:`laif.deployment.supervisor.Launcher`) starts ``laif viz`` with the run's
 cell and Zenoh connection, waits for its liveliness token, reports a start
 failure (a busy port names ``viz.port``) and stops it with the run. The demo
 adds the same entry (:func:`viz_service`) to its own host map.

@@ -1,7 +1,7 @@
 """``laif viz [--config FILE] [--map MAP] [--cell CELL] [--connect ENDPOINT ...] [--zenoh-config FILE]``: the live
 3-D view (a Foxglove WebSocket server).
 
-The connection options are :mod:`laif.tools.connection`'s, as for every tool, and win over the settings file
+The connection options are :mod:`laif.deployment.connection`'s, as for every tool, and win over the settings file
 and the ``LAIF_VIZ__...`` environment. The cell is ``--cell``, else the map's, else the settings' ``cell``
 (file or ``LAIF_VIZ__CELL``), else the one cell alive on the router (an error naming them when it is not one);
 the Zenoh connection is the options', else the settings' ``[zenoh]``.
@@ -20,7 +20,7 @@ from laif.common.service import (
     override_settings,
     run_service,
 )
-from laif.tools import connection
+from laif.deployment import connection
 from laif.viz.service import VizService, VizSettings
 
 __all__ = ["add_arguments", "main"]

@@ -2,7 +2,7 @@
 
 Every service runs in its own process group with its output prefixed by
 ``[name]`` on the launcher's stderr (the host map's format:
-:mod:`laif.tools.hostmap`).
+:mod:`laif.deployment.hostmap`).
 
 ``--host NAME`` starts the services whose ``host`` is ``NAME`` (and the router
 if it is on ``NAME`` or has no host); without it, everything in the map runs
@@ -37,7 +37,7 @@ import zenoh
 from laif.common import keys
 from laif.common.bus import ZenohSettings, open_session, router
 from laif.common.errors import LaifError, SettingsError
-from laif.tools.hostmap import Policy, ServiceEntry, load_host_map, relative_to_map, resolve_command
+from laif.deployment.hostmap import Policy, ServiceEntry, load_host_map, relative_to_map, resolve_command
 
 LOGGER = logging.getLogger("laif.launch")
 

@@ -27,7 +27,7 @@ import zenoh as zenoh_api
 from laif.client.operator import alive_cells
 from laif.common.bus import ZenohSettings
 from laif.common.errors import SettingsError
-from laif.tools.hostmap import load_host_map
+from laif.deployment.hostmap import load_host_map
 
 LOCAL_ROUTER = "tcp/127.0.0.1:7447"
 

@@ -43,7 +43,7 @@ Commands: ``"laif"`` as the first word runs ``sys.executable -m laif`` and
 ``"python"``/``"python3"`` run ``sys.executable``, so the launcher's venv is
 used without relying on ``PATH``; ``module = "x.y"`` runs
 ``sys.executable -m x.y`` (:func:`resolve_command`). The processes are run by
-:class:`laif.tools.supervisor.Launcher`.
+:class:`laif.deployment.supervisor.Launcher`.
 """
 
 from __future__ import annotations
