@@ -6,8 +6,8 @@ from pathlib import Path
 
 from laif.common import keys
 from laif.tools.certs import ROUTER_CREDENTIALS_DIR
-from laif.tools.hostmap import load_host_map
-from laif.tools.supervisor import Launcher
+from laif.deployment.hostmap import load_host_map
+from laif.deployment.supervisor import Launcher
 
 DEPLOY = Path(__file__).resolve().parents[4] / "deploy"
 

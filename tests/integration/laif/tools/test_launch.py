@@ -9,7 +9,7 @@ from pathlib import Path
 
 from laif.common import keys
 from laif.common.bus import ZenohSettings, free_loopback_endpoint, open_session
-from laif.tools.supervisor import Launcher
+from laif.deployment.supervisor import Launcher
 from support.bus import alive_tokens
 from support.launch import process_gone, write_map
 from support.waiting import wait_for

@@ -17,7 +17,7 @@ import pytest
 
 from laif.common.bus import ZenohSettings, free_loopback_endpoint, open_session
 from laif.common.errors import SettingsError
-from laif.tools.supervisor import LaunchError, Launcher
+from laif.deployment.supervisor import LaunchError, Launcher
 from support.bus import alive_tokens
 from support.launch import ECHO, process_gone, write_map
 from support.waiting import holds_throughout, wait_for

@@ -15,7 +15,7 @@ from laif.cli import main as laif_main
 from laif.common import keys
 from laif.common.messages import CompressedImage, Message, RobotState
 from laif.common.recording import DamagedRecordingError, McapFile, NotMcapError, RecordingError, RecordingWriter
-from laif.recording.copy import copy_recording
+from laif.common.recording.copy import copy_recording
 from support.robot import circling_state
 
 CELL = "rec"

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from laif.common.errors import SettingsError
-from laif.tools.hostmap import load_host_map
-from laif.tools.supervisor import Launcher
+from laif.deployment.hostmap import load_host_map
+from laif.deployment.supervisor import Launcher
 from support.launch import REPO, write_map
 
 # -- the map ----------------------------------------------------------------------------------------
