@@ -157,6 +157,8 @@ def run(quick: bool = False) -> dict[str, Any]:
                 lag_p99.append(status.details["tick_lag_ms_p99"])
                 dropped = status.details["ticks_later_than_max_lag"]
             applied = operator.status(BRIDGE).details
+            perception = operator.status("perception").details
+            viewpoint = operator.status("viewpoint").details
     samples = np.array(latency.latencies_ms)
     return {
         **ticks,
@@ -166,6 +168,9 @@ def run(quick: bool = False) -> dict[str, Any]:
         # To the first bridge cycle that applies it (the bridge's window of recent twists).
         "observation_to_applied_twist_ms_p50": applied["capture_to_applied_twist_ms_p50"],
         "observation_to_applied_twist_ms_p99": applied["capture_to_applied_twist_ms_p99"],
+        # Where the time goes: the camera's capture to perception's put, and the viewpoint's step.
+        "perception_capture_to_put_ms_p50": perception["frame_to_publish_ms_p50"],
+        "viewpoint_step_ms_p50": viewpoint["step_us_p50"] / 1e3,
         "fusion_tick_lag_ms_p99": float(max(lag_p99)),
         "dropped_ticks": int(dropped),
         "cpu_percent": {name: 100.0 * seconds / wall for name, seconds in cpu.items()},

@@ -7,6 +7,7 @@ from laif.common.repetition.fusion import (
     RepetitionTrace,
     camera_pose_lookup,
     compile_alignment,
+    phase_model_of,
 )
 from laif.common.repetition.late import NOTHING_RECORDED, LateArrival, RecordedDecisions, listed_decisions
 from laif.common.repetition.settings import CameraMount, RepetitionSettings
@@ -15,5 +16,5 @@ from laif.common.repetition.training import min_training_ticks, train
 __all__ = [
     "END_REASON_TEXT", "NOTHING_RECORDED", "CameraMount", "EndDetector", "EndReason", "LateArrival", "PoseLookup",
     "RecordedDecisions", "RepetitionEndSettings", "RepetitionFusion", "RepetitionSettings", "RepetitionTrace",
-    "camera_pose_lookup", "compile_alignment", "listed_decisions", "min_training_ticks", "train",
+    "camera_pose_lookup", "compile_alignment", "phase_model_of", "listed_decisions", "min_training_ticks", "train",
 ]

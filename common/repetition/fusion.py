@@ -116,9 +116,12 @@ class RepetitionFusion:
     settings : the tick (``model.tick_s``), the oldest observation fused at a tick (``max_observation_age_s``),
         the noise model (``camera_model``), the alignment (``align``, ``phase``) and the data's end (``end``).
     poses : camera pose lookup at a capture time (:func:`camera_pose_lookup`).
+    phase_model : aligned, the phase model of ``prior`` built beforehand (:func:`phase_model_of`), so that the
+        start does not wait for it; None: built here.
     """
 
-    def __init__(self, start_ns: int, prior: Prior, settings: RepetitionSettings, poses: PoseLookup) -> None:
+    def __init__(self, start_ns: int, prior: Prior, settings: RepetitionSettings, poses: PoseLookup,
+                 phase_model: PhaseModel | None = None) -> None:
         self.start_ns = start_ns
         self.prior = prior
         self.settings = settings
@@ -135,9 +138,8 @@ class RepetitionFusion:
         self._ticks = 0
         # Each tick's measurements, kept for the re-fusion on the smoothed phase map at the end.
         self._tick_measurements: list[tuple[FloatArray, FloatArray, np.ndarray]] = []
-        self.phase_model: PhaseModel | None = None
-        if settings.align and prior.x1 is not None:
-            self.phase_model = PhaseModel.from_model(prior.x1, prior.Q, settings.model.tick_s, settings.phase)
+        self.phase_model = phase_model or phase_model_of(prior, settings)
+        if self.phase_model is not None:
             self._phase = PhaseFilter(self.phase_model)
         self._end = EndDetector(settings.end, prior.duration_s, aligned=self.phase_model is not None)
         self._smoothed: FloatArray | None = None
@@ -531,6 +533,13 @@ def _rows(matrix: FloatArray) -> tuple[tuple[float, float, float], ...]:
     # Rounding in the batched solve leaves ~1e-19 asymmetry; the message demands symmetry.
     symmetric = 0.5 * (matrix + matrix.T)
     return tuple(tuple(row) for row in symmetric.tolist())  # type: ignore[return-value]
+
+
+def phase_model_of(prior: Prior, settings: RepetitionSettings) -> PhaseModel | None:
+    """The phase model an aligned repetition of ``prior`` follows; None on the clock or without a model."""
+    if not settings.align or prior.x1 is None:
+        return None
+    return PhaseModel.from_model(prior.x1, prior.Q, settings.model.tick_s, settings.phase)
 
 
 def compile_alignment(settings: RepetitionSettings) -> None:

@@ -52,7 +52,8 @@ from laif.common.messages import (
     RobotState,
     ServiceStatus,
 )
-from laif.common.model import prior_for
+from laif.common.model import Prior, prior_for
+from laif.common.phase import PhaseModel
 from laif.common.progress import CameraMotion, repetition_progress
 from laif.common.pose_history import PoseHistory
 from laif.common.service import Service
@@ -67,6 +68,7 @@ from laif.common.repetition import (
     camera_pose_lookup,
     compile_alignment,
     listed_decisions,
+    phase_model_of,
     min_training_ticks,
 )
 from laif.services.fusion.settings import FusionSettings
@@ -142,6 +144,7 @@ class FusionService(Service[FusionSettings]):
         if s.align:
             compile_alignment(s)
         self.cameras = {c.name for c in s.cameras}
+        self.prepared: tuple[ModelRecord | None, Prior, PhaseModel | None] | None = None  # see _next_prior
         # A fast replay may run far ahead of the tick grid.
         self.poses = PoseHistory(capacity=60_000) if s.follow_events else PoseHistory()
         self.pose_at = camera_pose_lookup(s.cameras, self.poses)
@@ -316,10 +319,19 @@ class FusionService(Service[FusionSettings]):
                 return self.pending[newest].record
         return latest
 
+    def _next_prior(self) -> tuple[Prior, PhaseModel | None]:
+        """The next repetition's prior and phase model, from the newest model: built once per model (after it
+        was trained, or at the first start), so that a start does not wait for them."""
+        latest = self._latest_model()
+        if self.prepared is None or self.prepared[0] is not latest:
+            prior = prior_for(latest, self.settings.model)
+            self.prepared = (latest, prior, phase_model_of(prior, self.settings))
+        return self.prepared[1], self.prepared[2]
+
     def _start_locked(self, start_ns: int, reason: str, late: RecordedDecisions | None = None) -> int:
-        prior = prior_for(self._latest_model(), self.settings.model)
+        prior, phase_model = self._next_prior()
         repetition = max(self.store.next_repetition(self.settings.skill), max(self.pending, default=0) + 1)
-        fusion = RepetitionFusion(start_ns, prior, self.settings, self.pose_at)
+        fusion = RepetitionFusion(start_ns, prior, self.settings, self.pose_at, phase_model)
         running = _Running(repetition, fusion, late)
         for observation in self.recent:
             first_tick = self._replayed_first_tick(running, observation)
@@ -481,6 +493,7 @@ class FusionService(Service[FusionSettings]):
             previous.stats if previous is not None and previous.repetition == running.repetition - 1 else None,
             record.stats, running.motion, self.settings.enough_size_improvement, self.settings.enough_skill_to_spread)
         error = self._save(record)
+        self._next_prior()
         self._update_marker()
         self._event(time.time_ns(), running.repetition, "trained", running.stop_reason, record, progress)
         self.logger.info("repetition %d trained: mean det P %.3g, max det P %.3g over %d ticks (%d measured)%s",

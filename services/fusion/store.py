@@ -91,6 +91,7 @@ import re
 import tempfile
 import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,6 +106,8 @@ READABLE_VERSIONS = (1, 2, 3)  # version 1: records without a phase map; 2: with
 _FIELDS_SINCE = ((2, b'"phase_map_s":'), (3, b'"person_spread_m2":'))
 
 LOGGER = logging.getLogger("laif.fusion.store")
+#: Decoded records kept while their files are unchanged (the newest ones read or written).
+DECODED_RECORDS = 64
 
 # Same characters as messages.Name; "." and ".." and hidden names are refused on top.
 _SKILL = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,127}$")
@@ -304,6 +307,7 @@ class ModelStore:
         self._lock = threading.RLock()
         self._entries: dict[str, dict[int, _Entry]] = {}
         self._problems: dict[Path, StoreProblem] = {}
+        self._decoded: OrderedDict[Path, tuple[tuple[int, int], ModelRecord]] = OrderedDict()
         try:
             self.root.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -409,12 +413,27 @@ class ModelStore:
         if not known:
             raise MissingModel(f"no repetition {repetition} of skill {skill!r} in {self.root}")
         try:
-            data = path.read_bytes()
-            return decode_file(data, skill, repetition)
+            stat = path.stat()
+            with self._lock:
+                cached = self._decoded.get(path)
+            if cached is not None and cached[0] == (stat.st_mtime_ns, stat.st_size):
+                return cached[1]
+            record = decode_file(path.read_bytes(), skill, repetition)
         except (OSError, ValueError) as exc:
             with self._lock:
                 self._refuse(StoreProblem(path, str(exc)), skill, repetition)
             raise StoreError(str(exc), path) from None
+        self._remember(path, stat, record)
+        return record
+
+    def _remember(self, path: Path, stat: os.stat_result, record: ModelRecord) -> None:
+        """Keep a decoded record for as long as its file is unchanged (size and modification time): the next
+        repetition's start reads the newest model, which must not wait for a file to be parsed again."""
+        with self._lock:
+            self._decoded[path] = ((stat.st_mtime_ns, stat.st_size), record)
+            self._decoded.move_to_end(path)
+            while len(self._decoded) > DECODED_RECORDS:
+                self._decoded.popitem(last=False)
 
     def history(self, skill: str, before: int) -> list[ModelRecord]:
         """The valid stored records of ``skill`` below repetition ``before``, ascending (a file that fails
@@ -476,7 +495,7 @@ class ModelStore:
         path = self.path(skill, record.repetition)
         data = encode_file(record)
         try:
-            decode_file(data, skill, record.repetition)  # never write what could not be read back
+            stored = decode_file(data, skill, record.repetition)  # never write what could not be read back
         except ValueError as exc:
             raise StoreError(f"refusing to save an invalid record: {exc}", path) from None
         with self._lock:
@@ -495,6 +514,7 @@ class ModelStore:
             self._write_atomically(path, data)
             self._problems.pop(path, None)
             self._entries.setdefault(skill, {})[record.repetition] = _Entry(path, record.stats)
+        self._remember(path, path.stat(), stored)
         LOGGER.info("saved %s (%d bytes)", path, len(data))
         return path
 
