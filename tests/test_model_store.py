@@ -95,6 +95,27 @@ def test_save_load_round_trip_is_bit_exact(store: ModelStore) -> None:
     assert np.all(np.linalg.eigvalsh(q) > 0)
 
 
+def test_a_record_is_decoded_once_while_its_file_is_unchanged_and_again_after(store: ModelStore) -> None:
+    path = store.save(make_record(seed=1))
+    assert store.load("table_curve", 1) is store.load("table_curve", 1)  # kept since the save
+    assert store.latest("table_curve") is store.load("table_curve", 1)
+    # Another writer replaces the file (a record of other values, the same size): it is read again.
+    other = ModelStore(path.parent.parent.parent / "other")
+    replacement = other.save(make_record(seed=2))
+    stat = path.stat()
+    os.replace(replacement, path)
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns + 1_000_000))
+    reloaded = store.load("table_curve", 1)
+    assert_bit_exact(reloaded, make_record(seed=2))
+    # A file damaged in place is refused, not served from memory.
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns + 2_000_000))
+    with pytest.raises(StoreError):
+        store.load("table_curve", 1)
+
+
 def test_file_is_the_documented_json_with_a_checksum_of_the_record_bytes(store: ModelStore) -> None:
     import json
 
