@@ -76,7 +76,7 @@ def measure_cell(folder: Path, reps: int, duration_s: float) -> dict[str, Any]:
             bench_cpu = time.process_time() - bench_cpu
             cpu = {name: cpu_seconds(pid) - cpu[name] for name, pid in pids.items()}
             bridge = operator.status(BRIDGE).details
-            fusion = operator.status("fusion").details
+            fusion = operator.status(keys.Service.FUSION).details
         finally:
             client.close()
     twists = np.array(latency.latencies_ms)

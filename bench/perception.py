@@ -101,7 +101,7 @@ def measure(video: Path, duration_s: float, warmup_s: float, occluders: dict[str
         runner = threading.Thread(target=run_service, args=(PerceptionService, settings, stop), daemon=True)
         started = time.monotonic()
         runner.start()
-        status_key = keys.STATUS.key("bench", service="perception")
+        status_key = keys.STATUS.key("bench", service=keys.Service.PERCEPTION)
 
         def status() -> dict[str, Any]:
             return bus.query(status_key, ServiceStatus, timeout_s=5.0)[0].details

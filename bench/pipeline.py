@@ -153,12 +153,12 @@ def run(quick: bool = False) -> dict[str, Any]:
                 wall += time.monotonic() - started
                 for name, pid in pids.items():
                     cpu[name] += cpu_seconds(pid) - before[name]
-                status = operator.status("fusion")
+                status = operator.status(keys.Service.FUSION)
                 lag_p99.append(status.details["tick_lag_ms_p99"])
                 dropped = status.details["ticks_later_than_max_lag"]
             applied = operator.status(BRIDGE).details
-            perception = operator.status("perception").details
-            viewpoint = operator.status("viewpoint").details
+            perception = operator.status(keys.Service.PERCEPTION).details
+            viewpoint = operator.status(keys.Service.VIEWPOINT).details
     samples = np.array(latency.latencies_ms)
     return {
         **ticks,

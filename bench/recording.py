@@ -217,7 +217,7 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
                         status = status.model_copy(update={"details": {
                             k: v for k, v in status.details.items()
                             if k not in ("late_arrivals", "received_through_ns")}})
-                    writer.write_message(keys.STATUS.key(cell, service="fusion"), status, now, kind="reply")
+                    writer.write_message(keys.STATUS.key(cell, service=keys.Service.FUSION), status, now, kind="reply")
                     record = service.store.load("curve", message.repetition)  # type: ignore[attr-defined]
                     trained.append(record)
                     writer.write_message(keys.MODEL.key(cell, skill="curve", repetition=record.repetition), record,

@@ -232,9 +232,9 @@ def _run(store_dir: Path, zenoh_settings: ZenohSettings, repetitions: int,
                             failed_repetitions.add(repetition)
                     if any(last == index for _, last in failing):
                         fault.close()  # writable again: the pending models must now reach the disk
-            _wait(lambda: not operator.client.status("fusion").details["pending_writes"], 10.0, "the pending writes",
-                  errors)
-            failures = int(operator.client.status("fusion").details["store_failures"])
+            _wait(lambda: not operator.client.status(keys.Service.FUSION).details["pending_writes"], 10.0,
+                  "the pending writes", errors)
+            failures = int(operator.client.status(keys.Service.FUSION).details["store_failures"])
         finally:
             stop.set()
             service.join(timeout=10.0)
@@ -257,7 +257,7 @@ def _on_disk(store: ModelStore, record: ModelRecord) -> bool:
 
 def _answers(operator: _Operator) -> bool:
     try:
-        operator.client.status("fusion")
+        operator.client.status(keys.Service.FUSION)
     except OperatorError:
         return False
     return True

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from laif.common import keys
 from laif.bench.pipeline import cpu_seconds
 from laif.common.bus import free_loopback_port
 from laif.demo.analysis import repetition_row
@@ -123,7 +124,7 @@ def run_demo(folder: Path, view: bool, reps: int, duration_s: float) -> dict[str
                 if pid is not None:
                     cpu_s += cpu_seconds(pid) - before
                 rows.append({key: repetition_row(EXPERIMENT, log, None)[key] for key in ROWS})
-            viz_status = operator.status("viz").details if view else None
+            viz_status = operator.status(keys.Service.VIZ).details if view else None
         finally:
             if client is not None:
                 client.close()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Literal
 
 from laif.common.errors import SettingsError
@@ -29,6 +30,17 @@ from laif.common.messages import (
     RobotState,
     ServiceStatus,
 )
+
+class Service(StrEnum):
+    """The name of each process on the bus: the ``{service}`` of its status and liveliness keys."""
+
+    PERCEPTION = "perception"
+    FUSION = "fusion"
+    VIEWPOINT = "viewpoint"
+    ROBOT_BRIDGE = "robot-bridge"
+    VIZ = "viz"
+    ROUTER = "router"
+
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
 _PLACEHOLDER = re.compile(r"\{(\w+)\}")

@@ -142,7 +142,7 @@ class Lab:
             if service["name"] == "router":
                 service["command"] = ["laif", "router", "--config", str(self.secrets / "zenoh" / "router.json5"),
                                       "--listen", local, "--listen", f"tls/0.0.0.0:{h.tls_port}",
-                                      "--alive", keys.ALIVE.key(self.cell, service="router")]
+                                      "--alive", keys.ALIVE.key(self.cell, service=keys.Service.ROUTER)]
             else:
                 service["config"] = str(configs[service["name"]])
             if "alive" in service:

@@ -15,6 +15,7 @@ import time
 import tomllib
 from typing import Any
 
+from laif.common import keys
 from laif.bench.faults.lab import ALIVE_NAMES, AT_REST_RAD_S, MOVING_RAD_S, STATUS_NAMES, Lab
 from laif.bench.faults.namespaces import FaultBenchError
 from laif.client.operator import OperatorError
@@ -37,13 +38,13 @@ def _result(**figures: Any) -> dict[str, Any]:
 def scenario_pipeline(lab: Lab) -> dict[str, Any]:
     """Repetition 1 across the link: observations fused, model trained; the measured clock offset."""
     pids = lab.service_pids()
-    before = lab.status("fusion").counters.get("received", 0)
+    before = lab.status(keys.Service.FUSION).counters.get("received", 0)
     repetition = lab.start_repetition(REFERENCE_STARTS[0])
     lab.operator.wait_for_event(repetition, "started", 10.0)
     time.sleep(lab.options.path_duration_s + 0.5)
     trained = lab.finish_repetition(repetition)
-    fusion = lab.status("fusion")
-    perception = lab.status("perception")
+    fusion = lab.status(keys.Service.FUSION)
+    perception = lab.status(keys.Service.PERCEPTION)
     offsets = fusion.details.get("clock_offsets", {}).get("perception", {})
     return _result(
         repetition=repetition, outcome=trained.event,
@@ -102,8 +103,8 @@ def scenario_link_cut(lab: Lab, hold_s: float = 3.5, liveliness_target_s: float 
         twists = [t for t in list(lab.twists) if t.sender == "viewpoint" and t.stamp_ns >= cut_ns]
         nonzero = [t.stamp_ns for t in twists if any(t.linear_m_s) or any(t.angular_rad_s)]
         zero_from = min((t.stamp_ns for t in twists if not nonzero or t.stamp_ns > nonzero[-1]), default=None)
-        viewpoint_status = lab.status("viewpoint")
-        fusion_status = lab.status("fusion")
+        viewpoint_status = lab.status(keys.Service.VIEWPOINT)
+        fusion_status = lab.status(keys.Service.FUSION)
         lost_s = None
         while (time.time_ns() - cut_ns) / 1e9 < hold_s:
             if lost_s is None and "perception" not in lab.alive():
@@ -159,13 +160,13 @@ def scenario_fusion_kill(lab: Lab) -> dict[str, Any]:
     repetition = lab.start_repetition(REFERENCE_STARTS[2])
     moving_s = lab.wait_for(lambda: lab.speed_now() > MOVING_RAD_S, 15.0, "the robot moving in the repetition")
     time.sleep(1.0)
-    ticks = lab.status("fusion").details.get("ticks")
+    ticks = lab.status(keys.Service.FUSION).details.get("ticks")
     os.kill(pids["fusion"], signal.SIGKILL)
     killed = time.monotonic()
     aborted = lab.operator.wait_for_event(repetition, "aborted", 30.0)
     back_s = time.monotonic() - killed
     lab.wait_alive({"fusion"}, 20.0)
-    status = lab.status("fusion")
+    status = lab.status(keys.Service.FUSION)
     store = ModelStore(lab.store)
     intact = [rep for rep in stored_before if _loads(store, lab.skill, rep)]
     leftovers = [p.name for p in lab.store.rglob("*") if p.name.endswith(".tmp")]
@@ -197,7 +198,7 @@ def _loads(store: Any, skill: str, repetition: int) -> bool:
 def scenario_router_restart(lab: Lab) -> dict[str, Any]:
     """SIGKILL the router process; its launcher starts a new one; every service reconnects."""
     pids = lab.service_pids()
-    fusion_before = lab.status("fusion").counters.get("received", 0)
+    fusion_before = lab.status(keys.Service.FUSION).counters.get("received", 0)
     os.kill(pids["router"], signal.SIGKILL)
     killed = time.monotonic()
     new_router = 0

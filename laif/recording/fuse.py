@@ -145,7 +145,7 @@ def recorded_fusion_settings(file: McapFile, cell: str) -> tuple[dict[str, Any] 
     metadata = file.metadata_dict("laif.service.fusion")
     if metadata is not None and "settings" in metadata:
         return json.loads(metadata["settings"]), "recorded (laif.service.fusion metadata)"
-    for recorded, status in file.decoded([keys.STATUS.key(cell, service="fusion")], kinds=("reply",)):
+    for recorded, status in file.decoded([keys.STATUS.key(cell, service=keys.Service.FUSION)], kinds=("reply",)):
         assert isinstance(status, ServiceStatus)
         return dict(status.settings), f"recorded (fusion status at log time {recorded.log_time_ns})"
     return None, ""
@@ -197,8 +197,9 @@ class RecordedLateArrivals:
                 if started is not None:
                     self._ended.append((cell, message.skill, message.repetition, started))
                     self.stops[(cell, started)] = (message.stamp_ns, recorded.log_time_ns)
-        elif (isinstance(message, ServiceStatus) and recorded.channel.kind == "reply" and message.service == "fusion"
-              and recorded.topic == keys.STATUS.key(cell, service="fusion")):
+        elif (isinstance(message, ServiceStatus) and recorded.channel.kind == "reply"
+              and message.service == keys.Service.FUSION
+              and recorded.topic == keys.STATUS.key(cell, service=keys.Service.FUSION)):
             waiting = []
             for ended in self._ended:
                 if ended[0] == cell and listed_decisions(message.details, ended[1], ended[2]) is not None:
@@ -252,7 +253,7 @@ def fuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fusi
     state_key = keys.ROBOT_STATE.key(cell)
     event_key = keys.REPETITION_EVENT.key(cell)
     fingertips = keys.FINGERTIP.pattern(cell)
-    status_key = keys.STATUS.key(cell, service="fusion")
+    status_key = keys.STATUS.key(cell, service=keys.Service.FUSION)
     models_key = keys.MODEL.pattern(cell)
     cameras = {c.name: c for c in settings.cameras}
     poses = PoseHistory(capacity=1 << 40)

@@ -35,7 +35,8 @@ class FollowedMessages:
         self.bus = bus
         self.logger = logger
         self.queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
-        self.status_key = keys.STATUS.key(cell, service="fusion")  # replayed status replies (a put, not a query)
+        # Replayed status replies (a put, not a query).
+        self.status_key = keys.STATUS.key(cell, service=keys.Service.FUSION)
         self.subscriber: Any = bus.session.declare_subscriber(
             f"laif/{cell}/**", lambda sample: self.queue.put((str(sample.key_expr), sample.payload.to_bytes())),
             allowed_origin=zenoh.Locality.REMOTE)

@@ -105,7 +105,7 @@ class _PendingWrite:
 
 
 class FusionService(Service[FusionSettings]):
-    name: ClassVar[str] = "fusion"
+    name: ClassVar[str] = keys.Service.FUSION
     settings_model = FusionSettings
     # Ready when start() returns: the store is then open, verified and writable, and every subscription and
     # queryable is declared (see the module docstring).
@@ -373,7 +373,7 @@ class FusionService(Service[FusionSettings]):
     def _on_recorded_status(self, status: ServiceStatus) -> None:
         """Replay mode: a recorded fusion status (``laif replay`` republishes the one listing a repetition's late
         arrivals before that repetition starts): its decisions are applied instead of decided anew."""
-        if status.service != "fusion":
+        if status.service != keys.Service.FUSION:
             return
         with self.lock:
             running = self.running

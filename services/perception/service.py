@@ -22,7 +22,7 @@ from laif.services.perception.stats import RateMeter
 class PerceptionService(Service[PerceptionSettings]):
     """Publishes one :class:`~laif.common.messages.FingertipObservation` per processed frame."""
 
-    name: ClassVar[str] = "perception"
+    name: ClassVar[str] = keys.Service.PERCEPTION
     settings_model = PerceptionSettings
     # Ready once the first frame went through the models and out: the models load and the camera opens by then.
     ready_on_start: ClassVar[bool] = False

@@ -16,6 +16,7 @@ from typing import Annotated, Any, Self
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationInfo, field_validator, model_validator
 
+from laif.common import keys
 from laif.common.messages import Joints6, QuatWxyz, Vec3
 from laif.common.reference import REFERENCE_STARTS
 from laif.common.service import ServiceSettings
@@ -26,7 +27,7 @@ from laif.services.robot_bridge.safety import SafetyLimits
 from laif.services.robot_bridge.sim.config import SimBackendConfig
 from laif.services.robot_bridge.ur_rtde.config import URRTDEBackendConfig
 
-SERVICE_NAME = "robot-bridge"
+SERVICE_NAME = keys.Service.ROBOT_BRIDGE
 
 BackendConfig = Annotated[SimBackendConfig | URRTDEBackendConfig, Field(discriminator="type")]
 

@@ -87,7 +87,7 @@ _STEP_COUNTERS: dict[QSource, str] = {"phase": "steps_on_phase", "clock": "steps
 
 
 class ViewpointService(Service[ViewpointServiceSettings]):
-    name: ClassVar[str] = "viewpoint"
+    name: ClassVar[str] = keys.Service.VIEWPOINT
     settings_model = ViewpointServiceSettings
     # Ready on the first robot state (see the module docstring), not when start() returns.
     ready_on_start: ClassVar[bool] = False
@@ -122,7 +122,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         self.bus.subscribe(keys.ESTIMATE.key(cell), FusionEstimate, self._on_estimate)
         self.bus.subscribe(keys.ROBOT_STATE.key(cell), RobotState, self._on_state)
         # history: a fusion that is already alive is reported at once.
-        self.bus.liveliness_subscriber(keys.ALIVE.key(cell, service="fusion"), self._on_fusion_liveliness)
+        self.bus.liveliness_subscriber(keys.ALIVE.key(cell, service=keys.Service.FUSION), self._on_fusion_liveliness)
 
     def _on_fusion_liveliness(self, sample: zenoh.Sample) -> None:
         """Fusion's token appeared or disappeared (Zenoh's thread)."""
