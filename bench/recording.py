@@ -244,8 +244,14 @@ def _publish_paced(session: Any, key: str, rate_hz: float, seconds: float) -> tu
     return count, elapsed
 
 
-def record_throughput(rates: list[float], seconds: float) -> dict[str, Any]:
-    """For each rate: published vs recorded robot states through a router on loopback."""
+def record_throughput(rates: list[float], seconds: float, foxglove: bool = True,
+                      recorder_class: type[McapRecorder] = McapRecorder) -> dict[str, Any]:
+    """For each rate: published vs recorded robot states through a router on loopback.
+
+    ``foxglove``: the recorder writes the Foxglove scene channels too (``laif record --foxglove``, the demo's
+    recordings), drawn from the recorded robot states; a rate counts as kept up with only if every published
+    state is in the file.
+    """
     endpoint = free_loopback_endpoint()
     results: dict[str, Any] = {"rates": []}
     with router([endpoint]):
@@ -253,7 +259,8 @@ def record_throughput(rates: list[float], seconds: float) -> dict[str, Any]:
         with open_session(settings) as publisher_session, open_session(settings) as recorder_session:
             for rate in [*rates, 0.0]:
                 buffer = io.BytesIO()
-                recorder = McapRecorder(recorder_session, buffer, cell="bench", query_services=False).start()
+                recorder = recorder_class(recorder_session, buffer, cell="bench", query_services=False,
+                                          foxglove=foxglove).start()
                 time.sleep(0.3)
                 key = keys.ROBOT_STATE.key("bench")
                 if rate > 0:
@@ -273,11 +280,11 @@ def record_throughput(rates: list[float], seconds: float) -> dict[str, Any]:
                     elapsed = time.monotonic() - began  # until the recorder had written every message
                 time.sleep(0.5)
                 stats = recorder.stop()
-                recorded = sum(1 for _ in McapFile(buffer.getvalue()).messages())
-                entry = {"rate_hz": rate, "published": published, "recorded": recorded,
+                raw = [m for m in McapFile(buffer.getvalue()).messages([key])]
+                entry = {"rate_hz": rate, "published": published, "recorded": len(raw),
                          "dropped": stats.dropped_queue_full, "seconds": elapsed,
-                         "mb": sum(len(m.data) for m in McapFile(buffer.getvalue()).messages()) / 1e6,
-                         "file_mb": len(buffer.getvalue()) / 1e6}
+                         "mb": sum(len(m.data) for m in raw) / 1e6, "file_mb": len(buffer.getvalue()) / 1e6,
+                         "scene_messages": sum(1 for _ in McapFile(buffer.getvalue()).messages(kinds=["viz"]))}
                 results["rates"].append(entry)
     complete = [e for e in results["rates"] if e["rate_hz"] > 0 and e["recorded"] == e["published"]]
     best = max(complete, key=lambda e: e["published"] / e["seconds"], default=None)
@@ -287,6 +294,7 @@ def record_throughput(rates: list[float], seconds: float) -> dict[str, Any]:
     results["record_burst_msgs_per_s"] = (burst["published"] / burst["seconds"]
                                           if burst["recorded"] == burst["published"] else 0.0)
     results["record_file_bytes_per_msg"] = best["file_mb"] * 1e6 / best["recorded"] if best else 0.0
+    results["record_foxglove"] = foxglove
     return results
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import jsonschema
 import pytest
+import zenoh
 from mcap.reader import make_reader
 
 from laif.bench.recording import pipeline_recording, synthetic_session
@@ -218,13 +219,20 @@ def test_info_and_repair(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
 
 
 def paced(rate_hz: float, seconds: float, publish: Callable[[int], None]) -> int:
-    """Call ``publish(i)`` at ``rate_hz`` for ``seconds`` (the pipeline's rates: the recorder must keep up)."""
-    count, began = 0, time.monotonic()
-    while (elapsed := time.monotonic() - began) < seconds:
-        while count < int(elapsed * rate_hz) + 1:
+    """Call ``publish(i)`` exactly ``rate_hz * seconds`` times, at ``rate_hz`` (the pipeline's rates).
+
+    The count does not depend on the machine's load: a late wake-up publishes what was due in one go. (It
+    used to stop at ``seconds`` of wall time: a last sleep overshooting by 28 ms under CI load sent 1486
+    states instead of 1500 -- the "14 lost states" that the recorder had never been sent.)
+    """
+    total, count, began = int(round(rate_hz * seconds)), 0, time.monotonic()
+    while count < total:
+        due = min(total, int((time.monotonic() - began) * rate_hz) + 1)
+        while count < due:
             publish(count)
             count += 1
-        time.sleep(0.001)  # the pacing's resolution
+        if count < total:
+            time.sleep(0.001)  # the pacing's resolution
     return count
 
 
@@ -265,10 +273,10 @@ def test_recorder_keeps_up_with_the_pipeline_rates_and_records_settings(
     counts: dict[str, int] = {}
     for message in file.messages():
         counts[message.topic] = counts.get(message.topic, 0) + 1
-    # Seen once in CI under load: 1486 of 1500 states in the file although the writer had received enough samples;
-    # the message says what the recorder counted and whether the file was damaged, for the next one.
+    # Seen once in CI under load: 1486 of 1500 states in the file -- paced() had sent 1486 (see its doc).
     assert counts[keys.ROBOT_STATE.key(CELL)] == sent == 1500 and stats.dropped_queue_full == 0, (
-        counts, stats.as_dict(), file.problems)
+        counts, sent, stats.as_dict(), file.problems)
+    assert stats.received == stats.accounted() and stats.after_stop == 0 and stats.unwritten_at_stop == 0
     assert counts[keys.FINGERTIP.key(CELL, camera="cam0")] == len(published_obs) == 45
     assert stats.invalid == 1 and stats.invalid_by_key == {keys.ROBOT_STATE.key(CELL): 1}
     unknown = [m for m in file.messages([f"laif/{CELL}/experimental/**"])]
@@ -319,6 +327,121 @@ def test_after_a_sigkill_everything_up_to_the_last_flushed_chunk_reads_back(
     assert recovered == list(range(len(recovered)))  # a gap-free prefix
     older = sum(1 for t in sent_at if t < killed_at - 0.2 - 0.4)  # flush interval + delivery margin
     assert len(recovered) >= older > 400, (len(recovered), older, file.problems)
+
+
+def _numbered_states(session_bus: Bus, publisher_id: int, count: int) -> None:
+    """``count`` robot states whose stamps number them (publisher ``publisher_id``), unpaced: a burst."""
+    states = session_bus.publisher(keys.ROBOT_STATE.key(CELL))  # blocks on congestion: nothing lost on the way
+    base = 1_700_000_000_000_000_000 + publisher_id * 1_000_000_000
+    for i in range(count):
+        states.put(circling_state(base + i, i * 0.002))
+
+
+def _file_states(path: Path) -> dict[int, list[int]]:
+    """Per publisher, the numbers of its states in the file, in file order."""
+    numbers: dict[int, list[int]] = {}
+    for message in McapFile(path).messages([keys.ROBOT_STATE.key(CELL)]):
+        offset = message.decode().stamp_ns - 1_700_000_000_000_000_000
+        numbers.setdefault(offset // 1_000_000_000, []).append(offset % 1_000_000_000)
+    return numbers
+
+
+def test_every_received_state_is_in_the_file_under_load(tmp_path: Path, open_bus: Callable[[str], Bus]) -> None:
+    """Receipts against the file, exactly: three publishers bursting at once, the scene drawn, stop at once."""
+    path = tmp_path / "load.mcap"
+    recorder = McapRecorder(open_bus(CELL).session, path, cell=CELL, query_services=False, foxglove=True,
+                            flush_interval_s=0.05, chunk_size=16 * 1024).start()
+    publishers = [open_bus(CELL) for _ in range(3)]
+    assert all(subscribed(p.session, keys.ROBOT_STATE.key(CELL)) for p in publishers)
+    per_publisher = 1500
+    threads = [threading.Thread(target=_numbered_states, args=(bus, k, per_publisher))
+               for k, bus in enumerate(publishers)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    total = per_publisher * len(publishers)
+    assert wait_for(lambda: recorder.stats.received >= total, 60.0), recorder.stats.as_dict()
+    stats = recorder.stop()  # at once: whatever is still queued must be written before the file is closed
+    numbers = _file_states(path)
+    assert stats.received == total and stats.written == total and stats.accounted() == total, stats.as_dict()
+    assert stats.dropped_queue_full == stats.oversized == stats.invalid == stats.errors == 0
+    assert stats.after_stop == stats.unwritten_at_stop == 0
+    assert {k: v for k, v in numbers.items()} == {k: list(range(per_publisher)) for k in range(len(publishers))}
+    file = McapFile(path)
+    assert file.scan().complete and any(c.kind == "viz" for c in file.channels.values())
+    assert json.loads(file.metadata_dict("laif.recorder.stats")["written"]) == total  # type: ignore[index]
+
+
+def test_a_stop_during_a_burst_loses_no_received_state(tmp_path: Path, open_bus: Callable[[str], Bus]) -> None:
+    """The race at the stop: every sample the recorder accepted is in the file, whatever arrives after is not."""
+    path = tmp_path / "stopped.mcap"
+    recorder = McapRecorder(open_bus(CELL).session, path, cell=CELL, query_services=False,
+                            flush_interval_s=0.05).start()
+    publisher = open_bus(CELL)
+    assert subscribed(publisher.session, keys.ROBOT_STATE.key(CELL))
+    thread = threading.Thread(target=_numbered_states, args=(publisher, 0, 20_000))
+    thread.start()
+    assert wait_for(lambda: recorder.stats.received >= 2000, 30.0)
+    stats = recorder.stop()  # mid-burst
+    thread.join()
+    [numbers] = _file_states(path).values()
+    assert numbers == list(range(len(numbers)))  # a gap-free prefix: the states received before the stop
+    assert len(numbers) == stats.written == stats.received == stats.accounted() >= 2000, stats.as_dict()
+    assert stats.unwritten_at_stop == 0 and McapFile(path).scan().complete
+
+
+def test_oversized_payloads_are_refused_per_key_with_the_topic_model(
+    tmp_path: Path, open_bus: Callable[[str], Bus], caplog: pytest.LogCaptureFixture
+) -> None:
+    path = tmp_path / "bounded.mcap"
+    recorder = McapRecorder(open_bus(CELL).session, path, cell=CELL, query_services=False,
+                            unknown_max_payload_bytes=4096).start()
+    publisher = open_bus(CELL)
+    assert subscribed(publisher.session, keys.ROBOT_STATE.key(CELL))
+    state_key, thing_key = keys.ROBOT_STATE.key(CELL), f"laif/{CELL}/experimental/thing"
+    good = circling_state(time.time_ns(), 0.0)
+    huge = b'{"pad": "' + b"x" * RobotState.MAX_PAYLOAD_BYTES + b'"}'  # one byte over is enough; this is far over
+    block = zenoh.CongestionControl.BLOCK  # session.put drops on congestion by default: a fragmented payload may go
+    with caplog.at_level("WARNING", logger="laif.record"):
+        for _ in range(3):
+            publisher.session.put(state_key, huge, congestion_control=block)
+        publisher.session.put(state_key, good.encode(), congestion_control=block)
+        publisher.session.put(thing_key, b'{"stamp_ns": 7, "x": "' + b"y" * 5000 + b'"}',  # over the unknown bound
+                              congestion_control=block)
+        publisher.session.put(thing_key, b'{"stamp_ns": 8}', congestion_control=block)
+        assert wait_for(lambda: recorder.stats.received >= 6), recorder.stats.as_dict()
+        stats = recorder.stop()
+    assert stats.oversized == 4 and stats.oversized_by_key == {state_key: 3, thing_key: 1}
+    assert stats.written == 2 and stats.received == stats.accounted() == 6
+    file = McapFile(path)
+    assert [m.decode() for m in file.messages([state_key])] == [good]
+    assert [m.publish_time_ns for m in file.messages([thing_key])] == [8]
+    assert json.loads(file.metadata_dict("laif.recorder.stats")["oversized_by_key"]) == stats.oversized_by_key  # type: ignore[index]
+    refused = [r.getMessage() for r in caplog.records if "exceeds" in r.getMessage()]
+    assert len(refused) == 2 and any(state_key in m for m in refused)  # once per key (rate-limited)
+
+
+def test_the_queue_to_the_writer_is_bounded_in_bytes(tmp_path: Path, open_bus: Callable[[str], Bus]) -> None:
+    """A writer that cannot keep up costs counted drops, never unbounded memory."""
+    path = tmp_path / "queue.mcap"
+    payload = circling_state(time.time_ns(), 0.0).encode()
+    recorder = McapRecorder(open_bus(CELL).session, path, cell=CELL, query_services=False,
+                            max_queue_bytes=10 * len(payload))
+    recorder.start()
+    gate = threading.Event()
+    original = recorder._write_sample
+    recorder._write_sample = lambda *args: (gate.wait(30.0), original(*args))  # type: ignore[method-assign]
+    publisher = open_bus(CELL)
+    assert subscribed(publisher.session, keys.ROBOT_STATE.key(CELL))
+    for i in range(50):
+        publisher.session.put(keys.ROBOT_STATE.key(CELL), circling_state(1_700_000_000_000_000_000 + i, 0.0).encode(),
+                              congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_for(lambda: recorder.stats.received >= 50), recorder.stats.as_dict()
+    gate.set()
+    stats = recorder.stop()
+    assert stats.dropped_queue_full >= 39 and stats.written + stats.dropped_queue_full == 50, stats.as_dict()
+    assert sum(1 for _ in McapFile(path).messages([keys.ROBOT_STATE.key(CELL)])) == stats.written
 
 
 # -- replay ---------------------------------------------------------------------------------------

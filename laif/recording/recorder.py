@@ -27,9 +27,28 @@ What is recorded
   compared with what the live run stored.
 - ``laif.recording`` metadata: the software version, cell, keys and options.
 
+Bounded memory, every receipt accounted for
+-------------------------------------------
 Samples are queued by Zenoh's callback and written by one writer thread, so
-a slow disk never stalls Zenoh's delivery; see
-:mod:`laif.common.recording.writer` for the file layout and crash tolerance.
+a slow disk never stalls Zenoh's delivery (nor, through the router, the
+robot bridge's publisher); see :mod:`laif.common.recording.writer` for the
+file layout and crash tolerance. Where a payload lands, it is bounded:
+
+- per key by its topic's model, as the bus bounds it
+  (``Message.MAX_PAYLOAD_BYTES``, read before the bytes are copied out of
+  Zenoh); keys not in the registry by ``unknown_max_payload_bytes`` (a raw
+  camera frame's bound). An **oversized payload is refused, counted per key
+  and logged** (once per key, rate-limited), never copied nor written;
+- the queue to the writer by ``max_queue`` samples and ``max_queue_bytes``:
+  a sample that does not fit is dropped, counted and logged -- the recorder
+  never backs up into Zenoh.
+
+Every sample the callback accepts is counted (``received``) and ends as
+exactly one of ``written``, ``invalid``, ``oversized``,
+``dropped_queue_full``, ``unknown_skipped`` or ``errors``; :meth:`McapRecorder.stop`
+stops accepting under the same lock that queues, then waits until the writer
+has written everything queued (as long as it makes progress), so no received
+sample is lost at the stop.
 """
 
 from __future__ import annotations
@@ -65,22 +84,33 @@ LOGGER = logging.getLogger("laif.record")
 class RecorderStats:
     """Counts of one recording session (also written as ``laif.recorder.stats`` metadata)."""
 
-    received: int = 0
+    received: int = 0  #: samples Zenoh delivered while recording (each ends as one of the counts below)
     written: int = 0
     invalid: int = 0
+    oversized: int = 0  #: larger than the key's model allows: refused before the copy, never written
     unknown_recorded: int = 0
     unknown_skipped: int = 0
     dropped_queue_full: int = 0
     replies: int = 0
     errors: int = 0
     scene_errors: int = 0
+    after_stop: int = 0  #: delivered after stop() stopped accepting (not in ``received``)
+    unwritten_at_stop: int = 0  #: queued but not written when stop() gave up on a writer that made no progress
     invalid_by_key: dict[str, int] = field(default_factory=dict)
+    oversized_by_key: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {"received": self.received, "written": self.written, "invalid": self.invalid,
-                "unknown_recorded": self.unknown_recorded, "unknown_skipped": self.unknown_skipped,
-                "dropped_queue_full": self.dropped_queue_full, "replies": self.replies, "errors": self.errors,
-                "scene_errors": self.scene_errors, "invalid_by_key": dict(self.invalid_by_key)}
+                "oversized": self.oversized, "unknown_recorded": self.unknown_recorded,
+                "unknown_skipped": self.unknown_skipped, "dropped_queue_full": self.dropped_queue_full,
+                "replies": self.replies, "errors": self.errors, "scene_errors": self.scene_errors,
+                "after_stop": self.after_stop, "unwritten_at_stop": self.unwritten_at_stop,
+                "invalid_by_key": dict(self.invalid_by_key), "oversized_by_key": dict(self.oversized_by_key)}
+
+    def accounted(self) -> int:
+        """Received samples whose fate is known: written (not replies), refused, dropped or failed."""
+        return (self.written + self.invalid + self.oversized + self.unknown_skipped + self.dropped_queue_full
+                + self.errors)
 
 
 class _Reply:
@@ -119,6 +149,8 @@ class McapRecorder:
     unknown : ``record`` (raw JSON) or ``skip`` samples on keys that are not in the registry.
     query_services : fetch statuses and models (off: only what is published is recorded).
     max_queue : samples waiting for the writer before new ones are dropped (and counted).
+    max_queue_bytes : payload bytes waiting for the writer before new samples are dropped (and counted).
+    unknown_max_payload_bytes : the payload bound of keys not in the registry (registered keys: their model's).
     foxglove : also write the Foxglove scene channels (:mod:`laif.viz.export`), drawn from the messages as
         they are written, so the file opens in Foxglove as a 3-D scene.
     """
@@ -127,7 +159,9 @@ class McapRecorder:
                  key_exprs: list[str] | None = None, compression: Compression = "zstd",
                  chunk_size: int = 1024 * 1024, flush_interval_s: float = 1.0, fsync: bool = False,
                  unknown: Literal["record", "skip"] = "record", query_services: bool = True,
-                 max_queue: int = 2_000_000, query_timeout_s: float = 3.0, foxglove: bool = False) -> None:
+                 max_queue: int = 1_000_000, query_timeout_s: float = 3.0, foxglove: bool = False,
+                 max_queue_bytes: int = 512 * 1024 * 1024,
+                 unknown_max_payload_bytes: int = CompressedImage.MAX_PAYLOAD_BYTES) -> None:
         self.session = session
         self.output = output
         self.cell = cell
@@ -139,6 +173,8 @@ class McapRecorder:
         self.unknown = unknown
         self.query_services = query_services
         self.max_queue = max_queue
+        self.max_queue_bytes = max_queue_bytes
+        self.unknown_max_payload_bytes = unknown_max_payload_bytes
         self.query_timeout_s = query_timeout_s
         self.foxglove = foxglove
         self._scene: SceneChannels | None = None
@@ -150,6 +186,12 @@ class McapRecorder:
         self._writer_thread: threading.Thread | None = None
         self._query_thread: threading.Thread | None = None
         self._models: dict[str, type[Message] | None] = {}
+        self._limits: dict[str, int] = {}  # key -> payload bound (Zenoh's threads)
+        self._lock = threading.Lock()  # the callback's accept-count-queue against stop() and the writer's release
+        self._accepting = False
+        self._queued = 0
+        self._queued_bytes = 0
+        self._written_progress = 0  # items the writer took off the queue (stop's progress watch)
         self._warn = RateLimitedLog(LOGGER)
         self._error: BaseException | None = None
         self.started = False
@@ -174,6 +216,7 @@ class McapRecorder:
         })
         self._writer_thread = threading.Thread(target=self._write_loop, name="laif-record-writer", daemon=True)
         self._writer_thread.start()
+        self._accepting = True
         for expr in self.key_exprs:
             self._subscribers.append(self.session.declare_subscriber(expr, self._on_sample))
         if self.query_services:
@@ -187,7 +230,11 @@ class McapRecorder:
         return self
 
     def stop(self, timeout_s: float = 10.0) -> RecorderStats:
-        """Stop subscribing, let pending queries finish, write the summary and close the file."""
+        """Stop subscribing, write every sample received, let pending queries finish, write the summary, close.
+
+        The writer gets as long as it needs for what was queued while it makes progress; ``timeout_s`` is how
+        long it may go without writing anything before the rest is given up (counted as ``unwritten_at_stop``).
+        """
         if self.stopped or not self.started:
             return self.stats
         self.stopped = True
@@ -197,10 +244,12 @@ class McapRecorder:
             except zenoh.ZError as exc:
                 LOGGER.debug("undeclare failed: %s", exc)
         self._subscribers.clear()
+        with self._lock:  # a callback still running past the undeclare counts as after_stop, never half-queued
+            self._accepting = False
+            barrier = _Barrier()
+            self._samples.put(barrier)  # every sample received so far is written, its queries are queued
+        self._wait_for_writer(barrier, timeout_s)
         deadline = time.monotonic() + timeout_s
-        barrier = _Barrier()
-        self._samples.put(barrier)  # every sample received so far is written, its queries are queued
-        barrier.reached.wait(max(0.0, deadline - time.monotonic()))
         if self._query_thread is not None:
             self._tasks.put(_STOP)
             self._query_thread.join(max(0.1, deadline - time.monotonic()))
@@ -211,9 +260,23 @@ class McapRecorder:
             LOGGER.error("the recording writer did not finish within %.0f s", timeout_s)
         if self._error is not None:
             raise RecordingError(f"writing {self.output} failed: {self._error}") from self._error
-        LOGGER.info("recorded %d messages (%d invalid, %d dropped) to %s", self.stats.written,
-                    self.stats.invalid, self.stats.dropped_queue_full, self.output)
+        LOGGER.info("recorded %d of %d messages received (%d invalid, %d oversized, %d dropped) to %s",
+                    self.stats.written, self.stats.received, self.stats.invalid, self.stats.oversized,
+                    self.stats.dropped_queue_full, self.output)
         return self.stats
+
+    def _wait_for_writer(self, barrier: _Barrier, stall_s: float) -> None:
+        """Until the writer reaches ``barrier``, or makes no progress for ``stall_s`` (then counted and logged)."""
+        progress, since = self._written_progress, time.monotonic()
+        while not barrier.reached.wait(0.05):
+            if self._written_progress != progress:
+                progress, since = self._written_progress, time.monotonic()
+            elif time.monotonic() - since >= stall_s or self._error is not None:
+                with self._lock:
+                    self.stats.unwritten_at_stop = self._queued
+                LOGGER.error("the recording writer wrote nothing for %.0f s: %d received samples are not in %s",
+                             stall_s, self.stats.unwritten_at_stop, self.output)
+                return
 
     @property
     def failed(self) -> bool:
@@ -231,10 +294,40 @@ class McapRecorder:
     def _on_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
             return
-        if self._samples.qsize() >= self.max_queue:
-            self.stats.dropped_queue_full += 1
-            return
-        self._samples.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes(), sample.encoding))
+        recv_ns = time.time_ns()
+        key = str(sample.key_expr)
+        limit = self._limits.get(key)
+        if limit is None:
+            limit = self._limits[key] = self._payload_limit(key)
+        payload = sample.payload
+        size = len(payload)  # read before the bytes are copied out of Zenoh
+        stats = self.stats
+        with self._lock:
+            if not self._accepting:
+                stats.after_stop += 1
+                return
+            stats.received += 1
+            if size > limit:
+                stats.oversized += 1
+                stats.oversized_by_key[key] = stats.oversized_by_key.get(key, 0) + 1
+                problem = f"payload of {size} bytes exceeds the {limit} bytes its model allows"
+            elif self._queued >= self.max_queue or self._queued_bytes + size > self.max_queue_bytes:
+                stats.dropped_queue_full += 1
+                problem = (f"the writer is behind ({self._queued} samples, {self._queued_bytes} bytes queued; "
+                           f"bounds {self.max_queue}, {self.max_queue_bytes})")
+            else:
+                self._queued += 1
+                self._queued_bytes += size
+                self._samples.put((recv_ns, key, payload.to_bytes(), sample.encoding))
+                return
+        self._warn.warning(f"refused:{key}", f"not recording a message on {key}: {problem}")
+
+    def _payload_limit(self, key: str) -> int:
+        """The largest payload recorded on ``key``: its topic's model's bound, as the bus applies it."""
+        topic = keys.topic_for_key(key)
+        if topic is not None and topic.model is not None:
+            return topic.model.MAX_PAYLOAD_BYTES
+        return self.unknown_max_payload_bytes
 
     # -- writer thread -----------------------------------------------------------------------------
 
@@ -258,6 +351,10 @@ class McapRecorder:
                     except Exception:  # noqa: BLE001 - one odd sample must not end the recording
                         self.stats.errors += 1
                         LOGGER.exception("cannot record a sample on %s", item[1])
+                    with self._lock:
+                        self._queued -= 1
+                        self._queued_bytes -= len(item[2])
+                    self._written_progress += 1
                 elif item is _STOP:
                     break
                 elif isinstance(item, _Reply):
@@ -283,7 +380,6 @@ class McapRecorder:
 
     def _write_sample(self, writer: RecordingWriter, recv_ns: int, key: str, payload: bytes,
                       encoding: zenoh.Encoding) -> None:
-        self.stats.received += 1
         model = self._models.get(key)
         if model is None and key not in self._models:
             topic = keys.topic_for_key(key)
