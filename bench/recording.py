@@ -22,6 +22,9 @@ from __future__ import annotations
 
 import heapq
 import io
+import json
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -222,77 +225,96 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
 # -- the benchmarks --------------------------------------------------------------------------------
 
 
-def _publish_paced(session: Any, key: str, rate_hz: float, seconds: float) -> tuple[int, float]:
-    """Publish robot states at ``rate_hz`` for ``seconds`` (batches every 2 ms); returns (count, seconds)."""
-    publisher = session.declare_publisher(key, encoding="application/json", congestion_control=_BLOCK)
-    template = robot_state(time.time_ns())
-    payload_head = template.encode()
-    count = 0
-    began = time.monotonic()
-    deadline = began + seconds
-    while True:
-        now = time.monotonic()
-        if now >= deadline:
-            break
-        due = int((now - began) * rate_hz) + 1
-        while count < due:
-            publisher.put(payload_head.replace(str(template.stamp_ns).encode(), str(time.time_ns()).encode(), 1))
-            count += 1
-        time.sleep(0.002)
-    elapsed = time.monotonic() - began
-    publisher.undeclare()
-    return count, elapsed
+def _publisher_main() -> None:
+    """The throughput bench's publisher, a process of its own (as the robot bridge is): see :func:`_publish`."""
+    endpoint, key, rate_hz, seconds, count = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), \
+        int(sys.argv[5])
+    with open_session(ZenohSettings(mode="client", connect=[endpoint])) as session:
+        publisher = session.declare_publisher(key, encoding="application/json", congestion_control=_BLOCK)
+        deadline = time.monotonic() + 10.0
+        while not publisher.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        template = robot_state(time.time_ns())
+        head, old = template.encode(), str(template.stamp_ns).encode()
+        published, began_ns = 0, time.time_ns()
+        began = time.monotonic()
+        if rate_hz > 0:  # paced: the rate's messages, batches every 2 ms
+            count = int(round(rate_hz * seconds))
+            while published < count:
+                due = min(count, int((time.monotonic() - began) * rate_hz) + 1)
+                while published < due:
+                    publisher.put(head.replace(old, str(time.time_ns()).encode(), 1))
+                    published += 1
+                time.sleep(0.002)
+        else:  # unpaced burst; stamps 20 us apart (the scene draws on the data's clock)
+            for i in range(count):
+                publisher.put(head.replace(old, str(began_ns + i * 20_000).encode(), 1))
+            published = count
+        print(json.dumps({"published": published, "began_ns": began_ns,
+                          "publish_s": time.monotonic() - began}), flush=True)
+        sys.stdin.readline()  # closing the session at once would drop what its queues still hold
+        publisher.undeclare()
+
+
+def _publish(endpoint: str, key: str, rate_hz: float, seconds: float, count: int) -> subprocess.Popen[str]:
+    """Start the publisher process (robot states at ``rate_hz`` for ``seconds``, or a burst of ``count``)."""
+    return subprocess.Popen(
+        [sys.executable, "-c", "from laif.bench.recording import _publisher_main; _publisher_main()", endpoint, key,
+         str(rate_hz), str(seconds), str(count)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
 
 
 def record_throughput(rates: list[float], seconds: float, foxglove: bool = True,
-                      recorder_class: type[McapRecorder] = McapRecorder) -> dict[str, Any]:
+                      recorder_class: type[McapRecorder] = McapRecorder, burst: int | None = None) -> dict[str, Any]:
     """For each rate: published vs recorded robot states through a router on loopback.
 
-    ``foxglove``: the recorder writes the Foxglove scene channels too (``laif record --foxglove``, the demo's
-    recordings), drawn from the recorded robot states; a rate counts as kept up with only if every published
-    state is in the file.
+    The publisher is a process of its own (as the robot bridge is; in this one it would take the recorder's
+    interpreter lock), the recorder a session of this process, through an in-process router. A rate's
+    ``seconds`` run from its first publication until the recorder had *written* its last message (what the
+    recorder sustains, not what its queue absorbs); a rate counts only if every published state is in the
+    file. ``foxglove``: the recorder writes the Foxglove scene channels too (``laif record --foxglove``, the
+    demo's recordings), drawn from the recorded robot states.
     """
     endpoint = free_loopback_endpoint()
     results: dict[str, Any] = {"rates": []}
+    key = keys.ROBOT_STATE.key("bench")
     with router([endpoint]):
         settings = ZenohSettings(mode="client", connect=[endpoint])
-        with open_session(settings) as publisher_session, open_session(settings) as recorder_session:
+        with open_session(settings) as recorder_session:
             for rate in [*rates, 0.0]:
                 buffer = io.BytesIO()
                 recorder = recorder_class(recorder_session, buffer, cell="bench", query_services=False,
                                           foxglove=foxglove).start()
-                time.sleep(0.3)
-                key = keys.ROBOT_STATE.key("bench")
-                if rate > 0:
-                    published, elapsed = _publish_paced(publisher_session, key, rate, seconds)
-                else:  # unpaced burst
-                    publisher = publisher_session.declare_publisher(key, encoding="application/json",
-                                                                    congestion_control=_BLOCK)
-                    payload = robot_state(time.time_ns()).encode()
-                    began = time.monotonic()
-                    published = int(max(rates) * seconds)
-                    for _ in range(published):
-                        publisher.put(payload)
-                    publisher.undeclare()
-                    deadline = began + 30.0
+                child = _publish(endpoint, key, rate, seconds, burst or int(max(rates) * seconds))
+                try:
+                    assert child.stdout is not None and child.stdin is not None
+                    report = json.loads(child.stdout.readline())
+                    published = report["published"]
+                    deadline = time.monotonic() + 60.0
                     while recorder.stats.written < published and time.monotonic() < deadline:
-                        time.sleep(0.001)
-                    elapsed = time.monotonic() - began  # until the recorder had written every message
-                time.sleep(0.5)
+                        time.sleep(0.0005)
+                    elapsed = (time.time_ns() - report["began_ns"]) / 1e9  # until the recorder had written all
+                    time.sleep(0.2)
+                    child.stdin.write("\n")
+                    child.stdin.flush()
+                    child.wait(10.0)
+                finally:
+                    if child.poll() is None:
+                        child.kill()
+                        child.wait()
                 stats = recorder.stop()
                 raw = [m for m in McapFile(buffer.getvalue()).messages([key])]
-                entry = {"rate_hz": rate, "published": published, "recorded": len(raw),
+                entry = {"rate_hz": rate, "published": published, "recorded": len(raw), "received": stats.received,
                          "dropped": stats.dropped_queue_full, "seconds": elapsed,
+                         "publish_seconds": report["publish_s"], "msgs_per_s": published / elapsed,
                          "mb": sum(len(m.data) for m in raw) / 1e6, "file_mb": len(buffer.getvalue()) / 1e6,
                          "scene_messages": sum(1 for _ in McapFile(buffer.getvalue()).messages(kinds=["viz"]))}
                 results["rates"].append(entry)
     complete = [e for e in results["rates"] if e["rate_hz"] > 0 and e["recorded"] == e["published"]]
-    best = max(complete, key=lambda e: e["published"] / e["seconds"], default=None)
-    burst = results["rates"][-1]
-    results["record_msgs_per_s"] = best["published"] / best["seconds"] if best else 0.0
+    best = max(complete, key=lambda e: e["msgs_per_s"], default=None)
+    last = results["rates"][-1]
+    results["record_msgs_per_s"] = best["msgs_per_s"] if best else 0.0
     results["record_mb_per_s"] = best["mb"] / best["seconds"] if best else 0.0
-    results["record_burst_msgs_per_s"] = (burst["published"] / burst["seconds"]
-                                          if burst["recorded"] == burst["published"] else 0.0)
+    results["record_burst_msgs_per_s"] = last["msgs_per_s"] if last["recorded"] == last["published"] else 0.0
     results["record_file_bytes_per_msg"] = best["file_mb"] * 1e6 / best["recorded"] if best else 0.0
     results["record_foxglove"] = foxglove
     return results
@@ -366,8 +388,8 @@ def refuse_speed(reps: int, duration_s: float) -> dict[str, Any]:
 
 def run(quick: bool = False) -> dict[str, Any]:
     seconds = 1.0 if quick else 3.0
-    throughput = record_throughput([2000.0, 5000.0, 10000.0] if quick else [2000.0, 5000.0, 10000.0, 20000.0],
-                                   seconds)
+    throughput = record_throughput([5000.0, 20000.0, 50000.0] if quick
+                                   else [10000.0, 20000.0, 35000.0, 50000.0, 60000.0, 75000.0], seconds)
     results: dict[str, Any] = {k: v for k, v in throughput.items() if k != "rates"}
     results["record_rates"] = throughput["rates"]
     results.update(replay_timing(2.0 if quick else 5.0))

@@ -59,7 +59,8 @@ MIN_SPEED_SCALE = 0.01
 
 
 def _unit_quaternion(q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
-    norm = math.sqrt(sum(c * c for c in q))
+    w, x, y, z = q  # the same sum as sum(c * c for c in q), without a generator (every robot state, 500 Hz)
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
         raise ValueError(f"quaternion norm {norm:.6g} is not 1 within {QUATERNION_NORM_TOLERANCE}")
     return q

@@ -680,3 +680,77 @@ def test_fusion_measures_the_clock_offset_of_a_probed_service(
         assert abs(offsets["offset_ms"] - 40.0) <= offsets["uncertainty_ms"] + 1.0
         assert reply.counters.get("clock_offset_exceeded", 0) >= 1  # 40 ms > max_clock_offset_ms: logged
     assert service.exit_code == 0
+
+
+def test_observations_stamped_in_the_future_are_refused_and_counted(
+    fusion_service: FusionSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    """As the robot bridge refuses commands (one check, laif.common.stamps): only the future is refused."""
+    bus = open_bus("fusiontest")
+    assert wait_for(lambda: _answers(bus))
+    observations = bus.publisher(keys.FINGERTIP.key("fusiontest", camera="camera"))
+    point = TablePath().position(np.array([0.0]))[0]
+    for ahead_s in (2.0, 60.0, 100 * 365 * 86_400.0):  # beyond max_future_stamp_s = 0.5
+        future = observe(0.0, point).model_copy(update={"stamp_ns": time.time_ns() + int(ahead_s * 1e9)})
+        observations.put(future)
+    observations.put(observe(0.0, point))  # stamped in 2023: an old observation is not refused
+    observations.put(observe(0.0, point).model_copy(update={"stamp_ns": time.time_ns()}))
+    assert wait_for(lambda: _status(bus).counters.get("future_observations", 0) == 3), _status(bus).counters
+    counters = _status(bus).counters
+    assert counters["future_observations"] == 3 and counters["received"] >= 5
+
+
+def test_the_follow_queue_is_bounded_and_waits_for_room_rather_than_dropping(open_bus: Callable[[str], Bus]) -> None:
+    """Follow mode's determinism: every message, in order, however far behind the worker is; memory bounded."""
+    from laif.services.fusion.follow import FollowedMessages
+
+    cell = "followq"
+    bus = open_bus(cell)
+    followed = FollowedMessages(bus, cell, logging.getLogger("test.follow"), max_messages=5, block_s=30.0)
+    try:
+        publisher = open_bus(cell)
+        assert subscribed(publisher.session, keys.ROBOT_STATE.key(cell))
+        sent = [state_at(k * 0.002) for k in range(60)]
+        states = publisher.publisher(keys.ROBOT_STATE.key(cell))
+        publisher.session.put(f"laif/{cell}/perception/cam0/image", b"x" * 100_000)  # not followed: never copied
+        publisher.session.put(keys.ROBOT_STATE.key(cell), b"{" + b" " * RobotState.MAX_PAYLOAD_BYTES + b"}",
+                              congestion_control=zenoh.CongestionControl.BLOCK)  # oversized: refused
+        thread = threading.Thread(target=lambda: [states.put(s) for s in sent])
+        thread.start()
+        assert wait_for(lambda: followed.queued == 5)  # full: Zenoh's delivery waits for room
+        handled: list[RobotState] = []
+
+        def drain() -> bool:
+            followed.handle(3, {keys.ROBOT_STATE: handled.append}, lambda: None)
+            assert followed.queued <= 5
+            return len(handled) >= len(sent)
+
+        assert wait_for(drain, 30.0)
+        thread.join()
+        assert handled == sent  # every one, in order
+        assert followed.dropped == 0 and bus.counters.get("follow_dropped") == 0
+        assert bus.counters.get("oversized") == 1
+    finally:
+        followed.close()
+
+
+def test_a_stuck_follow_worker_costs_counted_messages_not_memory(
+    open_bus: Callable[[str], Bus], caplog: pytest.LogCaptureFixture
+) -> None:
+    from laif.services.fusion.follow import FollowedMessages
+
+    cell = "followstuck"
+    bus = open_bus(cell)
+    followed = FollowedMessages(bus, cell, logging.getLogger("test.follow"), max_messages=3, block_s=0.2)
+    try:
+        publisher = open_bus(cell)
+        assert subscribed(publisher.session, keys.ROBOT_STATE.key(cell))
+        states = publisher.publisher(keys.ROBOT_STATE.key(cell))
+        with caplog.at_level("WARNING", logger="test.follow"):
+            for k in range(6):
+                states.put(state_at(k * 0.002))
+            assert wait_for(lambda: followed.dropped == 3, 20.0), followed.dropped
+        assert followed.queued == 3 and bus.counters.get("follow_dropped") == 3
+        assert any("no longer the recording's" in r.getMessage() for r in caplog.records)
+    finally:
+        followed.close()

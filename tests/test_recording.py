@@ -103,6 +103,28 @@ def test_messages_round_trip_with_one_channel_per_key_and_their_schemas(tmp_path
     assert any(c.compression == "zstd" for c in reader.get_summary().chunk_indexes)
 
 
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_the_fast_message_path_writes_the_bytes_mcap_writes(compression: str) -> None:
+    """RecordingWriter appends message records itself (speed); the file is mcap's own, byte for byte."""
+    files = []
+    samples = [(key, m) for m in sample_messages(covariance_ticks=5).values() if (key := topic_key(m)) is not None]
+    for fast in (False, True):
+        buffer = io.BytesIO()
+        with RecordingWriter(buffer, compression=compression, chunk_size=4096, fast_path=fast) as writer:  # type: ignore[arg-type]
+            assert writer.fast_path is fast
+            writer.add_metadata("laif.recording", {"cell": CELL})
+            for copy in range(40):
+                for key, message in samples:  # out-of-order log times too: the chunk and file bounds must agree
+                    writer.write_message(key, message, log_time_ns=message.stamp_ns + 7919 * (copy % 7))
+                writer.write(f"laif/{CELL}/experimental/thing", b'{"n": %d}' % copy, 10**18 - copy, copy)
+                if copy == 20:
+                    writer.flush()
+        files.append(buffer.getvalue())
+    assert files[0] == files[1]
+    summary = make_reader(io.BytesIO(files[1])).get_summary()
+    assert summary.statistics.message_count == sum(1 for _ in McapFile(files[1]).messages()) > 40 * 5
+
+
 def test_every_channel_schema_validates_its_messages() -> None:
     buffer = io.BytesIO()
     write_samples(buffer, copies=1)
@@ -428,10 +450,10 @@ def test_the_queue_to_the_writer_is_bounded_in_bytes(tmp_path: Path, open_bus: C
     payload = circling_state(time.time_ns(), 0.0).encode()
     recorder = McapRecorder(open_bus(CELL).session, path, cell=CELL, query_services=False,
                             max_queue_bytes=10 * len(payload))
-    recorder.start()
     gate = threading.Event()
     original = recorder._write_sample
     recorder._write_sample = lambda *args: (gate.wait(30.0), original(*args))  # type: ignore[method-assign]
+    recorder.start()
     publisher = open_bus(CELL)
     assert subscribed(publisher.session, keys.ROBOT_STATE.key(CELL))
     for i in range(50):

@@ -545,3 +545,28 @@ def test_without_a_model_a_ray_is_placed_at_the_fused_estimate_or_the_nominal_de
         status = _status(rig.bus)
         assert status.counters.get("steps_first_repetition", 0) > 0 and status.details["q_source"] == "first_repetition"
     assert service.exit_code == 0
+
+
+def test_an_observation_stamped_in_the_future_is_refused_and_counted(
+    viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus]
+) -> None:
+    """As the robot bridge refuses commands (one check, laif.common.stamps): it never becomes the target."""
+    serve_model(open_bus(CELL), stored_model())
+    rig = Rig(open_bus(CELL))
+    assert connected(rig)
+    rig.events.put(RepetitionEvent(stamp_ns=time.time_ns(), skill="curve", repetition=2, event="started"))
+    future_ns = time.time_ns() + int(5e9)  # beyond max_future_stamp_s = 0.5
+    rig.observations.put(observation(future_ns))
+    assert wait_for(lambda: _status(rig.bus).counters.get("future_observations", 0) == 1)
+    seen_ns = time.time_ns()
+    rig.observations.put(observation(seen_ns))
+    sources: list[int] = []
+
+    def steering_on_the_believable_one() -> bool:
+        twist = rig.twist_after_state()
+        if twist is not None:
+            sources.append(twist.source_stamp_ns)
+        return seen_ns in sources
+
+    assert wait_for(steering_on_the_believable_one, 5.0)
+    assert future_ns not in sources and _status(rig.bus).counters["future_observations"] == 1

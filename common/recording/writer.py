@@ -32,12 +32,18 @@ recovered, ``laif record repair FILE -o OUT`` rewrites it as a complete MCAP).
 
 from __future__ import annotations
 
+import io
+import itertools
 import json
 import os
+import struct
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any, Literal
+from typing import IO, Any, Literal, NamedTuple
 
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 import laif
@@ -51,6 +57,51 @@ MESSAGE_ENCODING = "json"
 CHANNEL_METADATA = "laif.channel"
 Compression = Literal["zstd", "lz4", "none"]
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+#: A message record's head: opcode, record length, channel id, sequence, log time, publish time (MCAP spec).
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIXED = 2 + 4 + 8 + 8
+
+
+class _PackedMessageIndex(MessageIndex):
+    """mcap's message index record, its (log time, offset) pairs written with one pack (the same bytes)."""
+
+    def write(self, stream: Any) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(self.records) * 16)
+        stream.write(struct.pack(f"<{2 * len(self.records)}Q", *itertools.chain.from_iterable(self.records)))
+        stream.finish_record()
+
+
+class _ChunkAccess(NamedTuple):
+    """What :meth:`RecordingWriter.write` appends to directly (the mcap writer's open chunk and statistics)."""
+
+    chunk: Any
+    statistics: Any
+    finalize: Callable[[], None]
+    chunk_size: int
+
+
+def _chunk_access(writer: Writer) -> _ChunkAccess | None:
+    """The mcap writer's internals the fast message path needs, or None where this mcap version differs.
+
+    mcap's ``add_message`` builds a record object and writes it field by field (about 10 us a message, half
+    the recorder's budget at 50k msg/s); appending the record's bytes to the open chunk with one
+    ``struct.pack`` writes the same bytes (tests/test_recording.py compares the files byte for byte).
+    """
+    try:
+        chunk = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+        statistics = writer._Writer__statistics  # type: ignore[attr-defined]
+        finalize = writer._Writer__finalize_chunk  # type: ignore[attr-defined]
+        chunk_size = writer._Writer__chunk_size  # type: ignore[attr-defined]
+        ok = (chunk is not None and isinstance(chunk.record_writer._buffer, io.BytesIO)
+              and isinstance(chunk.message_indices, dict) and isinstance(chunk.num_messages, int)
+              and isinstance(statistics.channel_message_counts, dict) and isinstance(chunk_size, int))
+    except AttributeError:
+        return None
+    return _ChunkAccess(chunk, statistics, finalize, chunk_size) if ok else None
 
 
 def schema_name(model: type[Message]) -> str:
@@ -105,10 +156,14 @@ class RecordingWriter:
     chunk_size : bytes of messages per chunk before it is compressed and written.
     flush_interval_s : the open chunk is written at least this often by :meth:`maybe_flush`.
     fsync : also ``fsync`` the file at every flush (survives power loss, slower).
+    fast_path : append message records to the open chunk directly (the same bytes as mcap's ``add_message``,
+        about 5x faster); used only where the installed mcap's writer has the expected internals
+        (:attr:`fast_path` says whether it is in use).
     """
 
     def __init__(self, output: str | Path | IO[bytes], compression: Compression = "zstd",
-                 chunk_size: int = 1024 * 1024, flush_interval_s: float = 1.0, fsync: bool = False) -> None:
+                 chunk_size: int = 1024 * 1024, flush_interval_s: float = 1.0, fsync: bool = False,
+                 fast_path: bool = True) -> None:
         if compression not in _COMPRESSION:
             raise RecordingError(f"compression {compression!r}: choose one of {sorted(_COMPRESSION)}")
         self._file: _UnbufferedFile | None = None
@@ -126,6 +181,8 @@ class RecordingWriter:
         self._stream = stream
         self._writer = Writer(stream, chunk_size=chunk_size, compression=_COMPRESSION[compression])
         self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._fast = _chunk_access(self._writer) if fast_path else None
+        self.fast_path = self._fast is not None
         self._schemas: dict[type[Message], int] = {}
         self._channels: dict[str, int] = {}
         self._flush_interval_s = flush_interval_s
@@ -183,8 +240,33 @@ class RecordingWriter:
               model: type[Message] | None = None, kind: str = "publish") -> None:
         """Append one message (``data`` as received) on the channel of ``key``."""
         channel_id = self._channels.get(key) or self.channel(key, model, kind)
-        self._writer.add_message(channel_id, log_time=log_time_ns, data=data, publish_time=publish_time_ns,
-                                 sequence=self.messages & 0xFFFFFFFF)
+        fast = self._fast
+        if fast is None:
+            self._writer.add_message(channel_id, log_time=log_time_ns, data=data, publish_time=publish_time_ns,
+                                     sequence=self.messages & 0xFFFFFFFF)
+        else:  # what mcap's Writer.add_message and ChunkBuilder.add_message do, in one pack
+            statistics, chunk = fast.statistics, fast.chunk
+            if statistics.message_count == 0 or log_time_ns < statistics.message_start_time:
+                statistics.message_start_time = log_time_ns
+            if log_time_ns > statistics.message_end_time:
+                statistics.message_end_time = log_time_ns
+            statistics.channel_message_counts[channel_id] += 1
+            statistics.message_count += 1
+            if chunk.num_messages == 0 or log_time_ns < chunk.message_start_time:
+                chunk.message_start_time = log_time_ns
+            if log_time_ns > chunk.message_end_time:
+                chunk.message_end_time = log_time_ns
+            index = chunk.message_indices.get(channel_id)
+            if index is None:
+                index = chunk.message_indices[channel_id] = _PackedMessageIndex(channel_id=channel_id, records=[])
+            buffer = chunk.record_writer._buffer
+            index.records.append((log_time_ns, buffer.tell()))
+            chunk.num_messages += 1
+            buffer.write(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id,
+                                            self.messages & 0xFFFFFFFF, log_time_ns, publish_time_ns))
+            buffer.write(data)
+            if buffer.tell() > fast.chunk_size:
+                fast.finalize()
         self.messages += 1
         self.bytes += len(data)
         self._unflushed += 1

@@ -135,6 +135,7 @@ class _Barrier:
 
 
 _STOP = object()
+_BATCH = 512  # samples the writer takes off the queue at a time
 
 
 class McapRecorder:
@@ -185,7 +186,7 @@ class McapRecorder:
         self._writer: RecordingWriter | None = None
         self._writer_thread: threading.Thread | None = None
         self._query_thread: threading.Thread | None = None
-        self._models: dict[str, type[Message] | None] = {}
+        self._routes: dict[str, tuple[type[Message] | None, bool]] = {}  # key -> (model, drawn): writer thread
         self._limits: dict[str, int] = {}  # key -> payload bound (Zenoh's threads)
         self._lock = threading.Lock()  # the callback's accept-count-queue against stop() and the writer's release
         self._accepting = False
@@ -334,39 +335,53 @@ class McapRecorder:
     def _write_loop(self) -> None:
         writer = self._writer
         assert writer is not None
-        get = self._samples.get
+        get, get_nowait, empty = self._samples.get, self._samples.get_nowait, queue.Empty
         timeout = max(0.01, self.flush_interval_s / 4)
+        write_sample = self._write_sample
         try:
-            while True:
+            running = True
+            while running:
                 try:
-                    item = get(timeout=timeout)
-                except queue.Empty:
+                    batch = [get(timeout=timeout)]
+                except empty:
                     writer.maybe_flush()
                     continue
-                if type(item) is tuple:
-                    try:
-                        self._write_sample(writer, *item)
-                    except (OSError, ValueError, RecordingError):
-                        raise
-                    except Exception:  # noqa: BLE001 - one odd sample must not end the recording
-                        self.stats.errors += 1
-                        LOGGER.exception("cannot record a sample on %s", item[1])
-                    with self._lock:
-                        self._queued -= 1
-                        self._queued_bytes -= len(item[2])
-                    self._written_progress += 1
-                elif item is _STOP:
-                    break
-                elif isinstance(item, _Reply):
-                    writer.write(item.key, item.payload, item.recv_ns, item.message.stamp_ns, type(item.message),
-                                 kind="reply")
-                    self.stats.replies += 1
-                    if self._scene is not None and isinstance(item.message, ModelRecord):
-                        self._draw(item.key, item.message, item.recv_ns)
-                elif isinstance(item, _Metadata):
-                    writer.add_metadata(item.name, item.values)
-                elif isinstance(item, _Barrier):
-                    item.reached.set()
+                try:  # what else is queued, in one go: the queue's accounting once per batch
+                    for _ in range(_BATCH - 1):
+                        batch.append(get_nowait())
+                except empty:
+                    pass
+                done = done_bytes = 0
+                for item in batch:
+                    if type(item) is tuple:
+                        try:
+                            write_sample(writer, *item)
+                        except (OSError, ValueError, RecordingError):
+                            raise
+                        except Exception:  # noqa: BLE001 - one odd sample must not end the recording
+                            self.stats.errors += 1
+                            LOGGER.exception("cannot record a sample on %s", item[1])
+                        done += 1
+                        done_bytes += len(item[2])
+                        continue
+                    if done:  # a barrier or stop after these samples sees them accounted for
+                        self._release(done, done_bytes)
+                        done = done_bytes = 0
+                    if item is _STOP:
+                        running = False
+                        break
+                    if isinstance(item, _Reply):
+                        writer.write(item.key, item.payload, item.recv_ns, item.message.stamp_ns,
+                                     type(item.message), kind="reply")
+                        self.stats.replies += 1
+                        if self._scene is not None and isinstance(item.message, ModelRecord):
+                            self._draw(item.key, item.message, item.recv_ns)
+                    elif isinstance(item, _Metadata):
+                        writer.add_metadata(item.name, item.values)
+                    elif isinstance(item, _Barrier):
+                        item.reached.set()
+                if done:
+                    self._release(done, done_bytes)
                 writer.maybe_flush()
         except BaseException as exc:  # reported by stop()
             self._error = exc
@@ -378,36 +393,49 @@ class McapRecorder:
             except Exception:  # noqa: BLE001
                 LOGGER.exception("closing the recording failed")
 
+    def _release(self, samples: int, payload_bytes: int) -> None:
+        """Room in the queue's bounds for ``samples`` the writer is done with."""
+        with self._lock:
+            self._queued -= samples
+            self._queued_bytes -= payload_bytes
+        self._written_progress += samples
+
     def _write_sample(self, writer: RecordingWriter, recv_ns: int, key: str, payload: bytes,
                       encoding: zenoh.Encoding) -> None:
-        model = self._models.get(key)
-        if model is None and key not in self._models:
-            topic = keys.topic_for_key(key)
-            model = topic.model if topic is not None else None
-            if model is None and self.unknown == "record" and _is_compressed_image(payload):
-                model = CompressedImage  # e.g. raw frames on .../perception/<camera>/image: Foxglove shows them
-            self._models[key] = model
+        route = self._routes.get(key)
+        if route is None:
+            route = self._routes[key] = self._route(key, payload)
+        model, draw = route
+        stats = self.stats
         if model is not None:
             try:
                 message = model.decode(payload)
             except InvalidMessage as exc:
-                self.stats.invalid += 1
-                self.stats.invalid_by_key[key] = self.stats.invalid_by_key.get(key, 0) + 1
+                stats.invalid += 1
+                stats.invalid_by_key[key] = stats.invalid_by_key.get(key, 0) + 1
                 self._warn.warning(f"invalid:{key}", f"not recording an invalid message on {key}: {exc}")
                 return
             writer.write(key, payload, recv_ns, message.stamp_ns, model)
-            self.stats.written += 1
-            if self._scene is not None:
+            stats.written += 1
+            if draw:
                 self._draw(key, message, recv_ns)
             if model is RepetitionEvent:
                 self._on_event(message, keys.cell_of(key))  # type: ignore[arg-type]
             return
         if self.unknown == "skip" or not _is_json(payload, encoding):
-            self.stats.unknown_skipped += 1
+            stats.unknown_skipped += 1
             return
         writer.write(key, payload, recv_ns, _stamp(payload, recv_ns), None)
-        self.stats.written += 1
-        self.stats.unknown_recorded += 1
+        stats.written += 1
+        stats.unknown_recorded += 1
+
+    def _route(self, key: str, payload: bytes) -> tuple[type[Message] | None, bool]:
+        """The model of ``key``'s messages (from its first payload for an unknown key) and whether it is drawn."""
+        topic = keys.topic_for_key(key)
+        model = topic.model if topic is not None else None
+        if model is None and self.unknown == "record" and _is_compressed_image(payload):
+            model = CompressedImage  # e.g. raw frames on .../perception/<camera>/image: Foxglove shows them
+        return model, self._scene is not None and model is not None and self._scene.scene.draws(model)
 
     def _draw(self, key: str, message: Message, recv_ns: int) -> None:
         """The scene of one recorded message; a failure costs only the drawing (counted), never the recording."""

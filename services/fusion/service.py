@@ -37,7 +37,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from laif.common import keys
-from laif.common.bus import Bus, Selector
+from laif.common.bus import Bus, RateLimitedLog, Selector
 from laif.common.errors import InvalidMessage, SettingsError
 from laif.common.messages import (
     CommandReply,
@@ -56,6 +56,7 @@ from laif.common.model import prior_for
 from laif.common.progress import CameraMotion, repetition_progress
 from laif.common.pose_history import PoseHistory
 from laif.common.service import Service
+from laif.common.stamps import stamp_problem
 from laif.services.fusion.clock import ClockProbe
 from laif.services.fusion.follow import FollowedMessages
 from laif.services.fusion.marker import RunningMarker
@@ -127,6 +128,7 @@ class FusionService(Service[FusionSettings]):
 
     def start(self) -> None:
         s, cell = self.settings, self.settings.cell
+        self._warn = RateLimitedLog(self.logger)
         try:
             self.store = ModelStore(s.store_dir)
             # A real write now, rather than a PermissionError at the end of the first repetition.
@@ -231,6 +233,12 @@ class FusionService(Service[FusionSettings]):
     def _on_observation(self, observation: FingertipObservation) -> None:
         if observation.camera not in self.cameras:
             self.bus.counters.add("unknown_camera")
+            return
+        problem = stamp_problem(observation.stamp_ns, self.settings.max_future_stamp_s, "max_future_stamp_s",
+                                future_only=True)
+        if problem is not None:  # it would move the tick grid past real time
+            self.bus.counters.add("future_observations")
+            self._warn.warning("observation-stamp", f"refused an observation of {observation.camera}: {problem}")
             return
         self.newest_observation_ns = max(self.newest_observation_ns, observation.stamp_ns)
         with self.lock:

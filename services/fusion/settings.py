@@ -8,6 +8,7 @@ from pydantic import Field
 
 from laif.common.repetition import RepetitionSettings
 from laif.common.service import ServiceSettings
+from laif.common.stamps import DEFAULT_MAX_STAMP_OFFSET_S
 
 
 class FusionSettings(ServiceSettings, RepetitionSettings):
@@ -57,3 +58,7 @@ class FusionSettings(ServiceSettings, RepetitionSettings):
                     "their host and fused with the robot pose at that stamp, so an offset is a pose error.")
     clock_probe_interval_s: float = Field(default=2.0, gt=0)
     max_clock_offset_ms: float = Field(default=2.0, gt=0, description="A larger measured offset is logged as an error.")
+    max_future_stamp_s: float = Field(
+        default=DEFAULT_MAX_STAMP_OFFSET_S, gt=0, le=60.0,
+        description="An observation stamped further than this ahead of this host's clock is refused and counted "
+                    "(future_observations), as the robot bridge refuses commands (laif.common.stamps).")

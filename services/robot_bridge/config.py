@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationInfo, 
 from laif.common.messages import Joints6, QuatWxyz, Vec3
 from laif.common.reference import REFERENCE_STARTS
 from laif.common.service import ServiceSettings
+from laif.common.stamps import DEFAULT_MAX_STAMP_OFFSET_S
 from laif.services.robot_bridge.backend import RobotBackend
 from laif.services.robot_bridge.calibration import CalibrationError, KinematicCalibration
 from laif.services.robot_bridge.kinematics import DEFAULT_HAND_EYE_TRANSLATION, NOMINAL_DH, DHParameters
@@ -44,7 +45,7 @@ class LoopSettings(BaseModel):
         default=0.1, gt=0.0, description="Age at which a twist is stale and the watchdog ramps to rest."
     )
     max_stamp_offset_s: float = Field(
-        default=0.5, gt=0.0, le=60.0,
+        default=DEFAULT_MAX_STAMP_OFFSET_S, gt=0.0, le=60.0,
         description=(
             "A twist or command stamped further than this from this host's clock (past or future) is refused "
             "and counted. The lab's clocks are synchronised (chrony, about 1 ms apart); keep this well above "

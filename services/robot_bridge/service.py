@@ -26,6 +26,7 @@ import zenoh
 
 from laif.common import keys
 from laif.common.bus import Bus, RateLimitedLog, TypedPublisher
+from laif.common.stamps import stamp_problem
 from laif.common.errors import InvalidMessage
 from laif.common.messages import CameraTwistCommand, CommandReply, RobotCommand, RobotState
 from laif.common.service import Service
@@ -198,12 +199,7 @@ class RobotBridgeService(Service[RobotBridgeSettings]):
 
     def _stamp_problem(self, stamp_ns: int) -> str | None:
         """Why a message's stamp is not believable on this host's clock, or ``None``."""
-        offset_s = (stamp_ns - time.time_ns()) * 1e-9
-        bound_s = self.settings.loop.max_stamp_offset_s
-        if abs(offset_s) <= bound_s:
-            return None
-        return (f"stamp_ns {stamp_ns} is {offset_s:+.3g} s from this host's clock, beyond the "
-                f"{bound_s} s of setting loop.max_stamp_offset_s (clocks not synchronised?)")
+        return stamp_problem(stamp_ns, self.settings.loop.max_stamp_offset_s, "loop.max_stamp_offset_s")
 
     def _on_command(self, command: RobotCommand | None, _selector: object) -> CommandReply:
         """Zenoh's thread: a command with a believable stamp goes to the loop, which answers it."""

@@ -33,7 +33,7 @@ import zenoh
 from pydantic import Field
 
 from laif.common import keys
-from laif.common.bus import QueryFailed
+from laif.common.bus import QueryFailed, RateLimitedLog
 from laif.common.covariance import CovarianceSettings
 from laif.common.geometry import quat_wxyz_to_matrix
 from laif.common.messages import (
@@ -47,6 +47,7 @@ from laif.common.messages import (
 from laif.common.model import Prior, first_prior, prior_from_record
 from laif.common.pose_history import PoseHistory
 from laif.common.service import Service, ServiceSettings
+from laif.common.stamps import DEFAULT_MAX_STAMP_OFFSET_S, stamp_problem
 from laif.common.reference import PIVOT_M
 from laif.common.settings import ModelSettings
 from laif.common.steering import QSource, SteeringSettings, Target, steering_step, target_of
@@ -68,6 +69,10 @@ class ViewpointServiceSettings(ServiceSettings, SteeringSettings):
         description="How Q is rebuilt from a model record before version 3 and in the first repetition; a "
                     "version 3 record carries fusion's own, which it uses.")
     max_state_age_s: float = Field(default=0.05, gt=0)
+    max_future_stamp_s: float = Field(
+        default=DEFAULT_MAX_STAMP_OFFSET_S, gt=0, le=60.0,
+        description="An observation stamped further than this ahead of this host's clock is refused and counted "
+                    "(future_observations), as the robot bridge refuses commands (laif.common.stamps).")
     max_observation_gap_s: float | None = Field(
         default=None, gt=0,
         description="Zero twist when no observation of the camera has *arrived* for this long (this host's "
@@ -87,6 +92,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
 
     def start(self) -> None:
         s, cell = self.settings, self.settings.cell
+        self._warn = RateLimitedLog(self.logger)
         self.pivot = np.array(s.pivot_m)
         self.poses = PoseHistory()
         self.lock = threading.Lock()
@@ -192,6 +198,12 @@ class ViewpointService(Service[ViewpointServiceSettings]):
             self.estimate = estimate
 
     def _on_observation(self, observation: FingertipObservation) -> None:
+        problem = stamp_problem(observation.stamp_ns, self.settings.max_future_stamp_s, "max_future_stamp_s",
+                                future_only=True)
+        if problem is not None:  # a wrong clock: its target would steer with a pose from the future
+            self.bus.counters.add("future_observations")
+            self._warn.warning("observation-stamp", f"refused an observation: {problem}")
+            return
         self.last_arrival_s = time.monotonic()
         ray_only = observation.point_camera_m is None
         if ray_only and not (observation.hand_detected
