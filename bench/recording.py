@@ -1,11 +1,15 @@
 """``laif bench recording``: recorder throughput without drops, replay timing, offline re-fusion speed.
 
-- ``record_msgs_per_s`` / ``record_mb_per_s``: the highest tried publish rate
-  of robot-state messages (about 280 bytes each, one publisher session) that
-  the recorder (another session, through an in-process router on loopback)
-  wrote completely, nothing dropped or missing; ``record_burst_msgs_per_s``:
-  an unpaced burst (publisher blocking on congestion) divided by the time
-  until the recorder had written all of it.
+- ``record_msgs_per_s`` / ``record_mb_per_s``: robot-state messages (about
+  440 bytes each) published at a tried rate by a process of their own (as
+  the robot bridge publishes them), recorded by a session of this process
+  through an in-process router on loopback **with the Foxglove scene
+  channels on** (``record_foxglove``), divided by the time from the first
+  publication until the recorder had *written* the last one -- what the
+  recorder sustains, not what its queue absorbs; the best tried rate whose
+  every message is in the file. ``record_burst_msgs_per_s``: the same for an
+  unpaced burst (the publisher blocking on congestion). ``record_rates``:
+  each rate's counts (published, received, recorded, dropped) and times.
 - ``replay_timing_error_ms_p99``: a recording of 500 Hz robot states and
   15 Hz observations replayed at speed 1 into a subscriber: each message's
   receive time minus its recorded log time, less the median of that
@@ -236,19 +240,26 @@ def _publisher_main() -> None:
             time.sleep(0.01)
         template = robot_state(time.time_ns())
         head, old = template.encode(), str(template.stamp_ns).encode()
+        # Built beforehand, so the publisher's own cost is the put (this measures the recorder): stamped on the
+        # schedule (a burst: 20 us apart), the scene draws on the data's clock.
+        if rate_hz > 0:
+            count = int(round(rate_hz * seconds))
+        step_ns = int(1e9 / rate_hz) if rate_hz > 0 else 20_000
+        start_ns = time.time_ns() + 200_000_000
+        payloads = [head.replace(old, str(start_ns + i * step_ns).encode(), 1) for i in range(count)]
         published, began_ns = 0, time.time_ns()
         began = time.monotonic()
+        put = publisher.put
         if rate_hz > 0:  # paced: the rate's messages, batches every 2 ms
-            count = int(round(rate_hz * seconds))
             while published < count:
                 due = min(count, int((time.monotonic() - began) * rate_hz) + 1)
                 while published < due:
-                    publisher.put(head.replace(old, str(time.time_ns()).encode(), 1))
+                    put(payloads[published])
                     published += 1
                 time.sleep(0.002)
-        else:  # unpaced burst; stamps 20 us apart (the scene draws on the data's clock)
-            for i in range(count):
-                publisher.put(head.replace(old, str(began_ns + i * 20_000).encode(), 1))
+        else:  # unpaced burst
+            for payload in payloads:
+                put(payload)
             published = count
         print(json.dumps({"published": published, "began_ns": began_ns,
                           "publish_s": time.monotonic() - began}), flush=True)

@@ -65,12 +65,21 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, Literal
 
 import zenoh
+from pydantic import ValidationError
 
 import laif
 from laif.common import keys
 from laif.common.bus import JSON_ENCODING, RateLimitedLog
 from laif.common.errors import InvalidMessage
-from laif.common.messages import CompressedImage, Message, ModelIndex, ModelRecord, RepetitionEvent, ServiceStatus
+from laif.common.messages import (
+    CompressedImage,
+    Message,
+    ModelIndex,
+    ModelRecord,
+    RepetitionEvent,
+    ServiceStatus,
+    invalid_message,
+)
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.writer import Compression, RecordingWriter
 
@@ -135,6 +144,7 @@ class _Barrier:
 
 
 _STOP = object()
+_PUT = zenoh.SampleKind.PUT
 _BATCH = 512  # samples the writer takes off the queue at a time
 
 
@@ -186,8 +196,8 @@ class McapRecorder:
         self._writer: RecordingWriter | None = None
         self._writer_thread: threading.Thread | None = None
         self._query_thread: threading.Thread | None = None
-        self._routes: dict[str, tuple[type[Message] | None, bool]] = {}  # key -> (model, drawn): writer thread
-        self._limits: dict[str, int] = {}  # key -> payload bound (Zenoh's threads)
+        self._routes: dict[str, tuple[type[Message] | None, bool, Any]] = {}  # key -> (model, drawn, validator)
+        self._limits: dict[str, tuple[int, bool]] = {}  # key -> (payload bound, registered): Zenoh's threads
         self._lock = threading.Lock()  # the callback's accept-count-queue against stop() and the writer's release
         self._accepting = False
         self._queued = 0
@@ -293,13 +303,14 @@ class McapRecorder:
     # -- Zenoh thread ------------------------------------------------------------------------------
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        if sample.kind != zenoh.SampleKind.PUT:
+        if sample.kind != _PUT:
             return
         recv_ns = time.time_ns()
         key = str(sample.key_expr)
-        limit = self._limits.get(key)
-        if limit is None:
-            limit = self._limits[key] = self._payload_limit(key)
+        bound = self._limits.get(key)
+        if bound is None:
+            bound = self._limits[key] = self._payload_limit(key)
+        limit, registered = bound
         payload = sample.payload
         size = len(payload)  # read before the bytes are copied out of Zenoh
         stats = self.stats
@@ -319,16 +330,18 @@ class McapRecorder:
             else:
                 self._queued += 1
                 self._queued_bytes += size
-                self._samples.put((recv_ns, key, payload.to_bytes(), sample.encoding))
+                # The encoding only matters on keys not in the registry (is it JSON?).
+                self._samples.put((recv_ns, key, payload.to_bytes(), None if registered else str(sample.encoding)))
                 return
         self._warn.warning(f"refused:{key}", f"not recording a message on {key}: {problem}")
 
-    def _payload_limit(self, key: str) -> int:
-        """The largest payload recorded on ``key``: its topic's model's bound, as the bus applies it."""
+    def _payload_limit(self, key: str) -> tuple[int, bool]:
+        """The largest payload recorded on ``key`` (its topic's model's bound, as the bus applies it), and whether
+        the key is in the registry."""
         topic = keys.topic_for_key(key)
         if topic is not None and topic.model is not None:
-            return topic.model.MAX_PAYLOAD_BYTES
-        return self.unknown_max_payload_bytes
+            return topic.model.MAX_PAYLOAD_BYTES, True
+        return self.unknown_max_payload_bytes, False
 
     # -- writer thread -----------------------------------------------------------------------------
 
@@ -401,15 +414,18 @@ class McapRecorder:
         self._written_progress += samples
 
     def _write_sample(self, writer: RecordingWriter, recv_ns: int, key: str, payload: bytes,
-                      encoding: zenoh.Encoding) -> None:
+                      encoding: str | None) -> None:
         route = self._routes.get(key)
         if route is None:
             route = self._routes[key] = self._route(key, payload)
-        model, draw = route
+        model, draw, validate = route
         stats = self.stats
         if model is not None:
             try:
-                message = model.decode(payload)
+                try:
+                    message = validate(payload)  # Message.decode without its two Python frames (every message)
+                except ValidationError as exc:
+                    raise invalid_message(model.__name__, exc) from None
             except InvalidMessage as exc:
                 stats.invalid += 1
                 stats.invalid_by_key[key] = stats.invalid_by_key.get(key, 0) + 1
@@ -429,13 +445,15 @@ class McapRecorder:
         stats.written += 1
         stats.unknown_recorded += 1
 
-    def _route(self, key: str, payload: bytes) -> tuple[type[Message] | None, bool]:
-        """The model of ``key``'s messages (from its first payload for an unknown key) and whether it is drawn."""
+    def _route(self, key: str, payload: bytes) -> tuple[type[Message] | None, bool, Any]:
+        """The model of ``key``'s messages (from its first payload for an unknown key), whether it is drawn, and
+        its JSON validator."""
         topic = keys.topic_for_key(key)
         model = topic.model if topic is not None else None
         if model is None and self.unknown == "record" and _is_compressed_image(payload):
             model = CompressedImage  # e.g. raw frames on .../perception/<camera>/image: Foxglove shows them
-        return model, self._scene is not None and model is not None and self._scene.scene.draws(model)
+        drawn = self._scene is not None and model is not None and self._scene.scene.draws(model)
+        return model, drawn, None if model is None else model.__pydantic_validator__.validate_json
 
     def _draw(self, key: str, message: Message, recv_ns: int) -> None:
         """The scene of one recorded message; a failure costs only the drawing (counted), never the recording."""
@@ -521,8 +539,8 @@ def _is_compressed_image(payload: bytes) -> bool:
     return True
 
 
-def _is_json(payload: bytes, encoding: zenoh.Encoding) -> bool:
-    if str(encoding).startswith(JSON_ENCODING):
+def _is_json(payload: bytes, encoding: str | None) -> bool:
+    if encoding is not None and encoding.startswith(JSON_ENCODING):
         return True
     head = payload[:1]
     if head not in (b"{", b"["):
