@@ -243,7 +243,7 @@ def _publisher_main() -> None:
         # Built beforehand, so the publisher's own cost is the put (this measures the recorder): stamped on the
         # schedule (a burst: 20 us apart), the scene draws on the data's clock.
         if rate_hz > 0:
-            count = int(round(rate_hz * seconds))
+            count = round(rate_hz * seconds)
         step_ns = int(1e9 / rate_hz) if rate_hz > 0 else 20_000
         start_ns = time.time_ns() + 200_000_000
         payloads = [head.replace(old, str(start_ns + i * step_ns).encode(), 1) for i in range(count)]

@@ -247,7 +247,7 @@ def paced(rate_hz: float, seconds: float, publish: Callable[[int], None]) -> int
     used to stop at ``seconds`` of wall time: a last sleep overshooting by 28 ms under CI load sent 1486
     states instead of 1500 -- the "14 lost states" that the recorder had never been sent.)
     """
-    total, count, began = int(round(rate_hz * seconds)), 0, time.monotonic()
+    total, count, began = round(rate_hz * seconds), 0, time.monotonic()
     while count < total:
         due = min(total, int((time.monotonic() - began) * rate_hz) + 1)
         while count < due:
@@ -442,6 +442,24 @@ def test_oversized_payloads_are_refused_per_key_with_the_topic_model(
     assert json.loads(file.metadata_dict("laif.recorder.stats")["oversized_by_key"]) == stats.oversized_by_key  # type: ignore[index]
     refused = [r.getMessage() for r in caplog.records if "exceeds" in r.getMessage()]
     assert len(refused) == 2 and any(state_key in m for m in refused)  # once per key (rate-limited)
+
+
+def test_an_oversized_status_reply_is_not_recorded(
+    tmp_path: Path, open_bus: Callable[[str], Bus], caplog: pytest.LogCaptureFixture
+) -> None:
+    services = open_bus(CELL)
+    huge = b'{"pad": "' + b"x" * ServiceStatus.MAX_PAYLOAD_BYTES + b'"}'
+    queryable = services.session.declare_queryable(keys.STATUS.key(CELL, service="fusion"),
+                                                   lambda query: query.reply(query.key_expr, huge))
+    try:
+        path = tmp_path / "replies.mcap"
+        with caplog.at_level("WARNING", logger="laif.record"):
+            recorder = McapRecorder(open_bus(CELL).session, path, cell=CELL, query_timeout_s=1.0).start()
+            assert wait_for(lambda: any("exceeds" in r.getMessage() for r in caplog.records), 10.0)
+            stats = recorder.stop()
+        assert stats.replies == 0 and not list(McapFile(path).messages([keys.STATUS.pattern(CELL)]))
+    finally:
+        queryable.undeclare()
 
 
 def test_the_queue_to_the_writer_is_bounded_in_bytes(tmp_path: Path, open_bus: Callable[[str], Bus]) -> None:

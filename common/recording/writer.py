@@ -248,14 +248,12 @@ class RecordingWriter:
             statistics, chunk = fast.statistics, fast.chunk
             if statistics.message_count == 0 or log_time_ns < statistics.message_start_time:
                 statistics.message_start_time = log_time_ns
-            if log_time_ns > statistics.message_end_time:
-                statistics.message_end_time = log_time_ns
+            statistics.message_end_time = max(statistics.message_end_time, log_time_ns)
             statistics.channel_message_counts[channel_id] += 1
             statistics.message_count += 1
             if chunk.num_messages == 0 or log_time_ns < chunk.message_start_time:
                 chunk.message_start_time = log_time_ns
-            if log_time_ns > chunk.message_end_time:
-                chunk.message_end_time = log_time_ns
+            chunk.message_end_time = max(chunk.message_end_time, log_time_ns)
             index = chunk.message_indices.get(channel_id)
             if index is None:
                 index = chunk.message_indices[channel_id] = _PackedMessageIndex(channel_id=channel_id, records=[])

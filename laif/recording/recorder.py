@@ -69,7 +69,7 @@ from pydantic import ValidationError
 
 import laif
 from laif.common import keys
-from laif.common.bus import JSON_ENCODING, RateLimitedLog
+from laif.common.bus import JSON_ENCODING, RateLimitedLog, bounded_payload
 from laif.common.errors import InvalidMessage
 from laif.common.messages import (
     CompressedImage,
@@ -502,8 +502,8 @@ class McapRecorder:
             if reply.ok is None:
                 LOGGER.debug("error reply to %s: %s", selector, reply.err.payload.to_string())
                 continue
-            payload = reply.ok.payload.to_bytes()
             try:
+                payload = bounded_payload(reply.ok.payload, model)  # as Bus.query bounds a reply
                 message = model.decode(payload)
             except InvalidMessage as exc:
                 LOGGER.warning("invalid reply to %s: %s", selector, exc)
