@@ -322,9 +322,11 @@ class McapRecorder:
             if size > limit:
                 stats.oversized += 1
                 stats.oversized_by_key[key] = stats.oversized_by_key.get(key, 0) + 1
+                topic = f"oversized:{key}"
                 problem = f"payload of {size} bytes exceeds the {limit} bytes its model allows"
             elif self._queued >= self.max_queue or self._queued_bytes + size > self.max_queue_bytes:
                 stats.dropped_queue_full += 1
+                topic = "queue-full"
                 problem = (f"the writer is behind ({self._queued} samples, {self._queued_bytes} bytes queued; "
                            f"bounds {self.max_queue}, {self.max_queue_bytes})")
             else:
@@ -333,7 +335,7 @@ class McapRecorder:
                 # The encoding only matters on keys not in the registry (is it JSON?).
                 self._samples.put((recv_ns, key, payload.to_bytes(), None if registered else str(sample.encoding)))
                 return
-        self._warn.warning(f"refused:{key}", f"not recording a message on {key}: {problem}")
+        self._warn.warning(topic, f"not recording a message on {key}: {problem}")  # once per key / the queue
 
     def _payload_limit(self, key: str) -> tuple[int, bool]:
         """The largest payload recorded on ``key`` (its topic's model's bound, as the bus applies it), and whether
