@@ -313,13 +313,15 @@ class McapRecorder:
         limit, registered = bound
         payload = sample.payload
         size = len(payload)  # read before the bytes are copied out of Zenoh
+        # Copied outside the lock (a frame is megabytes), never when it is too large to be recorded.
+        data = payload.to_bytes() if size <= limit else None
         stats = self.stats
         with self._lock:
             if not self._accepting:
                 stats.after_stop += 1
                 return
             stats.received += 1
-            if size > limit:
+            if data is None:
                 stats.oversized += 1
                 stats.oversized_by_key[key] = stats.oversized_by_key.get(key, 0) + 1
                 topic = f"oversized:{key}"
@@ -333,7 +335,7 @@ class McapRecorder:
                 self._queued += 1
                 self._queued_bytes += size
                 # The encoding only matters on keys not in the registry (is it JSON?).
-                self._samples.put((recv_ns, key, payload.to_bytes(), None if registered else str(sample.encoding)))
+                self._samples.put((recv_ns, key, data, None if registered else str(sample.encoding)))
                 return
         self._warn.warning(topic, f"not recording a message on {key}: {problem}")  # once per key / the queue
 
