@@ -10,6 +10,9 @@
   every message is in the file. ``record_burst_msgs_per_s``: the same for an
   unpaced burst (the publisher blocking on congestion). ``record_rates``:
   each rate's counts (published, received, recorded, dropped) and times.
+  ``record_writer_cpu_us_per_msg``: the writer path's CPU time per robot
+  state (validation, MCAP record, scene), best of 5 -- the figure to compare
+  across runs on a loaded machine.
 - ``replay_timing_error_ms_p99``: a recording of 500 Hz robot states and
   15 Hz observations replayed at speed 1 into a subscriber: each message's
   receive time minus its recorded log time, less the median of that
@@ -331,6 +334,30 @@ def record_throughput(rates: list[float], seconds: float, foxglove: bool = True,
     return results
 
 
+def writer_cpu(messages: int = 30_000, repeats: int = 5) -> dict[str, float]:
+    """CPU time per message of the recorder's writer path (validation, the MCAP record, the scene), no Zenoh.
+
+    The thread's CPU time, the best of ``repeats``: much less sensitive than the throughput to what else the
+    machine runs (the throughput on a shared 2-core machine varies 2x from one run to the next).
+    """
+    from laif.viz.export import SceneChannels
+
+    template = robot_state(time.time_ns())
+    head, old = template.encode(), str(template.stamp_ns).encode()
+    payloads = [head.replace(old, str(template.stamp_ns + i * 20_000).encode(), 1) for i in range(messages)]
+    key = keys.ROBOT_STATE.key("bench")
+    best = float("inf")
+    for _ in range(repeats):
+        recorder = McapRecorder(None, io.BytesIO(), cell="bench", query_services=False)  # type: ignore[arg-type]
+        writer = recorder._writer = RecordingWriter(io.BytesIO())  # what start() sets up, without a session
+        recorder._scene = SceneChannels(writer)
+        began = time.thread_time()
+        for i, payload in enumerate(payloads):
+            recorder._write_sample(writer, i, key, payload, None)
+        best = min(best, (time.thread_time() - began) / messages * 1e6)
+    return {"record_writer_cpu_us_per_msg": best}
+
+
 def pipeline_recording(seconds: float, cell: str = "bench") -> bytes:
     """A recording of ``seconds`` of 500 Hz robot states and 15 Hz observations (log time 1 ms after capture)."""
     buffer = io.BytesIO()
@@ -403,6 +430,7 @@ def run(quick: bool = False) -> dict[str, Any]:
                                    else [10000.0, 20000.0, 35000.0, 50000.0, 60000.0, 75000.0], seconds)
     results: dict[str, Any] = {k: v for k, v in throughput.items() if k != "rates"}
     results["record_rates"] = throughput["rates"]
+    results.update(writer_cpu())
     results.update(replay_timing(2.0 if quick else 5.0))
     results.update(refuse_speed(2 if quick else 3, 2.0 if quick else 8.0))
     return results

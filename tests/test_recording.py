@@ -17,7 +17,7 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from laif.bench.recording import pipeline_recording, synthetic_session
+from laif.bench.recording import pipeline_recording, record_throughput, synthetic_session, writer_cpu
 from laif.common.samples import sample_messages
 from laif.cli import main as laif_main
 from laif.common import keys
@@ -482,6 +482,16 @@ def test_the_queue_to_the_writer_is_bounded_in_bytes(tmp_path: Path, open_bus: C
     stats = recorder.stop()
     assert stats.dropped_queue_full >= 39 and stats.written + stats.dropped_queue_full == 50, stats.as_dict()
     assert sum(1 for _ in McapFile(path).messages([keys.ROBOT_STATE.key(CELL)])) == stats.written
+
+
+def test_the_throughput_bench_counts_every_message_of_its_publisher_process() -> None:
+    """laif bench recording's figures come from complete files (its speed is the bench's business, not this)."""
+    results = record_throughput([2000.0], 0.5, burst=3000)
+    paced, burst = results["rates"]
+    assert paced["published"] == paced["recorded"] == paced["received"] == 1000 and paced["dropped"] == 0
+    assert burst["published"] == burst["recorded"] == 3000 and burst["scene_messages"] > 0
+    assert results["record_msgs_per_s"] > 0 and results["record_burst_msgs_per_s"] > 0 and results["record_foxglove"]
+    assert writer_cpu(messages=500, repeats=1)["record_writer_cpu_us_per_msg"] > 0
 
 
 # -- replay ---------------------------------------------------------------------------------------
