@@ -27,9 +27,28 @@ What is recorded
   compared with what the live run stored.
 - ``laif.recording`` metadata: the software version, cell, keys and options.
 
+Bounded memory, every receipt accounted for
+-------------------------------------------
 Samples are queued by Zenoh's callback and written by one writer thread, so
-a slow disk never stalls Zenoh's delivery; see
-:mod:`laif.common.recording.writer` for the file layout and crash tolerance.
+a slow disk never stalls Zenoh's delivery (nor, through the router, the
+robot bridge's publisher); see :mod:`laif.common.recording.writer` for the
+file layout and crash tolerance. Where a payload lands, it is bounded:
+
+- per key by its topic's model, as the bus bounds it
+  (``Message.MAX_PAYLOAD_BYTES``, read before the bytes are copied out of
+  Zenoh); keys not in the registry by ``unknown_max_payload_bytes`` (a raw
+  camera frame's bound). An **oversized payload is refused, counted per key
+  and logged** (once per key, rate-limited), never copied nor written;
+- the queue to the writer by ``max_queue`` samples and ``max_queue_bytes``:
+  a sample that does not fit is dropped, counted and logged -- the recorder
+  never backs up into Zenoh.
+
+Every sample the callback accepts is counted (``received``) and ends as
+exactly one of ``written``, ``invalid``, ``oversized``,
+``dropped_queue_full``, ``unknown_skipped`` or ``errors``; :meth:`McapRecorder.stop`
+stops accepting under the same lock that queues, then waits until the writer
+has written everything queued (as long as it makes progress), so no received
+sample is lost at the stop.
 """
 
 from __future__ import annotations
@@ -46,12 +65,21 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, Literal
 
 import zenoh
+from pydantic import ValidationError
 
 import laif
 from laif.common import keys
-from laif.common.bus import JSON_ENCODING, RateLimitedLog
+from laif.common.bus import JSON_ENCODING, RateLimitedLog, bounded_payload
 from laif.common.errors import InvalidMessage
-from laif.common.messages import CompressedImage, Message, ModelIndex, ModelRecord, RepetitionEvent, ServiceStatus
+from laif.common.messages import (
+    CompressedImage,
+    Message,
+    ModelIndex,
+    ModelRecord,
+    RepetitionEvent,
+    ServiceStatus,
+    invalid_message,
+)
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.writer import Compression, RecordingWriter
 
@@ -65,22 +93,33 @@ LOGGER = logging.getLogger("laif.record")
 class RecorderStats:
     """Counts of one recording session (also written as ``laif.recorder.stats`` metadata)."""
 
-    received: int = 0
+    received: int = 0  #: samples Zenoh delivered while recording (each ends as one of the counts below)
     written: int = 0
     invalid: int = 0
+    oversized: int = 0  #: larger than the key's model allows: refused before the copy, never written
     unknown_recorded: int = 0
     unknown_skipped: int = 0
     dropped_queue_full: int = 0
     replies: int = 0
     errors: int = 0
     scene_errors: int = 0
+    after_stop: int = 0  #: delivered after stop() stopped accepting (not in ``received``)
+    unwritten_at_stop: int = 0  #: queued but not written when stop() gave up on a writer that made no progress
     invalid_by_key: dict[str, int] = field(default_factory=dict)
+    oversized_by_key: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {"received": self.received, "written": self.written, "invalid": self.invalid,
-                "unknown_recorded": self.unknown_recorded, "unknown_skipped": self.unknown_skipped,
-                "dropped_queue_full": self.dropped_queue_full, "replies": self.replies, "errors": self.errors,
-                "scene_errors": self.scene_errors, "invalid_by_key": dict(self.invalid_by_key)}
+                "oversized": self.oversized, "unknown_recorded": self.unknown_recorded,
+                "unknown_skipped": self.unknown_skipped, "dropped_queue_full": self.dropped_queue_full,
+                "replies": self.replies, "errors": self.errors, "scene_errors": self.scene_errors,
+                "after_stop": self.after_stop, "unwritten_at_stop": self.unwritten_at_stop,
+                "invalid_by_key": dict(self.invalid_by_key), "oversized_by_key": dict(self.oversized_by_key)}
+
+    def accounted(self) -> int:
+        """Received samples whose fate is known: written (not replies), refused, dropped or failed."""
+        return (self.written + self.invalid + self.oversized + self.unknown_skipped + self.dropped_queue_full
+                + self.errors)
 
 
 class _Reply:
@@ -105,6 +144,8 @@ class _Barrier:
 
 
 _STOP = object()
+_PUT = zenoh.SampleKind.PUT
+_BATCH = 512  # samples the writer takes off the queue at a time
 
 
 class McapRecorder:
@@ -119,6 +160,8 @@ class McapRecorder:
     unknown : ``record`` (raw JSON) or ``skip`` samples on keys that are not in the registry.
     query_services : fetch statuses and models (off: only what is published is recorded).
     max_queue : samples waiting for the writer before new ones are dropped (and counted).
+    max_queue_bytes : payload bytes waiting for the writer before new samples are dropped (and counted).
+    unknown_max_payload_bytes : the payload bound of keys not in the registry (registered keys: their model's).
     foxglove : also write the Foxglove scene channels (:mod:`laif.viz.export`), drawn from the messages as
         they are written, so the file opens in Foxglove as a 3-D scene.
     """
@@ -127,7 +170,9 @@ class McapRecorder:
                  key_exprs: list[str] | None = None, compression: Compression = "zstd",
                  chunk_size: int = 1024 * 1024, flush_interval_s: float = 1.0, fsync: bool = False,
                  unknown: Literal["record", "skip"] = "record", query_services: bool = True,
-                 max_queue: int = 2_000_000, query_timeout_s: float = 3.0, foxglove: bool = False) -> None:
+                 max_queue: int = 1_000_000, query_timeout_s: float = 3.0, foxglove: bool = False,
+                 max_queue_bytes: int = 512 * 1024 * 1024,
+                 unknown_max_payload_bytes: int = CompressedImage.MAX_PAYLOAD_BYTES) -> None:
         self.session = session
         self.output = output
         self.cell = cell
@@ -139,6 +184,8 @@ class McapRecorder:
         self.unknown = unknown
         self.query_services = query_services
         self.max_queue = max_queue
+        self.max_queue_bytes = max_queue_bytes
+        self.unknown_max_payload_bytes = unknown_max_payload_bytes
         self.query_timeout_s = query_timeout_s
         self.foxglove = foxglove
         self._scene: SceneChannels | None = None
@@ -149,7 +196,13 @@ class McapRecorder:
         self._writer: RecordingWriter | None = None
         self._writer_thread: threading.Thread | None = None
         self._query_thread: threading.Thread | None = None
-        self._models: dict[str, type[Message] | None] = {}
+        self._routes: dict[str, tuple[type[Message] | None, bool, Any]] = {}  # key -> (model, drawn, validator)
+        self._limits: dict[str, tuple[int, bool]] = {}  # key -> (payload bound, registered): Zenoh's threads
+        self._lock = threading.Lock()  # the callback's accept-count-queue against stop() and the writer's release
+        self._accepting = False
+        self._queued = 0
+        self._queued_bytes = 0
+        self._written_progress = 0  # items the writer took off the queue (stop's progress watch)
         self._warn = RateLimitedLog(LOGGER)
         self._error: BaseException | None = None
         self.started = False
@@ -174,6 +227,7 @@ class McapRecorder:
         })
         self._writer_thread = threading.Thread(target=self._write_loop, name="laif-record-writer", daemon=True)
         self._writer_thread.start()
+        self._accepting = True
         for expr in self.key_exprs:
             self._subscribers.append(self.session.declare_subscriber(expr, self._on_sample))
         if self.query_services:
@@ -187,7 +241,11 @@ class McapRecorder:
         return self
 
     def stop(self, timeout_s: float = 10.0) -> RecorderStats:
-        """Stop subscribing, let pending queries finish, write the summary and close the file."""
+        """Stop subscribing, write every sample received, let pending queries finish, write the summary, close.
+
+        The writer gets as long as it needs for what was queued while it makes progress; ``timeout_s`` is how
+        long it may go without writing anything before the rest is given up (counted as ``unwritten_at_stop``).
+        """
         if self.stopped or not self.started:
             return self.stats
         self.stopped = True
@@ -197,10 +255,12 @@ class McapRecorder:
             except zenoh.ZError as exc:
                 LOGGER.debug("undeclare failed: %s", exc)
         self._subscribers.clear()
+        with self._lock:  # a callback still running past the undeclare counts as after_stop, never half-queued
+            self._accepting = False
+            barrier = _Barrier()
+            self._samples.put(barrier)  # every sample received so far is written, its queries are queued
+        self._wait_for_writer(barrier, timeout_s)
         deadline = time.monotonic() + timeout_s
-        barrier = _Barrier()
-        self._samples.put(barrier)  # every sample received so far is written, its queries are queued
-        barrier.reached.wait(max(0.0, deadline - time.monotonic()))
         if self._query_thread is not None:
             self._tasks.put(_STOP)
             self._query_thread.join(max(0.1, deadline - time.monotonic()))
@@ -211,9 +271,23 @@ class McapRecorder:
             LOGGER.error("the recording writer did not finish within %.0f s", timeout_s)
         if self._error is not None:
             raise RecordingError(f"writing {self.output} failed: {self._error}") from self._error
-        LOGGER.info("recorded %d messages (%d invalid, %d dropped) to %s", self.stats.written,
-                    self.stats.invalid, self.stats.dropped_queue_full, self.output)
+        LOGGER.info("recorded %d of %d messages received (%d invalid, %d oversized, %d dropped) to %s",
+                    self.stats.written, self.stats.received, self.stats.invalid, self.stats.oversized,
+                    self.stats.dropped_queue_full, self.output)
         return self.stats
+
+    def _wait_for_writer(self, barrier: _Barrier, stall_s: float) -> None:
+        """Until the writer reaches ``barrier``, or makes no progress for ``stall_s`` (then counted and logged)."""
+        progress, since = self._written_progress, time.monotonic()
+        while not barrier.reached.wait(0.05):
+            if self._written_progress != progress:
+                progress, since = self._written_progress, time.monotonic()
+            elif time.monotonic() - since >= stall_s or self._error is not None:
+                with self._lock:
+                    self.stats.unwritten_at_stop = self._queued
+                LOGGER.error("the recording writer wrote nothing for %.0f s: %d received samples are not in %s",
+                             stall_s, self.stats.unwritten_at_stop, self.output)
+                return
 
     @property
     def failed(self) -> bool:
@@ -229,47 +303,102 @@ class McapRecorder:
     # -- Zenoh thread ------------------------------------------------------------------------------
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        if sample.kind != zenoh.SampleKind.PUT:
+        if sample.kind != _PUT:
             return
-        if self._samples.qsize() >= self.max_queue:
-            self.stats.dropped_queue_full += 1
-            return
-        self._samples.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes(), sample.encoding))
+        recv_ns = time.time_ns()
+        key = str(sample.key_expr)
+        bound = self._limits.get(key)
+        if bound is None:
+            bound = self._limits[key] = self._payload_limit(key)
+        limit, registered = bound
+        payload = sample.payload
+        size = len(payload)  # read before the bytes are copied out of Zenoh
+        # Copied outside the lock (a frame is megabytes), never when it is too large to be recorded.
+        data = payload.to_bytes() if size <= limit else None
+        stats = self.stats
+        with self._lock:
+            if not self._accepting:
+                stats.after_stop += 1
+                return
+            stats.received += 1
+            if data is None:
+                stats.oversized += 1
+                stats.oversized_by_key[key] = stats.oversized_by_key.get(key, 0) + 1
+                topic = f"oversized:{key}"
+                problem = f"payload of {size} bytes exceeds the {limit} bytes its model allows"
+            elif self._queued >= self.max_queue or self._queued_bytes + size > self.max_queue_bytes:
+                stats.dropped_queue_full += 1
+                topic = "queue-full"
+                problem = (f"the writer is behind ({self._queued} samples, {self._queued_bytes} bytes queued; "
+                           f"bounds {self.max_queue}, {self.max_queue_bytes})")
+            else:
+                self._queued += 1
+                self._queued_bytes += size
+                # The encoding only matters on keys not in the registry (is it JSON?).
+                self._samples.put((recv_ns, key, data, None if registered else str(sample.encoding)))
+                return
+        self._warn.warning(topic, f"not recording a message on {key}: {problem}")  # once per key / the queue
+
+    def _payload_limit(self, key: str) -> tuple[int, bool]:
+        """The largest payload recorded on ``key`` (its topic's model's bound, as the bus applies it), and whether
+        the key is in the registry."""
+        topic = keys.topic_for_key(key)
+        if topic is not None and topic.model is not None:
+            return topic.model.MAX_PAYLOAD_BYTES, True
+        return self.unknown_max_payload_bytes, False
 
     # -- writer thread -----------------------------------------------------------------------------
 
     def _write_loop(self) -> None:
         writer = self._writer
         assert writer is not None
-        get = self._samples.get
+        get, get_nowait, empty = self._samples.get, self._samples.get_nowait, queue.Empty
         timeout = max(0.01, self.flush_interval_s / 4)
+        write_sample = self._write_sample
         try:
-            while True:
+            running = True
+            while running:
                 try:
-                    item = get(timeout=timeout)
-                except queue.Empty:
+                    batch = [get(timeout=timeout)]
+                except empty:
                     writer.maybe_flush()
                     continue
-                if type(item) is tuple:
-                    try:
-                        self._write_sample(writer, *item)
-                    except (OSError, ValueError, RecordingError):
-                        raise
-                    except Exception:  # noqa: BLE001 - one odd sample must not end the recording
-                        self.stats.errors += 1
-                        LOGGER.exception("cannot record a sample on %s", item[1])
-                elif item is _STOP:
-                    break
-                elif isinstance(item, _Reply):
-                    writer.write(item.key, item.payload, item.recv_ns, item.message.stamp_ns, type(item.message),
-                                 kind="reply")
-                    self.stats.replies += 1
-                    if self._scene is not None and isinstance(item.message, ModelRecord):
-                        self._draw(item.key, item.message, item.recv_ns)
-                elif isinstance(item, _Metadata):
-                    writer.add_metadata(item.name, item.values)
-                elif isinstance(item, _Barrier):
-                    item.reached.set()
+                try:  # what else is queued, in one go: the queue's accounting once per batch
+                    for _ in range(_BATCH - 1):
+                        batch.append(get_nowait())
+                except empty:
+                    pass
+                done = done_bytes = 0
+                for item in batch:
+                    if type(item) is tuple:
+                        try:
+                            write_sample(writer, *item)
+                        except (OSError, ValueError, RecordingError):
+                            raise
+                        except Exception:  # noqa: BLE001 - one odd sample must not end the recording
+                            self.stats.errors += 1
+                            LOGGER.exception("cannot record a sample on %s", item[1])
+                        done += 1
+                        done_bytes += len(item[2])
+                        continue
+                    if done:  # a barrier or stop after these samples sees them accounted for
+                        self._release(done, done_bytes)
+                        done = done_bytes = 0
+                    if item is _STOP:
+                        running = False
+                        break
+                    if isinstance(item, _Reply):
+                        writer.write(item.key, item.payload, item.recv_ns, item.message.stamp_ns,
+                                     type(item.message), kind="reply")
+                        self.stats.replies += 1
+                        if self._scene is not None and isinstance(item.message, ModelRecord):
+                            self._draw(item.key, item.message, item.recv_ns)
+                    elif isinstance(item, _Metadata):
+                        writer.add_metadata(item.name, item.values)
+                    elif isinstance(item, _Barrier):
+                        item.reached.set()
+                if done:
+                    self._release(done, done_bytes)
                 writer.maybe_flush()
         except BaseException as exc:  # reported by stop()
             self._error = exc
@@ -281,37 +410,54 @@ class McapRecorder:
             except Exception:  # noqa: BLE001
                 LOGGER.exception("closing the recording failed")
 
+    def _release(self, samples: int, payload_bytes: int) -> None:
+        """Room in the queue's bounds for ``samples`` the writer is done with."""
+        with self._lock:
+            self._queued -= samples
+            self._queued_bytes -= payload_bytes
+        self._written_progress += samples
+
     def _write_sample(self, writer: RecordingWriter, recv_ns: int, key: str, payload: bytes,
-                      encoding: zenoh.Encoding) -> None:
-        self.stats.received += 1
-        model = self._models.get(key)
-        if model is None and key not in self._models:
-            topic = keys.topic_for_key(key)
-            model = topic.model if topic is not None else None
-            if model is None and self.unknown == "record" and _is_compressed_image(payload):
-                model = CompressedImage  # e.g. raw frames on .../perception/<camera>/image: Foxglove shows them
-            self._models[key] = model
+                      encoding: str | None) -> None:
+        route = self._routes.get(key)
+        if route is None:
+            route = self._routes[key] = self._route(key, payload)
+        model, draw, validate = route
+        stats = self.stats
         if model is not None:
             try:
-                message = model.decode(payload)
+                try:
+                    message = validate(payload)  # Message.decode without its two Python frames (every message)
+                except ValidationError as exc:
+                    raise invalid_message(model.__name__, exc) from None
             except InvalidMessage as exc:
-                self.stats.invalid += 1
-                self.stats.invalid_by_key[key] = self.stats.invalid_by_key.get(key, 0) + 1
+                stats.invalid += 1
+                stats.invalid_by_key[key] = stats.invalid_by_key.get(key, 0) + 1
                 self._warn.warning(f"invalid:{key}", f"not recording an invalid message on {key}: {exc}")
                 return
             writer.write(key, payload, recv_ns, message.stamp_ns, model)
-            self.stats.written += 1
-            if self._scene is not None:
+            stats.written += 1
+            if draw:
                 self._draw(key, message, recv_ns)
             if model is RepetitionEvent:
                 self._on_event(message, keys.cell_of(key))  # type: ignore[arg-type]
             return
         if self.unknown == "skip" or not _is_json(payload, encoding):
-            self.stats.unknown_skipped += 1
+            stats.unknown_skipped += 1
             return
         writer.write(key, payload, recv_ns, _stamp(payload, recv_ns), None)
-        self.stats.written += 1
-        self.stats.unknown_recorded += 1
+        stats.written += 1
+        stats.unknown_recorded += 1
+
+    def _route(self, key: str, payload: bytes) -> tuple[type[Message] | None, bool, Any]:
+        """The model of ``key``'s messages (from its first payload for an unknown key), whether it is drawn, and
+        its JSON validator."""
+        topic = keys.topic_for_key(key)
+        model = topic.model if topic is not None else None
+        if model is None and self.unknown == "record" and _is_compressed_image(payload):
+            model = CompressedImage  # e.g. raw frames on .../perception/<camera>/image: Foxglove shows them
+        drawn = self._scene is not None and model is not None and self._scene.scene.draws(model)
+        return model, drawn, None if model is None else model.__pydantic_validator__.validate_json
 
     def _draw(self, key: str, message: Message, recv_ns: int) -> None:
         """The scene of one recorded message; a failure costs only the drawing (counted), never the recording."""
@@ -360,8 +506,8 @@ class McapRecorder:
             if reply.ok is None:
                 LOGGER.debug("error reply to %s: %s", selector, reply.err.payload.to_string())
                 continue
-            payload = reply.ok.payload.to_bytes()
             try:
+                payload = bounded_payload(reply.ok.payload, model)  # as Bus.query bounds a reply
                 message = model.decode(payload)
             except InvalidMessage as exc:
                 LOGGER.warning("invalid reply to %s: %s", selector, exc)
@@ -397,8 +543,8 @@ def _is_compressed_image(payload: bytes) -> bool:
     return True
 
 
-def _is_json(payload: bytes, encoding: zenoh.Encoding) -> bool:
-    if str(encoding).startswith(JSON_ENCODING):
+def _is_json(payload: bytes, encoding: str | None) -> bool:
+    if encoding is not None and encoding.startswith(JSON_ENCODING):
         return True
     head = payload[:1]
     if head not in (b"{", b"["):

@@ -37,7 +37,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from laif.common import keys
-from laif.common.bus import Bus, Selector
+from laif.common.bus import Bus, RateLimitedLog, Selector
 from laif.common.errors import InvalidMessage, SettingsError
 from laif.common.messages import (
     CommandReply,
@@ -52,10 +52,12 @@ from laif.common.messages import (
     RobotState,
     ServiceStatus,
 )
-from laif.common.model import prior_for
+from laif.common.model import Prior, prior_for
+from laif.common.phase import PhaseModel
 from laif.common.progress import CameraMotion, repetition_progress
 from laif.common.pose_history import PoseHistory
 from laif.common.service import Service
+from laif.common.stamps import stamp_problem
 from laif.services.fusion.clock import ClockProbe
 from laif.services.fusion.follow import FollowedMessages
 from laif.services.fusion.marker import RunningMarker
@@ -67,6 +69,7 @@ from laif.common.repetition import (
     camera_pose_lookup,
     compile_alignment,
     listed_decisions,
+    phase_model_of,
     min_training_ticks,
 )
 from laif.services.fusion.settings import FusionSettings
@@ -103,7 +106,7 @@ class _PendingWrite:
 
 
 class FusionService(Service[FusionSettings]):
-    name: ClassVar[str] = "fusion"
+    name: ClassVar[str] = keys.Service.FUSION
     settings_model = FusionSettings
     # Ready when start() returns: the store is then open, verified and writable, and every subscription and
     # queryable is declared (see the module docstring).
@@ -127,6 +130,7 @@ class FusionService(Service[FusionSettings]):
 
     def start(self) -> None:
         s, cell = self.settings, self.settings.cell
+        self._warn = RateLimitedLog(self.logger)
         try:
             self.store = ModelStore(s.store_dir)
             # A real write now, rather than a PermissionError at the end of the first repetition.
@@ -142,6 +146,7 @@ class FusionService(Service[FusionSettings]):
         if s.align:
             compile_alignment(s)
         self.cameras = {c.name for c in s.cameras}
+        self.prepared: tuple[ModelRecord | None, Prior, PhaseModel | None] | None = None  # see _next_prior
         # A fast replay may run far ahead of the tick grid.
         self.poses = PoseHistory(capacity=60_000) if s.follow_events else PoseHistory()
         self.pose_at = camera_pose_lookup(s.cameras, self.poses)
@@ -234,6 +239,12 @@ class FusionService(Service[FusionSettings]):
         if observation.camera not in self.cameras:
             self.bus.counters.add("unknown_camera")
             return
+        problem = stamp_problem(observation.stamp_ns, self.settings.max_future_stamp_s, "max_future_stamp_s",
+                                future_only=True)
+        if problem is not None:  # it would move the tick grid past real time
+            self.bus.counters.add("future_observations")
+            self._warn.warning("observation-stamp", f"refused an observation of {observation.camera}: {problem}")
+            return
         self.newest_observation_ns = max(self.newest_observation_ns, observation.stamp_ns)
         with self.lock:
             if self.running is None and self.armed and observation.hand_detected:
@@ -316,10 +327,19 @@ class FusionService(Service[FusionSettings]):
                 return self.pending[newest].record
         return latest
 
+    def _next_prior(self) -> tuple[Prior, PhaseModel | None]:
+        """The next repetition's prior and phase model, from the newest model: built once per model (after it
+        was trained, or at the first start), so that a start does not wait for them."""
+        latest = self._latest_model()
+        if self.prepared is None or self.prepared[0] is not latest:
+            prior = prior_for(latest, self.settings.model)
+            self.prepared = (latest, prior, phase_model_of(prior, self.settings))
+        return self.prepared[1], self.prepared[2]
+
     def _start_locked(self, start_ns: int, reason: str, late: RecordedDecisions | None = None) -> int:
-        prior = prior_for(self._latest_model(), self.settings.model)
+        prior, phase_model = self._next_prior()
         repetition = max(self.store.next_repetition(self.settings.skill), max(self.pending, default=0) + 1)
-        fusion = RepetitionFusion(start_ns, prior, self.settings, self.pose_at)
+        fusion = RepetitionFusion(start_ns, prior, self.settings, self.pose_at, phase_model)
         running = _Running(repetition, fusion, late)
         for observation in self.recent:
             first_tick = self._replayed_first_tick(running, observation)
@@ -361,7 +381,7 @@ class FusionService(Service[FusionSettings]):
     def _on_recorded_status(self, status: ServiceStatus) -> None:
         """Replay mode: a recorded fusion status (``laif replay`` republishes the one listing a repetition's late
         arrivals before that repetition starts): its decisions are applied instead of decided anew."""
-        if status.service != "fusion":
+        if status.service != keys.Service.FUSION:
             return
         with self.lock:
             running = self.running
@@ -481,6 +501,7 @@ class FusionService(Service[FusionSettings]):
             previous.stats if previous is not None and previous.repetition == running.repetition - 1 else None,
             record.stats, running.motion, self.settings.enough_size_improvement, self.settings.enough_skill_to_spread)
         error = self._save(record)
+        self._next_prior()
         self._update_marker()
         self._event(time.time_ns(), running.repetition, "trained", running.stop_reason, record, progress)
         self.logger.info("repetition %d trained: mean det P %.3g, max det P %.3g over %d ticks (%d measured)%s",

@@ -36,7 +36,7 @@ import zenoh
 from pydantic import Field
 
 from laif.common import keys
-from laif.common.bus import QueryFailed
+from laif.common.bus import QueryFailed, RateLimitedLog
 from laif.common.covariance import CovarianceSettings
 from laif.common.geometry import quat_wxyz_to_matrix
 from laif.common.messages import (
@@ -50,6 +50,7 @@ from laif.common.messages import (
 from laif.common.model import Prior, first_prior, prior_from_record
 from laif.common.pose_history import PoseHistory
 from laif.common.service import Service, ServiceSettings
+from laif.common.stamps import DEFAULT_MAX_STAMP_OFFSET_S, stamp_problem
 from laif.common.reference import PIVOT_M
 from laif.common.settings import ModelSettings
 from laif.common.steering import QSource, SteeringSettings, Target, steering_step, target_of
@@ -71,6 +72,10 @@ class ViewpointServiceSettings(ServiceSettings, SteeringSettings):
         description="How Q is rebuilt from a model record before version 3 and in the first repetition; a "
                     "version 3 record carries fusion's own, which it uses.")
     max_state_age_s: float = Field(default=0.05, gt=0)
+    max_future_stamp_s: float = Field(
+        default=DEFAULT_MAX_STAMP_OFFSET_S, gt=0, le=60.0,
+        description="An observation stamped further than this ahead of this host's clock is refused and counted "
+                    "(future_observations), as the robot bridge refuses commands (laif.common.stamps).")
     max_observation_gap_s: float | None = Field(
         default=None, gt=0,
         description="Zero twist when no observation of the camera has *arrived* for this long (this host's "
@@ -87,13 +92,14 @@ _STEP_COUNTERS: dict[QSource, str] = {"phase": "steps_on_phase", "clock": "steps
 
 
 class ViewpointService(Service[ViewpointServiceSettings]):
-    name: ClassVar[str] = "viewpoint"
+    name: ClassVar[str] = keys.Service.VIEWPOINT
     settings_model = ViewpointServiceSettings
     # Ready on the first robot state (see the module docstring), not when start() returns.
     ready_on_start: ClassVar[bool] = False
 
     def start(self) -> None:
         s, cell = self.settings, self.settings.cell
+        self._warn = RateLimitedLog(self.logger)
         self.pivot = np.array(s.pivot_m)
         self.poses = PoseHistory()
         self.lock = threading.Lock()
@@ -122,7 +128,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         self.bus.subscribe(keys.ESTIMATE.key(cell), FusionEstimate, self._on_estimate)
         self.bus.subscribe(keys.ROBOT_STATE.key(cell), RobotState, self._on_state)
         # history: a fusion that is already alive is reported at once.
-        self.bus.liveliness_subscriber(keys.ALIVE.key(cell, service="fusion"), self._on_fusion_liveliness)
+        self.bus.liveliness_subscriber(keys.ALIVE.key(cell, service=keys.Service.FUSION), self._on_fusion_liveliness)
 
     def _on_fusion_liveliness(self, sample: zenoh.Sample) -> None:
         """Fusion's token appeared or disappeared (Zenoh's thread)."""
@@ -203,6 +209,12 @@ class ViewpointService(Service[ViewpointServiceSettings]):
             self.estimate = estimate
 
     def _on_observation(self, observation: FingertipObservation) -> None:
+        problem = stamp_problem(observation.stamp_ns, self.settings.max_future_stamp_s, "max_future_stamp_s",
+                                future_only=True)
+        if problem is not None:  # a wrong clock: its target would steer with a pose from the future
+            self.bus.counters.add("future_observations")
+            self._warn.warning("observation-stamp", f"refused an observation: {problem}")
+            return
         self.last_arrival_s = time.monotonic()
         ray_only = observation.point_camera_m is None
         if ray_only and not (observation.hand_detected

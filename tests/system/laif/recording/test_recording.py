@@ -1,4 +1,5 @@
-"""The recorder as a process: after a SIGKILL everything up to the last flushed chunk reads back."""
+"""The recorder as a process: after a SIGKILL everything up to the last flushed chunk reads back; the throughput
+bench counts every message of its publisher process."""
 
 from __future__ import annotations
 
@@ -11,9 +12,16 @@ from pathlib import Path
 
 import pytest
 
+from laif.bench.recording import (
+    record_throughput,
+    writer_cpu,
+)
 from laif.common import keys
 from laif.common.bus import Bus
-from laif.common.recording import DamagedRecordingError, McapFile
+from laif.common.recording import (
+    DamagedRecordingError,
+    McapFile,
+)
 from support.robot import circling_state
 from support.services import laif_process
 from support.waiting import wait_for
@@ -22,13 +30,20 @@ from support.waiting import wait_for
 
 
 def paced(rate_hz: float, seconds: float, publish: Callable[[int], None]) -> int:
-    """Call ``publish(i)`` at ``rate_hz`` for ``seconds`` (the pipeline's rates: the recorder must keep up)."""
-    count, began = 0, time.monotonic()
-    while (elapsed := time.monotonic() - began) < seconds:
-        while count < int(elapsed * rate_hz) + 1:
+    """Call ``publish(i)`` exactly ``rate_hz * seconds`` times, at ``rate_hz`` (the pipeline's rates).
+
+    The count does not depend on the machine's load: a late wake-up publishes what was due in one go. (It
+    used to stop at ``seconds`` of wall time: a last sleep overshooting by 28 ms under CI load sent 1486
+    states instead of 1500 -- the "14 lost states" that the recorder had never been sent.)
+    """
+    total, count, began = round(rate_hz * seconds), 0, time.monotonic()
+    while count < total:
+        due = min(total, int((time.monotonic() - began) * rate_hz) + 1)
+        while count < due:
             publish(count)
             count += 1
-        time.sleep(0.001)  # the pacing's resolution
+        if count < total:
+            time.sleep(0.001)  # the pacing's resolution
     return count
 
 
@@ -66,3 +81,15 @@ def test_after_a_sigkill_everything_up_to_the_last_flushed_chunk_reads_back(
     assert recovered == list(range(len(recovered)))  # a gap-free prefix
     older = sum(1 for t in sent_at if t < killed_at - 0.2 - 0.4)  # flush interval + delivery margin
     assert len(recovered) >= older > 400, (len(recovered), older, file.problems)
+
+
+def test_the_throughput_bench_counts_every_message_of_its_publisher_process() -> None:
+    """laif bench recording's figures come from complete files (its speed is the bench's business, not this)."""
+    results = record_throughput([2000.0], 0.5, burst=3000)
+    paced, burst = results["rates"]
+    assert paced["published"] == paced["recorded"] == paced["received"] == 1000 and paced["dropped"] == 0
+    assert burst["published"] == burst["recorded"] == 3000 and burst["scene_messages"] > 0
+    assert results["record_msgs_per_s"] > 0 and results["record_burst_msgs_per_s"] > 0 and results["record_foxglove"]
+    assert writer_cpu(messages=500, repeats=1)["record_writer_cpu_us_per_msg"] > 0
+
+
