@@ -415,15 +415,7 @@ def test_an_observation_stamped_in_the_future_is_refused_and_counted(
     future_ns = time.time_ns() + int(5e9)  # beyond max_future_stamp_s = 0.5
     rig.observations.put(observation(future_ns))
     assert wait_for(lambda: _status(rig.bus).counters.get("future_observations", 0) == 1)
-    seen_ns = time.time_ns()
-    rig.observations.put(observation(seen_ns))
-    sources: list[int] = []
-
-    def steering_on_the_believable_one() -> bool:
-        twist = rig.twist_after_state()
-        if twist is not None:
-            sources.append(twist.source_stamp_ns)
-        return seen_ns in sources
-
-    assert wait_for(steering_on_the_believable_one, 5.0)
-    assert future_ns not in sources and _status(rig.bus).counters["future_observations"] == 1
+    # The next believable observation (its camera pose known) is what the service steers by.
+    twist, seen_ns = twist_for(rig, observation)
+    assert twist.source_stamp_ns == seen_ns != future_ns
+    assert _status(rig.bus).counters["future_observations"] == 1
