@@ -10,7 +10,7 @@ matched by class, greedily by IoU. A box found on one side only counts as
 marginal when its score is within ``SCORE_MARGIN`` of the confidence
 threshold (it may flip with any change of input). The timing compares the
 three passes on one 1280x720 frame, interleaved. Used by ``laif bench
-perception`` and ``tests/test_perception_models.py``.
+perception`` and ``tests/integration/services/perception/test_models.py``.
 """
 
 from __future__ import annotations

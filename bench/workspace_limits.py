@@ -18,7 +18,7 @@ face, which must move the camera.
 
 :func:`hostile_twist_figures` is the entry point of ``laif bench faults``;
 :func:`run_sequence` and :func:`hostile_bursts` are shared with the property
-test in ``tests/test_robot_sim.py``.
+test in ``tests/integration/bench/test_workspace_limits.py``.
 """
 
 from __future__ import annotations
