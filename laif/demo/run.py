@@ -64,6 +64,11 @@ class DemoError(LaifError):
     """The demo could not complete a step (names the step)."""
 
 
+#: How long the session is recorded before the first repetition may start: beyond fusion's oldest usable
+#: observation (max_observation_age_s, 0.2 s by default), so that `laif fuse` finds every one it used.
+RECORDING_LEAD_S = 1.0
+
+
 @dataclass(frozen=True)
 class DemoOptions:
     out: Path
@@ -199,6 +204,10 @@ def pipeline(experiment: str, options: DemoOptions,
             recording = (McapRecorder(session, folder / "session.mcap", cell=CELL, foxglove=options.record_scene)
                          if options.record else None)
             with recording if recording is not None else contextlib.nullcontext():
+                if recording is not None:
+                    # Fusion fuses observations up to max_observation_age_s older than a repetition's start, some
+                    # received while the recorder was still subscribing: the recording must hold them too.
+                    time.sleep(RECORDING_LEAD_S)
                 yield launcher, OperatorClient(bus, SKILL), Recorder(bus, camera)
 
 

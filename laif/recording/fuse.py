@@ -102,6 +102,8 @@ class FusedRepetition:
     identical_to_live: bool | None = None  # None: the live model is not in the recording
     max_abs_diff_weights: float | None = None
     max_abs_diff_P: float | None = None
+    # The record's fields (``dmp.<key>`` inside the DMP) that differ from the live model's.
+    differing_fields: list[str] = field(default_factory=list)
     path: str | None = None
     seconds: float = 0.0
 
@@ -318,6 +320,13 @@ def fuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fusi
                                    "assuming no observation arrived late")
         if any(c.mount == "robot" for c in cameras.values()):
             _check_states(stamps, rep, settings, result)
+        first_log_ns = observations[0][0] if observations else None
+        if first_log_ns is not None and first_log_ns > rep.start_ns - settings.max_observation_age_s * 1e9:
+            result.warnings.append(
+                f"repetition {rep.number}: the recording's first observation was received "
+                f"{(first_log_ns - rep.start_ns) / 1e6:+.0f} ms from its start; the live fusion may have used "
+                f"observations up to {settings.max_observation_age_s:g} s (max_observation_age_s) before it that "
+                "the recording lacks (start recording earlier)")
         latest = store.latest(skill)
         if rep.number > 1 and (latest is None or latest.repetition != rep.number - 1):
             result.warnings.append(f"repetition {rep.number}: the model of repetition {rep.number - 1} is not in "
@@ -350,8 +359,18 @@ def fuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fusi
             outcome.identical_to_live = live.encode() == record.encode()
             outcome.max_abs_diff_weights = _max_diff(live.dmp.get("weights"), record.dmp.get("weights"))
             outcome.max_abs_diff_P = _max_diff(live.covariances_m2, record.covariances_m2)
+            outcome.differing_fields = _differing_fields(live, record)
         outcome.seconds = time.perf_counter() - began
     return result
+
+
+def _differing_fields(live: ModelRecord, fused: ModelRecord) -> list[str]:
+    """The names of the fields in which two records differ (the DMP's by key)."""
+    one, other = live.model_dump(mode="json"), fused.model_dump(mode="json")
+    names = [name for name in one if name != "dmp" and one[name] != other.get(name)]
+    dmp, fused_dmp = one.get("dmp") or {}, other.get("dmp") or {}
+    names += [f"dmp.{key}" for key in sorted(set(dmp) | set(fused_dmp)) if dmp.get(key) != fused_dmp.get(key)]
+    return names
 
 
 def _check_states(stamps: np.ndarray, rep: _Repetition, settings: FusionSettings, result: FuseResult) -> None:
@@ -411,7 +430,8 @@ def main(args: argparse.Namespace) -> int:
             same = {True: "identical to the live model", False: "DIFFERS from the live model",
                     None: "(live model not recorded)"}[rep.identical_to_live]
             detail = ("" if rep.identical_to_live is not False else
-                      f" (max |dW| {rep.max_abs_diff_weights:.3g}, max |dP| {rep.max_abs_diff_P:.3g})")
+                      f" (max |dW| {rep.max_abs_diff_weights:.3g}, max |dP| {rep.max_abs_diff_P:.3g}; differing: "
+                      f"{', '.join(rep.differing_fields)})")
             if rep.outcome == "trained":
                 print(f"  repetition {rep.repetition}: {rep.ticks} ticks ({rep.measured_ticks} measured), "
                       f"{rep.observations} observations, {rep.late_arrivals} late arrivals, mean det P "
