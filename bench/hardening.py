@@ -33,11 +33,11 @@ import numpy as np
 import tomli_w
 import zenoh
 
+from laif.bench.robot import REALTIME_PRIORITY
 from laif.client.operator import OperatorClient, OperatorError
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session, router
 from laif.common.messages import CameraTwistCommand, RobotState
-from laif.bench.robot import REALTIME_PRIORITY
 from laif.services.robot_bridge.config import SERVICE_NAME
 
 CELL = "hardening"

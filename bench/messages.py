@@ -9,10 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from laif.common.samples import sample_messages
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session, router
 from laif.common.messages import Message, RobotState
+from laif.common.samples import sample_messages
 
 # Messages that are not part of a stream (fetched once per repetition) are reported apart.
 LARGE = {"ModelRecord"}

@@ -47,11 +47,11 @@ from laif.common.covariance import project
 from laif.common.geometry import matrix_to_quat_wxyz
 from laif.common.messages import FingertipObservation, Message, ModelRecord, RobotState
 from laif.common.recording.reader import McapFile
-from laif.recording.recorder import McapRecorder
-from laif.recording.replay import Replayer
 from laif.common.recording.writer import RecordingWriter
 from laif.common.reference import ZED2_HD720_PINHOLE
 from laif.common.scene import TablePath, circling_camera_pose
+from laif.recording.recorder import McapRecorder
+from laif.recording.replay import Replayer
 
 _BLOCK = zenoh.CongestionControl.BLOCK  # like Bus.publisher: nothing is dropped on the way, so losses are ours
 

@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from laif.common import keys
 from laif.bench.pipeline import cpu_seconds
+from laif.common import keys
 from laif.common.bus import free_loopback_port
 from laif.demo.analysis import repetition_row
 from laif.demo.run import DemoOptions, demo_plan, pipeline, run_repetition

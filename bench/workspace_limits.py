@@ -34,8 +34,8 @@ from numpy.typing import ArrayLike
 
 from laif.common.geometry import FloatArray
 from laif.common.workspace import WORKSPACE_TOLERANCE_M, camera_region
-from laif.services.robot_bridge.config import REFERENCE_STARTS, LoopSettings
 from laif.services.robot_bridge.backend import JointReading
+from laif.services.robot_bridge.config import REFERENCE_STARTS, LoopSettings
 from laif.services.robot_bridge.kinematics import FrameState, UR5eKinematics
 from laif.services.robot_bridge.safety import Command, SafetyLimits, brake_command, limit_command
 from laif.services.robot_bridge.sim.backend import SimBackend

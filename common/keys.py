@@ -31,6 +31,7 @@ from laif.common.messages import (
     ServiceStatus,
 )
 
+
 class Service(StrEnum):
     """The name of each process on the bus: the ``{service}`` of its status and liveliness keys."""
 

@@ -219,11 +219,11 @@ def cli_page() -> str:
 
 def _settings_files() -> list[tuple[str, str, type[BaseModel], str]]:
     """(title, who reads it, model, environment prefix or "") of every TOML file the code reads."""
+    from laif.deployment.hostmap import HostMap
     from laif.services.fusion.settings import FusionSettings
     from laif.services.perception.settings import PerceptionSettings
     from laif.services.robot_bridge.config import RobotBridgeSettings
     from laif.services.viewpoint.service import ViewpointServiceSettings
-    from laif.deployment.hostmap import HostMap
     from laif.viz.service import VizSettings
 
     return [

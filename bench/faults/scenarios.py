@@ -15,13 +15,12 @@ import time
 import tomllib
 from typing import Any
 
-from laif.common import keys
 from laif.bench.faults.lab import ALIVE_NAMES, AT_REST_RAD_S, MOVING_RAD_S, STATUS_NAMES, Lab
 from laif.bench.faults.namespaces import FaultBenchError
 from laif.client.operator import OperatorError
+from laif.common import keys
 from laif.common.errors import LaifError
 from laif.common.reference import REFERENCE_STARTS
-
 
 #: A cut lab link is seen (perception's liveliness token gone) within this long, s,
 LIVELINESS_LOST_TARGET_S = 3.0

@@ -438,7 +438,7 @@ class McapFile:
                     if chunk.compression in ("", "zstd", "lz4") and chunk.uncompressed_crc != 0:
                         _chunk_records(chunk)
                         return pos
-                except Exception:  # noqa: BLE001,S112 - not a chunk here: keep looking
+                except Exception:  # noqa: BLE001 - not a chunk here: keep looking
                     pass
             pos += 1
 

@@ -31,8 +31,8 @@ import numpy as np
 from laif.common.alignment import (
     aligned_model,
     interpolate_ticks,
-    motion_over_age,
     model_at_phase,
+    motion_over_age,
     repetition_duration_s,
     resting_point,
     to_reference,
@@ -46,10 +46,10 @@ from laif.common.model import Prior, resampled
 from laif.common.phase import PhaseFilter, PhaseModel
 from laif.common.pose_history import PoseHistory
 from laif.common.repetition.end import EndDetector, EndReason
-from laif.common.repetition.settings import CameraMount, RepetitionSettings
 from laif.common.repetition.rest import trailing_rest
-from laif.common.spread import PhaseObservations, smooth_along_phase
+from laif.common.repetition.settings import CameraMount, RepetitionSettings
 from laif.common.repetition.training import on_phase_grid, phase_grid, spread_and_mean, tick_information, train
+from laif.common.spread import PhaseObservations, smooth_along_phase
 
 # (camera name, capture stamp) -> world-from-camera (position (3,), rotation (3, 3)), or None if unknown.
 PoseLookup = Callable[[str, int], tuple[FloatArray, FloatArray] | None]

@@ -23,6 +23,7 @@ from laif.common.messages import ModelRecord, RepetitionStats
 from laif.common.settings import ModelSettings
 from laif.common.spread import PhaseObservations, estimate_spread, spread_rms_m, typical_size_m
 
+
 @dataclass(frozen=True)
 class SpreadSummary:
     """What a record keeps of the spread (G points of a phase grid ``grid_s`` apart, from 0 to the end).

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from laif.calibration.noise import identify_on_cell
 from laif.client.operator import OperatorClient
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_endpoint, open_session
@@ -43,12 +44,11 @@ from laif.common.messages import (
 from laif.common.noise import NoiseIdentificationError
 from laif.common.reference import REFERENCE_STARTS
 from laif.common.scene import TablePath
-from laif.calibration.noise import identify_on_cell
 from laif.demo.analysis import RepetitionLog, occluded_window, repetition_row, theorem1_fraction
 from laif.deploy import DEPLOY
+from laif.deployment.supervisor import Launcher
 from laif.recording.recorder import McapRecorder
 from laif.services.robot_bridge.kinematics import UR5eKinematics
-from laif.deployment.supervisor import Launcher
 from laif.viz.launch import viz_service
 
 LOGGER = logging.getLogger("laif.demo")

@@ -55,16 +55,16 @@ from laif.common.errors import SettingsError
 from laif.common.messages import FingertipObservation, ModelRecord, RepetitionEvent, RobotState, ServiceStatus
 from laif.common.model import prior_for
 from laif.common.pose_history import PoseHistory
-from laif.common.service import load_settings
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.reader import McapFile, RecordedMessage
 from laif.common.repetition import (
-    RepetitionFusion,
-    camera_pose_lookup,
     NOTHING_RECORDED,
     RecordedDecisions,
+    RepetitionFusion,
+    camera_pose_lookup,
     listed_decisions,
 )
+from laif.common.service import load_settings
 from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import ModelStore
 

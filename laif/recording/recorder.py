@@ -214,7 +214,7 @@ class McapRecorder:
         self._writer = RecordingWriter(self.output, self.compression, self.chunk_size, self.flush_interval_s,
                                        self.fsync)
         if self.foxglove:
-            from laif.viz.export import SceneChannels  # noqa: PLC0415 - foxglove-sdk only when asked for
+            from laif.viz.export import SceneChannels  # foxglove-sdk only when asked for
 
             self._scene = SceneChannels(self._writer)
         self._writer.add_metadata("laif.recording", {
@@ -375,7 +375,7 @@ class McapRecorder:
                             write_sample(writer, *item)
                         except (OSError, ValueError, RecordingError):
                             raise
-                        except Exception:  # noqa: BLE001 - one odd sample must not end the recording
+                        except Exception:  # one odd sample must not end the recording
                             self.stats.errors += 1
                             LOGGER.exception("cannot record a sample on %s", item[1])
                         done += 1
@@ -407,7 +407,7 @@ class McapRecorder:
             try:
                 writer.add_metadata("laif.recorder.stats", {**self.stats.as_dict(), "stopped_ns": str(time.time_ns())})
                 writer.close()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 LOGGER.exception("closing the recording failed")
 
     def _release(self, samples: int, payload_bytes: int) -> None:

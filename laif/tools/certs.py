@@ -105,7 +105,7 @@ def _name(cn: str):  # type: ignore[no-untyped-def]
 def _certificate(subject_cn: str, key, issuer_name, issuer_key, days: int, *, ca: bool,  # type: ignore[no-untyped-def]
                  server: bool = False, dns: Iterable[str] = (), ips: Iterable[str] = ()):
     x509, hashes, serialization, ec, ExtendedKeyUsageOID, NameOID = _require_cryptography()
-    now = datetime.datetime.now(datetime.timezone.utc)
+    now = datetime.datetime.now(datetime.UTC)
     builder = (
         x509.CertificateBuilder()
         .subject_name(_name(subject_cn))

@@ -12,9 +12,9 @@ import sys
 import time
 from pathlib import Path
 
-from laif.tools.arguments import port_number, positive_int
 from laif.demo.run import EXPERIMENTS, DemoOptions, run_demo
 from laif.simulation.metrics import format_table
+from laif.tools.arguments import port_number, positive_int
 from laif.viz.launch import DEFAULT_PORT
 
 COLUMNS = ["experiment", "rep", "live_rms_error_m", "nees_mean", "skill_error_m", "rms_error_occluded_m",

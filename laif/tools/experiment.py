@@ -31,17 +31,17 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from laif.tools.arguments import port_number, positive_int
 from laif.client.operator import FUSION, OperatorClient
 from laif.common.bus import Bus, ZenohSettings, open_session
 from laif.common.reference import REFERENCE_STARTS
 from laif.demo.analysis import RepetitionLog, repetition_row, theorem1_fraction
 from laif.demo.figures import PlotsUnavailable, save_figures
 from laif.demo.run import Recorder, RepetitionPlan, run_repetition
-from laif.simulation.metrics import format_table
 from laif.deployment import connection
-from laif.tools.operator import DEFAULT_CELL, ConsoleError, confirm_motion
 from laif.deployment.supervisor import Launcher
+from laif.simulation.metrics import format_table
+from laif.tools.arguments import port_number, positive_int
+from laif.tools.operator import DEFAULT_CELL, ConsoleError, confirm_motion
 from laif.viz.launch import DEFAULT_PORT, viz_host_map
 from laif.viz.service import viz_address
 

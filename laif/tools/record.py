@@ -35,10 +35,10 @@ from typing import Any
 import zenoh
 
 from laif.common.bus import open_session
-from laif.common.service import install_stop_signals
+from laif.common.recording.copy import copy_recording
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.reader import McapFile
-from laif.common.recording.copy import copy_recording
+from laif.common.service import install_stop_signals
 from laif.deployment import connection
 
 

@@ -15,12 +15,12 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from laif.tools.arguments import positive_int
 from laif.common.errors import SettingsError
 from laif.common.human import HumanSettings
 from laif.simulation.metrics import format_table
 from laif.simulation.paper2d import Paper2DSettings, simulate_paper2d
 from laif.simulation.paper3d import EXPERIMENTS, Paper3DSettings, simulate_paper3d
+from laif.tools.arguments import positive_int
 
 COLUMNS = ["rep", "mean_det_P", "max_det_P", "rms_error_m", "nees_mean", "sensor_rotation_rad"]
 

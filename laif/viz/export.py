@@ -22,10 +22,10 @@ from pathlib import Path
 from typing import Any
 
 from laif.common.messages import Message
+from laif.common.recording.copy import copy_recording
 from laif.common.recording.errors import RecordingError
 from laif.common.recording.reader import McapFile, RecordedMessage
 from laif.common.recording.writer import RecordingWriter
-from laif.common.recording.copy import copy_recording
 from laif.viz.scene import Scene, SceneSettings, message_encoding, schema_of
 from laif.viz.topics import VizTopic
 

@@ -54,13 +54,8 @@ from laif.common.messages import (
 )
 from laif.common.model import Prior, prior_for
 from laif.common.phase import PhaseModel
-from laif.common.progress import CameraMotion, repetition_progress
 from laif.common.pose_history import PoseHistory
-from laif.common.service import Service
-from laif.common.stamps import stamp_problem
-from laif.services.fusion.clock import ClockProbe
-from laif.services.fusion.follow import FollowedMessages
-from laif.services.fusion.marker import RunningMarker
+from laif.common.progress import CameraMotion, repetition_progress
 from laif.common.repetition import (
     END_REASON_TEXT,
     NOTHING_RECORDED,
@@ -69,9 +64,14 @@ from laif.common.repetition import (
     camera_pose_lookup,
     compile_alignment,
     listed_decisions,
-    phase_model_of,
     min_training_ticks,
+    phase_model_of,
 )
+from laif.common.service import Service
+from laif.common.stamps import stamp_problem
+from laif.services.fusion.clock import ClockProbe
+from laif.services.fusion.follow import FollowedMessages
+from laif.services.fusion.marker import RunningMarker
 from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import MissingModel, ModelStore, StoreError
 

@@ -10,7 +10,6 @@ import numpy as np
 
 from laif.common.messages import CameraIntrinsics
 
-
 logger = logging.getLogger("laif.perception.camera")
 
 

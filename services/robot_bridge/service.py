@@ -26,10 +26,10 @@ import zenoh
 
 from laif.common import keys
 from laif.common.bus import Bus, RateLimitedLog, TypedPublisher
-from laif.common.stamps import stamp_problem
 from laif.common.errors import InvalidMessage
 from laif.common.messages import CameraTwistCommand, CommandReply, RobotCommand, RobotState
 from laif.common.service import Service
+from laif.common.stamps import stamp_problem
 from laif.services.robot_bridge.backend import RobotBackend
 from laif.services.robot_bridge.config import SERVICE_NAME, RobotBridgeSettings, make_backend
 from laif.services.robot_bridge.kinematics import UR5eKinematics

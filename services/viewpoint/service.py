@@ -49,10 +49,10 @@ from laif.common.messages import (
 )
 from laif.common.model import Prior, first_prior, prior_from_record
 from laif.common.pose_history import PoseHistory
-from laif.common.service import Service, ServiceSettings
-from laif.common.stamps import DEFAULT_MAX_STAMP_OFFSET_S, stamp_problem
 from laif.common.reference import PIVOT_M
+from laif.common.service import Service, ServiceSettings
 from laif.common.settings import ModelSettings
+from laif.common.stamps import DEFAULT_MAX_STAMP_OFFSET_S, stamp_problem
 from laif.common.steering import QSource, SteeringSettings, Target, steering_step, target_of
 from laif.common.viewpoint import ViewpointSettings
 

@@ -46,7 +46,7 @@ class FakeCapture:
         self._index = 0
         self._released = False
 
-    def isOpened(self) -> bool:  # noqa: N802 - cv2's names
+    def isOpened(self) -> bool:  # cv2's names
         self._webcams.record("isOpened", self.device)
         return self._sizes is not None and not self._released
 
@@ -100,7 +100,7 @@ class FakeWebcams:
         self.plugged = True
         self.served = 0
 
-    def VideoCapture(self, device: int | str, *args: Any) -> FakeCapture:  # noqa: N802
+    def VideoCapture(self, device: int | str, *args: Any) -> FakeCapture:
         self.record("VideoCapture", device)
         return FakeCapture(self, device)
 

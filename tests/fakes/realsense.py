@@ -56,21 +56,21 @@ default_scene: Scene = moving_square
 """The default scene: a moving square (holes come from the depth sensor's parallax)."""
 
 
-class stream(enum.Enum):  # noqa: N801 - the SDK's names
+class stream(enum.Enum):  # the SDK's names
     any = 0
     depth = 1
     color = 2
     infrared = 3
 
 
-class format(enum.Enum):  # noqa: N801, A001
+class format(enum.Enum):  # the SDK's name (as rs.format)
     any = 0
     z16 = 1
     rgb8 = 5
     bgr8 = 6
 
 
-class distortion(enum.Enum):  # noqa: N801
+class distortion(enum.Enum):
     none = 0
     modified_brown_conrady = 1
     inverse_brown_conrady = 2
@@ -79,19 +79,19 @@ class distortion(enum.Enum):  # noqa: N801
     kannala_brandt4 = 5
 
 
-class timestamp_domain(enum.Enum):  # noqa: N801
+class timestamp_domain(enum.Enum):
     hardware_clock = 0
     system_time = 1
     global_time = 2
 
 
-class camera_info(enum.Enum):  # noqa: N801
+class camera_info(enum.Enum):
     name = 0
     serial_number = 1
     firmware_version = 3
 
 
-class intrinsics:  # noqa: N801
+class intrinsics:
     def __init__(self, width: int, height: int, fx: float, fy: float, ppx: float, ppy: float,
                  model: distortion = distortion.none, coeffs: Sequence[float] = (0.0,) * 5) -> None:
         self.width, self.height, self.fx, self.fy, self.ppx, self.ppy = width, height, fx, fy, ppx, ppy
@@ -112,7 +112,7 @@ def _scaled(calibration: tuple[float, float, float, float], width: int, height: 
     return fx * s, fy * s, (cx + 0.5) * s - 0.5 - crop, (cy + 0.5) * s - 0.5
 
 
-class frame:  # noqa: N801
+class frame:
     def __init__(self, sdk: FakeRealSense, kind: stream, data: NDArray[Any], number: int, stamp_ms: float) -> None:
         self._sdk, self._kind, self._data, self._number, self._stamp_ms = sdk, kind, data, number, stamp_ms
 
@@ -149,7 +149,7 @@ class frame:  # noqa: N801
         return int(self._data.shape[0])
 
 
-class composite_frame(frame):  # noqa: N801
+class composite_frame(frame):
     def __init__(self, sdk: FakeRealSense, colour: frame | None, depth: frame | None, number: int,
                  stamp_ms: float, aligned: bool = False) -> None:
         super().__init__(sdk, stream.any, np.zeros(0), number, stamp_ms)
@@ -167,7 +167,7 @@ class composite_frame(frame):  # noqa: N801
         return int(self._colour is not None) + int(self._depth is not None)
 
 
-class video_stream_profile:  # noqa: N801
+class video_stream_profile:
     def __init__(self, kind: stream, fmt: format, fps: int, value: intrinsics) -> None:
         self._kind, self._format, self._fps, self._intrinsics = kind, fmt, fps, value
 
@@ -193,7 +193,7 @@ class video_stream_profile:  # noqa: N801
         return self._intrinsics.height
 
 
-class depth_sensor:  # noqa: N801
+class depth_sensor:
     def __init__(self, sdk: FakeRealSense) -> None:
         self._sdk = sdk
 
@@ -202,7 +202,7 @@ class depth_sensor:  # noqa: N801
         return self._sdk.depth_scale
 
 
-class device:  # noqa: N801
+class device:
     def __init__(self, sdk: FakeRealSense) -> None:
         self._sdk = sdk
 
@@ -214,7 +214,7 @@ class device:  # noqa: N801
                 camera_info.firmware_version: "5.16.0.1"}[info]
 
 
-class pipeline_profile:  # noqa: N801
+class pipeline_profile:
     def __init__(self, sdk: FakeRealSense, streams: dict[stream, video_stream_profile]) -> None:
         self._sdk, self._streams = sdk, streams
 
@@ -231,7 +231,7 @@ class pipeline_profile:  # noqa: N801
         return list(self._streams.values())
 
 
-class config:  # noqa: N801
+class config:
     def __init__(self, sdk: FakeRealSense) -> None:
         self._sdk = sdk
         self.serial: str | None = None
@@ -246,7 +246,7 @@ class config:  # noqa: N801
         self.streams[kind] = (width, height, fmt, fps)
 
 
-class align:  # noqa: N801
+class align:
     def __init__(self, sdk: FakeRealSense, align_to: stream) -> None:
         sdk.record("align", align_to)
         self._sdk, self._to = sdk, align_to
@@ -264,7 +264,7 @@ class align:  # noqa: N801
         return composite_frame(sdk, colour, depth, number, frames.get_timestamp(), aligned=True)
 
 
-class pipeline:  # noqa: N801
+class pipeline:
     def __init__(self, sdk: FakeRealSense, *args: Any) -> None:
         sdk.record("pipeline")
         self._sdk = sdk

@@ -58,7 +58,7 @@ class _Named(enum.Enum):
         return self.name.replace("_", " ")
 
 
-class ERROR_CODE(_Named):  # noqa: N801 - the SDK's names
+class ERROR_CODE(_Named):  # the SDK's names
     CAMERA_REBOOTING = -1
     SUCCESS = 0
     FAILURE = 1
@@ -72,7 +72,7 @@ class ERROR_CODE(_Named):  # noqa: N801 - the SDK's names
     INVALID_FUNCTION_CALL = 20
 
 
-class RESOLUTION(_Named):  # noqa: N801
+class RESOLUTION(_Named):
     HD2K = 0
     HD1080 = 1
     HD720 = 3
@@ -80,7 +80,7 @@ class RESOLUTION(_Named):  # noqa: N801
     AUTO = 8
 
 
-class DEPTH_MODE(_Named):  # noqa: N801
+class DEPTH_MODE(_Named):
     NONE = 0
     PERFORMANCE = 1
     QUALITY = 2
@@ -89,13 +89,13 @@ class DEPTH_MODE(_Named):  # noqa: N801
     NEURAL_PLUS = 5
 
 
-class UNIT(_Named):  # noqa: N801
+class UNIT(_Named):
     MILLIMETER = 0
     CENTIMETER = 1
     METER = 2
 
 
-class VIEW(_Named):  # noqa: N801
+class VIEW(_Named):
     LEFT = 0
     RIGHT = 1
     LEFT_GRAY = 2
@@ -103,14 +103,14 @@ class VIEW(_Named):  # noqa: N801
     DEPTH = 9
 
 
-class MEASURE(_Named):  # noqa: N801
+class MEASURE(_Named):
     DISPARITY = 0
     DEPTH = 1
     CONFIDENCE = 2
     XYZ = 3
 
 
-class TIME_REFERENCE(_Named):  # noqa: N801
+class TIME_REFERENCE(_Named):
     IMAGE = 0
     CURRENT = 1
 
@@ -391,11 +391,11 @@ class FakeZedSDK(types.ModuleType, ScriptedCamera):
 
     # --- the SDK's factories (bound to this camera) ---------------------------------------------------
 
-    def Camera(self) -> Camera:  # noqa: N802 - the SDK's name
+    def Camera(self) -> Camera:  # the SDK's name
         self.record("Camera")
         return Camera(self)
 
-    def InitParameters(self) -> InitParameters:  # noqa: N802
+    def InitParameters(self) -> InitParameters:
         return InitParameters(self)
 
     # --- the test's side ------------------------------------------------------------------------------

@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from laif.calibration import transforms as tf  # noqa: E402
-from laif.calibration.board import BoardSettings  # noqa: E402
-from laif.calibration.pairs import record_pairs  # noqa: E402
-from laif.calibration.plan import PlanSettings, flange_pose, plan  # noqa: E402
-from laif.calibration.render import Renderer  # noqa: E402
-from laif.calibration.synthetic import TRUE_HAND_EYE, board_on_table  # noqa: E402
-from laif.common.reference import REFERENCE_STARTS, ZED2_HD720  # noqa: E402
-from laif.services.robot_bridge.kinematics import UR5eKinematics, default_hand_eye  # noqa: E402
+from laif.calibration import transforms as tf
+from laif.calibration.board import BoardSettings
+from laif.calibration.pairs import record_pairs
+from laif.calibration.plan import PlanSettings, flange_pose, plan
+from laif.calibration.render import Renderer
+from laif.calibration.synthetic import TRUE_HAND_EYE, board_on_table
+from laif.common.reference import REFERENCE_STARTS, ZED2_HD720
+from laif.services.robot_bridge.kinematics import UR5eKinematics, default_hand_eye
 
 BOARD = BoardSettings()
 NOMINAL = default_hand_eye().homogeneous

@@ -11,9 +11,9 @@ import pytest
 from laif.client.operator import FUSION, ROBOT_BRIDGE, OperatorClient, OperatorError
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings
+from laif.common.reference import REFERENCE_STARTS
 from laif.services.fusion.service import FusionService
 from laif.services.fusion.settings import FusionSettings
-from laif.common.reference import REFERENCE_STARTS
 from laif.services.robot_bridge.config import RobotBridgeSettings
 from laif.services.robot_bridge.service import RobotBridgeService
 from support.services import ServiceThread

@@ -9,10 +9,10 @@ from collections.abc import Callable
 import pytest
 import zenoh
 
-from laif.common.samples import sample_messages
 from laif.common import keys
 from laif.common.bus import Bus, QueryFailed, Selector
 from laif.common.messages import CameraTwistCommand, CommandReply, Message, RepetitionCommand, RobotState
+from laif.common.samples import sample_messages
 from support.bus import alive_tokens, subscribed
 from support.waiting import wait_for
 
@@ -34,7 +34,7 @@ HOSTILE_PAYLOADS: list[bytes] = [
 
 
 
-def connected_pair(open_bus: Callable[[], Bus], key: str) -> tuple[Bus, Bus, "queue.Queue[Message]"]:
+def connected_pair(open_bus: Callable[[], Bus], key: str) -> tuple[Bus, Bus, queue.Queue[Message]]:
     """A publishing bus and a subscribing bus whose subscription has reached the publisher, and its inbox."""
     sender, receiver = open_bus(), open_bus()
     inbox: queue.Queue[Message] = queue.Queue()

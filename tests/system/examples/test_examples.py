@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from laif.bench.recording import synthetic_session
 from laif.common.geometry import matrix_to_quat_wxyz
 from laif.common.human import Demonstrator, HumanSettings, demonstrations
 from laif.common.messages import CameraNoise
@@ -18,7 +19,6 @@ from laif.common.repetition.offline import CSV_COLUMNS, fuse_repetition, read_ob
 from laif.common.scene import SIMULATED_NOISE, TablePath, view_fingertip
 from laif.services.fusion.store import ModelStore
 from laif.simulation.metrics import skill_against_demonstrations
-from laif.bench.recording import synthetic_session
 
 EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
 

@@ -8,7 +8,6 @@ import jsonschema
 import numpy as np
 import pytest
 
-from laif.common.samples import sample_messages
 from laif.common.errors import InvalidMessage
 from laif.common.keys import TOPICS, cell_of, topic_for_key
 from laif.common.messages import (
@@ -22,6 +21,7 @@ from laif.common.messages import (
     RobotState,
     is_symmetric_positive_definite_3x3,
 )
+from laif.common.samples import sample_messages
 
 SAMPLES = sample_messages(covariance_ticks=5)
 

@@ -31,11 +31,12 @@ from pydantic import BaseModel
 from pydantic_core import PydanticUndefined, to_jsonable_python
 
 from laif.common.service import ServiceSettings, load_settings
+from laif.deployment.hostmap import load_host_map
 from laif.services.fusion.settings import FusionSettings
 from laif.services.perception.settings import PerceptionSettings
-from laif.services.robot_bridge.config import SERVICE_NAME as ROBOT_BRIDGE, RobotBridgeSettings
+from laif.services.robot_bridge.config import SERVICE_NAME as ROBOT_BRIDGE
+from laif.services.robot_bridge.config import RobotBridgeSettings
 from laif.services.viewpoint.service import ViewpointServiceSettings
-from laif.deployment.hostmap import load_host_map
 from laif.viz.service import VizSettings
 
 DEPLOY = Path(__file__).resolve().parents[3] / "deploy"

@@ -10,7 +10,6 @@ import pytest
 
 from support.robot import circling_state
 
-
 # -- input checks and exit statuses: 0 success, 1 runtime failure, 2 usage error, 141 closed stdout -----------
 
 

@@ -7,8 +7,8 @@ from typing import TYPE_CHECKING, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from laif.common.human import HumanSettings
-from laif.common.reference import PIVOT_M
 from laif.common.messages import CameraNoise
+from laif.common.reference import PIVOT_M
 from laif.common.scene import DEPTH_HOLE_PROBABILITY, SIMULATED_NOISE, TablePath
 
 if TYPE_CHECKING:

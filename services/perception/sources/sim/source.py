@@ -23,6 +23,8 @@ from laif.common import keys
 from laif.common.geometry import look_at_rotation, quat_wxyz_to_matrix
 from laif.common.human import Demonstrator, demonstrations
 from laif.common.messages import GroundTruthPoint, RepetitionEvent, RobotState
+from laif.common.reference import DEFAULT_STARTS, ZED2_HD720
+from laif.common.scene import Sphere, TablePath, place_occluder, view_fingertip
 from laif.services.perception.sources.base import (
     Frame,
     FrameSource,
@@ -31,9 +33,6 @@ from laif.services.perception.sources.base import (
     StrictlyIncreasingStamps,
 )
 from laif.services.perception.sources.sim.config import SimSourceConfig
-from laif.common.scene import Sphere, TablePath, place_occluder, view_fingertip
-from laif.common.reference import DEFAULT_STARTS, ZED2_HD720
-
 
 # The human's stream of the source's seed, as in ``laif simulate paper3d`` (np.random.default_rng([seed, 1])):
 # the camera noise keeps np.random.default_rng(seed) to itself.

@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from laif.common import keys
-from laif.tools.certs import ROUTER_CREDENTIALS_DIR
 from laif.deployment.hostmap import load_host_map
 from laif.deployment.supervisor import Launcher
+from laif.tools.certs import ROUTER_CREDENTIALS_DIR
 
 DEPLOY = Path(__file__).resolve().parents[4] / "deploy"
 

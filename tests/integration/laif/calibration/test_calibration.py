@@ -10,15 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from laif.calibration import transforms as tf  # noqa: E402
-from laif.calibration.pairs import load_pairs  # noqa: E402
-from laif.calibration.plan import flange_pose  # noqa: E402
-from laif.calibration.render import Renderer  # noqa: E402
-from laif.calibration.synthetic import TRUE_HAND_EYE, board_on_table  # noqa: E402
-from laif.common.bus import Bus  # noqa: E402
-from laif.common.messages import RobotState  # noqa: E402
-from laif.common.reference import ZED2_HD720  # noqa: E402
-from laif.services.robot_bridge.kinematics import UR5eKinematics  # noqa: E402
+from laif.calibration import transforms as tf
+from laif.calibration.pairs import load_pairs
+from laif.calibration.plan import flange_pose
+from laif.calibration.render import Renderer
+from laif.calibration.synthetic import TRUE_HAND_EYE, board_on_table
+from laif.common.bus import Bus
+from laif.common.messages import RobotState
+from laif.common.reference import ZED2_HD720
+from laif.services.robot_bridge.kinematics import UR5eKinematics
 from support.calibration import BOARD, run_main
 
 # -- the live path: the real robot bridge (simulated UR5e) over Zenoh, a camera that renders what it sees ----------

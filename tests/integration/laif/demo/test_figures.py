@@ -9,9 +9,10 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from laif.demo.figures import ELLIPSE_TICKS, build_figures, save_figures  # noqa: E402
-from laif.demo.analysis import RepetitionLog  # noqa: E402
-from support.session import OCCLUDER, START_NS, TICKS, make_log, occlusion_run  # noqa: E402
+from laif.demo.analysis import RepetitionLog
+from laif.demo.figures import ELLIPSE_TICKS, build_figures, save_figures
+from support.session import OCCLUDER, START_NS, make_log, occlusion_run
+
 
 def patches(axis, gid: str) -> list:  # type: ignore[no-untyped-def]
     return [p for p in axis.patches if p.get_gid() == gid]

@@ -22,6 +22,7 @@ from laif.recording.frames import frame_topic, write_frames
 from support.services import ServiceThread
 from support.shared import shared_path
 from support.waiting import wait_for
+
 pytest.importorskip("mediapipe")
 pytest.importorskip("ultralytics")
 pytest.importorskip("ai_edge_litert")

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 
 from laif.common.human import scheduled_repetitions
 from laif.common.scene import TablePath
-from laif.simulation.paper2d import Paper2DRepetition, Paper2DSettings, ground_truth, noise_burst, simulate_paper2d
 from laif.simulation.metrics import motion_end_s
+from laif.simulation.paper2d import Paper2DRepetition, Paper2DSettings, ground_truth, noise_burst, simulate_paper2d
 from laif.simulation.paper3d import Paper3DRepetition, Paper3DSettings, simulate_paper3d
 
 REPS = 10

@@ -11,6 +11,7 @@ import pytest
 import zenoh
 
 from laif.tools.certs import IDENTITIES, read_passwords
+
 pytest.importorskip("cryptography")
 
 

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import zenoh
 
+from laif.bench.store_faults import unwritable, unwritable_unavailable_reason
 from laif.common import keys
 from laif.common.alignment import model_at_phase
 from laif.common.bus import Bus, QueryFailed, ZenohSettings
-from laif.bench.store_faults import unwritable, unwritable_unavailable_reason
 from laif.common.errors import SettingsError
 from laif.common.messages import (
     CommandReply,
@@ -32,12 +32,12 @@ from laif.common.messages import (
     ServiceStatus,
 )
 from laif.common.model import prior_from_record
+from laif.common.scene import TablePath, circling_camera_pose
 from laif.common.service import run_service
 from laif.common.settings import ModelSettings
 from laif.services.fusion.service import FusionService
 from laif.services.fusion.settings import FusionSettings
 from laif.services.fusion.store import ModelStore
-from laif.common.scene import TablePath, circling_camera_pose
 from support.bus import alive_tokens, subscribed
 from support.camera import observation_of
 from support.robot import circling_state

@@ -28,9 +28,10 @@ from laif.services.robot_bridge.config import LoopSettings, RobotBridgeSettings
 from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.services.robot_bridge.safety import SafetyLimits, limit_command
 from laif.services.robot_bridge.service import RobotBridgeService
+from support.robot_bridge import CELL, ZERO, BridgeClient, joint_speeds
 from support.services import ServiceThread
 from support.waiting import holds_throughout, wait_for
-from support.robot_bridge import CELL, ZERO, BridgeClient, joint_speeds
+
 LIMITS = SafetyLimits()
 TIMEOUT_S = 0.1
 

@@ -12,6 +12,7 @@ import pytest
 from laif.common import keys
 from laif.common.alignment import model_at_phase
 from laif.common.bus import Bus, Selector, ZenohSettings
+from laif.common.dmp import DMPConfig
 from laif.common.messages import (
     CameraTwistCommand,
     FingertipObservation,
@@ -21,17 +22,28 @@ from laif.common.messages import (
     RepetitionEvent,
 )
 from laif.common.model import prior_from_record
-from laif.common.dmp import DMPConfig
+from laif.common.repetition import train
+from laif.common.scene import TablePath
 from laif.common.settings import ModelSettings
 from laif.common.viewpoint import ViewpointResult, ViewpointSettings, viewpoint_step
-from laif.common.repetition import train
 from laif.services.viewpoint.service import ViewpointService, ViewpointServiceSettings
-from laif.common.scene import TablePath
 from support.bus import subscribed
 from support.camera import ZED2, observation_of
 from support.services import ServiceThread
+from support.viewpoint import (
+    CELL,
+    PIVOT,
+    POINT,
+    POSITION,
+    ROTATION,
+    Rig,
+    _alive,
+    _status,
+    observation,
+    state,
+    stored_model,
+)
 from support.waiting import holds_throughout, wait_for
-from support.viewpoint import CELL, PIVOT, POINT, POSITION, ROTATION, _alive, _status, observation, Rig, state, stored_model
 
 
 def connected(rig: Rig) -> bool:

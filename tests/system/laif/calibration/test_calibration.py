@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from laif.calibration.images import write_image  # noqa: E402
-from laif.calibration.render import Renderer, intrinsics_views  # noqa: E402
-from laif.common.reference import ZED2_HD720  # noqa: E402
+from laif.calibration.images import write_image
+from laif.calibration.render import Renderer, intrinsics_views
+from laif.common.reference import ZED2_HD720
 from support.calibration import BOARD
 
 

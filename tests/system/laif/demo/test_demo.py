@@ -13,7 +13,6 @@ from laif.common.scene import TablePath
 from laif.demo.run import DemoOptions, DemoResult, run_demo
 from laif.services.fusion.store import ModelStore
 
-
 # Every test here runs the whole demo (router and services as processes).
 pytestmark = pytest.mark.slow
 

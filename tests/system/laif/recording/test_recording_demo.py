@@ -11,19 +11,18 @@ import pytest
 from laif.cli import main as laif_main
 from laif.common import keys
 from laif.common.bus import ZenohSettings, open_session
-from laif.demo.run import CELL, SKILL, DemoOptions, run_demo
 from laif.common.recording import McapFile
+from laif.demo.run import CELL, SKILL, DemoOptions, run_demo
 from laif.recording.fuse import recorded_fusion_settings
 from laif.recording.replay import Replayer
 from laif.services.fusion.service import FusionService
 from laif.services.fusion.settings import FusionSettings
 from laif.viz.export import VIZ_KIND
 from laif.viz.topics import VIZ_TOPICS
-from support.node_clients import check_mcap
 from support.bus import alive_tokens, subscribed
+from support.node_clients import check_mcap
 from support.services import ServiceThread
 from support.waiting import wait_for
-
 
 # Every test here reads a recording of the whole demo, run once by the fixture.
 pytestmark = pytest.mark.slow

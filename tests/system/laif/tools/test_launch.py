@@ -3,6 +3,7 @@ is missing, SIGTERM to everything, a service ignoring SIGTERM killed with its ch
 
 from __future__ import annotations
 
+import io
 import os
 import signal
 import subprocess
@@ -10,19 +11,14 @@ import sys
 import time
 from pathlib import Path
 
-
-import io
-
 import pytest
 
 from laif.common.bus import ZenohSettings, free_loopback_endpoint, open_session
 from laif.common.errors import SettingsError
-from laif.deployment.supervisor import LaunchError, Launcher
+from laif.deployment.supervisor import Launcher, LaunchError
 from support.bus import alive_tokens
 from support.launch import ECHO, process_gone, write_map
 from support.waiting import holds_throughout, wait_for
-
-
 
 STUBBORN = """
 import signal, subprocess, sys, time

@@ -22,17 +22,16 @@ from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 
-
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings, free_loopback_port
 from laif.common.messages import ServiceStatus
 from laif.viz import topics
 from laif.viz.disconnects import POLLER_LOGGER
-from support.node_clients import check_ws
 from support.bus import alive_tokens, subscribed
+from support.node_clients import check_ws
 from support.services import laif_process
-from support.waiting import wait_for
 from support.viz import CELL, Publisher
+from support.waiting import wait_for
 
 
 def test_sigterm_stops_the_service_cleanly_and_a_busy_port_is_named(zenoh_endpoint: str) -> None:

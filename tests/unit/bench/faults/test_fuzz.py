@@ -7,7 +7,6 @@ import random
 from laif.bench.faults.fuzz import MODELS, hostile, valid_examples
 from laif.common.errors import LaifError
 
-
 # -- the fuzzer's inputs -----------------------------------------------------------------------------
 
 

@@ -8,8 +8,8 @@ import pytest
 from laif.common.human import VariedDemonstration
 from laif.common.messages import CameraNoise, ModelRecord
 from laif.common.model import first_prior, prior_from_record
-from laif.common.scene import TablePath, circling_camera_pose
 from laif.common.repetition import RepetitionFusion
+from laif.common.scene import TablePath, circling_camera_pose
 from laif.services.fusion.settings import FusionSettings
 from support.camera import observation_of
 

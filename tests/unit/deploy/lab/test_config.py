@@ -23,8 +23,8 @@ from laif.bench.faults.scenarios import DATA_BACK_TARGET_S, LIVELINESS_LOST_TARG
 from laif.common.bus import LEASE_MS
 from laif.common.errors import SettingsError
 from laif.common.service import load_settings
-from laif.tools.certs import IDENTITIES, ROUTER_CREDENTIALS_DIR, ROUTER_UNIT, TEMPLATES, render
 from laif.deployment.hostmap import load_host_map
+from laif.tools.certs import IDENTITIES, ROUTER_CREDENTIALS_DIR, ROUTER_UNIT, TEMPLATES, render
 from laif.tools.sysctl import LAB_LINK_SYSCTL, read_sysctl_conf, tcp_give_up_s, tcp_retries2_timeout_s
 
 DEPLOY = Path(__file__).resolve().parents[4] / "deploy"

@@ -31,7 +31,7 @@ from laif.calibration.settings_file import write_section  # noqa: E402
 from laif.calibration.synthetic import TRUE_HAND_EYE, board_on_table  # noqa: E402
 from laif.common.reference import REFERENCE_STARTS, ZED2_HD720  # noqa: E402
 from laif.services.robot_bridge.kinematics import UR5eKinematics  # noqa: E402
-from support.calibration import BOARD, NOMINAL, FakeCell, run_main
+from support.calibration import BOARD, NOMINAL, FakeCell, run_main  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[4]
 

@@ -10,12 +10,12 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from laif.common.samples import sample_messages
 from laif.cli import main as laif_main
 from laif.common import keys
 from laif.common.messages import CompressedImage, Message, RobotState
 from laif.common.recording import DamagedRecordingError, McapFile, NotMcapError, RecordingError, RecordingWriter
 from laif.common.recording.copy import copy_recording
+from laif.common.samples import sample_messages
 from support.robot import circling_state
 
 CELL = "rec"

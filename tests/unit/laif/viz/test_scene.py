@@ -13,7 +13,6 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from support.foxglove_decode import decode
 from laif.common.geometry import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from laif.common.messages import CompressedImage, FusionEstimate, GroundTruthPoint, OccluderBox, RobotState
 from laif.common.scene import Sphere, sphere_box
@@ -29,6 +28,7 @@ from laif.viz.scene import (
     occluder_sphere,
     schema_of,
 )
+from support.foxglove_decode import decode
 from support.session import INTRINSICS, make_log, session_messages
 
 STAMP = 1_800_000_000_000_000_000

@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from laif.common.geometry import so3_log
-from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.common.workspace import WORKSPACE_TOLERANCE_M, stall_speed, workspace_limit_twist
+from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.services.robot_bridge.safety import (
     ACCELERATION_TOLERANCE,
     SafetyLimits,

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from laif.common.geometry import matrix_to_quat_wxyz, so3_exp
-from laif.services.robot_bridge.backend import ClockPacer
 from laif.common.reference import REFERENCE_STARTS
-from laif.services.robot_bridge.kinematics import UR5eKinematics
+from laif.services.robot_bridge.backend import ClockPacer
 from laif.services.robot_bridge.config import LoopSettings, RobotBridgeSettings
+from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.services.robot_bridge.loop import RobotLoop, RobotSnapshot
 from laif.services.robot_bridge.mailbox import Mailbox
 from laif.services.robot_bridge.safety import SafetyLimits

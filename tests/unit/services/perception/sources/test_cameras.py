@@ -24,6 +24,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from fakes import realsense as rsfake
+from fakes.opencv import FakeWebcams
+from fakes.realsense import FakeRealSense
+from fakes.zed import RAW_DISTORTION, FakeZedSDK, default_scene
 from laif.common.errors import SettingsError
 from laif.common.messages import CameraIntrinsics
 from laif.common.reference import ZED2_HD720
@@ -35,15 +39,10 @@ from laif.services.perception.sources import (
     SourceContext,
     ZedSourceConfig,
 )
-from laif.services.perception.sources.base import FrameSource
-from laif.services.perception.sources.base import CameraReadError
+from laif.services.perception.sources.base import CameraReadError, FrameSource
 from laif.services.perception.sources.opencv.source import OpenCVSource
 from laif.services.perception.sources.realsense.source import RealSenseSource
 from laif.services.perception.sources.zed.source import ZedSource
-from fakes import realsense as rsfake
-from fakes.opencv import FakeWebcams
-from fakes.realsense import FakeRealSense
-from fakes.zed import RAW_DISTORTION, FakeZedSDK, default_scene
 from support.shared import shared_path
 from support.waiting import wait_for
 

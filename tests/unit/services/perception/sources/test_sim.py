@@ -13,9 +13,8 @@ from pydantic import ValidationError
 from laif.common.errors import SettingsError
 from laif.common.geometry import look_at_rotation
 from laif.common.human import HumanSettings, demonstrations
-from laif.common.messages import RepetitionEvent
+from laif.common.messages import CameraNoise, RepetitionEvent
 from laif.common.reference import DEFAULT_STARTS, PIVOT_M
-from laif.common.messages import CameraNoise
 from laif.common.scene import SIMULATED_NOISE, TablePath, view_fingertip
 from laif.services.perception.sources import SimSourceConfig, SourceContext
 from laif.services.perception.sources.sim.source import HumanTiming, SimSource, human_rng, rest_position

@@ -22,17 +22,17 @@ from typing import Any
 import numpy as np
 import pytest
 
+from fakes.ur_rtde import PERIOD_S, START, FakeUR, fake_backend
 from laif.common.errors import SettingsError
 from laif.common.messages import RobotCommand
-from laif.services.robot_bridge.backend import RobotFault
 from laif.common.reference import REFERENCE_STARTS
+from laif.services.robot_bridge.backend import RobotFault
 from laif.services.robot_bridge.config import LoopSettings
 from laif.services.robot_bridge.kinematics import UR5eKinematics
 from laif.services.robot_bridge.loop import RobotLoop, RobotSnapshot
 from laif.services.robot_bridge.safety import ACCELERATION_TOLERANCE, SafetyLimits
 from laif.services.robot_bridge.ur_rtde.backend import URRTDEBackend
 from laif.services.robot_bridge.ur_rtde.config import URRTDEBackendConfig
-from fakes.ur_rtde import PERIOD_S, START, FakeUR, fake_backend
 from support.waiting import wait_for
 
 LIMITS = SafetyLimits()
