@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from laif.common.human import scheduled_repetitions
+from laif.common.human import Demonstrator, scheduled_repetitions
 from laif.common.phase import PhaseFilter, PhaseModel, PhaseSettings
 from laif.common.scene import TablePath
 from laif.simulation.paper3d import Paper3DRepetition, Paper3DSettings, simulate_paper3d
@@ -85,7 +85,9 @@ def run(quick: bool = False) -> dict[str, Any]:
     for seed in seeds:
         people = scheduled_repetitions(base.path, VARIABLE_TIMING, WARP_FRACTION, np.random.default_rng([seed, 2]))
 
-        def errors(settings: Paper3DSettings, variable: bool) -> list[Paper3DRepetition]:
+        # seed and people bound now: errors() runs within this iteration only.
+        def errors(settings: Paper3DSettings, variable: bool, seed: int = seed,
+                   people: list[Demonstrator] = people) -> list[Paper3DRepetition]:
             return simulate_paper3d(repetitions, "no_occlusion", settings, True, seed,
                                     people if variable else None)
 

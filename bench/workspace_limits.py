@@ -121,7 +121,7 @@ FACE_NORMALS: FloatArray = np.concatenate([-np.eye(3), np.eye(3)])
 def allowed_linear(position: FloatArray, v: FloatArray, lower: FloatArray, upper: FloatArray) -> FloatArray:
     """``v`` (3,) without its outward components at the faces the camera is at: the part that must move it."""
     allowed = np.array(v, dtype=float)
-    for normal, distance in zip(FACE_NORMALS, face_distances(position, lower, upper)):
+    for normal, distance in zip(FACE_NORMALS, face_distances(position, lower, upper), strict=True):
         outward = float(normal @ allowed)
         if distance <= AT_FACE_M and outward > 0.0:
             allowed -= outward * normal

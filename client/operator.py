@@ -136,7 +136,7 @@ class OperatorClient:
             return False
         if target is None:
             return arrived_s - accepted_s >= MOVE_VISIBLE_AFTER_S
-        return max(abs(q - t) for q, t in zip(state.joint_positions_rad, target)) < AT_TARGET_RAD
+        return max(abs(q - t) for q, t in zip(state.joint_positions_rad, target, strict=True)) < AT_TARGET_RAD
 
     def stop_robot(self) -> CommandReply:
         """Stop the robot: it ramps to rest and refuses twists and moves until :meth:`resume`."""

@@ -511,7 +511,7 @@ class ModelRecord(Message):
 
     @model_validator(mode="after")
     def _phase_map_non_decreasing(self) -> ModelRecord:
-        if any(b < a for a, b in zip(self.phase_map_s, self.phase_map_s[1:])):
+        if any(b < a for a, b in zip(self.phase_map_s, self.phase_map_s[1:], strict=False)):
             raise ValueError("phase_map_s must be non-decreasing")
         grid = {len(self.person_spread_m2), len(self.person_spread_dof), len(self.skill_covariances_m2),
                 len(self.observed_information_m2), len(self.observed_information_vector)}

@@ -269,7 +269,7 @@ def viewpoint_step(
     camera_model: CovarianceSettings | FloatArray,
     point_world: FloatArray | None = None,
     occluded: bool = False,
-    settings: ViewpointSettings = ViewpointSettings(),
+    settings: ViewpointSettings = ViewpointSettings(),  # noqa: B008 - a frozen model: one shared default is safe
     intrinsics: CameraIntrinsics | None = None,
 ) -> ViewpointResult:
     """One active-perception tick: measurement covariance, ``det P``, gradient and saturated twist.

@@ -192,7 +192,7 @@ def _parser_section(parser: argparse.ArgumentParser, level: int, summary: str) -
         rows.append(f"| {_option_text(action)} | {_default_text(action)} | {help_text} |")
     if rows:
         lines += ["| argument | default | what |", "|---|---|---|", *rows, ""]
-    for sub_name, sub_parser, sub_help in _subparsers(parser):
+    for _sub_name, sub_parser, sub_help in _subparsers(parser):
         lines += _parser_section(sub_parser, min(level + 1, 6), sub_help)
     return lines
 
@@ -372,7 +372,8 @@ def _strip_optional(annotation: Any) -> tuple[Any, bool]:
         optional = len(members) < len(get_args(annotation))
         if len(members) == 1:
             return members[0], optional
-        return typing.Union[tuple(members)], optional  # type: ignore[return-value]
+        # A Union of members known only at run time (``X | Y`` needs them written out).
+        return typing.Union[tuple(members)], optional  # type: ignore[return-value]  # noqa: UP007
     return annotation, False
 
 

@@ -239,7 +239,7 @@ def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: in
                 time.sleep(0.05)  # ~4000 messages/s: hostile, not a denial of service
         operator = sessions["operator"]
         timing: dict[str, float] = {}
-        for i in range(queries):
+        for _ in range(queries):
             target = rng.choices(["robot_command", "repetition_command", "model", "status"], [8, 6, 5, 1])[0]
             kind = "robot_command" if target == "robot_command" else "repetition_command"
             if target == "model":

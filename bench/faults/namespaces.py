@@ -35,7 +35,7 @@ def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
 
 def _tc(ns: str, *args: str) -> str:
     try:
-        result = subprocess.run(["tc", "-n", ns, *args], capture_output=True, text=True, timeout=20)
+        result = subprocess.run(["tc", "-n", ns, *args], capture_output=True, text=True, timeout=20, check=False)
     except FileNotFoundError:
         raise FaultBenchError("cutting the link needs the tc command (iproute2)") from None
     if result.returncode != 0:
@@ -135,7 +135,7 @@ def _free_subnet(pid: int) -> int:
 def _sysctl(ns: str, name: str, value: int) -> None:
     # The net.* settings belong to the namespace of the process that writes them.
     result = subprocess.run(["ip", "netns", "exec", ns, "sysctl", "-q", "-w", f"{name}={value}"],
-                            capture_output=True, text=True, timeout=20)
+                            capture_output=True, text=True, timeout=20, check=False)
     if result.returncode != 0:
         raise FaultBenchError(f"cannot set {name} = {value} in namespace {ns}: "
                               f"{result.stderr.strip() or result.returncode}")

@@ -40,7 +40,7 @@ def run_scenarios(lab: Lab, only: tuple[str, ...] | None = None, fuzz_messages: 
         started = time.monotonic()
         try:
             result = scenario_fuzz(lab, fuzz_messages) if name == "fuzz" else scenario(lab)
-        except Exception as exc:  # a failed scenario is a result too
+        except Exception as exc:  # noqa: BLE001 - a failed scenario is a result too
             result = {"error": f"{type(exc).__name__}: {exc}", "crashes": None, "rejected": None,
                       "reached_robot": None}
             _recover(lab)

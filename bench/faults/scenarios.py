@@ -232,7 +232,7 @@ def _received(lab: Lab, service: str) -> int:
 def run_on(lab: Lab, host: str, command: str, args: dict[str, Any], timeout_s: float = 120.0) -> dict[str, Any]:
     """Run ``python -m laif.bench.faults <command>`` on ``host`` and return its JSON answer."""
     argv = [*lab.hosts.prefix(host), sys.executable, "-m", "laif.bench.faults", command, json.dumps(args)]
-    result = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s, cwd=lab.dir)
+    result = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s, cwd=lab.dir, check=False)
     if result.returncode != 0:
         raise FaultBenchError(f"{command} on {host} failed ({result.returncode}): {result.stderr[-2000:]}")
     return json.loads(result.stdout.strip().splitlines()[-1])
@@ -266,7 +266,7 @@ def scenario_access_control(lab: Lab, duration_s: float = 1.5) -> dict[str, Any]
     states = list(lab.states)
     results: dict[str, Any] = {}
     sent = rejected = reached = 0
-    for (name, _spec), client, answer in zip(specs.items(), clients, answers):
+    for (name, _spec), client, answer in zip(specs.items(), clients, answers, strict=True):
         delivered = sum(1 for t in twists if t.sender == client["sender"])
         moved = max((s[2] for s in states if answer["started_ns"] <= s[1] <= answer["ended_ns"] + 200_000_000),
                     default=0.0)

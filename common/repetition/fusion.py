@@ -376,7 +376,7 @@ class RepetitionFusion:
         """
         trace = self.trace()
         tick_s = self.settings.model.tick_s
-        points, information, valid, captured = (np.concatenate(parts) for parts in zip(*self._tick_measurements))
+        points, information, valid, captured = (np.concatenate(parts) for parts in zip(*self._tick_measurements, strict=True))
         seen = sorted(self._seen, key=lambda o: o.stamp_ns)
         observed = np.array([o.measurement[0] for o in seen]).reshape(-1, 3)  # type: ignore[index]
         weights = np.array([o.measurement[1] for o in seen]).reshape(-1, 3, 3)  # type: ignore[index]
@@ -522,7 +522,7 @@ class RepetitionFusion:
         return observation.measurement
 
     def _forget_before(self, stamp_ns: int) -> None:
-        for camera, queue in self._observations.items():
+        for queue in self._observations.values():
             # Keep the newest observation at or before the cut: later ticks may still use it.
             index = bisect.bisect_right([o.stamp_ns for o in queue], stamp_ns) - 1
             if index > 0:

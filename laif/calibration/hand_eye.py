@@ -128,7 +128,7 @@ def _residuals(pairs: Sequence[Pair], x: Transform, intrinsics: CameraIntrinsics
     views: list[ViewResidual] = []
     squared_px: list[float] = []
     corners = 0
-    for pair, predicted in zip(pairs, boards):
+    for pair, predicted in zip(pairs, boards, strict=True):
         distance, angle = tf.difference(predicted, board)
         px = None
         if pair.detection is not None and intrinsics is not None:

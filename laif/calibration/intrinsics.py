@@ -147,7 +147,7 @@ def calibrate(board: Board, images: Iterable[tuple[str, Image]], fix_k3: bool = 
     result_intrinsics = CameraIntrinsics(fx_px=float(k[0, 0]), fy_px=float(k[1, 1]), cx_px=float(k[0, 2]),
                                          cy_px=float(k[1, 2]), width_px=size[0], height_px=size[1],
                                          distortion_k1_k2_p1_p2_k3=tuple(float(v) for v in d))
-    errors = dict(zip((name for name, _ in usable), np.asarray(per_view, dtype=float).reshape(-1)))
+    errors = dict(zip((name for name, _ in usable), np.asarray(per_view, dtype=float).reshape(-1), strict=True))
     largest = {name: _max_error(detection, result_intrinsics) for name, detection in usable}
     views = [r.model_copy(update={"rms_px": float(errors[r.name]), "max_px": largest[r.name]}) if r.used else r
              for r in reports]

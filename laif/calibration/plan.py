@@ -104,7 +104,7 @@ def nearest_first(poses: Sequence[Transform], start: Transform, metres_per_rad: 
     order: list[int] = []
     here = start
     while left:
-        def cost(i: int) -> float:
+        def cost(i: int, here: Transform = here) -> float:
             distance, angle_deg = tf.difference(here, poses[i])
             return distance + metres_per_rad * np.radians(angle_deg)
 

@@ -403,7 +403,8 @@ def build_figures(experiment: str, logs: Sequence[RepetitionLog],
     n = max(len(logs), 1)
 
     figure, axes = plt.subplots(1, n, figsize=(5 * n, 5), squeeze=False, layout="constrained")
-    for index, (axis, log) in enumerate(zip(axes[0], logs)):
+    # strict=False: a run without repetitions still gets its one (empty) panel.
+    for index, (axis, log) in enumerate(zip(axes[0], logs, strict=False)):
         draw_path_panel(axis, log, f"{experiment}: repetition {log.repetition}", occluder_m, legend=index == 0)
     figure.suptitle(f"{experiment}: fused paths; {caption}", fontsize=10)
     figures[f"paths_{experiment}.png"] = figure
@@ -442,7 +443,8 @@ def build_figures(experiment: str, logs: Sequence[RepetitionLog],
     figure = plt.figure(figsize=(max(18.0, 5.0 * n), 10), layout="constrained")
     top, bottom = figure.subfigures(2, 1, height_ratios=[1.15, 1.0])
     paths = top.subplots(1, n, squeeze=False)[0]
-    for index, (axis, log) in enumerate(zip(paths, logs)):
+    # strict=False: a run without repetitions still gets its one (empty) panel.
+    for index, (axis, log) in enumerate(zip(paths, logs, strict=False)):
         draw_path_panel(axis, log, f"repetition {log.repetition}", occluder_m, legend=index == 0)
     panels = bottom.subplots(1, 4)
     draw_det_P_panel(panels[0], logs, "det P(t)")

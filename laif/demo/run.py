@@ -354,7 +354,7 @@ def run_demo(options: DemoOptions, progress: Callable[[str], None]) -> DemoResul
         window = occluded_window(logs[0]) if experiment == "occlusion" else None
         result.rows += [repetition_row(experiment, log, window, logs[:i]) for i, log in enumerate(logs)]
         result.theorem1[experiment] = [theorem1_fraction(a.record, b.record)  # type: ignore[arg-type]
-                                       for a, b in zip(logs, logs[1:])]
+                                       for a, b in zip(logs, logs[1:], strict=False)]
         (options.out / "summary.json").write_text(json.dumps(
             {"rows": result.rows, "theorem1_fraction_of_ticks": result.theorem1,
              "passive": options.passive, "seed": options.seed,

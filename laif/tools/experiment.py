@@ -102,7 +102,7 @@ def report(out: Path, cell: str, skill: str, logs: list[RepetitionLog], as_json:
     The figures come last because they can fail where the results cannot (a robot PC without the ``plots``
     extra): one line says so and the results stand."""
     rows = [repetition_row(skill, log, None, logs[:i]) for i, log in enumerate(logs)]
-    fractions = [theorem1_fraction(a.record, b.record) for a, b in zip(logs, logs[1:])]  # type: ignore[arg-type]
+    fractions = [theorem1_fraction(a.record, b.record) for a, b in zip(logs, logs[1:], strict=False)]  # type: ignore[arg-type]
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps({"cell": cell, "skill": skill, "rows": rows,
                                                   "theorem1_fraction_of_ticks": fractions}, indent=2))

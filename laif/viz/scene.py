@@ -276,7 +276,8 @@ class RobotDrawing:
         """base -> joint1 -> ... -> joint6 -> tool0 -> camera at the state's joint angles."""
         stamp = state.stamp_ns
         placements = self._kinematics.link_placements(state.joint_positions_rad)
-        out = [transform(stamp, link.parent, link.frame, placement) for link, placement in zip(self.links, placements)]
+        # strict=False: the six joints' links; the last placement (joint6 -> flange) is the next line's.
+        out = [transform(stamp, link.parent, link.frame, placement) for link, placement in zip(self.links, placements, strict=False)]
         out.append(transform(stamp, self.links[-1].frame, FLANGE_FRAME, placements[-1]))
         world_from_flange = pin.SE3.Identity()
         for placement in placements:

@@ -85,7 +85,7 @@ class VizService(Service[VizSettings]):
         DISCONNECTS.install()
         try:
             self.server = foxglove.start_server(name=f"laif {cell}", host=s.host, port=s.port, context=self.context)
-        except Exception as exc:  # the SDK raises its own error type for a busy or invalid address
+        except Exception as exc:  # noqa: BLE001 - the SDK raises its own error type for a busy or invalid address
             raise SettingsError(f"laif viz cannot serve on host={s.host!r} port={s.port} (settings viz.host, "
                                 f"viz.port): {exc}") from None
         self.channels = {topic: foxglove.Channel(topic.topic, schema=schema_of(topic),

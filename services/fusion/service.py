@@ -411,7 +411,7 @@ class FusionService(Service[FusionSettings]):
                 if self.settings.follow_events:
                     self._handle_followed(2000)  # then a step: the grid advances between messages, in order
                 self.step(self.data_clock_ns() if self.settings.follow_events else time.time_ns())
-            except Exception as exc:  # a bug or a bad input must cost one repetition, never the service
+            except Exception as exc:  # noqa: BLE001 - a bug or a bad input must cost one repetition, never the service
                 self._abort_running_after_error(exc)
             if self.pending and time.monotonic() >= self._next_retry_s:
                 self._retry_pending()
@@ -472,7 +472,7 @@ class FusionService(Service[FusionSettings]):
         """End ``running`` (already detached from ``self.running``): abort it, or train and store its model."""
         try:
             self._finish_repetition(running, now_ns)
-        except Exception as exc:  # e.g. training raised: the repetition is lost, the service is not
+        except Exception as exc:  # noqa: BLE001 - e.g. training raised: the repetition is lost, the service is not
             self._abort_after_error(running, exc)
 
     def _finish_repetition(self, running: _Running, now_ns: int) -> None:

@@ -112,7 +112,7 @@ class HandDetector:
         )
         try:
             self._landmarker: Any = vision.HandLandmarker.create_from_options(options)
-        except Exception as exc:  # MediaPipe raises RuntimeError/ValueError for a file that is not a model
+        except Exception as exc:  # noqa: BLE001 - MediaPipe raises RuntimeError/ValueError for a file that is not a model
             raise ModelFileError(f"setting {MODEL_SETTING} = '{settings.model_path}': not a MediaPipe hand "
                                  f"landmarker model: {exc}") from None
         self._last_ms = -1

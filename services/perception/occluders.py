@@ -156,7 +156,7 @@ class OccluderDetector:
             # The backend loads at the first call: do it now so a bad file fails at start, not mid-run.
             model.predict(np.zeros((64, 64, 3), dtype=np.uint8), imgsz=settings.image_size,
                           device=settings.device, verbose=False)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - ultralytics and torch raise many types for a bad file
             raise ModelFileError(f"setting {MODEL_SETTING} = '{settings.model_path}': cannot load the YOLO model: "
                                  f"{type(exc).__name__}: {exc}") from None
         self.names: dict[int, str] = {int(k): str(v) for k, v in model.names.items()}
@@ -280,7 +280,7 @@ class OccluderStage(ABC):
     def latest(self) -> DetectionSet | None:
         """The newest detections, None before the first."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional: a stage without a thread has nothing to stop
         """Stop any thread."""
 
 

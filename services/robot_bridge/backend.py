@@ -85,7 +85,7 @@ class RobotBackend(ABC):
     def disconnect(self) -> None:
         """Close the connection (after the loop commanded rest). Safe to call when not connected."""
 
-    def begin_cycle(self) -> None:
+    def begin_cycle(self) -> None:  # noqa: B027 - optional: by default a cycle needs no start
         """Mark the start of a control cycle (ur_rtde ``initPeriod``)."""
 
     @abstractmethod
@@ -108,7 +108,7 @@ class RobotBackend(ABC):
         """Try to restore a lost connection; ``True`` on success. By default there is nothing to restore."""
         return False
 
-    def recover(self) -> None:
+    def recover(self) -> None:  # noqa: B027 - optional: by default there is nothing to recover
         """Make the robot accept motion commands again after its safety stop was cleared."""
 
     def start_move(self, q: ArrayLike, speed: float, acceleration: float) -> bool:

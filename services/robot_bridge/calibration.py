@@ -280,10 +280,10 @@ class KinematicCalibration(BaseModel):
     def dh(self) -> DHParameters:
         """The calibrated table: nominal plus deltas."""
         return DHParameters(
-            theta=tuple(n + v for n, v in zip(NOMINAL_DH.theta, self.delta_theta_rad)),
-            d=tuple(n + v for n, v in zip(NOMINAL_DH.d, self.delta_d_m)),
-            a=tuple(n + v for n, v in zip(NOMINAL_DH.a, self.delta_a_m)),
-            alpha=tuple(n + v for n, v in zip(NOMINAL_DH.alpha, self.delta_alpha_rad)),
+            theta=tuple(n + v for n, v in zip(NOMINAL_DH.theta, self.delta_theta_rad, strict=True)),
+            d=tuple(n + v for n, v in zip(NOMINAL_DH.d, self.delta_d_m, strict=True)),
+            a=tuple(n + v for n, v in zip(NOMINAL_DH.a, self.delta_a_m, strict=True)),
+            alpha=tuple(n + v for n, v in zip(NOMINAL_DH.alpha, self.delta_alpha_rad, strict=True)),
         )
 
     @property

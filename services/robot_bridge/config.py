@@ -177,7 +177,7 @@ class RobotBridgeSettings(ServiceSettings):
         limits: SafetyLimits = info.data.get("limits", SafetyLimits())
         margin = limits.joint_position_margin_rad
         if not all(lo + margin <= q <= hi - margin
-                   for lo, q, hi in zip(limits.joint_lower_rad, start, limits.joint_upper_rad)):
+                   for lo, q, hi in zip(limits.joint_lower_rad, start, limits.joint_upper_rad, strict=True)):
             raise ValueError("must lie within the joint limits minus limits.joint_position_margin_rad")
         return start
 

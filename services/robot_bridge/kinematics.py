@@ -36,7 +36,7 @@ SPEC section 6, and the optical axis hits the table (z = 0) near the pivot
 
 from __future__ import annotations
 
-from typing import NamedTuple, Union
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -83,7 +83,7 @@ CAMERA_FRAME = "camera"
 #: A rigid transform given as a ``pin.SE3``, a (4, 4) homogeneous matrix, or a
 #: ``(translation (3,), rotation)`` pair with the rotation a (4,) quaternion
 #: ``(w, x, y, z)`` or a (3, 3) rotation matrix.
-TransformLike = Union[pin.SE3, ArrayLike, tuple[ArrayLike, ArrayLike]]
+TransformLike = pin.SE3 | ArrayLike | tuple[ArrayLike, ArrayLike]
 
 
 class FrameState(NamedTuple):
@@ -201,7 +201,7 @@ def slide_joints_home(placements: list[pin.SE3]) -> list[pin.SE3]:
     """
     nominal = joint_frames_at_zero(dh_placements(NOMINAL_DH))
     slid = list(placements)
-    for i, (frame, home) in enumerate(zip(joint_frames_at_zero(placements), nominal)):
+    for i, (frame, home) in enumerate(zip(joint_frames_at_zero(placements), nominal, strict=True)):
         slide = float(frame.rotation[:, 2] @ (home.translation - frame.translation))
         if slide == 0.0:
             continue

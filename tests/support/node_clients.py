@@ -63,7 +63,7 @@ def ensure_node_modules() -> Path:
         if not (_STAMP.exists() and _STAMP.read_text() == lock_digest):
             try:
                 done = subprocess.run([npm, "ci", "--prefix", str(NODE_DIR), "--no-audit", "--no-fund"],
-                                      cwd=NODE_DIR, capture_output=True, text=True, timeout=INSTALL_TIMEOUT_S)
+                                      cwd=NODE_DIR, capture_output=True, text=True, timeout=INSTALL_TIMEOUT_S, check=False)
             except subprocess.TimeoutExpired:
                 _unavailable(f"npm ci in {NODE_DIR} took over {INSTALL_TIMEOUT_S:.0f} s (offline?)")
             if done.returncode != 0:
@@ -80,7 +80,7 @@ def ensure_node_modules() -> Path:
 
 def _run(what: str, args: list[str], timeout: float) -> dict[str, Any]:
     ensure_node_modules()
-    done = subprocess.run(["node", *args], cwd=NODE_DIR, capture_output=True, text=True, timeout=timeout)
+    done = subprocess.run(["node", *args], cwd=NODE_DIR, capture_output=True, text=True, timeout=timeout, check=False)
     try:
         report = json.loads(done.stdout)
     except json.JSONDecodeError:

@@ -36,7 +36,7 @@ def test_the_import_contracts_are_kept(tmp_path: Path) -> None:
     tree = _installed_tree(tmp_path / "tree")
     result = subprocess.run([str(lint_imports), "--no-cache", str(REPO / ".importlinter")], cwd=tree,
                             env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True,
-                            timeout=120)
+                            timeout=120, check=False)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "2 kept, 0 broken" in result.stdout
 
@@ -50,6 +50,6 @@ def test_a_forbidden_import_breaks_the_contract(tmp_path: Path) -> None:
     viewpoint.write_text(viewpoint.read_text() + "\nfrom laif.services.fusion import store  # noqa\n")
     result = subprocess.run([str(lint_imports), "--no-cache", str(REPO / ".importlinter")], cwd=tree,
                             env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True,
-                            timeout=120)
+                            timeout=120, check=False)
     assert result.returncode != 0
     assert "laif.services.viewpoint is not allowed to import laif.services.fusion" in result.stdout

@@ -80,7 +80,7 @@ class _Mcap:
     """An MCAP file written as the recorder does (python mcap Writer, foxglove SDK schemas and encoders)."""
 
     def __init__(self, path: Path) -> None:
-        self.file = open(path, "wb")
+        self.file = open(path, "wb")  # noqa: SIM115 - closed by close()
         self.writer = Writer(self.file)
         self.writer.start(profile="", library="laif-test")
         self.time = 0

@@ -42,7 +42,7 @@ def installed(built: tuple[Path, str], tmp_path_factory: pytest.TempPathFactory)
 
 def _laif(args: list[str], env: dict[str, str], cwd: Path, timeout_s: float) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "laif", *args], env=env, cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout_s)
+                          timeout=timeout_s, check=False)
 
 
 def test_the_build_prints_no_packaging_warning(built: tuple[Path, str]) -> None:

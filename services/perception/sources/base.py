@@ -174,7 +174,7 @@ class LatestFrameGrabber:
                     self._condition.notify_all()
         except SourceEnded:
             pass
-        except BaseException as exc:  # handed to the consumer, which raises it
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer, which raises it
             with self._condition:
                 self._error = exc
                 self._condition.notify_all()

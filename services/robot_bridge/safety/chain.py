@@ -55,7 +55,7 @@ _LIMITS = typeof(SafetyLimits().arrays)
 def _scale_into(qdot: FloatArray, lo: FloatArray, hi: FloatArray) -> Limited:
     """``qdot`` (n,) times the largest factor in [0, 1] that puts it within ``[lo, hi]`` (lo <= 0 <= hi)."""
     scale = 1.0
-    for v, v_lo, v_hi in zip(qdot, lo, hi):
+    for v, v_lo, v_hi in zip(qdot, lo, hi):  # noqa: B905 - numba's zip takes no strict; all three are (n,)
         if v > v_hi:
             scale = min(scale, v_hi / v)
         elif v < v_lo:
@@ -112,7 +112,7 @@ def _limit_command(
 
 
 def _active(names: tuple[str, ...], flags: tuple[bool, ...]) -> tuple[str, ...]:
-    return tuple(name for name, flag in zip(names, flags) if flag)
+    return tuple(name for name, flag in zip(names, flags, strict=True) if flag)
 
 
 def limit_joint_velocity(

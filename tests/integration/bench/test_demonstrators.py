@@ -30,7 +30,7 @@ def write_recording(path: Path, repetitions: int, seed: int) -> None:
         writer.writerow(["t_s", "x_m", "y_m", "z_m", "repetition"])
         for number, person in enumerate(people, start=1):
             t = np.arange(0.0, person.duration_s + 0.5, 0.005)
-            for time, point in zip(t, person.position(t)):
+            for time, point in zip(t, person.position(t), strict=True):
                 writer.writerow([f"{time:.3f}", *(f"{v:.6f}" for v in point), number])
 
 

@@ -90,7 +90,7 @@ def test_a_closed_stdout_ends_quietly_without_a_traceback(command: str, tmp_path
     os.close(read_end)
     try:
         result = subprocess.run([sys.executable, "-m", "laif", *args], stdout=write_end, stderr=subprocess.PIPE,
-                                text=True, timeout=120)
+                                text=True, timeout=120, check=False)
     finally:
         os.close(write_end)
     assert result.returncode == 141
@@ -99,6 +99,6 @@ def test_a_closed_stdout_ends_quietly_without_a_traceback(command: str, tmp_path
 
 def test_a_pipe_closed_after_the_first_bytes_ends_quietly_too() -> None:
     result = subprocess.run(f"{shlex.quote(sys.executable)} -m laif schemas --json | head -c 10",
-                            shell=True, capture_output=True, text=True, timeout=120)
+                            shell=True, capture_output=True, text=True, timeout=120, check=False)
     assert result.returncode == 0 and len(result.stdout) == 10
     assert "Traceback" not in result.stderr and "BrokenPipeError" not in result.stderr

@@ -89,7 +89,7 @@ def test_rotate_covariance_batched_2d_and_3d():
     thetas = np.array([0.0, 0.3, -2.0])
     rotated = rotate_covariance(rotation_2d(thetas), sigma_c)
     assert rotated.shape == (3, 2, 2)
-    for theta, cov in zip(thetas, rotated):
+    for theta, cov in zip(thetas, rotated, strict=True):
         heading = np.array([np.cos(theta), np.sin(theta)])
         assert heading @ cov @ heading == pytest.approx(0.8**2)
     rotations = np.stack([so3_exp(v) for v in np.eye(3)])

@@ -33,7 +33,7 @@ PATH = TablePath()
 OBSERVATION_PERIOD_S = 1.0 / 30.0
 
 
-def path_model(covariance_m: float = 0.002, settings: PhaseSettings = PhaseSettings()) -> PhaseModel:
+def path_model(covariance_m: float = 0.002, settings: PhaseSettings = PhaseSettings()) -> PhaseModel:  # noqa: B008 - a frozen model: one shared default is safe
     t = np.arange(0.0, PATH.duration_s + TICK_S / 2, TICK_S)
     return PhaseModel.from_model(PATH.position(t), np.tile(np.eye(3) * covariance_m**2, (t.size, 1, 1)),
                                  TICK_S, settings)
@@ -232,7 +232,7 @@ def test_the_phase_of_a_person_at_another_pace_is_recovered(pace: float, delay: 
     assert end > 0.5
 
 
-def holed_model(settings: PhaseSettings = PhaseSettings()) -> PhaseModel:
+def holed_model(settings: PhaseSettings = PhaseSettings()) -> PhaseModel:  # noqa: B008 - a frozen model: one shared default is safe
     """The path's model with a 72 ms depth hole every 0.4 s: sigma0 = 100 m along a camera ray there, as a
     repetition that lost the depth in a frame leaves its ticks."""
     t = np.arange(0.0, PATH.duration_s + TICK_S / 2, TICK_S)

@@ -107,12 +107,12 @@ def test_the_posterior_is_the_closed_form_of_independent_repetitions() -> None:
     R = [np.diag(rng.uniform(1e-6, 1e-4, 3)) for _ in range(4)]
     y = rng.normal(size=(4, 3)) * 0.01
     lam = np.array([np.linalg.inv(r)[None] for r in R])
-    eta = np.array([(np.linalg.inv(r) @ v)[None] for r, v in zip(R, y)])
+    eta = np.array([(np.linalg.inv(r) @ v)[None] for r, v in zip(R, y, strict=True)])
     mean, M = skill_posterior(lam, eta, S, np.zeros((1, 3)), np.eye(3)[None] * 1e4)
     weights = [np.linalg.inv(S[0] + r) for r in R]
     expected_M = np.linalg.inv(np.eye(3) * 1e-4 + sum(weights))
     np.testing.assert_allclose(M[0], expected_M, rtol=1e-9)
-    np.testing.assert_allclose(mean[0], expected_M @ sum(w @ v for w, v in zip(weights, y)), rtol=1e-9)
+    np.testing.assert_allclose(mean[0], expected_M @ sum(w @ v for w, v in zip(weights, y, strict=True)), rtol=1e-9)
 
 
 def test_a_missing_depth_gives_the_skill_no_information_along_its_ray() -> None:

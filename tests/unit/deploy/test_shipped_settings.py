@@ -111,7 +111,7 @@ def _departures(data: dict[str, Any], loaded: BaseModel, path: Path_ = ()) -> It
         if isinstance(current, BaseModel):
             yield from _departures(value, current, (*path, key))
         elif isinstance(current, list) and current and all(isinstance(item, BaseModel) for item in current):
-            for index, (item, model) in enumerate(zip(value, current)):
+            for index, (item, model) in enumerate(zip(value, current, strict=True)):
                 yield from _departures(item, model, (*path, key, index))
         else:
             info = type(loaded).model_fields[name]

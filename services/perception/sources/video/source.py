@@ -152,7 +152,7 @@ class VideoSource(FrameSource):
             try:
                 for item in in_order():
                     hand_over(item)
-            except BaseException as exc:  # raised again in the consumer
+            except BaseException as exc:  # noqa: BLE001 - raised again in the consumer
                 hand_over(exc)
             hand_over(_END)
 

@@ -72,7 +72,7 @@ def test_only_the_viewpoint_sends_twists_and_only_the_operator_commands_the_robo
                 subscribed(session, keys.TWIST.key(cell), timeout_s=0.3)
                 for _ in range(5):
                     publisher.put(twist(sender))
-                wait_for(lambda: sum(t.sender == sender for t in received) == 5, 0.3)
+                wait_for(lambda sender=sender: sum(t.sender == sender for t in received) == 5, 0.3)
                 request = RobotCommand(stamp_ns=time.time_ns(), action="stop")
                 replies = list(session.get(keys.ROBOT_COMMAND.key(cell), payload=request.encode(), timeout=0.5))
                 outcomes[sender] = (sum(t.sender == sender for t in received), sum(r.ok is not None for r in replies))

@@ -103,7 +103,7 @@ def test_the_service_replays_recorded_frames_through_mediapipe_and_yolo(
                   for i, bgr in enumerate(video_frames(FRAMES))]
     finally:
         pipeline.close()
-    for replayed, reference in zip(observations, direct):
+    for replayed, reference in zip(observations, direct, strict=True):
         assert replayed.hand_detected == reference.observation.hand_detected
         if replayed.hand_detected:
             assert np.hypot(*np.subtract(replayed.pixel_uv_px, reference.observation.pixel_uv_px)) < 1.0

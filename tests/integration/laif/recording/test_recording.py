@@ -291,7 +291,7 @@ def test_replay_republishes_with_the_recorded_timing_and_filters(open_bus: Calla
     assert wait_for(lambda: len(received) >= len(recorded))
     assert [(k, d) for k, _, d in received] == [(m.topic, m.data) for m in recorded]
     error_ms = [abs((r[1] - received[0][1]) - (m.log_time_ns - recorded[0].log_time_ns)) / 1e6
-                for r, m in zip(received, recorded)]
+                for r, m in zip(received, recorded, strict=True)]
     # It follows the recorded timing (the benchmark measures how closely: 2 ms p99 target), rather than
     # bursting: the median message is where the recording puts it within a loose, load-proof margin.
     assert sorted(error_ms)[len(error_ms) // 2] < 50.0

@@ -60,7 +60,7 @@ def test_estimate_is_never_overconfident(default_active: list[Paper2DRepetition]
 def test_active_sensor_beats_the_fixed_one(
     default_active: list[Paper2DRepetition], default_passive: list[Paper2DRepetition]
 ) -> None:
-    for active, passive in zip(default_active[1:], default_passive[1:]):
+    for active, passive in zip(default_active[1:], default_passive[1:], strict=True):
         assert active.report.mean_det_P <= passive.report.mean_det_P / 10, (active.report, passive.report)
     assert all(r.report.sensor_rotation_rad == 0.0 for r in default_passive)
 

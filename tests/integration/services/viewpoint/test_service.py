@@ -239,8 +239,9 @@ def seen(point: np.ndarray, stamp_ns: int, depth: bool = True) -> FingertipObser
     return exact if depth else exact.model_copy(update={"depth_m": None})
 
 
-def expected_step(Q: np.ndarray, point: np.ndarray,
-                  control: ViewpointSettings = ViewpointSettings()) -> ViewpointResult:
+def expected_step(
+    Q: np.ndarray, point: np.ndarray, control: ViewpointSettings = ViewpointSettings()  # noqa: B008 - a frozen model
+) -> ViewpointResult:
     """The control law computed here with the core functions."""
     return viewpoint_step(Q, ROTATION, POSITION, PIVOT, ViewpointServiceSettings().camera_model, point, False,
                           control, ZED2)
@@ -340,7 +341,7 @@ def test_a_stale_or_unphased_estimate_leaves_q_on_the_clock(viewpoint: Viewpoint
         lambda pose_ns: fusion_estimate(pose_ns, 3, 0.3, 0.04, 1.0),  # another repetition's
     ):
         twist, state_ns = twist_for(rig, lambda stamp: seen(POINT, stamp),
-                                    lambda pose_ns: publish_estimate(rig, estimate(pose_ns)))
+                                    lambda pose_ns, estimate=estimate: publish_estimate(rig, estimate(pose_ns)))
         assert_twist(twist, on_clock(state_ns))
         assert np.linalg.norm(twist.angular_rad_s) > 1e-3
     status = _status(rig.bus)

@@ -104,7 +104,7 @@ def operator_origin(lab: Lab) -> dict[str, Any]:
         args = {"cell": lab.cell, "secrets": str(lab.secrets),
                 "cases": [{**case, "credential": credential} for case in host_cases]}
         argv = [*h.prefix(host), sys.executable, "-c", PROBE, json.dumps(args)]
-        answer = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=lab.dir)
+        answer = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=lab.dir, check=False)
         if answer.returncode != 0:
             raise RuntimeError(f"probe on {host} failed ({answer.returncode}): {answer.stderr[-2000:]}")
         results.update(json.loads(answer.stdout.strip().splitlines()[-1]))
@@ -118,7 +118,7 @@ def report() -> Iterator[dict[str, Any]]:
             result = run_scenarios(lab)
             try:
                 result["operator_origin"] = operator_origin(lab)
-            except Exception as exc:  # reported by its test; the scenarios' tests still run
+            except Exception as exc:  # noqa: BLE001 - reported by its test; the scenarios' tests still run
                 result["operator_origin"] = {"error": f"{type(exc).__name__}: {exc}"}
             result["_logs"] = lab.log_tail(40)
         yield result

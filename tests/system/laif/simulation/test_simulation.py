@@ -23,7 +23,7 @@ def test_cli_simulates_a_variable_person_and_names_a_bad_parameter() -> None:
            "--json", "--human", "variable", "--align", "on"]
     rows = json.loads(subprocess.run(run, check=True, capture_output=True, text=True).stdout)
     assert [r["end"] for r in rows] == [None, "phase_end"]
-    bad = subprocess.run(run + ["--human-param", "pace_min=-1"], capture_output=True, text=True)
+    bad = subprocess.run(run + ["--human-param", "pace_min=-1"], capture_output=True, text=True, check=False)
     assert bad.returncode == 1
     assert bad.stderr.strip().splitlines() == [
         "laif simulate: error: --human-param pace_min = '-1': Input should be greater than 0"]

@@ -31,7 +31,7 @@ def test_the_experiment_runs_the_repetitions_and_its_live_view_comes_and_goes(tm
         result = subprocess.run(
             [sys.executable, "-m", "laif", "experiment", "--connect", endpoint, "--cell", CELL, "--reps", "2",
              "--first-duration", "3", "--out", str(out), "--viz", str(port), "--json"],
-            stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=240)
+            stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=240, check=False)
     assert result.returncode == 0, result.stderr
     assert f"live view on ws://localhost:{port}" in result.stderr
     rows = json.loads(result.stdout)

@@ -46,11 +46,11 @@ def test_the_cli_reports_a_bad_map_and_a_dry_run_prints_the_plan(tmp_path: Path)
     path = tmp_path / "bad.toml"
     path.write_text('[[service]]\nname = "x"\ncommand = ["a"]\nrestart = "sometimes"\n')
     bad = subprocess.run([sys.executable, "-m", "laif", "launch", str(path)], capture_output=True, text=True,
-                         timeout=30)
+                         timeout=30, check=False)
     assert bad.returncode == 1
     assert "laif launch: error: host map" in bad.stderr and "service[0] ('x').restart" in bad.stderr
     good = subprocess.run([sys.executable, "-m", "laif", "launch", str(write_map(tmp_path, "tcp/127.0.0.1:9")),
-                           "--dry-run", "--host", "gpu-box"], capture_output=True, text=True, timeout=30)
+                           "--dry-run", "--host", "gpu-box"], capture_output=True, text=True, timeout=30, check=False)
     assert good.returncode == 0, good.stderr
     assert good.stdout.splitlines() == [f"echo_b (host gpu-box, restart on-failure, max 3): "
                                         f"{sys.executable} {ECHO} {tmp_path / 'echo_b.toml'}"]
@@ -95,7 +95,7 @@ def test_laif_launch_exits_with_an_error_when_a_service_cannot_start(tmp_path: P
     path = tmp_path / "map.toml"
     path.write_text('[[service]]\nname = "broken"\ncommand = ["python", "-c", "import sys; sys.exit(\'no luck\')"]\n')
     result = subprocess.run([sys.executable, "-m", "laif", "launch", str(path)], capture_output=True, text=True,
-                            timeout=30)
+                            timeout=30, check=False)
     assert result.returncode == 1
     assert "laif launch: error: service 'broken' failed to start" in result.stderr
     assert "no luck" in result.stderr

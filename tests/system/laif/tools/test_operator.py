@@ -44,7 +44,7 @@ def cell(tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str
 
 def console(endpoint: str, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "laif", "operator", *args, "--connect", endpoint, "--cell", CELL],
-                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL, check=False)
 
 
 def test_status_moves_and_repetitions_from_the_command_line(cell: OperatorClient, zenoh_endpoint: str) -> None:
@@ -127,7 +127,7 @@ def test_jog_in_a_terminal_moves_the_camera_while_a_key_is_held_and_stops_when_i
         assert cell.status(ROBOT_BRIDGE).counters.get("twists_overridden_by_jog", 0) > 100
     finally:
         done.set()
-        subprocess.run(["tmux", "kill-session", "-t", session], capture_output=True)
+        subprocess.run(["tmux", "kill-session", "-t", session], capture_output=True, check=False)  # may be gone
 
 
 def still(state: RobotState | None) -> bool:

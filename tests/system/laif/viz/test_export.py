@@ -51,7 +51,7 @@ def exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     source, output = folder / "session.mcap", folder / "scene.mcap"
     write_recording(source, session())
     result = subprocess.run([sys.executable, "-m", "laif", "record", "export-foxglove", str(source), "-o",
-                             str(output)], capture_output=True, text=True, timeout=120)
+                             str(output)], capture_output=True, text=True, timeout=120, check=False)
     assert result.returncode == 0, result.stderr
     assert "scene messages" in result.stdout and "deploy/foxglove/laif.json" in result.stdout
     return source, output
@@ -92,5 +92,5 @@ def test_a_file_with_a_scene_is_not_exported_again(exported: tuple[Path, Path], 
 
 def test_the_export_does_not_overwrite_without_force(exported: tuple[Path, Path]) -> None:
     result = subprocess.run([sys.executable, "-m", "laif", "record", "export-foxglove", str(exported[0]), "-o",
-                             str(exported[1])], capture_output=True, text=True, timeout=60)
+                             str(exported[1])], capture_output=True, text=True, timeout=60, check=False)
     assert result.returncode == 1 and "exists" in result.stderr and "--force" in result.stderr

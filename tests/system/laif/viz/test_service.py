@@ -156,7 +156,7 @@ def test_the_command_names_the_cells_alive_and_shows_the_one_its_cell_option_nam
     alive_cell(open_bus, "other")
     refused = subprocess.run([sys.executable, "-m", "laif", "viz", "--connect", zenoh_endpoint],
                              env={**os.environ, "LAIF_VIZ__PORT": str(port)}, capture_output=True, text=True,
-                             timeout=60)
+                             timeout=60, check=False)
     assert refused.returncode == 1
     assert f"several cells alive (other, {CELL}): choose one with --cell" in refused.stderr
     with viz_command("--connect", zenoh_endpoint, "--cell", CELL, port=port) as (viz, lines):
@@ -169,7 +169,7 @@ def test_the_command_names_the_cells_alive_and_shows_the_one_its_cell_option_nam
 
 def test_a_bad_cell_option_is_named() -> None:
     result = subprocess.run([sys.executable, "-m", "laif", "viz", "--cell", "a/b", "--connect", "tcp/127.0.0.1:9"],
-                            capture_output=True, text=True, timeout=60)
+                            capture_output=True, text=True, timeout=60, check=False)
     assert result.returncode == 1
     assert "setting viz.cell = 'a/b' (--cell)" in result.stderr and "Traceback" not in result.stderr
 

@@ -37,7 +37,7 @@ def repetition(model: ModelRecord | None, demonstrator: VariedDemonstration | Ta
     start_ns = START_NS + int(start_s * 1e9)
     fusion = RepetitionFusion(start_ns, prior, SETTINGS, poses)
     times = np.arange(0.0, duration_s, 0.05)
-    for t, point in zip(times, demonstrator.position(times)):
+    for t, point in zip(times, demonstrator.position(times), strict=True):
         stamp = start_ns + int(round(t * 1e9))
         fusion.add(observation_of(point, *poses("camera", stamp), stamp, noise=NOISE))
     for until_s in np.linspace(0.0, duration_s, chunks + 1)[1:]:
@@ -97,7 +97,7 @@ def test_alignment_costs_little_for_a_person_at_the_reference_pace(first_model: 
     clock = SETTINGS.model_copy(update={"align": False})
     prior = prior_from_record(first_model, clock.model)
     fusion = RepetitionFusion(START_NS + int(10e9), prior, clock, poses)
-    for t, point in zip(times := np.arange(0.0, PATH.duration_s, 0.05), PATH.position(times)):
+    for t, point in zip(times := np.arange(0.0, PATH.duration_s, 0.05), PATH.position(times), strict=True):
         stamp = START_NS + int(10e9) + int(round(t * 1e9))
         fusion.add(observation_of(point, *poses("camera", stamp), stamp, noise=NOISE))
     fusion.advance(START_NS + int(10e9) + int(PATH.duration_s * 1e9))
@@ -133,7 +133,7 @@ def test_an_operator_driven_cell_can_keep_the_data_from_ending_a_repetition(firs
                                                                                   "hand_lost_s": 0.0})})
     fusion = RepetitionFusion(START_NS, prior_from_record(first_model, settings.model), settings, poses)
     assert fusion.phase_model is not None
-    for t, point in zip(times := np.arange(0.0, PATH.duration_s, 0.05), PATH.position(times)):
+    for t, point in zip(times := np.arange(0.0, PATH.duration_s, 0.05), PATH.position(times), strict=True):
         stamp = START_NS + int(round(t * 1e9))
         fusion.add(observation_of(point, *poses("camera", stamp), stamp, noise=NOISE))
     fusion.advance(START_NS + int(3 * PATH.duration_s * 1e9))

@@ -78,11 +78,11 @@ def test_frames_are_written_as_foxglove_images_and_read_back_losslessly(frames_m
         source.disconnect()
     originals = video_frames(FRAMES)
     assert len(frames) == FRAMES
-    for frame, original in zip(frames, originals):
+    for frame, original in zip(frames, originals, strict=True):
         np.testing.assert_array_equal(frame.bgr, original)  # PNG: the very pixels of the video
         assert frame.depth_m is not None and np.allclose(frame.depth_m, 0.6)
     # recorded capture stamps: frame i at START + i / fps
-    assert frames[0].stamp_ns == START_NS and all(b.stamp_ns > a.stamp_ns for a, b in zip(frames, frames[1:]))
+    assert frames[0].stamp_ns == START_NS and all(b.stamp_ns > a.stamp_ns for a, b in zip(frames, frames[1:], strict=False))
     assert frames[0].intrinsics.width_px == 640 and frames[0].intrinsics.height_px == 360
 
 

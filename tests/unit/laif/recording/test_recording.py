@@ -67,7 +67,7 @@ def test_messages_round_trip_with_one_channel_per_key_and_their_schemas(tmp_path
         read = list(file.messages())
         assert file.complete and not file.problems
         assert [(m.topic, m.data) for m in read] == [(k, m.encode()) for k, m in written]
-        for message, (_key, original) in zip(read, written):
+        for message, (_key, original) in zip(read, written, strict=True):
             assert message.publish_time_ns == original.stamp_ns  # publish time = capture stamp
             assert message.decode() == original
         topics = {m.topic for m in read}

@@ -40,7 +40,7 @@ def test_the_router_admits_the_operator_only_on_the_robot_pc_or_with_its_own_cer
             for subject_id in policy["subjects"]:
                 rules.setdefault(subjects[subject_id]["usernames"][0], set()).update(policy["rules"])
 
-        def holders(rule: str) -> set[str]:
+        def holders(rule: str, rules: dict[str, set[str]] = rules) -> set[str]:
             return {user for user, granted in rules.items() if rule in granted}
 
         assert holders("command-robot") == holders("command-fusion") == {"operator"}

@@ -101,7 +101,8 @@ def test_the_transform_chain_puts_the_flange_and_the_camera_where_the_kinematics
     camera_position, camera_rotation = kinematics.camera_pose(q)
     assert np.allclose(world["camera"][:3, 3], camera_position, atol=1e-9)
     assert np.allclose(world["camera"][:3, :3], camera_rotation, atol=1e-9)
-    for joint, pose in zip([f"joint{i}" for i in range(1, 7)], world_poses(kinematics, q)):
+    # strict=False: world_poses ends with the flange's, checked above as tool0.
+    for joint, pose in zip([f"joint{i}" for i in range(1, 7)], world_poses(kinematics, q), strict=False):
         assert np.allclose(world[joint], pose, atol=1e-9)
 
 

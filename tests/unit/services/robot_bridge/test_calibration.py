@@ -77,7 +77,7 @@ def dh_matrix(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
 
 def flange_matrix(q: np.ndarray, theta, d, a, alpha) -> np.ndarray:
     out = np.eye(4)
-    for values in zip(q, theta, d, a, alpha):
+    for values in zip(q, theta, d, a, alpha, strict=True):
         out = out @ dh_matrix(values[0] + values[1], *values[2:])
     return out
 
@@ -132,7 +132,7 @@ def primary_stream(dh: DHParameters, **kinematics: object) -> bytes:
 
 def pieces(data: bytes, cuts: list[int]) -> list[bytes]:
     points = sorted({0, len(data), *(cut % (len(data) + 1) for cut in cuts)})
-    return [data[a:b] for a, b in zip(points, points[1:])]
+    return [data[a:b] for a, b in zip(points, points[1:], strict=False)]
 
 
 def parse(chunks: list[bytes]):
@@ -308,10 +308,10 @@ def test_zero_deltas_give_exactly_the_nominal_model() -> None:
     assert KinematicCalibration().dh() == NOMINAL_DH
     nominal, zero = UR5eKinematics(), UR5eKinematics(dh=KinematicCalibration().dh())
     assert not zero.calibrated and TYPICAL.dh() != NOMINAL_DH and UR5eKinematics(dh=TYPICAL.dh()).calibrated
-    for a, b in zip(nominal.model.jointPlacements, zero.model.jointPlacements):
+    for a, b in zip(nominal.model.jointPlacements, zero.model.jointPlacements, strict=True):
         np.testing.assert_array_equal(a.homogeneous, b.homogeneous)
     for q in np.random.default_rng(3).uniform(-2 * np.pi, 2 * np.pi, size=(50, 6)):
-        for x, y in zip(nominal.update(q), zero.update(q)):
+        for x, y in zip(nominal.update(q), zero.update(q), strict=True):
             np.testing.assert_array_equal(x, y)
 
 
@@ -450,7 +450,7 @@ def reported_dh(errors: list[np.ndarray]) -> DHParameters:
     assert np.linalg.norm(np.cross(frame[:3, 2], flange[:3, 2])) < 1e-12
     theta6 = float(np.arctan2(frame[:3, 2] @ np.cross(frame[:3, 0], flange[:3, 0]), frame[:3, 0] @ flange[:3, 0]))
     rows.append((theta6, float(frame[:3, 2] @ (flange[:3, 3] - frame[:3, 3])), 0.0, 0.0))
-    theta, d, a, alpha = zip(*rows)
+    theta, d, a, alpha = zip(*rows, strict=True)
     return DHParameters(theta, d, a, alpha)
 
 

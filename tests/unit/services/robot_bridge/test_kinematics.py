@@ -46,7 +46,7 @@ def dh_matrix(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
 
 def flange_matrix(q: np.ndarray) -> np.ndarray:
     out = np.eye(4)
-    for theta, d, a, alpha in zip(q, D, A, ALPHA):
+    for theta, d, a, alpha in zip(q, D, A, ALPHA, strict=True):
         out = out @ dh_matrix(theta, d, a, alpha)
     return out
 
@@ -178,7 +178,7 @@ def test_results_do_not_alias_the_reused_data(kin: UR5eKinematics) -> None:
     first = kin.update(np.array(START_CONFIGURATIONS[1]))
     kept = [a.copy() for a in first]
     kin.update(np.array(START_CONFIGURATIONS[3]))
-    for array, copy in zip(first, kept):
+    for array, copy in zip(first, kept, strict=True):
         np.testing.assert_array_equal(array, copy)
 
 

@@ -209,7 +209,7 @@ def test_ramp_to_rest_is_monotone_keeps_direction_and_ends_in_the_predicted_step
     assume(abs(ratio - round(ratio)) > 1e-6)
     history = ramp_steps(qdot, a_max, dt)
     assert len(history) - 1 == math.ceil(ratio)
-    for before, after in zip(history, history[1:]):
+    for before, after in zip(history, history[1:], strict=False):
         assert np.all(np.abs(after) <= np.abs(before))
         assert_parallel(after, qdot)
     np.testing.assert_array_equal(history[-1], np.zeros(6))
@@ -554,7 +554,7 @@ def test_pipeline_through_the_wrist_singularity_stays_bounded(kin: UR5eKinematic
     q[4] = 0.02  # near q5 = 0
     twist = np.array([0.0, 0.0, 0.0, 0.4, 0.0, 0.0])
     seen = set()
-    for state, command in run_closed_loop(kin, q, twist, 300, SafetyLimits()):
+    for _state, command in run_closed_loop(kin, q, twist, 300, SafetyLimits()):
         seen.update(command.active)
     assert "singularity" in seen
 

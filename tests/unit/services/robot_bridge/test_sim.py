@@ -103,7 +103,7 @@ def test_joint_move_respects_the_limits_and_starts_and_ends_at_rest(speed: float
     goal = START + np.array([0.5, -0.3, 0.2, 0.0, -0.1, 0.4])
     move = plan_joint_move(START, goal, speed, acceleration)
     t = np.linspace(0.0, move.duration, 2001)
-    q, qdot = map(np.array, zip(*(move.sample(ti) for ti in t)))
+    q, qdot = map(np.array, zip(*(move.sample(ti) for ti in t), strict=True))
     np.testing.assert_allclose(q[0], START)
     np.testing.assert_allclose(q[-1], goal)
     np.testing.assert_allclose(qdot[[0, -1]], 0.0, atol=1e-12)

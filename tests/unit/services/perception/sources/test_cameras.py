@@ -66,7 +66,7 @@ def take(source: FrameSource, count: int, timeout_s: float = 10.0) -> list[Frame
 
 
 def strictly_increasing(stamps: list[int]) -> bool:
-    return all(b > a for a, b in zip(stamps, stamps[1:]))
+    return all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
 
 
 # --- ZED ---------------------------------------------------------------------------------------------
@@ -148,7 +148,7 @@ def test_zed_capture_stamps_are_the_sdk_image_timestamps() -> None:
     assert strictly_increasing(stamps)
     # TIME_REFERENCE.IMAGE is already on the host clock: the stamp is the capture, not the arrival.
     assert stamps == [sl.capture_ns(sl.served[f.index], 60) for f in frames]
-    assert all(r - s >= 0.035e9 for r, s in zip(received, stamps))
+    assert all(r - s >= 0.035e9 for r, s in zip(received, stamps, strict=True))
     assert sl.count("Camera.get_timestamp") >= len(frames)
     assert all(args == (sl.TIME_REFERENCE.IMAGE,) for name, args in sl.calls if name == "Camera.get_timestamp")
 

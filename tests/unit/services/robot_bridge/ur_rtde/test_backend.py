@@ -63,7 +63,7 @@ class RunningLoop:
     def _run(self) -> None:
         try:
             self.loop.run(self.stop)
-        except BaseException as exc:  # handed to the test
+        except BaseException as exc:  # noqa: BLE001 - handed to the test
             self.error = exc
 
     def stream(self, twist: np.ndarray, duration_s: float) -> None:
