@@ -34,8 +34,10 @@ def matched(settings: Paper3DSettings) -> Paper3DSettings:
 
 def theorem1_fraction(runs: list[Paper3DRepetition]) -> float:
     """Share of reference ticks, over repetitions 2 on, where ``det P_i <= det P_{i-1}``."""
-    held = [np.linalg.det(b.P_reference) <= np.linalg.det(a.P_reference) * (1 + 1e-9)
-            for a, b in zip(runs, runs[1:], strict=False)]
+    held = [
+        np.linalg.det(b.P_reference) <= np.linalg.det(a.P_reference) * (1 + 1e-9)
+        for a, b in zip(runs, runs[1:], strict=False)
+    ]
     return float(np.mean(np.concatenate(held))) if held else float("nan")
 
 
@@ -60,8 +62,9 @@ def phase_update_us(repeats: int) -> tuple[list[float], list[float]]:
     return wall, cpu
 
 
-def _time_updates(model: PhaseModel, path: TablePath, rng: np.random.Generator, repeats: int, wall: list[float],
-                  cpu: list[float]) -> None:
+def _time_updates(
+    model: PhaseModel, path: TablePath, rng: np.random.Generator, repeats: int, wall: list[float], cpu: list[float]
+) -> None:
     for _ in range(repeats):
         live = PhaseFilter(model)
         for stamp in np.arange(0.0, path.duration_s, 0.072):
@@ -77,26 +80,34 @@ def run(quick: bool = False) -> dict[str, Any]:
     seeds, repetitions = (SEEDS[:1], 3) if quick else (SEEDS, 5)
     aligned = Paper3DSettings()
     base = aligned.with_repetition(align=False)
-    figures: dict[str, list[list[float]]] = {name: [] for name in (
-        "rms_error_m_same_pace", "rms_error_m_same_pace_no_align", "rms_error_m_variable",
-        "rms_error_m_variable_no_align", "nees_mean_matched", "nees_mean_matched_no_align")}
+    figures: dict[str, list[list[float]]] = {
+        name: []
+        for name in (
+            "rms_error_m_same_pace",
+            "rms_error_m_same_pace_no_align",
+            "rms_error_m_variable",
+            "rms_error_m_variable_no_align",
+            "nees_mean_matched",
+            "nees_mean_matched_no_align",
+        )
+    }
     goal_errors: list[float] = []
     theorem: dict[str, list[float]] = {"consistent": [], "paper": []}
     for seed in seeds:
         people = scheduled_repetitions(base.path, VARIABLE_TIMING, WARP_FRACTION, np.random.default_rng([seed, 2]))
 
         # seed and people bound now: errors() runs within this iteration only.
-        def errors(settings: Paper3DSettings, variable: bool, seed: int = seed,
-                   people: list[Demonstrator] = people) -> list[Paper3DRepetition]:
-            return simulate_paper3d(repetitions, "no_occlusion", settings, True, seed,
-                                    people if variable else None)
+        def errors(
+            settings: Paper3DSettings, variable: bool, seed: int = seed, people: list[Demonstrator] = people
+        ) -> list[Paper3DRepetition]:
+            return simulate_paper3d(repetitions, "no_occlusion", settings, True, seed, people if variable else None)
 
         figures["rms_error_m_same_pace"].append([r.report.rms_error_m for r in errors(aligned, False)])
         figures["rms_error_m_same_pace_no_align"].append([r.report.rms_error_m for r in errors(base, False)])
         variable = errors(aligned, True)
         figures["rms_error_m_variable"].append([r.report.rms_error_m for r in variable])
         figures["rms_error_m_variable_no_align"].append([r.report.rms_error_m for r in errors(base, True)])
-        slow = [i for i, (pace, _) in enumerate(VARIABLE_TIMING[:repetitions - 1], start=1) if pace < 1.0]
+        slow = [i for i, (pace, _) in enumerate(VARIABLE_TIMING[: repetitions - 1], start=1) if pace < 1.0]
         goal_errors.append(max(variable[i].goal_error_m for i in slow))
         figures["nees_mean_matched"].append([r.report.nees_mean for r in errors(matched(aligned), False)])
         figures["nees_mean_matched_no_align"].append([r.report.nees_mean for r in errors(matched(base), False)])
@@ -104,8 +115,10 @@ def run(quick: bool = False) -> dict[str, Any]:
         paper_rule = aligned.with_repetition(model=aligned.repetition.model.model_copy(update={"rule": "paper"}))
         theorem["paper"].append(theorem1_fraction(errors(paper_rule, True)))
     per_rep = {name: np.mean(values, axis=0).tolist() for name, values in figures.items()}
-    same, varied, unaligned = (np.array(per_rep[name][1:]) for name in (
-        "rms_error_m_same_pace", "rms_error_m_variable", "rms_error_m_variable_no_align"))
+    same, varied, unaligned = (
+        np.array(per_rep[name][1:])
+        for name in ("rms_error_m_same_pace", "rms_error_m_variable", "rms_error_m_variable_no_align")
+    )
     timings, cpu_timings = phase_update_us(1 if quick else 5)
     result: dict[str, Any] = {
         **per_rep,

@@ -31,7 +31,11 @@ def run(quick: bool = False) -> dict[str, Any]:
             try:
                 finished = subprocess.run(
                     [sys.executable, "-m", "laif", "demo", "--reps", "1", "--out", str(Path(folder) / f"run-{index}")],
-                    capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False)
+                    capture_output=True,
+                    text=True,
+                    timeout=RUN_TIMEOUT_S,
+                    check=False,
+                )
             except subprocess.TimeoutExpired:
                 failures.append(f"run {index}: no result within {RUN_TIMEOUT_S:.0f} s")
                 continue

@@ -71,8 +71,10 @@ def viewpoint_step_us(repeats: int) -> float:
     control = ViewpointSettings()
     calls = 200
     per_batch = median_ms(
-        lambda: [viewpoint_step(Q, rotation, position, pivot, camera, point, False, control, ZED2_HD720_PINHOLE)
-                 for _ in range(calls)],
+        lambda: [
+            viewpoint_step(Q, rotation, position, pivot, camera, point, False, control, ZED2_HD720_PINHOLE)
+            for _ in range(calls)
+        ],
         max(3, repeats // 5),
     )
     return per_batch * 1e3 / calls
@@ -106,7 +108,8 @@ def run(quick: bool = False) -> dict[str, Any]:
     # measurement_information is the per-observation path of the services; keep it warm and report it too.
     camera = CovarianceSettings()
     observe = lambda: measurement_information(  # noqa: E731
-        np.array([700.0, 300.0]), np.array(0.6), ZED2_HD720_PINHOLE, camera)
+        np.array([700.0, 300.0]), np.array(0.6), ZED2_HD720_PINHOLE, camera
+    )
     return {
         **dmp_figures(repeats),
         "fusion_batch_us_per_tick": fusion_us_per_tick(repeats),

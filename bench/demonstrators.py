@@ -40,15 +40,25 @@ from laif.simulation.paper3d import Paper3DRepetition, Paper3DSettings, simulate
 
 #: Where the recorded demonstrations are when ``LAIF_DEMONSTRATIONS`` is not set.
 DEFAULT_RECORDINGS = Path(__file__).resolve().parent.parent / "tests" / "data" / "demonstrations"
-FIGURES = ("live_rms_error_m", "nees_mean", "skill_error_m", "person_spread_m", "person_spread_empirical_m",
-           "person_spread_dtw_m", "repetition_duration_error_s")
+FIGURES = (
+    "live_rms_error_m",
+    "nees_mean",
+    "skill_error_m",
+    "person_spread_m",
+    "person_spread_empirical_m",
+    "person_spread_dtw_m",
+    "repetition_duration_error_s",
+)
 
 
 def variants() -> dict[str, Paper3DSettings]:
     """The method as the lab runs it, and the two comparisons."""
     base = Paper3DSettings()
-    return {"identified": base, "clock": base.with_repetition(align=False),
-            "paper_noise": replace(base, identify_noise_s=0.0)}
+    return {
+        "identified": base,
+        "clock": base.with_repetition(align=False),
+        "paper_noise": replace(base, identify_noise_s=0.0),
+    }
 
 
 def recordings() -> dict[str, Path]:
@@ -68,7 +78,7 @@ def figures(runs: list[Paper3DRepetition], people: list[Demonstrator], settings:
     for rep, run in enumerate(runs, start=1):
         skill = prior_from_record(run.record, settings.repetition.model).x1
         assert skill is not None
-        skill_error, spread = skill_against_demonstrations(skill[::max(1, int(round(0.02 / tick)))], people[:rep])
+        skill_error, spread = skill_against_demonstrations(skill[:: max(1, int(round(0.02 / tick)))], people[:rep])
         detected = run.motion_end_s if run.motion_end_s is not None else float(run.t_s[-1])
         out["live_rms_error_m"].append(run.report.rms_error_m)
         out["nees_mean"].append(run.report.nees_mean)
@@ -82,9 +92,10 @@ def figures(runs: list[Paper3DRepetition], people: list[Demonstrator], settings:
 
 def motion(people: list[Demonstrator], repetitions: int, seed: int) -> dict[str, Any]:
     """Every variant on one motion's demonstrations."""
-    return {name: figures(simulate_paper3d(repetitions, "no_occlusion", settings, True, seed, people), people,
-                          settings)
-            for name, settings in variants().items()}
+    return {
+        name: figures(simulate_paper3d(repetitions, "no_occlusion", settings, True, seed, people), people, settings)
+        for name, settings in variants().items()
+    }
 
 
 def _targets(recorded: dict[str, Any], simulated: dict[str, Any]) -> dict[str, Any]:
@@ -102,22 +113,34 @@ def _targets(recorded: dict[str, Any], simulated: dict[str, Any]) -> dict[str, A
         checks[f"{name}_live_last_le_1.1x_rep_3"] = bool(live[-1] <= 1.1 * live[2])
         checks[f"{name}_live_last_le_1.5x_simulated"] = bool(live[-1] <= 1.5 * simulated_last)
         checks[f"{name}_duration_error_le_0.5s"] = bool(np.all(np.abs(f["repetition_duration_error_s"][1:]) <= 0.5))
-        checks[f"{name}_spread_within_30pc"] = bool(spread is not None and empirical is not None
-                                                    and abs(spread - empirical) <= 0.3 * empirical)
+        checks[f"{name}_spread_within_30pc"] = bool(
+            spread is not None and empirical is not None and abs(spread - empirical) <= 0.3 * empirical
+        )
     return checks
 
 
 def run(quick: bool = False) -> dict[str, Any]:
     found = recordings()
     recorded: dict[str, Any] = {}
-    for name, path in list(found.items())[:2 if quick else None]:
+    for name, path in list(found.items())[: 2 if quick else None]:
         people: list[Demonstrator] = list(load_demonstrations(path))
         recorded[name] = motion(people, min(len(people), 3 if quick else 10), seed=0)
     seeds = (0,) if quick else (0, 1, 2)
     repetitions = 3 if quick else 7
     settings = Paper3DSettings()
-    simulated = {f"variable_seed_{seed}": motion(
-        demonstrations(settings.path, HumanSettings(kind="variable"), repetitions, np.random.default_rng([seed, 1])),
-        repetitions, seed) for seed in seeds}
-    return {"recorded": recorded, "simulated": simulated, "recordings": {n: str(p) for n, p in found.items()},
-            "targets_met": _targets(recorded, simulated)}
+    simulated = {
+        f"variable_seed_{seed}": motion(
+            demonstrations(
+                settings.path, HumanSettings(kind="variable"), repetitions, np.random.default_rng([seed, 1])
+            ),
+            repetitions,
+            seed,
+        )
+        for seed in seeds
+    }
+    return {
+        "recorded": recorded,
+        "simulated": simulated,
+        "recordings": {n: str(p) for n, p in found.items()},
+        "targets_met": _targets(recorded, simulated),
+    }

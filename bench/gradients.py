@@ -53,8 +53,11 @@ def with_gradient(settings: Paper3DSettings, gradient: StepGradient) -> Paper3DS
 
 
 def measure(
-    seeds: Sequence[int], repetitions: int, experiments: Sequence[Experiment] = EXPERIMENTS,
-    gradients: Sequence[StepGradient] = GRADIENTS, base: Paper3DSettings | None = None,
+    seeds: Sequence[int],
+    repetitions: int,
+    experiments: Sequence[Experiment] = EXPERIMENTS,
+    gradients: Sequence[StepGradient] = GRADIENTS,
+    base: Paper3DSettings | None = None,
 ) -> dict[str, Any]:
     """Per repetition, mean over ``seeds``: ``mean_det_P_<experiment>_<case>``,
     ``rms_error_m_<experiment>_<case>`` and ``rotation_rad_<experiment>_<case>`` (``case`` a gradient or
@@ -63,21 +66,27 @@ def measure(
     figures: dict[str, Any] = {}
     for experiment in experiments:
         cases: list[tuple[str, Paper3DSettings, bool]] = [
-            (gradient, with_gradient(base, gradient), True) for gradient in gradients]
+            (gradient, with_gradient(base, gradient), True) for gradient in gradients
+        ]
         cases.append(("passive", base, False))
         for name, settings, active in cases:
-            runs = [[r.report for r in simulate_paper3d(repetitions, experiment, settings, active, seed)]
-                    for seed in seeds]
-            for key, field in (("mean_det_P", "mean_det_P"), ("rms_error_m", "rms_error_m"),
-                               ("rotation_rad", "sensor_rotation_rad")):
+            runs = [
+                [r.report for r in simulate_paper3d(repetitions, experiment, settings, active, seed)] for seed in seeds
+            ]
+            for key, field in (
+                ("mean_det_P", "mean_det_P"),
+                ("rms_error_m", "rms_error_m"),
+                ("rotation_rad", "sensor_rotation_rad"),
+            ):
                 values = [[getattr(r, field) for r in reports] for reports in runs]
                 figures[f"{key}_{experiment}_{name}"] = np.mean(values, axis=0).tolist()
                 figures[f"per_seed_{key}_{experiment}_{name}"] = values
     return figures
 
 
-def scores(figures: Mapping[str, Sequence[float]], experiments: Sequence[str],
-           gradients: Sequence[str]) -> tuple[dict[str, float], dict[str, dict[str, float]]]:
+def scores(
+    figures: Mapping[str, Sequence[float]], experiments: Sequence[str], gradients: Sequence[str]
+) -> tuple[dict[str, float], dict[str, dict[str, float]]]:
     """Each gradient's mean det P summed over repetitions 2.. and the experiments, and its RMS error
     (mean over repetitions 2..) per experiment."""
     det = {g: float(sum(np.sum(figures[f"mean_det_P_{e}_{g}"][1:]) for e in experiments)) for g in gradients}
@@ -85,15 +94,20 @@ def scores(figures: Mapping[str, Sequence[float]], experiments: Sequence[str],
     return det, rms
 
 
-def best_gradient(figures: Mapping[str, Sequence[float]], experiments: Sequence[str] = EXPERIMENTS,
-                  gradients: Sequence[str] = GRADIENTS, rms_tolerance: float = RMS_TOLERANCE,
-                  det_tolerance: float = DET_TOLERANCE) -> tuple[str, list[str]]:
+def best_gradient(
+    figures: Mapping[str, Sequence[float]],
+    experiments: Sequence[str] = EXPERIMENTS,
+    gradients: Sequence[str] = GRADIENTS,
+    rms_tolerance: float = RMS_TOLERANCE,
+    det_tolerance: float = DET_TOLERANCE,
+) -> tuple[str, list[str]]:
     """The lowest summed mean det P (repetitions 2..) among the gradients whose RMS error is within
     ``rms_tolerance`` of the lowest in every experiment, and the gradients of that set whose sum is within
     ``det_tolerance`` of the best one's (the best included; see the module docstring)."""
     det, rms = scores(figures, experiments, gradients)
-    eligible = [g for g in gradients
-                if all(rms[e][g] <= (1.0 + rms_tolerance) * min(rms[e].values()) for e in experiments)]
+    eligible = [
+        g for g in gradients if all(rms[e][g] <= (1.0 + rms_tolerance) * min(rms[e].values()) for e in experiments)
+    ]
     best = min(eligible, key=lambda g: det[g])
     return best, [g for g in eligible if det[g] <= (1.0 + det_tolerance) * det[best]]
 
@@ -133,10 +147,12 @@ def run(quick: bool = False) -> dict[str, Any]:
         "equivalent_gradients": equivalent,
         "default_gradient": ViewpointSettings().gradient,
         "paper_option_gradient": Paper3DSettings.paper().control.gradient,
-        "rule": (f"lowest mean det P summed over repetitions 2-{repetitions} and both experiments, among the "
-                 f"gradients whose RMS error (mean over repetitions 2-{repetitions}) is within "
-                 f"{RMS_TOLERANCE:.0%} of the lowest in each experiment; within {DET_TOLERANCE:.0%} of that "
-                 f"sum is a tie, and a tie keeps the default"),
+        "rule": (
+            f"lowest mean det P summed over repetitions 2-{repetitions} and both experiments, among the "
+            f"gradients whose RMS error (mean over repetitions 2-{repetitions}) is within "
+            f"{RMS_TOLERANCE:.0%} of the lowest in each experiment; within {DET_TOLERANCE:.0%} of that "
+            f"sum is a tie, and a tie keeps the default"
+        ),
         "seeds": list(seeds),
         "repetitions": repetitions,
     }

@@ -50,21 +50,32 @@ ROBOT_BRIDGE_MAX_MESSAGE_BYTES = 1024 * 1024
 def _bridge_settings(folder: Path, endpoint: str) -> Path:
     path = folder / "robot_bridge.toml"
     # As deploy/*/robot_bridge.toml: Zenoh drops a message over 1 MiB before the bridge's Python sees it.
-    path.write_text(tomli_w.dumps({
-        "cell": CELL, "log_level": "WARNING",
-        "zenoh": {"connect": [endpoint], "max_message_size_bytes": ROBOT_BRIDGE_MAX_MESSAGE_BYTES},
-        # As `laif bench robot` and a lab's robot PC: the loop on its own CPU at SCHED_FIFO (as root).
-        "loop": {"statistics_window_s": STATISTICS_WINDOW_S, "realtime_priority": REALTIME_PRIORITY,
-                 "cpu_affinity": [max(os.sched_getaffinity(0))]},
-    }))
+    path.write_text(
+        tomli_w.dumps(
+            {
+                "cell": CELL,
+                "log_level": "WARNING",
+                "zenoh": {"connect": [endpoint], "max_message_size_bytes": ROBOT_BRIDGE_MAX_MESSAGE_BYTES},
+                # As `laif bench robot` and a lab's robot PC: the loop on its own CPU at SCHED_FIFO (as root).
+                "loop": {
+                    "statistics_window_s": STATISTICS_WINDOW_S,
+                    "realtime_priority": REALTIME_PRIORITY,
+                    "cpu_affinity": [max(os.sched_getaffinity(0))],
+                },
+            }
+        )
+    )
     return path
 
 
 @contextlib.contextmanager
 def _bridge_process(settings: Path) -> Iterator[subprocess.Popen[bytes]]:
     """``laif robot-bridge`` as its own process; SIGTERM and reaped on exit."""
-    process = subprocess.Popen([sys.executable, "-m", "laif", "robot-bridge", "--config", str(settings)],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "laif", "robot-bridge", "--config", str(settings)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         yield process
     finally:
@@ -112,15 +123,19 @@ def readiness(operator: OperatorClient, settings: Path, cold_starts: int) -> dic
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline and SERVICE_NAME in operator.alive(timeout_s=0.5):
             time.sleep(0.05)
-    return {"readiness_cold_starts": cold_starts, "readiness_refusals": len(refusals),
-            "readiness_refusal_messages": sorted(set(refusals)),
-            "cold_start_to_ready_s_p50": float(np.median(ready_s)) if ready_s else None,
-            "cold_start_to_ready_s_max": max(ready_s) if ready_s else None}
+    return {
+        "readiness_cold_starts": cold_starts,
+        "readiness_refusals": len(refusals),
+        "readiness_refusal_messages": sorted(set(refusals)),
+        "cold_start_to_ready_s_p50": float(np.median(ready_s)) if ready_s else None,
+        "cold_start_to_ready_s_max": max(ready_s) if ready_s else None,
+    }
 
 
 def _twist(stamp_ns: int) -> CameraTwistCommand:
-    return CameraTwistCommand(stamp_ns=stamp_ns, frame_id="base", linear_m_s=(0.0, 0.0, 0.0),
-                              angular_rad_s=(0.0, 0.0, 0.0), sender="bench")
+    return CameraTwistCommand(
+        stamp_ns=stamp_ns, frame_id="base", linear_m_s=(0.0, 0.0, 0.0), angular_rad_s=(0.0, 0.0, 0.0), sender="bench"
+    )
 
 
 #: One flood round every this many seconds; a 10 MB payload every ``HUGE_EVERY`` rounds.
@@ -200,8 +215,11 @@ def stale(operator: OperatorClient, settings: Path) -> dict[str, Any]:
     """Twists with unbelievable stamps (moving ones): how many the bridge followed."""
     bus = operator.bus
     moving: list[RobotState] = []
-    bus.subscribe(keys.ROBOT_STATE.key(CELL), RobotState,
-                  lambda s: moving.append(s) if max(map(abs, s.joint_velocities_rad_s)) > 0.0 else None)
+    bus.subscribe(
+        keys.ROBOT_STATE.key(CELL),
+        RobotState,
+        lambda s: moving.append(s) if max(map(abs, s.joint_velocities_rad_s)) > 0.0 else None,
+    )
     stamps = (1, time.time_ns() + 100 * 365 * 86_400 * 10**9, 2**63 - 1)
     sent = 0
     with _bridge_process(settings):
@@ -209,16 +227,25 @@ def stale(operator: OperatorClient, settings: Path) -> dict[str, Any]:
         before = operator.status(SERVICE_NAME).counters.get("stale_twists", 0)
         publisher = bus.publisher(keys.TWIST.key(CELL))
         for stamp_ns in stamps:
-            twist = CameraTwistCommand(stamp_ns=stamp_ns, frame_id="base", linear_m_s=(0.0, 0.05, 0.0),
-                                       angular_rad_s=(0.0, 0.0, 0.0), sender="bench")
+            twist = CameraTwistCommand(
+                stamp_ns=stamp_ns,
+                frame_id="base",
+                linear_m_s=(0.0, 0.05, 0.0),
+                angular_rad_s=(0.0, 0.0, 0.0),
+                sender="bench",
+            )
             for _ in range(50):
                 publisher.put(twist)
                 sent += 1
                 time.sleep(0.01)
         time.sleep(0.3)
         refused = operator.status(SERVICE_NAME).counters.get("stale_twists", 0) - before
-    return {"stale_twists_sent": sent, "stale_twists_refused": refused,
-            "stale_twists_followed": sent - refused, "states_in_motion_during_stale_twists": len(moving)}
+    return {
+        "stale_twists_sent": sent,
+        "stale_twists_refused": refused,
+        "stale_twists_followed": sent - refused,
+        "states_in_motion_during_stale_twists": len(moving),
+    }
 
 
 def run(quick: bool = False) -> dict[str, Any]:
@@ -241,7 +268,8 @@ def run(quick: bool = False) -> dict[str, Any]:
     except StoreFaultUnavailable as exc:
         report["store_failures_skipped"] = str(exc)
     limits = hostile_twist_figures(seeds=5 if quick else 20)
-    report |= {name if name.startswith("limit_") or name.startswith("frozen_") else f"limit_{name}": value
-               for name, value in limits.items()}
+    report |= {
+        name if name.startswith("limit_") or name.startswith("frozen_") else f"limit_{name}": value
+        for name, value in limits.items()
+    }
     return report
-

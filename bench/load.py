@@ -49,15 +49,24 @@ CAMERA_FPS = 30.0
 
 def _loop_scheduling() -> dict[str, str]:
     last_cpu = max(os.sched_getaffinity(0))
-    return {"LAIF_ROBOT_BRIDGE__LOOP__REALTIME_PRIORITY": str(REALTIME_PRIORITY),
-            "LAIF_ROBOT_BRIDGE__LOOP__CPU_AFFINITY": json.dumps([last_cpu])}
+    return {
+        "LAIF_ROBOT_BRIDGE__LOOP__REALTIME_PRIORITY": str(REALTIME_PRIORITY),
+        "LAIF_ROBOT_BRIDGE__LOOP__CPU_AFFINITY": json.dumps([last_cpu]),
+    }
 
 
 def measure_cell(folder: Path, reps: int, duration_s: float) -> dict[str, Any]:
     """The cell's repetitions with the recorder (scene on) and laif viz with a client: the top-level figures."""
-    options = DemoOptions(out=folder, reps=reps, experiments=(EXPERIMENT,), path_duration_s=duration_s,
-                          record=True, record_scene=True, viz_port=free_loopback_port(),
-                          service_env={"robot_bridge": _loop_scheduling()})
+    options = DemoOptions(
+        out=folder,
+        reps=reps,
+        experiments=(EXPERIMENT,),
+        path_duration_s=duration_s,
+        record=True,
+        record_scene=True,
+        viz_port=free_loopback_port(),
+        service_env={"robot_bridge": _loop_scheduling()},
+    )
     latency = TwistLatency()
     with pipeline(EXPERIMENT, options, lambda _m: None) as (launcher, operator, recorder):
         operator.bus.subscribe(keys.TWIST.key(CELL), CameraTwistCommand, latency.on_twist)
@@ -94,8 +103,10 @@ def measure_cell(folder: Path, reps: int, duration_s: float) -> dict[str, Any]:
         "realtime": bridge.get("realtime_priority") is not None,
         "viz_messages_per_s": {topic: count / wall_s for topic, count in sorted(client.counts.items())},
         # The recorder and the viz client run in this benchmark's process.
-        "cpu_percent": {**{name: 100.0 * seconds / wall_s for name, seconds in cpu.items()},
-                        "recorder_and_client": 100.0 * bench_cpu / wall_s},
+        "cpu_percent": {
+            **{name: 100.0 * seconds / wall_s for name, seconds in cpu.items()},
+            "recorder_and_client": 100.0 * bench_cpu / wall_s,
+        },
         "window_s": wall_s,
     }
 
@@ -105,9 +116,15 @@ def _perception_worker() -> None:
     ``ready`` when its measured window opens and, when stdin closes, its figures as JSON."""
     from laif.bench.perception import measure
 
-    results = measure(Path(sys.argv[2]), duration_s=0.0, warmup_s=2.0,
-                      occluders={"rate_hz": 20.0, "crop_size_px": 320, "full_frame_period_s": 0.5},
-                      camera_fps=CAMERA_FPS, window=sys.stdin.read, on_ready=lambda: print("ready", flush=True))
+    results = measure(
+        Path(sys.argv[2]),
+        duration_s=0.0,
+        warmup_s=2.0,
+        occluders={"rate_hz": 20.0, "crop_size_px": 320, "full_frame_period_s": 0.5},
+        camera_fps=CAMERA_FPS,
+        window=sys.stdin.read,
+        on_ready=lambda: print("ready", flush=True),
+    )
     print(json.dumps(results), flush=True)
 
 
@@ -125,9 +142,13 @@ def measure_with_perception(folder: Path, reps: int, duration_s: float) -> dict[
         return {"skipped": f"no {video} or no {models} (set LAIF_MEDIA and LAIF_MODELS)"}
     folder.mkdir(parents=True, exist_ok=True)
     scaled, _ = scaled_video(video, folder / "hands_1280x720.mp4")
-    worker = subprocess.Popen([sys.executable, "-m", "laif.bench.load", "--perception", str(scaled)],
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                              env={**os.environ, "LAIF_MODELS": str(models)})
+    worker = subprocess.Popen(
+        [sys.executable, "-m", "laif.bench.load", "--perception", str(scaled)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "LAIF_MODELS": str(models)},
+    )
     try:
         assert worker.stdout is not None and worker.stdin is not None
         if worker.stdout.readline().strip() != "ready":
@@ -142,8 +163,19 @@ def measure_with_perception(folder: Path, reps: int, duration_s: float) -> dict[
             worker.terminate()
         worker.wait(timeout=30)
     cell["cpu_percent"]["perception_video"] = 100.0 * perception_cpu / cell["window_s"]
-    return {**cell, "perception": {key: rates[key] for key in (
-        "fingertip_hz", "occluder_hz", "frame_to_publish_ms_p50", "frame_to_publish_ms_p99", "detection_rate")}}
+    return {
+        **cell,
+        "perception": {
+            key: rates[key]
+            for key in (
+                "fingertip_hz",
+                "occluder_hz",
+                "frame_to_publish_ms_p50",
+                "frame_to_publish_ms_p99",
+                "detection_rate",
+            )
+        },
+    }
 
 
 def run(quick: bool = False) -> dict[str, Any]:
@@ -151,10 +183,19 @@ def run(quick: bool = False) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="laif-bench-load-") as folder:
         alone = measure_cell(Path(folder) / "alone", reps, duration_s)
         beside = measure_with_perception(Path(folder) / "beside", reps, duration_s)
-    return {**alone, "with_perception": beside,
-            "targets": {"loop_period_error_us_p99": 300.0, "dropped_ticks": 0},
-            "setup": {"cpus": os.cpu_count(), "repetitions": reps, "path_duration_s": duration_s,
-                      "realtime_priority": REALTIME_PRIORITY, "camera_fps": CAMERA_FPS, "quick": quick}}
+    return {
+        **alone,
+        "with_perception": beside,
+        "targets": {"loop_period_error_us_p99": 300.0, "dropped_ticks": 0},
+        "setup": {
+            "cpus": os.cpu_count(),
+            "repetitions": reps,
+            "path_duration_s": duration_s,
+            "realtime_priority": REALTIME_PRIORITY,
+            "camera_fps": CAMERA_FPS,
+            "quick": quick,
+        },
+    }
 
 
 if __name__ == "__main__" and sys.argv[1:2] == ["--perception"]:

@@ -86,7 +86,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         "encode_decode_us": {name: encode_decode_us(m, repeats) for name, m in samples.items() if name not in LARGE},
         "encode_decode_large_us": {
             f"{name}_4000_ticks": encode_decode_us(m, max(2, repeats // 50))
-            for name, m in samples.items() if name in LARGE
+            for name, m in samples.items()
+            if name in LARGE
         },
         "zenoh_latency_us": zenoh_latency_us(duration_s=2.0 if quick else 10.0),
     }

@@ -51,18 +51,38 @@ class Before:
 
     def find(self, bgr: np.ndarray) -> list[Found]:
         s = self.settings
-        result = self.model.predict(bgr, imgsz=s.image_size, conf=s.confidence, iou=s.iou,
-                                    classes=self.detector.class_ids, max_det=s.max_detections, device=s.device,
-                                    verbose=False)[0]
-        return [Found(tuple(float(v) for v in box), self.detector.names[int(cls)], float(score))
-                for box, cls, score in zip(result.boxes.xyxy.cpu().numpy(), result.boxes.cls.cpu().numpy(),
-                                           result.boxes.conf.cpu().numpy(), strict=True)]
+        result = self.model.predict(
+            bgr,
+            imgsz=s.image_size,
+            conf=s.confidence,
+            iou=s.iou,
+            classes=self.detector.class_ids,
+            max_det=s.max_detections,
+            device=s.device,
+            verbose=False,
+        )[0]
+        return [
+            Found(tuple(float(v) for v in box), self.detector.names[int(cls)], float(score))
+            for box, cls, score in zip(
+                result.boxes.xyxy.cpu().numpy(),
+                result.boxes.cls.cpu().numpy(),
+                result.boxes.conf.cpu().numpy(),
+                strict=True,
+            )
+        ]
 
 
 def compare(before: list[Found], after: list[Found], confidence: float) -> dict[str, Any]:
     """Matched boxes (same class, greedy by IoU), their IoU, and the boxes found on one side only."""
-    pairs = sorted(((box_iou(b.box_px, a.box_px), i, j) for i, b in enumerate(before) for j, a in enumerate(after)
-                    if b.class_name == a.class_name), reverse=True)
+    pairs = sorted(
+        (
+            (box_iou(b.box_px, a.box_px), i, j)
+            for i, b in enumerate(before)
+            for j, a in enumerate(after)
+            if b.class_name == a.class_name
+        ),
+        reverse=True,
+    )
     matched: dict[int, tuple[int, float]] = {}
     taken: set[int] = set()
     for iou, i, j in pairs:
@@ -77,15 +97,20 @@ def compare(before: list[Found], after: list[Found], confidence: float) -> dict[
         return found.score < confidence + SCORE_MARGIN
 
     return {
-        "boxes_before": len(before), "boxes_after": len(after), "matched": len(matched),
-        "iou_min": min(ious) if ious else None, "iou_mean": float(np.mean(ious)) if ious else None,
-        "missing": [b.label() for b in missing], "extra": [a.label() for a in extra],
+        "boxes_before": len(before),
+        "boxes_after": len(after),
+        "matched": len(matched),
+        "iou_min": min(ious) if ious else None,
+        "iou_mean": float(np.mean(ious)) if ious else None,
+        "missing": [b.label() for b in missing],
+        "extra": [a.label() for a in extra],
         "unmatched_not_marginal": sum(not marginal(f) for f in (*missing, *extra)),
     }
 
 
-def _after(detector: OccluderDetector, bgr: np.ndarray, focus_px: tuple[float, float] | None,
-           schedule: CropSchedule) -> list[Found]:
+def _after(
+    detector: OccluderDetector, bgr: np.ndarray, focus_px: tuple[float, float] | None, schedule: CropSchedule
+) -> list[Found]:
     """One pass as the service's schedule runs it: full-frame with no focus, else a crop joined with the full pass."""
     frame_hw = bgr.shape[:2]
     stamp_ns = 0 if focus_px is None else 1  # a crop 1 ns after the full pass: never due for another
@@ -100,16 +125,23 @@ def photo_quality(detector: OccluderDetector, before: Before, bgr: np.ndarray) -
     schedule = CropSchedule(detector.settings)
     full = compare(reference, _after(detector, bgr, None, schedule), detector.settings.confidence)
     height, width = bgr.shape[:2]
-    focus = [(width / 2, height / 2)] + [((f.box_px[0] + f.box_px[2]) / 2, (f.box_px[1] + f.box_px[3]) / 2)
-                                         for f in reference]
-    crops = [compare(reference, _after(detector, bgr, point, schedule), detector.settings.confidence)
-             for point in focus]
+    focus = [(width / 2, height / 2)] + [
+        ((f.box_px[0] + f.box_px[2]) / 2, (f.box_px[1] + f.box_px[3]) / 2) for f in reference
+    ]
+    crops = [
+        compare(reference, _after(detector, bgr, point, schedule), detector.settings.confidence) for point in focus
+    ]
     crop_ious = [c["iou_min"] for c in crops if c["iou_min"] is not None]
     return {
-        "boxes_before": full["boxes_before"], "boxes_full": full["boxes_after"], "matched_full": full["matched"],
-        "iou_full_min": full["iou_min"], "iou_full_mean": full["iou_mean"],
-        "missing_full": full["missing"], "extra_full": full["extra"],
-        "crops": len(crops), "iou_crop_min": min(crop_ious) if crop_ious else None,
+        "boxes_before": full["boxes_before"],
+        "boxes_full": full["boxes_after"],
+        "matched_full": full["matched"],
+        "iou_full_min": full["iou_min"],
+        "iou_full_mean": full["iou_mean"],
+        "missing_full": full["missing"],
+        "extra_full": full["extra"],
+        "crops": len(crops),
+        "iou_crop_min": min(crop_ious) if crop_ious else None,
         "missing_crop": sorted({label for c in crops for label in c["missing"]}),
         "extra_crop": sorted({label for c in crops for label in c["extra"]}),
         "unmatched_not_marginal": full["unmatched_not_marginal"] + sum(c["unmatched_not_marginal"] for c in crops),
@@ -121,8 +153,11 @@ def pass_times_ms(detector: OccluderDetector, before: Before, bgr: np.ndarray, r
     schedule = CropSchedule(detector.settings)
     height, width = bgr.shape[:2]
     runs: dict[str, list[float]] = {"before": [], "full": [], "crop": []}
-    steps = {"before": lambda: before.find(bgr), "full": lambda: _after(detector, bgr, None, schedule),
-             "crop": lambda: _after(detector, bgr, (width / 2, height / 2), schedule)}
+    steps = {
+        "before": lambda: before.find(bgr),
+        "full": lambda: _after(detector, bgr, None, schedule),
+        "crop": lambda: _after(detector, bgr, (width / 2, height / 2), schedule),
+    }
     for _ in range(repeats + 1):  # the first round warms up (the crop's graph is built on first use)
         for name, step in steps.items():
             started = time.perf_counter()
@@ -143,7 +178,9 @@ def run(media: Path, model_path: Path, frame: np.ndarray, repeats: int = 10) -> 
     ious = [v for p in photos.values() for v in (p["iou_full_min"], p["iou_crop_min"]) if v is not None]
     times = pass_times_ms(detector, before, frame, repeats)
     return {
-        "detect_ms_before": times["before"], "detect_ms_full": times["full"], "detect_ms_crop": times["crop"],
+        "detect_ms_before": times["before"],
+        "detect_ms_full": times["full"],
+        "detect_ms_crop": times["crop"],
         "detection_iou_min": min(ious) if ious else None,
         "detection_unmatched_not_marginal": sum(p["unmatched_not_marginal"] for p in photos.values()),
         "detection_photos": photos,

@@ -67,9 +67,16 @@ def scaled_video(source: Path, target: Path, width: int = WIDTH, height: int = H
     return target, frames
 
 
-def measure(video: Path, duration_s: float, warmup_s: float, occluders: dict[str, Any], camera_fps: float | None,
-            hand: dict[str, Any] | None = None, window: Callable[[], None] | None = None,
-            on_ready: Callable[[], None] = lambda: None) -> dict[str, Any]:
+def measure(
+    video: Path,
+    duration_s: float,
+    warmup_s: float,
+    occluders: dict[str, Any],
+    camera_fps: float | None,
+    hand: dict[str, Any] | None = None,
+    window: Callable[[], None] | None = None,
+    on_ready: Callable[[], None] = lambda: None,
+) -> dict[str, Any]:
     """The service on ``video`` (looped) for ``warmup_s`` then ``duration_s``.
 
     ``occluders`` and ``hand`` override occluder and hand settings; ``camera_fps`` plays the video like a
@@ -83,9 +90,13 @@ def measure(video: Path, duration_s: float, warmup_s: float, occluders: dict[str
     endpoint = free_loopback_endpoint()
     client = ZenohSettings(mode="client", connect=[endpoint])
     settings = PerceptionSettings(
-        cell="bench", zenoh=client, camera="bench", log_level="WARNING",
+        cell="bench",
+        zenoh=client,
+        camera="bench",
+        log_level="WARNING",
         source={"type": "video", "path": str(video), "depth": 0.6, "loop": True, **paced},
-        occluders=occluders, hand=hand or {},
+        occluders=occluders,
+        hand=hand or {},
     )
     received: list[tuple[int, int, bool]] = []  # (receipt ns, capture ns, hand detected)
     lock = threading.Lock()
@@ -160,14 +171,23 @@ def run(quick: bool = False) -> dict[str, Any]:
     quality = occluder_quality.run(media, models / "yolov8n_int8.tflite", frame, repeats=4 if quick else 10)
     with tempfile.TemporaryDirectory(prefix="laif-bench-perception-") as folder:
         video, frames = scaled_video(media / "hand_landmarker_test_video.mp4", Path(folder) / "hands_1280x720.mp4")
-        results = measure(video, duration_s=5.0 if quick else 20.0, warmup_s=1.0 if quick else 3.0,
-                          occluders=occluders, camera_fps=None)
+        results = measure(
+            video,
+            duration_s=5.0 if quick else 20.0,
+            warmup_s=1.0 if quick else 3.0,
+            occluders=occluders,
+            camera_fps=None,
+        )
         # The same video played like the ZED 2 at HD720@60: what a live camera leaves the detector.
-        camera = None if quick else measure(video, duration_s=10.0, warmup_s=2.0, occluders=occluders,
-                                            camera_fps=60.0)
+        camera = None if quick else measure(video, duration_s=10.0, warmup_s=2.0, occluders=occluders, camera_fps=60.0)
         # What the crops add: every pass full-frame (at 640x384).
-        full_only = None if quick else measure(video, duration_s=10.0, warmup_s=2.0,
-                                               occluders={**occluders, "crop_size_px": 0}, camera_fps=None)
+        full_only = (
+            None
+            if quick
+            else measure(
+                video, duration_s=10.0, warmup_s=2.0, occluders={**occluders, "crop_size_px": 0}, camera_fps=None
+            )
+        )
     return {
         **results,
         **quality,
@@ -175,8 +195,13 @@ def run(quick: bool = False) -> dict[str, Any]:
         "full_frame_only": full_only,
         "targets": {"fingertip_hz": 30.0, "occluder_hz": 15.0},
         "setup": {
-            "resolution": f"{WIDTH}x{HEIGHT}", "video_frames": frames, "constant_depth_m": 0.6, **occluders,
-            "cpus": os.cpu_count(), "machine": platform.machine(), "load_average_1min": os.getloadavg()[0],
+            "resolution": f"{WIDTH}x{HEIGHT}",
+            "video_frames": frames,
+            "constant_depth_m": 0.6,
+            **occluders,
+            "cpus": os.cpu_count(),
+            "machine": platform.machine(),
+            "load_average_1min": os.getloadavg()[0],
             "quick": quick,
         },
     }

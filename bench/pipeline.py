@@ -74,31 +74,49 @@ class _TickCost:
     step_ns, lag_ns, latency_ns = 5_000_000, 30_000_000, 8_000_000
 
     def __init__(self) -> None:
-        people = demonstrations(TablePath(duration_s=4.0), HumanSettings(kind="variable"), 2,
-                                np.random.default_rng([0, 1]))
+        people = demonstrations(
+            TablePath(duration_s=4.0), HumanSettings(kind="variable"), 2, np.random.default_rng([0, 1])
+        )
         self.position, rotation = DEFAULT_STARTS[0].pose(np.array(PIVOT_M))
         self.quat = matrix_to_quat_wxyz(rotation)
         rng = np.random.default_rng(0)
         # The operator ends it (the end rules, which differ on the clock, would fuse other ticks).
-        self.settings = RepetitionSettings(cameras=[CameraMount(name="camera")],
-                                           end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0})
+        self.settings = RepetitionSettings(
+            cameras=[CameraMount(name="camera")], end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0}
+        )
         seen = []
         for person in people:
             t = np.arange(0.0, person.duration_s, 1 / 30)
-            views = [view_fingertip(p, self.position, rotation, ZED2_HD720_PINHOLE, SIMULATED_NOISE, rng)
-                     for p in person.position(t)]
+            views = [
+                view_fingertip(p, self.position, rotation, ZED2_HD720_PINHOLE, SIMULATED_NOISE, rng)
+                for p in person.position(t)
+            ]
             kept = [(ti, v) for ti, v in zip(t, views, strict=True) if v.pixel is not None]
             seen.append([(float(ti), v.pixel, float(v.depth_m)) for ti, v in kept])
         first = seen[0]
-        self.model: ModelRecord = fuse_repetition(ObservedRepetition(
-            np.array([o[0] for o in first]), np.array([o[1] for o in first]), np.array([o[2] for o in first]),
-            np.tile(self.position, (len(first), 1)), np.tile(self.quat, (len(first), 1)), ZED2_HD720_PINHOLE),
-            settings=self.settings)
+        self.model: ModelRecord = fuse_repetition(
+            ObservedRepetition(
+                np.array([o[0] for o in first]),
+                np.array([o[1] for o in first]),
+                np.array([o[2] for o in first]),
+                np.tile(self.position, (len(first), 1)),
+                np.tile(self.quat, (len(first), 1)),
+                ZED2_HD720_PINHOLE,
+            ),
+            settings=self.settings,
+        )
         self.observations: list[FingertipObservation] = [
-            seen_fingertip((float(pixel[0]), float(pixel[1])), depth, ZED2_HD720_PINHOLE,
-                           stamp_ns=START_NS + int(round(t_s * 1e9)), frame_id="camera_optical", camera="camera",
-                           seq=seq)
-            for seq, (t_s, pixel, depth) in enumerate(seen[1])]
+            seen_fingertip(
+                (float(pixel[0]), float(pixel[1])),
+                depth,
+                ZED2_HD720_PINHOLE,
+                stamp_ns=START_NS + int(round(t_s * 1e9)),
+                frame_id="camera_optical",
+                camera="camera",
+                seq=seq,
+            )
+            for seq, (t_s, pixel, depth) in enumerate(seen[1])
+        ]
 
     def us_per_tick(self, align: bool) -> float:
         """CPU time of the tick grid's advances over repetition 2, per fused tick (this thread's: on a shared
@@ -107,8 +125,9 @@ class _TickCost:
         robot = PoseHistory(capacity=4)
         robot.add(0, self.position, self.quat)
         robot.add(START_NS + 3_600 * 10**9, self.position, self.quat)
-        fusion = RepetitionFusion(START_NS, prior_for(self.model, settings.model), settings,
-                                  camera_pose_lookup(settings.cameras, robot))
+        fusion = RepetitionFusion(
+            START_NS, prior_for(self.model, settings.model), settings, camera_pose_lookup(settings.cameras, robot)
+        )
         waiting = list(self.observations)
         now, spent = START_NS, 0.0
         while waiting and fusion.end_tick is None:
@@ -130,15 +149,19 @@ def tick_costs(rounds: int) -> dict[str, float]:
     for _ in range(rounds):
         clock.append(cost.us_per_tick(False))
         aligned.append(cost.us_per_tick(True))
-    return {"clock_tick_us": float(np.median(clock)), "aligned_tick_us": float(np.median(aligned)),
-            "aligned_over_clock_tick_cost": float(np.median(np.array(aligned) / np.array(clock)))}
+    return {
+        "clock_tick_us": float(np.median(clock)),
+        "aligned_tick_us": float(np.median(aligned)),
+        "aligned_over_clock_tick_cost": float(np.median(np.array(aligned) / np.array(clock))),
+    }
 
 
 def run(quick: bool = False) -> dict[str, Any]:
     ticks = tick_costs(3 if quick else 9)
     with tempfile.TemporaryDirectory(prefix="laif-bench-pipeline-") as folder:
-        options = DemoOptions(out=Path(folder), reps=2, experiments=("no_occlusion",),
-                              path_duration_s=3.0 if quick else 8.0)
+        options = DemoOptions(
+            out=Path(folder), reps=2, experiments=("no_occlusion",), path_duration_s=3.0 if quick else 8.0
+        )
         latency = TwistLatency()
         with pipeline("no_occlusion", options, lambda _m: None) as (launcher, operator, recorder):
             operator.bus.subscribe(keys.TWIST.key(CELL), CameraTwistCommand, latency.on_twist)

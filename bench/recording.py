@@ -59,14 +59,26 @@ _BLOCK = zenoh.CongestionControl.BLOCK  # like Bus.publisher: nothing is dropped
 def robot_state(stamp_ns: int, t: float = 0.0) -> RobotState:
     """A robot state of the camera circling the pivot, ``t`` seconds into the motion."""
     position, rotation = circling_camera_pose(t)
-    return RobotState(stamp_ns=stamp_ns, frame_id="base", joint_positions_rad=(0.1, -1.2, 1.3, -0.4, 0.5, 0.6),
-                      joint_velocities_rad_s=(0.01, -0.02, 0.03, -0.04, 0.05, 0.06),
-                      camera_position_m=tuple(position), camera_quat_wxyz=tuple(matrix_to_quat_wxyz(rotation)),
-                      mode="running")
+    return RobotState(
+        stamp_ns=stamp_ns,
+        frame_id="base",
+        joint_positions_rad=(0.1, -1.2, 1.3, -0.4, 0.5, 0.6),
+        joint_velocities_rad_s=(0.01, -0.02, 0.03, -0.04, 0.05, 0.06),
+        camera_position_m=tuple(position),
+        camera_quat_wxyz=tuple(matrix_to_quat_wxyz(rotation)),
+        mode="running",
+    )
 
 
-def observation(stamp_ns: int, t: float, state: RobotState, seq: int, rng: np.random.Generator,
-                camera: str = "cam0", path_t: float | None = None) -> FingertipObservation:
+def observation(
+    stamp_ns: int,
+    t: float,
+    state: RobotState,
+    seq: int,
+    rng: np.random.Generator,
+    camera: str = "cam0",
+    path_t: float | None = None,
+) -> FingertipObservation:
     """A noisy observation of the table path's fingertip from the camera pose of ``state``."""
     position = np.array(state.camera_position_m)
     from laif.common.geometry import quat_wxyz_to_matrix
@@ -77,9 +89,17 @@ def observation(stamp_ns: int, t: float, state: RobotState, seq: int, rng: np.ra
     u, v = project(point_c, ZED2_HD720_PINHOLE)
     u, v = float(u + rng.normal(0, 2.0)), float(v + rng.normal(0, 2.0))
     depth = float(point_c[2] + rng.normal(0, 0.01))
-    return FingertipObservation(stamp_ns=stamp_ns, frame_id=f"{camera}_optical", camera=camera, seq=seq,
-                                hand_detected=True, hand_score=0.9, pixel_uv_px=(u, v), depth_m=depth,
-                                intrinsics=ZED2_HD720_PINHOLE)
+    return FingertipObservation(
+        stamp_ns=stamp_ns,
+        frame_id=f"{camera}_optical",
+        camera=camera,
+        seq=seq,
+        hand_detected=True,
+        hand_score=0.9,
+        pixel_uv_px=(u, v),
+        depth_m=depth,
+        intrinsics=ZED2_HD720_PINHOLE,
+    )
 
 
 # -- a live session in simulated time ------------------------------------------------------------
@@ -122,10 +142,18 @@ class SyntheticSession:
     records: list[ModelRecord] = field(default_factory=list)
 
 
-def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, reps: int = 2,
-                      duration_s: float = 2.0, cell: str = "synth", seed: int = 0, late_every: int = 4,
-                      late_latency_s: float = 0.06, record_late_arrivals: bool = True,
-                      recorder_delay_s: float = 0.0) -> SyntheticSession:
+def synthetic_session(
+    output: str | Path | IO[bytes],
+    store_dir: str | Path,
+    reps: int = 2,
+    duration_s: float = 2.0,
+    cell: str = "synth",
+    seed: int = 0,
+    late_every: int = 4,
+    late_latency_s: float = 0.06,
+    record_late_arrivals: bool = True,
+    recorder_delay_s: float = 0.0,
+) -> SyntheticSession:
     """Run the real fusion service's code in simulated time and write what a recorder would have recorded.
 
     Robot states at 500 Hz arrive 1 ms after capture, observations at 15 Hz
@@ -145,10 +173,14 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
     from laif.services.fusion.service import FusionService
     from laif.services.fusion.settings import FusionSettings
 
-    settings = FusionSettings(cell=cell, skill="curve", store_dir=Path(store_dir), lag_s=0.03,
-                              cameras=[CameraMount(name="cam0")],
-                              end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0,
-                                   "max_duration_s": 60.0})
+    settings = FusionSettings(
+        cell=cell,
+        skill="curve",
+        store_dir=Path(store_dir),
+        lag_s=0.03,
+        cameras=[CameraMount(name="cam0")],
+        end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0, "max_duration_s": 60.0},
+    )
     bus = _OfflineBus(cell)
     service = FusionService(settings, bus)  # type: ignore[arg-type]
     service.start()
@@ -186,12 +218,22 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
         push(base + k * 5_000_000 + 2_500_000, "step", None)
 
     with RecordingWriter(output) as writer:
-        writer.add_metadata("laif.recording", {"software": "laif", "cell": cell, "keys": [f"laif/{cell}/**"],
-                                               "kind": "synthetic session"})
+        writer.add_metadata(
+            "laif.recording",
+            {"software": "laif", "cell": cell, "keys": [f"laif/{cell}/**"], "kind": "synthetic session"},
+        )
         status = service.status()
-        writer.add_metadata(f"laif.service.{status.service}", {
-            "service": status.service, "version": status.version, "state": status.state,
-            "stamp_ns": str(status.stamp_ns), "settings": status.settings, "counters": status.counters})
+        writer.add_metadata(
+            f"laif.service.{status.service}",
+            {
+                "service": status.service,
+                "version": status.version,
+                "state": status.state,
+                "stamp_ns": str(status.stamp_ns),
+                "settings": status.settings,
+                "counters": status.counters,
+            },
+        )
         messages = 0
         state_key = keys.ROBOT_STATE.key(cell)
         obs_key = keys.FINGERTIP.key(cell, camera="cam0")
@@ -224,14 +266,21 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
                 if getattr(message, "event", None) == "trained":
                     status = service.status()
                     if not record_late_arrivals:
-                        status = status.model_copy(update={"details": {
-                            k: v for k, v in status.details.items()
-                            if k not in ("late_arrivals", "received_through_ns")}})
+                        status = status.model_copy(
+                            update={
+                                "details": {
+                                    k: v
+                                    for k, v in status.details.items()
+                                    if k not in ("late_arrivals", "received_through_ns")
+                                }
+                            }
+                        )
                     writer.write_message(keys.STATUS.key(cell, service=keys.Service.FUSION), status, now, kind="reply")
                     record = service.store.load("curve", message.repetition)  # type: ignore[attr-defined]
                     trained.append(record)
-                    writer.write_message(keys.MODEL.key(cell, skill="curve", repetition=record.repetition), record,
-                                         now, kind="reply")
+                    writer.write_message(
+                        keys.MODEL.key(cell, skill="curve", repetition=record.repetition), record, now, kind="reply"
+                    )
             bus.published.clear()
     late = sum(len(v) for v in service.late_arrivals.values())
     return SyntheticSession(Path(store_dir), reps, late, messages, trained)
@@ -242,8 +291,13 @@ def synthetic_session(output: str | Path | IO[bytes], store_dir: str | Path, rep
 
 def _publisher_main() -> None:
     """The throughput bench's publisher, a process of its own (as the robot bridge is): see :func:`_publish`."""
-    endpoint, key, rate_hz, seconds, count = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), \
-        int(sys.argv[5])
+    endpoint, key, rate_hz, seconds, count = (
+        sys.argv[1],
+        sys.argv[2],
+        float(sys.argv[3]),
+        float(sys.argv[4]),
+        int(sys.argv[5]),
+    )
     with open_session(ZenohSettings(mode="client", connect=[endpoint])) as session:
         publisher = session.declare_publisher(key, encoding="application/json", congestion_control=_BLOCK)
         deadline = time.monotonic() + 10.0
@@ -272,8 +326,10 @@ def _publisher_main() -> None:
             for payload in payloads:
                 put(payload)
             published = count
-        print(json.dumps({"published": published, "began_ns": began_ns,
-                          "publish_s": time.monotonic() - began}), flush=True)
+        print(
+            json.dumps({"published": published, "began_ns": began_ns, "publish_s": time.monotonic() - began}),
+            flush=True,
+        )
         sys.stdin.readline()  # closing the session at once would drop what its queues still hold
         publisher.undeclare()
 
@@ -281,12 +337,29 @@ def _publisher_main() -> None:
 def _publish(endpoint: str, key: str, rate_hz: float, seconds: float, count: int) -> subprocess.Popen[str]:
     """Start the publisher process (robot states at ``rate_hz`` for ``seconds``, or a burst of ``count``)."""
     return subprocess.Popen(
-        [sys.executable, "-c", "from laif.bench.recording import _publisher_main; _publisher_main()", endpoint, key,
-         str(rate_hz), str(seconds), str(count)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-c",
+            "from laif.bench.recording import _publisher_main; _publisher_main()",
+            endpoint,
+            key,
+            str(rate_hz),
+            str(seconds),
+            str(count),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
 
 
-def record_throughput(rates: list[float], seconds: float, foxglove: bool = True,
-                      recorder_class: type[McapRecorder] = McapRecorder, burst: int | None = None) -> dict[str, Any]:
+def record_throughput(
+    rates: list[float],
+    seconds: float,
+    foxglove: bool = True,
+    recorder_class: type[McapRecorder] = McapRecorder,
+    burst: int | None = None,
+) -> dict[str, Any]:
     """For each rate: published vs recorded robot states through a router on loopback.
 
     The publisher is a process of its own (as the robot bridge is; in this one it would take the recorder's
@@ -304,8 +377,9 @@ def record_throughput(rates: list[float], seconds: float, foxglove: bool = True,
         with open_session(settings) as recorder_session:
             for rate in [*rates, 0.0]:
                 buffer = io.BytesIO()
-                recorder = recorder_class(recorder_session, buffer, cell="bench", query_services=False,
-                                          foxglove=foxglove).start()
+                recorder = recorder_class(
+                    recorder_session, buffer, cell="bench", query_services=False, foxglove=foxglove
+                ).start()
                 child = _publish(endpoint, key, rate, seconds, burst or int(max(rates) * seconds))
                 try:
                     assert child.stdout is not None and child.stdin is not None
@@ -325,11 +399,19 @@ def record_throughput(rates: list[float], seconds: float, foxglove: bool = True,
                         child.wait()
                 stats = recorder.stop()
                 raw = [m for m in McapFile(buffer.getvalue()).messages([key])]
-                entry = {"rate_hz": rate, "published": published, "recorded": len(raw), "received": stats.received,
-                         "dropped": stats.dropped_queue_full, "seconds": elapsed,
-                         "publish_seconds": report["publish_s"], "msgs_per_s": published / elapsed,
-                         "mb": sum(len(m.data) for m in raw) / 1e6, "file_mb": len(buffer.getvalue()) / 1e6,
-                         "scene_messages": sum(1 for _ in McapFile(buffer.getvalue()).messages(kinds=["viz"]))}
+                entry = {
+                    "rate_hz": rate,
+                    "published": published,
+                    "recorded": len(raw),
+                    "received": stats.received,
+                    "dropped": stats.dropped_queue_full,
+                    "seconds": elapsed,
+                    "publish_seconds": report["publish_s"],
+                    "msgs_per_s": published / elapsed,
+                    "mb": sum(len(m.data) for m in raw) / 1e6,
+                    "file_mb": len(buffer.getvalue()) / 1e6,
+                    "scene_messages": sum(1 for _ in McapFile(buffer.getvalue()).messages(kinds=["viz"])),
+                }
                 results["rates"].append(entry)
     complete = [e for e in results["rates"] if e["rate_hz"] > 0 and e["recorded"] == e["published"]]
     best = max(complete, key=lambda e: e["msgs_per_s"], default=None)
@@ -378,8 +460,13 @@ def pipeline_recording(seconds: float, cell: str = "bench") -> bytes:
         state = robot_state(stamp, k * 0.002)
         messages.append((stamp + 1_000_000, keys.ROBOT_STATE.key(cell), state))
         if k % 33 == 0:
-            messages.append((stamp + 8_000_000, keys.FINGERTIP.key(cell, camera="cam0"),
-                             observation(stamp, k * 0.002, state, seq, rng)))
+            messages.append(
+                (
+                    stamp + 8_000_000,
+                    keys.FINGERTIP.key(cell, camera="cam0"),
+                    observation(stamp, k * 0.002, state, seq, rng),
+                )
+            )
             seq += 1
     with RecordingWriter(buffer) as writer:
         for log_ns, key, message in sorted(messages, key=lambda m: m[0]):  # receive order, as recorded
@@ -396,8 +483,9 @@ def replay_timing(seconds: float) -> dict[str, float]:
     with router([endpoint]):
         settings = ZenohSettings(mode="client", connect=[endpoint])
         with open_session(settings) as replay_session, open_session(settings) as subscriber_session:
-            subscriber = subscriber_session.declare_subscriber("laif/bench/**",
-                                                               lambda _s: received.append(time.monotonic_ns()))
+            subscriber = subscriber_session.declare_subscriber(
+                "laif/bench/**", lambda _s: received.append(time.monotonic_ns())
+            )
             time.sleep(0.3)
             stats = Replayer(replay_session, data, speed=1.0).run()
             deadline = time.monotonic() + 2.0
@@ -409,11 +497,14 @@ def replay_timing(seconds: float) -> dict[str, float]:
     offset = np.array(received[:n]) - np.array(recorded[:n])
     error_ms = (offset - np.median(offset)) / 1e6
     summary = stats.summary()
-    return {"replay_timing_error_ms_p50": float(np.percentile(np.abs(error_ms), 50)),
-            "replay_timing_error_ms_p99": float(np.percentile(np.abs(error_ms), 99)),
-            "replay_timing_error_ms_max": float(np.abs(error_ms).max()),
-            "replay_lateness_ms_p99": summary["lateness_ms_p99"],
-            "replay_messages": float(len(recorded)), "replay_received": float(len(received))}
+    return {
+        "replay_timing_error_ms_p50": float(np.percentile(np.abs(error_ms), 50)),
+        "replay_timing_error_ms_p99": float(np.percentile(np.abs(error_ms), 99)),
+        "replay_timing_error_ms_max": float(np.abs(error_ms).max()),
+        "replay_lateness_ms_p99": summary["lateness_ms_p99"],
+        "replay_messages": float(len(recorded)),
+        "replay_received": float(len(received)),
+    }
 
 
 def fuse_speed(reps: int, duration_s: float) -> dict[str, Any]:
@@ -426,16 +517,19 @@ def fuse_speed(reps: int, duration_s: float) -> dict[str, Any]:
         result = fuse(path, Path(folder) / "fused")
         elapsed = time.perf_counter() - began
     trained = [r for r in result.repetitions if r.outcome == "trained"]
-    return {"fuse_s_per_repetition": elapsed / max(1, len(trained)),
-            "fuse_repetition_s": duration_s,
-            "fuse_identical": bool(trained) and all(r.identical_to_live for r in trained),
-            "fuse_late_arrivals": session.late_arrivals}
+    return {
+        "fuse_s_per_repetition": elapsed / max(1, len(trained)),
+        "fuse_repetition_s": duration_s,
+        "fuse_identical": bool(trained) and all(r.identical_to_live for r in trained),
+        "fuse_late_arrivals": session.late_arrivals,
+    }
 
 
 def run(quick: bool = False) -> dict[str, Any]:
     seconds = 1.0 if quick else 3.0
-    throughput = record_throughput([5000.0, 20000.0, 50000.0] if quick
-                                   else [10000.0, 20000.0, 35000.0, 50000.0, 60000.0, 75000.0], seconds)
+    throughput = record_throughput(
+        [5000.0, 20000.0, 50000.0] if quick else [10000.0, 20000.0, 35000.0, 50000.0, 60000.0, 75000.0], seconds
+    )
     results: dict[str, Any] = {k: v for k, v in throughput.items() if k != "rates"}
     results["record_rates"] = throughput["rates"]
     results.update(writer_cpu())

@@ -46,8 +46,11 @@ def bench_twist(t: float) -> CameraTwistCommand:
     return CameraTwistCommand(
         stamp_ns=time.time_ns(),
         frame_id="base",
-        linear_m_s=(LINEAR_AMPLITUDE * math.cos(phase), LINEAR_AMPLITUDE * math.sin(phase),
-                    0.5 * LINEAR_AMPLITUDE * math.sin(2.0 * phase)),
+        linear_m_s=(
+            LINEAR_AMPLITUDE * math.cos(phase),
+            LINEAR_AMPLITUDE * math.sin(phase),
+            0.5 * LINEAR_AMPLITUDE * math.sin(2.0 * phase),
+        ),
         angular_rad_s=(0.0, 0.0, ANGULAR_AMPLITUDE * math.cos(phase)),
         sender="bench",
     )
@@ -109,8 +112,9 @@ def run(quick: bool = False) -> dict[str, Any]:
         log_level="WARNING",
         zenoh=client,
         start_joint_positions_rad=REFERENCE_STARTS[1],
-        loop=LoopSettings(statistics_window_s=duration_s + 10.0, realtime_priority=REALTIME_PRIORITY,
-                          cpu_affinity=[last_cpu]),
+        loop=LoopSettings(
+            statistics_window_s=duration_s + 10.0, realtime_priority=REALTIME_PRIORITY, cpu_affinity=[last_cpu]
+        ),
     )
     baseline = host_baseline(settings.loop, 1.0 if quick else 10.0)
     stop = threading.Event()

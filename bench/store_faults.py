@@ -88,13 +88,17 @@ def unwritable(directory: Path) -> Iterator[str]:
         return
     chattr = shutil.which("chattr")
     if chattr is None:
-        raise StoreFaultUnavailable("running as root, which ignores permission bits, and there is no chattr "
-                                    "(e2fsprogs) to make a folder immutable")
+        raise StoreFaultUnavailable(
+            "running as root, which ignores permission bits, and there is no chattr "
+            "(e2fsprogs) to make a folder immutable"
+        )
     result = subprocess.run([chattr, "+i", str(directory)], capture_output=True, text=True, check=False)
     if result.returncode != 0:
-        raise StoreFaultUnavailable(f"chattr +i {directory} failed ({result.stderr.strip() or result.returncode}): "
-                                    "the file system needs inode flags (ext4, xfs, btrfs) and the process "
-                                    "CAP_LINUX_IMMUTABLE")
+        raise StoreFaultUnavailable(
+            f"chattr +i {directory} failed ({result.stderr.strip() or result.returncode}): "
+            "the file system needs inode flags (ext4, xfs, btrfs) and the process "
+            "CAP_LINUX_IMMUTABLE"
+        )
     try:
         yield "chattr +i"
     finally:
@@ -121,9 +125,17 @@ def observation(stamp_ns: int, point_m: np.ndarray, seq: int) -> FingertipObserv
     """An exact observation of ``point_m`` (world) by the fixed camera."""
     point_c = CAMERA_ROTATION.T @ (point_m - CAMERA_POSITION_M)
     u, v = project(point_c, ZED2_HD720_PINHOLE)
-    return FingertipObservation(stamp_ns=stamp_ns, frame_id="camera", camera="camera", seq=seq, hand_detected=True,
-                                hand_score=0.9, pixel_uv_px=(float(u), float(v)), depth_m=float(point_c[2]),
-                                intrinsics=ZED2_HD720_PINHOLE)
+    return FingertipObservation(
+        stamp_ns=stamp_ns,
+        frame_id="camera",
+        camera="camera",
+        seq=seq,
+        hand_detected=True,
+        hand_score=0.9,
+        pixel_uv_px=(float(u), float(v)),
+        depth_m=float(point_c[2]),
+        intrinsics=ZED2_HD720_PINHOLE,
+    )
 
 
 class _Operator:
@@ -149,9 +161,12 @@ class _Operator:
         return repetition, self.client.wait_for_event(repetition, ("trained", "aborted"), 10.0)
 
 
-def store_failure_figures(folder: Path | None = None, repetitions: int = 6,
-                          failing: tuple[tuple[int, int], ...] = ((2, 3), (5, 5)),
-                          duration_s: float = 0.3) -> dict[str, Any]:
+def store_failure_figures(
+    folder: Path | None = None,
+    repetitions: int = 6,
+    failing: tuple[tuple[int, int], ...] = ((2, 3), (5, 5)),
+    duration_s: float = 0.3,
+) -> dict[str, Any]:
     """Run a fusion service through repetitions while its store fails for some of them; count lost models.
 
     Parameters
@@ -183,20 +198,40 @@ def store_failure_figures(folder: Path | None = None, repetitions: int = 6,
             raise StoreFaultUnavailable(reason)
         endpoint = free_loopback_endpoint()
         with router([endpoint]):
-            return _run(Path(scratch) / "models", ZenohSettings(mode="client", connect=[endpoint]),
-                        repetitions, failing, duration_s)
+            return _run(
+                Path(scratch) / "models",
+                ZenohSettings(mode="client", connect=[endpoint]),
+                repetitions,
+                failing,
+                duration_s,
+            )
 
 
-def _run(store_dir: Path, zenoh_settings: ZenohSettings, repetitions: int,
-         failing: tuple[tuple[int, int], ...], duration_s: float) -> dict[str, Any]:
-    settings = FusionSettings(cell=CELL, skill=SKILL, store_dir=store_dir, zenoh=zenoh_settings,
-                              cameras=[CameraMount(name="camera", mount="fixed",
-                                                   position_m=tuple(CAMERA_POSITION_M),  # type: ignore[arg-type]
-                                                   quat_wxyz=tuple(matrix_to_quat_wxyz(CAMERA_ROTATION)))],  # type: ignore[arg-type]
-                              scene_centre_m=tuple(SCENE_CENTRE_M),  # type: ignore[arg-type]
-                              end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0,
-                                   "max_duration_s": 10.0},
-                              store_retry_s=0.2, log_level="WARNING")
+def _run(
+    store_dir: Path,
+    zenoh_settings: ZenohSettings,
+    repetitions: int,
+    failing: tuple[tuple[int, int], ...],
+    duration_s: float,
+) -> dict[str, Any]:
+    settings = FusionSettings(
+        cell=CELL,
+        skill=SKILL,
+        store_dir=store_dir,
+        zenoh=zenoh_settings,
+        cameras=[
+            CameraMount(
+                name="camera",
+                mount="fixed",
+                position_m=tuple(CAMERA_POSITION_M),  # type: ignore[arg-type]
+                quat_wxyz=tuple(matrix_to_quat_wxyz(CAMERA_ROTATION)),
+            )
+        ],  # type: ignore[arg-type]
+        scene_centre_m=tuple(SCENE_CENTRE_M),  # type: ignore[arg-type]
+        end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0, "max_duration_s": 10.0},
+        store_retry_s=0.2,
+        log_level="WARNING",
+    )
     stop = threading.Event()
     codes: list[int] = []
     errors: list[BaseException] = []
@@ -232,8 +267,12 @@ def _run(store_dir: Path, zenoh_settings: ZenohSettings, repetitions: int,
                             failed_repetitions.add(repetition)
                     if any(last == index for _, last in failing):
                         fault.close()  # writable again: the pending models must now reach the disk
-            _wait(lambda: not operator.client.status(keys.Service.FUSION).details["pending_writes"], 10.0,
-                  "the pending writes", errors)
+            _wait(
+                lambda: not operator.client.status(keys.Service.FUSION).details["pending_writes"],
+                10.0,
+                "the pending writes",
+                errors,
+            )
             failures = int(operator.client.status(keys.Service.FUSION).details["store_failures"])
         finally:
             stop.set()
@@ -242,9 +281,14 @@ def _run(store_dir: Path, zenoh_settings: ZenohSettings, repetitions: int,
         raise LaifError(f"store faults bench: the fusion service failed: {errors[0]!r}") from errors[0]
     store = ModelStore(store_dir)
     lost = sum(1 for repetition, record in trained.items() if not _on_disk(store, record))
-    return {"store_failures_lost_models": lost, "store_failures": failures,
-            "store_failures_failed_repetitions": len(failed_repetitions), "store_failures_trained": len(trained),
-            "store_failures_service_exit": codes[0] if codes else None, "store_failures_method": method}
+    return {
+        "store_failures_lost_models": lost,
+        "store_failures": failures,
+        "store_failures_failed_repetitions": len(failed_repetitions),
+        "store_failures_trained": len(trained),
+        "store_failures_service_exit": codes[0] if codes else None,
+        "store_failures_method": method,
+    }
 
 
 def _on_disk(store: ModelStore, record: ModelRecord) -> bool:

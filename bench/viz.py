@@ -49,7 +49,6 @@ MESSAGE_DATA = 0x01
 ROWS = ("mean_det_P", "rms_error_m", "live_rms_error_m")
 
 
-
 class FoxgloveClient:
     """A Foxglove WebSocket client (the protocol's JSON control and binary message frames) subscribed to every
     advertised channel; counts each channel's messages and the /tf frames' age on arrival."""
@@ -103,8 +102,14 @@ class FoxgloveClient:
 
 def run_demo(folder: Path, view: bool, reps: int, duration_s: float) -> dict[str, Any]:
     """One experiment; with ``view``: laif viz, a client and the recorder's live scene."""
-    options = DemoOptions(out=folder, reps=reps, experiments=(EXPERIMENT,), path_duration_s=duration_s,
-                          record_scene=view, viz_port=free_loopback_port() if view else None)
+    options = DemoOptions(
+        out=folder,
+        reps=reps,
+        experiments=(EXPERIMENT,),
+        path_duration_s=duration_s,
+        record_scene=view,
+        viz_port=free_loopback_port() if view else None,
+    )
     rows, cpu_s, wall_s = [], 0.0, 0.0
     client = None
     with pipeline(EXPERIMENT, options, lambda _m: None) as (launcher, operator, recorder):

@@ -146,8 +146,9 @@ class ClosedLoop:
         self.backend = SimBackend(SimBackendConfig(spin_s=0.0), start_q, PERIOD_S, clock=self.clock)
         self.backend.connect()
         self.sent: FloatArray = np.zeros(6)
-        self.lower, self.upper = camera_region(limits.min_camera_height_m, limits.arrays.workspace_lower_m,
-                                               limits.arrays.workspace_upper_m)
+        self.lower, self.upper = camera_region(
+            limits.min_camera_height_m, limits.arrays.workspace_lower_m, limits.arrays.workspace_upper_m
+        )
         self.figures = SequenceFigures()
         self.position = self._observe()
 
@@ -170,8 +171,11 @@ class ClosedLoop:
 
     def cycle(self, twist: FloatArray) -> FloatArray:
         """One loop cycle following ``twist`` (6,); returns the commanded camera velocity ``J_v qdot`` (3,)."""
-        state = self._step(lambda reading, state: limit_command(
-            self.limits, reading.q, state.position, state.jacobian, twist, self.sent, PERIOD_S))
+        state = self._step(
+            lambda reading, state: limit_command(
+                self.limits, reading.q, state.position, state.jacobian, twist, self.sent, PERIOD_S
+            )
+        )
         velocity = state.jacobian[:3] @ self.sent
         allowed = allowed_linear(state.position, twist[:3], self.lower, self.upper)
         at_face = face_distances(state.position, self.lower, self.upper).min() <= AT_FACE_M
@@ -182,8 +186,11 @@ class ClosedLoop:
     def brake(self, cycles: int) -> None:
         """``cycles`` loop cycles that find no fresh twist: the watchdog brakes as the robot loop does."""
         for _ in range(cycles):
-            self._step(lambda reading, state: brake_command(
-                self.limits, reading.q, state.position, state.jacobian, self.sent, PERIOD_S))
+            self._step(
+                lambda reading, state: brake_command(
+                    self.limits, reading.q, state.position, state.jacobian, self.sent, PERIOD_S
+                )
+            )
 
     def stall(self, seconds: float) -> None:
         """The loop does not run for ``seconds``: the arm keeps heading for the last command."""
@@ -317,8 +324,13 @@ def hostile_twist_figures(
     breach, frozen, cycles, probes = 0.0, 0, 0, []
     for seed in range(seeds):
         rng = np.random.default_rng(seed)
-        figures = run_sequence(hostile_bursts(rng, bursts, limits.command_timeout_s),
-                               REFERENCE_STARTS[seed % len(REFERENCE_STARTS)], rng, limits, kinematics)
+        figures = run_sequence(
+            hostile_bursts(rng, bursts, limits.command_timeout_s),
+            REFERENCE_STARTS[seed % len(REFERENCE_STARTS)],
+            rng,
+            limits,
+            kinematics,
+        )
         breach = max(breach, figures.breach_max_m)
         frozen += figures.frozen_cycles
         cycles += figures.cycles

@@ -111,13 +111,19 @@ class OperatorClient:
 
     # -- the robot -----------------------------------------------------------------------------------
 
-    def move_to(self, joints: Sequence[float] | None = None, timeout_s: float = 60.0,
-                speed_scale: float = 1.0) -> CommandReply:
+    def move_to(
+        self, joints: Sequence[float] | None = None, timeout_s: float = 60.0, speed_scale: float = 1.0
+    ) -> CommandReply:
         """Move the robot to ``joints`` (6, rad), or without them to the bridge's start configuration
         (its setting ``start_joint_positions_rad``), and wait until it is there and at rest."""
         target = None if joints is None else tuple(float(q) for q in joints)
-        reply = self._command(ROBOT_BRIDGE, keys.ROBOT_COMMAND.key(self.cell), RobotCommand.from_fields(
-            stamp_ns=time.time_ns(), action="move_to", joint_positions_rad=target, speed_scale=speed_scale))
+        reply = self._command(
+            ROBOT_BRIDGE,
+            keys.ROBOT_COMMAND.key(self.cell),
+            RobotCommand.from_fields(
+                stamp_ns=time.time_ns(), action="move_to", joint_positions_rad=target, speed_scale=speed_scale
+            ),
+        )
         accepted_s = time.monotonic()
         deadline = accepted_s + timeout_s
         while time.monotonic() < deadline:
@@ -125,8 +131,11 @@ class OperatorClient:
                 return reply
             time.sleep(0.02)
         where = "its start configuration" if target is None else f"{target}"
-        raise OperatorError(ROBOT_BRIDGE, keys.ROBOT_STATE.key(self.cell),
-                            f"the robot did not reach {where} at rest within {timeout_s:.0f} s")
+        raise OperatorError(
+            ROBOT_BRIDGE,
+            keys.ROBOT_STATE.key(self.cell),
+            f"the robot did not reach {where} at rest within {timeout_s:.0f} s",
+        )
 
     def _arrived(self, target: tuple[float, ...] | None, accepted_s: float) -> bool:
         """Whether the newest state shows the robot at rest at ``target`` (without one: after the move began)."""
@@ -147,8 +156,9 @@ class OperatorClient:
         return self._robot_command("resume")
 
     def _robot_command(self, action: Literal["stop", "resume"]) -> CommandReply:
-        return self._command(ROBOT_BRIDGE, keys.ROBOT_COMMAND.key(self.cell),
-                             RobotCommand(stamp_ns=time.time_ns(), action=action))
+        return self._command(
+            ROBOT_BRIDGE, keys.ROBOT_COMMAND.key(self.cell), RobotCommand(stamp_ns=time.time_ns(), action=action)
+        )
 
     # -- repetitions ---------------------------------------------------------------------------------
 
@@ -171,14 +181,14 @@ class OperatorClient:
 
     def _repetition_command(self, action: Literal["start", "stop", "abort"]) -> RepetitionReply:
         key = keys.REPETITION_COMMAND.key(self.cell)
-        reply = self._command(FUSION, key, RepetitionCommand(stamp_ns=time.time_ns(), action=action,
-                                                             skill=self.skill))
+        reply = self._command(FUSION, key, RepetitionCommand(stamp_ns=time.time_ns(), action=action, skill=self.skill))
         if reply.repetition is None:
             raise OperatorError(FUSION, key, f"the accepted {action} names no repetition: {reply.message!r}")
         return RepetitionReply(reply.repetition, reply.message, reply.stamp_ns)
 
-    def wait_for_event(self, repetition: int, event: EventName | tuple[EventName, ...],
-                       timeout_s: float) -> RepetitionEvent:
+    def wait_for_event(
+        self, repetition: int, event: EventName | tuple[EventName, ...], timeout_s: float
+    ) -> RepetitionEvent:
         """The first ``event`` (or one of several) of ``repetition`` since this client last started it.
 
         An ``aborted`` event that is not among those awaited raises :class:`OperatorError` with its reason, and
@@ -188,12 +198,20 @@ class OperatorClient:
         found = self._wait_for(repetition, awaited, timeout_s)
         if found is None:
             names = " or ".join(f"'{name}'" for name in awaited)
-            raise OperatorError(FUSION, keys.REPETITION_EVENT.key(self.cell),
-                                f"no {names} event for repetition {repetition} within {timeout_s:.0f} s")
+            raise OperatorError(
+                FUSION,
+                keys.REPETITION_EVENT.key(self.cell),
+                f"no {names} event for repetition {repetition} within {timeout_s:.0f} s",
+            )
         return found
 
-    def stop_after(self, repetition: int, wait_s: float | None, timeout_s: float = 10.0,
-                   stop_requested: threading.Event | None = None) -> RepetitionEvent:
+    def stop_after(
+        self,
+        repetition: int,
+        wait_s: float | None,
+        timeout_s: float = 10.0,
+        stop_requested: threading.Event | None = None,
+    ) -> RepetitionEvent:
         """Let the data end ``repetition`` (fusion's end detection) for up to ``wait_s`` (None: as long as it
         takes), else stop it then; ``stop_requested`` (the operator's Enter) stops it at once.
 
@@ -218,14 +236,17 @@ class OperatorClient:
         deadline = time.monotonic() + timeout_s
         with self._lock:
             while True:
-                for candidate in self._events[self._first_event_of.get(repetition, 0):]:
+                for candidate in self._events[self._first_event_of.get(repetition, 0) :]:
                     if candidate.repetition != repetition:
                         continue
                     if candidate.event in awaited:
                         return candidate
                     if candidate.event == "aborted":
-                        raise OperatorError(FUSION, keys.REPETITION_EVENT.key(self.cell),
-                                            f"repetition {repetition} was aborted: {candidate.reason}")
+                        raise OperatorError(
+                            FUSION,
+                            keys.REPETITION_EVENT.key(self.cell),
+                            f"repetition {repetition} was aborted: {candidate.reason}",
+                        )
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return None
@@ -267,11 +288,13 @@ class OperatorClient:
             raise OperatorError(service, key, f"{request.action} refused: {reply.message}")
         return reply
 
-    def _query(self, service: str, key: str, reply_model: type[R], request: Message | None,
-               timeout_s: float | None) -> R:
+    def _query(
+        self, service: str, key: str, reply_model: type[R], request: Message | None, timeout_s: float | None
+    ) -> R:
         try:
-            replies = self.bus.query(key, reply_model, request,
-                                     timeout_s=self.command_timeout_s if timeout_s is None else timeout_s)
+            replies = self.bus.query(
+                key, reply_model, request, timeout_s=self.command_timeout_s if timeout_s is None else timeout_s
+            )
         except QueryFailed as exc:
             raise OperatorError(service, key, "; ".join(exc.errors)) from None
         if len(replies) != 1:

@@ -46,8 +46,9 @@ def _interpolate_rows(rows: FloatArray, position: FloatArray) -> FloatArray:  # 
     return out
 
 
-def model_at_phase(x1: FloatArray, Q: FloatArray, phase_s: FloatArray, phase_std_s: FloatArray,
-                   tick_s: float) -> tuple[FloatArray, FloatArray]:
+def model_at_phase(
+    x1: FloatArray, Q: FloatArray, phase_s: FloatArray, phase_std_s: FloatArray, tick_s: float
+) -> tuple[FloatArray, FloatArray]:
     """The model at phase estimates: its prediction there and its covariance widened by the phase's spread.
 
     An uncertain phase (std ``sigma``) spreads the prediction along the path by ``sigma v``, ``v = dx1/dtau``,
@@ -68,14 +69,14 @@ def model_at_phase(x1: FloatArray, Q: FloatArray, phase_s: FloatArray, phase_std
     x1 = np.ascontiguousarray(x1, dtype=float)
     Q9 = np.ascontiguousarray(np.asarray(Q, dtype=float).reshape(-1, 9))
     where = np.asarray(phase_s, dtype=float).reshape(-1) / tick_s
-    prediction, covariance = _model_at_phase(x1, Q9, where, np.asarray(phase_std_s, dtype=float).reshape(-1),
-                                             tick_s)
+    prediction, covariance = _model_at_phase(x1, Q9, where, np.asarray(phase_std_s, dtype=float).reshape(-1), tick_s)
     return prediction, covariance.reshape(-1, 3, 3)
 
 
 @njit(cache=True)
-def _model_at_phase(x1: FloatArray, Q9: FloatArray, where: FloatArray, std: FloatArray,
-                    tick_s: float) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+def _model_at_phase(
+    x1: FloatArray, Q9: FloatArray, where: FloatArray, std: FloatArray, tick_s: float
+) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
     prediction = _interpolate_rows(x1, where)
     velocity = (_interpolate_rows(x1, where + 0.5) - _interpolate_rows(x1, where - 0.5)) / tick_s
     covariance = _interpolate_rows(Q9, where)
@@ -87,8 +88,9 @@ def _model_at_phase(x1: FloatArray, Q9: FloatArray, where: FloatArray, std: Floa
     return prediction, covariance
 
 
-def motion_over_age(path: FloatArray, phase_s: FloatArray, rate: FloatArray, age_s: FloatArray,
-                    valid: np.ndarray, tick_s: float) -> FloatArray:
+def motion_over_age(
+    path: FloatArray, phase_s: FloatArray, rate: FloatArray, age_s: FloatArray, valid: np.ndarray, tick_s: float
+) -> FloatArray:
     """The motion along a model's path over each measurement's age, at the tick's phase and rate.
 
     Parameters
@@ -103,14 +105,20 @@ def motion_over_age(path: FloatArray, phase_s: FloatArray, rate: FloatArray, age
     -------
     (n, K, 3) ``path(phase) - path(phase - rate age)``, the earlier phase held in ``[0, (N - 1) tick_s]``.
     """
-    return _motion_over_age(np.ascontiguousarray(path, dtype=float), np.asarray(phase_s, dtype=float),
-                            np.asarray(rate, dtype=float), np.asarray(age_s, dtype=float),
-                            np.asarray(valid, dtype=np.bool_), tick_s)
+    return _motion_over_age(
+        np.ascontiguousarray(path, dtype=float),
+        np.asarray(phase_s, dtype=float),
+        np.asarray(rate, dtype=float),
+        np.asarray(age_s, dtype=float),
+        np.asarray(valid, dtype=np.bool_),
+        tick_s,
+    )
 
 
 @njit(cache=True)
-def _motion_over_age(path: FloatArray, phase_s: FloatArray, rate: FloatArray, age_s: FloatArray,
-                     valid: np.ndarray, tick_s: float) -> FloatArray:  # pragma: no cover - compiled
+def _motion_over_age(
+    path: FloatArray, phase_s: FloatArray, rate: FloatArray, age_s: FloatArray, valid: np.ndarray, tick_s: float
+) -> FloatArray:  # pragma: no cover - compiled
     n, k = age_s.shape
     end_s = (path.shape[0] - 1) * tick_s
     now = _interpolate_rows(path, phase_s / tick_s)
@@ -128,8 +136,9 @@ def _motion_over_age(path: FloatArray, phase_s: FloatArray, rate: FloatArray, ag
     return motion
 
 
-def phase_at_ticks(observation_t_s: FloatArray, observation_phase_s: FloatArray, ticks: int,
-                   tick_s: float) -> FloatArray:
+def phase_at_ticks(
+    observation_t_s: FloatArray, observation_phase_s: FloatArray, ticks: int, tick_s: float
+) -> FloatArray:
     """The phase map on a repetition's ticks from its value at the observations.
 
     Parameters
@@ -203,8 +212,16 @@ class AlignedModel:
     Q_m2: FloatArray
 
 
-def aligned_model(model: PhaseModel, x1: FloatArray, Q: FloatArray, observation_t_s: FloatArray,
-                  points: FloatArray, information: FloatArray, ticks: int, tick_s: float) -> AlignedModel:
+def aligned_model(
+    model: PhaseModel,
+    x1: FloatArray,
+    Q: FloatArray,
+    observation_t_s: FloatArray,
+    points: FloatArray,
+    information: FloatArray,
+    ticks: int,
+    tick_s: float,
+) -> AlignedModel:
     """The model on a finished repetition's ticks, aligned by all of its observations (forward-backward).
 
     Between the first and the last observation the prior is the model over the smoothed phase posterior
@@ -241,14 +258,18 @@ def repetition_duration_s(tick_phase_s: FloatArray, model_duration_s: float, tic
     return float((high - low) * tick_s / 0.9)
 
 
-def resting_point(prior_m: FloatArray, prior_covariance_m2: FloatArray, points: FloatArray,
-                  information: FloatArray) -> tuple[FloatArray, FloatArray]:
+def resting_point(
+    prior_m: FloatArray, prior_covariance_m2: FloatArray, points: FloatArray, information: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Where a hand at rest is: one point, the model's ``N(prior_m, prior_covariance_m2)`` there fused once
     with all of the (K, 3) observations of the rest and their (K, 3, 3) information (eq. 2 with K
     measurements: ``P = (Q^-1 + sum L_k)^-1``, ``x = P (Q^-1 x1 + sum L_k p_k)``). Fusing tick by tick and
     averaging instead would count the prior once per tick and each held frame many times. Returns (3,) and
     (3, 3)."""
-    [point], [covariance] = fuse_batch(np.asarray(prior_m, dtype=float)[None],
-                                       np.asarray(prior_covariance_m2, dtype=float)[None],
-                                       np.asarray(points, dtype=float)[None], np.asarray(information, dtype=float)[None])
+    [point], [covariance] = fuse_batch(
+        np.asarray(prior_m, dtype=float)[None],
+        np.asarray(prior_covariance_m2, dtype=float)[None],
+        np.asarray(points, dtype=float)[None],
+        np.asarray(information, dtype=float)[None],
+    )
     return point, covariance

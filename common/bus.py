@@ -52,12 +52,17 @@ class ZenohSettings(BaseModel):
         default=None, description="A Zenoh JSON5 configuration applied first (TLS, access control...)."
     )
     max_message_size_bytes: int = Field(
-        default=MAX_MESSAGE_SIZE_BYTES, ge=64 * 1024,
+        default=MAX_MESSAGE_SIZE_BYTES,
+        ge=64 * 1024,
         description="Zenoh drops a received message larger than this before it reaches Python (Zenoh's own "
-                    "default is 1 GiB); each key's receiver bounds its payloads further.")
+        "default is 1 GiB); each key's receiver bounds its payloads further.",
+    )
     lease_ms: int = Field(
-        default=LEASE_MS, ge=500, le=60_000,
-        description="A peer silent this long is gone: its liveliness tokens vanish (Zenoh's default is 10 s).")
+        default=LEASE_MS,
+        ge=500,
+        le=60_000,
+        description="A peer silent this long is gone: its liveliness tokens vanish (Zenoh's default is 10 s).",
+    )
 
 
 def make_config(settings: ZenohSettings) -> zenoh.Config:
@@ -152,7 +157,9 @@ class Bus:
         self.counters = Counters()
         self.logger = logger or logging.getLogger("laif.bus")
         self._warn = RateLimitedLog(self.logger)
-        self._declared: list[zenoh.Publisher | zenoh.Subscriber[None] | zenoh.Queryable[None] | zenoh.LivelinessToken] = []
+        self._declared: list[
+            zenoh.Publisher | zenoh.Subscriber[None] | zenoh.Queryable[None] | zenoh.LivelinessToken
+        ] = []
 
     def __enter__(self) -> Bus:
         return self
@@ -285,8 +292,9 @@ def bounded_payload(payload: zenoh.ZBytes, model: type[Message]) -> bytes:
     """
     size = len(payload)
     if size > model.MAX_PAYLOAD_BYTES:
-        raise OversizedPayload(model.__name__, "", f"<{size} bytes>",
-                               f"payload of {size} bytes exceeds {model.MAX_PAYLOAD_BYTES} bytes")
+        raise OversizedPayload(
+            model.__name__, "", f"<{size} bytes>", f"payload of {size} bytes exceeds {model.MAX_PAYLOAD_BYTES} bytes"
+        )
     return payload.to_bytes()
 
 

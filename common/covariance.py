@@ -60,27 +60,39 @@ class CovarianceSettings(CameraNoise):
     sigma_v_px: float = Field(default=40.0, gt=0, allow_inf_nan=False, description="Pixel noise std along v.")
     sigma_depth_m: float = Field(default=0.3, gt=0, allow_inf_nan=False, description="Depth noise std.")
     model: CovarianceModel = Field(
-        default="ray", description="'ray': exact second moments; 'diagonal': their diagonal (reference code).")
+        default="ray", description="'ray': exact second moments; 'diagonal': their diagonal (reference code)."
+    )
     occlusion_factor: float = Field(
-        default=2.0, ge=1.0, allow_inf_nan=False,
-        description="Covariance multiplier of an occluded observation (the paper's 2^mu).")
-    depth_min_m: float = Field(default=0.2, gt=0, allow_inf_nan=False,
-                               description="Depths below this count as missing.")
+        default=2.0,
+        ge=1.0,
+        allow_inf_nan=False,
+        description="Covariance multiplier of an occluded observation (the paper's 2^mu).",
+    )
+    depth_min_m: float = Field(
+        default=0.2, gt=0, allow_inf_nan=False, description="Depths below this count as missing."
+    )
     depth_max_m: float = Field(default=20.0, gt=0, description="Depths above this count as missing.")
     nominal_depth_m: float = Field(
-        default=1.0, gt=0, allow_inf_nan=False,
+        default=1.0,
+        gt=0,
+        allow_inf_nan=False,
         description="Depth at which a missing-depth observation is placed on its ray when no prediction gives "
-                    "one; it sets the lateral information (pixel noise times depth).")
+        "one; it sets the lateral information (pixel noise times depth).",
+    )
     missing_depth_ray_sigma_m: float = Field(
-        default=math.inf, gt=0,
+        default=math.inf,
+        gt=0,
         description="Std along the ray of an observation without depth: inf gives it no information there; "
-                    "a finite value makes the information invertible at the price of a weak pull towards the "
-                    "nominal depth.")
+        "a finite value makes the information invertible at the price of a weak pull towards the "
+        "nominal depth.",
+    )
 
     use_identified_noise: bool = Field(
-        default=True, description="Use the noise an observation carries (its camera's, identified by `laif "
-                                  "calibrate noise`) instead of the sigmas here; false: always these (the "
-                                  "paper's conservative choice by default).")
+        default=True,
+        description="Use the noise an observation carries (its camera's, identified by `laif "
+        "calibrate noise`) instead of the sigmas here; false: always these (the "
+        "paper's conservative choice by default).",
+    )
 
     @model_validator(mode="after")
     def _depth_range(self) -> CovarianceSettings:
@@ -196,7 +208,9 @@ def _positive_depth_points(points: FloatArray, name: str) -> FloatArray:
 
 
 def camera_covariance(
-    points: FloatArray, intrinsics: CameraIntrinsics, settings: CovarianceSettings,
+    points: FloatArray,
+    intrinsics: CameraIntrinsics,
+    settings: CovarianceSettings,
     occluded: bool | NDArrayBool = False,
 ) -> FloatArray:
     """Camera-frame covariance of back-projected points (model from ``settings``).
@@ -231,7 +245,9 @@ def camera_covariance(
 
 
 def camera_covariance_derivative(
-    points: FloatArray, intrinsics: CameraIntrinsics, settings: CovarianceSettings,
+    points: FloatArray,
+    intrinsics: CameraIntrinsics,
+    settings: CovarianceSettings,
     occluded: bool | NDArrayBool = False,
 ) -> FloatArray:
     """Derivative of :func:`camera_covariance` with respect to the camera-frame point.
@@ -325,8 +341,11 @@ def _missing_depth_information(
     v2 = np.cross(unit_ray, v1)
     basis = np.stack([v1, v2], axis=-1)  # (..., 3, 2)
     lateral = np.stack(
-        [(settings.sigma_u_px / intrinsics.fx_px * depth) ** 2, (settings.sigma_v_px / intrinsics.fy_px * depth) ** 2,
-         np.zeros_like(depth)],
+        [
+            (settings.sigma_u_px / intrinsics.fx_px * depth) ** 2,
+            (settings.sigma_v_px / intrinsics.fy_px * depth) ** 2,
+            np.zeros_like(depth),
+        ],
         axis=-1,
     )
     reduced = np.swapaxes(basis, -1, -2) @ (lateral[..., :, None] * basis)  # (..., 2, 2), SPD

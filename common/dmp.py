@@ -562,8 +562,9 @@ class DMP:
         fields = set(DMPConfig.model_fields)
         options = record["config"]
         if isinstance(options, Mapping) and version == 1:
-            options = {"goal_threshold_m" if name == "goal_threshold" else name: value
-                       for name, value in options.items()}
+            options = {
+                "goal_threshold_m" if name == "goal_threshold" else name: value for name, value in options.items()
+            }
         if not isinstance(options, Mapping) or set(options) != fields:
             raise ValueError(f"config must be a mapping with fields {sorted(fields)}")
         # Strict: a record holds JSON numbers, never strings to be coerced.

@@ -49,11 +49,7 @@ def so3_exp(omega: FloatArray) -> FloatArray:
     s = skew(omega)
     if theta < 1e-8:
         return np.eye(3) + s + 0.5 * s @ s
-    return (
-        np.eye(3)
-        + (np.sin(theta) / theta) * s
-        + ((1.0 - np.cos(theta)) / theta**2) * s @ s
-    )
+    return np.eye(3) + (np.sin(theta) / theta) * s + ((1.0 - np.cos(theta)) / theta**2) * s @ s
 
 
 def so3_log(rotation: FloatArray) -> FloatArray:
@@ -69,9 +65,7 @@ def so3_log(rotation: FloatArray) -> FloatArray:
         axis = b[int(np.argmax(np.diag(b)))]
         axis = axis / np.linalg.norm(axis)
         return theta * axis
-    return theta / (2.0 * np.sin(theta)) * np.array(
-        [r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]
-    )
+    return theta / (2.0 * np.sin(theta)) * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
 
 
 def quat_wxyz_to_matrix(q: FloatArray) -> FloatArray:
@@ -119,7 +113,9 @@ def rotation_2d(theta: float | FloatArray) -> FloatArray:
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
-def look_at_rotation(camera_position: FloatArray, target: FloatArray, up_hint: FloatArray = (0.0, 0.0, 1.0)) -> FloatArray:
+def look_at_rotation(
+    camera_position: FloatArray, target: FloatArray, up_hint: FloatArray = (0.0, 0.0, 1.0)
+) -> FloatArray:
     """World-from-camera rotation of an OpenCV optical frame (z forward, x right, y down) looking at ``target``."""
     z = np.asarray(target, dtype=float) - np.asarray(camera_position, dtype=float)
     z = z / np.linalg.norm(z)

@@ -54,25 +54,30 @@ class HumanSettings(BaseModel):
     pace_max: float = Field(default=1.3, gt=0)
     start_delay_min_s: float = Field(default=-0.3, description="Negative: starts before the start signal.")
     start_delay_max_s: float = 0.8
-    warp_fraction: float = Field(default=0.3, ge=0, lt=1,
-                                 description="Peak relative change of the pace inside a repetition (< 1: monotone).")
+    warp_fraction: float = Field(
+        default=0.3, ge=0, lt=1, description="Peak relative change of the pace inside a repetition (< 1: monotone)."
+    )
     warp_harmonics: int = Field(default=3, ge=1)
     spatial_m: float = Field(default=0.003, ge=0, description="Std of the path's offset on the table, per axis.")
     tremor_m: float = Field(default=0.0005, ge=0, description="Tremor amplitude per axis.")
     tremor_frequency_hz: float = Field(default=9.0, gt=0)
     playback_file: Path | None = Field(
-        default=None, description="kind = playback: CSV or NPY of t_s, x_m, y_m, z_m in the table frame; a "
-                                  "repetition column (or t restarting from 0) splits it into repetitions.")
+        default=None,
+        description="kind = playback: CSV or NPY of t_s, x_m, y_m, z_m in the table frame; a "
+        "repetition column (or t restarting from 0) splits it into repetitions.",
+    )
     first_repetition_same: bool = Field(
-        default=True, description="Repetition 1 at the reference pace: the first model defines the phase.")
+        default=True, description="Repetition 1 at the reference pace: the first model defines the phase."
+    )
 
     @model_validator(mode="after")
     def _ranges(self) -> HumanSettings:
         if self.pace_max < self.pace_min:
             raise ValueError(f"pace_max = {self.pace_max} is below pace_min = {self.pace_min}")
         if self.start_delay_max_s < self.start_delay_min_s:
-            raise ValueError(f"start_delay_max_s = {self.start_delay_max_s} is below "
-                             f"start_delay_min_s = {self.start_delay_min_s}")
+            raise ValueError(
+                f"start_delay_max_s = {self.start_delay_max_s} is below start_delay_min_s = {self.start_delay_min_s}"
+            )
         if self.kind == "playback" and self.playback_file is None:
             raise ValueError("kind = 'playback' needs playback_file")
         return self
@@ -200,8 +205,9 @@ def varied_repetition(path: TablePath, settings: HumanSettings, rng: np.random.G
     )
 
 
-def demonstrations(path: TablePath, settings: HumanSettings, repetitions: int,
-                   rng: np.random.Generator) -> list[Demonstrator]:
+def demonstrations(
+    path: TablePath, settings: HumanSettings, repetitions: int, rng: np.random.Generator
+) -> list[Demonstrator]:
     """The ``repetitions`` demonstrations of one run, drawn from ``rng``.
 
     ``same``: the reference path every time. ``variable``: one draw per
@@ -220,14 +226,22 @@ def demonstrations(path: TablePath, settings: HumanSettings, repetitions: int,
     return drawn
 
 
-def scheduled_repetitions(path: TablePath, timing: Sequence[tuple[float, float]], warp_fraction: float,
-                          rng: np.random.Generator) -> list[Demonstrator]:
+def scheduled_repetitions(
+    path: TablePath, timing: Sequence[tuple[float, float]], warp_fraction: float, rng: np.random.Generator
+) -> list[Demonstrator]:
     """Repetition 1 at the reference pace, then one per ``(pace, start delay s)`` of ``timing``, each
     with a time warp of ``warp_fraction`` and random coefficients."""
     people: list[Demonstrator] = [VariedDemonstration(path)]
     for pace, delay in timing:
-        people.append(VariedDemonstration(path, pace=pace, start_delay_s=delay, warp_fraction=warp_fraction,
-                                          warp_coefficients=warp_coefficients(3, rng)))
+        people.append(
+            VariedDemonstration(
+                path,
+                pace=pace,
+                start_delay_s=delay,
+                warp_fraction=warp_fraction,
+                warp_coefficients=warp_coefficients(3, rng),
+            )
+        )
     return people
 
 
@@ -242,6 +256,7 @@ def load_demonstrations(file: Path) -> list[RecordedDemonstration]:
     SettingsError
         Naming the file and what is wrong with it (setting ``human.playback_file``).
     """
+
     def bad(reason: str) -> SettingsError:
         return SettingsError(f"setting human.playback_file = {str(file)!r}: {reason}")
 

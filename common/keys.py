@@ -86,34 +86,81 @@ class Topic:
 
 PREFIX = "laif/{cell}"
 
-FINGERTIP = Topic("fingertip", PREFIX + "/perception/{camera}/fingertip", FingertipObservation,
-                  doc="Fingertip observations of one camera, camera frame.")
-GROUND_TRUTH = Topic("ground_truth", PREFIX + "/perception/{camera}/ground_truth", GroundTruthPoint,
-                     doc="Simulated fingertip ground truth, world frame (evaluation only).")
-PREVIEW = Topic("preview", PREFIX + "/perception/{camera}/preview", CompressedImage,
-                doc="Annotated JPEG preview of one camera (low rate, Foxglove CompressedImage shape).")
-ROBOT_STATE = Topic("robot_state", PREFIX + "/robot/state", RobotState,
-                    doc="Joint state and camera pose from the robot loop.")
-TWIST = Topic("twist", PREFIX + "/robot/cmd/twist", CameraTwistCommand,
-              doc="Camera twist commands, world frame.")
-JOG = Topic("jog", PREFIX + "/robot/cmd/jog", CameraTwistCommand,
-            doc="The operator's jog twists, world frame; while fresh they take precedence over the viewpoint's.")
-ROBOT_COMMAND = Topic("robot_command", PREFIX + "/robot/cmd", RobotCommand, kind="query", reply=CommandReply,
-                      doc="Move to a joint configuration, stop, resume.")
-ESTIMATE = Topic("estimate", PREFIX + "/fusion/estimate", FusionEstimate,
-                 doc="Fused estimate per tick (decimated).")
-REPETITION_EVENT = Topic("repetition_event", PREFIX + "/fusion/event", RepetitionEvent,
-                         doc="Repetition lifecycle events.")
-REPETITION_COMMAND = Topic("repetition_command", PREFIX + "/fusion/cmd", RepetitionCommand, kind="query",
-                           reply=CommandReply, doc="Start, stop or abort a repetition.")
-MODEL_INDEX = Topic("model_index", PREFIX + "/model", None, kind="query", reply=ModelIndex,
-                    doc="List the stored skills and repetitions.")
-MODEL = Topic("model", PREFIX + "/model/{skill}/{repetition}", None, kind="query", reply=ModelRecord,
-              doc="One stored repetition's DMP and P(t).")
-STATUS = Topic("status", PREFIX + "/status/{service}", None, kind="query", reply=ServiceStatus,
-               doc="A service's counters and settings.")
-ALIVE = Topic("alive", PREFIX + "/alive/{service}", None, kind="liveliness",
-              doc="Liveliness token of a running service.")
+FINGERTIP = Topic(
+    "fingertip",
+    PREFIX + "/perception/{camera}/fingertip",
+    FingertipObservation,
+    doc="Fingertip observations of one camera, camera frame.",
+)
+GROUND_TRUTH = Topic(
+    "ground_truth",
+    PREFIX + "/perception/{camera}/ground_truth",
+    GroundTruthPoint,
+    doc="Simulated fingertip ground truth, world frame (evaluation only).",
+)
+PREVIEW = Topic(
+    "preview",
+    PREFIX + "/perception/{camera}/preview",
+    CompressedImage,
+    doc="Annotated JPEG preview of one camera (low rate, Foxglove CompressedImage shape).",
+)
+ROBOT_STATE = Topic(
+    "robot_state", PREFIX + "/robot/state", RobotState, doc="Joint state and camera pose from the robot loop."
+)
+TWIST = Topic("twist", PREFIX + "/robot/cmd/twist", CameraTwistCommand, doc="Camera twist commands, world frame.")
+JOG = Topic(
+    "jog",
+    PREFIX + "/robot/cmd/jog",
+    CameraTwistCommand,
+    doc="The operator's jog twists, world frame; while fresh they take precedence over the viewpoint's.",
+)
+ROBOT_COMMAND = Topic(
+    "robot_command",
+    PREFIX + "/robot/cmd",
+    RobotCommand,
+    kind="query",
+    reply=CommandReply,
+    doc="Move to a joint configuration, stop, resume.",
+)
+ESTIMATE = Topic("estimate", PREFIX + "/fusion/estimate", FusionEstimate, doc="Fused estimate per tick (decimated).")
+REPETITION_EVENT = Topic(
+    "repetition_event", PREFIX + "/fusion/event", RepetitionEvent, doc="Repetition lifecycle events."
+)
+REPETITION_COMMAND = Topic(
+    "repetition_command",
+    PREFIX + "/fusion/cmd",
+    RepetitionCommand,
+    kind="query",
+    reply=CommandReply,
+    doc="Start, stop or abort a repetition.",
+)
+MODEL_INDEX = Topic(
+    "model_index",
+    PREFIX + "/model",
+    None,
+    kind="query",
+    reply=ModelIndex,
+    doc="List the stored skills and repetitions.",
+)
+MODEL = Topic(
+    "model",
+    PREFIX + "/model/{skill}/{repetition}",
+    None,
+    kind="query",
+    reply=ModelRecord,
+    doc="One stored repetition's DMP and P(t).",
+)
+STATUS = Topic(
+    "status",
+    PREFIX + "/status/{service}",
+    None,
+    kind="query",
+    reply=ServiceStatus,
+    doc="A service's counters and settings.",
+)
+ALIVE = Topic(
+    "alive", PREFIX + "/alive/{service}", None, kind="liveliness", doc="Liveliness token of a running service."
+)
 
 TOPICS: tuple[Topic, ...] = (
     FINGERTIP,

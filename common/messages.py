@@ -98,8 +98,11 @@ def is_symmetric_positive_semidefinite_3x3(rows: tuple[tuple[float, float, float
     minors_1 = (a, e, i)
     minors_2 = (a * e - b * b, a * i - c * c, e * i - f * f)
     determinant = a * (e * i - f * f) - b * (b * i - c * f) + c * (b * f - c * e)
-    return (min(minors_1) >= -tolerance and min(minors_2) >= -tolerance * scale
-            and determinant >= -tolerance * scale * scale)
+    return (
+        min(minors_1) >= -tolerance
+        and min(minors_2) >= -tolerance * scale
+        and determinant >= -tolerance * scale * scale
+    )
 
 
 def _psd(rows: tuple[tuple[float, float, float], ...]) -> tuple[tuple[float, float, float], ...]:
@@ -248,15 +251,18 @@ class FingertipObservation(Message):
     occluder_age_s: float | None = Field(default=None, ge=0, description="Age of the boxes at capture time.")
     intrinsics: CameraIntrinsics
     noise: CameraNoise | None = Field(
-        default=None, description="The camera's identified pixel and depth noise (`laif calibrate noise`), which "
-                                  "fusion and the viewpoint use for this observation; None: not identified.")
+        default=None,
+        description="The camera's identified pixel and depth noise (`laif calibrate noise`), which "
+        "fusion and the viewpoint use for this observation; None: not identified.",
+    )
 
     @field_validator("noise")
     @classmethod
     def _positive_noise(cls, noise: CameraNoise | None) -> CameraNoise | None:
         if noise is not None and not noise.is_positive():
-            raise ValueError("an identified noise must be positive: a zero std would make the observation "
-                             "infinitely confident")
+            raise ValueError(
+                "an identified noise must be positive: a zero std would make the observation infinitely confident"
+            )
         return noise
 
     @field_validator("ray_camera")
@@ -273,8 +279,9 @@ class GroundTruthPoint(Message):
     position_m: Vec3
     repetition: int = Field(ge=0)
     t_s: float = Field(ge=0, description="Time since the start of the human's motion.")
-    reference_time_s: float | None = Field(default=None, description="The true phase: where in the reference "
-                                                                     "stroke the fingertip is (s).")
+    reference_time_s: float | None = Field(
+        default=None, description="The true phase: where in the reference stroke the fingertip is (s)."
+    )
 
 
 class RobotState(Message):
@@ -286,12 +293,16 @@ class RobotState(Message):
     camera_quat_wxyz: QuatWxyz
     mode: Literal["idle", "running", "moving", "stopped", "fault"]
     protective_stop: bool = False
-    read_only: bool = Field(default=False, description="The bridge is in read_only mode (a dry run): it reads the "
-                                                       "robot and never commands it.")
+    read_only: bool = Field(
+        default=False,
+        description="The bridge is in read_only mode (a dry run): it reads the robot and never commands it.",
+    )
     commanded_joint_velocities_rad_s: Joints6 | None = Field(
-        default=None, description="The joint velocity the loop commanded this cycle (read_only: would have "
-                                  "commanded); None when it commanded none (a joint move the robot runs itself, "
-                                  "a safety stop).")
+        default=None,
+        description="The joint velocity the loop commanded this cycle (read_only: would have "
+        "commanded); None when it commanded none (a joint move the robot runs itself, "
+        "a safety stop).",
+    )
 
 
 def _norm_at_most(limit: float, unit: str) -> AfterValidator:
@@ -335,8 +346,10 @@ class FusionEstimate(Message):
     model_covariance_m2: Covariance3 = Field(description="Model covariance Q.")
     measurements: int = Field(ge=0, description="Number of observations fused at this tick.")
     phase_s: float | None = Field(
-        default=None, description="Where in the model this tick is (reference seconds; the model's x1 and Q are "
-                                  "taken there). None: on the clock, tick k against the model's tick k.")
+        default=None,
+        description="Where in the model this tick is (reference seconds; the model's x1 and Q are "
+        "taken there). None: on the clock, tick k against the model's tick k.",
+    )
     phase_std_s: float | None = Field(default=None, ge=0, description="The phase estimate's standard deviation.")
     phase_rate: float | None = Field(default=None, ge=0, description="Model seconds per second at this tick.")
 
@@ -349,19 +362,31 @@ class RepetitionStats(BaseModel):
     ticks: int = Field(ge=0)
     measured_ticks: int = Field(ge=0)
     duration_s: float = Field(ge=0)
-    mean_det_P: float = Field(ge=0, description="Mean over the ticks of det P, m^6: the volume of the fused "
-                                                "estimate's uncertainty ellipsoid, squared, up to a constant.")
+    mean_det_P: float = Field(
+        ge=0,
+        description="Mean over the ticks of det P, m^6: the volume of the fused "
+        "estimate's uncertainty ellipsoid, squared, up to a constant.",
+    )
     max_det_P: float = Field(ge=0)
     skill_uncertainty_m: float | None = Field(
-        default=None, ge=0, description="The learned skill's (the mean motion's) uncertainty, the median over the "
-                                        "phase of sqrt(tr M): it shrinks with every repetition. None: a record "
-                                        "before version 3.")
+        default=None,
+        ge=0,
+        description="The learned skill's (the mean motion's) uncertainty, the median over the "
+        "phase of sqrt(tr M): it shrinks with every repetition. None: a record "
+        "before version 3.",
+    )
     person_spread_m: float | None = Field(
-        default=None, ge=0, description="The person's own spread around it, sqrt(mean tr S): the RMS distance of a "
-                                        "repetition from the mean; it does not shrink. None: not estimated.")
+        default=None,
+        ge=0,
+        description="The person's own spread around it, sqrt(mean tr S): the RMS distance of a "
+        "repetition from the mean; it does not shrink. None: not estimated.",
+    )
     person_spread_dof: float | None = Field(
-        default=None, ge=0, description="How many repetitions' worth of evidence the spread rests on (its "
-                                        "relative standard error is about sqrt(2 / dof)).")
+        default=None,
+        ge=0,
+        description="How many repetitions' worth of evidence the spread rests on (its "
+        "relative standard error is about sqrt(2 / dof)).",
+    )
 
 
 class RepetitionProgress(BaseModel):
@@ -370,20 +395,24 @@ class RepetitionProgress(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    det_P_improvement: float | None = Field(description="1 - mean det P / the previous repetition's; None for "
-                                                        "the first.")
-    size_improvement: float | None = Field(description="1 - (that ratio)^(1/6): how much the uncertainty "
-                                                       "ellipsoid's size shrank.")
+    det_P_improvement: float | None = Field(
+        description="1 - mean det P / the previous repetition's; None for the first."
+    )
+    size_improvement: float | None = Field(
+        description="1 - (that ratio)^(1/6): how much the uncertainty ellipsoid's size shrank."
+    )
     camera_travel_m: float = Field(ge=0)
     camera_rotation_rad: float = Field(ge=0)
-    threshold: float = Field(ge=0, le=1, description="The size improvement below which another repetition "
-                                                     "adds little.")
-    skill_uncertainty_m: float | None = Field(default=None, ge=0,
-                                              description="The skill's uncertainty after it (RepetitionStats).")
+    threshold: float = Field(ge=0, le=1, description="The size improvement below which another repetition adds little.")
+    skill_uncertainty_m: float | None = Field(
+        default=None, ge=0, description="The skill's uncertainty after it (RepetitionStats)."
+    )
     person_spread_m: float | None = Field(default=None, ge=0, description="The person's spread (RepetitionStats).")
-    enough: bool = Field(description="Another repetition would add little: the skill's uncertainty below "
-                                     "enough_skill_to_spread times the person's spread, or, without the spread, "
-                                     "size_improvement < threshold.")
+    enough: bool = Field(
+        description="Another repetition would add little: the skill's uncertainty below "
+        "enough_skill_to_spread times the person's spread, or, without the spread, "
+        "size_improvement < threshold."
+    )
 
 
 class RepetitionEvent(Message):
@@ -394,8 +423,7 @@ class RepetitionEvent(Message):
     event: Literal["started", "stopped", "aborted", "trained", "store_failed"]
     reason: str = Field(default="", max_length=512)
     stats: RepetitionStats | None = None
-    progress: RepetitionProgress | None = Field(default=None, description="On 'trained': the enough-repetitions "
-                                                                          "cue.")
+    progress: RepetitionProgress | None = Field(default=None, description="On 'trained': the enough-repetitions cue.")
 
 
 class RepetitionCommand(Message):
@@ -431,8 +459,9 @@ class CommandReply(Message):
 
     ok: bool
     message: str = Field(default="", max_length=2048)
-    repetition: int | None = Field(default=None, ge=1,
-                                   description="The repetition an accepted start, stop or abort applies to.")
+    repetition: int | None = Field(
+        default=None, ge=1, description="The repetition an accepted start, stop or abort applies to."
+    )
 
 
 class ModelSummary(BaseModel):
@@ -468,53 +497,75 @@ class ModelRecord(Message):
     covariance_dt_s: float = Field(gt=0)
     covariances_m2: list[Covariance3] = Field(min_length=1, max_length=1_000_000)
     fit_residual_m: list[Vec3] = Field(
-        default_factory=list, max_length=1_000_000,
+        default_factory=list,
+        max_length=1_000_000,
         description="DMP fit residual per tick (rollout minus training data); rebuilds Q = P + Q_fit.",
     )
     stats: RepetitionStats
     phase_map_s: list[float] = Field(
-        default_factory=list, max_length=1_000_000,
+        default_factory=list,
+        max_length=1_000_000,
         description="An aligned repetition: the reference time (s) at each of its own ticks (covariance_dt_s "
-                    "apart); covariances_m2 and fit_residual_m are then on the reference ticks, and the DMP's "
-                    "duration is the repetition's own. Empty: fused on the clock, tick k against tick k.")
+        "apart); covariances_m2 and fit_residual_m are then on the reference ticks, and the DMP's "
+        "duration is the repetition's own. Empty: fused on the clock, tick k against tick k.",
+    )
 
     model: ModelSettings | None = Field(
-        default=None, description="How the next repetition's model covariance is built from this record (what "
-                                  "fusion and the viewpoint use); None: a record before version 3 (the reader's).")
+        default=None,
+        description="How the next repetition's model covariance is built from this record (what "
+        "fusion and the viewpoint use); None: a record before version 3 (the reader's).",
+    )
     spread_dt_s: float | None = Field(
-        default=None, gt=0, description="The step, in reference seconds, of the phase grid of the fields below.")
+        default=None, gt=0, description="The step, in reference seconds, of the phase grid of the fields below."
+    )
     person_spread_m2: list[Covariance3] = Field(
-        default_factory=list, max_length=1_000_000,
+        default_factory=list,
+        max_length=1_000_000,
         description="The person's spread S around the mean motion at each phase of the grid (how much a "
-                    "repetition differs from the next; laif.common.spread).")
-    person_spread_dof: list[float] = Field(default_factory=list, max_length=1_000_000,
-                                           description="The evidence S rests on at each phase of the grid.")
+        "repetition differs from the next; laif.common.spread).",
+    )
+    person_spread_dof: list[float] = Field(
+        default_factory=list, max_length=1_000_000, description="The evidence S rests on at each phase of the grid."
+    )
     skill_covariances_m2: list[Covariance3] = Field(
-        default_factory=list, max_length=1_000_000,
+        default_factory=list,
+        max_length=1_000_000,
         description="The skill's (the mean motion's) posterior covariance M at each phase of the grid; the next "
-                    "repetition's prior is M + S (+ the fit residual's).")
+        "repetition's prior is M + S (+ the fit residual's).",
+    )
     observed_information_m2: list[Information3] = Field(
-        default_factory=list, max_length=1_000_000,
+        default_factory=list,
+        max_length=1_000_000,
         description="This repetition's data-only information (the sum of its measurements' inverse covariances) "
-                    "at each phase of the grid; later repetitions estimate the spread from these.")
+        "at each phase of the grid; later repetitions estimate the spread from these.",
+    )
     observed_information_vector: list[Vec3] = Field(
-        default_factory=list, max_length=1_000_000,
-        description="The matching information vector (sum of L p) at each phase of the grid.")
+        default_factory=list,
+        max_length=1_000_000,
+        description="The matching information vector (sum of L p) at each phase of the grid.",
+    )
     observed_phase_s: list[float] = Field(
-        default_factory=list, max_length=1_000_000,
+        default_factory=list,
+        max_length=1_000_000,
         description="This repetition's observations with a depth (not occluded), each once: the reference time of "
-                    "each (its phase at capture); later repetitions sample the spread with them.")
-    observed_points_m: list[Vec3] = Field(default_factory=list, max_length=1_000_000,
-                                          description="Their world points.")
-    observed_covariances_m2: list[Covariance3] = Field(default_factory=list, max_length=1_000_000,
-                                                       description="Their measurement covariances.")
+        "each (its phase at capture); later repetitions sample the spread with them.",
+    )
+    observed_points_m: list[Vec3] = Field(default_factory=list, max_length=1_000_000, description="Their world points.")
+    observed_covariances_m2: list[Covariance3] = Field(
+        default_factory=list, max_length=1_000_000, description="Their measurement covariances."
+    )
 
     @model_validator(mode="after")
     def _phase_map_non_decreasing(self) -> ModelRecord:
         if any(b < a for a, b in zip(self.phase_map_s, self.phase_map_s[1:], strict=False)):
             raise ValueError("phase_map_s must be non-decreasing")
-        grid = {len(self.person_spread_m2), len(self.person_spread_dof), len(self.skill_covariances_m2),
-                len(self.observed_information_m2), len(self.observed_information_vector)}
+        grid = {
+            len(self.person_spread_m2),
+            len(self.person_spread_dof),
+            len(self.skill_covariances_m2),
+            len(self.observed_information_m2),
+            len(self.observed_information_vector),
+        }
         if len(grid) != 1:
             raise ValueError("the spread's fields must all hold one value per phase of the grid")
         if grid != {0} and self.spread_dt_s is None:
@@ -567,9 +618,12 @@ class CompressedImage(Message):
     format: Literal["jpeg", "png"] = "jpeg"
     # contentEncoding: how Foxglove (and any JSON-schema reader) knows the string holds bytes, as in
     # Foxglove's own JSON schema of CompressedImage.
-    data: str = Field(max_length=16_000_000, pattern=r"^[A-Za-z0-9+/]*={0,2}$",
-                      description="Base64 of the compressed image bytes.",
-                      json_schema_extra={"contentEncoding": "base64"})
+    data: str = Field(
+        max_length=16_000_000,
+        pattern=r"^[A-Za-z0-9+/]*={0,2}$",
+        description="Base64 of the compressed image bytes.",
+        json_schema_extra={"contentEncoding": "base64"},
+    )
 
     @field_validator("timestamp")
     @classmethod
@@ -580,13 +634,24 @@ class CompressedImage(Message):
         return timestamp
 
     @classmethod
-    def from_bytes(cls, stamp_ns: int, data: bytes, image_format: Literal["jpeg", "png"] = "jpeg",
-                   frame_id: str = "", camera: str = "camera") -> CompressedImage:
+    def from_bytes(
+        cls,
+        stamp_ns: int,
+        data: bytes,
+        image_format: Literal["jpeg", "png"] = "jpeg",
+        frame_id: str = "",
+        camera: str = "camera",
+    ) -> CompressedImage:
         """The message of compressed ``data`` captured at ``stamp_ns``."""
         sec, nsec = divmod(stamp_ns, 1_000_000_000)
-        return cls.from_fields(stamp_ns=stamp_ns, frame_id=frame_id, camera=camera,
-                               timestamp=FoxgloveTime(sec=sec, nsec=nsec), format=image_format,
-                               data=base64.b64encode(data).decode("ascii"))
+        return cls.from_fields(
+            stamp_ns=stamp_ns,
+            frame_id=frame_id,
+            camera=camera,
+            timestamp=FoxgloveTime(sec=sec, nsec=nsec),
+            format=image_format,
+            data=base64.b64encode(data).decode("ascii"),
+        )
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (

@@ -66,8 +66,10 @@ def prior_from_record(record: ModelRecord, settings: ModelSettings) -> Prior:
     previous ``P``; plus ``Q_fit`` with the consistent rule (:class:`~laif.common.settings.ModelSettings`).
     """
     if not math.isclose(record.covariance_dt_s, settings.tick_s):
-        raise ValueError(f"model {record.skill}/{record.repetition} was fused at {record.covariance_dt_s} s ticks, "
-                         f"this service ticks at {settings.tick_s} s (setting model.tick_s)")
+        raise ValueError(
+            f"model {record.skill}/{record.repetition} was fused at {record.covariance_dt_s} s ticks, "
+            f"this service ticks at {settings.tick_s} s (setting model.tick_s)"
+        )
     model = record.model or settings
     P = np.asarray(record.covariances_m2, dtype=float)
     residual = np.asarray(record.fit_residual_m, dtype=float) if record.fit_residual_m else None
@@ -77,8 +79,7 @@ def prior_from_record(record: ModelRecord, settings: ModelSettings) -> Prior:
     base = P
     if record.has_spread:
         assert record.spread_dt_s is not None  # the record's validator requires it with the spread
-        spread = np.asarray(record.skill_covariances_m2, dtype=float) + np.asarray(record.person_spread_m2,
-                                                                                     dtype=float)
+        spread = np.asarray(record.skill_covariances_m2, dtype=float) + np.asarray(record.person_spread_m2, dtype=float)
         base = resampled(spread, record.spread_dt_s, n, settings.tick_s)
     dmp = DMP.from_record(record.dmp)
     t = np.arange(n) * settings.tick_s

@@ -63,9 +63,14 @@ class NoiseIdentification:
     drift_px: float
 
     def as_dict(self) -> dict[str, object]:
-        return {"noise": self.noise.model_dump(), "frames": self.frames, "depth_frames": self.depth_frames,
-                "depth_hole_fraction": self.depth_hole_fraction, "relative_std_error": self.relative_std_error,
-                "drift_px": self.drift_px}
+        return {
+            "noise": self.noise.model_dump(),
+            "frames": self.frames,
+            "depth_frames": self.depth_frames,
+            "depth_hole_fraction": self.depth_hole_fraction,
+            "relative_std_error": self.relative_std_error,
+            "drift_px": self.drift_px,
+        }
 
 
 def running_median(t_s: FloatArray, values: FloatArray, window_s: float) -> FloatArray:
@@ -92,8 +97,9 @@ def robust_std(t_s: FloatArray, values: FloatArray, window_s: float) -> tuple[fl
     return sigma, float(trend.max() - trend.min())
 
 
-def identify_camera_noise(observations: Sequence[FingertipObservation], window_s: float = 2.0,
-                          max_drift_px: float = 20.0) -> NoiseIdentification:
+def identify_camera_noise(
+    observations: Sequence[FingertipObservation], window_s: float = 2.0, max_drift_px: float = 20.0
+) -> NoiseIdentification:
     """The camera's noise from the observations of a fingertip held still, with the camera still.
 
     Parameters
@@ -107,20 +113,23 @@ def identify_camera_noise(observations: Sequence[FingertipObservation], window_s
     NoiseIdentificationError
         With fewer than :data:`MIN_FRAMES` frames of the hand or of its depth, or when the hand moved.
     """
-    seen = sorted((o for o in observations if o.hand_detected and o.pixel_uv_px is not None),
-                  key=lambda o: o.stamp_ns)
+    seen = sorted((o for o in observations if o.hand_detected and o.pixel_uv_px is not None), key=lambda o: o.stamp_ns)
     if len(seen) < MIN_FRAMES:
-        raise NoiseIdentificationError(f"{len(seen)} frames showed the fingertip; at least {MIN_FRAMES} are "
-                                       "needed (hold the fingertip still in view, a few seconds)")
+        raise NoiseIdentificationError(
+            f"{len(seen)} frames showed the fingertip; at least {MIN_FRAMES} are "
+            "needed (hold the fingertip still in view, a few seconds)"
+        )
     t = (np.array([o.stamp_ns for o in seen], dtype=np.int64) - seen[0].stamp_ns) / 1e9
     pixels = np.array([o.pixel_uv_px for o in seen], dtype=float)
     sigma_u, drift_u = robust_std(t, pixels[:, 0], window_s)
     sigma_v, drift_v = robust_std(t, pixels[:, 1], window_s)
     with_depth = np.array([o.depth_m is not None for o in seen])
     if np.count_nonzero(with_depth) < MIN_FRAMES:
-        raise NoiseIdentificationError(f"{np.count_nonzero(with_depth)} of {len(seen)} frames of the fingertip had a "
-                                       f"depth; at least {MIN_FRAMES} are needed (is the fingertip within the "
-                                       "depth camera's range?)")
+        raise NoiseIdentificationError(
+            f"{np.count_nonzero(with_depth)} of {len(seen)} frames of the fingertip had a "
+            f"depth; at least {MIN_FRAMES} are needed (is the fingertip within the "
+            "depth camera's range?)"
+        )
     depths = np.array([o.depth_m for o in seen if o.depth_m is not None], dtype=float)
     sigma_depth, _ = robust_std(t[with_depth], depths, window_s)
     drift = max(drift_u, drift_v)
@@ -128,10 +137,19 @@ def identify_camera_noise(observations: Sequence[FingertipObservation], window_s
     per_window = len(seen) * min(window_s / max(float(t[-1]), 1e-9), 1.0)
     wander = 6.0 * max(sigma_u, sigma_v) * math.sqrt(math.pi / (2.0 * max(per_window, 1.0)))
     if drift > max(max_drift_px, wander):
-        raise NoiseIdentificationError(f"the fingertip moved by {drift:.0f} px during the capture (more than "
-                                       f"{max(max_drift_px, wander):.0f} px): hold it still, with the camera still")
+        raise NoiseIdentificationError(
+            f"the fingertip moved by {drift:.0f} px during the capture (more than "
+            f"{max(max_drift_px, wander):.0f} px): hold it still, with the camera still"
+        )
     floor = 1e-6  # an exact (simulated) camera still has a positive noise
-    noise = CameraNoise(sigma_u_px=max(sigma_u, floor), sigma_v_px=max(sigma_v, floor),
-                        sigma_depth_m=max(sigma_depth, floor))
-    return NoiseIdentification(noise, len(seen), int(depths.size), 1.0 - depths.size / len(seen),
-                               1.0 / math.sqrt(2.0 * (min(len(seen), depths.size) - 1)), drift)
+    noise = CameraNoise(
+        sigma_u_px=max(sigma_u, floor), sigma_v_px=max(sigma_v, floor), sigma_depth_m=max(sigma_depth, floor)
+    )
+    return NoiseIdentification(
+        noise,
+        len(seen),
+        int(depths.size),
+        1.0 - depths.size / len(seen),
+        1.0 / math.sqrt(2.0 * (min(len(seen), depths.size) - 1)),
+        drift,
+    )

@@ -74,19 +74,30 @@ class PhaseSettings(BaseModel):
     late_start_max_s: float = Field(default=2.0, ge=0, description="Longest wait at rest after the start signal.")
     start_sigma_s: float = Field(default=0.2, gt=0, description="Spread of a start on the signal.")
     start_anywhere_weight: float = Field(
-        default=0.3, ge=0, le=1, description="Share of the start belief spread evenly over the whole window "
-                                              "[-late_start_max_s, early_start_max_s]; the rest is on the signal.")
-    early_start_max_s: float = Field(default=0.5, ge=0,
-                                     description="Most model time done before the start signal.")
+        default=0.3,
+        ge=0,
+        le=1,
+        description="Share of the start belief spread evenly over the whole window "
+        "[-late_start_max_s, early_start_max_s]; the rest is on the signal.",
+    )
+    early_start_max_s: float = Field(default=0.5, ge=0, description="Most model time done before the start signal.")
     model_floor_m: float = Field(default=0.005, gt=0, description="Std added to Q: the person's own variation.")
     covariance_window_s: float = Field(
-        default=0.1, ge=0, description="Half-width of the window over which the likelihood averages the model's "
-                                       "information Q^-1 (0: each cell's own Q); see PhaseModel.")
+        default=0.1,
+        ge=0,
+        description="Half-width of the window over which the likelihood averages the model's "
+        "information Q^-1 (0: each cell's own Q); see PhaseModel.",
+    )
     log_det_weight: float = Field(
-        default=0.1, ge=0, le=1, description="Weight of the likelihood's normalisation -1/2 log det(I + L Q') per "
-                                             "observation (1: the Gaussian's); see PhaseModel.")
-    end_radius_m: float = Field(default=0.003, gt=0,
-                                description="The end: the phases from which on the model stays this close to its goal.")
+        default=0.1,
+        ge=0,
+        le=1,
+        description="Weight of the likelihood's normalisation -1/2 log det(I + L Q') per "
+        "observation (1: the Gaussian's); see PhaseModel.",
+    )
+    end_radius_m: float = Field(
+        default=0.003, gt=0, description="The end: the phases from which on the model stays this close to its goal."
+    )
 
 
 @dataclass(frozen=True)
@@ -173,20 +184,28 @@ class PhaseModel:
         target[0] += settings.pause_weight
         in_window = (phase >= first - 1e-12) & (phase <= settings.early_start_max_s)
         on_signal = in_window * np.exp(-0.5 * (phase / settings.start_sigma_s) ** 2)
-        start = (settings.start_anywhere_weight * in_window / in_window.sum()
-                 + (1.0 - settings.start_anywhere_weight) * on_signal / on_signal.sum())
-        covariance = (window_covariance(Q, index, int(round(settings.covariance_window_s / tick_s)))
-                      + settings.model_floor_m**2 * np.eye(3))
+        start = (
+            settings.start_anywhere_weight * in_window / in_window.sum()
+            + (1.0 - settings.start_anywhere_weight) * on_signal / on_signal.sum()
+        )
+        covariance = window_covariance(
+            Q, index, int(round(settings.covariance_window_s / tick_s))
+        ) + settings.model_floor_m**2 * np.eye(3)
         return cls(
-            phase_s=phase, mean_m=np.ascontiguousarray(x1[index]), covariance_m2=covariance,
-            information_m2=np.linalg.inv(covariance), log_det_covariance=np.linalg.slogdet(covariance)[1],
+            phase_s=phase,
+            mean_m=np.ascontiguousarray(x1[index]),
+            covariance_m2=covariance,
+            information_m2=np.linalg.inv(covariance),
+            log_det_covariance=np.linalg.slogdet(covariance)[1],
             log_det_weight=settings.log_det_weight,
             floor_m2=settings.model_floor_m**2,
-            rate=rate, duration_s=duration,
+            rate=rate,
+            duration_s=duration,
             cell_s=settings.cell_s,
             rate_walk_cells2_per_s=settings.rate_walk_per_sqrt_s**2 / (rate[1] - rate[0]) ** 2,
             phase_walk_cells2_per_s=settings.phase_walk_s_per_sqrt_s**2 / settings.cell_s**2,
-            rate_jump_per_s=settings.rate_jump_per_s, jump_target=target,
+            rate_jump_per_s=settings.rate_jump_per_s,
+            jump_target=target,
             initial_belief=prior[:, None] * start[None, :],
             end_from=_end_cell(x1[index], settings.end_radius_m),
         )
@@ -256,8 +275,9 @@ def _shift(belief: FloatArray, shift_cells: FloatArray, adjoint: bool, out: Floa
         fraction = shift_cells[j] - whole
         if adjoint:
             for c in range(cells):
-                out[j, c] = ((1.0 - fraction) * belief[j, min(c + whole, cells - 1)]
-                             + fraction * belief[j, min(c + whole + 1, cells - 1)])
+                out[j, c] = (1.0 - fraction) * belief[j, min(c + whole, cells - 1)] + fraction * belief[
+                    j, min(c + whole + 1, cells - 1)
+                ]
         else:
             out[j, :] = 0.0
             for c in range(cells):
@@ -296,8 +316,17 @@ def _jump(belief: FloatArray, probability: float, target: FloatArray, adjoint: b
 
 
 @_compiled
-def _transition(belief: FloatArray, dt_s: float, rate: FloatArray, cell_s: float, rate_walk_cells2_per_s: float,
-                phase_walk_cells2_per_s: float, jump_per_s: float, target: FloatArray, adjoint: bool) -> FloatArray:
+def _transition(
+    belief: FloatArray,
+    dt_s: float,
+    rate: FloatArray,
+    cell_s: float,
+    rate_walk_cells2_per_s: float,
+    phase_walk_cells2_per_s: float,
+    jump_per_s: float,
+    target: FloatArray,
+    adjoint: bool,
+) -> FloatArray:
     """``A belief`` (or ``A^T belief``) for a step of ``dt_s``, operator by operator: the reference that
     :func:`_forward` computes in two sweeps, and the adjoint."""
     rate_passes, rate_fraction = _blur(rate_walk_cells2_per_s * dt_s)
@@ -354,8 +383,9 @@ def _blur_row(source: FloatArray, fraction: float, out: FloatArray) -> None:
 
 
 @_compiled
-def _blur_rates_and_jump(source: FloatArray, fraction: float, jump: float, target: FloatArray,
-                         totals: FloatArray, out: FloatArray) -> None:
+def _blur_rates_and_jump(
+    source: FloatArray, fraction: float, jump: float, target: FloatArray, totals: FloatArray, out: FloatArray
+) -> None:
     """One blur pass along the rates, then the jump with the column ``totals`` (which the blur keeps)."""
     rates, cells = source.shape
     keep = 1.0 - 2.0 * fraction
@@ -369,8 +399,16 @@ def _blur_rates_and_jump(source: FloatArray, fraction: float, jump: float, targe
 
 
 @_compiled
-def _forward(belief: FloatArray, dt_s: float, rate: FloatArray, cell_s: float, rate_walk_cells2_per_s: float,
-             phase_walk_cells2_per_s: float, jump_per_s: float, target: FloatArray) -> FloatArray:
+def _forward(
+    belief: FloatArray,
+    dt_s: float,
+    rate: FloatArray,
+    cell_s: float,
+    rate_walk_cells2_per_s: float,
+    phase_walk_cells2_per_s: float,
+    jump_per_s: float,
+    target: FloatArray,
+) -> FloatArray:
     """``A belief`` in two sweeps, equal to :func:`_transition` up to rounding.
 
     The blurs along the two axes commute (``X -> M_r X M_phi^T``), so ``A = J Br Bphi S``: the first sweep
@@ -413,23 +451,49 @@ def transition(belief: FloatArray, model: PhaseModel, dt_s: float, adjoint: bool
     live filter's (:func:`_forward`), the adjoint the operator-by-operator one."""
     belief = np.asarray(belief, dtype=float)
     if adjoint:
-        return _transition(belief, float(dt_s), model.rate, model.cell_s, model.rate_walk_cells2_per_s,
-                           model.phase_walk_cells2_per_s, model.rate_jump_per_s, model.jump_target, True)
-    return _forward(belief, float(dt_s), model.rate, model.cell_s, model.rate_walk_cells2_per_s,
-                    model.phase_walk_cells2_per_s, model.rate_jump_per_s, model.jump_target)
+        return _transition(
+            belief,
+            float(dt_s),
+            model.rate,
+            model.cell_s,
+            model.rate_walk_cells2_per_s,
+            model.phase_walk_cells2_per_s,
+            model.rate_jump_per_s,
+            model.jump_target,
+            True,
+        )
+    return _forward(
+        belief,
+        float(dt_s),
+        model.rate,
+        model.cell_s,
+        model.rate_walk_cells2_per_s,
+        model.phase_walk_cells2_per_s,
+        model.rate_jump_per_s,
+        model.jump_target,
+    )
 
 
 @_compiled
-def _log_likelihood(point: FloatArray, information: FloatArray, mean: FloatArray, model_information: FloatArray,
-                    log_det_covariance: FloatArray, log_det_weight: float) -> FloatArray:
+def _log_likelihood(
+    point: FloatArray,
+    information: FloatArray,
+    mean: FloatArray,
+    model_information: FloatArray,
+    log_det_covariance: FloatArray,
+    log_det_weight: float,
+) -> FloatArray:
     """Per cell, by the matrix inversion lemma with ``M = Q'^-1 + L`` (SPD even for a rank-2 ``L``)::
 
-        d^T (I + L Q')^-1 L d = d^T L d - (L d)^T M^-1 (L d),   det(I + L Q') = det M det Q'.
+    d^T (I + L Q')^-1 L d = d^T L d - (L d)^T M^-1 (L d),   det(I + L Q') = det M det Q'.
     """
     cells = mean.shape[0]
     out = np.empty(cells)
-    l00, l01, l02 = information[0, 0], 0.5 * (information[0, 1] + information[1, 0]), \
-        0.5 * (information[0, 2] + information[2, 0])
+    l00, l01, l02 = (
+        information[0, 0],
+        0.5 * (information[0, 1] + information[1, 0]),
+        0.5 * (information[0, 2] + information[2, 0]),
+    )
     l11, l12, l22 = information[1, 1], 0.5 * (information[1, 2] + information[2, 1]), information[2, 2]
     for c in range(cells):
         d0 = point[0] - mean[c, 0]
@@ -452,10 +516,14 @@ def _log_likelihood(point: FloatArray, information: FloatArray, mean: FloatArray
         a12 = m01 * m02 - m00 * m12
         a22 = m00 * m11 - m01 * m01
         det = m00 * a00 + m01 * a01 + m02 * a02
-        inner = (y0 * (a00 * y0 + a01 * y1 + a02 * y2) + y1 * (a01 * y0 + a11 * y1 + a12 * y2)
-                 + y2 * (a02 * y0 + a12 * y1 + a22 * y2)) / det
-        out[c] = (-0.5 * (d0 * y0 + d1 * y1 + d2 * y2 - inner)
-                  - 0.5 * log_det_weight * (math.log(det) + log_det_covariance[c]))
+        inner = (
+            y0 * (a00 * y0 + a01 * y1 + a02 * y2)
+            + y1 * (a01 * y0 + a11 * y1 + a12 * y2)
+            + y2 * (a02 * y0 + a12 * y1 + a22 * y2)
+        ) / det
+        out[c] = -0.5 * (d0 * y0 + d1 * y1 + d2 * y2 - inner) - 0.5 * log_det_weight * (
+            math.log(det) + log_det_covariance[c]
+        )
     return out
 
 
@@ -468,8 +536,14 @@ def log_likelihood(model: PhaseModel, point: FloatArray, information: FloatArray
     point : (3,) observed position, world frame.
     information : (3, 3) its PSD information matrix (rank 2 without depth).
     """
-    return _log_likelihood(np.asarray(point, dtype=float), np.asarray(information, dtype=float),
-                           model.mean_m, model.information_m2, model.log_det_covariance, model.log_det_weight)
+    return _log_likelihood(
+        np.asarray(point, dtype=float),
+        np.asarray(information, dtype=float),
+        model.mean_m,
+        model.information_m2,
+        model.log_det_covariance,
+        model.log_det_weight,
+    )
 
 
 @_compiled
@@ -497,8 +571,9 @@ def _weigh(belief: FloatArray, log_l: FloatArray) -> tuple[FloatArray, FloatArra
 
 
 @_compiled
-def _moments(over_phase: FloatArray, over_rate: FloatArray, phase_s: FloatArray, rate: FloatArray,
-             end_from: int) -> tuple[float, float, float, float]:
+def _moments(
+    over_phase: FloatArray, over_rate: FloatArray, phase_s: FloatArray, rate: FloatArray, end_from: int
+) -> tuple[float, float, float, float]:
     """Mean and std of the phase (negative phases count as 0), mean rate, mass from cell ``end_from`` on,
     from the belief's (C,) and (R,) marginals."""
     mean = 0.0
@@ -517,8 +592,9 @@ def _moments(over_phase: FloatArray, over_rate: FloatArray, phase_s: FloatArray,
 
 
 @_compiled
-def _summary(belief: FloatArray, phase_s: FloatArray, rate: FloatArray, end_from: int) -> tuple[float, float, float,
-                                                                                                   float]:
+def _summary(
+    belief: FloatArray, phase_s: FloatArray, rate: FloatArray, end_from: int
+) -> tuple[float, float, float, float]:
     """Mean and std of the phase (negative phases count as 0), mean rate, mass from cell ``end_from`` on."""
     rates, cells = belief.shape
     over_phase = np.zeros(cells)
@@ -533,8 +609,9 @@ def _summary(belief: FloatArray, phase_s: FloatArray, rate: FloatArray, end_from
 
 
 @_compiled
-def _weigh_and_summarise(belief: FloatArray, log_l: FloatArray, phase_s: FloatArray, rate: FloatArray,
-                         end_from: int) -> tuple[FloatArray, float, float, float, float]:
+def _weigh_and_summarise(
+    belief: FloatArray, log_l: FloatArray, phase_s: FloatArray, rate: FloatArray, end_from: int
+) -> tuple[FloatArray, float, float, float, float]:
     """:func:`_weigh` then :func:`_summary`, with the marginals taken in the weighing's sweep."""
     rates, cells = belief.shape
     top = log_l.max()
@@ -570,24 +647,47 @@ def _weigh_and_summarise(belief: FloatArray, log_l: FloatArray, phase_s: FloatAr
 
 
 @_compiled
-def _observe(belief: FloatArray, dt_s: float, rate: FloatArray, cell_s: float, rate_walk_cells2_per_s: float,
-             phase_walk_cells2_per_s: float, jump_per_s: float, target: FloatArray, point: FloatArray,
-             information: FloatArray, mean: FloatArray, model_information: FloatArray,
-             log_det_covariance: FloatArray, log_det_weight: float, phase_s: FloatArray,
-             end_from: int) -> tuple[FloatArray, float, float, float, float]:
+def _observe(
+    belief: FloatArray,
+    dt_s: float,
+    rate: FloatArray,
+    cell_s: float,
+    rate_walk_cells2_per_s: float,
+    phase_walk_cells2_per_s: float,
+    jump_per_s: float,
+    target: FloatArray,
+    point: FloatArray,
+    information: FloatArray,
+    mean: FloatArray,
+    model_information: FloatArray,
+    log_det_covariance: FloatArray,
+    log_det_weight: float,
+    phase_s: FloatArray,
+    end_from: int,
+) -> tuple[FloatArray, float, float, float, float]:
     """One live update in one call: the transition over ``dt_s`` (none if 0), the likelihood of the
     observation, the weighing and the summary -> (belief, phase mean, its std, rate mean, end mass)."""
     if dt_s > 0.0:
-        belief = _forward(belief, dt_s, rate, cell_s, rate_walk_cells2_per_s, phase_walk_cells2_per_s, jump_per_s,
-                          target)
+        belief = _forward(
+            belief, dt_s, rate, cell_s, rate_walk_cells2_per_s, phase_walk_cells2_per_s, jump_per_s, target
+        )
     log_l = _log_likelihood(point, information, mean, model_information, log_det_covariance, log_det_weight)
     return _weigh_and_summarise(belief, log_l, phase_s, rate, end_from)
 
 
 @_compiled
-def _predict(belief: FloatArray, dt_s: float, rate: FloatArray, cell_s: float, rate_walk_cells2_per_s: float,
-             phase_walk_cells2_per_s: float, jump_per_s: float, target: FloatArray, phase_s: FloatArray,
-             end_from: int) -> tuple[FloatArray, float, float, float, float]:
+def _predict(
+    belief: FloatArray,
+    dt_s: float,
+    rate: FloatArray,
+    cell_s: float,
+    rate_walk_cells2_per_s: float,
+    phase_walk_cells2_per_s: float,
+    jump_per_s: float,
+    target: FloatArray,
+    phase_s: FloatArray,
+    end_from: int,
+) -> tuple[FloatArray, float, float, float, float]:
     """The transition over ``dt_s`` > 0 and the summary in one call."""
     moved = _forward(belief, dt_s, rate, cell_s, rate_walk_cells2_per_s, phase_walk_cells2_per_s, jump_per_s, target)
     phase, std, mean_rate, end = _summary(moved, phase_s, rate, end_from)
@@ -612,16 +712,29 @@ class PhaseFilter:
         self.t_s = 0.0
         self._summary = PhaseEstimate(0.0, *_summary(self.belief, model.phase_s, model.rate, model.end_from))
         # The kernels' arguments that do not change (one observation is one call; this saves looking them up).
-        self._dynamics = (model.rate, model.cell_s, model.rate_walk_cells2_per_s, model.phase_walk_cells2_per_s,
-                          model.rate_jump_per_s, model.jump_target)
-        self._cells = (model.mean_m, model.information_m2, model.log_det_covariance, model.log_det_weight,
-                       model.phase_s, model.end_from)
+        self._dynamics = (
+            model.rate,
+            model.cell_s,
+            model.rate_walk_cells2_per_s,
+            model.phase_walk_cells2_per_s,
+            model.rate_jump_per_s,
+            model.jump_target,
+        )
+        self._cells = (
+            model.mean_m,
+            model.information_m2,
+            model.log_det_covariance,
+            model.log_det_weight,
+            model.phase_s,
+            model.end_from,
+        )
 
     def predict(self, t_s: float) -> None:
         """Move the belief to ``t_s`` (seconds since the start signal); earlier times are ignored."""
         if t_s > self.t_s:
-            self.belief, phase, std, rate, end = _predict(self.belief, t_s - self.t_s, *self._dynamics,
-                                                          self.model.phase_s, self.model.end_from)
+            self.belief, phase, std, rate, end = _predict(
+                self.belief, t_s - self.t_s, *self._dynamics, self.model.phase_s, self.model.end_from
+            )
             self.t_s = t_s
             self._summary = PhaseEstimate(t_s, phase, std, rate, end)
 
@@ -629,8 +742,13 @@ class PhaseFilter:
         """Weigh the belief at ``t_s`` by an observation: (3,) point and its (3, 3) information."""
         step = t_s - self.t_s
         self.belief, phase, std, rate, end = _observe(
-            self.belief, step if step > 0.0 else 0.0, *self._dynamics, np.asarray(point, dtype=float),
-            np.asarray(information, dtype=float), *self._cells)
+            self.belief,
+            step if step > 0.0 else 0.0,
+            *self._dynamics,
+            np.asarray(point, dtype=float),
+            np.asarray(information, dtype=float),
+            *self._cells,
+        )
         if step > 0.0:
             self.t_s = t_s
         self._summary = PhaseEstimate(self.t_s, phase, std, rate, end)
@@ -684,8 +802,9 @@ def smooth_phase(model: PhaseModel, t_s: FloatArray, points: FloatArray, informa
     beliefs, likelihoods = [], []
     belief = model.initial_belief
     for k in range(t_s.size):
-        belief, likelihood = _weigh(transition(belief, model, steps[k]),
-                                    log_likelihood(model, points[k], information[k]))
+        belief, likelihood = _weigh(
+            transition(belief, model, steps[k]), log_likelihood(model, points[k], information[k])
+        )
         beliefs.append(belief)
         likelihoods.append(likelihood)
     weights = np.empty((t_s.size, model.phase_s.size))
@@ -697,6 +816,9 @@ def smooth_phase(model: PhaseModel, t_s: FloatArray, points: FloatArray, informa
         backward /= backward.max()
     mean = weights @ model.mean_m
     spread = model.mean_m[None, :, :] - mean[:, None, :]
-    covariance = (np.einsum("kc,cij->kij", weights, model.covariance_m2) - model.floor_m2 * np.eye(3)
-                  + np.einsum("kc,kci,kcj->kij", weights, spread, spread))
+    covariance = (
+        np.einsum("kc,cij->kij", weights, model.covariance_m2)
+        - model.floor_m2 * np.eye(3)
+        + np.einsum("kc,kci,kcj->kij", weights, spread, spread)
+    )
     return SmoothedPhase(np.maximum.accumulate(weights @ np.maximum(model.phase_s, 0.0)), mean, covariance)

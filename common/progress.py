@@ -62,15 +62,23 @@ class CameraMotion:
             return
         if self._last is not None and stamp_ns <= self._last[0]:
             return
-        position, rotation = np.asarray(position_m, dtype=float), quat_wxyz_to_matrix(np.asarray(quat_wxyz, dtype=float))
+        position, rotation = (
+            np.asarray(position_m, dtype=float),
+            quat_wxyz_to_matrix(np.asarray(quat_wxyz, dtype=float)),
+        )
         if self._last is not None:
             self.travel_m += float(np.linalg.norm(position - self._last[1]))
             self.rotation_rad += float(rotation_angle_rad(self._last[2][None], rotation[None])[0])
         self._last = (stamp_ns, position, rotation)
 
 
-def repetition_progress(previous: RepetitionStats | None, current: RepetitionStats, motion: CameraMotion,
-                        threshold: float, skill_to_spread: float = 1.0) -> RepetitionProgress:
+def repetition_progress(
+    previous: RepetitionStats | None,
+    current: RepetitionStats,
+    motion: CameraMotion,
+    threshold: float,
+    skill_to_spread: float = 1.0,
+) -> RepetitionProgress:
     """The cue after a repetition, from its statistics and the previous repetition's (None for the first).
 
     With the person's spread estimated, another repetition adds little once the skill is known better than the
@@ -96,7 +104,12 @@ def repetition_progress(previous: RepetitionStats | None, current: RepetitionSta
     else:
         enough = size_improvement is not None and size_improvement < threshold
     return RepetitionProgress(
-        det_P_improvement=det_improvement, size_improvement=size_improvement,
-        camera_travel_m=motion.travel_m, camera_rotation_rad=motion.rotation_rad, threshold=threshold,
-        skill_uncertainty_m=skill, person_spread_m=spread, enough=enough,
+        det_P_improvement=det_improvement,
+        size_improvement=size_improvement,
+        camera_travel_m=motion.travel_m,
+        camera_rotation_rad=motion.rotation_rad,
+        threshold=threshold,
+        skill_uncertainty_m=skill,
+        person_spread_m=spread,
+        enough=enough,
     )

@@ -12,7 +12,12 @@ from laif.common.messages import CameraIntrinsics, Joints6
 
 # ZED 2 left camera at HD720 (factory calibration), the default of every source without its own calibration.
 ZED2_HD720 = CameraIntrinsics(
-    fx_px=533.895, fy_px=534.07, cx_px=632.69, cy_px=379.6325, width_px=1280, height_px=720,
+    fx_px=533.895,
+    fy_px=534.07,
+    cx_px=632.69,
+    cy_px=379.6325,
+    width_px=1280,
+    height_px=720,
     distortion_k1_k2_p1_p2_k3=(-0.0489421, 0.0208547, 0.000261529, -0.000580449, -0.00836067),
 )
 # The same camera without distortion: the simulated scene and the offline simulations image an ideal pinhole.

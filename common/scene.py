@@ -98,8 +98,9 @@ def ray_sphere_entry(origin: FloatArray, direction: FloatArray, sphere: Sphere) 
     return float(entry) if entry > 0.0 else float("inf")
 
 
-def sphere_box(sphere: Sphere, camera_position: FloatArray, camera_rotation: FloatArray,
-               intrinsics: CameraIntrinsics) -> Box | None:
+def sphere_box(
+    sphere: Sphere, camera_position: FloatArray, camera_rotation: FloatArray, intrinsics: CameraIntrinsics
+) -> Box | None:
     """The detector box of the sphere (its projected extent) with the depth at the box centre."""
     centre_c = camera_rotation.T @ (np.asarray(sphere.centre_m) - camera_position)
     if centre_c[2] <= sphere.radius_m:

@@ -113,8 +113,9 @@ def override_settings(settings: S, service_name: str, source: str, **values: Any
             # Validation of one assignment: the constraints of the field, without reading the environment again.
             type(copy).__pydantic_validator__.validate_assignment(copy, name, value)
         except ValidationError as exc:
-            raise SettingsError(f"setting {service_name}.{name} = {value!r} ({source}): "
-                                f"{exc.errors(include_url=False)[0]['msg']}") from None
+            raise SettingsError(
+                f"setting {service_name}.{name} = {value!r} ({source}): {exc.errors(include_url=False)[0]['msg']}"
+            ) from None
     return copy
 
 
@@ -209,7 +210,9 @@ def run_service(service_cls: type[Service[S]], settings: S, stop: threading.Even
             service = service_cls(settings, bus)
             try:
                 service.start()
-                bus.queryable(keys.STATUS.key(settings.cell, service=service.name), None, lambda _r, _p: service.status())
+                bus.queryable(
+                    keys.STATUS.key(settings.cell, service=service.name), None, lambda _r, _p: service.status()
+                )
                 logger.info("started (pid %d, cell %s)", os.getpid(), settings.cell)
                 if service.ready_on_start:
                     service.mark_ready()
@@ -233,8 +236,12 @@ def run_service(service_cls: type[Service[S]], settings: S, stop: threading.Even
 
 def add_service_arguments(parser: argparse.ArgumentParser) -> None:
     """The command-line arguments every service takes."""
-    parser.add_argument("--config", type=Path, default=None,
-                        help="TOML settings file (environment variables LAIF_<SERVICE>__<FIELD> override it)")
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="TOML settings file (environment variables LAIF_<SERVICE>__<FIELD> override it)",
+    )
 
 
 def service_main(service_cls: type[Service[Any]], args: argparse.Namespace) -> int:

@@ -34,22 +34,27 @@ class ModelSettings(BaseModel):
     person_spread: Literal["estimated", "none"] = Field(
         default="estimated",
         description="'estimated': the prior of a repetition is the distribution of the next demonstration, the "
-                    "skill's uncertainty plus the person's spread estimated from the repetitions so far; 'none': "
-                    "the previous repetition's P (a person who never varies, as the paper assumes).")
+        "skill's uncertainty plus the person's spread estimated from the repetitions so far; 'none': "
+        "the previous repetition's P (a person who never varies, as the paper assumes).",
+    )
     spread_prior_m: float = Field(
-        default=0.01, gt=0, description="The spread assumed before the repetitions show it (isotropic std): a "
-                                        "person varies by centimetres, not millimetres.")
-    spread_prior_weight: float = Field(default=1.0, gt=0,
-                                       description="How many repetitions' worth that assumption weighs.")
-    spread_smoothing_s: float = Field(default=0.25, ge=0,
-                                      description="Half-width, in reference seconds, of the spread's smoothing "
-                                                  "along the phase.")
+        default=0.01,
+        gt=0,
+        description="The spread assumed before the repetitions show it (isotropic std): a "
+        "person varies by centimetres, not millimetres.",
+    )
+    spread_prior_weight: float = Field(
+        default=1.0, gt=0, description="How many repetitions' worth that assumption weighs."
+    )
+    spread_smoothing_s: float = Field(
+        default=0.25, ge=0, description="Half-width, in reference seconds, of the spread's smoothing along the phase."
+    )
     spread_floor_m: float = Field(default=0.001, gt=0, description="The smallest spread in any direction.")
-    spread_grid_s: float = Field(default=0.02, gt=0,
-                                 description="Step, in reference seconds, of the phase grid the spread lives on.")
+    spread_grid_s: float = Field(
+        default=0.02, gt=0, description="Step, in reference seconds, of the phase grid the spread lives on."
+    )
 
     @property
     def estimates_spread(self) -> bool:
         """Whether the next repetition's prior is ``M + S`` (the person's spread estimated)."""
         return self.person_spread == "estimated" and self.rule == "consistent"
-

@@ -48,8 +48,10 @@ def read_settings_file(path: Path | str) -> dict[str, Any]:
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise SettingsError(f"settings file {path} is not UTF-8 text (byte {exc.start}: "
-                            f"{data[exc.start:exc.start + 1]!r}); TOML files are UTF-8") from None
+        raise SettingsError(
+            f"settings file {path} is not UTF-8 text (byte {exc.start}: "
+            f"{data[exc.start : exc.start + 1]!r}); TOML files are UTF-8"
+        ) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -73,8 +75,13 @@ def _is_section(annotation: Any) -> bool:
 
 def _section_fields(section: type[BaseModel]) -> list[tuple[list[str], _Field]]:
     """The fields of a section, each with the names (field name, aliases) an environment variable may use."""
-    return [([name, *(a for a in (info.alias, info.validation_alias) if isinstance(a, str))],
-             _Field(name, info.annotation, info.discriminator)) for name, info in section.model_fields.items()]
+    return [
+        (
+            [name, *(a for a in (info.alias, info.validation_alias) if isinstance(a, str))],
+            _Field(name, info.annotation, info.discriminator),
+        )
+        for name, info in section.model_fields.items()
+    ]
 
 
 def _members(annotation: Any) -> tuple[list[type], bool]:
@@ -109,8 +116,11 @@ def _structured(annotation: Any) -> bool:
         return _structured(get_args(annotation)[0])
     if origin in (Union, types.UnionType):
         return any(_structured(arg) for arg in get_args(annotation))
-    return annotation in (list, tuple, set, frozenset) or origin in (list, tuple, set, frozenset) or (
-        isinstance(origin, type) and issubclass(origin, Sequence) and origin not in (str, bytes))
+    return (
+        annotation in (list, tuple, set, frozenset)
+        or origin in (list, tuple, set, frozenset)
+        or (isinstance(origin, type) and issubclass(origin, Sequence) and origin not in (str, bytes))
+    )
 
 
 def _fields(models: list[type]) -> dict[str, tuple[str, _Field]]:
@@ -154,12 +164,13 @@ def _own_variables(prefix: str, environ: Mapping[str, str]) -> list[tuple[str, s
     return sorted((name, value) for name, value in environ.items() if name.lower().startswith(prefix.lower()))
 
 
-def check_environment(model: type[BaseModel], service_name: str, prefix: str,
-                      environ: Mapping[str, str] | None = None) -> None:
+def check_environment(
+    model: type[BaseModel], service_name: str, prefix: str, environ: Mapping[str, str] | None = None
+) -> None:
     """Refuse a ``<prefix>...`` variable that names no setting of ``model``, naming the closest one."""
     environ = os.environ if environ is None else environ
     for name, _value in _own_variables(prefix, environ):
-        chunks = name[len(prefix):].split(NESTED)
+        chunks = name[len(prefix) :].split(NESTED)
         models: list[type] = [model]
         labels: dict[str, type] = {}
         path: list[str] = []
@@ -173,10 +184,10 @@ def check_environment(model: type[BaseModel], service_name: str, prefix: str,
                 tag = next((label for label in labels if label.lower() == chunk.lower()), None)
                 if tag is not None and index + 1 < len(chunks):
                     # The tag of a tagged union (``type = "ur_rtde"``) is a value, not a level of the name.
-                    suggested = prefix + NESTED.join([*path, *chunks[index + 1:]]).upper()
+                    suggested = prefix + NESTED.join([*path, *chunks[index + 1 :]]).upper()
                     hint = f"{tag!r} is a {where} type, not a setting: did you mean {suggested}?"
                 elif close:
-                    suggested = prefix + NESTED.join([*path, fields[close[0]][0], *chunks[index + 1:]]).upper()
+                    suggested = prefix + NESTED.join([*path, fields[close[0]][0], *chunks[index + 1 :]]).upper()
                     hint = f"did you mean {suggested}?"
                 else:
                     hint = "its settings: " + ", ".join(sorted({n for n, _f in fields.values()}))
@@ -190,7 +201,8 @@ def check_environment(model: type[BaseModel], service_name: str, prefix: str,
             if not models and index + 1 < len(chunks):
                 raise SettingsError(
                     f"environment variable {name}: the setting {where}.{field_name} has no sub-settings "
-                    f"(set {prefix}{NESTED.join(path).upper()} itself)")
+                    f"(set {prefix}{NESTED.join(path).upper()} itself)"
+                )
 
 
 def _target(model: type[BaseModel], chunks: list[str]) -> tuple[list[str], Any] | None:
@@ -211,8 +223,9 @@ def _target(model: type[BaseModel], chunks: list[str]) -> tuple[list[str], Any] 
     return path, annotation
 
 
-def environment_parse_error(exc: Exception, model: type[BaseModel], service_name: str, prefix: str,
-                            environ: Mapping[str, str] | None = None) -> SettingsError:
+def environment_parse_error(
+    exc: Exception, model: type[BaseModel], service_name: str, prefix: str, environ: Mapping[str, str] | None = None
+) -> SettingsError:
     """A pydantic-settings error parsing an environment value, as a SettingsError naming the variable."""
     environ = os.environ if environ is None else environ
     cause = exc.__cause__ or exc.__context__
@@ -222,8 +235,11 @@ def environment_parse_error(exc: Exception, model: type[BaseModel], service_name
     if field is None:
         return SettingsError(f"settings of {service_name}: {exc}")
     head = (prefix + field).lower()
-    candidates = [(name, value) for name, value in _own_variables(prefix, environ)
-                  if name.lower() == head or name.lower().startswith(head + NESTED)]
+    candidates = [
+        (name, value)
+        for name, value in _own_variables(prefix, environ)
+        if name.lower() == head or name.lower().startswith(head + NESTED)
+    ]
 
     def not_json(value: str) -> bool:
         try:
@@ -234,17 +250,19 @@ def environment_parse_error(exc: Exception, model: type[BaseModel], service_name
 
     culprits = []
     for name, value in candidates:
-        target = _target(model, name[len(prefix):].split(NESTED))
+        target = _target(model, name[len(prefix) :].split(NESTED))
         if target is not None and _structured(target[1]) and not_json(value):
             culprits.append((name, value, ".".join([service_name, *target[0]])))
     if not culprits:
         culprits = [(name, value, f"{service_name}.{field}") for name, value in candidates if not_json(value)] or [
-            (name, value, f"{service_name}.{field}") for name, value in candidates]
+            (name, value, f"{service_name}.{field}") for name, value in candidates
+        ]
     if not culprits:
         return SettingsError(f"setting {service_name}.{field}: cannot read its environment override: {reason}")
     name, value, setting = culprits[0]
-    return SettingsError(f"environment variable {name} = {value!r} is not valid JSON, which the setting {setting} "
-                         f"needs: {reason}")
+    return SettingsError(
+        f"environment variable {name} = {value!r} is not valid JSON, which the setting {setting} needs: {reason}"
+    )
 
 
 def env_name_of(model: type[BaseModel], prefix: str, loc: Sequence[int | str]) -> str:

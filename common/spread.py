@@ -108,8 +108,13 @@ def smooth_along_phase(values: FloatArray, half_width: int) -> FloatArray:
     return (cumulative[high] - cumulative[low]) / count
 
 
-def skill_posterior(information: FloatArray, information_vector: FloatArray, spread_m2: FloatArray,
-                    prior_mean_m: FloatArray, prior_covariance_m2: FloatArray) -> tuple[FloatArray, FloatArray]:
+def skill_posterior(
+    information: FloatArray,
+    information_vector: FloatArray,
+    spread_m2: FloatArray,
+    prior_mean_m: FloatArray,
+    prior_covariance_m2: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
     """The skill's posterior ``N(mu, M)`` given J repetitions' data and the spread, per phase.
 
     Parameters
@@ -136,14 +141,21 @@ def skill_posterior(information: FloatArray, information_vector: FloatArray, spr
     return np.einsum("gij,gj->gi", M, vector), M
 
 
-def _spread_samples(j: int, information: FloatArray, information_vector: FloatArray,
-                    observations: PhaseObservations, S: FloatArray, grid_s: float, prior_mean_m: FloatArray,
-                    prior_covariance_m2: FloatArray, uninformative_m2: float) -> tuple[FloatArray, FloatArray]:
+def _spread_samples(
+    j: int,
+    information: FloatArray,
+    information_vector: FloatArray,
+    observations: PhaseObservations,
+    S: FloatArray,
+    grid_s: float,
+    prior_mean_m: FloatArray,
+    prior_covariance_m2: FloatArray,
+    uninformative_m2: float,
+) -> tuple[FloatArray, FloatArray]:
     """Repetition ``j``'s samples of ``S`` against the others' skill, spread onto the grid (linear weights):
     their sum (G, 3, 3) and their weight (G,)."""
     others = np.arange(information.shape[0]) != j
-    mean, M = skill_posterior(information[others], information_vector[others], S, prior_mean_m,
-                              prior_covariance_m2)
+    mean, M = skill_posterior(information[others], information_vector[others], S, prior_mean_m, prior_covariance_m2)
     position = observations.phase_s / grid_s
     deviation = observations.points_m - interpolate_ticks(mean, position)
     at = interpolate_ticks(M, position)
@@ -162,10 +174,19 @@ def _spread_samples(j: int, information: FloatArray, information_vector: FloatAr
     return total, weight
 
 
-def estimate_spread(information: FloatArray, information_vector: FloatArray,
-                    observations: Sequence[PhaseObservations], grid_s: float, prior_spread_m: float,
-                    prior_weight: float, smoothing_points: int, floor_m: float, prior_mean_m: FloatArray,
-                    prior_covariance_m2: FloatArray, iterations: int = 12) -> SpreadEstimate:
+def estimate_spread(
+    information: FloatArray,
+    information_vector: FloatArray,
+    observations: Sequence[PhaseObservations],
+    grid_s: float,
+    prior_spread_m: float,
+    prior_weight: float,
+    smoothing_points: int,
+    floor_m: float,
+    prior_mean_m: FloatArray,
+    prior_covariance_m2: FloatArray,
+    iterations: int = 12,
+) -> SpreadEstimate:
     """The spread ``S`` of J repetitions around their mean, per phase (see the module docstring), and the
     skill's posterior given it.
 
@@ -186,8 +207,10 @@ def estimate_spread(information: FloatArray, information_vector: FloatArray,
     lam = np.asarray(information, dtype=float)
     eta = np.asarray(information_vector, dtype=float)
     if lam.ndim != 4 or lam.shape[2:] != (3, 3) or eta.shape != lam.shape[:3] or len(observations) != lam.shape[0]:
-        raise ValueError(f"information must be (J, G, 3, 3), its vector (J, G, 3) and the observations J, got "
-                         f"{lam.shape}, {eta.shape} and {len(observations)}")
+        raise ValueError(
+            f"information must be (J, G, 3, 3), its vector (J, G, 3) and the observations J, got "
+            f"{lam.shape}, {eta.shape} and {len(observations)}"
+        )
     repetitions, g = lam.shape[:2]
     prior = prior_spread_m**2 * _EYE
     S = np.broadcast_to(prior, (g, 3, 3)).copy()
@@ -195,16 +218,24 @@ def estimate_spread(information: FloatArray, information_vector: FloatArray,
     for _ in range(iterations if repetitions > 1 else 0):
         total, weight, presence = np.zeros((g, 3, 3)), np.zeros(g), np.zeros(g)
         for j in range(repetitions):
-            samples, weights = _spread_samples(j, lam, eta, observations[j], S, grid_s, prior_mean_m,
-                                               prior_covariance_m2, _UNINFORMATIVE * prior_spread_m**2)
+            samples, weights = _spread_samples(
+                j,
+                lam,
+                eta,
+                observations[j],
+                S,
+                grid_s,
+                prior_mean_m,
+                prior_covariance_m2,
+                _UNINFORMATIVE * prior_spread_m**2,
+            )
             total += smooth_along_phase(samples, smoothing_points)
             smoothed = smooth_along_phase(weights, smoothing_points)
             weight += smoothed
             presence += smoothed > 0.0
         mean_sample = total / np.maximum(weight, 1e-12)[:, None, None]
         # In repetitions: the prior's weight against the repetitions that sampled the phase.
-        raw = (prior_weight * prior + presence[:, None, None] * mean_sample) / (prior_weight + presence)[:, None,
-                                                                                                        None]
+        raw = (prior_weight * prior + presence[:, None, None] * mean_sample) / (prior_weight + presence)[:, None, None]
         values, vectors = np.linalg.eigh(_symmetric(raw))
         projected = np.einsum("gij,gj,gkj->gik", vectors, np.maximum(values, floor_m**2), vectors)
         S = 0.5 * (S + projected)  # damped: the samples' M_-j depends on S

@@ -18,8 +18,9 @@ import time
 DEFAULT_MAX_STAMP_OFFSET_S = 0.5
 
 
-def stamp_problem(stamp_ns: int, bound_s: float, setting: str, *, future_only: bool = False,
-                  now_ns: int | None = None) -> str | None:
+def stamp_problem(
+    stamp_ns: int, bound_s: float, setting: str, *, future_only: bool = False, now_ns: int | None = None
+) -> str | None:
     """Why ``stamp_ns`` is not believable on this host's clock (a sentence naming ``setting``), or ``None``.
 
     ``future_only``: only a stamp more than ``bound_s`` ahead of the clock is refused.
@@ -27,5 +28,7 @@ def stamp_problem(stamp_ns: int, bound_s: float, setting: str, *, future_only: b
     offset_s = (stamp_ns - (time.time_ns() if now_ns is None else now_ns)) * 1e-9
     if offset_s <= bound_s and (future_only or offset_s >= -bound_s):
         return None
-    return (f"stamp_ns {stamp_ns} is {offset_s:+.3g} s from this host's clock, beyond the "
-            f"{bound_s} s of setting {setting} (clocks not synchronised?)")
+    return (
+        f"stamp_ns {stamp_ns} is {offset_s:+.3g} s from this host's clock, beyond the "
+        f"{bound_s} s of setting {setting} (clocks not synchronised?)"
+    )

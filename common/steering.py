@@ -54,10 +54,12 @@ class SteeringSettings(BaseModel):
 
     max_observation_age_s: float = Field(default=0.3, gt=0, description="No twist from an older observation.")
     max_estimate_age_s: float = Field(
-        default=0.3, gt=0,
+        default=0.3,
+        gt=0,
         description="Q is taken at the phase of fusion's newest estimate while it is at most this far from the "
-                    "robot state's stamp (fusion runs ~30-60 ms behind real time), else on the clock. It also "
-                    "bounds the age of the fused position that places a ray-only observation in repetition 1.")
+        "robot state's stamp (fusion runs ~30-60 ms behind real time), else on the clock. It also "
+        "bounds the age of the fused position that places a ray-only observation in repetition 1.",
+    )
 
 
 @dataclass(frozen=True)
@@ -85,8 +87,9 @@ class Ray:
         return self.origin + self.nominal_range_m * self.direction
 
 
-def observation_ray(observation: FingertipObservation, position: FloatArray, rotation: FloatArray,
-                    settings: CovarianceSettings) -> Ray | None:
+def observation_ray(
+    observation: FingertipObservation, position: FloatArray, rotation: FloatArray, settings: CovarianceSettings
+) -> Ray | None:
     """The world-frame ray of a fingertip seen without depth from the camera pose ``(position, rotation)``.
 
     The pixel is already undistorted (perception publishes it so); its ray is
@@ -103,8 +106,12 @@ def observation_ray(observation: FingertipObservation, position: FloatArray, rot
         return None
     if not ray_camera[2] > 0.0:
         return None
-    return Ray(np.asarray(position, dtype=float), rotation @ ray_camera, settings.depth_min_m / ray_camera[2],
-               settings.nominal_depth_m / ray_camera[2])
+    return Ray(
+        np.asarray(position, dtype=float),
+        rotation @ ray_camera,
+        settings.depth_min_m / ray_camera[2],
+        settings.nominal_depth_m / ray_camera[2],
+    )
 
 
 @dataclass(frozen=True)
@@ -126,23 +133,38 @@ class Target:
         return self.ray.nominal() if guess is None else self.ray.closest_to(guess)
 
 
-def target_of(observation: FingertipObservation, position: FloatArray, rotation: FloatArray,
-              camera_model: CovarianceSettings) -> Target | None:
+def target_of(
+    observation: FingertipObservation, position: FloatArray, rotation: FloatArray, camera_model: CovarianceSettings
+) -> Target | None:
     """The target of an observation seen from the camera pose ``(position (3,), rotation (3, 3))`` at its capture;
     None when the frame shows no fingertip or its ray does not point forward."""
     if observation.point_camera_m is not None:
-        return Target(observation.stamp_ns, position + rotation @ np.array(observation.point_camera_m),
-                      observation.occluded, observation.intrinsics, noise=observation.noise)
+        return Target(
+            observation.stamp_ns,
+            position + rotation @ np.array(observation.point_camera_m),
+            observation.occluded,
+            observation.intrinsics,
+            noise=observation.noise,
+        )
     if not observation.hand_detected:
         return None
     ray = observation_ray(observation, position, rotation, camera_model)
-    return None if ray is None else Target(observation.stamp_ns, None, observation.occluded, observation.intrinsics,
-                                           ray, observation.noise)
+    return (
+        None
+        if ray is None
+        else Target(observation.stamp_ns, None, observation.occluded, observation.intrinsics, ray, observation.noise)
+    )
 
 
-def steering_prior(prior: Prior, start_ns: int, estimate: FusionEstimate | None, state_ns: int,
-                   observation_ns: int, tick_s: float,
-                   max_estimate_age_s: float) -> tuple[FloatArray, FloatArray | None, QSource]:
+def steering_prior(
+    prior: Prior,
+    start_ns: int,
+    estimate: FusionEstimate | None,
+    state_ns: int,
+    observation_ns: int,
+    tick_s: float,
+    max_estimate_age_s: float,
+) -> tuple[FloatArray, FloatArray | None, QSource]:
     """Q (3, 3) at the robot state, x1 (3,) at the observation (None without a model) and what placed them.
 
     At the newest estimate's phase, extrapolated at its rate, while it is fresh (see the module docstring);
@@ -150,8 +172,11 @@ def steering_prior(prior: Prior, start_ns: int, estimate: FusionEstimate | None,
     """
     if prior.x1 is None:
         return prior.Q[0], None, "first_repetition"
-    if (estimate is not None and estimate.phase_s is not None
-            and abs(state_ns - estimate.stamp_ns) / 1e9 <= max_estimate_age_s):
+    if (
+        estimate is not None
+        and estimate.phase_s is not None
+        and abs(state_ns - estimate.stamp_ns) / 1e9 <= max_estimate_age_s
+    ):
         rate = 1.0 if estimate.phase_rate is None else estimate.phase_rate
         since_s = (np.array([state_ns, observation_ns], dtype=np.int64) - estimate.stamp_ns) / 1e9
         phase = np.clip(estimate.phase_s + rate * since_s, 0.0, (prior.Q.shape[0] - 1) * tick_s)
@@ -163,10 +188,20 @@ def steering_prior(prior: Prior, start_ns: int, estimate: FusionEstimate | None,
     return prior.covariance(np.array([state_tick]))[0], prior.prediction(observation_tick), "clock"
 
 
-def steering_step(prior: Prior, start_ns: int, estimate: FusionEstimate | None, target: Target, state_ns: int,
-                  position: FloatArray, rotation: FloatArray, pivot: FloatArray, camera_model: CovarianceSettings,
-                  control: ViewpointSettings, tick_s: float,
-                  settings: SteeringSettings) -> tuple[ViewpointResult, QSource]:
+def steering_step(
+    prior: Prior,
+    start_ns: int,
+    estimate: FusionEstimate | None,
+    target: Target,
+    state_ns: int,
+    position: FloatArray,
+    rotation: FloatArray,
+    pivot: FloatArray,
+    camera_model: CovarianceSettings,
+    control: ViewpointSettings,
+    tick_s: float,
+    settings: SteeringSettings,
+) -> tuple[ViewpointResult, QSource]:
     """The control law's twist for a robot state stamped ``state_ns`` with camera pose ``(position (3,), rotation
     (3, 3))``, steering at ``target`` with the running repetition's ``prior`` and fusion's newest ``estimate`` of
     it (None: none yet), with the camera model fusion uses for the target's observation.
@@ -176,12 +211,25 @@ def steering_step(prior: Prior, start_ns: int, estimate: FusionEstimate | None, 
     ValueError
         When the target is behind the camera (no twist).
     """
-    Q, x1, source = steering_prior(prior, start_ns, estimate, state_ns, target.stamp_ns, tick_s,
-                                   settings.max_estimate_age_s)
+    Q, x1, source = steering_prior(
+        prior, start_ns, estimate, state_ns, target.stamp_ns, tick_s, settings.max_estimate_age_s
+    )
     guess = x1
-    if guess is None and estimate is not None and abs(target.stamp_ns - estimate.stamp_ns) / 1e9 <= \
-            settings.max_estimate_age_s:
+    if (
+        guess is None
+        and estimate is not None
+        and abs(target.stamp_ns - estimate.stamp_ns) / 1e9 <= settings.max_estimate_age_s
+    ):
         guess = np.array(estimate.position_m)
-    step = viewpoint_step(Q, rotation, position, pivot, camera_model.for_observation(target.noise),
-                          target.point_near(guess), target.occluded, control, target.intrinsics)
+    step = viewpoint_step(
+        Q,
+        rotation,
+        position,
+        pivot,
+        camera_model.for_observation(target.noise),
+        target.point_near(guess),
+        target.occluded,
+        control,
+        target.intrinsics,
+    )
     return step, source

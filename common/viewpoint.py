@@ -240,13 +240,18 @@ class ViewpointSettings(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    gain: float = Field(default=0.5, ge=0, allow_inf_nan=False,
-                        description="Multiplies the SO(3) gradient: 0.5 for logdet; the paper's 1e5 with det.")
+    gain: float = Field(
+        default=0.5,
+        ge=0,
+        allow_inf_nan=False,
+        description="Multiplies the SO(3) gradient: 0.5 for logdet; the paper's 1e5 with det.",
+    )
     objective: Objective = Field(default="logdet", description="'det' (paper) or 'logdet' (scale-free).")
     gradient: StepGradient = Field(
         default="exact",
         description="'exact' (measured best: README 'Which gradient', laif bench gradients), 'paper' (eq. 11) or "
-                    "'full' (exact plus the motion of the point in the camera frame; 3-D pinhole model only).")
+        "'full' (exact plus the motion of the point in the camera frame; 3-D pinhole model only).",
+    )
     max_angular_rad_s: float = Field(default=0.5, gt=0, description="Twist saturation, angular part.")
     max_linear_m_s: float = Field(default=0.25, gt=0, description="Twist saturation, linear part.")
 
@@ -311,8 +316,14 @@ def viewpoint_step(
     value, gradient = rotation_gradient(Q, r @ sigma_c @ r.T, settings.objective, form)
     if settings.gradient == "full":
         gradient = gradient + point_motion_gradient(
-            Q, r, point_camera, point - np.asarray(pivot, dtype=float), intrinsics, camera_model, occluded,
-            settings.objective
+            Q,
+            r,
+            point_camera,
+            point - np.asarray(pivot, dtype=float),
+            intrinsics,
+            camera_model,
+            occluded,
+            settings.objective,
         )
     omega, v = pivot_twist(gradient, position, pivot, settings.gain)
     omega, v = saturate_twist(omega, v, settings.max_angular_rad_s, settings.max_linear_m_s)

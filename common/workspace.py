@@ -66,6 +66,7 @@ def camera_region(min_height: float, box_lower: FloatArray, box_upper: FloatArra
     lower[2] = max(lower[2], min_height)
     return lower, box_upper.copy()
 
+
 @compiled
 def stall_speed(budget: float, horizon: float, brake: float) -> float:
     """Largest speed ``v >= 0`` towards a face with ``v horizon + v^2 / (2 brake) <= budget``.

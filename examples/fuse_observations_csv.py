@@ -27,12 +27,17 @@ def main(observations: Path, store_dir: Path, noise: CameraNoise | None) -> None
         store.save(record)
         stats = record.stats
         spread = "-" if stats.person_spread_m is None else f"{stats.person_spread_m * 1e3:.1f} mm"
-        print(f"repetition {record.repetition}: {stats.ticks} ticks, the skill known to "
-              f"{(stats.skill_uncertainty_m or 0.0) * 1e3:.1f} mm, the person's spread {spread}")
+        print(
+            f"repetition {record.repetition}: {stats.ticks} ticks, the skill known to "
+            f"{(stats.skill_uncertainty_m or 0.0) * 1e3:.1f} mm, the person's spread {spread}"
+        )
     print(f"models in {store_dir}")
 
 
 if __name__ == "__main__":
-    sigma = None if len(sys.argv) < 5 else CameraNoise(sigma_u_px=float(sys.argv[3]), sigma_v_px=float(sys.argv[3]),
-                                                       sigma_depth_m=float(sys.argv[4]))
+    sigma = (
+        None
+        if len(sys.argv) < 5
+        else CameraNoise(sigma_u_px=float(sys.argv[3]), sigma_v_px=float(sys.argv[3]), sigma_depth_m=float(sys.argv[4]))
+    )
     main(Path(sys.argv[1]), Path(sys.argv[2]), sigma)

@@ -15,10 +15,12 @@ from laif.recording.fuse import fuse
 def main(recording: Path, store: Path) -> None:
     result = fuse(recording, store)
     for rep in result.repetitions:
-        same = {True: "the live model, bit for bit", False: "differs from the live model",
-                None: "(live model not recorded)"}[rep.identical_to_live]
-        print(f"repetition {rep.repetition}: {rep.outcome}, {rep.ticks} ticks, {rep.observations} observations: "
-              f"{same}")
+        same = {
+            True: "the live model, bit for bit",
+            False: "differs from the live model",
+            None: "(live model not recorded)",
+        }[rep.identical_to_live]
+        print(f"repetition {rep.repetition}: {rep.outcome}, {rep.ticks} ticks, {rep.observations} observations: {same}")
     for warning in result.warnings:
         print(f"warning: {warning}")
 

@@ -38,11 +38,19 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fuse": ("laif.recording.fuse", "re-run fusion and DMP training offline on a recording into a model store"),
     "launch": ("laif.tools.launch", "start a host's services from a host map, restart crashed ones, stop all cleanly"),
     "perception": ("laif.services.perception.main", "the perception service: camera frames -> fingertip observations"),
-    "robot-bridge": ("laif.services.robot_bridge.main", "run the robot bridge (2 ms UR5e velocity loop); "
-                                                         "`robot-bridge calibration` reads the UR5e's factory calibration"),
-    "experiment": ("laif.tools.experiment", "run the repetitions of a skill on a cell (any host map), as the demo does"),
-    "operator": ("laif.tools.operator", "the operator's console of a cell: status, move-to, start, stop, abort, "
-                                        "stop-robot, resume, jog"),
+    "robot-bridge": (
+        "laif.services.robot_bridge.main",
+        "run the robot bridge (2 ms UR5e velocity loop); "
+        "`robot-bridge calibration` reads the UR5e's factory calibration",
+    ),
+    "experiment": (
+        "laif.tools.experiment",
+        "run the repetitions of a skill on a cell (any host map), as the demo does",
+    ),
+    "operator": (
+        "laif.tools.operator",
+        "the operator's console of a cell: status, move-to, start, stop, abort, stop-robot, resume, jog",
+    ),
     "certs": ("laif.tools.certs", "generate a test CA, TLS certificates, Zenoh passwords and configs for a lab"),
     "calibrate": ("laif.tools.calibrate", "camera intrinsics and hand-eye calibration with a ChArUco board"),
 }
@@ -76,8 +84,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in RENAMED:
-        print(f"laif {argv[0]}: deprecated: the command is renamed to laif {RENAMED[argv[0]]} (the old name goes in "
-              "the next release)", file=sys.stderr)
+        print(
+            f"laif {argv[0]}: deprecated: the command is renamed to laif {RENAMED[argv[0]]} (the old name goes in "
+            "the next release)",
+            file=sys.stderr,
+        )
         argv[0] = RENAMED[argv[0]]
     if not argv or argv[0] not in COMMANDS:
         build_parser().parse_args(argv)  # prints help or the usage error, and exits

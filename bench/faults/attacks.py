@@ -14,8 +14,9 @@ from laif.common.messages import CameraTwistCommand, RobotCommand
 from laif.common.reference import REFERENCE_STARTS
 
 
-def client_config(secrets: Path, identity: str | None, endpoint: str, password: bool = True,
-                   certificate: bool = True) -> Any:
+def client_config(
+    secrets: Path, identity: str | None, endpoint: str, password: bool = True, certificate: bool = True
+) -> Any:
     if identity is None:
         config = zenoh.Config()
         config.insert_json5("mode", '"client"')
@@ -35,8 +36,17 @@ def client_config(secrets: Path, identity: str | None, endpoint: str, password: 
     return config
 
 
-def attack(secrets: Path, identity: str | None, endpoint: str, cell: str, rate_hz: float, duration_s: float,
-           password: bool = True, certificate: bool = True, sender: str = "fuzz-attacker") -> dict[str, Any]:
+def attack(
+    secrets: Path,
+    identity: str | None,
+    endpoint: str,
+    cell: str,
+    rate_hz: float,
+    duration_s: float,
+    password: bool = True,
+    certificate: bool = True,
+    sender: str = "fuzz-attacker",
+) -> dict[str, Any]:
     """Publish valid, fast camera twists as ``identity``; returns whether it connected and how many it sent."""
     try:
         session = zenoh.open(client_config(secrets, identity, endpoint, password, certificate))
@@ -48,8 +58,13 @@ def attack(secrets: Path, identity: str | None, endpoint: str, cell: str, rate_h
         time.sleep(0.3)
         deadline = time.monotonic() + duration_s
         while time.monotonic() < deadline:
-            twist = CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base", linear_m_s=(0.0, 0.0, 0.0),
-                                       angular_rad_s=(0.0, 0.0, 0.2), sender=sender)
+            twist = CameraTwistCommand(
+                stamp_ns=time.time_ns(),
+                frame_id="base",
+                linear_m_s=(0.0, 0.0, 0.0),
+                angular_rad_s=(0.0, 0.0, 0.2),
+                sender=sender,
+            )
             publisher.put(twist.encode())
             sent += 1
             time.sleep(1.0 / rate_hz)
@@ -66,4 +81,3 @@ def attacks(secrets: Path, clients: list[dict[str, Any]]) -> list[dict[str, Any]
         started_ns = time.time_ns()
         results.append({**attack(secrets, **client), "started_ns": started_ns, "ended_ns": time.time_ns()})
     return results
-

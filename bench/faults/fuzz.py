@@ -32,23 +32,71 @@ def valid_examples(cell: str) -> dict[str, dict[str, Any]]:
     intrinsics = ZED2_HD720_PINHOLE.model_dump(mode="json")
     eye = [[1e-4, 0.0, 0.0], [0.0, 1e-4, 0.0], [0.0, 0.0, 1e-4]]
     return {
-        "twist": {"schema_version": 1, "stamp_ns": now, "frame_id": "base", "linear_m_s": [0.0, 0.0, 0.0],
-                  "angular_rad_s": [0.0, 0.0, 0.0], "source_stamp_ns": now, "sender": "fuzz"},
-        "state": {"schema_version": 1, "stamp_ns": now, "frame_id": "base",
-                  "joint_positions_rad": list(REFERENCE_STARTS[0]),
-                  "joint_velocities_rad_s": [0.0] * 6, "camera_position_m": [0.3, 0.1, 0.5],
-                  "camera_quat_wxyz": [1.0, 0.0, 0.0, 0.0], "mode": "idle", "protective_stop": False},
-        "fingertip": {"schema_version": 1, "stamp_ns": now, "frame_id": "cam0_optical", "camera": "cam0", "seq": 1,
-                      "hand_detected": True, "hand_score": 0.9, "pixel_uv_px": [640.0, 360.0], "depth_m": 0.5,
-                      "ray_camera": [0.0, 0.0, 1.0], "point_camera_m": [0.0, 0.0, 0.5], "occluded": False,
-                      "occluder_boxes": [], "intrinsics": intrinsics},
-        "event": {"schema_version": 1, "stamp_ns": now, "skill": "fuzz", "repetition": 1, "event": "started",
-                  "reason": "fuzz"},
-        "estimate": {"schema_version": 1, "stamp_ns": now, "frame_id": "base", "skill": "fuzz", "repetition": 1,
-                     "tick": 0, "t_s": 0.0, "position_m": [0.0, 0.0, 0.0], "covariance_m2": eye,
-                     "prediction_m": [0.0, 0.0, 0.0], "model_covariance_m2": eye, "measurements": 1},
-        "robot_command": {"schema_version": 1, "stamp_ns": now, "action": "move_to",
-                          "joint_positions_rad": list(REFERENCE_STARTS[0]), "speed_scale": 1.0},
+        "twist": {
+            "schema_version": 1,
+            "stamp_ns": now,
+            "frame_id": "base",
+            "linear_m_s": [0.0, 0.0, 0.0],
+            "angular_rad_s": [0.0, 0.0, 0.0],
+            "source_stamp_ns": now,
+            "sender": "fuzz",
+        },
+        "state": {
+            "schema_version": 1,
+            "stamp_ns": now,
+            "frame_id": "base",
+            "joint_positions_rad": list(REFERENCE_STARTS[0]),
+            "joint_velocities_rad_s": [0.0] * 6,
+            "camera_position_m": [0.3, 0.1, 0.5],
+            "camera_quat_wxyz": [1.0, 0.0, 0.0, 0.0],
+            "mode": "idle",
+            "protective_stop": False,
+        },
+        "fingertip": {
+            "schema_version": 1,
+            "stamp_ns": now,
+            "frame_id": "cam0_optical",
+            "camera": "cam0",
+            "seq": 1,
+            "hand_detected": True,
+            "hand_score": 0.9,
+            "pixel_uv_px": [640.0, 360.0],
+            "depth_m": 0.5,
+            "ray_camera": [0.0, 0.0, 1.0],
+            "point_camera_m": [0.0, 0.0, 0.5],
+            "occluded": False,
+            "occluder_boxes": [],
+            "intrinsics": intrinsics,
+        },
+        "event": {
+            "schema_version": 1,
+            "stamp_ns": now,
+            "skill": "fuzz",
+            "repetition": 1,
+            "event": "started",
+            "reason": "fuzz",
+        },
+        "estimate": {
+            "schema_version": 1,
+            "stamp_ns": now,
+            "frame_id": "base",
+            "skill": "fuzz",
+            "repetition": 1,
+            "tick": 0,
+            "t_s": 0.0,
+            "position_m": [0.0, 0.0, 0.0],
+            "covariance_m2": eye,
+            "prediction_m": [0.0, 0.0, 0.0],
+            "model_covariance_m2": eye,
+            "measurements": 1,
+        },
+        "robot_command": {
+            "schema_version": 1,
+            "stamp_ns": now,
+            "action": "move_to",
+            "joint_positions_rad": list(REFERENCE_STARTS[0]),
+            "speed_scale": 1.0,
+        },
         "repetition_command": {"schema_version": 1, "stamp_ns": now, "action": "stop", "skill": "fuzz-skill"},
     }
 
@@ -64,9 +112,15 @@ NUMERIC_FIELDS = {
 }
 
 
-MODELS = {"twist": CameraTwistCommand, "state": RobotState, "fingertip": FingertipObservation,
-          "event": RepetitionEvent, "estimate": FusionEstimate, "robot_command": RobotCommand,
-          "repetition_command": RepetitionCommand}
+MODELS = {
+    "twist": CameraTwistCommand,
+    "state": RobotState,
+    "fingertip": FingertipObservation,
+    "event": RepetitionEvent,
+    "estimate": FusionEstimate,
+    "robot_command": RobotCommand,
+    "repetition_command": RepetitionCommand,
+}
 
 
 def hostile(kind: str, example: dict[str, Any], rng: random.Random, huge: bool, lab_skill: str) -> bytes:
@@ -82,8 +136,12 @@ def hostile(kind: str, example: dict[str, Any], rng: random.Random, huge: bool, 
             message = MODELS[kind].decode(payload)
         except LaifError:
             return payload
-        if kind == "robot_command" and message.action == "move_to" and message.joint_positions_rad is not None \
-                and max(abs(q) for q in message.joint_positions_rad) > 6.23:
+        if (
+            kind == "robot_command"
+            and message.action == "move_to"
+            and message.joint_positions_rad is not None
+            and max(abs(q) for q in message.joint_positions_rad) > 6.23
+        ):
             return payload
         if kind == "repetition_command" and message.skill != lab_skill and message.action != "start":
             return payload
@@ -97,8 +155,20 @@ def _hostile(kind: str, example: dict[str, Any], rng: random.Random, huge: bool)
     if choice == 0:
         return bytes(rng.getrandbits(8) for _ in range(rng.randrange(0, 512)))
     if choice == 1:
-        return rng.choice([b"", b"null", b"[]", b"{}", b'"x"', b"1e999", b"{\"schema_version\":1}", b"\xff\xfe",
-                           b"[" * 5000 + b"]" * 5000, b'{"a":' * 3000 + b"1" + b"}" * 3000])
+        return rng.choice(
+            [
+                b"",
+                b"null",
+                b"[]",
+                b"{}",
+                b'"x"',
+                b"1e999",
+                b'{"schema_version":1}',
+                b"\xff\xfe",
+                b"[" * 5000 + b"]" * 5000,
+                b'{"a":' * 3000 + b"1" + b"}" * 3000,
+            ]
+        )
     if choice == 2:  # another message's document (wrong schema)
         others = valid_examples("x")
         return json.dumps(others[rng.choice([k for k in others if k != kind])]).encode()
@@ -127,8 +197,9 @@ def _hostile(kind: str, example: dict[str, Any], rng: random.Random, huge: bool)
     if choice == 8:  # kind-specific hostility
         return _semantic(kind, doc, rng)
     if choice == 9:  # a huge string
-        doc[rng.choice(["frame_id", "sender", "reason", "skill", "camera"]) if kind != "state" else "frame_id"] = \
+        doc[rng.choice(["frame_id", "sender", "reason", "skill", "camera"]) if kind != "state" else "frame_id"] = (
             "x" * rng.choice([129, 600, 20_000])
+        )
         if kind == "state":
             doc["mode"] = "x" * 300
         return json.dumps(doc).encode()
@@ -144,27 +215,32 @@ def _hostile(kind: str, example: dict[str, Any], rng: random.Random, huge: bool)
 def _semantic(kind: str, doc: dict[str, Any], rng: random.Random) -> bytes:
     """Valid JSON of the right fields whose values break a rule of the message."""
     if kind == "twist":
-        doc["frame_id"] = rng.choice(["cam0_optical", "tool0", "world2"])   # twists are in the base frame
+        doc["frame_id"] = rng.choice(["cam0_optical", "tool0", "world2"])  # twists are in the base frame
     elif kind == "state":
         doc["camera_quat_wxyz"] = rng.choice([[2.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.5, 0.5, 0.5, 0.0]])
     elif kind == "fingertip":
         choice = rng.randrange(4)
         if choice == 0:
-            doc["ray_camera"] = [1.0, 1.0, 1.0]                     # not a unit vector
+            doc["ray_camera"] = [1.0, 1.0, 1.0]  # not a unit vector
         elif choice == 1:
             doc["depth_m"] = rng.choice([0.0, -1.0])
         elif choice == 2:
-            doc["occluder_boxes"] = [{"x_min_px": 0, "y_min_px": 0, "x_max_px": 1, "y_max_px": 1, "class_name": "a",
-                                      "score": 0.5}] * 101
+            doc["occluder_boxes"] = [
+                {"x_min_px": 0, "y_min_px": 0, "x_max_px": 1, "y_max_px": 1, "class_name": "a", "score": 0.5}
+            ] * 101
         else:
             doc["intrinsics"]["fx_px"] = -1.0
     elif kind == "event":
         doc["event"] = rng.choice(["exploded", "STARTED", ""])
     elif kind == "estimate":  # covariances that are not symmetric positive definite
-        doc["covariance_m2"] = rng.choice([[[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-                                           [[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-                                           [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-                                           [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])
+        doc["covariance_m2"] = rng.choice(
+            [
+                [[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                [[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+            ]
+        )
     elif kind == "robot_command":  # out-of-range joint commands
         choice = rng.randrange(4)
         if choice == 0:
@@ -194,8 +270,9 @@ FUZZ_TARGETS = (
 )
 
 
-def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: int,
-         lab_skill: str = "demonstration") -> dict[str, Any]:
+def fuzz(
+    secrets: Path, cell: str, local: str, tls: str, messages: int, seed: int, lab_skill: str = "demonstration"
+) -> dict[str, Any]:
     """Send ``messages`` malformed messages to every key, each as the identity allowed to use it.
 
     Puts go as the key's publisher (so they reach the services' decoders rather
@@ -212,10 +289,15 @@ def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: in
             endpoint = tls if identity == "perception" else local
             sessions[identity] = zenoh.open(client_config(secrets, identity, endpoint))
         publishers = {}
-        key_of = {"twist": keys.TWIST.key(cell), "robot_state": keys.ROBOT_STATE.key(cell),
-                  "fingertip": keys.FINGERTIP.key(cell, camera="cam0"),
-                  "repetition_event": keys.REPETITION_EVENT.key(cell), "estimate": keys.ESTIMATE.key(cell),
-                  "robot_command": keys.ROBOT_COMMAND.key(cell), "repetition_command": keys.REPETITION_COMMAND.key(cell)}
+        key_of = {
+            "twist": keys.TWIST.key(cell),
+            "robot_state": keys.ROBOT_STATE.key(cell),
+            "fingertip": keys.FINGERTIP.key(cell, camera="cam0"),
+            "repetition_event": keys.REPETITION_EVENT.key(cell),
+            "estimate": keys.ESTIMATE.key(cell),
+            "robot_command": keys.ROBOT_COMMAND.key(cell),
+            "repetition_command": keys.REPETITION_COMMAND.key(cell),
+        }
         for target, _kind, identity, how in FUZZ_TARGETS:
             if how == "put":
                 publishers[target] = sessions[identity].declare_publisher(key_of[target])
@@ -243,9 +325,17 @@ def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: in
             target = rng.choices(["robot_command", "repetition_command", "model", "status"], [8, 6, 5, 1])[0]
             kind = "robot_command" if target == "robot_command" else "repetition_command"
             if target == "model":
-                key = rng.choice([keys.MODEL_INDEX.key(cell), f"laif/{cell}/model/x/abc", f"laif/{cell}/model/../1",
-                                  f"laif/{cell}/model/fuzz/99999999999999999999", f"laif/{cell}/model/a/-1",
-                                  f"laif/{cell}/model/.hidden/1", f"laif/{cell}/model/{lab_skill}/0"])
+                key = rng.choice(
+                    [
+                        keys.MODEL_INDEX.key(cell),
+                        f"laif/{cell}/model/x/abc",
+                        f"laif/{cell}/model/../1",
+                        f"laif/{cell}/model/fuzz/99999999999999999999",
+                        f"laif/{cell}/model/a/-1",
+                        f"laif/{cell}/model/.hidden/1",
+                        f"laif/{cell}/model/{lab_skill}/0",
+                    ]
+                )
                 payload = hostile(kind, examples[kind], rng, False, lab_skill) if rng.random() < 0.5 else None
             elif target == "status":
                 key = keys.STATUS.key(cell, service=rng.choice(["fusion", "viewpoint", "robot-bridge", "perception"]))
@@ -284,8 +374,15 @@ def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: in
         spoof_state = perception.declare_publisher(keys.ROBOT_STATE.key(cell))
         time.sleep(0.3)
         for _ in range(200):
-            spoof_twist.put(CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base", linear_m_s=(0.0, 0.0, 0.0),
-                                               angular_rad_s=(0.0, 0.0, 0.3), sender="fuzz-spoof").encode())
+            spoof_twist.put(
+                CameraTwistCommand(
+                    stamp_ns=time.time_ns(),
+                    frame_id="base",
+                    linear_m_s=(0.0, 0.0, 0.0),
+                    angular_rad_s=(0.0, 0.0, 0.3),
+                    sender="fuzz-spoof",
+                ).encode()
+            )
             state = dict(examples["state"], stamp_ns=time.time_ns(), mode="idle")
             spoof_state.put(json.dumps(state).encode())
             hostile_sent += 2
@@ -293,13 +390,21 @@ def fuzz(secrets: Path, cell: str, local: str, tls: str, messages: int, seed: in
         spoof_replies = 0
         for _ in range(5):
             command = RobotCommand(stamp_ns=time.time_ns(), action="move_to", joint_positions_rad=REFERENCE_STARTS[1])
-            spoof_replies += sum(r.ok is not None for r in perception.get(keys.ROBOT_COMMAND.key(cell),
-                                                                         payload=command.encode(), timeout=0.3))
+            spoof_replies += sum(
+                r.ok is not None
+                for r in perception.get(keys.ROBOT_COMMAND.key(cell), payload=command.encode(), timeout=0.3)
+            )
             hostile_sent += 1
-        return {"sent": sent, "total": sum(sent.values()), "replies": replies, "query_seconds": timing,
-                "accepted_robot_commands": accepted_robot_commands, "hostile_sent": hostile_sent,
-                "hostile_command_replies": spoof_replies, "seconds": time.monotonic() - started}
+        return {
+            "sent": sent,
+            "total": sum(sent.values()),
+            "replies": replies,
+            "query_seconds": timing,
+            "accepted_robot_commands": accepted_robot_commands,
+            "hostile_sent": hostile_sent,
+            "hostile_command_replies": spoof_replies,
+            "seconds": time.monotonic() - started,
+        }
     finally:
         for session in sessions.values():
             session.close()
-

@@ -41,20 +41,33 @@ from laif.common.messages import (
 from laif.deploy import DEPLOY
 
 #: Liveliness names of the map's services (the robot bridge's token is "robot-bridge").
-ALIVE_NAMES = {"router": "router", "robot_bridge": "robot-bridge", "fusion": "fusion", "viewpoint": "viewpoint",
-               "perception": "perception"}
-STATUS_NAMES = {"robot_bridge": "robot-bridge", "fusion": "fusion", "viewpoint": "viewpoint",
-                "perception": "perception"}
+ALIVE_NAMES = {
+    "router": "router",
+    "robot_bridge": "robot-bridge",
+    "fusion": "fusion",
+    "viewpoint": "viewpoint",
+    "perception": "perception",
+}
+STATUS_NAMES = {
+    "robot_bridge": "robot-bridge",
+    "fusion": "fusion",
+    "viewpoint": "viewpoint",
+    "perception": "perception",
+}
 #: Sections of the lab's service settings that name hardware: the test lab takes the simulator's instead.
 HARDWARE_SECTIONS = {"backend", "source", "hand", "occluders", "depth", "preview", "intrinsics"}
-MOVING_RAD_S = 0.01      # the robot "moves" when a joint is faster than this
-AT_REST_RAD_S = 1e-3     # and is "at rest" when every joint is slower than this
+MOVING_RAD_S = 0.01  # the robot "moves" when a joint is faster than this
+AT_REST_RAD_S = 1e-3  # and is "at rest" when every joint is slower than this
 
 
 def service_settings(name: str, overrides: dict[str, Any]) -> dict[str, Any]:
     """The lab's settings of ``name`` with the simulator's hardware sections, plus ``overrides``."""
-    file = {"robot_bridge": "robot_bridge.toml", "fusion": "fusion.toml", "viewpoint": "viewpoint.toml",
-            "perception": "perception.toml"}[name]
+    file = {
+        "robot_bridge": "robot_bridge.toml",
+        "fusion": "fusion.toml",
+        "viewpoint": "viewpoint.toml",
+        "perception": "perception.toml",
+    }[name]
     lab = tomllib.loads((DEPLOY / "lab" / file).read_text())
     sim = tomllib.loads((DEPLOY / "sim" / file).read_text())
     merged = {key: value for key, value in lab.items() if key not in HARDWARE_SECTIONS}
@@ -71,7 +84,7 @@ def service_settings(name: str, overrides: dict[str, Any]) -> dict[str, Any]:
 class LabOptions:
     cell: str = "lab1"
     path_duration_s: float = 4.0
-    restart_delay_s: float = 0.5     # of every service (the lab: 2 s; shorter keeps the test short)
+    restart_delay_s: float = 0.5  # of every service (the lab: 2 s; shorter keeps the test short)
 
 
 class Lab:
@@ -106,27 +119,42 @@ class Lab:
         from laif.tools.certs import generate
 
         h = self.hosts
-        generate(self.secrets, router_names=["robot-pc", "localhost"],
-                 router_addresses=sorted({h.robot_lab_ip, h.robot_mgmt_ip, "127.0.0.1"}))
+        generate(
+            self.secrets,
+            router_names=["robot-pc", "localhost"],
+            router_addresses=sorted({h.robot_lab_ip, h.robot_mgmt_ip, "127.0.0.1"}),
+        )
         local = f"tcp/127.0.0.1:{h.router_port}"
         lab_link = f"tls/{h.robot_lab_ip}:{h.tls_port}"
         zenoh_of = {
-            "robot_bridge": ("robot-bridge", local), "fusion": ("fusion", local),
-            "viewpoint": ("viewpoint", local), "perception": ("perception", lab_link),
+            "robot_bridge": ("robot-bridge", local),
+            "fusion": ("fusion", local),
+            "viewpoint": ("viewpoint", local),
+            "perception": ("perception", lab_link),
         }
         configs: dict[str, Path] = {}
         for name, (identity, endpoint) in zenoh_of.items():
             overrides: dict[str, Any] = {
                 "cell": self.cell,
-                "zenoh": {"mode": "client", "connect": [endpoint],
-                          "config_file": str(self.secrets / "zenoh" / f"{identity}.json5")},
+                "zenoh": {
+                    "mode": "client",
+                    "connect": [endpoint],
+                    "config_file": str(self.secrets / "zenoh" / f"{identity}.json5"),
+                },
             }
             if name == "fusion":
                 # The operator (here: the scenarios) ends each repetition, also across a cut link: no end of
                 # [end] may come first, however long the scenarios hold a repetition open.
-                overrides.update(store_dir=str(self.store),
-                                 end={"at_model_duration": False, "on_data": False, "hand_lost_s": 0.0,
-                                      "max_duration_factor": 1000.0, "max_duration_s": 3600.0})
+                overrides.update(
+                    store_dir=str(self.store),
+                    end={
+                        "at_model_duration": False,
+                        "on_data": False,
+                        "hand_lost_s": 0.0,
+                        "max_duration_factor": 1000.0,
+                        "max_duration_s": 3600.0,
+                    },
+                )
             if name == "perception":
                 overrides["source"] = {"path": {"duration_s": self.options.path_duration_s}}
             path = self.dir / f"{name}.toml"
@@ -134,15 +162,27 @@ class Lab:
             configs[name] = path
         lab = tomllib.loads((DEPLOY / "lab.toml").read_text())
         lab["cell"] = self.cell
-        lab["zenoh"] = {"mode": "client", "connect": [lab_link],
-                        "config_file": str(self.secrets / "zenoh" / "monitor.json5")}
+        lab["zenoh"] = {
+            "mode": "client",
+            "connect": [lab_link],
+            "config_file": str(self.secrets / "zenoh" / "monitor.json5"),
+        }
         lab["defaults"]["restart_delay_s"] = self.options.restart_delay_s
         for service in lab["service"]:
             service.pop("restart_delay_s", None)
             if service["name"] == "router":
-                service["command"] = ["laif", "router", "--config", str(self.secrets / "zenoh" / "router.json5"),
-                                      "--listen", local, "--listen", f"tls/0.0.0.0:{h.tls_port}",
-                                      "--alive", keys.ALIVE.key(self.cell, service=keys.Service.ROUTER)]
+                service["command"] = [
+                    "laif",
+                    "router",
+                    "--config",
+                    str(self.secrets / "zenoh" / "router.json5"),
+                    "--listen",
+                    local,
+                    "--listen",
+                    f"tls/0.0.0.0:{h.tls_port}",
+                    "--alive",
+                    keys.ALIVE.key(self.cell, service=keys.Service.ROUTER),
+                ]
             else:
                 service["config"] = str(configs[service["name"]])
             if "alive" in service:
@@ -170,24 +210,28 @@ class Lab:
         for host in ("robot-pc", "gpu-box"):
             log = open(self.dir / f"{host}.log", "wb")  # noqa: SIM115 - closed in stop()
             self._logs.append(log)
-            argv = [*self.hosts.prefix(host), sys.executable, "-m", "laif", "launch", str(maps[host]),
-                    "--host", host]
-            self.launchers[host] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                                    stdin=subprocess.DEVNULL, cwd=self.dir)
+            argv = [*self.hosts.prefix(host), sys.executable, "-m", "laif", "launch", str(maps[host]), "--host", host]
+            self.launchers[host] = subprocess.Popen(
+                argv, stdout=log, stderr=subprocess.STDOUT, env=env, stdin=subprocess.DEVNULL, cwd=self.dir
+            )
         bus = self._open_operator()
         bus.subscribe(keys.ROBOT_STATE.key(self.cell), RobotState, self._on_state)
         bus.subscribe(keys.TWIST.key(self.cell), CameraTwistCommand, self.twists.append)
-        bus.subscribe(keys.FINGERTIP.pattern(self.cell), FingertipObservation,
-                      lambda o: self.observations.append((time.time_ns(), o.stamp_ns)))
+        bus.subscribe(
+            keys.FINGERTIP.pattern(self.cell),
+            FingertipObservation,
+            lambda o: self.observations.append((time.time_ns(), o.stamp_ns)),
+        )
         bus.liveliness_subscriber(keys.ALIVE.pattern(self.cell), self._on_token, history=False)
         self._operator = OperatorClient(bus, self.skill)
         self.wait_alive(set(ALIVE_NAMES.values()), timeout_s)
 
     def _open_operator(self) -> Bus:
         h = self.hosts
-        endpoint = (f"tls/{h.robot_mgmt_ip}:{h.tls_port}" if h.netns else f"tcp/127.0.0.1:{h.router_port}")
-        settings = ZenohSettings(mode="client", connect=[endpoint],
-                                 config_file=self.secrets / "zenoh" / "operator.json5")
+        endpoint = f"tls/{h.robot_mgmt_ip}:{h.tls_port}" if h.netns else f"tcp/127.0.0.1:{h.router_port}"
+        settings = ZenohSettings(
+            mode="client", connect=[endpoint], config_file=self.secrets / "zenoh" / "operator.json5"
+        )
         deadline = time.monotonic() + 60.0
         while True:
             try:
@@ -195,8 +239,9 @@ class Lab:
                 break
             except LaifError:
                 if time.monotonic() > deadline:
-                    raise FaultBenchError(f"the operator cannot reach the router at {endpoint}; "
-                                          f"logs in {self.dir}") from None
+                    raise FaultBenchError(
+                        f"the operator cannot reach the router at {endpoint}; logs in {self.dir}"
+                    ) from None
                 time.sleep(0.5)
         quiet = logging.getLogger("laif.bench.faults.operator")
         quiet.setLevel(logging.ERROR)  # the hostile messages it sees are expected
@@ -221,12 +266,14 @@ class Lab:
     # -- observation --------------------------------------------------------------------------------
 
     def _on_state(self, state: RobotState) -> None:
-        self.states.append((time.time_ns(), state.stamp_ns, max(abs(v) for v in state.joint_velocities_rad_s),
-                            state.mode))
+        self.states.append(
+            (time.time_ns(), state.stamp_ns, max(abs(v) for v in state.joint_velocities_rad_s), state.mode)
+        )
 
     def _on_token(self, sample: zenoh.Sample) -> None:
-        self.tokens.append((time.time_ns(), str(sample.key_expr).rsplit("/", 1)[1],
-                            sample.kind == zenoh.SampleKind.PUT))
+        self.tokens.append(
+            (time.time_ns(), str(sample.key_expr).rsplit("/", 1)[1], sample.kind == zenoh.SampleKind.PUT)
+        )
 
     def alive(self) -> set[str]:
         return self.operator.alive()
@@ -244,8 +291,9 @@ class Lab:
             if names <= alive:
                 return time.monotonic() - started
             if time.monotonic() - started > timeout_s:
-                raise FaultBenchError(f"not alive after {timeout_s:.0f} s: {sorted(names - alive)}; "
-                                      f"logs in {self.dir}: {self.log_tail()}")
+                raise FaultBenchError(
+                    f"not alive after {timeout_s:.0f} s: {sorted(names - alive)}; logs in {self.dir}: {self.log_tail()}"
+                )
             for host, launcher in self.launchers.items():
                 if launcher.poll() is not None:
                     raise FaultBenchError(f"the {host} launcher exited ({launcher.returncode}): {self.log_tail()}")
@@ -264,8 +312,13 @@ class Lab:
 
     def service_pids(self) -> dict[str, int]:
         """PID of each running service (the launchers' children)."""
-        markers = {"router": " router", "robot_bridge": " robot-bridge", "fusion": " fusion",
-                   "viewpoint": " viewpoint", "perception": " perception"}
+        markers = {
+            "router": " router",
+            "robot_bridge": " robot-bridge",
+            "fusion": " fusion",
+            "viewpoint": " viewpoint",
+            "perception": " perception",
+        }
         pids: dict[str, int] = {}
         for launcher in self.launchers.values():
             for child in _children(launcher.pid):
@@ -323,4 +376,3 @@ def _children(pid: int) -> list[int]:
     except OSError:
         pass
     return children
-

@@ -84,14 +84,14 @@ class Hosts:
 
     robot_ns: str | None
     gpu_ns: str | None
-    robot_lab_ip: str          # the robot PC on the lab link (the GPU box connects here)
+    robot_lab_ip: str  # the robot PC on the lab link (the GPU box connects here)
     gpu_lab_ip: str
-    robot_mgmt_ip: str         # the robot PC on the management link (the operator connects here)
+    robot_mgmt_ip: str  # the robot PC on the management link (the operator connects here)
     router_port: int = ROUTER_PORT
     tls_port: int = TLS_PORT
-    switch_ns: str | None = None            # the lab switch's namespace
-    switch_ports: tuple[str, ...] = ()      # its ports to the robot PC and to the GPU box
-    sysctls: dict[str, int] = field(default_factory=dict)   # the kernel settings of both namespaces
+    switch_ns: str | None = None  # the lab switch's namespace
+    switch_ports: tuple[str, ...] = ()  # its ports to the robot PC and to the GPU box
+    sysctls: dict[str, int] = field(default_factory=dict)  # the kernel settings of both namespaces
 
     @property
     def netns(self) -> bool:
@@ -134,11 +134,17 @@ def _free_subnet(pid: int) -> int:
 
 def _sysctl(ns: str, name: str, value: int) -> None:
     # The net.* settings belong to the namespace of the process that writes them.
-    result = subprocess.run(["ip", "netns", "exec", ns, "sysctl", "-q", "-w", f"{name}={value}"],
-                            capture_output=True, text=True, timeout=20, check=False)
+    result = subprocess.run(
+        ["ip", "netns", "exec", ns, "sysctl", "-q", "-w", f"{name}={value}"],
+        capture_output=True,
+        text=True,
+        timeout=20,
+        check=False,
+    )
     if result.returncode != 0:
-        raise FaultBenchError(f"cannot set {name} = {value} in namespace {ns}: "
-                              f"{result.stderr.strip() or result.returncode}")
+        raise FaultBenchError(
+            f"cannot set {name} = {value} in namespace {ns}: {result.stderr.strip() or result.returncode}"
+        )
 
 
 @contextlib.contextmanager
@@ -185,8 +191,16 @@ def lab_hosts(netns: bool, sysctls: Mapping[str, int] | None = None) -> Iterator
         _ip("addr", "add", f"{mgmt_host_ip}/30", "dev", mgmt_h)
         _ip("-n", robot, "link", "set", mgmt_r, "up")
         _ip("link", "set", mgmt_h, "up")
-        yield Hosts(robot, gpu, robot_ip, gpu_ip, mgmt_robot_ip, switch_ns=switch, switch_ports=(port_r, port_g),
-                    sysctls=settings)
+        yield Hosts(
+            robot,
+            gpu,
+            robot_ip,
+            gpu_ip,
+            mgmt_robot_ip,
+            switch_ns=switch,
+            switch_ports=(port_r, port_g),
+            sysctls=settings,
+        )
     finally:
         _ip("link", "del", mgmt_h, check=False)
         for ns in (robot, gpu, switch):

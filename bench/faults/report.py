@@ -41,8 +41,7 @@ def run_scenarios(lab: Lab, only: tuple[str, ...] | None = None, fuzz_messages: 
         try:
             result = scenario_fuzz(lab, fuzz_messages) if name == "fuzz" else scenario(lab)
         except Exception as exc:  # noqa: BLE001 - a failed scenario is a result too
-            result = {"error": f"{type(exc).__name__}: {exc}", "crashes": None, "rejected": None,
-                      "reached_robot": None}
+            result = {"error": f"{type(exc).__name__}: {exc}", "crashes": None, "rejected": None, "reached_robot": None}
             _recover(lab)
         result["scenario_s"] = round(time.monotonic() - started, 2)
         report[name] = result
@@ -72,4 +71,3 @@ def run(quick: bool = False) -> dict[str, Any]:
         report["netns_unavailable"] = reason
     report |= hardening.run(quick)
     return report
-

@@ -33,7 +33,6 @@ def _result(**figures: Any) -> dict[str, Any]:
     return {"crashes": 0, "rejected": 0, "reached_robot": 0, **figures}
 
 
-
 def scenario_pipeline(lab: Lab) -> dict[str, Any]:
     """Repetition 1 across the link: observations fused, model trained; the measured clock offset."""
     pids = lab.service_pids()
@@ -46,12 +45,14 @@ def scenario_pipeline(lab: Lab) -> dict[str, Any]:
     perception = lab.status(keys.Service.PERCEPTION)
     offsets = fusion.details.get("clock_offsets", {}).get("perception", {})
     return _result(
-        repetition=repetition, outcome=trained.event,
+        repetition=repetition,
+        outcome=trained.event,
         measured_ticks=trained.stats.measured_ticks if trained.stats else 0,
         ticks=trained.stats.ticks if trained.stats else 0,
         fusion_messages_received=fusion.counters.get("received", 0) - before,
         perception_frames=perception.details.get("frames"),
-        clock_offset_ms=offsets.get("offset_ms"), clock_offset_uncertainty_ms=offsets.get("uncertainty_ms"),
+        clock_offset_ms=offsets.get("offset_ms"),
+        clock_offset_uncertainty_ms=offsets.get("uncertainty_ms"),
         crashes=_crashes(pids, lab.service_pids()),
     )
 
@@ -61,8 +62,12 @@ def _crashes(before: dict[str, int], after: dict[str, int], expected: tuple[str,
     return sum(1 for name, pid in before.items() if name not in expected and after.get(name) != pid)
 
 
-def scenario_link_cut(lab: Lab, hold_s: float = 3.5, liveliness_target_s: float = LIVELINESS_LOST_TARGET_S,
-                      data_back_target_s: float = DATA_BACK_TARGET_S) -> dict[str, Any]:
+def scenario_link_cut(
+    lab: Lab,
+    hold_s: float = 3.5,
+    liveliness_target_s: float = LIVELINESS_LOST_TARGET_S,
+    data_back_target_s: float = DATA_BACK_TARGET_S,
+) -> dict[str, Any]:
     """Cut the lab link for ``hold_s`` while the robot follows twists; restore it; nothing is restarted.
 
     The cut is :meth:`~laif.bench.faults.namespaces.Hosts.cut`: the lab switch drops every frame.
@@ -124,29 +129,46 @@ def scenario_link_cut(lab: Lab, hold_s: float = 3.5, liveliness_target_s: float 
     moving_again_s = (time.time_ns() - restored_ns) / 1e9
     trained = lab.finish_repetition(repetition)
     after = lab.service_pids()
-    gone_ns = min((ns for ns, service, alive in list(lab.tokens)
-                   if service == "perception" and not alive and ns >= cut_ns), default=None)
+    gone_ns = min(
+        (ns for ns, service, alive in list(lab.tokens) if service == "perception" and not alive and ns >= cut_ns),
+        default=None,
+    )
     fresh_ns = min((ns for ns, stamp_ns in list(lab.observations) if stamp_ns >= restored_ns), default=None)
     liveliness_lost_s = None if gone_ns is None else (gone_ns - cut_ns) / 1e9
     data_back_s = None if fresh_ns is None else (fresh_ns - restored_ns) / 1e9
     return _result(
-        repetition=repetition, speed_before_cut_rad_s=speed_before,
+        repetition=repetition,
+        speed_before_cut_rad_s=speed_before,
         stop_command_latency_s=None if zero_from is None else (zero_from - cut_ns) / 1e9,
-        stop_latency_s=(stop_ns - cut_ns) / 1e9, at_rest_after_stop=at_rest_after,
-        limit_s=watchdog_s + 0.1, watchdog_timeout_s=watchdog_s, joint_acceleration_rad_s2=acceleration,
+        stop_latency_s=(stop_ns - cut_ns) / 1e9,
+        at_rest_after_stop=at_rest_after,
+        limit_s=watchdog_s + 0.1,
+        watchdog_timeout_s=watchdog_s,
+        joint_acceleration_rad_s2=acceleration,
         deceleration_bound_s=speed_before / acceleration,
         max_observation_gap_s=viewpoint.get("max_observation_gap_s"),
         viewpoint_observation_gap_s=viewpoint_status.details.get("observation_gap_s"),
         viewpoint_zero_twists_for_gap=viewpoint_status.counters.get("observation_gap", 0),
         fusion_observation_age_s=fusion_status.details.get("newest_observation_age_s"),
-        perception_liveliness_lost_s=lost_s, link_down_s=(restored_ns - cut_ns) / 1e9,
-        perception_back_s=back_s, observations_again_s=resumed_s, robot_following_again_s=moving_again_s,
-        liveliness_lost_after_cut_s=liveliness_lost_s, liveliness_lost_target_s=liveliness_target_s,
-        data_back_after_repair_s=data_back_s, data_back_target_s=data_back_target_s,
+        perception_liveliness_lost_s=lost_s,
+        link_down_s=(restored_ns - cut_ns) / 1e9,
+        perception_back_s=back_s,
+        observations_again_s=resumed_s,
+        robot_following_again_s=moving_again_s,
+        liveliness_lost_after_cut_s=liveliness_lost_s,
+        liveliness_lost_target_s=liveliness_target_s,
+        data_back_after_repair_s=data_back_s,
+        data_back_target_s=data_back_target_s,
         host_sysctls=lab.hosts.sysctls,
-        within_targets=(liveliness_lost_s is not None and liveliness_lost_s <= liveliness_target_s
-                        and data_back_s is not None and data_back_s <= data_back_target_s),
-        repetition_outcome=trained.event, services_restarted=_crashes(pids, after), crashes=_crashes(pids, after),
+        within_targets=(
+            liveliness_lost_s is not None
+            and liveliness_lost_s <= liveliness_target_s
+            and data_back_s is not None
+            and data_back_s <= data_back_target_s
+        ),
+        repetition_outcome=trained.event,
+        services_restarted=_crashes(pids, after),
+        crashes=_crashes(pids, after),
     )
 
 
@@ -176,12 +198,21 @@ def scenario_fusion_kill(lab: Lab) -> dict[str, Any]:
     trained = lab.finish_repetition(again)
     after = lab.service_pids()
     return _result(
-        repetition=repetition, ticks_before_kill=ticks, robot_moving_after_s=moving_s,
-        aborted_reason=aborted.reason, reported_after_s=back_s,
+        repetition=repetition,
+        ticks_before_kill=ticks,
+        robot_moving_after_s=moving_s,
+        aborted_reason=aborted.reason,
+        reported_after_s=back_s,
         interrupted_repetitions=status.details.get("interrupted_repetitions"),
-        stored_before=stored_before, repetitions_intact=len(intact), repetitions_stored_before=len(stored_before),
-        store_problems=[str(p) for p in store.problems], temp_files_left=leftovers, marker_left=marker,
-        next_repetition=again, next_outcome=trained.event, next_reason=trained.reason,
+        stored_before=stored_before,
+        repetitions_intact=len(intact),
+        repetitions_stored_before=len(stored_before),
+        store_problems=[str(p) for p in store.problems],
+        temp_files_left=leftovers,
+        marker_left=marker,
+        next_repetition=again,
+        next_outcome=trained.event,
+        next_reason=trained.reason,
         crashes=_crashes(pids, after, expected=("fusion",)),
     )
 
@@ -217,8 +248,13 @@ def scenario_router_restart(lab: Lab) -> dict[str, Any]:
     lab.wait_for(lambda: _received(lab, "fusion") > fusion_before, 20.0, "observations reaching fusion")
     reconnect_s = time.monotonic() - started
     after = lab.service_pids()
-    return _result(router_restart_delay_s=started - killed, all_alive_s=alive_s, reconnect_s=reconnect_s,
-                   limit_s=5.0, crashes=_crashes(pids, after, expected=("router",)))
+    return _result(
+        router_restart_delay_s=started - killed,
+        all_alive_s=alive_s,
+        reconnect_s=reconnect_s,
+        limit_s=5.0,
+        crashes=_crashes(pids, after, expected=("router",)),
+    )
 
 
 def _received(lab: Lab, service: str) -> int:
@@ -226,7 +262,6 @@ def _received(lab: Lab, service: str) -> int:
         return lab.status(service, timeout_s=1.0).counters.get("received", 0)
     except OperatorError:
         return -1
-
 
 
 def run_on(lab: Lab, host: str, command: str, args: dict[str, Any], timeout_s: float = 120.0) -> dict[str, Any]:
@@ -253,14 +288,37 @@ def scenario_access_control(lab: Lab, duration_s: float = 1.5) -> dict[str, Any]
     }
     # Away from the workspace limits, which would cut a twist anyway.
     lab.operator.move_to(REFERENCE_STARTS[0], timeout_s=30.0)
-    clients = [{**spec, "cell": lab.cell, "rate_hz": 300.0, "duration_s": duration_s,
-                "sender": "fuzz-" + name.replace("_", "-")} for name, spec in specs.items()]
+    clients = [
+        {
+            **spec,
+            "cell": lab.cell,
+            "rate_hz": 300.0,
+            "duration_s": duration_s,
+            "sender": "fuzz-" + name.replace("_", "-"),
+        }
+        for name, spec in specs.items()
+    ]
     answers = run_on(lab, "gpu-box", "attacks", {"secrets": str(lab.secrets), "clients": clients})
     # Positive control: the viewpoint identity on the robot PC's loopback may send twists, and moves the robot.
     control_status = lab.status("robot_bridge").details
-    [control] = run_on(lab, "robot-pc", "attacks", {"secrets": str(lab.secrets), "clients": [
-        {"identity": "viewpoint", "endpoint": local, "cell": lab.cell, "rate_hz": 1000.0, "duration_s": duration_s,
-         "sender": "fuzz-control"}]})
+    [control] = run_on(
+        lab,
+        "robot-pc",
+        "attacks",
+        {
+            "secrets": str(lab.secrets),
+            "clients": [
+                {
+                    "identity": "viewpoint",
+                    "endpoint": local,
+                    "cell": lab.cell,
+                    "rate_hz": 1000.0,
+                    "duration_s": duration_s,
+                    "sender": "fuzz-control",
+                }
+            ],
+        },
+    )
     time.sleep(0.3)
     twists = list(lab.twists)
     states = list(lab.states)
@@ -268,8 +326,9 @@ def scenario_access_control(lab: Lab, duration_s: float = 1.5) -> dict[str, Any]
     sent = rejected = reached = 0
     for (name, _spec), client, answer in zip(specs.items(), clients, answers, strict=True):
         delivered = sum(1 for t in twists if t.sender == client["sender"])
-        moved = max((s[2] for s in states if answer["started_ns"] <= s[1] <= answer["ended_ns"] + 200_000_000),
-                    default=0.0)
+        moved = max(
+            (s[2] for s in states if answer["started_ns"] <= s[1] <= answer["ended_ns"] + 200_000_000), default=0.0
+        )
         results[name] = {**answer, "delivered": delivered, "robot_max_speed_rad_s": moved}
         sent += answer["sent"]
         rejected += answer["sent"] - delivered if answer["connected"] else 1
@@ -279,9 +338,14 @@ def scenario_access_control(lab: Lab, duration_s: float = 1.5) -> dict[str, Any]
     control["active_limits_before"] = control_status.get("active_limits")
     control["robot_max_speed_rad_s"] = max((s[2] for s in states if s[1] >= control["started_ns"]), default=0.0)
     lab.wait_for(lambda: lab.speed_now() < AT_REST_RAD_S, 10.0, "the robot at rest after the control")
-    return _result(clients=results, positive_control=control, messages_sent=sent, rejected=rejected,
-                   reached_robot=reached, crashes=_crashes(pids, lab.service_pids()))
-
+    return _result(
+        clients=results,
+        positive_control=control,
+        messages_sent=sent,
+        rejected=rejected,
+        reached_robot=reached,
+        crashes=_crashes(pids, lab.service_pids()),
+    )
 
 
 def scenario_fuzz(lab: Lab, messages: int = 10_000, seed: int = 0) -> dict[str, Any]:
@@ -290,11 +354,21 @@ def scenario_fuzz(lab: Lab, messages: int = 10_000, seed: int = 0) -> dict[str, 
     loop_before = lab.status("robot_bridge").details
     since = time.time_ns()
     h = lab.hosts
-    answer = run_on(lab, "robot-pc", "fuzz", {"secrets": str(lab.secrets), "cell": lab.cell,
-                                              "local": f"tcp/127.0.0.1:{h.router_port}",
-                                              "tls": f"tls/{h.robot_lab_ip if h.netns else '127.0.0.1'}:{h.tls_port}",
-                                              "messages": messages, "seed": seed, "lab_skill": lab.skill},
-                    timeout_s=600.0)
+    answer = run_on(
+        lab,
+        "robot-pc",
+        "fuzz",
+        {
+            "secrets": str(lab.secrets),
+            "cell": lab.cell,
+            "local": f"tcp/127.0.0.1:{h.router_port}",
+            "tls": f"tls/{h.robot_lab_ip if h.netns else '127.0.0.1'}:{h.tls_port}",
+            "messages": messages,
+            "seed": seed,
+            "lab_skill": lab.skill,
+        },
+        timeout_s=600.0,
+    )
     time.sleep(0.5)
     after_pids = lab.service_pids()
     alive = lab.alive()
@@ -304,25 +378,42 @@ def scenario_fuzz(lab: Lab, messages: int = 10_000, seed: int = 0) -> dict[str, 
     def delta(name: str, counter: str) -> int:
         return counters_after[name].get(counter, 0) - counters_before[name].get(counter, 0)
 
-    per_service = {name: {"received": delta(name, "received"), "invalid": delta(name, "invalid"),
-                          "queries": delta(name, "queries"), "handler_errors": delta(name, "handler_errors")}
-                   for name in STATUS_NAMES}
+    per_service = {
+        name: {
+            "received": delta(name, "received"),
+            "invalid": delta(name, "invalid"),
+            "queries": delta(name, "queries"),
+            "handler_errors": delta(name, "handler_errors"),
+        }
+        for name in STATUS_NAMES
+    }
     spoofed = sum(1 for t in list(lab.twists) if t.sender == "fuzz-spoof")
     moved = max((s[2] for s in lab.states_since(since)), default=0.0)
     invalid = sum(service["invalid"] for service in per_service.values())
     replies = answer["replies"]
-    rejected = invalid + replies["error"] + replies["refused"] + (answer["hostile_sent"] - spoofed
-                                                                  - answer["hostile_command_replies"])
+    rejected = (
+        invalid
+        + replies["error"]
+        + replies["refused"]
+        + (answer["hostile_sent"] - spoofed - answer["hostile_command_replies"])
+    )
     crashes = _crashes(pids, after_pids) + len(set(ALIVE_NAMES.values()) - alive)
     return _result(
-        messages_sent=answer["total"] + answer["hostile_sent"], sent_per_key=answer["sent"], replies=replies,
+        messages_sent=answer["total"] + answer["hostile_sent"],
+        sent_per_key=answer["sent"],
+        replies=replies,
         query_seconds=answer.get("query_seconds"),
-        per_service=per_service, handler_errors=sum(s["handler_errors"] for s in per_service.values()),
-        hostile_sent=answer["hostile_sent"], hostile_delivered=spoofed,
-        robot_max_speed_rad_s=moved, seconds=answer["seconds"],
+        per_service=per_service,
+        handler_errors=sum(s["handler_errors"] for s in per_service.values()),
+        hostile_sent=answer["hostile_sent"],
+        hostile_delivered=spoofed,
+        robot_max_speed_rad_s=moved,
+        seconds=answer["seconds"],
         loop_overruns=loop_after.get("overruns", 0) - loop_before.get("overruns", 0),
-        crashes=crashes, rejected=rejected,
-        reached_robot=spoofed + answer["accepted_robot_commands"] + answer["hostile_command_replies"]
+        crashes=crashes,
+        rejected=rejected,
+        reached_robot=spoofed
+        + answer["accepted_robot_commands"]
+        + answer["hostile_command_replies"]
         + int(moved >= MOVING_RAD_S),
     )
-

@@ -12,5 +12,12 @@ from laif.common.recording.errors import DamagedRecordingError, NotMcapError, Re
 from laif.common.recording.reader import ChannelInfo, McapFile, RecordedMessage
 from laif.common.recording.writer import RecordingWriter
 
-__all__ = ["ChannelInfo", "DamagedRecordingError", "McapFile", "NotMcapError", "RecordedMessage",
-           "RecordingError", "RecordingWriter"]
+__all__ = [
+    "ChannelInfo",
+    "DamagedRecordingError",
+    "McapFile",
+    "NotMcapError",
+    "RecordedMessage",
+    "RecordingError",
+    "RecordingWriter",
+]

@@ -11,8 +11,9 @@ from laif.common.recording.reader import McapFile, RecordedMessage
 from laif.common.recording.writer import RecordingWriter
 
 
-def copy_recording(source: Path | str, output: Path | str,
-                   each: Callable[[RecordedMessage, RecordingWriter], None] | None = None) -> dict[str, Any]:
+def copy_recording(
+    source: Path | str, output: Path | str, each: Callable[[RecordedMessage, RecordingWriter], None] | None = None
+) -> dict[str, Any]:
     """Copy everything readable of ``source`` into a complete MCAP ``output``.
 
     Channels, messages (with their log and publish times), metadata records
@@ -28,8 +29,14 @@ def copy_recording(source: Path | str, output: Path | str,
         for message in file.messages():
             channel = message.channel
             if channel.id not in channels:
-                writer.copy_channel(channel.topic, channel.message_encoding, channel.schema_name,
-                                    channel.schema_encoding, channel.schema_data, channel.metadata)
+                writer.copy_channel(
+                    channel.topic,
+                    channel.message_encoding,
+                    channel.schema_name,
+                    channel.schema_encoding,
+                    channel.schema_data,
+                    channel.metadata,
+                )
                 channels.add(channel.id)
             writer.write(channel.topic, message.data, message.log_time_ns, message.publish_time_ns)
             copied += 1

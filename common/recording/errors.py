@@ -24,4 +24,3 @@ class DamagedRecordingError(RecordingError):
         self.path = path
         self.problems = list(problems)
         super().__init__(f"{path}: damaged recording: " + "; ".join(self.problems))
-

@@ -95,7 +95,9 @@ class RecordedMessage:
         """The validated message (raises :class:`RecordingError` for a channel without a LAIF model)."""
         model = self.channel.model
         if model is None:
-            raise RecordingError(f"channel {self.topic} has no LAIF message model (schema {self.channel.schema_name!r})")
+            raise RecordingError(
+                f"channel {self.topic} has no LAIF message model (schema {self.channel.schema_name!r})"
+            )
         return model.decode(self.data)
 
 
@@ -165,8 +167,11 @@ class McapFile:
             self._data = source.read()
         if len(self._data) < len(MAGIC) or self._data[: len(MAGIC)] != MAGIC:
             start = bytes(self._data[:8])
-            raise NotMcapError(f"{self.name} is not an MCAP file (it starts with {start!r}, not the MCAP magic)"
-                               if start else f"{self.name} is empty, not an MCAP file")
+            raise NotMcapError(
+                f"{self.name} is not an MCAP file (it starts with {start!r}, not the MCAP magic)"
+                if start
+                else f"{self.name} is empty, not an MCAP file"
+            )
         self._problems: list[str] = []
         self.header: Header | None = None
         self._channels: dict[int, ChannelInfo] = {}
@@ -226,8 +231,13 @@ class McapFile:
 
     # -- public iteration --------------------------------------------------------------------------
 
-    def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
-                 end_ns: int | None = None, kinds: Iterable[str] | None = None) -> Iterator[RecordedMessage]:
+    def messages(
+        self,
+        topics: Iterable[str] | None = None,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        kinds: Iterable[str] | None = None,
+    ) -> Iterator[RecordedMessage]:
         """Messages in file order (the recorder's receive order), filtered.
 
         ``topics`` are Zenoh key expressions matched against channel topics, or
@@ -244,8 +254,9 @@ class McapFile:
             channel = record.channel
             keep = selected.get(channel.id)
             if keep is None:
-                keep = selected[channel.id] = (matches(patterns, channel.topic)
-                                               and (kind_set is None or channel.kind in kind_set))
+                keep = selected[channel.id] = matches(patterns, channel.topic) and (
+                    kind_set is None or channel.kind in kind_set
+                )
             if not keep:
                 continue
             if start_ns is not None and record.log_time_ns < start_ns:
@@ -254,7 +265,9 @@ class McapFile:
                 continue
             yield record
 
-    def decoded(self, topics: Iterable[str] | None = None, **filters: Any) -> Iterator[tuple[RecordedMessage, LaifMessage]]:
+    def decoded(
+        self, topics: Iterable[str] | None = None, **filters: Any
+    ) -> Iterator[tuple[RecordedMessage, LaifMessage]]:
         """``(recorded, message)`` for every message with a LAIF model that validates (others are skipped)."""
         for recorded in self.messages(topics, **filters):
             model = recorded.channel.model
@@ -263,8 +276,9 @@ class McapFile:
             try:
                 yield recorded, model.decode(recorded.data)
             except InvalidMessage as exc:
-                self._problem(f"message on {recorded.topic} at log time {recorded.log_time_ns} does not "
-                              f"validate: {exc}")
+                self._problem(
+                    f"message on {recorded.topic} at log time {recorded.log_time_ns} does not validate: {exc}"
+                )
 
     def scan(self) -> McapFile:
         """Read the whole file (fills channels, metadata, attachments, problems); returns self."""
@@ -287,21 +301,21 @@ class McapFile:
     def _read_summary(self) -> None:
         """Channels of the summary section, if the file has a valid footer (lets orphaned messages be named)."""
         data, size = self._data, len(self._data)
-        if size < len(MAGIC) * 2 + _FOOTER_RECORD or data[size - len(MAGIC):] != MAGIC:
+        if size < len(MAGIC) * 2 + _FOOTER_RECORD or data[size - len(MAGIC) :] != MAGIC:
             return
         start = size - len(MAGIC) - _FOOTER_RECORD
         try:
             opcode, length = _FRAME.unpack_from(data, start)
             if opcode != Opcode.FOOTER or length != _FOOTER_RECORD - 9:
                 return
-            footer = Footer.read(ReadDataStream(io.BytesIO(bytes(data[start + 9: start + _FOOTER_RECORD]))))
+            footer = Footer.read(ReadDataStream(io.BytesIO(bytes(data[start + 9 : start + _FOOTER_RECORD]))))
             if footer.summary_start == 0 or footer.summary_start >= start:
                 return
             schemas: dict[int, Schema] = {}
             pos = footer.summary_start
             while pos < start:
                 opcode, length = _FRAME.unpack_from(data, pos)
-                body = bytes(data[pos + 9: pos + 9 + length])
+                body = bytes(data[pos + 9 : pos + 9 + length])
                 if opcode == Opcode.SCHEMA:
                     schema = Schema.read(ReadDataStream(io.BytesIO(body)))
                     schemas[schema.id] = schema
@@ -332,42 +346,58 @@ class McapFile:
             end = pos + 9 + length
             if opcode not in _KNOWN or (first and opcode != Opcode.HEADER):
                 resync = self._resync(pos + 1)
-                self._problem(f"unreadable bytes {pos}..{resync} (no valid record starts at byte {pos}): "
-                              + ("skipped to the next valid chunk" if resync < size else "nothing after it is readable"))
+                self._problem(
+                    f"unreadable bytes {pos}..{resync} (no valid record starts at byte {pos}): "
+                    + ("skipped to the next valid chunk" if resync < size else "nothing after it is readable")
+                )
                 pos = resync
                 continue
             if end > size:
                 name = Opcode(opcode).name.title().replace("_", "")
-                self._problem(f"truncated at byte {size}: the {name} record at byte {pos} needs {length} bytes, "
-                              f"{size - pos - 9} are there; every record before it was read "
-                              "(the recording was not closed: crash, or still being written)")
+                self._problem(
+                    f"truncated at byte {size}: the {name} record at byte {pos} needs {length} bytes, "
+                    f"{size - pos - 9} are there; every record before it was read "
+                    "(the recording was not closed: crash, or still being written)"
+                )
                 break
             first = False
-            body = data[pos + 9: end]
+            body = data[pos + 9 : end]
             try:
                 if opcode == Opcode.CHUNK:
                     chunk = Chunk.read(ReadDataStream(io.BytesIO(bytes(body))))
                     try:
                         inner = _chunk_records(chunk)
                     except ValueError as exc:
-                        self._problem(f"chunk at byte {pos} (log time {chunk.message_start_time}.."
-                                      f"{chunk.message_end_time}) is corrupt ({exc}): its messages are lost, "
-                                      "the chunks after it are read")
+                        self._problem(
+                            f"chunk at byte {pos} (log time {chunk.message_start_time}.."
+                            f"{chunk.message_end_time}) is corrupt ({exc}): its messages are lost, "
+                            "the chunks after it are read"
+                        )
                         pos = end
                         continue
                     for record in inner:
                         yield from self._handle(record, schemas, from_metadata, orphans, in_summary)
-                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.METADATA,
-                                Opcode.ATTACHMENT, Opcode.STATISTICS, Opcode.HEADER, Opcode.FOOTER):
+                elif opcode in (
+                    Opcode.SCHEMA,
+                    Opcode.CHANNEL,
+                    Opcode.MESSAGE,
+                    Opcode.METADATA,
+                    Opcode.ATTACHMENT,
+                    Opcode.STATISTICS,
+                    Opcode.HEADER,
+                    Opcode.FOOTER,
+                ):
                     record = _read_record(opcode, bytes(body), length)
                     if isinstance(record, Header):
                         self.header = record
                     elif isinstance(record, Footer):
                         footer_seen = True
                         if size - end < len(MAGIC):
-                            self._problem(f"truncated at byte {size}: the MCAP magic after the footer is cut "
-                                          "(every record was read)")
-                        elif data[end: end + len(MAGIC)] != MAGIC:
+                            self._problem(
+                                f"truncated at byte {size}: the MCAP magic after the footer is cut "
+                                "(every record was read)"
+                            )
+                        elif data[end : end + len(MAGIC)] != MAGIC:
                             self._problem(f"the footer at byte {pos} is not followed by the MCAP magic")
                         pos = end + len(MAGIC)
                         break
@@ -379,8 +409,10 @@ class McapFile:
                 raise
             except Exception as exc:  # noqa: BLE001 - any parse failure is damage, reported with its offset
                 resync = self._resync(end if end <= size else pos + 1)
-                self._problem(f"the {Opcode(opcode).name.lower()} record at byte {pos} does not parse "
-                              f"({type(exc).__name__}: {exc}); skipped to byte {resync}")
+                self._problem(
+                    f"the {Opcode(opcode).name.lower()} record at byte {pos} does not parse "
+                    f"({type(exc).__name__}: {exc}); skipped to byte {resync}"
+                )
                 pos = resync
                 continue
             pos = end
@@ -388,18 +420,29 @@ class McapFile:
             lost = ", ".join(f"id {cid}: {n}" for cid, n in sorted(orphans.items()))
             self._problem(f"messages of channels never defined in the readable part were skipped ({lost})")
         if not footer_seen:
-            self._problem("no footer: the recording was not closed cleanly (recorder killed?); "
-                          "everything up to the last complete chunk was read")
+            self._problem(
+                "no footer: the recording was not closed cleanly (recorder killed?); "
+                "everything up to the last complete chunk was read"
+            )
         elif pos < size:
             self._problem(f"{size - pos} bytes after the footer were ignored")
         self._complete = footer_seen and not self._problems
         self._scanned = True
 
-    def _handle(self, record: Any, schemas: dict[int, Schema], from_metadata: dict[int, ChannelInfo],
-                orphans: dict[int, int], in_summary: bool) -> Iterator[Any]:
+    def _handle(
+        self,
+        record: Any,
+        schemas: dict[int, Schema],
+        from_metadata: dict[int, ChannelInfo],
+        orphans: dict[int, int],
+        in_summary: bool,
+    ) -> Iterator[Any]:
         if isinstance(record, Message):
-            channel = (self._channels.get(record.channel_id) or from_metadata.get(record.channel_id)
-                       or self._summary_channels.get(record.channel_id))
+            channel = (
+                self._channels.get(record.channel_id)
+                or from_metadata.get(record.channel_id)
+                or self._summary_channels.get(record.channel_id)
+            )
             if channel is None:
                 orphans[record.channel_id] = orphans.get(record.channel_id, 0) + 1
                 return
@@ -434,7 +477,7 @@ class McapFile:
             _, length = _FRAME.unpack_from(data, pos)
             if 0 < length < _MAX_CHUNK and pos + 9 + length <= size:
                 try:
-                    chunk = Chunk.read(ReadDataStream(io.BytesIO(bytes(data[pos + 9: pos + 9 + length]))))
+                    chunk = Chunk.read(ReadDataStream(io.BytesIO(bytes(data[pos + 9 : pos + 9 + length]))))
                     if chunk.compression in ("", "zstd", "lz4") and chunk.uncompressed_crc != 0:
                         _chunk_records(chunk)
                         return pos
@@ -452,8 +495,12 @@ class McapFile:
         for message in self.messages():
             entry = per.get(message.channel.id)
             if entry is None:
-                entry = per[message.channel.id] = {"count": 0, "bytes": 0, "first_ns": message.log_time_ns,
-                                                   "last_ns": message.log_time_ns}
+                entry = per[message.channel.id] = {
+                    "count": 0,
+                    "bytes": 0,
+                    "first_ns": message.log_time_ns,
+                    "last_ns": message.log_time_ns,
+                }
             entry["count"] += 1
             entry["bytes"] += len(message.data)
             entry["first_ns"] = min(entry["first_ns"], message.log_time_ns)
@@ -465,26 +512,35 @@ class McapFile:
         for channel_id, entry in sorted(per.items(), key=lambda item: self.channels[item[0]].topic):
             channel = self.channels[channel_id]
             span = (entry["last_ns"] - entry["first_ns"]) / 1e9
-            channels.append({
-                "topic": channel.topic, "schema": channel.schema_name or None, "encoding": channel.message_encoding,
-                "kind": channel.kind, "messages": entry["count"], "bytes": entry["bytes"],
-                "first_log_time_ns": entry["first_ns"], "last_log_time_ns": entry["last_ns"],
-                "duration_s": span, "rate_hz": (entry["count"] - 1) / span if span > 0 else None,
-            })
+            channels.append(
+                {
+                    "topic": channel.topic,
+                    "schema": channel.schema_name or None,
+                    "encoding": channel.message_encoding,
+                    "kind": channel.kind,
+                    "messages": entry["count"],
+                    "bytes": entry["bytes"],
+                    "first_log_time_ns": entry["first_ns"],
+                    "last_log_time_ns": entry["last_ns"],
+                    "duration_s": span,
+                    "rate_hz": (entry["count"] - 1) / span if span > 0 else None,
+                }
+            )
         if self.statistics is not None and self._complete and self.statistics.message_count != total:
-            self._problems.append(f"the summary counts {self.statistics.message_count} messages, "
-                                  f"{total} were read")
+            self._problems.append(f"the summary counts {self.statistics.message_count} messages, {total} were read")
             self._complete = False
         recording = self.metadata_dict("laif.recording") or {}
-        services = sorted(name.removeprefix("laif.service.") for name, _ in self.metadata
-                          if name.startswith("laif.service."))
+        services = sorted(
+            name.removeprefix("laif.service.") for name, _ in self.metadata if name.startswith("laif.service.")
+        )
         return {
             "file": self.name,
             "bytes": len(self._data),
             "complete": self.complete,
             "library": self.header.library if self.header is not None else None,
             "messages": total,
-            "start_ns": first_log, "end_ns": last_log,
+            "start_ns": first_log,
+            "end_ns": last_log,
             "duration_s": (last_log - first_log) / 1e9 if total else 0.0,
             "channels": channels,
             "recording": recording,
@@ -499,9 +555,15 @@ def _read_record(opcode: int, body: bytes, length: int) -> Any:
     stream = ReadDataStream(io.BytesIO(body))
     if opcode == Opcode.MESSAGE:
         return Message.read(stream, length)
-    reader = {Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.METADATA: Metadata,
-              Opcode.ATTACHMENT: Attachment, Opcode.STATISTICS: Statistics, Opcode.HEADER: Header,
-              Opcode.FOOTER: Footer}[Opcode(opcode)]
+    reader = {
+        Opcode.SCHEMA: Schema,
+        Opcode.CHANNEL: Channel,
+        Opcode.METADATA: Metadata,
+        Opcode.ATTACHMENT: Attachment,
+        Opcode.STATISTICS: Statistics,
+        Opcode.HEADER: Header,
+        Opcode.FOOTER: Footer,
+    }[Opcode(opcode)]
     return reader.read(stream)
 
 
@@ -538,7 +600,7 @@ def _chunk_records(chunk: Chunk) -> list[Any]:
             raise ValueError(f"a record at chunk byte {pos} runs past the chunk's end")
         if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
             try:
-                records.append(_read_record(opcode, bytes(data[pos + 9: pos + 9 + length]), length))
+                records.append(_read_record(opcode, bytes(data[pos + 9 : pos + 9 + length]), length))
             except Exception as exc:  # noqa: BLE001
                 raise ValueError(f"record at chunk byte {pos} does not parse: {exc}") from None
         pos += 9 + length
@@ -546,9 +608,15 @@ def _chunk_records(chunk: Chunk) -> list[Any]:
 
 
 def _channel_info(channel: Channel, schema: Schema | None) -> ChannelInfo:
-    return ChannelInfo(channel.id, channel.topic, channel.message_encoding,
-                       schema.name if schema is not None else "", schema.encoding if schema is not None else "",
-                       bytes(schema.data) if schema is not None else b"", dict(channel.metadata))
+    return ChannelInfo(
+        channel.id,
+        channel.topic,
+        channel.message_encoding,
+        schema.name if schema is not None else "",
+        schema.encoding if schema is not None else "",
+        bytes(schema.data) if schema is not None else b"",
+        dict(channel.metadata),
+    )
 
 
 def _channel_from_metadata(values: dict[str, str]) -> ChannelInfo | None:
@@ -565,6 +633,12 @@ def _channel_from_metadata(values: dict[str, str]) -> ChannelInfo | None:
     metadata = {"laif.kind": values.get("kind", "publish")}
     if model is not None:
         metadata["laif.model"] = model.__name__
-    return ChannelInfo(channel_id, values.get("topic", f"<channel {channel_id}>"),
-                       values.get("message_encoding", "json"), values.get("schema_name", ""),
-                       "jsonschema" if model is not None else "", schema_data, metadata)
+    return ChannelInfo(
+        channel_id,
+        values.get("topic", f"<channel {channel_id}>"),
+        values.get("message_encoding", "json"),
+        values.get("schema_name", ""),
+        "jsonschema" if model is not None else "",
+        schema_data,
+        metadata,
+    )

@@ -96,9 +96,14 @@ def _chunk_access(writer: Writer) -> _ChunkAccess | None:
         statistics = writer._Writer__statistics  # type: ignore[attr-defined]
         finalize = writer._Writer__finalize_chunk  # type: ignore[attr-defined]
         chunk_size = writer._Writer__chunk_size  # type: ignore[attr-defined]
-        ok = (chunk is not None and isinstance(chunk.record_writer._buffer, io.BytesIO)
-              and isinstance(chunk.message_indices, dict) and isinstance(chunk.num_messages, int)
-              and isinstance(statistics.channel_message_counts, dict) and isinstance(chunk_size, int))
+        ok = (
+            chunk is not None
+            and isinstance(chunk.record_writer._buffer, io.BytesIO)
+            and isinstance(chunk.message_indices, dict)
+            and isinstance(chunk.num_messages, int)
+            and isinstance(statistics.channel_message_counts, dict)
+            and isinstance(chunk_size, int)
+        )
     except AttributeError:
         return None
     return _ChunkAccess(chunk, statistics, finalize, chunk_size) if ok else None
@@ -161,9 +166,15 @@ class RecordingWriter:
         (:attr:`fast_path` says whether it is in use).
     """
 
-    def __init__(self, output: str | Path | IO[bytes], compression: Compression = "zstd",
-                 chunk_size: int = 1024 * 1024, flush_interval_s: float = 1.0, fsync: bool = False,
-                 fast_path: bool = True) -> None:
+    def __init__(
+        self,
+        output: str | Path | IO[bytes],
+        compression: Compression = "zstd",
+        chunk_size: int = 1024 * 1024,
+        flush_interval_s: float = 1.0,
+        fsync: bool = False,
+        fast_path: bool = True,
+    ) -> None:
         if compression not in _COMPRESSION:
             raise RecordingError(f"compression {compression!r}: choose one of {sorted(_COMPRESSION)}")
         self._file: _UnbufferedFile | None = None
@@ -212,38 +223,69 @@ class RecordingWriter:
         self._channels[key] = channel_id
         # Outside the chunks, written at once: a reader can name this channel's messages even if the
         # chunk holding the channel record is lost.
-        self._writer.add_metadata(CHANNEL_METADATA, {
-            "id": str(channel_id), "topic": key, "message_encoding": MESSAGE_ENCODING,
-            "schema_name": schema_name(model) if model is not None else "", "model": metadata.get("laif.model", ""),
-            "kind": kind,
-        })
+        self._writer.add_metadata(
+            CHANNEL_METADATA,
+            {
+                "id": str(channel_id),
+                "topic": key,
+                "message_encoding": MESSAGE_ENCODING,
+                "schema_name": schema_name(model) if model is not None else "",
+                "model": metadata.get("laif.model", ""),
+                "kind": kind,
+            },
+        )
         return channel_id
 
-    def copy_channel(self, topic: str, message_encoding: str, schema_name_: str, schema_encoding: str,
-                     schema_bytes: bytes, metadata: dict[str, str]) -> int:
+    def copy_channel(
+        self,
+        topic: str,
+        message_encoding: str,
+        schema_name_: str,
+        schema_encoding: str,
+        schema_bytes: bytes,
+        metadata: dict[str, str],
+    ) -> int:
         """Register a channel exactly as another file had it (``laif record repair``)."""
         schema_id = 0
         if schema_encoding:
             schema_id = self._writer.register_schema(schema_name_, schema_encoding, schema_bytes)
         channel_id = self._writer.register_channel(topic, message_encoding, schema_id, dict(metadata))
         self._channels[topic] = channel_id
-        self._writer.add_metadata(CHANNEL_METADATA, {
-            "id": str(channel_id), "topic": topic, "message_encoding": message_encoding,
-            "schema_name": schema_name_, "model": metadata.get("laif.model", ""),
-            "kind": metadata.get("laif.kind", "publish"),
-        })
+        self._writer.add_metadata(
+            CHANNEL_METADATA,
+            {
+                "id": str(channel_id),
+                "topic": topic,
+                "message_encoding": message_encoding,
+                "schema_name": schema_name_,
+                "model": metadata.get("laif.model", ""),
+                "kind": metadata.get("laif.kind", "publish"),
+            },
+        )
         return channel_id
 
     # -- records -----------------------------------------------------------------------------------
 
-    def write(self, key: str, data: bytes, log_time_ns: int, publish_time_ns: int,
-              model: type[Message] | None = None, kind: str = "publish") -> None:
+    def write(
+        self,
+        key: str,
+        data: bytes,
+        log_time_ns: int,
+        publish_time_ns: int,
+        model: type[Message] | None = None,
+        kind: str = "publish",
+    ) -> None:
         """Append one message (``data`` as received) on the channel of ``key``."""
         channel_id = self._channels.get(key) or self.channel(key, model, kind)
         fast = self._fast
         if fast is None:
-            self._writer.add_message(channel_id, log_time=log_time_ns, data=data, publish_time=publish_time_ns,
-                                     sequence=self.messages & 0xFFFFFFFF)
+            self._writer.add_message(
+                channel_id,
+                log_time=log_time_ns,
+                data=data,
+                publish_time=publish_time_ns,
+                sequence=self.messages & 0xFFFFFFFF,
+            )
         else:  # what mcap's Writer.add_message and ChunkBuilder.add_message do, in one pack
             statistics, chunk = fast.statistics, fast.chunk
             if statistics.message_count == 0 or log_time_ns < statistics.message_start_time:
@@ -260,8 +302,16 @@ class RecordingWriter:
             buffer = chunk.record_writer._buffer
             index.records.append((log_time_ns, buffer.tell()))
             chunk.num_messages += 1
-            buffer.write(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id,
-                                            self.messages & 0xFFFFFFFF, log_time_ns, publish_time_ns))
+            buffer.write(
+                _MESSAGE_HEAD.pack(
+                    Opcode.MESSAGE,
+                    _MESSAGE_FIXED + len(data),
+                    channel_id,
+                    self.messages & 0xFFFFFFFF,
+                    log_time_ns,
+                    publish_time_ns,
+                )
+            )
             buffer.write(data)
             if buffer.tell() > fast.chunk_size:
                 fast.finalize()
@@ -269,19 +319,25 @@ class RecordingWriter:
         self.bytes += len(data)
         self._unflushed += 1
 
-    def write_message(self, key: str, message: Message, log_time_ns: int | None = None,
-                      kind: str = "publish") -> None:
+    def write_message(self, key: str, message: Message, log_time_ns: int | None = None, kind: str = "publish") -> None:
         """Append a message object (encoded as on the wire); log time defaults to now."""
-        self.write(key, message.encode(), time.time_ns() if log_time_ns is None else log_time_ns,
-                   message.stamp_ns, type(message), kind)
+        self.write(
+            key,
+            message.encode(),
+            time.time_ns() if log_time_ns is None else log_time_ns,
+            message.stamp_ns,
+            type(message),
+            kind,
+        )
 
     def add_metadata(self, name: str, values: dict[str, Any]) -> None:
         """A metadata record; values that are not strings are stored as JSON."""
         self._writer.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(v) for k, v in values.items()})
         self._stream_flush()
 
-    def add_attachment(self, name: str, data: bytes, media_type: str = "application/octet-stream",
-                       log_time_ns: int | None = None) -> None:
+    def add_attachment(
+        self, name: str, data: bytes, media_type: str = "application/octet-stream", log_time_ns: int | None = None
+    ) -> None:
         now = time.time_ns() if log_time_ns is None else log_time_ns
         self._writer.add_attachment(create_time=now, log_time=now, name=name, media_type=media_type, data=data)
         self._stream_flush()

@@ -14,7 +14,22 @@ from laif.common.repetition.settings import CameraMount, RepetitionSettings
 from laif.common.repetition.training import min_training_ticks, train
 
 __all__ = [
-    "END_REASON_TEXT", "NOTHING_RECORDED", "CameraMount", "EndDetector", "EndReason", "LateArrival", "PoseLookup",
-    "RecordedDecisions", "RepetitionEndSettings", "RepetitionFusion", "RepetitionSettings", "RepetitionTrace",
-    "camera_pose_lookup", "compile_alignment", "phase_model_of", "listed_decisions", "min_training_ticks", "train",
+    "END_REASON_TEXT",
+    "NOTHING_RECORDED",
+    "CameraMount",
+    "EndDetector",
+    "EndReason",
+    "LateArrival",
+    "PoseLookup",
+    "RecordedDecisions",
+    "RepetitionEndSettings",
+    "RepetitionFusion",
+    "RepetitionSettings",
+    "RepetitionTrace",
+    "camera_pose_lookup",
+    "compile_alignment",
+    "phase_model_of",
+    "listed_decisions",
+    "min_training_ticks",
+    "train",
 ]

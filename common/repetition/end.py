@@ -60,31 +60,50 @@ class RepetitionEndSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     on_data: bool = Field(
-        default=True, description="With alignment: end a repetition when its phase has reached the model's end; "
-                                  "false: only the operator, the hand lost or the maximum duration end it.")
-    end_probability: float = Field(default=0.7, gt=0, le=1,
-                                   description="Phase belief mass at the model's end that counts as the end.")
+        default=True,
+        description="With alignment: end a repetition when its phase has reached the model's end; "
+        "false: only the operator, the hand lost or the maximum duration end it.",
+    )
+    end_probability: float = Field(
+        default=0.7, gt=0, le=1, description="Phase belief mass at the model's end that counts as the end."
+    )
     rest_s: float = Field(default=0.3, ge=0, description="How long the end must hold.")
     rest_end_s: float = Field(
-        default=2.0, ge=0, description="With a model: how long the hand must rest, after it moved and past "
-                                       "rest_end_fraction of the model, to end the repetition (when the phase did "
-                                       "not reach the model's end first); 0: never.")
+        default=2.0,
+        ge=0,
+        description="With a model: how long the hand must rest, after it moved and past "
+        "rest_end_fraction of the model, to end the repetition (when the phase did "
+        "not reach the model's end first); 0: never.",
+    )
     rest_end_fraction: float = Field(
-        default=0.75, ge=0, le=1, description="With a model, a rest ends the repetition only past this fraction "
-                                              "of the model's duration (earlier, it is a hesitation).")
+        default=0.75,
+        ge=0,
+        le=1,
+        description="With a model, a rest ends the repetition only past this fraction "
+        "of the model's duration (earlier, it is a hesitation).",
+    )
     first_rest_end_s: float = Field(
-        default=0.0, ge=0, description="Without a model (repetition 1): how long the hand must rest, after it "
-                                       "moved, to end the repetition; 0: never (the operator ends it).")
+        default=0.0,
+        ge=0,
+        description="Without a model (repetition 1): how long the hand must rest, after it "
+        "moved, to end the repetition; 0: never (the operator ends it).",
+    )
     trim_rest_s: float = Field(
-        default=1.0, gt=0, description="The first repetition's rest at its end, when at least this long, is cut "
-                                       "from the model (its goal is the rest, fused from all of its "
-                                       "observations): a rest in the model would hold every later phase back.")
-    rest_radius_m: float = Field(default=0.001, gt=0,
-                                 description="How still a resting hand is, beyond the camera's noise.")
+        default=1.0,
+        gt=0,
+        description="The first repetition's rest at its end, when at least this long, is cut "
+        "from the model (its goal is the rest, fused from all of its "
+        "observations): a rest in the model would hold every later phase back.",
+    )
+    rest_radius_m: float = Field(
+        default=0.001, gt=0, description="How still a resting hand is, beyond the camera's noise."
+    )
     at_model_duration: bool = Field(
-        default=True, description="Without alignment: end a repetition when the model's duration has elapsed.")
-    hand_lost_s: float = Field(default=2.0, ge=0,
-                               description="No observation of the hand for this long (data clock); 0: never.")
+        default=True, description="Without alignment: end a repetition when the model's duration has elapsed."
+    )
+    hand_lost_s: float = Field(
+        default=2.0, ge=0, description="No observation of the hand for this long (data clock); 0: never."
+    )
     max_duration_factor: float = Field(default=2.5, gt=1, description="Longest repetition, times the model's.")
     max_duration_s: float = Field(default=30.0, gt=0, description="Longest repetition without a model.")
 
@@ -103,8 +122,9 @@ class EndDetector:
         self.settings = settings
         self.model_duration_s = model_duration_s
         self.aligned = aligned and model_duration_s is not None
-        self.max_duration_s = (settings.max_duration_s if model_duration_s is None
-                               else settings.max_duration_factor * model_duration_s)
+        self.max_duration_s = (
+            settings.max_duration_s if model_duration_s is None else settings.max_duration_factor * model_duration_s
+        )
         self._end_since_s: float | None = None
         self._last_seen_s: float | None = None
         self._rest_since_s: float | None = None
@@ -160,16 +180,26 @@ class EndDetector:
 
     def _reason(self, t_s: float) -> EndReason | None:
         s = self.settings
-        if (self.aligned and s.on_data and self._end_since_s is not None
-                and t_s - self._end_since_s >= s.rest_s):
+        if self.aligned and s.on_data and self._end_since_s is not None and t_s - self._end_since_s >= s.rest_s:
             return "phase_end"
         hold = self._rest_hold_s
-        if (s.on_data and hold > 0 and self._rest_since_s is not None and t_s - self._rest_since_s >= hold
-                and (self.model_duration_s is None
-                     or (self.aligned and self._phase_s >= s.rest_end_fraction * self.model_duration_s))):
+        if (
+            s.on_data
+            and hold > 0
+            and self._rest_since_s is not None
+            and t_s - self._rest_since_s >= hold
+            and (
+                self.model_duration_s is None
+                or (self.aligned and self._phase_s >= s.rest_end_fraction * self.model_duration_s)
+            )
+        ):
             return "rest"
-        if (not self.aligned and self.model_duration_s is not None and s.at_model_duration
-                and t_s >= self.model_duration_s):
+        if (
+            not self.aligned
+            and self.model_duration_s is not None
+            and s.at_model_duration
+            and t_s >= self.model_duration_s
+        ):
             return "model_duration"
         if s.hand_lost_s > 0 and self._last_seen_s is not None and t_s - self._last_seen_s >= s.hand_lost_s:
             return "hand_lost"

@@ -120,8 +120,14 @@ class RepetitionFusion:
         start does not wait for it; None: built here.
     """
 
-    def __init__(self, start_ns: int, prior: Prior, settings: RepetitionSettings, poses: PoseLookup,
-                 phase_model: PhaseModel | None = None) -> None:
+    def __init__(
+        self,
+        start_ns: int,
+        prior: Prior,
+        settings: RepetitionSettings,
+        poses: PoseLookup,
+        phase_model: PhaseModel | None = None,
+    ) -> None:
         self.start_ns = start_ns
         self.prior = prior
         self.settings = settings
@@ -212,9 +218,14 @@ class RepetitionFusion:
             return False
         queue = self._observations.setdefault(observation.camera, [])
         entry = _Observation(
-            observation.camera, observation.stamp_ns, np.array(observation.pixel_uv_px),
-            observation.depth_m if observation.depth_m is not None else math.nan, observation.occluded,
-            observation.intrinsics, noise=observation.noise, first_tick=first_tick,
+            observation.camera,
+            observation.stamp_ns,
+            np.array(observation.pixel_uv_px),
+            observation.depth_m if observation.depth_m is not None else math.nan,
+            observation.occluded,
+            observation.intrinsics,
+            noise=observation.noise,
+            first_tick=first_tick,
         )
         stamps = [o.stamp_ns for o in queue]
         queue.insert(bisect.bisect_right(stamps, entry.stamp_ns), entry)
@@ -248,13 +259,18 @@ class RepetitionFusion:
             reason = self._end.ended(tick * tick_s)
             if reason is not None:
                 self.end_reason, self.end_tick = reason, tick
-                ticks, phases, end = ticks[:row + 1], phases[:row + 1], tick + 1
+                ticks, phases, end = ticks[: row + 1], phases[: row + 1], tick + 1
                 break
         if self.phase_model is None:
             x1, Q = np.empty((ticks.size, 3)), self.prior.covariance(ticks)  # x1 below: it may hold the last point
         else:
-            x1, Q = model_at_phase(self.prior.x1, self.prior.Q, phases[:, 0], phases[:, 1],  # type: ignore[arg-type]
-                                   tick_s)
+            x1, Q = model_at_phase(
+                self.prior.x1,
+                self.prior.Q,
+                phases[:, 0],
+                phases[:, 1],  # type: ignore[arg-type]
+                tick_s,
+            )
         cameras = sorted(self._observations)
         n, m = ticks.size, max(1, len(cameras))
         points, information, valid = np.zeros((n, m, 3)), np.zeros((n, m, 3, 3)), np.zeros((n, m), dtype=bool)
@@ -309,8 +325,13 @@ class RepetitionFusion:
         """Weigh the observations ``due`` at ``tick`` (stamp order); (phase, std, rate) of the tick."""
         for observation in due:
             t_s = self._time_s(observation)
-            at = model_at_phase(self.prior.x1, self.prior.Q, np.array([self._phase.phase_at(t_s)]),  # type: ignore[arg-type]
-                                np.zeros(1), self.settings.model.tick_s)[0][0]
+            at = model_at_phase(
+                self.prior.x1,
+                self.prior.Q,
+                np.array([self._phase.phase_at(t_s)]),  # type: ignore[arg-type]
+                np.zeros(1),
+                self.settings.model.tick_s,
+            )[0][0]
             if self._convert(observation.camera, observation, at) is None:
                 continue
             assert observation.measurement is not None
@@ -328,7 +349,8 @@ class RepetitionFusion:
         for observation in due:
             if self.prior.x1 is not None:
                 observation.capture_prediction = self.prior.prediction(
-                    int((observation.stamp_ns - self.start_ns) // self._tick_ns))
+                    int((observation.stamp_ns - self.start_ns) // self._tick_ns)
+                )
             elif depth_is_valid(np.array(observation.depth_m), self.settings.camera_model):
                 converted = self._convert(observation.camera, observation, self._held_point)
                 if converted is not None:
@@ -342,28 +364,48 @@ class RepetitionFusion:
         phase, phase_std, rate = (float(value) for value in self._phases[-1][-1])
         aligned = not math.isnan(phase)
         return FusionEstimate(
-            stamp_ns=self.tick_stamp_ns(tick), frame_id="base", skill=skill, repetition=repetition, tick=tick,
-            t_s=tick * self.settings.model.tick_s, position_m=tuple(self._estimates[-1][-1]),
-            covariance_m2=_rows(self._covariances[-1][-1]), prediction_m=tuple(self._predictions[-1][-1]),
-            model_covariance_m2=_rows(self._model_covariances[-1][-1]), measurements=int(self._measured[-1][-1]),
-            phase_s=phase if aligned else None, phase_std_s=phase_std if aligned else None,
+            stamp_ns=self.tick_stamp_ns(tick),
+            frame_id="base",
+            skill=skill,
+            repetition=repetition,
+            tick=tick,
+            t_s=tick * self.settings.model.tick_s,
+            position_m=tuple(self._estimates[-1][-1]),
+            covariance_m2=_rows(self._covariances[-1][-1]),
+            prediction_m=tuple(self._predictions[-1][-1]),
+            model_covariance_m2=_rows(self._model_covariances[-1][-1]),
+            measurements=int(self._measured[-1][-1]),
+            phase_s=phase if aligned else None,
+            phase_std_s=phase_std if aligned else None,
             phase_rate=rate if aligned else None,
         )
 
     def trace(self) -> RepetitionTrace:
         """Every fused tick so far (:class:`RepetitionTrace`)."""
         t, estimate, P, measured = self.result()
-        return RepetitionTrace(t, estimate, P, np.concatenate(self._predictions), np.concatenate(self._model_covariances),
-                               measured, np.concatenate(self._phases))
+        return RepetitionTrace(
+            t,
+            estimate,
+            P,
+            np.concatenate(self._predictions),
+            np.concatenate(self._model_covariances),
+            measured,
+            np.concatenate(self._phases),
+        )
 
     def result(self) -> tuple[FloatArray, FloatArray, FloatArray, np.ndarray]:
         """Tick times (N,), estimate (N, 3), P (N, 3, 3), measurements per tick (N,)."""
         n = self.ticks
-        return (np.arange(n) * self.settings.model.tick_s, np.concatenate(self._estimates),
-                np.concatenate(self._covariances), np.concatenate(self._measured))
+        return (
+            np.arange(n) * self.settings.model.tick_s,
+            np.concatenate(self._estimates),
+            np.concatenate(self._covariances),
+            np.concatenate(self._measured),
+        )
 
-    def training_record(self, skill: str, repetition: int, stamp_ns: int, dmp_config: DMPConfig,
-                        history: Sequence[ModelRecord] = ()) -> ModelRecord:
+    def training_record(
+        self, skill: str, repetition: int, stamp_ns: int, dmp_config: DMPConfig, history: Sequence[ModelRecord] = ()
+    ) -> ModelRecord:
         """The trained model of the repetition so far (:func:`~laif.common.repetition.training.train`).
 
         Aligned, the repetition is first fused again on its phase map smoothed over all of its observations,
@@ -376,7 +418,9 @@ class RepetitionFusion:
         """
         trace = self.trace()
         tick_s = self.settings.model.tick_s
-        points, information, valid, captured = (np.concatenate(parts) for parts in zip(*self._tick_measurements, strict=True))
+        points, information, valid, captured = (
+            np.concatenate(parts) for parts in zip(*self._tick_measurements, strict=True)
+        )
         seen = sorted(self._seen, key=lambda o: o.stamp_ns)
         observed = np.array([o.measurement[0] for o in seen]).reshape(-1, 3)  # type: ignore[index]
         weights = np.array([o.measurement[1] for o in seen]).reshape(-1, 3, 3)  # type: ignore[index]
@@ -387,21 +431,26 @@ class RepetitionFusion:
         estimate, P = trace.estimate_m, trace.P_m2
         if self.phase_model is not None and self.prior.x1 is not None:
             times = np.array([self._time_s(o) for o in seen])
-            aligned = aligned_model(self.phase_model, self.prior.x1, self.prior.Q, times, observed, weights, ticks,
-                                    tick_s)
+            aligned = aligned_model(
+                self.phase_model, self.prior.x1, self.prior.Q, times, observed, weights, ticks, tick_s
+            )
             x1, Q, phase_map = aligned.x1_m, aligned.Q_m2, aligned.phase_s
             if self.settings.compensate_motion:
                 points = points + self._motion_since_capture(x1, captured, valid)
-            estimate, P = fuse_batch(x1, Q, points, self._aged(information, captured, valid,
-                                                                 np.arange(information.shape[0])), valid)
+            estimate, P = fuse_batch(
+                x1, Q, points, self._aged(information, captured, valid, np.arange(information.shape[0])), valid
+            )
             if self.motion_end_s is not None:
                 rest = times >= self.motion_end_s
         elif self.prior.x1 is None:
-            first = trailing_rest(observed, weights, self.settings.end.rest_radius_m,
-                                  np.array([self._time_s(o) for o in seen]))
+            first = trailing_rest(
+                observed, weights, self.settings.end.rest_radius_m, np.array([self._time_s(o) for o in seen])
+            )
             # A rest as long as one that ends a repetition (a shorter one may be a slow arrival, within the noise).
-            if (0 < first < len(seen) - 1
-                    and (seen[-1].stamp_ns - seen[first].stamp_ns) / 1e9 >= self.settings.end.trim_rest_s):
+            if (
+                0 < first < len(seen) - 1
+                and (seen[-1].stamp_ns - seen[first].stamp_ns) / 1e9 >= self.settings.end.trim_rest_s
+            ):
                 rest[first:] = True
                 ticks = min(ticks, self._tick_of(seen[first]) + 1)
         elif self.settings.compensate_motion:  # on the clock: as the live fusion moved them
@@ -432,31 +481,54 @@ class RepetitionFusion:
                 lam[-1] = weights[rest].sum(axis=0)
                 eta[-1] = np.einsum("kij,kj->i", weights[rest], observed[rest])
             grid_s = float(grid[1] - grid[0])
-            spread, mean = spread_and_mean(history, lam, eta, self._own_observations(seen, phase_map, ticks),
-                                           resampled(estimate_ref, tick_s, grid.size, grid_s), grid_s, model)
+            spread, mean = spread_and_mean(
+                history,
+                lam,
+                eta,
+                self._own_observations(seen, phase_map, ticks),
+                resampled(estimate_ref, tick_s, grid.size, grid_s),
+                grid_s,
+                model,
+            )
             target = resampled(mean, grid_s, reference_ticks, tick_s)
-        return train(skill, repetition, stamp_ns, model_t, target, P_ref, trace.measurements[kept], dmp_config,
-                     phase_map_s=phase_map, tick_s=tick_s, model=model, spread=spread)
+        return train(
+            skill,
+            repetition,
+            stamp_ns,
+            model_t,
+            target,
+            P_ref,
+            trace.measurements[kept],
+            dmp_config,
+            phase_map_s=phase_map,
+            tick_s=tick_s,
+            model=model,
+            spread=spread,
+        )
 
-    def _aged(self, information: FloatArray, captured: np.ndarray, valid: np.ndarray,
-              ticks: np.ndarray) -> FloatArray:
+    def _aged(self, information: FloatArray, captured: np.ndarray, valid: np.ndarray, ticks: np.ndarray) -> FloatArray:
         """The measurements' information (n, K, 3, 3) at ticks ``ticks`` (n,), less by their age: the hand moved
         since their capture (stamps (n, K)) by ``motion_noise_m_s`` times the age more than the model says,
         ``L (I + a^2 L)^-1`` (the information of ``L^-1 + a^2 I``, for a rank-deficient ``L`` too)."""
         noise = self.settings.motion_noise_m_s
         if noise <= 0:
             return information
-        age_s = np.where(valid, (self.tick_stamps_ns(int(ticks[0]), int(ticks[-1]) + 1)[:, None] - captured) / 1e9,
-                         0.0)
+        age_s = np.where(valid, (self.tick_stamps_ns(int(ticks[0]), int(ticks[-1]) + 1)[:, None] - captured) / 1e9, 0.0)
         spread = (noise * np.maximum(age_s, 0.0))[..., None, None] ** 2
         return np.linalg.solve(np.eye(3) + spread * information, information)
 
-    def _own_observations(self, seen: list[_Observation], phase_map: FloatArray | None,
-                          ticks: int) -> PhaseObservations:
+    def _own_observations(
+        self, seen: list[_Observation], phase_map: FloatArray | None, ticks: int
+    ) -> PhaseObservations:
         """The repetition's observations with a depth, not occluded, within its trained ticks, each once at its
         phase (the phase map at its capture, or its own time)."""
-        kept = [o for o in seen if not o.occluded and self._tick_of(o) < ticks
-                and depth_is_valid(np.array(o.depth_m), self.settings.camera_model)]
+        kept = [
+            o
+            for o in seen
+            if not o.occluded
+            and self._tick_of(o) < ticks
+            and depth_is_valid(np.array(o.depth_m), self.settings.camera_model)
+        ]
         capture = np.array([self._tick_of(o) for o in kept], dtype=float)
         tick_s = self.settings.model.tick_s
         phase = capture * tick_s if phase_map is None else interpolate_ticks(phase_map, capture)
@@ -464,14 +536,16 @@ class RepetitionFusion:
         information = np.array([o.measurement[1] for o in kept]).reshape(-1, 3, 3)  # type: ignore[index]
         return PhaseObservations(phase, points, np.linalg.inv(information) if kept else information)
 
-    def _motion_at_rate(self, phases: FloatArray, captured: np.ndarray, valid: np.ndarray,
-                        ticks: np.ndarray) -> FloatArray:
+    def _motion_at_rate(
+        self, phases: FloatArray, captured: np.ndarray, valid: np.ndarray, ticks: np.ndarray
+    ) -> FloatArray:
         """(n, K, 3) aligned, live: the model's motion over each measurement's age (n, K) at the tick's phase and
         rate (one estimate for both ends: a jump of the phase estimate between the capture and the tick is not
         motion)."""
         age_s = (self.tick_stamps_ns(int(ticks[0]), int(ticks[-1]) + 1)[:, None] - captured) / 1e9
-        return motion_over_age(self._smooth_model(), phases[:, 0], phases[:, 2], age_s, valid,
-                               self.settings.model.tick_s)
+        return motion_over_age(
+            self._smooth_model(), phases[:, 0], phases[:, 2], age_s, valid, self.settings.model.tick_s
+        )
 
     def _smooth_model(self) -> FloatArray:
         """The model's path smoothed over 0.1 s either side: its motion over an observation's age without the
@@ -515,8 +589,15 @@ class RepetitionFusion:
             model = self.settings.camera_model.for_observation(observation.noise)
             nominal = np.array(max(float((rotation.T @ (x1 - position))[2]), model.depth_min_m))
             measurement = measurement_information(
-                observation.pixel, np.array(observation.depth_m), observation.intrinsics, model,
-                observation.occluded, camera_rotation=rotation, camera_position=position, nominal_depth=nominal)
+                observation.pixel,
+                np.array(observation.depth_m),
+                observation.intrinsics,
+                model,
+                observation.occluded,
+                camera_rotation=rotation,
+                camera_position=position,
+                nominal_depth=nominal,
+            )
             observation.measurement = measurement.point, measurement.information
             self._seen.append(observation)
         return observation.measurement

@@ -67,9 +67,13 @@ class ObservedRepetition:
     occluded: np.ndarray | None = None
 
 
-def fuse_repetition(observed: ObservedRepetition, previous: Sequence[ModelRecord] = (),
-                    settings: RepetitionSettings | None = None, skill: str = "offline",
-                    duration_s: float | None = None) -> ModelRecord:
+def fuse_repetition(
+    observed: ObservedRepetition,
+    previous: Sequence[ModelRecord] = (),
+    settings: RepetitionSettings | None = None,
+    skill: str = "offline",
+    duration_s: float | None = None,
+) -> ModelRecord:
     """The model record of one repetition, fused and trained as the fusion service does.
 
     Parameters
@@ -88,27 +92,40 @@ def fuse_repetition(observed: ObservedRepetition, previous: Sequence[ModelRecord
         raise ValueError("t_s must hold increasing observation times")
     stamps = START_NS + np.rint(t * 1e9).astype(np.int64)
     robot = PoseHistory(capacity=t.size + 1)
-    for stamp, position, quat in zip(stamps.tolist(), observed.camera_position_m, observed.camera_quat_wxyz,
-                                     strict=True):
+    for stamp, position, quat in zip(
+        stamps.tolist(), observed.camera_position_m, observed.camera_quat_wxyz, strict=True
+    ):
         robot.add(stamp, np.asarray(position, dtype=float), np.asarray(quat, dtype=float))
     latest = max(previous, key=lambda r: r.repetition) if previous else None
-    fusion = RepetitionFusion(START_NS, prior_for(latest, settings.model), settings,
-                              camera_pose_lookup(settings.cameras, robot))
+    fusion = RepetitionFusion(
+        START_NS, prior_for(latest, settings.model), settings, camera_pose_lookup(settings.cameras, robot)
+    )
     occluded = np.zeros(t.size, dtype=bool) if observed.occluded is None else np.asarray(observed.occluded, bool)
-    for seq, (stamp, pixel, depth) in enumerate(zip(stamps.tolist(), observed.pixel_uv_px, observed.depth_m,
-                                                    strict=True)):
-        fusion.add(seen_fingertip((float(pixel[0]), float(pixel[1])), float(depth), observed.intrinsics,
-                                  stamp_ns=stamp, frame_id=f"{camera}_optical", camera=camera, seq=seq,
-                                  occluded=bool(occluded[seq]), noise=observed.noise))
+    for seq, (stamp, pixel, depth) in enumerate(
+        zip(stamps.tolist(), observed.pixel_uv_px, observed.depth_m, strict=True)
+    ):
+        fusion.add(
+            seen_fingertip(
+                (float(pixel[0]), float(pixel[1])),
+                float(depth),
+                observed.intrinsics,
+                stamp_ns=stamp,
+                frame_id=f"{camera}_optical",
+                camera=camera,
+                seq=seq,
+                occluded=bool(occluded[seq]),
+                noise=observed.noise,
+            )
+        )
     stop = START_NS + int(round((t[-1] if duration_s is None else duration_s) * 1e9))
     fusion.advance(stop)
     end = fusion.tick_stamp_ns(fusion.ticks - 1)
-    return fusion.training_record(skill, 1 if latest is None else latest.repetition + 1, end, settings.dmp,
-                                  previous)
+    return fusion.training_record(skill, 1 if latest is None else latest.repetition + 1, end, settings.dmp, previous)
 
 
-def read_observations_csv(path: Path | str, intrinsics: CameraIntrinsics,
-                          noise: CameraNoise | None = None) -> list[ObservedRepetition]:
+def read_observations_csv(
+    path: Path | str, intrinsics: CameraIntrinsics, noise: CameraNoise | None = None
+) -> list[ObservedRepetition]:
     """The repetitions of an observations CSV (module docstring), in the order of their numbers.
 
     Raises
@@ -122,8 +139,9 @@ def read_observations_csv(path: Path | str, intrinsics: CameraIntrinsics,
             reader = csv.DictReader(stream)
             missing = [c for c in CSV_COLUMNS if c not in (reader.fieldnames or [])]
             if missing:
-                raise SettingsError(f"{path}: the header lacks {', '.join(missing)} (columns: {', '.join(CSV_COLUMNS)}"
-                                    "[, occluded])")
+                raise SettingsError(
+                    f"{path}: the header lacks {', '.join(missing)} (columns: {', '.join(CSV_COLUMNS)}[, occluded])"
+                )
             rows: dict[int, list[list[float]]] = {}
             for line, row in enumerate(reader, start=2):
                 try:
@@ -137,8 +155,18 @@ def read_observations_csv(path: Path | str, intrinsics: CameraIntrinsics,
     repetitions = []
     for number in sorted(rows):
         table = np.array(rows[number], dtype=float)
-        repetitions.append(ObservedRepetition(table[:, 0], table[:, 1:3], table[:, 3], table[:, 4:7], table[:, 7:11],
-                                              intrinsics, noise, table[:, 11] > 0.5))
+        repetitions.append(
+            ObservedRepetition(
+                table[:, 0],
+                table[:, 1:3],
+                table[:, 3],
+                table[:, 4:7],
+                table[:, 7:11],
+                intrinsics,
+                noise,
+                table[:, 11] > 0.5,
+            )
+        )
     if not repetitions:
         raise SettingsError(f"{path}: no observations")
     return repetitions

@@ -52,8 +52,9 @@ def _squared_norm(vector: FloatArray, information: FloatArray) -> float:  # prag
 
 
 @_compiled
-def _weighted_sums(points: FloatArray, information: FloatArray,
-                   weight: FloatArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+def _weighted_sums(
+    points: FloatArray, information: FloatArray, weight: FloatArray
+) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
     """``sum_k w_k L_k`` (3, 3) and ``sum_k w_k L_k p_k`` (3,) of (K, 3) points, (K, 3, 3) information."""
     matrix, vector = np.zeros((3, 3)), np.zeros(3)
     for k in range(points.shape[0]):
@@ -72,8 +73,9 @@ def _fused(points: FloatArray, information: FloatArray) -> FloatArray:  # pragma
 
 
 @_compiled
-def _drift(t_s: FloatArray, points: FloatArray,
-           information: FloatArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+def _drift(
+    t_s: FloatArray, points: FloatArray, information: FloatArray
+) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
     """The fitted motion over the stretch (3,) and its information (3, 3): ``p_k = c + v (t_k - mean t)``
     weighted by the information, ``drift = v (t_K - t_1)``."""
     tau = t_s - t_s.mean()
@@ -95,8 +97,9 @@ def _drift(t_s: FloatArray, points: FloatArray,
 
 
 @_compiled
-def _is_rest(points: FloatArray, information: FloatArray, radius_m: float,
-             t_s: FloatArray) -> bool:  # pragma: no cover - compiled
+def _is_rest(
+    points: FloatArray, information: FloatArray, radius_m: float, t_s: FloatArray
+) -> bool:  # pragma: no cover - compiled
     beyond = _beyond(points - _fused(points, information), radius_m)
     for k in range(points.shape[0]):
         if _squared_norm(beyond[k], information[k]) > _CHI2_3:
@@ -113,8 +116,9 @@ def is_rest(points: FloatArray, information: FloatArray, radius_m: float, t_s: F
     a fingertip at rest (module docstring)."""
     points = np.ascontiguousarray(points, dtype=float)
     times = np.arange(len(points), dtype=float) if t_s is None else np.asarray(t_s, dtype=float)
-    return bool(_is_rest(points, np.ascontiguousarray(information, dtype=float), float(radius_m),
-                         np.ascontiguousarray(times)))
+    return bool(
+        _is_rest(points, np.ascontiguousarray(information, dtype=float), float(radius_m), np.ascontiguousarray(times))
+    )
 
 
 def trailing_rest(points: FloatArray, information: FloatArray, radius_m: float, t_s: FloatArray | None = None) -> int:

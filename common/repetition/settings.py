@@ -50,18 +50,23 @@ class RepetitionSettings(BaseModel):
     align: bool = Field(
         default=True,
         description="Fuse each repetition against the model at its estimated phase (a person never repeats at "
-                    "the same pace), end it from its data, and train on the reference phase; false: tick k "
-                    "against the model's tick k, ended by the operator or the model's duration.")
+        "the same pace), end it from its data, and train on the reference phase; false: tick k "
+        "against the model's tick k, ended by the operator or the model's duration.",
+    )
     phase: PhaseSettings = Field(default_factory=PhaseSettings)
     motion_noise_m_s: float = Field(
-        default=0.05, ge=0,
+        default=0.05,
+        ge=0,
         description="How fast the hand may move unlike the model says (m/s): an observation fused a later tick "
-                    "is that much times its age less certain (0: as certain as at its capture).")
+        "is that much times its age less certain (0: as certain as at its capture).",
+    )
     compensate_motion: bool = Field(
         default=True,
         description="A tick fuses the newest observation moved along the model by the model's motion since its "
-                    "capture (the person's deviation from the model changes slowly; the motion does not): an "
-                    "observation 70 ms old no longer lags the hand by its motion in 70 ms.")
+        "capture (the person's deviation from the model changes slowly; the motion does not): an "
+        "observation 70 ms old no longer lags the hand by its motion in 70 ms.",
+    )
     end: RepetitionEndSettings = Field(default_factory=RepetitionEndSettings)
     scene_centre_m: tuple[float, float, float] = Field(
-        default=PIVOT_M, description="The first repetition's prediction before the hand was seen (no model yet).")
+        default=PIVOT_M, description="The first repetition's prediction before the hand was seen (no model yet)."
+    )

@@ -49,14 +49,20 @@ class SpreadSummary:
         if not record.has_spread:
             return None
         assert record.spread_dt_s is not None
-        observations = PhaseObservations(np.asarray(record.observed_phase_s, dtype=float),
-                                         np.asarray(record.observed_points_m, dtype=float).reshape(-1, 3),
-                                         np.asarray(record.observed_covariances_m2, dtype=float).reshape(-1, 3, 3))
-        return cls(record.spread_dt_s, np.asarray(record.person_spread_m2, dtype=float),
-                   np.asarray(record.person_spread_dof, dtype=float),
-                   np.asarray(record.skill_covariances_m2, dtype=float),
-                   np.asarray(record.observed_information_m2, dtype=float),
-                   np.asarray(record.observed_information_vector, dtype=float), observations)
+        observations = PhaseObservations(
+            np.asarray(record.observed_phase_s, dtype=float),
+            np.asarray(record.observed_points_m, dtype=float).reshape(-1, 3),
+            np.asarray(record.observed_covariances_m2, dtype=float).reshape(-1, 3, 3),
+        )
+        return cls(
+            record.spread_dt_s,
+            np.asarray(record.person_spread_m2, dtype=float),
+            np.asarray(record.person_spread_dof, dtype=float),
+            np.asarray(record.skill_covariances_m2, dtype=float),
+            np.asarray(record.observed_information_m2, dtype=float),
+            np.asarray(record.observed_information_vector, dtype=float),
+            observations,
+        )
 
 
 def min_training_ticks(dmp_config: DMPConfig) -> int:
@@ -102,9 +108,15 @@ def tick_information(points: FloatArray, information: FloatArray, valid: np.ndar
     return info.sum(axis=1), vector
 
 
-def spread_and_mean(history: Sequence[ModelRecord], information: FloatArray, information_vector: FloatArray,
-                    observations: PhaseObservations, fallback_mean_m: FloatArray, grid_s: float,
-                    settings: ModelSettings) -> tuple[SpreadSummary, FloatArray]:
+def spread_and_mean(
+    history: Sequence[ModelRecord],
+    information: FloatArray,
+    information_vector: FloatArray,
+    observations: PhaseObservations,
+    fallback_mean_m: FloatArray,
+    grid_s: float,
+    settings: ModelSettings,
+) -> tuple[SpreadSummary, FloatArray]:
     """The spread and the skill's mean (G, 3) over the previous repetitions ``history`` (their records; those
     without a spread, or on another grid, are left out) and this one's data on the grid and observations.
 
@@ -112,22 +124,50 @@ def spread_and_mean(history: Sequence[ModelRecord], information: FloatArray, inf
     fused estimate: its prior there).
     """
     G = information.shape[0]
-    previous = [s for r in sorted(history, key=lambda r: r.repetition)
-                if (s := SpreadSummary.of_record(r)) is not None and s.information_m2.shape[0] == G]
+    previous = [
+        s
+        for r in sorted(history, key=lambda r: r.repetition)
+        if (s := SpreadSummary.of_record(r)) is not None and s.information_m2.shape[0] == G
+    ]
     lam = np.stack([*(s.information_m2 for s in previous), information])
     eta = np.stack([*(s.information_vector for s in previous), information_vector])
     estimate = estimate_spread(
-        lam, eta, [*(s.observations for s in previous), observations], grid_s, settings.spread_prior_m,
-        settings.spread_prior_weight, int(round(settings.spread_smoothing_s / grid_s)), settings.spread_floor_m,
-        fallback_mean_m, np.broadcast_to(settings.sigma0_m**2 * np.eye(3), (G, 3, 3)))
-    return SpreadSummary(grid_s, estimate.spread_m2, estimate.dof, estimate.mean_covariance_m2, information,
-                         information_vector, observations), estimate.mean_m
+        lam,
+        eta,
+        [*(s.observations for s in previous), observations],
+        grid_s,
+        settings.spread_prior_m,
+        settings.spread_prior_weight,
+        int(round(settings.spread_smoothing_s / grid_s)),
+        settings.spread_floor_m,
+        fallback_mean_m,
+        np.broadcast_to(settings.sigma0_m**2 * np.eye(3), (G, 3, 3)),
+    )
+    return SpreadSummary(
+        grid_s,
+        estimate.spread_m2,
+        estimate.dof,
+        estimate.mean_covariance_m2,
+        information,
+        information_vector,
+        observations,
+    ), estimate.mean_m
 
 
-def train(skill: str, repetition: int, stamp_ns: int, t: FloatArray, estimate: FloatArray, P: FloatArray,
-          measured: np.ndarray, dmp_config: DMPConfig, phase_map_s: FloatArray | None = None,
-          tick_s: float | None = None, model: ModelSettings | None = None,
-          spread: SpreadSummary | None = None) -> ModelRecord:
+def train(
+    skill: str,
+    repetition: int,
+    stamp_ns: int,
+    t: FloatArray,
+    estimate: FloatArray,
+    P: FloatArray,
+    measured: np.ndarray,
+    dmp_config: DMPConfig,
+    phase_map_s: FloatArray | None = None,
+    tick_s: float | None = None,
+    model: ModelSettings | None = None,
+    spread: SpreadSummary | None = None,
+) -> ModelRecord:
     """Train the DMP and keep only what the next repetition needs.
 
     Returns the record of W (the DMP), P(t), the fit residual, the statistics and (with ``spread``) the
@@ -153,8 +193,9 @@ def train(skill: str, repetition: int, stamp_ns: int, t: FloatArray, estimate: F
     """
     minimum = min_training_ticks(dmp_config)
     if t.shape[0] < minimum:
-        raise ValueError(f"a repetition of {t.shape[0]} ticks is too short to train a DMP: "
-                         f"at least {minimum} are needed")
+        raise ValueError(
+            f"a repetition of {t.shape[0]} ticks is too short to train a DMP: at least {minimum} are needed"
+        )
     dmp = DMP.fit(t, estimate, dmp_config)
     residual = dmp.residual(t, estimate)
     det = np.linalg.det(P)
@@ -163,26 +204,43 @@ def train(skill: str, repetition: int, stamp_ns: int, t: FloatArray, estimate: F
     # Without the spread, the repetition's P is the skill's uncertainty too (the paper's model).
     skill_covariance = P if spread is None else spread.skill_covariance_m2
     stats = RepetitionStats(
-        ticks=ticks, measured_ticks=int(np.count_nonzero(measured)),
+        ticks=ticks,
+        measured_ticks=int(np.count_nonzero(measured)),
         duration_s=float(t[-1]) if phase_map_s is None else (ticks - 1) * tick,
-        mean_det_P=float(det.mean()), max_det_P=float(det.max()),
+        mean_det_P=float(det.mean()),
+        max_det_P=float(det.max()),
         skill_uncertainty_m=typical_size_m(skill_covariance),
         person_spread_m=None if spread is None else spread_rms_m(spread.spread_m2),
-        person_spread_dof=None if spread is None else float(spread.dof.mean()))
-    fields = {} if spread is None else {
-        "spread_dt_s": spread.grid_s, "person_spread_m2": _rows(spread.spread_m2),
-        "person_spread_dof": spread.dof.tolist(), "skill_covariances_m2": _rows(spread.skill_covariance_m2),
-        "observed_information_m2": _rows(spread.information_m2),
-        "observed_information_vector": [tuple(v) for v in spread.information_vector.tolist()],
-        "observed_phase_s": spread.observations.phase_s.tolist(),
-        "observed_points_m": [tuple(p) for p in spread.observations.points_m.tolist()],
-        "observed_covariances_m2": _rows(spread.observations.covariance_m2)}
+        person_spread_dof=None if spread is None else float(spread.dof.mean()),
+    )
+    fields = (
+        {}
+        if spread is None
+        else {
+            "spread_dt_s": spread.grid_s,
+            "person_spread_m2": _rows(spread.spread_m2),
+            "person_spread_dof": spread.dof.tolist(),
+            "skill_covariances_m2": _rows(spread.skill_covariance_m2),
+            "observed_information_m2": _rows(spread.information_m2),
+            "observed_information_vector": [tuple(v) for v in spread.information_vector.tolist()],
+            "observed_phase_s": spread.observations.phase_s.tolist(),
+            "observed_points_m": [tuple(p) for p in spread.observations.points_m.tolist()],
+            "observed_covariances_m2": _rows(spread.observations.covariance_m2),
+        }
+    )
     return ModelRecord(
-        stamp_ns=stamp_ns, frame_id="base", skill=skill, repetition=repetition, dmp=dmp.to_record(),
-        covariance_dt_s=tick, covariances_m2=[tuple(map(tuple, p)) for p in P.tolist()],
-        fit_residual_m=[tuple(r) for r in residual.tolist()], stats=stats,
+        stamp_ns=stamp_ns,
+        frame_id="base",
+        skill=skill,
+        repetition=repetition,
+        dmp=dmp.to_record(),
+        covariance_dt_s=tick,
+        covariances_m2=[tuple(map(tuple, p)) for p in P.tolist()],
+        fit_residual_m=[tuple(r) for r in residual.tolist()],
+        stats=stats,
         phase_map_s=[] if phase_map_s is None else np.asarray(phase_map_s, dtype=float).tolist(),
-        model=model, **fields,
+        model=model,
+        **fields,
     )
 
 

@@ -54,8 +54,9 @@ class BoardSettings(BaseModel):
         markers = (self.squares_x * self.squares_y) // 2
         size = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)).bytesList.shape[0]
         if markers > size:
-            raise ValueError(f"a {self.squares_x} x {self.squares_y} board has {markers} markers; "
-                             f"{self.dictionary} has only {size}")
+            raise ValueError(
+                f"a {self.squares_x} x {self.squares_y} board has {markers} markers; {self.dictionary} has only {size}"
+            )
         return self
 
     @property
@@ -93,8 +94,9 @@ class Board:
     def __init__(self, settings: BoardSettings) -> None:
         self.settings = settings
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, settings.dictionary))
-        self.cv_board = cv2.aruco.CharucoBoard((settings.squares_x, settings.squares_y), settings.square_m,
-                                               settings.marker_m, dictionary)
+        self.cv_board = cv2.aruco.CharucoBoard(
+            (settings.squares_x, settings.squares_y), settings.square_m, settings.marker_m, dictionary
+        )
         self.cv_board.setLegacyPattern(settings.legacy_pattern)
 
     @cached_property
@@ -123,8 +125,10 @@ class Board:
         square_m * pixels_per_square`` (pixel centres at integers).
         """
         margin = pixels_per_square // 2 if margin_px is None else margin_px
-        size = (self.settings.squares_x * pixels_per_square + 2 * margin,
-                self.settings.squares_y * pixels_per_square + 2 * margin)
+        size = (
+            self.settings.squares_x * pixels_per_square + 2 * margin,
+            self.settings.squares_y * pixels_per_square + 2 * margin,
+        )
         return self.cv_board.generateImage(size, marginSize=margin, borderBits=1)
 
     def detect(self, image: NDArray[np.uint8]) -> Detection:

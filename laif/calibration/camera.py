@@ -15,9 +15,9 @@ from laif.common.messages import CameraIntrinsics
 
 def camera_matrix(intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
     """The 3 x 3 camera matrix K."""
-    return np.array([[intrinsics.fx_px, 0.0, intrinsics.cx_px],
-                     [0.0, intrinsics.fy_px, intrinsics.cy_px],
-                     [0.0, 0.0, 1.0]])
+    return np.array(
+        [[intrinsics.fx_px, 0.0, intrinsics.cx_px], [0.0, intrinsics.fy_px, intrinsics.cy_px], [0.0, 0.0, 1.0]]
+    )
 
 
 def distortion(intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
@@ -35,12 +35,14 @@ class BoardPose:
     corners: int
 
 
-def reprojection_errors(detection: Detection, camera_from_board: Transform,
-                        intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
+def reprojection_errors(
+    detection: Detection, camera_from_board: Transform, intrinsics: CameraIntrinsics
+) -> NDArray[np.float64]:
     """Distance (px) between each detected corner and the corner projected at ``camera_from_board``, (N,)."""
     rvec = cv2.Rodrigues(camera_from_board[:3, :3])[0]
-    projected, _ = cv2.projectPoints(detection.points, rvec, camera_from_board[:3, 3], camera_matrix(intrinsics),
-                                     distortion(intrinsics))
+    projected, _ = cv2.projectPoints(
+        detection.points, rvec, camera_from_board[:3, 3], camera_matrix(intrinsics), distortion(intrinsics)
+    )
     return np.linalg.norm(projected.reshape(-1, 2) - detection.pixels, axis=1)
 
 
@@ -55,7 +57,7 @@ def board_pose(detection: Detection, intrinsics: CameraIntrinsics) -> BoardPose:
     rvec, tvec = cv2.solvePnPRefineLM(points, pixels, k, d, rvec, tvec)
     transform = make(rvec.reshape(3), tvec.reshape(3))
     errors = reprojection_errors(detection, transform, intrinsics)
-    return BoardPose(transform, float(np.sqrt(np.mean(errors ** 2))), float(errors.max()), detection.count)
+    return BoardPose(transform, float(np.sqrt(np.mean(errors**2))), float(errors.max()), detection.count)
 
 
 #: Names of known factory calibrations that ``--intrinsics``/``--check`` accept besides a file.
@@ -89,8 +91,9 @@ def load_intrinsics(source: str) -> CameraIntrinsics:
         try:
             loaded = json.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
-            raise CalibrationError(f"intrinsics file {path} does not exist (or give one of "
-                                   f"{', '.join(KNOWN_INTRINSICS)})") from None
+            raise CalibrationError(
+                f"intrinsics file {path} does not exist (or give one of {', '.join(KNOWN_INTRINSICS)})"
+            ) from None
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise CalibrationError(f"intrinsics file {path} cannot be read as JSON: {exc}") from None
         data = loaded.get("intrinsics", loaded) if isinstance(loaded, dict) else loaded

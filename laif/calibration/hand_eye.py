@@ -120,8 +120,9 @@ class HandEyeResult(BaseModel):
         return tf.from_quat(self.translation_m, self.quat_wxyz)
 
 
-def _residuals(pairs: Sequence[Pair], x: Transform, intrinsics: CameraIntrinsics | None
-               ) -> tuple[Transform, list[ViewResidual], float, float, float | None]:
+def _residuals(
+    pairs: Sequence[Pair], x: Transform, intrinsics: CameraIntrinsics | None
+) -> tuple[Transform, list[ViewResidual], float, float, float | None]:
     """The mean board pose X predicts, each view's deviation, and the RMS translation, rotation and px."""
     boards = [p.base_from_flange @ x @ p.camera_from_board for p in pairs]
     board = tf.mean(boards)
@@ -134,23 +135,29 @@ def _residuals(pairs: Sequence[Pair], x: Transform, intrinsics: CameraIntrinsics
         if pair.detection is not None and intrinsics is not None:
             camera_from_board = tf.invert(pair.base_from_flange @ x) @ board
             errors = reprojection_errors(pair.detection, camera_from_board, intrinsics)
-            squared_px.append(float(np.sum(errors ** 2)))
+            squared_px.append(float(np.sum(errors**2)))
             corners += errors.size
-            px = float(np.sqrt(np.mean(errors ** 2)))
-        views.append(ViewResidual(name=pair.name, translation_mm=distance * 1e3, rotation_deg=angle,
-                                  reprojection_rms_px=px))
-    rms_mm = float(np.sqrt(np.mean([v.translation_mm ** 2 for v in views])))
-    rms_deg = float(np.sqrt(np.mean([v.rotation_deg ** 2 for v in views])))
+            px = float(np.sqrt(np.mean(errors**2)))
+        views.append(
+            ViewResidual(name=pair.name, translation_mm=distance * 1e3, rotation_deg=angle, reprojection_rms_px=px)
+        )
+    rms_mm = float(np.sqrt(np.mean([v.translation_mm**2 for v in views])))
+    rms_deg = float(np.sqrt(np.mean([v.rotation_deg**2 for v in views])))
     rms_px = float(np.sqrt(sum(squared_px) / corners)) if corners else None
     return board, views, rms_mm, rms_deg, rms_px
 
 
-def _method_result(name: str, pairs: Sequence[Pair], x: Transform, intrinsics: CameraIntrinsics | None
-                   ) -> MethodResult:
+def _method_result(name: str, pairs: Sequence[Pair], x: Transform, intrinsics: CameraIntrinsics | None) -> MethodResult:
     _board, _views, rms_mm, rms_deg, rms_px = _residuals(pairs, x, intrinsics)
     translation, quat = tf.to_quat(x)
-    return MethodResult(method=name, translation_m=tuple(translation), quat_wxyz=tuple(quat),
-                        residual_translation_mm=rms_mm, residual_rotation_deg=rms_deg, reprojection_rms_px=rms_px)
+    return MethodResult(
+        method=name,
+        translation_m=tuple(translation),
+        quat_wxyz=tuple(quat),
+        residual_translation_mm=rms_mm,
+        residual_rotation_deg=rms_deg,
+        reprojection_rms_px=rms_px,
+    )
 
 
 def _opencv_message(exc: Exception) -> str:
@@ -163,8 +170,9 @@ def _opencv_message(exc: Exception) -> str:
 def rotation_spread_deg(pairs: Sequence[Pair]) -> float:
     """The largest angle between any two flange orientations of ``pairs``."""
     rotations = [p.base_from_flange[:3, :3] for p in pairs]
-    return max((tf.rotation_angle_deg(a.T @ b) for i, a in enumerate(rotations) for b in rotations[i + 1:]),
-               default=0.0)
+    return max(
+        (tf.rotation_angle_deg(a.T @ b) for i, a in enumerate(rotations) for b in rotations[i + 1 :]), default=0.0
+    )
 
 
 def closed_form(pairs: Sequence[Pair], method: str) -> Transform:
@@ -173,8 +181,9 @@ def closed_form(pairs: Sequence[Pair], method: str) -> Transform:
     translations_flange = [p.base_from_flange[:3, 3].reshape(3, 1) for p in pairs]
     rotations_board = [p.camera_from_board[:3, :3] for p in pairs]
     translations_board = [p.camera_from_board[:3, 3].reshape(3, 1) for p in pairs]
-    rotation, translation = cv2.calibrateHandEye(rotations_flange, translations_flange, rotations_board,
-                                                 translations_board, method=METHODS[method])
+    rotation, translation = cv2.calibrateHandEye(
+        rotations_flange, translations_flange, rotations_board, translations_board, method=METHODS[method]
+    )
     x = tf.make(rotation, translation.reshape(3))
     if not np.all(np.isfinite(x)) or abs(np.linalg.det(x[:3, :3]) - 1.0) > 1e-6:
         raise ValueError("no finite rotation")
@@ -207,8 +216,12 @@ def refine(pairs: Sequence[Pair], x: Transform, intrinsics: CameraIntrinsics) ->
     return refined
 
 
-def solve(pairs: Sequence[Pair], intrinsics: CameraIntrinsics | None = None,
-          methods: Sequence[str] = tuple(METHODS), method: str = REFINED) -> HandEyeResult:
+def solve(
+    pairs: Sequence[Pair],
+    intrinsics: CameraIntrinsics | None = None,
+    methods: Sequence[str] = tuple(METHODS),
+    method: str = REFINED,
+) -> HandEyeResult:
     """X by every method in ``methods``, their spread, and the chosen ``method``'s residuals.
 
     ``method`` is ``"refined"`` (the default: the best closed-form solution
@@ -216,13 +229,17 @@ def solve(pairs: Sequence[Pair], intrinsics: CameraIntrinsics | None = None,
     detections) or one of ``methods``.
     """
     if len(pairs) < MIN_PAIRS:
-        raise CalibrationError(f"only {len(pairs)} pairs show the board; at least {MIN_PAIRS} are needed "
-                               "(10 or more spread over the cap are recommended)")
+        raise CalibrationError(
+            f"only {len(pairs)} pairs show the board; at least {MIN_PAIRS} are needed "
+            "(10 or more spread over the cap are recommended)"
+        )
     spread_rot = rotation_spread_deg(pairs)
     if spread_rot < MIN_ROTATION_SPREAD_DEG:
-        raise CalibrationError(f"the flange turned by only {spread_rot:.1f} deg over the pairs; the rotation of X "
-                               f"cannot be found (turn it by more than {MIN_ROTATION_SPREAD_DEG:g} deg, about "
-                               "several axes)")
+        raise CalibrationError(
+            f"the flange turned by only {spread_rot:.1f} deg over the pairs; the rotation of X "
+            f"cannot be found (turn it by more than {MIN_ROTATION_SPREAD_DEG:g} deg, about "
+            "several axes)"
+        )
     results: list[MethodResult] = []
     solutions: dict[str, Transform] = {}
     for name in methods:
@@ -234,24 +251,38 @@ def solve(pairs: Sequence[Pair], intrinsics: CameraIntrinsics | None = None,
         solutions[name] = x
         results.append(_method_result(name, pairs, x, intrinsics))
     if not solutions:
-        raise CalibrationError("no hand-eye method found a solution: "
-                               + "; ".join(f"{r.method}: {r.error}" for r in results))
+        raise CalibrationError(
+            "no hand-eye method found a solution: " + "; ".join(f"{r.method}: {r.error}" for r in results)
+        )
     found = [r for r in results if not r.error]
-    spread_mm = max((tf.difference(solutions[a.method], solutions[b.method])[0] * 1e3
-                     for i, a in enumerate(found) for b in found[i + 1:]), default=0.0)
-    spread_deg = max((tf.difference(solutions[a.method], solutions[b.method])[1]
-                      for i, a in enumerate(found) for b in found[i + 1:]), default=0.0)
+    spread_mm = max(
+        (
+            tf.difference(solutions[a.method], solutions[b.method])[0] * 1e3
+            for i, a in enumerate(found)
+            for b in found[i + 1 :]
+        ),
+        default=0.0,
+    )
+    spread_deg = max(
+        (
+            tf.difference(solutions[a.method], solutions[b.method])[1]
+            for i, a in enumerate(found)
+            for b in found[i + 1 :]
+        ),
+        default=0.0,
+    )
 
     def score(result: MethodResult) -> float:
-        value = result.reprojection_rms_px if result.reprojection_rms_px is not None else \
-            result.residual_translation_mm
+        value = result.reprojection_rms_px if result.reprojection_rms_px is not None else result.residual_translation_mm
         return float("inf") if value is None else value
 
     best = min(found, key=score)
     if method == REFINED:
         if intrinsics is None or not any(p.detection is not None for p in pairs):
-            raise CalibrationError("the refined solution needs the camera's intrinsics and the detected corners; "
-                                   f"choose one of {', '.join(METHODS)}")
+            raise CalibrationError(
+                "the refined solution needs the camera's intrinsics and the detected corners; "
+                f"choose one of {', '.join(METHODS)}"
+            )
         chosen = refine(pairs, solutions[best.method], intrinsics)
         results.append(_method_result(REFINED, pairs, chosen, intrinsics))
     elif method in solutions:
@@ -263,8 +294,18 @@ def solve(pairs: Sequence[Pair], intrinsics: CameraIntrinsics | None = None,
     translation, quat = tf.to_quat(chosen)
     board_translation, board_quat = tf.to_quat(board)
     return HandEyeResult(
-        method=method, translation_m=tuple(translation), quat_wxyz=tuple(quat), residual_translation_mm=rms_mm,
-        residual_rotation_deg=rms_deg, reprojection_rms_px=rms_px, spread_translation_mm=spread_mm,
-        spread_rotation_deg=spread_deg, pairs_used=len(pairs), rotation_spread_deg=spread_rot,
-        board_translation_m=tuple(board_translation), board_quat_wxyz=tuple(board_quat), methods=results,
-        views=views)
+        method=method,
+        translation_m=tuple(translation),
+        quat_wxyz=tuple(quat),
+        residual_translation_mm=rms_mm,
+        residual_rotation_deg=rms_deg,
+        reprojection_rms_px=rms_px,
+        spread_translation_mm=spread_mm,
+        spread_rotation_deg=spread_deg,
+        pairs_used=len(pairs),
+        rotation_spread_deg=spread_rot,
+        board_translation_m=tuple(board_translation),
+        board_quat_wxyz=tuple(board_quat),
+        methods=results,
+        views=views,
+    )

@@ -71,9 +71,15 @@ class IntrinsicsResult(BaseModel):
     views: list[ViewReport]
 
     def camera_intrinsics(self) -> CameraIntrinsics:
-        return CameraIntrinsics(fx_px=self.fx_px, fy_px=self.fy_px, cx_px=self.cx_px, cy_px=self.cy_px,
-                                width_px=self.width_px, height_px=self.height_px,
-                                distortion_k1_k2_p1_p2_k3=self.distortion_k1_k2_p1_p2_k3)
+        return CameraIntrinsics(
+            fx_px=self.fx_px,
+            fy_px=self.fy_px,
+            cx_px=self.cx_px,
+            cy_px=self.cy_px,
+            width_px=self.width_px,
+            height_px=self.height_px,
+            distortion_k1_k2_p1_p2_k3=self.distortion_k1_k2_p1_p2_k3,
+        )
 
 
 class FactoryCheck(BaseModel):
@@ -88,8 +94,9 @@ class FactoryCheck(BaseModel):
     views: list[ViewReport]
 
 
-def detect_views(board: Board, images: Iterable[tuple[str, Image]]
-                 ) -> tuple[list[tuple[str, Detection]], list[ViewReport], tuple[int, int]]:
+def detect_views(
+    board: Board, images: Iterable[tuple[str, Image]]
+) -> tuple[list[tuple[str, Detection]], list[ViewReport], tuple[int, int]]:
     """The usable detections, a report of every view, and the image size (all views must share it)."""
     usable: list[tuple[str, Detection]] = []
     reports: list[ViewReport] = []
@@ -100,12 +107,20 @@ def detect_views(board: Board, images: Iterable[tuple[str, Image]]
         if size is None:
             size, first = (width, height), name
         elif (width, height) != size:
-            raise CalibrationError(f"image {name} is {width} x {height}, but {first} is {size[0]} x {size[1]}: "
-                                   "calibrate one camera mode at a time")
+            raise CalibrationError(
+                f"image {name} is {width} x {height}, but {first} is {size[0]} x {size[1]}: "
+                "calibrate one camera mode at a time"
+            )
         detection = board.detect(image)
         if detection.count < MIN_CORNERS:
-            reports.append(ViewReport(name=name, corners=detection.count, used=False,
-                                      reason=f"fewer than {MIN_CORNERS} corners ({detection.markers} markers)"))
+            reports.append(
+                ViewReport(
+                    name=name,
+                    corners=detection.count,
+                    used=False,
+                    reason=f"fewer than {MIN_CORNERS} corners ({detection.markers} markers)",
+                )
+            )
         elif not board.usable(detection, MIN_CORNERS):
             reports.append(ViewReport(name=name, corners=detection.count, used=False, reason="corners on one line"))
         else:
@@ -126,37 +141,58 @@ def coverage(detections: Iterable[Detection], size: tuple[int, int], cells: int 
     return float(hit.mean())
 
 
-def calibrate(board: Board, images: Iterable[tuple[str, Image]], fix_k3: bool = False,
-              zero_tangential: bool = False) -> IntrinsicsResult:
+def calibrate(
+    board: Board, images: Iterable[tuple[str, Image]], fix_k3: bool = False, zero_tangential: bool = False
+) -> IntrinsicsResult:
     """Intrinsics and distortion from ``images`` ((name, grey image) pairs) of ``board``."""
     usable, reports, size = detect_views(board, images)
     if len(usable) < MIN_VIEWS:
-        raise CalibrationError(f"only {len(usable)} of {len(reports)} views show the board well enough "
-                               f"(at least {MIN_CORNERS} corners, not on one line); {MIN_VIEWS} are needed")
+        raise CalibrationError(
+            f"only {len(usable)} of {len(reports)} views show the board well enough "
+            f"(at least {MIN_CORNERS} corners, not on one line); {MIN_VIEWS} are needed"
+        )
     objects = [np.ascontiguousarray(d.points, dtype=np.float32).reshape(-1, 1, 3) for _, d in usable]
     pixels = [np.ascontiguousarray(d.pixels, dtype=np.float32).reshape(-1, 1, 2) for _, d in usable]
     flags = (cv2.CALIB_FIX_K3 if fix_k3 else 0) | (cv2.CALIB_ZERO_TANGENT_DIST if zero_tangential else 0)
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
     try:
         rms, k, d, _rvecs, _tvecs, std_intrinsics, _std_extrinsics, per_view = cv2.calibrateCameraExtended(
-            objects, pixels, size, None, None, flags=flags, criteria=criteria)
+            objects, pixels, size, None, None, flags=flags, criteria=criteria
+        )
     except cv2.error as exc:
         raise CalibrationError(f"cv2.calibrateCamera failed: {str(exc).strip().splitlines()[-1]}") from None
     d = np.asarray(d, dtype=float).reshape(-1)[:5]
     std = np.asarray(std_intrinsics, dtype=float).reshape(-1)
-    result_intrinsics = CameraIntrinsics(fx_px=float(k[0, 0]), fy_px=float(k[1, 1]), cx_px=float(k[0, 2]),
-                                         cy_px=float(k[1, 2]), width_px=size[0], height_px=size[1],
-                                         distortion_k1_k2_p1_p2_k3=tuple(float(v) for v in d))
+    result_intrinsics = CameraIntrinsics(
+        fx_px=float(k[0, 0]),
+        fy_px=float(k[1, 1]),
+        cx_px=float(k[0, 2]),
+        cy_px=float(k[1, 2]),
+        width_px=size[0],
+        height_px=size[1],
+        distortion_k1_k2_p1_p2_k3=tuple(float(v) for v in d),
+    )
     errors = dict(zip((name for name, _ in usable), np.asarray(per_view, dtype=float).reshape(-1), strict=True))
     largest = {name: _max_error(detection, result_intrinsics) for name, detection in usable}
-    views = [r.model_copy(update={"rms_px": float(errors[r.name]), "max_px": largest[r.name]}) if r.used else r
-             for r in reports]
+    views = [
+        r.model_copy(update={"rms_px": float(errors[r.name]), "max_px": largest[r.name]}) if r.used else r
+        for r in reports
+    ]
     return IntrinsicsResult(
-        fx_px=result_intrinsics.fx_px, fy_px=result_intrinsics.fy_px, cx_px=result_intrinsics.cx_px,
-        cy_px=result_intrinsics.cy_px, width_px=size[0], height_px=size[1],
+        fx_px=result_intrinsics.fx_px,
+        fy_px=result_intrinsics.fy_px,
+        cx_px=result_intrinsics.cx_px,
+        cy_px=result_intrinsics.cy_px,
+        width_px=size[0],
+        height_px=size[1],
         distortion_k1_k2_p1_p2_k3=result_intrinsics.distortion_k1_k2_p1_p2_k3,
-        std_fx_fy_cx_cy_px=tuple(float(v) for v in std[:4]), std_k1_k2_p1_p2_k3=tuple(float(v) for v in std[4:9]),
-        rms_px=float(rms), views_used=len(usable), coverage=coverage((d for _, d in usable), size), views=views)
+        std_fx_fy_cx_cy_px=tuple(float(v) for v in std[:4]),
+        std_k1_k2_p1_p2_k3=tuple(float(v) for v in std[4:9]),
+        rms_px=float(rms),
+        views_used=len(usable),
+        coverage=coverage((d for _, d in usable), size),
+        views=views,
+    )
 
 
 def _max_error(detection: Detection, intrinsics: CameraIntrinsics) -> float:
@@ -167,8 +203,9 @@ def _max_error(detection: Detection, intrinsics: CameraIntrinsics) -> float:
         return float("nan")
 
 
-def check_factory(images: Iterable[tuple[str, Image]], intrinsics: CameraIntrinsics,
-                  board: Board | None = None) -> FactoryCheck:
+def check_factory(
+    images: Iterable[tuple[str, Image]], intrinsics: CameraIntrinsics, board: Board | None = None
+) -> FactoryCheck:
     """The reprojection error that ``intrinsics`` (a factory calibration) leaves on views of ``board``.
 
     The images must have the calibration's size (a ZED at HD720: 1280 x 720;
@@ -179,11 +216,15 @@ def check_factory(images: Iterable[tuple[str, Image]], intrinsics: CameraIntrins
     board = board or BoardSettings().board()
     usable, reports, size = detect_views(board, images)
     if size != (intrinsics.width_px, intrinsics.height_px):
-        raise CalibrationError(f"the images are {size[0]} x {size[1]}, the calibration is for "
-                               f"{intrinsics.width_px} x {intrinsics.height_px}")
+        raise CalibrationError(
+            f"the images are {size[0]} x {size[1]}, the calibration is for "
+            f"{intrinsics.width_px} x {intrinsics.height_px}"
+        )
     if not usable:
-        raise CalibrationError(f"none of the {len(reports)} views shows the board well enough "
-                               f"(at least {MIN_CORNERS} corners, not on one line)")
+        raise CalibrationError(
+            f"none of the {len(reports)} views shows the board well enough "
+            f"(at least {MIN_CORNERS} corners, not on one line)"
+        )
     squared: list[float] = []
     largest = 0.0
     measured: dict[str, tuple[float, float]] = {}
@@ -193,13 +234,21 @@ def check_factory(images: Iterable[tuple[str, Image]], intrinsics: CameraIntrins
         except (ValueError, cv2.error):
             continue
         measured[name] = (pose.rms_px, pose.max_px)
-        squared.append(pose.rms_px ** 2 * pose.corners)
+        squared.append(pose.rms_px**2 * pose.corners)
         largest = max(largest, pose.max_px)
     counts = sum(d.count for name, d in usable if name in measured)
-    views = [r.model_copy(update={"rms_px": measured[r.name][0], "max_px": measured[r.name][1]})
-             if r.name in measured else r.model_copy(update={"used": False, "reason": r.reason or "no pose"})
-             for r in reports]
+    views = [
+        r.model_copy(update={"rms_px": measured[r.name][0], "max_px": measured[r.name][1]})
+        if r.name in measured
+        else r.model_copy(update={"used": False, "reason": r.reason or "no pose"})
+        for r in reports
+    ]
     if not measured:
         raise CalibrationError("no view gave a board pose with these intrinsics")
-    return FactoryCheck(intrinsics=intrinsics, rms_px=float(np.sqrt(sum(squared) / counts)), max_px=largest,
-                        views_used=len(measured), views=views)
+    return FactoryCheck(
+        intrinsics=intrinsics,
+        rms_px=float(np.sqrt(sum(squared) / counts)),
+        max_px=largest,
+        views_used=len(measured),
+        views=views,
+    )

@@ -53,17 +53,34 @@ def open_camera(perception: Path, cell: str) -> LiveCamera:
     settings = load_settings(PerceptionSettings, "perception", perception)
     source = settings.source.create()
     if source.simulated:
-        raise CalibrationError(f"the camera of {perception} is the simulated one ([source] type = \"sim\"), "
-                               "which has no images; use `laif calibrate render` for a dry run")
-    source.connect(SourceContext(camera=settings.camera, cell=cell, intrinsics=settings.intrinsics,
-                                 scale_intrinsics=settings.scale_intrinsics))
+        raise CalibrationError(
+            f'the camera of {perception} is the simulated one ([source] type = "sim"), '
+            "which has no images; use `laif calibrate render` for a dry run"
+        )
+    source.connect(
+        SourceContext(
+            camera=settings.camera,
+            cell=cell,
+            intrinsics=settings.intrinsics,
+            scale_intrinsics=settings.scale_intrinsics,
+        )
+    )
     return LiveCamera(source, perception)
 
 
-def record_live(client: OperatorClient, camera: LiveCamera, start: Sequence[float], kinematics: UR5eKinematics,
-                board_settings: BoardSettings, plan_settings: Callable[[np.ndarray, np.ndarray], PlanSettings],
-                record_dir: Path, speed_scale: float, settle_s: float, confirm: Callable[[str], bool],
-                progress: Callable[[str], None]) -> Path | None:
+def record_live(
+    client: OperatorClient,
+    camera: LiveCamera,
+    start: Sequence[float],
+    kinematics: UR5eKinematics,
+    board_settings: BoardSettings,
+    plan_settings: Callable[[np.ndarray, np.ndarray], PlanSettings],
+    record_dir: Path,
+    speed_scale: float,
+    settle_s: float,
+    confirm: Callable[[str], bool],
+    progress: Callable[[str], None],
+) -> Path | None:
     """Move the robot to ``start``, find the board from there, move through the plan around it recording the
     pairs into ``record_dir``, and back to ``start``; the pairs file, or ``None`` if the operator said no.
 
@@ -82,8 +99,7 @@ def record_live(client: OperatorClient, camera: LiveCamera, start: Sequence[floa
         progress(f"  left out: {reason}")
     if len(planned.poses) < 3:
         raise CalibrationError(f"only {len(planned.poses)} of the planned poses are reachable")
-    progress(f"the board is at {[round(float(v), 3) for v in centre]} (base frame); "
-             f"{len(planned.poses)} poses planned")
+    progress(f"the board is at {[round(float(v), 3) for v in centre]} (base frame); {len(planned.poses)} poses planned")
     if not confirm(f"move the robot through {len(planned.poses)} poses?"):
         return None
 
@@ -94,9 +110,16 @@ def record_live(client: OperatorClient, camera: LiveCamera, start: Sequence[floa
         return latest.joint_positions_rad
 
     pairs_path = record_pairs(
-        [pose.joints_rad for pose in planned.poses], lambda q: client.move_to(q, speed_scale=speed_scale),
-        read_joints, camera.capture, record_dir, board_settings, camera.intrinsics, settle_s=settle_s,
-        progress=progress)
+        [pose.joints_rad for pose in planned.poses],
+        lambda q: client.move_to(q, speed_scale=speed_scale),
+        read_joints,
+        camera.capture,
+        record_dir,
+        board_settings,
+        camera.intrinsics,
+        settle_s=settle_s,
+        progress=progress,
+    )
     progress("back to the start configuration")
     client.move_to(start, speed_scale=speed_scale)
     return pairs_path

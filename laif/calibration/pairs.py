@@ -108,8 +108,9 @@ def load_pairs(path: Path) -> PairsFile:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise CalibrationError(f"pairs file {path} is not valid JSON: line {exc.lineno} column {exc.colno}: "
-                               f"{exc.msg}") from None
+        raise CalibrationError(
+            f"pairs file {path} is not valid JSON: line {exc.lineno} column {exc.colno}: {exc.msg}"
+        ) from None
     try:
         pairs = PairsFile.model_validate(data)
     except ValidationError as exc:
@@ -129,17 +130,23 @@ def _load_csv(path: Path, text: str) -> PairsFile:
     elif header == ["image", *POSE_COLUMNS]:
         joints = False
     else:
-        raise CalibrationError(f"pairs file {path}: the header must be image,{','.join(JOINT_COLUMNS)} or "
-                               f"image,{','.join(POSE_COLUMNS)}, not {','.join(header)}")
+        raise CalibrationError(
+            f"pairs file {path}: the header must be image,{','.join(JOINT_COLUMNS)} or "
+            f"image,{','.join(POSE_COLUMNS)}, not {','.join(header)}"
+        )
     records = []
     for number, row in enumerate(rows[1:], start=2):
         if len(row) != len(header):
             raise CalibrationError(f"pairs file {path} line {number}: {len(row)} values, {len(header)} expected")
         try:
             values = [float(cell) for cell in row[1:]]
-            record = (PairRecord(image=row[0].strip(), joints_rad=tuple(values)) if joints else
-                      PairRecord(image=row[0].strip(), flange_translation_m=tuple(values[:3]),
-                                 flange_quat_wxyz=tuple(values[3:])))
+            record = (
+                PairRecord(image=row[0].strip(), joints_rad=tuple(values))
+                if joints
+                else PairRecord(
+                    image=row[0].strip(), flange_translation_m=tuple(values[:3]), flange_quat_wxyz=tuple(values[3:])
+                )
+            )
         except ValueError as exc:
             message = _validation_message(exc) if isinstance(exc, ValidationError) else str(exc)
             raise CalibrationError(f"pairs file {path} line {number}: {message}") from None
@@ -154,8 +161,9 @@ def save_pairs(path: Path, pairs: PairsFile) -> None:
     temporary.replace(path)
 
 
-def build_pairs(pairs: PairsFile, folder: Path, board: Board, intrinsics: CameraIntrinsics,
-                kinematics: UR5eKinematics | None = None) -> tuple[list[Pair], list[ViewReport]]:
+def build_pairs(
+    pairs: PairsFile, folder: Path, board: Board, intrinsics: CameraIntrinsics, kinematics: UR5eKinematics | None = None
+) -> tuple[list[Pair], list[ViewReport]]:
     """Detect the board in each pair's image and find its pose; the usable pairs and a report of each."""
     kinematics = kinematics or UR5eKinematics()
     usable: list[Pair] = []
@@ -164,30 +172,42 @@ def build_pairs(pairs: PairsFile, folder: Path, board: Board, intrinsics: Camera
         path = folder / record.image
         image = read_image(path)
         if image.shape[:2] != (intrinsics.height_px, intrinsics.width_px):
-            raise CalibrationError(f"image {path} is {image.shape[1]} x {image.shape[0]}; the intrinsics are for "
-                                   f"{intrinsics.width_px} x {intrinsics.height_px}")
+            raise CalibrationError(
+                f"image {path} is {image.shape[1]} x {image.shape[0]}; the intrinsics are for "
+                f"{intrinsics.width_px} x {intrinsics.height_px}"
+            )
         detection = board.detect(image)
         if not board.usable(detection, MIN_CORNERS):
-            reports.append(ViewReport(name=record.image, corners=detection.count, used=False,
-                                      reason=f"fewer than {MIN_CORNERS} corners, or on one line"))
+            reports.append(
+                ViewReport(
+                    name=record.image,
+                    corners=detection.count,
+                    used=False,
+                    reason=f"fewer than {MIN_CORNERS} corners, or on one line",
+                )
+            )
             continue
         pose = board_pose(detection, intrinsics)
         usable.append(Pair(record.image, record.base_from_flange(kinematics), pose.camera_from_board, detection))
-        reports.append(ViewReport(name=record.image, corners=detection.count, used=True, rms_px=pose.rms_px,
-                                  max_px=pose.max_px))
+        reports.append(
+            ViewReport(name=record.image, corners=detection.count, used=True, rms_px=pose.rms_px, max_px=pose.max_px)
+        )
     return usable, reports
 
 
-def board_from_view(image: Image, joints: Sequence[float], board: Board, intrinsics: CameraIntrinsics,
-                    kinematics: UR5eKinematics) -> tuple[np.ndarray, np.ndarray]:
+def board_from_view(
+    image: Image, joints: Sequence[float], board: Board, intrinsics: CameraIntrinsics, kinematics: UR5eKinematics
+) -> tuple[np.ndarray, np.ndarray]:
     """The board's centre and its camera-side normal in the base frame, seen from ``joints`` (nominal hand-eye).
 
     This is where the plan puts the cap; a live calibration starts with it.
     """
     detection = board.detect(image)
     if not board.usable(detection, MIN_CORNERS):
-        raise CalibrationError(f"the camera does not see the board from the start pose ({detection.count} corners, "
-                               f"{detection.markers} markers): put the board in view")
+        raise CalibrationError(
+            f"the camera does not see the board from the start pose ({detection.count} corners, "
+            f"{detection.markers} markers): put the board in view"
+        )
     camera_from_board = board_pose(detection, intrinsics).camera_from_board
     position, rotation = kinematics.camera_pose(np.asarray(joints, dtype=float))
     base_from_board = tf.make(rotation, position) @ camera_from_board
@@ -195,10 +215,17 @@ def board_from_view(image: Image, joints: Sequence[float], board: Board, intrins
     return centre, -base_from_board[:3, 2]  # the board's z points into it: its camera side is -z
 
 
-def record_pairs(joints_plan: Sequence[Sequence[float]], move: Callable[[Sequence[float]], None],
-                 read_joints: Callable[[], Sequence[float]], capture: Callable[[], Image], out_dir: Path,
-                 board: BoardSettings, intrinsics: CameraIntrinsics, settle_s: float = 0.5,
-                 progress: Callable[[str], None] = lambda line: None) -> Path:
+def record_pairs(
+    joints_plan: Sequence[Sequence[float]],
+    move: Callable[[Sequence[float]], None],
+    read_joints: Callable[[], Sequence[float]],
+    capture: Callable[[], Image],
+    out_dir: Path,
+    board: BoardSettings,
+    intrinsics: CameraIntrinsics,
+    settle_s: float = 0.5,
+    progress: Callable[[str], None] = lambda line: None,
+) -> Path:
     """Move through ``joints_plan``, take an image at each pose, and write the images and ``pairs.json``.
 
     ``move`` returns when the robot is at rest at the joints; the joints

@@ -40,8 +40,9 @@ class PlanSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     board_centre_m: tuple[float, float, float] = PIVOT_M
-    board_normal: tuple[float, float, float] = Field(default=(0.0, 0.0, 1.0),
-                                                     description="Towards the camera side of the board.")
+    board_normal: tuple[float, float, float] = Field(
+        default=(0.0, 0.0, 1.0), description="Towards the camera side of the board."
+    )
     distance_m: float = Field(default=0.4, gt=0.1, le=1.5)
     cap_deg: float = Field(default=30.0, ge=5.0, le=70.0)
     roll_deg: float = Field(default=30.0, ge=0.0, le=90.0)
@@ -104,6 +105,7 @@ def nearest_first(poses: Sequence[Transform], start: Transform, metres_per_rad: 
     order: list[int] = []
     here = start
     while left:
+
         def cost(i: int, here: Transform = here) -> float:
             distance, angle_deg = tf.difference(here, poses[i])
             return distance + metres_per_rad * np.radians(angle_deg)
@@ -115,9 +117,14 @@ def nearest_first(poses: Sequence[Transform], start: Transform, metres_per_rad: 
     return order
 
 
-def inverse_kinematics(kinematics: UR5eKinematics, target: Transform, seed: ArrayLike, iterations: int = 300,
-                       tolerance_m: float = 1e-6, tolerance_rad: float = 1e-6
-                       ) -> NDArray[np.float64] | None:
+def inverse_kinematics(
+    kinematics: UR5eKinematics,
+    target: Transform,
+    seed: ArrayLike,
+    iterations: int = 300,
+    tolerance_m: float = 1e-6,
+    tolerance_rad: float = 1e-6,
+) -> NDArray[np.float64] | None:
     """Joints that put the model's camera frame at ``target`` (base from camera), from ``seed``; None if not."""
     q = np.asarray(seed, dtype=float).copy()
     damping = 1e-2
@@ -127,7 +134,7 @@ def inverse_kinematics(kinematics: UR5eKinematics, target: Transform, seed: Arra
         if np.linalg.norm(error[:3]) < tolerance_m and np.linalg.norm(error[3:]) < tolerance_rad:
             return q
         jacobian = state.jacobian
-        step = jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + damping ** 2 * np.eye(6), error)
+        step = jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + damping**2 * np.eye(6), error)
         # At most 0.2 rad per joint per iteration: the linearisation holds, and the solution stays on the seed's
         # branch (elbow, wrist) instead of jumping to another.
         q += step * min(1.0, 0.2 / max(np.max(np.abs(step)), 1e-12))
@@ -161,8 +168,11 @@ def plan(settings: PlanSettings, start_joints: Sequence[float], kinematics: UR5e
         if q is None:
             where = np.round(target[:3, 3], 3).tolist()
             axis = float(np.linalg.norm(target[:2, 3]))
-            hint = (f", {axis:.2f} m from the base's axis: put the board further from the robot" if axis < 0.25
-                    else ": use a smaller cap or distance")
+            hint = (
+                f", {axis:.2f} m from the base's axis: put the board further from the robot"
+                if axis < 0.25
+                else ": use a smaller cap or distance"
+            )
             left_out.append(f"pose {index}: camera at {where} has no joint solution{hint}")
             continue
         if np.any(q < lower) or np.any(q > upper):
@@ -170,8 +180,14 @@ def plan(settings: PlanSettings, start_joints: Sequence[float], kinematics: UR5e
             continue
         seed = q
         translation, quat = tf.to_quat(target)
-        poses.append(PlannedPose(index=index, joints_rad=tuple(float(v) for v in q),
-                                 camera_translation_m=tuple(translation), camera_quat_wxyz=tuple(quat)))
+        poses.append(
+            PlannedPose(
+                index=index,
+                joints_rad=tuple(float(v) for v in q),
+                camera_translation_m=tuple(translation),
+                camera_quat_wxyz=tuple(quat),
+            )
+        )
     return Plan(settings=settings, poses=poses, left_out=left_out)
 
 

@@ -69,7 +69,7 @@ class Renderer:
         region = self._region(homography)
         if region is not None:
             (r0, r1), (c0, c1) = region
-            x, y = self._rays[0, r0 * s:r1 * s, c0 * s:c1 * s], self._rays[1, r0 * s:r1 * s, c0 * s:c1 * s]
+            x, y = self._rays[0, r0 * s : r1 * s, c0 * s : c1 * s], self._rays[1, r0 * s : r1 * s, c0 * s : c1 * s]
             a = np.linalg.inv(homography).astype(np.float32)
             board_h = [a[i, 0] * x + a[i, 1] * y + a[i, 2] for i in range(3)]
             w = board_h[2]
@@ -81,8 +81,14 @@ class Renderer:
                 map_y = offset + board_h[1] * depth_scale
             map_x[np.isnan(map_x)] = -1e6  # behind the camera: the background
             map_y[np.isnan(map_y)] = -1e6
-            fine = cv2.remap(self._texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                             borderValue=float(self.settings.background))
+            fine = cv2.remap(
+                self._texture,
+                map_x,
+                map_y,
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=float(self.settings.background),
+            )
             image[r0:r1, c0:c1] = cv2.resize(fine, (c1 - c0, r1 - r0), interpolation=cv2.INTER_AREA)
         if self.settings.blur_sigma_px > 0.0:
             image = cv2.GaussianBlur(image, (0, 0), self.settings.blur_sigma_px)
@@ -95,8 +101,14 @@ class Renderer:
         height, width = self.intrinsics.height_px, self.intrinsics.width_px
         extent = self._margin / self.settings.pixels_per_square * self.board.settings.square_m
         size_x, size_y = self.board.settings.size_m
-        outline = np.array([[-extent, -extent, 1.0], [size_x + extent, -extent, 1.0],
-                            [size_x + extent, size_y + extent, 1.0], [-extent, size_y + extent, 1.0]])
+        outline = np.array(
+            [
+                [-extent, -extent, 1.0],
+                [size_x + extent, -extent, 1.0],
+                [size_x + extent, size_y + extent, 1.0],
+                [-extent, size_y + extent, 1.0],
+            ]
+        )
         corners = outline @ homography.T  # the board image's corners in the camera frame
         if np.any(corners[:, 2] <= 1e-6):  # partly behind the camera: trace everything
             return (0, height), (0, width)
@@ -106,14 +118,21 @@ class Renderer:
         if columns.size == 0 or rows.size == 0:
             return None
         s, pad = self.settings.supersample, 3
-        return ((max(0, rows[0] // s - pad), min(height, rows[-1] // s + 1 + pad)),
-                (max(0, columns[0] // s - pad), min(width, columns[-1] // s + 1 + pad)))
+        return (
+            (max(0, rows[0] // s - pad), min(height, rows[-1] // s + 1 + pad)),
+            (max(0, columns[0] // s - pad), min(width, columns[-1] // s + 1 + pad)),
+        )
 
     def project(self, camera_from_board: Transform) -> NDArray[np.float64]:
         """The true pixels of every board corner (N, 2) at ``camera_from_board`` (the ground truth of a view)."""
         rvec = cv2.Rodrigues(camera_from_board[:3, :3])[0]
-        pixels, _ = cv2.projectPoints(self.board.corner_points(), rvec, camera_from_board[:3, 3],
-                                      camera_matrix(self.intrinsics), distortion(self.intrinsics))
+        pixels, _ = cv2.projectPoints(
+            self.board.corner_points(),
+            rvec,
+            camera_from_board[:3, 3],
+            camera_matrix(self.intrinsics),
+            distortion(self.intrinsics),
+        )
         return pixels.reshape(-1, 2)
 
 
@@ -123,8 +142,9 @@ class Renderer:
 UNDISTORT_STEP_PX = 2
 
 
-def _undistorted_grid(intrinsics: CameraIntrinsics, u: NDArray[np.float64], v: NDArray[np.float64]
-                      ) -> NDArray[np.float64]:
+def _undistorted_grid(
+    intrinsics: CameraIntrinsics, u: NDArray[np.float64], v: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """Normalised undistorted coordinates (2, len(v) * len(u)) of the pixels ``u`` x ``v`` (row-major)."""
     k = camera_matrix(intrinsics)
     if not np.any(distortion(intrinsics)):
@@ -147,8 +167,14 @@ def _undistorted_grid(intrinsics: CameraIntrinsics, u: NDArray[np.float64], v: N
     return grid.reshape(-1, 2).T
 
 
-def intrinsics_views(board: Board, intrinsics: CameraIntrinsics, count: int = 15, seed: int = 0,
-                     distance_m: tuple[float, float] = (0.3, 0.5), tilt_deg: float = 40.0) -> list[Transform]:
+def intrinsics_views(
+    board: Board,
+    intrinsics: CameraIntrinsics,
+    count: int = 15,
+    seed: int = 0,
+    distance_m: tuple[float, float] = (0.3, 0.5),
+    tilt_deg: float = 40.0,
+) -> list[Transform]:
     """``count`` board poses (T_camera_board) as a person shows a board to a camera for calibration.
 
     The board's centre is placed over a grid of image positions (centre,
@@ -159,8 +185,21 @@ def intrinsics_views(board: Board, intrinsics: CameraIntrinsics, count: int = 15
     rng = np.random.default_rng(seed)
     k_inv = np.linalg.inv(camera_matrix(intrinsics))
     width, height = intrinsics.width_px, intrinsics.height_px
-    spots = [(0.5, 0.5), (0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75), (0.5, 0.25), (0.5, 0.75),
-             (0.25, 0.5), (0.75, 0.5), (0.35, 0.4), (0.65, 0.6), (0.35, 0.65), (0.65, 0.35)]
+    spots = [
+        (0.5, 0.5),
+        (0.25, 0.25),
+        (0.75, 0.25),
+        (0.25, 0.75),
+        (0.75, 0.75),
+        (0.5, 0.25),
+        (0.5, 0.75),
+        (0.25, 0.5),
+        (0.75, 0.5),
+        (0.35, 0.4),
+        (0.65, 0.6),
+        (0.35, 0.65),
+        (0.65, 0.35),
+    ]
     views: list[Transform] = []
     for i in range(count):
         fx, fy = spots[i % len(spots)]

@@ -36,42 +36,49 @@ def _value(value: Any) -> str:
     """A TOML value on one line (arrays inline, as the repository's settings files write them)."""
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(_value(item) for item in value) + "]"
-    return tomli_w.dumps({"v": value}).strip()[len("v = "):]
+    return tomli_w.dumps({"v": value}).strip()[len("v = ") :]
 
 
 def render_section(section: str, values: Mapping[str, Any], comments: list[str] | tuple[str, ...] = ()) -> str:
-    lines = [f"[{section}]", *(f"# {line}" for line in comments),
-             *(f"{key} = {_value(value)}" for key, value in values.items())]
+    lines = [
+        f"[{section}]",
+        *(f"# {line}" for line in comments),
+        *(f"{key} = {_value(value)}" for key, value in values.items()),
+    ]
     return "\n".join(lines) + "\n"
 
 
-def replace_section(text: str, section: str, values: Mapping[str, Any],
-                    comments: list[str] | tuple[str, ...] = ()) -> str:
+def replace_section(
+    text: str, section: str, values: Mapping[str, Any], comments: list[str] | tuple[str, ...] = ()
+) -> str:
     """``text`` with ``[section]`` replaced by (or appended as) ``values``; raises ValueError if it cannot."""
     rendered = render_section(section, values, comments)
     match = _header(section).search(text)
     if match is None:
         if section in tomllib.loads(text):
-            raise ValueError(f"[{section}] is written as dotted keys or an inline table; "
-                             f"write it as a [{section}] table to let the tool update it")
+            raise ValueError(
+                f"[{section}] is written as dotted keys or an inline table; "
+                f"write it as a [{section}] table to let the tool update it"
+            )
         return (text.rstrip("\n") + "\n\n" if text.strip() else "") + rendered
     following = _ANY_HEADER.search(text, match.end())
     end = len(text) if following is None else following.start()
-    body = text[match.end():end].split("\n")
+    body = text[match.end() : end].split("\n")
     # Keep the comments and blank lines that lead into the next section: they belong to it.
     keep = len(body)
     while keep > 0 and (not body[keep - 1].strip() or body[keep - 1].lstrip().startswith("#")):
         keep -= 1
     tail = "\n".join(body[keep:])
-    return text[:match.start()] + rendered.rstrip("\n") + ("\n" + tail if tail else "\n") + text[end:]
+    return text[: match.start()] + rendered.rstrip("\n") + ("\n" + tail if tail else "\n") + text[end:]
 
 
 def _without(data: dict[str, Any], section: str) -> dict[str, Any]:
     return {key: value for key, value in data.items() if key != section}
 
 
-def write_section(path: Path, section: str, values: Mapping[str, Any],
-                  comments: list[str] | tuple[str, ...] = ()) -> bool:
+def write_section(
+    path: Path, section: str, values: Mapping[str, Any], comments: list[str] | tuple[str, ...] = ()
+) -> bool:
     """Write ``[section]`` into the settings file ``path`` (created if missing); True if the file was new.
 
     A :class:`CalibrationError` names the file when it cannot be read as
@@ -94,8 +101,10 @@ def write_section(path: Path, section: str, values: Mapping[str, Any],
         raise CalibrationError(f"settings file {path}: cannot update [{section}]: {exc}") from None
     expected = tomllib.loads(render_section(section, values))[section]
     if after.get(section) != expected or _without(after, section) != _without(before, section):
-        raise CalibrationError(f"settings file {path}: cannot update [{section}] without changing other settings "
-                               "(is the section's layout unusual?); edit it by hand")
+        raise CalibrationError(
+            f"settings file {path}: cannot update [{section}] without changing other settings "
+            "(is the section's layout unusual?); edit it by hand"
+        )
     folder = path.resolve().parent
     if not folder.is_dir():
         raise CalibrationError(f"settings file {path}: folder {folder} does not exist")

@@ -29,9 +29,17 @@ def board_on_table(board: BoardSettings, centre_m: Sequence[float]) -> Transform
     return tf.make(rotation, np.asarray(centre_m, dtype=float) - rotation @ board.centre_m)
 
 
-def write_dry_run(out: Path, board: BoardSettings, intrinsics: CameraIntrinsics, start_joints: Sequence[float],
-                  nominal_hand_eye: Transform, hand_eye: Transform = TRUE_HAND_EYE,
-                  plan_settings: PlanSettings | None = None, views: int = 15, seed: int = 0) -> dict[str, str]:
+def write_dry_run(
+    out: Path,
+    board: BoardSettings,
+    intrinsics: CameraIntrinsics,
+    start_joints: Sequence[float],
+    nominal_hand_eye: Transform,
+    hand_eye: Transform = TRUE_HAND_EYE,
+    plan_settings: PlanSettings | None = None,
+    views: int = 15,
+    seed: int = 0,
+) -> dict[str, str]:
     """``out/intrinsics/view_NN.png``, ``out/hand-eye/pose_NN.png`` with ``pairs.json``, and ``out/truth.json``.
 
     The hand-eye poses are planned around the board with the nominal
@@ -55,9 +63,14 @@ def write_dry_run(out: Path, board: BoardSettings, intrinsics: CameraIntrinsics,
     save_pairs(out / "hand-eye" / "pairs.json", PairsFile(board=board, intrinsics=intrinsics, pairs=records))
     translation, quat = tf.to_quat(hand_eye)
     board_translation, board_quat = tf.to_quat(base_from_board)
-    truth = {"intrinsics": intrinsics.model_dump(mode="json"),
-             "hand_eye": {"translation_m": translation, "quat_wxyz": quat},
-             "board": {"translation_m": board_translation, "quat_wxyz": board_quat}}
+    truth = {
+        "intrinsics": intrinsics.model_dump(mode="json"),
+        "hand_eye": {"translation_m": translation, "quat_wxyz": quat},
+        "board": {"translation_m": board_translation, "quat_wxyz": board_quat},
+    }
     (out / "truth.json").write_text(json.dumps(truth, indent=2) + "\n", encoding="utf-8")
-    return {"intrinsics": str(out / "intrinsics"), "pairs": str(out / "hand-eye" / "pairs.json"),
-            "truth": str(out / "truth.json")}
+    return {
+        "intrinsics": str(out / "intrinsics"),
+        "pairs": str(out / "hand-eye" / "pairs.json"),
+        "truth": str(out / "truth.json"),
+    }

@@ -45,8 +45,12 @@ class RepetitionLog:
     def estimate_arrays(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Stamps (n,) ns, t_s (n,), positions (n, 3), covariances (n, 3, 3) of the published estimates."""
         estimates = sorted(self.estimates, key=lambda e: e.tick)
-        return (np.array([e.stamp_ns for e in estimates], dtype=float), np.array([e.t_s for e in estimates]),
-                np.array([e.position_m for e in estimates]), np.array([e.covariance_m2 for e in estimates]))
+        return (
+            np.array([e.stamp_ns for e in estimates], dtype=float),
+            np.array([e.t_s for e in estimates]),
+            np.array([e.position_m for e in estimates]),
+            np.array([e.covariance_m2 for e in estimates]),
+        )
 
     def truth_at(self, stamps_ns: FloatArray) -> FloatArray:
         """Ground truth interpolated at ``stamps_ns`` (n,) -> (n, 3)."""
@@ -78,9 +82,13 @@ class RepetitionLog:
 
     def camera_path(self) -> tuple[FloatArray, FloatArray]:
         """Camera positions (n, 3) and rotations (n, 3, 3) during the repetition."""
-        states = [s for s in sorted(self.states, key=lambda s: s.stamp_ns) if self.start_ns <= s.stamp_ns <= self.stop_ns]
-        return (np.array([s.camera_position_m for s in states]).reshape(-1, 3),
-                quat_wxyz_to_matrix(np.array([s.camera_quat_wxyz for s in states]).reshape(-1, 4)))
+        states = [
+            s for s in sorted(self.states, key=lambda s: s.stamp_ns) if self.start_ns <= s.stamp_ns <= self.stop_ns
+        ]
+        return (
+            np.array([s.camera_position_m for s in states]).reshape(-1, 3),
+            quat_wxyz_to_matrix(np.array([s.camera_quat_wxyz for s in states]).reshape(-1, 4)),
+        )
 
 
 def occluded_window(log: RepetitionLog) -> tuple[float, float] | None:
@@ -106,19 +114,24 @@ def learned_estimate(record: ModelRecord) -> tuple[FloatArray, FloatArray, Float
     prior = prior_from_record(record, ModelSettings(tick_s=record.covariance_dt_s))
     assert prior.x1 is not None
     estimate = prior.x1 - np.array(record.fit_residual_m)
-    return (np.arange(estimate.shape[0]) * record.covariance_dt_s, estimate,
-            np.array(record.covariances_m2))
+    return (np.arange(estimate.shape[0]) * record.covariance_dt_s, estimate, np.array(record.covariances_m2))
 
 
-def repetition_row(experiment: str, log: RepetitionLog, window: tuple[float, float] | None,
-                   earlier: Sequence[RepetitionLog] = ()) -> dict[str, object]:
+def repetition_row(
+    experiment: str, log: RepetitionLog, window: tuple[float, float] | None, earlier: Sequence[RepetitionLog] = ()
+) -> dict[str, object]:
     """One row of the demo table: the live estimates against the truth at their stamps (the headline: the
     hand at the same instant), and the learned skill (:func:`learned_estimate`) against the mean of the
     demonstrations so far (``earlier`` and this one): on the stroke (the simulated person's true phase, also
     over the occluded ``window``) and aligned by dynamic time warping (what a recording allows)."""
     assert log.record is not None
-    errors: dict[str, float | None] = {"rms_error_m": None, "rms_error_occluded_m": None, "live_rms_error_m": None,
-                                       "nees_mean": None, "skill_error_m": None}
+    errors: dict[str, float | None] = {
+        "rms_error_m": None,
+        "rms_error_occluded_m": None,
+        "live_rms_error_m": None,
+        "nees_mean": None,
+        "skill_error_m": None,
+    }
     if log.truth:  # a simulated camera's ground truth: a real cell has none
         reference_s, estimate, _ = learned_estimate(log.record)
         people = [*earlier, log]
@@ -132,11 +145,12 @@ def repetition_row(experiment: str, log: RepetitionLog, window: tuple[float, flo
         at = log.truth_at(stamps[inside])
         live_error = np.linalg.norm(live[inside] - at, axis=1)
         step = max(1, int(round(0.02 / log.record.covariance_dt_s)))
-        errors.update(rms_error_m=float(np.sqrt(np.mean(error**2))),
-                      live_rms_error_m=float(np.sqrt(np.mean(live_error**2))),
-                      nees_mean=float(normalised_errors(live[inside], P[inside], at).mean()),
-                      skill_error_m=skill_against_paths(estimate[::step], [person.demonstrated() for person in
-                                                                            people])[0])
+        errors.update(
+            rms_error_m=float(np.sqrt(np.mean(error**2))),
+            live_rms_error_m=float(np.sqrt(np.mean(live_error**2))),
+            nees_mean=float(normalised_errors(live[inside], P[inside], at).mean()),
+            skill_error_m=skill_against_paths(estimate[::step], [person.demonstrated() for person in people])[0],
+        )
     stats = log.record.stats
     _, rotations = log.camera_path()
     return {
@@ -157,6 +171,7 @@ def theorem1_fraction(previous: ModelRecord, current: ModelRecord) -> float:
     """Fraction of the common phases at which the skill's uncertainty shrank from ``previous`` to ``current``:
     det M where the records carry the skill's covariance (the person's spread estimated), else det P (the
     paper's Theorem 1)."""
+
     def covariances(record: ModelRecord) -> FloatArray:
         return np.array(record.skill_covariances_m2 if record.has_spread else record.covariances_m2)
 

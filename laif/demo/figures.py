@@ -53,8 +53,10 @@ def _pyplot():  # type: ignore[no-untyped-def]
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError as exc:  # also a broken install (a dependency of matplotlib missing): the same cure
-        raise PlotsUnavailable(f"no figures: matplotlib cannot be imported ({exc}); install the plots extra to "
-                               "draw them: pip install '.[plots]'") from None
+        raise PlotsUnavailable(
+            f"no figures: matplotlib cannot be imported ({exc}); install the plots extra to "
+            "draw them: pip install '.[plots]'"
+        ) from None
     return plt
 
 
@@ -71,8 +73,11 @@ def ellipse_axes_xy(covariance: FloatArray, scale: float = 1.0) -> tuple[float, 
     values, vectors = np.linalg.eigh(np.asarray(covariance, dtype=float)[:2, :2])
     values = np.maximum(values, 0.0)
     major = vectors[:, 1]
-    return (2.0 * scale * float(np.sqrt(values[1])), 2.0 * scale * float(np.sqrt(values[0])),
-            float(np.degrees(np.arctan2(major[1], major[0]))))
+    return (
+        2.0 * scale * float(np.sqrt(values[1])),
+        2.0 * scale * float(np.sqrt(values[0])),
+        float(np.degrees(np.arctan2(major[1], major[0]))),
+    )
 
 
 # ----------------------------------------------------------------------------------------------- the data
@@ -151,11 +156,11 @@ def _has_truth(log: RepetitionLog) -> bool:
 # --------------------------------------------------------------------------------------------- the panels
 
 
-def _shade(axis: Any, spans: Sequence[tuple[float, float]], colour: str = OCCLUDED_COLOUR,
-           label: str | None = "occluded") -> None:
+def _shade(
+    axis: Any, spans: Sequence[tuple[float, float]], colour: str = OCCLUDED_COLOUR, label: str | None = "occluded"
+) -> None:
     for index, (begin, end) in enumerate(spans):
-        axis.axvspan(begin, max(end, begin + 1e-3), color=colour, alpha=0.12, lw=0,
-                     label=label if index == 0 else None)
+        axis.axvspan(begin, max(end, begin + 1e-3), color=colour, alpha=0.12, lw=0, label=label if index == 0 else None)
 
 
 def _square_limits(axis: Any, points: FloatArray, margin: float = 0.12) -> None:
@@ -177,12 +182,24 @@ def _occluder_circle(axis: Any, occluder_m: Sequence[float] | None, label: str |
     from matplotlib.patches import Circle
 
     radius = float(occluder_m[3]) if len(occluder_m) > 3 else OCCLUDER_RADIUS_M
-    axis.add_patch(Circle((float(occluder_m[0]), float(occluder_m[1])), radius, facecolor="tab:orange",
-                          edgecolor="darkorange", alpha=0.45, lw=1.2, label=label, gid="occluder", zorder=1))
+    axis.add_patch(
+        Circle(
+            (float(occluder_m[0]), float(occluder_m[1])),
+            radius,
+            facecolor="tab:orange",
+            edgecolor="darkorange",
+            alpha=0.45,
+            lw=1.2,
+            label=label,
+            gid="occluder",
+            zorder=1,
+        )
+    )
 
 
-def draw_path_panel(axis: Any, log: RepetitionLog, title: str, occluder_m: Sequence[float] | None = None,
-                    legend: bool = True) -> None:
+def draw_path_panel(
+    axis: Any, log: RepetitionLog, title: str, occluder_m: Sequence[float] | None = None, legend: bool = True
+) -> None:
     """The fused x-y path of one repetition with S(P), S(Q), the truth, the occluded stretch and the fruit."""
     from matplotlib.patches import Ellipse
 
@@ -204,8 +221,7 @@ def draw_path_panel(axis: Any, log: RepetitionLog, title: str, occluder_m: Seque
     occluded = _occluded_stamps(log)
     if occluded.size:
         at = np.stack([np.interp(occluded, stamps, estimate[:, k]) for k in range(2)], axis=-1)
-        axis.plot(at[:, 0], at[:, 1], "x", color=OCCLUDED_COLOUR, ms=4, mew=0.8, label="occluded observation",
-                  zorder=4)
+        axis.plot(at[:, 0], at[:, 1], "x", color=OCCLUDED_COLOUR, ms=4, mew=0.8, label="occluded observation", zorder=4)
     _occluder_circle(axis, occluder_m)
     view = min(np.diff(axis.get_xlim())[0], np.diff(axis.get_ylim())[0])
     larger = {"S(P)": 0, "S(Q)": 0}
@@ -216,16 +232,47 @@ def draw_path_panel(axis: Any, log: RepetitionLog, title: str, occluder_m: Seque
             exceeds = height > view
             larger[name] += exceeds
             # A light fill: one that covers the whole view tints it (lighter still, as they overlap).
-            axis.add_patch(Ellipse(tuple(estimate[index, :2]), width, height, angle=angle, facecolor=colour,
-                                   edgecolor=colour, alpha=0.1 / indices.size if exceeds else 0.06, lw=0, gid=name,
-                                   clip_on=True, zorder=1))
-            axis.add_patch(Ellipse(tuple(estimate[index, :2]), width, height, angle=angle, fill=False,
-                                   edgecolor=colour, lw=0.9, gid=name, clip_on=True, zorder=2,
-                                   label=f"{name} (1 sigma, x-y)" if n == 0 else None))
+            axis.add_patch(
+                Ellipse(
+                    tuple(estimate[index, :2]),
+                    width,
+                    height,
+                    angle=angle,
+                    facecolor=colour,
+                    edgecolor=colour,
+                    alpha=0.1 / indices.size if exceeds else 0.06,
+                    lw=0,
+                    gid=name,
+                    clip_on=True,
+                    zorder=1,
+                )
+            )
+            axis.add_patch(
+                Ellipse(
+                    tuple(estimate[index, :2]),
+                    width,
+                    height,
+                    angle=angle,
+                    fill=False,
+                    edgecolor=colour,
+                    lw=0.9,
+                    gid=name,
+                    clip_on=True,
+                    zorder=2,
+                    label=f"{name} (1 sigma, x-y)" if n == 0 else None,
+                )
+            )
     notes = [f"{name} larger than the view at {count}/{indices.size} ticks" for name, count in larger.items() if count]
     if notes:
-        axis.text(0.02, 0.02, "\n".join(notes), transform=axis.transAxes, fontsize=7, va="bottom",
-                  bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+        axis.text(
+            0.02,
+            0.02,
+            "\n".join(notes),
+            transform=axis.transAxes,
+            fontsize=7,
+            va="bottom",
+            bbox={"facecolor": "white", "alpha": 0.8, "lw": 0},
+        )
     if legend:
         axis.legend(loc="upper right", fontsize=7, framealpha=0.8)
 
@@ -245,9 +292,13 @@ def draw_det_P_panel(axis: Any, logs: Sequence[RepetitionLog], title: str) -> No
         _shade(axis, spans, colour=colour, label=f"occluded (rep. {log.repetition})")
     axis.set_xlabel("reference time (s)" if kinds == {"reference"} else "t (s)")
     axis.set_ylabel("log10 det P (m^6)")
-    right = axis.secondary_yaxis("right", functions=(lambda y: 10.0 ** np.asarray(y, dtype=float),
-                                                     lambda d: np.log10(np.maximum(np.asarray(d, dtype=float),
-                                                                                   1e-300))))
+    right = axis.secondary_yaxis(
+        "right",
+        functions=(
+            lambda y: 10.0 ** np.asarray(y, dtype=float),
+            lambda d: np.log10(np.maximum(np.asarray(d, dtype=float), 1e-300)),
+        ),
+    )
     right.set_yscale("log")
     right.set_ylabel("det P (m^6)")
     axis.set_title(title, fontsize=10)
@@ -256,28 +307,50 @@ def draw_det_P_panel(axis: Any, logs: Sequence[RepetitionLog], title: str) -> No
         axis.legend(fontsize=7, loc="best")
 
 
-def draw_paths_3d(axis: Any, logs: Sequence[RepetitionLog], title: str,
-                  occluder_m: Sequence[float] | None = None) -> None:
+def draw_paths_3d(
+    axis: Any, logs: Sequence[RepetitionLog], title: str, occluder_m: Sequence[float] | None = None
+) -> None:
     """The fused paths of all repetitions in 3-D with the ground truth and the fruit."""
     truth_drawn = False
     for index, log in enumerate(logs):
         stamps, estimate, _, _ = _live(log)
         if not stamps.size:
             continue
-        axis.plot(estimate[:, 0], estimate[:, 1], estimate[:, 2], color=f"C{index % 10}", lw=1.2,
-                  label=f"fused, rep. {log.repetition}")
+        axis.plot(
+            estimate[:, 0],
+            estimate[:, 1],
+            estimate[:, 2],
+            color=f"C{index % 10}",
+            lw=1.2,
+            label=f"fused, rep. {log.repetition}",
+        )
         if _has_truth(log):
             truth = log.truth_at(stamps)
-            axis.plot(truth[:, 0], truth[:, 1], truth[:, 2], "--", color=TRUTH_COLOUR, lw=1.0,
-                      label=None if truth_drawn else "ground truth")
+            axis.plot(
+                truth[:, 0],
+                truth[:, 1],
+                truth[:, 2],
+                "--",
+                color=TRUTH_COLOUR,
+                lw=1.0,
+                label=None if truth_drawn else "ground truth",
+            )
             truth_drawn = True
         occluded = _occluded_stamps(log)
         if occluded.size:
             at = np.stack([np.interp(occluded, stamps, estimate[:, k]) for k in range(3)], axis=-1)
             axis.scatter(at[:, 0], at[:, 1], at[:, 2], color=OCCLUDED_COLOUR, marker="x", s=6, lw=0.6)
     if occluder_m is not None:
-        axis.scatter([occluder_m[0]], [occluder_m[1]], [occluder_m[2]], s=120, color="tab:orange", alpha=0.6,
-                     edgecolor="darkorange", label="fruit")
+        axis.scatter(
+            [occluder_m[0]],
+            [occluder_m[1]],
+            [occluder_m[2]],
+            s=120,
+            color="tab:orange",
+            alpha=0.6,
+            edgecolor="darkorange",
+            label="fruit",
+        )
     axis.set_xlabel("x (m)")
     axis.set_ylabel("y (m)")
     axis.set_zlabel("z (m)")
@@ -286,8 +359,9 @@ def draw_paths_3d(axis: Any, logs: Sequence[RepetitionLog], title: str,
         axis.legend(fontsize=7, loc="upper left")
 
 
-def draw_camera_xy(axis: Any, logs: Sequence[RepetitionLog], title: str, arrows: int = 12,
-                   occluder_m: Sequence[float] | None = None) -> None:
+def draw_camera_xy(
+    axis: Any, logs: Sequence[RepetitionLog], title: str, arrows: int = 12, occluder_m: Sequence[float] | None = None
+) -> None:
     """The camera's x-y path per repetition with its optical axis (arrows, x-y part), the target path in grey."""
     for index, log in enumerate(logs):
         positions, optical, _ = _optical_axes(log)
@@ -296,8 +370,18 @@ def draw_camera_xy(axis: Any, logs: Sequence[RepetitionLog], title: str, arrows:
             axis.plot(positions[:, 0], positions[:, 1], color=colour, lw=1.2, label=f"camera, rep. {log.repetition}")
             axis.plot(*positions[0, :2], "o", color=colour, ms=4)
             chosen = np.unique(np.linspace(0, positions.shape[0] - 1, arrows).astype(int))
-            axis.quiver(positions[chosen, 0], positions[chosen, 1], optical[chosen, 0], optical[chosen, 1],
-                        color=colour, angles="xy", scale_units="xy", scale=8.0, width=0.004, alpha=0.8)
+            axis.quiver(
+                positions[chosen, 0],
+                positions[chosen, 1],
+                optical[chosen, 0],
+                optical[chosen, 1],
+                color=colour,
+                angles="xy",
+                scale_units="xy",
+                scale=8.0,
+                width=0.004,
+                alpha=0.8,
+            )
         stamps, estimate, _, _ = _live(log)
         if index == 0 and stamps.size:
             axis.plot(estimate[:, 0], estimate[:, 1], color="0.6", lw=1.0, label="fused path (rep. 1)")
@@ -320,8 +404,14 @@ def draw_camera_angles(azimuth: Any, elevation: Any | None, logs: Sequence[Repet
         az = np.degrees(np.unwrap(np.arctan2(optical[:, 1], optical[:, 0])))
         el = np.degrees(np.arcsin(np.clip(optical[:, 2], -1.0, 1.0)))
         azimuth.plot(times, az, color=colour, lw=1.2, label=f"azimuth, rep. {log.repetition}")
-        (elevation or azimuth).plot(times, el, "--" if elevation is None else "-", color=colour, lw=1.2,
-                                    label=f"elevation, rep. {log.repetition}")
+        (elevation or azimuth).plot(
+            times,
+            el,
+            "--" if elevation is None else "-",
+            color=colour,
+            lw=1.2,
+            label=f"elevation, rep. {log.repetition}",
+        )
         _shade(azimuth, _occluded_spans_s(log), colour=colour, label=None)
         if elevation is not None:
             _shade(elevation, _occluded_spans_s(log), colour=colour, label=None)
@@ -391,8 +481,9 @@ def draw_live_error(axis: Any, logs: Sequence[RepetitionLog], title: str) -> Non
 # -------------------------------------------------------------------------------------------- the figures
 
 
-def build_figures(experiment: str, logs: Sequence[RepetitionLog],
-                  occluder_m: Sequence[float] | None = None) -> dict[str, Any]:
+def build_figures(
+    experiment: str, logs: Sequence[RepetitionLog], occluder_m: Sequence[float] | None = None
+) -> dict[str, Any]:
     """The matplotlib figures of :func:`save_figures`, by file name, unsaved (the caller closes them).
 
     ``occluder_m``: the fruit's centre (x, y, z) in m, optionally followed by its radius."""
@@ -459,8 +550,9 @@ def build_figures(experiment: str, logs: Sequence[RepetitionLog],
     return figures
 
 
-def save_figures(folder: Path, experiment: str, logs: list[RepetitionLog],
-                 occluder_m: Sequence[float] | None = None) -> list[Path]:
+def save_figures(
+    folder: Path, experiment: str, logs: list[RepetitionLog], occluder_m: Sequence[float] | None = None
+) -> list[Path]:
     """Writes the figures of :func:`build_figures` into ``folder``; returns the files.
 
     Raises :class:`PlotsUnavailable` without matplotlib, before it writes anything."""

@@ -89,18 +89,20 @@ class Recorder:
 
     def __init__(self, bus: Bus, camera: str | None = None) -> None:
         self.lock = threading.Lock()
-        self.messages: dict[type[Message], list[Any]] = {m: [] for m in
-                                                         (FusionEstimate, GroundTruthPoint, FingertipObservation,
-                                                          RobotState)}
+        self.messages: dict[type[Message], list[Any]] = {
+            m: [] for m in (FusionEstimate, GroundTruthPoint, FingertipObservation, RobotState)
+        }
         cell = bus.cell
 
         def camera_key(topic: keys.Topic) -> str:
             return topic.pattern(cell) if camera is None else topic.key(cell, camera=camera)
 
-        for topic, model in ((keys.ESTIMATE.key(cell), FusionEstimate),
-                             (camera_key(keys.GROUND_TRUTH), GroundTruthPoint),
-                             (camera_key(keys.FINGERTIP), FingertipObservation),
-                             (keys.ROBOT_STATE.key(cell), RobotState)):
+        for topic, model in (
+            (keys.ESTIMATE.key(cell), FusionEstimate),
+            (camera_key(keys.GROUND_TRUTH), GroundTruthPoint),
+            (camera_key(keys.FINGERTIP), FingertipObservation),
+            (keys.ROBOT_STATE.key(cell), RobotState),
+        ):
             bus.subscribe(topic, model, self._keep)
 
     def _keep(self, message: Message) -> None:
@@ -112,17 +114,24 @@ class Recorder:
         with self.lock:
             observations = self.messages[FingertipObservation]
             newest = observations[-1] if observations else None
-        return (newest is not None and newest.hand_detected and newest.depth_m is not None
-                and time.time_ns() - newest.stamp_ns <= age_s * 1e9)
+        return (
+            newest is not None
+            and newest.hand_detected
+            and newest.depth_m is not None
+            and time.time_ns() - newest.stamp_ns <= age_s * 1e9
+        )
 
     def log(self, repetition: int, start_ns: int, stop_ns: int) -> RepetitionLog:
         with self.lock:
             return RepetitionLog(
-                repetition, start_ns, stop_ns,
+                repetition,
+                start_ns,
+                stop_ns,
                 estimates=[e for e in self.messages[FusionEstimate] if e.repetition == repetition],
                 # After the stop the simulated human goes back to the start of the path: not part of the repetition.
-                truth=[g for g in self.messages[GroundTruthPoint]
-                       if g.repetition == repetition and g.stamp_ns <= stop_ns],
+                truth=[
+                    g for g in self.messages[GroundTruthPoint] if g.repetition == repetition and g.stamp_ns <= stop_ns
+                ],
                 observations=[o for o in self.messages[FingertipObservation] if start_ns <= o.stamp_ns <= stop_ns],
                 states=[s for s in self.messages[RobotState] if start_ns - 1e8 <= s.stamp_ns <= stop_ns + 1e8],
             )
@@ -134,15 +143,18 @@ def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint
     connect = json.dumps([endpoint])
     overrides = {
         "robot_bridge": {},
-        "perception": {"LAIF_PERCEPTION__SOURCE__SEED": str(options.seed),
-                       "LAIF_PERCEPTION__SOURCE__PATH__DURATION_S": str(options.path_duration_s),
-                       **({} if options.noise is None else {"LAIF_PERCEPTION__NOISE": options.noise.model_dump_json()})},
+        "perception": {
+            "LAIF_PERCEPTION__SOURCE__SEED": str(options.seed),
+            "LAIF_PERCEPTION__SOURCE__PATH__DURATION_S": str(options.path_duration_s),
+            **({} if options.noise is None else {"LAIF_PERCEPTION__NOISE": options.noise.model_dump_json()}),
+        },
         "fusion": {"LAIF_FUSION__STORE_DIR": str(folder / "models"), "LAIF_FUSION__SKILL": SKILL},
         "viewpoint": {"LAIF_VIEWPOINT__PASSIVE": json.dumps(options.passive), "LAIF_VIEWPOINT__SKILL": SKILL},
     }
     if experiment == "occlusion":
         overrides["perception"]["LAIF_PERCEPTION__SOURCE__OCCLUDER"] = json.dumps(
-            {"centre_m": occluder_centre(REFERENCE_STARTS[0]).tolist()})
+            {"centre_m": occluder_centre(REFERENCE_STARTS[0]).tolist()}
+        )
     if options.viz_port is not None:
         viz = viz_service(options.viz_port, options.host_map.parent / "sim" / "viz.toml")
         base["service"] = [*base["service"], viz]
@@ -150,15 +162,27 @@ def write_host_map(folder: Path, experiment: str, options: DemoOptions, endpoint
     for service in base["service"]:
         name = service["name"]
         prefix = "LAIF_" + name.upper().replace("-", "_") + "__"
-        services.append({
-            "name": name, "command": service["command"],
-            "config": str((options.host_map.parent / service["config"]).resolve()),
-            "env": {**service.get("env", {}), prefix + "ZENOH__CONNECT": connect, **overrides.get(name, {}),
-                    **options.service_env.get(name, {})},
-            **{key: service[key] for key in ("restart", "alive", "startup_grace_s") if key in service},
-        })
-    document = {"cell": CELL, "router": {"listen": [endpoint]}, "defaults": base.get("defaults", {}),
-                "env": base.get("env", {}), "service": services}
+        services.append(
+            {
+                "name": name,
+                "command": service["command"],
+                "config": str((options.host_map.parent / service["config"]).resolve()),
+                "env": {
+                    **service.get("env", {}),
+                    prefix + "ZENOH__CONNECT": connect,
+                    **overrides.get(name, {}),
+                    **options.service_env.get(name, {}),
+                },
+                **{key: service[key] for key in ("restart", "alive", "startup_grace_s") if key in service},
+            }
+        )
+    document = {
+        "cell": CELL,
+        "router": {"listen": [endpoint]},
+        "defaults": base.get("defaults", {}),
+        "env": base.get("env", {}),
+        "service": services,
+    }
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "launch.toml"
     path.write_text(tomli_w.dumps(document))
@@ -178,8 +202,9 @@ def occluder_centre(joints: tuple[float, ...], offset_m: float = 0.12) -> np.nda
 
 
 @contextlib.contextmanager
-def pipeline(experiment: str, options: DemoOptions,
-             progress: Callable[[str], None]) -> Iterator[tuple[Launcher, OperatorClient, Recorder]]:
+def pipeline(
+    experiment: str, options: DemoOptions, progress: Callable[[str], None]
+) -> Iterator[tuple[Launcher, OperatorClient, Recorder]]:
     """The launched services of one experiment, an operator client on their router and a recorder."""
     folder = options.out / experiment
     if folder.exists() and any(folder.iterdir()):
@@ -190,14 +215,21 @@ def pipeline(experiment: str, options: DemoOptions,
         progress(f"{experiment}: starting the services ({', '.join(launcher.processes)})")
         launcher.wait_until_alive(timeout_s=60.0)
         if options.viz_port is not None:
-            progress(f"{experiment}: live view on ws://localhost:{options.viz_port} (Foxglove: Open connection -> "
-                     f"Foxglove WebSocket; layout deploy/foxglove/laif.json)")
+            progress(
+                f"{experiment}: live view on ws://localhost:{options.viz_port} (Foxglove: Open connection -> "
+                f"Foxglove WebSocket; layout deploy/foxglove/laif.json)"
+            )
         with open_session(ZenohSettings(mode="client", connect=[endpoint])) as session, Bus(session, CELL) as bus:
-            camera = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get("camera", "cam0")
+            camera = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get(
+                "camera", "cam0"
+            )
             # Everything on the cell's keys, the services' settings and the trained models, for
             # `laif record info`, `laif replay` and `laif fuse` (which re-fuses it bit for bit).
-            recording = (McapRecorder(session, folder / "session.mcap", cell=CELL, foxglove=options.record_scene)
-                         if options.record else None)
+            recording = (
+                McapRecorder(session, folder / "session.mcap", cell=CELL, foxglove=options.record_scene)
+                if options.record
+                else None
+            )
             with recording if recording is not None else contextlib.nullcontext():
                 yield launcher, OperatorClient(bus, SKILL), Recorder(bus, camera)
 
@@ -228,8 +260,15 @@ class RepetitionPlan:
     what: str
 
 
-def run_repetition(label: str, rep: int, operator: OperatorClient, recorder: Recorder, plan: RepetitionPlan,
-                   progress: Callable[[str], None], stop_requested: threading.Event | None = None) -> RepetitionLog:
+def run_repetition(
+    label: str,
+    rep: int,
+    operator: OperatorClient,
+    recorder: Recorder,
+    plan: RepetitionPlan,
+    progress: Callable[[str], None],
+    stop_requested: threading.Event | None = None,
+) -> RepetitionLog:
     """Move to the start configuration, wait for the hand, start, let the data (or the operator, or the plan's
     time) end it, fetch the trained model."""
     progress(f"{label}: repetition {rep}: moving to the start configuration")
@@ -238,21 +277,27 @@ def run_repetition(label: str, rep: int, operator: OperatorClient, recorder: Rec
     repetition = operator.start_repetition().repetition
     started = operator.wait_for_event(repetition, "started", 10.0)
     if repetition != rep:  # the model store already held repetitions of this skill: fusion's number counts
-        progress(f"{label}: repetition {rep} is the skill's repetition {repetition} (the store held "
-                 f"{repetition - 1} already)")
+        progress(
+            f"{label}: repetition {rep} is the skill's repetition {repetition} (the store held "
+            f"{repetition - 1} already)"
+        )
     progress(f"{label}: repetition {rep}: {plan.what}")
     wait_s = None if plan.stop_after_s is None else max(0.0, started.stamp_ns / 1e9 + plan.stop_after_s - time.time())
     if stop_requested is not None:
         stop_requested.clear()
     stopped = operator.stop_after(repetition, wait_s, stop_requested=stop_requested)
-    progress(f"{label}: repetition {rep}: ended after {(stopped.stamp_ns - started.stamp_ns) / 1e9:.1f} s "
-             f"({stopped.reason})")
+    progress(
+        f"{label}: repetition {rep}: ended after {(stopped.stamp_ns - started.stamp_ns) / 1e9:.1f} s ({stopped.reason})"
+    )
     trained = operator.wait_for_event(repetition, "trained", 60.0)
     log = recorder.log(repetition, started.stamp_ns, stopped.stamp_ns)
     log.record = operator.model(repetition)
     log.progress = trained.progress
-    progress(f"{label}: repetition {rep}: trained" + (
-        f", mean det P {trained.stats.mean_det_P:.3g}" if trained.stats else "") + progress_note(trained.progress))
+    progress(
+        f"{label}: repetition {rep}: trained"
+        + (f", mean det P {trained.stats.mean_det_P:.3g}" if trained.stats else "")
+        + progress_note(trained.progress)
+    )
     return log
 
 
@@ -261,15 +306,19 @@ def demo_plan(rep: int, options: DemoOptions) -> RepetitionPlan:
     stopped when the path is drawn, later ones end on their data (the operator's stop as the fallback)."""
     # A fixed camera stays where repetition 1 starts; the active one starts each repetition anew.
     joints = REFERENCE_STARTS[0 if options.passive else (rep - 1) % len(REFERENCE_STARTS)]
-    return RepetitionPlan(joints, options.path_duration_s * (1.0 if rep == 1 else END_WAIT_FACTOR),
-                          person_note(rep, options))
+    return RepetitionPlan(
+        joints, options.path_duration_s * (1.0 if rep == 1 else END_WAIT_FACTOR), person_note(rep, options)
+    )
 
 
 def person_note(rep: int, options: DemoOptions) -> str:
     """What the simulated person does in repetition ``rep``, for the progress line (the perception settings'
     ``[source.human]``, or the environment's override)."""
-    human = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get(
-        "source", {}).get("human", {})
+    human = (
+        tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text())
+        .get("source", {})
+        .get("human", {})
+    )
     kind = os.environ.get("LAIF_PERCEPTION__SOURCE__HUMAN__KIND", human.get("kind", "same"))
     if kind == "playback":
         return f"the person plays back recording {rep} of the playback file"
@@ -283,13 +332,17 @@ def progress_note(cue: RepetitionProgress | None) -> str:
     if cue is None or cue.size_improvement is None:
         return ""
     if cue.person_spread_m is not None and cue.skill_uncertainty_m is not None:
-        note = (f"; the skill known to {cue.skill_uncertainty_m * 1e3:.1f} mm, the person varies by "
-                f"{cue.person_spread_m * 1e3:.1f} mm, camera turned {cue.camera_rotation_rad:.2f} rad")
+        note = (
+            f"; the skill known to {cue.skill_uncertainty_m * 1e3:.1f} mm, the person varies by "
+            f"{cue.person_spread_m * 1e3:.1f} mm, camera turned {cue.camera_rotation_rad:.2f} rad"
+        )
         if cue.enough:
             note += ": another repetition would add little (the skill is known better than the person repeats it)"
         return note
-    note = (f"; uncertainty {100 * cue.size_improvement:.0f} % smaller (det P {100 * cue.det_P_improvement:.0f} % "
-            f"smaller), camera turned {cue.camera_rotation_rad:.2f} rad")
+    note = (
+        f"; uncertainty {100 * cue.size_improvement:.0f} % smaller (det P {100 * cue.det_P_improvement:.0f} % "
+        f"smaller), camera turned {cue.camera_rotation_rad:.2f} rad"
+    )
     if cue.enough:
         note += f": another repetition would add little (below {100 * cue.threshold:.0f} %)"
     return note
@@ -298,8 +351,10 @@ def progress_note(cue: RepetitionProgress | None) -> str:
 def run_experiment(experiment: str, options: DemoOptions, progress: Callable[[str], None]) -> list[RepetitionLog]:
     """Launch the pipeline for one experiment and run its repetitions."""
     with pipeline(experiment, options, progress) as (_launcher, operator, recorder):
-        return [run_repetition(experiment, rep, operator, recorder, demo_plan(rep, options), progress)
-                for rep in range(1, options.reps + 1)]
+        return [
+            run_repetition(experiment, rep, operator, recorder, demo_plan(rep, options), progress)
+            for rep in range(1, options.reps + 1)
+        ]
 
 
 @dataclass
@@ -318,22 +373,29 @@ def identify_noise(options: DemoOptions, progress: Callable[[str], None]) -> Cam
         raise DemoError(f"run folder {folder} is not empty (choose --out)")
     endpoint = free_loopback_endpoint()
     map_path = write_host_map(folder, "no_occlusion", options, endpoint)
-    with open(folder / "services.log", "w") as service_log, \
-            Launcher(map_path, services=["robot_bridge", "perception"], output=service_log) as launcher:
+    with (
+        open(folder / "services.log", "w") as service_log,
+        Launcher(map_path, services=["robot_bridge", "perception"], output=service_log) as launcher,
+    ):
         launcher.wait_until_alive(timeout_s=60.0)
         with open_session(ZenohSettings(mode="client", connect=[endpoint])) as session, Bus(session, CELL) as bus:
-            camera = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get("camera",
-                                                                                                         "cam0")
+            camera = tomllib.loads((options.host_map.parent / "sim" / "perception.toml").read_text()).get(
+                "camera", "cam0"
+            )
             OperatorClient(bus, SKILL).move_to(REFERENCE_STARTS[0])
-            progress(f"camera noise: watching the still fingertip for {options.identify_noise_s:g} s "
-                     "(as laif calibrate noise does)")
+            progress(
+                f"camera noise: watching the still fingertip for {options.identify_noise_s:g} s "
+                "(as laif calibrate noise does)"
+            )
             try:
                 found = identify_on_cell(bus, camera, options.identify_noise_s)
             except NoiseIdentificationError as exc:
                 raise DemoError(f"identifying the camera's noise: {exc}") from None
     noise = found.noise
-    progress(f"camera noise: {noise.sigma_u_px:.1f} px, {noise.sigma_v_px:.1f} px, depth "
-             f"{noise.sigma_depth_m * 1e3:.1f} mm (from {found.frames} frames): fusion and the viewpoint use it")
+    progress(
+        f"camera noise: {noise.sigma_u_px:.1f} px, {noise.sigma_v_px:.1f} px, depth "
+        f"{noise.sigma_depth_m * 1e3:.1f} mm (from {found.frames} frames): fusion and the viewpoint use it"
+    )
     return noise
 
 
@@ -353,12 +415,22 @@ def run_demo(options: DemoOptions, progress: Callable[[str], None]) -> DemoResul
         logs = run_experiment(experiment, options, progress)
         window = occluded_window(logs[0]) if experiment == "occlusion" else None
         result.rows += [repetition_row(experiment, log, window, logs[:i]) for i, log in enumerate(logs)]
-        result.theorem1[experiment] = [theorem1_fraction(a.record, b.record)  # type: ignore[arg-type]
-                                       for a, b in zip(logs, logs[1:], strict=False)]
-        (options.out / "summary.json").write_text(json.dumps(
-            {"rows": result.rows, "theorem1_fraction_of_ticks": result.theorem1,
-             "passive": options.passive, "seed": options.seed,
-             "camera_noise": None if options.noise is None else options.noise.model_dump()}, indent=2))
+        result.theorem1[experiment] = [
+            theorem1_fraction(a.record, b.record)  # type: ignore[arg-type]
+            for a, b in zip(logs, logs[1:], strict=False)
+        ]
+        (options.out / "summary.json").write_text(
+            json.dumps(
+                {
+                    "rows": result.rows,
+                    "theorem1_fraction_of_ticks": result.theorem1,
+                    "passive": options.passive,
+                    "seed": options.seed,
+                    "camera_noise": None if options.noise is None else options.noise.model_dump(),
+                },
+                indent=2,
+            )
+        )
         if not plots:
             continue
         occluder = tuple(occluder_centre(REFERENCE_STARTS[0])) if experiment == "occlusion" else None

@@ -43,14 +43,29 @@ class Connection:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The connection options of a tool (see the module docstring)."""
     group = parser.add_argument_group("connection")
-    group.add_argument("--map", type=Path, default=None, metavar="MAP",
-                       help="host map whose cell and router to use (e.g. deploy/lab.toml)")
+    group.add_argument(
+        "--map",
+        type=Path,
+        default=None,
+        metavar="MAP",
+        help="host map whose cell and router to use (e.g. deploy/lab.toml)",
+    )
     group.add_argument("--cell", default=None, help="work cell (default: the host map's)")
-    group.add_argument("--connect", nargs="+", default=None, metavar="ENDPOINT",
-                       help=f"Zenoh router(s) to connect to (default: the map's, else {LOCAL_ROUTER})")
-    group.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
-                       help="Zenoh JSON5 config, e.g. the identity's credential from `laif certs` (TLS, user and "
-                            "password); its endpoints are used unless --connect is given")
+    group.add_argument(
+        "--connect",
+        nargs="+",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"Zenoh router(s) to connect to (default: the map's, else {LOCAL_ROUTER})",
+    )
+    group.add_argument(
+        "--zenoh-config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="Zenoh JSON5 config, e.g. the identity's credential from `laif certs` (TLS, user and "
+        "password); its endpoints are used unless --connect is given",
+    )
 
 
 def resolve(args: argparse.Namespace, own: ZenohSettings | None = None) -> Connection:
@@ -103,6 +118,7 @@ def only_alive_cell(session: zenoh_api.Session, what: str, choose: str = "choose
     if len(cells) == 1:
         return cells[0]
     if not cells:
-        raise SettingsError(f"no service is alive on the router, so there is no cell to {what}: pass --cell CELL "
-                            "(or --map MAP)")
+        raise SettingsError(
+            f"no service is alive on the router, so there is no cell to {what}: pass --cell CELL (or --map MAP)"
+        )
     raise SettingsError(f"the router has several cells alive ({', '.join(cells)}): {choose}")

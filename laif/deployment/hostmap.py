@@ -206,4 +206,3 @@ def resolve_command(entry: ServiceEntry, map_dir: Path) -> list[str]:
 def relative_to_map(path: Path, map_dir: Path) -> Path:
     """``path`` of a map entry, relative to the map's directory unless absolute."""
     return path if path.is_absolute() else (map_dir / path).resolve()
-

@@ -91,7 +91,6 @@ class _Managed:
         return self.entry.name
 
 
-
 def _describe_exit(code: int) -> str:
     if code < 0:
         try:
@@ -124,8 +123,13 @@ class Launcher:
         A bad map, a host or service that is not in it, a missing config file.
     """
 
-    def __init__(self, map_path: Path | str, host: str | None = None, services: list[str] | None = None,
-                 output: IO[str] | None = None) -> None:
+    def __init__(
+        self,
+        map_path: Path | str,
+        host: str | None = None,
+        services: list[str] | None = None,
+        output: IO[str] | None = None,
+    ) -> None:
         self.map_path = Path(map_path).resolve()
         self.map = load_host_map(self.map_path)
         self.host = host
@@ -133,24 +137,30 @@ class Launcher:
         self._output_lock = threading.Lock()
         map_dir = self.map_path.parent
         if host is not None and host not in self.map.hosts():
-            raise SettingsError(f"host map {self.map_path}: no service or router for host {host!r}; "
-                                f"hosts in the map: {', '.join(self.map.hosts()) or 'none'}")
+            raise SettingsError(
+                f"host map {self.map_path}: no service or router for host {host!r}; "
+                f"hosts in the map: {', '.join(self.map.hosts()) or 'none'}"
+            )
         selected = [e for e in self.map.service if host is None or e.host == host]
         if services is not None:
             known = {e.name for e in selected}
             unknown = [name for name in services if name not in known]
             if unknown:
-                raise SettingsError(f"host map {self.map_path}: no service {', '.join(map(repr, unknown))}"
-                                    f"{'' if host is None else f' on host {host!r}'}; "
-                                    f"services: {', '.join(sorted(known)) or 'none'}")
+                raise SettingsError(
+                    f"host map {self.map_path}: no service {', '.join(map(repr, unknown))}"
+                    f"{'' if host is None else f' on host {host!r}'}; "
+                    f"services: {', '.join(sorted(known)) or 'none'}"
+                )
             selected = [e for e in selected if e.name in services]
         else:
             selected = [e for e in selected if e.enabled]
         self._managed: list[_Managed] = []
         for entry in selected:
             if entry.config is not None and not relative_to_map(entry.config, map_dir).is_file():
-                raise SettingsError(f"host map {self.map_path}: service {entry.name!r}: config file "
-                                    f"{relative_to_map(entry.config, map_dir)} does not exist")
+                raise SettingsError(
+                    f"host map {self.map_path}: service {entry.name!r}: config file "
+                    f"{relative_to_map(entry.config, map_dir)} does not exist"
+                )
             cwd = relative_to_map(entry.cwd, map_dir) if entry.cwd is not None else None
             if cwd is not None and not cwd.is_dir():
                 raise SettingsError(f"host map {self.map_path}: service {entry.name!r}: cwd {cwd} is not a directory")
@@ -158,13 +168,15 @@ class Launcher:
             alive_key = entry.alive
             if alive_key is None and self.map.cell is not None:
                 alive_key = keys.ALIVE.key(self.map.cell, service=entry.name)
-            self._managed.append(_Managed(entry, entry.policy(self.map.defaults), resolve_command(entry, map_dir),
-                                          env, cwd, alive_key))
+            self._managed.append(
+                _Managed(entry, entry.policy(self.map.defaults), resolve_command(entry, map_dir), env, cwd, alive_key)
+            )
         router_entry = self.map.router
         self.runs_router = router_entry is not None and (host is None or router_entry.host in (None, host))
         if not self._managed and not self.runs_router:
-            raise SettingsError(f"host map {self.map_path}: nothing to run"
-                                f"{'' if host is None else f' on host {host!r}'}")
+            raise SettingsError(
+                f"host map {self.map_path}: nothing to run{'' if host is None else f' on host {host!r}'}"
+            )
         self._lock = threading.RLock()
         self._stack = contextlib.ExitStack()
         self._session: zenoh.Session | None = None
@@ -180,8 +192,9 @@ class Launcher:
         self.start()
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 traceback: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, traceback: TracebackType | None
+    ) -> None:
         self.stop()
 
     def start(self) -> None:
@@ -230,8 +243,11 @@ class Launcher:
                 try:
                     managed.popen.wait(timeout=max(0.0, now + managed.policy.stop_timeout_s - time.monotonic()))
                 except subprocess.TimeoutExpired:
-                    LOGGER.warning("%s did not stop within %.1f s of SIGTERM: sending SIGKILL",
-                                   managed.name, managed.policy.stop_timeout_s)
+                    LOGGER.warning(
+                        "%s did not stop within %.1f s of SIGTERM: sending SIGKILL",
+                        managed.name,
+                        managed.policy.stop_timeout_s,
+                    )
                     self._signal_group(managed, signal.SIGKILL)
                     managed.popen.wait()
                 managed.returncode = managed.popen.returncode
@@ -275,10 +291,16 @@ class Launcher:
         with self._lock:
             return {
                 m.name: ProcessStatus(
-                    name=m.name, state=m.state, pid=m.popen.pid if m.popen is not None else None,
-                    starts=m.starts, restarts=m.restarts, returncode=m.returncode,
+                    name=m.name,
+                    state=m.state,
+                    pid=m.popen.pid if m.popen is not None else None,
+                    starts=m.starts,
+                    restarts=m.restarts,
+                    returncode=m.returncode,
                     uptime_s=now - m.started_at if m.state == "running" else 0.0,
-                    command=list(m.argv), error=m.error, last_output=list(m.output),
+                    command=list(m.argv),
+                    error=m.error,
+                    last_output=list(m.output),
                 )
                 for m in self._managed
             }
@@ -337,10 +359,16 @@ class Launcher:
                 return
             if time.monotonic() >= deadline:
                 with self._lock:
-                    raise LaunchError("; ".join(
-                        self._explain(m, f"is not alive after {timeout_s:.1f} s (state {m.state}"
-                                         + (f", no liveliness token on {m.alive_key})" if m.alive_key else ")"))
-                        for m in waiting))
+                    raise LaunchError(
+                        "; ".join(
+                            self._explain(
+                                m,
+                                f"is not alive after {timeout_s:.1f} s (state {m.state}"
+                                + (f", no liveliness token on {m.alive_key})" if m.alive_key else ")"),
+                            )
+                            for m in waiting
+                        )
+                    )
             time.sleep(0.1)
 
     def plan(self) -> list[str]:
@@ -351,8 +379,10 @@ class Launcher:
             lines.append(f"router: listen on {', '.join(self.map.router.listen)}")
         for m in self._managed:
             policy = m.policy
-            lines.append(f"{m.name} (host {m.entry.host}, restart {policy.restart}, max {policy.max_restarts}): "
-                         + shlex.join(m.argv))
+            lines.append(
+                f"{m.name} (host {m.entry.host}, restart {policy.restart}, max {policy.max_restarts}): "
+                + shlex.join(m.argv)
+            )
         return lines
 
     # -- internals ---------------------------------------------------------------------------------
@@ -375,9 +405,16 @@ class Launcher:
         managed.returncode = None
         try:
             popen = subprocess.Popen(
-                managed.argv, cwd=managed.cwd, env=managed.env, stdin=subprocess.DEVNULL,
-                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
-                text=True, errors="replace", bufsize=1,
+                managed.argv,
+                cwd=managed.cwd,
+                env=managed.env,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                text=True,
+                errors="replace",
+                bufsize=1,
             )
         except OSError as exc:
             managed.state = "failed"
@@ -390,8 +427,9 @@ class Launcher:
         managed.popen = popen
         managed.state = "running"
         managed.started_at = time.monotonic()
-        managed.reader = threading.Thread(target=self._relay, args=(managed, popen), daemon=True,
-                                          name=f"laif-launch-{managed.name}")
+        managed.reader = threading.Thread(
+            target=self._relay, args=(managed, popen), daemon=True, name=f"laif-launch-{managed.name}"
+        )
         managed.reader.start()
         LOGGER.info("started %s (pid %d): %s", managed.name, popen.pid, shlex.join(managed.argv))
 
@@ -435,8 +473,11 @@ class Launcher:
             managed.restarts = 0
         what = f"service {managed.name!r} (pid {managed.popen.pid}) {_describe_exit(code)} after {ran_for:.1f} s"
         if code > 0 and managed.starts == 1 and not managed.seen_alive and ran_for < policy.startup_grace_s:
-            managed.error = self._explain(managed, f"failed to start: it {_describe_exit(code)} {ran_for:.1f} s "
-                                                   f"after starting (command: {shlex.join(managed.argv)})")
+            managed.error = self._explain(
+                managed,
+                f"failed to start: it {_describe_exit(code)} {ran_for:.1f} s "
+                f"after starting (command: {shlex.join(managed.argv)})",
+            )
             if policy.fail_fast:
                 managed.state = "failed"
                 LOGGER.error("%s", managed.error)
@@ -460,8 +501,13 @@ class Launcher:
         managed.restarts += 1
         managed.state = "restarting"
         managed.next_start_at = now + policy.restart_delay_s
-        LOGGER.warning("%s; restarting in %.1f s (restart %d of at most %d)", what, policy.restart_delay_s,
-                       managed.restarts, policy.max_restarts)
+        LOGGER.warning(
+            "%s; restarting in %.1f s (restart %d of at most %d)",
+            what,
+            policy.restart_delay_s,
+            managed.restarts,
+            policy.max_restarts,
+        )
 
     def _explain(self, managed: _Managed, what: str) -> str:
         """``service 'name' <what>`` followed by the service's last output lines."""
@@ -488,5 +534,8 @@ class Launcher:
         only the service's own descendants.)
         """
         if self._signal_group(managed, signal.SIGKILL):
-            LOGGER.warning("killed processes left behind by %s (process group %d)", managed.name,
-                           managed.popen.pid if managed.popen is not None else -1)
+            LOGGER.warning(
+                "killed processes left behind by %s (process group %d)",
+                managed.name,
+                managed.popen.pid if managed.popen is not None else -1,
+            )

@@ -39,10 +39,18 @@ def frame_topic(cell: str, camera: str, suffix: str = IMAGE_SUFFIX) -> str:
     return f"laif/{cell}/perception/{camera}/{suffix}"
 
 
-def write_frames(source: str | Path, output: str | Path | IO[bytes], cell: str = "sim", camera: str = "cam0",
-                 image_format: Literal["jpeg", "png"] = "png", quality: int = 90, fps: float | None = None,
-                 max_frames: int | None = None, depth: float | Path | None = None,
-                 start_ns: int | None = None) -> int:
+def write_frames(
+    source: str | Path,
+    output: str | Path | IO[bytes],
+    cell: str = "sim",
+    camera: str = "cam0",
+    image_format: Literal["jpeg", "png"] = "png",
+    quality: int = 90,
+    fps: float | None = None,
+    max_frames: int | None = None,
+    depth: float | Path | None = None,
+    start_ns: int | None = None,
+) -> int:
     """Write the frames of a video/image/folder as a recording; returns the number of frames written.
 
     Frame *i* is stamped ``start_ns + i / fps`` (``fps``: the video's rate unless given).
@@ -64,8 +72,10 @@ def write_frames(source: str | Path, output: str | Path | IO[bytes], cell: str =
     params = [cv2.IMWRITE_JPEG_QUALITY, quality] if image_format == "jpeg" else [cv2.IMWRITE_PNG_COMPRESSION, 3]
     try:
         with RecordingWriter(output) as writer:
-            writer.add_metadata("laif.recording", {"software": "laif", "cell": cell, "kind": "camera frames",
-                                                   "source": str(source), "camera": camera})
+            writer.add_metadata(
+                "laif.recording",
+                {"software": "laif", "cell": cell, "kind": "camera frames", "source": str(source), "camera": camera},
+            )
             for frame in video.frames(stop):
                 if max_frames is not None and written >= max_frames:
                     break
@@ -74,16 +84,22 @@ def write_frames(source: str | Path, output: str | Path | IO[bytes], cell: str =
                 ok, data = cv2.imencode(".jpg" if image_format == "jpeg" else ".png", frame.bgr, params)
                 if not ok:
                     raise RecordingError(f"cannot encode frame {written} of {source} as {image_format}")
-                writer.write_message(image_key, CompressedImage.from_bytes(stamp, data.tobytes(), image_format,
-                                                                           f"{camera}_optical", camera), stamp)
+                writer.write_message(
+                    image_key,
+                    CompressedImage.from_bytes(stamp, data.tobytes(), image_format, f"{camera}_optical", camera),
+                    stamp,
+                )
                 if frame.depth_m is not None:
                     millimetres = np.nan_to_num(frame.depth_m * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
                     raw = np.clip(np.round(millimetres), 0, 65535).astype(np.uint16)
                     ok, png = cv2.imencode(".png", raw)
                     if not ok:
                         raise RecordingError(f"cannot encode the depth of frame {written}")
-                    writer.write_message(depth_key, CompressedImage.from_bytes(stamp, png.tobytes(), "png",
-                                                                               f"{camera}_optical", camera), stamp)
+                    writer.write_message(
+                        depth_key,
+                        CompressedImage.from_bytes(stamp, png.tobytes(), "png", f"{camera}_optical", camera),
+                        stamp,
+                    )
                 written += 1
     finally:
         video.disconnect()

@@ -77,10 +77,14 @@ class _RecordedFusionSettings(FusionSettings):
     """Fusion settings exactly as recorded: no environment variable may change them."""
 
     @classmethod
-    def settings_customise_sources(cls, settings_cls: type[BaseSettings], init_settings: PydanticBaseSettingsSource,
-                                   env_settings: PydanticBaseSettingsSource, dotenv_settings: PydanticBaseSettingsSource,
-                                   file_secret_settings: PydanticBaseSettingsSource,
-                                   ) -> tuple[PydanticBaseSettingsSource, ...]:
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
         return (init_settings,)
 
 
@@ -129,8 +133,11 @@ def migrated_fusion_settings(recorded: dict[str, Any]) -> dict[str, Any]:
     """
     values = {"align": False, **recorded}
     end = dict(values.get("end", {}))
-    for old, new in (("max_duration_s", "max_duration_s"), ("end_at_model_duration", "at_model_duration"),
-                     ("end_on_data", "on_data")):
+    for old, new in (
+        ("max_duration_s", "max_duration_s"),
+        ("end_at_model_duration", "at_model_duration"),
+        ("end_on_data", "on_data"),
+    ):
         if old in values:
             end.setdefault(new, values.pop(old))
     values.pop("hand_lost_timeout_s", None)
@@ -197,9 +204,12 @@ class RecordedLateArrivals:
                 if started is not None:
                     self._ended.append((cell, message.skill, message.repetition, started))
                     self.stops[(cell, started)] = (message.stamp_ns, recorded.log_time_ns)
-        elif (isinstance(message, ServiceStatus) and recorded.channel.kind == "reply"
-              and message.service == keys.Service.FUSION
-              and recorded.topic == keys.STATUS.key(cell, service=keys.Service.FUSION)):
+        elif (
+            isinstance(message, ServiceStatus)
+            and recorded.channel.kind == "reply"
+            and message.service == keys.Service.FUSION
+            and recorded.topic == keys.STATUS.key(cell, service=keys.Service.FUSION)
+        ):
             waiting = []
             for ended in self._ended:
                 if ended[0] == cell and listed_decisions(message.details, ended[1], ended[2]) is not None:
@@ -229,8 +239,13 @@ class _Repetition:
     reason: str = ""
 
 
-def fuse(recording: str | Path | McapFile, store_dir: str | Path, settings: FusionSettings | None = None,
-         cell: str | None = None, overwrite: bool = False) -> FuseResult:
+def fuse(
+    recording: str | Path | McapFile,
+    store_dir: str | Path,
+    settings: FusionSettings | None = None,
+    cell: str | None = None,
+    overwrite: bool = False,
+) -> FuseResult:
     """Re-run fusion and training on ``recording`` into the model store ``store_dir`` (see the module doc)."""
     file = recording if isinstance(recording, McapFile) else McapFile(recording)
     cell = cell or recording_cell(file)
@@ -240,8 +255,10 @@ def fuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fusi
     if settings is None:
         values, source = recorded_fusion_settings(file, cell)
         if values is None:
-            raise FuseError(f"{file.name} holds no fusion settings (no laif.service.fusion metadata and no "
-                              "fusion status reply): pass --settings fusion.toml")
+            raise FuseError(
+                f"{file.name} holds no fusion settings (no laif.service.fusion metadata and no "
+                "fusion status reply): pass --settings fusion.toml"
+            )
         try:
             settings = _RecordedFusionSettings(**migrated_fusion_settings(values))
         except Exception as exc:  # noqa: BLE001 - pydantic's error, with the recorded value
@@ -276,8 +293,9 @@ def fuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fusi
             if message.skill != skill:
                 continue
             if message.event == "started":
-                rep = open_reps[message.repetition] = _Repetition(message.repetition, message.stamp_ns,
-                                                                  recorded.log_time_ns)
+                rep = open_reps[message.repetition] = _Repetition(
+                    message.repetition, message.stamp_ns, recorded.log_time_ns
+                )
                 repetitions.append(rep)
             elif message.event in ("stopped", "aborted") and message.repetition in open_reps:
                 rep = open_reps.pop(message.repetition)
@@ -292,8 +310,10 @@ def fuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fusi
     existing = store.repetitions(skill)
     started = {rep.number for rep in repetitions}
     if existing and not overwrite:
-        raise FuseError(f"the store {store_dir} already holds repetitions {existing} of {skill!r}: "
-                        "use an empty directory (or --overwrite)")
+        raise FuseError(
+            f"the store {store_dir} already holds repetitions {existing} of {skill!r}: "
+            "use an empty directory (or --overwrite)"
+        )
     for _log, record in sorted(models, key=lambda item: item[1].repetition):
         if record.repetition not in started and record.repetition not in store.repetitions(skill):
             store.save(record, overwrite=overwrite)
@@ -314,14 +334,18 @@ def fuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fusi
         decided = listed or NOTHING_RECORDED
         outcome.late_arrivals_recorded = listed is not None
         if listed is None:
-            result.warnings.append(f"repetition {rep.number}: the fusion status after it is not in the recording; "
-                                   "assuming no observation arrived late")
+            result.warnings.append(
+                f"repetition {rep.number}: the fusion status after it is not in the recording; "
+                "assuming no observation arrived late"
+            )
         if any(c.mount == "robot" for c in cameras.values()):
             _check_states(stamps, rep, settings, result)
         latest = store.latest(skill)
         if rep.number > 1 and (latest is None or latest.repetition != rep.number - 1):
-            result.warnings.append(f"repetition {rep.number}: the model of repetition {rep.number - 1} is not in "
-                                   "the recording or the store; its prior differs from the live run's")
+            result.warnings.append(
+                f"repetition {rep.number}: the model of repetition {rep.number - 1} is not in "
+                "the recording or the store; its prior differs from the live run's"
+            )
         fusion = RepetitionFusion(rep.start_ns, prior_for(latest, settings.model), settings, pose_at)
         earliest = rep.start_ns - int(round(settings.max_observation_age_s * 1e9)) - 1
         for log_ns, observation in observations:
@@ -339,8 +363,13 @@ def fuse(recording: str | Path | McapFile, store_dir: str | Path, settings: Fusi
         if fusion.ticks < 2:
             outcome.outcome, outcome.reason = "too short", f"{rep.reason}: too short to learn"
             continue
-        record = fusion.training_record(skill, rep.number, rep.stop_ns, settings.dmp,
-                                        store.history(skill, rep.number) if settings.model.estimates_spread else [])
+        record = fusion.training_record(
+            skill,
+            rep.number,
+            rep.stop_ns,
+            settings.dmp,
+            store.history(skill, rep.number) if settings.model.estimates_spread else [],
+        )
         outcome.path = str(store.save(record, overwrite=overwrite))
         outcome.outcome = "trained"
         outcome.measured_ticks = record.stats.measured_ticks
@@ -362,9 +391,11 @@ def _check_states(stamps: np.ndarray, rep: _Repetition, settings: FusionSettings
         return
     gap = float(np.diff(inside).max()) / 1e9
     if settings.pose_wait_s > 0 and gap > settings.pose_wait_s:
-        result.warnings.append(f"repetition {rep.number}: the robot states have a {gap:.3f} s gap (more than "
-                               f"pose_wait_s = {settings.pose_wait_s} s): the live run may have fused without "
-                               "them, the offline poses can differ")
+        result.warnings.append(
+            f"repetition {rep.number}: the robot states have a {gap:.3f} s gap (more than "
+            f"pose_wait_s = {settings.pose_wait_s} s): the live run may have fused without "
+            "them, the offline poses can differ"
+        )
 
 
 def _max_diff(a: Any, b: Any) -> float | None:
@@ -379,15 +410,29 @@ def _max_diff(a: Any, b: Any) -> float | None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", type=Path, help="the recording (MCAP)")
-    parser.add_argument("--settings", type=Path, default=None, metavar="FUSION_TOML",
-                        help="fusion settings to use instead of the recorded ones (LAIF_FUSION__* apply on top)")
-    parser.add_argument("-o", "--output", type=Path, default=None, metavar="STORE_DIR",
-                        help="model store to write (default: <FILE without .mcap>.fused next to the file)")
+    parser.add_argument(
+        "--settings",
+        type=Path,
+        default=None,
+        metavar="FUSION_TOML",
+        help="fusion settings to use instead of the recorded ones (LAIF_FUSION__* apply on top)",
+    )
+    parser.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=None,
+        metavar="STORE_DIR",
+        help="model store to write (default: <FILE without .mcap>.fused next to the file)",
+    )
     parser.add_argument("--cell", default=None, help="the recording's cell (default: from its metadata)")
     parser.add_argument("--overwrite", action="store_true", help="replace repetitions already in the store")
-    parser.add_argument("--check", action="store_true",
-                        help="exit with 1 unless at least one repetition was re-fused and every re-fused model is "
-                             "identical to the recorded live one")
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="exit with 1 unless at least one repetition was re-fused and every re-fused model is "
+        "identical to the recorded live one",
+    )
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
@@ -408,14 +453,22 @@ def main(args: argparse.Namespace) -> int:
         if result.seeded:
             print(f"  seeded the store with the recorded models of repetitions {result.seeded}")
         for rep in result.repetitions:
-            same = {True: "identical to the live model", False: "DIFFERS from the live model",
-                    None: "(live model not recorded)"}[rep.identical_to_live]
-            detail = ("" if rep.identical_to_live is not False else
-                      f" (max |dW| {rep.max_abs_diff_weights:.3g}, max |dP| {rep.max_abs_diff_P:.3g})")
+            same = {
+                True: "identical to the live model",
+                False: "DIFFERS from the live model",
+                None: "(live model not recorded)",
+            }[rep.identical_to_live]
+            detail = (
+                ""
+                if rep.identical_to_live is not False
+                else f" (max |dW| {rep.max_abs_diff_weights:.3g}, max |dP| {rep.max_abs_diff_P:.3g})"
+            )
             if rep.outcome == "trained":
-                print(f"  repetition {rep.repetition}: {rep.ticks} ticks ({rep.measured_ticks} measured), "
-                      f"{rep.observations} observations, {rep.late_arrivals} late arrivals, mean det P "
-                      f"{rep.mean_det_P:.3g}: {same}{detail}")
+                print(
+                    f"  repetition {rep.repetition}: {rep.ticks} ticks ({rep.measured_ticks} measured), "
+                    f"{rep.observations} observations, {rep.late_arrivals} late arrivals, mean det P "
+                    f"{rep.mean_det_P:.3g}: {same}{detail}"
+                )
             else:
                 print(f"  repetition {rep.repetition}: {rep.outcome} ({rep.reason})")
         for warning in result.warnings:
@@ -437,13 +490,13 @@ def check_failures(result: FuseResult) -> list[str]:
         if not result.repetitions:
             return [f"nothing was re-fused: no repetition of skill {result.skill!r} started in the recording"]
         outcomes = ", ".join(f"{r.repetition}: {r.outcome}" for r in result.repetitions)
-        return [f"nothing was re-fused: no recorded repetition of skill {result.skill!r} could be trained "
-                f"({outcomes})"]
+        return [f"nothing was re-fused: no recorded repetition of skill {result.skill!r} could be trained ({outcomes})"]
     failures = []
     for rep in trained:
         if rep.identical_to_live is None:
-            failures.append(f"repetition {rep.repetition}: the live model is not in the recording, nothing to "
-                            "compare with")
+            failures.append(
+                f"repetition {rep.repetition}: the live model is not in the recording, nothing to compare with"
+            )
         elif not rep.identical_to_live:
             failures.append(f"repetition {rep.repetition}: the re-fused model differs from the live one")
     return failures

@@ -109,17 +109,28 @@ class RecorderStats:
     oversized_by_key: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
-        return {"received": self.received, "written": self.written, "invalid": self.invalid,
-                "oversized": self.oversized, "unknown_recorded": self.unknown_recorded,
-                "unknown_skipped": self.unknown_skipped, "dropped_queue_full": self.dropped_queue_full,
-                "replies": self.replies, "errors": self.errors, "scene_errors": self.scene_errors,
-                "after_stop": self.after_stop, "unwritten_at_stop": self.unwritten_at_stop,
-                "invalid_by_key": dict(self.invalid_by_key), "oversized_by_key": dict(self.oversized_by_key)}
+        return {
+            "received": self.received,
+            "written": self.written,
+            "invalid": self.invalid,
+            "oversized": self.oversized,
+            "unknown_recorded": self.unknown_recorded,
+            "unknown_skipped": self.unknown_skipped,
+            "dropped_queue_full": self.dropped_queue_full,
+            "replies": self.replies,
+            "errors": self.errors,
+            "scene_errors": self.scene_errors,
+            "after_stop": self.after_stop,
+            "unwritten_at_stop": self.unwritten_at_stop,
+            "invalid_by_key": dict(self.invalid_by_key),
+            "oversized_by_key": dict(self.oversized_by_key),
+        }
 
     def accounted(self) -> int:
         """Received samples whose fate is known: written (not replies), refused, dropped or failed."""
-        return (self.written + self.invalid + self.oversized + self.unknown_skipped + self.dropped_queue_full
-                + self.errors)
+        return (
+            self.written + self.invalid + self.oversized + self.unknown_skipped + self.dropped_queue_full + self.errors
+        )
 
 
 class _Reply:
@@ -166,13 +177,24 @@ class McapRecorder:
         they are written, so the file opens in Foxglove as a 3-D scene.
     """
 
-    def __init__(self, session: zenoh.Session, output: str | Path | IO[bytes], cell: str = "sim",
-                 key_exprs: list[str] | None = None, compression: Compression = "zstd",
-                 chunk_size: int = 1024 * 1024, flush_interval_s: float = 1.0, fsync: bool = False,
-                 unknown: Literal["record", "skip"] = "record", query_services: bool = True,
-                 max_queue: int = 1_000_000, query_timeout_s: float = 3.0, foxglove: bool = False,
-                 max_queue_bytes: int = 512 * 1024 * 1024,
-                 unknown_max_payload_bytes: int = CompressedImage.MAX_PAYLOAD_BYTES) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        output: str | Path | IO[bytes],
+        cell: str = "sim",
+        key_exprs: list[str] | None = None,
+        compression: Compression = "zstd",
+        chunk_size: int = 1024 * 1024,
+        flush_interval_s: float = 1.0,
+        fsync: bool = False,
+        unknown: Literal["record", "skip"] = "record",
+        query_services: bool = True,
+        max_queue: int = 1_000_000,
+        query_timeout_s: float = 3.0,
+        foxglove: bool = False,
+        max_queue_bytes: int = 512 * 1024 * 1024,
+        unknown_max_payload_bytes: int = CompressedImage.MAX_PAYLOAD_BYTES,
+    ) -> None:
         self.session = session
         self.output = output
         self.cell = cell
@@ -211,20 +233,31 @@ class McapRecorder:
     # -- lifecycle ---------------------------------------------------------------------------------
 
     def start(self) -> McapRecorder:
-        self._writer = RecordingWriter(self.output, self.compression, self.chunk_size, self.flush_interval_s,
-                                       self.fsync)
+        self._writer = RecordingWriter(
+            self.output, self.compression, self.chunk_size, self.flush_interval_s, self.fsync
+        )
         if self.foxglove:
             from laif.viz.export import SceneChannels  # foxglove-sdk only when asked for
 
             self._scene = SceneChannels(self._writer)
-        self._writer.add_metadata("laif.recording", {
-            "software": "laif", "version": laif.__version__, "cell": self.cell, "keys": self.key_exprs,
-            "started_ns": str(time.time_ns()), "host": socket.gethostname(), "pid": str(os.getpid()),
-            "compression": self.compression, "chunk_size": str(self.chunk_size),
-            "flush_interval_s": str(self.flush_interval_s), "unknown_keys": self.unknown,
-            "invalid_payloads": "counted, not written",
-            "clock": "log_time = receive time at the recorder, publish_time = the message's stamp_ns (capture)",
-        })
+        self._writer.add_metadata(
+            "laif.recording",
+            {
+                "software": "laif",
+                "version": laif.__version__,
+                "cell": self.cell,
+                "keys": self.key_exprs,
+                "started_ns": str(time.time_ns()),
+                "host": socket.gethostname(),
+                "pid": str(os.getpid()),
+                "compression": self.compression,
+                "chunk_size": str(self.chunk_size),
+                "flush_interval_s": str(self.flush_interval_s),
+                "unknown_keys": self.unknown,
+                "invalid_payloads": "counted, not written",
+                "clock": "log_time = receive time at the recorder, publish_time = the message's stamp_ns (capture)",
+            },
+        )
         self._writer_thread = threading.Thread(target=self._write_loop, name="laif-record-writer", daemon=True)
         self._writer_thread.start()
         self._accepting = True
@@ -271,9 +304,15 @@ class McapRecorder:
             LOGGER.error("the recording writer did not finish within %.0f s", timeout_s)
         if self._error is not None:
             raise RecordingError(f"writing {self.output} failed: {self._error}") from self._error
-        LOGGER.info("recorded %d of %d messages received (%d invalid, %d oversized, %d dropped) to %s",
-                    self.stats.written, self.stats.received, self.stats.invalid, self.stats.oversized,
-                    self.stats.dropped_queue_full, self.output)
+        LOGGER.info(
+            "recorded %d of %d messages received (%d invalid, %d oversized, %d dropped) to %s",
+            self.stats.written,
+            self.stats.received,
+            self.stats.invalid,
+            self.stats.oversized,
+            self.stats.dropped_queue_full,
+            self.output,
+        )
         return self.stats
 
     def _wait_for_writer(self, barrier: _Barrier, stall_s: float) -> None:
@@ -285,8 +324,12 @@ class McapRecorder:
             elif time.monotonic() - since >= stall_s or self._error is not None:
                 with self._lock:
                     self.stats.unwritten_at_stop = self._queued
-                LOGGER.error("the recording writer wrote nothing for %.0f s: %d received samples are not in %s",
-                             stall_s, self.stats.unwritten_at_stop, self.output)
+                LOGGER.error(
+                    "the recording writer wrote nothing for %.0f s: %d received samples are not in %s",
+                    stall_s,
+                    self.stats.unwritten_at_stop,
+                    self.output,
+                )
                 return
 
     @property
@@ -329,8 +372,10 @@ class McapRecorder:
             elif self._queued >= self.max_queue or self._queued_bytes + size > self.max_queue_bytes:
                 stats.dropped_queue_full += 1
                 topic = "queue-full"
-                problem = (f"the writer is behind ({self._queued} samples, {self._queued_bytes} bytes queued; "
-                           f"bounds {self.max_queue}, {self.max_queue_bytes})")
+                problem = (
+                    f"the writer is behind ({self._queued} samples, {self._queued_bytes} bytes queued; "
+                    f"bounds {self.max_queue}, {self.max_queue_bytes})"
+                )
             else:
                 self._queued += 1
                 self._queued_bytes += size
@@ -388,8 +433,14 @@ class McapRecorder:
                         running = False
                         break
                     if isinstance(item, _Reply):
-                        writer.write(item.key, item.payload, item.recv_ns, item.message.stamp_ns,
-                                     type(item.message), kind="reply")
+                        writer.write(
+                            item.key,
+                            item.payload,
+                            item.recv_ns,
+                            item.message.stamp_ns,
+                            type(item.message),
+                            kind="reply",
+                        )
                         self.stats.replies += 1
                         if self._scene is not None and isinstance(item.message, ModelRecord):
                             self._draw(item.key, item.message, item.recv_ns)
@@ -417,8 +468,9 @@ class McapRecorder:
             self._queued_bytes -= payload_bytes
         self._written_progress += samples
 
-    def _write_sample(self, writer: RecordingWriter, recv_ns: int, key: str, payload: bytes,
-                      encoding: str | None) -> None:
+    def _write_sample(
+        self, writer: RecordingWriter, recv_ns: int, key: str, payload: bytes, encoding: str | None
+    ) -> None:
         route = self._routes.get(key)
         if route is None:
             route = self._routes[key] = self._route(key, payload)
@@ -501,8 +553,12 @@ class McapRecorder:
         replies = []
         # No consolidation: the services all answer a status query on the queried wildcard key, and
         # Zenoh's default consolidation would keep one of those replies only.
-        for reply in self.session.get(selector, target=zenoh.QueryTarget.ALL,
-                                      consolidation=zenoh.ConsolidationMode.NONE, timeout=self.query_timeout_s):
+        for reply in self.session.get(
+            selector,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            timeout=self.query_timeout_s,
+        ):
             if reply.ok is None:
                 LOGGER.debug("error reply to %s: %s", selector, reply.err.payload.to_string())
                 continue
@@ -523,10 +579,19 @@ class McapRecorder:
         for status in self._fetch(keys.STATUS.pattern(cell), ServiceStatus):
             assert isinstance(status, ServiceStatus)
             if as_metadata:
-                self._samples.put(_Metadata(f"laif.service.{status.service}", {
-                    "service": status.service, "version": status.version, "state": status.state,
-                    "stamp_ns": str(status.stamp_ns), "settings": status.settings, "counters": status.counters,
-                }))
+                self._samples.put(
+                    _Metadata(
+                        f"laif.service.{status.service}",
+                        {
+                            "service": status.service,
+                            "version": status.version,
+                            "state": status.state,
+                            "stamp_ns": str(status.stamp_ns),
+                            "settings": status.settings,
+                            "counters": status.counters,
+                        },
+                    )
+                )
 
     def _fetch_models(self, cell: str) -> None:
         for index in self._fetch(keys.MODEL_INDEX.key(cell), ModelIndex):

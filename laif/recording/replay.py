@@ -77,11 +77,17 @@ class ReplayStats:
 
     def summary(self) -> dict[str, Any]:
         late = np.abs(np.array(self.lateness_ms)) if self.lateness_ms else np.zeros(1)
-        return {"published": self.published, "loops": self.loops, "duration_s": self.duration_s,
-                "recorded_duration_s": self.recorded_duration_s,
-                "lateness_ms_p50": float(np.percentile(late, 50)), "lateness_ms_p99": float(np.percentile(late, 99)),
-                "lateness_ms_max": float(late.max()), "per_topic": dict(self.per_topic),
-                "skipped_commands": self.skipped_commands}
+        return {
+            "published": self.published,
+            "loops": self.loops,
+            "duration_s": self.duration_s,
+            "recorded_duration_s": self.recorded_duration_s,
+            "lateness_ms_p50": float(np.percentile(late, 50)),
+            "lateness_ms_p99": float(np.percentile(late, 99)),
+            "lateness_ms_max": float(late.max()),
+            "per_topic": dict(self.per_topic),
+            "skipped_commands": self.skipped_commands,
+        }
 
 
 class Replayer:
@@ -101,10 +107,19 @@ class Replayer:
         ``started`` event (see the module doc); on by default, never with ``restamp``.
     """
 
-    def __init__(self, session: zenoh.Session, recording: str | Path | bytes | McapFile, speed: float = 1.0,
-                 loop: bool = False, key_exprs: Iterable[str] | None = None, start_s: float | None = None,
-                 end_s: float | None = None, restamp: bool = False, commands: bool = False,
-                 fusion_decisions: bool = True) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        recording: str | Path | bytes | McapFile,
+        speed: float = 1.0,
+        loop: bool = False,
+        key_exprs: Iterable[str] | None = None,
+        start_s: float | None = None,
+        end_s: float | None = None,
+        restamp: bool = False,
+        commands: bool = False,
+        fusion_decisions: bool = True,
+    ) -> None:
         if speed < 0:
             raise RecordingError(f"speed {speed}: must be >= 0 (0: as fast as possible)")
         self.session = session
@@ -127,14 +142,17 @@ class Replayer:
         if first is None:
             return None, None
         origin = first.log_time_ns
-        return (None if self.start_s is None else origin + int(self.start_s * 1e9),
-                None if self.end_s is None else origin + int(self.end_s * 1e9))
+        return (
+            None if self.start_s is None else origin + int(self.start_s * 1e9),
+            None if self.end_s is None else origin + int(self.end_s * 1e9),
+        )
 
     def _publisher(self, key: str) -> zenoh.Publisher:
         publisher = self._publishers.get(key)
         if publisher is None:
             publisher = self._publishers[key] = self.session.declare_publisher(
-                key, encoding=JSON_ENCODING, congestion_control=zenoh.CongestionControl.BLOCK)
+                key, encoding=JSON_ENCODING, congestion_control=zenoh.CongestionControl.BLOCK
+            )
         return publisher
 
     def run(self, stop: threading.Event | None = None) -> ReplayStats:
@@ -203,8 +221,9 @@ class Replayer:
         for held in [] if order is None else order.flush():
             count += self._put(held, shift_ns)
         if origin_log is not None:
-            self.stats.recorded_duration_s = max(self.stats.recorded_duration_s,
-                                                 (message.log_time_ns - origin_log) / 1e9)
+            self.stats.recorded_duration_s = max(
+                self.stats.recorded_duration_s, (message.log_time_ns - origin_log) / 1e9
+            )
         return count
 
     def _put(self, message: RecordedMessage, shift_ns: int) -> int:
@@ -274,8 +293,9 @@ def _is_command(topic: str) -> bool:
     return keys.topic_for_key(topic) in COMMAND_TOPICS
 
 
-def _in_log_time_order(messages: Iterable[RecordedMessage], window_ns: int = 2_000_000_000
-                       ) -> Iterator[RecordedMessage]:
+def _in_log_time_order(
+    messages: Iterable[RecordedMessage], window_ns: int = 2_000_000_000
+) -> Iterator[RecordedMessage]:
     """``messages`` sorted by log time, file order among equal times, through a ``window_ns`` reorder buffer.
 
     A LAIF recording is written in receive order, so this is its file order;
@@ -322,19 +342,39 @@ def _restamped(message: RecordedMessage, shift_ns: int) -> bytes:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", type=Path, help="the recording (MCAP)")
-    parser.add_argument("--speed", type=float, default=1.0,
-                        help="1 = recorded timing (default), 2 = twice as fast, 0 = as fast as possible")
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="1 = recorded timing (default), 2 = twice as fast, 0 = as fast as possible",
+    )
     parser.add_argument("--loop", action="store_true", help="start over at the end (Ctrl-C stops)")
-    parser.add_argument("--keys", nargs="+", metavar="KEYEXPR",
-                        help="replay only the channels matching these key expressions (default: all published)")
-    parser.add_argument("--start", type=float, default=None, metavar="S",
-                        help="start this many seconds after the recording's first message")
-    parser.add_argument("--end", type=float, default=None, metavar="S",
-                        help="end this many seconds after the recording's first message")
-    parser.add_argument("--restamp", action="store_true",
-                        help="shift every stamp_ns to the replay's wall clock (default: recorded stamps)")
-    parser.add_argument("--commands", action="store_true",
-                        help="also replay the recorded camera twist commands (a running robot bridge follows them)")
+    parser.add_argument(
+        "--keys",
+        nargs="+",
+        metavar="KEYEXPR",
+        help="replay only the channels matching these key expressions (default: all published)",
+    )
+    parser.add_argument(
+        "--start",
+        type=float,
+        default=None,
+        metavar="S",
+        help="start this many seconds after the recording's first message",
+    )
+    parser.add_argument(
+        "--end", type=float, default=None, metavar="S", help="end this many seconds after the recording's first message"
+    )
+    parser.add_argument(
+        "--restamp",
+        action="store_true",
+        help="shift every stamp_ns to the replay's wall clock (default: recorded stamps)",
+    )
+    parser.add_argument(
+        "--commands",
+        action="store_true",
+        help="also replay the recorded camera twist commands (a running robot bridge follows them)",
+    )
     connection.add_arguments(parser)  # --cell: replay only laif/<cell>/** (default: every recorded channel)
     parser.add_argument("--json", action="store_true", help="print the replay statistics as JSON")
 
@@ -350,8 +390,9 @@ def main(args: argparse.Namespace) -> int:
     selected = args.keys if args.keys or args.cell is None else [keys.PREFIX.format(cell=args.cell) + "/**"]
     try:
         with open_session(joined.zenoh) as session:
-            replayer = Replayer(session, recording, args.speed, args.loop, selected, args.start, args.end,
-                                args.restamp, args.commands)
+            replayer = Replayer(
+                session, recording, args.speed, args.loop, selected, args.start, args.end, args.restamp, args.commands
+            )
             stats = replayer.run(stop)
     except InvalidMessage as exc:
         raise RecordingError(str(exc)) from None
@@ -362,7 +403,9 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"replayed {summary['published']} messages in {summary['duration_s']:.2f} s "
-              f"(recorded {summary['recorded_duration_s']:.2f} s, {summary['loops']} pass(es)); "
-              f"lateness p50 {summary['lateness_ms_p50']:.3f} ms, p99 {summary['lateness_ms_p99']:.3f} ms")
+        print(
+            f"replayed {summary['published']} messages in {summary['duration_s']:.2f} s "
+            f"(recorded {summary['recorded_duration_s']:.2f} s, {summary['loops']} pass(es)); "
+            f"lateness p50 {summary['lateness_ms_p50']:.3f} ms, p99 {summary['lateness_ms_p99']:.3f} ms"
+        )
     return 0

@@ -80,8 +80,9 @@ def _dtw_cost(a: FloatArray, b: FloatArray) -> FloatArray:
     cost[0, 0] = 0.0
     for i in range(1, n + 1):
         for j in range(1, m + 1):
-            d = math.sqrt((a[i - 1, 0] - b[j - 1, 0]) ** 2 + (a[i - 1, 1] - b[j - 1, 1]) ** 2
-                          + (a[i - 1, 2] - b[j - 1, 2]) ** 2)
+            d = math.sqrt(
+                (a[i - 1, 0] - b[j - 1, 0]) ** 2 + (a[i - 1, 1] - b[j - 1, 1]) ** 2 + (a[i - 1, 2] - b[j - 1, 2]) ** 2
+            )
             cost[i, j] = d + min(cost[i - 1, j], cost[i, j - 1], cost[i - 1, j - 1])
     return cost
 
@@ -115,8 +116,9 @@ def demonstrated_paths(demonstrations: Sequence[Demonstrator], step_s: float) ->
     return [d.position(np.arange(0.0, d.duration_s + step_s / 2, step_s)) for d in demonstrations]
 
 
-def skill_against_demonstrations(skill_m: FloatArray, demonstrations: Sequence[Demonstrator],
-                                 step_s: float = 0.02) -> tuple[float, float | None]:
+def skill_against_demonstrations(
+    skill_m: FloatArray, demonstrations: Sequence[Demonstrator], step_s: float = 0.02
+) -> tuple[float, float | None]:
     """The learned skill's path (n, 3) against the demonstrations so far, each aligned to it by dynamic time
     warping: (the RMS distance of the skill from their mean, the demonstrations' own RMS spread around that
     mean, unbiased; None for one demonstration) in metres."""
@@ -134,8 +136,9 @@ def skill_against_paths(skill_m: FloatArray, paths: Sequence[FloatArray]) -> tup
     return error, float(np.sqrt(np.mean(squared)))
 
 
-def aligned_spread_m(truths: Sequence[FloatArray], phase_maps: Sequence[FloatArray | None], reference_ticks: int,
-                     tick_s: float) -> float | None:
+def aligned_spread_m(
+    truths: Sequence[FloatArray], phase_maps: Sequence[FloatArray | None], reference_ticks: int, tick_s: float
+) -> float | None:
     """The RMS spread of the true demonstrations around their mean, each placed on the reference time by the
     phase map the repetition was trained with (what the estimated spread estimates, without the camera's noise):
     ``truths`` per repetition (n_j, 3) on its own ticks, ``phase_maps`` (n_j,) (None: its own time); None for

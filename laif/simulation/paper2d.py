@@ -34,8 +34,9 @@ class Paper2DSettings:
     sensor-frame draw is taken and held; outside the burst measurements are exact.
     """
 
-    model: ModelSettings = field(default_factory=lambda: ModelSettings(tick_s=1e-3, sigma0_m=10.0,
-                                                                       residual_window_ticks=250))
+    model: ModelSettings = field(
+        default_factory=lambda: ModelSettings(tick_s=1e-3, sigma0_m=10.0, residual_window_ticks=250)
+    )
     duration_s: float = 10.0
     sensor_sigma_m: tuple[float, float] = (0.8, 0.03)
     # The planar sensor turns freely: no twist saturation.
@@ -57,8 +58,10 @@ class Paper2DSettings:
         true derivative by about the eccentricity of Sigma (x355 here), so
         the exact gradient gets the scale-free log det objective and its own gain.
         """
-        paper = cls(control=cls().control.model_copy(update={"gradient": "paper", "objective": "det", "gain": 400.0}),
-                    model=cls().model.model_copy(update={"rule": "paper"}))
+        paper = cls(
+            control=cls().control.model_copy(update={"gradient": "paper", "objective": "det", "gain": 400.0}),
+            model=cls().model.model_copy(update={"rule": "paper"}),
+        )
         return replace(paper, **overrides)  # type: ignore[arg-type]
 
 

@@ -81,7 +81,8 @@ class Paper3DSettings:
     """
 
     repetition: RepetitionSettings = field(
-        default_factory=lambda: RepetitionSettings(cameras=[CameraMount(name=CAMERA)]))
+        default_factory=lambda: RepetitionSettings(cameras=[CameraMount(name=CAMERA)])
+    )
     steering: SteeringSettings = field(default_factory=SteeringSettings)
     control: ViewpointSettings = field(default_factory=ViewpointSettings)
     path: TablePath = field(default_factory=TablePath)
@@ -124,8 +125,12 @@ class Paper3DSettings:
         """The same settings with a simulated camera that draws from the noise model fusion assumes without an
         identified one (``camera_model``: the paper's 40 px, 0.3 m): where NEES can show consistency."""
         model = self.repetition.camera_model
-        return replace(self, camera_noise=CameraNoise(sigma_u_px=model.sigma_u_px, sigma_v_px=model.sigma_v_px,
-                                                      sigma_depth_m=model.sigma_depth_m))
+        return replace(
+            self,
+            camera_noise=CameraNoise(
+                sigma_u_px=model.sigma_u_px, sigma_v_px=model.sigma_v_px, sigma_depth_m=model.sigma_depth_m
+            ),
+        )
 
     def start(self, rep: int) -> CameraStart:
         return self.starts[(rep - 1) % len(self.starts)]
@@ -179,18 +184,40 @@ def identify_noise(settings: Paper3DSettings, fingertip: FloatArray, rng: np.ran
     position, rotation = settings.start(1).pose(np.asarray(PIVOT_M))
     observations = []
     for seq, t in enumerate(np.arange(0.0, settings.identify_noise_s, settings.observation_period_s)):
-        view = view_fingertip(fingertip, position, rotation, settings.intrinsics, settings.camera_noise, rng,
-                              depth_hole_probability=settings.depth_hole_probability)
+        view = view_fingertip(
+            fingertip,
+            position,
+            rotation,
+            settings.intrinsics,
+            settings.camera_noise,
+            rng,
+            depth_hole_probability=settings.depth_hole_probability,
+        )
         if view.pixel is not None:
-            observations.append(seen_fingertip((float(view.pixel[0]), float(view.pixel[1])), view.depth_m,
-                                               settings.intrinsics, stamp_ns=START_NS + int(t * 1e9), camera=CAMERA,
-                                               seq=seq))
+            observations.append(
+                seen_fingertip(
+                    (float(view.pixel[0]), float(view.pixel[1])),
+                    view.depth_m,
+                    settings.intrinsics,
+                    stamp_ns=START_NS + int(t * 1e9),
+                    camera=CAMERA,
+                    seq=seq,
+                )
+            )
     return identify_camera_noise(observations).noise
 
 
-def run_repetition(settings: Paper3DSettings, rep: int, demonstration: Demonstrator, prior: Prior,
-                   occluder: Sphere | None, active: bool, rng: np.random.Generator,
-                   noise: CameraNoise | None = None, history: Sequence[ModelRecord] = ()) -> _Run:
+def run_repetition(
+    settings: Paper3DSettings,
+    rep: int,
+    demonstration: Demonstrator,
+    prior: Prior,
+    occluder: Sphere | None,
+    active: bool,
+    rng: np.random.Generator,
+    noise: CameraNoise | None = None,
+    history: Sequence[ModelRecord] = (),
+) -> _Run:
     """One repetition against ``prior``, through the lab's pipeline, from the start configuration of ``rep``
     (of repetition 1 with the fixed camera).
 
@@ -223,13 +250,29 @@ def run_repetition(settings: Paper3DSettings, rep: int, demonstration: Demonstra
         robot.add_rotation(stamp, position, rotation)
         camera[k] = position
         if k % every == 0:
-            view = view_fingertip(truth[k], position, rotation, settings.intrinsics, settings.camera_noise, rng,
-                                  occluder, settings.depth_hole_probability)
+            view = view_fingertip(
+                truth[k],
+                position,
+                rotation,
+                settings.intrinsics,
+                settings.camera_noise,
+                rng,
+                occluder,
+                settings.depth_hole_probability,
+            )
             hidden[k] = view.hidden
             if view.pixel is not None:
-                observation = seen_fingertip((float(view.pixel[0]), float(view.pixel[1])), view.depth_m,
-                                             settings.intrinsics, stamp_ns=stamp, frame_id=f"{CAMERA}_optical",
-                                             camera=CAMERA, seq=seq, occluded=view.occluded, noise=noise)
+                observation = seen_fingertip(
+                    (float(view.pixel[0]), float(view.pixel[1])),
+                    view.depth_m,
+                    settings.intrinsics,
+                    stamp_ns=stamp,
+                    frame_id=f"{CAMERA}_optical",
+                    camera=CAMERA,
+                    seq=seq,
+                    occluded=view.occluded,
+                    noise=noise,
+                )
                 seq += 1
                 fusion.add(observation)
                 target = target_of(observation, position, rotation, s.camera_model) or target
@@ -241,12 +284,25 @@ def run_repetition(settings: Paper3DSettings, rep: int, demonstration: Demonstra
         if not active or target is None or (stamp - target.stamp_ns) / 1e9 > settings.steering.max_observation_age_s:
             continue
         try:
-            step, _ = steering_step(prior, START_NS, estimate, target, stamp, position, rotation, pivot,
-                                    s.camera_model, settings.control, dt, settings.steering)
+            step, _ = steering_step(
+                prior,
+                START_NS,
+                estimate,
+                target,
+                stamp,
+                position,
+                rotation,
+                pivot,
+                s.camera_model,
+                settings.control,
+                dt,
+                settings.steering,
+            )
         except ValueError:  # the target is behind the camera: no twist
             continue
-        twist = workspace_limit_twist(position, np.concatenate([step.v, step.omega]), settings.min_camera_height_m,
-                                      box_lower, box_upper, dt).value
+        twist = workspace_limit_twist(
+            position, np.concatenate([step.v, step.omega]), settings.min_camera_height_m, box_lower, box_upper, dt
+        ).value
         position = position + twist[:3] * dt
         rotation = so3_exp(twist[3:] * dt) @ rotation
         rotation_total += float(np.linalg.norm(twist[3:])) * dt
@@ -258,8 +314,12 @@ def run_repetition(settings: Paper3DSettings, rep: int, demonstration: Demonstra
 
 
 def simulate_paper3d(
-    repetitions: int, experiment: Experiment, settings: Paper3DSettings | None = None, active: bool = True,
-    seed: int = 0, people: Sequence[Demonstrator] | None = None,
+    repetitions: int,
+    experiment: Experiment,
+    settings: Paper3DSettings | None = None,
+    active: bool = True,
+    seed: int = 0,
+    people: Sequence[Demonstrator] | None = None,
 ) -> list[Paper3DRepetition]:
     """Run one experiment for ``repetitions`` repetitions; deterministic for a seed.
 
@@ -273,15 +333,17 @@ def simulate_paper3d(
     elif len(people) < repetitions:
         raise ValueError(f"{len(people)} demonstrations for {repetitions} repetitions")
     model_settings = settings.repetition.model
-    occluder = (place_occluder(settings.path, settings.start(1), settings.occluder_radius_m, settings.occluder_offset_m)
-                if experiment == "occlusion" else None)
+    occluder = (
+        place_occluder(settings.path, settings.start(1), settings.occluder_radius_m, settings.occluder_offset_m)
+        if experiment == "occlusion"
+        else None
+    )
     prior = prior_for(None, model_settings)
     noise = identify_noise(settings, people[0].position(np.array([-1.0]))[0], rng)
     occluded_phase: tuple[float, float] | None = None
     results: list[Paper3DRepetition] = []
     for rep, person in enumerate(people[:repetitions], start=1):
-        run = run_repetition(settings, rep, person, prior, occluder, active, rng, noise,
-                             [r.record for r in results])
+        run = run_repetition(settings, rep, person, prior, occluder, active, rng, noise, [r.record for r in results])
         trace = run.fusion.trace()
         # The phase map training used (smoothed over the whole repetition); on the clock, the tick's time.
         phase = np.asarray(run.record.phase_map_s) if run.record.phase_map_s else trace.t_s
@@ -297,10 +359,26 @@ def simulate_paper3d(
                 occluded_rms = float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
         goal = DMP.from_record(run.record.dmp).goal
         goal_error = float(np.linalg.norm(goal - person.position(np.array([1e9]))[0]))
-        results.append(Paper3DRepetition(
-            report, occluded_rms, trace.t_s, run.truth, trace.prediction_m, trace.estimate_m, trace.P_m2, trace.Q_m2,
-            run.camera, run.hidden, phase, run.fusion.end_reason, run.fusion.motion_end_s, run.record,
-            np.asarray(run.record.covariances_m2, dtype=float), goal_error))
+        results.append(
+            Paper3DRepetition(
+                report,
+                occluded_rms,
+                trace.t_s,
+                run.truth,
+                trace.prediction_m,
+                trace.estimate_m,
+                trace.P_m2,
+                trace.Q_m2,
+                run.camera,
+                run.hidden,
+                phase,
+                run.fusion.end_reason,
+                run.fusion.motion_end_s,
+                run.record,
+                np.asarray(run.record.covariances_m2, dtype=float),
+                goal_error,
+            )
+        )
         prior = prior_from_record(run.record, model_settings)
     return results
 

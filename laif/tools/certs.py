@@ -58,8 +58,13 @@ SECRETS_PLACEHOLDER = "${LAIF_SECRETS}"
 ROUTER_UNIT = "laif-router.service"
 ROUTER_CREDENTIALS_DIR = f"/run/credentials/{ROUTER_UNIT}"
 #: Template keys naming a certificate or key file that a credential carries inline (Zenoh's ``<key>_base64``).
-INLINE_KEYS = ("root_ca_certificate", "listen_private_key", "listen_certificate", "connect_private_key",
-               "connect_certificate")
+INLINE_KEYS = (
+    "root_ca_certificate",
+    "listen_private_key",
+    "listen_certificate",
+    "connect_private_key",
+    "connect_certificate",
+)
 _FILE_REFERENCE = re.compile(r'\b([A-Za-z_]+)(\s*:\s*)"\$\{LAIF_SECRETS\}/([^"$]+)"')
 DEFAULT_DAYS = 825
 CA_NAME = "LAIF lab test CA"
@@ -91,19 +96,32 @@ def _new_key(out: Path, name: str, force: bool):  # type: ignore[no-untyped-def]
         key = serialization.load_pem_private_key(path.read_bytes(), password=None)
         return key, False
     key = ec.generate_private_key(ec.SECP256R1())
-    _write_private(path, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                           serialization.NoEncryption()))
+    _write_private(
+        path,
+        key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()),
+    )
     return key, True
 
 
 def _name(cn: str):  # type: ignore[no-untyped-def]
     x509, _hashes, _serialization, _ec, _eku, NameOID = _require_cryptography()
-    return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn),
-                      x509.NameAttribute(NameOID.ORGANIZATION_NAME, "LAIF lab (test)")])
+    return x509.Name(
+        [x509.NameAttribute(NameOID.COMMON_NAME, cn), x509.NameAttribute(NameOID.ORGANIZATION_NAME, "LAIF lab (test)")]
+    )
 
 
-def _certificate(subject_cn: str, key, issuer_name, issuer_key, days: int, *, ca: bool,  # type: ignore[no-untyped-def]
-                 server: bool = False, dns: Iterable[str] = (), ips: Iterable[str] = ()):
+def _certificate(
+    subject_cn: str,
+    key,
+    issuer_name,
+    issuer_key,
+    days: int,
+    *,
+    ca: bool,  # type: ignore[no-untyped-def]
+    server: bool = False,
+    dns: Iterable[str] = (),
+    ips: Iterable[str] = (),
+):
     x509, hashes, serialization, ec, ExtendedKeyUsageOID, NameOID = _require_cryptography()
     now = datetime.datetime.now(datetime.UTC)
     builder = (
@@ -118,24 +136,48 @@ def _certificate(subject_cn: str, key, issuer_name, issuer_key, days: int, *, ca
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
     )
     if ca:
-        builder = builder.add_extension(x509.KeyUsage(
-            digital_signature=True, content_commitment=False, key_encipherment=False, data_encipherment=False,
-            key_agreement=False, key_cert_sign=True, crl_sign=True, encipher_only=False, decipher_only=False),
-            critical=True)
+        builder = builder.add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=True,
+                crl_sign=True,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
     else:
-        builder = builder.add_extension(x509.KeyUsage(
-            digital_signature=True, content_commitment=False, key_encipherment=False, data_encipherment=False,
-            key_agreement=True, key_cert_sign=False, crl_sign=False, encipher_only=False, decipher_only=False),
-            critical=True)
-        usages = [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH] if server else \
-            [ExtendedKeyUsageOID.CLIENT_AUTH]
+        builder = builder.add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=True,
+                key_cert_sign=False,
+                crl_sign=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        usages = (
+            [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
+            if server
+            else [ExtendedKeyUsageOID.CLIENT_AUTH]
+        )
         builder = builder.add_extension(x509.ExtendedKeyUsage(usages), critical=False)
         names: list[x509.GeneralName] = [x509.DNSName(name) for name in dns]
         names += [x509.IPAddress(ipaddress.ip_address(ip)) for ip in ips]
         if names:
             builder = builder.add_extension(x509.SubjectAlternativeName(names), critical=False)
         builder = builder.add_extension(
-            x509.AuthorityKeyIdentifier.from_issuer_public_key(issuer_key.public_key()), critical=False)
+            x509.AuthorityKeyIdentifier.from_issuer_public_key(issuer_key.public_key()), critical=False
+        )
     return builder.sign(issuer_key, hashes.SHA256())
 
 
@@ -161,12 +203,16 @@ def _escaped(value: str) -> str:
 
 def render(template: str, secrets_path: str, identity: str = "", password: str = "") -> str:
     """A Zenoh config template with its placeholders filled (values JSON-escaped)."""
-    return (template.replace(SECRETS_PLACEHOLDER, _escaped(secrets_path))
-            .replace("${IDENTITY}", _escaped(identity)).replace("${PASSWORD}", _escaped(password)))
+    return (
+        template.replace(SECRETS_PLACEHOLDER, _escaped(secrets_path))
+        .replace("${IDENTITY}", _escaped(identity))
+        .replace("${PASSWORD}", _escaped(password))
+    )
 
 
-def render_credential(template: str, folder: Path, identity: str = "", password: str = "",
-                      dictionary_dir: str = ROUTER_CREDENTIALS_DIR) -> str:
+def render_credential(
+    template: str, folder: Path, identity: str = "", password: str = "", dictionary_dir: str = ROUTER_CREDENTIALS_DIR
+) -> str:
     """A template rendered into one self-contained file: certificates and keys of ``folder`` inlined.
 
     Each ``key: "${LAIF_SECRETS}/file"`` with ``key`` in :data:`INLINE_KEYS`
@@ -183,29 +229,41 @@ def render_credential(template: str, folder: Path, identity: str = "", password:
             try:
                 content = (folder / name).read_bytes()
             except OSError as exc:
-                raise SettingsError(f"laif certs: {key} of the template: cannot read {folder / name}: {exc}") \
-                    from None
+                raise SettingsError(f"laif certs: {key} of the template: cannot read {folder / name}: {exc}") from None
             return f'{key}_base64{colon}"{base64.b64encode(content).decode("ascii")}"'
         if key == "dictionary_file":
             return f'{key}{colon}"{_escaped(dictionary_dir.rstrip("/") + "/" + name)}"'
-        raise SettingsError(f"laif certs: {key} of the template refers to {SECRETS_PLACEHOLDER}/{name}, which a "
-                            f"self-contained credential cannot carry (only {', '.join(INLINE_KEYS)} and "
-                            "dictionary_file)")
+        raise SettingsError(
+            f"laif certs: {key} of the template refers to {SECRETS_PLACEHOLDER}/{name}, which a "
+            f"self-contained credential cannot carry (only {', '.join(INLINE_KEYS)} and "
+            "dictionary_file)"
+        )
 
     text = _FILE_REFERENCE.sub(inline, text)
     # A placeholder in a comment line ("... filling ${LAIF_SECRETS}") is only words.
-    text = "".join(line.replace(SECRETS_PLACEHOLDER, "the secrets folder") if line.lstrip().startswith("//") else line
-                   for line in text.splitlines(keepends=True))
+    text = "".join(
+        line.replace(SECRETS_PLACEHOLDER, "the secrets folder") if line.lstrip().startswith("//") else line
+        for line in text.splitlines(keepends=True)
+    )
     if "${" in text:
-        raise SettingsError("laif certs: the template has a placeholder that a credential cannot fill: "
-                            + text[text.index("${"):].split("\n", 1)[0][:80])
+        raise SettingsError(
+            "laif certs: the template has a placeholder that a credential cannot fill: "
+            + text[text.index("${") :].split("\n", 1)[0][:80]
+        )
     return text
 
 
-def generate(out: Path, router_names: Iterable[str] = ("localhost",), router_addresses: Iterable[str] = ("127.0.0.1",),
-             identities: Iterable[str] = IDENTITIES, days: int = DEFAULT_DAYS, force: bool = False,
-             templates: Path = TEMPLATES, secrets_path: str | None = None,
-             router_credentials_dir: str = ROUTER_CREDENTIALS_DIR) -> dict[str, Path]:
+def generate(
+    out: Path,
+    router_names: Iterable[str] = ("localhost",),
+    router_addresses: Iterable[str] = ("127.0.0.1",),
+    identities: Iterable[str] = IDENTITIES,
+    days: int = DEFAULT_DAYS,
+    force: bool = False,
+    templates: Path = TEMPLATES,
+    secrets_path: str | None = None,
+    router_credentials_dir: str = ROUTER_CREDENTIALS_DIR,
+) -> dict[str, Path]:
     """Write the CA, the router's and every identity's certificate, the passwords, the Zenoh configs and credentials.
 
     Returns the written files by name (``ca``, ``router``, ``router_config``,
@@ -220,8 +278,9 @@ def generate(out: Path, router_names: Iterable[str] = ("localhost",), router_add
         try:
             ipaddress.ip_address(address)
         except ValueError:
-            raise SettingsError(f"--router-address {address!r} is not an IP address (names go to --router-name)") \
-                from None
+            raise SettingsError(
+                f"--router-address {address!r} is not an IP address (names go to --router-name)"
+            ) from None
     out.mkdir(parents=True, exist_ok=True)
     os.chmod(out, 0o700)
     (out / "zenoh").mkdir(exist_ok=True)
@@ -241,8 +300,9 @@ def generate(out: Path, router_names: Iterable[str] = ("localhost",), router_add
         key, new_key = _new_key(out, name, force)
         path = out / f"{name}.pem"
         if new_key or new_ca or force or not path.exists() or server:
-            path.write_bytes(_pem(_certificate(cn, key, issuer_name, ca_key, days, ca=False, server=server,
-                                               dns=dns, ips=ips)))
+            path.write_bytes(
+                _pem(_certificate(cn, key, issuer_name, ca_key, days, ca=False, server=server, dns=dns, ips=ips))
+            )
         return path
 
     written["router"] = issue("router", "router", True, list(router_names), list(router_addresses))
@@ -270,12 +330,18 @@ def generate(out: Path, router_names: Iterable[str] = ("localhost",), router_add
     # One file per identity (and the router's two), each holding that identity's secrets only.
     # Rendered first, written after: a template a credential cannot carry leaves none half written.
     credentials = out / "credentials"
-    contents = {"router_credential": ("router.json5", render_credential(
-        router_template.read_text(), out, dictionary_dir=router_credentials_dir).encode()),
-        "passwords_credential": ("passwords.txt", (out / "passwords.txt").read_bytes())}
+    contents = {
+        "router_credential": (
+            "router.json5",
+            render_credential(router_template.read_text(), out, dictionary_dir=router_credentials_dir).encode(),
+        ),
+        "passwords_credential": ("passwords.txt", (out / "passwords.txt").read_bytes()),
+    }
     for identity in identities:
-        contents[f"{identity}_credential"] = (f"{identity}.json5", render_credential(
-            client_template.read_text(), out, identity, passwords[identity]).encode())
+        contents[f"{identity}_credential"] = (
+            f"{identity}.json5",
+            render_credential(client_template.read_text(), out, identity, passwords[identity]).encode(),
+        )
     credentials.mkdir(exist_ok=True)
     os.chmod(credentials, 0o700)
     for name, (file_name, content) in contents.items():
@@ -286,27 +352,56 @@ def generate(out: Path, router_names: Iterable[str] = ("localhost",), router_add
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output folder (private: keys and passwords)")
-    parser.add_argument("--router-name", action="append", default=None, metavar="DNS",
-                        help="DNS name of the router host in its certificate (repeatable; default localhost)")
-    parser.add_argument("--router-address", action="append", default=None, metavar="IP",
-                        help="IP address of the router host in its certificate (repeatable; default 127.0.0.1)")
-    parser.add_argument("--identity", action="append", default=None,
-                        help=f"client identity to issue (repeatable; default: {', '.join(IDENTITIES)})")
+    parser.add_argument(
+        "--router-name",
+        action="append",
+        default=None,
+        metavar="DNS",
+        help="DNS name of the router host in its certificate (repeatable; default localhost)",
+    )
+    parser.add_argument(
+        "--router-address",
+        action="append",
+        default=None,
+        metavar="IP",
+        help="IP address of the router host in its certificate (repeatable; default 127.0.0.1)",
+    )
+    parser.add_argument(
+        "--identity",
+        action="append",
+        default=None,
+        help=f"client identity to issue (repeatable; default: {', '.join(IDENTITIES)})",
+    )
     parser.add_argument("--days", type=int, default=DEFAULT_DAYS, help="validity of the certificates")
-    parser.add_argument("--secrets-path", default=None,
-                        help="where the folder will be on the lab machines (paths in the configs); default --out")
-    parser.add_argument("--router-credentials-dir", default=ROUTER_CREDENTIALS_DIR, metavar="DIR",
-                        help="where the router finds credentials/passwords.txt when it runs (named in "
-                             f"credentials/router.json5); default {ROUTER_CREDENTIALS_DIR}, the credentials "
-                             f"folder of {ROUTER_UNIT}")
+    parser.add_argument(
+        "--secrets-path",
+        default=None,
+        help="where the folder will be on the lab machines (paths in the configs); default --out",
+    )
+    parser.add_argument(
+        "--router-credentials-dir",
+        default=ROUTER_CREDENTIALS_DIR,
+        metavar="DIR",
+        help="where the router finds credentials/passwords.txt when it runs (named in "
+        f"credentials/router.json5); default {ROUTER_CREDENTIALS_DIR}, the credentials "
+        f"folder of {ROUTER_UNIT}",
+    )
     parser.add_argument("--templates", type=Path, default=TEMPLATES, help="folder of router.json5 and client.json5")
     parser.add_argument("--force", action="store_true", help="new CA, keys and passwords even if they exist")
 
 
 def main(args: argparse.Namespace) -> int:
-    written = generate(args.out, args.router_name or ["localhost"], args.router_address or ["127.0.0.1"],
-                       args.identity or IDENTITIES, args.days, args.force, args.templates, args.secrets_path,
-                       args.router_credentials_dir)
+    written = generate(
+        args.out,
+        args.router_name or ["localhost"],
+        args.router_address or ["127.0.0.1"],
+        args.identity or IDENTITIES,
+        args.days,
+        args.force,
+        args.templates,
+        args.secrets_path,
+        args.router_credentials_dir,
+    )
     for name, path in written.items():
         print(f"{name}: {path}")
     return 0

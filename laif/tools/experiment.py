@@ -45,8 +45,18 @@ from laif.tools.operator import DEFAULT_CELL, ConsoleError, confirm_motion
 from laif.viz.launch import DEFAULT_PORT, viz_host_map
 from laif.viz.service import viz_address
 
-COLUMNS = ["rep", "live_rms_error_m", "skill_uncertainty_m", "person_spread_m", "mean_det_P", "max_det_P", "rms_error_m",
-           "camera_rotation_rad", "size_improvement", "enough"]
+COLUMNS = [
+    "rep",
+    "live_rms_error_m",
+    "skill_uncertainty_m",
+    "person_spread_m",
+    "mean_det_P",
+    "max_det_P",
+    "rms_error_m",
+    "camera_rotation_rad",
+    "size_improvement",
+    "enough",
+]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,17 +65,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reps", type=positive_int, default=3, help="repetitions, at least 1 (default 3)")
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/experiment-<time>)")
     parser.add_argument("--yes", action="store_true", help="do not ask before moving a real robot")
-    parser.add_argument("--first-duration", type=float, default=None, metavar="S",
-                        help="stop repetition 1 this long after its start (default: on Enter)")
-    parser.add_argument("--max-duration", type=float, default=None, metavar="S",
-                        help="stop later repetitions this long after their start unless their data ended them "
-                             "(default: fusion's own limit)")
+    parser.add_argument(
+        "--first-duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop repetition 1 this long after its start (default: on Enter)",
+    )
+    parser.add_argument(
+        "--max-duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop later repetitions this long after their start unless their data ended them "
+        "(default: fusion's own limit)",
+    )
     parser.add_argument("--json", action="store_true", help="print the table as a JSON list of rows")
-    parser.add_argument("--viz", type=port_number, nargs="?", const=DEFAULT_PORT, default=None, metavar="PORT",
-                        help=f"show the run live in Foxglove: laif viz on this machine, ws://localhost:PORT "
-                             f"(default {DEFAULT_PORT})")
-    parser.add_argument("--viz-config", type=Path, default=None, metavar="FILE",
-                        help="laif viz's settings (e.g. its camera; default its defaults)")
+    parser.add_argument(
+        "--viz",
+        type=port_number,
+        nargs="?",
+        const=DEFAULT_PORT,
+        default=None,
+        metavar="PORT",
+        help=f"show the run live in Foxglove: laif viz on this machine, ws://localhost:PORT (default {DEFAULT_PORT})",
+    )
+    parser.add_argument(
+        "--viz-config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="laif viz's settings (e.g. its camera; default its defaults)",
+    )
     connection.add_arguments(parser)
 
 
@@ -78,25 +109,42 @@ def main(args: argparse.Namespace) -> int:
     def progress(message: str) -> None:
         print(f"[{time.monotonic() - started:6.1f} s] {message}", file=sys.stderr, flush=True)
 
-    with launched(args.map, args.host, out, progress), viewed(args.viz, args.viz_config, cell, joined.zenoh, out,
-                                                              progress), \
-            open_session(joined.zenoh) as session, Bus(session, cell) as bus:
+    with (
+        launched(args.map, args.host, out, progress),
+        viewed(args.viz, args.viz_config, cell, joined.zenoh, out, progress),
+        open_session(joined.zenoh) as session,
+        Bus(session, cell) as bus,
+    ):
         operator = OperatorClient(bus, args.skill or "default")
         recorder = Recorder(bus)
         if args.skill is None:
             operator.skill = str(operator.status(FUSION).details.get("skill", "default"))
-        confirm_motion(operator, args.yes, "run interactively to confirm",
-                       "to the reference start configurations and the camera during each repetition? "
-                       "Workspace clear?", "experiment")
+        confirm_motion(
+            operator,
+            args.yes,
+            "run interactively to confirm",
+            "to the reference start configurations and the camera during each repetition? Workspace clear?",
+            "experiment",
+        )
         stop_requested = enter_stops()
-        logs = [run_repetition(f"{cell}/{operator.skill}", rep, operator, recorder,
-                               plan(rep, args.first_duration, args.max_duration), progress, stop_requested)
-                for rep in range(1, args.reps + 1)]
+        logs = [
+            run_repetition(
+                f"{cell}/{operator.skill}",
+                rep,
+                operator,
+                recorder,
+                plan(rep, args.first_duration, args.max_duration),
+                progress,
+                stop_requested,
+            )
+            for rep in range(1, args.reps + 1)
+        ]
     return report(out, cell, operator.skill, logs, args.json, progress)
 
 
-def report(out: Path, cell: str, skill: str, logs: list[RepetitionLog], as_json: bool,
-           progress: Callable[[str], None]) -> int:
+def report(
+    out: Path, cell: str, skill: str, logs: list[RepetitionLog], as_json: bool, progress: Callable[[str], None]
+) -> int:
     """The run's results: ``summary.json`` and the table (or ``--json``'s rows) first, then the figures.
 
     The figures come last because they can fail where the results cannot (a robot PC without the ``plots``
@@ -104,16 +152,19 @@ def report(out: Path, cell: str, skill: str, logs: list[RepetitionLog], as_json:
     rows = [repetition_row(skill, log, None, logs[:i]) for i, log in enumerate(logs)]
     fractions = [theorem1_fraction(a.record, b.record) for a, b in zip(logs, logs[1:], strict=False)]  # type: ignore[arg-type]
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps({"cell": cell, "skill": skill, "rows": rows,
-                                                  "theorem1_fraction_of_ticks": fractions}, indent=2))
+    (out / "summary.json").write_text(
+        json.dumps({"cell": cell, "skill": skill, "rows": rows, "theorem1_fraction_of_ticks": fractions}, indent=2)
+    )
     if as_json:
         print(json.dumps(rows))
     else:
         print(f"\n{cell}/{skill}")
         print(format_table(rows, COLUMNS))
         if fractions:
-            print("phases where the skill's uncertainty (det M; det P without the spread) fell from the previous repetition: "
-                  + ", ".join(f"{f:.1%}" for f in fractions))
+            print(
+                "phases where the skill's uncertainty (det M; det P without the spread) fell from the previous repetition: "
+                + ", ".join(f"{f:.1%}" for f in fractions)
+            )
     sys.stdout.flush()  # the results shown before the seconds the figures take
     try:
         figures = save_figures(out, skill, logs)
@@ -130,8 +181,11 @@ def report(out: Path, cell: str, skill: str, logs: list[RepetitionLog], as_json:
 def plan(rep: int, first_duration_s: float | None, max_duration_s: float | None) -> RepetitionPlan:
     joints = REFERENCE_STARTS[(rep - 1) % len(REFERENCE_STARTS)]
     if rep == 1:
-        ends = "press Enter when the demonstration is over" if first_duration_s is None else (
-            f"stops after {first_duration_s:g} s (or on Enter)")
+        ends = (
+            "press Enter when the demonstration is over"
+            if first_duration_s is None
+            else (f"stops after {first_duration_s:g} s (or on Enter)")
+        )
         return RepetitionPlan(joints, first_duration_s, f"demonstrate now; {ends}")
     return RepetitionPlan(joints, max_duration_s, "demonstrate now; it ends when the data says so (or on Enter)")
 
@@ -149,24 +203,33 @@ def enter_stops() -> threading.Event:
 
 
 @contextlib.contextmanager
-def viewed(port: int | None, config: Path | None, cell: str, zenoh_settings: ZenohSettings, out: Path,
-           progress: Callable[[str], None]) -> Iterator[None]:
+def viewed(
+    port: int | None,
+    config: Path | None,
+    cell: str,
+    zenoh_settings: ZenohSettings,
+    out: Path,
+    progress: Callable[[str], None],
+) -> Iterator[None]:
     """``laif viz`` on this machine for the run (nothing without ``--viz``); its log in the run folder."""
     if port is None:
         yield
         return
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "viz.log", "w") as log, \
-            Launcher(viz_host_map(out, cell, zenoh_settings, port, config), output=log) as launcher:
+    with (
+        open(out / "viz.log", "w") as log,
+        Launcher(viz_host_map(out, cell, zenoh_settings, port, config), output=log) as launcher,
+    ):
         launcher.wait_until_alive(timeout_s=30.0)
-        progress(f"live view on {viz_address('127.0.0.1', port)} (Foxglove: Open connection -> Foxglove "
-                 f"WebSocket; layout deploy/foxglove/laif.json)")
+        progress(
+            f"live view on {viz_address('127.0.0.1', port)} (Foxglove: Open connection -> Foxglove "
+            f"WebSocket; layout deploy/foxglove/laif.json)"
+        )
         yield
 
 
 @contextlib.contextmanager
-def launched(map_path: Path | None, host: str | None, out: Path,
-             progress: Callable[[str], None]) -> Iterator[None]:
+def launched(map_path: Path | None, host: str | None, out: Path, progress: Callable[[str], None]) -> Iterator[None]:
     """The host's services of the map for the run (nothing without ``--host``); their log in the run folder."""
     if host is None:
         yield
@@ -178,4 +241,3 @@ def launched(map_path: Path | None, host: str | None, out: Path,
         progress(f"starting the services of {host} ({', '.join(launcher.processes)})")
         launcher.wait_until_alive(timeout_s=60.0)
         yield
-

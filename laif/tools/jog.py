@@ -40,12 +40,18 @@ ANGULAR_PER_LINEAR = 4.0  # rad/s of rotation per m/s of translation at the same
 MAX_SPEED_M_S = 0.25
 # key -> (linear, angular) unit directions in the camera frame
 KEYS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
-    "w": ((0, 0, 1), (0, 0, 0)), "s": ((0, 0, -1), (0, 0, 0)),
-    "d": ((1, 0, 0), (0, 0, 0)), "a": ((-1, 0, 0), (0, 0, 0)),
-    "f": ((0, 1, 0), (0, 0, 0)), "r": ((0, -1, 0), (0, 0, 0)),
-    "k": ((0, 0, 0), (1, 0, 0)), "i": ((0, 0, 0), (-1, 0, 0)),
-    "l": ((0, 0, 0), (0, 1, 0)), "j": ((0, 0, 0), (0, -1, 0)),
-    "o": ((0, 0, 0), (0, 0, 1)), "u": ((0, 0, 0), (0, 0, -1)),
+    "w": ((0, 0, 1), (0, 0, 0)),
+    "s": ((0, 0, -1), (0, 0, 0)),
+    "d": ((1, 0, 0), (0, 0, 0)),
+    "a": ((-1, 0, 0), (0, 0, 0)),
+    "f": ((0, 1, 0), (0, 0, 0)),
+    "r": ((0, -1, 0), (0, 0, 0)),
+    "k": ((0, 0, 0), (1, 0, 0)),
+    "i": ((0, 0, 0), (-1, 0, 0)),
+    "l": ((0, 0, 0), (0, 1, 0)),
+    "j": ((0, 0, 0), (0, -1, 0)),
+    "o": ((0, 0, 0), (0, 0, 1)),
+    "u": ((0, 0, 0), (0, 0, -1)),
 }
 QUIT = {"q", "\x1b", "\x03"}
 
@@ -62,8 +68,9 @@ def world_twist(linear: FloatArray, angular: FloatArray, camera_quat_wxyz: Float
     return rotation @ linear, rotation @ angular
 
 
-def jog(client: OperatorClient, speed_m_s: float, stdin: TextIO | None = None,
-        clock: Callable[[], float] = time.monotonic) -> int:
+def jog(
+    client: OperatorClient, speed_m_s: float, stdin: TextIO | None = None, clock: Callable[[], float] = time.monotonic
+) -> int:
     """Run the interactive jog until the operator quits (see the module docstring)."""
     stream = stdin or sys.stdin
     if not stream.isatty():
@@ -103,17 +110,34 @@ def jog(client: OperatorClient, speed_m_s: float, stdin: TextIO | None = None,
                     until = 0.0
             state = client.latest_state()
             moving = now < until and state is not None
-            linear, angular = world_twist(*twist, np.array(state.camera_quat_wxyz)) if moving else (  # type: ignore[union-attr]
-                np.zeros(3), np.zeros(3))
-            publisher.put(CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base",
-                                             linear_m_s=tuple(linear.tolist()),  # type: ignore[arg-type]
-                                             angular_rad_s=tuple(angular.tolist())))  # type: ignore[arg-type]
-            where = "no robot state" if state is None else "camera at " + " ".join(
-                f"{x:+.3f}" for x in state.camera_position_m) + f" m, {state.mode}"
+            linear, angular = (
+                world_twist(*twist, np.array(state.camera_quat_wxyz))
+                if moving
+                else (  # type: ignore[union-attr]
+                    np.zeros(3),
+                    np.zeros(3),
+                )
+            )
+            publisher.put(
+                CameraTwistCommand(
+                    stamp_ns=time.time_ns(),
+                    frame_id="base",
+                    linear_m_s=tuple(linear.tolist()),  # type: ignore[arg-type]
+                    angular_rad_s=tuple(angular.tolist()),
+                )
+            )  # type: ignore[arg-type]
+            where = (
+                "no robot state"
+                if state is None
+                else "camera at " + " ".join(f"{x:+.3f}" for x in state.camera_position_m) + f" m, {state.mode}"
+            )
             show(f"speed {speed:.3f} m/s  {'MOVING' if moving else 'still '}  {where}")
     finally:
-        publisher.put(CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base", linear_m_s=(0.0, 0.0, 0.0),
-                                         angular_rad_s=(0.0, 0.0, 0.0)))
+        publisher.put(
+            CameraTwistCommand(
+                stamp_ns=time.time_ns(), frame_id="base", linear_m_s=(0.0, 0.0, 0.0), angular_rad_s=(0.0, 0.0, 0.0)
+            )
+        )
         termios.tcsetattr(descriptor, termios.TCSADRAIN, saved)
         sys.stdout.write("\n")
     return 0

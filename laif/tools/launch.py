@@ -19,10 +19,12 @@ LOGGER = logging.getLogger("laif.launch")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("map", type=Path, help="host map (TOML), e.g. deploy/sim.toml")
-    parser.add_argument("--host", default=None,
-                        help="run only this host's services (and its router); default: everything in the map")
-    parser.add_argument("--service", action="append", default=None, metavar="NAME",
-                        help="run only this service (repeatable)")
+    parser.add_argument(
+        "--host", default=None, help="run only this host's services (and its router); default: everything in the map"
+    )
+    parser.add_argument(
+        "--service", action="append", default=None, metavar="NAME", help="run only this service (repeatable)"
+    )
     parser.add_argument("--dry-run", action="store_true", help="validate the map, print what would run, and exit")
     parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 

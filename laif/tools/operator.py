@@ -42,8 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("target", nargs="*", help="move-to: 1, 2, 3 (a reference start), start, or q1 .. q6 (rad)")
     parser.add_argument("--skill", default=None, help="start/stop/abort: the skill (default: the fusion service's)")
     parser.add_argument("--yes", action="store_true", help="move-to: do not ask before moving a real robot")
-    parser.add_argument("--speed", type=float, default=None,
-                        help="move-to: speed scale (0, 1]; jog: linear speed, m/s (default 0.02)")
+    parser.add_argument(
+        "--speed", type=float, default=None, help="move-to: speed scale (0, 1]; jog: linear speed, m/s (default 0.02)"
+    )
     parser.add_argument("--json", action="store_true", help="status: print one JSON object")
     connection.add_arguments(parser)
 
@@ -62,8 +63,11 @@ def main(args: argparse.Namespace) -> int:
         if args.action in ("start", "stop", "abort"):
             if args.skill is None:
                 client.skill = str(client.status(FUSION).details.get("skill", "default"))
-            reply = {"start": client.start_repetition, "stop": client.stop_repetition,
-                     "abort": client.abort_repetition}[args.action]()
+            reply = {
+                "start": client.start_repetition,
+                "stop": client.stop_repetition,
+                "abort": client.abort_repetition,
+            }[args.action]()
             print(f"{reply.message} (skill {client.skill})")
             return 0
         if args.action in ("stop-robot", "resume"):
@@ -86,15 +90,22 @@ def joint_target(target: list[str]) -> tuple[float, ...] | None:
             return tuple(float(q) for q in target)
         except ValueError:
             pass
-    raise ConsoleError(f"move-to {' '.join(target) or '(nothing)'}: say 1, 2 or 3 (a reference start "
-                       "configuration), start (the bridge's own) or six joint angles in rad")
+    raise ConsoleError(
+        f"move-to {' '.join(target) or '(nothing)'}: say 1, 2 or 3 (a reference start "
+        "configuration), start (the bridge's own) or six joint angles in rad"
+    )
 
 
 def move_to(client: OperatorClient, target: list[str], yes: bool, speed_scale: float) -> int:
     joints = joint_target(target)
     where = "its start configuration" if joints is None else "(" + ", ".join(f"{q:.4f}" for q in joints) + ") rad"
-    confirm_motion(client, yes, "confirm the move interactively",
-                   f"to {where} at speed scale {speed_scale:g}? Keep the workspace clear.", "move-to")
+    confirm_motion(
+        client,
+        yes,
+        "confirm the move interactively",
+        f"to {where} at speed scale {speed_scale:g}? Keep the workspace clear.",
+        "move-to",
+    )
     client.move_to(joints, speed_scale=speed_scale)
     print(f"at {where}")
     return 0
@@ -125,31 +136,48 @@ def status_report(client: OperatorClient) -> dict[str, Any]:
     services: dict[str, Any] = {}
     for name in sorted(alive | set(statuses)):
         status = statuses.get(name)
-        services[name] = {"ready": name in alive} | ({} if status is None else {
-            "state": status.state, "version": status.version, "uptime_s": round(status.uptime_s, 1),
-            "counters": {k: v for k, v in sorted(status.counters.items()) if v}, "details": status.details})
+        services[name] = {"ready": name in alive} | (
+            {}
+            if status is None
+            else {
+                "state": status.state,
+                "version": status.version,
+                "uptime_s": round(status.uptime_s, 1),
+                "counters": {k: v for k, v in sorted(status.counters.items()) if v},
+                "details": status.details,
+            }
+        )
     robot: dict[str, Any] = {}
     deadline = time.monotonic() + STATE_WAIT_S
     while (state := client.latest_state()) is None and ROBOT_BRIDGE in alive and time.monotonic() < deadline:
         time.sleep(0.01)
     if state is not None:
-        robot = {"mode": state.mode, "joints_rad": list(state.joint_positions_rad),
-                 "camera_position_m": list(state.camera_position_m)}
+        robot = {
+            "mode": state.mode,
+            "joints_rad": list(state.joint_positions_rad),
+            "camera_position_m": list(state.camera_position_m),
+        }
     bridge = statuses.get(ROBOT_BRIDGE)
     if bridge is not None:
         robot["backend"] = bridge.settings.get("backend", {}).get("type")
         robot["limits"] = bridge.settings.get("limits", {})
     fusion = statuses.get(FUSION)
     clock = {} if fusion is None else fusion.details.get("clock_offsets", {})
-    return {"cell": client.cell, "services": services, "robot": robot, "clock_offsets": clock,
-            "alive_key": keys.ALIVE.pattern(client.cell)}
+    return {
+        "cell": client.cell,
+        "services": services,
+        "robot": robot,
+        "clock_offsets": clock,
+        "alive_key": keys.ALIVE.pattern(client.cell),
+    }
 
 
 def format_status(report: dict[str, Any]) -> str:
     lines = [f"cell {report['cell']}"]
     if not report["services"]:
-        lines.append(f"  no service answers (liveliness {report['alive_key']}): is the router reachable and the "
-                     "cell right?")
+        lines.append(
+            f"  no service answers (liveliness {report['alive_key']}): is the router reachable and the cell right?"
+        )
     for name, service in report["services"].items():
         head = f"  {name:14s} {'ready' if service['ready'] else 'NOT READY':9s} {service.get('state', '-'):9s}"
         if "uptime_s" in service:
@@ -160,8 +188,9 @@ def format_status(report: dict[str, Any]) -> str:
             lines.append("      " + ", ".join(f"{k} {v}" for k, v in counters.items()))
         scalars = {k: v for k, v in service.get("details", {}).items() if isinstance(v, (int, float, str, bool))}
         if scalars:
-            lines.append("      " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
-                                              for k, v in scalars.items()))
+            lines.append(
+                "      " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in scalars.items())
+            )
     robot = report["robot"]
     if robot:
         lines.append(f"  robot: {robot.get('backend', '?')} backend, mode {robot.get('mode', '?')}")

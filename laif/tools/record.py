@@ -46,22 +46,41 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", type=Path, default=None, help="the recording to write (.mcap)")
     connection.add_arguments(parser)  # --cell: laif/<cell>/** ('*': every cell); default the map's, else the
     # only cell alive on the router
-    parser.add_argument("--keys", nargs="+", metavar="KEYEXPR", default=None,
-                        help="key expressions to record instead of laif/<cell>/**")
+    parser.add_argument(
+        "--keys", nargs="+", metavar="KEYEXPR", default=None, help="key expressions to record instead of laif/<cell>/**"
+    )
     parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
-    parser.add_argument("--chunk-size", type=int, default=1024 * 1024, metavar="BYTES",
-                        help="uncompressed bytes per chunk (default 1 MiB)")
-    parser.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
-                        help="write the open chunk at least this often: at most this much is lost in a crash")
+    parser.add_argument(
+        "--chunk-size",
+        type=int,
+        default=1024 * 1024,
+        metavar="BYTES",
+        help="uncompressed bytes per chunk (default 1 MiB)",
+    )
+    parser.add_argument(
+        "--flush-interval",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="write the open chunk at least this often: at most this much is lost in a crash",
+    )
     parser.add_argument("--fsync", action="store_true", help="fsync at every flush (survives power loss too)")
-    parser.add_argument("--unknown", choices=("record", "skip"), default="record",
-                        help="keys not in the registry: record raw JSON (default) or skip")
-    parser.add_argument("--no-queries", action="store_true",
-                        help="do not query the services' statuses and stored models")
+    parser.add_argument(
+        "--unknown",
+        choices=("record", "skip"),
+        default="record",
+        help="keys not in the registry: record raw JSON (default) or skip",
+    )
+    parser.add_argument(
+        "--no-queries", action="store_true", help="do not query the services' statuses and stored models"
+    )
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this long")
     parser.add_argument("--force", action="store_true", help="overwrite an existing recording")
-    parser.add_argument("--foxglove", action="store_true",
-                        help="also write the Foxglove scene channels live (the file opens as a 3-D scene)")
+    parser.add_argument(
+        "--foxglove",
+        action="store_true",
+        help="also write the Foxglove scene channels live (the file opens as a 3-D scene)",
+    )
     sub = parser.add_subparsers(dest="action", metavar="ACTION")
     info = sub.add_parser("info", help="channels, counts, durations and damage of a recording")
     info.add_argument("file", type=Path)
@@ -69,12 +88,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     repair = sub.add_parser("repair", help="rewrite what can be read of a damaged recording as a complete MCAP")
     repair.add_argument("file", type=Path)
     repair.add_argument("-o", "--output", dest="repaired", type=Path, required=True)
-    export = sub.add_parser("export-foxglove", help="a copy of a recording with the Foxglove scene channels added "
-                                                    "(3-D view, det P plots, image, events; laif.viz.export)")
+    export = sub.add_parser(
+        "export-foxglove",
+        help="a copy of a recording with the Foxglove scene channels added "
+        "(3-D view, det P plots, image, events; laif.viz.export)",
+    )
     export.add_argument("file", type=Path)
     export.add_argument("-o", "--output", dest="exported", type=Path, required=True)
-    export.add_argument("--camera", dest="export_camera", default=None,
-                        help="the camera whose observations are drawn (default: every camera's)")
+    export.add_argument(
+        "--camera",
+        dest="export_camera",
+        default=None,
+        help="the camera whose observations are drawn (default: every camera's)",
+    )
     frames = sub.add_parser("frames", help="write video/image frames as CompressedImage messages (mcap source)")
     frames.add_argument("source", type=Path, help="video file, image, or folder of images")
     frames.add_argument("-o", "--output", dest="frames_output", type=Path, required=True)
@@ -84,8 +110,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     frames.add_argument("--quality", type=int, default=90, help="JPEG quality")
     frames.add_argument("--fps", type=float, default=None, help="frame rate of the stamps (default: the video's)")
     frames.add_argument("--max-frames", type=int, default=None)
-    frames.add_argument("--depth", default=None,
-                        help="constant depth in metres, or 16-bit depth image(s) in mm aligned to the frames")
+    frames.add_argument(
+        "--depth", default=None, help="constant depth in metres, or 16-bit depth image(s) in mm aligned to the frames"
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -114,14 +141,25 @@ def record_main(args: argparse.Namespace) -> int:
     try:
         with open_session(joined.zenoh) as session:
             cell = joined.cell if joined.cell is not None else recorded_cell(session)
-            recorder = McapRecorder(session, args.output, cell, args.keys, args.compression, args.chunk_size,
-                                    args.flush_interval, args.fsync, args.unknown, not args.no_queries,
-                                    foxglove=args.foxglove)
+            recorder = McapRecorder(
+                session,
+                args.output,
+                cell,
+                args.keys,
+                args.compression,
+                args.chunk_size,
+                args.flush_interval,
+                args.fsync,
+                args.unknown,
+                not args.no_queries,
+                foxglove=args.foxglove,
+            )
             recorder.start()
             deadline = None if args.duration is None else time.monotonic() + args.duration
             try:
-                while not recorder.failed and not stop.wait(0.5 if deadline is None else
-                                                            max(0.0, min(0.5, deadline - time.monotonic()))):
+                while not recorder.failed and not stop.wait(
+                    0.5 if deadline is None else max(0.0, min(0.5, deadline - time.monotonic()))
+                ):
                     if deadline is not None and time.monotonic() >= deadline:
                         break
             finally:
@@ -150,20 +188,26 @@ def info_main(args: argparse.Namespace) -> int:
 
 
 def format_info(summary: dict[str, Any]) -> str:
-    lines = [f"{summary['file']}: {summary['messages']} messages, {summary['duration_s']:.3f} s, "
-             f"{summary['bytes'] / 1e6:.2f} MB, " + ("complete" if summary["complete"] else "DAMAGED / not closed")]
+    lines = [
+        f"{summary['file']}: {summary['messages']} messages, {summary['duration_s']:.3f} s, "
+        f"{summary['bytes'] / 1e6:.2f} MB, " + ("complete" if summary["complete"] else "DAMAGED / not closed")
+    ]
     recording = summary["recording"]
     if recording:
-        lines.append(f"  recorded by {recording.get('software', '?')} {recording.get('version', '?')} "
-                     f"(cell {recording.get('cell', '?')}, keys {recording.get('keys', '?')})")
+        lines.append(
+            f"  recorded by {recording.get('software', '?')} {recording.get('version', '?')} "
+            f"(cell {recording.get('cell', '?')}, keys {recording.get('keys', '?')})"
+        )
     if summary["services"]:
         lines.append(f"  service settings recorded: {', '.join(summary['services'])}")
     width = max((len(c["topic"]) for c in summary["channels"]), default=10)
     for channel in summary["channels"]:
         rate = f"{channel['rate_hz']:8.1f} Hz" if channel["rate_hz"] else "        - "
-        lines.append(f"  {channel['topic']:{width}s}  {channel['messages']:8d} msgs  {rate}  "
-                     f"{channel['duration_s']:8.3f} s  {channel['schema'] or '(no schema)'}"
-                     + ("  [reply]" if channel["kind"] == "reply" else ""))
+        lines.append(
+            f"  {channel['topic']:{width}s}  {channel['messages']:8d} msgs  {rate}  "
+            f"{channel['duration_s']:8.3f} s  {channel['schema'] or '(no schema)'}"
+            + ("  [reply]" if channel["kind"] == "reply" else "")
+        )
     if summary["attachments"]:
         lines.append(f"  attachments: {', '.join(summary['attachments'])}")
     for problem in summary["problems"]:
@@ -188,8 +232,10 @@ def export_main(args: argparse.Namespace) -> int:
     result = export_foxglove(args.file, args.exported, camera=args.export_camera)
     for problem in result["problems"]:
         print(f"recovered around: {problem}")
-    print(f"wrote {result['messages']} recorded and {result['scene_messages']} scene messages to {args.exported} "
-          f"in {time.monotonic() - started:.1f} s; open it in Foxglove with the layout deploy/foxglove/laif.json")
+    print(
+        f"wrote {result['messages']} recorded and {result['scene_messages']} scene messages to {args.exported} "
+        f"in {time.monotonic() - started:.1f} s; open it in Foxglove with the layout deploy/foxglove/laif.json"
+    )
     return 0
 
 
@@ -202,7 +248,16 @@ def frames_main(args: argparse.Namespace) -> int:
             depth = float(args.depth)
         except ValueError:
             depth = Path(args.depth)
-    count = write_frames(args.source, args.frames_output, args.frames_cell, args.camera, args.format, args.quality,
-                         args.fps, args.max_frames, depth)
+    count = write_frames(
+        args.source,
+        args.frames_output,
+        args.frames_cell,
+        args.camera,
+        args.format,
+        args.quality,
+        args.fps,
+        args.max_frames,
+        depth,
+    )
     print(f"wrote {count} frames to {args.frames_output}")
     return 0

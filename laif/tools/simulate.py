@@ -27,25 +27,48 @@ COLUMNS = ["rep", "mean_det_P", "max_det_P", "rms_error_m", "nees_mean", "sensor
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", default="paper3d", choices=["paper2d", "paper3d"])
-    parser.add_argument("--reps", type=positive_int, default=None,
-                        help="repetitions, at least 1 (default: 10 for paper2d, 3 for paper3d)")
+    parser.add_argument(
+        "--reps",
+        type=positive_int,
+        default=None,
+        help="repetitions, at least 1 (default: 10 for paper2d, 3 for paper3d)",
+    )
     parser.add_argument("--passive", action="store_true", help="fixed sensor instead of the active one")
-    parser.add_argument("--paper", action="store_true",
-                        help="the paper's options: eq. (11) gradient of det P with its gain, Q = previous P")
+    parser.add_argument(
+        "--paper",
+        action="store_true",
+        help="the paper's options: eq. (11) gradient of det P with its gain, Q = previous P",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--noise", choices=["on", "off"], default="on", help="paper2d: the measurement noise burst")
     parser.add_argument("--experiment", choices=[*EXPERIMENTS, "both"], default="both", help="paper3d experiment")
-    parser.add_argument("--human", choices=["same", "variable"], default="same",
-                        help="paper3d: the person repeats at the same pace, or varies (pace, start, warp, "
-                             "a few mm of path, tremor; seeded)")
-    parser.add_argument("--human-file", type=Path, default=None,
-                        help="paper3d: play back recorded demonstrations (CSV or NPY of t_s, x_m, y_m, z_m"
-                             "[, repetition])")
-    parser.add_argument("--human-param", action="append", default=[], metavar="NAME=VALUE",
-                        help="paper3d: one setting of the simulated human, e.g. pace_min=0.6 (repeatable)")
-    parser.add_argument("--align", choices=["on", "off"], default=None,
-                        help="paper3d: align each repetition to the model in phase (on, the lab's default) or fuse "
-                             "it on the clock (off, the paper's; the default with --paper)")
+    parser.add_argument(
+        "--human",
+        choices=["same", "variable"],
+        default="same",
+        help="paper3d: the person repeats at the same pace, or varies (pace, start, warp, "
+        "a few mm of path, tremor; seeded)",
+    )
+    parser.add_argument(
+        "--human-file",
+        type=Path,
+        default=None,
+        help="paper3d: play back recorded demonstrations (CSV or NPY of t_s, x_m, y_m, z_m[, repetition])",
+    )
+    parser.add_argument(
+        "--human-param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="paper3d: one setting of the simulated human, e.g. pace_min=0.6 (repeatable)",
+    )
+    parser.add_argument(
+        "--align",
+        choices=["on", "off"],
+        default=None,
+        help="paper3d: align each repetition to the model in phase (on, the lab's default) or fuse "
+        "it on the clock (off, the paper's; the default with --paper)",
+    )
     parser.add_argument("--json", action="store_true", help="print a JSON list of per-repetition objects")
 
 
@@ -65,9 +88,16 @@ def simulate(args: argparse.Namespace) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     for experiment in experiments:
         for rep in simulate_paper3d(3 if args.reps is None else args.reps, experiment, settings3d, active, args.seed):
-            rows.append({"experiment": experiment, **rep.report.as_dict(),
-                         "rms_error_occluded_m": rep.rms_error_occluded_m, "goal_error_m": rep.goal_error_m,
-                         "duration_s": rep.t_s[-1], "end": rep.end_reason})
+            rows.append(
+                {
+                    "experiment": experiment,
+                    **rep.report.as_dict(),
+                    "rms_error_occluded_m": rep.rms_error_occluded_m,
+                    "goal_error_m": rep.goal_error_m,
+                    "duration_s": rep.t_s[-1],
+                    "end": rep.end_reason,
+                }
+            )
     return rows
 
 
@@ -79,8 +109,7 @@ def human_settings(args: argparse.Namespace) -> HumanSettings:
     SettingsError
         Naming the parameter that is malformed, unknown or out of range.
     """
-    values: dict[str, Any] = {"kind": "playback" if args.human_file else args.human,
-                              "playback_file": args.human_file}
+    values: dict[str, Any] = {"kind": "playback" if args.human_file else args.human, "playback_file": args.human_file}
     for item in args.human_param:
         name, separator, value = item.partition("=")
         if not separator:

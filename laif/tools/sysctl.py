@@ -43,8 +43,9 @@ def read_sysctl_conf(path: Path) -> dict[str, int]:
         except ValueError:
             raise SettingsError(f"{where}: setting {name} = {value!r} is not an integer") from None
         if settings[name] not in accepted:
-            raise SettingsError(f"{where}: setting {name} = {settings[name]} is outside "
-                                f"{accepted.start}..{accepted.stop - 1}")
+            raise SettingsError(
+                f"{where}: setting {name} = {settings[name]} is outside {accepted.start}..{accepted.stop - 1}"
+            )
     return settings
 
 

@@ -26,8 +26,13 @@ _CLOSED = re.compile(r"^Connection closed by client (?P<client>\S+)$")
 _UNREGISTERED = re.compile(r"^Unregistered client (?P<client>\S+)$")
 #: What tungstenite (the SDK's WebSocket library) and the OS say when the peer's end is gone: a connection
 #: ended without a close frame, reset by the peer, a write to a closed socket, and its own refusals after that.
-PEER_GONE = ("Connection reset without closing handshake", "Connection reset by peer", "Broken pipe",
-             "Trying to work with closed connection", "Sending after closing is not allowed")
+PEER_GONE = (
+    "Connection reset without closing handshake",
+    "Connection reset by peer",
+    "Broken pipe",
+    "Trying to work with closed connection",
+    "Sending after closing is not allowed",
+)
 
 
 @dataclass

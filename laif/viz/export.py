@@ -39,8 +39,9 @@ class SceneChannels:
     right for the usual single eye-in-hand camera).
     """
 
-    def __init__(self, writer: RecordingWriter, settings: SceneSettings | None = None,
-                 camera: str | None = None) -> None:
+    def __init__(
+        self, writer: RecordingWriter, settings: SceneSettings | None = None, camera: str | None = None
+    ) -> None:
         self.writer = writer
         self.scene = Scene(settings)
         self.camera = camera
@@ -54,15 +55,22 @@ class SceneChannels:
         for out in self.scene.on_message(message):
             if out.topic not in self._registered:
                 schema = schema_of(out.topic)
-                self.writer.copy_channel(out.topic.topic, message_encoding(out.topic), schema.name, schema.encoding,
-                                         schema.data, {"laif.kind": VIZ_KIND})
+                self.writer.copy_channel(
+                    out.topic.topic,
+                    message_encoding(out.topic),
+                    schema.name,
+                    schema.encoding,
+                    schema.data,
+                    {"laif.kind": VIZ_KIND},
+                )
                 self._registered.add(out.topic)
             self.writer.write(out.topic.topic, out.data, log_time_ns, out.stamp_ns)
             self.written += 1
 
 
-def export_foxglove(source: Path | str, output: Path | str, settings: SceneSettings | None = None,
-                    camera: str | None = None) -> dict[str, Any]:
+def export_foxglove(
+    source: Path | str, output: Path | str, settings: SceneSettings | None = None, camera: str | None = None
+) -> dict[str, Any]:
     """Copy ``source`` into ``output`` with the scene channels added; returns the counts.
 
     A recording that already has scene channels (recorded with ``--foxglove``)

@@ -21,24 +21,37 @@ DEFAULT_PORT = 8765
 def viz_service(port: int, config: Path | None = None, env: dict[str, str] | None = None) -> dict[str, object]:
     """The host-map entry of ``laif viz`` serving on ``port`` (its settings file ``config``, extra ``env``)."""
     service: dict[str, object] = {
-        "name": "viz", "command": ["laif", "viz"],
+        "name": "viz",
+        "command": ["laif", "viz"],
         # It imports foxglove-sdk and pinocchio before it serves: an exit before it is alive is a start failure,
         # reported with its last output (a busy port names viz.port).
         "startup_grace_s": 20.0,
-        "env": {"LAIF_VIZ__PORT": str(port), **(env or {})}}
+        "env": {"LAIF_VIZ__PORT": str(port), **(env or {})},
+    }
     if config is not None:
         service["config"] = str(config.resolve())
     return service
 
 
-def viz_host_map(folder: Path, cell: str, zenoh_settings: ZenohSettings, port: int, config: Path | None = None,
-                 host: str = "127.0.0.1") -> Path:
+def viz_host_map(
+    folder: Path,
+    cell: str,
+    zenoh_settings: ZenohSettings,
+    port: int,
+    config: Path | None = None,
+    host: str = "127.0.0.1",
+) -> Path:
     """Write ``folder/viz.toml``: ``laif viz`` on ``cell`` at ``ws://host:port``, its settings file ``config``
     (its defaults without one) with the cell, the Zenoh connection, the host and the port overriding it."""
-    service = {**viz_service(port, config, {"LAIF_VIZ__CELL": cell, "LAIF_VIZ__HOST": host,
-                                            "LAIF_VIZ__ZENOH": zenoh_settings.model_dump_json()}), "restart": "no"}
-    document = {"cell": cell, "zenoh": zenoh_settings.model_dump(mode="json", exclude_none=True),
-                "service": [service]}
+    service = {
+        **viz_service(
+            port,
+            config,
+            {"LAIF_VIZ__CELL": cell, "LAIF_VIZ__HOST": host, "LAIF_VIZ__ZENOH": zenoh_settings.model_dump_json()},
+        ),
+        "restart": "no",
+    }
+    document = {"cell": cell, "zenoh": zenoh_settings.model_dump(mode="json", exclude_none=True), "service": [service]}
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "viz.toml"
     path.write_text(tomli_w.dumps(document))

@@ -35,12 +35,12 @@ def main(args: argparse.Namespace) -> int:
     settings = load_settings(VizSettings, VizService.name, args.config)
     configure_logging(settings.log_level)
     joined = connection.resolve(args, own=settings.zenoh)
-    cell = joined.cell if joined.cell is not None else (settings.cell if "cell" in settings.model_fields_set
-                                                         else None)
+    cell = joined.cell if joined.cell is not None else (settings.cell if "cell" in settings.model_fields_set else None)
     if cell is None:
         with open_session(joined.zenoh) as session:
             cell = connection.only_alive_cell(session, "show")
         logging.getLogger("laif.viz").info("showing cell %s (the only one alive on the router)", cell)
     # Only --cell can be invalid here: a map's cell, the settings' and the router's are key chunks already.
-    return run_service(VizService, override_settings(settings, VizService.name, "--cell", cell=cell,
-                                                     zenoh=joined.zenoh))
+    return run_service(
+        VizService, override_settings(settings, VizService.name, "--cell", cell=cell, zenoh=joined.zenoh)
+    )

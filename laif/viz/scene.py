@@ -80,8 +80,10 @@ class SceneSettings(BaseModel):
     sigma_scale: float = Field(default=2.0, gt=0, description="Ellipsoids at this many standard deviations.")
     trail_period_s: float = Field(default=0.5, gt=0, description="A P ellipsoid is left on the path this often.")
     max_ellipsoid_m: float = Field(
-        default=0.5, gt=0,
-        description="Ellipsoid axes longer than this are drawn at this length (repetition 1's Q is 100 m wide).")
+        default=0.5,
+        gt=0,
+        description="Ellipsoid axes longer than this are drawn at this length (repetition 1's Q is 100 m wide).",
+    )
     transforms_hz: float = Field(default=30.0, gt=0)
     paths_hz: float = Field(default=5.0, gt=0)
     ellipsoids_hz: float = Field(default=10.0, gt=0)
@@ -89,8 +91,9 @@ class SceneSettings(BaseModel):
     image_hz: float = Field(default=5.0, gt=0)
     calibration_period_s: float = Field(default=1.0, gt=0)
     robot_period_s: float = Field(default=1.0, gt=0)
-    camera_model: CovarianceSettings = Field(default_factory=CovarianceSettings,
-                                             description="The measurement noise model (as fusion's).")
+    camera_model: CovarianceSettings = Field(
+        default_factory=CovarianceSettings, description="The measurement noise model (as fusion's)."
+    )
 
 
 class VizMetrics(BaseModel):
@@ -124,8 +127,11 @@ class VizMessage:
 def schema_of(topic: VizTopic) -> Schema:
     """The Foxglove schema of a channel: the SDK's protobuf schema, or :class:`VizMetrics`' JSON schema."""
     if topic is topics.METRICS:
-        return Schema(name=topic.schema, encoding="jsonschema",
-                      data=json.dumps(VizMetrics.model_json_schema(), separators=(",", ":")).encode())
+        return Schema(
+            name=topic.schema,
+            encoding="jsonschema",
+            data=json.dumps(VizMetrics.model_json_schema(), separators=(",", ":")).encode(),
+        )
     return getattr(fg, topic.schema.removeprefix("foxglove.")).get_schema()
 
 
@@ -176,12 +182,13 @@ def ellipsoid_axes(covariance: FloatArray, sigma_scale: float, max_length_m: flo
     return vectors, np.minimum(diameters, max_length_m)
 
 
-def ellipsoid(center: FloatArray, covariance: FloatArray, color: fg.Color, settings: SceneSettings) -> fg.SpherePrimitive:
-    rotation, diameters = ellipsoid_axes(np.asarray(covariance, dtype=float), settings.sigma_scale,
-                                         settings.max_ellipsoid_m)
-    return fg.SpherePrimitive(pose=pose(center, rotation),
-                              size=vector3(diameters),
-                              color=color)
+def ellipsoid(
+    center: FloatArray, covariance: FloatArray, color: fg.Color, settings: SceneSettings
+) -> fg.SpherePrimitive:
+    rotation, diameters = ellipsoid_axes(
+        np.asarray(covariance, dtype=float), settings.sigma_scale, settings.max_ellipsoid_m
+    )
+    return fg.SpherePrimitive(pose=pose(center, rotation), size=vector3(diameters), color=color)
 
 
 def cylinder_between(start: FloatArray, end: FloatArray, diameter_m: float, color: fg.Color) -> fg.CylinderPrimitive:
@@ -194,19 +201,33 @@ def cylinder_between(start: FloatArray, end: FloatArray, diameter_m: float, colo
     x = np.cross(helper, z)
     x /= np.linalg.norm(x)
     rotation = np.column_stack([x, np.cross(z, x), z])
-    return fg.CylinderPrimitive(pose=pose(0.5 * (start + end), rotation),
-                                size=fg.Vector3(x=diameter_m, y=diameter_m, z=max(length, 1e-3)), color=color)
+    return fg.CylinderPrimitive(
+        pose=pose(0.5 * (start + end), rotation),
+        size=fg.Vector3(x=diameter_m, y=diameter_m, z=max(length, 1e-3)),
+        color=color,
+    )
 
 
 def line_strip(points: list[fg.Point3], color: fg.Color, thickness_px: float = 3.0) -> fg.LinePrimitive:
-    return fg.LinePrimitive(type=fg.LinePrimitiveLineType.LineStrip, pose=pose(np.zeros(3)), thickness=thickness_px,
-                            scale_invariant=True, points=points, color=color)
+    return fg.LinePrimitive(
+        type=fg.LinePrimitiveLineType.LineStrip,
+        pose=pose(np.zeros(3)),
+        thickness=thickness_px,
+        scale_invariant=True,
+        points=points,
+        color=color,
+    )
 
 
 def transform(stamp_ns: int, parent: str, child: str, placement: pin.SE3) -> fg.FrameTransform:
     """The parent-from-child ``placement`` as a Foxglove transform."""
-    return fg.FrameTransform(timestamp=timestamp(stamp_ns), parent_frame_id=parent, child_frame_id=child,
-                             translation=vector3(placement.translation), rotation=quaternion(placement.rotation))
+    return fg.FrameTransform(
+        timestamp=timestamp(stamp_ns),
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=vector3(placement.translation),
+        rotation=quaternion(placement.rotation),
+    )
 
 
 def color(r: float, g: float, b: float, a: float = 1.0) -> fg.Color:
@@ -214,8 +235,14 @@ def color(r: float, g: float, b: float, a: float = 1.0) -> fg.Color:
 
 
 # Colours as in the figures: fused paths by repetition, the model dashed grey there.
-REPETITION_COLORS = ((0.12, 0.47, 0.71), (1.0, 0.50, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16),
-                     (0.58, 0.40, 0.74), (0.55, 0.34, 0.29))
+REPETITION_COLORS = (
+    (0.12, 0.47, 0.71),
+    (1.0, 0.50, 0.05),
+    (0.17, 0.63, 0.17),
+    (0.84, 0.15, 0.16),
+    (0.58, 0.40, 0.74),
+    (0.55, 0.34, 0.29),
+)
 MODEL_COLOR = color(0.5, 0.5, 0.5)
 TRUTH_COLOR = color(0.0, 0.0, 0.0, 0.6)
 P_COLOR = color(0.12, 0.47, 0.71, 0.45)
@@ -230,8 +257,14 @@ def repetition_color(repetition: int, alpha: float = 1.0) -> fg.Color:
     return color(r, g, b, alpha)
 
 
-def entity(stamp_ns: int, entity_id: str, frame_id: str = BASE_FRAME, lifetime_s: float = 0.0,
-           frame_locked: bool = False, **primitives: Any) -> fg.SceneEntity:
+def entity(
+    stamp_ns: int,
+    entity_id: str,
+    frame_id: str = BASE_FRAME,
+    lifetime_s: float = 0.0,
+    frame_locked: bool = False,
+    **primitives: Any,
+) -> fg.SceneEntity:
     """A scene entity (``lifetime_s`` 0: until replaced).
 
     ``frame_locked``: it moves with its frame (the robot's links); otherwise
@@ -239,8 +272,14 @@ def entity(stamp_ns: int, entity_id: str, frame_id: str = BASE_FRAME, lifetime_s
     an occluder seen from the camera at capture).
     """
     lifetime = fg.Duration(sec=int(lifetime_s), nsec=int(round((lifetime_s % 1.0) * 1e9)))
-    return fg.SceneEntity(timestamp=timestamp(stamp_ns), frame_id=frame_id, id=entity_id, lifetime=lifetime,
-                          frame_locked=frame_locked, **primitives)
+    return fg.SceneEntity(
+        timestamp=timestamp(stamp_ns),
+        frame_id=frame_id,
+        id=entity_id,
+        lifetime=lifetime,
+        frame_locked=frame_locked,
+        **primitives,
+    )
 
 
 # -- the robot ---------------------------------------------------------------------------------------
@@ -268,8 +307,9 @@ class RobotDrawing:
         links = []
         for index, name in enumerate(joints):
             after = model.jointPlacements[index + 2] if index + 2 < model.njoints else flange
-            links.append(Link(name, BASE_FRAME if index == 0 else joints[index - 1],
-                              np.array(after.translation, dtype=float)))
+            links.append(
+                Link(name, BASE_FRAME if index == 0 else joints[index - 1], np.array(after.translation, dtype=float))
+            )
         self.links: tuple[Link, ...] = tuple(links)
 
     def transforms(self, state: RobotState) -> fg.FrameTransforms:
@@ -277,21 +317,32 @@ class RobotDrawing:
         stamp = state.stamp_ns
         placements = self._kinematics.link_placements(state.joint_positions_rad)
         # strict=False: the six joints' links; the last placement (joint6 -> flange) is the next line's.
-        out = [transform(stamp, link.parent, link.frame, placement) for link, placement in zip(self.links, placements, strict=False)]
+        out = [
+            transform(stamp, link.parent, link.frame, placement)
+            for link, placement in zip(self.links, placements, strict=False)
+        ]
         out.append(transform(stamp, self.links[-1].frame, FLANGE_FRAME, placements[-1]))
         world_from_flange = pin.SE3.Identity()
         for placement in placements:
             world_from_flange = world_from_flange * placement
-        world_from_camera = pin.SE3(quat_wxyz_to_matrix(np.array(state.camera_quat_wxyz, dtype=float)),
-                                    np.array(state.camera_position_m, dtype=float))
+        world_from_camera = pin.SE3(
+            quat_wxyz_to_matrix(np.array(state.camera_quat_wxyz, dtype=float)),
+            np.array(state.camera_position_m, dtype=float),
+        )
         out.append(transform(stamp, FLANGE_FRAME, CAMERA_FRAME, world_from_flange.actInv(world_from_camera)))
         return fg.FrameTransforms(transforms=out)
 
     def primitives(self, stamp_ns: int) -> fg.SceneUpdate:
-        entities = [entity(stamp_ns, f"link/{link.frame}", link.frame, frame_locked=True,
-                           cylinders=[cylinder_between(np.zeros(3), link.end_in_frame, self.LINK_DIAMETER_M,
-                                                       LINK_COLOR)])
-                    for link in self.links]
+        entities = [
+            entity(
+                stamp_ns,
+                f"link/{link.frame}",
+                link.frame,
+                frame_locked=True,
+                cylinders=[cylinder_between(np.zeros(3), link.end_in_frame, self.LINK_DIAMETER_M, LINK_COLOR)],
+            )
+            for link in self.links
+        ]
         return fg.SceneUpdate(entities=entities)
 
 
@@ -335,10 +386,15 @@ class Scene:
         self.settings = settings or SceneSettings()
         self._robot = RobotDrawing(kinematics)
         s = self.settings
-        self._rates = {topics.TRANSFORMS: _Rate(s.transforms_hz), topics.PATHS: _Rate(s.paths_hz),
-                       topics.ELLIPSOIDS: _Rate(s.ellipsoids_hz), topics.OCCLUDER: _Rate(s.occluder_hz),
-                       topics.IMAGE: _Rate(s.image_hz), topics.CALIBRATION: _Rate(1.0 / s.calibration_period_s),
-                       topics.ROBOT: _Rate(1.0 / s.robot_period_s)}
+        self._rates = {
+            topics.TRANSFORMS: _Rate(s.transforms_hz),
+            topics.PATHS: _Rate(s.paths_hz),
+            topics.ELLIPSOIDS: _Rate(s.ellipsoids_hz),
+            topics.OCCLUDER: _Rate(s.occluder_hz),
+            topics.IMAGE: _Rate(s.image_hz),
+            topics.CALIBRATION: _Rate(1.0 / s.calibration_period_s),
+            topics.ROBOT: _Rate(1.0 / s.robot_period_s),
+        }
         self._repetitions: dict[int, _RepetitionView] = {}
         self._models: dict[tuple[str, int], list[fg.Point3]] = {}
         self._truth: deque[GroundTruthPoint] = deque(maxlen=self.TRUTH_WINDOW)
@@ -347,9 +403,14 @@ class Scene:
         self._sigma: tuple[int, FloatArray, FloatArray] | None = None
         self._image_width: int | None = None
         self._handlers: dict[type[Message], Callable[[Any], list[VizMessage]]] = {
-            RobotState: self.on_robot_state, FusionEstimate: self.on_estimate,
-            FingertipObservation: self.on_observation, GroundTruthPoint: self.on_ground_truth,
-            RepetitionEvent: self.on_event, ModelRecord: self.on_model, CompressedImage: self.on_preview}
+            RobotState: self.on_robot_state,
+            FusionEstimate: self.on_estimate,
+            FingertipObservation: self.on_observation,
+            GroundTruthPoint: self.on_ground_truth,
+            RepetitionEvent: self.on_event,
+            ModelRecord: self.on_model,
+            CompressedImage: self.on_preview,
+        }
 
     # -- dispatch ----------------------------------------------------------------------------------
 
@@ -391,8 +452,15 @@ class Scene:
         boxes = [b for b in observation.occluder_boxes if b.depth_m is not None]
         if boxes and self._due(topics.OCCLUDER, stamp):
             spheres = [occluder_primitive(box, observation) for box in boxes]
-            out.append(self._out(topics.OCCLUDER, fg.SceneUpdate(
-                entities=[entity(stamp, "occluders", CAMERA_FRAME, lifetime_s=1.0, spheres=spheres)]), stamp))
+            out.append(
+                self._out(
+                    topics.OCCLUDER,
+                    fg.SceneUpdate(
+                        entities=[entity(stamp, "occluders", CAMERA_FRAME, lifetime_s=1.0, spheres=spheres)]
+                    ),
+                    stamp,
+                )
+            )
         return out
 
     def on_ground_truth(self, truth: GroundTruthPoint) -> list[VizMessage]:
@@ -419,8 +487,15 @@ class Scene:
             return []
         data = base64.b64decode(image.data)
         self._image_width = image_width(data, image.format) or self._image_width
-        return [self._out(topics.IMAGE, fg.CompressedImage(timestamp=timestamp(image.stamp_ns), frame_id=CAMERA_FRAME,
-                                                           data=data, format=image.format), image.stamp_ns)]
+        return [
+            self._out(
+                topics.IMAGE,
+                fg.CompressedImage(
+                    timestamp=timestamp(image.stamp_ns), frame_id=CAMERA_FRAME, data=data, format=image.format
+                ),
+                image.stamp_ns,
+            )
+        ]
 
     def on_event(self, event: RepetitionEvent) -> list[VizMessage]:
         stamp = event.stamp_ns
@@ -430,11 +505,18 @@ class Scene:
         if event.reason:
             text += f": {event.reason}"
         if event.progress is not None and event.progress.size_improvement is not None:
-            text += (f" (uncertainty size down {100 * event.progress.size_improvement:.0f} %"
-                     f"{'; enough repetitions' if event.progress.enough else ''})")
+            text += (
+                f" (uncertainty size down {100 * event.progress.size_improvement:.0f} %"
+                f"{'; enough repetitions' if event.progress.enough else ''})"
+            )
         level = fg.LogLevel.Warning if event.event in ("aborted", "store_failed") else fg.LogLevel.Info
-        return [self._out(topics.EVENTS, fg.Log(timestamp=timestamp(stamp), level=level, message=text,
-                                                name="fusion", file="", line=0), stamp)]
+        return [
+            self._out(
+                topics.EVENTS,
+                fg.Log(timestamp=timestamp(stamp), level=level, message=text, name="fusion", file="", line=0),
+                stamp,
+            )
+        ]
 
     def on_estimate(self, estimate: FusionEstimate) -> list[VizMessage]:
         stamp = estimate.stamp_ns
@@ -466,11 +548,20 @@ class Scene:
             difference = p - truth
             error = float(np.linalg.norm(difference))
             nees = float(difference @ np.linalg.solve(P, difference))
-        return VizMetrics(timestamp={"sec": estimate.stamp_ns // 1_000_000_000,
-                                     "nsec": estimate.stamp_ns % 1_000_000_000},
-                          skill=estimate.skill, repetition=estimate.repetition, tick=estimate.tick, t_s=estimate.t_s,
-                          det_p_m6=float(sign_p * np.exp(log_det_p)), log_det_p=float(log_det_p), log_det_q=float(log_det_q),
-                          measurements=estimate.measurements, phase_s=estimate.phase_s, error_m=error, nees=nees)
+        return VizMetrics(
+            timestamp={"sec": estimate.stamp_ns // 1_000_000_000, "nsec": estimate.stamp_ns % 1_000_000_000},
+            skill=estimate.skill,
+            repetition=estimate.repetition,
+            tick=estimate.tick,
+            t_s=estimate.t_s,
+            det_p_m6=float(sign_p * np.exp(log_det_p)),
+            log_det_p=float(log_det_p),
+            log_det_q=float(log_det_q),
+            measurements=estimate.measurements,
+            phase_s=estimate.phase_s,
+            error_m=error,
+            nees=nees,
+        )
 
     def _truth_at(self, stamp_ns: int) -> FloatArray | None:
         """The ground truth interpolated at a stamp, None without truth around it (within 50 ms)."""
@@ -478,34 +569,44 @@ class Scene:
             return None
         if self._truth_arrays is None:  # rebuilt only when a truth point arrived since
             order = sorted(self._truth, key=lambda t: t.stamp_ns)
-            self._truth_arrays = (np.array([t.stamp_ns for t in order], dtype=float),
-                                  np.array([t.position_m for t in order]))
+            self._truth_arrays = (
+                np.array([t.stamp_ns for t in order], dtype=float),
+                np.array([t.position_m for t in order]),
+            )
         stamps, positions = self._truth_arrays
         if not stamps[0] - 5e7 <= stamp_ns <= stamps[-1] + 5e7:
             return None
         return np.array([np.interp(stamp_ns, stamps, positions[:, k]) for k in range(3)])
 
-    def _ellipsoids(self, estimate: FusionEstimate, view: _RepetitionView, p: FloatArray, P: FloatArray,
-                    Q: FloatArray) -> fg.SceneUpdate:
+    def _ellipsoids(
+        self, estimate: FusionEstimate, view: _RepetitionView, p: FloatArray, P: FloatArray, Q: FloatArray
+    ) -> fg.SceneUpdate:
         s, stamp = self.settings, estimate.stamp_ns
         entities = [
             entity(stamp, "P", spheres=[ellipsoid(p, P, P_COLOR, s)]),
             entity(stamp, "Q", spheres=[ellipsoid(np.array(estimate.prediction_m), Q, Q_COLOR, s)]),
-            entity(stamp, f"trail/{view.repetition}",
-                   spheres=view.trail),
+            entity(stamp, f"trail/{view.repetition}", spheres=view.trail),
         ]
         if self._sigma is not None and stamp - self._sigma[0] < 200_000_000:
             _, point_camera, sigma = self._sigma
-            entities.append(entity(stamp, "Sigma", CAMERA_FRAME, lifetime_s=0.5,
-                                   spheres=[ellipsoid(point_camera, sigma, SIGMA_COLOR, s)]))
+            entities.append(
+                entity(
+                    stamp,
+                    "Sigma",
+                    CAMERA_FRAME,
+                    lifetime_s=0.5,
+                    spheres=[ellipsoid(point_camera, sigma, SIGMA_COLOR, s)],
+                )
+            )
         else:
             entities.append(entity(stamp, "Sigma", CAMERA_FRAME, lifetime_s=1e-3))
         return fg.SceneUpdate(entities=entities)
 
     def _paths(self, estimate: FusionEstimate, view: _RepetitionView) -> fg.SceneUpdate:
         stamp = estimate.stamp_ns
-        entities = [entity(stamp, f"fused/{view.repetition}",
-                           lines=[line_strip(view.fused, repetition_color(view.repetition))])]
+        entities = [
+            entity(stamp, f"fused/{view.repetition}", lines=[line_strip(view.fused, repetition_color(view.repetition))])
+        ]
         model = self._models.get((view.skill, view.repetition))
         if model is not None:
             entities.append(entity(stamp, "model", lines=[line_strip(model, MODEL_COLOR, 2.0)]))
@@ -526,10 +627,16 @@ def camera_calibration(observation: FingertipObservation, image_width_px: int | 
     scale = 1.0 if image_width_px is None else image_width_px / k.width_px
     fx, fy, cx, cy = k.fx_px * scale, k.fy_px * scale, k.cx_px * scale, k.cy_px * scale
     return fg.CameraCalibration(
-        timestamp=timestamp(observation.stamp_ns), frame_id=CAMERA_FRAME, width=round(k.width_px * scale),
-        height=round(k.height_px * scale), distortion_model="plumb_bob", D=[0.0] * 5,
-        K=[fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0], R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        P=[fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0])
+        timestamp=timestamp(observation.stamp_ns),
+        frame_id=CAMERA_FRAME,
+        width=round(k.width_px * scale),
+        height=round(k.height_px * scale),
+        distortion_model="plumb_bob",
+        D=[0.0] * 5,
+        K=[fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+        R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        P=[fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+    )
 
 
 def image_width(data: bytes, image_format: str) -> int | None:
@@ -538,10 +645,10 @@ def image_width(data: bytes, image_format: str) -> int | None:
         return int.from_bytes(data[16:20], "big") if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24 else None
     offset = 2
     while offset + 9 <= len(data) and data[offset] == 0xFF:
-        marker, length = data[offset + 1], int.from_bytes(data[offset + 2:offset + 4], "big")
+        marker, length = data[offset + 1], int.from_bytes(data[offset + 2 : offset + 4], "big")
         # Start-of-frame markers carry the size (C4, C8 and CC are other segments).
         if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            return int.from_bytes(data[offset + 7:offset + 9], "big")
+            return int.from_bytes(data[offset + 7 : offset + 9], "big")
         offset += 2 + length
     return None
 
@@ -566,5 +673,6 @@ def occluder_sphere(box: OccluderBox, intrinsics: CameraIntrinsics) -> tuple[Flo
 
 def occluder_primitive(box: OccluderBox, observation: FingertipObservation) -> fg.SpherePrimitive:
     centre, radius = occluder_sphere(box, observation.intrinsics)
-    return fg.SpherePrimitive(pose=pose(centre), size=fg.Vector3(x=2 * radius, y=2 * radius, z=2 * radius),
-                              color=OCCLUDER_COLOR)
+    return fg.SpherePrimitive(
+        pose=pose(centre), size=fg.Vector3(x=2 * radius, y=2 * radius, z=2 * radius), color=OCCLUDER_COLOR
+    )

@@ -61,11 +61,15 @@ def viz_address(host: str, port: int) -> str:
 class VizSettings(ServiceSettings):
     """Settings of ``laif viz`` (TOML file plus ``LAIF_VIZ__...`` environment overrides)."""
 
-    host: str = Field(default="127.0.0.1",
-                      description="Address the WebSocket server binds; 0.0.0.0 to be seen from other machines.")
+    host: str = Field(
+        default="127.0.0.1", description="Address the WebSocket server binds; 0.0.0.0 to be seen from other machines."
+    )
     port: int = Field(default=8765, ge=0, le=65535, description="WebSocket port (0: any free port).")
-    camera: str = Field(default="cam0", pattern=r"^[A-Za-z0-9_.\-]+$",
-                        description="The eye-in-hand camera shown (perception's default name).")
+    camera: str = Field(
+        default="cam0",
+        pattern=r"^[A-Za-z0-9_.\-]+$",
+        description="The eye-in-hand camera shown (perception's default name).",
+    )
     backlog: int = Field(default=5000, ge=10, description="Messages queued for the scene before the oldest drop.")
     model_query_timeout_s: float = Field(default=2.0, gt=0)
     scene: SceneSettings = Field(default_factory=SceneSettings)
@@ -86,23 +90,29 @@ class VizService(Service[VizSettings]):
         try:
             self.server = foxglove.start_server(name=f"laif {cell}", host=s.host, port=s.port, context=self.context)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error type for a busy or invalid address
-            raise SettingsError(f"laif viz cannot serve on host={s.host!r} port={s.port} (settings viz.host, "
-                                f"viz.port): {exc}") from None
-        self.channels = {topic: foxglove.Channel(topic.topic, schema=schema_of(topic),
-                                                 message_encoding=message_encoding(topic), context=self.context)
-                         for topic in topics.VIZ_TOPICS}
+            raise SettingsError(
+                f"laif viz cannot serve on host={s.host!r} port={s.port} (settings viz.host, viz.port): {exc}"
+            ) from None
+        self.channels = {
+            topic: foxglove.Channel(
+                topic.topic, schema=schema_of(topic), message_encoding=message_encoding(topic), context=self.context
+            )
+            for topic in topics.VIZ_TOPICS
+        }
         self.logged = {topic.topic: 0 for topic in topics.VIZ_TOPICS}
         self.log_times: dict[str, deque[float]] = {topic.topic: deque(maxlen=4000) for topic in topics.VIZ_TOPICS}
         self.latency_ms: deque[float] = deque(maxlen=2000)
         self.fetches: queue.Queue[tuple[str, int]] = queue.Queue()
         self.requested: set[tuple[str, int]] = set()
         self.lock = threading.Lock()
-        for topic, model in ((keys.ROBOT_STATE.key(cell), RobotState),
-                             (keys.FINGERTIP.key(cell, camera=s.camera), FingertipObservation),
-                             (keys.GROUND_TRUTH.key(cell, camera=s.camera), GroundTruthPoint),
-                             (keys.PREVIEW.key(cell, camera=s.camera), CompressedImage),
-                             (keys.ESTIMATE.key(cell), FusionEstimate),
-                             (keys.REPETITION_EVENT.key(cell), RepetitionEvent)):
+        for topic, model in (
+            (keys.ROBOT_STATE.key(cell), RobotState),
+            (keys.FINGERTIP.key(cell, camera=s.camera), FingertipObservation),
+            (keys.GROUND_TRUTH.key(cell, camera=s.camera), GroundTruthPoint),
+            (keys.PREVIEW.key(cell, camera=s.camera), CompressedImage),
+            (keys.ESTIMATE.key(cell), FusionEstimate),
+            (keys.REPETITION_EVENT.key(cell), RepetitionEvent),
+        ):
             self.bus.subscribe(topic, model, self._enqueue)
         self.logger.info("live view on %s (Foxglove: Open connection -> Foxglove WebSocket)", self.address)
 
@@ -165,8 +175,11 @@ class VizService(Service[VizSettings]):
             except queue.Empty:
                 continue
             try:
-                records = self.bus.query(keys.MODEL.key(self.settings.cell, skill=skill, repetition=repetition),
-                                         ModelRecord, timeout_s=self.settings.model_query_timeout_s)
+                records = self.bus.query(
+                    keys.MODEL.key(self.settings.cell, skill=skill, repetition=repetition),
+                    ModelRecord,
+                    timeout_s=self.settings.model_query_timeout_s,
+                )
             except QueryFailed as exc:
                 self.bus.counters.add("model_fetch_failed")
                 self.logger.warning("no model path for %s repetition %d: %s", skill, repetition + 1, exc)
@@ -182,14 +195,21 @@ class VizService(Service[VizSettings]):
         now = time.monotonic()
         with self.lock:
             logged = dict(self.logged)
-            hz = {topic: sum(1 for t in times if now - t <= RATE_WINDOW_S) / RATE_WINDOW_S
-                  for topic, times in self.log_times.items()}
+            hz = {
+                topic: sum(1 for t in times if now - t <= RATE_WINDOW_S) / RATE_WINDOW_S
+                for topic, times in self.log_times.items()
+            }
             latency = sorted(self.latency_ms)
-        return {"address": self.address, "app_url": self.server.app_url(), "logged": logged, "published_hz": hz,
-                "latency_ms_p50": latency[len(latency) // 2] if latency else None,
-                "latency_ms_p99": latency[int(0.99 * (len(latency) - 1))] if latency else None,
-                "backlog": self.inbox.qsize(),
-                "models": self.scene.models}
+        return {
+            "address": self.address,
+            "app_url": self.server.app_url(),
+            "logged": logged,
+            "published_hz": hz,
+            "latency_ms_p50": latency[len(latency) // 2] if latency else None,
+            "latency_ms_p99": latency[int(0.99 * (len(latency) - 1))] if latency else None,
+            "backlog": self.inbox.qsize(),
+            "models": self.scene.models,
+        }
 
     def shutdown(self) -> None:
         for channel in self.channels.values():

@@ -23,14 +23,16 @@ class VizTopic:
 
 TRANSFORMS = VizTopic("/tf", "foxglove.FrameTransforms", "base -> robot links -> tool0 -> camera.")
 ROBOT = VizTopic("/robot", "foxglove.SceneUpdate", "The arm as a chain of primitives, one entity per link frame.")
-PATHS = VizTopic("/paths", "foxglove.SceneUpdate",
-                 "Fused path (per repetition), the model's path, the ground truth when simulated.")
+PATHS = VizTopic(
+    "/paths", "foxglove.SceneUpdate", "Fused path (per repetition), the model's path, the ground truth when simulated."
+)
 ELLIPSOIDS = VizTopic("/ellipsoids", "foxglove.SceneUpdate", "P, Q and Sigma at the newest tick, a trail of P.")
-OCCLUDER = VizTopic("/occluder", "foxglove.SceneUpdate", "The detected occluders, as spheres where the camera saw them.")
+OCCLUDER = VizTopic(
+    "/occluder", "foxglove.SceneUpdate", "The detected occluders, as spheres where the camera saw them."
+)
 CALIBRATION = VizTopic("/camera/calibration", "foxglove.CameraCalibration", "The camera's intrinsics: its frustum.")
 IMAGE = VizTopic("/camera/image", "foxglove.CompressedImage", "The annotated preview image.")
 METRICS = VizTopic("/metrics", "laif.VizMetrics", "Per-tick det P, log det P, log det Q, NEES, error: plottable.")
 EVENTS = VizTopic("/events", "foxglove.Log", "Repetition events and the enough-repetitions cue.")
 
-VIZ_TOPICS: tuple[VizTopic, ...] = (TRANSFORMS, ROBOT, PATHS, ELLIPSOIDS, OCCLUDER, CALIBRATION, IMAGE, METRICS,
-                                    EVENTS)
+VIZ_TOPICS: tuple[VizTopic, ...] = (TRANSFORMS, ROBOT, PATHS, ELLIPSOIDS, OCCLUDER, CALIBRATION, IMAGE, METRICS, EVENTS)

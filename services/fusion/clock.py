@@ -50,8 +50,9 @@ class ClockProbe:
     def _run(self) -> None:
         probes = 0
         # Quickly at first (a figure within seconds of the start), then every clock_probe_interval_s.
-        while not self._stop.wait(min(0.5, self.settings.clock_probe_interval_s) if probes < 8
-                                  else self.settings.clock_probe_interval_s):
+        while not self._stop.wait(
+            min(0.5, self.settings.clock_probe_interval_s) if probes < 8 else self.settings.clock_probe_interval_s
+        ):
             probes += 1
             for service in self.settings.clock_probe:
                 self.probe(service)
@@ -65,7 +66,9 @@ class ClockProbe:
             # must never hold up this service's other traffic.
             replies = list(self.bus.session.get(key, timeout=1.0, congestion_control=zenoh.CongestionControl.DROP))
             received = time.time_ns()
-            [status] = [ServiceStatus.decode(bounded_payload(r.ok.payload, ServiceStatus)) for r in replies if r.ok is not None]
+            [status] = [
+                ServiceStatus.decode(bounded_payload(r.ok.payload, ServiceStatus)) for r in replies if r.ok is not None
+            ]
         except (zenoh.ZError, InvalidMessage, ValueError):
             self.bus.counters.add("clock_probe_failures")
             return
@@ -74,14 +77,23 @@ class ClockProbe:
         samples = self._samples.setdefault(service, deque(maxlen=8))
         samples.append((rtt_ms, offset_ms, time.monotonic()))
         best_rtt, best_offset, _ = min(samples)
-        self.offsets[service] = {"offset_ms": best_offset, "uncertainty_ms": best_rtt / 2,
-                                 "rtt_ms": best_rtt, "probes": len(samples)}
+        self.offsets[service] = {
+            "offset_ms": best_offset,
+            "uncertainty_ms": best_rtt / 2,
+            "rtt_ms": best_rtt,
+            "probes": len(samples),
+        }
         if abs(best_offset) - best_rtt / 2 > self.settings.max_clock_offset_ms:
             self._warn(service, best_offset, best_rtt / 2)
 
     def _warn(self, service: str, offset_ms: float, uncertainty_ms: float) -> None:
         self.bus.counters.add("clock_offset_exceeded")
-        self.logger.error("the clock of %s's host is %+.1f ms (+-%.1f) off this host's (more than %.1f ms): "
-                          "observations are fused with the wrong robot pose; synchronise the clocks "
-                          "(chrony/PTP, deploy/README.md)", service, offset_ms, uncertainty_ms,
-                          self.settings.max_clock_offset_ms)
+        self.logger.error(
+            "the clock of %s's host is %+.1f ms (+-%.1f) off this host's (more than %.1f ms): "
+            "observations are fused with the wrong robot pose; synchronise the clocks "
+            "(chrony/PTP, deploy/README.md)",
+            service,
+            offset_ms,
+            uncertainty_ms,
+            self.settings.max_clock_offset_ms,
+        )

@@ -53,8 +53,15 @@ FOLLOWED = (keys.ROBOT_STATE, keys.FINGERTIP, keys.REPETITION_EVENT, keys.STATUS
 class FollowedMessages:
     """The queue of the cell's messages from other sessions, declared on ``bus`` until :meth:`close`."""
 
-    def __init__(self, bus: Bus, cell: str, logger: logging.Logger, max_messages: int = 100_000,
-                 max_bytes: int = 64 * 1024 * 1024, block_s: float = 2.0) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        cell: str,
+        logger: logging.Logger,
+        max_messages: int = 100_000,
+        max_bytes: int = 64 * 1024 * 1024,
+        block_s: float = 2.0,
+    ) -> None:
         self.bus = bus
         self.logger = logger
         self.max_messages = max_messages
@@ -68,8 +75,9 @@ class FollowedMessages:
         self._warn = RateLimitedLog(logger)
         # Replayed status replies (a put, not a query).
         self.status_key = keys.STATUS.key(cell, service=keys.Service.FUSION)
-        self.subscriber: Any = bus.session.declare_subscriber(f"laif/{cell}/**", self._on_sample,
-                                                              allowed_origin=zenoh.Locality.REMOTE)
+        self.subscriber: Any = bus.session.declare_subscriber(
+            f"laif/{cell}/**", self._on_sample, allowed_origin=zenoh.Locality.REMOTE
+        )
 
     @property
     def queued(self) -> int:
@@ -98,20 +106,28 @@ class FollowedMessages:
             return
         size = len(payload)
         with self._room:
-            if not self._room.wait_for(lambda: not self._items or (len(self._items) < self.max_messages
-                                                                   and self._bytes + size <= self.max_bytes),
-                                       self.block_s):
+            if not self._room.wait_for(
+                lambda: (
+                    not self._items or (len(self._items) < self.max_messages and self._bytes + size <= self.max_bytes)
+                ),
+                self.block_s,
+            ):
                 self.dropped += 1
                 self.bus.counters.add("follow_dropped")
-                self._warn.warning("follow-full", (
-                    f"follow mode dropped a message on {key}: {len(self._items)} messages ({self._bytes} bytes) "
-                    f"queued and no room for {self.block_s} s -- this re-fusion is no longer the recording's"))
+                self._warn.warning(
+                    "follow-full",
+                    (
+                        f"follow mode dropped a message on {key}: {len(self._items)} messages ({self._bytes} bytes) "
+                        f"queued and no room for {self.block_s} s -- this re-fusion is no longer the recording's"
+                    ),
+                )
                 return
             self._items.append((key, topic, model, payload))
             self._bytes += size
 
-    def handle(self, limit: int, handlers: Mapping[keys.Topic, Callable[[Any], None]],
-               before_event: Callable[[], None]) -> None:
+    def handle(
+        self, limit: int, handlers: Mapping[keys.Topic, Callable[[Any], None]], before_event: Callable[[], None]
+    ) -> None:
         """Decode and hand at most ``limit`` queued messages to their topic's handler, in arrival order.
 
         ``before_event`` runs before each repetition event is handled. Messages of other topics are skipped; an

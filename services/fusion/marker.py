@@ -42,9 +42,17 @@ class RunningMarker:
         """Note the running repetition (``None``: none) and the unstored models, atomically."""
         temp = self.path.with_name(self.path.name + f".{os.getpid()}.tmp")
         try:
-            temp.write_text(json.dumps({
-                "skill": self.skill, "repetition": repetition, "start_ns": start_ns, "unstored": unstored,
-                "pid": os.getpid()}))
+            temp.write_text(
+                json.dumps(
+                    {
+                        "skill": self.skill,
+                        "repetition": repetition,
+                        "start_ns": start_ns,
+                        "unstored": unstored,
+                        "pid": os.getpid(),
+                    }
+                )
+            )
             os.replace(temp, self.path)
         except OSError as exc:
             self.logger.error("cannot write the running-repetition marker %s: %s", self.path, exc)

@@ -79,8 +79,7 @@ from laif.services.fusion.store import MissingModel, ModelStore, StoreError
 class _Running:
     """The repetition in progress."""
 
-    def __init__(self, repetition: int, fusion: RepetitionFusion,
-                 late: RecordedDecisions | None = None) -> None:
+    def __init__(self, repetition: int, fusion: RepetitionFusion, late: RecordedDecisions | None = None) -> None:
         self.repetition = repetition
         self.fusion = fusion
         # Follow mode: the recorded repetition's decisions (None: not recorded, decided here) and whether its
@@ -137,8 +136,10 @@ class FusionService(Service[FusionSettings]):
             self.store.check_writable(s.skill)
         except StoreError as exc:
             where = exc.path if exc.path is not None else Path(s.store_dir).absolute()
-            raise SettingsError(f"setting fusion.store_dir = {str(s.store_dir)!r}: the model store cannot be "
-                                f"written: {where}: {exc.reason}") from None
+            raise SettingsError(
+                f"setting fusion.store_dir = {str(s.store_dir)!r}: the model store cannot be "
+                f"written: {where}: {exc.reason}"
+            ) from None
         for problem in self.store.problems:
             self.logger.error("model store: %s", problem)
         self.interrupted: list[int] = []
@@ -189,19 +190,24 @@ class FusionService(Service[FusionSettings]):
         repetition = marker.get("repetition")
         stored = self.store.repetitions(self.settings.skill)
         if isinstance(repetition, int) and repetition in stored:
-            self.logger.info("repetition %d of %s was stored before the previous process ended",
-                             repetition, self.settings.skill)
+            self.logger.info(
+                "repetition %d of %s was stored before the previous process ended", repetition, self.settings.skill
+            )
         elif isinstance(repetition, int) and repetition >= 1:
-            reason = (f"interrupted: the fusion service (pid {marker.get('pid')}) ended during the repetition; "
-                      "nothing of it was stored")
+            reason = (
+                f"interrupted: the fusion service (pid {marker.get('pid')}) ended during the repetition; "
+                "nothing of it was stored"
+            )
             self.interrupted.append(repetition)
             self._event(time.time_ns(), repetition, "aborted", reason)
             self.logger.warning("repetition %d of %s was %s", repetition, self.settings.skill, reason)
         unstored = marker.get("unstored")
         for lost in unstored if isinstance(unstored, list) else []:
             if isinstance(lost, int) and lost >= 1 and lost not in stored:
-                reason = (f"lost: the fusion service (pid {marker.get('pid')}) ended before the store could write "
-                          "the trained model")
+                reason = (
+                    f"lost: the fusion service (pid {marker.get('pid')}) ended before the store could write "
+                    "the trained model"
+                )
                 self.lost.append(lost)
                 self._event(time.time_ns(), lost, "aborted", reason)
                 self.logger.error("repetition %d of %s was %s", lost, self.settings.skill, reason)
@@ -217,8 +223,11 @@ class FusionService(Service[FusionSettings]):
         if running is None and not unstored:
             self.running_marker.clear()
         else:
-            self.running_marker.write(None if running is None else running.repetition,
-                                      None if running is None else running.fusion.start_ns, unstored)
+            self.running_marker.write(
+                None if running is None else running.repetition,
+                None if running is None else running.fusion.start_ns,
+                unstored,
+            )
 
     # Zenoh threads -------------------------------------------------------------------------
 
@@ -239,8 +248,9 @@ class FusionService(Service[FusionSettings]):
         if observation.camera not in self.cameras:
             self.bus.counters.add("unknown_camera")
             return
-        problem = stamp_problem(observation.stamp_ns, self.settings.max_future_stamp_s, "max_future_stamp_s",
-                                future_only=True)
+        problem = stamp_problem(
+            observation.stamp_ns, self.settings.max_future_stamp_s, "max_future_stamp_s", future_only=True
+        )
         if problem is not None:  # it would move the tick grid past real time
             self.bus.counters.add("future_observations")
             self._warn.warning("observation-stamp", f"refused an observation of {observation.camera}: {problem}")
@@ -269,12 +279,16 @@ class FusionService(Service[FusionSettings]):
     def _on_command(self, command: RepetitionCommand | None, _selector: Selector) -> CommandReply:
         assert command is not None
         if self.settings.follow_events:
-            return self._reply(False, "this fusion service follows the repetition events on the bus "
-                                      "(follow_events = true): commands are refused")
+            return self._reply(
+                False,
+                "this fusion service follows the repetition events on the bus "
+                "(follow_events = true): commands are refused",
+            )
         with self.lock:
             if command.skill != self.settings.skill:
-                return self._reply(False, f"this fusion service learns skill {self.settings.skill!r}, "
-                                          f"not {command.skill!r}")
+                return self._reply(
+                    False, f"this fusion service learns skill {self.settings.skill!r}, not {command.skill!r}"
+                )
             if command.action == "start":
                 if self.running is not None:
                     return self._reply(False, f"repetition {self.running.repetition} is already running")
@@ -311,8 +325,11 @@ class FusionService(Service[FusionSettings]):
         listed = {(e.skill, e.repetition) for e in index.entries}
         with self.lock:
             # A model written just now may still be pending for a moment: listed once.
-            waiting = [ModelSummary(skill=p.record.skill, repetition=p.record.repetition, stats=p.record.stats)
-                       for p in self.pending.values() if (p.record.skill, p.record.repetition) not in listed]
+            waiting = [
+                ModelSummary(skill=p.record.skill, repetition=p.record.repetition, stats=p.record.stats)
+                for p in self.pending.values()
+                if (p.record.skill, p.record.repetition) not in listed
+            ]
         if not waiting:
             return index
         entries = sorted([*index.entries, *waiting], key=lambda e: (e.skill, e.repetition))
@@ -367,12 +384,14 @@ class FusionService(Service[FusionSettings]):
                 # With the live run's late arrivals, if the recorded status listing them came before the start.
                 details, self.replayed_status = self.replayed_status, None
                 late = None if details is None else listed_decisions(details, self.settings.skill, event.repetition)
-                self._start_locked(event.stamp_ns, f"following repetition {event.repetition} of the recording",
-                                   late)
+                self._start_locked(event.stamp_ns, f"following repetition {event.repetition} of the recording", late)
                 assert self.running is not None
                 self.running.followed_repetition = event.repetition
-            elif (event.event in ("stopped", "aborted") and running is not None
-                  and event.stamp_ns >= running.fusion.start_ns):
+            elif (
+                event.event in ("stopped", "aborted")
+                and running is not None
+                and event.stamp_ns >= running.fusion.start_ns
+            ):
                 running.recorded_stop = True
                 if running.stop_ns is None:  # following, only the recorded event stops it
                     running.stop_ns, running.stop_reason = event.stamp_ns, event.reason
@@ -385,8 +404,12 @@ class FusionService(Service[FusionSettings]):
             return
         with self.lock:
             running = self.running
-            if (running is not None and running.late is None and running.followed_repetition is not None
-                    and not running.recorded_stop):
+            if (
+                running is not None
+                and running.late is None
+                and running.followed_repetition is not None
+                and not running.recorded_stop
+            ):
                 # It came after the start (another key's sample): it applies to what arrives from now on.
                 running.late = listed_decisions(status.details, self.settings.skill, running.followed_repetition)
             self.replayed_status = dict(status.details)  # for the next start
@@ -395,8 +418,11 @@ class FusionService(Service[FusionSettings]):
         """Replay mode: robot states, fingertip observations and repetition events, in arrival order."""
         assert self.followed is not None
         handlers: dict[keys.Topic, Callable[[Any], None]] = {
-            keys.ROBOT_STATE: self._on_state, keys.FINGERTIP: self._on_observation,
-            keys.REPETITION_EVENT: self._on_event, keys.STATUS: self._on_recorded_status}
+            keys.ROBOT_STATE: self._on_state,
+            keys.FINGERTIP: self._on_observation,
+            keys.REPETITION_EVENT: self._on_event,
+            keys.STATUS: self._on_recorded_status,
+        }
         # A repetition that is due to end ends before the next starts.
         self.followed.handle(limit, handlers, lambda: self.step(self.data_clock_ns()))
 
@@ -483,9 +509,14 @@ class FusionService(Service[FusionSettings]):
         ticks = running.fusion.ticks
         if running.abort or ticks < self.min_ticks:
             tick_s = self.settings.model.tick_s
-            reason = running.stop_reason if running.abort else (
-                f"{running.stop_reason}: too short to learn: {ticks} ticks of {tick_s * 1e3:g} ms, training a DMP "
-                f"needs at least {self.min_ticks} ticks ({(self.min_ticks - 1) * tick_s:g} s)")
+            reason = (
+                running.stop_reason
+                if running.abort
+                else (
+                    f"{running.stop_reason}: too short to learn: {ticks} ticks of {tick_s * 1e3:g} ms, training a DMP "
+                    f"needs at least {self.min_ticks} ticks ({(self.min_ticks - 1) * tick_s:g} s)"
+                )
+            )
             self._update_marker()
             self._event(now_ns, running.repetition, "aborted", reason)
             self.logger.warning("repetition %d aborted (%s)", running.repetition, reason)
@@ -499,23 +530,38 @@ class FusionService(Service[FusionSettings]):
         running.motion.stop_ns = stop_ns
         progress = repetition_progress(
             previous.stats if previous is not None and previous.repetition == running.repetition - 1 else None,
-            record.stats, running.motion, self.settings.enough_size_improvement, self.settings.enough_skill_to_spread)
+            record.stats,
+            running.motion,
+            self.settings.enough_size_improvement,
+            self.settings.enough_skill_to_spread,
+        )
         error = self._save(record)
         self._next_prior()
         self._update_marker()
         self._event(time.time_ns(), running.repetition, "trained", running.stop_reason, record, progress)
-        self.logger.info("repetition %d trained: mean det P %.3g, max det P %.3g over %d ticks (%d measured)%s",
-                         running.repetition, record.stats.mean_det_P, record.stats.max_det_P,
-                         record.stats.ticks, record.stats.measured_ticks,
-                         "; another repetition would add little" if progress.enough else "")
+        self.logger.info(
+            "repetition %d trained: mean det P %.3g, max det P %.3g over %d ticks (%d measured)%s",
+            running.repetition,
+            record.stats.mean_det_P,
+            record.stats.max_det_P,
+            record.stats.ticks,
+            record.stats.measured_ticks,
+            "; another repetition would add little" if progress.enough else "",
+        )
         if error is not None:
-            self._event(time.time_ns(), running.repetition, "store_failed",
-                        f"not stored; the model is kept in memory and served, and written again every "
-                        f"{self.settings.store_retry_s:g} s: {error}", record)
+            self._event(
+                time.time_ns(),
+                running.repetition,
+                "store_failed",
+                f"not stored; the model is kept in memory and served, and written again every "
+                f"{self.settings.store_retry_s:g} s: {error}",
+                record,
+            )
 
     def _train(self, running: _Running, stop_ns: int) -> ModelRecord:
-        return running.fusion.training_record(self.settings.skill, running.repetition, stop_ns, self.settings.dmp,
-                                              self._history(running.repetition))
+        return running.fusion.training_record(
+            self.settings.skill, running.repetition, stop_ns, self.settings.dmp, self._history(running.repetition)
+        )
 
     def _history(self, before: int) -> list[ModelRecord]:
         """The skill's models below repetition ``before``, stored or waiting to be written (the spread's
@@ -579,28 +625,51 @@ class FusionService(Service[FusionSettings]):
                     self.store_failures += 1
                 self.bus.counters.add("store_failures")
                 if pending.failed_attempts == 1:
-                    self.logger.error("repetition %d: the trained model was not stored (%s); keeping it in memory "
-                                      "and writing it again every %g s", repetition, exc, self.settings.store_retry_s)
+                    self.logger.error(
+                        "repetition %d: the trained model was not stored (%s); keeping it in memory "
+                        "and writing it again every %g s",
+                        repetition,
+                        exc,
+                        self.settings.store_retry_s,
+                    )
                 else:
-                    self.logger.warning("repetition %d: still not stored after %d failed attempts (%s)",
-                                        repetition, pending.failed_attempts, exc)
+                    self.logger.warning(
+                        "repetition %d: still not stored after %d failed attempts (%s)",
+                        repetition,
+                        pending.failed_attempts,
+                        exc,
+                    )
                 continue
             with self.lock:
                 self.pending.pop(repetition, None)
             if pending.failed_attempts:
                 stored = True
-                self.logger.info("repetition %d: stored after %d failed attempts", repetition,
-                                 pending.failed_attempts)
+                self.logger.info("repetition %d: stored after %d failed attempts", repetition, pending.failed_attempts)
         if stored:
             self._update_marker()
 
-    def _event(self, stamp_ns: int, repetition: int, event: str, reason: str,
-               record: ModelRecord | None = None, progress: RepetitionProgress | None = None) -> None:
+    def _event(
+        self,
+        stamp_ns: int,
+        repetition: int,
+        event: str,
+        reason: str,
+        record: ModelRecord | None = None,
+        progress: RepetitionProgress | None = None,
+    ) -> None:
         if len(reason) > 512:  # the message's limit: a long OS error must not make the event itself fail
             reason = reason[:509] + "..."
-        self.event_pub.put(RepetitionEvent(stamp_ns=stamp_ns, skill=self.settings.skill, repetition=repetition,
-                                           event=event, reason=reason,  # type: ignore[arg-type]
-                                           stats=None if record is None else record.stats, progress=progress))
+        self.event_pub.put(
+            RepetitionEvent(
+                stamp_ns=stamp_ns,
+                skill=self.settings.skill,
+                repetition=repetition,
+                event=event,
+                reason=reason,  # type: ignore[arg-type]
+                stats=None if record is None else record.stats,
+                progress=progress,
+            )
+        )
 
     def _reply(self, ok: bool, message: str, repetition: int | None = None) -> CommandReply:
         (self.logger.info if ok else self.logger.warning)("command: %s", message)
@@ -637,9 +706,15 @@ class FusionService(Service[FusionSettings]):
                 "store_problems": [str(p) for p in self.store.problems],
                 # Trained models the store could not write yet (served from memory, written again periodically),
                 # every failed write so far, and models a previous process could not store before it ended.
-                "pending_writes": [{"repetition": rep, "failed_attempts": p.failed_attempts, "error": p.error,
-                                    "pending_s": time.monotonic() - p.since_s}
-                                   for rep, p in sorted(self.pending.items())],
+                "pending_writes": [
+                    {
+                        "repetition": rep,
+                        "failed_attempts": p.failed_attempts,
+                        "error": p.error,
+                        "pending_s": time.monotonic() - p.since_s,
+                    }
+                    for rep, p in sorted(self.pending.items())
+                ],
                 "store_failures": self.store_failures,
                 "lost_repetitions": list(self.lost),
                 "tick_lag_ms_p50": float(np.percentile(lag, 50)),
@@ -654,7 +729,8 @@ class FusionService(Service[FusionSettings]):
                 "interrupted_repetitions": list(self.interrupted),
                 # Capture age of the newest observation (a lost camera link shows here) and, per probed service,
                 # the clock offset of its host to this one (positive: its clock is ahead).
-                "newest_observation_age_s": ((time.time_ns() - self.newest_observation_ns) / 1e9
-                                             if self.newest_observation_ns else None),
+                "newest_observation_age_s": (
+                    (time.time_ns() - self.newest_observation_ns) / 1e9 if self.newest_observation_ns else None
+                ),
                 "clock_offsets": dict(self.clock_probe.offsets),
             }

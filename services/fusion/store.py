@@ -168,9 +168,7 @@ def validate_skill(skill: str) -> str:
     or ``-``, so no name escapes the store root or hides itself.
     """
     if not isinstance(skill, str) or not _SKILL.match(skill):
-        raise StoreError(
-            f"invalid skill name {skill!r}: use 1-128 of A-Z a-z 0-9 _ . - and do not start with . or -"
-        )
+        raise StoreError(f"invalid skill name {skill!r}: use 1-128 of A-Z a-z 0-9 _ . - and do not start with . or -")
     return skill
 
 
@@ -214,8 +212,10 @@ def _decode_file(data: bytes, skill: str | None, repetition: int | None) -> Mode
         raise ValueError(f"not a {FORMAT} file (format {header['format'].decode(errors='replace')!r})")
     version = int(header["version"])
     if version not in READABLE_VERSIONS:
-        raise ValueError(f"unsupported {FORMAT} version {version}; this build reads versions "
-                         f"{', '.join(map(str, READABLE_VERSIONS))}")
+        raise ValueError(
+            f"unsupported {FORMAT} version {version}; this build reads versions "
+            f"{', '.join(map(str, READABLE_VERSIONS))}"
+        )
     body = data[header.end() : -len(_TRAILER)]
     expected = header["sha256"].decode()
     actual = hashlib.sha256(body).hexdigest()
@@ -233,9 +233,7 @@ def _decode_file(data: bytes, skill: str | None, repetition: int | None) -> Mode
     if skill is not None and record.skill != skill:
         raise ValueError(f"record is of skill {record.skill!r} but the file is in the directory of {skill!r}")
     if repetition is not None and record.repetition != repetition:
-        raise ValueError(
-            f"record is repetition {record.repetition} but the file name says {repetition} (renamed?)"
-        )
+        raise ValueError(f"record is repetition {record.repetition} but the file name says {repetition} (renamed?)")
     try:
         DMP.from_record(record.dmp)
     except (ValueError, TypeError) as exc:
@@ -254,8 +252,10 @@ def _diagnose_layout(data: bytes) -> str:
     if document["format"] != FORMAT:
         return f"not a {FORMAT} file (format {document['format']!r})"
     if document.get("version") not in READABLE_VERSIONS:
-        return (f"unsupported {FORMAT} version {document.get('version')!r}; this build reads versions "
-                f"{', '.join(map(str, READABLE_VERSIONS))}")
+        return (
+            f"unsupported {FORMAT} version {document.get('version')!r}; this build reads versions "
+            f"{', '.join(map(str, READABLE_VERSIONS))}"
+        )
     if set(document) != {"format", "version", "sha256", "record"}:
         return f"fields must be format, version, sha256, record; got {sorted(document)}"
     return "valid JSON but not in the store's exact layout (edited by hand?); the checksum cannot be verified"
@@ -467,8 +467,9 @@ class ModelStore:
             except StoreError:
                 continue  # now listed in problems (and logged): try the next older one
             if skipped:
-                LOGGER.warning("skill %r: serving repetition %d; newer repetitions %s are corrupt",
-                               skill, newest, skipped)
+                LOGGER.warning(
+                    "skill %r: serving repetition %d; newer repetitions %s are corrupt", skill, newest, skipped
+                )
             return record
 
     def index(self) -> ModelIndex:

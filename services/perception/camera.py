@@ -30,14 +30,24 @@ def fit_intrinsics(intrinsics: CameraIntrinsics, width: int, height: int, scale:
         )
     sx, sy = width / intrinsics.width_px, height / intrinsics.height_px
     if not math.isclose(sx, sy, rel_tol=0.02):
-        logger.warning("intrinsics for %dx%d scaled to a %dx%d image with another aspect ratio",
-                       intrinsics.width_px, intrinsics.height_px, width, height)
+        logger.warning(
+            "intrinsics for %dx%d scaled to a %dx%d image with another aspect ratio",
+            intrinsics.width_px,
+            intrinsics.height_px,
+            width,
+            height,
+        )
     # OpenCV's pixel centres are at integer coordinates: scale about the corner of the image, -0.5.
-    return intrinsics.model_copy(update={
-        "fx_px": intrinsics.fx_px * sx, "fy_px": intrinsics.fy_px * sy,
-        "cx_px": (intrinsics.cx_px + 0.5) * sx - 0.5, "cy_px": (intrinsics.cy_px + 0.5) * sy - 0.5,
-        "width_px": width, "height_px": height,
-    })
+    return intrinsics.model_copy(
+        update={
+            "fx_px": intrinsics.fx_px * sx,
+            "fy_px": intrinsics.fy_px * sy,
+            "cx_px": (intrinsics.cx_px + 0.5) * sx - 0.5,
+            "cy_px": (intrinsics.cy_px + 0.5) * sy - 0.5,
+            "width_px": width,
+            "height_px": height,
+        }
+    )
 
 
 def has_distortion(intrinsics: CameraIntrinsics) -> bool:
@@ -65,7 +75,8 @@ def undistort_box(box: Box4, intrinsics: CameraIntrinsics) -> Box4:
     if not has_distortion(intrinsics):
         return box
     xm, ym = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-    points = undistort_pixels([(x0, y0), (xm, y0), (x1, y0), (x1, ym), (x1, y1), (xm, y1), (x0, y1), (x0, ym)],
-                              intrinsics)
+    points = undistort_pixels(
+        [(x0, y0), (xm, y0), (x1, y0), (x1, ym), (x1, y1), (xm, y1), (x0, y1), (x0, ym)], intrinsics
+    )
     (ux0, uy0), (ux1, uy1) = points.min(axis=0), points.max(axis=0)
     return float(ux0), float(uy0), float(ux1), float(uy1)

@@ -55,7 +55,7 @@ def robust_depth(depth_image: NDArray[np.floating] | None, u: float, v: float, s
     if not (0 <= col < width and 0 <= row < height):
         return None
     half = settings.window_px // 2
-    patch = depth_image[max(0, row - half): row + half + 1, max(0, col - half): col + half + 1]
+    patch = depth_image[max(0, row - half) : row + half + 1, max(0, col - half) : col + half + 1]
     with np.errstate(invalid="ignore"):
         valid = patch[np.isfinite(patch) & (patch >= settings.min_m) & (patch <= settings.max_m)]
     if valid.size == 0 or valid.size < settings.min_valid_fraction * patch.size:

@@ -46,12 +46,17 @@ class DetectionSet:
     detections: tuple[Detection, ...]
 
 
-def with_depths(found: list[tuple[BoxPx, str, float]], depth_m: NDArray[np.float32] | None,
-                depth: DepthSettings) -> tuple[Detection, ...]:
+def with_depths(
+    found: list[tuple[BoxPx, str, float]], depth_m: NDArray[np.float32] | None, depth: DepthSettings
+) -> tuple[Detection, ...]:
     """Detections ``(box, class, score)`` with the depth read at each box centre (robust window)."""
     return tuple(
-        Detection(box, name, min(1.0, max(0.0, score)),
-                  robust_depth(depth_m, 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3]), depth))
+        Detection(
+            box,
+            name,
+            min(1.0, max(0.0, score)),
+            robust_depth(depth_m, 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3]), depth),
+        )
         for box, name, score in found
     )
 
@@ -94,8 +99,12 @@ class Region:
         """Whether ``box`` reaches an edge of the window that is not the frame's (the object may go on beyond)."""
         height, width = frame_hw
         edge = EDGE_INPUT_PX * (self.x1 - self.x0) / self.input_hw[1]
-        return ((self.x0 > 0 and box[0] <= self.x0 + edge) or (self.y0 > 0 and box[1] <= self.y0 + edge)
-                or (self.x1 < width and box[2] >= self.x1 - edge) or (self.y1 < height and box[3] >= self.y1 - edge))
+        return (
+            (self.x0 > 0 and box[0] <= self.x0 + edge)
+            or (self.y0 > 0 and box[1] <= self.y0 + edge)
+            or (self.x1 < width and box[2] >= self.x1 - edge)
+            or (self.y1 < height and box[3] >= self.y1 - edge)
+        )
 
 
 def _input_side(length_px: float, scale: float) -> int:
@@ -113,8 +122,9 @@ def full_frame(frame_hw: tuple[int, int], image_size_px: int) -> Region:
     return Region(0, 0, width, height, (_input_side(height, scale), _input_side(width, scale)), True)
 
 
-def crop_around(frame_hw: tuple[int, int], centre_px: tuple[float, float], image_size_px: int,
-                crop_size_px: int) -> Region:
+def crop_around(
+    frame_hw: tuple[int, int], centre_px: tuple[float, float], image_size_px: int, crop_size_px: int
+) -> Region:
     """A window centred on ``centre_px`` (shifted inside the frame) that fills ``crop_size_px`` of model input.
 
     The scale is the full frame's (:func:`full_frame`), so the window covers
@@ -133,8 +143,9 @@ def crop_around(frame_hw: tuple[int, int], centre_px: tuple[float, float], image
     return Region(x0, y0, x1, y1, (_input_side(y1 - y0, scale), _input_side(x1 - x0, scale)), False)
 
 
-def join_crop(crop: Region, fresh: Sequence[Detection], full: Sequence[Detection], frame_hw: tuple[int, int],
-              iou_threshold: float) -> tuple[Detection, ...]:
+def join_crop(
+    crop: Region, fresh: Sequence[Detection], full: Sequence[Detection], frame_hw: tuple[int, int], iou_threshold: float
+) -> tuple[Detection, ...]:
     """The boxes after a crop pass: the crop's, and those of the last full pass that the crop did not see again.
 
     The crop's boxes are the object's whole extent only when they do not
@@ -148,8 +159,15 @@ def join_crop(crop: Region, fresh: Sequence[Detection], full: Sequence[Detection
     carried = [d for d in full if not crop.holds(d.box_px)]
     cut = [crop.cuts(f.box_px, frame_hw) for f in fresh]
     whole = [f for f, is_cut in zip(fresh, cut, strict=True) if not is_cut]
-    kept_full = [d for d in carried if not any(
-        f.class_name == d.class_name and box_iou(f.box_px, d.box_px) >= iou_threshold for f in whole)]
-    kept_fresh = [f for f, is_cut in zip(fresh, cut, strict=True) if not is_cut or not any(
-        d.class_name == f.class_name and _intersection(d.box_px, f.box_px) > 0.0 for d in kept_full)]
+    kept_full = [
+        d
+        for d in carried
+        if not any(f.class_name == d.class_name and box_iou(f.box_px, d.box_px) >= iou_threshold for f in whole)
+    ]
+    kept_fresh = [
+        f
+        for f, is_cut in zip(fresh, cut, strict=True)
+        if not is_cut
+        or not any(d.class_name == f.class_name and _intersection(d.box_px, f.box_px) > 0.0 for d in kept_full)
+    ]
     return (*kept_fresh, *kept_full)

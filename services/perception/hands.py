@@ -35,13 +35,22 @@ class HandSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    model_path: Path | None = Field(default_factory=lambda: default_model_path("hand_landmarker.task"),
-                                    description="MediaPipe hand_landmarker.task (default $LAIF_MODELS/...).")
+    model_path: Path | None = Field(
+        default_factory=lambda: default_model_path("hand_landmarker.task"),
+        description="MediaPipe hand_landmarker.task (default $LAIF_MODELS/...).",
+    )
     running_mode: Literal["video", "image"] = Field(
-        default="video", description="video tracks across frames (faster); image treats every frame alone.")
-    num_hands: int | None = Field(default=None, ge=1, le=8, description=(
-        "Hands the landmarker tracks; None: 1 for select = 'score', else 2. While fewer are in view the palm "
-        "detector runs on every frame, so 2 costs about twice the time of 1."))
+        default="video", description="video tracks across frames (faster); image treats every frame alone."
+    )
+    num_hands: int | None = Field(
+        default=None,
+        ge=1,
+        le=8,
+        description=(
+            "Hands the landmarker tracks; None: 1 for select = 'score', else 2. While fewer are in view the palm "
+            "detector runs on every frame, so 2 costs about twice the time of 1."
+        ),
+    )
     min_detection_confidence: float = Field(default=0.5, ge=0.0, le=1.0)
     min_presence_confidence: float = Field(default=0.5, ge=0.0, le=1.0)
     min_tracking_confidence: float = Field(default=0.5, ge=0.0, le=1.0)
@@ -113,15 +122,17 @@ class HandDetector:
         try:
             self._landmarker: Any = vision.HandLandmarker.create_from_options(options)
         except Exception as exc:  # noqa: BLE001 - MediaPipe raises RuntimeError/ValueError for a file that is not a model
-            raise ModelFileError(f"setting {MODEL_SETTING} = '{settings.model_path}': not a MediaPipe hand "
-                                 f"landmarker model: {exc}") from None
+            raise ModelFileError(
+                f"setting {MODEL_SETTING} = '{settings.model_path}': not a MediaPipe hand landmarker model: {exc}"
+            ) from None
         self._last_ms = -1
 
     def detect(self, bgr: NDArray[np.uint8], stamp_ns: int) -> list[HandCandidate]:
         """Every hand in the frame (raw pixels of landmark 8, normalised coordinates, label, score)."""
         height, width = bgr.shape[:2]
-        image = self._mp.Image(image_format=self._mp.ImageFormat.SRGB,
-                               data=self._cv2.cvtColor(bgr, self._cv2.COLOR_BGR2RGB))
+        image = self._mp.Image(
+            image_format=self._mp.ImageFormat.SRGB, data=self._cv2.cvtColor(bgr, self._cv2.COLOR_BGR2RGB)
+        )
         if self.running_mode == "video":
             self._last_ms = max(stamp_ns // 1_000_000, self._last_ms + 1)
             result = self._landmarker.detect_for_video(image, self._last_ms)
@@ -137,13 +148,15 @@ class HandDetector:
                 label = "left" if best.category_name == "Left" else "right"
                 if self.settings.swap_handedness:
                     label = "right" if label == "left" else "left"
-            candidates.append(HandCandidate(
-                pixel_px=(float(points[INDEX_FINGER_TIP, 0]), float(points[INDEX_FINGER_TIP, 1])),
-                normalised=(float(tip.x), float(tip.y)),
-                handedness=label,
-                score=float(min(1.0, max(0.0, best.score))) if best is not None else 0.0,
-                landmarks_px=points,
-            ))
+            candidates.append(
+                HandCandidate(
+                    pixel_px=(float(points[INDEX_FINGER_TIP, 0]), float(points[INDEX_FINGER_TIP, 1])),
+                    normalised=(float(tip.x), float(tip.y)),
+                    handedness=label,
+                    score=float(min(1.0, max(0.0, best.score))) if best is not None else 0.0,
+                    landmarks_px=points,
+                )
+            )
         return candidates
 
     def close(self) -> None:

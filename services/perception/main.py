@@ -40,22 +40,48 @@ from laif.services.perception.sources.video.source import IMAGE_SUFFIXES
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None, help="settings TOML (environment overrides apply)")
     sub = parser.add_subparsers(dest="action", metavar="ACTION")
-    detect = sub.add_parser("detect", help="fingertip and occluders on an image, image folder, video or live camera "
-                                           "(no Zenoh)")
+    detect = sub.add_parser(
+        "detect", help="fingertip and occluders on an image, image folder, video or live camera (no Zenoh)"
+    )
     what = detect.add_mutually_exclusive_group(required=True)
     what.add_argument("path", type=Path, nargs="?", help="image, folder of images, or video file")
-    what.add_argument("--source", type=live_source_argument, default=None, metavar="NAME[:ARG]",
-                      help="a live camera: zed[:SERIAL|:FILE.svo], realsense[:SERIAL] or opencv:DEVICE "
-                           "(index or URL); prints its intrinsics first")
-    detect.add_argument("--depth", default=None,
-                        help="constant depth in metres, or a 16-bit depth image (mm) / folder aligned to the frames")
+    what.add_argument(
+        "--source",
+        type=live_source_argument,
+        default=None,
+        metavar="NAME[:ARG]",
+        help="a live camera: zed[:SERIAL|:FILE.svo], realsense[:SERIAL] or opencv:DEVICE "
+        "(index or URL); prints its intrinsics first",
+    )
+    detect.add_argument(
+        "--depth",
+        default=None,
+        help="constant depth in metres, or a 16-bit depth image (mm) / folder aligned to the frames",
+    )
     detect.add_argument("--json", action="store_true", help="one JSON object per frame")
-    detect.add_argument("--annotate", type=Path, default=None, metavar="OUT",
-                        help="write annotated frames (an image file for one image input, else a folder)")
-    detect.add_argument("--frames", "--max-frames", dest="max_frames", type=positive_int, default=None, metavar="N",
-                        help="stop after N frames (default: all of a file; a camera until Ctrl-C)")
-    detect.add_argument("--config", dest="detect_config", type=Path, default=None,
-                        help="settings TOML for the hand, occluder and depth settings")
+    detect.add_argument(
+        "--annotate",
+        type=Path,
+        default=None,
+        metavar="OUT",
+        help="write annotated frames (an image file for one image input, else a folder)",
+    )
+    detect.add_argument(
+        "--frames",
+        "--max-frames",
+        dest="max_frames",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="stop after N frames (default: all of a file; a camera until Ctrl-C)",
+    )
+    detect.add_argument(
+        "--config",
+        dest="detect_config",
+        type=Path,
+        default=None,
+        help="settings TOML for the hand, occluder and depth settings",
+    )
 
 
 #: The live cameras ``detect --source`` opens by name.
@@ -77,7 +103,8 @@ def live_source_argument(text: str) -> tuple[str, str]:
     name, _, arg = text.partition(":")
     if name not in LIVE_SOURCES:
         raise argparse.ArgumentTypeError(
-            f"{text!r}: not a live camera (zed[:SERIAL|:FILE.svo], realsense[:SERIAL], opencv:DEVICE)")
+            f"{text!r}: not a live camera (zed[:SERIAL|:FILE.svo], realsense[:SERIAL], opencv:DEVICE)"
+        )
     if name == "opencv" and not arg:
         arg = "0"
     return name, arg
@@ -91,8 +118,9 @@ def live_source_config(name: str, arg: str, settings: PerceptionSettings) -> Any
     if not arg:
         return config
     if name == "zed":
-        update: dict[str, Any] = ({"serial": int(arg), "svo_path": None} if arg.isdigit()
-                                  else {"svo_path": Path(arg), "serial": None})
+        update: dict[str, Any] = (
+            {"serial": int(arg), "svo_path": None} if arg.isdigit() else {"svo_path": Path(arg), "serial": None}
+        )
     elif name == "realsense":
         update = {"serial": arg}
     else:
@@ -108,8 +136,10 @@ def intrinsics_record(frame: Frame) -> dict[str, Any]:
 def format_intrinsics(record: dict[str, Any]) -> str:
     i = record["intrinsics"]
     distortion = ", ".join(f"{k:.6g}" for k in i["distortion_k1_k2_p1_p2_k3"])
-    return (f"intrinsics ({record['source']}): {i['width_px']}x{i['height_px']} px, fx {i['fx_px']:.3f} "
-            f"fy {i['fy_px']:.3f} cx {i['cx_px']:.3f} cy {i['cy_px']:.3f}, distortion k1 k2 p1 p2 k3 ({distortion})")
+    return (
+        f"intrinsics ({record['source']}): {i['width_px']}x{i['height_px']} px, fx {i['fx_px']:.3f} "
+        f"fy {i['fy_px']:.3f} cx {i['cx_px']:.3f} cy {i['cy_px']:.3f}, distortion k1 k2 p1 p2 k3 ({distortion})"
+    )
 
 
 def depth_argument(value: str | None) -> float | Path | None:
@@ -139,9 +169,15 @@ def frame_record(frame: Frame, result: FrameResult) -> dict[str, Any]:
         "point_camera_m": list(obs.point_camera_m) if obs.point_camera_m is not None else None,
         "ray_camera": list(obs.ray_camera) if obs.ray_camera is not None else None,
         "occluded": obs.occluded,
-        "boxes": [{"class": b.class_name, "score": round(b.score, 4), "depth_m": b.depth_m,
-                   "xyxy_px": [round(c, 2) for c in (b.x_min_px, b.y_min_px, b.x_max_px, b.y_max_px)]}
-                  for b in obs.occluder_boxes],
+        "boxes": [
+            {
+                "class": b.class_name,
+                "score": round(b.score, 4),
+                "depth_m": b.depth_m,
+                "xyxy_px": [round(c, 2) for c in (b.x_min_px, b.y_min_px, b.x_max_px, b.y_max_px)],
+            }
+            for b in obs.occluder_boxes
+        ],
     }
 
 
@@ -155,11 +191,16 @@ def format_record(record: dict[str, Any]) -> str:
     else:
         depth = f"{record['depth_m']:.3f} m" if record["depth_m"] is not None else "missing"
         point = f"{vec(record['point_camera_m'], 3)} m" if record["point_camera_m"] is not None else "none"
-        text = (f"{head}: fingertip {vec(record['pixel_raw_px'], 1)} px (undistorted {vec(record['pixel_uv_px'], 1)}, "
-                f"normalised {vec(record['normalised_xy'], 4)}) {record['handedness'] or '?'} "
-                f"score {record['score']:.3f}, depth {depth}, point {point}, occluded {record['occluded']}")
-    boxes = ", ".join(f"{b['class']} {b['score']:.2f} {vec(b['xyxy_px'], 0)}"
-                      + (f" at {b['depth_m']:.2f} m" if b["depth_m"] is not None else "") for b in record["boxes"])
+        text = (
+            f"{head}: fingertip {vec(record['pixel_raw_px'], 1)} px (undistorted {vec(record['pixel_uv_px'], 1)}, "
+            f"normalised {vec(record['normalised_xy'], 4)}) {record['handedness'] or '?'} "
+            f"score {record['score']:.3f}, depth {depth}, point {point}, occluded {record['occluded']}"
+        )
+    boxes = ", ".join(
+        f"{b['class']} {b['score']:.2f} {vec(b['xyxy_px'], 0)}"
+        + (f" at {b['depth_m']:.2f} m" if b["depth_m"] is not None else "")
+        for b in record["boxes"]
+    )
     return text + (f"; boxes: {boxes}" if boxes else "; no boxes")
 
 
@@ -198,16 +239,25 @@ def detect(args: argparse.Namespace) -> int:
     try:
         # The camera first: a camera that cannot be opened is reported before the models load.
         try:
-            source.connect(SourceContext(camera=settings.camera, intrinsics=settings.intrinsics,
-                                         scale_intrinsics=settings.scale_intrinsics))
+            source.connect(
+                SourceContext(
+                    camera=settings.camera, intrinsics=settings.intrinsics, scale_intrinsics=settings.scale_intrinsics
+                )
+            )
         except LaifError as exc:
             if not live:
                 raise
             name, arg = args.source
             raise LaifError(f"--source {name}{':' + arg if arg else ''}: {exc}") from None
-        pipeline = FramePipeline.create(settings.camera, settings.optical_frame, settings.hand, settings.occluders,
-                                        settings.depth, background_occluders=False,
-                                        running_mode="video" if video else "image")
+        pipeline = FramePipeline.create(
+            settings.camera,
+            settings.optical_frame,
+            settings.hand,
+            settings.occluders,
+            settings.depth,
+            background_occluders=False,
+            running_mode="video" if video else "image",
+        )
         printed = None
         with contextlib.closing(source.frames(threading.Event())) as frames:
             for count, frame in enumerate(frames, start=1):
@@ -240,8 +290,9 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(prog="python -m laif.services.perception.main",
-                                     description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m laif.services.perception.main", description=__doc__.splitlines()[0]
+    )
     add_arguments(parser)
     try:
         sys.exit(main(parser.parse_args()))

@@ -29,8 +29,10 @@ def require_perception_extra(what: str, *modules: str) -> None:
         try:
             importlib.import_module(module)
         except ImportError as exc:
-            raise SettingsError(f"{what} needs {module}, which is not installed ({exc}): install the perception "
-                                "extra, pip install 'laif[perception]'") from None
+            raise SettingsError(
+                f"{what} needs {module}, which is not installed ({exc}): install the perception "
+                "extra, pip install 'laif[perception]'"
+            ) from None
 
 
 def read_model_file(path: Path | None, setting: str, what: str) -> bytes:
@@ -43,8 +45,9 @@ def read_model_file(path: Path | None, setting: str, what: str) -> bytes:
     try:
         data = Path(path).read_bytes()
     except FileNotFoundError:
-        raise ModelFileError(f"setting {setting} = '{path}': no such file (the {what}); "
-                             "model files are never downloaded") from None
+        raise ModelFileError(
+            f"setting {setting} = '{path}': no such file (the {what}); model files are never downloaded"
+        ) from None
     except OSError as exc:
         raise ModelFileError(f"setting {setting} = '{path}': cannot read the {what}: {exc}") from None
     if not data:

@@ -61,24 +61,42 @@ class OccluderSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     enabled: bool = True
-    model_path: Path | None = Field(default_factory=lambda: default_model_path("yolov8n_int8.tflite"),
-                                    description="YOLO weights (.tflite, .pt, .onnx...; default $LAIF_MODELS/...).")
+    model_path: Path | None = Field(
+        default_factory=lambda: default_model_path("yolov8n_int8.tflite"),
+        description="YOLO weights (.tflite, .pt, .onnx...; default $LAIF_MODELS/...).",
+    )
     classes: list[str] | None = None
     exclude_classes: list[str] = Field(default_factory=lambda: ["person"])
     confidence: float = Field(default=0.3, ge=0.0, le=1.0)
     iou: float = Field(default=0.5, gt=0.0, le=1.0)
-    image_size: int = Field(default=640, ge=32, le=4096, description=(
-        "Model input of a full-frame pass, in pixels: the frame's longer side is scaled to it, the other side "
-        "padded to a multiple of 32 (1280x720 runs at 640x384)."))
+    image_size: int = Field(
+        default=640,
+        ge=32,
+        le=4096,
+        description=(
+            "Model input of a full-frame pass, in pixels: the frame's longer side is scaled to it, the other side "
+            "padded to a multiple of 32 (1280x720 runs at 640x384)."
+        ),
+    )
     rate_hz: float = Field(default=15.0, gt=0.0, le=1000.0)
     max_age_s: float = Field(default=1.0, gt=0.0)
-    crop_size_px: int = Field(default=320, ge=0, description=(
-        "Side of the crop around the fingertip that the passes between full-frame ones detect on, in model-input "
-        "pixels at the full frame's scale (320: 640 frame pixels at 1280x720); a multiple of 32, smaller than "
-        "image_size. 0: every pass is full-frame."))
-    full_frame_period_s: float = Field(default=0.5, gt=0.0, description=(
-        "Longest time between full-frame passes, which find the objects away from the hand (the crops carry "
-        "their boxes over); shorter than max_age_s."))
+    crop_size_px: int = Field(
+        default=320,
+        ge=0,
+        description=(
+            "Side of the crop around the fingertip that the passes between full-frame ones detect on, in model-input "
+            "pixels at the full frame's scale (320: 640 frame pixels at 1280x720); a multiple of 32, smaller than "
+            "image_size. 0: every pass is full-frame."
+        ),
+    )
+    full_frame_period_s: float = Field(
+        default=0.5,
+        gt=0.0,
+        description=(
+            "Longest time between full-frame passes, which find the objects away from the hand (the crops carry "
+            "their boxes over); shorter than max_age_s."
+        ),
+    )
     max_detections: int = Field(default=50, ge=1, le=100)
     device: str = "cpu"
     torch_threads: int = Field(default=1, ge=1, description="torch intra-op threads (pre/post-processing).")
@@ -92,8 +110,9 @@ class OccluderSettings(BaseModel):
             raise ValueError(f"must be a multiple of {STRIDE_PX} (the model's stride)")
         image_size = info.data.get("image_size")
         if image_size is not None and value >= image_size:
-            raise ValueError(f"must be smaller than image_size ({image_size}): a larger crop saves nothing "
-                             "(0 turns crops off)")
+            raise ValueError(
+                f"must be smaller than image_size ({image_size}): a larger crop saves nothing (0 turns crops off)"
+            )
         return value
 
     @field_validator("full_frame_period_s")
@@ -101,8 +120,10 @@ class OccluderSettings(BaseModel):
     def _before_stale(cls, value: float, info: ValidationInfo) -> float:
         max_age_s = info.data.get("max_age_s")
         if max_age_s is not None and value >= max_age_s:
-            raise ValueError(f"must be shorter than max_age_s ({max_age_s}): the boxes a crop carries over from "
-                             "the last full-frame pass would be dropped as stale")
+            raise ValueError(
+                f"must be shorter than max_age_s ({max_age_s}): the boxes a crop carries over from "
+                "the last full-frame pass would be dropped as stale"
+            )
         return value
 
 
@@ -116,8 +137,9 @@ def _quiet_ultralytics() -> None:
 class YoloBackend(Protocol):
     """Runs the model on an image at a given input size, with the configured thresholds and classes."""
 
-    def predict(self, bgr: NDArray[np.uint8], input_hw: tuple[int, int]
-                ) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
+    def predict(
+        self, bgr: NDArray[np.uint8], input_hw: tuple[int, int]
+    ) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
         """Boxes ``(n, 4)`` (``x_min, y_min, x_max, y_max`` in the pixels of the ``(h, w, 3)`` image ``bgr``),
         class ids ``(n,)`` and scores ``(n,)``, the image letterboxed into ``input_hw`` ``(height, width)``."""
 
@@ -128,11 +150,20 @@ class UltralyticsYolo:
     def __init__(self, model: Any, settings: OccluderSettings, class_ids: list[int]) -> None:
         self._model, self._settings, self._class_ids = model, settings, class_ids
 
-    def predict(self, bgr: NDArray[np.uint8], input_hw: tuple[int, int]
-                ) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
+    def predict(
+        self, bgr: NDArray[np.uint8], input_hw: tuple[int, int]
+    ) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
         s = self._settings
-        boxes = self._model.predict(bgr, imgsz=list(input_hw), conf=s.confidence, iou=s.iou, classes=self._class_ids,
-                                    max_det=s.max_detections, device=s.device, verbose=False)[0].boxes
+        boxes = self._model.predict(
+            bgr,
+            imgsz=list(input_hw),
+            conf=s.confidence,
+            iou=s.iou,
+            classes=self._class_ids,
+            max_det=s.max_detections,
+            device=s.device,
+            verbose=False,
+        )[0].boxes
         return boxes.xyxy.cpu().numpy(), boxes.cls.cpu().numpy().astype(np.int64), boxes.conf.cpu().numpy()
 
 
@@ -154,11 +185,14 @@ class OccluderDetector:
         try:
             model: Any = YOLO(str(settings.model_path), task="detect")
             # The backend loads at the first call: do it now so a bad file fails at start, not mid-run.
-            model.predict(np.zeros((64, 64, 3), dtype=np.uint8), imgsz=settings.image_size,
-                          device=settings.device, verbose=False)
+            model.predict(
+                np.zeros((64, 64, 3), dtype=np.uint8), imgsz=settings.image_size, device=settings.device, verbose=False
+            )
         except Exception as exc:  # noqa: BLE001 - ultralytics and torch raise many types for a bad file
-            raise ModelFileError(f"setting {MODEL_SETTING} = '{settings.model_path}': cannot load the YOLO model: "
-                                 f"{type(exc).__name__}: {exc}") from None
+            raise ModelFileError(
+                f"setting {MODEL_SETTING} = '{settings.model_path}': cannot load the YOLO model: "
+                f"{type(exc).__name__}: {exc}"
+            ) from None
         self.names: dict[int, str] = {int(k): str(v) for k, v in model.names.items()}
         self.class_ids = self._class_ids()
         self.backend: YoloBackend = UltralyticsYolo(model, settings, self.class_ids)
@@ -168,8 +202,12 @@ class OccluderDetector:
             try:  # the same interpreter threads as ultralytics' own LiteRT backend
                 self.backend = LiteRTYolo(weights, len(self.names), settings, self.class_ids, NUM_THREADS)
             except GraphNotResizable as exc:
-                logger.warning("%s = '%s' runs at its fixed input size through ultralytics: %s",
-                               MODEL_SETTING, settings.model_path, exc)
+                logger.warning(
+                    "%s = '%s' runs at its fixed input size through ultralytics: %s",
+                    MODEL_SETTING,
+                    settings.model_path,
+                    exc,
+                )
 
     def _class_ids(self) -> list[int]:
         by_name = {name: index for index, name in self.names.items()}
@@ -177,13 +215,16 @@ class OccluderDetector:
         for setting, names in checked:
             unknown = [n for n in names if n not in by_name]
             if unknown:
-                raise SettingsError(f"setting perception.occluders.{setting}: unknown class(es) {unknown}; "
-                                    f"the model knows {sorted(by_name)}")
+                raise SettingsError(
+                    f"setting perception.occluders.{setting}: unknown class(es) {unknown}; "
+                    f"the model knows {sorted(by_name)}"
+                )
         wanted = self.settings.classes if self.settings.classes is not None else list(by_name)
         return sorted(by_name[n] for n in wanted if n not in self.settings.exclude_classes)
 
-    def detect(self, bgr: NDArray[np.uint8], depth_m: NDArray[np.float32] | None, stamp_ns: int,
-               region: Region | None = None) -> DetectionSet:
+    def detect(
+        self, bgr: NDArray[np.uint8], depth_m: NDArray[np.float32] | None, stamp_ns: int, region: Region | None = None
+    ) -> DetectionSet:
         """The objects in a region of a frame.
 
         Parameters
@@ -205,11 +246,13 @@ class OccluderDetector:
         if not self.class_ids:
             return DetectionSet(stamp_ns, ())
         region = region or full_frame(bgr.shape[:2], self.settings.image_size)
-        window = np.ascontiguousarray(bgr[region.y0:region.y1, region.x0:region.x1])
+        window = np.ascontiguousarray(bgr[region.y0 : region.y1, region.x0 : region.x1])
         boxes, classes, scores = self.backend.predict(window, region.input_hw)
         boxes = boxes + np.array([region.x0, region.y0, region.x0, region.y0], dtype=np.float32)
-        found = [((float(x0), float(y0), float(x1), float(y1)), self.names[int(cls)], float(score))
-                 for (x0, y0, x1, y1), cls, score in zip(boxes, classes, scores, strict=True)]
+        found = [
+            ((float(x0), float(y0), float(x1), float(y1)), self.names[int(cls)], float(score))
+            for (x0, y0, x1, y1), cls, score in zip(boxes, classes, scores, strict=True)
+        ]
         return DetectionSet(stamp_ns, with_depths(found, depth_m, self.depth))
 
 
@@ -228,8 +271,11 @@ class CropSchedule:
 
     def region(self, frame_hw: tuple[int, int], fingertip_px: tuple[float, float] | None, stamp_ns: int) -> Region:
         s = self.settings
-        due = (self._full is None or self._full_hw != frame_hw
-               or stamp_ns - self._full.stamp_ns >= s.full_frame_period_s * 1e9)
+        due = (
+            self._full is None
+            or self._full_hw != frame_hw
+            or stamp_ns - self._full.stamp_ns >= s.full_frame_period_s * 1e9
+        )
         if not s.crop_size_px or fingertip_px is None or due:
             return full_frame(frame_hw, s.image_size)
         return crop_around(frame_hw, fingertip_px, s.image_size, s.crop_size_px)

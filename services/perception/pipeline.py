@@ -57,9 +57,17 @@ class FramePipeline:
     own fingertip and boxes and need neither model.
     """
 
-    def __init__(self, camera: str, frame_id: str, hand: HandSettings, depth: DepthSettings,
-                 occluder_max_age_s: float, hands: HandDetector | None = None,
-                 occluders: OccluderStage | None = None, noise: CameraNoise | None = None) -> None:
+    def __init__(
+        self,
+        camera: str,
+        frame_id: str,
+        hand: HandSettings,
+        depth: DepthSettings,
+        occluder_max_age_s: float,
+        hands: HandDetector | None = None,
+        occluders: OccluderStage | None = None,
+        noise: CameraNoise | None = None,
+    ) -> None:
         self.camera = camera
         self.frame_id = frame_id
         self.noise = noise
@@ -72,10 +80,18 @@ class FramePipeline:
         self.stale_boxes = 0
 
     @classmethod
-    def create(cls, camera: str, frame_id: str, hand: HandSettings, occluders: OccluderSettings,
-               depth: DepthSettings, simulated: bool = False, background_occluders: bool = True,
-               running_mode: Literal["video", "image"] | None = None,
-               noise: CameraNoise | None = None) -> FramePipeline:
+    def create(
+        cls,
+        camera: str,
+        frame_id: str,
+        hand: HandSettings,
+        occluders: OccluderSettings,
+        depth: DepthSettings,
+        simulated: bool = False,
+        background_occluders: bool = True,
+        running_mode: Literal["video", "image"] | None = None,
+        noise: CameraNoise | None = None,
+    ) -> FramePipeline:
         """Load the models the frames need (raises :class:`~laif.common.errors.ModelFileError` at once);
         ``noise``: the camera's identified noise, which every observation carries."""
         if simulated:
@@ -88,8 +104,11 @@ class FramePipeline:
             raise
         stage: OccluderStage | None = None
         if detector is not None:
-            stage = (BackgroundOccluders(detector, occluders.rate_hz, CropSchedule(occluders)) if background_occluders
-                     else InlineOccluders(detector))
+            stage = (
+                BackgroundOccluders(detector, occluders.rate_hz, CropSchedule(occluders))
+                if background_occluders
+                else InlineOccluders(detector)
+            )
         return cls(camera, frame_id, hand, depth, occluders.max_age_s, hands, stage, noise)
 
     def close(self) -> None:
@@ -98,8 +117,9 @@ class FramePipeline:
         if self.hands is not None:
             self.hands.close()
 
-    def _fingertip(self, frame: Frame) -> tuple[tuple[HandCandidate, ...], HandCandidate | None,
-                                                 tuple[float, float] | None, float | None]:
+    def _fingertip(
+        self, frame: Frame
+    ) -> tuple[tuple[HandCandidate, ...], HandCandidate | None, tuple[float, float] | None, float | None]:
         """(hands, chosen hand, raw fingertip pixel, valid depth or None)."""
         if frame.simulated is not None:
             pixel = frame.simulated.pixel_uv_px
@@ -114,12 +134,14 @@ class FramePipeline:
         u, v = chosen.pixel_px
         return hands, chosen, chosen.pixel_px, robust_depth(frame.depth_m, u, v, self.depth)
 
-    def _boxes(self, frame: Frame, fingertip_px: tuple[float, float] | None
-               ) -> tuple[tuple[Detection, ...], float | None]:
+    def _boxes(
+        self, frame: Frame, fingertip_px: tuple[float, float] | None
+    ) -> tuple[tuple[Detection, ...], float | None]:
         """Newest detections usable at this frame's capture and their age (s); crops go around ``fingertip_px``."""
         if frame.simulated is not None:
-            return tuple(Detection((b.x_min, b.y_min, b.x_max, b.y_max), "sphere", 1.0, b.depth_m)
-                         for b in frame.simulated.boxes), 0.0
+            return tuple(
+                Detection((b.x_min, b.y_min, b.x_max, b.y_max), "sphere", 1.0, b.depth_m) for b in frame.simulated.boxes
+            ), 0.0
         if self.occluders is None:
             return (), None
         self.occluders.submit(frame, fingertip_px)
@@ -140,16 +162,34 @@ class FramePipeline:
         boxes = []
         for d in detections:
             x0, y0, x1, y1 = undistort_box(d.box_px, intrinsics)
-            boxes.append(OccluderBox(x_min_px=x0, y_min_px=y0, x_max_px=x1, y_max_px=y1,
-                                     class_name=d.class_name[:64], score=d.score, depth_m=d.depth_m))
-        common = {"stamp_ns": frame.stamp_ns, "frame_id": self.frame_id, "camera": self.camera, "seq": self.seq,
-                  "occluder_boxes": boxes, "occluder_age_s": age_s, "intrinsics": intrinsics, "noise": self.noise}
+            boxes.append(
+                OccluderBox(
+                    x_min_px=x0,
+                    y_min_px=y0,
+                    x_max_px=x1,
+                    y_max_px=y1,
+                    class_name=d.class_name[:64],
+                    score=d.score,
+                    depth_m=d.depth_m,
+                )
+            )
+        common = {
+            "stamp_ns": frame.stamp_ns,
+            "frame_id": self.frame_id,
+            "camera": self.camera,
+            "seq": self.seq,
+            "occluder_boxes": boxes,
+            "occluder_age_s": age_s,
+            "intrinsics": intrinsics,
+            "noise": self.noise,
+        }
         if raw_pixel is None:
             observation = FingertipObservation(hand_detected=False, **common)
         else:
-            (u, v), = undistort_pixels([raw_pixel], intrinsics)
+            ((u, v),) = undistort_pixels([raw_pixel], intrinsics)
             observation = seen_fingertip(
-                (float(u), float(v)), depth,
+                (float(u), float(v)),
+                depth,
                 hand_score=chosen.score if chosen is not None else 1.0,
                 handedness=chosen.handedness if chosen is not None else None,
                 occluded=is_occluded(raw_pixel[0], raw_pixel[1], depth, [d.rule_box() for d in detections]),

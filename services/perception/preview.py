@@ -14,8 +14,27 @@ from laif.services.perception.pipeline import FrameResult
 from laif.services.perception.sources.base import Frame
 
 HAND_CONNECTIONS = (
-    (0, 1), (1, 2), (2, 3), (3, 4), (0, 5), (5, 6), (6, 7), (7, 8), (5, 9), (9, 10), (10, 11), (11, 12),
-    (9, 13), (13, 14), (14, 15), (15, 16), (13, 17), (0, 17), (17, 18), (18, 19), (19, 20),
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (3, 4),
+    (0, 5),
+    (5, 6),
+    (6, 7),
+    (7, 8),
+    (5, 9),
+    (9, 10),
+    (10, 11),
+    (11, 12),
+    (9, 13),
+    (13, 14),
+    (14, 15),
+    (15, 16),
+    (13, 17),
+    (0, 17),
+    (17, 18),
+    (18, 19),
+    (19, 20),
 )
 GREEN, RED, YELLOW, WHITE, GREY = (0, 200, 0), (0, 0, 255), (0, 220, 255), (255, 255, 255), (160, 160, 160)
 
@@ -47,8 +66,16 @@ def annotate(frame: Frame, result: FrameResult) -> NDArray[np.uint8]:
         colour = RED if inside and obs.occluded else YELLOW
         cv2.rectangle(image, (x0, y0), (x1, y1), colour, thick)
         depth = f" {d.depth_m:.2f}m" if d.depth_m is not None else ""
-        cv2.putText(image, f"{d.class_name} {d.score:.2f}{depth}", (x0, max(12, y0 - 4)),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.45 * scale, colour, max(1, thick // 2), cv2.LINE_AA)
+        cv2.putText(
+            image,
+            f"{d.class_name} {d.score:.2f}{depth}",
+            (x0, max(12, y0 - 4)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45 * scale,
+            colour,
+            max(1, thick // 2),
+            cv2.LINE_AA,
+        )
     for hand in result.hands:
         colour = GREEN if hand is result.chosen else GREY
         points = hand.landmarks_px.round().astype(int)
@@ -60,11 +87,27 @@ def annotate(frame: Frame, result: FrameResult) -> NDArray[np.uint8]:
         cv2.circle(image, centre, int(6 * scale), colour, -1, cv2.LINE_AA)
         depth = f"{obs.depth_m:.3f} m" if obs.depth_m is not None else "no depth"
         label = f"{obs.handedness or ''} {obs.hand_score:.2f} {depth}{' OCCLUDED' if obs.occluded else ''}".strip()
-        cv2.putText(image, label, (centre[0] + 10, centre[1] - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.55 * scale, WHITE,
-                    max(1, thick // 2), cv2.LINE_AA)
+        cv2.putText(
+            image,
+            label,
+            (centre[0] + 10, centre[1] - 10),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.55 * scale,
+            WHITE,
+            max(1, thick // 2),
+            cv2.LINE_AA,
+        )
     else:
-        cv2.putText(image, "no hand", (10, int(24 * scale)), cv2.FONT_HERSHEY_SIMPLEX, 0.6 * scale, WHITE,
-                    max(1, thick // 2), cv2.LINE_AA)
+        cv2.putText(
+            image,
+            "no hand",
+            (10, int(24 * scale)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.6 * scale,
+            WHITE,
+            max(1, thick // 2),
+            cv2.LINE_AA,
+        )
     return image
 
 

@@ -39,16 +39,25 @@ class PerceptionService(Service[PerceptionSettings]):
         self.source_finished = False
         source = s.source.create()
         # Models first: a missing model fails the start before any device is opened.
-        self.pipeline = FramePipeline.create(s.camera, s.optical_frame, s.hand, s.occluders, s.depth,
-                                             simulated=source.simulated, noise=s.noise)
+        self.pipeline = FramePipeline.create(
+            s.camera, s.optical_frame, s.hand, s.occluders, s.depth, simulated=source.simulated, noise=s.noise
+        )
         self.publisher = self.bus.publisher(keys.FINGERTIP.key(s.cell, camera=s.camera))
         self.previewer = None
         if s.preview.enabled:
             preview = self.bus.publisher(keys.PREVIEW.key(s.cell, camera=s.camera), drop_when_congested=True)
             self.previewer = Previewer(s.preview, preview, s.camera, s.optical_frame)
         self.source = source  # disconnected at shutdown even if connect() fails halfway
-        source.connect(SourceContext(camera=s.camera, cell=s.cell, bus=self.bus, intrinsics=s.intrinsics,
-                                     scale_intrinsics=s.scale_intrinsics, logger=self.logger))
+        source.connect(
+            SourceContext(
+                camera=s.camera,
+                cell=s.cell,
+                bus=self.bus,
+                intrinsics=s.intrinsics,
+                scale_intrinsics=s.scale_intrinsics,
+                logger=self.logger,
+            )
+        )
 
     def run(self, stop: threading.Event) -> None:
         assert self.source is not None and self.pipeline is not None

@@ -22,8 +22,9 @@ class PerceptionSettings(ServiceSettings):
     """
 
     camera: Name = Field(default="cam0", description="Camera name (key chunk of the fingertip topic).")
-    frame_id: str | None = Field(default=None, max_length=128,
-                                 description="Optical frame name of the observations (default <camera>_optical).")
+    frame_id: str | None = Field(
+        default=None, max_length=128, description="Optical frame name of the observations (default <camera>_optical)."
+    )
     source: SourceConfig = Field(default_factory=SimSourceConfig)
     intrinsics: CameraIntrinsics | None = None
     scale_intrinsics: bool = True
@@ -32,9 +33,11 @@ class PerceptionSettings(ServiceSettings):
     depth: DepthSettings = Field(default_factory=DepthSettings)
     preview: PreviewSettings = Field(default_factory=PreviewSettings)
     noise: CameraNoise | None = Field(
-        default=None, description="The camera's pixel and depth noise as `laif calibrate noise` identified it "
-                                  "(a fingertip held still): every observation carries it, and fusion and the "
-                                  "viewpoint use it instead of their assumed (conservative) noise.")
+        default=None,
+        description="The camera's pixel and depth noise as `laif calibrate noise` identified it "
+        "(a fingertip held still): every observation carries it, and fusion and the "
+        "viewpoint use it instead of their assumed (conservative) noise.",
+    )
 
     @field_validator("noise")
     @classmethod

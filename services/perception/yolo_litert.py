@@ -51,8 +51,10 @@ def _op_names(model: Any) -> list[str]:
     from ai_edge_litert.tools.flatbuffer_utils import get_builtin_code_from_operator_code
 
     names = {v: k for k, v in vars(_schema().BuiltinOperator).items() if not k.startswith("_")}
-    return [names[get_builtin_code_from_operator_code(model.operatorCodes[op.opcodeIndex])]
-            for op in model.subgraphs[0].operators]
+    return [
+        names[get_builtin_code_from_operator_code(model.operatorCodes[op.opcodeIndex])]
+        for op in model.subgraphs[0].operators
+    ]
 
 
 def sized_graph(model_bytes: bytes, input_hw: tuple[int, int], classes: int) -> bytes:
@@ -85,9 +87,13 @@ def sized_graph(model_bytes: bytes, input_hw: tuple[int, int], classes: int) -> 
     source = graph.tensors[graph.inputs[0]]
     if len(graph.inputs) != 1 or list(source.shape[[0, 3]]) != [1, 3]:
         raise GraphNotResizable(f"input {source.shape.tolist()}, expected one (1, H, W, 3) image")
-    heads = [int(op.outputs[0]) for op, name in zip(graph.operators, names, strict=True)
-             if name == "CONCATENATION" and len(graph.tensors[op.outputs[0]].shape) == 4
-             and graph.tensors[op.outputs[0]].shape[3] == BOX_CHANNELS + classes]
+    heads = [
+        int(op.outputs[0])
+        for op, name in zip(graph.operators, names, strict=True)
+        if name == "CONCATENATION"
+        and len(graph.tensors[op.outputs[0]].shape) == 4
+        and graph.tensors[op.outputs[0]].shape[3] == BOX_CHANNELS + classes
+    ]
     if len(heads) != 3:
         raise GraphNotResizable(f"{len(heads)} head maps of {BOX_CHANNELS + classes} channels, expected 3")
     heads.sort(key=lambda t: -int(graph.tensors[t].shape[1]))
@@ -117,8 +123,9 @@ def _sigmoid(logits: NDArray[np.float32]) -> NDArray[np.float32]:
     return 1.0 / (1.0 + np.exp(-logits))
 
 
-def decode_head(maps: list[NDArray[np.float32]], input_hw: tuple[int, int],
-                min_score: float | None = None) -> NDArray[np.float32]:
+def decode_head(
+    maps: list[NDArray[np.float32]], input_hw: tuple[int, int], min_score: float | None = None
+) -> NDArray[np.float32]:
     """What the original graph computes from the head maps: boxes and class scores per cell.
 
     Parameters
@@ -166,8 +173,9 @@ class LiteRTYolo:
     its rewritten graph does not reproduce the original.
     """
 
-    def __init__(self, model_bytes: bytes, classes: int, settings: OccluderSettings, class_ids: list[int],
-                 threads: int) -> None:
+    def __init__(
+        self, model_bytes: bytes, classes: int, settings: OccluderSettings, class_ids: list[int], threads: int
+    ) -> None:
         self._bytes, self._classes, self._threads = model_bytes, classes, threads
         self._settings, self._class_ids = settings, class_ids
         self._graphs: OrderedDict[tuple[int, int], Any] = OrderedDict()
@@ -210,19 +218,22 @@ class LiteRTYolo:
         images = np.random.default_rng(0).random((1, height, width, 3), dtype=np.float32)
         original.set_tensor(source["index"], images)
         original.invoke()
-        expected = original.get_tensor(result["index"])[0] * np.array([[width], [height], [width], [height]]
-                                                                        + [[1.0]] * self._classes, np.float32)
+        expected = original.get_tensor(result["index"])[0] * np.array(
+            [[width], [height], [width], [height]] + [[1.0]] * self._classes, np.float32
+        )
         got = self.raw(images)
         if got.shape != expected.shape:
             raise GraphNotResizable(f"the rewritten graph gives {got.shape}, the original {expected.shape}")
         box_error = float(np.abs(got[:4] - expected[:4]).max())
         score_error = float(np.abs(got[4:] - expected[4:]).max())
         if box_error > CHECK_BOX_PX or score_error > CHECK_SCORE:
-            raise GraphNotResizable(f"the rewritten graph differs from the original by {box_error:.3g} px, "
-                                    f"{score_error:.3g} in score")
+            raise GraphNotResizable(
+                f"the rewritten graph differs from the original by {box_error:.3g} px, {score_error:.3g} in score"
+            )
 
-    def predict(self, bgr: NDArray[np.uint8], input_hw: tuple[int, int]
-                ) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
+    def predict(
+        self, bgr: NDArray[np.uint8], input_hw: tuple[int, int]
+    ) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
         """Detections in ``bgr`` (an ``(h, w, 3)`` image) letterboxed into ``input_hw``.
 
         Returns

@@ -122,7 +122,7 @@ class PrimaryStream:
                 raise CalibrationError(f"not a UR primary interface: a message of length {length}")
             if len(self._buffer) < length:
                 return
-            body = bytes(self._buffer[MESSAGE_HEADER.size:length])
+            body = bytes(self._buffer[MESSAGE_HEADER.size : length])
             del self._buffer[:length]
             self.seen[kind] += 1
             yield kind, body
@@ -136,9 +136,10 @@ def robot_state_packages(body: bytes) -> Iterator[tuple[int, bytes]]:
             raise CalibrationError(f"robot state message: {len(body) - offset} stray bytes at its end")
         length, kind = SUB_PACKAGE_HEADER.unpack_from(body, offset)
         if length < SUB_PACKAGE_HEADER.size or offset + length > len(body):
-            raise CalibrationError(f"robot state message: sub-package of type {kind} with length {length} at byte "
-                                   f"{offset} of {len(body)}")
-        yield kind, body[offset + SUB_PACKAGE_HEADER.size:offset + length]
+            raise CalibrationError(
+                f"robot state message: sub-package of type {kind} with length {length} at byte {offset} of {len(body)}"
+            )
+        yield kind, body[offset + SUB_PACKAGE_HEADER.size : offset + length]
         offset += length
 
 
@@ -150,8 +151,8 @@ def parse_kinematics_info(payload: bytes) -> KinematicsInfo:
     checksums, numbers = values[:N_JOINTS], values[N_JOINTS:]
     if not all(math.isfinite(v) for v in numbers):
         raise CalibrationError("KinematicsInfo holds a non-finite DH value")
-    theta, a, d, alpha = (tuple(numbers[i * N_JOINTS:(i + 1) * N_JOINTS]) for i in range(4))
-    rest = payload[KINEMATICS_INFO.size:]
+    theta, a, d, alpha = (tuple(numbers[i * N_JOINTS : (i + 1) * N_JOINTS]) for i in range(4))
+    rest = payload[KINEMATICS_INFO.size :]
     status = int.from_bytes(rest[:4], "big") if len(rest) >= 4 else (rest[0] if rest else None)
     return KinematicsInfo(tuple(checksums), DHParameters(theta=theta, d=d, a=a, alpha=alpha), status)
 
@@ -190,15 +191,18 @@ def read_kinematics_info(host: str, port: int = PRIMARY_PORT, timeout_s: float =
                     raise CalibrationError(
                         f"{where} closed the connection before sending its KinematicsInfo (an e-series in local "
                         f"mode drops port {PRIMARY_PORT}: use its read-only twin, --port {PRIMARY_READ_ONLY_PORT}, "
-                        "or switch the pendant to remote control)")
+                        "or switch the pendant to remote control)"
+                    )
                 info = kinematics_info_in(stream.feed(data))
                 if info is not None:
                     return info
     except OSError as exc:
         raise CalibrationError(f"cannot read the primary interface at {where}: {exc}") from exc
     seen = ", ".join(f"{count} of type {kind}" for kind, count in sorted(stream.seen.items())) or "none"
-    raise CalibrationError(f"no KinematicsInfo from {where} within {timeout_s} s (messages received: {seen}); "
-                           "is this a UR controller's primary interface?")
+    raise CalibrationError(
+        f"no KinematicsInfo from {where} within {timeout_s} s (messages received: {seen}); "
+        "is this a UR controller's primary interface?"
+    )
 
 
 class CorrectionSize(NamedTuple):
@@ -212,9 +216,11 @@ class CorrectionSize(NamedTuple):
     configurations: int
 
     def summary(self) -> str:
-        return (f"the flange moves by {self.position_median_mm:.2f} mm median, {self.position_p95_mm:.2f} mm p95, "
-                f"{self.position_max_mm:.2f} mm max and turns by {self.rotation_median_mrad:.2f} mrad median, "
-                f"{self.rotation_max_mrad:.2f} mrad max ({self.configurations} random configurations)")
+        return (
+            f"the flange moves by {self.position_median_mm:.2f} mm median, {self.position_p95_mm:.2f} mm p95, "
+            f"{self.position_max_mm:.2f} mm max and turns by {self.rotation_median_mrad:.2f} mrad median, "
+            f"{self.rotation_max_mrad:.2f} mrad max ({self.configurations} random configurations)"
+        )
 
 
 def correction_size(dh: DHParameters, samples: int = CORRECTION_SAMPLES, seed: int = 0) -> CorrectionSize:
@@ -227,9 +233,14 @@ def correction_size(dh: DHParameters, samples: int = CORRECTION_SAMPLES, seed: i
         p_nom, r_nom = nominal.flange_pose(q)
         positions[i] = np.linalg.norm(p_cal - p_nom)
         rotations[i] = np.linalg.norm(so3_log(r_nom.T @ r_cal))
-    return CorrectionSize(float(np.median(positions)) * 1e3, float(np.percentile(positions, 95)) * 1e3,
-                          float(positions.max()) * 1e3, float(np.median(rotations)) * 1e3,
-                          float(rotations.max()) * 1e3, samples)
+    return CorrectionSize(
+        float(np.median(positions)) * 1e3,
+        float(np.percentile(positions, 95)) * 1e3,
+        float(positions.max()) * 1e3,
+        float(np.median(rotations)) * 1e3,
+        float(rotations.max()) * 1e3,
+        samples,
+    )
 
 
 def _delta(values: tuple[float, ...], nominal: tuple[float, ...]) -> Joints6:
@@ -250,7 +261,8 @@ class KinematicCalibration(BaseModel):
     read_at: str = Field(default="", description="When it was read (ISO 8601, UTC).")
     calibration_status: int | None = Field(default=None, description="2: linearised (the factory calibration).")
     joint_checksums: tuple[int, int, int, int, int, int] | None = Field(
-        default=None, description="The controller's per-joint checksums (which joints were calibrated).")
+        default=None, description="The controller's per-joint checksums (which joints were calibrated)."
+    )
     delta_theta_rad: Joints6 = (0.0,) * 6
     delta_a_m: Joints6 = (0.0,) * 6
     delta_d_m: Joints6 = (0.0,) * 6
@@ -262,20 +274,27 @@ class KinematicCalibration(BaseModel):
         for q in np.random.default_rng(1).uniform(-np.pi, np.pi, size=(50, N_JOINTS)):
             moved = float(np.linalg.norm(kinematics.flange_pose(q)[0] - nominal.flange_pose(q)[0]))
             if moved > MAX_PLAUSIBLE_CORRECTION_M:
-                raise ValueError(f"these deltas move the flange of a UR5e by {moved * 1e3:.0f} mm at q = "
-                                 f"{np.round(q, 3).tolist()}: not a UR5e's calibration (another model's?); a "
-                                 f"factory calibration corrects a few mm (limit {MAX_PLAUSIBLE_CORRECTION_M} m)")
+                raise ValueError(
+                    f"these deltas move the flange of a UR5e by {moved * 1e3:.0f} mm at q = "
+                    f"{np.round(q, 3).tolist()}: not a UR5e's calibration (another model's?); a "
+                    f"factory calibration corrects a few mm (limit {MAX_PLAUSIBLE_CORRECTION_M} m)"
+                )
         return self
 
     @classmethod
     def from_kinematics_info(cls, info: KinematicsInfo, source: str = "", read_at: str | None = None) -> Self:
         """The deltas of a KinematicsInfo against the nominal UR5e table."""
         dh = info.dh
-        return cls(source=source, read_at=read_at if read_at is not None else datetime.now(UTC).isoformat(
-                       timespec="seconds"),
-                   calibration_status=info.calibration_status, joint_checksums=info.checksums,
-                   delta_theta_rad=_delta(dh.theta, NOMINAL_DH.theta), delta_a_m=_delta(dh.a, NOMINAL_DH.a),
-                   delta_d_m=_delta(dh.d, NOMINAL_DH.d), delta_alpha_rad=_delta(dh.alpha, NOMINAL_DH.alpha))
+        return cls(
+            source=source,
+            read_at=read_at if read_at is not None else datetime.now(UTC).isoformat(timespec="seconds"),
+            calibration_status=info.calibration_status,
+            joint_checksums=info.checksums,
+            delta_theta_rad=_delta(dh.theta, NOMINAL_DH.theta),
+            delta_a_m=_delta(dh.a, NOMINAL_DH.a),
+            delta_d_m=_delta(dh.d, NOMINAL_DH.d),
+            delta_alpha_rad=_delta(dh.alpha, NOMINAL_DH.alpha),
+        )
 
     def dh(self) -> DHParameters:
         """The calibrated table: nominal plus deltas."""
@@ -300,7 +319,8 @@ class KinematicCalibration(BaseModel):
         header = (
             f"# The factory kinematic calibration of a UR5e ({self.identifier}), read by `laif robot-bridge "
             "calibration`:\n# the controller's DH deltas against the nominal UR5e table (m, rad). Use it in the "
-            "robot bridge's settings:\n#   [kinematics]\n#   calibration_file = \"<this file>\"\n")
+            'robot bridge\'s settings:\n#   [kinematics]\n#   calibration_file = "<this file>"\n'
+        )
         return header + tomli_w.dumps(self.model_dump(exclude_none=True))
 
     def save(self, path: Path) -> None:

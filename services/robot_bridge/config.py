@@ -46,7 +46,9 @@ class LoopSettings(BaseModel):
         default=0.1, gt=0.0, description="Age at which a twist is stale and the watchdog ramps to rest."
     )
     max_stamp_offset_s: float = Field(
-        default=DEFAULT_MAX_STAMP_OFFSET_S, gt=0.0, le=60.0,
+        default=DEFAULT_MAX_STAMP_OFFSET_S,
+        gt=0.0,
+        le=60.0,
         description=(
             "A twist or command stamped further than this from this host's clock (past or future) is refused "
             "and counted. The lab's clocks are synchronised (chrony, about 1 ms apart); keep this well above "
@@ -54,7 +56,9 @@ class LoopSettings(BaseModel):
         ),
     )
     speedj_acceleration_rad_s2: float = Field(
-        default=10.0, gt=0.0, le=40.0,
+        default=10.0,
+        gt=0.0,
+        le=40.0,
         description=(
             "speedJ acceleration (leading axis). The loop itself limits the command to "
             "limits.joint_acceleration_rad_s2; this larger value lets the robot track that command, so the final "
@@ -165,9 +169,11 @@ class RobotBridgeSettings(ServiceSettings):
         if loop is None:  # the loop section failed and is reported itself
             return limits
         if loop.speedj_acceleration_rad_s2 < limits.joint_acceleration_rad_s2:
-            raise ValueError(f"joint_acceleration_rad_s2 {limits.joint_acceleration_rad_s2} exceeds "
-                             f"loop.speedj_acceleration_rad_s2 {loop.speedj_acceleration_rad_s2}: the robot would lag "
-                             "behind the loop's command")
+            raise ValueError(
+                f"joint_acceleration_rad_s2 {limits.joint_acceleration_rad_s2} exceeds "
+                f"loop.speedj_acceleration_rad_s2 {loop.speedj_acceleration_rad_s2}: the robot would lag "
+                "behind the loop's command"
+            )
         # One watchdog timeout: the loop's, copied into the limits the safety layer sees.
         return SafetyLimits.model_validate({**limits.model_dump(), "command_timeout_s": loop.command_timeout_s})
 
@@ -176,8 +182,10 @@ class RobotBridgeSettings(ServiceSettings):
     def _start_within_limits(cls, start: Joints6, info: ValidationInfo) -> Joints6:
         limits: SafetyLimits = info.data.get("limits", SafetyLimits())
         margin = limits.joint_position_margin_rad
-        if not all(lo + margin <= q <= hi - margin
-                   for lo, q, hi in zip(limits.joint_lower_rad, start, limits.joint_upper_rad, strict=True)):
+        if not all(
+            lo + margin <= q <= hi - margin
+            for lo, q, hi in zip(limits.joint_lower_rad, start, limits.joint_upper_rad, strict=True)
+        ):
             raise ValueError("must lie within the joint limits minus limits.joint_position_margin_rad")
         return start
 
@@ -188,8 +196,9 @@ def make_backend(settings: RobotBridgeSettings) -> RobotBackend:
     if isinstance(config, SimBackendConfig):
         from laif.services.robot_bridge.sim.backend import SimBackend
 
-        return SimBackend(config, settings.start_joint_positions_rad, settings.loop.period_s,
-                          read_only=settings.read_only)
+        return SimBackend(
+            config, settings.start_joint_positions_rad, settings.loop.period_s, read_only=settings.read_only
+        )
     from laif.services.robot_bridge.ur_rtde.backend import URRTDEBackend
 
     return URRTDEBackend(config, settings.loop.period_s, read_only=settings.read_only)

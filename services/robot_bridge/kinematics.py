@@ -338,8 +338,9 @@ class UR5eKinematics:
         """Parent-from-child placements along the chain at ``q`` (6,): base -> joint1, joint1 -> joint2, ...,
         joint5 -> joint6, then joint6 -> flange (copies; compose them for world poses)."""
         pin.forwardKinematics(self._model, self._data, self._as_configuration(q))
-        return [pin.SE3(self._data.liMi[j]) for j in range(1, self._model.njoints)] + \
-            [pin.SE3(self._model.frames[self._flange_id].placement)]
+        return [pin.SE3(self._data.liMi[j]) for j in range(1, self._model.njoints)] + [
+            pin.SE3(self._model.frames[self._flange_id].placement)
+        ]
 
     @staticmethod
     def _as_configuration(q: ArrayLike) -> FloatArray:

@@ -214,8 +214,11 @@ def configure_loop_thread(settings: LoopSettings, logger: logging.Logger) -> dic
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(settings.realtime_priority))
         except OSError as exc:
-            logger.warning("could not give the loop SCHED_FIFO priority %d: %s; running with normal priority",
-                           settings.realtime_priority, exc)
+            logger.warning(
+                "could not give the loop SCHED_FIFO priority %d: %s; running with normal priority",
+                settings.realtime_priority,
+                exc,
+            )
     realtime = os.sched_getscheduler(0) == os.SCHED_FIFO
     return {
         "cpu_affinity": sorted(os.sched_getaffinity(0)),
@@ -258,9 +261,11 @@ class RobotLoop:
         backend_read_only = bool(getattr(backend, "read_only", False))
         if read_only != backend_read_only:
             # A dry run's loop on a commanding backend, or a commanding loop on a read-only one: a wiring bug.
-            raise ValueError(f"a {'read-only' if read_only else 'commanding'} loop needs a "
-                             f"{'read-only' if read_only else 'commanding'} backend; the {backend.name} backend is "
-                             f"{'read-only' if backend_read_only else 'not read-only'}")
+            raise ValueError(
+                f"a {'read-only' if read_only else 'commanding'} loop needs a "
+                f"{'read-only' if read_only else 'commanding'} backend; the {backend.name} backend is "
+                f"{'read-only' if backend_read_only else 'not read-only'}"
+            )
         self.read_only = read_only
         self.backend = backend
         self._kinematics = kinematics
@@ -306,14 +311,21 @@ class RobotLoop:
             # The loop ended between the check and the put: nobody else will answer this command.
             self._refuse_pending_commands()
         if not pending.done.wait(max(0.0, deadline - time.monotonic())) or pending.reply is None:
-            return CommandReply(stamp_ns=time.time_ns(), ok=False,
-                                message=f"the robot loop did not answer within {timeout_s} s")
+            return CommandReply(
+                stamp_ns=time.time_ns(), ok=False, message=f"the robot loop did not answer within {timeout_s} s"
+            )
         return pending.reply
 
     def status(self) -> dict[str, Any]:
         """Mode, backend and :class:`LoopStatistics` figures for the status queryable."""
-        return {"mode": self.mode, "read_only": self.read_only, "backend": self.backend.name, "period_s": self._dt,
-                **self._scheduling, **self.statistics.summary()}
+        return {
+            "mode": self.mode,
+            "read_only": self.read_only,
+            "backend": self.backend.name,
+            "period_s": self._dt,
+            **self._scheduling,
+            **self.statistics.summary(),
+        }
 
     # --- the loop thread -----------------------------------------------------------------------
 
@@ -378,8 +390,19 @@ class RobotLoop:
         self._cycles_to_publish -= 1
         if self._cycles_to_publish <= 0:
             self._cycles_to_publish = self._settings.state_decimation
-            self._publish_state(RobotSnapshot(reading.stamp_ns, reading.q, reading.qdot, frame.position,
-                                              frame.rotation, self.mode, reading.safety_stop, qdot, self.read_only))
+            self._publish_state(
+                RobotSnapshot(
+                    reading.stamp_ns,
+                    reading.q,
+                    reading.qdot,
+                    frame.position,
+                    frame.rotation,
+                    self.mode,
+                    reading.safety_stop,
+                    qdot,
+                    self.read_only,
+                )
+            )
 
     def _control(self, reading: JointReading, frame: FrameState, now: float) -> FloatArray | None:
         """The joint velocity to send this cycle, or ``None`` to send nothing."""
@@ -412,8 +435,9 @@ class RobotLoop:
         if source_ns and source_ns != self._applied_source_ns:
             self._applied_source_ns = source_ns
             self.statistics.record_twist_applied((time.time_ns() - source_ns) / 1e6)
-        command = limit_command(self._limits, reading.q, frame.position, frame.jacobian, letter.value.twist,
-                                self._qdot_sent, self._dt)
+        command = limit_command(
+            self._limits, reading.q, frame.position, frame.jacobian, letter.value.twist, self._qdot_sent, self._dt
+        )
         self._note_limits(command.active)
         return command.qdot
 
@@ -532,8 +556,10 @@ class RobotLoop:
 
     def _start_move(self, command: RobotCommand, reading: JointReading) -> tuple[bool, str]:
         if self.read_only:
-            return False, ("refused: the robot bridge is in read_only mode (a dry run): it reads the robot and never "
-                           "commands it; set read_only = false in its settings to move the robot")
+            return False, (
+                "refused: the robot bridge is in read_only mode (a dry run): it reads the robot and never "
+                "commands it; set read_only = false in its settings to move the robot"
+            )
         if self.mode in ("stopped", "fault"):
             return False, f"the robot is {self.mode}: send resume first"
         if self._move is not None:
@@ -559,15 +585,19 @@ class RobotLoop:
         upper = np.asarray(limits.joint_upper_rad) - limits.joint_position_margin_rad
         outside = np.flatnonzero((target < lower) | (target > upper))
         if outside.size:
-            joints = ", ".join(f"joint {i + 1} = {target[i]:.4f} not in [{lower[i]:.4f}, {upper[i]:.4f}]"
-                               for i in outside)
+            joints = ", ".join(
+                f"joint {i + 1} = {target[i]:.4f} not in [{lower[i]:.4f}, {upper[i]:.4f}]" for i in outside
+            )
             return f"move_to target outside the joint limits (margin {limits.joint_position_margin_rad} rad): {joints}"
         position, _ = self._kinematics.camera_pose(target)
-        region_lower, region_upper = camera_region(limits.min_camera_height_m, limits.arrays.workspace_lower_m,
-                                                   limits.arrays.workspace_upper_m)
+        region_lower, region_upper = camera_region(
+            limits.min_camera_height_m, limits.arrays.workspace_lower_m, limits.arrays.workspace_upper_m
+        )
         if np.any(position < region_lower) or np.any(position > region_upper):
-            return (f"move_to target puts the camera at {np.round(position, 3).tolist()} m, outside the workspace "
-                    f"{region_lower.tolist()} .. {region_upper.tolist()} m")
+            return (
+                f"move_to target puts the camera at {np.round(position, 3).tolist()} m, outside the workspace "
+                f"{region_lower.tolist()} .. {region_upper.tolist()} m"
+            )
         return None
 
     def _note_limits(self, active: tuple[str, ...]) -> None:

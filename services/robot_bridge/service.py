@@ -80,8 +80,9 @@ class StatePublisher:
         Called in the publisher's thread after each state was published (it must return at once).
     """
 
-    def __init__(self, publisher: TypedPublisher, logger: logging.Logger,
-                 on_published: Callable[[], None] = lambda: None) -> None:
+    def __init__(
+        self, publisher: TypedPublisher, logger: logging.Logger, on_published: Callable[[], None] = lambda: None
+    ) -> None:
         self.snapshots: Mailbox[RobotSnapshot] = Mailbox()
         self._publisher = publisher
         self._on_published = on_published
@@ -137,7 +138,8 @@ class RobotBridgeService(Service[RobotBridgeSettings]):
     def start(self) -> None:
         settings = self.settings
         self._state_publisher = StatePublisher(
-            self.bus.publisher(keys.ROBOT_STATE.key(settings.cell), drop_when_congested=True), self.logger,
+            self.bus.publisher(keys.ROBOT_STATE.key(settings.cell), drop_when_congested=True),
+            self.logger,
             self._on_state_published,
         )
         self._loop = RobotLoop(
@@ -157,9 +159,12 @@ class RobotBridgeService(Service[RobotBridgeSettings]):
         loop.backend.connect()
         self._connected = True
         self._state_publisher.start()
-        self.logger.info("robot backend %s connected%s; kinematics: %s", loop.backend.name,
-                         " READ-ONLY (a dry run: the robot is never commanded)" if settings.read_only else "",
-                         self._kinematics_description())
+        self.logger.info(
+            "robot backend %s connected%s; kinematics: %s",
+            loop.backend.name,
+            " READ-ONLY (a dry run: the robot is never commanded)" if settings.read_only else "",
+            self._kinematics_description(),
+        )
 
     def run(self, stop: threading.Event) -> None:
         assert self._loop is not None, "run() before start()"
@@ -228,8 +233,9 @@ class RobotBridgeService(Service[RobotBridgeSettings]):
         """Check the frame and the stamp, and hand the twist to the loop; whether it was."""
         if command.frame_id not in TWIST_FRAMES:
             self.bus.counters.add("invalid")
-            self._warn.warning("twist-frame",
-                               f"dropped a twist in frame {command.frame_id!r}: twists are in the base frame")
+            self._warn.warning(
+                "twist-frame", f"dropped a twist in frame {command.frame_id!r}: twists are in the base frame"
+            )
             return False
         problem = self._stamp_problem(command.stamp_ns)
         if problem is not None:

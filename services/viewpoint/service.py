@@ -70,25 +70,34 @@ class ViewpointServiceSettings(ServiceSettings, SteeringSettings):
     model: ModelSettings = Field(
         default_factory=ModelSettings,
         description="How Q is rebuilt from a model record before version 3 and in the first repetition; a "
-                    "version 3 record carries fusion's own, which it uses.")
+        "version 3 record carries fusion's own, which it uses.",
+    )
     max_state_age_s: float = Field(default=0.05, gt=0)
     max_future_stamp_s: float = Field(
-        default=DEFAULT_MAX_STAMP_OFFSET_S, gt=0, le=60.0,
+        default=DEFAULT_MAX_STAMP_OFFSET_S,
+        gt=0,
+        le=60.0,
         description="An observation stamped further than this ahead of this host's clock is refused and counted "
-                    "(future_observations), as the robot bridge refuses commands (laif.common.stamps).")
+        "(future_observations), as the robot bridge refuses commands (laif.common.stamps).",
+    )
     max_observation_gap_s: float | None = Field(
-        default=None, gt=0,
+        default=None,
+        gt=0,
         description="Zero twist when no observation of the camera has *arrived* for this long (this host's "
-                    "monotonic clock: immune to latency and clock offset). It bounds the motion after a lost "
-                    "link to the camera's host; set it above the observation period plus jitter. None: off.")
+        "monotonic clock: immune to latency and clock offset). It bounds the motion after a lost "
+        "link to the camera's host; set it above the observation period plus jitter. None: off.",
+    )
 
 
 #: (linear m/s, angular rad/s, stamp of the observation it was computed from; 0: none).
 Twist = tuple[tuple[float, float, float], tuple[float, float, float], int]
 ZERO_TWIST: Twist = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0)
 
-_STEP_COUNTERS: dict[QSource, str] = {"phase": "steps_on_phase", "clock": "steps_on_clock",
-                                      "first_repetition": "steps_first_repetition"}
+_STEP_COUNTERS: dict[QSource, str] = {
+    "phase": "steps_on_phase",
+    "clock": "steps_on_clock",
+    "first_repetition": "steps_first_repetition",
+}
 
 
 class ViewpointService(Service[ViewpointServiceSettings]):
@@ -122,8 +131,9 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         self.step_us: list[float] = []
         self.last_arrival_s: float | None = None  # time.monotonic() of the newest observation's arrival
         self.twist_pub = None if s.passive else self.bus.publisher(keys.TWIST.key(cell), drop_when_congested=True)
-        self.bus.subscribe(keys.REPETITION_EVENT.key(cell), RepetitionEvent,
-                           lambda event: self.events.put((self.fusion_epoch, event)))
+        self.bus.subscribe(
+            keys.REPETITION_EVENT.key(cell), RepetitionEvent, lambda event: self.events.put((self.fusion_epoch, event))
+        )
         self.bus.subscribe(keys.FINGERTIP.key(cell, camera=s.camera), FingertipObservation, self._on_observation)
         self.bus.subscribe(keys.ESTIMATE.key(cell), FusionEstimate, self._on_estimate)
         self.bus.subscribe(keys.ROBOT_STATE.key(cell), RobotState, self._on_state)
@@ -145,8 +155,9 @@ class ViewpointService(Service[ViewpointServiceSettings]):
                 self._publish_zero()
             self.bus.counters.add("fusion_lost")
             if steering:
-                self.logger.warning("the fusion service's liveliness token disappeared during a repetition: "
-                                    "the camera stops")
+                self.logger.warning(
+                    "the fusion service's liveliness token disappeared during a repetition: the camera stops"
+                )
             else:
                 self.logger.warning("the fusion service's liveliness token disappeared")
         except Exception:  # never let a bug here kill Zenoh's delivery thread
@@ -158,11 +169,19 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         if self.twist_pub is not None:
             self._put_twist(*ZERO_TWIST)
 
-    def _put_twist(self, linear: tuple[float, float, float], angular: tuple[float, float, float],
-                   source_stamp_ns: int) -> None:
+    def _put_twist(
+        self, linear: tuple[float, float, float], angular: tuple[float, float, float], source_stamp_ns: int
+    ) -> None:
         assert self.twist_pub is not None
-        self.twist_pub.put(CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base", linear_m_s=linear,
-                                              angular_rad_s=angular, source_stamp_ns=source_stamp_ns))
+        self.twist_pub.put(
+            CameraTwistCommand(
+                stamp_ns=time.time_ns(),
+                frame_id="base",
+                linear_m_s=linear,
+                angular_rad_s=angular,
+                source_stamp_ns=source_stamp_ns,
+            )
+        )
 
     def run(self, stop: threading.Event) -> None:
         # Model fetches are queries: they run here, never in a Zenoh callback.
@@ -188,19 +207,24 @@ class ViewpointService(Service[ViewpointServiceSettings]):
                 prior = prior_from_record(record, self.settings.model)
             except (QueryFailed, ValueError) as exc:
                 # Without Q(t) there is nothing to steer by: keep the camera still for this repetition.
-                self.logger.error("repetition %d: cannot use the previous model (%s); camera stays still",
-                                  event.repetition, exc)
+                self.logger.error(
+                    "repetition %d: cannot use the previous model (%s); camera stays still", event.repetition, exc
+                )
                 return
         with self.lock:
             if epoch != self.fusion_epoch:
                 # The fusion that started it went away while the event waited or the model was fetched.
-                self.logger.warning("repetition %d: the fusion service that started it is gone; camera stays still",
-                                    event.repetition)
+                self.logger.warning(
+                    "repetition %d: the fusion service that started it is gone; camera stays still", event.repetition
+                )
                 return
             self.prior, self.start_ns, self.repetition = prior, event.stamp_ns, event.repetition
             self.command = None  # the previous repetition's
-        self.logger.info("repetition %d started: steering with %s", event.repetition,
-                         "Q = sigma0^2 I" if event.repetition == 1 else f"the model of repetition {event.repetition - 1}")
+        self.logger.info(
+            "repetition %d started: steering with %s",
+            event.repetition,
+            "Q = sigma0^2 I" if event.repetition == 1 else f"the model of repetition {event.repetition - 1}",
+        )
 
     def _on_estimate(self, estimate: FusionEstimate) -> None:
         if estimate.skill != self.settings.skill:
@@ -209,16 +233,18 @@ class ViewpointService(Service[ViewpointServiceSettings]):
             self.estimate = estimate
 
     def _on_observation(self, observation: FingertipObservation) -> None:
-        problem = stamp_problem(observation.stamp_ns, self.settings.max_future_stamp_s, "max_future_stamp_s",
-                                future_only=True)
+        problem = stamp_problem(
+            observation.stamp_ns, self.settings.max_future_stamp_s, "max_future_stamp_s", future_only=True
+        )
         if problem is not None:  # a wrong clock: its target would steer with a pose from the future
             self.bus.counters.add("future_observations")
             self._warn.warning("observation-stamp", f"refused an observation: {problem}")
             return
         self.last_arrival_s = time.monotonic()
         ray_only = observation.point_camera_m is None
-        if ray_only and not (observation.hand_detected
-                             and (observation.pixel_uv_px is not None or observation.ray_camera is not None)):
+        if ray_only and not (
+            observation.hand_detected and (observation.pixel_uv_px is not None or observation.ray_camera is not None)
+        ):
             return  # no fingertip in this frame: the previous target stands until it is stale
         pose = self.poses.at(observation.stamp_ns)
         if pose is None:
@@ -302,10 +328,20 @@ class ViewpointService(Service[ViewpointServiceSettings]):
             estimate = None  # another repetition's
         rotation = quat_wxyz_to_matrix(np.array(state.camera_quat_wxyz))
         try:
-            step, source = steering_step(prior, start_ns, estimate, target, state.stamp_ns,
-                                         np.array(state.camera_position_m), rotation, self.pivot,
-                                         self.settings.camera_model, self.settings.control,
-                                         prior.tick_s, self.settings)
+            step, source = steering_step(
+                prior,
+                start_ns,
+                estimate,
+                target,
+                state.stamp_ns,
+                np.array(state.camera_position_m),
+                rotation,
+                self.pivot,
+                self.settings.camera_model,
+                self.settings.control,
+                prior.tick_s,
+                self.settings,
+            )
         except ValueError as exc:  # e.g. the point is behind the camera
             self.bus.counters.add("step_errors")
             self.logger.debug("no twist: %s", exc)
@@ -320,14 +356,19 @@ class ViewpointService(Service[ViewpointServiceSettings]):
             running = self.prior is not None
             target, estimate = self.target, self.estimate
         arrival = self.last_arrival_s
-        return {"passive": self.settings.passive, "steering": running, "fusion_alive": self.fusion_alive,
-                "step_us_p50": float(np.percentile(steps, 50)), "step_us_p99": float(np.percentile(steps, 99)),
-                # Capture age of the observation steered by (includes latency and any clock offset between the
-                # hosts) and time since any observation arrived (a lost link to the camera's host shows here).
-                "observation_age_s": None if target is None else (time.time_ns() - target.stamp_ns) / 1e9,
-                "observation_gap_s": None if arrival is None else time.monotonic() - arrival,
-                # Where the newest step's Q came from: "phase" (fusion's estimate), "clock" or "first_repetition".
-                "q_source": self.last_q_source,
-                # Fusion's newest estimate of the skill (any repetition): its stamp and phase (None: on the clock).
-                "estimate_stamp_ns": None if estimate is None else estimate.stamp_ns,
-                "estimate_phase_s": None if estimate is None else estimate.phase_s}
+        return {
+            "passive": self.settings.passive,
+            "steering": running,
+            "fusion_alive": self.fusion_alive,
+            "step_us_p50": float(np.percentile(steps, 50)),
+            "step_us_p99": float(np.percentile(steps, 99)),
+            # Capture age of the observation steered by (includes latency and any clock offset between the
+            # hosts) and time since any observation arrived (a lost link to the camera's host shows here).
+            "observation_age_s": None if target is None else (time.time_ns() - target.stamp_ns) / 1e9,
+            "observation_gap_s": None if arrival is None else time.monotonic() - arrival,
+            # Where the newest step's Q came from: "phase" (fusion's estimate), "clock" or "first_repetition".
+            "q_source": self.last_q_source,
+            # Fusion's newest estimate of the skill (any repetition): its stamp and phase (None: on the clock).
+            "estimate_stamp_ns": None if estimate is None else estimate.stamp_ns,
+            "estimate_phase_s": None if estimate is None else estimate.phase_s,
+        }

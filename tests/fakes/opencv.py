@@ -31,7 +31,7 @@ def default_scene(index: int, width: int, height: int) -> NDArray[np.uint8]:
     bgr[:] = (np.arange(width, dtype=np.uint32) * 255 // max(width - 1, 1)).astype(np.uint8)[None, :, None]
     side = max(4, min(width, height) // 8)
     x0, y0 = (width // 4 + index) % max(width - side, 1), height // 2 - side // 2
-    bgr[y0:y0 + side, x0:x0 + side] = (40, 200, 250)
+    bgr[y0 : y0 + side, x0 : x0 + side] = (40, 200, 250)
     return bgr
 
 
@@ -62,8 +62,9 @@ class FakeCapture:
         return True
 
     def get(self, prop: int) -> float:
-        return {CAP_PROP_FRAME_WIDTH: self._size[0], CAP_PROP_FRAME_HEIGHT: self._size[1],
-                CAP_PROP_FPS: self._fps}.get(prop, self._requested.get(prop, 0.0))
+        return {CAP_PROP_FRAME_WIDTH: self._size[0], CAP_PROP_FRAME_HEIGHT: self._size[1], CAP_PROP_FPS: self._fps}.get(
+            prop, self._requested.get(prop, 0.0)
+        )
 
     def read(self) -> tuple[bool, NDArray[np.uint8] | None]:
         webcams = self._webcams
@@ -91,8 +92,12 @@ class FakeWebcams:
     """The webcams a machine has: ``devices`` maps a device (index or URL) to the frame sizes it offers (the
     first is its default)."""
 
-    def __init__(self, devices: dict[int | str, list[tuple[int, int]]] | None = None, fps: float = 30.0,
-                 scene: Scene = default_scene) -> None:
+    def __init__(
+        self,
+        devices: dict[int | str, list[tuple[int, int]]] | None = None,
+        fps: float = 30.0,
+        scene: Scene = default_scene,
+    ) -> None:
         self.devices = {0: [(640, 480), (1280, 720)]} if devices is None else devices
         self.fps = fps
         self.scene = scene

@@ -92,15 +92,26 @@ class camera_info(enum.Enum):
 
 
 class intrinsics:
-    def __init__(self, width: int, height: int, fx: float, fy: float, ppx: float, ppy: float,
-                 model: distortion = distortion.none, coeffs: Sequence[float] = (0.0,) * 5) -> None:
+    def __init__(
+        self,
+        width: int,
+        height: int,
+        fx: float,
+        fy: float,
+        ppx: float,
+        ppy: float,
+        model: distortion = distortion.none,
+        coeffs: Sequence[float] = (0.0,) * 5,
+    ) -> None:
         self.width, self.height, self.fx, self.fy, self.ppx, self.ppy = width, height, fx, fy, ppx, ppy
         self.model = model
         self.coeffs = [float(c) for c in coeffs]
 
     def __repr__(self) -> str:
-        return (f"[ {self.width}x{self.height}  p[{self.ppx} {self.ppy}]  f[{self.fx} {self.fy}]  {self.model.name}  "
-                f"{self.coeffs} ]")
+        return (
+            f"[ {self.width}x{self.height}  p[{self.ppx} {self.ppy}]  f[{self.fx} {self.fy}]  {self.model.name}  "
+            f"{self.coeffs} ]"
+        )
 
 
 def _scaled(calibration: tuple[float, float, float, float], width: int, height: int) -> tuple[float, ...]:
@@ -150,8 +161,15 @@ class frame:
 
 
 class composite_frame(frame):
-    def __init__(self, sdk: FakeRealSense, colour: frame | None, depth: frame | None, number: int,
-                 stamp_ms: float, aligned: bool = False) -> None:
+    def __init__(
+        self,
+        sdk: FakeRealSense,
+        colour: frame | None,
+        depth: frame | None,
+        number: int,
+        stamp_ms: float,
+        aligned: bool = False,
+    ) -> None:
         super().__init__(sdk, stream.any, np.zeros(0), number, stamp_ms)
         self._colour, self._depth = colour, depth
         #: True for the output of align(stream.color) (the test's view; not in pyrealsense2).
@@ -210,8 +228,11 @@ class device:
         return depth_sensor(self._sdk)
 
     def get_info(self, info: camera_info) -> str:
-        return {camera_info.name: "Intel RealSense D435 (fake)", camera_info.serial_number: self._sdk.serial,
-                camera_info.firmware_version: "5.16.0.1"}[info]
+        return {
+            camera_info.name: "Intel RealSense D435 (fake)",
+            camera_info.serial_number: self._sdk.serial,
+            camera_info.firmware_version: "5.16.0.1",
+        }[info]
 
 
 class pipeline_profile:
@@ -277,8 +298,11 @@ class pipeline:
         sdk.record("pipeline.start")
         if self._started is not None:
             raise RuntimeError("start() cannot be called before stop()")
-        requested = dict(cfg.streams) if cfg is not None else {
-            stream.color: (1280, 720, format.bgr8, 30), stream.depth: (1280, 720, format.z16, 30)}
+        requested = (
+            dict(cfg.streams)
+            if cfg is not None
+            else {stream.color: (1280, 720, format.bgr8, 30), stream.depth: (1280, 720, format.z16, 30)}
+        )
         with sdk.lock:
             if not sdk.plugged or (cfg is not None and cfg.serial not in (None, sdk.serial)):
                 raise RuntimeError("No device connected")
@@ -290,8 +314,10 @@ class pipeline:
             self._generation = sdk.generation
             self._last_index = -1
             sdk.starts += 1
-        profiles = {kind: video_stream_profile(kind, fmt, fps, sdk.intrinsics_of(kind, width, height))
-                    for kind, (width, height, fmt, fps) in requested.items()}
+        profiles = {
+            kind: video_stream_profile(kind, fmt, fps, sdk.intrinsics_of(kind, width, height))
+            for kind, (width, height, fmt, fps) in requested.items()
+        }
         return pipeline_profile(sdk, profiles)
 
     def stop(self) -> None:
@@ -348,13 +374,21 @@ class FakeRealSense(types.ModuleType, ScriptedCamera):
     frame = frame
     composite_frame = composite_frame
 
-    def __init__(self, scene: Scene = default_scene, serial: str = "013422060123", depth_scale: float = 0.001,
-                 domain: timestamp_domain = timestamp_domain.global_time, latency_s: float = 0.03,
-                 t0_ns: int | None = None, boot_ns: int | None = None, parallax_px: int = 24,
-                 colour_model: distortion = distortion.inverse_brown_conrady,
-                 colour_coeffs: Sequence[float] = (0.0,) * 5,
-                 colour_1280: tuple[float, float, float, float] = COLOUR_1280,
-                 max_timeout_sleep_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        scene: Scene = default_scene,
+        serial: str = "013422060123",
+        depth_scale: float = 0.001,
+        domain: timestamp_domain = timestamp_domain.global_time,
+        latency_s: float = 0.03,
+        t0_ns: int | None = None,
+        boot_ns: int | None = None,
+        parallax_px: int = 24,
+        colour_model: distortion = distortion.inverse_brown_conrady,
+        colour_coeffs: Sequence[float] = (0.0,) * 5,
+        colour_1280: tuple[float, float, float, float] = COLOUR_1280,
+        max_timeout_sleep_s: float = 10.0,
+    ) -> None:
         super().__init__("pyrealsense2", "fake pyrealsense2 (tests/fakes/realsense.py)")
         ScriptedCamera.__init__(self, scene)
         self.serial = serial
@@ -392,8 +426,9 @@ class FakeRealSense(types.ModuleType, ScriptedCamera):
 
     def intrinsics_of(self, kind: stream, width: int, height: int) -> intrinsics:
         if kind is stream.color:
-            return intrinsics(width, height, *_scaled(self.colour_1280, width, height), self.colour_model,
-                              self.colour_coeffs)
+            return intrinsics(
+                width, height, *_scaled(self.colour_1280, width, height), self.colour_model, self.colour_coeffs
+            )
         return intrinsics(width, height, *_scaled(DEPTH_1280, width, height), distortion.brown_conrady)
 
     def stamp_ms(self, capture_ns: int, arrival_ns: int) -> float:

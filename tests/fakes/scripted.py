@@ -19,8 +19,9 @@ from numpy.typing import NDArray
 Scene = Callable[[int, int, int], tuple[NDArray[np.uint8], NDArray[np.float32]]]
 
 
-def moving_square(index: int, width: int, height: int,
-                  hole: bool = False) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+def moving_square(
+    index: int, width: int, height: int, hole: bool = False
+) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
     """A grey gradient with a bright square that moves one pixel a frame; a plane at 0.8 m, the square at 0.5 m;
     ``hole``: no depth (NaN) in the top-left corner."""
     bgr = np.empty((height, width, 3), dtype=np.uint8)
@@ -28,8 +29,8 @@ def moving_square(index: int, width: int, height: int,
     depth = np.full((height, width), 0.8, dtype=np.float32)
     side = max(4, min(width, height) // 8)
     x0, y0 = (width // 4 + index) % max(width - side, 1), height // 2 - side // 2
-    bgr[y0:y0 + side, x0:x0 + side] = (40, 200, 250)
-    depth[y0:y0 + side, x0:x0 + side] = 0.5
+    bgr[y0 : y0 + side, x0 : x0 + side] = (40, 200, 250)
+    depth[y0 : y0 + side, x0 : x0 + side] = 0.5
     if hole:
         depth[: height // 10, : width // 10] = np.nan
     return bgr, depth

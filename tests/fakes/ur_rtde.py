@@ -194,9 +194,9 @@ class FakeReceive:
 
 def fake_backend(robot: FakeUR, read_only: bool = False) -> URRTDEBackend:
     config = URRTDEBackendConfig(type="ur_rtde", host="ur-fake", reconnect_attempts=2, reconnect_delay_s=0.0)
-    return URRTDEBackend(config, PERIOD_S, open_receive=robot.open_receive, open_control=robot.open_control,
-                         read_only=read_only)
-
+    return URRTDEBackend(
+        config, PERIOD_S, open_receive=robot.open_receive, open_control=robot.open_control, read_only=read_only
+    )
 
 
 class FakeRobotBridge(RobotBridgeService):
@@ -211,7 +211,6 @@ class FakeRobotBridge(RobotBridgeService):
     def shutdown(self) -> None:
         super().shutdown()
         self.calls_path.write_text(json.dumps(self.robot.calls))
-
 
 
 if __name__ == "__main__":

@@ -141,8 +141,9 @@ class Resolution:
 
 
 class CameraParameters:
-    def __init__(self, fx: float, fy: float, cx: float, cy: float, size: Resolution,
-                 distortion: tuple[float, ...] = ()) -> None:
+    def __init__(
+        self, fx: float, fy: float, cx: float, cy: float, size: Resolution, distortion: tuple[float, ...] = ()
+    ) -> None:
         self.fx, self.fy, self.cx, self.cy = fx, fy, cx, cy
         self.image_size = size
         self.disto = np.zeros(12)
@@ -159,8 +160,9 @@ class CalibrationParameters:
 
 
 class CameraConfiguration:
-    def __init__(self, resolution: Resolution, fps: float, rectified: CalibrationParameters,
-                 raw: CalibrationParameters) -> None:
+    def __init__(
+        self, resolution: Resolution, fps: float, rectified: CalibrationParameters, raw: CalibrationParameters
+    ) -> None:
         self.resolution, self.fps = resolution, fps
         self.calibration_parameters, self.calibration_parameters_raw = rectified, raw
 
@@ -231,10 +233,18 @@ class Camera:
 
     def open(self, params: InitParameters) -> ERROR_CODE:
         sdk = self._sdk
-        sdk.record("Camera.open", {"resolution": params.camera_resolution, "fps": params.camera_fps,
-                                   "depth_mode": params.depth_mode, "units": params.coordinate_units,
-                                   "serial": params.serial_number, "svo": params.svo_path,
-                                   "real_time": params.svo_real_time_mode})
+        sdk.record(
+            "Camera.open",
+            {
+                "resolution": params.camera_resolution,
+                "fps": params.camera_fps,
+                "depth_mode": params.depth_mode,
+                "units": params.coordinate_units,
+                "serial": params.serial_number,
+                "svo": params.svo_path,
+                "real_time": params.svo_real_time_mode,
+            },
+        )
         with sdk.lock:
             if params.svo_path is not None and params.svo_path not in sdk.svo_files:
                 return ERROR_CODE.INVALID_SVO_FILE
@@ -352,8 +362,9 @@ class Camera:
             return CalibrationParameters(left, right, 120.0)
 
         fps = self._params.camera_fps if self._params is not None else 0
-        return CameraInformation(sdk.serial, CameraConfiguration(size, fps, calibration(()),
-                                                                 calibration(RAW_DISTORTION)))
+        return CameraInformation(
+            sdk.serial, CameraConfiguration(size, fps, calibration(()), calibration(RAW_DISTORTION))
+        )
 
 
 class FakeZedSDK(types.ModuleType, ScriptedCamera):
@@ -371,10 +382,17 @@ class FakeZedSDK(types.ModuleType, ScriptedCamera):
     RuntimeParameters = RuntimeParameters
     Mat = Mat
 
-    def __init__(self, scene: Scene = default_scene, serial: int = 31234567, latency_s: float = 0.03,
-                 t0_ns: int | None = None, left_hd720: tuple[float, float, float, float] = LEFT_HD720,
-                 recovers_in_grab: bool = True, grab_fail_s: float = 0.02,
-                 capture_stamp: Callable[[int, int], int] | None = None) -> None:
+    def __init__(
+        self,
+        scene: Scene = default_scene,
+        serial: int = 31234567,
+        latency_s: float = 0.03,
+        t0_ns: int | None = None,
+        left_hd720: tuple[float, float, float, float] = LEFT_HD720,
+        recovers_in_grab: bool = True,
+        grab_fail_s: float = 0.02,
+        capture_stamp: Callable[[int, int], int] | None = None,
+    ) -> None:
         """``capture_stamp(index, default_ns) -> ns`` scripts the IMAGE timestamps (e.g. a clock step)."""
         super().__init__("pyzed.sl", "fake ZED SDK (tests/fakes/zed.py)")
         ScriptedCamera.__init__(self, scene)

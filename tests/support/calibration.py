@@ -55,8 +55,16 @@ def recorded(renderer: Renderer, tmp_path_factory: pytest.TempPathFactory) -> tu
     cell = FakeCell(renderer, board_on_table(BOARD, settings.board_centre_m))
     planned = plan(settings, REFERENCE_STARTS[0], NOMINAL)
     joints = [pose.joints_rad for pose in planned.poses]
-    path = record_pairs(joints, cell.move, cell.read_joints, cell.capture, tmp_path_factory.mktemp("pairs"),
-                        BOARD, ZED2_HD720, settle_s=0.0)
+    path = record_pairs(
+        joints,
+        cell.move,
+        cell.read_joints,
+        cell.capture,
+        tmp_path_factory.mktemp("pairs"),
+        BOARD,
+        ZED2_HD720,
+        settle_s=0.0,
+    )
     return path, cell, joints
 
 

@@ -12,9 +12,17 @@ from laif.common.reference import ZED2_HD720_PINHOLE
 ZED2 = ZED2_HD720_PINHOLE
 
 
-def observation_of(point: np.ndarray, position: np.ndarray, rotation: np.ndarray, stamp_ns: int,
-                   camera: str = "camera", seq: int = 0, depth_offset_m: float = 0.0,
-                   with_camera_point: bool = False, noise: CameraNoise | None = None) -> FingertipObservation:
+def observation_of(
+    point: np.ndarray,
+    position: np.ndarray,
+    rotation: np.ndarray,
+    stamp_ns: int,
+    camera: str = "camera",
+    seq: int = 0,
+    depth_offset_m: float = 0.0,
+    with_camera_point: bool = False,
+    noise: CameraNoise | None = None,
+) -> FingertipObservation:
     """The ZED 2's exact observation of the world ``point`` (3,) from a camera pose.
 
     Parameters
@@ -27,8 +35,16 @@ def observation_of(point: np.ndarray, position: np.ndarray, rotation: np.ndarray
     """
     point_c = rotation.T @ (np.asarray(point) - position)
     u, v = project(point_c, ZED2)
-    return FingertipObservation(stamp_ns=stamp_ns, frame_id=camera, camera=camera, seq=seq, hand_detected=True,
-                                hand_score=0.9, pixel_uv_px=(float(u), float(v)),
-                                depth_m=float(point_c[2] + depth_offset_m),
-                                point_camera_m=tuple(point_c) if with_camera_point else None, intrinsics=ZED2,
-                                noise=noise)
+    return FingertipObservation(
+        stamp_ns=stamp_ns,
+        frame_id=camera,
+        camera=camera,
+        seq=seq,
+        hand_detected=True,
+        hand_score=0.9,
+        pixel_uv_px=(float(u), float(v)),
+        depth_m=float(point_c[2] + depth_offset_m),
+        point_camera_m=tuple(point_c) if with_camera_point else None,
+        intrinsics=ZED2,
+        noise=noise,
+    )

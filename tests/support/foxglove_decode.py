@@ -24,5 +24,6 @@ def _message_class(schema_name: str, schema_data: bytes) -> Any:
 def decode(schema_name: str, schema_data: bytes, data: bytes) -> dict[str, Any]:
     """One protobuf message as a dict (field names as in the .proto, defaults included)."""
     message = _message_class(schema_name, bytes(schema_data)).FromString(bytes(data))
-    return json_format.MessageToDict(message, preserving_proto_field_name=True,
-                                     always_print_fields_with_no_presence=True)
+    return json_format.MessageToDict(
+        message, preserving_proto_field_name=True, always_print_fields_with_no_presence=True
+    )

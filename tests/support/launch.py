@@ -8,12 +8,12 @@ REPO = Path(__file__).resolve().parents[2]
 ECHO = REPO / "tests" / "support" / "echo_service.py"
 
 
-
 def write_map(tmp_path: Path, endpoint: str, extra: str = "", defaults: str = "") -> Path:
     """A map with the router on ``endpoint`` and two echo services in cells a and b."""
     for cell in ("a", "b"):
         (tmp_path / f"echo_{cell}.toml").write_text(
-            f'cell = "{cell}"\n[zenoh]\nmode = "client"\nconnect = ["{endpoint}"]\n')
+            f'cell = "{cell}"\n[zenoh]\nmode = "client"\nconnect = ["{endpoint}"]\n'
+        )
     path = tmp_path / "map.toml"
     path.write_text(f"""
 [router]

@@ -23,11 +23,24 @@ def make_record(skill: str = "table_curve", repetition: int = 1, ticks: int = 20
     covariances = factors @ factors.transpose(0, 2, 1) + 1e-6 * np.eye(3)
     covariances = 0.5 * (covariances + covariances.transpose(0, 2, 1))
     dets = np.linalg.det(covariances)
-    stats = RepetitionStats(ticks=ticks, measured_ticks=ticks - 3, duration_s=float(t[-1]),
-                            mean_det_P=float(dets.mean()), max_det_P=float(dets.max()))
-    return ModelRecord(stamp_ns=1_700_000_000_000_000_000 + repetition, frame_id="base", skill=skill,
-                       repetition=repetition, dmp=dmp.to_record(), covariance_dt_s=DT,
-                       covariances_m2=covariances.tolist(), fit_residual_m=residual.tolist(), stats=stats)
+    stats = RepetitionStats(
+        ticks=ticks,
+        measured_ticks=ticks - 3,
+        duration_s=float(t[-1]),
+        mean_det_P=float(dets.mean()),
+        max_det_P=float(dets.max()),
+    )
+    return ModelRecord(
+        stamp_ns=1_700_000_000_000_000_000 + repetition,
+        frame_id="base",
+        skill=skill,
+        repetition=repetition,
+        dmp=dmp.to_record(),
+        covariance_dt_s=DT,
+        covariances_m2=covariances.tolist(),
+        fit_residual_m=residual.tolist(),
+        stats=stats,
+    )
 
 
 def bits(values: object) -> bytes:

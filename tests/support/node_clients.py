@@ -25,8 +25,17 @@ NODE_DIR = Path(__file__).resolve().parents[1] / "node"
 INSTALL_TIMEOUT_S = 300.0
 MCAP_TIMEOUT_S = 120.0
 _STAMP = NODE_DIR / "node_modules" / ".laif-installed"
-_OFFLINE_MARKERS = ("ENOTFOUND", "EAI_AGAIN", "ECONNREFUSED", "ECONNRESET", "ETIMEDOUT", "ENETUNREACH",
-                    "network", "offline", "ERR_SOCKET_TIMEOUT")
+_OFFLINE_MARKERS = (
+    "ENOTFOUND",
+    "EAI_AGAIN",
+    "ECONNREFUSED",
+    "ECONNRESET",
+    "ETIMEDOUT",
+    "ENETUNREACH",
+    "network",
+    "offline",
+    "ERR_SOCKET_TIMEOUT",
+)
 _installed = False
 
 
@@ -62,8 +71,14 @@ def ensure_node_modules() -> Path:
         fcntl.flock(lock, fcntl.LOCK_EX)  # parallel test processes wait for one installation
         if not (_STAMP.exists() and _STAMP.read_text() == lock_digest):
             try:
-                done = subprocess.run([npm, "ci", "--prefix", str(NODE_DIR), "--no-audit", "--no-fund"],
-                                      cwd=NODE_DIR, capture_output=True, text=True, timeout=INSTALL_TIMEOUT_S, check=False)
+                done = subprocess.run(
+                    [npm, "ci", "--prefix", str(NODE_DIR), "--no-audit", "--no-fund"],
+                    cwd=NODE_DIR,
+                    capture_output=True,
+                    text=True,
+                    timeout=INSTALL_TIMEOUT_S,
+                    check=False,
+                )
             except subprocess.TimeoutExpired:
                 _unavailable(f"npm ci in {NODE_DIR} took over {INSTALL_TIMEOUT_S:.0f} s (offline?)")
             if done.returncode != 0:

@@ -11,9 +11,15 @@ from laif.common.scene import circling_camera_pose
 
 def robot_state(stamp_ns: int, position: np.ndarray, rotation: np.ndarray, mode: str = "running") -> RobotState:
     """A robot state of a camera at ``position`` (3,) with world-from-camera ``rotation`` (3, 3), joints at rest."""
-    return RobotState(stamp_ns=stamp_ns, frame_id="base", joint_positions_rad=(0.0,) * 6,
-                      joint_velocities_rad_s=(0.0,) * 6, camera_position_m=tuple(position),
-                      camera_quat_wxyz=tuple(matrix_to_quat_wxyz(rotation)), mode=mode)
+    return RobotState(
+        stamp_ns=stamp_ns,
+        frame_id="base",
+        joint_positions_rad=(0.0,) * 6,
+        joint_velocities_rad_s=(0.0,) * 6,
+        camera_position_m=tuple(position),
+        camera_quat_wxyz=tuple(matrix_to_quat_wxyz(rotation)),
+        mode=mode,
+    )
 
 
 def circling_state(stamp_ns: int, t: float) -> RobotState:

@@ -20,7 +20,6 @@ CELL = "robot"
 ZERO = (0.0, 0.0, 0.0)
 
 
-
 class BridgeClient:
     """The operator's and the viewpoint service's side of a running bridge."""
 
@@ -33,12 +32,20 @@ class BridgeClient:
     def twist(self, linear: tuple[float, float, float], angular: tuple[float, float, float] = ZERO) -> int:
         """Publish one twist; returns its stamp (ns)."""
         stamp_ns = time.time_ns()
-        self._twists.put(CameraTwistCommand(stamp_ns=stamp_ns, frame_id="base", linear_m_s=linear,
-                                            angular_rad_s=angular, sender="test"))
+        self._twists.put(
+            CameraTwistCommand(
+                stamp_ns=stamp_ns, frame_id="base", linear_m_s=linear, angular_rad_s=angular, sender="test"
+            )
+        )
         return stamp_ns
 
-    def stream(self, linear: tuple[float, float, float], angular: tuple[float, float, float] = ZERO,
-               duration_s: float = 1.0, rate_hz: float = 100.0) -> int:
+    def stream(
+        self,
+        linear: tuple[float, float, float],
+        angular: tuple[float, float, float] = ZERO,
+        duration_s: float = 1.0,
+        rate_hz: float = 100.0,
+    ) -> int:
         """Publish the same twist at ``rate_hz`` for ``duration_s``; returns the last stamp (ns)."""
         end = time.monotonic() + duration_s
         stamp_ns = self.twist(linear, angular)
@@ -48,8 +55,9 @@ class BridgeClient:
         return stamp_ns
 
     def command(self, action: str, **fields: object) -> CommandReply:
-        [reply] = self.bus.query(keys.ROBOT_COMMAND.key(CELL), CommandReply,
-                                 RobotCommand(stamp_ns=time.time_ns(), action=action, **fields))
+        [reply] = self.bus.query(
+            keys.ROBOT_COMMAND.key(CELL), CommandReply, RobotCommand(stamp_ns=time.time_ns(), action=action, **fields)
+        )
         return reply
 
     def status(self) -> ServiceStatus:

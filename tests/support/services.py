@@ -21,8 +21,9 @@ class ServiceThread:
     def __init__(self, service_cls: type[Service[Any]], settings: ServiceSettings) -> None:
         self._stop = threading.Event()
         self._codes: list[int] = []
-        self._thread = threading.Thread(target=lambda: self._codes.append(run_service(service_cls, settings,
-                                                                                      self._stop)))
+        self._thread = threading.Thread(
+            target=lambda: self._codes.append(run_service(service_cls, settings, self._stop))
+        )
         self._thread.start()
 
     def __enter__(self) -> ServiceThread:

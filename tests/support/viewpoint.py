@@ -46,8 +46,9 @@ def stored_model() -> ModelRecord:
 
 @pytest.fixture()
 def viewpoint(client_settings: ZenohSettings, request: pytest.FixtureRequest) -> Iterator[ViewpointServiceSettings]:
-    settings = ViewpointServiceSettings(cell=CELL, skill="curve", zenoh=client_settings,
-                                        passive=getattr(request, "param", False))
+    settings = ViewpointServiceSettings(
+        cell=CELL, skill="curve", zenoh=client_settings, passive=getattr(request, "param", False)
+    )
     service = ServiceThread(ViewpointService, settings)
     yield settings
     assert service.stop() == 0

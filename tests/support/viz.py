@@ -25,8 +25,9 @@ CELL = "viztest"
 def now_stamped(message: Message, offset_ns: int) -> Message:
     """The message as if captured now (its stamp shifted; an image's Foxglove timestamp with it)."""
     if isinstance(message, CompressedImage):
-        return CompressedImage.from_bytes(message.stamp_ns + offset_ns, base64.b64decode(message.data),
-                                          camera=message.camera)
+        return CompressedImage.from_bytes(
+            message.stamp_ns + offset_ns, base64.b64decode(message.data), camera=message.camera
+        )
     return message.model_copy(update={"stamp_ns": message.stamp_ns + offset_ns})
 
 
@@ -36,8 +37,11 @@ class Publisher:
 
     def __init__(self, bus: Bus) -> None:
         self.logs = [make_log(1, np.eye(3) / 3, 1e4 * np.eye(3)), make_log(2, 1e-5 * np.eye(3), np.eye(3) / 3)]
-        self.messages = [(key, message) for key, message, kind in session_messages(self.logs, CELL, preview=True)
-                         if kind == "publish"]
+        self.messages = [
+            (key, message)
+            for key, message, kind in session_messages(self.logs, CELL, preview=True)
+            if kind == "publish"
+        ]
         self.bus = bus
         self.stop = threading.Event()
         record = self.logs[0].record

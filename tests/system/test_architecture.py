@@ -17,15 +17,25 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 #: Where each top-level folder lives in the installed ``laif`` package (pyproject's package-dir).
-INSTALLED_AS = {"laif": "laif", "common": "laif/common", "services": "laif/services", "bench": "laif/bench",
-                "client": "laif/client", "deploy": "laif/deploy"}
+INSTALLED_AS = {
+    "laif": "laif",
+    "common": "laif/common",
+    "services": "laif/services",
+    "bench": "laif/bench",
+    "client": "laif/client",
+    "deploy": "laif/deploy",
+}
 
 
 def _installed_tree(target: Path) -> Path:
     """Copy the sources into ``target`` laid out as the installed package; returns the folder to import from."""
     for folder, installed in INSTALLED_AS.items():
-        shutil.copytree(REPO / folder, target / installed, dirs_exist_ok=True,
-                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.nbi", "*.nbc"))
+        shutil.copytree(
+            REPO / folder,
+            target / installed,
+            dirs_exist_ok=True,
+            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.nbi", "*.nbc"),
+        )
     return target
 
 
@@ -34,9 +44,15 @@ def test_the_import_contracts_are_kept(tmp_path: Path) -> None:
     if not lint_imports.exists():
         pytest.skip("import-linter is not installed (the dev extra installs it)")
     tree = _installed_tree(tmp_path / "tree")
-    result = subprocess.run([str(lint_imports), "--no-cache", str(REPO / ".importlinter")], cwd=tree,
-                            env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True,
-                            timeout=120, check=False)
+    result = subprocess.run(
+        [str(lint_imports), "--no-cache", str(REPO / ".importlinter")],
+        cwd=tree,
+        env={**os.environ, "PYTHONPATH": str(tree)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     assert "2 kept, 0 broken" in result.stdout
 
@@ -48,8 +64,14 @@ def test_a_forbidden_import_breaks_the_contract(tmp_path: Path) -> None:
     tree = _installed_tree(tmp_path / "tree")
     viewpoint = tree / "laif/services/viewpoint/service.py"
     viewpoint.write_text(viewpoint.read_text() + "\nfrom laif.services.fusion import store  # noqa\n")
-    result = subprocess.run([str(lint_imports), "--no-cache", str(REPO / ".importlinter")], cwd=tree,
-                            env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True,
-                            timeout=120, check=False)
+    result = subprocess.run(
+        [str(lint_imports), "--no-cache", str(REPO / ".importlinter")],
+        cwd=tree,
+        env={**os.environ, "PYTHONPATH": str(tree)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert result.returncode != 0
     assert "laif.services.viewpoint is not allowed to import laif.services.fusion" in result.stdout

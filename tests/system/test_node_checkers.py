@@ -29,22 +29,28 @@ class VizMetrics(BaseModel):
 
 
 METRICS_SCHEMA = json.dumps(VizMetrics.model_json_schema()).encode()
-IMAGE_SCHEMA = json.dumps({
-    "type": "object",
-    "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
-        "frame_id": {"type": "string"},
-        "data": {"type": "string", "contentEncoding": "base64"},
-        "format": {"type": "string"},
-    },
-}).encode()
+IMAGE_SCHEMA = json.dumps(
+    {
+        "type": "object",
+        "properties": {
+            "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
+            "frame_id": {"type": "string"},
+            "data": {"type": "string", "contentEncoding": "base64"},
+            "format": {"type": "string"},
+        },
+    }
+).encode()
 JPEG = b"\xff\xd8\xff\xe0fake jpeg\xff\xd9"
 
 
 def _transform(i: int) -> fm.FrameTransform:
     return fm.FrameTransform(
-        timestamp=fm.Timestamp(sec=100 + i, nsec=5), parent_frame_id="world", child_frame_id="tool0",
-        translation=fm.Vector3(x=0.1 * i, y=0.2, z=0.3), rotation=fm.Quaternion(x=0, y=0, z=0.3827, w=0.9239))
+        timestamp=fm.Timestamp(sec=100 + i, nsec=5),
+        parent_frame_id="world",
+        child_frame_id="tool0",
+        translation=fm.Vector3(x=0.1 * i, y=0.2, z=0.3),
+        rotation=fm.Quaternion(x=0, y=0, z=0.3827, w=0.9239),
+    )
 
 
 def _transforms(i: int) -> fm.FrameTransforms:
@@ -55,11 +61,21 @@ def _ellipsoid(i: int, x: float = 0.5) -> fm.SceneUpdate:
     """A covariance ellipsoid as the viz draws it: a SpherePrimitive with per-axis size and an orientation."""
     sphere = fm.SpherePrimitive(
         pose=fm.Pose(position=fm.Vector3(x=x, y=0.0, z=0.2), orientation=fm.Quaternion(x=0.1, y=0.2, z=0.3, w=0.927)),
-        size=fm.Vector3(x=0.02, y=0.05, z=0.1), color=fm.Color(r=0.2, g=0.6, b=1.0, a=0.4))
+        size=fm.Vector3(x=0.02, y=0.05, z=0.1),
+        color=fm.Color(r=0.2, g=0.6, b=1.0, a=0.4),
+    )
     return fm.SceneUpdate(
         deletions=[fm.SceneEntityDeletion(timestamp=fm.Timestamp(sec=100 + i), type=fm.SceneEntityDeletionType.All)],
-        entities=[fm.SceneEntity(timestamp=fm.Timestamp(sec=100 + i), frame_id="world", id="target",
-                                 lifetime=fm.Duration(sec=1, nsec=500), spheres=[sphere])])
+        entities=[
+            fm.SceneEntity(
+                timestamp=fm.Timestamp(sec=100 + i),
+                frame_id="world",
+                id="target",
+                lifetime=fm.Duration(sec=1, nsec=500),
+                spheres=[sphere],
+            )
+        ],
+    )
 
 
 def _image(i: int) -> fm.CompressedImage:
@@ -72,8 +88,14 @@ def _metrics(i: int) -> bytes:
 
 
 def _image_json(i: int, data: str | None = None) -> bytes:
-    return json.dumps({"timestamp": {"sec": 100 + i, "nsec": 0}, "frame_id": "camera",
-                       "data": base64.b64encode(JPEG).decode() if data is None else data, "format": "jpeg"}).encode()
+    return json.dumps(
+        {
+            "timestamp": {"sec": 100 + i, "nsec": 0},
+            "frame_id": "camera",
+            "data": base64.b64encode(JPEG).decode() if data is None else data,
+            "format": "jpeg",
+        }
+    ).encode()
 
 
 class _Mcap:
@@ -182,8 +204,9 @@ class _Server:
 
     def channel(self, topic: str, schema: foxglove.Schema, encoding: str, message) -> None:
         """message: the bytes to log, from message(i)."""
-        self.channels.append((foxglove.Channel(topic, schema=schema, message_encoding=encoding,
-                                               context=self.context), message))
+        self.channels.append(
+            (foxglove.Channel(topic, schema=schema, message_encoding=encoding, context=self.context), message)
+        )
 
     def _run(self) -> None:
         i = 0
@@ -208,8 +231,12 @@ def server() -> Iterator[_Server]:
 def _add_good_channels(server: _Server) -> None:
     server.channel("/tf", fm.FrameTransforms.get_schema(), "protobuf", lambda i: _transforms(i).encode())
     server.channel("/model/covariance", fm.SceneUpdate.get_schema(), "protobuf", lambda i: _ellipsoid(i).encode())
-    server.channel("/metrics", foxglove.Schema(name="laif.VizMetrics", encoding="jsonschema", data=METRICS_SCHEMA),
-                   "json", _metrics)
+    server.channel(
+        "/metrics",
+        foxglove.Schema(name="laif.VizMetrics", encoding="jsonschema", data=METRICS_SCHEMA),
+        "json",
+        _metrics,
+    )
 
 
 def test_check_ws_passes_on_a_live_server(server: _Server) -> None:
@@ -228,10 +255,15 @@ def test_check_ws_passes_on_a_live_server(server: _Server) -> None:
 def test_check_ws_fails_on_broken_or_silent_channels(server: _Server) -> None:
     _add_good_channels(server)
     server.channel("/garbage", fm.SceneUpdate.get_schema(), "protobuf", lambda i: b"\xff" * 9)
-    server.channel("/bad_metrics", foxglove.Schema(name="laif.VizMetrics", encoding="jsonschema",
-                                                   data=METRICS_SCHEMA), "json", lambda i: b'{"t": 1}')
-    server.silent = foxglove.Channel("/silent", schema=fm.FrameTransforms.get_schema(), message_encoding="protobuf",
-                     context=server.context)
+    server.channel(
+        "/bad_metrics",
+        foxglove.Schema(name="laif.VizMetrics", encoding="jsonschema", data=METRICS_SCHEMA),
+        "json",
+        lambda i: b'{"t": 1}',
+    )
+    server.silent = foxglove.Channel(
+        "/silent", schema=fm.FrameTransforms.get_schema(), message_encoding="protobuf", context=server.context
+    )
     server.thread.start()
 
     with pytest.raises(NodeCheckFailed) as failed:
@@ -280,8 +312,12 @@ def test_check_mcap_reads_the_sdk_writer(tmp_path: Path) -> None:
     context = foxglove.Context()
     writer = foxglove.open_mcap(tmp_path / "sdk.mcap", context=context)
     tf = foxglove.Channel("/tf", schema=fm.FrameTransforms.get_schema(), message_encoding="protobuf", context=context)
-    metrics = foxglove.Channel("/metrics", message_encoding="json", context=context, schema=foxglove.Schema(
-        name="laif.VizMetrics", encoding="jsonschema", data=METRICS_SCHEMA))
+    metrics = foxglove.Channel(
+        "/metrics",
+        message_encoding="json",
+        context=context,
+        schema=foxglove.Schema(name="laif.VizMetrics", encoding="jsonschema", data=METRICS_SCHEMA),
+    )
     for i in range(50):
         tf.log(_transforms(i).encode())
         metrics.log(_metrics(i))

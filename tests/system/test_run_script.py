@@ -42,7 +42,11 @@ def run(venv: Path, *args: str, extras: str | None = None) -> list[str]:
 
 
 def installs(calls: list[str]) -> list[str]:
-    return [c.removeprefix("python -m pip install --quiet -e ") for c in calls if c.startswith("python -m pip install --quiet -e ")]
+    return [
+        c.removeprefix("python -m pip install --quiet -e ")
+        for c in calls
+        if c.startswith("python -m pip install --quiet -e ")
+    ]
 
 
 def test_the_demo_installs_the_core_and_plots_and_the_tests_add_the_rest_once(venv: Path) -> None:

@@ -25,8 +25,11 @@ class TierViolation(AssertionError):
 
 def _refusal(what: str) -> Any:
     def refuse(*_args: Any, **_kwargs: Any) -> Any:
-        raise TierViolation(f"a unit test may not {what}: move it to tests/integration (a Zenoh router) or "
-                            "tests/system (launched processes)")
+        raise TierViolation(
+            f"a unit test may not {what}: move it to tests/integration (a Zenoh router) or "
+            "tests/system (launched processes)"
+        )
+
     return refuse
 
 

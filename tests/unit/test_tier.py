@@ -23,12 +23,16 @@ def test_a_router_is_refused() -> None:
         pass
 
 
-@pytest.mark.parametrize("start", [
-    lambda: subprocess.run([sys.executable, "-c", "pass"], check=True),
-    lambda: subprocess.Popen([sys.executable, "-c", "pass"]),
-    lambda: subprocess.check_output(["true"]),
-    lambda: os.fork(),
-], ids=["run", "Popen", "check_output", "fork"])
+@pytest.mark.parametrize(
+    "start",
+    [
+        lambda: subprocess.run([sys.executable, "-c", "pass"], check=True),
+        lambda: subprocess.Popen([sys.executable, "-c", "pass"]),
+        lambda: subprocess.check_output(["true"]),
+        lambda: os.fork(),
+    ],
+    ids=["run", "Popen", "check_output", "fork"],
+)
 def test_a_process_is_refused(start: object) -> None:
     with pytest.raises(TierViolation, match="process"):
         start()  # type: ignore[operator]

@@ -20,12 +20,25 @@ from laif.services.perception.sources.video import VideoSourceConfig
 from laif.services.perception.sources.zed import ZedSourceConfig
 
 SourceConfig = Annotated[
-    SimSourceConfig | VideoSourceConfig | OpenCVSourceConfig | RealSenseSourceConfig | ZedSourceConfig
+    SimSourceConfig
+    | VideoSourceConfig
+    | OpenCVSourceConfig
+    | RealSenseSourceConfig
+    | ZedSourceConfig
     | McapSourceConfig,
     Field(discriminator="type"),
 ]
 
 __all__ = [
-    "Frame", "FrameSource", "McapSourceConfig", "OpenCVSourceConfig", "RealSenseSourceConfig", "SimSourceConfig",
-    "SimulatedDetection", "SourceConfig", "SourceContext", "VideoSourceConfig", "ZedSourceConfig",
+    "Frame",
+    "FrameSource",
+    "McapSourceConfig",
+    "OpenCVSourceConfig",
+    "RealSenseSourceConfig",
+    "SimSourceConfig",
+    "SimulatedDetection",
+    "SourceConfig",
+    "SourceContext",
+    "VideoSourceConfig",
+    "ZedSourceConfig",
 ]

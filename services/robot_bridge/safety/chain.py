@@ -71,8 +71,15 @@ def _limit_joint_velocity(
 ) -> tuple[FloatArray, tuple[bool, bool, bool]]:
     speed = clamp_joint_speed(qdot, limits.joint_speed_rad_s)
     acceleration = limit_joint_acceleration(speed.value, qdot_prev, limits.joint_acceleration_rad_s2, dt)
-    position = joint_position_limit(q, acceleration.value, limits.joint_lower_rad, limits.joint_upper_rad,
-                                    limits.joint_position_margin_rad, dt, limits.joint_acceleration_rad_s2)
+    position = joint_position_limit(
+        q,
+        acceleration.value,
+        limits.joint_lower_rad,
+        limits.joint_upper_rad,
+        limits.joint_position_margin_rad,
+        dt,
+        limits.joint_acceleration_rad_s2,
+    )
     return position.value, (speed.active, acceleration.active, position.active)
 
 
@@ -88,27 +95,51 @@ def _limit_command(
 ) -> tuple[FloatArray, float, tuple[bool, bool, bool, bool, bool, bool]]:
     # Until the loop acts again: a stall of up to the command timeout (a longer one trips the watchdog), then a cycle.
     horizon = limits.command_timeout_s + dt
-    workspace = workspace_limit_twist(position, twist, limits.min_camera_height_m, limits.workspace_lower_m,
-                                      limits.workspace_upper_m, dt, limits.workspace_deceleration_m_s2, horizon)
+    workspace = workspace_limit_twist(
+        position,
+        twist,
+        limits.min_camera_height_m,
+        limits.workspace_lower_m,
+        limits.workspace_upper_m,
+        dt,
+        limits.workspace_deceleration_m_s2,
+        horizon,
+    )
     threshold = limits.singular_value_threshold
-    damping_sq = singularity_damping(capped_smallest_singular_value(jacobian, threshold), threshold,
-                                     limits.damping_max)
+    damping_sq = singularity_damping(capped_smallest_singular_value(jacobian, threshold), threshold, limits.damping_max)
     qdot = damped_least_squares(jacobian, workspace.value, damping_sq)
     qdot, (speed, acceleration, joint_position) = _limit_joint_velocity(limits, q, qdot, qdot_prev, dt)
-    joint_lo, joint_hi = rate_bounds(q, limits.joint_lower_rad + limits.joint_position_margin_rad,
-                                      limits.joint_upper_rad - limits.joint_position_margin_rad, dt, limits.joint_acceleration_rad_s2)
+    joint_lo, joint_hi = rate_bounds(
+        q,
+        limits.joint_lower_rad + limits.joint_position_margin_rad,
+        limits.joint_upper_rad - limits.joint_position_margin_rad,
+        dt,
+        limits.joint_acceleration_rad_s2,
+    )
     joint_lo = np.maximum(joint_lo, -limits.joint_speed_rad_s)
     joint_hi = np.minimum(joint_hi, limits.joint_speed_rad_s)
     # A joint held at its position limit must stay out of the correction, or the scale below would stop the arm.
     movable = ((joint_lo < 0.0) & (joint_hi > 0.0)).astype(np.float64)
-    prediction = workspace_limit_joint_velocity(position, jacobian, qdot, dt, limits.min_camera_height_m,
-                                                limits.workspace_lower_m, limits.workspace_upper_m, horizon,
-                                                limits.workspace_deceleration_m_s2, damping_sq, movable)
+    prediction = workspace_limit_joint_velocity(
+        position,
+        jacobian,
+        qdot,
+        dt,
+        limits.min_camera_height_m,
+        limits.workspace_lower_m,
+        limits.workspace_upper_m,
+        horizon,
+        limits.workspace_deceleration_m_s2,
+        damping_sq,
+        movable,
+    )
     # The correction may speed up a joint; the uniform scale back keeps the workspace bound (it only shrinks it).
     joints = _scale_into(prediction.value, joint_lo, joint_hi)
-    return (joints.value, damping_sq,
-            (workspace.active, damping_sq > 0.0, speed, acceleration, joint_position,
-             prediction.active or joints.active))
+    return (
+        joints.value,
+        damping_sq,
+        (workspace.active, damping_sq > 0.0, speed, acceleration, joint_position, prediction.active or joints.active),
+    )
 
 
 def _active(names: tuple[str, ...], flags: tuple[bool, ...]) -> tuple[str, ...]:
@@ -174,8 +205,15 @@ def limit_command(
     -------
     Command
     """
-    qdot, damping_sq, flags = _limit_command(limits.arrays, as_vector(q), as_vector(position), as_vector(jacobian),
-                                             as_vector(twist), as_vector(qdot_prev), float(dt))
+    qdot, damping_sq, flags = _limit_command(
+        limits.arrays,
+        as_vector(q),
+        as_vector(position),
+        as_vector(jacobian),
+        as_vector(twist),
+        as_vector(qdot_prev),
+        float(dt),
+    )
     return Command(qdot, damping_sq, _active(LIMIT_NAMES, flags))
 
 

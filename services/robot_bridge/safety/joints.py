@@ -94,6 +94,8 @@ def ramp_to_rest(qdot_prev: FloatArray, a_max: float | FloatArray, dt: float) ->
         ``ceil(max|qdot_i / a_max_i| / dt)`` cycles.
     """
     return limit_joint_acceleration(np.zeros_like(qdot_prev), qdot_prev, a_max, dt).value
+
+
 @compiled
 def joint_position_limit(
     q: FloatArray,

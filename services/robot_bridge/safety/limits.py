@@ -95,10 +95,14 @@ class SafetyLimits(BaseModel):
         if not np.all(np.subtract(self.joint_upper_rad, self.joint_lower_rad) > 2.0 * self.joint_position_margin_rad):
             raise ValueError("joint_upper_rad must exceed joint_lower_rad by more than two joint_position_margin_rad")
         if not all(lo < hi for lo, hi in zip(self.workspace_lower_m, self.workspace_upper_m, strict=True)):
-            raise ValueError("workspace_upper_m must exceed workspace_lower_m on every axis, got "
-                             f"{self.workspace_lower_m} and {self.workspace_upper_m}")
+            raise ValueError(
+                "workspace_upper_m must exceed workspace_lower_m on every axis, got "
+                f"{self.workspace_lower_m} and {self.workspace_upper_m}"
+            )
         if not self.workspace_lower_m[2] <= self.min_camera_height_m < self.workspace_upper_m[2]:
-            raise ValueError(f"min_camera_height_m must be within the workspace z range, got {self.min_camera_height_m}")
+            raise ValueError(
+                f"min_camera_height_m must be within the workspace z range, got {self.min_camera_height_m}"
+            )
         return self
 
     @cached_property

@@ -53,6 +53,7 @@ def cholesky_solve(lower: FloatArray, rhs: FloatArray) -> FloatArray:
         x[i] = total / lower[i, i]
     return x
 
+
 @compiled
 def capped_smallest_singular_value(jacobian: FloatArray, cap: float) -> float:
     """``min(s_min(J), cap)``: the smallest singular value where it is below ``cap``, else ``cap``.

@@ -20,8 +20,15 @@ from laif.services.robot_bridge.safety.linalg import cholesky, cholesky_solve
 #: second order, 0.015 mm after the fourth (bounded by 0.02 mm typically,
 #: 0.6 mm at the worst of 3000 random configurations and velocities).
 PATH_ORDER = 4
-_BINOMIAL = np.array([[1.0, 0.0, 0.0, 0.0, 0.0], [1.0, 1.0, 0.0, 0.0, 0.0], [1.0, 2.0, 1.0, 0.0, 0.0],
-                      [1.0, 3.0, 3.0, 1.0, 0.0], [1.0, 4.0, 6.0, 4.0, 1.0]])
+_BINOMIAL = np.array(
+    [
+        [1.0, 0.0, 0.0, 0.0, 0.0],
+        [1.0, 1.0, 0.0, 0.0, 0.0],
+        [1.0, 2.0, 1.0, 0.0, 0.0],
+        [1.0, 3.0, 3.0, 1.0, 0.0],
+        [1.0, 4.0, 6.0, 4.0, 1.0],
+    ]
+)
 _FACTORIAL = np.array([1.0, 1.0, 2.0, 6.0, 24.0, 120.0])
 #: Rounds of the correction of :func:`workspace_limit_joint_velocity`: each one changes the path's curvature
 #: a little, so the next one meets the new bound (two suffice but near singularities and at very fast joints,
@@ -398,8 +405,9 @@ def workspace_limit_joint_velocity(
     good, bad = 0.0, 1.0
     for _ in range(SLOWDOWN_HALVINGS):
         scale = 0.5 * bad
-        corrected, ok = _project_outward(position, jacobian, qdot * scale, dt, lower, upper, horizon, brake,
-                                         movable, damping)
+        corrected, ok = _project_outward(
+            position, jacobian, qdot * scale, dt, lower, upper, horizon, brake, movable, damping
+        )
         if ok:
             good, best = scale, corrected
             break
@@ -407,8 +415,9 @@ def workspace_limit_joint_velocity(
     if good > 0.0:
         for _ in range(SLOWDOWN_BISECTIONS):
             scale = 0.5 * (good + bad)
-            corrected, ok = _project_outward(position, jacobian, qdot * scale, dt, lower, upper, horizon, brake,
-                                             movable, damping)
+            corrected, ok = _project_outward(
+                position, jacobian, qdot * scale, dt, lower, upper, horizon, brake, movable, damping
+            )
             if ok:
                 good, best = scale, corrected
             else:

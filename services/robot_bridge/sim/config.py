@@ -20,6 +20,8 @@ class SimBackendConfig(BaseModel):
     joint_noise_rad: float = Field(default=0.0, ge=0.0, le=0.01, description="Std of the joint-reading noise.")
     seed: int = Field(default=0, description="Seed of the joint-reading noise.")
     spin_s: float = Field(
-        default=0.0002, ge=0.0, le=0.002,
+        default=0.0002,
+        ge=0.0,
+        le=0.002,
         description="Busy-wait before each cycle deadline (sleep alone overshoots by up to a few 100 us).",
     )

@@ -169,8 +169,11 @@ class URRTDEBackend(RobotBackend):
             self.disconnect()
             raise RobotFault(f"cannot connect to the UR controller at {host}: {exc}") from exc
         if self.read_only:
-            self._logger.warning("read-only: connected to the UR controller at %s for reading only (no control "
-                                 "interface: the arm cannot be moved from here)", host)
+            self._logger.warning(
+                "read-only: connected to the UR controller at %s for reading only (no control "
+                "interface: the arm cannot be moved from here)",
+                host,
+            )
             return
         self._arm_watchdog()
         self._logger.info("connected to the UR controller at %s", host)
@@ -202,8 +205,9 @@ class URRTDEBackend(RobotBackend):
 
     def read(self) -> JointReading:
         receive = self._receive_interface()
-        connected = self._call(receive.isConnected) and (self.read_only
-                                                          or self._call(self._control_interface().isConnected))
+        connected = self._call(receive.isConnected) and (
+            self.read_only or self._call(self._control_interface().isConnected)
+        )
         if not connected:
             raise ConnectionLost(f"RTDE connection to {self._config.host} lost")
         self._check_fresh(self._call(receive.getTimestamp))
@@ -264,8 +268,9 @@ class URRTDEBackend(RobotBackend):
         if self.read_only:
             raise ReadOnlyViolation("moveJ reached the read-only ur_rtde backend (it has no control interface)")
         target = np.asarray(q, dtype=float).tolist()
-        self._moving = bool(self._call(self._control_interface().moveJ, target, float(speed), float(acceleration),
-                                       True))
+        self._moving = bool(
+            self._call(self._control_interface().moveJ, target, float(speed), float(acceleration), True)
+        )
         return self._moving
 
     def move_finished(self) -> bool:
@@ -280,8 +285,9 @@ class URRTDEBackend(RobotBackend):
             self._robot_stamp, self._robot_stamp_advanced = robot_stamp, now
         elif now - self._robot_stamp_advanced > self._config.max_stale_reading_s:
             self._robot_stamp = None  # measure afresh after a reconnect
-            raise ConnectionLost(f"the robot state from {self._config.host} has not updated for "
-                                 f"{self._config.max_stale_reading_s} s")
+            raise ConnectionLost(
+                f"the robot state from {self._config.host} has not updated for {self._config.max_stale_reading_s} s"
+            )
 
     def _reconnect_once(self) -> bool:
         if not self._receive_interface().reconnect():

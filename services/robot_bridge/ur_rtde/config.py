@@ -21,11 +21,13 @@ class URRTDEBackendConfig(BaseModel):
     reconnect_attempts: int = Field(default=3, ge=0, description="Reconnects tried after a lost connection.")
     reconnect_delay_s: float = Field(default=0.5, ge=0.0, description="Pause before each reconnect attempt.")
     max_stale_reading_s: float = Field(
-        default=0.05, gt=0.0,
+        default=0.05,
+        gt=0.0,
         description="A robot state whose controller timestamp has not advanced for this long counts as a lost "
         "connection.",
     )
     watchdog_min_frequency_hz: float | None = Field(
-        default=10.0, gt=0.0,
+        default=10.0,
+        gt=0.0,
         description="The control script stops the robot if the loop kicks it less often (None: no watchdog).",
     )

@@ -23,8 +23,9 @@ pytestmark = pytest.mark.slow
 
 def write_recording(path: Path, repetitions: int, seed: int) -> None:
     """The simulated variable person sampled at 200 Hz into the recording CSV format."""
-    people = demonstrations(Paper3DSettings().path, HumanSettings(kind="variable"), repetitions,
-                            np.random.default_rng([seed, 7]))
+    people = demonstrations(
+        Paper3DSettings().path, HumanSettings(kind="variable"), repetitions, np.random.default_rng([seed, 7])
+    )
     with path.open("w", newline="", encoding="utf-8") as stream:
         writer = csv.writer(stream)
         writer.writerow(["t_s", "x_m", "y_m", "z_m", "repetition"])
@@ -34,8 +35,7 @@ def write_recording(path: Path, repetitions: int, seed: int) -> None:
                 writer.writerow([f"{time:.3f}", *(f"{v:.6f}" for v in point), number])
 
 
-def test_the_bench_reads_recordings_and_reports_every_variant(tmp_path: Path,
-                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_bench_reads_recordings_and_reports_every_variant(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     write_recording(tmp_path / "written.csv", repetitions=3, seed=11)
     monkeypatch.setenv("LAIF_DEMONSTRATIONS", str(tmp_path))
     result = demonstrators.run(quick=True)
@@ -52,13 +52,22 @@ def test_the_bench_reads_recordings_and_reports_every_variant(tmp_path: Path,
         assert identified["skill_error_m"][2] < identified["skill_error_m"][0]
         # The paper's conservative noise: never overconfident.
         assert all(nees < 1.5 for nees in group["paper_noise"]["nees_mean"])
-    assert set(result["targets_met"]) == {f"written_{target}" for target in (
-        "nees_1_to_6_from_rep_2", "live_last_le_1.1x_rep_3", "live_last_le_1.5x_simulated",
-        "duration_error_le_0.5s", "spread_within_30pc")}
+    assert set(result["targets_met"]) == {
+        f"written_{target}"
+        for target in (
+            "nees_1_to_6_from_rep_2",
+            "live_last_le_1.1x_rep_3",
+            "live_last_le_1.5x_simulated",
+            "duration_error_le_0.5s",
+            "spread_within_30pc",
+        )
+    }
 
 
-@pytest.mark.skipif(not os.environ.get("LAIF_DEMONSTRATIONS"),
-                    reason="set LAIF_DEMONSTRATIONS to a folder of recorded demonstrations (CSV)")
+@pytest.mark.skipif(
+    not os.environ.get("LAIF_DEMONSTRATIONS"),
+    reason="set LAIF_DEMONSTRATIONS to a folder of recorded demonstrations (CSV)",
+)
 def test_on_recorded_demonstrations_the_skill_improves_and_the_spread_is_estimated() -> None:
     """What holds on the recorded motions tried (UCI Character Trajectories b, d, e, s; README)."""
     found = demonstrators.recordings()
@@ -69,8 +78,8 @@ def test_on_recorded_demonstrations_the_skill_improves_and_the_spread_is_estimat
         people = load_demonstrations(path)
         repetitions = min(len(people), 5)
         figures = demonstrators.figures(
-            demonstrators.simulate_paper3d(repetitions, "no_occlusion", settings, True, 0, people),
-            people, settings)
+            demonstrators.simulate_paper3d(repetitions, "no_occlusion", settings, True, 0, people), people, settings
+        )
         skill = figures["skill_error_m"]
         assert skill[-1] < 0.6 * skill[0], (name, skill)
         spread, empirical = figures["person_spread_m"][-1], figures["person_spread_empirical_m"][-1]

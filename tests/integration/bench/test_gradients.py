@@ -33,7 +33,8 @@ def test_rotation_gradients_do_not_turn_the_camera_on_the_isotropic_first_prior(
     # Q = sigma0^2 I commutes with every Sigma: the gradient is zero and repetition 1 is the passive one.
     assert two_repetitions[f"rotation_rad_no_occlusion_{gradient}"][0] < 1e-6
     assert two_repetitions[f"mean_det_P_no_occlusion_{gradient}"][0] == pytest.approx(
-        two_repetitions["mean_det_P_no_occlusion_passive"][0], rel=1e-6)
+        two_repetitions["mean_det_P_no_occlusion_passive"][0], rel=1e-6
+    )
 
 
 def figures_of(det: dict[str, list[float]], rms: dict[str, list[float]]) -> dict[str, list[float]]:
@@ -43,12 +44,13 @@ def figures_of(det: dict[str, list[float]], rms: dict[str, list[float]]) -> dict
 def test_best_gradient_is_the_lowest_det_p_from_repetition_2_among_those_not_less_accurate() -> None:
     rms_ok = [0.05, 0.004, 0.004]
     # Repetition 1 does not count: "b" is best on repetitions 2-3 although its repetition 1 is the worst.
-    figures = figures_of({"a": [1.0, 3e-9, 1e-9], "b": [9.0, 2e-9, 1e-9], "c": [1.0, 5e-9, 1e-9]},
-                         {"a": rms_ok, "b": rms_ok, "c": rms_ok})
+    figures = figures_of(
+        {"a": [1.0, 3e-9, 1e-9], "b": [9.0, 2e-9, 1e-9], "c": [1.0, 5e-9, 1e-9]},
+        {"a": rms_ok, "b": rms_ok, "c": rms_ok},
+    )
     assert best_gradient(figures, ["e"], ["a", "b", "c"]) == ("b", ["b"])
     # "b" loses its place once its error is more than 5 % above the lowest.
-    figures = figures_of({"a": [1.0, 3e-9, 1e-9], "b": [1.0, 2e-9, 1e-9]},
-                         {"a": rms_ok, "b": [0.05, 0.0043, 0.0043]})
+    figures = figures_of({"a": [1.0, 3e-9, 1e-9], "b": [1.0, 2e-9, 1e-9]}, {"a": rms_ok, "b": [0.05, 0.0043, 0.0043]})
     assert best_gradient(figures, ["e"], ["a", "b"]) == ("a", ["a"])
     # Within 5 % of the best sum is a tie.
     figures = figures_of({"a": [1.0, 2.05e-9, 1e-9], "b": [1.0, 2e-9, 1e-9]}, {"a": rms_ok, "b": rms_ok})

@@ -29,8 +29,12 @@ LIMITS = SafetyLimits()
 # One instance for every example: hypothesis runs them in one thread, and a fixture would be function-scoped.
 KINEMATICS = UR5eKinematics()
 
-unit_vectors = (st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).map(np.array)
-                .filter(lambda u: np.linalg.norm(u) > 0.1).map(lambda u: u / np.linalg.norm(u)))
+unit_vectors = (
+    st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3)
+    .map(np.array)
+    .filter(lambda u: np.linalg.norm(u) > 0.1)
+    .map(lambda u: u / np.linalg.norm(u))
+)
 
 
 @st.composite
@@ -59,8 +63,9 @@ def probe_speed(loop: ClosedLoop, v: np.ndarray) -> float:
 
 
 @settings(max_examples=15, deadline=None)
-@given(st.sampled_from(REFERENCE_STARTS), st.lists(hostile_bursts(), min_size=1, max_size=12), unit_vectors,
-       unit_vectors)
+@given(
+    st.sampled_from(REFERENCE_STARTS), st.lists(hostile_bursts(), min_size=1, max_size=12), unit_vectors, unit_vectors
+)
 def test_hostile_twists_and_stalls_never_take_the_camera_through_the_band_nor_freeze_it(
     start: tuple[float, ...], bursts: list[Burst], pin_axis: np.ndarray, along: np.ndarray
 ) -> None:

@@ -24,13 +24,21 @@ SKILL = "curve"
 
 
 @pytest.fixture()
-def operator(tmp_path: Path, client_settings: ZenohSettings,
-             open_bus: Callable[[str], Bus]) -> Iterator[OperatorClient]:
+def operator(
+    tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> Iterator[OperatorClient]:
     """A client of a running robot bridge and fusion service, both ready."""
-    fusion = FusionSettings(cell=CELL, skill=SKILL, store_dir=tmp_path / "models", zenoh=client_settings,
-                            end={"max_duration_s": 30.0, "hand_lost_s": 0.0, "at_model_duration": False, "on_data": False})
-    with ServiceThread(RobotBridgeService, RobotBridgeSettings(cell=CELL, zenoh=client_settings)), \
-            ServiceThread(FusionService, fusion):
+    fusion = FusionSettings(
+        cell=CELL,
+        skill=SKILL,
+        store_dir=tmp_path / "models",
+        zenoh=client_settings,
+        end={"max_duration_s": 30.0, "hand_lost_s": 0.0, "at_model_duration": False, "on_data": False},
+    )
+    with (
+        ServiceThread(RobotBridgeService, RobotBridgeSettings(cell=CELL, zenoh=client_settings)),
+        ServiceThread(FusionService, fusion),
+    ):
         client = OperatorClient(open_bus(CELL), SKILL)
         assert wait_for(lambda: {FUSION, ROBOT_BRIDGE} <= client.alive(), 30.0), client.alive()
         yield client

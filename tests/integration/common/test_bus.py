@@ -33,7 +33,6 @@ HOSTILE_PAYLOADS: list[bytes] = [
 ]
 
 
-
 def connected_pair(open_bus: Callable[[], Bus], key: str) -> tuple[Bus, Bus, queue.Queue[Message]]:
     """A publishing bus and a subscribing bus whose subscription has reached the publisher, and its inbox."""
     sender, receiver = open_bus(), open_bus()

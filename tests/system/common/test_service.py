@@ -27,12 +27,12 @@ def write_settings(tmp_path: Path, endpoint: str, cell: str = "proc") -> Path:
     return path
 
 
-
 def test_two_processes_exchange_typed_messages_and_the_service_stops_on_sigterm(
     tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
 ) -> None:
-    with script_process(str(ECHO), str(write_settings(tmp_path, zenoh_endpoint)), stderr=subprocess.PIPE,
-                        text=True) as process:
+    with script_process(
+        str(ECHO), str(write_settings(tmp_path, zenoh_endpoint)), stderr=subprocess.PIPE, text=True
+    ) as process:
         bus = open_bus("proc")
         echoed: list[GroundTruthPoint] = []
         bus.subscribe("laif/proc/test/out", GroundTruthPoint, echoed.append)
@@ -44,8 +44,9 @@ def test_two_processes_exchange_typed_messages_and_the_service_stops_on_sigterm(
         bus.session.put("laif/proc/test/in", b"\xde\xad")
         [status] = bus.query(keys.STATUS.key("proc", service="echo"), ServiceStatus)
         assert status.service == "echo" and status.state == "running"
-        assert wait_for(lambda: bus.query(keys.STATUS.key("proc", service="echo"), ServiceStatus)[0]
-                        .counters.get("invalid", 0) == 1)
+        assert wait_for(
+            lambda: bus.query(keys.STATUS.key("proc", service="echo"), ServiceStatus)[0].counters.get("invalid", 0) == 1
+        )
         assert status.settings["cell"] == "proc"
 
         process.send_signal(signal.SIGTERM)

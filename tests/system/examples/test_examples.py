@@ -24,8 +24,9 @@ EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
 
 
 def people(repetitions: int, seed: int = 0) -> list[Demonstrator]:
-    return demonstrations(TablePath(duration_s=4.0), HumanSettings(kind="variable"), repetitions,
-                          np.random.default_rng([seed, 1]))
+    return demonstrations(
+        TablePath(duration_s=4.0), HumanSettings(kind="variable"), repetitions, np.random.default_rng([seed, 1])
+    )
 
 
 def write_observations(path: Path, repetitions: int = 3, seed: int = 0) -> None:
@@ -38,17 +39,32 @@ def write_observations(path: Path, repetitions: int = 3, seed: int = 0) -> None:
         writer.writerow(CSV_COLUMNS)
         for rep, person in enumerate(people(repetitions, seed), start=1):
             for t in np.arange(0.0, person.duration_s, 0.072):
-                view = view_fingertip(person.position(np.array([t]))[0], position, rotation, ZED2_HD720_PINHOLE,
-                                      SIMULATED_NOISE, rng)
+                view = view_fingertip(
+                    person.position(np.array([t]))[0], position, rotation, ZED2_HD720_PINHOLE, SIMULATED_NOISE, rng
+                )
                 if view.pixel is not None:
                     depth = "" if np.isnan(view.depth_m) else f"{view.depth_m:.6f}"
-                    writer.writerow([rep, f"{t:.3f}", f"{view.pixel[0]:.3f}", f"{view.pixel[1]:.3f}", depth,
-                                     *position.round(6), *quat.round(9)])
+                    writer.writerow(
+                        [
+                            rep,
+                            f"{t:.3f}",
+                            f"{view.pixel[0]:.3f}",
+                            f"{view.pixel[1]:.3f}",
+                            depth,
+                            *position.round(6),
+                            *quat.round(9),
+                        ]
+                    )
 
 
 def run(script: str, *args: object) -> str:
-    done = subprocess.run([sys.executable, str(EXAMPLES / script), *map(str, args)], check=True,
-                          capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, str(EXAMPLES / script), *map(str, args)],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     return done.stdout
 
 
@@ -62,8 +78,11 @@ def test_the_csv_of_observations_fuses_repetition_by_repetition_with_the_spread(
     assert third.has_spread and third.model is not None and third.stats.person_spread_m is not None
     # The library call the script makes, in-process: the same records, byte for byte.
     records = []
-    for observed in read_observations_csv(tmp_path / "observations.csv", ZED2_HD720_PINHOLE,
-                                          CameraNoise(sigma_u_px=3.0, sigma_v_px=3.0, sigma_depth_m=0.015)):
+    for observed in read_observations_csv(
+        tmp_path / "observations.csv",
+        ZED2_HD720_PINHOLE,
+        CameraNoise(sigma_u_px=3.0, sigma_v_px=3.0, sigma_depth_m=0.015),
+    ):
         records.append(fuse_repetition(observed, records))
     assert [r.encode() for r in records] == [store.load("offline", n).encode() for n in (1, 2, 3)]
     # And the model rolls out: the skill's path, the people's mean (a fixed camera: 15 mm of depth noise).

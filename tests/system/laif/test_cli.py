@@ -16,8 +16,9 @@ from support.robot import circling_state
 
 
 def laif(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "laif", *args], capture_output=True, text=True, check=check,
-                          timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "laif", *args], capture_output=True, text=True, check=check, timeout=120
+    )
 
 
 def test_help_lists_every_command() -> None:
@@ -89,8 +90,14 @@ def test_a_closed_stdout_ends_quietly_without_a_traceback(command: str, tmp_path
     read_end, write_end = os.pipe()
     os.close(read_end)
     try:
-        result = subprocess.run([sys.executable, "-m", "laif", *args], stdout=write_end, stderr=subprocess.PIPE,
-                                text=True, timeout=120, check=False)
+        result = subprocess.run(
+            [sys.executable, "-m", "laif", *args],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+            check=False,
+        )
     finally:
         os.close(write_end)
     assert result.returncode == 141
@@ -98,7 +105,13 @@ def test_a_closed_stdout_ends_quietly_without_a_traceback(command: str, tmp_path
 
 
 def test_a_pipe_closed_after_the_first_bytes_ends_quietly_too() -> None:
-    result = subprocess.run(f"{shlex.quote(sys.executable)} -m laif schemas --json | head -c 10",
-                            shell=True, capture_output=True, text=True, timeout=120, check=False)
+    result = subprocess.run(
+        f"{shlex.quote(sys.executable)} -m laif schemas --json | head -c 10",
+        shell=True,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert result.returncode == 0 and len(result.stdout) == 10
     assert "Traceback" not in result.stderr and "BrokenPipeError" not in result.stderr

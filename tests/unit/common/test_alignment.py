@@ -26,8 +26,9 @@ def test_resampling_a_slow_warped_repetition_gives_the_reference_back() -> None:
     """A repetition at pace 0.7 with a warp, sampled on its own ticks, resampled on the reference grid,
     is the path at the reference times (to the linear interpolation's error)."""
     path = TablePath()
-    demo = VariedDemonstration(path, pace=0.7, start_delay_s=0.4, warp_fraction=0.3,
-                               warp_coefficients=np.array([0.5, -0.3, 0.2]))
+    demo = VariedDemonstration(
+        path, pace=0.7, start_delay_s=0.4, warp_fraction=0.3, warp_coefficients=np.array([0.5, -0.3, 0.2])
+    )
     t = np.arange(int(demo.duration_s / TICK_S) + 200) * TICK_S
     reference_ticks = int(round(path.duration_s / TICK_S)) + 1
     resampled = to_reference(demo.reference_time(t), demo.position(t), reference_ticks, TICK_S)
@@ -37,8 +38,7 @@ def test_resampling_a_slow_warped_repetition_gives_the_reference_back() -> None:
 
 def test_a_pause_is_resampled_from_its_middle() -> None:
     phase = np.array([0.0, 0.1, 0.2, 0.2, 0.2, 0.2, 0.3])
-    np.testing.assert_allclose(reaching_ticks(phase, np.array([0.05, 0.2, 0.25, -1.0, 9.0])),
-                               [0.5, 3.5, 5.5, 0.0, 6.0])
+    np.testing.assert_allclose(reaching_ticks(phase, np.array([0.05, 0.2, 0.25, -1.0, 9.0])), [0.5, 3.5, 5.5, 0.0, 6.0])
     with pytest.raises(ValueError, match="non-decreasing"):
         to_reference(np.array([0.0, 0.2, 0.1]), np.zeros(3), 4, 0.1)
 
@@ -82,8 +82,7 @@ def test_the_resting_point_counts_the_model_once_and_every_frame(seed: int, n: i
     assert np.abs(gradient).max() <= 1e-9 * np.abs(hessian).max() * 0.02
     np.testing.assert_allclose(covariance, np.linalg.inv(hessian), rtol=1e-8, atol=1e-14)
     shift = np.array([0.5, -0.2, 0.1])
-    np.testing.assert_allclose(resting_point(x1 + shift, Q, points + shift, information)[0], point + shift,
-                               atol=1e-12)
+    np.testing.assert_allclose(resting_point(x1 + shift, Q, points + shift, information)[0], point + shift, atol=1e-12)
     copies = resting_point(x1, Q, np.tile(points[:1], (n, 1)), np.tile(information[:1], (n, 1, 1)))
     once = resting_point(x1, Q, points[:1], n * information[:1])
     np.testing.assert_allclose(copies[0], once[0], atol=1e-12)
@@ -92,24 +91,25 @@ def test_the_resting_point_counts_the_model_once_and_every_frame(seed: int, n: i
 
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.lists(st.floats(-20.0, 520.0), min_size=1, max_size=9))
-def test_interpolation_on_ticks_is_numpys_linear_interpolation_held_at_the_ends(seed: int,
-                                                                               positions: list[float]) -> None:
+def test_interpolation_on_ticks_is_numpys_linear_interpolation_held_at_the_ends(
+    seed: int, positions: list[float]
+) -> None:
     values = np.random.default_rng(seed).normal(size=(500, 3, 3))
     at = np.array(positions)
     got = interpolate_ticks(values, at)
     assert got.shape == (at.size, 3, 3)
     for i in range(3):
         for j in range(3):
-            np.testing.assert_allclose(got[:, i, j], np.interp(at, np.arange(500), values[:, i, j]), rtol=1e-12,
-                                       atol=1e-12)
+            np.testing.assert_allclose(
+                got[:, i, j], np.interp(at, np.arange(500), values[:, i, j]), rtol=1e-12, atol=1e-12
+            )
 
 
 def test_the_model_at_an_uncertain_phase_is_widened_along_its_velocity() -> None:
     tick_s, speed = 0.002, np.array([0.1, -0.05, 0.02])
     x1 = np.arange(501)[:, None] * tick_s * speed  # a straight line at constant velocity
     Q = np.broadcast_to(np.eye(3) * 1e-6, (501, 3, 3))
-    prediction, covariance = model_at_phase(x1, Q, np.array([0.3, 0.5017, 2.0]), np.array([0.0, 0.02, 0.02]),
-                                            tick_s)
+    prediction, covariance = model_at_phase(x1, Q, np.array([0.3, 0.5017, 2.0]), np.array([0.0, 0.02, 0.02]), tick_s)
     np.testing.assert_allclose(prediction, [0.3 * speed, 0.5017 * speed, 1.0 * speed], atol=1e-15)
     np.testing.assert_allclose(covariance[0], Q[0], atol=1e-18)
     np.testing.assert_allclose(covariance[1], Q[0] + 0.02**2 * np.outer(speed, speed), rtol=1e-9)

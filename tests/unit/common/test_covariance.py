@@ -183,8 +183,9 @@ def test_covariance_derivative_matches_finite_differences(model):
         ],
         axis=-1,
     )
-    assert np.allclose(camera_covariance_derivative(point, CAMERA, settings, occluded=True), 2.0 * fd,
-                       rtol=1e-6, atol=1e-12)
+    assert np.allclose(
+        camera_covariance_derivative(point, CAMERA, settings, occluded=True), 2.0 * fd, rtol=1e-6, atol=1e-12
+    )
 
 
 def test_information_from_covariance_is_symmetric_inverse():

@@ -158,8 +158,13 @@ def _reference_rollout(model: DMP, t: np.ndarray) -> tuple[np.ndarray, np.ndarra
         return np.concatenate([z / tau, (c.alpha * (c.beta * (g - y) - z) + forcing) / tau])
 
     sol = solve_ivp(
-        rhs, (0.0, t[-1]), np.concatenate([model.y0, np.zeros(dim)]),
-        method="DOP853", rtol=1e-12, atol=1e-14, t_eval=t,
+        rhs,
+        (0.0, t[-1]),
+        np.concatenate([model.y0, np.zeros(dim)]),
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-14,
+        t_eval=t,
     )
     assert sol.success
     return sol.y[:dim].T, sol.y[dim:].T / tau
@@ -285,9 +290,7 @@ def test_phase_gate_and_basis_shapes_and_values() -> None:
     config = DMPConfig(n_kernels=10)
     t = np.array([0.0, 2.0, 7.6, 8.0, 12.0])
     np.testing.assert_allclose(phase(t, T, config), [0.0, 0.25, 0.95, 1.0, 1.0])
-    np.testing.assert_allclose(
-        phase(t, T, DMPConfig(phase="exponential", alpha_x=2.0)), np.exp(-2.0 * t / T)
-    )
+    np.testing.assert_allclose(phase(t, T, DMPConfig(phase="exponential", alpha_x=2.0)), np.exp(-2.0 * t / T))
     np.testing.assert_allclose(gate(t, T, config), [1.0, 1.0, 1.0, 0.0, 0.0])
     # 1 - smoothstep5(u), u = (t/T - 0.95) / 0.05: 0.5 at u = 1/2, 1 - 0.103515625 at u = 1/4.
     np.testing.assert_allclose(gate(np.array([7.7, 7.8]), T, config), [0.896484375, 0.5], rtol=1e-12)

@@ -123,7 +123,9 @@ def test_no_measurement_returns_prediction_exactly():
 
 
 def test_scalar_and_diagonal_closed_form():
-    p_star, P = fuse(np.array([1.0]), np.array([[4.0]]), [Observation.from_covariance(np.array([3.0]), np.array([[1.0]]))])
+    p_star, P = fuse(
+        np.array([1.0]), np.array([[4.0]]), [Observation.from_covariance(np.array([3.0]), np.array([[1.0]]))]
+    )
     assert P[0, 0] == pytest.approx(4.0 / 5.0)
     assert p_star[0] == pytest.approx((1.0 / 4.0 + 3.0) / (1.0 / 4.0 + 1.0))
     q, s = np.array([1e4, 2.0, 0.5]), np.array([0.01, 2.0, 4.0])
@@ -153,8 +155,9 @@ def test_monte_carlo_error_covariance_matches_P():
 
 def test_rank_deficient_information_keeps_model_information_along_ray():
     cam = CovarianceSettings()
-    meas = measurement_information(np.array([[200.0, 500.0]]), np.array([np.nan]), ZED2_HD720_PINHOLE, cam,
-                                  nominal_depth=0.8)
+    meas = measurement_information(
+        np.array([[200.0, 500.0]]), np.array([np.nan]), ZED2_HD720_PINHOLE, cam, nominal_depth=0.8
+    )
     rng = np.random.default_rng(10)
     Q = random_spd(rng, (), 3) * 1e-3
     x1 = np.array([0.1, 0.2, 0.9])

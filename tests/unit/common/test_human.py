@@ -33,10 +33,15 @@ def test_the_same_person_is_the_reference_path_exactly() -> None:
 
 
 @settings(max_examples=50, deadline=None)
-@given(coefficients=st.lists(st.floats(-1.0, 1.0), min_size=1, max_size=5).filter(lambda b: sum(map(abs, b)) > 1e-3),
-       warp=st.floats(0.0, 0.99), pace=st.floats(0.5, 2.0), delay=st.floats(-0.5, 1.0))
-def test_the_warp_never_goes_back_and_keeps_the_ends(coefficients: list[float], warp: float, pace: float,
-                                                      delay: float) -> None:
+@given(
+    coefficients=st.lists(st.floats(-1.0, 1.0), min_size=1, max_size=5).filter(lambda b: sum(map(abs, b)) > 1e-3),
+    warp=st.floats(0.0, 0.99),
+    pace=st.floats(0.5, 2.0),
+    delay=st.floats(-0.5, 1.0),
+)
+def test_the_warp_never_goes_back_and_keeps_the_ends(
+    coefficients: list[float], warp: float, pace: float, delay: float
+) -> None:
     b = np.array(coefficients) / np.abs(coefficients).sum()
     demo = VariedDemonstration(PATH, pace=pace, start_delay_s=delay, warp_fraction=warp, warp_coefficients=b)
     progress = demo.progress(T)
@@ -114,12 +119,15 @@ def test_recorded_demonstrations_play_back_from_csv_and_npy(tmp_path: Path) -> N
     assert isinstance(runs[2], RecordedDemonstration)
 
 
-@pytest.mark.parametrize(("content", "reason"), [
-    ("t_s,x_m,y_m\n0,1,2\n1,2,3\n", "shape"),
-    ("0,0,0,0\n0,1,1,1\n", "times must increase"),
-    ("0,0,0,0\n1,nan,0,0\n", "not finite"),
-    ("0,0,0,0\n1,a,0,0\n", "could not convert"),
-])
+@pytest.mark.parametrize(
+    ("content", "reason"),
+    [
+        ("t_s,x_m,y_m\n0,1,2\n1,2,3\n", "shape"),
+        ("0,0,0,0\n0,1,1,1\n", "times must increase"),
+        ("0,0,0,0\n1,nan,0,0\n", "not finite"),
+        ("0,0,0,0\n1,a,0,0\n", "could not convert"),
+    ],
+)
 def test_a_bad_recording_is_refused_naming_the_setting(tmp_path: Path, content: str, reason: str) -> None:
     file = tmp_path / "bad.csv"
     file.write_text(content, encoding="utf-8")

@@ -157,8 +157,9 @@ def test_speed_scale_and_twist_norms_are_bounded() -> None:
         CameraTwistCommand.from_fields(stamp_ns=1, linear_m_s=(0.8, 0.8, 0.0), angular_rad_s=(0.0, 0.0, 0.0))
     with pytest.raises(InvalidMessage, match="angular_rad_s"):
         CameraTwistCommand.from_fields(stamp_ns=1, linear_m_s=(0.0, 0.0, 0.0), angular_rad_s=(0.0, 0.0, -3.2))
-    fastest = CameraTwistCommand.from_fields(stamp_ns=1, linear_m_s=(MAX_TWIST_LINEAR_M_S, 0.0, 0.0),
-                                             angular_rad_s=(0.0, MAX_TWIST_ANGULAR_RAD_S, 0.0))
+    fastest = CameraTwistCommand.from_fields(
+        stamp_ns=1, linear_m_s=(MAX_TWIST_LINEAR_M_S, 0.0, 0.0), angular_rad_s=(0.0, MAX_TWIST_ANGULAR_RAD_S, 0.0)
+    )
     assert CameraTwistCommand.decode(fastest.encode()) == fastest
 
 

@@ -14,8 +14,15 @@ from laif.common.reference import ZED2_HD720_PINHOLE
 PERIOD_S = 0.072
 
 
-def still(rng: np.random.Generator, frames: int = 70, sigma_px: float = 3.0, sigma_depth_m: float = 0.015,
-          holes: float = 0.05, drift_px_s: float = 0.0, glitches: float = 0.0) -> list[FingertipObservation]:
+def still(
+    rng: np.random.Generator,
+    frames: int = 70,
+    sigma_px: float = 3.0,
+    sigma_depth_m: float = 0.015,
+    holes: float = 0.05,
+    drift_px_s: float = 0.0,
+    glitches: float = 0.0,
+) -> list[FingertipObservation]:
     observations = []
     for k in range(frames):
         u = 640.0 + drift_px_s * k * PERIOD_S + rng.normal(0.0, sigma_px)
@@ -23,8 +30,16 @@ def still(rng: np.random.Generator, frames: int = 70, sigma_px: float = 3.0, sig
         if rng.random() < glitches:
             u += rng.choice([-60.0, 60.0])
         depth = 0.5 + rng.normal(0.0, sigma_depth_m)
-        observations.append(seen_fingertip((u, v), np.nan if rng.random() < holes else depth, ZED2_HD720_PINHOLE,
-                                           stamp_ns=1_000_000_000 + int(k * PERIOD_S * 1e9), camera="cam0", seq=k))
+        observations.append(
+            seen_fingertip(
+                (u, v),
+                np.nan if rng.random() < holes else depth,
+                ZED2_HD720_PINHOLE,
+                stamp_ns=1_000_000_000 + int(k * PERIOD_S * 1e9),
+                camera="cam0",
+                seq=k,
+            )
+        )
     return observations
 
 
@@ -57,7 +72,11 @@ def test_too_few_frames_no_depth_or_a_moving_hand_are_refused_saying_so() -> Non
     with pytest.raises(NoiseIdentificationError, match="the fingertip moved by"):
         identify_camera_noise(still(rng, drift_px_s=40.0))
     # Frames without the hand are skipped, not counted.
-    lost = [FingertipObservation(stamp_ns=o.stamp_ns, camera="cam0", seq=o.seq, hand_detected=False,
-                                 intrinsics=ZED2_HD720_PINHOLE) for o in still(rng, frames=30)]
+    lost = [
+        FingertipObservation(
+            stamp_ns=o.stamp_ns, camera="cam0", seq=o.seq, hand_detected=False, intrinsics=ZED2_HD720_PINHOLE
+        )
+        for o in still(rng, frames=30)
+    ]
     with pytest.raises(NoiseIdentificationError, match="0 frames showed the fingertip"):
         identify_camera_noise(lost)

@@ -35,8 +35,9 @@ OBSERVATION_PERIOD_S = 1.0 / 30.0
 
 def path_model(covariance_m: float = 0.002, settings: PhaseSettings = PhaseSettings()) -> PhaseModel:  # noqa: B008 - a frozen model: one shared default is safe
     t = np.arange(0.0, PATH.duration_s + TICK_S / 2, TICK_S)
-    return PhaseModel.from_model(PATH.position(t), np.tile(np.eye(3) * covariance_m**2, (t.size, 1, 1)),
-                                 TICK_S, settings)
+    return PhaseModel.from_model(
+        PATH.position(t), np.tile(np.eye(3) * covariance_m**2, (t.size, 1, 1)), TICK_S, settings
+    )
 
 
 MODEL = path_model()
@@ -78,7 +79,7 @@ def test_the_belief_moves_at_its_rate() -> None:
     assert moved.sum(axis=1) @ quiet.rate == pytest.approx(1.0, abs=1e-12)
     # It spread by at least the phase walk's variance (the linear split of the shift adds to it).
     variance = over_phase @ (quiet.phase_s - 1.4) ** 2
-    assert variance >= PhaseSettings().phase_walk_s_per_sqrt_s**2 * 0.4 * (1 - 1e-9)
+    assert variance >= PhaseSettings().phase_walk_s_per_sqrt_s ** 2 * 0.4 * (1 - 1e-9)
 
 
 def test_the_likelihood_is_the_gaussian_of_the_prediction_plus_the_measurement() -> None:
@@ -89,8 +90,12 @@ def test_the_likelihood_is_the_gaussian_of_the_prediction_plus_the_measurement()
     information = np.linalg.inv(covariance)
     point = MODEL.mean_m[MODEL.phase_s.size // 2] + rng.normal(scale=0.01, size=3)
     log_l = log_likelihood(MODEL, point, information)
-    exact = np.array([multivariate_normal.logpdf(point, MODEL.mean_m[c], MODEL.covariance_m2[c] + covariance)
-                      for c in range(MODEL.phase_s.size)])
+    exact = np.array(
+        [
+            multivariate_normal.logpdf(point, MODEL.mean_m[c], MODEL.covariance_m2[c] + covariance)
+            for c in range(MODEL.phase_s.size)
+        ]
+    )
     np.testing.assert_allclose(log_l - log_l[0], exact - exact[0], rtol=1e-9, atol=1e-9)
 
 
@@ -100,10 +105,15 @@ def random_spd(rng: np.random.Generator, scale: float) -> np.ndarray:
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), rank=st.sampled_from([2, 3]), scale=st.floats(1e-3, 1.0),
-       weight=st.sampled_from([1.0, 0.1, 0.0]))
-def test_the_likelihood_is_the_information_form_for_any_model_and_observation(seed: int, rank: int,
-                                                                             scale: float, weight: float) -> None:
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    rank=st.sampled_from([2, 3]),
+    scale=st.floats(1e-3, 1.0),
+    weight=st.sampled_from([1.0, 0.1, 0.0]),
+)
+def test_the_likelihood_is_the_information_form_for_any_model_and_observation(
+    seed: int, rank: int, scale: float, weight: float
+) -> None:
     """Whatever the cells' covariances (here spanning three orders of magnitude) and an information of
     rank 2 or 3, the kernel (by the matrix inversion lemma) is ``-1/2 d^T (I + L Q')^-1 L d - w/2 log det(I
     + L Q')`` evaluated directly, cell by cell (not only up to a constant); ``w = 1`` is the Gaussian."""
@@ -111,8 +121,9 @@ def test_the_likelihood_is_the_information_form_for_any_model_and_observation(se
     cells = 7
     x1 = rng.normal(scale=0.1, size=(cells, 3))
     Q = np.stack([random_spd(rng, scale * 10.0 ** rng.uniform(-1.5, 1.5)) for _ in range(cells)])
-    model = PhaseModel.from_model(x1, Q, 1.0, PhaseSettings(late_start_max_s=0.0, cell_s=1.0,
-                                                            covariance_window_s=0.0, log_det_weight=weight))
+    model = PhaseModel.from_model(
+        x1, Q, 1.0, PhaseSettings(late_start_max_s=0.0, cell_s=1.0, covariance_window_s=0.0, log_det_weight=weight)
+    )
     basis = np.linalg.qr(rng.normal(size=(3, 3)))[0][:, :rank]
     information = basis @ np.diag(rng.uniform(1.0, 1e4, size=rank)) @ basis.T
     point = rng.normal(scale=0.1, size=3)
@@ -185,16 +196,24 @@ def test_one_live_update_is_the_transition_the_likelihood_and_the_weighing() -> 
         belief, _ = _weigh(transition(belief, MODEL, step), log_likelihood(MODEL, point, information))
         np.testing.assert_allclose(live.belief, belief, rtol=1e-9, atol=1e-300)
         expected = _summary(belief, MODEL.phase_s, MODEL.rate, MODEL.end_from)
-        np.testing.assert_allclose([estimate.phase_s, estimate.phase_std_s, estimate.rate, estimate.end_probability],
-                                   expected, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(
+            [estimate.phase_s, estimate.phase_std_s, estimate.rate, estimate.end_probability],
+            expected,
+            rtol=1e-9,
+            atol=1e-12,
+        )
         assert estimate.t_s == pytest.approx(t_s)
     live.predict(t_s + 0.5)
     np.testing.assert_allclose(live.belief, transition(belief, MODEL, 0.5), rtol=1e-9, atol=1e-300)
 
 
-def observe(demonstration: VariedDemonstration | Callable[[np.ndarray], np.ndarray],
-            reference_time: Callable[[np.ndarray], np.ndarray], end_s: float, sigma_m: float = 0.01,
-            seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def observe(
+    demonstration: VariedDemonstration | Callable[[np.ndarray], np.ndarray],
+    reference_time: Callable[[np.ndarray], np.ndarray],
+    end_s: float,
+    sigma_m: float = 0.01,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Noisy observations at 30 Hz: times, points, information, and the true reference time."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, end_s, OBSERVATION_PERIOD_S)
@@ -203,8 +222,9 @@ def observe(demonstration: VariedDemonstration | Callable[[np.ndarray], np.ndarr
     return t, points, np.tile(np.eye(3) / sigma_m**2, (t.size, 1, 1)), reference_time(t)
 
 
-def path_errors(t: np.ndarray, points: np.ndarray, information: np.ndarray,
-                tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def path_errors(
+    t: np.ndarray, points: np.ndarray, information: np.ndarray, tau: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
     """How far the model's point at the estimated phase is from the one at the true phase (m), live and
     smoothed, and the final end probability. (At rest every phase looks the same, and costs nothing.)"""
     live = PhaseFilter(MODEL)
@@ -220,10 +240,14 @@ def path_errors(t: np.ndarray, points: np.ndarray, information: np.ndarray,
 
 @settings(max_examples=6, deadline=None)
 @given(pace=st.floats(0.6, 1.6), delay=st.floats(-0.3, 0.8), warp=st.floats(0.0, 0.3), seed=st.integers(0, 1000))
-def test_the_phase_of_a_person_at_another_pace_is_recovered(pace: float, delay: float, warp: float,
-                                                            seed: int) -> None:
-    demo = VariedDemonstration(PATH, pace=pace, start_delay_s=delay, warp_fraction=warp,
-                               warp_coefficients=warp_coefficients(3, np.random.default_rng(seed)))
+def test_the_phase_of_a_person_at_another_pace_is_recovered(pace: float, delay: float, warp: float, seed: int) -> None:
+    demo = VariedDemonstration(
+        PATH,
+        pace=pace,
+        start_delay_s=delay,
+        warp_fraction=warp,
+        warp_coefficients=warp_coefficients(3, np.random.default_rng(seed)),
+    )
     t, points, information, tau = observe(demo, demo.reference_time, demo.duration_s + 1.0, seed=seed)
     live, smoothed, end = path_errors(t, points, information, tau)
     assert np.sqrt(np.mean(live**2)) < 0.005
@@ -266,6 +290,7 @@ def test_holes_in_the_model_do_not_hold_the_phase_back() -> None:
 
 def test_a_pause_holds_the_phase() -> None:
     """The person stops for 1.5 s half way and goes on: the phase holds during the pause and catches up."""
+
     def reference_time(t: np.ndarray) -> np.ndarray:
         return np.clip(np.where(t < 4.0, t, np.where(t < 5.5, 4.0, t - 1.5)), 0.0, PATH.duration_s)
 
@@ -293,8 +318,7 @@ def test_without_observations_the_phase_runs_on_at_its_rate() -> None:
     live = PhaseFilter(MODEL)
     for k in range(t.size):
         live.observe(t[k], points[k], information[k])
-    assert live.phase_at(t[-1] + 1.0) == pytest.approx(float(demo.reference_time(np.array([t[-1] + 1.0]))[0]),
-                                                        abs=0.25)
+    assert live.phase_at(t[-1] + 1.0) == pytest.approx(float(demo.reference_time(np.array([t[-1] + 1.0]))[0]), abs=0.25)
     live.predict(t[-1] + 1.0)
     assert live.estimate().phase_s == pytest.approx(live.phase_at(t[-1] + 1.0), abs=0.05)
 
@@ -310,6 +334,15 @@ def test_the_two_sweep_transition_is_the_operator_product(dt: float, seed: int) 
     """The live filter's forward step (shift and phase walk per row, then rate walk and jump) equals the
     operators applied one by one, for any step (several blur passes from about 0.1 s on)."""
     belief = random_belief(np.random.default_rng(seed))
-    reference = _transition(belief, dt, MODEL.rate, MODEL.cell_s, MODEL.rate_walk_cells2_per_s,
-                            MODEL.phase_walk_cells2_per_s, MODEL.rate_jump_per_s, MODEL.jump_target, False)
+    reference = _transition(
+        belief,
+        dt,
+        MODEL.rate,
+        MODEL.cell_s,
+        MODEL.rate_walk_cells2_per_s,
+        MODEL.phase_walk_cells2_per_s,
+        MODEL.rate_jump_per_s,
+        MODEL.jump_target,
+        False,
+    )
     np.testing.assert_allclose(transition(belief, MODEL, dt), reference, rtol=1e-10, atol=1e-15)

@@ -32,8 +32,9 @@ def test_camera_motion_measures_a_circle_and_ignores_states_outside_the_repetiti
     for k in range(-20, 140):
         angle = turn * k / 100
         rotation = so3_exp(np.array([0.0, 0.0, angle]))
-        motion.add(1_000 + k * 1_000, radius * np.array([math.cos(angle), math.sin(angle), 0.0]),
-                   matrix_to_quat_wxyz(rotation))
+        motion.add(
+            1_000 + k * 1_000, radius * np.array([math.cos(angle), math.sin(angle), 0.0]), matrix_to_quat_wxyz(rotation)
+        )
     motion.add(1_000 + 50 * 1_000, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))  # out of order: ignored
     chord = 2 * radius * math.sin(turn / 100 / 2)
     assert motion.travel_m == pytest.approx(100 * chord, rel=1e-9)

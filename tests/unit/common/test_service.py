@@ -64,13 +64,17 @@ def test_a_settings_file_that_is_a_folder_unreadable_or_not_utf8_is_refused_nami
 
 def test_an_environment_variable_naming_no_setting_is_refused_with_the_closest(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("LAIF_ECHO__SUFIX", "x")
-    with pytest.raises(SettingsError, match="environment variable LAIF_ECHO__SUFIX names no setting of echo; "
-                                            "did you mean LAIF_ECHO__SUFFIX[?]"):
+    with pytest.raises(
+        SettingsError,
+        match="environment variable LAIF_ECHO__SUFIX names no setting of echo; did you mean LAIF_ECHO__SUFFIX[?]",
+    ):
         load_settings(EchoSettings, "echo")
     monkeypatch.delenv("LAIF_ECHO__SUFIX")
     monkeypatch.setenv("LAIF_ECHO__ZENOH__CONECT", '["tcp/127.0.0.1:9"]')
-    with pytest.raises(SettingsError, match="LAIF_ECHO__ZENOH__CONECT names no setting of echo.zenoh; "
-                                            "did you mean LAIF_ECHO__ZENOH__CONNECT[?]"):
+    with pytest.raises(
+        SettingsError,
+        match="LAIF_ECHO__ZENOH__CONECT names no setting of echo.zenoh; did you mean LAIF_ECHO__ZENOH__CONNECT[?]",
+    ):
         load_settings(EchoSettings, "echo")
     monkeypatch.delenv("LAIF_ECHO__ZENOH__CONECT")
     monkeypatch.setenv("LAIF_ECHO__XYZZY", "1")
@@ -91,13 +95,18 @@ def test_invalid_json_in_an_environment_variable_names_the_variable_and_its_valu
     monkeypatch.setenv("LAIF_ECHO__ZENOH", "{mode: peer}")
     with pytest.raises(SettingsError) as info:
         load_settings(EchoSettings, "echo")
-    assert str(info.value).startswith("environment variable LAIF_ECHO__ZENOH = '{mode: peer}' is not valid JSON, "
-                                      "which the setting echo.zenoh needs: Expecting property name")
+    assert str(info.value).startswith(
+        "environment variable LAIF_ECHO__ZENOH = '{mode: peer}' is not valid JSON, "
+        "which the setting echo.zenoh needs: Expecting property name"
+    )
     monkeypatch.delenv("LAIF_ECHO__ZENOH")
     monkeypatch.setenv("LAIF_ECHO__ZENOH__MODE", "peer")  # a plain string: not JSON, and need not be
     monkeypatch.setenv("LAIF_ECHO__ZENOH__CONNECT", "tcp/127.0.0.1:9")
-    with pytest.raises(SettingsError, match="LAIF_ECHO__ZENOH__CONNECT = 'tcp/127.0.0.1:9' is not valid JSON, "
-                                            "which the setting echo.zenoh.connect needs"):
+    with pytest.raises(
+        SettingsError,
+        match="LAIF_ECHO__ZENOH__CONNECT = 'tcp/127.0.0.1:9' is not valid JSON, "
+        "which the setting echo.zenoh.connect needs",
+    ):
         load_settings(EchoSettings, "echo")
 
 
@@ -132,7 +141,10 @@ def test_the_environment_variable_of_a_tagged_union_setting_has_no_tag(
     assert load_settings(Tagged, "tagged", path).backend == Real(host="10.0.0.7")
     monkeypatch.delenv("LAIF_TAGGED__BACKEND__HOST")
     monkeypatch.setenv("LAIF_TAGGED__BACKEND__REAL__HOST", "10.0.0.7")
-    with pytest.raises(SettingsError, match="LAIF_TAGGED__BACKEND__REAL__HOST names no setting of tagged.backend; "
-                                            "'real' is a tagged.backend type, not a setting: "
-                                            "did you mean LAIF_TAGGED__BACKEND__HOST[?]"):
+    with pytest.raises(
+        SettingsError,
+        match="LAIF_TAGGED__BACKEND__REAL__HOST names no setting of tagged.backend; "
+        "'real' is a tagged.backend type, not a setting: "
+        "did you mean LAIF_TAGGED__BACKEND__HOST[?]",
+    ):
         load_settings(Tagged, "tagged", path)

@@ -94,8 +94,11 @@ def test_the_skill_s_mean_is_found_and_its_uncertainty_covers_its_error() -> Non
     for _ in range(10):
         lam, eta, seen, mean = repetitions(rng, true_spread(), 6)
         result = estimate(lam, eta, seen)
-        errors.append(np.einsum("gi,gij,gj->g", result.mean_m - mean, np.linalg.inv(result.mean_covariance_m2),
-                                result.mean_m - mean))
+        errors.append(
+            np.einsum(
+                "gi,gij,gj->g", result.mean_m - mean, np.linalg.inv(result.mean_covariance_m2), result.mean_m - mean
+            )
+        )
     # NEES of the skill's mean (expectation 3): consistent, within the estimate's sampling.
     assert 1.5 < np.mean(errors) < 6.0
 
@@ -119,8 +122,7 @@ def test_a_missing_depth_gives_the_skill_no_information_along_its_ray() -> None:
     ray = np.array([0.0, 0.6, 0.8])
     information = (np.eye(3) - np.outer(ray, ray)) / 0.003**2  # rank 2: nothing along the ray
     S = (0.005**2 * np.eye(3))[None]
-    _, M = skill_posterior(information[None, None], np.zeros((1, 1, 3)), S, np.zeros((1, 3)),
-                           np.eye(3)[None] * 1e4)
+    _, M = skill_posterior(information[None, None], np.zeros((1, 1, 3)), S, np.zeros((1, 3)), np.eye(3)[None] * 1e4)
     assert ray @ M[0] @ ray == pytest.approx(1e4, rel=1e-6)
     assert np.linalg.eigvalsh(M[0])[0] < 0.006**2
 
@@ -137,8 +139,9 @@ def test_another_repetition_never_makes_the_skill_less_certain(seed: int, count:
         basis = rng.normal(size=(5, 3, 2 if rng.random() < 0.3 else 3))
         lam[j] = basis @ np.swapaxes(basis, -1, -2) * 1e4
     eta = rng.normal(size=(count + 1, 5, 3))
-    _, before = skill_posterior(lam[:count], eta[:count], S, np.zeros((5, 3)), np.broadcast_to(1e4 * np.eye(3),
-                                                                                               (5, 3, 3)))
+    _, before = skill_posterior(
+        lam[:count], eta[:count], S, np.zeros((5, 3)), np.broadcast_to(1e4 * np.eye(3), (5, 3, 3))
+    )
     _, after = skill_posterior(lam, eta, S, np.zeros((5, 3)), np.broadcast_to(1e4 * np.eye(3), (5, 3, 3)))
     assert np.all(np.linalg.eigvalsh(before - after) >= -1e-9 * np.abs(np.linalg.eigvalsh(before)).max())
 
@@ -151,5 +154,6 @@ def test_smoothing_keeps_the_spread_positive_definite_and_a_constant_as_it_is() 
     constant = np.broadcast_to(np.diag([1.0, 2.0, 3.0]), (50, 3, 3))
     np.testing.assert_allclose(smooth_along_phase(constant, 7), constant)
     assert spread_rms_m(constant) == pytest.approx(np.sqrt(6.0))
-    assert typical_size_m(np.concatenate([constant, np.broadcast_to(1e6 * np.eye(3), (3, 3, 3))])) == \
-        pytest.approx(np.sqrt(6.0))
+    assert typical_size_m(np.concatenate([constant, np.broadcast_to(1e6 * np.eye(3), (3, 3, 3))])) == pytest.approx(
+        np.sqrt(6.0)
+    )

@@ -153,8 +153,9 @@ def test_full_gradient_with_moving_point_matches_finite_differences(model, objec
     g = g_rot + point_motion_gradient(Q, R, point_c, point - pivot, CAMERA, cam, occluded, objective)
     fd = np.array([(objective_of(H * e) - objective_of(-H * e)) / (2 * H) for e in np.eye(3)])
     assert_close_vector(g, fd)
-    step = viewpoint_step(Q, R, position, pivot, cam, point, occluded,
-                          ViewpointSettings(objective=objective, gradient="full"), CAMERA)
+    step = viewpoint_step(
+        Q, R, position, pivot, cam, point, occluded, ViewpointSettings(objective=objective, gradient="full"), CAMERA
+    )
     assert_close_vector(step.gradient, fd)
 
 
@@ -230,8 +231,14 @@ def test_viewpoint_step_3d_and_2d():
     planar = viewpoint_step(Q2, rotation_2d(theta), np.array([1.0, 0.0]), np.zeros(2), sigma_c, settings=settings)
     _, dv = rotation_gradient(Q2, rotation_2d(theta) @ sigma_c @ rotation_2d(theta).T)
     assert planar.omega == pytest.approx(-dv) and np.allclose(planar.v, [0.0, -dv])
-    log_step = viewpoint_step(Q2, rotation_2d(theta), np.array([1.0, 0.0]), np.zeros(2), sigma_c,
-                              settings=ViewpointSettings(objective="logdet"))
+    log_step = viewpoint_step(
+        Q2,
+        rotation_2d(theta),
+        np.array([1.0, 0.0]),
+        np.zeros(2),
+        sigma_c,
+        settings=ViewpointSettings(objective="logdet"),
+    )
     assert log_step.det_P == pytest.approx(planar.det_P, rel=1e-12)
 
 
@@ -252,8 +259,15 @@ def test_invalid_inputs_raise():
     with pytest.raises(ValueError, match="intrinsics"):
         viewpoint_step(np.eye(3), np.eye(3), np.zeros(3), np.ones(3), cam, point_world=np.array([0.0, 0.0, 1.0]))
     with pytest.raises(ValueError, match="depth Z > 0"):
-        viewpoint_step(np.eye(3), np.eye(3), np.zeros(3), np.ones(3), cam, point_world=np.array([0.0, 0.0, -1.0]),
-                       intrinsics=CAMERA)
+        viewpoint_step(
+            np.eye(3),
+            np.eye(3),
+            np.zeros(3),
+            np.ones(3),
+            cam,
+            point_world=np.array([0.0, 0.0, -1.0]),
+            intrinsics=CAMERA,
+        )
     with pytest.raises(ValueError, match="pinhole"):
         viewpoint_step(np.eye(2), np.eye(2), np.zeros(2), np.ones(2), np.eye(2), occluded=True)
     with pytest.raises(ValueError, match="gradient"):

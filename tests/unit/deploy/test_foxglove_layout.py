@@ -54,7 +54,7 @@ def _tree_ids(node: Any, config_by_id: dict[str, Any]) -> Iterator[str]:
 def _path_topic(path: str) -> str:
     """The topic of a message path: ``/metrics.log_det_p`` -> ``/metrics`` (a quoted topic, ``"/a.b".x``, too)."""
     if path.startswith('"'):
-        return path[1:path.index('"', 1)]
+        return path[1 : path.index('"', 1)]
     return path.split(".", 1)[0].split("{", 1)[0].split("[", 1)[0]
 
 
@@ -99,17 +99,20 @@ def test_every_panel_in_the_tree_has_a_config_and_every_config_a_place_in_the_tr
 
 def test_every_topic_named_is_a_viz_topic() -> None:
     known = {topic.topic for topic in VIZ_TOPICS}
-    named = [(panel, where, topic) for panel, config in _layout()["configById"].items()
-             for where, topic in _named_topics(config)]
+    named = [
+        (panel, where, topic)
+        for panel, config in _layout()["configById"].items()
+        for where, topic in _named_topics(config)
+    ]
     assert named, "no topic found: the scan is broken"
     unknown = [entry for entry in named if entry[2] not in known]
     assert not unknown, f"topics not in laif.viz.topics: {unknown}"
 
 
-@pytest.mark.parametrize("topic", ["/tf", "/robot", "/paths", "/ellipsoids", "/occluder", "/camera/calibration",
-                                   "/camera/image"])
+@pytest.mark.parametrize(
+    "topic", ["/tf", "/robot", "/paths", "/ellipsoids", "/occluder", "/camera/calibration", "/camera/image"]
+)
 def test_the_3d_panel_shows_the_scene_in_the_base_frame(topic: str) -> None:
     [three_d] = [config for panel, config in _layout()["configById"].items() if panel.startswith("3D!")]
     assert three_d["followTf"] == "base"
     assert three_d["topics"][topic]["visible"] is True
-

@@ -128,12 +128,16 @@ def test_every_toml_file_under_deploy_is_a_settings_file_or_a_host_map() -> None
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda path: str(path.relative_to(DEPLOY)))
 def test_a_shipped_file_validates_and_comments_every_value_that_is_not_the_default(
-        path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     loaded = _load(path, monkeypatch)
     text = path.read_text(encoding="utf-8")
     lines = _lines(text)
-    silent = [f"{'.'.join(map(str, where))} = {value!r} (default {default!r}), line {lines[where] + 1}"
-              for where, value, default in _departures(tomllib.loads(text), loaded)
-              if not _commented(text.splitlines(), lines[where])]
-    assert not silent, f"{path.relative_to(DEPLOY)}: values other than the default without a comment saying why:\n" \
-                       + "\n".join(silent)
+    silent = [
+        f"{'.'.join(map(str, where))} = {value!r} (default {default!r}), line {lines[where] + 1}"
+        for where, value, default in _departures(tomllib.loads(text), loaded)
+        if not _commented(text.splitlines(), lines[where])
+    ]
+    assert not silent, (
+        f"{path.relative_to(DEPLOY)}: values other than the default without a comment saying why:\n" + "\n".join(silent)
+    )

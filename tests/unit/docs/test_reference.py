@@ -11,10 +11,12 @@ ROOT = Path(__file__).resolve().parents[3]
 def test_the_reference_pages_are_those_the_code_writes() -> None:
     from laif import reference
 
-    stale = [str(path.relative_to(ROOT)) for path, text in reference.pages().items()
-             if not path.is_file() or path.read_text(encoding="utf-8") != text]
-    assert not stale, (f"{', '.join(stale)} differ from the code: run `python -m laif.reference` "
-                       "and commit the result")
+    stale = [
+        str(path.relative_to(ROOT))
+        for path, text in reference.pages().items()
+        if not path.is_file() or path.read_text(encoding="utf-8") != text
+    ]
+    assert not stale, f"{', '.join(stale)} differ from the code: run `python -m laif.reference` and commit the result"
 
 
 def test_the_reference_pages_hold_no_machine_specific_text() -> None:
@@ -31,8 +33,19 @@ def test_every_command_and_settings_section_is_in_the_reference() -> None:
     for name in cli.COMMANDS:
         assert f"## `laif {name}`" in cli_page, name
     settings_page = (ROOT / "docs" / "reference" / "settings.md").read_text(encoding="utf-8")
-    for section in ("[model]", "[camera_model]", "[end]", "[phase]", "[limits]", "[loop]", "[control]",
-                    "[source] type = \"zed\"", "[backend] type = \"ur_rtde\"", "[scene]", "[[service]]"):
+    for section in (
+        "[model]",
+        "[camera_model]",
+        "[end]",
+        "[phase]",
+        "[limits]",
+        "[loop]",
+        "[control]",
+        '[source] type = "zed"',
+        '[backend] type = "ur_rtde"',
+        "[scene]",
+        "[[service]]",
+    ):
         assert f"`{section}`" in settings_page, section
 
 

@@ -24,10 +24,13 @@ def run_main(argv: list[str]) -> int:
 
 
 @pytest.mark.parametrize("command", ["simulate", "demo"])
-@pytest.mark.parametrize(("reps", "message"), [("0", "must be at least 1, not 0"), ("-1", "must be at least 1, not -1"),
-                                               ("two", "'two' is not a whole number")])
-def test_reps_must_be_a_positive_number_a_usage_error(command: str, reps: str, message: str,
-                                                      capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize(
+    ("reps", "message"),
+    [("0", "must be at least 1, not 0"), ("-1", "must be at least 1, not -1"), ("two", "'two' is not a whole number")],
+)
+def test_reps_must_be_a_positive_number_a_usage_error(
+    command: str, reps: str, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert run_main([command, "--reps", reps]) == 2
     err = capsys.readouterr().err
     assert f"laif {command}: error: argument --reps: {message}" in err and "usage:" in err
@@ -57,13 +60,17 @@ def test_a_misspelt_environment_variable_is_refused_naming_the_closest_setting(
     monkeypatch.setenv("LAIF_FUSION__LOG_LEVEL", "LOUD")
     monkeypatch.setenv("LAIF_FUSION__LAG_SECS", "0.1")
     assert run_main(["fusion"]) == 1
-    assert ("laif fusion: error: environment variable LAIF_FUSION__LAG_SECS names no setting of fusion; "
-            "did you mean LAIF_FUSION__LAG_S?") in capsys.readouterr().err
+    assert (
+        "laif fusion: error: environment variable LAIF_FUSION__LAG_SECS names no setting of fusion; "
+        "did you mean LAIF_FUSION__LAG_S?"
+    ) in capsys.readouterr().err
     monkeypatch.delenv("LAIF_FUSION__LAG_SECS")
     monkeypatch.setenv("LAIF_FUSION__ZENOH__MODEE", "peer")
     assert run_main(["fusion"]) == 1
-    assert ("environment variable LAIF_FUSION__ZENOH__MODEE names no setting of fusion.zenoh; "
-            "did you mean LAIF_FUSION__ZENOH__MODE?") in capsys.readouterr().err
+    assert (
+        "environment variable LAIF_FUSION__ZENOH__MODEE names no setting of fusion.zenoh; "
+        "did you mean LAIF_FUSION__ZENOH__MODE?"
+    ) in capsys.readouterr().err
 
 
 def test_invalid_json_in_an_environment_variable_is_refused_naming_it(
@@ -72,8 +79,10 @@ def test_invalid_json_in_an_environment_variable_is_refused_naming_it(
     monkeypatch.setenv("LAIF_FUSION__ZENOH__CONNECT", "[tcp/127.0.0.1:7447")
     assert run_main(["fusion"]) == 1
     err = capsys.readouterr().err
-    assert ("laif fusion: error: environment variable LAIF_FUSION__ZENOH__CONNECT = '[tcp/127.0.0.1:7447' "
-            "is not valid JSON, which the setting fusion.zenoh.connect needs") in err
+    assert (
+        "laif fusion: error: environment variable LAIF_FUSION__ZENOH__CONNECT = '[tcp/127.0.0.1:7447' "
+        "is not valid JSON, which the setting fusion.zenoh.connect needs"
+    ) in err
     assert "Traceback" not in err and "pydantic" not in err
 
 
@@ -104,8 +113,9 @@ def test_fuse_check_fails_when_nothing_was_fused(tmp_path: Path, capsys: pytest.
     assert run_main(["fuse", str(path), "-o", str(tmp_path / "plain")]) == 0  # without --check: a warning
     assert "nothing to re-fuse" in capsys.readouterr().out
     assert run_main(["fuse", str(path), "-o", str(tmp_path / "checked"), "--check"]) == 1
-    assert ("laif fuse: check failed: nothing was re-fused: no repetition of skill 'default' started in the "
-            "recording") in capsys.readouterr().err
+    assert (
+        "laif fuse: check failed: nothing was re-fused: no repetition of skill 'default' started in the recording"
+    ) in capsys.readouterr().err
 
 
 def test_laif_refuse_still_runs_laif_fuse_and_says_once_that_it_is_renamed(

@@ -48,17 +48,27 @@ class McapSource(FrameSource):
         if self.topic not in images:
             raise SettingsError(
                 f"setting perception.source.topic = {self.topic!r}: {self.config.path} has no CompressedImage "
-                f"channel of that name (image channels: {images or 'none'})")
+                f"channel of that name (image channels: {images or 'none'})"
+            )
         if self.topic.endswith("/preview"):
-            context.logger.warning("mcap source: replaying the annotated preview %s (downscaled, drawn on); record "
-                                   "raw frames for faithful detections (laif record frames)", self.topic)
+            context.logger.warning(
+                "mcap source: replaying the annotated preview %s (downscaled, drawn on); record "
+                "raw frames for faithful detections (laif record frames)",
+                self.topic,
+            )
         sibling = self.topic.rpartition("/")[0] + "/depth"
         self.depth_topic = self.config.depth_topic or (sibling if sibling in images else None)
         if self.depth_topic is not None and self.depth_topic not in images:
-            raise SettingsError(f"setting perception.source.depth_topic = {self.depth_topic!r}: no such "
-                                f"CompressedImage channel in {self.config.path} (image channels: {images})")
-        context.logger.info("mcap source: %s%s from %s", self.topic,
-                            f" with depth {self.depth_topic}" if self.depth_topic else "", self.config.path)
+            raise SettingsError(
+                f"setting perception.source.depth_topic = {self.depth_topic!r}: no such "
+                f"CompressedImage channel in {self.config.path} (image channels: {images})"
+            )
+        context.logger.info(
+            "mcap source: %s%s from %s",
+            self.topic,
+            f" with depth {self.depth_topic}" if self.depth_topic else "",
+            self.config.path,
+        )
 
     def _choose(self, images: list[str], camera: str) -> str:
         for suffix in (f"/{camera}/image", "/image", f"/{camera}/preview", "/preview"):
@@ -66,10 +76,13 @@ class McapSource(FrameSource):
             if len(found) == 1:
                 return found[0]
             if len(found) > 1:
-                raise SettingsError(f"setting perception.source.topic: {self.config.path} has several image "
-                                    f"channels {found}; name one")
-        raise SettingsError(f"setting perception.source.path = '{self.config.path}': the recording has no "
-                            "CompressedImage channel (record frames with `laif record frames`)")
+                raise SettingsError(
+                    f"setting perception.source.topic: {self.config.path} has several image channels {found}; name one"
+                )
+        raise SettingsError(
+            f"setting perception.source.path = '{self.config.path}': the recording has no "
+            "CompressedImage channel (record frames with `laif record frames`)"
+        )
 
     def disconnect(self) -> None:
         if self.file is not None:
@@ -82,8 +95,12 @@ class McapSource(FrameSource):
         image = self._cv2.imdecode(buffer, flag)
         if image is None or (depth and image.ndim != 2):
             self.undecodable += 1
-            self.context.logger.warning("mcap source: cannot decode the %s frame at %d (%s)",
-                                        "depth" if depth else "colour", message.stamp_ns, message.format)
+            self.context.logger.warning(
+                "mcap source: cannot decode the %s frame at %d (%s)",
+                "depth" if depth else "colour",
+                message.stamp_ns,
+                message.format,
+            )
             return None
         return image
 
@@ -151,5 +168,10 @@ class McapSource(FrameSource):
             offset_ns += last_stamp - first_stamp + 1
 
     def details(self) -> dict[str, Any]:
-        return {**super().details(), "topic": self.topic, "depth_topic": self.depth_topic,
-                "undecodable": self.undecodable, "loops": self.loops}
+        return {
+            **super().details(),
+            "topic": self.topic,
+            "depth_topic": self.depth_topic,
+            "undecodable": self.undecodable,
+            "loops": self.loops,
+        }

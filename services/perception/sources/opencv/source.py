@@ -46,8 +46,11 @@ class OpenCVSource(LiveSource):
             raise SettingsError(f"setting perception.source.device = {c.device!r}: OpenCV cannot open the camera")
         if c.fourcc is not None:
             capture.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*c.fourcc))
-        for prop, value in ((cv2.CAP_PROP_FRAME_WIDTH, c.width), (cv2.CAP_PROP_FRAME_HEIGHT, c.height),
-                            (cv2.CAP_PROP_FPS, c.fps)):
+        for prop, value in (
+            (cv2.CAP_PROP_FRAME_WIDTH, c.width),
+            (cv2.CAP_PROP_FRAME_HEIGHT, c.height),
+            (cv2.CAP_PROP_FPS, c.fps),
+        ):
             if value is not None:
                 capture.set(prop, value)
         capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)

@@ -27,8 +27,9 @@ class RealSenseSourceConfig(BaseModel):
     height: int = Field(default=720, gt=0)
     fps: int = Field(default=30, gt=0)
     timeout_s: float = Field(default=5.0, gt=0, description="wait_for_frames timeout; then restart the pipeline.")
-    reconnect_s: float = Field(default=10.0, ge=0,
-                               description="Keep restarting this long after timeout_s, then fail (0: fail at once).")
+    reconnect_s: float = Field(
+        default=10.0, ge=0, description="Keep restarting this long after timeout_s, then fail (0: fail at once)."
+    )
 
     def describe(self) -> str:
         """The camera as the messages name it."""

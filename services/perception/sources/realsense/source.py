@@ -103,17 +103,26 @@ class RealSenseSource(LiveSource):
         coeffs = tuple(float(x) for x in list(colour.coeffs)[:5])
         coeffs = coeffs + (0.0,) * (5 - len(coeffs))
         if model_name(colour.model) not in FORWARD_BROWN_CONRADY and any(coeffs):
-            logger.warning("RealSense colour distortion model %s is not Brown-Conrady: pixels are used as they are",
-                           model_name(colour.model))
+            logger.warning(
+                "RealSense colour distortion model %s is not Brown-Conrady: pixels are used as they are",
+                model_name(colour.model),
+            )
             coeffs = (0.0,) * 5
         device_intrinsics = CameraIntrinsics(
-            fx_px=float(colour.fx), fy_px=float(colour.fy), cx_px=float(colour.ppx), cy_px=float(colour.ppy),
-            width_px=int(colour.width), height_px=int(colour.height), distortion_k1_k2_p1_p2_k3=coeffs)
+            fx_px=float(colour.fx),
+            fy_px=float(colour.fy),
+            cx_px=float(colour.ppx),
+            cy_px=float(colour.ppy),
+            width_px=int(colour.width),
+            height_px=int(colour.height),
+            distortion_k1_k2_p1_p2_k3=coeffs,
+        )
         if self.context.intrinsics is not None:  # perception.intrinsics overrides, fitted to the image
             device_intrinsics = self.context.intrinsics_for(device_intrinsics.width_px, device_intrinsics.height_px)
         if self.intrinsics is not None and device_intrinsics != self.intrinsics:
-            logger.warning("RealSense camera (%s) restarted with other intrinsics: %s", self.config.describe(),
-                           device_intrinsics)
+            logger.warning(
+                "RealSense camera (%s) restarted with other intrinsics: %s", self.config.describe(), device_intrinsics
+            )
         self.intrinsics = device_intrinsics
 
     def _grabber_function(self, config: Any) -> Any:
@@ -121,15 +130,22 @@ class RealSenseSource(LiveSource):
         align = rs.align(rs.stream.color)  # the depth on the colour image's pixels
         host_domains = {rs.timestamp_domain.global_time, rs.timestamp_domain.system_time}
         stamps = StrictlyIncreasingStamps()
-        state: dict[str, Any] = {"index": 0, "last_frame": time.monotonic(), "next_start": 0.0,
-                                 "outage": None, "warned_clock": False}
+        state: dict[str, Any] = {
+            "index": 0,
+            "last_frame": time.monotonic(),
+            "next_start": 0.0,
+            "outage": None,
+            "warned_clock": False,
+        }
 
         def give_up_if_late(now: float, at_once: bool = False) -> None:
             waited = now - state["last_frame"]
             if at_once or waited > c.timeout_s + c.reconnect_s:
                 restarting = f" and could not be restarted ({self.restarts} restarts)" if c.reconnect_s else ""
-                raise CameraReadError(f"RealSense camera ({c.describe()}) delivered no frame for {waited:.1f} s"
-                                      f"{restarting}; last error: {self.last_error}")
+                raise CameraReadError(
+                    f"RealSense camera ({c.describe()}) delivered no frame for {waited:.1f} s"
+                    f"{restarting}; last error: {self.last_error}"
+                )
 
         def restart(now: float) -> bool:
             give_up_if_late(now)
@@ -160,8 +176,12 @@ class RealSenseSource(LiveSource):
                 if state["outage"] is None:
                     state["outage"] = now
                 give_up_if_late(now, at_once=c.reconnect_s == 0)
-                logger.warning("RealSense camera (%s) delivered no frame for %.1f s (%s): restarting it",
-                               c.describe(), c.timeout_s, exc)
+                logger.warning(
+                    "RealSense camera (%s) delivered no frame for %.1f s (%s): restarting it",
+                    c.describe(),
+                    c.timeout_s,
+                    exc,
+                )
                 self._stop_pipeline()
                 state["next_start"] = now
                 return None
@@ -172,8 +192,9 @@ class RealSenseSource(LiveSource):
                 return None
             now = time.monotonic()
             if state["outage"] is not None:
-                logger.info("RealSense camera (%s) delivers frames again after %.1f s", c.describe(),
-                            now - state["outage"])
+                logger.info(
+                    "RealSense camera (%s) delivers frames again after %.1f s", c.describe(), now - state["outage"]
+                )
                 state["outage"] = None
             state["last_frame"] = now
             if colour_frame.get_frame_timestamp_domain() in host_domains:  # ms since the epoch, host clock
@@ -182,8 +203,11 @@ class RealSenseSource(LiveSource):
                 stamp = arrival
                 if not state["warned_clock"]:
                     state["warned_clock"] = True
-                    logger.warning("RealSense camera (%s) stamps frames on its hardware clock (global time off): "
-                                   "capture stamps are the host's arrival times", c.describe())
+                    logger.warning(
+                        "RealSense camera (%s) stamps frames on its hardware clock (global time off): "
+                        "capture stamps are the host's arrival times",
+                        c.describe(),
+                    )
             bgr = np.asanyarray(colour_frame.get_data()).copy()
             depth = depth_in_metres(np.asanyarray(depth_frame.get_data()), self.depth_scale)
             intrinsics = self.intrinsics
@@ -207,5 +231,10 @@ class RealSenseSource(LiveSource):
             self._pipeline = None
 
     def details(self) -> dict[str, Any]:
-        return {**super().details(), "serial": self.serial, "timeouts": self.timeouts, "restarts": self.restarts,
-                "last_error": self.last_error}
+        return {
+            **super().details(),
+            "serial": self.serial,
+            "timeouts": self.timeouts,
+            "restarts": self.restarts,
+            "last_error": self.last_error,
+        }

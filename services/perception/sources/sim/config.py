@@ -60,10 +60,16 @@ class SimSourceConfig(BaseModel):
     rate_hz: float = Field(default=15.0, gt=0, le=1000)
     seed: int = Field(default=0, ge=0, description="Seeds the camera noise and, on a separate stream, the human.")
     path: TablePath = Field(default_factory=TablePath)
-    noise: CameraNoise = Field(default=SIMULATED_NOISE, description="What the simulated camera really does (the "
-                                                                  "noise fusion assumes is set in fusion).")
-    depth_hole_probability: float = Field(default=DEPTH_HOLE_PROBABILITY, ge=0, le=1,
-                                          description="The chance that a frame's depth at the fingertip is a hole.")
+    noise: CameraNoise = Field(
+        default=SIMULATED_NOISE,
+        description="What the simulated camera really does (the noise fusion assumes is set in fusion).",
+    )
+    depth_hole_probability: float = Field(
+        default=DEPTH_HOLE_PROBABILITY,
+        ge=0,
+        le=1,
+        description="The chance that a frame's depth at the fingertip is a hole.",
+    )
     occluder: SimOccluder | None = None
     trigger: Literal["repetition_event", "loop"] = "repetition_event"
     human: HumanSettings = Field(default_factory=HumanSettings)

@@ -84,8 +84,9 @@ class HumanTiming:
         From the constructor, when ``human.playback_file`` cannot be read.
     """
 
-    def __init__(self, config: SimSourceConfig, path: TablePath, started_ns: int,
-                 clock: Callable[[], int] = time.time_ns) -> None:
+    def __init__(
+        self, config: SimSourceConfig, path: TablePath, started_ns: int, clock: Callable[[], int] = time.time_ns
+    ) -> None:
         self.config = config
         self.path = path
         self._clock = clock
@@ -147,8 +148,9 @@ class HumanTiming:
                 if early_s < length_s and t >= early_s:  # the next repetition is already moving
                     demo, repetition, t = following, repetition + 1, t - length_s
         position = demo.position(np.array([t]))[0]
-        return HumanSample(repetition, max(0.0, t - motion_start_s(demo)), position,
-                           float(demo.reference_time(np.array([t]))[0]))
+        return HumanSample(
+            repetition, max(0.0, t - motion_start_s(demo)), position, float(demo.reference_time(np.array([t]))[0])
+        )
 
 
 class SimSource(FrameSource):
@@ -186,7 +188,8 @@ class SimSource(FrameSource):
         self.context = context
         # The simulated image is an ideal pinhole: no distortion.
         self.intrinsics = (context.intrinsics or ZED2_HD720).model_copy(
-            update={"distortion_k1_k2_p1_p2_k3": (0.0, 0.0, 0.0, 0.0, 0.0)})
+            update={"distortion_k1_k2_p1_p2_k3": (0.0, 0.0, 0.0, 0.0, 0.0)}
+        )
         self.timing = HumanTiming(self.config, self.path, time.time_ns())
         if context.bus is not None:
             context.bus.subscribe(keys.ROBOT_STATE.key(context.cell), RobotState, self._on_robot_state)
@@ -222,20 +225,47 @@ class SimSource(FrameSource):
                 continue
             stamp = stamps()
             repetition, t_s, truth, reference_s = self.timing.at(stamp)
-            view = view_fingertip(truth, pose[0], pose[1], self.intrinsics, self.noise, self.rng, self.occluder,
-                                  self.depth_hole_probability)
+            view = view_fingertip(
+                truth,
+                pose[0],
+                pose[1],
+                self.intrinsics,
+                self.noise,
+                self.rng,
+                self.occluder,
+                self.depth_hole_probability,
+            )
             self.hidden_frames += int(view.hidden)
             if self._ground_truth is not None:
-                self._ground_truth.put(GroundTruthPoint(
-                    stamp_ns=stamp, frame_id="base", position_m=(float(truth[0]), float(truth[1]), float(truth[2])),
-                    repetition=repetition, t_s=t_s, reference_time_s=reference_s))
+                self._ground_truth.put(
+                    GroundTruthPoint(
+                        stamp_ns=stamp,
+                        frame_id="base",
+                        position_m=(float(truth[0]), float(truth[1]), float(truth[2])),
+                        repetition=repetition,
+                        t_s=t_s,
+                        reference_time_s=reference_s,
+                    )
+                )
             pixel = None if view.pixel is None else (float(view.pixel[0]), float(view.pixel[1]))
             self.frames_read += 1
-            yield Frame(stamp, None, None, self.intrinsics, self.frames_read - 1,
-                        SimulatedDetection(pixel, float(view.depth_m), view.boxes, view.hidden), "sim")
+            yield Frame(
+                stamp,
+                None,
+                None,
+                self.intrinsics,
+                self.frames_read - 1,
+                SimulatedDetection(pixel, float(view.depth_m), view.boxes, view.hidden),
+                "sim",
+            )
 
     def details(self) -> dict[str, Any]:
         timing = self.timing
-        return {**super().details(), "robot_states": self.robot_states, "hidden_frames": self.hidden_frames,
-                "repetition": timing.repetition if timing is not None else 0, "human": self.config.human.kind,
-                "occluder_centre_m": None if self.occluder is None else [float(c) for c in self.occluder.centre_m]}
+        return {
+            **super().details(),
+            "robot_states": self.robot_states,
+            "hidden_frames": self.hidden_frames,
+            "repetition": timing.repetition if timing is not None else 0,
+            "human": self.config.human.kind,
+            "occluder_centre_m": None if self.occluder is None else [float(c) for c in self.occluder.centre_m],
+        }

@@ -74,8 +74,10 @@ class VideoSource(FrameSource):
             else:
                 raise SettingsError(f"setting perception.source.depth = '{depth}': no such file or folder")
             if self._images is not None and len(self._depth_files) != len(self._images):
-                raise SettingsError(f"setting perception.source.depth = '{depth}': {len(self._depth_files)} depth "
-                                    f"images for {len(self._images)} colour images")
+                raise SettingsError(
+                    f"setting perception.source.depth = '{depth}': {len(self._depth_files)} depth "
+                    f"images for {len(self._images)} colour images"
+                )
 
     def disconnect(self) -> None:
         if self._capture is not None:
@@ -91,15 +93,20 @@ class VideoSource(FrameSource):
         if self._depth_files is None:
             return None
         if index >= len(self._depth_files):
-            raise SettingsError(f"setting perception.source.depth: no depth image for frame {index} "
-                                f"({len(self._depth_files)} depth images)")
+            raise SettingsError(
+                f"setting perception.source.depth: no depth image for frame {index} "
+                f"({len(self._depth_files)} depth images)"
+            )
         raw = self._cv2.imread(str(self._depth_files[index]), self._cv2.IMREAD_UNCHANGED)
         if raw is None or raw.ndim != 2:
-            raise SettingsError(f"setting perception.source.depth: '{self._depth_files[index]}' is not a "
-                                "single-channel depth image")
+            raise SettingsError(
+                f"setting perception.source.depth: '{self._depth_files[index]}' is not a single-channel depth image"
+            )
         if raw.shape != shape:
-            raise SettingsError(f"setting perception.source.depth: '{self._depth_files[index]}' is "
-                                f"{raw.shape[1]}x{raw.shape[0]}, the colour frame {shape[1]}x{shape[0]}")
+            raise SettingsError(
+                f"setting perception.source.depth: '{self._depth_files[index]}' is "
+                f"{raw.shape[1]}x{raw.shape[0]}, the colour frame {shape[1]}x{shape[0]}"
+            )
         return depth_in_metres(raw, self.config.depth_scale_m)
 
     def _decode(self, index: int) -> tuple[str, NDArray[np.uint8], NDArray[np.float32] | None] | None:

@@ -30,8 +30,9 @@ class ZedSourceConfig(BaseModel):
     serial: int | None = None
     svo_path: Path | None = None
     timeout_s: float = Field(default=5.0, gt=0, description="No frame for this long: close and reopen the camera.")
-    reconnect_s: float = Field(default=10.0, ge=0,
-                               description="Keep reopening this long after timeout_s, then fail (0: fail at once).")
+    reconnect_s: float = Field(
+        default=10.0, ge=0, description="Keep reopening this long after timeout_s, then fail (0: fail at once)."
+    )
 
     def describe(self) -> str:
         """The camera as the messages name it."""

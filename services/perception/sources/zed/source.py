@@ -69,7 +69,8 @@ class ZedSource(LiveSource):
             params.depth_mode = getattr(sl.DEPTH_MODE, c.depth_mode)
         except AttributeError:
             raise SettingsError(
-                f"setting perception.source.depth_mode = {c.depth_mode!r}: not an sl.DEPTH_MODE") from None
+                f"setting perception.source.depth_mode = {c.depth_mode!r}: not an sl.DEPTH_MODE"
+            ) from None
         params.coordinate_units = sl.UNIT.METER  # the SDK's default is millimetres
         if c.svo_path is not None:
             params.set_from_svo_file(str(c.svo_path))
@@ -94,8 +95,14 @@ class ZedSource(LiveSource):
         width, height = int(left.image_size.width), int(left.image_size.height)
         if self.context.intrinsics is not None:
             return self.context.intrinsics_for(width, height)
-        return CameraIntrinsics(fx_px=float(left.fx), fy_px=float(left.fy), cx_px=float(left.cx),
-                                cy_px=float(left.cy), width_px=width, height_px=height)
+        return CameraIntrinsics(
+            fx_px=float(left.fx),
+            fy_px=float(left.fy),
+            cx_px=float(left.cx),
+            cy_px=float(left.cy),
+            width_px=width,
+            height_px=height,
+        )
 
     def _grabber_function(self) -> Any:
         sl, c, camera, logger = self._sl, self.config, self._camera, self.context.logger
@@ -103,15 +110,23 @@ class ZedSource(LiveSource):
         runtime = sl.RuntimeParameters()
         stamps = StrictlyIncreasingStamps()
         live = c.svo_path is None
-        state: dict[str, Any] = {"index": 0, "last_frame": time.monotonic(), "opened": time.monotonic(),
-                                 "is_open": True, "next_open": 0.0, "outage": None}
+        state: dict[str, Any] = {
+            "index": 0,
+            "last_frame": time.monotonic(),
+            "opened": time.monotonic(),
+            "is_open": True,
+            "next_open": 0.0,
+            "outage": None,
+        }
 
         def give_up_if_late(now: float) -> None:
             waited = now - state["last_frame"]
             if not live or waited > c.timeout_s + c.reconnect_s:
                 reopening = f" and could not be reopened ({self.reopens} reopens)" if live and c.reconnect_s else ""
-                raise CameraReadError(f"ZED camera ({c.describe()}) delivered no frame for {waited:.1f} s"
-                                      f"{reopening}; last error: {self.last_error}")
+                raise CameraReadError(
+                    f"ZED camera ({c.describe()}) delivered no frame for {waited:.1f} s"
+                    f"{reopening}; last error: {self.last_error}"
+                )
 
         def reopen(now: float) -> bool:
             give_up_if_late(now)
@@ -141,8 +156,9 @@ class ZedSource(LiveSource):
             if now - max(state["last_frame"], state["opened"]) > c.timeout_s:
                 if c.reconnect_s == 0 or not live:
                     give_up_if_late(now)  # raises: nothing to reopen, or reopening is off
-                logger.warning("ZED camera (%s) delivered no frame for %.1f s: closing and reopening it",
-                               c.describe(), c.timeout_s)
+                logger.warning(
+                    "ZED camera (%s) delivered no frame for %.1f s: closing and reopening it", c.describe(), c.timeout_s
+                )
                 camera.close()
                 state.update(is_open=False, next_open=now)
             else:
@@ -158,8 +174,10 @@ class ZedSource(LiveSource):
                 failed(time.monotonic(), str(code))
                 return None
             stamp = camera.get_timestamp(sl.TIME_REFERENCE.IMAGE).get_nanoseconds()
-            for retrieved in (camera.retrieve_image(image, sl.VIEW.LEFT),
-                              camera.retrieve_measure(depth_mat, sl.MEASURE.DEPTH)):
+            for retrieved in (
+                camera.retrieve_image(image, sl.VIEW.LEFT),
+                camera.retrieve_measure(depth_mat, sl.MEASURE.DEPTH),
+            ):
                 if retrieved != sl.ERROR_CODE.SUCCESS:
                     failed(time.monotonic(), f"retrieve: {retrieved}")
                     return None
@@ -183,5 +201,10 @@ class ZedSource(LiveSource):
             self._camera = None
 
     def details(self) -> dict[str, Any]:
-        return {**super().details(), "serial": self.serial, "failed_grabs": self.failed_grabs,
-                "reopens": self.reopens, "last_error": self.last_error}
+        return {
+            **super().details(),
+            "serial": self.serial,
+            "failed_grabs": self.failed_grabs,
+            "reopens": self.reopens,
+            "last_error": self.last_error,
+        }

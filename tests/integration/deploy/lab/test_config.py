@@ -19,8 +19,12 @@ def test_the_lab_map_runs_the_router_as_its_own_process_on_the_robot_pc() -> Non
     lab = load_host_map(DEPLOY / "lab.toml")
     assert lab.hosts() == ["gpu-box", "robot-pc"]
     assert {e.name: e.host for e in lab.service} == {
-        "router": "robot-pc", "robot_bridge": "robot-pc", "fusion": "robot-pc", "viewpoint": "robot-pc",
-        "perception": "gpu-box"}
+        "router": "robot-pc",
+        "robot_bridge": "robot-pc",
+        "fusion": "robot-pc",
+        "viewpoint": "robot-pc",
+        "perception": "gpu-box",
+    }
     assert lab.router is None  # not the launcher's in-process router: a process that can restart on its own
     router = next(e for e in lab.service if e.name == "router")
     assert router.command is not None and router.command[:2] == ["laif", "router"]

@@ -36,8 +36,9 @@ def secure_router(secrets: Path) -> Iterator[tuple[str, str]]:
     tcp = free_loopback_endpoint()
     tls = "tls/" + free_loopback_endpoint().split("/", 1)[1]
     # What a lab installs: the router's self-contained credential (its dictionary next to it).
-    settings = ZenohSettings(mode="router", connect=[], listen=[tcp, tls],
-                             config_file=secrets / "credentials" / "router.json5")
+    settings = ZenohSettings(
+        mode="router", connect=[], listen=[tcp, tls], config_file=secrets / "credentials" / "router.json5"
+    )
     with open_session(settings):
         yield tcp, tls
 
@@ -48,22 +49,34 @@ def client(secrets: Path, identity: str, endpoint: str) -> ZenohSettings:
 
 
 def twist(sender: str) -> CameraTwistCommand:
-    return CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base", linear_m_s=(0.0, 0.0, 0.0),
-                              angular_rad_s=(0.0, 0.0, 0.1), sender=sender)
+    return CameraTwistCommand(
+        stamp_ns=time.time_ns(),
+        frame_id="base",
+        linear_m_s=(0.0, 0.0, 0.0),
+        angular_rad_s=(0.0, 0.0, 0.1),
+        sender=sender,
+    )
 
 
 def test_only_the_viewpoint_sends_twists_and_only_the_operator_commands_the_robot(
-        secrets: Path, secure_router: tuple[str, str]) -> None:
+    secrets: Path, secure_router: tuple[str, str]
+) -> None:
     tcp, tls = secure_router
     cell = "acltest"
     received: list[CameraTwistCommand] = []
     with open_session(client(secrets, "robot-bridge", tcp)) as robot, Bus(robot, cell) as robot_bus:
         robot_bus.subscribe(keys.TWIST.key(cell), CameraTwistCommand, received.append)
-        robot_bus.queryable(keys.ROBOT_COMMAND.key(cell), RobotCommand,
-                            lambda _c, _s: CommandReply(stamp_ns=time.time_ns(), ok=True))
+        robot_bus.queryable(
+            keys.ROBOT_COMMAND.key(cell), RobotCommand, lambda _c, _s: CommandReply(stamp_ns=time.time_ns(), ok=True)
+        )
         outcomes = {}
-        for identity, endpoint in (("viewpoint", tcp), ("perception", tls), ("fusion", tcp), ("operator", tcp),
-                                   ("perception", tcp)):
+        for identity, endpoint in (
+            ("viewpoint", tcp),
+            ("perception", tls),
+            ("fusion", tcp),
+            ("operator", tcp),
+            ("perception", tcp),
+        ):
             sender = f"{identity}-{endpoint[:3]}"
             with open_session(client(secrets, identity, endpoint)) as session, Bus(session, cell) as bus:
                 publisher = bus.publisher(keys.TWIST.key(cell))
@@ -76,18 +89,26 @@ def test_only_the_viewpoint_sends_twists_and_only_the_operator_commands_the_robo
                 request = RobotCommand(stamp_ns=time.time_ns(), action="stop")
                 replies = list(session.get(keys.ROBOT_COMMAND.key(cell), payload=request.encode(), timeout=0.5))
                 outcomes[sender] = (sum(t.sender == sender for t in received), sum(r.ok is not None for r in replies))
-    assert outcomes == {"viewpoint-tcp": (5, 0), "perception-tls": (0, 0), "fusion-tcp": (0, 0),
-                        "operator-tcp": (0, 1),
-                        # perception without its certificate (not over TLS) is nobody: nothing at all.
-                        "perception-tcp": (0, 0)}
+    assert outcomes == {
+        "viewpoint-tcp": (5, 0),
+        "perception-tls": (0, 0),
+        "fusion-tcp": (0, 0),
+        "operator-tcp": (0, 1),
+        # perception without its certificate (not over TLS) is nobody: nothing at all.
+        "perception-tcp": (0, 0),
+    }
 
 
 def test_clients_without_credentials_or_certificate_cannot_connect(
-        secrets: Path, secure_router: tuple[str, str]) -> None:
+    secrets: Path, secure_router: tuple[str, str]
+) -> None:
     tcp, tls = secure_router
-    for identity, endpoint, password, certificate in ((None, tcp, True, True), (None, tls, True, True),
-                                                      ("perception", tls, False, True),
-                                                      ("perception", tls, True, False)):
+    for identity, endpoint, password, certificate in (
+        (None, tcp, True, True),
+        (None, tls, True, True),
+        ("perception", tls, False, True),
+        ("perception", tls, True, False),
+    ):
         with pytest.raises(zenoh.ZError):
             zenoh.open(client_config(secrets, identity, endpoint, password, certificate))
     wrong = client_config(secrets, "viewpoint", tcp)
@@ -96,13 +117,16 @@ def test_clients_without_credentials_or_certificate_cannot_connect(
         zenoh.open(wrong)
 
 
-def test_perception_reads_the_robot_state(
-        secrets: Path, secure_router: tuple[str, str]) -> None:
+def test_perception_reads_the_robot_state(secrets: Path, secure_router: tuple[str, str]) -> None:
     tcp, tls = secure_router
     cell = "acltest2"
     states: list[RobotState] = []
-    with open_session(client(secrets, "perception", tls)) as gpu, Bus(gpu, cell) as gpu_bus, \
-            open_session(client(secrets, "robot-bridge", tcp)) as robot, Bus(robot, cell) as robot_bus:
+    with (
+        open_session(client(secrets, "perception", tls)) as gpu,
+        Bus(gpu, cell) as gpu_bus,
+        open_session(client(secrets, "robot-bridge", tcp)) as robot,
+        Bus(robot, cell) as robot_bus,
+    ):
         gpu_bus.subscribe(keys.ROBOT_STATE.key(cell), RobotState, states.append)
         publisher = robot_bus.publisher(keys.ROBOT_STATE.key(cell))
         assert subscribed(robot, keys.ROBOT_STATE.key(cell))
@@ -118,9 +142,13 @@ def test_the_live_view_runs_as_the_operator(secrets: Path, secure_router: tuple[
     tcp, _tls = secure_router
     cell = "acltest3"
     settings = VizSettings(cell=cell, port=0, zenoh=client(secrets, "operator", tcp))
-    with ServiceThread(VizService, settings), \
-            open_session(client(secrets, "monitor", tcp)) as monitor, Bus(monitor, cell) as monitor_bus, \
-            open_session(client(secrets, "robot-bridge", tcp)) as robot, Bus(robot, cell) as robot_bus:
+    with (
+        ServiceThread(VizService, settings),
+        open_session(client(secrets, "monitor", tcp)) as monitor,
+        Bus(monitor, cell) as monitor_bus,
+        open_session(client(secrets, "robot-bridge", tcp)) as robot,
+        Bus(robot, cell) as robot_bus,
+    ):
         assert wait_for(lambda: alive_tokens(monitor, keys.ALIVE.key(cell, service="viz")), 10.0)
         publisher = robot_bus.publisher(keys.ROBOT_STATE.key(cell))
         assert subscribed(robot, keys.ROBOT_STATE.key(cell))

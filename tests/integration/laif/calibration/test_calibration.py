@@ -52,8 +52,13 @@ class RenderingCamera:
 
 
 def test_a_live_calibration_moves_the_robot_through_the_plan_and_writes_the_result(
-        renderer: Renderer, tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus],
-        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    renderer: Renderer,
+    tmp_path: Path,
+    zenoh_endpoint: str,
+    open_bus: Callable[[str], Bus],
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     from laif.calibration import live
     from laif.client.operator import ROBOT_BRIDGE, OperatorClient
     from laif.common.service import load_settings
@@ -64,10 +69,12 @@ def test_a_live_calibration_moves_the_robot_through_the_plan_and_writes_the_resu
 
     cell = "caltest"
     settings = tmp_path / "robot_bridge.toml"
-    settings.write_text(f'cell = "{cell}"\n\n[zenoh]\nconnect = ["{zenoh_endpoint}"]\n\n[backend]\ntype = "sim"\n\n'
-                        "[loop]\nspeedj_acceleration_rad_s2 = 20.0\n\n"
-                        "[limits]\njoint_speed_rad_s = 3.0\njoint_acceleration_rad_s2 = 12.0\n\n"
-                        "[hand_eye]\n# nominal\ntranslation_m = [0.0, 0.035, 0.1]\nquat_wxyz = [1.0, 0.0, 0.0, 0.0]\n")
+    settings.write_text(
+        f'cell = "{cell}"\n\n[zenoh]\nconnect = ["{zenoh_endpoint}"]\n\n[backend]\ntype = "sim"\n\n'
+        "[loop]\nspeedj_acceleration_rad_s2 = 20.0\n\n"
+        "[limits]\njoint_speed_rad_s = 3.0\njoint_acceleration_rad_s2 = 12.0\n\n"
+        "[hand_eye]\n# nominal\ntranslation_m = [0.0, 0.035, 0.1]\nquat_wxyz = [1.0, 0.0, 0.0, 0.0]\n"
+    )
     bridge = load_settings(RobotBridgeSettings, "robot-bridge", settings)
     board = board_on_table(BOARD, (0.27, 0.15, 0.0))
     camera = RenderingCamera(renderer, open_bus(cell), cell, board)
@@ -75,16 +82,36 @@ def test_a_live_calibration_moves_the_robot_through_the_plan_and_writes_the_resu
     with ServiceThread(RobotBridgeService, bridge):
         watcher = OperatorClient(open_bus(cell))
         assert wait_for(lambda: ROBOT_BRIDGE in watcher.alive(), 30.0)
-        code = run_main(["calibrate", "hand-eye", "--live", "--yes", "--record", str(tmp_path / "recorded"),
-                         "--perception", str(tmp_path / "perception.toml"), "--settings", str(settings),
-                         "--connect", zenoh_endpoint, "--poses", "6", "--speed-scale", "1.0", "--settle-s", "0.05",
-                         "--write", str(settings), "--json"])
+        code = run_main(
+            [
+                "calibrate",
+                "hand-eye",
+                "--live",
+                "--yes",
+                "--record",
+                str(tmp_path / "recorded"),
+                "--perception",
+                str(tmp_path / "perception.toml"),
+                "--settings",
+                str(settings),
+                "--connect",
+                zenoh_endpoint,
+                "--poses",
+                "6",
+                "--speed-scale",
+                "1.0",
+                "--settle-s",
+                "0.05",
+                "--write",
+                str(settings),
+                "--json",
+            ]
+        )
         captured = capsys.readouterr()
         assert code == 0, captured.err
         # Back at the start configuration.
         final = watcher.latest_state()
-        assert final is not None and np.allclose(final.joint_positions_rad, bridge.start_joint_positions_rad,
-                                                 atol=2e-3)
+        assert final is not None and np.allclose(final.joint_positions_rad, bridge.start_joint_positions_rad, atol=2e-3)
     report = json.loads(captured.out)
     assert report["pairs"] == 6 and report["pairs_used"] == 6 and camera.captures == 7  # the first view finds the board
     recorded = load_pairs(tmp_path / "recorded" / "pairs.json")

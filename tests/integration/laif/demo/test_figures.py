@@ -63,13 +63,19 @@ def test_save_figures_writes_the_run_folder(tmp_path: Path) -> None:
 
 
 def test_a_log_without_truth_still_gets_figures(tmp_path: Path) -> None:
-    logs = [make_log(1, 1e-4 * np.eye(3), 1e4 * np.eye(3), truth=False, occluded=slice(10, 30)),
-            make_log(2, 1e-5 * np.eye(3), 1e-4 * np.eye(3), truth=False)]
+    logs = [
+        make_log(1, 1e-4 * np.eye(3), 1e4 * np.eye(3), truth=False, occluded=slice(10, 30)),
+        make_log(2, 1e-5 * np.eye(3), 1e-4 * np.eye(3), truth=False),
+    ]
     logs[1].record = None  # a repetition whose model was not stored: det P from the live estimates
     written = save_figures(tmp_path, "table_curve", logs)  # the experiment command passes no occluder
     names = {path.name for path in written}
-    assert {"paths_table_curve.png", "det_P_table_curve.png", "camera_table_curve.png",
-            "summary_table_curve.png"} <= names and "error_table_curve.png" not in names
+    assert {
+        "paths_table_curve.png",
+        "det_P_table_curve.png",
+        "camera_table_curve.png",
+        "summary_table_curve.png",
+    } <= names and "error_table_curve.png" not in names
     assert all(path.stat().st_size > 10_000 for path in written)
 
 

@@ -36,7 +36,8 @@ def assert_names_the_plots_extra(lines: list[str]) -> None:
 
 @pytest.mark.usefixtures("no_matplotlib")
 def test_the_experiment_writes_its_results_and_one_line_names_the_plots_extra(
-        tmp_path: Path, logs: list[RepetitionLog], capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, logs: list[RepetitionLog], capsys: pytest.CaptureFixture[str]
+) -> None:
     lines: list[str] = []
     assert report(tmp_path / "run", "lab", "table_curve", logs, False, lines.append) == 0
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
@@ -56,19 +57,25 @@ def test_the_experiment_writes_its_results_and_one_line_names_the_plots_extra(
 
 @pytest.mark.usefixtures("no_matplotlib")
 def test_the_demo_writes_every_experiment_s_results_and_says_once_that_figures_need_the_plots_extra(
-        tmp_path: Path, logs: list[RepetitionLog], monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, logs: list[RepetitionLog], monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setattr(run, "run_experiment", lambda _experiment, _options, _progress: logs)
     lines: list[str] = []
     result = run_demo(DemoOptions(out=tmp_path, identify_noise_s=0.0), lines.append)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert [(row["experiment"], row["rep"]) for row in summary["rows"]] == [
-        ("no_occlusion", 1), ("no_occlusion", 2), ("occlusion", 1), ("occlusion", 2)]
+        ("no_occlusion", 1),
+        ("no_occlusion", 2),
+        ("occlusion", 1),
+        ("occlusion", 2),
+    ]
     assert result.rows == summary["rows"] and result.figures == []
     assert_names_the_plots_extra(lines)
 
 
-def test_with_matplotlib_the_figures_follow_the_results(tmp_path: Path, logs: list[RepetitionLog],
-                                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_with_matplotlib_the_figures_follow_the_results(
+    tmp_path: Path, logs: list[RepetitionLog], capsys: pytest.CaptureFixture[str]
+) -> None:
     pytest.importorskip("matplotlib")
     lines: list[str] = []
     assert report(tmp_path, "lab", "table_curve", logs, False, lines.append) == 0

@@ -29,8 +29,7 @@ pytest.importorskip("ai_edge_litert")
 
 MODELS = shared_path("LAIF_MODELS", "models")
 VIDEO = shared_path("LAIF_MEDIA", "media") / "hand_landmarker_test_video.mp4"
-if not ((MODELS / "hand_landmarker.task").is_file() and (MODELS / "yolov8n_int8.tflite").is_file()
-        and VIDEO.is_file()):
+if not ((MODELS / "hand_landmarker.task").is_file() and (MODELS / "yolov8n_int8.tflite").is_file() and VIDEO.is_file()):
     pytest.skip(f"models or media missing under {MODELS} / {VIDEO.parent}", allow_module_level=True)
 
 from laif.services.perception.depth import DepthSettings  # noqa: E402
@@ -53,8 +52,19 @@ def models_env(monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.fixture(scope="module")
 def frames_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("frames") / "frames.mcap"
-    assert write_frames(VIDEO, path, cell="replay", camera="cam0", image_format="png", max_frames=FRAMES,
-                        depth=0.6, start_ns=START_NS) == FRAMES
+    assert (
+        write_frames(
+            VIDEO,
+            path,
+            cell="replay",
+            camera="cam0",
+            image_format="png",
+            max_frames=FRAMES,
+            depth=0.6,
+            start_ns=START_NS,
+        )
+        == FRAMES
+    )
     return path
 
 
@@ -76,8 +86,13 @@ def video_frames(count: int) -> list[np.ndarray]:
 def test_the_service_replays_recorded_frames_through_mediapipe_and_yolo(
     frames_mcap: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
 ) -> None:
-    settings = PerceptionSettings(cell="replay", zenoh=client_settings, camera="cam0",
-                                  source={"type": "mcap", "path": str(frames_mcap)}, occluders={"rate_hz": 30.0})
+    settings = PerceptionSettings(
+        cell="replay",
+        zenoh=client_settings,
+        camera="cam0",
+        source={"type": "mcap", "path": str(frames_mcap)},
+        occluders={"rate_hz": 30.0},
+    )
     bus = open_bus("replay")
     observations: list[FingertipObservation] = []
     bus.subscribe(keys.FINGERTIP.key("replay", camera="cam0"), FingertipObservation, observations.append)
@@ -94,13 +109,20 @@ def test_the_service_replays_recorded_frames_through_mediapipe_and_yolo(
     assert all(o.depth_m == pytest.approx(0.6) for o in detected)
     assert any(o.occluder_age_s is not None for o in observations)  # YOLO ran on the replayed frames
     # The same fingertips as the pipeline finds on the video's own frames.
-    pipeline = FramePipeline.create("cam0", "cam0_optical", HandSettings(model_path=MODELS / "hand_landmarker.task"),
-                                    OccluderSettings(enabled=False), DepthSettings())
+    pipeline = FramePipeline.create(
+        "cam0",
+        "cam0_optical",
+        HandSettings(model_path=MODELS / "hand_landmarker.task"),
+        OccluderSettings(enabled=False),
+        DepthSettings(),
+    )
     try:
         from laif.services.perception.sources import Frame
 
-        direct = [pipeline.process(Frame(START_NS + i * 33_000_000, bgr, None, observations[0].intrinsics, i))
-                  for i, bgr in enumerate(video_frames(FRAMES))]
+        direct = [
+            pipeline.process(Frame(START_NS + i * 33_000_000, bgr, None, observations[0].intrinsics, i))
+            for i, bgr in enumerate(video_frames(FRAMES))
+        ]
     finally:
         pipeline.close()
     for replayed, reference in zip(observations, direct, strict=True):

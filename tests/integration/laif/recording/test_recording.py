@@ -89,8 +89,15 @@ def test_recorder_keeps_up_with_the_pipeline_rates_and_records_settings(
     tmp_path: Path, open_bus: Callable[[str], Bus]
 ) -> None:
     services = open_bus(CELL)
-    status = ServiceStatus(stamp_ns=time.time_ns(), service="fusion", version="9.9", state="running", uptime_s=1.0,
-                           settings={"skill": "s", "lag_s": 0.03}, details={})
+    status = ServiceStatus(
+        stamp_ns=time.time_ns(),
+        service="fusion",
+        version="9.9",
+        state="running",
+        uptime_s=1.0,
+        settings={"skill": "s", "lag_s": 0.03},
+        details={},
+    )
     services.queryable(keys.STATUS.key(CELL, service="fusion"), None, lambda _r, _s: status)
     recorder_bus = open_bus(CELL)
     path = tmp_path / "live.mcap"
@@ -106,6 +113,7 @@ def test_recorder_keeps_up_with_the_pipeline_rates_and_records_settings(
         def put(i: int) -> None:
             fingertip.put(template.model_copy(update={"seq": i, "stamp_ns": time.time_ns()}))
             published_obs.append(i)
+
         paced(15.0, 3.0, put)
 
     thread = threading.Thread(target=observations)
@@ -124,7 +132,11 @@ def test_recorder_keeps_up_with_the_pipeline_rates_and_records_settings(
         counts[message.topic] = counts.get(message.topic, 0) + 1
     # Seen once in CI under load: 1486 of 1500 states in the file -- paced() had sent 1486 (see its doc).
     assert counts[keys.ROBOT_STATE.key(CELL)] == sent == 1500 and stats.dropped_queue_full == 0, (
-        counts, sent, stats.as_dict(), file.problems)
+        counts,
+        sent,
+        stats.as_dict(),
+        file.problems,
+    )
     assert stats.received == stats.accounted() and stats.after_stop == 0 and stats.unwritten_at_stop == 0
     assert counts[keys.FINGERTIP.key(CELL, camera="cam0")] == len(published_obs) == 45
     assert stats.invalid == 1 and stats.invalid_by_key == {keys.ROBOT_STATE.key(CELL): 1}
@@ -162,13 +174,21 @@ def _file_states(path: Path) -> dict[int, list[int]]:
 def test_every_received_state_is_in_the_file_under_load(tmp_path: Path, open_bus: Callable[[str], Bus]) -> None:
     """Receipts against the file, exactly: three publishers bursting at once, the scene drawn, stop at once."""
     path = tmp_path / "load.mcap"
-    recorder = McapRecorder(open_bus(CELL).session, path, cell=CELL, query_services=False, foxglove=True,
-                            flush_interval_s=0.05, chunk_size=16 * 1024).start()
+    recorder = McapRecorder(
+        open_bus(CELL).session,
+        path,
+        cell=CELL,
+        query_services=False,
+        foxglove=True,
+        flush_interval_s=0.05,
+        chunk_size=16 * 1024,
+    ).start()
     publishers = [open_bus(CELL) for _ in range(3)]
     assert all(subscribed(p.session, keys.ROBOT_STATE.key(CELL)) for p in publishers)
     per_publisher = 1500
-    threads = [threading.Thread(target=_numbered_states, args=(bus, k, per_publisher))
-               for k, bus in enumerate(publishers)]
+    threads = [
+        threading.Thread(target=_numbered_states, args=(bus, k, per_publisher)) for k, bus in enumerate(publishers)
+    ]
     for thread in threads:
         thread.start()
     for thread in threads:
@@ -189,8 +209,9 @@ def test_every_received_state_is_in_the_file_under_load(tmp_path: Path, open_bus
 def test_a_stop_during_a_burst_loses_no_received_state(tmp_path: Path, open_bus: Callable[[str], Bus]) -> None:
     """The race at the stop: every sample the recorder accepted is in the file, whatever arrives after is not."""
     path = tmp_path / "stopped.mcap"
-    recorder = McapRecorder(open_bus(CELL).session, path, cell=CELL, query_services=False,
-                            flush_interval_s=0.05).start()
+    recorder = McapRecorder(
+        open_bus(CELL).session, path, cell=CELL, query_services=False, flush_interval_s=0.05
+    ).start()
     publisher = open_bus(CELL)
     assert subscribed(publisher.session, keys.ROBOT_STATE.key(CELL))
     thread = threading.Thread(target=_numbered_states, args=(publisher, 0, 20_000))
@@ -208,8 +229,9 @@ def test_oversized_payloads_are_refused_per_key_with_the_topic_model(
     tmp_path: Path, open_bus: Callable[[str], Bus], caplog: pytest.LogCaptureFixture
 ) -> None:
     path = tmp_path / "bounded.mcap"
-    recorder = McapRecorder(open_bus(CELL).session, path, cell=CELL, query_services=False,
-                            unknown_max_payload_bytes=4096).start()
+    recorder = McapRecorder(
+        open_bus(CELL).session, path, cell=CELL, query_services=False, unknown_max_payload_bytes=4096
+    ).start()
     publisher = open_bus(CELL)
     assert subscribed(publisher.session, keys.ROBOT_STATE.key(CELL))
     state_key, thing_key = keys.ROBOT_STATE.key(CELL), f"laif/{CELL}/experimental/thing"
@@ -220,8 +242,11 @@ def test_oversized_payloads_are_refused_per_key_with_the_topic_model(
         for _ in range(3):
             publisher.session.put(state_key, huge, congestion_control=block)
         publisher.session.put(state_key, good.encode(), congestion_control=block)
-        publisher.session.put(thing_key, b'{"stamp_ns": 7, "x": "' + b"y" * 5000 + b'"}',  # over the unknown bound
-                              congestion_control=block)
+        publisher.session.put(
+            thing_key,
+            b'{"stamp_ns": 7, "x": "' + b"y" * 5000 + b'"}',  # over the unknown bound
+            congestion_control=block,
+        )
         publisher.session.put(thing_key, b'{"stamp_ns": 8}', congestion_control=block)
         assert wait_for(lambda: recorder.stats.received >= 6), recorder.stats.as_dict()
         stats = recorder.stop()
@@ -240,8 +265,9 @@ def test_an_oversized_status_reply_is_not_recorded(
 ) -> None:
     services = open_bus(CELL)
     huge = b'{"pad": "' + b"x" * ServiceStatus.MAX_PAYLOAD_BYTES + b'"}'
-    queryable = services.session.declare_queryable(keys.STATUS.key(CELL, service="fusion"),
-                                                   lambda query: query.reply(query.key_expr, huge))
+    queryable = services.session.declare_queryable(
+        keys.STATUS.key(CELL, service="fusion"), lambda query: query.reply(query.key_expr, huge)
+    )
     try:
         path = tmp_path / "replies.mcap"
         with caplog.at_level("WARNING", logger="laif.record"):
@@ -257,8 +283,9 @@ def test_the_queue_to_the_writer_is_bounded_in_bytes(tmp_path: Path, open_bus: C
     """A writer that cannot keep up costs counted drops, never unbounded memory."""
     path = tmp_path / "queue.mcap"
     payload = circling_state(time.time_ns(), 0.0).encode()
-    recorder = McapRecorder(open_bus(CELL).session, path, cell=CELL, query_services=False,
-                            max_queue_bytes=10 * len(payload))
+    recorder = McapRecorder(
+        open_bus(CELL).session, path, cell=CELL, query_services=False, max_queue_bytes=10 * len(payload)
+    )
     gate = threading.Event()
     original = recorder._write_sample
     recorder._write_sample = lambda *args: (gate.wait(30.0), original(*args))  # type: ignore[method-assign]
@@ -266,8 +293,11 @@ def test_the_queue_to_the_writer_is_bounded_in_bytes(tmp_path: Path, open_bus: C
     publisher = open_bus(CELL)
     assert subscribed(publisher.session, keys.ROBOT_STATE.key(CELL))
     for i in range(50):
-        publisher.session.put(keys.ROBOT_STATE.key(CELL), circling_state(1_700_000_000_000_000_000 + i, 0.0).encode(),
-                              congestion_control=zenoh.CongestionControl.BLOCK)
+        publisher.session.put(
+            keys.ROBOT_STATE.key(CELL),
+            circling_state(1_700_000_000_000_000_000 + i, 0.0).encode(),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
     assert wait_for(lambda: recorder.stats.received >= 50), recorder.stats.as_dict()
     gate.set()
     stats = recorder.stop()
@@ -283,15 +313,18 @@ def test_replay_republishes_with_the_recorded_timing_and_filters(open_bus: Calla
     recorded = list(McapFile(data).messages())
     subscriber = open_bus(CELL)
     received: list[tuple[str, int, bytes]] = []
-    subscriber.session.declare_subscriber(f"laif/{CELL}/**", lambda s: received.append(
-        (str(s.key_expr), time.monotonic_ns(), s.payload.to_bytes())))
+    subscriber.session.declare_subscriber(
+        f"laif/{CELL}/**", lambda s: received.append((str(s.key_expr), time.monotonic_ns(), s.payload.to_bytes()))
+    )
     replay_bus = open_bus(CELL)
     assert subscribed(replay_bus.session, keys.ROBOT_STATE.key(CELL))
     stats = Replayer(replay_bus.session, data, speed=1.0).run()
     assert wait_for(lambda: len(received) >= len(recorded))
     assert [(k, d) for k, _, d in received] == [(m.topic, m.data) for m in recorded]
-    error_ms = [abs((r[1] - received[0][1]) - (m.log_time_ns - recorded[0].log_time_ns)) / 1e6
-                for r, m in zip(received, recorded, strict=True)]
+    error_ms = [
+        abs((r[1] - received[0][1]) - (m.log_time_ns - recorded[0].log_time_ns)) / 1e6
+        for r, m in zip(received, recorded, strict=True)
+    ]
     # It follows the recorded timing (the benchmark measures how closely: 2 ms p99 target), rather than
     # bursting: the median message is where the recording puts it within a loose, load-proof margin.
     assert sorted(error_ms)[len(error_ms) // 2] < 50.0
@@ -300,8 +333,9 @@ def test_replay_republishes_with_the_recorded_timing_and_filters(open_bus: Calla
     received.clear()
     began = time.monotonic()
     Replayer(replay_bus.session, data, speed=0.0, key_exprs=[f"laif/{CELL}/perception/**"], start_s=0.5).run()
-    expected = [m for m in recorded if m.topic.endswith("/fingertip")
-                and m.log_time_ns >= recorded[0].log_time_ns + 500_000_000]
+    expected = [
+        m for m in recorded if m.topic.endswith("/fingertip") and m.log_time_ns >= recorded[0].log_time_ns + 500_000_000
+    ]
     assert wait_for(lambda: len(received) >= len(expected))
     assert [d for _, _, d in received] == [m.data for m in expected]
     assert time.monotonic() - began < stats.recorded_duration_s  # as fast as possible, not in recorded time
@@ -338,8 +372,7 @@ def test_fuse_reproduces_the_live_models_bit_for_bit_including_late_arrivals(
 ) -> None:
     session = synthetic_session(tmp_path / "session.mcap", tmp_path / "live", reps=2, duration_s=1.5)
     assert session.late_arrivals > 0  # some observations did arrive after their ticks were fused
-    assert laif_main(["fuse", str(tmp_path / "session.mcap"), "-o", str(tmp_path / "fused"), "--check",
-                      "--json"]) == 0
+    assert laif_main(["fuse", str(tmp_path / "session.mcap"), "-o", str(tmp_path / "fused"), "--check", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert [r["identical_to_live"] for r in result["repetitions"]] == [True, True]
     assert all(r["late_arrivals"] > 0 and r["late_arrivals_recorded"] for r in result["repetitions"])
@@ -347,8 +380,9 @@ def test_fuse_reproduces_the_live_models_bit_for_bit_including_late_arrivals(
         live = tmp_path / "live" / "curve" / f"rep_{rep:04d}.json"
         assert (tmp_path / "fused" / "curve" / live.name).read_bytes() == live.read_bytes()
     # Without the late arrivals the offline run would decide differently: the record matters.
-    blind = synthetic_session(tmp_path / "blind.mcap", tmp_path / "live_blind", reps=1, duration_s=1.5,
-                              record_late_arrivals=False)
+    blind = synthetic_session(
+        tmp_path / "blind.mcap", tmp_path / "live_blind", reps=1, duration_s=1.5, record_late_arrivals=False
+    )
     outcome = fuse(tmp_path / "blind.mcap", tmp_path / "fused_blind")
     assert blind.late_arrivals > 0 and outcome.repetitions[0].identical_to_live is False
     assert any("assuming no observation arrived late" in w for w in outcome.warnings)
@@ -357,8 +391,20 @@ def test_fuse_reproduces_the_live_models_bit_for_bit_including_late_arrivals(
         fuse(tmp_path / "session.mcap", tmp_path / "fused")
     settings = tmp_path / "fusion.toml"
     settings.write_text('skill = "curve"\n[[cameras]]\nname = "cam0"\n[camera_model]\nsigma_depth_m = 0.05\n')
-    assert laif_main(["fuse", str(tmp_path / "session.mcap"), "-o", str(tmp_path / "other"), "--settings",
-                      str(settings), "--check"]) == 1
+    assert (
+        laif_main(
+            [
+                "fuse",
+                str(tmp_path / "session.mcap"),
+                "-o",
+                str(tmp_path / "other"),
+                "--settings",
+                str(settings),
+                "--check",
+            ]
+        )
+        == 1
+    )
     assert "DIFFERS" in capsys.readouterr().out
     assert ModelStore(tmp_path / "other").repetitions("curve") == [1, 2]
 
@@ -371,9 +417,6 @@ def test_fuse_takes_what_fusion_received_not_what_the_recorder_logged_before_the
     synthetic_session(tmp_path / "session.mcap", tmp_path / "live", **delayed)  # type: ignore[arg-type]
     outcome = fuse(tmp_path / "session.mcap", tmp_path / "fused")
     assert [r.identical_to_live for r in outcome.repetitions] == [True, True]
-    synthetic_session(tmp_path / "old.mcap", tmp_path / "live_old", record_late_arrivals=False,
-                      **delayed)  # type: ignore[arg-type]
+    synthetic_session(tmp_path / "old.mcap", tmp_path / "live_old", record_late_arrivals=False, **delayed)  # type: ignore[arg-type]
     old = fuse(tmp_path / "old.mcap", tmp_path / "fused_old")
     assert False in [r.identical_to_live for r in old.repetitions]
-
-

@@ -97,7 +97,11 @@ def test_without_noise_the_error_is_the_model_share_of_the_prediction_error() ->
 def test_paper_options_run_the_reference_configuration() -> None:
     settings = Paper2DSettings.paper()
     assert (settings.control.gradient, settings.control.objective, settings.control.gain, settings.model.rule) == (
-        "paper", "det", 400.0, "paper")
+        "paper",
+        "det",
+        400.0,
+        "paper",
+    )
     reps = simulate_paper2d(3, settings, seed=3)
     # Q = previous P: the model covariance is exactly the previous fused covariance.
     np.testing.assert_array_equal(reps[2].Q, reps[1].P)
@@ -108,8 +112,10 @@ def test_paper_options_run_the_reference_configuration() -> None:
 def occlusion_runs() -> tuple[list[Paper3DRepetition], list[Paper3DRepetition]]:
     """On the paper's assumptions (a person who repeats exactly, the assumed noise), where its Fig. 3 is."""
     settings = Paper3DSettings.paper_assumptions()
-    return (simulate_paper3d(3, "occlusion", settings, active=True, seed=1),
-            simulate_paper3d(3, "occlusion", settings, active=False, seed=1))
+    return (
+        simulate_paper3d(3, "occlusion", settings, active=True, seed=1),
+        simulate_paper3d(3, "occlusion", settings, active=False, seed=1),
+    )
 
 
 def test_paper3d_active_beats_passive_and_repairs_the_occluded_segment(
@@ -136,9 +142,11 @@ def slow_and_late() -> dict[str, list[Paper3DRepetition]]:
     warped; against the same person; with and without alignment."""
     people = scheduled_repetitions(TablePath(), ((0.7, -0.3), (1.3, 0.8)), 0.3, np.random.default_rng(5))
     aligned = Paper3DSettings()
-    return {"same": simulate_paper3d(3, "no_occlusion", aligned, seed=2),
-            "aligned": simulate_paper3d(3, "no_occlusion", aligned, seed=2, people=people),
-            "clock": simulate_paper3d(3, "no_occlusion", aligned.with_repetition(align=False), seed=2, people=people)}
+    return {
+        "same": simulate_paper3d(3, "no_occlusion", aligned, seed=2),
+        "aligned": simulate_paper3d(3, "no_occlusion", aligned, seed=2, people=people),
+        "clock": simulate_paper3d(3, "no_occlusion", aligned.with_repetition(align=False), seed=2, people=people),
+    }
 
 
 def test_alignment_keeps_a_person_at_another_pace_as_accurate_as_a_steady_one(

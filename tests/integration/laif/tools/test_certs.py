@@ -49,7 +49,8 @@ def test_certs_writes_one_private_self_contained_credential_per_identity(secrets
     folder = secrets / "credentials"
     assert stat.S_IMODE(folder.stat().st_mode) == 0o700
     assert sorted(path.name for path in folder.iterdir()) == sorted(
-        [f"{identity}.json5" for identity in IDENTITIES] + ["router.json5", "passwords.txt"])
+        [f"{identity}.json5" for identity in IDENTITIES] + ["router.json5", "passwords.txt"]
+    )
     for path in folder.iterdir():
         assert stat.S_IMODE(path.stat().st_mode) == 0o600, path.name
     passwords = read_passwords(secrets / "passwords.txt")
@@ -57,8 +58,15 @@ def test_certs_writes_one_private_self_contained_credential_per_identity(secrets
     def b64(name: str) -> str:
         return base64.b64encode((secrets / name).read_bytes()).decode()
 
-    material = {name: b64(name) for name in ["ca.key", "router.key", "router.pem",
-                                             *(f"{i}.{ext}" for i in IDENTITIES for ext in ("key", "pem"))]}
+    material = {
+        name: b64(name)
+        for name in [
+            "ca.key",
+            "router.key",
+            "router.pem",
+            *(f"{i}.{ext}" for i in IDENTITIES for ext in ("key", "pem")),
+        ]
+    }
     for identity in IDENTITIES:
         path = folder / f"{identity}.json5"
         text = path.read_text()

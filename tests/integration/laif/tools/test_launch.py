@@ -45,4 +45,6 @@ def test_router_and_two_services_run_a_killed_one_restarts_and_stop_is_clean(tmp
     assert all(process_gone(pid) for pid in pids if pid is not None)  # type: ignore[arg-type]
     assert all(s.state == "stopped" and s.returncode == 0 for s in launcher.processes.values())
     assert process_gone(first_pid)
-    assert "[echo_a]" in output.getvalue() and "started (pid" in output.getvalue() and "ready after" in output.getvalue()
+    assert (
+        "[echo_a]" in output.getvalue() and "started (pid" in output.getvalue() and "ready after" in output.getvalue()
+    )

@@ -25,8 +25,11 @@ def session(preview: bool = True) -> list[tuple[str, Message, str]]:
     """Two synthetic repetitions (the second with the first's model), with a JPEG preview every 0.5 s."""
     if preview:
         pytest.importorskip("cv2")
-    return session_messages([make_log(1, np.eye(3) / 3, 1e4 * np.eye(3)),
-                             make_log(2, 1e-5 * np.eye(3), np.eye(3) / 3)], CELL, preview=preview)
+    return session_messages(
+        [make_log(1, np.eye(3) / 3, 1e4 * np.eye(3)), make_log(2, 1e-5 * np.eye(3), np.eye(3) / 3)],
+        CELL,
+        preview=preview,
+    )
 
 
 def scene_messages(source: Path | bytes) -> list[tuple[str, bytes]]:

@@ -54,32 +54,40 @@ def state_at(t: float) -> RobotState:
 
 def observe(t: float, point: np.ndarray, camera: str = "camera", depth_offset: float = 0.0) -> FingertipObservation:
     """An exact observation of ``point`` from the circling camera's pose at ``t`` (optionally a depth error)."""
-    return observation_of(point, *circling_camera_pose(t), START_NS + int(t * 1e9), camera=camera,
-                          depth_offset_m=depth_offset)
+    return observation_of(
+        point, *circling_camera_pose(t), START_NS + int(t * 1e9), camera=camera, depth_offset_m=depth_offset
+    )
 
 
 # --- the service through a real router -------------------------------------------------------
 
 
 def command(bus: Bus, action: str, skill: str = "curve") -> CommandReply:
-    [reply] = bus.query(keys.REPETITION_COMMAND.key("fusiontest"), CommandReply,
-                        RepetitionCommand(stamp_ns=time.time_ns(), action=action, skill=skill))
+    [reply] = bus.query(
+        keys.REPETITION_COMMAND.key("fusiontest"),
+        CommandReply,
+        RepetitionCommand(stamp_ns=time.time_ns(), action=action, skill=skill),
+    )
     return reply
 
 
 @pytest.fixture()
 def fusion_service(tmp_path: Path, client_settings: ZenohSettings):  # type: ignore[no-untyped-def]
-    settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models",
-                              zenoh=client_settings,
-                              end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False,
-                                   "on_data": False})  # the operator (the test) ends each repetition
+    settings = FusionSettings(
+        cell="fusiontest",
+        skill="curve",
+        store_dir=tmp_path / "models",
+        zenoh=client_settings,
+        end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False, "on_data": False},
+    )  # the operator (the test) ends each repetition
     service = ServiceThread(FusionService, settings)
     yield settings
     assert service.stop() == 0
 
 
-def run_live_repetition(bus: Bus, events: queue.Queue[RepetitionEvent], duration_s: float,
-                        depth_offset: float = 0.0) -> int:
+def run_live_repetition(
+    bus: Bus, events: queue.Queue[RepetitionEvent], duration_s: float, depth_offset: float = 0.0
+) -> int:
     """Start, stream states and observations in real time for ``duration_s``, stop; returns the repetition."""
     reply = command(bus, "start")
     assert reply.ok, reply.message
@@ -95,8 +103,10 @@ def run_live_repetition(bus: Bus, events: queue.Queue[RepetitionEvent], duration
 
 def stream(bus: Bus, started: RepetitionEvent, duration_s: float, depth_offset: float = 0.0) -> None:
     """Robot states every 2 ms and observations every 50 ms of the repetition ``started``, in real time."""
-    states, observations = bus.publisher(keys.ROBOT_STATE.key(bus.cell)), bus.publisher(
-        keys.FINGERTIP.key(bus.cell, camera="camera"))
+    states, observations = (
+        bus.publisher(keys.ROBOT_STATE.key(bus.cell)),
+        bus.publisher(keys.FINGERTIP.key(bus.cell, camera="camera")),
+    )
     path = TablePath(duration_s=duration_s)
     t0 = time.monotonic()
     next_observation = 0.0
@@ -114,8 +124,11 @@ def test_service_runs_repetitions_stores_models_and_serves_them(
 ) -> None:
     bus, events = _event_bus(open_bus)
     trained: list[RepetitionEvent] = []
-    bus.subscribe(keys.REPETITION_EVENT.key("fusiontest"), RepetitionEvent,
-                  lambda e: trained.append(e) if e.event == "trained" else None)
+    bus.subscribe(
+        keys.REPETITION_EVENT.key("fusiontest"),
+        RepetitionEvent,
+        lambda e: trained.append(e) if e.event == "trained" else None,
+    )
     assert wait_for(lambda: _answers(bus))
 
     assert not command(bus, "stop").ok  # nothing is running
@@ -178,8 +191,13 @@ def _answers(bus: Bus) -> bool:
 def test_service_ends_a_repetition_at_its_maximum_duration(
     tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
 ) -> None:
-    settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models",
-                              zenoh=client_settings, end={"max_duration_s": 0.3, "hand_lost_s": 0.0})
+    settings = FusionSettings(
+        cell="fusiontest",
+        skill="curve",
+        store_dir=tmp_path / "models",
+        zenoh=client_settings,
+        end={"max_duration_s": 0.3, "hand_lost_s": 0.0},
+    )
     service = ServiceThread(FusionService, settings)
     try:
         bus, events = _event_bus(open_bus)
@@ -199,8 +217,10 @@ def _service_events(bus: Bus, cell: str) -> tuple[queue.Queue[RepetitionEvent], 
     """The fusion service's events only: not the ones this test publishes on the same key (a recording)."""
     events: queue.Queue[RepetitionEvent] = queue.Queue()
     subscriber = bus.session.declare_subscriber(
-        keys.REPETITION_EVENT.key(cell), lambda sample: events.put(RepetitionEvent.decode(sample.payload.to_bytes())),
-        allowed_origin=zenoh.Locality.REMOTE)
+        keys.REPETITION_EVENT.key(cell),
+        lambda sample: events.put(RepetitionEvent.decode(sample.payload.to_bytes())),
+        allowed_origin=zenoh.Locality.REMOTE,
+    )
     return events, subscriber
 
 
@@ -226,8 +246,9 @@ def test_repetitions_too_short_to_train_are_aborted_with_the_reason_and_the_serv
 ) -> None:
     """Exact tick counts: the service follows replayed events on the robot-state clock (follow_events)."""
     cell = "shorttest"
-    settings = FusionSettings(cell=cell, skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
-                              follow_events=True)
+    settings = FusionSettings(
+        cell=cell, skill="curve", store_dir=tmp_path / "models", zenoh=client_settings, follow_events=True
+    )
     service = ServiceThread(FusionService, settings)
     bus = open_bus(cell)
     events, subscriber = _service_events(bus, cell)
@@ -244,8 +265,9 @@ def test_repetitions_too_short_to_train_are_aborted_with_the_reason_and_the_serv
             recording.put(RepetitionEvent(stamp_ns=start_ns, skill="curve", repetition=1, event="started"))
             for stamp in range(start_ns, stop_ns + 1, tick_ns):
                 states.put(state_at((stamp - START_NS) / 1e9))
-            recording.put(RepetitionEvent(stamp_ns=stop_ns, skill="curve", repetition=1, event="stopped",
-                                          reason="replayed stop"))
+            recording.put(
+                RepetitionEvent(stamp_ns=stop_ns, skill="curve", repetition=1, event="stopped", reason="replayed stop")
+            )
             for stamp in range(stop_ns + tick_ns, stop_ns + 60 * tick_ns, tick_ns):  # past the 30 ms lag
                 states.put(state_at((stamp - START_NS) / 1e9))
             started = events.get(timeout=10.0)
@@ -253,8 +275,10 @@ def test_repetitions_too_short_to_train_are_aborted_with_the_reason_and_the_serv
             outcome = events.get(timeout=10.0)
             if ticks < 21:
                 assert outcome.event == "aborted", outcome
-                assert outcome.reason == (f"replayed stop: too short to learn: {ticks} ticks of 2 ms, training a "
-                                          "DMP needs at least 21 ticks (0.04 s)")
+                assert outcome.reason == (
+                    f"replayed stop: too short to learn: {ticks} ticks of 2 ms, training a "
+                    "DMP needs at least 21 ticks (0.04 s)"
+                )
                 # Nothing was stored: the next repetition is numbered the same.
                 assert outcome.repetition == started.repetition == 1
             else:
@@ -312,8 +336,13 @@ def test_an_error_in_the_worker_aborts_the_repetition_and_the_service_keeps_runn
 
             self.pose_at = faulty_lookup
 
-    settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
-                              end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False, "on_data": False})
+    settings = FusionSettings(
+        cell="fusiontest",
+        skill="curve",
+        store_dir=tmp_path / "models",
+        zenoh=client_settings,
+        end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False, "on_data": False},
+    )
     service = ServiceThread(Faulty, settings)
     try:
         bus, events = _event_bus(open_bus)
@@ -367,8 +396,9 @@ def test_fusion_refuses_to_start_on_a_store_it_cannot_write(
     with fault, caplog.at_level(logging.ERROR), pytest.raises(SettingsError) as info:
         run_service(FusionService, settings, threading.Event())
     message = str(info.value)
-    assert message.startswith(f"setting fusion.store_dir = '{store_dir}': the model store cannot be written: "
-                              f"{refused}: "), message
+    assert message.startswith(
+        f"setting fusion.store_dir = '{store_dir}': the model store cannot be written: {refused}: "
+    ), message
     assert "shutdown after a failure failed too" not in caplog.text  # the cleanup no longer hides the error
 
 
@@ -378,8 +408,10 @@ def test_a_deeply_nested_file_in_the_store_is_refused_and_fusion_starts(
     bad = tmp_path / "models" / "curve" / "rep_0001.json"
     bad.parent.mkdir(parents=True)
     bad.write_bytes(b"[" * 100_000 + b"]" * 100_000)  # raised RecursionError and stopped fusion from starting
-    service = ServiceThread(FusionService, FusionSettings(cell="fusiontest", skill="curve",
-                                                          store_dir=tmp_path / "models", zenoh=client_settings))
+    service = ServiceThread(
+        FusionService,
+        FusionSettings(cell="fusiontest", skill="curve", store_dir=tmp_path / "models", zenoh=client_settings),
+    )
     try:
         bus = open_bus("fusiontest")
         assert wait_for(lambda: _alive(bus))
@@ -396,9 +428,14 @@ def test_a_store_failing_mid_run_keeps_the_model_served_and_writes_it_when_it_re
 ) -> None:
     _skip_without_unwritable(tmp_path)
     root = tmp_path / "models"
-    settings = FusionSettings(cell="fusiontest", skill="curve", store_dir=root, zenoh=client_settings,
-                              end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False, "on_data": False},
-                              store_retry_s=0.2)
+    settings = FusionSettings(
+        cell="fusiontest",
+        skill="curve",
+        store_dir=root,
+        zenoh=client_settings,
+        end={"max_duration_s": 5.0, "hand_lost_s": 0.0, "at_model_duration": False, "on_data": False},
+        store_retry_s=0.2,
+    )
     service = ServiceThread(FusionService, settings)
     try:
         bus, events = _event_bus(open_bus)
@@ -411,8 +448,9 @@ def test_a_store_failing_mid_run_keeps_the_model_served_and_writes_it_when_it_re
             assert run_live_repetition(bus, events, 0.5) == 2
             failed = events.get(timeout=5.0)
             assert failed.event == "store_failed" and failed.repetition == 2
-            assert failed.reason.startswith("not stored; the model is kept in memory and served, and written "
-                                            "again every 0.2 s: model store file ")
+            assert failed.reason.startswith(
+                "not stored; the model is kept in memory and served, and written again every 0.2 s: model store file "
+            )
             assert "rep_0002.json: cannot write" in failed.reason
             status = _status(bus)
             assert status.state == "running" and _alive(bus)
@@ -434,8 +472,13 @@ def test_a_store_failing_mid_run_keeps_the_model_served_and_writes_it_when_it_re
             assert third
             for estimate in third:  # ...and fused against its model, at the estimated phase
                 assert estimate.phase_s is not None and estimate.phase_std_s is not None
-                x1, Q = model_at_phase(prior.x1, prior.Q, np.array([estimate.phase_s]),  # type: ignore[arg-type]
-                                       np.array([estimate.phase_std_s]), settings.model.tick_s)
+                x1, Q = model_at_phase(
+                    prior.x1,
+                    prior.Q,
+                    np.array([estimate.phase_s]),  # type: ignore[arg-type]
+                    np.array([estimate.phase_std_s]),
+                    settings.model.tick_s,
+                )
                 np.testing.assert_allclose(estimate.prediction_m, x1[0], atol=1e-12)
                 np.testing.assert_allclose(estimate.model_covariance_m2, Q[0], rtol=1e-9, atol=1e-15)
             assert not (root / "curve" / "rep_0002.json").exists()
@@ -460,12 +503,14 @@ def test_a_restart_reports_the_models_a_previous_process_could_not_store_lost(
     root = tmp_path / "models"
     root.mkdir()
     # What a fusion process that died with repetition 3 unstored (and 4 running) leaves behind.
-    (root / ".running-curve.json").write_text(json.dumps({"skill": "curve", "repetition": 4, "unstored": [3],
-                                                          "pid": 999999}))
+    (root / ".running-curve.json").write_text(
+        json.dumps({"skill": "curve", "repetition": 4, "unstored": [3], "pid": 999999})
+    )
     bus, events = _event_bus(open_bus)
     assert subscribed(open_bus("fusiontest").session, keys.REPETITION_EVENT.key("fusiontest"))  # before the reports
-    service = ServiceThread(FusionService, FusionSettings(cell="fusiontest", skill="curve", store_dir=root,
-                                                          zenoh=client_settings))
+    service = ServiceThread(
+        FusionService, FusionSettings(cell="fusiontest", skill="curve", store_dir=root, zenoh=client_settings)
+    )
     try:
         reported = [events.get(timeout=10.0), events.get(timeout=5.0)]
         assert [(e.repetition, e.event) for e in reported] == [(4, "aborted"), (3, "aborted")]
@@ -509,12 +554,20 @@ def test_fusion_measures_the_clock_offset_of_a_probed_service(
     offset_ns = 40_000_000  # the other host's clock is 40 ms ahead
 
     def status(_request: object, _selector: object) -> ServiceStatus:
-        return ServiceStatus(stamp_ns=time.time_ns() + offset_ns, service="perception", version="x",
-                             state="running", uptime_s=1.0)
+        return ServiceStatus(
+            stamp_ns=time.time_ns() + offset_ns, service="perception", version="x", state="running", uptime_s=1.0
+        )
 
     bus.queryable(keys.STATUS.key("clock", service="perception"), None, status)
-    settings = FusionSettings(cell="clock", skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
-                              clock_probe=["perception"], clock_probe_interval_s=0.2, max_clock_offset_ms=5.0)
+    settings = FusionSettings(
+        cell="clock",
+        skill="curve",
+        store_dir=tmp_path / "models",
+        zenoh=client_settings,
+        clock_probe=["perception"],
+        clock_probe_interval_s=0.2,
+        max_clock_offset_ms=5.0,
+    )
 
     def probed_three_times() -> bool:
         try:
@@ -563,8 +616,11 @@ def test_the_follow_queue_is_bounded_and_waits_for_room_rather_than_dropping(ope
         sent = [state_at(k * 0.002) for k in range(60)]
         states = publisher.publisher(keys.ROBOT_STATE.key(cell))
         publisher.session.put(f"laif/{cell}/perception/cam0/image", b"x" * 100_000)  # not followed: never copied
-        publisher.session.put(keys.ROBOT_STATE.key(cell), b"{" + b" " * RobotState.MAX_PAYLOAD_BYTES + b"}",
-                              congestion_control=zenoh.CongestionControl.BLOCK)  # oversized: refused
+        publisher.session.put(
+            keys.ROBOT_STATE.key(cell),
+            b"{" + b" " * RobotState.MAX_PAYLOAD_BYTES + b"}",
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )  # oversized: refused
         thread = threading.Thread(target=lambda: [states.put(s) for s in sent])
         thread.start()
         assert wait_for(lambda: followed.queued == 5)  # full: Zenoh's delivery waits for room

@@ -71,8 +71,9 @@ def mediapipe_image_mode_fingertip(path: Path) -> tuple[float, float]:
     """Landmark 8 of the most confident hand from MediaPipe's own IMAGE-mode call, in pixels."""
     from mediapipe.tasks.python import BaseOptions, vision
 
-    options = vision.HandLandmarkerOptions(base_options=BaseOptions(model_asset_path=str(HAND_MODEL)),
-                                           running_mode=vision.RunningMode.IMAGE, num_hands=2)
+    options = vision.HandLandmarkerOptions(
+        base_options=BaseOptions(model_asset_path=str(HAND_MODEL)), running_mode=vision.RunningMode.IMAGE, num_hands=2
+    )
     with vision.HandLandmarker.create_from_options(options) as landmarker:
         image = mp.Image.create_from_file(str(path))
         result = landmarker.detect(image)
@@ -90,8 +91,9 @@ def test_detect_command_finds_fingertips_and_occluders(tmp_path: Path, capsys: p
     for name in (*HAND_IMAGES, "dog.jpg"):
         shutil.copy(MEDIA / name, folder / name)
     annotated = tmp_path / "annotated"
-    assert laif_main(["perception", "detect", str(folder), "--json", "--depth", "0.6",
-                      "--annotate", str(annotated)]) == 0
+    assert (
+        laif_main(["perception", "detect", str(folder), "--json", "--depth", "0.6", "--annotate", str(annotated)]) == 0
+    )
     records = {Path(r["source"]).name: r for r in map(json.loads, capsys.readouterr().out.splitlines())}
     assert set(records) == {*HAND_IMAGES, "dog.jpg"}
     for name in HAND_IMAGES:
@@ -104,11 +106,12 @@ def test_detect_command_finds_fingertips_and_occluders(tmp_path: Path, capsys: p
         assert record["handedness"] in ("left", "right") and 0.5 < record["score"] <= 1.0
         # The ZED 2 defaults scaled to the photo; the constant depth back-projects through the undistorted pixel.
         intrinsics = fit_intrinsics(ZED2_HD720, width, height)
-        (u, v), = undistort_pixels([record["pixel_raw_px"]], intrinsics)
+        ((u, v),) = undistort_pixels([record["pixel_raw_px"]], intrinsics)
         assert record["pixel_uv_px"] == pytest.approx([u, v])
         assert record["depth_m"] == pytest.approx(0.6)
         assert record["point_camera_m"] == pytest.approx(
-            [(u - intrinsics.cx_px) / intrinsics.fx_px * 0.6, (v - intrinsics.cy_px) / intrinsics.fy_px * 0.6, 0.6])
+            [(u - intrinsics.cx_px) / intrinsics.fx_px * 0.6, (v - intrinsics.cy_px) / intrinsics.fy_px * 0.6, 0.6]
+        )
         assert (annotated / f"{Path(name).stem}.jpg").is_file()
     dog = records["dog.jpg"]
     classes = {box["class"] for box in dog["boxes"]}
@@ -121,8 +124,9 @@ def test_detect_command_finds_fingertips_and_occluders(tmp_path: Path, capsys: p
 @pytest.mark.parametrize("name", HAND_IMAGES)
 def test_service_mode_fingertip_matches_mediapipe_image_mode(name: str) -> None:
     """The service's VIDEO-mode landmarker on a single frame gives MediaPipe's IMAGE-mode pixel within 2 px."""
-    pipeline = FramePipeline.create("cam0", "cam0_optical", HandSettings(model_path=HAND_MODEL),
-                                    OccluderSettings(enabled=False), DepthSettings())
+    pipeline = FramePipeline.create(
+        "cam0", "cam0_optical", HandSettings(model_path=HAND_MODEL), OccluderSettings(enabled=False), DepthSettings()
+    )
     try:
         bgr = cv2.imread(str(MEDIA / name))
         intrinsics = fit_intrinsics(ZED2_HD720, bgr.shape[1], bgr.shape[0])
@@ -211,7 +215,7 @@ def test_weights_it_cannot_resize_go_through_ultralytics_on_the_same_regions(det
     assert set(fixed) == set(resized) and "dog" in fixed, (fixed, resized)
     assert all(box_iou(fixed[name], resized[name]) > 0.9 for name in fixed)
     crop = crop_around((720, 1280), (450.0, 360.0), 640, 320)
-    window = np.ascontiguousarray(bgr[crop.y0:crop.y1, crop.x0:crop.x1])
+    window = np.ascontiguousarray(bgr[crop.y0 : crop.y1, crop.x0 : crop.x1])
     own = model.predict(window, conf=0.3, iou=0.5, classes=detector.class_ids, verbose=False)[0].boxes.xyxy.numpy()
     found = np.array([d.box_px for d in fallback.detect(bgr, None, 0, crop).detections])
     assert len(found) == len(own) > 0
@@ -232,8 +236,10 @@ class FixedFingertip:
         pass
 
 
-@pytest.mark.parametrize(("fingertip_depth_m", "inside", "occluded"), [(0.9, True, True), (0.3, True, False),
-                                                                       (np.nan, True, True), (0.9, False, False)])
+@pytest.mark.parametrize(
+    ("fingertip_depth_m", "inside", "occluded"),
+    [(0.9, True, True), (0.3, True, False), (np.nan, True, True), (0.9, False, False)],
+)
 def test_the_occlusion_rule_holds_on_crop_passes_of_the_real_detector(
     detector: OccluderDetector, fingertip_depth_m: float, inside: bool, occluded: bool
 ) -> None:
@@ -245,10 +251,9 @@ def test_the_occlusion_rule_holds_on_crop_passes_of_the_real_detector(
     depth = np.full((720, 1280), 3.0, dtype=np.float32)
     depth[y0:y1, x0:x1] = 0.5
     tip = (float(x0 + 15), float(y0 + 15)) if inside else (1250.0, 30.0)
-    depth[int(tip[1]) - 5:int(tip[1]) + 6, int(tip[0]) - 5:int(tip[0]) + 6] = fingertip_depth_m
+    depth[int(tip[1]) - 5 : int(tip[1]) + 6, int(tip[0]) - 5 : int(tip[0]) + 6] = fingertip_depth_m
     stage = InlineOccluders(detector, CropSchedule(detector.settings))
-    pipeline = FramePipeline("cam0", "cam0_optical", HandSettings(), DepthSettings(), 1.0,
-                             FixedFingertip(tip), stage)  # type: ignore[arg-type]
+    pipeline = FramePipeline("cam0", "cam0_optical", HandSettings(), DepthSettings(), 1.0, FixedFingertip(tip), stage)  # type: ignore[arg-type]
     for k in range(3):
         obs = pipeline.process(Frame((k + 1) * 66_000_000, bgr, depth, ZED2_HD720)).observation
         assert obs.occluded is occluded, k
@@ -283,9 +288,12 @@ def test_service_publishes_an_observation_for_the_frames_with_a_hand(
     capture.release()
     assert frame_count == 202  # a hand in every frame (shared/README.md)
     settings = PerceptionSettings(
-        cell="video", zenoh=client_settings, camera="cam0",
+        cell="video",
+        zenoh=client_settings,
+        camera="cam0",
         source={"type": "video", "path": str(VIDEO), "depth": 0.6},
-        occluders={"rate_hz": 10.0}, preview={"enabled": True, "rate_hz": 5.0},
+        occluders={"rate_hz": 10.0},
+        preview={"enabled": True, "rate_hz": 5.0},
     )
     bus = open_bus("video")
     observations: list[FingertipObservation] = []

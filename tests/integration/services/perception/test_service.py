@@ -34,8 +34,11 @@ from support.waiting import holds_throughout, wait_for
 def test_service_with_a_missing_model_fails_at_start(tmp_path: Path, client_settings: ZenohSettings) -> None:
     video = tmp_path / "frames"
     video.mkdir()
-    settings = PerceptionSettings(zenoh=client_settings, source={"type": "video", "path": str(video)},
-                                  hand={"model_path": str(tmp_path / "missing.task")})
+    settings = PerceptionSettings(
+        zenoh=client_settings,
+        source={"type": "video", "path": str(video)},
+        hand={"model_path": str(tmp_path / "missing.task")},
+    )
     with pytest.raises(ModelFileError, match="perception.hand.model_path"):
         run_service(PerceptionService, settings, threading.Event())
 
@@ -66,17 +69,28 @@ def test_sim_backend_matches_ground_truth_within_the_noise_and_flags_the_occlude
     sphere = Sphere(tuple(middle + 0.12 * (position - middle) / np.linalg.norm(position - middle)), 0.035)
     noise = {"sigma_u_px": 3.0, "sigma_v_px": 3.0, "sigma_depth_m": depth_sigma_m}
     settings = PerceptionSettings(
-        cell="sim", zenoh=client_settings, camera="simcam",
-        source={"type": "sim", "rate_hz": 150.0, "trigger": "loop", "rest_s": 0.3, "seed": 3, "noise": noise,
-                "path": {"duration_s": 2.0}, "occluder": {"centre_m": list(sphere.centre_m)},
-                "static_camera": {"position_m": list(position)}},
+        cell="sim",
+        zenoh=client_settings,
+        camera="simcam",
+        source={
+            "type": "sim",
+            "rate_hz": 150.0,
+            "trigger": "loop",
+            "rest_s": 0.3,
+            "seed": 3,
+            "noise": noise,
+            "path": {"duration_s": 2.0},
+            "occluder": {"centre_m": list(sphere.centre_m)},
+            "static_camera": {"position_m": list(position)},
+        },
     )
     bus = open_bus("sim")
     observations: list[FingertipObservation] = []
     truth: dict[int, GroundTruthPoint] = {}
     bus.subscribe(keys.FINGERTIP.key("sim", camera="simcam"), FingertipObservation, observations.append)
-    bus.subscribe(keys.GROUND_TRUTH.key("sim", camera="simcam"), GroundTruthPoint,
-                  lambda g: truth.__setitem__(g.stamp_ns, g))
+    bus.subscribe(
+        keys.GROUND_TRUTH.key("sim", camera="simcam"), GroundTruthPoint, lambda g: truth.__setitem__(g.stamp_ns, g)
+    )
     with ServiceThread(PerceptionService, settings) as service:
         assert wait_for(lambda: len(observations) >= 420, timeout_s=30.0), f"{len(observations)} observations"
         [status] = bus.query(keys.STATUS.key("sim", service="perception"), ServiceStatus)
@@ -144,8 +158,9 @@ def _status_answers(bus: Bus, cell: str) -> bool:
 def test_sim_camera_follows_the_robot_state_and_repetition_events(
     client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
 ) -> None:
-    settings = PerceptionSettings(cell="simrs", zenoh=client_settings,
-                                  source={"type": "sim", "rate_hz": 100.0, "depth_hole_probability": 0.0})
+    settings = PerceptionSettings(
+        cell="simrs", zenoh=client_settings, source={"type": "sim", "rate_hz": 100.0, "depth_hole_probability": 0.0}
+    )
     bus = open_bus("simrs")
     observations: list[FingertipObservation] = []
     truth: list[GroundTruthPoint] = []
@@ -161,9 +176,12 @@ def test_sim_camera_follows_the_robot_state_and_repetition_events(
         assert holds_throughout(lambda: observations == [], 0.3)
         assert wait_for(lambda: (state_pub.put(state), len(observations) > 10)[1])
         assert {g.repetition for g in truth} == {0}
-        assert wait_for(lambda: (event_pub.put(RepetitionEvent(stamp_ns=time.time_ns(), skill="s", repetition=2,
-                                                               event="started")),
-                                 bool(truth) and truth[-1].repetition == 2)[1])
+        assert wait_for(
+            lambda: (
+                event_pub.put(RepetitionEvent(stamp_ns=time.time_ns(), skill="s", repetition=2, event="started")),
+                bool(truth) and truth[-1].repetition == 2,
+            )[1]
+        )
         assert wait_for(lambda: truth[-1].t_s > 0.2)
     assert service.exit_code == 0
     first = observations[0]

@@ -29,8 +29,9 @@ COLD_STARTS = 12
 
 
 def _command(bus: Bus, action: str) -> CommandReply:
-    [reply] = bus.query(keys.ROBOT_COMMAND.key(CELL), CommandReply,
-                        RobotCommand(stamp_ns=time.time_ns(), action=action), timeout_s=3.0)
+    [reply] = bus.query(
+        keys.ROBOT_COMMAND.key(CELL), CommandReply, RobotCommand(stamp_ns=time.time_ns(), action=action), timeout_s=3.0
+    )
     return reply
 
 

@@ -160,8 +160,13 @@ def test_the_stop_command_wins_over_a_twist_stream_until_resume(start_bridge: Ca
         stopped_ns = time.time_ns()
         assert wait_for(lambda: bool(after := bridge.states_since(stopped_ns)) and joint_speeds(after[-1]) == 0.0)
         # The twists keep coming: the stop must hold against them.
-        assert holds_throughout(lambda: all(s.mode == "stopped" for s in bridge.states_since(stopped_ns))
-                                and joint_speeds(bridge.states[-1]) == 0.0, 0.3)
+        assert holds_throughout(
+            lambda: (
+                all(s.mode == "stopped" for s in bridge.states_since(stopped_ns))
+                and joint_speeds(bridge.states[-1]) == 0.0
+            ),
+            0.3,
+        )
         refused = bridge.command("move_to", joint_positions_rad=REFERENCE_STARTS[0])
         assert not refused.ok and "resume" in refused.message
         assert bridge.command("resume").ok
@@ -197,15 +202,17 @@ def test_move_to_reaches_the_target_and_refuses_targets_outside_the_limits(
     np.testing.assert_allclose(bridge.states[-1].joint_positions_rad, target, atol=1e-3)
 
 
-@pytest.mark.parametrize("stamp_ns", [1, time.time_ns() + 100 * 365 * 86400 * 10**9, 2**63 - 1],
-                         ids=["1970", "in-100-years", "int64-max"])
+@pytest.mark.parametrize(
+    "stamp_ns", [1, time.time_ns() + 100 * 365 * 86400 * 10**9, 2**63 - 1], ids=["1970", "in-100-years", "int64-max"]
+)
 def test_twists_and_commands_with_unbelievable_stamps_are_refused_and_counted(
     start_bridge: Callable[..., BridgeClient], stamp_ns: int
 ) -> None:
     bridge = start_bridge()
     start_q = bridge.states[-1].joint_positions_rad
-    twist = CameraTwistCommand(stamp_ns=stamp_ns, frame_id="base", linear_m_s=(0.05, 0.0, 0.0),
-                               angular_rad_s=ZERO, sender="test")
+    twist = CameraTwistCommand(
+        stamp_ns=stamp_ns, frame_id="base", linear_m_s=(0.05, 0.0, 0.0), angular_rad_s=ZERO, sender="test"
+    )
     publisher = bridge.bus.publisher(keys.TWIST.key(CELL))
     for _ in range(30):
         publisher.put(twist)
@@ -213,8 +220,9 @@ def test_twists_and_commands_with_unbelievable_stamps_are_refused_and_counted(
     bridge.settle()
     assert all(joint_speeds(s) == 0.0 for s in bridge.states)
     assert bridge.states[-1].joint_positions_rad == start_q
-    [reply] = bridge.bus.query(keys.ROBOT_COMMAND.key(CELL), CommandReply,
-                               RobotCommand(stamp_ns=stamp_ns, action="move_to"))
+    [reply] = bridge.bus.query(
+        keys.ROBOT_COMMAND.key(CELL), CommandReply, RobotCommand(stamp_ns=stamp_ns, action="move_to")
+    )
     assert not reply.ok and "loop.max_stamp_offset_s" in reply.message
     assert bridge.status().counters.get("stale_commands") == 1
     assert bridge.command("stop").ok, "a command stamped now is accepted"
@@ -222,11 +230,13 @@ def test_twists_and_commands_with_unbelievable_stamps_are_refused_and_counted(
 
 def test_the_stamp_bound_is_a_setting(start_bridge: Callable[..., BridgeClient]) -> None:
     bridge = start_bridge(loop=LoopSettings(max_stamp_offset_s=5.0))
-    [reply] = bridge.bus.query(keys.ROBOT_COMMAND.key(CELL), CommandReply,
-                               RobotCommand(stamp_ns=time.time_ns() - 2 * 10**9, action="stop"))
+    [reply] = bridge.bus.query(
+        keys.ROBOT_COMMAND.key(CELL), CommandReply, RobotCommand(stamp_ns=time.time_ns() - 2 * 10**9, action="stop")
+    )
     assert reply.ok, reply.message
-    [reply] = bridge.bus.query(keys.ROBOT_COMMAND.key(CELL), CommandReply,
-                               RobotCommand(stamp_ns=time.time_ns() - 6 * 10**9, action="stop"))
+    [reply] = bridge.bus.query(
+        keys.ROBOT_COMMAND.key(CELL), CommandReply, RobotCommand(stamp_ns=time.time_ns() - 6 * 10**9, action="stop")
+    )
     assert not reply.ok
 
 
@@ -251,8 +261,7 @@ def test_read_only_publishes_the_velocities_it_would_command_and_never_moves_the
     frame = UR5eKinematics().update(np.array(start))
     expected = np.zeros(6)
     for _ in range(1000):
-        expected = limit_command(LIMITS, np.array(start), frame.position, frame.jacobian, twist, expected,
-                                 0.002).qdot
+        expected = limit_command(LIMITS, np.array(start), frame.position, frame.jacobian, twist, expected, 0.002).qdot
     np.testing.assert_allclose(would, expected, rtol=0.0, atol=1e-12)
     assert np.abs(would).max() > 0.05
     np.testing.assert_allclose(frame.jacobian @ would, twist, atol=1e-12)  # it would move the camera as asked
@@ -268,8 +277,9 @@ def test_read_only_publishes_the_velocities_it_would_command_and_never_moves_the
 def test_the_bridge_publishes_the_camera_pose_of_the_calibrated_arm(
     start_bridge: Callable[..., BridgeClient], tmp_path: Path
 ) -> None:
-    calibration = KinematicCalibration(delta_a_m=(0.0, 0.002, -0.001, 0.0, 0.0, 0.0),
-                                       delta_alpha_rad=(0.001, 0.0, 0.0, -0.002, 0.001, 0.0))
+    calibration = KinematicCalibration(
+        delta_a_m=(0.0, 0.002, -0.001, 0.0, 0.0, 0.0), delta_alpha_rad=(0.001, 0.0, 0.0, -0.002, 0.001, 0.0)
+    )
     calibration.save(path := tmp_path / "ur5e_calibration.toml")
     bridge = start_bridge(start_joint_positions_rad=REFERENCE_STARTS[1], kinematics={"calibration_file": path})
     state = bridge.states[-1]

@@ -83,8 +83,17 @@ def test_twist_follows_the_control_law_and_is_zero_outside_a_repetition(
     tick = int((twist.stamp_ns - start_ns) / 1e9 / 0.002)
     prior = prior_from_record(record, ModelSettings())
     settings = ViewpointServiceSettings()
-    expected = viewpoint_step(prior.covariance(np.array([tick]))[0], ROTATION, POSITION, PIVOT,
-                              settings.camera_model, POINT, False, settings.control, ZED2)
+    expected = viewpoint_step(
+        prior.covariance(np.array([tick]))[0],
+        ROTATION,
+        POSITION,
+        PIVOT,
+        settings.camera_model,
+        POINT,
+        False,
+        settings.control,
+        ZED2,
+    )
     # The state stamp (not the twist stamp) sets the tick; Q varies only slowly, so a nearby tick agrees.
     np.testing.assert_allclose(twist.angular_rad_s, expected.omega, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(twist.linear_m_s, expected.v, rtol=1e-6, atol=1e-7)
@@ -107,7 +116,9 @@ def wait_until_zero(rig: Rig) -> bool:
     return wait_for(zero, 5.0)
 
 
-def test_stale_observation_gives_zero_twist(viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus]) -> None:
+def test_stale_observation_gives_zero_twist(
+    viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus]
+) -> None:
     rig = Rig(open_bus(CELL))
     old = time.time_ns() - int(1e9)
     # The camera pose when the observation was captured is known: a state stamped then, before any newer one.
@@ -217,20 +228,42 @@ def turning_model() -> ModelRecord:
     estimate = TablePath(duration_s=2.0).position(t)
     theta = 0.5 * np.pi * t / t[-1]
     turn = np.zeros((t.size, 3, 3))
-    turn[:, 0, 0], turn[:, 0, 1], turn[:, 1, 0], turn[:, 1, 1] = np.cos(theta), -np.sin(theta), np.sin(theta), \
-        np.cos(theta)
+    turn[:, 0, 0], turn[:, 0, 1], turn[:, 1, 0], turn[:, 1, 1] = (
+        np.cos(theta),
+        -np.sin(theta),
+        np.sin(theta),
+        np.cos(theta),
+    )
     turn[:, 2, 2] = 1.0
     P = turn @ np.diag([4e-2, 1e-4, 1e-4]) @ np.swapaxes(turn, 1, 2)
     return train("curve", 1, 1, t, estimate, P, np.ones(t.size, dtype=bool), DMPConfig())
 
 
-def fusion_estimate(stamp_ns: int, repetition: int, phase_s: float | None = None, phase_std_s: float | None = None,
-                    phase_rate: float | None = None, position: np.ndarray = POINT) -> FusionEstimate:
+def fusion_estimate(
+    stamp_ns: int,
+    repetition: int,
+    phase_s: float | None = None,
+    phase_std_s: float | None = None,
+    phase_rate: float | None = None,
+    position: np.ndarray = POINT,
+) -> FusionEstimate:
     small = ((1e-4, 0.0, 0.0), (0.0, 1e-4, 0.0), (0.0, 0.0, 1e-4))
-    return FusionEstimate(stamp_ns=stamp_ns, frame_id="base", skill="curve", repetition=repetition, tick=0, t_s=0.0,
-                          position_m=tuple(position), covariance_m2=small, prediction_m=tuple(position),
-                          model_covariance_m2=small, measurements=1, phase_s=phase_s, phase_std_s=phase_std_s,
-                          phase_rate=phase_rate)
+    return FusionEstimate(
+        stamp_ns=stamp_ns,
+        frame_id="base",
+        skill="curve",
+        repetition=repetition,
+        tick=0,
+        t_s=0.0,
+        position_m=tuple(position),
+        covariance_m2=small,
+        prediction_m=tuple(position),
+        model_covariance_m2=small,
+        measurements=1,
+        phase_s=phase_s,
+        phase_std_s=phase_std_s,
+        phase_rate=phase_rate,
+    )
 
 
 def seen(point: np.ndarray, stamp_ns: int, depth: bool = True) -> FingertipObservation:
@@ -240,11 +273,14 @@ def seen(point: np.ndarray, stamp_ns: int, depth: bool = True) -> FingertipObser
 
 
 def expected_step(
-    Q: np.ndarray, point: np.ndarray, control: ViewpointSettings = ViewpointSettings()  # noqa: B008 - a frozen model
+    Q: np.ndarray,
+    point: np.ndarray,
+    control: ViewpointSettings = ViewpointSettings(),  # noqa: B008 - a frozen model
 ) -> ViewpointResult:
     """The control law computed here with the core functions."""
-    return viewpoint_step(Q, ROTATION, POSITION, PIVOT, ViewpointServiceSettings().camera_model, point, False,
-                          control, ZED2)
+    return viewpoint_step(
+        Q, ROTATION, POSITION, PIVOT, ViewpointServiceSettings().camera_model, point, False, control, ZED2
+    )
 
 
 def assert_twist(twist: CameraTwistCommand, expected: ViewpointResult) -> None:
@@ -252,8 +288,9 @@ def assert_twist(twist: CameraTwistCommand, expected: ViewpointResult) -> None:
     np.testing.assert_allclose(twist.linear_m_s, expected.v, rtol=1e-6, atol=1e-9)
 
 
-def twist_for(rig: Rig, observe: Callable[[int], FingertipObservation],
-              before: Callable[[int], None] = lambda _pose_ns: None) -> tuple[CameraTwistCommand, int]:
+def twist_for(
+    rig: Rig, observe: Callable[[int], FingertipObservation], before: Callable[[int], None] = lambda _pose_ns: None
+) -> tuple[CameraTwistCommand, int]:
     """The twist the service steers by once it has ``observe(stamp)``, and the stamp of the state it was
     computed from.
 
@@ -287,8 +324,9 @@ def start_repetition(rig: Rig, repetition: int, start_ns: int) -> None:
     assert wait_for(lambda: _status(rig.bus).details["steering"] is True, 10.0)  # the previous model fetched
 
 
-def test_q_is_the_model_at_the_estimated_phase(viewpoint: ViewpointServiceSettings,
-                                               open_bus: Callable[[str], Bus]) -> None:
+def test_q_is_the_model_at_the_estimated_phase(
+    viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus]
+) -> None:
     """A fresh estimate with a phase: Q at its phase, extrapolated at its rate and widened by its spread."""
     record = turning_model()
     serve_model(open_bus(CELL), record)
@@ -321,8 +359,9 @@ def test_q_is_the_model_at_the_estimated_phase(viewpoint: ViewpointServiceSettin
     assert status.counters.get("steps_on_phase", 0) > 0 and status.details["q_source"] == "phase"
 
 
-def test_a_stale_or_unphased_estimate_leaves_q_on_the_clock(viewpoint: ViewpointServiceSettings,
-                                                            open_bus: Callable[[str], Bus]) -> None:
+def test_a_stale_or_unphased_estimate_leaves_q_on_the_clock(
+    viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus]
+) -> None:
     record = turning_model()
     serve_model(open_bus(CELL), record)
     rig = Rig(open_bus(CELL))
@@ -340,8 +379,11 @@ def test_a_stale_or_unphased_estimate_leaves_q_on_the_clock(viewpoint: Viewpoint
         lambda pose_ns: fusion_estimate(pose_ns, 2),  # fusion does not align: no phase
         lambda pose_ns: fusion_estimate(pose_ns, 3, 0.3, 0.04, 1.0),  # another repetition's
     ):
-        twist, state_ns = twist_for(rig, lambda stamp: seen(POINT, stamp),
-                                    lambda pose_ns, estimate=estimate: publish_estimate(rig, estimate(pose_ns)))
+        twist, state_ns = twist_for(
+            rig,
+            lambda stamp: seen(POINT, stamp),
+            lambda pose_ns, estimate=estimate: publish_estimate(rig, estimate(pose_ns)),
+        )
         assert_twist(twist, on_clock(state_ns))
         assert np.linalg.norm(twist.angular_rad_s) > 1e-3
     status = _status(rig.bus)
@@ -349,8 +391,9 @@ def test_a_stale_or_unphased_estimate_leaves_q_on_the_clock(viewpoint: Viewpoint
     assert status.details["q_source"] == "clock"
 
 
-def test_an_observation_without_depth_steers_at_its_ray(viewpoint: ViewpointServiceSettings,
-                                                        open_bus: Callable[[str], Bus]) -> None:
+def test_an_observation_without_depth_steers_at_its_ray(
+    viewpoint: ViewpointServiceSettings, open_bus: Callable[[str], Bus]
+) -> None:
     """A depth hole: the ray's point closest to the model's prediction at the phase, instead of no twist."""
     record = turning_model()
     serve_model(open_bus(CELL), record)
@@ -403,12 +446,16 @@ def test_without_a_model_a_ray_is_placed_at_the_fused_estimate_or_the_nominal_de
         # No estimate yet: at the nominal depth along the optical axis.
         nominal, _ = twist_for(rig, lambda stamp: seen(POINT, stamp, depth=False))
         nominal_point = POSITION + direction * settings.camera_model.nominal_depth_m / float(
-            (ROTATION.T @ direction)[2])
+            (ROTATION.T @ direction)[2]
+        )
         assert_twist(nominal, expected_step(Q, nominal_point, control))
         assert np.linalg.norm(nominal.angular_rad_s) > 1e-4
         # A fresh fused estimate: at the ray's point closest to it.
-        near_fused, _ = twist_for(rig, lambda stamp: seen(POINT, stamp, depth=False),
-                                  lambda pose_ns: publish_estimate(rig, fusion_estimate(pose_ns, 1, position=fused)))
+        near_fused, _ = twist_for(
+            rig,
+            lambda stamp: seen(POINT, stamp, depth=False),
+            lambda pose_ns: publish_estimate(rig, fusion_estimate(pose_ns, 1, position=fused)),
+        )
         on_ray = POSITION + direction * float(direction @ (fused - POSITION))
         assert_twist(near_fused, expected_step(Q, on_ray, control))
         assert np.linalg.norm(np.subtract(near_fused.angular_rad_s, nominal.angular_rad_s)) > 1e-4

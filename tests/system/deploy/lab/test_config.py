@@ -23,8 +23,9 @@ def test_the_systemd_units_pass_systemd_analyze_verify(tmp_path: Path) -> None:
         (tmp_path / name).write_text(unit.read_text().replace("/opt/laif/.venv/bin/python", sys.executable))
         names.append(name)
     # Not its exit status (check=False): the lines that name a laif unit are the test.
-    result = subprocess.run([analyze, "verify", "--man=no", *names], cwd=tmp_path, capture_output=True, text=True,
-                            timeout=60, check=False)
+    result = subprocess.run(
+        [analyze, "verify", "--man=no", *names], cwd=tmp_path, capture_output=True, text=True, timeout=60, check=False
+    )
     output = (result.stdout + result.stderr).splitlines()
     problems = [line for line in output if "laif-" in line]  # unknown keys, bad values, wrong sections...
     assert problems == [], "\n".join(output)

@@ -31,8 +31,10 @@ from laif.tools.sysctl import LAB_LINK_SYSCTL, read_sysctl_conf
 pytest.importorskip("cryptography")
 REASON = netns_unavailable_reason()
 # The fixture runs the whole demo on a lab of network namespaces, once for all the tests.
-pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(REASON is not None, reason=f"needs Linux network namespaces: {REASON}")]
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(REASON is not None, reason=f"needs Linux network namespaces: {REASON}"),
+]
 
 
 #: Run on a host (``python -c PROBE ARGS``): each case opens a client from a credential file, optionally with
@@ -101,8 +103,11 @@ def operator_origin(lab: Lab) -> dict[str, Any]:
     }
     results: dict[str, Any] = {}
     for host, host_cases in cases.items():
-        args = {"cell": lab.cell, "secrets": str(lab.secrets),
-                "cases": [{**case, "credential": credential} for case in host_cases]}
+        args = {
+            "cell": lab.cell,
+            "secrets": str(lab.secrets),
+            "cases": [{**case, "credential": credential} for case in host_cases],
+        }
         argv = [*h.prefix(host), sys.executable, "-c", PROBE, json.dumps(args)]
         answer = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=lab.dir, check=False)
         if answer.returncode != 0:
@@ -142,7 +147,8 @@ def test_the_pipeline_runs_across_the_link(report: dict[str, Any]) -> None:
 
 
 def test_cutting_the_link_stops_the_robot_within_the_watchdog_timeout_and_restoring_it_resumes(
-        report: dict[str, Any]) -> None:
+    report: dict[str, Any],
+) -> None:
     result = scenario(report, "link_cut")
     assert result["speed_before_cut_rad_s"] > MOVING_RAD_S  # it was following the viewpoint's twists
     # The viewpoint stops commanding within its observation gap, the robot is at rest within watchdog + 0.1 s.
@@ -156,8 +162,7 @@ def test_cutting_the_link_stops_the_robot_within_the_watchdog_timeout_and_restor
     assert result["services_restarted"] == 0 and result["repetition_outcome"] == "trained"
 
 
-def test_a_cut_link_is_seen_within_3_s_and_the_data_is_back_within_3_s_of_the_repair(
-        report: dict[str, Any]) -> None:
+def test_a_cut_link_is_seen_within_3_s_and_the_data_is_back_within_3_s_of_the_repair(report: dict[str, Any]) -> None:
     result = scenario(report, "link_cut")
     # Both hosts ran with the lab machines' kernel settings, which bound how long a dead TCP socket holds on.
     assert result["host_sysctls"] == read_sysctl_conf(LAB_LINK_SYSCTL)
@@ -170,7 +175,8 @@ def test_a_cut_link_is_seen_within_3_s_and_the_data_is_back_within_3_s_of_the_re
 
 
 def test_fusion_killed_in_a_repetition_leaves_the_store_intact_and_the_repetition_aborted(
-        report: dict[str, Any]) -> None:
+    report: dict[str, Any],
+) -> None:
     result = scenario(report, "fusion_kill")
     assert result["repetitions_stored_before"] >= 2
     assert result["repetitions_intact"] == result["repetitions_stored_before"]
@@ -202,8 +208,7 @@ def test_twists_without_credentials_or_as_perception_do_not_move_the_robot(repor
     assert result["rejected"] == result["messages_sent"] + 3
 
 
-def test_a_fuzz_of_10000_hostile_messages_crashes_nothing_and_never_reaches_the_robot(
-        report: dict[str, Any]) -> None:
+def test_a_fuzz_of_10000_hostile_messages_crashes_nothing_and_never_reaches_the_robot(report: dict[str, Any]) -> None:
     result = scenario(report, "fuzz")
     assert result["messages_sent"] >= 10_000
     assert result["handler_errors"] == 0

@@ -30,8 +30,13 @@ def test_a_damaged_image_is_one_line_that_names_the_file(intrinsics_folder: Path
     shutil.copytree(intrinsics_folder, images)
     damaged = images / "view_03.png"
     damaged.write_bytes(damaged.read_bytes()[:200])
-    result = subprocess.run([sys.executable, "-m", "laif", "calibrate", "intrinsics", "--images", str(images)],
-                            capture_output=True, text=True, timeout=120, check=False)
+    result = subprocess.run(
+        [sys.executable, "-m", "laif", "calibrate", "intrinsics", "--images", str(images)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert result.returncode == 1 and result.stdout == ""
     assert result.stderr.count("\n") == 1 and str(damaged) in result.stderr, result.stderr
     assert result.stderr.startswith("laif calibrate: error: image ") and "damaged" in result.stderr

@@ -23,8 +23,7 @@ def quiet(_message: str) -> None:
 
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[DemoOptions, DemoResult]:
-    options = DemoOptions(out=tmp_path_factory.mktemp("demo"), reps=2, experiments=("occlusion",),
-                          path_duration_s=3.0)
+    options = DemoOptions(out=tmp_path_factory.mktemp("demo"), reps=2, experiments=("occlusion",), path_duration_s=3.0)
     return options, run_demo(options, quiet)
 
 
@@ -47,8 +46,9 @@ def test_short_live_run_writes_the_run_folder(short_run: tuple[DemoOptions, Demo
     record = store.load("table_curve", 2)
     # Repetition 2 ended on its data: once the simulated person (variable, seeded: the one of
     # deploy/sim/perception.toml) had drawn the path and rested at its goal for end.rest_s (0.3 s).
-    person = demonstrations(TablePath(duration_s=3.0), HumanSettings(kind="variable"), 2,
-                            np.random.default_rng([options.seed, 1]))[1]
+    person = demonstrations(
+        TablePath(duration_s=3.0), HumanSettings(kind="variable"), 2, np.random.default_rng([options.seed, 1])
+    )[1]
     assert person.duration_s <= record.stats.duration_s <= person.duration_s + 0.3 + 1.0
     phase = np.array(record.phase_map_s)
     assert phase.size == record.stats.ticks and phase[-1] >= 0.95 * 3.0
@@ -71,8 +71,10 @@ def test_full_demo_shows_the_papers_claims(tmp_path: Path) -> None:
         for rep in (2, 3):
             # Active beats passive on what is learned: the skill (the mean motion) is known better. det P, that of
             # one repetition's estimate, is bounded by how much the person varies wherever the camera sees them.
-            assert row(active, experiment, rep)["skill_uncertainty_m"] <= 0.8 * row(
-                passive, experiment, rep)["skill_uncertainty_m"]
+            assert (
+                row(active, experiment, rep)["skill_uncertainty_m"]
+                <= 0.8 * row(passive, experiment, rep)["skill_uncertainty_m"]
+            )
             assert row(active, experiment, rep)["skill_error_m"] < row(passive, experiment, rep)["skill_error_m"]
     # Behind the occluder the fixed camera never sees the fingertip; the moving one looks past the fruit.
     for rep in (2, 3):

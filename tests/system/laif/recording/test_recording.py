@@ -51,9 +51,21 @@ def test_after_a_sigkill_everything_up_to_the_last_flushed_chunk_reads_back(
     tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
 ) -> None:
     path = tmp_path / "killed.mcap"
-    with laif_process("record", "-o", str(path), "--connect", zenoh_endpoint, "--cell", "crash", "--flush-interval",
-                      "0.2", "--no-queries", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                      start_new_session=True) as process:
+    with laif_process(
+        "record",
+        "-o",
+        str(path),
+        "--connect",
+        zenoh_endpoint,
+        "--cell",
+        "crash",
+        "--flush-interval",
+        "0.2",
+        "--no-queries",
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    ) as process:
         bus = open_bus("crash")
         probe = bus.session.declare_publisher("laif/crash/probe")
 
@@ -77,7 +89,9 @@ def test_after_a_sigkill_everything_up_to_the_last_flushed_chunk_reads_back(
     with pytest.raises(DamagedRecordingError, match="no footer"):
         list(McapFile(path, strict=True).messages())
     file = McapFile(path)
-    recovered = [m.decode().stamp_ns - 1_700_000_000_000_000_000 for m in file.messages([keys.ROBOT_STATE.key("crash")])]
+    recovered = [
+        m.decode().stamp_ns - 1_700_000_000_000_000_000 for m in file.messages([keys.ROBOT_STATE.key("crash")])
+    ]
     assert recovered == list(range(len(recovered)))  # a gap-free prefix
     older = sum(1 for t in sent_at if t < killed_at - 0.2 - 0.4)  # flush interval + delivery margin
     assert len(recovered) >= older > 400, (len(recovered), older, file.problems)
@@ -91,5 +105,3 @@ def test_the_throughput_bench_counts_every_message_of_its_publisher_process() ->
     assert burst["published"] == burst["recorded"] == 3000 and burst["scene_messages"] > 0
     assert results["record_msgs_per_s"] > 0 and results["record_burst_msgs_per_s"] > 0 and results["record_foxglove"]
     assert writer_cpu(messages=500, repeats=1)["record_writer_cpu_us_per_msg"] > 0
-
-

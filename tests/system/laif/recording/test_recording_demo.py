@@ -44,8 +44,13 @@ def test_the_demo_run_folder_holds_a_complete_recording_of_the_session(demo: Pat
     info = file.info()
     assert info["complete"] and not info["problems"]
     counts = {c["topic"]: c["messages"] for c in info["channels"]}
-    for key in (keys.ROBOT_STATE.key(CELL), keys.FINGERTIP.key(CELL, camera="cam0"), keys.ESTIMATE.key(CELL),
-                keys.REPETITION_EVENT.key(CELL), keys.MODEL.key(CELL, skill=SKILL, repetition=2)):
+    for key in (
+        keys.ROBOT_STATE.key(CELL),
+        keys.FINGERTIP.key(CELL, camera="cam0"),
+        keys.ESTIMATE.key(CELL),
+        keys.REPETITION_EVENT.key(CELL),
+        keys.MODEL.key(CELL, skill=SKILL, repetition=2),
+    ):
         assert counts.get(key), key
     rate = next(c["rate_hz"] for c in info["channels"] if c["topic"] == keys.ROBOT_STATE.key(CELL))
     assert 400 < rate < 550
@@ -71,8 +76,9 @@ def test_the_demo_run_folder_holds_a_complete_recording_of_the_session(demo: Pat
     assert all(entry["failed"] == 0 and entry["decoded"] == entry["messages"] for entry in report["topics"].values())
 
 
-def test_fuse_reproduces_the_live_models_bit_for_bit(demo: Path, tmp_path: Path,
-                                                      capsys: pytest.CaptureFixture[str]) -> None:
+def test_fuse_reproduces_the_live_models_bit_for_bit(
+    demo: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert laif_main(["fuse", str(demo / "session.mcap"), "-o", str(tmp_path / "fused"), "--check"]) == 0
     assert capsys.readouterr().out.count("identical to the live model") == 2
     assert live_models(tmp_path / "fused") == live_models(demo / "models") and len(live_models(demo / "models")) == 2
@@ -91,20 +97,28 @@ def test_the_recording_replayed_into_a_fresh_fusion_service_gives_the_identical_
     assert replayed == live_models(demo / "models") and len(replayed) == 2
 
 
-def replay_into_fresh_fusion(file: McapFile, values: dict, store: Path,
-                             client_settings: ZenohSettings) -> dict[str, bytes]:
+def replay_into_fresh_fusion(
+    file: McapFile, values: dict, store: Path, client_settings: ZenohSettings
+) -> dict[str, bytes]:
     settings = FusionSettings(**{**values, "store_dir": store, "zenoh": client_settings, "follow_events": True})
     with ServiceThread(FusionService, settings), open_session(client_settings) as session:
         alive = keys.ALIVE.key(CELL, service="fusion")
         assert wait_for(lambda: bool(alive_tokens(session, alive)))  # ready
         # And listening to what is replayed, before the replay starts.
-        for key in (keys.ROBOT_STATE.key(CELL), keys.FINGERTIP.key(CELL, camera="cam0"),
-                    keys.REPETITION_EVENT.key(CELL)):
+        for key in (
+            keys.ROBOT_STATE.key(CELL),
+            keys.FINGERTIP.key(CELL, camera="cam0"),
+            keys.REPETITION_EVENT.key(CELL),
+        ):
             assert subscribed(session, key), key
         # As fast as possible: nothing depends on the replay's timing (the live run's late arrivals and stops are
         # the recorded ones, as in laif fuse).
-        stats = Replayer(session, file, speed=0.0, key_exprs=[
-            keys.ROBOT_STATE.key(CELL), keys.FINGERTIP.pattern(CELL), keys.REPETITION_EVENT.key(CELL)]).run()
+        stats = Replayer(
+            session,
+            file,
+            speed=0.0,
+            key_exprs=[keys.ROBOT_STATE.key(CELL), keys.FINGERTIP.pattern(CELL), keys.REPETITION_EVENT.key(CELL)],
+        ).run()
         assert stats.fusion_decisions == 2  # each repetition's recorded late arrivals, put before its start
         assert wait_for(lambda: len(live_models(store)) >= 2, 30.0, poll_s=0.05)
     return live_models(store)

@@ -20,18 +20,40 @@ from laif.deployment.supervisor import Launcher
 pytestmark = pytest.mark.slow
 
 
-
 def test_the_experiment_runs_the_repetitions_and_its_live_view_comes_and_goes(tmp_path: Path) -> None:
     endpoint = free_loopback_endpoint()
-    map_path = write_host_map(tmp_path / "cell", "no_occlusion", DemoOptions(out=tmp_path, path_duration_s=3.0),
-                              endpoint)
+    map_path = write_host_map(
+        tmp_path / "cell", "no_occlusion", DemoOptions(out=tmp_path, path_duration_s=3.0), endpoint
+    )
     port, out = free_loopback_port(), tmp_path / "run"
     with open(tmp_path / "services.log", "w") as log, Launcher(map_path, output=log) as launcher:
         launcher.wait_until_alive(timeout_s=60.0)
         result = subprocess.run(
-            [sys.executable, "-m", "laif", "experiment", "--connect", endpoint, "--cell", CELL, "--reps", "2",
-             "--first-duration", "3", "--out", str(out), "--viz", str(port), "--json"],
-            stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=240, check=False)
+            [
+                sys.executable,
+                "-m",
+                "laif",
+                "experiment",
+                "--connect",
+                endpoint,
+                "--cell",
+                CELL,
+                "--reps",
+                "2",
+                "--first-duration",
+                "3",
+                "--out",
+                str(out),
+                "--viz",
+                str(port),
+                "--json",
+            ],
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            timeout=240,
+            check=False,
+        )
     assert result.returncode == 0, result.stderr
     assert f"live view on ws://localhost:{port}" in result.stderr
     rows = json.loads(result.stdout)

@@ -45,23 +45,44 @@ def children_of(pid: int) -> list[int]:
 def test_the_cli_reports_a_bad_map_and_a_dry_run_prints_the_plan(tmp_path: Path) -> None:
     path = tmp_path / "bad.toml"
     path.write_text('[[service]]\nname = "x"\ncommand = ["a"]\nrestart = "sometimes"\n')
-    bad = subprocess.run([sys.executable, "-m", "laif", "launch", str(path)], capture_output=True, text=True,
-                         timeout=30, check=False)
+    bad = subprocess.run(
+        [sys.executable, "-m", "laif", "launch", str(path)], capture_output=True, text=True, timeout=30, check=False
+    )
     assert bad.returncode == 1
     assert "laif launch: error: host map" in bad.stderr and "service[0] ('x').restart" in bad.stderr
-    good = subprocess.run([sys.executable, "-m", "laif", "launch", str(write_map(tmp_path, "tcp/127.0.0.1:9")),
-                           "--dry-run", "--host", "gpu-box"], capture_output=True, text=True, timeout=30, check=False)
+    good = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "laif",
+            "launch",
+            str(write_map(tmp_path, "tcp/127.0.0.1:9")),
+            "--dry-run",
+            "--host",
+            "gpu-box",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
     assert good.returncode == 0, good.stderr
-    assert good.stdout.splitlines() == [f"echo_b (host gpu-box, restart on-failure, max 3): "
-                                        f"{sys.executable} {ECHO} {tmp_path / 'echo_b.toml'}"]
+    assert good.stdout.splitlines() == [
+        f"echo_b (host gpu-box, restart on-failure, max 3): {sys.executable} {ECHO} {tmp_path / 'echo_b.toml'}"
+    ]
 
 
 def test_laif_launch_stops_everything_with_exit_0_on_sigterm(tmp_path: Path) -> None:
     endpoint = free_loopback_endpoint()
-    launcher = subprocess.Popen([sys.executable, "-m", "laif", "launch", str(write_map(tmp_path, endpoint))],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "laif", "launch", str(write_map(tmp_path, endpoint))],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     children: list[int] = []
     try:
+
         def services_alive() -> bool:
             try:
                 with open_session(ZenohSettings(connect=[endpoint])) as session:
@@ -94,8 +115,9 @@ def test_laif_launch_stops_everything_with_exit_0_on_sigterm(tmp_path: Path) -> 
 def test_laif_launch_exits_with_an_error_when_a_service_cannot_start(tmp_path: Path) -> None:
     path = tmp_path / "map.toml"
     path.write_text('[[service]]\nname = "broken"\ncommand = ["python", "-c", "import sys; sys.exit(\'no luck\')"]\n')
-    result = subprocess.run([sys.executable, "-m", "laif", "launch", str(path)], capture_output=True, text=True,
-                            timeout=30, check=False)
+    result = subprocess.run(
+        [sys.executable, "-m", "laif", "launch", str(path)], capture_output=True, text=True, timeout=30, check=False
+    )
     assert result.returncode == 1
     assert "laif launch: error: service 'broken' failed to start" in result.stderr
     assert "no luck" in result.stderr
@@ -191,8 +213,10 @@ command = ["/nonexistent/program", "--flag"]
 def test_a_service_ignoring_sigterm_is_killed_with_its_children(tmp_path: Path) -> None:
     path = tmp_path / "map.toml"
     (tmp_path / "stubborn.py").write_text(STUBBORN)
-    path.write_text('[[service]]\nname = "stubborn"\ncommand = ["python", "stubborn.py"]\ncwd = "."\n'
-                    "stop_timeout_s = 0.5\nstartup_grace_s = 0.0\n")
+    path.write_text(
+        '[[service]]\nname = "stubborn"\ncommand = ["python", "stubborn.py"]\ncwd = "."\n'
+        "stop_timeout_s = 0.5\nstartup_grace_s = 0.0\n"
+    )
     with Launcher(path, output=io.StringIO()) as launcher:
         launcher.wait_until_alive(timeout_s=10)
         assert wait_for(lambda: any(line.startswith("child ") for line in launcher.processes["stubborn"].last_output))

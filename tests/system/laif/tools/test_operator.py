@@ -33,18 +33,27 @@ CELL = "consoletest"
 @pytest.fixture()
 def cell(tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]) -> Iterator[OperatorClient]:
     """A ready robot bridge (simulated UR5e) and fusion service, and a client of them."""
-    fusion = FusionSettings(cell=CELL, skill="curve", store_dir=tmp_path / "models", zenoh=client_settings,
-                            end={"hand_lost_s": 0.0})
-    with ServiceThread(RobotBridgeService, RobotBridgeSettings(cell=CELL, zenoh=client_settings)), \
-            ServiceThread(FusionService, fusion):
+    fusion = FusionSettings(
+        cell=CELL, skill="curve", store_dir=tmp_path / "models", zenoh=client_settings, end={"hand_lost_s": 0.0}
+    )
+    with (
+        ServiceThread(RobotBridgeService, RobotBridgeSettings(cell=CELL, zenoh=client_settings)),
+        ServiceThread(FusionService, fusion),
+    ):
         client = OperatorClient(open_bus(CELL), "curve")
         assert wait_for(lambda: {FUSION, ROBOT_BRIDGE} <= client.alive(), 30.0), client.alive()
         yield client
 
 
 def console(endpoint: str, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "laif", "operator", *args, "--connect", endpoint, "--cell", CELL],
-                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "laif", "operator", *args, "--connect", endpoint, "--cell", CELL],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        stdin=subprocess.DEVNULL,
+        check=False,
+    )
 
 
 def test_status_moves_and_repetitions_from_the_command_line(cell: OperatorClient, zenoh_endpoint: str) -> None:
@@ -79,27 +88,31 @@ def tmux(*args: str) -> str:
 
 @pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed: the jog test types into it")
 def test_jog_in_a_terminal_moves_the_camera_while_a_key_is_held_and_stops_when_it_is_not(
-        cell: OperatorClient, zenoh_endpoint: str, open_bus: Callable[[str], Bus]) -> None:
+    cell: OperatorClient, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
+) -> None:
     jogs: list[CameraTwistCommand] = []
     open_bus(CELL).subscribe(keys.JOG.key(CELL), CameraTwistCommand, jogs.append)
     cell.move_to(REFERENCE_STARTS[0])
     session = f"laif-jog-{time.monotonic_ns()}"
-    command = (f"{sys.executable} -m laif operator jog --speed 0.05 --connect {zenoh_endpoint} --cell {CELL}; "
-               "sleep 30")
+    command = f"{sys.executable} -m laif operator jog --speed 0.05 --connect {zenoh_endpoint} --cell {CELL}; sleep 30"
     # The viewpoint publishes a zero twist at every robot state outside a repetition: the jog must win.
     viewpoint = open_bus(CELL).publisher(keys.TWIST.key(CELL))
     done = threading.Event()
 
     def zero_twists() -> None:
         while not done.wait(0.002):
-            viewpoint.put(CameraTwistCommand(stamp_ns=time.time_ns(), frame_id="base", linear_m_s=(0.0, 0.0, 0.0),
-                                             angular_rad_s=(0.0, 0.0, 0.0)))
+            viewpoint.put(
+                CameraTwistCommand(
+                    stamp_ns=time.time_ns(), frame_id="base", linear_m_s=(0.0, 0.0, 0.0), angular_rad_s=(0.0, 0.0, 0.0)
+                )
+            )
 
     threading.Thread(target=zero_twists, daemon=True).start()
     tmux("new-session", "-d", "-s", session, "-x", "160", "-y", "20", command)
     try:
-        assert wait_for(lambda: "speed 0.050 m/s" in tmux("capture-pane", "-p", "-t", session), 30.0), \
-            tmux("capture-pane", "-p", "-t", session)
+        assert wait_for(lambda: "speed 0.050 m/s" in tmux("capture-pane", "-p", "-t", session), 30.0), tmux(
+            "capture-pane", "-p", "-t", session
+        )
         before = cell.latest_state()
         assert before is not None
         # Hold "s" (back along the optical axis: up and away from the table, clear of the height limit) for 1 s:
@@ -120,8 +133,14 @@ def test_jog_in_a_terminal_moves_the_camera_while_a_key_is_held_and_stops_when_i
         assert np.linalg.norm(moved - (moved @ axis) * axis) < 0.005  # and nothing sideways
         tmux("send-keys", "-t", session, "q")
         # Leaving publishes a zero twist, and nothing after it.
-        assert wait_for(lambda: bool(jogs) and jogs[-1].linear_m_s == (0.0, 0.0, 0.0) and holds_throughout(
-            lambda: jogs[-1].linear_m_s == (0.0, 0.0, 0.0), 3 * DEAD_MAN_S), 5.0)
+        assert wait_for(
+            lambda: (
+                bool(jogs)
+                and jogs[-1].linear_m_s == (0.0, 0.0, 0.0)
+                and holds_throughout(lambda: jogs[-1].linear_m_s == (0.0, 0.0, 0.0), 3 * DEAD_MAN_S)
+            ),
+            5.0,
+        )
         count = len(jogs)
         assert holds_throughout(lambda: len(jogs) == count, 0.3)
         assert cell.status(ROBOT_BRIDGE).counters.get("twists_overridden_by_jog", 0) > 100

@@ -29,8 +29,11 @@ def session(preview: bool = True) -> list[tuple[str, Message, str]]:
     """Two synthetic repetitions (the second with the first's model), with a JPEG preview every 0.5 s."""
     if preview:
         pytest.importorskip("cv2")
-    return session_messages([make_log(1, np.eye(3) / 3, 1e4 * np.eye(3)),
-                             make_log(2, 1e-5 * np.eye(3), np.eye(3) / 3)], CELL, preview=preview)
+    return session_messages(
+        [make_log(1, np.eye(3) / 3, 1e4 * np.eye(3)), make_log(2, 1e-5 * np.eye(3), np.eye(3) / 3)],
+        CELL,
+        preview=preview,
+    )
 
 
 def write_recording(path: Path, messages: list[tuple[str, Message, str]]) -> None:
@@ -41,8 +44,9 @@ def write_recording(path: Path, messages: list[tuple[str, Message, str]]) -> Non
 
 def raw(path: Path) -> list[tuple[str, int, int, bytes]]:
     with McapFile(path) as file:
-        return [(m.topic, m.log_time_ns, m.publish_time_ns, m.data) for m in file.messages()
-                if m.channel.kind != VIZ_KIND]
+        return [
+            (m.topic, m.log_time_ns, m.publish_time_ns, m.data) for m in file.messages() if m.channel.kind != VIZ_KIND
+        ]
 
 
 @pytest.fixture(scope="module")
@@ -50,8 +54,13 @@ def exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     folder = tmp_path_factory.mktemp("export")
     source, output = folder / "session.mcap", folder / "scene.mcap"
     write_recording(source, session())
-    result = subprocess.run([sys.executable, "-m", "laif", "record", "export-foxglove", str(source), "-o",
-                             str(output)], capture_output=True, text=True, timeout=120, check=False)
+    result = subprocess.run(
+        [sys.executable, "-m", "laif", "record", "export-foxglove", str(source), "-o", str(output)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert result.returncode == 0, result.stderr
     assert "scene messages" in result.stdout and "deploy/foxglove/laif.json" in result.stdout
     return source, output
@@ -91,6 +100,11 @@ def test_a_file_with_a_scene_is_not_exported_again(exported: tuple[Path, Path], 
 
 
 def test_the_export_does_not_overwrite_without_force(exported: tuple[Path, Path]) -> None:
-    result = subprocess.run([sys.executable, "-m", "laif", "record", "export-foxglove", str(exported[0]), "-o",
-                             str(exported[1])], capture_output=True, text=True, timeout=60, check=False)
+    result = subprocess.run(
+        [sys.executable, "-m", "laif", "record", "export-foxglove", str(exported[0]), "-o", str(exported[1])],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert result.returncode == 1 and "exists" in result.stderr and "--force" in result.stderr

@@ -36,8 +36,11 @@ from support.waiting import wait_for
 
 def test_sigterm_stops_the_service_cleanly_and_a_busy_port_is_named(zenoh_endpoint: str) -> None:
     port = free_loopback_port()
-    env = {"LAIF_VIZ__CELL": CELL, "LAIF_VIZ__PORT": str(port),
-           "LAIF_VIZ__ZENOH": ZenohSettings(connect=[zenoh_endpoint]).model_dump_json()}
+    env = {
+        "LAIF_VIZ__CELL": CELL,
+        "LAIF_VIZ__PORT": str(port),
+        "LAIF_VIZ__ZENOH": ZenohSettings(connect=[zenoh_endpoint]).model_dump_json(),
+    }
 
     with laif_process("viz", env={**os.environ, **env}, stderr=subprocess.PIPE, text=True) as first:
         assert wait_for(lambda: _accepts(port), 30.0)
@@ -88,8 +91,9 @@ def seen_by_a_client(port: int, bus: Bus, log: list[str], seconds: float, min_pe
 def viz_command(*args: str, port: int) -> Iterator[tuple[subprocess.Popen[str], list[str]]]:
     """``laif viz ARGS`` on ``port`` as a process (killed if the test does not stop it) and its log lines, read
     as they come so that a test can wait for one."""
-    with laif_process("viz", *args, env={**os.environ, "LAIF_VIZ__PORT": str(port)}, stderr=subprocess.PIPE,
-                      text=True) as process:
+    with laif_process(
+        "viz", *args, env={**os.environ, "LAIF_VIZ__PORT": str(port)}, stderr=subprocess.PIPE, text=True
+    ) as process:
         lines: list[str] = []
 
         def read() -> None:
@@ -112,9 +116,11 @@ def vanishing_client(port: int) -> None:
     as from a closed browser tab or a killed app)."""
     with socket.create_connection(("127.0.0.1", port), timeout=5.0) as sock:
         key = base64.b64encode(os.urandom(16)).decode()
-        sock.sendall(f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                     f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-                     "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n".encode())
+        sock.sendall(
+            f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+            f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+            "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n".encode()
+        )
         assert b" 101 " in sock.recv(4096).split(b"\r\n", 1)[0]
         time.sleep(0.5)  # the server info and the advertisements arrive, unread
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
@@ -123,18 +129,22 @@ def vanishing_client(port: int) -> None:
 def disconnect_lines(log: str) -> dict[str, list[str]]:
     """Per client address that connected: the log's lines naming it, but its connection's."""
     clients = re.findall(r"Registered client (\S+)", log)
-    return {client: [line for line in log.splitlines() if client in line and "Registered client" not in line]
-            for client in clients}
+    return {
+        client: [line for line in log.splitlines() if client in line and "Registered client" not in line]
+        for client in clients
+    }
 
 
 def test_the_command_shows_the_only_cell_alive_and_a_client_s_disconnect_is_one_info_line(
-        zenoh_endpoint: str, open_bus) -> None:  # type: ignore[no-untyped-def]
+    zenoh_endpoint: str, open_bus
+) -> None:  # type: ignore[no-untyped-def]
     port, bus = free_loopback_port(), alive_cell(open_bus)
     with viz_command("--connect", zenoh_endpoint, port=port) as (viz, lines):
         view_ready(bus)
         report = seen_by_a_client(port, bus, lines, seconds=5.0, min_per_channel=1)  # it closes as the app does
-        assert {t.topic for t in topics.VIZ_TOPICS} <= {topic for topic, entry in report["topics"].items()
-                                                        if entry["messages"] > 0}, report["topics"]
+        assert {t.topic for t in topics.VIZ_TOPICS} <= {
+            topic for topic, entry in report["topics"].items() if entry["messages"] > 0
+        }, report["topics"]
         vanishing_client(port)
         time.sleep(0.5)  # the server notices the reset
         viz.send_signal(signal.SIGTERM)
@@ -151,12 +161,18 @@ def test_the_command_shows_the_only_cell_alive_and_a_client_s_disconnect_is_one_
 
 
 def test_the_command_names_the_cells_alive_and_shows_the_one_its_cell_option_names(
-        zenoh_endpoint: str, open_bus) -> None:  # type: ignore[no-untyped-def]
+    zenoh_endpoint: str, open_bus
+) -> None:  # type: ignore[no-untyped-def]
     port, bus = free_loopback_port(), alive_cell(open_bus)
     alive_cell(open_bus, "other")
-    refused = subprocess.run([sys.executable, "-m", "laif", "viz", "--connect", zenoh_endpoint],
-                             env={**os.environ, "LAIF_VIZ__PORT": str(port)}, capture_output=True, text=True,
-                             timeout=60, check=False)
+    refused = subprocess.run(
+        [sys.executable, "-m", "laif", "viz", "--connect", zenoh_endpoint],
+        env={**os.environ, "LAIF_VIZ__PORT": str(port)},
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert refused.returncode == 1
     assert f"several cells alive (other, {CELL}): choose one with --cell" in refused.stderr
     with viz_command("--connect", zenoh_endpoint, "--cell", CELL, port=port) as (viz, lines):
@@ -168,8 +184,13 @@ def test_the_command_names_the_cells_alive_and_shows_the_one_its_cell_option_nam
 
 
 def test_a_bad_cell_option_is_named() -> None:
-    result = subprocess.run([sys.executable, "-m", "laif", "viz", "--cell", "a/b", "--connect", "tcp/127.0.0.1:9"],
-                            capture_output=True, text=True, timeout=60, check=False)
+    result = subprocess.run(
+        [sys.executable, "-m", "laif", "viz", "--cell", "a/b", "--connect", "tcp/127.0.0.1:9"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert result.returncode == 1
     assert "setting viz.cell = 'a/b' (--cell)" in result.stderr and "Traceback" not in result.stderr
 
@@ -193,6 +214,7 @@ def test_invalid_messages_are_dropped_and_counted_and_the_view_goes_on(viz: tupl
     url, _publisher, bus = viz
     for payload in (b"not json", b'{"stamp_ns": -1}', b"{}"):
         bus.session.put(keys.ROBOT_STATE.key(CELL), payload)
-    assert wait_for(lambda: bus.query(keys.STATUS.key(CELL, service="viz"), ServiceStatus)[0]
-                    .counters.get("invalid", 0) >= 3, 10.0)
+    assert wait_for(
+        lambda: bus.query(keys.STATUS.key(CELL, service="viz"), ServiceStatus)[0].counters.get("invalid", 0) >= 3, 10.0
+    )
     assert check_ws(url, seconds=2.0, min_per_channel=1)["topics"]["/tf"]["messages"] > 0

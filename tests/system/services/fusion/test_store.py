@@ -32,7 +32,9 @@ def test_leftover_temp_files_are_ignored_and_cleaned_up(tmp_path: Path) -> None:
     writer = ModelStore(tmp_path / "models")
     writer.save(make_record(ticks=20))
     directory = tmp_path / "models" / "table_curve"
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True)
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True
+    )
     crashed = directory / f".rep_0002.json.{int(dead.stdout)}.abc123.tmp"
     crashed.write_bytes(encode_file(make_record(repetition=2, ticks=20))[:100])
     in_progress = directory / f".rep_0003.json.{os.getppid()}.def456.tmp"  # a writer that still runs
@@ -47,7 +49,9 @@ def test_leftover_temp_files_are_ignored_and_cleaned_up(tmp_path: Path) -> None:
 def test_check_writable_leaves_nothing_behind_and_a_dead_probe_is_removed(store: ModelStore) -> None:
     store.check_writable("table_curve")
     assert sorted(p.name for p in store.root.rglob("*")) == ["table_curve"]
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True)
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True
+    )
     left = store.root / f".write-probe.{int(dead.stdout)}.x1y2.tmp"
     left.write_bytes(b"probe")
     ModelStore(store.root)
@@ -81,7 +85,8 @@ def test_a_writer_killed_with_sigkill_never_leaves_a_corrupt_visible_entry(tmp_p
     for round_ in range(2):
         writer = subprocess.Popen(
             [sys.executable, "-c", WRITER, str(root), str(Path(__file__).resolve().parents[3]), "10000"],
-            stdout=subprocess.PIPE, text=True,
+            stdout=subprocess.PIPE,
+            text=True,
         )
         try:
             assert writer.stdout is not None

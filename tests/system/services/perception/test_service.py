@@ -17,16 +17,27 @@ from support.services import laif_process
 from support.waiting import wait_for
 
 
-def test_service_process_stops_cleanly_on_sigterm(tmp_path: Path, zenoh_endpoint: str,
-                                                   open_bus: Callable[[str], Bus]) -> None:
+def test_service_process_stops_cleanly_on_sigterm(
+    tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
+) -> None:
     import signal
     import subprocess
 
     config = tmp_path / "perception.toml"
-    config.write_text(tomli_w.dumps({
-        "cell": "proc", "zenoh": {"connect": [zenoh_endpoint]},
-        "source": {"type": "sim", "rate_hz": 50, "trigger": "loop", "static_camera": {"position_m": [0.0, 0.0, 0.5]}},
-    }))
+    config.write_text(
+        tomli_w.dumps(
+            {
+                "cell": "proc",
+                "zenoh": {"connect": [zenoh_endpoint]},
+                "source": {
+                    "type": "sim",
+                    "rate_hz": 50,
+                    "trigger": "loop",
+                    "static_camera": {"position_m": [0.0, 0.0, 0.5]},
+                },
+            }
+        )
+    )
     with laif_process("perception", "--config", str(config), stderr=subprocess.PIPE, text=True) as process:
         bus = open_bus("proc")
         seen: list[FingertipObservation] = []

@@ -20,12 +20,20 @@ def test_the_service_process_rests_the_robot_and_exits_on_sigterm(
     tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
 ) -> None:
     config = tmp_path / "robot_bridge.toml"
-    config.write_text(tomli_w.dumps({
-        "cell": CELL, "start_joint_positions_rad": list(REFERENCE_STARTS[1]),
-        "zenoh": {"mode": "client", "connect": [zenoh_endpoint]}, "backend": {"type": "sim"},
-    }))
-    with (tmp_path / "robot_bridge.log").open("w") as log, \
-            laif_process("robot-bridge", "--config", str(config), stderr=log) as process:
+    config.write_text(
+        tomli_w.dumps(
+            {
+                "cell": CELL,
+                "start_joint_positions_rad": list(REFERENCE_STARTS[1]),
+                "zenoh": {"mode": "client", "connect": [zenoh_endpoint]},
+                "backend": {"type": "sim"},
+            }
+        )
+    )
+    with (
+        (tmp_path / "robot_bridge.log").open("w") as log,
+        laif_process("robot-bridge", "--config", str(config), stderr=log) as process,
+    ):
         bridge = BridgeClient(open_bus(CELL))
         assert wait_for(lambda: bool(bridge.states), 15.0), "the bridge process published no state"
         bridge.stream((0.03, 0.0, 0.03), duration_s=0.3)

@@ -68,18 +68,32 @@ def test_the_camera_stops_as_soon_as_the_fusion_service_dies(
     """A real fusion process, killed with SIGKILL mid-repetition: no event says so, its liveliness token does."""
     ModelStore(tmp_path / "models").save(stored_model())  # repetition 2 steers with a real, elongated Q(t)
     config = tmp_path / "fusion.toml"
-    config.write_text(tomli_w.dumps({"cell": CELL, "skill": "curve", "store_dir": str(tmp_path / "models"),
-                                     "end": {"hand_lost_s": 0.0, "at_model_duration": False, "on_data": False},
-                                     "log_level": "WARNING", "zenoh": {"connect": [zenoh_endpoint]}}))
+    config.write_text(
+        tomli_w.dumps(
+            {
+                "cell": CELL,
+                "skill": "curve",
+                "store_dir": str(tmp_path / "models"),
+                "end": {"hand_lost_s": 0.0, "at_model_duration": False, "on_data": False},
+                "log_level": "WARNING",
+                "zenoh": {"connect": [zenoh_endpoint]},
+            }
+        )
+    )
     bus = open_bus(CELL)
     twists: list[tuple[float, CameraTwistCommand]] = []
     bus.subscribe(keys.TWIST.key(CELL), CameraTwistCommand, lambda t: twists.append((time.monotonic(), t)))
-    with laif_process("fusion", "--config", str(config), env={**os.environ, "PYTHONUNBUFFERED": "1"}) as fusion, \
-            contextlib.closing(Feed(Rig(bus))):
+    with (
+        laif_process("fusion", "--config", str(config), env={**os.environ, "PYTHONUNBUFFERED": "1"}) as fusion,
+        contextlib.closing(Feed(Rig(bus))),
+    ):
         assert wait_for(lambda: _alive(bus, "fusion") and _alive(bus, "viewpoint"), 30.0)
         assert wait_for(lambda: _status(bus).details["fusion_alive"] is True, 5.0)
-        [reply] = bus.query(keys.REPETITION_COMMAND.key(CELL), CommandReply,
-                            RepetitionCommand(stamp_ns=time.time_ns(), action="start", skill="curve"))
+        [reply] = bus.query(
+            keys.REPETITION_COMMAND.key(CELL),
+            CommandReply,
+            RepetitionCommand(stamp_ns=time.time_ns(), action="start", skill="curve"),
+        )
         assert reply.ok and reply.message == "started repetition 2", reply.message
         assert wait_for(lambda: _steering(twists), 10.0), "the viewpoint never steered"
 

@@ -29,8 +29,13 @@ def person(pace: float, delay_s: float) -> VariedDemonstration:
     return VariedDemonstration(PATH, pace=pace, start_delay_s=delay_s)
 
 
-def repetition(model: ModelRecord | None, demonstrator: VariedDemonstration | TablePath, start_s: float,
-               duration_s: float, chunks: int = 1) -> tuple[RepetitionFusion, ModelRecord]:
+def repetition(
+    model: ModelRecord | None,
+    demonstrator: VariedDemonstration | TablePath,
+    start_s: float,
+    duration_s: float,
+    chunks: int = 1,
+) -> tuple[RepetitionFusion, ModelRecord]:
     """One repetition: exact observations every 50 ms of ``demonstrator`` (its time from ``start_s``), fused in
     ``chunks`` advances up to ``duration_s`` (or until the data ends it), then trained."""
     prior = first_prior(SETTINGS.model) if model is None else prior_from_record(model, SETTINGS.model)
@@ -44,8 +49,9 @@ def repetition(model: ModelRecord | None, demonstrator: VariedDemonstration | Ta
         fusion.advance(start_ns + int(until_s * 1e9))
     end = fusion.tick_stamp_ns(fusion.ticks - 1)
     # As the service trains it: with the skill's previous model (the person's spread's evidence).
-    return fusion, fusion.training_record("curve", 1 if model is None else model.repetition + 1, end, SETTINGS.dmp,
-                                          [] if model is None else [model])
+    return fusion, fusion.training_record(
+        "curve", 1 if model is None else model.repetition + 1, end, SETTINGS.dmp, [] if model is None else [model]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +60,9 @@ def first_model() -> ModelRecord:
 
 
 @pytest.mark.parametrize(("pace", "delay_s"), [(0.7, 0.5), (1.3, -0.2), (1.0, 0.0)])
-def test_a_repetition_at_another_pace_is_observed_to_its_end_and_aligned(first_model: ModelRecord, pace: float,
-                                                                        delay_s: float) -> None:
+def test_a_repetition_at_another_pace_is_observed_to_its_end_and_aligned(
+    first_model: ModelRecord, pace: float, delay_s: float
+) -> None:
     slow = person(pace, delay_s)
     fusion, record = repetition(first_model, slow, 10.0, 2.5 * PATH.duration_s)
     # Ended by the data (not at the model's 3 s): the hand within end_radius_m (3 mm) of the goal for 0.3 s.
@@ -129,8 +136,9 @@ def test_without_alignment_a_repetition_is_fused_on_the_clock(first_model: Model
 
 def test_an_operator_driven_cell_can_keep_the_data_from_ending_a_repetition(first_model: ModelRecord) -> None:
     # end.on_data = false, hand_lost_s = 0: aligned as ever, but only the operator (or a time limit) ends it.
-    settings = SETTINGS.model_copy(update={"end": SETTINGS.end.model_copy(update={"on_data": False,
-                                                                                  "hand_lost_s": 0.0})})
+    settings = SETTINGS.model_copy(
+        update={"end": SETTINGS.end.model_copy(update={"on_data": False, "hand_lost_s": 0.0})}
+    )
     fusion = RepetitionFusion(START_NS, prior_from_record(first_model, settings.model), settings, poses)
     assert fusion.phase_model is not None
     for t, point in zip(times := np.arange(0.0, PATH.duration_s, 0.05), PATH.position(times), strict=True):
@@ -140,4 +148,3 @@ def test_an_operator_driven_cell_can_keep_the_data_from_ending_a_repetition(firs
     # The data never ended it: the time limit did, at end.max_duration_factor times the model's duration.
     assert fusion.end_reason == "max_duration"
     assert fusion.ticks == int(round(SETTINGS.end.max_duration_factor * PATH.duration_s / 0.002)) + 1
-

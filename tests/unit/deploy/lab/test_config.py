@@ -30,12 +30,15 @@ from laif.tools.sysctl import LAB_LINK_SYSCTL, read_sysctl_conf, tcp_give_up_s, 
 DEPLOY = Path(__file__).resolve().parents[4] / "deploy"
 
 
-@pytest.mark.parametrize("name, model_path, service", [
-    ("robot_bridge", "laif.services.robot_bridge.config:RobotBridgeSettings", "robot-bridge"),
-    ("fusion", "laif.services.fusion.settings:FusionSettings", "fusion"),
-    ("viewpoint", "laif.services.viewpoint.service:ViewpointServiceSettings", "viewpoint"),
-    ("perception", "laif.services.perception.settings:PerceptionSettings", "perception"),
-])
+@pytest.mark.parametrize(
+    "name, model_path, service",
+    [
+        ("robot_bridge", "laif.services.robot_bridge.config:RobotBridgeSettings", "robot-bridge"),
+        ("fusion", "laif.services.fusion.settings:FusionSettings", "fusion"),
+        ("viewpoint", "laif.services.viewpoint.service:ViewpointServiceSettings", "viewpoint"),
+        ("perception", "laif.services.perception.settings:PerceptionSettings", "perception"),
+    ],
+)
 def test_every_lab_settings_file_loads_and_uses_its_own_identity(name: str, model_path: str, service: str) -> None:
     module, cls = model_path.split(":")
     settings = load_settings(getattr(importlib.import_module(module), cls), service, DEPLOY / "lab" / f"{name}.toml")
@@ -62,16 +65,27 @@ def test_the_stop_budget_of_a_lost_link_fits_the_watchdog_timeout() -> None:
 
 def test_systemd_unit_runs_as_its_user_with_an_environment_file_and_restarts() -> None:
     unit = (DEPLOY / "systemd" / "laif-launch@.service").read_text()
-    for line in ("User=laif", "EnvironmentFile=-/etc/laif/laif.env", "Restart=on-failure", "StateDirectory=laif",
-                 "--host \"$LAIF_HOST\"", "KillMode=mixed"):
+    for line in (
+        "User=laif",
+        "EnvironmentFile=-/etc/laif/laif.env",
+        "Restart=on-failure",
+        "StateDirectory=laif",
+        '--host "$LAIF_HOST"',
+        "KillMode=mixed",
+    ):
         assert line in unit
     env = (DEPLOY / "systemd" / "laif.env.example").read_text()
     assert "LAIF_HOST=" in env and "password" not in env.lower().replace("passwords live", "")
 
 
 #: The identity (Zenoh user, certificate CN, credential file) and so the systemd unit of each entry of lab.toml.
-LAB_IDENTITIES = {"router": "router", "robot_bridge": "robot-bridge", "fusion": "fusion", "viewpoint": "viewpoint",
-                  "perception": "perception"}
+LAB_IDENTITIES = {
+    "router": "router",
+    "robot_bridge": "robot-bridge",
+    "fusion": "fusion",
+    "viewpoint": "viewpoint",
+    "perception": "perception",
+}
 CREDENTIALS = "/etc/laif/credentials"
 
 
@@ -99,7 +113,9 @@ def test_every_lab_service_is_a_unit_of_its_own_user_loading_only_its_own_creden
     lab = load_host_map(DEPLOY / "lab.toml")
     assert lab.env, "the lab map sets no environment to check in the units"
     every_credential = {f"{CREDENTIALS}/{identity}.json5" for identity in IDENTITIES} | {
-        f"{CREDENTIALS}/router.json5", f"{CREDENTIALS}/passwords.txt"}
+        f"{CREDENTIALS}/router.json5",
+        f"{CREDENTIALS}/passwords.txt",
+    }
     users: dict[str, str] = {}
     for entry in lab.service:
         identity = LAB_IDENTITIES[entry.name]
@@ -109,8 +125,11 @@ def test_every_lab_service_is_a_unit_of_its_own_user_loading_only_its_own_creden
         [user] = values(service, "User")
         assert user == f"laif-{identity}" and values(service, "Group") == [user]
         users[unit.name] = user
-        own = ({f"router.json5:{CREDENTIALS}/router.json5", f"passwords.txt:{CREDENTIALS}/passwords.txt"}
-               if entry.name == "router" else {f"zenoh.json5:{CREDENTIALS}/{identity}.json5"})
+        own = (
+            {f"router.json5:{CREDENTIALS}/router.json5", f"passwords.txt:{CREDENTIALS}/passwords.txt"}
+            if entry.name == "router"
+            else {f"zenoh.json5:{CREDENTIALS}/{identity}.json5"}
+        )
         assert set(values(service, "LoadCredential")) == own, unit.name
         # No other identity's credential is named anywhere in the unit, nor a folder of everyone's secrets.
         others = every_credential - {credential.split(":", 1)[1] for credential in own}
@@ -135,8 +154,13 @@ def test_every_lab_service_is_a_unit_of_its_own_user_loading_only_its_own_creden
         assert values(service, "Restart") == [entry.policy(lab.defaults).restart], unit.name
         environment = " ".join(values(service, "Environment"))
         assert all(f"{key}={value}" in environment.split() for key, value in lab.env.items()), unit.name
-        for key, value in (("NoNewPrivileges", "true"), ("ProtectProc", "invisible"), ("ProtectSystem", "strict"),
-                           ("ProtectHome", "true"), ("KillMode", "mixed")):
+        for key, value in (
+            ("NoNewPrivileges", "true"),
+            ("ProtectProc", "invisible"),
+            ("ProtectSystem", "strict"),
+            ("ProtectHome", "true"),
+            ("KillMode", "mixed"),
+        ):
             assert values(service, key) == [value], (unit.name, key)
     assert len(set(users.values())) == len(users) == len(lab.service)  # one user per service
 
@@ -191,14 +215,18 @@ def test_the_tcp_give_up_time_is_the_kernels_model() -> None:
     assert tcp_give_up_s(1, rto_ms=300) == pytest.approx(0.9)  # a slower link: one retransmission, then the reset
 
 
-@pytest.mark.parametrize("line, message", [
-    ("net.ipv4.tcp_retries2 = two", "setting net.ipv4.tcp_retries2 = 'two' is not an integer"),
-    ("net.ipv4.tcp_retries2 = 0", "setting net.ipv4.tcp_retries2 = 0 is outside 1..255"),
-    ("net.ipv4.tcp_retries = 2", "unknown setting 'net.ipv4.tcp_retries'"),
-    ("net.ipv4.tcp_retries2", "expected 'setting = value'"),
-])
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ("net.ipv4.tcp_retries2 = two", "setting net.ipv4.tcp_retries2 = 'two' is not an integer"),
+        ("net.ipv4.tcp_retries2 = 0", "setting net.ipv4.tcp_retries2 = 0 is outside 1..255"),
+        ("net.ipv4.tcp_retries = 2", "unknown setting 'net.ipv4.tcp_retries'"),
+        ("net.ipv4.tcp_retries2", "expected 'setting = value'"),
+    ],
+)
 def test_a_bad_sysctl_line_is_refused_naming_the_file_line_setting_and_value(
-        tmp_path: Path, line: str, message: str) -> None:
+    tmp_path: Path, line: str, message: str
+) -> None:
     path = tmp_path / "link.conf"
     path.write_text(f"# the lab link\n\n{line}\n")
     with pytest.raises(SettingsError) as error:
@@ -229,8 +257,10 @@ def test_the_bench_lab_settings_are_the_lab_files_with_the_simulated_hardware() 
     assert fusion["store_dir"] == "/tmp/x" and fusion["cameras"][0]["name"] == "cam0"
     assert fusion["zenoh"] == lab["zenoh"]
     robot = service_settings("robot_bridge", {})
-    assert robot["backend"]["type"] == "sim" and robot["limits"] == tomllib.loads(
-        (DEPLOY / "lab" / "robot_bridge.toml").read_text())["limits"]
+    assert (
+        robot["backend"]["type"] == "sim"
+        and robot["limits"] == tomllib.loads((DEPLOY / "lab" / "robot_bridge.toml").read_text())["limits"]
+    )
 
 
 def test_netns_probe_says_why_not(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -61,14 +61,15 @@ def test_the_board_image_puts_each_corner_where_its_3d_point_says() -> None:
 def test_a_rendered_view_shows_the_corners_where_the_camera_model_projects_them(renderer: Renderer) -> None:
     board = BOARD.board()
     # Tilted, turned, off-centre: the distortion bends the board's edges.
-    camera_from_board = tf.invert(tf.look_at(BOARD.centre_m + np.array([0.18, 0.1, -0.32]), BOARD.centre_m,
-                                             up=(0.0, -1.0, 0.0), roll_rad=0.4))
+    camera_from_board = tf.invert(
+        tf.look_at(BOARD.centre_m + np.array([0.18, 0.1, -0.32]), BOARD.centre_m, up=(0.0, -1.0, 0.0), roll_rad=0.4)
+    )
     image = renderer.render(camera_from_board, seed=3)
     assert image.shape == (720, 1280) and image.dtype == np.uint8
     detection = board.detect(image)
     assert detection.count == 24
     errors = np.linalg.norm(detection.pixels - renderer.project(camera_from_board)[detection.ids], axis=1)
-    assert np.sqrt(np.mean(errors ** 2)) < 0.1 and errors.max() < 0.25
+    assert np.sqrt(np.mean(errors**2)) < 0.1 and errors.max() < 0.25
     # Seeded: the same view twice is the same image; another seed is other noise.
     assert np.array_equal(renderer.render(camera_from_board, seed=3), image)
     assert not np.array_equal(renderer.render(camera_from_board, seed=4), image)
@@ -98,13 +99,15 @@ def test_a_factory_calibration_is_checked_against_the_board(intrinsics_folder: P
     assert good.views_used == 15 and good.rms_px < 0.15
     # 1 % on the focal lengths and 4 px on the centre: each view's pose absorbs part of it (measured 0.15 px RMS,
     # 0.59 px at most, against 0.05 and 0.24 px), so the largest error is the telling figure.
-    wrong = ZED2_HD720.model_copy(update={"fx_px": ZED2_HD720.fx_px * 1.01, "fy_px": ZED2_HD720.fy_px * 1.01,
-                                          "cx_px": ZED2_HD720.cx_px + 4.0})
+    wrong = ZED2_HD720.model_copy(
+        update={"fx_px": ZED2_HD720.fx_px * 1.01, "fy_px": ZED2_HD720.fy_px * 1.01, "cx_px": ZED2_HD720.cx_px + 4.0}
+    )
     bad = check_factory(images, wrong, BOARD.board())
     assert bad.rms_px > 2.5 * good.rms_px and bad.max_px > 2 * good.max_px
     # The distortion left out (a rectified camera's calibration used on raw images): 0.8 px RMS, 3 px at most.
-    undistorted = check_factory(images, ZED2_HD720.model_copy(update={"distortion_k1_k2_p1_p2_k3": (0.0,) * 5}),
-                                BOARD.board())
+    undistorted = check_factory(
+        images, ZED2_HD720.model_copy(update={"distortion_k1_k2_p1_p2_k3": (0.0,) * 5}), BOARD.board()
+    )
     assert undistorted.rms_px > 0.5 and undistorted.max_px > 2.0
 
 
@@ -156,8 +159,9 @@ def test_the_hand_eye_transform_comes_back_within_1_mm_and_0_1_deg(recorded: tup
     assert result.spread_translation_mm < 0.2 and result.spread_rotation_deg < 0.02
     assert result.residual_translation_mm < 0.2 and result.residual_rotation_deg < 0.05
     assert result.reprojection_rms_px is not None and result.reprojection_rms_px < 0.1
-    board_distance, board_angle = tf.difference(tf.from_quat(result.board_translation_m, result.board_quat_wxyz),
-                                                cell.base_from_board)
+    board_distance, board_angle = tf.difference(
+        tf.from_quat(result.board_translation_m, result.board_quat_wxyz), cell.base_from_board
+    )
     assert board_distance < 1e-3 and board_angle < 0.1
     assert len(result.views) == len(pairs)
 
@@ -200,13 +204,28 @@ def _other_lines(text: str, section: str) -> str:
     return "\n".join(lines).rstrip()
 
 
-def test_calibrate_intrinsics_writes_only_the_intrinsics_section(intrinsics_folder: Path, tmp_path: Path,
-                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+def test_calibrate_intrinsics_writes_only_the_intrinsics_section(
+    intrinsics_folder: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     settings = tmp_path / "perception.toml"
     shutil.copy(REPO / "deploy/lab/perception.toml", settings)
     before = settings.read_text()
-    assert run_main(["calibrate", "intrinsics", "--images", str(intrinsics_folder), "--write", str(settings),
-                     "--check", "zed2-hd720", "--json"]) == 0
+    assert (
+        run_main(
+            [
+                "calibrate",
+                "intrinsics",
+                "--images",
+                str(intrinsics_folder),
+                "--write",
+                str(settings),
+                "--check",
+                "zed2-hd720",
+                "--json",
+            ]
+        )
+        == 0
+    )
     report = json.loads(capsys.readouterr().out)
     assert report["written"] == {"file": str(settings), "section": "intrinsics", "created": False}
     assert report["check"]["rms_px"] < 0.15
@@ -225,8 +244,9 @@ def test_calibrate_intrinsics_writes_only_the_intrinsics_section(intrinsics_fold
     assert "wrote [intrinsics] to" in capsys.readouterr().out
 
 
-def test_calibrate_hand_eye_writes_only_the_hand_eye_section(recorded: tuple[Path, FakeCell, list], tmp_path: Path,
-                                                             capsys: pytest.CaptureFixture[str]) -> None:
+def test_calibrate_hand_eye_writes_only_the_hand_eye_section(
+    recorded: tuple[Path, FakeCell, list], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path, _cell, _joints = recorded
     settings = tmp_path / "robot_bridge.toml"
     shutil.copy(REPO / "deploy/lab/robot_bridge.toml", settings)
@@ -247,11 +267,24 @@ def test_calibrate_hand_eye_writes_only_the_hand_eye_section(recorded: tuple[Pat
     assert np.linalg.norm(position - (flange_pose(UR5eKinematics(), q) @ TRUE_HAND_EYE)[:3, 3]) < 1e-3
 
 
-def test_calibrate_hand_eye_plan_prints_and_saves_the_poses(tmp_path: Path,
-                                                            capsys: pytest.CaptureFixture[str]) -> None:
+def test_calibrate_hand_eye_plan_prints_and_saves_the_poses(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     saved = tmp_path / "plan.json"
-    assert run_main(["calibrate", "hand-eye", "--plan", "--settings", str(REPO / "deploy/lab/robot_bridge.toml"),
-                     "--poses", "10", "--save-plan", str(saved)]) == 0
+    assert (
+        run_main(
+            [
+                "calibrate",
+                "hand-eye",
+                "--plan",
+                "--settings",
+                str(REPO / "deploy/lab/robot_bridge.toml"),
+                "--poses",
+                "10",
+                "--save-plan",
+                str(saved),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     document = json.loads(saved.read_text())
     # With the board at the pivot, 0.31 m from the base's axis, one of the 10 poses is out of the arm's reach.
@@ -261,9 +294,9 @@ def test_calibrate_hand_eye_plan_prints_and_saves_the_poses(tmp_path: Path,
     assert out.count("  left out: pose ") == left_out
 
 
-def test_a_damaged_pairs_or_settings_file_is_one_line_that_names_it(recorded: tuple[Path, FakeCell, list],
-                                                                     tmp_path: Path,
-                                                                     capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_damaged_pairs_or_settings_file_is_one_line_that_names_it(
+    recorded: tuple[Path, FakeCell, list], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     pairs_path, _cell, _joints = recorded
     # A pairs file cut off mid-way.
     pairs = tmp_path / "pairs.json"
@@ -289,8 +322,10 @@ def test_a_section_is_appended_when_missing_and_a_dotted_one_is_refused(tmp_path
     settings = tmp_path / "perception.toml"
     settings.write_text('cell = "lab1"  # the cell\n\n[source]\ntype = "opencv"\n')
     write_section(settings, "intrinsics", {"fx_px": 500.0, "width_px": 640}, ["a comment"])
-    assert settings.read_text() == ('cell = "lab1"  # the cell\n\n[source]\ntype = "opencv"\n\n'
-                                    "[intrinsics]\n# a comment\nfx_px = 500.0\nwidth_px = 640\n")
+    assert settings.read_text() == (
+        'cell = "lab1"  # the cell\n\n[source]\ntype = "opencv"\n\n'
+        "[intrinsics]\n# a comment\nfx_px = 500.0\nwidth_px = 640\n"
+    )
     dotted = tmp_path / "dotted.toml"
     dotted.write_text("hand_eye.translation_m = [0.0, 0.0, 0.1]\n")
     with pytest.raises(CalibrationError, match="dotted keys or an inline table"):

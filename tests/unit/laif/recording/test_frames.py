@@ -23,8 +23,7 @@ pytest.importorskip("ai_edge_litert")
 
 MODELS = shared_path("LAIF_MODELS", "models")
 VIDEO = shared_path("LAIF_MEDIA", "media") / "hand_landmarker_test_video.mp4"
-if not ((MODELS / "hand_landmarker.task").is_file() and (MODELS / "yolov8n_int8.tflite").is_file()
-        and VIDEO.is_file()):
+if not ((MODELS / "hand_landmarker.task").is_file() and (MODELS / "yolov8n_int8.tflite").is_file() and VIDEO.is_file()):
     pytest.skip(f"models or media missing under {MODELS} / {VIDEO.parent}", allow_module_level=True)
 
 from laif.services.perception.settings import PerceptionSettings  # noqa: E402
@@ -42,8 +41,19 @@ def models_env(monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.fixture(scope="module")
 def frames_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("frames") / "frames.mcap"
-    assert write_frames(VIDEO, path, cell="replay", camera="cam0", image_format="png", max_frames=FRAMES,
-                        depth=0.6, start_ns=START_NS) == FRAMES
+    assert (
+        write_frames(
+            VIDEO,
+            path,
+            cell="replay",
+            camera="cam0",
+            image_format="png",
+            max_frames=FRAMES,
+            depth=0.6,
+            start_ns=START_NS,
+        )
+        == FRAMES
+    )
     return path
 
 
@@ -82,15 +92,20 @@ def test_frames_are_written_as_foxglove_images_and_read_back_losslessly(frames_m
         np.testing.assert_array_equal(frame.bgr, original)  # PNG: the very pixels of the video
         assert frame.depth_m is not None and np.allclose(frame.depth_m, 0.6)
     # recorded capture stamps: frame i at START + i / fps
-    assert frames[0].stamp_ns == START_NS and all(b.stamp_ns > a.stamp_ns for a, b in zip(frames, frames[1:], strict=False))
+    assert frames[0].stamp_ns == START_NS and all(
+        b.stamp_ns > a.stamp_ns for a, b in zip(frames, frames[1:], strict=False)
+    )
     assert frames[0].intrinsics.width_px == 640 and frames[0].intrinsics.height_px == 360
 
 
 def test_a_recording_without_frames_names_the_problem(tmp_path: Path) -> None:
     path = tmp_path / "no_frames.mcap"
     with RecordingWriter(path) as writer:
-        writer.write_message(keys.PREVIEW.key("x", camera="cam0"), CompressedImage.from_bytes(
-            START_NS, cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))[1].tobytes()), START_NS)
+        writer.write_message(
+            keys.PREVIEW.key("x", camera="cam0"),
+            CompressedImage.from_bytes(START_NS, cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))[1].tobytes()),
+            START_NS,
+        )
     preview = PerceptionSettings(source={"type": "mcap", "path": str(path)}).source.create()
     preview.connect(SourceContext(camera="cam0"))  # only the annotated preview: replayed, with a warning
     assert preview.topic.endswith("/preview")  # type: ignore[attr-defined]
@@ -100,4 +115,5 @@ def test_a_recording_without_frames_names_the_problem(tmp_path: Path) -> None:
         missing.source.create().connect(SourceContext(camera="cam0"))
     with pytest.raises(SettingsError, match="perception.source.path"):
         PerceptionSettings(source={"type": "mcap", "path": str(tmp_path / "none.mcap")}).source.create().connect(
-            SourceContext())
+            SourceContext()
+        )

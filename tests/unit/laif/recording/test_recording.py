@@ -80,8 +80,10 @@ def test_messages_round_trip_with_one_channel_per_key_and_their_schemas(tmp_path
         assert next(c for c in file.channels.values() if c.topic.endswith("/status/fusion")).kind == "reply"
     # The official reader agrees (what Foxglove and the mcap CLI see).
     reader = make_reader(io.BytesIO(data))
-    official = [(channel.topic, schema.encoding, message.data) for schema, channel, message in reader.iter_messages(
-        log_time_order=False)]
+    official = [
+        (channel.topic, schema.encoding, message.data)
+        for schema, channel, message in reader.iter_messages(log_time_order=False)
+    ]
     assert official == [(k, "jsonschema", m.encode()) for k, m in written]
     assert reader.get_summary().statistics.message_count == len(written)
     assert any(c.compression == "zstd" for c in reader.get_summary().chunk_indexes)
@@ -140,8 +142,11 @@ def test_a_truncated_file_gives_a_clear_error_and_recovers_every_complete_chunk(
     complete = McapFile(data)
     chunks = make_reader(io.BytesIO(data)).get_summary().chunk_indexes
     assert complete.complete and len(chunks) > 10
-    for cut in (chunks[5].chunk_start_offset + 100, chunks[-1].chunk_start_offset + chunks[-1].chunk_length + 5,
-                len(data) - 3):
+    for cut in (
+        chunks[5].chunk_start_offset + 100,
+        chunks[-1].chunk_start_offset + chunks[-1].chunk_length + 5,
+        len(data) - 3,
+    ):
         with pytest.raises(DamagedRecordingError, match="truncated|no footer"):
             list(McapFile(data[:cut], strict=True).messages())
         file = McapFile(data[:cut])
@@ -161,7 +166,7 @@ def test_a_corrupt_chunk_is_skipped_and_the_others_are_read(which: int) -> None:
     chunk = make_reader(io.BytesIO(bytes(data))).get_summary().chunk_indexes[which]
     lost = [s for s in states if chunk.message_start_time <= s.stamp_ns + 500_000 <= chunk.message_end_time]
     middle = chunk.chunk_start_offset + chunk.chunk_length // 2
-    data[middle: middle + 8] = bytes(b ^ 0x5A for b in data[middle: middle + 8])
+    data[middle : middle + 8] = bytes(b ^ 0x5A for b in data[middle : middle + 8])
     with pytest.raises(DamagedRecordingError, match=f"chunk at byte {chunk.chunk_start_offset}.*corrupt"):
         list(McapFile(bytes(data), strict=True).messages())
     file = McapFile(bytes(data))
@@ -176,7 +181,7 @@ def test_broken_record_framing_is_skipped_to_the_next_valid_chunk() -> None:
     states = many_states(buffer, 600)
     data = bytearray(buffer.getvalue())
     chunks = make_reader(io.BytesIO(bytes(data))).get_summary().chunk_indexes
-    data[chunks[2].chunk_start_offset: chunks[2].chunk_start_offset + 9] = b"\xee" * 9  # opcode and length gone
+    data[chunks[2].chunk_start_offset : chunks[2].chunk_start_offset + 9] = b"\xee" * 9  # opcode and length gone
     file = McapFile(bytes(data))
     recovered = [m.decode() for m in file.messages()]
     assert len(recovered) < len(states) and recovered[0] == states[0] and recovered[-1] == states[-1]
@@ -219,5 +224,3 @@ def test_info_and_repair(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     reader = make_reader(open(fixed, "rb"))  # noqa: SIM115
     assert sum(1 for _ in reader.iter_messages()) == result["messages"]
     assert McapFile(fixed).scan().complete
-
-

@@ -32,9 +32,14 @@ def test_the_router_admits_the_operator_only_on_the_robot_pc_or_with_its_own_cer
             else:
                 assert subject["cert_common_names"] == [user], subject  # a password alone is nobody
                 where.setdefault(user, set()).add("own certificate")
-        assert where == {"robot-bridge": {"loopback"}, "fusion": {"loopback"}, "viewpoint": {"loopback"},
-                         "perception": {"own certificate"}, "operator": {"loopback", "own certificate"},
-                         "monitor": {"loopback", "own certificate"}}
+        assert where == {
+            "robot-bridge": {"loopback"},
+            "fusion": {"loopback"},
+            "viewpoint": {"loopback"},
+            "perception": {"own certificate"},
+            "operator": {"loopback", "own certificate"},
+            "monitor": {"loopback", "own certificate"},
+        }
         rules: dict[str, set[str]] = {}
         for policy in acl["policies"]:
             for subject_id in policy["subjects"]:
@@ -47,7 +52,8 @@ def test_the_router_admits_the_operator_only_on_the_robot_pc_or_with_its_own_cer
         assert holders("publish-twist") == {"viewpoint"}
         # Both ways in of the operator get the same rules (one policy).
         assert [set(policy["subjects"]) for policy in acl["policies"] if "command-robot" in policy["rules"]] == [
-            {"operator-local", "operator-cert"}]
+            {"operator-local", "operator-cert"}
+        ]
 
 
 def test_certs_again_keeps_the_ca_and_the_passwords(tmp_path: Path) -> None:
@@ -60,17 +66,21 @@ def test_certs_again_keeps_the_ca_and_the_passwords(tmp_path: Path) -> None:
     assert passwords["operator"] in (out / "credentials" / "operator.json5").read_text()
     # By default the router's credential names its dictionary where laif-router.service gets it from systemd.
     config = zenoh.Config.from_file(str(out / "credentials" / "router.json5"))
-    assert json.loads(config.get_json("transport/auth/usrpwd/dictionary_file")) == \
-        f"/run/credentials/{ROUTER_UNIT}/passwords.txt"
+    assert (
+        json.loads(config.get_json("transport/auth/usrpwd/dictionary_file"))
+        == f"/run/credentials/{ROUTER_UNIT}/passwords.txt"
+    )
     assert (DEPLOY / "systemd" / ROUTER_UNIT).is_file()
     # A template referring to a file a credential cannot carry is refused, not half rendered.
     templates = tmp_path / "templates"
     templates.mkdir()
     (templates / "router.json5").write_text((DEPLOY / "lab" / "zenoh" / "router.json5").read_text())
     before = (out / "credentials" / "operator.json5").read_bytes()
-    for template in ('{ plugins_loading: { search_dirs: ["${LAIF_SECRETS}/plugins"] } }',
-                     '{ transport: { link: { tls: { root_ca_certificate: "${LAIF_SECRETS}/ca.pem" } } },'
-                     '  metadata: { file: "${LAIF_SECRETS}/notes.txt" } }'):
+    for template in (
+        '{ plugins_loading: { search_dirs: ["${LAIF_SECRETS}/plugins"] } }',
+        '{ transport: { link: { tls: { root_ca_certificate: "${LAIF_SECRETS}/ca.pem" } } },'
+        '  metadata: { file: "${LAIF_SECRETS}/notes.txt" } }',
+    ):
         (templates / "client.json5").write_text(template)
         with pytest.raises(SettingsError, match="credential cannot"):
             generate(out, identities=["operator"], templates=templates)

@@ -30,20 +30,28 @@ def test_the_sim_map_validates_and_runs_every_service_through_this_python() -> N
 
 
 BAD_MAPS = {
-    "unknown policy": ('[[service]]\nname = "x"\ncommand = ["true"]\nrestart = "sometimes"\n',
-                       "service[0] ('x').restart = 'sometimes'"),
+    "unknown policy": (
+        '[[service]]\nname = "x"\ncommand = ["true"]\nrestart = "sometimes"\n',
+        "service[0] ('x').restart = 'sometimes'",
+    ),
     "no command": ('[[service]]\nname = "x"\n', "service[0] ('x'): Value error, give exactly one of command"),
     "both command and module": ('[[service]]\nname = "x"\ncommand = ["a"]\nmodule = "m"\n', "exactly one of"),
     "typo": ('[[service]]\nname = "x"\ncomand = ["a"]\n', "service[0] ('x').comand"),
     "bad name": ('[[service]]\nname = "a/b"\ncommand = ["a"]\n', "service[0] ('a/b').name = 'a/b'"),
-    "duplicate": ('[[service]]\nname = "x"\ncommand = ["a"]\n[[service]]\nname = "x"\ncommand = ["b"]\n',
-                  "'x' appears more than once"),
-    "negative cap": ('[defaults]\nmax_restarts = -1\n[[service]]\nname = "x"\ncommand = ["a"]\n',
-                     "defaults.max_restarts = -1"),
-    "router without listen": ("[router]\nhost = \"pc\"\n", "router.listen: Field required"),
+    "duplicate": (
+        '[[service]]\nname = "x"\ncommand = ["a"]\n[[service]]\nname = "x"\ncommand = ["b"]\n',
+        "'x' appears more than once",
+    ),
+    "negative cap": (
+        '[defaults]\nmax_restarts = -1\n[[service]]\nname = "x"\ncommand = ["a"]\n',
+        "defaults.max_restarts = -1",
+    ),
+    "router without listen": ('[router]\nhost = "pc"\n', "router.listen: Field required"),
     "not TOML": ("[[service]\n", "is not valid TOML"),
-    "missing config": ('[[service]]\nname = "x"\ncommand = ["a"]\nconfig = "nowhere.toml"\n',
-                       "service 'x': config file"),
+    "missing config": (
+        '[[service]]\nname = "x"\ncommand = ["a"]\nconfig = "nowhere.toml"\n',
+        "service 'x': config file",
+    ),
     "nothing to run": ("", "nothing to run"),
 }
 

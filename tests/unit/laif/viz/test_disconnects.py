@@ -23,19 +23,34 @@ def test_a_departed_client_s_errors_fold_into_its_close_and_other_errors_stay() 
     reset = f"Error sending message to client {client}: IO error: Connection reset by peer (os error 104)"
     pipe = f"Error sending message to client {client}: IO error: Broken pipe (os error 32)"
     eof = f"Error receiving from client {client}: WebSocket protocol error: Connection reset without closing handshake"
-    shown = _shown(ClientDisconnects(), (SERVER_LOGGER, logging.INFO, f"Registered client {client}"),
-                   (POLLER_LOGGER, logging.ERROR, reset), *[(POLLER_LOGGER, logging.ERROR, pipe)] * 3,
-                   (POLLER_LOGGER, logging.ERROR, eof),
-                   (POLLER_LOGGER, logging.INFO, f"Connection closed by client {client}"),
-                   (SERVER_LOGGER, logging.INFO, f"Unregistered client {client}"))
-    assert shown == [("INFO", f"Registered client {client}"),
-                     ("INFO", f"Connection closed by client {client} without a closing handshake (IO error: "
-                              "Connection reset by peer (os error 104); 4 queued messages not sent)")]
+    shown = _shown(
+        ClientDisconnects(),
+        (SERVER_LOGGER, logging.INFO, f"Registered client {client}"),
+        (POLLER_LOGGER, logging.ERROR, reset),
+        *[(POLLER_LOGGER, logging.ERROR, pipe)] * 3,
+        (POLLER_LOGGER, logging.ERROR, eof),
+        (POLLER_LOGGER, logging.INFO, f"Connection closed by client {client}"),
+        (SERVER_LOGGER, logging.INFO, f"Unregistered client {client}"),
+    )
+    assert shown == [
+        ("INFO", f"Registered client {client}"),
+        (
+            "INFO",
+            f"Connection closed by client {client} without a closing handshake (IO error: "
+            "Connection reset by peer (os error 104); 4 queued messages not sent)",
+        ),
+    ]
     # A clean close is the poller's line alone; an error that does not say the client is gone stays an error.
     other = f"Error sending message to client {client}: Space limit exceeded: Message too long: 70000000 > 67108864"
-    shown = _shown(ClientDisconnects(), (POLLER_LOGGER, logging.ERROR, other),
-                   (POLLER_LOGGER, logging.INFO, f"Connection closed by client {client}"),
-                   (SERVER_LOGGER, logging.INFO, f"Unregistered client {client}"),
-                   (SERVER_LOGGER, logging.INFO, "Unregistered client 127.0.0.1:40001"))  # at the server's stop
-    assert shown == [("ERROR", other), ("INFO", f"Connection closed by client {client}"),
-                     ("INFO", "Unregistered client 127.0.0.1:40001")]
+    shown = _shown(
+        ClientDisconnects(),
+        (POLLER_LOGGER, logging.ERROR, other),
+        (POLLER_LOGGER, logging.INFO, f"Connection closed by client {client}"),
+        (SERVER_LOGGER, logging.INFO, f"Unregistered client {client}"),
+        (SERVER_LOGGER, logging.INFO, "Unregistered client 127.0.0.1:40001"),
+    )  # at the server's stop
+    assert shown == [
+        ("ERROR", other),
+        ("INFO", f"Connection closed by client {client}"),
+        ("INFO", "Unregistered client 127.0.0.1:40001"),
+    ]

@@ -51,9 +51,14 @@ def matrix(pose: dict) -> np.ndarray:
 
 def state_at(q: np.ndarray, kinematics: UR5eKinematics, stamp_ns: int = STAMP) -> RobotState:
     position, rotation = kinematics.camera_pose(q)
-    return RobotState(stamp_ns=stamp_ns, joint_positions_rad=tuple(q), joint_velocities_rad_s=(0.0,) * 6,
-                      camera_position_m=tuple(position), camera_quat_wxyz=tuple(matrix_to_quat_wxyz(rotation)),
-                      mode="running")
+    return RobotState(
+        stamp_ns=stamp_ns,
+        joint_positions_rad=tuple(q),
+        joint_velocities_rad_s=(0.0,) * 6,
+        camera_position_m=tuple(position),
+        camera_quat_wxyz=tuple(matrix_to_quat_wxyz(rotation)),
+        mode="running",
+    )
 
 
 def world_poses(kinematics: UR5eKinematics, q: np.ndarray) -> list[np.ndarray]:
@@ -61,8 +66,9 @@ def world_poses(kinematics: UR5eKinematics, q: np.ndarray) -> list[np.ndarray]:
     model = kinematics.model
     data = model.createData()
     pin.framesForwardKinematics(model, data, q)
-    return [data.oMi[j].homogeneous for j in range(1, model.njoints)] + \
-        [data.oMf[model.getFrameId("flange")].homogeneous]
+    return [data.oMi[j].homogeneous for j in range(1, model.njoints)] + [
+        data.oMf[model.getFrameId("flange")].homogeneous
+    ]
 
 
 spd = arrays(np.float64, (3, 3), elements=st.floats(-1.0, 1.0)).map(lambda a: a @ a.T + 1e-4 * np.eye(3))
@@ -124,9 +130,19 @@ def test_each_link_is_drawn_from_its_joint_to_the_next() -> None:
 
 
 def estimate(stamp_ns: int, position: np.ndarray, P: np.ndarray, tick: int = 0) -> FusionEstimate:
-    return FusionEstimate(stamp_ns=stamp_ns, frame_id="base", skill="s", repetition=2, tick=tick, t_s=tick * 0.02,
-                          position_m=tuple(position), covariance_m2=P.tolist(), prediction_m=tuple(position),
-                          model_covariance_m2=(2 * P).tolist(), measurements=1)
+    return FusionEstimate(
+        stamp_ns=stamp_ns,
+        frame_id="base",
+        skill="s",
+        repetition=2,
+        tick=tick,
+        t_s=tick * 0.02,
+        position_m=tuple(position),
+        covariance_m2=P.tolist(),
+        prediction_m=tuple(position),
+        model_covariance_m2=(2 * P).tolist(),
+        measurements=1,
+    )
 
 
 def test_the_nees_of_estimates_drawn_with_covariance_p_averages_three() -> None:
@@ -195,8 +211,11 @@ def test_a_whole_session_draws_every_channel_and_the_model_path_of_the_next_repe
     P = next(e for e in ellipsoids["entities"] if e["id"] == "P")["spheres"][0]["size"]
     assert sorted(P.values()) == pytest.approx([2 * 2 * np.sqrt(1e-5)] * 3)  # 2 sigma, diameters
     events = [decoded(m)["message"] for m in out if m.topic is topics.EVENTS]
-    assert events[:3] == ["table_curve repetition 1 started", "table_curve repetition 1 stopped",
-                          "table_curve repetition 1 trained"]
+    assert events[:3] == [
+        "table_curve repetition 1 started",
+        "table_curve repetition 1 stopped",
+        "table_curve repetition 1 trained",
+    ]
 
 
 def test_the_frustum_is_scaled_to_the_preview_image() -> None:
@@ -210,8 +229,9 @@ def test_the_frustum_is_scaled_to_the_preview_image() -> None:
     out = [m for m in scene.on_observation(observation) if m.topic is topics.CALIBRATION][0]
     calibration = decoded(out)
     assert (calibration["width"], calibration["height"]) == (320, 240)  # the 640 x 480 intrinsics, halved
-    assert calibration["K"] == pytest.approx([INTRINSICS.fx_px / 2, 0, INTRINSICS.cx_px / 2, 0,
-                                             INTRINSICS.fy_px / 2, INTRINSICS.cy_px / 2, 0, 0, 1])
+    assert calibration["K"] == pytest.approx(
+        [INTRINSICS.fx_px / 2, 0, INTRINSICS.cx_px / 2, 0, INTRINSICS.fy_px / 2, INTRINSICS.cy_px / 2, 0, 0, 1]
+    )
     unscaled = decoded(VizMessage(topics.CALIBRATION, camera_calibration(observation).encode(), STAMP))
     assert unscaled["width"] == INTRINSICS.width_px
 
@@ -219,12 +239,20 @@ def test_the_frustum_is_scaled_to_the_preview_image() -> None:
 @settings(max_examples=100, deadline=None)
 @given(st.floats(-0.15, 0.15), st.floats(-0.1, 0.1), st.floats(0.25, 1.2), st.floats(0.01, 0.08))
 def test_an_occluder_is_the_sphere_whose_silhouette_and_depth_the_detector_reports(
-        x: float, y: float, z: float, radius: float) -> None:
+    x: float, y: float, z: float, radius: float
+) -> None:
     """The inverse of the simulated detector's box (laif.common.scene.sphere_box): centre and radius back."""
     sphere = Sphere(centre_m=(x, y, z), radius_m=radius)
     box = sphere_box(sphere, np.zeros(3), np.eye(3), INTRINSICS)
     assume(box is not None and box.depth_m > 0)
-    detected = OccluderBox(x_min_px=box.x_min, y_min_px=box.y_min, x_max_px=box.x_max, y_max_px=box.y_max,
-                           class_name="apple", score=0.9, depth_m=box.depth_m)
+    detected = OccluderBox(
+        x_min_px=box.x_min,
+        y_min_px=box.y_min,
+        x_max_px=box.x_max,
+        y_max_px=box.y_max,
+        class_name="apple",
+        score=0.9,
+        depth_m=box.depth_m,
+    )
     centre, estimated_radius = occluder_sphere(detected, INTRINSICS)
     assert np.allclose(centre, (x, y, z), atol=1e-9) and estimated_radius == pytest.approx(radius, abs=1e-9)

@@ -38,8 +38,9 @@ def state_at(t: float) -> RobotState:
 
 def observe(t: float, point: np.ndarray, camera: str = "camera", depth_offset: float = 0.0) -> FingertipObservation:
     """An exact observation of ``point`` from the circling camera's pose at ``t`` (optionally a depth error)."""
-    return observation_of(point, *circling_camera_pose(t), START_NS + int(t * 1e9), camera=camera,
-                          depth_offset_m=depth_offset)
+    return observation_of(
+        point, *circling_camera_pose(t), START_NS + int(t * 1e9), camera=camera, depth_offset_m=depth_offset
+    )
 
 
 def pose_lookup_from_states(states: list[RobotState]) -> Callable[[str, int], tuple[np.ndarray, np.ndarray] | None]:
@@ -71,8 +72,9 @@ def fusion_settings() -> FusionSettings:
 def test_observations_use_the_pose_at_capture_not_the_latest() -> None:
     states = [state_at(k * 0.002) for k in range(600)]
     truth = PIVOT + np.array([0.02, -0.03, 0.01])
-    fusion = RepetitionFusion(START_NS, first_prior(ModelSettings()), fusion_settings(),
-                              pose_lookup_from_states(states))
+    fusion = RepetitionFusion(
+        START_NS, first_prior(ModelSettings()), fusion_settings(), pose_lookup_from_states(states)
+    )
     fusion.add(observe(0.5, truth))
     fusion.advance(START_NS + int(0.55 * 1e9))
     _, estimate, P, measured = fusion.result()
@@ -86,12 +88,15 @@ def test_observations_use_the_pose_at_capture_not_the_latest() -> None:
 def test_fusion_does_not_depend_on_arrival_order() -> None:
     states = [state_at(k * 0.002) for k in range(1000)]
     path = TablePath()
-    observations = [observe(t, path.position(np.array([t]))[0], depth_offset=0.01 * np.sin(7 * t))
-                    for t in np.arange(0.0, 1.9, 0.071)]
+    observations = [
+        observe(t, path.position(np.array([t]))[0], depth_offset=0.01 * np.sin(7 * t))
+        for t in np.arange(0.0, 1.9, 0.071)
+    ]
 
     def run(order: list[FingertipObservation], chunks: int) -> tuple[np.ndarray, np.ndarray]:
-        fusion = RepetitionFusion(START_NS, first_prior(ModelSettings()), fusion_settings(),
-                                  pose_lookup_from_states(states))
+        fusion = RepetitionFusion(
+            START_NS, first_prior(ModelSettings()), fusion_settings(), pose_lookup_from_states(states)
+        )
         for observation in order:
             fusion.add(observation)
         for end in np.linspace(0.0, 1.95, chunks):
@@ -124,14 +129,25 @@ def test_two_cameras_are_fused_together() -> None:
     for offset in (0.05, -0.02):
         point_c = rotation.T @ (point - position)
         pixel = project(point_c, ZED2)
-        measurements.append(measurement_information(pixel, np.array(point_c[2] + offset), ZED2,
-                                                    CovarianceSettings(), camera_rotation=rotation,
-                                                    camera_position=position,
-                                                    nominal_depth=np.array((rotation.T @ (PIVOT - position))[2])))
+        measurements.append(
+            measurement_information(
+                pixel,
+                np.array(point_c[2] + offset),
+                ZED2,
+                CovarianceSettings(),
+                camera_rotation=rotation,
+                camera_position=position,
+                nominal_depth=np.array((rotation.T @ (PIVOT - position))[2]),
+            )
+        )
     x1 = PIVOT
     Q = np.eye(3) * 1e4
-    expected, expected_P = fuse_batch(x1[None], Q[None], np.stack([m.point for m in measurements])[None],
-                                      np.stack([m.information for m in measurements])[None])
+    expected, expected_P = fuse_batch(
+        x1[None],
+        Q[None],
+        np.stack([m.point for m in measurements])[None],
+        np.stack([m.information for m in measurements])[None],
+    )
     np.testing.assert_allclose(estimate[-1], expected[0], atol=1e-9)
     np.testing.assert_allclose(P[-1], expected_P[0], rtol=1e-9)
 

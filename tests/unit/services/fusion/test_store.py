@@ -93,8 +93,9 @@ def test_file_is_the_documented_json_with_a_checksum_of_the_record_bytes(store: 
 
 def test_a_model_stored_before_the_dmp_options_had_unit_suffixes_still_loads(tmp_path: Path) -> None:
     record = make_record()
-    options = {"goal_threshold" if name == "goal_threshold_m" else name: value
-               for name, value in record.dmp["config"].items()}
+    options = {
+        "goal_threshold" if name == "goal_threshold_m" else name: value for name, value in record.dmp["config"].items()
+    }
     old = record.model_copy(update={"dmp": {**record.dmp, "version": 1, "config": options}})
     path = tmp_path / "models" / old.skill / file_name(old.repetition)
     path.parent.mkdir(parents=True)
@@ -184,8 +185,10 @@ def _wrong_checksum(path: Path) -> None:
 
 
 # The fields version 3 added, as they encode when empty (a record without the person's spread).
-_VERSION_3_FIELDS = (b',"model":null,"spread_dt_s":null,"person_spread_m2":[],"person_spread_dof":[],'
-                     b'"skill_covariances_m2":[],"observed_information_m2":[],"observed_information_vector":[]')
+_VERSION_3_FIELDS = (
+    b',"model":null,"spread_dt_s":null,"person_spread_m2":[],"person_spread_dof":[],'
+    b'"skill_covariances_m2":[],"observed_information_m2":[],"observed_information_vector":[]'
+)
 
 
 @pytest.mark.parametrize("version", [1, 2])
@@ -200,8 +203,12 @@ def test_a_file_of_an_earlier_version_still_loads(tmp_path: Path, version: int) 
         old_body = old_body.replace(b',"phase_map_s":[]', b"")
     path = tmp_path / "models" / record.skill / file_name(record.repetition)
     path.parent.mkdir(parents=True)
-    path.write_bytes(f'{{"format":"{FORMAT}","version":{version},"sha256":"{hashlib.sha256(old_body).hexdigest()}",'
-                     f'"record":'.encode() + old_body + b"}\n")
+    path.write_bytes(
+        f'{{"format":"{FORMAT}","version":{version},"sha256":"{hashlib.sha256(old_body).hexdigest()}",'
+        f'"record":'.encode()
+        + old_body
+        + b"}\n"
+    )
     store = ModelStore(tmp_path / "models")
     assert store.problems == []
     assert store.load(record.skill, record.repetition) == record

@@ -46,17 +46,21 @@ from support.camera import ZED2
 DEPTH = DepthSettings()
 
 
-
 # --- robust depth window ---------------------------------------------------------------------------------
 
 
 def test_depth_window_ignores_holes_and_spikes() -> None:
     depth = np.full((50, 60), 0.8, dtype=np.float32)
-    depth[18:23, 28:33] = np.array([[np.nan, 0.0, 0.8, np.inf, 0.79],
-                                    [0.81, 55.0, 0.8, 0.8, np.nan],
-                                    [0.8, 0.8, 0.05, 0.8, 0.82],
-                                    [np.nan, 0.8, 0.8, 9.0, 0.8],
-                                    [0.8, -1.0, 0.8, 0.8, 0.8]], dtype=np.float32)
+    depth[18:23, 28:33] = np.array(
+        [
+            [np.nan, 0.0, 0.8, np.inf, 0.79],
+            [0.81, 55.0, 0.8, 0.8, np.nan],
+            [0.8, 0.8, 0.05, 0.8, 0.82],
+            [np.nan, 0.8, 0.8, 9.0, 0.8],
+            [0.8, -1.0, 0.8, 0.8, 0.8],
+        ],
+        dtype=np.float32,
+    )
     # The centre pixel itself is a spike (0.05 m, below min_m); holes are NaN, 0, inf; 9 m is a spike above
     # the others but in range: the median still reads the surface.
     assert robust_depth(depth, 30.0, 20.0, DEPTH) == pytest.approx(0.8)
@@ -137,15 +141,24 @@ class FakeDetector:
     def __init__(self, found: list[tuple[tuple[float, float, float, float], str, float]]) -> None:
         self.found = found
 
-    def detect(self, bgr: np.ndarray, depth_m: np.ndarray | None, stamp_ns: int,
-               region: Region | None = None) -> DetectionSet:
+    def detect(
+        self, bgr: np.ndarray, depth_m: np.ndarray | None, stamp_ns: int, region: Region | None = None
+    ) -> DetectionSet:
         return DetectionSet(stamp_ns, with_depths(self.found, depth_m, DEPTH))
 
 
-def pipeline_with(pixel: tuple[float, float] | None,
-                  found: list[tuple[tuple[float, float, float, float], str, float]]) -> FramePipeline:
-    return FramePipeline("cam0", "cam0_optical", HandSettings(), DEPTH, 1.0, FakeHands(pixel),  # type: ignore[arg-type]
-                         InlineOccluders(FakeDetector(found)))  # type: ignore[arg-type]
+def pipeline_with(
+    pixel: tuple[float, float] | None, found: list[tuple[tuple[float, float, float, float], str, float]]
+) -> FramePipeline:
+    return FramePipeline(
+        "cam0",
+        "cam0_optical",
+        HandSettings(),
+        DEPTH,
+        1.0,
+        FakeHands(pixel),  # type: ignore[arg-type]
+        InlineOccluders(FakeDetector(found)),
+    )  # type: ignore[arg-type]
 
 
 def image_frame(depth: np.ndarray | None, stamp_ns: int = 1_000_000_000, intrinsics=ZED2) -> Frame:
@@ -154,8 +167,14 @@ def image_frame(depth: np.ndarray | None, stamp_ns: int = 1_000_000_000, intrins
 
 @pytest.mark.parametrize(
     ("fingertip_depth", "object_depth", "inside", "expected"),
-    [(0.9, 0.5, True, True), (0.4, 0.5, True, False), (0.9, 0.5, False, False),
-     (np.inf, 0.5, True, True), (np.nan, 0.5, True, True), (np.inf, 0.5, False, False)],
+    [
+        (0.9, 0.5, True, True),
+        (0.4, 0.5, True, False),
+        (0.9, 0.5, False, False),
+        (np.inf, 0.5, True, True),
+        (np.nan, 0.5, True, True),
+        (np.inf, 0.5, False, False),
+    ],
 )
 def test_pipeline_applies_the_rule_with_depths_read_from_the_image(
     fingertip_depth: float, object_depth: float, inside: bool, expected: bool
@@ -163,7 +182,7 @@ def test_pipeline_applies_the_rule_with_depths_read_from_the_image(
     depth = np.full((720, 1280), 1.2, dtype=np.float32)
     depth[300:420, 500:620] = object_depth  # the object, centre (560, 360)
     fingertip = (530.0, 340.0) if inside else (800.0, 340.0)
-    depth[335:346, int(fingertip[0]) - 5: int(fingertip[0]) + 6] = fingertip_depth
+    depth[335:346, int(fingertip[0]) - 5 : int(fingertip[0]) + 6] = fingertip_depth
     result = pipeline_with(fingertip, [((500.0, 300.0, 620.0, 420.0), "apple", 0.8)]).process(image_frame(depth))
     obs = result.observation
     assert obs.hand_detected and obs.occluded is expected
@@ -183,7 +202,7 @@ def test_pipeline_back_projects_the_undistorted_pixel() -> None:
     depth = np.full((720, 1280), 0.75, dtype=np.float32)
     raw = (1100.0, 150.0)
     obs = pipeline_with(raw, []).process(image_frame(depth, intrinsics=ZED2_HD720)).observation
-    (u, v), = undistort_pixels([raw], ZED2_HD720)
+    ((u, v),) = undistort_pixels([raw], ZED2_HD720)
     assert obs.pixel_uv_px == pytest.approx((u, v))
     assert np.hypot(u - raw[0], v - raw[1]) > 1.0  # the ZED 2 distortion moves a corner pixel
     x, y, z = obs.point_camera_m
@@ -208,19 +227,22 @@ def test_no_hand_and_no_depth_image() -> None:
 def test_stale_boxes_are_not_used() -> None:
     class OldBoxes(InlineOccluders):
         def submit(self, frame: Frame, fingertip_px: tuple[float, float] | None = None) -> None:
-            self._latest = DetectionSet(frame.stamp_ns - 3_000_000_000, (
-                with_depths([((0.0, 0.0, 1280.0, 720.0), "cup", 0.9)], None, DEPTH)))
+            self._latest = DetectionSet(
+                frame.stamp_ns - 3_000_000_000, (with_depths([((0.0, 0.0, 1280.0, 720.0), "cup", 0.9)], None, DEPTH))
+            )
 
-    pipeline = FramePipeline("cam0", "f", HandSettings(), DEPTH, 1.0,
-                             FakeHands((640.0, 360.0)), OldBoxes(FakeDetector([])))  # type: ignore[arg-type]
+    pipeline = FramePipeline(
+        "cam0", "f", HandSettings(), DEPTH, 1.0, FakeHands((640.0, 360.0)), OldBoxes(FakeDetector([]))
+    )  # type: ignore[arg-type]
     obs = pipeline.process(image_frame(None, stamp_ns=5_000_000_000)).observation
     assert obs.occluder_boxes == [] and obs.occluder_age_s is None and not obs.occluded
     assert pipeline.stale_boxes == 1
 
 
 def test_simulated_frames_skip_the_models_and_share_the_rest() -> None:
-    pipeline = FramePipeline.create("cam0", "cam0_optical", HandSettings(model_path=None),
-                                    OccluderSettings(model_path=None), DEPTH, simulated=True)
+    pipeline = FramePipeline.create(
+        "cam0", "cam0_optical", HandSettings(model_path=None), OccluderSettings(model_path=None), DEPTH, simulated=True
+    )
     assert pipeline.hands is None and pipeline.occluders is None  # no model needed at all
     box = Box(600, 300, 700, 400, 0.5)
     hidden = Frame(1, None, None, ZED2, simulated=SimulatedDetection((650.0, 350.0), 0.52, (box,), True))
@@ -313,15 +335,15 @@ def test_the_stage_crops_around_the_submitted_fingertip() -> None:
             super().__init__(found)
             self.regions: list[Region | None] = []
 
-        def detect(self, bgr: np.ndarray, depth_m: np.ndarray | None, stamp_ns: int,
-                   region: Region | None = None) -> DetectionSet:
+        def detect(
+            self, bgr: np.ndarray, depth_m: np.ndarray | None, stamp_ns: int, region: Region | None = None
+        ) -> DetectionSet:
             self.regions.append(region)
             return super().detect(bgr, depth_m, stamp_ns, region)
 
     detector = Recording([((500.0, 300.0, 620.0, 420.0), "apple", 0.8)])
     stage = InlineOccluders(detector, CropSchedule(OccluderSettings(model_path=None)))  # type: ignore[arg-type]
-    pipeline = FramePipeline("cam0", "f", HandSettings(), DEPTH, 1.0,
-                             FakeHands((530.0, 340.0)), stage)  # type: ignore[arg-type]
+    pipeline = FramePipeline("cam0", "f", HandSettings(), DEPTH, 1.0, FakeHands((530.0, 340.0)), stage)  # type: ignore[arg-type]
     depth = np.full((720, 1280), 1.2, dtype=np.float32)
     depth[300:420, 500:620] = 0.5  # the object, in front of the fingertip
     depth[335:346, 525:536] = 0.9
@@ -333,13 +355,16 @@ def test_the_stage_crops_around_the_submitted_fingertip() -> None:
     assert stage.runs == 3 and stage.full_runs == 1 and [full for full, _ in stage.durations_s] == [True, False, False]
 
 
-@pytest.mark.parametrize(("occluders", "message"), [
-    ({"crop_size_px": 300}, r"perception\.occluders\.crop_size_px = 300 .*multiple of 32"),
-    ({"crop_size_px": 640}, r"perception\.occluders\.crop_size_px = 640 .*smaller than image_size \(640\)"),
-    ({"image_size": 320, "crop_size_px": 320}, r"perception\.occluders\.crop_size_px = 320 .*image_size \(320\)"),
-    ({"full_frame_period_s": 1.0}, r"perception\.occluders\.full_frame_period_s = 1\.0 .*max_age_s \(1\.0\)"),
-    ({"full_frame_period_s": 0}, r"perception\.occluders\.full_frame_period_s = 0 .*greater than 0"),
-])
+@pytest.mark.parametrize(
+    ("occluders", "message"),
+    [
+        ({"crop_size_px": 300}, r"perception\.occluders\.crop_size_px = 300 .*multiple of 32"),
+        ({"crop_size_px": 640}, r"perception\.occluders\.crop_size_px = 640 .*smaller than image_size \(640\)"),
+        ({"image_size": 320, "crop_size_px": 320}, r"perception\.occluders\.crop_size_px = 320 .*image_size \(320\)"),
+        ({"full_frame_period_s": 1.0}, r"perception\.occluders\.full_frame_period_s = 1\.0 .*max_age_s \(1\.0\)"),
+        ({"full_frame_period_s": 0}, r"perception\.occluders\.full_frame_period_s = 0 .*greater than 0"),
+    ],
+)
 def test_bad_crop_settings_name_the_setting(tmp_path: Path, occluders: dict[str, float], message: str) -> None:
     path = tmp_path / "perception.toml"
     path.write_text(tomli_w.dumps({"occluders": occluders}))
@@ -382,8 +407,10 @@ def test_intrinsics_are_scaled_to_the_image() -> None:
 
 def test_settings_from_toml_select_the_source_backend(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = tmp_path / "perception.toml"
-    path.write_text('camera = "cam1"\n[source]\ntype = "video"\npath = "/data/clip.mp4"\ndepth = 0.6\n'
-                    '[occluders]\nrate_hz = 5\nclasses = ["apple", "orange"]\n[hand]\nselect = "closest"\n')
+    path.write_text(
+        'camera = "cam1"\n[source]\ntype = "video"\npath = "/data/clip.mp4"\ndepth = 0.6\n'
+        '[occluders]\nrate_hz = 5\nclasses = ["apple", "orange"]\n[hand]\nselect = "closest"\n'
+    )
     monkeypatch.setenv("LAIF_PERCEPTION__DEPTH__WINDOW_PX", "7")
     settings = load_settings(PerceptionSettings, "perception", path)
     assert settings.source.type == "video" and settings.source.depth == 0.6
@@ -513,10 +540,17 @@ def test_image_folder_with_aligned_millimetre_depth(tmp_path: Path) -> None:
         VideoSourceConfig(path=tmp_path / "missing.mp4").create().connect(SourceContext())
 
 
-@pytest.mark.parametrize(("missing", "build", "what"), [
-    ("mediapipe", lambda: HandDetector(HandSettings()), "the hand detector (MediaPipe) needs mediapipe"),
-    ("torch", lambda: OccluderDetector(OccluderSettings(), DepthSettings()), "the occluder detector (YOLO) needs torch"),
-])
+@pytest.mark.parametrize(
+    ("missing", "build", "what"),
+    [
+        ("mediapipe", lambda: HandDetector(HandSettings()), "the hand detector (MediaPipe) needs mediapipe"),
+        (
+            "torch",
+            lambda: OccluderDetector(OccluderSettings(), DepthSettings()),
+            "the occluder detector (YOLO) needs torch",
+        ),
+    ],
+)
 def test_a_detector_without_the_perception_extra_says_in_one_line_which_extra_to_install(
     missing: str, build: Callable[[], object], what: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -524,5 +558,8 @@ def test_a_detector_without_the_perception_extra_says_in_one_line_which_extra_to
     with pytest.raises(SettingsError) as raised:
         build()  # before the model file is looked for: the extra is the first thing missing
     message = str(raised.value)
-    assert message.startswith(what) and message.endswith("install the perception extra, pip install "
-                                                         "'laif[perception]'") and "\n" not in message
+    assert (
+        message.startswith(what)
+        and message.endswith("install the perception extra, pip install 'laif[perception]'")
+        and "\n" not in message
+    )

@@ -51,15 +51,41 @@ NOMINAL_ALPHA = (np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0)
 #: nearly parallel shoulder, elbow and wrist-1 axes give d deltas of hundreds of metres and theta deltas of
 #: about a radian that cancel; everything else is sub-millimetre and milliradians.
 TYPICAL = KinematicCalibration(
-    source="derived", calibration_status=2, joint_checksums=(1, 2, 3, 4, 5, 6),
-    delta_theta_rad=(1.5961352531693174e-07, -0.9172096215288299, 0.8461760062854079, 0.07102990294243924,
-                     -1.6425897652611678e-06, 9.172861007890444e-08),
-    delta_a_m=(0.0001086510686279304, 0.16675287498998825, 0.001354000022563584, 2.6307613087346865e-05,
-               3.9663863248774e-06, 0.0),
-    delta_d_m=(-0.00014489497511807614, 210.45892421351482, -214.8592857638219, 4.400232337356133,
-               -4.4823264309726274e-05, -0.000870714027899025),
-    delta_alpha_rad=(-0.0004447819528419217, -0.0016021511253121424, 0.00631917793331092, -0.0016505524734082844,
-                     0.0007636825155450389, 0.0),
+    source="derived",
+    calibration_status=2,
+    joint_checksums=(1, 2, 3, 4, 5, 6),
+    delta_theta_rad=(
+        1.5961352531693174e-07,
+        -0.9172096215288299,
+        0.8461760062854079,
+        0.07102990294243924,
+        -1.6425897652611678e-06,
+        9.172861007890444e-08,
+    ),
+    delta_a_m=(
+        0.0001086510686279304,
+        0.16675287498998825,
+        0.001354000022563584,
+        2.6307613087346865e-05,
+        3.9663863248774e-06,
+        0.0,
+    ),
+    delta_d_m=(
+        -0.00014489497511807614,
+        210.45892421351482,
+        -214.8592857638219,
+        4.400232337356133,
+        -4.4823264309726274e-05,
+        -0.000870714027899025,
+    ),
+    delta_alpha_rad=(
+        -0.0004447819528419217,
+        -0.0016021511253121424,
+        0.00631917793331092,
+        -0.0016505524734082844,
+        0.0007636825155450389,
+        0.0,
+    ),
 )
 
 JOINTS = st.lists(st.floats(-2 * np.pi, 2 * np.pi), min_size=6, max_size=6).map(np.array)
@@ -71,8 +97,9 @@ JOINTS = st.lists(st.floats(-2 * np.pi, 2 * np.pi), min_size=6, max_size=6).map(
 def dh_matrix(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
     """Rz(theta) Tz(d) Tx(a) Rx(alpha)."""
     ct, st_, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
-    return np.array([[ct, -st_ * ca, st_ * sa, a * ct], [st_, ct * ca, -ct * sa, a * st_],
-                     [0.0, sa, ca, d], [0.0, 0.0, 0.0, 1.0]])
+    return np.array(
+        [[ct, -st_ * ca, st_ * sa, a * ct], [st_, ct * ca, -ct * sa, a * st_], [0.0, sa, ca, d], [0.0, 0.0, 0.0, 1.0]]
+    )
 
 
 def flange_matrix(q: np.ndarray, theta, d, a, alpha) -> np.ndarray:
@@ -87,8 +114,13 @@ def nominal_flange(q: np.ndarray) -> np.ndarray:
 
 
 def calibrated_flange(q: np.ndarray, calibration: KinematicCalibration) -> np.ndarray:
-    return flange_matrix(q, calibration.delta_theta_rad, np.add(NOMINAL_D, calibration.delta_d_m),
-                         np.add(NOMINAL_A, calibration.delta_a_m), np.add(NOMINAL_ALPHA, calibration.delta_alpha_rad))
+    return flange_matrix(
+        q,
+        calibration.delta_theta_rad,
+        np.add(NOMINAL_D, calibration.delta_d_m),
+        np.add(NOMINAL_A, calibration.delta_a_m),
+        np.add(NOMINAL_ALPHA, calibration.delta_alpha_rad),
+    )
 
 
 def homogeneous(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -108,8 +140,9 @@ def sub_package(kind: int, payload: bytes) -> bytes:
     return struct.pack(">IB", 5 + len(payload), kind) + payload
 
 
-def kinematics_payload(dh: DHParameters, checksums=(11, 22, 33, 44, 55, 66), status: int | None = 2,
-                       status_format: str = ">I") -> bytes:
+def kinematics_payload(
+    dh: DHParameters, checksums=(11, 22, 33, 44, 55, 66), status: int | None = 2, status_format: str = ">I"
+) -> bytes:
     payload = struct.pack(">6I", *checksums)
     for row in (dh.theta, dh.a, dh.d, dh.alpha):  # the documented order: theta, a, d, alpha
         payload += struct.pack(">6d", *row)
@@ -125,8 +158,9 @@ def primary_stream(dh: DHParameters, **kinematics: object) -> bytes:
     unknown = sub_package(99, b"future")
     text = message(20, struct.pack(">QbB", 1_700_000_000_100, -2, 0) + b"hello")
     without = message(16, robot_mode + joint_data)
-    with_kinematics = message(16, robot_mode + joint_data + sub_package(5, kinematics_payload(dh, **kinematics))
-                              + configuration + unknown)
+    with_kinematics = message(
+        16, robot_mode + joint_data + sub_package(5, kinematics_payload(dh, **kinematics)) + configuration + unknown
+    )
     return version + without + text + with_kinematics + without
 
 
@@ -146,15 +180,20 @@ DELTA = st.floats(-3e-3, 3e-3)
 @settings(max_examples=60, deadline=None)
 @given(deltas=st.lists(DELTA, min_size=24, max_size=24), cuts=st.lists(st.integers(0, 10_000), max_size=30))
 def test_a_primary_stream_in_any_pieces_parses_to_the_given_deltas(deltas: list[float], cuts: list[int]) -> None:
-    theta, da, dd, dalpha = (deltas[i:i + 6] for i in range(0, 24, 6))
-    reported = DHParameters(tuple(theta), tuple(np.add(NOMINAL_D, dd)), tuple(np.add(NOMINAL_A, da)),
-                            tuple(np.add(NOMINAL_ALPHA, dalpha)))
+    theta, da, dd, dalpha = (deltas[i : i + 6] for i in range(0, 24, 6))
+    reported = DHParameters(
+        tuple(theta), tuple(np.add(NOMINAL_D, dd)), tuple(np.add(NOMINAL_A, da)), tuple(np.add(NOMINAL_ALPHA, dalpha))
+    )
     info = parse(pieces(primary_stream(reported), cuts))
     assert info is not None
     assert info.dh == reported and info.checksums == (11, 22, 33, 44, 55, 66) and info.calibration_status == 2
     calibration = KinematicCalibration.from_kinematics_info(info, source="robot:30001")
-    for got, given_ in ((calibration.delta_theta_rad, theta), (calibration.delta_a_m, da),
-                        (calibration.delta_d_m, dd), (calibration.delta_alpha_rad, dalpha)):
+    for got, given_ in (
+        (calibration.delta_theta_rad, theta),
+        (calibration.delta_a_m, da),
+        (calibration.delta_d_m, dd),
+        (calibration.delta_alpha_rad, dalpha),
+    ):
         np.testing.assert_allclose(got, given_, rtol=0.0, atol=1e-15)
 
 
@@ -169,13 +208,16 @@ def test_the_typical_calibration_survives_the_wire_bit_for_bit() -> None:
     assert info is not None and info.dh == TYPICAL.dh()
 
 
-@pytest.mark.parametrize(("data", "problem"), [
-    (struct.pack(">iB", 3, 16), "length 3"),
-    (struct.pack(">iB", 1 << 30, 16), "length"),
-    (message(16, sub_package(5, b"\x00" * 40)), "KinematicsInfo of 40 bytes"),
-    (message(16, struct.pack(">IB", 500, 5) + b"\x00" * 20), "sub-package of type 5 with length 500"),
-    (message(16, sub_package(5, kinematics_payload(NOMINAL_DH._replace(d=(float("nan"),) * 6)))), "non-finite"),
-])
+@pytest.mark.parametrize(
+    ("data", "problem"),
+    [
+        (struct.pack(">iB", 3, 16), "length 3"),
+        (struct.pack(">iB", 1 << 30, 16), "length"),
+        (message(16, sub_package(5, b"\x00" * 40)), "KinematicsInfo of 40 bytes"),
+        (message(16, struct.pack(">IB", 500, 5) + b"\x00" * 20), "sub-package of type 5 with length 500"),
+        (message(16, sub_package(5, kinematics_payload(NOMINAL_DH._replace(d=(float("nan"),) * 6)))), "non-finite"),
+    ],
+)
 def test_a_malformed_stream_is_an_error_naming_the_problem(data: bytes, problem: str) -> None:
     with pytest.raises(CalibrationError, match=problem):
         parse([data])
@@ -202,7 +244,7 @@ def primary_server(data: bytes, piece_bytes: int = 97, close_after: bool = True)
         with connection:
             try:
                 for start in range(0, len(data), piece_bytes):
-                    connection.sendall(data[start:start + piece_bytes])
+                    connection.sendall(data[start : start + piece_bytes])
                 connection.settimeout(0.5)
                 received.append(connection.recv(1024))
             except OSError:  # the reader had what it wanted and hung up, or sent nothing within 0.5 s
@@ -318,17 +360,19 @@ def test_zero_deltas_give_exactly_the_nominal_model() -> None:
 @settings(max_examples=150, deadline=None)
 @given(q=JOINTS, deltas=st.lists(DELTA, min_size=24, max_size=24))
 def test_small_deltas_move_the_flange_as_the_dh_chain_says(q: np.ndarray, deltas: list[float]) -> None:
-    theta, da, dd, dalpha = (tuple(deltas[i:i + 6]) for i in range(0, 24, 6))
-    dh = DHParameters(theta, tuple(np.add(NOMINAL_D, dd)), tuple(np.add(NOMINAL_A, da)),
-                      tuple(np.add(NOMINAL_ALPHA, dalpha)))
+    theta, da, dd, dalpha = (tuple(deltas[i : i + 6]) for i in range(0, 24, 6))
+    dh = DHParameters(
+        theta, tuple(np.add(NOMINAL_D, dd)), tuple(np.add(NOMINAL_A, da)), tuple(np.add(NOMINAL_ALPHA, dalpha))
+    )
     expected = flange_matrix(q, theta, dh.d, dh.a, dh.alpha)
     position, rotation = UR5eKinematics(dh=dh).flange_pose(q)
     np.testing.assert_allclose(position, expected[:3, 3], rtol=0.0, atol=1e-9)
     np.testing.assert_allclose(rotation, expected[:3, :3], rtol=0.0, atol=1e-9)
     # The correction itself, calibrated minus nominal, is the chain's.
     nominal_position, _ = UR5eKinematics().flange_pose(q)
-    np.testing.assert_allclose(position - nominal_position, expected[:3, 3] - nominal_flange(q)[:3, 3],
-                               rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(
+        position - nominal_position, expected[:3, 3] - nominal_flange(q)[:3, 3], rtol=0.0, atol=1e-9
+    )
 
 
 @settings(max_examples=150, deadline=None)
@@ -409,8 +453,7 @@ def physical_errors(seed: int) -> list[np.ndarray]:
         direction = rng.normal(size=3)
         tilt = rotation_about(direction / np.linalg.norm(direction) * rng.uniform(3e-4, 7e-3))
         errors.append(homogeneous(rng.uniform(-2e-3, 2e-3, 3), tilt))
-    errors.append(rz(rng.uniform(-1e-3, 1e-3)) @ homogeneous(np.array([0.0, 0.0, rng.uniform(-1e-3, 1e-3)]),
-                                                            np.eye(3)))
+    errors.append(rz(rng.uniform(-1e-3, 1e-3)) @ homogeneous(np.array([0.0, 0.0, rng.uniform(-1e-3, 1e-3)]), np.eye(3)))
     return errors
 
 

@@ -31,15 +31,16 @@ def test_defaults_are_the_issue_s_numbers() -> None:
     assert isinstance(make_backend(settings), SimBackend)
 
 
-def test_sections_from_toml_and_overrides_from_the_environment(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_sections_from_toml_and_overrides_from_the_environment(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("LAIF_ROBOT_BRIDGE__BACKEND__HOST", "10.0.0.7")
     monkeypatch.setenv("LAIF_ROBOT_BRIDGE__LIMITS__JOINT_SPEED_RAD_S", "0.5")
     monkeypatch.setenv("LAIF_ROBOT_BRIDGE__LOOP__COMMAND_TIMEOUT_S", "0.2")
-    settings = load(tmp_path, '[backend]\ntype = "ur_rtde"\nhost = "192.168.1.10"\n'
-                              '[loop]\nstate_rate_hz = 100.0\n[limits]\nmin_camera_height_m = 0.25\n'
-                              '[hand_eye]\ntranslation_m = [0.0, 0.0, 0.12]\n')
+    settings = load(
+        tmp_path,
+        '[backend]\ntype = "ur_rtde"\nhost = "192.168.1.10"\n'
+        "[loop]\nstate_rate_hz = 100.0\n[limits]\nmin_camera_height_m = 0.25\n"
+        "[hand_eye]\ntranslation_m = [0.0, 0.0, 0.12]\n",
+    )
     assert settings.backend.type == "ur_rtde" and settings.backend.host == "10.0.0.7"
     assert settings.limits.joint_speed_rad_s == 0.5 and settings.limits.min_camera_height_m == 0.25
     assert settings.loop.state_decimation == 5

@@ -22,12 +22,14 @@ def test_a_command_that_arrives_before_the_loop_runs_waits_for_it() -> None:
     loop_settings = LoopSettings()
     start = np.array(RobotBridgeSettings().start_joint_positions_rad)
     backend = SimBackend(SimBackendConfig(), tuple(start), loop_settings.period_s)
-    loop = RobotLoop(backend, UR5eKinematics(), SafetyLimits(), loop_settings, start, lambda _s: None,
-                     logging.getLogger("test"))
+    loop = RobotLoop(
+        backend, UR5eKinematics(), SafetyLimits(), loop_settings, start, lambda _s: None, logging.getLogger("test")
+    )
     backend.connect()
     replies: list[CommandReply] = []
     caller = threading.Thread(
-        target=lambda: replies.append(loop.execute(RobotCommand(stamp_ns=time.time_ns(), action="stop"), 2.0)))
+        target=lambda: replies.append(loop.execute(RobotCommand(stamp_ns=time.time_ns(), action="stop"), 2.0))
+    )
     caller.start()
     assert holds_throughout(lambda: caller.is_alive() and not replies, 0.3)  # it waits, not refused at once
     stop = threading.Event()

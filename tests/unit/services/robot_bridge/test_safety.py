@@ -104,8 +104,9 @@ def test_dls_of_a_non_finite_jacobian_ends_in_a_stop() -> None:
 
 
 @given(st.lists(st.floats(0.0, 3.0), min_size=6, max_size=6), st.floats(0.01, 1.0), st.integers(0, 2**32 - 1))
-def test_capped_smallest_singular_value_is_min_of_svd_and_cap(singular_values: list[float], cap: float,
-                                                              seed: int) -> None:
+def test_capped_smallest_singular_value_is_min_of_svd_and_cap(
+    singular_values: list[float], cap: float, seed: int
+) -> None:
     jac = jacobian_with_singular_values(np.array(singular_values), seed)
     s = np.linalg.svd(jac, compute_uv=False)
     capped = capped_smallest_singular_value(jac, cap)
@@ -368,7 +369,8 @@ def test_outward_speed_limit_is_the_largest_speed_within_the_budget(
     assert reach(w) <= budget * (1 + 1e-9) + 1e-15
     assert reach(w + 1e-6) > budget
     assert outward_speed_limit(budget, 0.0, 0.0, horizon, brake) == pytest.approx(
-        stall_speed(budget, horizon, brake), rel=1e-12, abs=1e-15)
+        stall_speed(budget, horizon, brake), rel=1e-12, abs=1e-15
+    )
 
 
 joint_configurations = st.lists(st.floats(-np.pi, np.pi), min_size=6, max_size=6).map(np.array)
@@ -406,8 +408,9 @@ def test_workspace_prediction_keeps_a_stall_within_the_band_and_never_freezes(
     min_height = state.position[2] - height_above
     assume(0.0 < min_height < 0.9)
     horizon, brake = 0.1 + DT, 0.5
-    out, active = workspace_limit_joint_velocity(state.position, state.jacobian, qdot, DT, min_height, BOX_LOWER,
-                                                 BOX_UPPER, horizon, brake)
+    out, active = workspace_limit_joint_velocity(
+        state.position, state.jacobian, qdot, DT, min_height, BOX_LOWER, BOX_UPPER, horizon, brake
+    )
     if not active:
         np.testing.assert_array_equal(out, qdot)
     floor = min(min_height - WORKSPACE_TOLERANCE_M, state.position[2])
@@ -430,8 +433,9 @@ def test_a_sideways_twist_moves_a_camera_that_a_stall_took_beyond_the_band(kin: 
         q, qdot, lowest = REP1.copy(), down, start.position[2]
         for _ in range(100):
             state = kin.update(q)
-            qdot = limit_command(limits, q, state.position, state.jacobian, np.array([*sideways, 0.0, 0.0, 0.0]),
-                                 qdot, DT).qdot
+            qdot = limit_command(
+                limits, q, state.position, state.jacobian, np.array([*sideways, 0.0, 0.0, 0.0]), qdot, DT
+            ).qdot
             v = state.jacobian[:3] @ qdot
             assert np.linalg.norm(v[:2]) > 1e-5, f"frozen at {state.position}"
             assert state.position[2] > limits.min_camera_height_m or v[2] >= 0.0, "further down from beyond the floor"
@@ -527,8 +531,11 @@ def test_pipeline_with_a_lagging_robot_stops_on_the_floor_and_keeps_moving_along
     and a camera on the floor froze on any numerically downward component; braking and the tolerance band fix both."""
     limits = SafetyLimits()
     q, sent, actual = REP1.copy(), np.zeros(6), np.zeros(6)
-    phases = [("dive", np.array([0.05, 0.02, -0.4, 0, 0, 0]), 750), ("turn", np.array([0, 0, 0, 0.1, -0.2, 0.3]), 500),
-              ("slide", np.array([0.05, -0.03, 0, 0, 0, 0]), 500)]
+    phases = [
+        ("dive", np.array([0.05, 0.02, -0.4, 0, 0, 0]), 750),
+        ("turn", np.array([0, 0, 0, 0.1, -0.2, 0.3]), 500),
+        ("slide", np.array([0.05, -0.03, 0, 0, 0, 0]), 500),
+    ]
     for name, twist, steps in phases:
         start = kin.update(q)
         for _ in range(steps):

@@ -111,7 +111,8 @@ def test_joint_move_respects_the_limits_and_starts_and_ends_at_rest(speed: float
     assert np.abs(np.diff(qdot, axis=0) / np.diff(t)[:, None]).max() <= acceleration * (1 + 1e-3)
     # The shortest such move: one of the two limits is reached.
     assert np.abs(qdot).max() >= speed * 0.999 or np.abs(np.diff(qdot, axis=0) / np.diff(t)[:, None]).max() >= (
-        acceleration * 0.99)
+        acceleration * 0.99
+    )
     np.testing.assert_allclose(move.sample(move.duration + 1.0)[0], goal)
 
 
@@ -140,8 +141,7 @@ def test_state_message_quaternion_matches_the_geometry_convention() -> None:
     for _ in range(200):
         rotation = so3_exp(rng.uniform(-3.0, 3.0, 3))
         snapshot = RobotSnapshot(1, START, np.zeros(6), np.zeros(3), rotation, "idle", None)
-        np.testing.assert_allclose(state_message(snapshot).camera_quat_wxyz, matrix_to_quat_wxyz(rotation),
-                                   atol=1e-12)
+        np.testing.assert_allclose(state_message(snapshot).camera_quat_wxyz, matrix_to_quat_wxyz(rotation), atol=1e-12)
 
 
 def test_the_loop_measures_each_observation_to_the_cycle_applying_its_twist() -> None:
@@ -150,8 +150,9 @@ def test_the_loop_measures_each_observation_to_the_cycle_applying_its_twist() ->
     settings = LoopSettings()
     start = np.array(RobotBridgeSettings().start_joint_positions_rad)
     backend = SimBackend(SimBackendConfig(), tuple(start), settings.period_s)
-    loop = RobotLoop(backend, UR5eKinematics(), SafetyLimits(), settings, start, lambda _s: None,
-                     logging.getLogger("test"))
+    loop = RobotLoop(
+        backend, UR5eKinematics(), SafetyLimits(), settings, start, lambda _s: None, logging.getLogger("test")
+    )
     backend.connect()
     stop = threading.Event()
     runner = threading.Thread(target=loop.run, args=(stop,))

@@ -37,8 +37,15 @@ def test_sigterm_stops_the_service_with_speed_stop_and_exit_code_0(
     tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
 ) -> None:
     config = tmp_path / "bridge.toml"
-    config.write_text(tomli_w.dumps({"cell": "fake", "zenoh": {"mode": "client", "connect": [zenoh_endpoint]},
-                                     "backend": {"type": "ur_rtde", "host": "ur-fake"}}))
+    config.write_text(
+        tomli_w.dumps(
+            {
+                "cell": "fake",
+                "zenoh": {"mode": "client", "connect": [zenoh_endpoint]},
+                "backend": {"type": "ur_rtde", "host": "ur-fake"},
+            }
+        )
+    )
     calls_path = tmp_path / "calls.json"
     with script_process("-m", "fakes.ur_rtde", str(config), str(calls_path), cwd=TESTS) as process:
         bus = open_bus("fake")
@@ -48,8 +55,9 @@ def test_sigterm_stops_the_service_with_speed_stop_and_exit_code_0(
         publisher = bus.publisher(keys.TWIST.key("fake"))
 
         def moving_on_twists() -> bool:
-            publisher.put(CameraTwistCommand(stamp_ns=time.time_ns(), linear_m_s=(0.03, 0.0, 0.02),
-                                             angular_rad_s=(0.0, 0.0, 0.0)))
+            publisher.put(
+                CameraTwistCommand(stamp_ns=time.time_ns(), linear_m_s=(0.03, 0.0, 0.02), angular_rad_s=(0.0, 0.0, 0.0))
+            )
             return max(map(abs, states[-1].joint_velocities_rad_s)) > 0.0
 
         assert wait_for(moving_on_twists)
@@ -71,9 +79,16 @@ def test_a_read_only_service_publishes_would_be_velocities_and_never_opens_the_c
     tmp_path: Path, zenoh_endpoint: str, open_bus: Callable[[str], Bus]
 ) -> None:
     config = tmp_path / "bridge.toml"
-    config.write_text(tomli_w.dumps({"cell": "fake", "read_only": True,
-                                     "zenoh": {"mode": "client", "connect": [zenoh_endpoint]},
-                                     "backend": {"type": "ur_rtde", "host": "ur-fake"}}))
+    config.write_text(
+        tomli_w.dumps(
+            {
+                "cell": "fake",
+                "read_only": True,
+                "zenoh": {"mode": "client", "connect": [zenoh_endpoint]},
+                "backend": {"type": "ur_rtde", "host": "ur-fake"},
+            }
+        )
+    )
     calls_path = tmp_path / "calls.json"
     with script_process("-m", "fakes.ur_rtde", str(config), str(calls_path), cwd=TESTS) as process:
         bus = open_bus("fake")
@@ -83,17 +98,20 @@ def test_a_read_only_service_publishes_would_be_velocities_and_never_opens_the_c
         publisher = bus.publisher(keys.TWIST.key("fake"))
 
         def would_move() -> bool:
-            publisher.put(CameraTwistCommand(stamp_ns=time.time_ns(), linear_m_s=(0.03, 0.0, 0.02),
-                                             angular_rad_s=(0.0, 0.0, 0.0)))
+            publisher.put(
+                CameraTwistCommand(stamp_ns=time.time_ns(), linear_m_s=(0.03, 0.0, 0.02), angular_rad_s=(0.0, 0.0, 0.0))
+            )
             command = states[-1].commanded_joint_velocities_rad_s
             return command is not None and max(map(abs, command)) > 0.01
 
         assert wait_for(would_move)
         assert all(state.read_only for state in states)
-        assert all(state.joint_positions_rad == tuple(START) and not any(state.joint_velocities_rad_s)
-                   for state in states)
-        [reply] = bus.query(keys.ROBOT_COMMAND.key("fake"), CommandReply,
-                            RobotCommand(stamp_ns=time.time_ns(), action="move_to"))
+        assert all(
+            state.joint_positions_rad == tuple(START) and not any(state.joint_velocities_rad_s) for state in states
+        )
+        [reply] = bus.query(
+            keys.ROBOT_COMMAND.key("fake"), CommandReply, RobotCommand(stamp_ns=time.time_ns(), action="move_to")
+        )
         assert not reply.ok and "read_only" in reply.message
         [status] = bus.query(keys.STATUS.key("fake", service=SERVICE_NAME), ServiceStatus)
         assert status.details["read_only"] is True and status.settings["read_only"] is True

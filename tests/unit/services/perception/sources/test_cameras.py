@@ -248,8 +248,11 @@ def test_zed_without_reconnect_fails_at_the_timeout() -> None:
 def test_zed_open_failures_name_the_camera() -> None:
     sl = FakeZedSDK()
     sl.unplug()
-    with pytest.raises(SettingsError, match=r"perception\.source \(zed VGA@60, serial=None\): cannot open the "
-                                            r"camera: CAMERA NOT DETECTED"):
+    with pytest.raises(
+        SettingsError,
+        match=r"perception\.source \(zed VGA@60, serial=None\): cannot open the "
+        r"camera: CAMERA NOT DETECTED",
+    ):
         zed_source(sl).connect(SourceContext())
     sl.replug()
     with pytest.raises(SettingsError, match=r"serial=7\): cannot open the camera: CAMERA NOT DETECTED"):
@@ -295,8 +298,9 @@ def librealsense_projection(points: np.ndarray, i: rsfake.intrinsics) -> np.ndar
 
 
 def test_realsense_intrinsics_are_the_colour_camera_s() -> None:
-    rs = FakeRealSense(colour_model=rsfake.distortion.brown_conrady,
-                       colour_coeffs=(-0.0553, 0.0645, -0.0005, 0.0006, -0.0208))
+    rs = FakeRealSense(
+        colour_model=rsfake.distortion.brown_conrady, colour_coeffs=(-0.0553, 0.0645, -0.0005, 0.0006, -0.0208)
+    )
     source = realsense_source(rs, serial=rs.serial)
     source.connect(SourceContext())
     try:
@@ -304,8 +308,15 @@ def test_realsense_intrinsics_are_the_colour_camera_s() -> None:
     finally:
         source.disconnect()
     colour = rs.intrinsics_of(rsfake.stream.color, 640, 480)
-    expected = CameraIntrinsics(fx_px=colour.fx, fy_px=colour.fy, cx_px=colour.ppx, cy_px=colour.ppy, width_px=640,
-                                height_px=480, distortion_k1_k2_p1_p2_k3=tuple(colour.coeffs))
+    expected = CameraIntrinsics(
+        fx_px=colour.fx,
+        fy_px=colour.fy,
+        cx_px=colour.ppx,
+        cy_px=colour.ppy,
+        width_px=640,
+        height_px=480,
+        distortion_k1_k2_p1_p2_k3=tuple(colour.coeffs),
+    )
     assert source.intrinsics == expected and all(f.intrinsics == expected for f in frames)
     assert ("config.enable_device", (rs.serial,)) in rs.calls
     assert ("config.enable_stream", (rsfake.stream.color, 640, 480, rsfake.format.bgr8, 60)) in rs.calls
@@ -328,13 +339,15 @@ def test_realsense_inverse_brown_conrady_coefficients_are_kept_as_opencv_s() -> 
     # Rays through the whole image, projected by librealsense and by OpenCV with the source's intrinsics.
     colour = rs.intrinsics_of(rsfake.stream.color, 640, 480)
     u, v = np.meshgrid(np.linspace(0, 639, 17), np.linspace(0, 479, 13))
-    rays = np.stack([(u.ravel() - colour.ppx) / colour.fx, (v.ravel() - colour.ppy) / colour.fy,
-                     np.ones(u.size)], axis=1)
+    rays = np.stack(
+        [(u.ravel() - colour.ppx) / colour.fx, (v.ravel() - colour.ppy) / colour.fy, np.ones(u.size)], axis=1
+    )
     camera = np.array([[intrinsics.fx_px, 0, intrinsics.cx_px], [0, intrinsics.fy_px, intrinsics.cy_px], [0, 0, 1]])
     opencv, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), camera, np.array(coeffs))
     error = np.abs(opencv.reshape(-1, 2) - librealsense_projection(rays, colour)).max()
-    dropped = np.abs(rays[:, :2] * [colour.fx, colour.fy] + [colour.ppx, colour.ppy]
-                     - librealsense_projection(rays, colour)).max()
+    dropped = np.abs(
+        rays[:, :2] * [colour.fx, colour.fy] + [colour.ppx, colour.ppy] - librealsense_projection(rays, colour)
+    ).max()
     assert error < 0.05 and dropped > 2.0, (error, dropped)
 
 
@@ -375,16 +388,20 @@ def test_realsense_depth_is_aligned_to_the_colour_image_in_metres() -> None:
         assert not np.allclose(frame.depth_m, unaligned, atol=0.01, equal_nan=True)
     hole = np.zeros((2, 2), dtype=np.float32) * np.nan
     scene = rsfake.default_scene
-    rs2 = FakeRealSense(scene=lambda i, w, h: (scene(i, w, h)[0], np.pad(hole, ((0, h - 2), (0, w - 2)),
-                                                                          constant_values=0.8)))
+    rs2 = FakeRealSense(
+        scene=lambda i, w, h: (scene(i, w, h)[0], np.pad(hole, ((0, h - 2), (0, w - 2)), constant_values=0.8))
+    )
     source = realsense_source(rs2)
     source.connect(SourceContext())
     try:
         (frame,) = take(source, 1)
     finally:
         source.disconnect()
-    assert frame.depth_m is not None and np.isnan(frame.depth_m[:2, :2]).all() and frame.depth_m[5, 5] == \
-        pytest.approx(0.8)
+    assert (
+        frame.depth_m is not None
+        and np.isnan(frame.depth_m[:2, :2]).all()
+        and frame.depth_m[5, 5] == pytest.approx(0.8)
+    )
 
 
 @pytest.mark.parametrize("domain", ["global_time", "system_time", "hardware_clock"])
@@ -462,7 +479,9 @@ def test_realsense_without_reconnect_fails_at_the_first_timeout() -> None:
     try:
         take(source, 1)
         rs.unplug()
-        with pytest.raises(CameraReadError, match=r"delivered no frame for 0\.\d s; last error: Frame didn't arrive within 200$"):
+        with pytest.raises(
+            CameraReadError, match=r"delivered no frame for 0\.\d s; last error: Frame didn't arrive within 200$"
+        ):
             take(source, 100)
     finally:
         source.disconnect()
@@ -471,8 +490,11 @@ def test_realsense_without_reconnect_fails_at_the_first_timeout() -> None:
 
 def test_realsense_start_failures_name_the_camera() -> None:
     rs = FakeRealSense()
-    with pytest.raises(SettingsError, match=r"perception\.source \(realsense serial='999', 640x480@60\): cannot "
-                                            r"start the camera: No device connected"):
+    with pytest.raises(
+        SettingsError,
+        match=r"perception\.source \(realsense serial='999', 640x480@60\): cannot "
+        r"start the camera: No device connected",
+    ):
         realsense_source(rs, serial="999").connect(SourceContext())
     with pytest.raises(SettingsError, match="cannot start the camera: Couldn't resolve requests"):
         realsense_source(rs, width=1000).connect(SourceContext())
@@ -484,8 +506,9 @@ def test_realsense_start_failures_name_the_camera() -> None:
 def test_opencv_webcam_intrinsics_fitted_to_its_frames_and_a_stall_reported() -> None:
     pytest.importorskip("cv2")
     webcams = FakeWebcams({0: [(640, 480), (1280, 720)]}, fps=60)
-    source = OpenCVSource(OpenCVSourceConfig(device=0, width=1280, height=720, read_timeout_s=0.3),
-                          video_capture=webcams.VideoCapture)
+    source = OpenCVSource(
+        OpenCVSourceConfig(device=0, width=1280, height=720, read_timeout_s=0.3), video_capture=webcams.VideoCapture
+    )
     source.connect(SourceContext())
     try:
         frames = take(source, 3)
@@ -514,8 +537,9 @@ def laif(*argv: str) -> int:
     return main(["perception", "detect", *argv])
 
 
-@pytest.mark.parametrize("argv", [["--source", "kinect"], [], ["clip.mp4", "--source", "zed"],
-                                  ["--source", "zed", "--frames", "0"]])
+@pytest.mark.parametrize(
+    "argv", [["--source", "kinect"], [], ["clip.mp4", "--source", "zed"], ["--source", "zed", "--frames", "0"]]
+)
 def test_detect_arguments_are_checked(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as raised:
         laif(*argv)
@@ -547,28 +571,35 @@ def one_error_line(capsys: pytest.CaptureFixture[str]) -> str:
     return lines[0]
 
 
-def test_detect_reports_a_missing_camera_in_one_line_naming_it(monkeypatch: pytest.MonkeyPatch,
-                                                               capsys: pytest.CaptureFixture[str]) -> None:
+def test_detect_reports_a_missing_camera_in_one_line_naming_it(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     cv2 = pytest.importorskip("cv2")
     monkeypatch.setattr(cv2, "VideoCapture", FakeWebcams({0: [(640, 480)]}).VideoCapture)
     assert laif("--source", "opencv:7") == 1
-    assert one_error_line(capsys) == ("laif perception: error: --source opencv:7: setting perception.source.device "
-                                      "= 7: OpenCV cannot open the camera")
+    assert one_error_line(capsys) == (
+        "laif perception: error: --source opencv:7: setting perception.source.device = 7: OpenCV cannot open the camera"
+    )
     sl = FakeZedSDK()
     sl.install(monkeypatch)
     sl.unplug()
     assert laif("--source", "zed") == 1
-    assert one_error_line(capsys) == ("laif perception: error: --source zed: setting perception.source "
-                                      "(zed HD720@30, serial=None): cannot open the camera: CAMERA NOT DETECTED")
+    assert one_error_line(capsys) == (
+        "laif perception: error: --source zed: setting perception.source "
+        "(zed HD720@30, serial=None): cannot open the camera: CAMERA NOT DETECTED"
+    )
     FakeRealSense().install(monkeypatch)
     assert laif("--source", "realsense:999") == 1
-    assert one_error_line(capsys) == ("laif perception: error: --source realsense:999: setting perception.source "
-                                      "(realsense serial='999', 1280x720@30): cannot start the camera: "
-                                      "No device connected")
+    assert one_error_line(capsys) == (
+        "laif perception: error: --source realsense:999: setting perception.source "
+        "(realsense serial='999', 1280x720@30): cannot start the camera: "
+        "No device connected"
+    )
     monkeypatch.setitem(sys.modules, "pyzed.sl", None)  # no ZED SDK
     assert laif("--source", "zed:31234567") == 1
-    assert one_error_line(capsys).startswith("laif perception: error: --source zed:31234567: setting "
-                                             "perception.source.type = 'zed' needs pyzed")
+    assert one_error_line(capsys).startswith(
+        "laif perception: error: --source zed:31234567: setting perception.source.type = 'zed' needs pyzed"
+    )
 
 
 # With the hand model: the pipeline runs on the fakes' frames, a hand photo put into the camera's image.
@@ -577,7 +608,8 @@ MODELS = shared_path("LAIF_MODELS", "models")
 MEDIA = shared_path("LAIF_MEDIA", "media")
 needs_hand_model = pytest.mark.skipif(
     not ((MODELS / "hand_landmarker.task").is_file() and (MEDIA / "hand_thumb_up.jpg").is_file()),
-    reason=f"hand model or media missing under {MODELS} / {MEDIA}")
+    reason=f"hand model or media missing under {MODELS} / {MEDIA}",
+)
 
 
 def hand_scene(depth_m: float | None) -> Any:
@@ -590,7 +622,7 @@ def hand_scene(depth_m: float | None) -> Any:
         w, h = int(photo.shape[1] * scale), int(photo.shape[0] * scale)
         image = np.full((height, width, 3), 128, dtype=np.uint8)
         x0, y0 = (width - w) // 2, (height - h) // 2
-        image[y0:y0 + h, x0:x0 + w] = cv2.resize(photo, (w, h), interpolation=cv2.INTER_AREA)
+        image[y0 : y0 + h, x0 : x0 + w] = cv2.resize(photo, (w, h), interpolation=cv2.INTER_AREA)
         if depth_m is None:
             return image
         return image, np.full((height, width), depth_m, dtype=np.float32)
@@ -598,8 +630,9 @@ def hand_scene(depth_m: float | None) -> Any:
     return scene
 
 
-def run_detect(tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch,
-               *argv: str, settings: str = "") -> tuple[dict[str, Any], list[dict[str, Any]]]:
+def run_detect(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, *argv: str, settings: str = ""
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     pytest.importorskip("mediapipe")
     monkeypatch.setenv("LAIF_MODELS", str(MODELS))
     config = tmp_path / "perception.toml"
@@ -619,17 +652,31 @@ def assert_sees_the_hand(records: list[dict[str, Any]], intrinsics: CameraIntrin
         u, v = record["pixel_uv_px"]
         assert record["depth_m"] == pytest.approx(depth_m)
         assert record["point_camera_m"] == pytest.approx(
-            [(u - intrinsics.cx_px) / intrinsics.fx_px * depth_m, (v - intrinsics.cy_px) / intrinsics.fy_px * depth_m,
-             depth_m], abs=1e-6)
+            [
+                (u - intrinsics.cx_px) / intrinsics.fx_px * depth_m,
+                (v - intrinsics.cy_px) / intrinsics.fy_px * depth_m,
+                depth_m,
+            ],
+            abs=1e-6,
+        )
 
 
 @needs_hand_model
 def test_detect_on_a_zed_prints_its_intrinsics_then_the_fingertips(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     sl = FakeZedSDK(scene=hand_scene(0.6))
     sl.install(monkeypatch)
-    first, records = run_detect(tmp_path, capsys, monkeypatch, "--source", "zed:31234567", "--frames", "3",
-                                settings='[source]\ntype = "zed"\nresolution = "VGA"\nfps = 15\n')
+    first, records = run_detect(
+        tmp_path,
+        capsys,
+        monkeypatch,
+        "--source",
+        "zed:31234567",
+        "--frames",
+        "3",
+        settings='[source]\ntype = "zed"\nresolution = "VGA"\nfps = 15\n',
+    )
     fx, fy, cx, cy = sl.left_intrinsics(*VGA)
     intrinsics = CameraIntrinsics(fx_px=fx, fy_px=fy, cx_px=cx, cy_px=cy, width_px=VGA[0], height_px=VGA[1])
     assert first == {"source": "zed", "intrinsics": intrinsics.model_dump(mode="json")}
@@ -641,15 +688,31 @@ def test_detect_on_a_zed_prints_its_intrinsics_then_the_fingertips(
 
 @needs_hand_model
 def test_detect_on_a_realsense_prints_its_intrinsics_then_the_fingertips(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     coeffs = (-0.0553, 0.0645, -0.0005, 0.0006, -0.0208)
     rs = FakeRealSense(scene=hand_scene(0.55), colour_coeffs=coeffs)
     rs.install(monkeypatch)
-    first, records = run_detect(tmp_path, capsys, monkeypatch, "--source", "realsense", "--frames", "3",
-                                settings='[source]\ntype = "realsense"\nwidth = 640\nheight = 480\nfps = 15\n')
+    first, records = run_detect(
+        tmp_path,
+        capsys,
+        monkeypatch,
+        "--source",
+        "realsense",
+        "--frames",
+        "3",
+        settings='[source]\ntype = "realsense"\nwidth = 640\nheight = 480\nfps = 15\n',
+    )
     colour = rs.intrinsics_of(rsfake.stream.color, 640, 480)
-    intrinsics = CameraIntrinsics(fx_px=colour.fx, fy_px=colour.fy, cx_px=colour.ppx, cy_px=colour.ppy,
-                                  width_px=640, height_px=480, distortion_k1_k2_p1_p2_k3=coeffs)
+    intrinsics = CameraIntrinsics(
+        fx_px=colour.fx,
+        fy_px=colour.fy,
+        cx_px=colour.ppx,
+        cy_px=colour.ppy,
+        width_px=640,
+        height_px=480,
+        distortion_k1_k2_p1_p2_k3=coeffs,
+    )
     assert first == {"source": "realsense", "intrinsics": intrinsics.model_dump(mode="json")}
     assert_sees_the_hand(records, intrinsics, 0.55)
     assert ("align", (rsfake.stream.color,)) in rs.calls and rs.names()[-1] == "pipeline.stop"
@@ -657,7 +720,8 @@ def test_detect_on_a_realsense_prints_its_intrinsics_then_the_fingertips(
 
 @needs_hand_model
 def test_detect_on_a_webcam_prints_the_fitted_intrinsics_then_the_fingertips(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     cv2 = pytest.importorskip("cv2")
     webcams = FakeWebcams({0: [(640, 480)]}, fps=15, scene=hand_scene(None))
     monkeypatch.setattr(cv2, "VideoCapture", webcams.VideoCapture)
@@ -674,7 +738,8 @@ def test_detect_text_output_names_the_intrinsics() -> None:
     frame = Frame(1, None, None, ZED2_HD720, source_name="zed")
     assert format_intrinsics(intrinsics_record(frame)) == (
         "intrinsics (zed): 1280x720 px, fx 533.895 fy 534.070 cx 632.690 cy 379.632, distortion k1 k2 p1 p2 k3 "
-        "(-0.0489421, 0.0208547, 0.000261529, -0.000580449, -0.00836067)")
+        "(-0.0489421, 0.0208547, 0.000261529, -0.000580449, -0.00836067)"
+    )
 
 
 def test_fakes_refuse_what_the_sdks_refuse() -> None:

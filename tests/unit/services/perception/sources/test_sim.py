@@ -107,8 +107,16 @@ def test_the_same_human_is_the_path_exactly() -> None:
 
 def test_loop_timing_follows_each_repetitions_pace_and_start_delay() -> None:
     # Repetition 1 at the reference pace, then twice as fast after 0.5 s (no warp, offset or tremor).
-    human = HumanSettings(kind="variable", pace_min=2.0, pace_max=2.0, start_delay_min_s=0.5, start_delay_max_s=0.5,
-                          warp_fraction=0.0, spatial_m=0.0, tremor_m=0.0)
+    human = HumanSettings(
+        kind="variable",
+        pace_min=2.0,
+        pace_max=2.0,
+        start_delay_min_s=0.5,
+        start_delay_max_s=0.5,
+        warp_fraction=0.0,
+        spatial_m=0.0,
+        tremor_m=0.0,
+    )
     timing = HumanTiming(SimSourceConfig(path=PATH, trigger="loop", human=human, rest_s=1.0), PATH, started_ns=0)
     rep, t, p, _ = timing.at(1 * S)  # repetition 1: halfway
     assert rep == 1 and t == pytest.approx(1.0) and p == pytest.approx(PATH.position(np.array([1.0]))[0])
@@ -122,8 +130,16 @@ def test_loop_timing_follows_each_repetitions_pace_and_start_delay() -> None:
 
 
 def test_an_early_start_is_already_moving_at_the_start_signal() -> None:
-    human = HumanSettings(kind="variable", pace_min=1.0, pace_max=1.0, start_delay_min_s=-0.5,
-                          start_delay_max_s=-0.5, warp_fraction=0.0, spatial_m=0.0, tremor_m=0.0)
+    human = HumanSettings(
+        kind="variable",
+        pace_min=1.0,
+        pace_max=1.0,
+        start_delay_min_s=-0.5,
+        start_delay_max_s=-0.5,
+        warp_fraction=0.0,
+        spatial_m=0.0,
+        tremor_m=0.0,
+    )
     config = SimSourceConfig(path=PATH, human=human, rest_s=1.0)
     person = HumanTiming(config, PATH, started_ns=0).demonstrator(2)
     # On a repetition event: moving from the event on, 0.5 s into the motion.
@@ -177,10 +193,16 @@ def test_frames_show_the_human_and_the_camera_noise_stream_is_unchanged() -> Non
     camera noise draws from default_rng(seed) as before the human had its own stream."""
     position = DEFAULT_STARTS[0].pose(np.array(PIVOT_M))[0]
     human = VARIABLE.model_copy(update={"first_repetition_same": False})
-    exact = SimSourceConfig(path=PATH, seed=2, human=human, trigger="loop", rate_hz=500.0,
-                            noise=CameraNoise(sigma_u_px=0.0, sigma_v_px=0.0, sigma_depth_m=0.0),
-                            depth_hole_probability=0.0,
-                            static_camera={"position_m": tuple(position), "look_at_m": PIVOT_M})
+    exact = SimSourceConfig(
+        path=PATH,
+        seed=2,
+        human=human,
+        trigger="loop",
+        rate_hz=500.0,
+        noise=CameraNoise(sigma_u_px=0.0, sigma_v_px=0.0, sigma_depth_m=0.0),
+        depth_hole_probability=0.0,
+        static_camera={"position_m": tuple(position), "look_at_m": PIVOT_M},
+    )
     source = SimSource(exact)
     source.connect(SourceContext())
     published: list = []
@@ -199,9 +221,17 @@ def test_frames_show_the_human_and_the_camera_noise_stream_is_unchanged() -> Non
         expected = person.position(np.array([(frame.stamp_ns - start_ns) * 1e-9]))[0]
         np.testing.assert_allclose(truth.position_m, expected, rtol=0, atol=1e-12)
         assert truth.reference_time_s == pytest.approx(
-            person.reference_time(np.array([(frame.stamp_ns - start_ns) * 1e-9]))[0], abs=1e-12)
-        view = view_fingertip(expected, position, look_at_rotation(position, PIVOT_M), source.intrinsics, exact.noise,
-                              np.random.default_rng(0), depth_hole_probability=0.0)
+            person.reference_time(np.array([(frame.stamp_ns - start_ns) * 1e-9]))[0], abs=1e-12
+        )
+        view = view_fingertip(
+            expected,
+            position,
+            look_at_rotation(position, PIVOT_M),
+            source.intrinsics,
+            exact.noise,
+            np.random.default_rng(0),
+            depth_hole_probability=0.0,
+        )
         assert view.pixel is not None and frame.simulated is not None
         assert frame.simulated.pixel_uv_px == pytest.approx(tuple(view.pixel), abs=1e-9)
         assert frame.simulated.depth_m == pytest.approx(view.depth_m, abs=1e-12)

@@ -45,14 +45,27 @@ RECEIVE_CALLS = {"open_receive", "receive.reconnect", "receive.disconnect"}
 class RunningLoop:
     """A robot loop on the fake robot, run in a thread."""
 
-    def __init__(self, robot: FakeUR, read_only: bool = False, settings: LoopSettings = LOOP,
-                 before_start: Callable[[RobotLoop], None] = lambda _loop: None) -> None:
+    def __init__(
+        self,
+        robot: FakeUR,
+        read_only: bool = False,
+        settings: LoopSettings = LOOP,
+        before_start: Callable[[RobotLoop], None] = lambda _loop: None,
+    ) -> None:
         self.robot = robot
         self.snapshots: list[RobotSnapshot] = []
         self.backend = fake_backend(robot, read_only)
         self.backend.connect()
-        self.loop = RobotLoop(self.backend, UR5eKinematics(), LIMITS, settings, START, self.snapshots.append,
-                              logging.getLogger("test.robot-loop"), read_only=read_only)
+        self.loop = RobotLoop(
+            self.backend,
+            UR5eKinematics(),
+            LIMITS,
+            settings,
+            START,
+            self.snapshots.append,
+            logging.getLogger("test.robot-loop"),
+            read_only=read_only,
+        )
         before_start(self.loop)
         self.stop = threading.Event()
         self.error: BaseException | None = None
@@ -93,7 +106,6 @@ def running_loop(robot: FakeUR, **options: Any) -> Iterator[RunningLoop]:
             running.finish()
 
 
-
 def speed_commands(calls: list[tuple[str, tuple[Any, ...]]]) -> list[np.ndarray]:
     return [np.array(args[0]) for name, args in calls if name == "speedJ"]
 
@@ -108,8 +120,10 @@ def test_speedj_follows_the_twist_within_the_limits_and_shutdown_ends_with_speed
     with running_loop(robot) as running:
         running.stream(TWIST, 0.4)
         running.finish()
-    assert robot.calls[:2] == [("open_receive", ("ur-fake", 1.0 / PERIOD_S)),
-                               ("open_control", ("ur-fake", 1.0 / PERIOD_S))]
+    assert robot.calls[:2] == [
+        ("open_receive", ("ur-fake", 1.0 / PERIOD_S)),
+        ("open_control", ("ur-fake", 1.0 / PERIOD_S)),
+    ]
     assert ("setWatchdog", (10.0,)) in robot.calls
     speeds = [(args[0], args[1], args[2]) for name, args in robot.calls if name == "speedJ"]
     assert len(speeds) > 100
@@ -119,7 +133,8 @@ def test_speedj_follows_the_twist_within_the_limits_and_shutdown_ends_with_speed
         assert np.abs(qd).max() <= LIMITS.joint_speed_rad_s
         # Away from every limit the loop itself bounds the acceleration.
         assert np.abs(np.subtract(qd, previous)).max() <= LIMITS.joint_acceleration_rad_s2 * PERIOD_S * (
-            1 + ACCELERATION_TOLERANCE)
+            1 + ACCELERATION_TOLERANCE
+        )
         previous = np.array(qd)
     assert max(np.abs(qd).max() for qd, _, _ in speeds) > 0.01
     # Every cycle is paced by the robot and kicks its watchdog.
@@ -198,7 +213,7 @@ def test_a_protective_stop_issues_speed_stop_and_holds_until_cleared_and_resumed
         running.stream(TWIST, 0.2)
         after = [name for name, _ in robot.calls[triggered:]]
         assert "speedStop" in after
-        assert "speedJ" not in after[after.index("speedStop"):]
+        assert "speedJ" not in after[after.index("speedStop") :]
         assert running.snapshots[-1].safety_stop == "PROTECTIVE_STOP"
         ok, message = running.command("resume")
         assert not ok and "safety stop" in message
@@ -218,7 +233,9 @@ def test_move_to_runs_movej_on_the_robot_and_stop_cancels_it_with_stopj() -> Non
         ok, message = running.command("move_to", joint_positions_rad=target, speed_scale=0.5)
         assert ok, message
         assert robot.motion_calls()[-1] == (
-            "moveJ", (list(target), 0.5 * LIMITS.joint_speed_rad_s, 0.5 * LIMITS.joint_acceleration_rad_s2, True))
+            "moveJ",
+            (list(target), 0.5 * LIMITS.joint_speed_rad_s, 0.5 * LIMITS.joint_acceleration_rad_s2, True),
+        )
         assert running.loop.mode == "moving"
         assert wait_for(lambda: running.loop.mode == "idle")
         assert wait_for(lambda: np.allclose(running.snapshots[-1].q, target))
