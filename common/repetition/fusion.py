@@ -265,10 +265,10 @@ class RepetitionFusion:
             x1, Q = np.empty((ticks.size, 3)), self.prior.covariance(ticks)  # x1 below: it may hold the last point
         else:
             x1, Q = model_at_phase(
-                self.prior.x1,
+                self.prior.x1,  # type: ignore[arg-type]
                 self.prior.Q,
                 phases[:, 0],
-                phases[:, 1],  # type: ignore[arg-type]
+                phases[:, 1],
                 tick_s,
             )
         cameras = sorted(self._observations)
@@ -326,9 +326,9 @@ class RepetitionFusion:
         for observation in due:
             t_s = self._time_s(observation)
             at = model_at_phase(
-                self.prior.x1,
+                self.prior.x1,  # type: ignore[arg-type]
                 self.prior.Q,
-                np.array([self._phase.phase_at(t_s)]),  # type: ignore[arg-type]
+                np.array([self._phase.phase_at(t_s)]),
                 np.zeros(1),
                 self.settings.model.tick_s,
             )[0][0]

@@ -111,9 +111,9 @@ def jog(
             state = client.latest_state()
             moving = now < until and state is not None
             linear, angular = (
-                world_twist(*twist, np.array(state.camera_quat_wxyz))
+                world_twist(*twist, np.array(state.camera_quat_wxyz))  # type: ignore[union-attr]
                 if moving
-                else (  # type: ignore[union-attr]
+                else (
                     np.zeros(3),
                     np.zeros(3),
                 )
@@ -123,9 +123,9 @@ def jog(
                     stamp_ns=time.time_ns(),
                     frame_id="base",
                     linear_m_s=tuple(linear.tolist()),  # type: ignore[arg-type]
-                    angular_rad_s=tuple(angular.tolist()),
+                    angular_rad_s=tuple(angular.tolist()),  # type: ignore[arg-type]
                 )
-            )  # type: ignore[arg-type]
+            )
             where = (
                 "no robot state"
                 if state is None

@@ -664,8 +664,8 @@ class FusionService(Service[FusionSettings]):
                 stamp_ns=stamp_ns,
                 skill=self.settings.skill,
                 repetition=repetition,
-                event=event,
-                reason=reason,  # type: ignore[arg-type]
+                event=event,  # type: ignore[arg-type]
+                reason=reason,
                 stats=None if record is None else record.stats,
                 progress=progress,
             )
