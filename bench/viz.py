@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from laif.common import keys
 from laif.bench.pipeline import cpu_seconds
+from laif.common import keys
 from laif.common.bus import free_loopback_port
 from laif.demo.analysis import repetition_row
 from laif.demo.run import DemoOptions, demo_plan, pipeline, run_repetition
@@ -47,7 +47,6 @@ EXPERIMENT = "no_occlusion"
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 MESSAGE_DATA = 0x01
 ROWS = ("mean_det_P", "rms_error_m", "live_rms_error_m")
-
 
 
 class FoxgloveClient:
@@ -103,8 +102,14 @@ class FoxgloveClient:
 
 def run_demo(folder: Path, view: bool, reps: int, duration_s: float) -> dict[str, Any]:
     """One experiment; with ``view``: laif viz, a client and the recorder's live scene."""
-    options = DemoOptions(out=folder, reps=reps, experiments=(EXPERIMENT,), path_duration_s=duration_s,
-                          record_scene=view, viz_port=free_loopback_port() if view else None)
+    options = DemoOptions(
+        out=folder,
+        reps=reps,
+        experiments=(EXPERIMENT,),
+        path_duration_s=duration_s,
+        record_scene=view,
+        viz_port=free_loopback_port() if view else None,
+    )
     rows, cpu_s, wall_s = [], 0.0, 0.0
     client = None
     with pipeline(EXPERIMENT, options, lambda _m: None) as (launcher, operator, recorder):

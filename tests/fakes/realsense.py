@@ -56,21 +56,21 @@ default_scene: Scene = moving_square
 """The default scene: a moving square (holes come from the depth sensor's parallax)."""
 
 
-class stream(enum.Enum):  # noqa: N801 - the SDK's names
+class stream(enum.Enum):  # the SDK's names
     any = 0
     depth = 1
     color = 2
     infrared = 3
 
 
-class format(enum.Enum):  # noqa: N801, A001
+class format(enum.Enum):  # the SDK's name (as rs.format)
     any = 0
     z16 = 1
     rgb8 = 5
     bgr8 = 6
 
 
-class distortion(enum.Enum):  # noqa: N801
+class distortion(enum.Enum):
     none = 0
     modified_brown_conrady = 1
     inverse_brown_conrady = 2
@@ -79,28 +79,39 @@ class distortion(enum.Enum):  # noqa: N801
     kannala_brandt4 = 5
 
 
-class timestamp_domain(enum.Enum):  # noqa: N801
+class timestamp_domain(enum.Enum):
     hardware_clock = 0
     system_time = 1
     global_time = 2
 
 
-class camera_info(enum.Enum):  # noqa: N801
+class camera_info(enum.Enum):
     name = 0
     serial_number = 1
     firmware_version = 3
 
 
-class intrinsics:  # noqa: N801
-    def __init__(self, width: int, height: int, fx: float, fy: float, ppx: float, ppy: float,
-                 model: distortion = distortion.none, coeffs: Sequence[float] = (0.0,) * 5) -> None:
+class intrinsics:
+    def __init__(
+        self,
+        width: int,
+        height: int,
+        fx: float,
+        fy: float,
+        ppx: float,
+        ppy: float,
+        model: distortion = distortion.none,
+        coeffs: Sequence[float] = (0.0,) * 5,
+    ) -> None:
         self.width, self.height, self.fx, self.fy, self.ppx, self.ppy = width, height, fx, fy, ppx, ppy
         self.model = model
         self.coeffs = [float(c) for c in coeffs]
 
     def __repr__(self) -> str:
-        return (f"[ {self.width}x{self.height}  p[{self.ppx} {self.ppy}]  f[{self.fx} {self.fy}]  {self.model.name}  "
-                f"{self.coeffs} ]")
+        return (
+            f"[ {self.width}x{self.height}  p[{self.ppx} {self.ppy}]  f[{self.fx} {self.fy}]  {self.model.name}  "
+            f"{self.coeffs} ]"
+        )
 
 
 def _scaled(calibration: tuple[float, float, float, float], width: int, height: int) -> tuple[float, ...]:
@@ -112,7 +123,7 @@ def _scaled(calibration: tuple[float, float, float, float], width: int, height: 
     return fx * s, fy * s, (cx + 0.5) * s - 0.5 - crop, (cy + 0.5) * s - 0.5
 
 
-class frame:  # noqa: N801
+class frame:
     def __init__(self, sdk: FakeRealSense, kind: stream, data: NDArray[Any], number: int, stamp_ms: float) -> None:
         self._sdk, self._kind, self._data, self._number, self._stamp_ms = sdk, kind, data, number, stamp_ms
 
@@ -149,9 +160,16 @@ class frame:  # noqa: N801
         return int(self._data.shape[0])
 
 
-class composite_frame(frame):  # noqa: N801
-    def __init__(self, sdk: FakeRealSense, colour: frame | None, depth: frame | None, number: int,
-                 stamp_ms: float, aligned: bool = False) -> None:
+class composite_frame(frame):
+    def __init__(
+        self,
+        sdk: FakeRealSense,
+        colour: frame | None,
+        depth: frame | None,
+        number: int,
+        stamp_ms: float,
+        aligned: bool = False,
+    ) -> None:
         super().__init__(sdk, stream.any, np.zeros(0), number, stamp_ms)
         self._colour, self._depth = colour, depth
         #: True for the output of align(stream.color) (the test's view; not in pyrealsense2).
@@ -167,7 +185,7 @@ class composite_frame(frame):  # noqa: N801
         return int(self._colour is not None) + int(self._depth is not None)
 
 
-class video_stream_profile:  # noqa: N801
+class video_stream_profile:
     def __init__(self, kind: stream, fmt: format, fps: int, value: intrinsics) -> None:
         self._kind, self._format, self._fps, self._intrinsics = kind, fmt, fps, value
 
@@ -193,7 +211,7 @@ class video_stream_profile:  # noqa: N801
         return self._intrinsics.height
 
 
-class depth_sensor:  # noqa: N801
+class depth_sensor:
     def __init__(self, sdk: FakeRealSense) -> None:
         self._sdk = sdk
 
@@ -202,7 +220,7 @@ class depth_sensor:  # noqa: N801
         return self._sdk.depth_scale
 
 
-class device:  # noqa: N801
+class device:
     def __init__(self, sdk: FakeRealSense) -> None:
         self._sdk = sdk
 
@@ -210,11 +228,14 @@ class device:  # noqa: N801
         return depth_sensor(self._sdk)
 
     def get_info(self, info: camera_info) -> str:
-        return {camera_info.name: "Intel RealSense D435 (fake)", camera_info.serial_number: self._sdk.serial,
-                camera_info.firmware_version: "5.16.0.1"}[info]
+        return {
+            camera_info.name: "Intel RealSense D435 (fake)",
+            camera_info.serial_number: self._sdk.serial,
+            camera_info.firmware_version: "5.16.0.1",
+        }[info]
 
 
-class pipeline_profile:  # noqa: N801
+class pipeline_profile:
     def __init__(self, sdk: FakeRealSense, streams: dict[stream, video_stream_profile]) -> None:
         self._sdk, self._streams = sdk, streams
 
@@ -231,7 +252,7 @@ class pipeline_profile:  # noqa: N801
         return list(self._streams.values())
 
 
-class config:  # noqa: N801
+class config:
     def __init__(self, sdk: FakeRealSense) -> None:
         self._sdk = sdk
         self.serial: str | None = None
@@ -246,7 +267,7 @@ class config:  # noqa: N801
         self.streams[kind] = (width, height, fmt, fps)
 
 
-class align:  # noqa: N801
+class align:
     def __init__(self, sdk: FakeRealSense, align_to: stream) -> None:
         sdk.record("align", align_to)
         self._sdk, self._to = sdk, align_to
@@ -264,7 +285,7 @@ class align:  # noqa: N801
         return composite_frame(sdk, colour, depth, number, frames.get_timestamp(), aligned=True)
 
 
-class pipeline:  # noqa: N801
+class pipeline:
     def __init__(self, sdk: FakeRealSense, *args: Any) -> None:
         sdk.record("pipeline")
         self._sdk = sdk
@@ -277,8 +298,11 @@ class pipeline:  # noqa: N801
         sdk.record("pipeline.start")
         if self._started is not None:
             raise RuntimeError("start() cannot be called before stop()")
-        requested = dict(cfg.streams) if cfg is not None else {
-            stream.color: (1280, 720, format.bgr8, 30), stream.depth: (1280, 720, format.z16, 30)}
+        requested = (
+            dict(cfg.streams)
+            if cfg is not None
+            else {stream.color: (1280, 720, format.bgr8, 30), stream.depth: (1280, 720, format.z16, 30)}
+        )
         with sdk.lock:
             if not sdk.plugged or (cfg is not None and cfg.serial not in (None, sdk.serial)):
                 raise RuntimeError("No device connected")
@@ -290,8 +314,10 @@ class pipeline:  # noqa: N801
             self._generation = sdk.generation
             self._last_index = -1
             sdk.starts += 1
-        profiles = {kind: video_stream_profile(kind, fmt, fps, sdk.intrinsics_of(kind, width, height))
-                    for kind, (width, height, fmt, fps) in requested.items()}
+        profiles = {
+            kind: video_stream_profile(kind, fmt, fps, sdk.intrinsics_of(kind, width, height))
+            for kind, (width, height, fmt, fps) in requested.items()
+        }
         return pipeline_profile(sdk, profiles)
 
     def stop(self) -> None:
@@ -348,13 +374,21 @@ class FakeRealSense(types.ModuleType, ScriptedCamera):
     frame = frame
     composite_frame = composite_frame
 
-    def __init__(self, scene: Scene = default_scene, serial: str = "013422060123", depth_scale: float = 0.001,
-                 domain: timestamp_domain = timestamp_domain.global_time, latency_s: float = 0.03,
-                 t0_ns: int | None = None, boot_ns: int | None = None, parallax_px: int = 24,
-                 colour_model: distortion = distortion.inverse_brown_conrady,
-                 colour_coeffs: Sequence[float] = (0.0,) * 5,
-                 colour_1280: tuple[float, float, float, float] = COLOUR_1280,
-                 max_timeout_sleep_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        scene: Scene = default_scene,
+        serial: str = "013422060123",
+        depth_scale: float = 0.001,
+        domain: timestamp_domain = timestamp_domain.global_time,
+        latency_s: float = 0.03,
+        t0_ns: int | None = None,
+        boot_ns: int | None = None,
+        parallax_px: int = 24,
+        colour_model: distortion = distortion.inverse_brown_conrady,
+        colour_coeffs: Sequence[float] = (0.0,) * 5,
+        colour_1280: tuple[float, float, float, float] = COLOUR_1280,
+        max_timeout_sleep_s: float = 10.0,
+    ) -> None:
         super().__init__("pyrealsense2", "fake pyrealsense2 (tests/fakes/realsense.py)")
         ScriptedCamera.__init__(self, scene)
         self.serial = serial
@@ -392,8 +426,9 @@ class FakeRealSense(types.ModuleType, ScriptedCamera):
 
     def intrinsics_of(self, kind: stream, width: int, height: int) -> intrinsics:
         if kind is stream.color:
-            return intrinsics(width, height, *_scaled(self.colour_1280, width, height), self.colour_model,
-                              self.colour_coeffs)
+            return intrinsics(
+                width, height, *_scaled(self.colour_1280, width, height), self.colour_model, self.colour_coeffs
+            )
         return intrinsics(width, height, *_scaled(DEPTH_1280, width, height), distortion.brown_conrady)
 
     def stamp_ms(self, capture_ns: int, arrival_ns: int) -> float:

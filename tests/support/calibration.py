@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from laif.calibration import transforms as tf  # noqa: E402
-from laif.calibration.board import BoardSettings  # noqa: E402
-from laif.calibration.pairs import record_pairs  # noqa: E402
-from laif.calibration.plan import PlanSettings, flange_pose, plan  # noqa: E402
-from laif.calibration.render import Renderer  # noqa: E402
-from laif.calibration.synthetic import TRUE_HAND_EYE, board_on_table  # noqa: E402
-from laif.common.reference import REFERENCE_STARTS, ZED2_HD720  # noqa: E402
-from laif.services.robot_bridge.kinematics import UR5eKinematics, default_hand_eye  # noqa: E402
+from laif.calibration import transforms as tf
+from laif.calibration.board import BoardSettings
+from laif.calibration.pairs import record_pairs
+from laif.calibration.plan import PlanSettings, flange_pose, plan
+from laif.calibration.render import Renderer
+from laif.calibration.synthetic import TRUE_HAND_EYE, board_on_table
+from laif.common.reference import REFERENCE_STARTS, ZED2_HD720
+from laif.services.robot_bridge.kinematics import UR5eKinematics, default_hand_eye
 
 BOARD = BoardSettings()
 NOMINAL = default_hand_eye().homogeneous
@@ -55,8 +55,16 @@ def recorded(renderer: Renderer, tmp_path_factory: pytest.TempPathFactory) -> tu
     cell = FakeCell(renderer, board_on_table(BOARD, settings.board_centre_m))
     planned = plan(settings, REFERENCE_STARTS[0], NOMINAL)
     joints = [pose.joints_rad for pose in planned.poses]
-    path = record_pairs(joints, cell.move, cell.read_joints, cell.capture, tmp_path_factory.mktemp("pairs"),
-                        BOARD, ZED2_HD720, settle_s=0.0)
+    path = record_pairs(
+        joints,
+        cell.move,
+        cell.read_joints,
+        cell.capture,
+        tmp_path_factory.mktemp("pairs"),
+        BOARD,
+        ZED2_HD720,
+        settle_s=0.0,
+    )
     return path, cell, joints
 
 

@@ -16,4 +16,6 @@ def test_every_package_of_the_tree_is_listed_for_the_wheel() -> None:
             continue
         for init in (REPO / folder).rglob("__init__.py"):
             package = ".".join([name, *init.parent.relative_to(REPO / folder).parts])
-            assert package in listed, f"{package} ({init.parent.relative_to(REPO)}) is not in [tool.setuptools] packages"
+            assert package in listed, (
+                f"{package} ({init.parent.relative_to(REPO)}) is not in [tool.setuptools] packages"
+            )

@@ -11,9 +11,9 @@ import pytest
 from laif.client.operator import FUSION, ROBOT_BRIDGE, OperatorClient, OperatorError
 from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings
+from laif.common.reference import REFERENCE_STARTS
 from laif.services.fusion.service import FusionService
 from laif.services.fusion.settings import FusionSettings
-from laif.common.reference import REFERENCE_STARTS
 from laif.services.robot_bridge.config import RobotBridgeSettings
 from laif.services.robot_bridge.service import RobotBridgeService
 from support.services import ServiceThread
@@ -24,13 +24,21 @@ SKILL = "curve"
 
 
 @pytest.fixture()
-def operator(tmp_path: Path, client_settings: ZenohSettings,
-             open_bus: Callable[[str], Bus]) -> Iterator[OperatorClient]:
+def operator(
+    tmp_path: Path, client_settings: ZenohSettings, open_bus: Callable[[str], Bus]
+) -> Iterator[OperatorClient]:
     """A client of a running robot bridge and fusion service, both ready."""
-    fusion = FusionSettings(cell=CELL, skill=SKILL, store_dir=tmp_path / "models", zenoh=client_settings,
-                            end={"max_duration_s": 30.0, "hand_lost_s": 0.0, "at_model_duration": False, "on_data": False})
-    with ServiceThread(RobotBridgeService, RobotBridgeSettings(cell=CELL, zenoh=client_settings)), \
-            ServiceThread(FusionService, fusion):
+    fusion = FusionSettings(
+        cell=CELL,
+        skill=SKILL,
+        store_dir=tmp_path / "models",
+        zenoh=client_settings,
+        end={"max_duration_s": 30.0, "hand_lost_s": 0.0, "at_model_duration": False, "on_data": False},
+    )
+    with (
+        ServiceThread(RobotBridgeService, RobotBridgeSettings(cell=CELL, zenoh=client_settings)),
+        ServiceThread(FusionService, fusion),
+    ):
         client = OperatorClient(open_bus(CELL), SKILL)
         assert wait_for(lambda: {FUSION, ROBOT_BRIDGE} <= client.alive(), 30.0), client.alive()
         yield client

@@ -8,7 +8,6 @@ import jsonschema
 import numpy as np
 import pytest
 
-from laif.common.samples import sample_messages
 from laif.common.errors import InvalidMessage
 from laif.common.keys import TOPICS, cell_of, topic_for_key
 from laif.common.messages import (
@@ -22,6 +21,7 @@ from laif.common.messages import (
     RobotState,
     is_symmetric_positive_definite_3x3,
 )
+from laif.common.samples import sample_messages
 
 SAMPLES = sample_messages(covariance_ticks=5)
 
@@ -157,8 +157,9 @@ def test_speed_scale_and_twist_norms_are_bounded() -> None:
         CameraTwistCommand.from_fields(stamp_ns=1, linear_m_s=(0.8, 0.8, 0.0), angular_rad_s=(0.0, 0.0, 0.0))
     with pytest.raises(InvalidMessage, match="angular_rad_s"):
         CameraTwistCommand.from_fields(stamp_ns=1, linear_m_s=(0.0, 0.0, 0.0), angular_rad_s=(0.0, 0.0, -3.2))
-    fastest = CameraTwistCommand.from_fields(stamp_ns=1, linear_m_s=(MAX_TWIST_LINEAR_M_S, 0.0, 0.0),
-                                             angular_rad_s=(0.0, MAX_TWIST_ANGULAR_RAD_S, 0.0))
+    fastest = CameraTwistCommand.from_fields(
+        stamp_ns=1, linear_m_s=(MAX_TWIST_LINEAR_M_S, 0.0, 0.0), angular_rad_s=(0.0, MAX_TWIST_ANGULAR_RAD_S, 0.0)
+    )
     assert CameraTwistCommand.decode(fastest.encode()) == fastest
 
 

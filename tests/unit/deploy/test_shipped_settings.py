@@ -31,11 +31,12 @@ from pydantic import BaseModel
 from pydantic_core import PydanticUndefined, to_jsonable_python
 
 from laif.common.service import ServiceSettings, load_settings
+from laif.deployment.hostmap import load_host_map
 from laif.services.fusion.settings import FusionSettings
 from laif.services.perception.settings import PerceptionSettings
-from laif.services.robot_bridge.config import SERVICE_NAME as ROBOT_BRIDGE, RobotBridgeSettings
+from laif.services.robot_bridge.config import SERVICE_NAME as ROBOT_BRIDGE
+from laif.services.robot_bridge.config import RobotBridgeSettings
 from laif.services.viewpoint.service import ViewpointServiceSettings
-from laif.deployment.hostmap import load_host_map
 from laif.viz.service import VizSettings
 
 DEPLOY = Path(__file__).resolve().parents[3] / "deploy"
@@ -110,7 +111,7 @@ def _departures(data: dict[str, Any], loaded: BaseModel, path: Path_ = ()) -> It
         if isinstance(current, BaseModel):
             yield from _departures(value, current, (*path, key))
         elif isinstance(current, list) and current and all(isinstance(item, BaseModel) for item in current):
-            for index, (item, model) in enumerate(zip(value, current)):
+            for index, (item, model) in enumerate(zip(value, current, strict=True)):
                 yield from _departures(item, model, (*path, key, index))
         else:
             info = type(loaded).model_fields[name]
@@ -127,12 +128,16 @@ def test_every_toml_file_under_deploy_is_a_settings_file_or_a_host_map() -> None
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda path: str(path.relative_to(DEPLOY)))
 def test_a_shipped_file_validates_and_comments_every_value_that_is_not_the_default(
-        path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     loaded = _load(path, monkeypatch)
     text = path.read_text(encoding="utf-8")
     lines = _lines(text)
-    silent = [f"{'.'.join(map(str, where))} = {value!r} (default {default!r}), line {lines[where] + 1}"
-              for where, value, default in _departures(tomllib.loads(text), loaded)
-              if not _commented(text.splitlines(), lines[where])]
-    assert not silent, f"{path.relative_to(DEPLOY)}: values other than the default without a comment saying why:\n" \
-                       + "\n".join(silent)
+    silent = [
+        f"{'.'.join(map(str, where))} = {value!r} (default {default!r}), line {lines[where] + 1}"
+        for where, value, default in _departures(tomllib.loads(text), loaded)
+        if not _commented(text.splitlines(), lines[where])
+    ]
+    assert not silent, (
+        f"{path.relative_to(DEPLOY)}: values other than the default without a comment saying why:\n" + "\n".join(silent)
+    )

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from laif.calibration.images import write_image  # noqa: E402
-from laif.calibration.render import Renderer, intrinsics_views  # noqa: E402
-from laif.common.reference import ZED2_HD720  # noqa: E402
+from laif.calibration.images import write_image
+from laif.calibration.render import Renderer, intrinsics_views
+from laif.common.reference import ZED2_HD720
 from support.calibration import BOARD
 
 
@@ -30,8 +30,13 @@ def test_a_damaged_image_is_one_line_that_names_the_file(intrinsics_folder: Path
     shutil.copytree(intrinsics_folder, images)
     damaged = images / "view_03.png"
     damaged.write_bytes(damaged.read_bytes()[:200])
-    result = subprocess.run([sys.executable, "-m", "laif", "calibrate", "intrinsics", "--images", str(images)],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-m", "laif", "calibrate", "intrinsics", "--images", str(images)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert result.returncode == 1 and result.stdout == ""
     assert result.stderr.count("\n") == 1 and str(damaged) in result.stderr, result.stderr
     assert result.stderr.startswith("laif calibrate: error: image ") and "damaged" in result.stderr
