@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.stats import multivariate_normal
 
@@ -111,6 +111,7 @@ def random_spd(rng: np.random.Generator, scale: float) -> np.ndarray:
     scale=st.floats(1e-3, 1.0),
     weight=st.sampled_from([1.0, 0.1, 0.0]),
 )
+@example(seed=3374817, rank=2, scale=1.0, weight=0.1)  # d^T L d = 707 for a likelihood of -1.3
 def test_the_likelihood_is_the_information_form_for_any_model_and_observation(
     seed: int, rank: int, scale: float, weight: float
 ) -> None:
@@ -127,13 +128,17 @@ def test_the_likelihood_is_the_information_form_for_any_model_and_observation(
     basis = np.linalg.qr(rng.normal(size=(3, 3)))[0][:, :rank]
     information = basis @ np.diag(rng.uniform(1.0, 1e4, size=rank)) @ basis.T
     point = rng.normal(scale=0.1, size=3)
-    expected = []
+    expected, quadratic = [], []
     for c in range(model.phase_s.size):
         a = np.eye(3) + information @ model.covariance_m2[c]
         d = point - model.mean_m[c]
         expected.append(-0.5 * d @ np.linalg.solve(a, information @ d) - 0.5 * weight * np.linalg.slogdet(a)[1])
-    # 1e-7: the lemma's d^T L d - (L d)^T M^-1 (L d) cancels a few digits when L is 1e4 and Q' is 1e-6.
-    np.testing.assert_allclose(log_likelihood(model, point, information), expected, rtol=1e-7, atol=1e-7)
+        quadratic.append(d @ information @ d)
+    # The lemma's d^T L d - (L d)^T M^-1 (L d) cancels digits of d^T L d (up to about 1e3 here, for a likelihood
+    # of order 1): the error is bounded relative to that term, not to the result.
+    np.testing.assert_allclose(
+        log_likelihood(model, point, information), expected, rtol=1e-7, atol=1e-8 * max(1.0, max(quadratic))
+    )
 
 
 def test_an_observation_without_depth_says_nothing_along_its_ray() -> None:
