@@ -2,11 +2,12 @@
 
 When an observation arrives it computes, from it, the newest camera pose and
 the running repetition's Q, the camera twist that descends det P (or log det P)
-and publishes it at once (the bridge applies it at its next cycle). At every
-robot state it publishes that twist again, so that the bridge's watchdog sees
-a fresh command, or a zero twist when it is stale: outside a repetition, or
-when the observation or the state is too old. In passive mode it publishes
-nothing.
+and publishes it at once (the bridge applies it at its next cycle). Every robot
+state computes it again from the newest inputs: the camera pose and fusion's
+estimate move between observations (behind an occluder, for seconds), so a twist
+kept from the last observation would steer on stale ones. Outside a repetition,
+or when the observation or the state is too old, the twist is zero. In passive
+mode it publishes nothing.
 
 How it steers (Q at the estimated phase, observations without depth) is
 :mod:`laif.common.steering`, which the offline study runs too. The status
@@ -119,8 +120,6 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         self.estimate: FusionEstimate | None = None  # fusion's newest estimate of this skill (any repetition)
         self.last_q_source: QSource | None = None
         self.robot_state: RobotState | None = None  # the newest: the camera pose to steer from
-        self.command: Twist | None = None  # the twist computed at the newest observation (None: none yet)
-        self.steering_pending = False  # the newest observation's twist is being computed on its thread
         # Each event carries the fusion epoch it arrived in: one of a fusion that has gone since starts nothing.
         self.events: queue.Queue[tuple[int, RepetitionEvent]] = queue.Queue()
         self.fusion_epoch = 0  # incremented whenever fusion's liveliness token disappears
@@ -150,7 +149,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
             with self.publish_lock:
                 with self.lock:
                     self.fusion_epoch += 1
-                    steering, self.prior, self.command = self.prior is not None, None, None
+                    steering, self.prior = self.prior is not None, None
                     self.fusion_alive = False
                 self._publish_zero()
             self.bus.counters.add("fusion_lost")
@@ -197,7 +196,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
             return
         if event.event != "started":
             with self.lock:
-                self.prior, self.command = None, None
+                self.prior = None
             return
         prior = first_prior(self.settings.model)
         if event.repetition > 1:
@@ -219,7 +218,6 @@ class ViewpointService(Service[ViewpointServiceSettings]):
                 )
                 return
             self.prior, self.start_ns, self.repetition = prior, event.stamp_ns, event.repetition
-            self.command = None  # the previous repetition's
         self.logger.info(
             "repetition %d started: steering with %s",
             event.repetition,
@@ -257,7 +255,7 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         if ray_only:
             self.bus.counters.add("ray_only_observations")
         with self.lock:
-            self.target, self.steering_pending = target, True
+            self.target = target
         self._steer()
 
     def _on_state(self, state: RobotState) -> None:
@@ -265,27 +263,16 @@ class ViewpointService(Service[ViewpointServiceSettings]):
         self.robot_state = state
         if not self.ready.is_set():
             self.mark_ready()  # a camera pose to steer from: the service can do its job now
-        if self.twist_pub is None:
-            return
-        epoch = self.fusion_epoch
-        fresh = self._inputs_fresh(state, time.time_ns())
-        with self.lock:
-            command, steer = self.command, self.target is not None and not self.steering_pending
-        if fresh and command is None and steer:
-            self._steer()  # nothing to steer by from the newest observation yet (it came before the repetition)
-        else:
-            self._publish(command if fresh and command is not None else ZERO_TWIST, epoch)
+        self._steer()
 
     def _steer(self) -> None:
-        """The twist from the newest observation and state, published at once and kept for :meth:`_on_state`."""
+        """The twist from the newest observation, state and estimate, published at once."""
         state = self.robot_state
         if self.twist_pub is None or state is None:
             return
         started = time.perf_counter()
         epoch = self.fusion_epoch
         twist = self._twist(state, time.time_ns())
-        with self.lock:
-            self.command, self.steering_pending = (twist if twist[2] else None), False
         self._publish(twist, epoch)
         self.step_us.append((time.perf_counter() - started) * 1e6)
         del self.step_us[:-5000]
