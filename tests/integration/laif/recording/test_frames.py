@@ -7,7 +7,6 @@ skipped without them.
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -18,30 +17,24 @@ from laif.common import keys
 from laif.common.bus import Bus, ZenohSettings
 from laif.common.messages import FingertipObservation
 from laif.common.recording import McapFile
-from laif.recording.frames import frame_topic, write_frames
+from laif.recording.frames import frame_topic
+from support.frames import FRAMES, MODELS, START_NS, models_missing, video_frames, write_video_frames
 from support.services import ServiceThread
-from support.shared import shared_path
 from support.waiting import wait_for
 
 pytest.importorskip("mediapipe")
 pytest.importorskip("ultralytics")
 pytest.importorskip("ai_edge_litert")
 
-MODELS = shared_path("LAIF_MODELS", "models")
-VIDEO = shared_path("LAIF_MEDIA", "media") / "hand_landmarker_test_video.mp4"
-if not ((MODELS / "hand_landmarker.task").is_file() and (MODELS / "yolov8n_int8.tflite").is_file() and VIDEO.is_file()):
-    pytest.skip(f"models or media missing under {MODELS} / {VIDEO.parent}", allow_module_level=True)
+if (missing := models_missing()) is not None:
+    pytest.skip(missing, allow_module_level=True)
 
-from laif.services.perception.depth import DepthSettings  # noqa: E402
-from laif.services.perception.hands import HandSettings  # noqa: E402
-from laif.services.perception.occluders import OccluderSettings  # noqa: E402
-from laif.services.perception.pipeline import FramePipeline  # noqa: E402
-from laif.services.perception.service import PerceptionService  # noqa: E402
-from laif.services.perception.settings import PerceptionSettings  # noqa: E402
-from laif.services.perception.sources import SourceContext, VideoSourceConfig  # noqa: E402
-
-FRAMES = 20
-START_NS = 1_700_000_000_000_000_000
+from laif.services.perception.depth import DepthSettings
+from laif.services.perception.hands import HandSettings
+from laif.services.perception.occluders import OccluderSettings
+from laif.services.perception.pipeline import FramePipeline
+from laif.services.perception.service import PerceptionService
+from laif.services.perception.settings import PerceptionSettings
 
 
 @pytest.fixture(autouse=True)
@@ -51,36 +44,7 @@ def models_env(monkeypatch: pytest.MonkeyPatch) -> None:
 
 @pytest.fixture(scope="module")
 def frames_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("frames") / "frames.mcap"
-    assert (
-        write_frames(
-            VIDEO,
-            path,
-            cell="replay",
-            camera="cam0",
-            image_format="png",
-            max_frames=FRAMES,
-            depth=0.6,
-            start_ns=START_NS,
-        )
-        == FRAMES
-    )
-    return path
-
-
-def video_frames(count: int) -> list[np.ndarray]:
-    source = VideoSourceConfig(path=VIDEO, prefetch=0).create()
-    source.connect(SourceContext())
-    stop = threading.Event()
-    frames = []
-    try:
-        for frame in source.frames(stop):
-            frames.append(frame.bgr)
-            if len(frames) == count:
-                break
-    finally:
-        source.disconnect()
-    return frames
+    return write_video_frames(tmp_path_factory.mktemp("frames") / "frames.mcap")
 
 
 def test_the_service_replays_recorded_frames_through_mediapipe_and_yolo(

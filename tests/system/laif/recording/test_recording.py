@@ -22,29 +22,12 @@ from laif.common.recording import (
     DamagedRecordingError,
     McapFile,
 )
+from support.recording import paced
 from support.robot import circling_state
 from support.services import laif_process
 from support.waiting import wait_for
 
 # -- recording live traffic ----------------------------------------------------------------------
-
-
-def paced(rate_hz: float, seconds: float, publish: Callable[[int], None]) -> int:
-    """Call ``publish(i)`` exactly ``rate_hz * seconds`` times, at ``rate_hz`` (the pipeline's rates).
-
-    The count does not depend on the machine's load: a late wake-up publishes what was due in one go. (It
-    used to stop at ``seconds`` of wall time: a last sleep overshooting by 28 ms under CI load sent 1486
-    states instead of 1500 -- the "14 lost states" that the recorder had never been sent.)
-    """
-    total, count, began = round(rate_hz * seconds), 0, time.monotonic()
-    while count < total:
-        due = min(total, int((time.monotonic() - began) * rate_hz) + 1)
-        while count < due:
-            publish(count)
-            count += 1
-        if count < total:
-            time.sleep(0.001)  # the pacing's resolution
-    return count
 
 
 def test_after_a_sigkill_everything_up_to_the_last_flushed_chunk_reads_back(

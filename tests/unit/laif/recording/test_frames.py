@@ -13,24 +13,19 @@ from laif.common import keys
 from laif.common.errors import SettingsError
 from laif.common.messages import CompressedImage
 from laif.common.recording import McapFile, RecordingWriter
-from laif.recording.frames import frame_topic, write_frames
-from support.shared import shared_path
+from laif.recording.frames import frame_topic
+from support.frames import FRAMES, MODELS, START_NS, models_missing, video_frames, write_video_frames
 
 cv2 = pytest.importorskip("cv2")
 pytest.importorskip("mediapipe")
 pytest.importorskip("ultralytics")
 pytest.importorskip("ai_edge_litert")
 
-MODELS = shared_path("LAIF_MODELS", "models")
-VIDEO = shared_path("LAIF_MEDIA", "media") / "hand_landmarker_test_video.mp4"
-if not ((MODELS / "hand_landmarker.task").is_file() and (MODELS / "yolov8n_int8.tflite").is_file() and VIDEO.is_file()):
-    pytest.skip(f"models or media missing under {MODELS} / {VIDEO.parent}", allow_module_level=True)
+if (missing := models_missing()) is not None:
+    pytest.skip(missing, allow_module_level=True)
 
 from laif.services.perception.settings import PerceptionSettings  # noqa: E402
-from laif.services.perception.sources import SourceContext, VideoSourceConfig  # noqa: E402
-
-FRAMES = 20
-START_NS = 1_700_000_000_000_000_000
+from laif.services.perception.sources import SourceContext  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -40,36 +35,7 @@ def models_env(monkeypatch: pytest.MonkeyPatch) -> None:
 
 @pytest.fixture(scope="module")
 def frames_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("frames") / "frames.mcap"
-    assert (
-        write_frames(
-            VIDEO,
-            path,
-            cell="replay",
-            camera="cam0",
-            image_format="png",
-            max_frames=FRAMES,
-            depth=0.6,
-            start_ns=START_NS,
-        )
-        == FRAMES
-    )
-    return path
-
-
-def video_frames(count: int) -> list[np.ndarray]:
-    source = VideoSourceConfig(path=VIDEO, prefetch=0).create()
-    source.connect(SourceContext())
-    stop = threading.Event()
-    frames = []
-    try:
-        for frame in source.frames(stop):
-            frames.append(frame.bgr)
-            if len(frames) == count:
-                break
-    finally:
-        source.disconnect()
-    return frames
+    return write_video_frames(tmp_path_factory.mktemp("frames") / "frames.mcap")
 
 
 def test_frames_are_written_as_foxglove_images_and_read_back_losslessly(frames_mcap: Path) -> None:

@@ -12,38 +12,12 @@ from mcap.reader import make_reader
 
 from laif.cli import main as laif_main
 from laif.common import keys
-from laif.common.messages import CompressedImage, Message, RobotState
+from laif.common.messages import CompressedImage, RobotState
 from laif.common.recording import DamagedRecordingError, McapFile, NotMcapError, RecordingError, RecordingWriter
 from laif.common.recording.copy import copy_recording
 from laif.common.samples import sample_messages
+from support.recording import CELL, topic_key, write_samples
 from support.robot import circling_state
-
-CELL = "rec"
-
-
-def topic_key(message: Message) -> str | None:
-    """The key a sample message travels on: its published topic or the queryable it is the reply of.
-
-    Query requests (robot and repetition commands) are not traffic a recorder sees: None.
-    """
-    matching = [t for t in keys.TOPICS if t.kind == "publish" and t.model is type(message)]
-    matching += [t for t in keys.TOPICS if t.kind == "query" and t.reply is type(message)]
-    return matching[0].key(CELL, camera="cam0", skill="s", repetition=1, service="fusion") if matching else None
-
-
-def write_samples(output: io.BytesIO | Path, copies: int = 3, chunk_size: int = 1 << 20) -> list[tuple[str, Message]]:
-    written = []
-    with RecordingWriter(output, chunk_size=chunk_size) as writer:
-        for copy in range(copies):
-            for message in sample_messages(covariance_ticks=50).values():
-                key = topic_key(message)
-                if key is None:
-                    continue
-                kind = "publish" if keys.topic_for_key(key) is not None else "reply"
-                writer.write_message(key, message, log_time_ns=message.stamp_ns + 1000 * (copy + 1), kind=kind)
-                written.append((key, message))
-        writer.add_metadata("laif.recording", {"software": "laif", "cell": CELL, "keys": [f"laif/{CELL}/**"]})
-    return written
 
 
 def many_states(output: io.BytesIO | Path, count: int, chunk_size: int = 8192) -> list[RobotState]:
